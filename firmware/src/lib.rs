@@ -1,0 +1,12 @@
+//! Autoscope controller core: tracking, stereo, attractor selection of the view, control and the
+//! safety supervisor of a robot-held stereo laparoscope.
+//!
+//! `#![no_std]` without `alloc`: every buffer is provided by the caller or sized at compile time,
+//! time and randomness are passed in, and no input can make it panic.
+#![no_std]
+#![deny(unsafe_code)]
+#![warn(missing_docs)]
+
+pub mod image;
+
+pub use autoscope_protocol as protocol;

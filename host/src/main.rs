@@ -1,0 +1,36 @@
+//! `autoscope`: the host tools around the Autoscope real-time box.
+//!
+//! Exit codes: 0 success, 1 the command ran and found a problem (e.g. a replay mismatch),
+//! 2 bad arguments or input files, 3 an I/O or device error (missing, busy or vanished port).
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// Host tools for the Autoscope robotic laparoscope controller.
+#[derive(Parser)]
+#[command(name = "autoscope", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print the protocol's limits and version.
+    Info,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Info => {
+            println!(
+                "autoscope {} (protocol version {})",
+                env!("CARGO_PKG_VERSION"),
+                autoscope_protocol::VERSION
+            );
+            ExitCode::SUCCESS
+        }
+    }
+}
