@@ -51,10 +51,16 @@ impl fmt::Display for ImageError {
         match self {
             Self::EmptyImage => write!(f, "image width and height must be non-zero"),
             Self::StrideTooSmall { stride, row_bytes } => {
-                write!(f, "stride {stride} is smaller than a row ({row_bytes} bytes)")
+                write!(
+                    f,
+                    "stride {stride} is smaller than a row ({row_bytes} bytes)"
+                )
             }
             Self::BufferTooSmall { needed, got } => {
-                write!(f, "image buffer holds {got} bytes, the geometry needs {needed}")
+                write!(
+                    f,
+                    "image buffer holds {got} bytes, the geometry needs {needed}"
+                )
             }
             Self::RectOutOfBounds {
                 rect,
@@ -203,7 +209,7 @@ macro_rules! view_common {
 
             /// Splits a side-by-side frame (left | right) into its two halves.
             pub fn split_side_by_side(&self) -> Result<(Self, Self), ImageError> {
-                if self.width % 2 != 0 {
+                if !self.width.is_multiple_of(2) {
                     return Err(ImageError::OddSideBySideWidth { width: self.width });
                 }
                 let half = self.width / 2;

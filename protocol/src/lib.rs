@@ -1,7 +1,264 @@
-//! Autoscope wire protocol (no_std, no alloc). Work in progress: see docs/protocol.md.
+//! Autoscope wire protocol: every byte that crosses a wire between the controller, the robot,
+//! the ergonomic sensors, the console and the frame streamer.
+//!
+//! `#![no_std]`, no `alloc`, no `unsafe`. The format is specified in `docs/protocol.md`:
+//!
+//! ```text
+//! wire:   COBS( version | type | seq (u16 LE) | payload | CRC-32C (u32 LE) ) 0x00
+//! ```
+//!
+//! * [`encode`] writes one complete wire frame (with its delimiter) into a caller slice.
+//! * [`FrameDecoder`] rebuilds frames from a byte stream of any chunking, resynchronising byte
+//!   by byte after garbage, and names every outcome.
+//! * [`Message::parse`] turns a verified [`RawFrame`] into a typed message.
+//! * [`SeqTracker`] tells loss, duplication and reordering from sequence numbers.
+//!
+//! Message families live in [`robot`], [`sensor`], [`console`] and [`stream`].
 #![no_std]
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
-/// Protocol version carried in every frame.
+pub mod cobs;
+pub mod console;
+mod decoder;
+mod error;
+pub mod robot;
+pub mod sensor;
+mod seq;
+pub mod stream;
+mod wire;
+
+pub use decoder::{DecoderStats, FeedResult, FrameDecoder, RawFrame};
+pub use error::{EncodeError, FrameError, ParseError};
+pub use seq::{SeqEvent, SeqTracker};
+
+/// Protocol version carried in every frame. Any incompatible change of a layout increments it.
 pub const VERSION: u8 = 1;
+/// Bytes before the payload: version, type, sequence number.
+pub const HEADER_LEN: usize = 4;
+/// Bytes of the trailing CRC.
+pub const CRC_LEN: usize = 4;
+/// Largest payload of any message.
+pub const MAX_PAYLOAD_LEN: usize = 2048;
+/// Largest frame before COBS encoding.
+pub const MAX_FRAME_LEN: usize = HEADER_LEN + MAX_PAYLOAD_LEN + CRC_LEN;
+/// Largest COBS-encoded frame, without the delimiter: the capacity a [`FrameDecoder`] needs
+/// to receive every message.
+pub const MAX_ENCODED_LEN: usize = cobs::max_encoded_len(MAX_FRAME_LEN);
+/// Largest frame on the wire, delimiter included: the buffer [`encode`] needs at most.
+pub const MAX_WIRE_LEN: usize = MAX_ENCODED_LEN + 1;
+/// Decoder capacity that holds every message except frame-stream chunks (robot, sensor and
+/// console links).
+pub const CONTROL_LINK_ENCODED_LEN: usize = cobs::max_encoded_len(HEADER_LEN + 64 + CRC_LEN);
+
+/// The CRC of every frame: CRC-32C (Castagnoli), polynomial 0x1EDC6F41 (reflected 0x82F63B78),
+/// init 0xFFFFFFFF, reflected in and out, final XOR 0xFFFFFFFF; check value of "123456789"
+/// is 0xE3069283.
+pub const CRC32C: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISCSI);
+
+/// Worst-case wire length of a frame with `payload_len` payload bytes, delimiter included.
+pub const fn wire_len_for_payload(payload_len: usize) -> usize {
+    cobs::max_encoded_len(HEADER_LEN + payload_len + CRC_LEN) + 1
+}
+
+macro_rules! message_types {
+    ($($(#[$m:meta])* $name:ident = $code:expr,)*) => {
+        /// The type byte of a frame.
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+        pub enum MessageType { $($(#[$m])* $name = $code,)* }
+        impl MessageType {
+            /// Every message type, in code order.
+            pub const ALL: &'static [MessageType] = &[$(MessageType::$name,)*];
+            /// The type with this code.
+            pub const fn from_u8(code: u8) -> Option<Self> {
+                match code { $($code => Some(Self::$name),)* _ => None }
+            }
+        }
+    };
+}
+
+message_types! {
+    /// MOVE_LEFT (robot link).
+    MoveLeft = 0x10,
+    /// MOVE_RIGHT (robot link).
+    MoveRight = 0x11,
+    /// MOVE_UP (robot link).
+    MoveUp = 0x12,
+    /// MOVE_DOWN (robot link).
+    MoveDown = 0x13,
+    /// MOVE_FORWARD (robot link).
+    MoveForward = 0x14,
+    /// MOVE_BACK (robot link).
+    MoveBack = 0x15,
+    /// STOP_MANIPULATION (robot link).
+    StopManipulation = 0x16,
+    /// SET_LIMIT (robot link).
+    SetLimit = 0x17,
+    /// HEARTBEAT (robot link).
+    Heartbeat = 0x18,
+    /// STATUS_REQUEST to the robot.
+    RobotStatusRequest = 0x19,
+    /// ACK from the robot.
+    Ack = 0x20,
+    /// NACK from the robot.
+    Nack = 0x21,
+    /// STATUS from the robot.
+    RobotStatus = 0x22,
+    /// ERGO_SAMPLE (sensor link).
+    ErgoSample = 0x30,
+    /// ARM (console -> controller).
+    Arm = 0x40,
+    /// DISARM (console -> controller).
+    Disarm = 0x41,
+    /// EMERGENCY_STOP (console -> controller).
+    EmergencyStop = 0x42,
+    /// SET_PARAM (console -> controller).
+    SetParam = 0x43,
+    /// GET_PARAM (console -> controller).
+    GetParam = 0x44,
+    /// STATUS_REQUEST to the controller.
+    ConsoleStatusRequest = 0x45,
+    /// TELEMETRY (controller -> console).
+    Telemetry = 0x50,
+    /// EVENT (controller -> console).
+    Event = 0x51,
+    /// PARAM_VALUE (controller -> console).
+    ParamValue = 0x52,
+    /// PARAM_REFUSED (controller -> console).
+    ParamRefused = 0x53,
+    /// STATUS from the controller.
+    ControllerStatus = 0x54,
+    /// FRAME_HEADER (frame stream).
+    FrameHeader = 0x60,
+    /// FRAME_CHUNK (frame stream).
+    FrameChunk = 0x61,
+    /// FRAME_END (frame stream).
+    FrameEnd = 0x62,
+}
+
+impl MessageType {
+    /// Whether the controller sends this type to the robot.
+    pub const fn is_robot_command(self) -> bool {
+        (self as u8) >= 0x10 && (self as u8) <= 0x19
+    }
+}
+
+/// Any message of the protocol.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Message<'a> {
+    /// Controller -> robot.
+    RobotCommand(robot::Command),
+    /// Robot -> controller.
+    RobotReply(robot::Reply),
+    /// Sensor -> controller.
+    Sensor(sensor::ErgoSample),
+    /// Console -> controller.
+    Console(console::ConsoleCommand),
+    /// Controller -> console.
+    Controller(console::ControllerMessage),
+    /// Host -> controller frame stream.
+    Stream(stream::StreamMessage<'a>),
+}
+
+impl<'a> Message<'a> {
+    /// The frame type byte of this message.
+    pub const fn msg_type(&self) -> MessageType {
+        match self {
+            Self::RobotCommand(m) => m.msg_type(),
+            Self::RobotReply(m) => m.msg_type(),
+            Self::Sensor(_) => MessageType::ErgoSample,
+            Self::Console(m) => m.msg_type(),
+            Self::Controller(m) => m.msg_type(),
+            Self::Stream(m) => m.msg_type(),
+        }
+    }
+
+    /// Length of the payload in bytes.
+    pub fn payload_len(&self) -> usize {
+        match self {
+            Self::RobotCommand(m) => m.payload_len(),
+            Self::RobotReply(m) => m.payload_len(),
+            Self::Sensor(_) => sensor::ErgoSample::LEN,
+            Self::Console(m) => m.payload_len(),
+            Self::Controller(m) => m.payload_len(),
+            Self::Stream(m) => m.payload_len(),
+        }
+    }
+
+    fn check(&self) -> Result<(), (&'static str, i64)> {
+        match self {
+            Self::RobotCommand(m) => m.check(),
+            Self::RobotReply(m) => m.check(),
+            Self::Sensor(m) => m.check(),
+            Self::Console(m) => m.check(),
+            Self::Controller(m) => m.check(),
+            Self::Stream(m) => m.check(),
+        }
+    }
+
+    fn emit(&self, w: &mut wire::Writer<'_>) {
+        match self {
+            Self::RobotCommand(m) => m.emit(w),
+            Self::RobotReply(m) => m.emit(w),
+            Self::Sensor(m) => m.emit(w),
+            Self::Console(m) => m.emit(w),
+            Self::Controller(m) => m.emit(w),
+            Self::Stream(m) => m.emit(w),
+        }
+    }
+
+    /// Parses a verified frame into a typed message.
+    pub fn parse(frame: &RawFrame<'a>) -> Result<Self, ParseError> {
+        let t = frame.msg_type;
+        let p = frame.payload;
+        Ok(match t as u8 {
+            0x10..=0x19 => Self::RobotCommand(robot::Command::parse(t, p)?),
+            0x20..=0x22 => Self::RobotReply(robot::Reply::parse(t, p)?),
+            0x30 => Self::Sensor(sensor::ErgoSample::parse(t, p)?),
+            0x40..=0x45 => Self::Console(console::ConsoleCommand::parse(t, p)?),
+            0x50..=0x54 => Self::Controller(console::ControllerMessage::parse(t, p)?),
+            _ => Self::Stream(stream::StreamMessage::parse(t, p)?),
+        })
+    }
+}
+
+/// Encodes `msg` with sequence number `seq` as one wire frame (COBS, trailing 0x00) into
+/// `out`; returns the number of bytes written. Nothing is written on error.
+///
+/// `out` of [`wire_len_for_payload`]`(msg.payload_len())` bytes (at most [`MAX_WIRE_LEN`])
+/// always suffices.
+pub fn encode(msg: &Message<'_>, seq: u16, out: &mut [u8]) -> Result<usize, EncodeError> {
+    msg.check()
+        .map_err(|(field, value)| EncodeError::InvalidField { field, value })?;
+    let payload_len = msg.payload_len();
+    if payload_len > MAX_PAYLOAD_LEN {
+        return Err(EncodeError::PayloadTooLong { len: payload_len });
+    }
+    let needed = wire_len_for_payload(payload_len);
+    if out.len() < needed {
+        return Err(EncodeError::BufferTooSmall {
+            needed,
+            got: out.len(),
+        });
+    }
+    let mut raw = [0u8; MAX_FRAME_LEN];
+    let frame_len = HEADER_LEN + payload_len + CRC_LEN;
+    let body = HEADER_LEN + payload_len;
+    {
+        let mut w = wire::Writer::new(&mut raw[..body]);
+        w.u8(VERSION);
+        w.u8(msg.msg_type() as u8);
+        w.u16(seq);
+        msg.emit(&mut w);
+    }
+    let crc = CRC32C.checksum(&raw[..body]);
+    raw[body..frame_len].copy_from_slice(&crc.to_le_bytes());
+    let n = cobs::encode(&raw[..frame_len], &mut out[..needed - 1]).ok_or(
+        EncodeError::BufferTooSmall {
+            needed,
+            got: out.len(),
+        },
+    )?;
+    out[n] = 0;
+    Ok(n + 1)
+}

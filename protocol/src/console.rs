@@ -1,0 +1,518 @@
+//! Console link: per-cycle telemetry and events to the console, operator commands back.
+
+use crate::MessageType;
+use crate::error::ParseError;
+use crate::robot::{bad_len, finish};
+use crate::wire::{Reader, Writer};
+
+/// Fixed-point scale of positions and disparities in telemetry: 1/16 pixel.
+pub const POSITION_SCALE: i32 = 16;
+/// Scale of `activity` in telemetry: 10 000 = 1.0.
+pub const ACTIVITY_SCALE: u16 = 10_000;
+
+macro_rules! code_enum {
+    ($(#[$m:meta])* $name:ident : $repr:ty { $($(#[$vm:meta])* $var:ident = $val:expr,)* }) => {
+        $(#[$m])*
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+        pub enum $name { $($(#[$vm])* $var = $val,)* }
+        impl $name {
+            /// Every value, in code order.
+            pub const ALL: &'static [$name] = &[$($name::$var,)*];
+            /// The value with this wire code.
+            pub fn from_code(code: $repr) -> Option<Self> {
+                match code { $($val => Some(Self::$var),)* _ => None }
+            }
+            /// The wire code.
+            pub const fn code(self) -> $repr { self as $repr }
+        }
+    };
+}
+
+code_enum! {
+    /// State of the controller's safety supervisor.
+    SupervisorState: u8 {
+        /// Not armed: no motion command is ever sent.
+        Disarmed = 0,
+        /// Armed, limits set, waiting for a consistent track.
+        ArmedIdle = 1,
+        /// Following the instrument.
+        Tracking = 2,
+        /// Track lost or data stale: STOP sent, waiting for consistent frames.
+        Holding = 3,
+        /// A watchdog or robot fault: STOP sent; needs disarm and re-arm.
+        Fault = 4,
+        /// Emergency stop latched until an explicit re-arm.
+        EmergencyStopped = 5,
+    }
+}
+
+code_enum! {
+    /// What happened, in an [`Event`].
+    EventCode: u16 {
+        /// The supervisor was armed.
+        Armed = 1,
+        /// The supervisor was disarmed.
+        Disarmed = 2,
+        /// Emergency stop (value: 0 console, 1 robot, 2 runtime).
+        EmergencyStop = 3,
+        /// The instrument of interest was lost.
+        TrackLost = 4,
+        /// The instrument is tracked consistently again.
+        TrackRegained = 5,
+        /// No robot reply within the timeout (value: age in ms).
+        RobotTimeout = 6,
+        /// The frame was too old (value: age in ms).
+        FrameStale = 7,
+        /// Ergonomic sensor data missing or stale (value: age in ms, -1 never seen).
+        SensorStale = 8,
+        /// A move was refused because the robot reports the limit reached (value: direction).
+        LimitReached = 9,
+        /// The robot reported faults (value: fault bits).
+        RobotFault = 10,
+        /// A parameter changed (value: parameter id).
+        ParamChanged = 11,
+        /// A move lasted the maximum continuous time and was stopped (value: ms).
+        MaxMoveTime = 12,
+        /// The robot acknowledged STOP.
+        StopAcknowledged = 13,
+        /// The robot refused a command (value: reason code).
+        RobotNack = 14,
+        /// The robot's pose is outside the limits sent with SET_LIMIT.
+        LimitMismatch = 15,
+        /// A cycle missed its deadline (value: cycle time in us).
+        DeadlineMiss = 16,
+        /// A frame was rejected (value: reason code).
+        FrameRejected = 17,
+        /// Sensor data came back fresh.
+        SensorRestored = 18,
+    }
+}
+
+code_enum! {
+    /// Why the controller refused a parameter change.
+    RefuseReason: u8 {
+        /// No parameter has this id.
+        UnknownParam = 1,
+        /// The value is outside the parameter's range.
+        OutOfRange = 2,
+        /// The parameter can only change while disarmed.
+        NotWhileArmed = 3,
+    }
+}
+
+bitflags::bitflags! {
+    /// Per-cycle condition flags in [`Telemetry`].
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+    pub struct TelemetryFlags: u16 {
+        /// `tip` holds a valid measurement this cycle.
+        const TIP_VALID = 0x0001;
+        /// `desired` holds the attractor state.
+        const DESIRED_VALID = 0x0002;
+        /// Ergonomic sensor data is missing: activity uses its fallback.
+        const SENSOR_MISSING = 0x0004;
+        /// Ergonomic sensor data is stale: activity uses its fallback.
+        const SENSOR_STALE = 0x0008;
+        /// Ergonomic sensor data was invalid (NaN or out of range) and ignored.
+        const SENSOR_INVALID = 0x0010;
+        /// The robot has not replied within its timeout.
+        const ROBOT_STALE = 0x0020;
+        /// The frame was older than the allowed age.
+        const FRAME_STALE = 0x0040;
+        /// The robot reports a limit reached.
+        const LIMIT_REACHED = 0x0080;
+        /// Depth came from an external reconstruction unit, not the stereo engine.
+        const EXTERNAL_DEPTH = 0x0100;
+        /// The fixed-target baseline controller is selected.
+        const BASELINE = 0x0200;
+        /// The tracker hit a capacity (runs or labels); the result may be partial.
+        const TRACK_CAPACITY = 0x0400;
+    }
+}
+
+bitflags::bitflags! {
+    /// Faults latched in the controller.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+    pub struct ControllerFaults: u16 {
+        /// The robot stopped replying.
+        const ROBOT_TIMEOUT = 0x0001;
+        /// The robot reported a fault.
+        const ROBOT_FAULT = 0x0002;
+        /// The robot's pose left the limits that were set.
+        const LIMIT_MISMATCH = 0x0004;
+        /// The robot never acknowledged SET_LIMIT.
+        const LIMIT_NOT_ACKED = 0x0008;
+        /// A configuration value was rejected.
+        const CONFIG = 0x0010;
+    }
+}
+
+/// Per-cycle telemetry.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct Telemetry {
+    /// Cycle counter.
+    pub cycle: u32,
+    /// Controller time at the start of the cycle, microseconds.
+    pub time_us: u64,
+    /// Supervisor state after the cycle.
+    pub state: SupervisorState,
+    /// Robot command sent this cycle, if any.
+    pub command: Option<MessageType>,
+    /// Speed of a move command, per mille (0 otherwise).
+    pub speed: u16,
+    /// Condition flags.
+    pub flags: TelemetryFlags,
+    /// Measured tip x*, y*, d* in 1/16 px (valid with `TIP_VALID`).
+    pub tip: [i32; 3],
+    /// Desired x, y, d in 1/16 px (valid with `DESIRED_VALID`).
+    pub desired: [i32; 3],
+    /// Activity, 0..=10 000 for 0..1.
+    pub activity: u16,
+    /// Number of instruments tracked.
+    pub instruments: u8,
+    /// Compute time of the cycle, microseconds (filled by the runtime; 0 if unknown).
+    pub cycle_us: u32,
+    /// Deadline misses since start.
+    pub deadline_misses: u32,
+    /// Frames dropped since start (malformed, oversized or late).
+    pub frames_dropped: u32,
+}
+
+impl Telemetry {
+    /// Payload length.
+    pub const LEN: usize = 4 + 8 + 1 + 1 + 2 + 2 + 12 + 12 + 2 + 1 + 4 + 4 + 4;
+}
+
+/// Something that happened, with a context value.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct Event {
+    /// Controller time, microseconds.
+    pub time_us: u64,
+    /// What happened.
+    pub code: EventCode,
+    /// Context (see [`EventCode`]).
+    pub value: i32,
+}
+
+impl Event {
+    /// Payload length.
+    pub const LEN: usize = 14;
+}
+
+/// Answer to a status request.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct StatusReport {
+    /// Supervisor state.
+    pub state: SupervisorState,
+    /// Latched faults.
+    pub faults: ControllerFaults,
+    /// Controller time, microseconds.
+    pub uptime_us: u64,
+    /// Frames processed.
+    pub frames: u32,
+    /// Deadline misses.
+    pub deadline_misses: u32,
+}
+
+impl StatusReport {
+    /// Payload length.
+    pub const LEN: usize = 1 + 2 + 8 + 4 + 4;
+}
+
+/// A message from the console to the controller.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ConsoleCommand {
+    /// Arm the supervisor (also clears a latched e-stop or fault).
+    Arm,
+    /// Disarm: STOP and never move.
+    Disarm,
+    /// Emergency stop: STOP now, latch until re-armed.
+    EmergencyStop,
+    /// Set a parameter; answered by `ParamValue` or `ParamRefused`.
+    SetParam {
+        /// Parameter id.
+        param: u16,
+        /// New value (the parameter's documented fixed-point unit).
+        value: i32,
+    },
+    /// Read a parameter; answered by `ParamValue` or `ParamRefused`.
+    GetParam {
+        /// Parameter id.
+        param: u16,
+    },
+    /// Ask for a `StatusReport`.
+    StatusRequest,
+}
+
+/// A message from the controller to the console.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ControllerMessage {
+    /// Per-cycle telemetry.
+    Telemetry(Telemetry),
+    /// An event.
+    Event(Event),
+    /// A parameter's value.
+    ParamValue {
+        /// Parameter id.
+        param: u16,
+        /// Value.
+        value: i32,
+    },
+    /// A refused parameter change.
+    ParamRefused {
+        /// Parameter id.
+        param: u16,
+        /// The value that was refused.
+        value: i32,
+        /// Why.
+        reason: RefuseReason,
+    },
+    /// Status.
+    Status(StatusReport),
+}
+
+impl ConsoleCommand {
+    /// The message type.
+    pub const fn msg_type(&self) -> MessageType {
+        match self {
+            Self::Arm => MessageType::Arm,
+            Self::Disarm => MessageType::Disarm,
+            Self::EmergencyStop => MessageType::EmergencyStop,
+            Self::SetParam { .. } => MessageType::SetParam,
+            Self::GetParam { .. } => MessageType::GetParam,
+            Self::StatusRequest => MessageType::ConsoleStatusRequest,
+        }
+    }
+
+    pub(crate) fn payload_len(&self) -> usize {
+        match self {
+            Self::SetParam { .. } => 6,
+            Self::GetParam { .. } => 2,
+            _ => 0,
+        }
+    }
+
+    pub(crate) fn check(&self) -> Result<(), (&'static str, i64)> {
+        Ok(())
+    }
+
+    pub(crate) fn emit(&self, w: &mut Writer<'_>) {
+        match self {
+            Self::SetParam { param, value } => {
+                w.u16(*param);
+                w.i32(*value);
+            }
+            Self::GetParam { param } => w.u16(*param),
+            _ => {}
+        }
+    }
+
+    pub(crate) fn parse(msg_type: MessageType, payload: &[u8]) -> Result<Self, ParseError> {
+        let mut r = Reader::new(payload);
+        let cmd = match msg_type {
+            MessageType::Arm => Self::Arm,
+            MessageType::Disarm => Self::Disarm,
+            MessageType::EmergencyStop => Self::EmergencyStop,
+            MessageType::ConsoleStatusRequest => Self::StatusRequest,
+            MessageType::SetParam => {
+                let short = || bad_len(msg_type, 6, payload);
+                let param = r.u16().ok_or_else(short)?;
+                let value = r.i32().ok_or_else(short)?;
+                Self::SetParam { param, value }
+            }
+            MessageType::GetParam => Self::GetParam {
+                param: r.u16().ok_or_else(|| bad_len(msg_type, 2, payload))?,
+            },
+            _ => return Err(ParseError::WrongLink { msg_type }),
+        };
+        finish(msg_type, cmd.payload_len(), payload, &r)?;
+        Ok(cmd)
+    }
+}
+
+impl ControllerMessage {
+    /// The message type.
+    pub const fn msg_type(&self) -> MessageType {
+        match self {
+            Self::Telemetry(_) => MessageType::Telemetry,
+            Self::Event(_) => MessageType::Event,
+            Self::ParamValue { .. } => MessageType::ParamValue,
+            Self::ParamRefused { .. } => MessageType::ParamRefused,
+            Self::Status(_) => MessageType::ControllerStatus,
+        }
+    }
+
+    pub(crate) fn payload_len(&self) -> usize {
+        match self {
+            Self::Telemetry(_) => Telemetry::LEN,
+            Self::Event(_) => Event::LEN,
+            Self::ParamValue { .. } => 6,
+            Self::ParamRefused { .. } => 7,
+            Self::Status(_) => StatusReport::LEN,
+        }
+    }
+
+    pub(crate) fn check(&self) -> Result<(), (&'static str, i64)> {
+        match self {
+            Self::Telemetry(t) if t.activity > ACTIVITY_SCALE => {
+                Err(("activity", i64::from(t.activity)))
+            }
+            Self::Telemetry(t) if t.command.is_some_and(|c| !c.is_robot_command()) => {
+                Err(("command", t.command.map_or(0, |c| i64::from(c as u8))))
+            }
+            _ => Ok(()),
+        }
+    }
+
+    pub(crate) fn emit(&self, w: &mut Writer<'_>) {
+        match self {
+            Self::Telemetry(t) => {
+                w.u32(t.cycle);
+                w.u64(t.time_us);
+                w.u8(t.state.code());
+                w.u8(t.command.map_or(0, |c| c as u8));
+                w.u16(t.speed);
+                w.u16(t.flags.bits());
+                for v in t.tip.iter().chain(t.desired.iter()) {
+                    w.i32(*v);
+                }
+                w.u16(t.activity);
+                w.u8(t.instruments);
+                w.u32(t.cycle_us);
+                w.u32(t.deadline_misses);
+                w.u32(t.frames_dropped);
+            }
+            Self::Event(e) => {
+                w.u64(e.time_us);
+                w.u16(e.code.code());
+                w.i32(e.value);
+            }
+            Self::ParamValue { param, value } => {
+                w.u16(*param);
+                w.i32(*value);
+            }
+            Self::ParamRefused {
+                param,
+                value,
+                reason,
+            } => {
+                w.u16(*param);
+                w.i32(*value);
+                w.u8(reason.code());
+            }
+            Self::Status(s) => {
+                w.u8(s.state.code());
+                w.u16(s.faults.bits());
+                w.u64(s.uptime_us);
+                w.u32(s.frames);
+                w.u32(s.deadline_misses);
+            }
+        }
+    }
+
+    pub(crate) fn parse(msg_type: MessageType, payload: &[u8]) -> Result<Self, ParseError> {
+        let mut r = Reader::new(payload);
+        let invalid = |field, value: i64| ParseError::InvalidField {
+            msg_type,
+            field,
+            value,
+        };
+        let state = |r: &mut Reader<'_>, len| {
+            let v = r.u8().ok_or_else(|| bad_len(msg_type, len, payload))?;
+            SupervisorState::from_code(v).ok_or(invalid("state", i64::from(v)))
+        };
+        let msg = match msg_type {
+            MessageType::Telemetry => {
+                let short = || bad_len(msg_type, Telemetry::LEN, payload);
+                let cycle = r.u32().ok_or_else(short)?;
+                let time_us = r.u64().ok_or_else(short)?;
+                let state = state(&mut r, Telemetry::LEN)?;
+                let c = r.u8().ok_or_else(short)?;
+                let command = match c {
+                    0 => None,
+                    c => Some(
+                        MessageType::from_u8(c)
+                            .filter(|t| t.is_robot_command())
+                            .ok_or(invalid("command", i64::from(c)))?,
+                    ),
+                };
+                let speed = r.u16().ok_or_else(short)?;
+                let f = r.u16().ok_or_else(short)?;
+                let flags = TelemetryFlags::from_bits(f).ok_or(invalid("flags", i64::from(f)))?;
+                let mut v = [0i32; 6];
+                for x in v.iter_mut() {
+                    *x = r.i32().ok_or_else(short)?;
+                }
+                let activity = r.u16().ok_or_else(short)?;
+                let t = Telemetry {
+                    cycle,
+                    time_us,
+                    state,
+                    command,
+                    speed,
+                    flags,
+                    tip: [v[0], v[1], v[2]],
+                    desired: [v[3], v[4], v[5]],
+                    activity,
+                    instruments: r.u8().ok_or_else(short)?,
+                    cycle_us: r.u32().ok_or_else(short)?,
+                    deadline_misses: r.u32().ok_or_else(short)?,
+                    frames_dropped: r.u32().ok_or_else(short)?,
+                };
+                Self::Telemetry(t)
+            }
+            MessageType::Event => {
+                let short = || bad_len(msg_type, Event::LEN, payload);
+                let time_us = r.u64().ok_or_else(short)?;
+                let c = r.u16().ok_or_else(short)?;
+                let code = EventCode::from_code(c).ok_or(invalid("code", i64::from(c)))?;
+                let value = r.i32().ok_or_else(short)?;
+                Self::Event(Event {
+                    time_us,
+                    code,
+                    value,
+                })
+            }
+            MessageType::ParamValue | MessageType::ParamRefused => {
+                let want = if msg_type == MessageType::ParamValue {
+                    6
+                } else {
+                    7
+                };
+                let short = || bad_len(msg_type, want, payload);
+                let param = r.u16().ok_or_else(short)?;
+                let value = r.i32().ok_or_else(short)?;
+                if msg_type == MessageType::ParamValue {
+                    Self::ParamValue { param, value }
+                } else {
+                    let c = r.u8().ok_or_else(short)?;
+                    let reason =
+                        RefuseReason::from_code(c).ok_or(invalid("reason", i64::from(c)))?;
+                    Self::ParamRefused {
+                        param,
+                        value,
+                        reason,
+                    }
+                }
+            }
+            MessageType::ControllerStatus => {
+                let short = || bad_len(msg_type, StatusReport::LEN, payload);
+                let state = state(&mut r, StatusReport::LEN)?;
+                let f = r.u16().ok_or_else(short)?;
+                let faults =
+                    ControllerFaults::from_bits(f).ok_or(invalid("faults", i64::from(f)))?;
+                Self::Status(StatusReport {
+                    state,
+                    faults,
+                    uptime_us: r.u64().ok_or_else(short)?,
+                    frames: r.u32().ok_or_else(short)?,
+                    deadline_misses: r.u32().ok_or_else(short)?,
+                })
+            }
+            _ => return Err(ParseError::WrongLink { msg_type }),
+        };
+        finish(msg_type, msg.payload_len(), payload, &r)?;
+        msg.check()
+            .map_err(|(field, value)| invalid(field, value))?;
+        Ok(msg)
+    }
+}

@@ -1,0 +1,220 @@
+//! Shared test fixtures: one sample of every message type (the golden vectors) and a
+//! deterministic PRNG.
+#![allow(dead_code)]
+
+use autoscope_protocol::console::*;
+use autoscope_protocol::robot::*;
+use autoscope_protocol::sensor::ErgoSample;
+use autoscope_protocol::stream::*;
+use autoscope_protocol::{Message, MessageType, encode};
+
+pub const CHUNK_DATA: &[u8] = &[0x00, 0x01, 0x02, 0xFE, 0xFF, 0x00];
+
+/// One named sample of every message type, with its sequence number.
+pub fn samples() -> Vec<(&'static str, Message<'static>, u16)> {
+    use Message::*;
+    let mv = |direction, speed| RobotCommand(Command::Move { direction, speed });
+    let telemetry = Telemetry {
+        cycle: 1234,
+        time_us: 41_133_000,
+        state: SupervisorState::Tracking,
+        command: Some(MessageType::MoveLeft),
+        speed: 350,
+        flags: TelemetryFlags::TIP_VALID | TelemetryFlags::DESIRED_VALID,
+        tip: [7680, 8640, 512],
+        desired: [7600, 8700, 520],
+        activity: 8125,
+        instruments: 2,
+        cycle_us: 9_870,
+        deadline_misses: 0,
+        frames_dropped: 3,
+    };
+    vec![
+        ("MOVE_LEFT", mv(Direction::Left, 500), 1),
+        ("MOVE_RIGHT", mv(Direction::Right, 1000), 2),
+        ("MOVE_UP", mv(Direction::Up, 1), 3),
+        ("MOVE_DOWN", mv(Direction::Down, 250), 4),
+        ("MOVE_FORWARD", mv(Direction::Forward, 100), 5),
+        ("MOVE_BACK", mv(Direction::Back, 999), 6),
+        ("STOP_MANIPULATION", RobotCommand(Command::Stop), 7),
+        (
+            "SET_LIMIT",
+            RobotCommand(Command::SetLimit(Limits {
+                pan_mdeg: (-30_000, 30_000),
+                tilt_mdeg: (-20_000, 25_000),
+                insertion_um: (40_000, 160_000),
+            })),
+            8,
+        ),
+        ("HEARTBEAT", RobotCommand(Command::Heartbeat), 9),
+        (
+            "ROBOT_STATUS_REQUEST",
+            RobotCommand(Command::StatusRequest),
+            0xFFFF,
+        ),
+        (
+            "ACK",
+            RobotReply(Reply::Ack {
+                seq: 7,
+                acked: MessageType::StopManipulation,
+            }),
+            100,
+        ),
+        (
+            "NACK",
+            RobotReply(Reply::Nack {
+                seq: 2,
+                acked: MessageType::MoveRight,
+                reason: NackReason::LimitReached,
+            }),
+            101,
+        ),
+        (
+            "ROBOT_STATUS",
+            RobotReply(Reply::Status(Status {
+                pan_mdeg: 30_000,
+                tilt_mdeg: -1_250,
+                insertion_um: 95_500,
+                moving: true,
+                limits_reached: LimitFlags::PAN_MAX,
+                faults: RobotFaults::empty(),
+            })),
+            102,
+        ),
+        (
+            "ERGO_SAMPLE",
+            Sensor(ErgoSample {
+                sensor_id: 3,
+                valid_mask: 0x3F,
+                timestamp_us: 1_000_000,
+                angles_cdeg: [2_500, -1_000, 1_500, 4_500, 9_000, -500],
+            }),
+            55,
+        ),
+        ("ARM", Console(ConsoleCommand::Arm), 1),
+        ("DISARM", Console(ConsoleCommand::Disarm), 2),
+        ("EMERGENCY_STOP", Console(ConsoleCommand::EmergencyStop), 3),
+        (
+            "SET_PARAM",
+            Console(ConsoleCommand::SetParam {
+                param: 3,
+                value: -42,
+            }),
+            4,
+        ),
+        (
+            "GET_PARAM",
+            Console(ConsoleCommand::GetParam { param: 3 }),
+            5,
+        ),
+        (
+            "CONSOLE_STATUS_REQUEST",
+            Console(ConsoleCommand::StatusRequest),
+            6,
+        ),
+        (
+            "TELEMETRY",
+            Controller(ControllerMessage::Telemetry(telemetry)),
+            1234,
+        ),
+        (
+            "EVENT",
+            Controller(ControllerMessage::Event(Event {
+                time_us: 5_000_000,
+                code: EventCode::TrackLost,
+                value: 0,
+            })),
+            1235,
+        ),
+        (
+            "PARAM_VALUE",
+            Controller(ControllerMessage::ParamValue {
+                param: 3,
+                value: 12,
+            }),
+            1236,
+        ),
+        (
+            "PARAM_REFUSED",
+            Controller(ControllerMessage::ParamRefused {
+                param: 3,
+                value: -42,
+                reason: RefuseReason::OutOfRange,
+            }),
+            1237,
+        ),
+        (
+            "CONTROLLER_STATUS",
+            Controller(ControllerMessage::Status(StatusReport {
+                state: SupervisorState::ArmedIdle,
+                faults: ControllerFaults::empty(),
+                uptime_us: 60_000_000,
+                frames: 1800,
+                deadline_misses: 1,
+            })),
+            1238,
+        ),
+        (
+            "FRAME_HEADER",
+            Stream(StreamMessage::Header(FrameHeader {
+                frame_id: 17,
+                width: 1920,
+                height: 1080,
+                layout: Layout::SideBySide,
+                pixel_format: PixelFormat::Rgb8,
+                timestamp_us: 566_666,
+            })),
+            40,
+        ),
+        (
+            "FRAME_CHUNK",
+            Stream(StreamMessage::Chunk(FrameChunk {
+                frame_id: 17,
+                offset: 4096,
+                data: CHUNK_DATA,
+            })),
+            41,
+        ),
+        (
+            "FRAME_END",
+            Stream(StreamMessage::End(FrameEnd {
+                frame_id: 17,
+                checksum: 0xDEAD_BEEF,
+            })),
+            42,
+        ),
+    ]
+}
+
+pub fn encode_vec(msg: &Message<'_>, seq: u16) -> Vec<u8> {
+    let mut buf = vec![0u8; autoscope_protocol::MAX_WIRE_LEN];
+    let n = encode(msg, seq, &mut buf).expect("sample encodes");
+    buf.truncate(n);
+    buf
+}
+
+pub fn hex(bytes: &[u8]) -> String {
+    bytes
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// xorshift64*: deterministic, seedable, good enough for fuzz inputs.
+pub struct Rng(pub u64);
+
+impl Rng {
+    pub fn next(&mut self) -> u64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545_F491_4F6C_DD1D)
+    }
+    pub fn below(&mut self, n: u64) -> u64 {
+        self.next() % n.max(1)
+    }
+    pub fn byte(&mut self) -> u8 {
+        self.next() as u8
+    }
+}
