@@ -7,6 +7,8 @@
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod control;
 pub mod image;
+pub mod safety;
 
 pub use autoscope_protocol as protocol;
