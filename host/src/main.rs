@@ -7,6 +7,8 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod track;
+
 /// Host tools for the Autoscope robotic laparoscope controller.
 #[derive(Parser)]
 #[command(name = "autoscope", version, about)]
@@ -19,6 +21,8 @@ struct Cli {
 enum Command {
     /// Print the protocol's limits and version.
     Info,
+    /// Track instruments in a PNG frame with the firmware's core; prints JSON.
+    Track(track::TrackArgs),
 }
 
 fn main() -> ExitCode {
@@ -32,5 +36,6 @@ fn main() -> ExitCode {
             );
             ExitCode::SUCCESS
         }
+        Command::Track(args) => track::run(args),
     }
 }

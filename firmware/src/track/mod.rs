@@ -1,0 +1,256 @@
+//! Colour-marker instrument tracking: binarization, morphology, labelling, tips, association.
+//!
+//! Per frame ([`Tracker::process`]), for each marker class in use:
+//! 1. [`binarize`]: RGB ranges and HSV saturation, integers only, into a bit-packed
+//!    [`BitMask`] (64 pixels a word);
+//! 2. [`morph::close`]: `dilations` then `erosions` with the 3x3 square, OpenCV's border rule;
+//! 3. [`Labeler`]: 8-connected components by runs with union-find, exact integer moments;
+//! 4. [`tip::measure`]: principal axis, elongation and the tip of each component whose area is
+//!    in bounds;
+//!
+//! then the detections of all classes are associated with up to [`MAX_INSTRUMENTS`] tracks that
+//! keep stable ids (see [`Tracker`]). The rules are written out in `docs/tracking.md`.
+//!
+//! # Bounded work
+//! All memory is fixed at compile time: frames up to [`MAX_WIDTH`] x [`MAX_HEIGHT`], two masks,
+//! [`MAX_LABELS`] labels, [`MAX_RUNS`] runs per class and frame, [`MAX_DETECTIONS`]
+//! detections. Work per frame is `O(classes * (W * H * (1 + morph / 64) + runs))` plus
+//! `O(MAX_DETECTIONS * MAX_INSTRUMENTS)` for the association; exhausting a capacity stops that
+//! stage early and is reported in [`TrackConditions`], never a panic.
+
+pub mod binarize;
+pub mod config;
+pub mod label;
+pub mod mask;
+pub mod morph;
+pub mod tip;
+mod tracker;
+
+use core::fmt;
+
+pub use binarize::binarize;
+pub use config::{ColorClass, InterestRule, Range8, TrackConfig, TrackConfigError};
+pub use label::{LabelConditions, Labeler, Moments};
+pub use mask::BitMask;
+pub use tip::Detection;
+pub use tracker::{TrackedInstrument, Tracker};
+
+use crate::image::Rgb8View;
+
+/// Largest frame width.
+pub const MAX_WIDTH: usize = 1920;
+/// Largest frame height.
+pub const MAX_HEIGHT: usize = 1080;
+/// Most marker colour classes.
+pub const MAX_CLASSES: usize = 4;
+/// Most tracked instruments.
+pub const MAX_INSTRUMENTS: usize = 4;
+/// Most provisional labels per class and frame.
+pub const MAX_LABELS: usize = 2048;
+/// Most runs per class and frame.
+pub const MAX_RUNS: usize = 65_536;
+/// Most detections per frame (all classes; the largest are kept).
+pub const MAX_DETECTIONS: usize = 16;
+/// Largest dilation / erosion count.
+pub const MAX_MORPH: usize = 8;
+
+/// The width / height of one pixel: 1 for square pixels, 2 for one eye of a side-by-side frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PixelAspect(u8);
+
+impl PixelAspect {
+    /// Square pixels.
+    pub const SQUARE: Self = Self(1);
+    /// One eye of a side-by-side frame: each pixel twice as wide as tall.
+    pub const SIDE_BY_SIDE: Self = Self(2);
+
+    /// An integer aspect 1..=4, or `None`.
+    pub const fn new(a: u8) -> Option<Self> {
+        if a >= 1 && a <= 4 {
+            Some(Self(a))
+        } else {
+            None
+        }
+    }
+
+    /// The aspect as an integer.
+    pub const fn get(self) -> u8 {
+        self.0
+    }
+}
+
+/// Conditions met during a frame (none of them is an error: the output stays defined).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct TrackConditions {
+    /// Some class needed more than [`MAX_LABELS`] labels; its labelling stopped early.
+    pub labels_exhausted: bool,
+    /// Some class had more than [`MAX_RUNS`] runs; its labelling stopped early.
+    pub runs_exhausted: bool,
+    /// More components passed the filters than [`MAX_DETECTIONS`]; the largest were kept.
+    pub detections_truncated: bool,
+    /// More detections than free track slots; the largest unmatched ones were used.
+    pub tracks_full: bool,
+}
+
+/// Why a frame could not be processed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TrackError {
+    /// The view is larger than [`MAX_WIDTH`] x [`MAX_HEIGHT`].
+    FrameTooLarge {
+        /// Width given.
+        width: usize,
+        /// Height given.
+        height: usize,
+    },
+}
+
+impl fmt::Display for TrackError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::FrameTooLarge { width, height } => write!(
+                f,
+                "frame {width}x{height} exceeds the tracker capacity {MAX_WIDTH}x{MAX_HEIGHT}"
+            ),
+        }
+    }
+}
+
+/// Scratch memory of one frame (about 0.8 MB): two full-size masks and the labeller. Hold it in
+/// a long-lived struct (or a `static`); it carries no state between frames.
+#[derive(Debug, Default)]
+pub struct TrackScratch {
+    /// The mask of the last class processed, after the closing.
+    pub mask: BitMask,
+    tmp: BitMask,
+    /// The labeller (its components are those of the last class processed).
+    pub labeler: Labeler,
+}
+
+impl TrackScratch {
+    /// Empty scratch; `const`, so it can initialise a `static`.
+    pub const fn new() -> Self {
+        Self {
+            mask: BitMask::new(),
+            tmp: BitMask::new(),
+            labeler: Labeler::new(),
+        }
+    }
+
+    /// Steps 1 and 2 for one class: the closed mask of `rgb` in `self.mask`.
+    pub fn closed_mask(
+        &mut self,
+        rgb: &Rgb8View<'_>,
+        class: &ColorClass,
+        dilations: u8,
+        erosions: u8,
+    ) -> Result<&BitMask, TrackError> {
+        if !binarize(rgb, class, &mut self.mask) {
+            return Err(TrackError::FrameTooLarge {
+                width: rgb.width(),
+                height: rgb.height(),
+            });
+        }
+        morph::close(&mut self.mask, &mut self.tmp, dilations, erosions);
+        Ok(&self.mask)
+    }
+}
+
+/// The result of one frame: small, `Copy`, no references.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct TrackOutput {
+    /// Tracked instruments (the first `n_instruments` are valid), including those not seen in
+    /// this frame but not yet dropped (`frames_since_seen > 0`).
+    pub instruments: [TrackedInstrument; MAX_INSTRUMENTS],
+    /// Number of valid entries in `instruments`.
+    pub n_instruments: u8,
+    /// The instrument of interest, if any.
+    pub interest: Option<TrackedInstrument>,
+    /// This frame's detections (the first `n_detections` are valid), largest first.
+    pub detections: [Detection; MAX_DETECTIONS],
+    /// Number of valid entries in `detections`.
+    pub n_detections: u8,
+    /// Components found before filtering (all classes).
+    pub n_components: u32,
+    /// Runs found (all classes).
+    pub n_runs: u32,
+    /// Conditions met during the frame.
+    pub conditions: TrackConditions,
+}
+
+impl TrackOutput {
+    /// The valid tracked instruments.
+    pub fn instruments(&self) -> &[TrackedInstrument] {
+        let n = usize::from(self.n_instruments).min(MAX_INSTRUMENTS);
+        &self.instruments[..n]
+    }
+
+    /// The valid detections.
+    pub fn detections(&self) -> &[Detection] {
+        let n = usize::from(self.n_detections).min(MAX_DETECTIONS);
+        &self.detections[..n]
+    }
+}
+
+/// Collects the detections of one frame, keeping the largest [`MAX_DETECTIONS`].
+pub(crate) fn push_detection(out: &mut TrackOutput, d: Detection) {
+    let n = usize::from(out.n_detections);
+    if n < MAX_DETECTIONS {
+        out.detections[n] = d;
+        out.n_detections += 1;
+        return;
+    }
+    out.conditions.detections_truncated = true;
+    // Replace the smallest if the new one is larger.
+    let mut smallest = 0;
+    for (i, e) in out.detections.iter().enumerate() {
+        if e.area < out.detections[smallest].area {
+            smallest = i;
+        }
+    }
+    if d.area > out.detections[smallest].area {
+        out.detections[smallest] = d;
+    }
+}
+
+/// Detects the components of every class in `rgb` (steps 1-4) into `out.detections`, sorted by
+/// area (largest first), then by position.
+pub fn detect(
+    cfg: &TrackConfig,
+    rgb: &Rgb8View<'_>,
+    aspect: PixelAspect,
+    scratch: &mut TrackScratch,
+    out: &mut TrackOutput,
+) -> Result<(), TrackError> {
+    if rgb.width() > MAX_WIDTH || rgb.height() > MAX_HEIGHT {
+        return Err(TrackError::FrameTooLarge {
+            width: rgb.width(),
+            height: rgb.height(),
+        });
+    }
+    let (min_area, max_area) = cfg.area_bounds(rgb.width() * rgb.height());
+    for (ci, class) in cfg.active_classes().iter().enumerate() {
+        scratch.closed_mask(rgb, class, cfg.dilations, cfg.erosions)?;
+        scratch.labeler.label(&scratch.mask);
+        let lc = scratch.labeler.conditions;
+        out.conditions.labels_exhausted |= lc.labels_exhausted;
+        out.conditions.runs_exhausted |= lc.runs_exhausted;
+        out.n_runs = out.n_runs.saturating_add(scratch.labeler.runs as u32);
+        for m in scratch.labeler.components() {
+            out.n_components = out.n_components.saturating_add(1);
+            if m.n < u64::from(min_area) || m.n > u64::from(max_area) {
+                continue;
+            }
+            if let Some(d) = tip::measure(m, ci as u8, aspect.get(), cfg.min_elongation, rgb) {
+                push_detection(out, d);
+            }
+        }
+    }
+    let n = usize::from(out.n_detections).min(MAX_DETECTIONS);
+    out.detections[..n].sort_unstable_by(|a, b| {
+        b.area
+            .cmp(&a.area)
+            .then(a.bbox[1].cmp(&b.bbox[1]))
+            .then(a.bbox[0].cmp(&b.bbox[0]))
+    });
+    Ok(())
+}

@@ -1,0 +1,395 @@
+//! `autoscope track`: runs the firmware's tracking core on a PNG and prints JSON.
+//!
+//! `autoscope track --image FRAME.png [--sbs | --pixel-aspect A]
+//!  [--thresholds R=0..110,G=80..255,B=0..160,S=110..255] [--config FILE] [--overlay OUT.png]
+//!  [--repeat N] --json`
+//!
+//! Output: `{"width":..,"height":..,"tips":[{"id":..,"x":..,"y":..,"area":..,"axis_deg":..,
+//! "class":..}],"ms_median":..}` (plus `interest_id`, `n_components` and `conditions`).
+//! Coordinates are pixels of the given image; `ms_median` is the median time of
+//! `Tracker::process` alone over `--repeat` runs on this thread.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use autoscope_firmware::image::Rgb8View;
+use autoscope_firmware::track::{
+    ColorClass, InterestRule, MAX_CLASSES, PixelAspect, Range8, TrackConfig, TrackOutput,
+    TrackScratch, Tracker,
+};
+use clap::Args;
+use serde::Deserialize;
+
+/// Arguments of `autoscope track`.
+#[derive(Args, Debug)]
+pub struct TrackArgs {
+    /// The frame (8-bit RGB, RGBA or grey PNG).
+    #[arg(long)]
+    image: PathBuf,
+    /// The image is a whole side-by-side frame; its left half is tracked.
+    #[arg(long, conflicts_with = "pixel_aspect")]
+    sbs: bool,
+    /// Pixel aspect (width / height of one pixel, an integer 1..=4; 2 = one eye of a
+    /// side-by-side frame).
+    #[arg(long)]
+    pixel_aspect: Option<f64>,
+    /// Thresholds of marker class 0, e.g. `R=0..110,G=80..255,B=0..160,S=110..255`.
+    #[arg(long)]
+    thresholds: Option<String>,
+    /// A TOML tracking configuration (see docs/tracking.md).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Write the frame with the mask, the components and the tips drawn.
+    #[arg(long)]
+    overlay: Option<PathBuf>,
+    /// Timed runs of the tracking core.
+    #[arg(long, default_value_t = 1)]
+    repeat: u32,
+    /// Print JSON (the only output format).
+    #[arg(long)]
+    json: bool,
+}
+
+/// A TOML colour class: inclusive `[lo, hi]` per channel.
+#[derive(Deserialize, Debug)]
+#[serde(deny_unknown_fields)]
+struct ClassFile {
+    r: Option<[u8; 2]>,
+    g: Option<[u8; 2]>,
+    b: Option<[u8; 2]>,
+    s: Option<[u8; 2]>,
+}
+
+#[derive(Deserialize, Debug)]
+#[serde(untagged)]
+enum InterestFile {
+    Class(u8),
+    Rule(String),
+}
+
+/// The TOML file: every field optional, defaults from `TrackConfig::default()`.
+#[derive(Deserialize, Debug, Default)]
+#[serde(deny_unknown_fields)]
+struct ConfigFile {
+    class: Option<Vec<ClassFile>>,
+    dilations: Option<u8>,
+    erosions: Option<u8>,
+    min_area_ppm: Option<u32>,
+    min_area_floor: Option<u32>,
+    max_area_ppm: Option<u32>,
+    min_elongation: Option<f32>,
+    gate_px: Option<f32>,
+    max_missed: Option<u16>,
+    confidence_gain: Option<f32>,
+    confidence_decay: Option<f32>,
+    move_threshold_px: Option<f32>,
+    interest: Option<InterestFile>,
+}
+
+fn range(v: Option<[u8; 2]>, default: Range8) -> Range8 {
+    v.map_or(default, |[lo, hi]| Range8::new(lo, hi))
+}
+
+fn apply_file(cfg: &mut TrackConfig, f: ConfigFile) -> Result<(), String> {
+    if let Some(classes) = f.class {
+        if classes.is_empty() || classes.len() > MAX_CLASSES {
+            return Err(format!(
+                "the config needs 1..={MAX_CLASSES} [[class]] tables, it has {}",
+                classes.len()
+            ));
+        }
+        let d = ColorClass::GREEN_MARKER;
+        for (slot, c) in cfg.classes.iter_mut().zip(&classes) {
+            *slot = ColorClass {
+                r: range(c.r, d.r),
+                g: range(c.g, d.g),
+                b: range(c.b, d.b),
+                s: range(c.s, d.s),
+            };
+        }
+        cfg.n_classes = classes.len() as u8;
+    }
+    macro_rules! set {
+        ($($f:ident),*) => { $( if let Some(v) = f.$f { cfg.$f = v; } )* };
+    }
+    set!(
+        dilations,
+        erosions,
+        min_area_ppm,
+        min_area_floor,
+        max_area_ppm,
+        min_elongation,
+        gate_px,
+        max_missed,
+        confidence_gain,
+        confidence_decay,
+        move_threshold_px
+    );
+    match f.interest {
+        None => {}
+        Some(InterestFile::Class(c)) => cfg.interest = InterestRule::Class(c),
+        Some(InterestFile::Rule(s)) if s == "last-moved" => cfg.interest = InterestRule::LastMoved,
+        Some(InterestFile::Rule(s)) => {
+            return Err(format!(
+                "interest = {s:?}: expected \"last-moved\" or a class index"
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Parses `R=0..110,G=80..255,B=0..160,S=110..255` (any subset, any order) over `base`.
+pub fn parse_thresholds(s: &str, base: ColorClass) -> Result<ColorClass, String> {
+    let mut c = base;
+    for part in s.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+        let (name, r) = part
+            .split_once('=')
+            .ok_or_else(|| format!("threshold {part:?}: expected CHANNEL=LO..HI"))?;
+        let (lo, hi) = r
+            .split_once("..")
+            .ok_or_else(|| format!("threshold {part:?}: expected LO..HI"))?;
+        let num = |v: &str| {
+            v.trim()
+                .trim_start_matches('=')
+                .parse::<u8>()
+                .map_err(|_| format!("threshold {part:?}: {v:?} is not 0..=255"))
+        };
+        let range = Range8::new(num(lo)?, num(hi)?);
+        match name.trim().to_ascii_uppercase().as_str() {
+            "R" => c.r = range,
+            "G" => c.g = range,
+            "B" => c.b = range,
+            "S" => c.s = range,
+            other => {
+                return Err(format!(
+                    "threshold channel {other:?}: expected R, G, B or S"
+                ));
+            }
+        }
+    }
+    Ok(c)
+}
+
+/// Reads a PNG as packed 8-bit RGB.
+pub fn read_png_rgb(path: &Path) -> Result<(Vec<u8>, usize, usize), String> {
+    let file = std::fs::File::open(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut dec = png::Decoder::new(std::io::BufReader::new(file));
+    dec.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
+    let mut reader = dec
+        .read_info()
+        .map_err(|e| format!("{}: not a PNG ({e})", path.display()))?;
+    let size = reader
+        .output_buffer_size()
+        .ok_or_else(|| format!("{}: image too large", path.display()))?;
+    let mut buf = vec![0; size];
+    let info = reader
+        .next_frame(&mut buf)
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    buf.truncate(info.buffer_size());
+    let (w, h) = (info.width as usize, info.height as usize);
+    let rgb = match info.color_type {
+        png::ColorType::Rgb => buf,
+        png::ColorType::Rgba => buf
+            .chunks_exact(4)
+            .flat_map(|p| [p[0], p[1], p[2]])
+            .collect(),
+        png::ColorType::Grayscale => buf.iter().flat_map(|&v| [v, v, v]).collect(),
+        png::ColorType::GrayscaleAlpha => buf
+            .chunks_exact(2)
+            .flat_map(|p| [p[0], p[0], p[0]])
+            .collect(),
+        png::ColorType::Indexed => {
+            return Err(format!("{}: unexpanded palette image", path.display()));
+        }
+    };
+    Ok((rgb, w, h))
+}
+
+fn write_png_rgb(path: &Path, rgb: &[u8], w: usize, h: usize) -> Result<(), String> {
+    let file = std::fs::File::create(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w as u32, h as u32);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    let mut wr = enc
+        .write_header()
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    wr.write_image_data(rgb)
+        .map_err(|e| format!("{}: {e}", path.display()))
+}
+
+fn put(img: &mut [u8], w: usize, h: usize, x: i64, y: i64, c: [u8; 3]) {
+    if x >= 0 && y >= 0 && (x as usize) < w && (y as usize) < h {
+        let i = 3 * (y as usize * w + x as usize);
+        img[i..i + 3].copy_from_slice(&c);
+    }
+}
+
+fn line(img: &mut [u8], w: usize, h: usize, a: (f64, f64), b: (f64, f64), c: [u8; 3]) {
+    let n = ((b.0 - a.0).abs().max((b.1 - a.1).abs()).ceil() as usize).max(1);
+    for k in 0..=n {
+        let t = k as f64 / n as f64;
+        let x = a.0 + (b.0 - a.0) * t;
+        let y = a.1 + (b.1 - a.1) * t;
+        put(img, w, h, x.round() as i64, y.round() as i64, c);
+    }
+}
+
+/// Draws the closed masks, the detections and the tips onto `img` (the whole image; the
+/// tracked view is its left `view_w` columns).
+fn draw_overlay(
+    img: &mut [u8],
+    w: usize,
+    h: usize,
+    view: &Rgb8View<'_>,
+    cfg: &TrackConfig,
+    out: &TrackOutput,
+    scratch: &mut TrackScratch,
+) -> Result<(), String> {
+    const TINT: [[u8; 3]; MAX_CLASSES] =
+        [[255, 0, 255], [0, 255, 255], [255, 255, 0], [255, 128, 0]];
+    for (ci, class) in cfg.active_classes().iter().enumerate() {
+        let mask = scratch
+            .closed_mask(view, class, cfg.dilations, cfg.erosions)
+            .map_err(|e| e.to_string())?;
+        for y in 0..mask.height() {
+            for x in 0..mask.width() {
+                if mask.get(x, y) {
+                    let i = 3 * (y * w + x);
+                    for (p, t) in img[i..i + 3].iter_mut().zip(TINT[ci]) {
+                        *p = ((u16::from(*p) + u16::from(t)) / 2) as u8;
+                    }
+                }
+            }
+        }
+    }
+    for d in out.detections() {
+        let [x0, y0, x1, y1] = d.bbox.map(f64::from);
+        let yellow = [255, 255, 0];
+        line(img, w, h, (x0, y0), (x1, y0), yellow);
+        line(img, w, h, (x1, y0), (x1, y1), yellow);
+        line(img, w, h, (x1, y1), (x0, y1), yellow);
+        line(img, w, h, (x0, y1), (x0, y0), yellow);
+        let c = (f64::from(d.centroid[0]), f64::from(d.centroid[1]));
+        let t = (f64::from(d.tip[0]), f64::from(d.tip[1]));
+        line(img, w, h, c, t, [0, 200, 255]);
+    }
+    for i in out.instruments() {
+        let (x, y) = (f64::from(i.x), f64::from(i.y));
+        let red = [255, 0, 0];
+        line(img, w, h, (x - 8.0, y), (x + 8.0, y), red);
+        line(img, w, h, (x, y - 8.0), (x, y + 8.0), red);
+    }
+    Ok(())
+}
+
+fn fail(msg: String) -> ExitCode {
+    eprintln!("autoscope track: {msg}");
+    ExitCode::from(2)
+}
+
+/// Runs the command; exit code 0, or 2 on bad arguments or files.
+pub fn run(args: TrackArgs) -> ExitCode {
+    match run_inner(args) {
+        Ok(json) => {
+            println!("{json}");
+            ExitCode::SUCCESS
+        }
+        Err(e) => fail(e),
+    }
+}
+
+fn run_inner(args: TrackArgs) -> Result<String, String> {
+    let _ = args.json;
+    if args.repeat == 0 {
+        return Err("--repeat must be at least 1".into());
+    }
+    let mut cfg = TrackConfig::default();
+    if let Some(path) = &args.config {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let f: ConfigFile =
+            toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+        apply_file(&mut cfg, f).map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    if let Some(t) = &args.thresholds {
+        cfg.classes[0] = parse_thresholds(t, cfg.classes[0])?;
+    }
+    let aspect = match (args.sbs, args.pixel_aspect) {
+        (true, _) => PixelAspect::SIDE_BY_SIDE,
+        (false, None) => PixelAspect::SQUARE,
+        (false, Some(a)) => {
+            if a.fract() != 0.0 || !(1.0..=4.0).contains(&a) {
+                return Err(format!("--pixel-aspect {a}: expected an integer 1..=4"));
+            }
+            PixelAspect::new(a as u8).ok_or_else(|| format!("--pixel-aspect {a}"))?
+        }
+    };
+    let mut tracker = Tracker::new(cfg).map_err(|e| format!("configuration: {e}"))?;
+    let (mut rgb, w, h) = read_png_rgb(&args.image)?;
+    let full = Rgb8View::packed(&rgb, w, h).map_err(|e| e.to_string())?;
+    let view = if args.sbs {
+        full.split_side_by_side().map_err(|e| e.to_string())?.0
+    } else {
+        full
+    };
+    let mut scratch = Box::new(TrackScratch::new());
+    let mut times = Vec::with_capacity(args.repeat as usize);
+    let mut out = TrackOutput::default();
+    for _ in 0..args.repeat {
+        let t = Instant::now();
+        out = tracker
+            .process(&view, aspect, &mut scratch)
+            .map_err(|e| e.to_string())?;
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    times.sort_by(f64::total_cmp);
+    let ms_median = times[times.len() / 2];
+    let tips: Vec<_> = out
+        .instruments()
+        .iter()
+        .filter(|i| i.frames_since_seen == 0)
+        .map(|i| {
+            serde_json::json!({
+                "id": i.id,
+                "x": (f64::from(i.x) * 1000.0).round() / 1000.0,
+                "y": (f64::from(i.y) * 1000.0).round() / 1000.0,
+                "area": i.area,
+                "axis_deg": (f64::from(i.axis_deg) * 100.0).round() / 100.0,
+                "class": i.class,
+            })
+        })
+        .collect();
+    let c = out.conditions;
+    let conditions: Vec<&str> = [
+        (c.labels_exhausted, "labels_exhausted"),
+        (c.runs_exhausted, "runs_exhausted"),
+        (c.detections_truncated, "detections_truncated"),
+        (c.tracks_full, "tracks_full"),
+    ]
+    .into_iter()
+    .filter_map(|(on, name)| on.then_some(name))
+    .collect();
+    if let Some(path) = &args.overlay {
+        let view_w = view.width();
+        let _ = view_w;
+        let src = rgb.clone();
+        let v = Rgb8View::packed(&src, w, h).map_err(|e| e.to_string())?;
+        let v = if args.sbs {
+            v.split_side_by_side().map_err(|e| e.to_string())?.0
+        } else {
+            v
+        };
+        draw_overlay(&mut rgb, w, h, &v, tracker.config(), &out, &mut scratch)?;
+        write_png_rgb(path, &rgb, w, h)?;
+    }
+    let json = serde_json::json!({
+        "width": w,
+        "height": h,
+        "tips": tips,
+        "ms_median": (ms_median * 10000.0).round() / 10000.0,
+        "interest_id": out.interest.map(|i| i.id),
+        "n_components": out.n_components,
+        "conditions": conditions,
+    });
+    Ok(json.to_string())
+}
