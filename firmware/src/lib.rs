@@ -10,5 +10,6 @@
 pub mod control;
 pub mod image;
 pub mod safety;
+pub mod track;
 
 pub use autoscope_protocol as protocol;
