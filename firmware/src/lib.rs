@@ -7,6 +7,8 @@
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod activity;
+pub mod attractor;
 pub mod image;
 
 pub use autoscope_protocol as protocol;

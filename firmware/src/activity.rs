@@ -1,0 +1,936 @@
+//! Activity: how good the current field of view is, in `[0, 1]`.
+//!
+//! The attractor explorer ([`crate::attractor`]) multiplies the drift by the activity: a good
+//! view (high activity) keeps the desired view in its well, a poor one lets it wander. The
+//! activity combines three scores, each in `[0, 1]`:
+//!
+//! * **posture**: the surgeon's comfort from six joint angles of the ergonomic sensors, a
+//!   continuous RULA-like score (each joint's RULA band interpolated linearly between the band
+//!   limits, normalised to a discomfort in `[0, 1]`; the posture discomfort is the average of the
+//!   mean and the worst joint; comfort is one minus that);
+//! * **depth**: 1 while the tip's disparity lies inside the preferred band, falling off as a
+//!   Gaussian of the distance outside it;
+//! * **tracking**: the tracker's confidence times how centred the tip is (1 inside the central
+//!   zone, falling linearly to 0 at the image edge).
+//!
+//! `raw = posture^(wp/W) * depth^(wd/W) * tracking^(wt/W)` (a weighted geometric mean,
+//! `W = wp + wd + wt`): any one poor factor lowers the activity. The reported activity is `raw`
+//! smoothed by a first-order low-pass with time constant `smoothing_tau_us`, advanced by the
+//! real time elapsed between calls (`alpha = 1 - exp(-dt / tau)`).
+//!
+//! Fallbacks (each flagged in [`ActivityFlags`] for telemetry):
+//! * posture missing (never received), stale (newest sample older than `stale_after_us`) or
+//!   invalid (no usable joint): the posture score is `fallback_posture_score`;
+//! * tip lost (`None`), invalid (non-finite field, disparity outside `[0, max_disp]`) or the view
+//!   geometry invalid: depth and tracking scores are reported as 0 and `raw` is
+//!   `fallback_activity`;
+//! * the clock going backwards: the filter holds its value.
+//!
+//! NaN never propagates: every input is checked before use and the output is always finite and
+//! in `[0, 1]`.
+
+use core::fmt;
+
+/// Number of joints in a posture sample.
+pub const JOINTS: usize = 6;
+/// Index of neck flexion (+) / extension (-) in [`PostureSample::angles_deg`].
+pub const NECK_FLEXION: usize = 0;
+/// Index of neck rotation (either sign).
+pub const NECK_ROTATION: usize = 1;
+/// Index of trunk flexion (+) / extension (-).
+pub const TRUNK_FLEXION: usize = 2;
+/// Index of shoulder abduction (either sign).
+pub const SHOULDER_ABDUCTION: usize = 3;
+/// Index of elbow flexion (0 = straight arm).
+pub const ELBOW_FLEXION: usize = 4;
+/// Index of wrist flexion / extension (either sign).
+pub const WRIST_FLEXION: usize = 5;
+/// Names of the joints, in wire order.
+pub const JOINT_NAMES: [&str; JOINTS] = [
+    "neck_flexion",
+    "neck_rotation",
+    "trunk_flexion",
+    "shoulder_abduction",
+    "elbow_flexion",
+    "wrist_flexion",
+];
+/// Largest plausible joint angle magnitude, degrees; beyond it a joint reading is invalid.
+pub const MAX_ANGLE_DEG: f32 = 180.0;
+
+/// One reading of the ergonomic sensors.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PostureSample {
+    /// When the sensors measured it, microseconds on the controller's clock.
+    pub timestamp_us: u64,
+    /// Joint angles in degrees, in the order `[neck_flexion, neck_rotation, trunk_flexion,
+    /// shoulder_abduction, elbow_flexion, wrist_flexion]`.
+    pub angles_deg: [f32; JOINTS],
+    /// Bit `j` set when joint `j` was measured.
+    pub valid: u8,
+}
+
+impl PostureSample {
+    /// All six joints measured.
+    pub const ALL_VALID: u8 = 0b11_1111;
+
+    /// A sample from the wire format (centidegrees).
+    pub fn from_centidegrees(timestamp_us: u64, centideg: [i32; JOINTS], valid: u8) -> Self {
+        Self {
+            timestamp_us,
+            angles_deg: centideg.map(|c| c as f32 * 0.01),
+            valid,
+        }
+    }
+}
+
+/// The tracked instrument tip in the left image.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TipObservation {
+    /// Column, pixels.
+    pub x: f32,
+    /// Row, pixels.
+    pub y: f32,
+    /// Disparity.
+    pub d: f32,
+    /// Tracking confidence in `[0, 1]` (values outside are clamped).
+    pub confidence: f32,
+}
+
+/// Size of the left image and the disparity range.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ViewGeometry {
+    /// Width, pixels.
+    pub width: f32,
+    /// Height, pixels.
+    pub height: f32,
+    /// Largest disparity.
+    pub max_disp: f32,
+}
+
+impl ViewGeometry {
+    /// One eye of the default 1920x1080 side-by-side frame, disparities 0..128.
+    pub const DEFAULT_EYE: ViewGeometry = ViewGeometry {
+        width: 960.0,
+        height: 1080.0,
+        max_disp: 128.0,
+    };
+
+    fn is_valid(&self) -> bool {
+        [self.width, self.height, self.max_disp]
+            .iter()
+            .all(|v| v.is_finite() && *v > 0.0)
+    }
+}
+
+/// Parameters of the activity estimator.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ActivityConfig {
+    /// A posture sample older than this is stale, `[1_000, 10_000_000]` us.
+    pub stale_after_us: u64,
+    /// Preferred disparity band `[low, high]`, `0 <= low <= high <= 4096`.
+    pub depth_band: [f32; 2],
+    /// Standard deviation of the Gaussian fall-off outside the band, `[0.1, 1000]` disparities.
+    pub depth_falloff: f32,
+    /// Half-size of the central zone where centring scores 1, as a fraction of the half-image,
+    /// `[0, 0.95]`.
+    pub central_zone: f32,
+    /// Time constant of the low-pass on the activity, `[0, 60_000_000]` us (0: no smoothing).
+    pub smoothing_tau_us: u64,
+    /// Exponents of the weighted geometric mean `[posture, depth, tracking]`, each `[0, 10]`,
+    /// with a positive sum.
+    pub weights: [f32; 3],
+    /// Posture score used while the posture is missing, stale or invalid, `[0, 1]`.
+    pub fallback_posture_score: f32,
+    /// Raw activity used while the tip is lost or invalid, `[0, 1]`.
+    pub fallback_activity: f32,
+}
+
+impl ActivityConfig {
+    /// Defaults matching [`crate::attractor::Well::DEFAULT_VIEW`] (working disparity 48).
+    pub const DEFAULT: ActivityConfig = ActivityConfig {
+        stale_after_us: 200_000,
+        depth_band: [36.0, 60.0],
+        depth_falloff: 12.0,
+        central_zone: 0.5,
+        smoothing_tau_us: 500_000,
+        weights: [1.0, 1.0, 1.0],
+        fallback_posture_score: 0.5,
+        fallback_activity: 0.0,
+    };
+
+    /// Checks every field against its range.
+    pub fn validate(&self) -> Result<(), ActivityError> {
+        let check = |field: &'static str, value: f64, min: f64, max: f64| {
+            if value >= min && value <= max {
+                Ok(())
+            } else {
+                Err(ActivityError::OutOfRange {
+                    field,
+                    value,
+                    min,
+                    max,
+                })
+            }
+        };
+        check(
+            "stale_after_us",
+            self.stale_after_us as f64,
+            1_000.0,
+            10_000_000.0,
+        )?;
+        check("depth_band[0]", self.depth_band[0].into(), 0.0, 4096.0)?;
+        check(
+            "depth_band[1]",
+            self.depth_band[1].into(),
+            self.depth_band[0].into(),
+            4096.0,
+        )?;
+        check("depth_falloff", self.depth_falloff.into(), 0.1, 1000.0)?;
+        check("central_zone", self.central_zone.into(), 0.0, 0.95)?;
+        check(
+            "smoothing_tau_us",
+            self.smoothing_tau_us as f64,
+            0.0,
+            60_000_000.0,
+        )?;
+        const W: [&str; 3] = ["weights[0]", "weights[1]", "weights[2]"];
+        for (name, &w) in W.iter().zip(self.weights.iter()) {
+            check(name, w.into(), 0.0, 10.0)?;
+        }
+        let sum: f32 = self.weights.iter().sum();
+        check("weights (sum)", sum.into(), 1e-3, 30.0)?;
+        check(
+            "fallback_posture_score",
+            self.fallback_posture_score.into(),
+            0.0,
+            1.0,
+        )?;
+        check("fallback_activity", self.fallback_activity.into(), 0.0, 1.0)?;
+        Ok(())
+    }
+}
+
+impl Default for ActivityConfig {
+    fn default() -> Self {
+        Self::DEFAULT
+    }
+}
+
+/// Why an activity configuration was rejected.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ActivityError {
+    /// A field is non-finite or outside its range.
+    OutOfRange {
+        /// The field.
+        field: &'static str,
+        /// The value given.
+        value: f64,
+        /// Smallest allowed value.
+        min: f64,
+        /// Largest allowed value.
+        max: f64,
+    },
+}
+
+impl fmt::Display for ActivityError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::OutOfRange {
+                field,
+                value,
+                min,
+                max,
+            } => write!(
+                f,
+                "activity config: {field} = {value} is outside the allowed range [{min}, {max}]"
+            ),
+        }
+    }
+}
+
+impl core::error::Error for ActivityError {}
+
+/// Which fallbacks acted in one update, for telemetry. A bit set of the associated constants.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct ActivityFlags(pub u16);
+
+impl ActivityFlags {
+    /// No posture sample has ever been received.
+    pub const SENSOR_MISSING: u16 = 1 << 0;
+    /// The newest posture sample is older than `stale_after_us`.
+    pub const SENSOR_STALE: u16 = 1 << 1;
+    /// At least one joint marked valid had a NaN, infinite or out-of-range angle (ignored).
+    pub const SENSOR_INVALID: u16 = 1 << 2;
+    /// Fewer than six joints were usable (the score uses the rest).
+    pub const POSTURE_PARTIAL: u16 = 1 << 3;
+    /// The posture score is the fallback (missing, stale, or no usable joint).
+    pub const POSTURE_FALLBACK: u16 = 1 << 4;
+    /// No tip observation this frame (tracking lost).
+    pub const TIP_LOST: u16 = 1 << 5;
+    /// The tip observation had a non-finite field or a disparity outside `[0, max_disp]`
+    /// (treated as lost).
+    pub const TIP_INVALID: u16 = 1 << 6;
+    /// The view geometry was non-finite or not positive (the tip is treated as lost).
+    pub const VIEW_INVALID: u16 = 1 << 7;
+    /// `now_us` was earlier than the previous update's (the filter held its value).
+    pub const CLOCK_BACKWARDS: u16 = 1 << 8;
+
+    /// `true` when every bit of `bits` is set.
+    pub fn contains(self, bits: u16) -> bool {
+        self.0 & bits == bits
+    }
+
+    /// `true` when no fallback acted.
+    pub fn is_clean(self) -> bool {
+        self.0 == 0
+    }
+}
+
+/// The outcome of one [`ActivityEstimator::update`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ActivityReport {
+    /// The smoothed activity in `[0, 1]`: feed this to the explorer.
+    pub activity: f32,
+    /// The unsmoothed combination of the three scores (or `fallback_activity`).
+    pub raw_activity: f32,
+    /// Posture comfort in `[0, 1]` (1 = neutral posture).
+    pub posture_score: f32,
+    /// Depth score in `[0, 1]` (0 when the tip is lost).
+    pub depth_score: f32,
+    /// Tracking score in `[0, 1]` (0 when the tip is lost).
+    pub tracking_score: f32,
+    /// Which fallbacks acted.
+    pub flags: ActivityFlags,
+}
+
+/// The activity estimator: holds the newest posture sample and the low-pass state.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ActivityEstimator {
+    config: ActivityConfig,
+    posture: Option<PostureSample>,
+    smoothed: Option<f32>,
+    last_us: u64,
+}
+
+/// A piecewise-linear RULA-like band table: `(angle in degrees, RULA score)` with increasing
+/// angles; clamped outside.
+type Table = &'static [(f32, f32)];
+
+/// Per joint: the table and whether it is read on the absolute angle.
+const TABLES: [(Table, bool); JOINTS] = [
+    // Neck: 1 for 0..10 deg flexion, 2 for 10..20, 3 beyond 20, 4 in extension.
+    (
+        &[
+            (-20.0, 4.0),
+            (0.0, 1.0),
+            (10.0, 1.0),
+            (20.0, 2.0),
+            (30.0, 3.0),
+        ],
+        false,
+    ),
+    // Neck twist: the RULA +1 adjustment, reached at 45 deg.
+    (&[(0.0, 0.0), (10.0, 0.0), (45.0, 1.0)], true),
+    // Trunk: 1 upright, 2 for 0..20 deg, 3 for 20..60, 4 beyond 60; extension 2.
+    (
+        &[
+            (-15.0, 2.0),
+            (0.0, 1.0),
+            (5.0, 1.0),
+            (20.0, 2.0),
+            (60.0, 3.0),
+            (90.0, 4.0),
+        ],
+        false,
+    ),
+    // Upper arm: 1 below 20 deg, 2 for 20..45, 3 for 45..90, 4 beyond 90.
+    (
+        &[
+            (0.0, 1.0),
+            (20.0, 1.0),
+            (45.0, 2.0),
+            (90.0, 3.0),
+            (120.0, 4.0),
+        ],
+        true,
+    ),
+    // Lower arm: 1 for 60..100 deg flexion, 2 outside.
+    (
+        &[(30.0, 2.0), (60.0, 1.0), (100.0, 1.0), (130.0, 2.0)],
+        false,
+    ),
+    // Wrist: 1 neutral, 2 up to 15 deg, 3 beyond.
+    (&[(0.0, 1.0), (5.0, 1.0), (15.0, 2.0), (30.0, 3.0)], true),
+];
+
+/// The table's value at `a` (linear between breakpoints, clamped outside).
+fn interpolate(table: Table, a: f32) -> f32 {
+    let (Some(&(a0, s0)), Some(&(an, sn))) = (table.first(), table.last()) else {
+        return 0.0;
+    };
+    if a <= a0 {
+        return s0;
+    }
+    if a >= an {
+        return sn;
+    }
+    for pair in table.windows(2) {
+        if let [(xa, ya), (xb, yb)] = *pair
+            && a <= xb
+        {
+            let t = if xb > xa { (a - xa) / (xb - xa) } else { 1.0 };
+            return ya + t * (yb - ya);
+        }
+    }
+    sn
+}
+
+/// The discomfort of joint `j` at `angle` degrees, normalised to `[0, 1]`.
+pub fn joint_discomfort(j: usize, angle: f32) -> f32 {
+    let Some(&(table, symmetric)) = TABLES.get(j) else {
+        return 0.0;
+    };
+    let a = if symmetric { libm::fabsf(angle) } else { angle };
+    let (lo, hi) = table
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &(_, s)| {
+            (lo.min(s), hi.max(s))
+        });
+    if !(hi > lo) || !a.is_finite() {
+        return 0.0;
+    }
+    ((interpolate(table, a) - lo) / (hi - lo)).clamp(0.0, 1.0)
+}
+
+/// Posture comfort of a sample: `(score, usable joints, any invalid reading)`; `None` score
+/// when no joint is usable.
+fn posture_comfort(sample: &PostureSample) -> (Option<f32>, usize, bool) {
+    let mut sum = 0.0f32;
+    let mut worst = 0.0f32;
+    let mut n = 0usize;
+    let mut invalid = false;
+    for (j, &a) in sample.angles_deg.iter().enumerate() {
+        if sample.valid & (1 << j) == 0 {
+            continue;
+        }
+        if !(a.is_finite() && libm::fabsf(a) <= MAX_ANGLE_DEG) {
+            invalid = true;
+            continue;
+        }
+        let d = joint_discomfort(j, a);
+        sum += d;
+        worst = worst.max(d);
+        n += 1;
+    }
+    if n == 0 {
+        return (None, 0, invalid);
+    }
+    let discomfort = 0.5 * (sum / n as f32) + 0.5 * worst;
+    (Some((1.0 - discomfort).clamp(0.0, 1.0)), n, invalid)
+}
+
+impl ActivityEstimator {
+    /// An estimator with a validated configuration.
+    pub fn new(config: ActivityConfig) -> Result<Self, ActivityError> {
+        config.validate()?;
+        Ok(Self {
+            config,
+            posture: None,
+            smoothed: None,
+            last_us: 0,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &ActivityConfig {
+        &self.config
+    }
+
+    /// Forgets the held posture sample and the filter state.
+    pub fn reset(&mut self) {
+        self.posture = None;
+        self.smoothed = None;
+        self.last_us = 0;
+    }
+
+    /// The depth score of disparity `d` (finite).
+    pub fn depth_score(&self, d: f32) -> f32 {
+        let [lo, hi] = self.config.depth_band;
+        let dist = if d < lo {
+            lo - d
+        } else if d > hi {
+            d - hi
+        } else {
+            return 1.0;
+        };
+        let z = dist / self.config.depth_falloff;
+        libm::expf(-0.5 * z * z).clamp(0.0, 1.0)
+    }
+
+    /// The centring factor of `(x, y)` in `view` (valid geometry, finite coordinates).
+    pub fn centring(&self, x: f32, y: f32, view: &ViewGeometry) -> f32 {
+        let hw = 0.5 * view.width;
+        let hh = 0.5 * view.height;
+        let r = (libm::fabsf(x - hw) / hw).max(libm::fabsf(y - hh) / hh);
+        let z = self.config.central_zone;
+        ((1.0 - r) / (1.0 - z)).clamp(0.0, 1.0)
+    }
+
+    /// One update per frame. `posture` is the newest sensor sample if one arrived since the last
+    /// call (the estimator keeps the newest one it has seen and uses it until it goes stale);
+    /// `tip` is `None` when tracking is lost.
+    pub fn update(
+        &mut self,
+        now_us: u64,
+        posture: Option<&PostureSample>,
+        tip: Option<&TipObservation>,
+        view: ViewGeometry,
+    ) -> ActivityReport {
+        let cfg = self.config;
+        let mut flags = 0u16;
+
+        // (a) Posture.
+        if let Some(p) = posture
+            && self
+                .posture
+                .is_none_or(|held| p.timestamp_us >= held.timestamp_us)
+        {
+            self.posture = Some(*p);
+        }
+        let posture_score = match self.posture {
+            None => {
+                flags |= ActivityFlags::SENSOR_MISSING | ActivityFlags::POSTURE_FALLBACK;
+                cfg.fallback_posture_score
+            }
+            Some(p) if now_us.saturating_sub(p.timestamp_us) > cfg.stale_after_us => {
+                flags |= ActivityFlags::SENSOR_STALE | ActivityFlags::POSTURE_FALLBACK;
+                cfg.fallback_posture_score
+            }
+            Some(p) => {
+                let (score, n, invalid) = posture_comfort(&p);
+                if invalid {
+                    flags |= ActivityFlags::SENSOR_INVALID;
+                }
+                if n < JOINTS {
+                    flags |= ActivityFlags::POSTURE_PARTIAL;
+                }
+                score.unwrap_or_else(|| {
+                    flags |= ActivityFlags::POSTURE_FALLBACK;
+                    cfg.fallback_posture_score
+                })
+            }
+        };
+
+        // (b), (c) Depth and tracking.
+        let usable_tip = match tip {
+            None => {
+                flags |= ActivityFlags::TIP_LOST;
+                None
+            }
+            Some(_) if !view.is_valid() => {
+                flags |= ActivityFlags::VIEW_INVALID | ActivityFlags::TIP_LOST;
+                None
+            }
+            Some(t)
+                if !(t.x.is_finite()
+                    && t.y.is_finite()
+                    && t.d.is_finite()
+                    && t.confidence.is_finite()
+                    && t.d >= 0.0
+                    && t.d <= view.max_disp) =>
+            {
+                flags |= ActivityFlags::TIP_INVALID | ActivityFlags::TIP_LOST;
+                None
+            }
+            Some(t) => Some(*t),
+        };
+        let (depth_score, tracking_score, raw) = match usable_tip {
+            None => (0.0, 0.0, cfg.fallback_activity),
+            Some(t) => {
+                let depth = self.depth_score(t.d);
+                let tracking = t.confidence.clamp(0.0, 1.0) * self.centring(t.x, t.y, &view);
+                let [wp, wd, wt] = cfg.weights;
+                let w = wp + wd + wt;
+                let raw = libm::powf(posture_score, wp / w)
+                    * libm::powf(depth, wd / w)
+                    * libm::powf(tracking, wt / w);
+                (depth, tracking, raw)
+            }
+        };
+        let raw = if raw.is_finite() {
+            raw.clamp(0.0, 1.0)
+        } else {
+            cfg.fallback_activity
+        };
+
+        // Smoothing.
+        let activity = match self.smoothed {
+            None => raw,
+            Some(prev) if now_us < self.last_us => {
+                flags |= ActivityFlags::CLOCK_BACKWARDS;
+                prev
+            }
+            Some(prev) => {
+                let dt = now_us - self.last_us;
+                let alpha = if cfg.smoothing_tau_us == 0 {
+                    1.0
+                } else {
+                    // Ratio capped so the f32 conversion stays exact enough and expf(-50) ~ 0.
+                    let ratio = (dt as f64 / cfg.smoothing_tau_us as f64).min(50.0) as f32;
+                    1.0 - libm::expf(-ratio)
+                };
+                prev + alpha * (raw - prev)
+            }
+        };
+        let activity = if activity.is_finite() {
+            activity.clamp(0.0, 1.0)
+        } else {
+            raw
+        };
+        self.smoothed = Some(activity);
+        self.last_us = self.last_us.max(now_us);
+
+        ActivityReport {
+            activity,
+            raw_activity: raw,
+            posture_score,
+            depth_score,
+            tracking_score,
+            flags: ActivityFlags(flags),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use super::*;
+    use std::string::ToString;
+
+    const NEUTRAL: [f32; JOINTS] = [5.0, 0.0, 2.0, 10.0, 80.0, 0.0];
+    const AWKWARD: [f32; JOINTS] = [-25.0, 50.0, 95.0, 125.0, 140.0, 30.0];
+    const VIEW: ViewGeometry = ViewGeometry::DEFAULT_EYE;
+    const GOOD_TIP: TipObservation = TipObservation {
+        x: 480.0,
+        y: 540.0,
+        d: 48.0,
+        confidence: 1.0,
+    };
+
+    fn sample(t: u64, angles: [f32; JOINTS]) -> PostureSample {
+        PostureSample {
+            timestamp_us: t,
+            angles_deg: angles,
+            valid: PostureSample::ALL_VALID,
+        }
+    }
+
+    fn unsmoothed() -> ActivityEstimator {
+        ActivityEstimator::new(ActivityConfig {
+            smoothing_tau_us: 0,
+            ..ActivityConfig::DEFAULT
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn good_view_scores_one() {
+        let mut e = unsmoothed();
+        let r = e.update(1_000, Some(&sample(1_000, NEUTRAL)), Some(&GOOD_TIP), VIEW);
+        assert_eq!(r.posture_score, 1.0);
+        assert_eq!(r.depth_score, 1.0);
+        assert_eq!(r.tracking_score, 1.0);
+        assert_eq!(r.activity, 1.0);
+        assert!(r.flags.is_clean(), "{:?}", r.flags);
+    }
+
+    #[test]
+    fn awkward_posture_lowers_activity() {
+        let mut e = unsmoothed();
+        let r = e.update(1_000, Some(&sample(1_000, AWKWARD)), Some(&GOOD_TIP), VIEW);
+        assert_eq!(r.posture_score, 0.0, "every joint at its worst band");
+        assert_eq!(r.activity, 0.0);
+        // Each joint moved alone from neutral towards its bad side raises the discomfort.
+        for j in 0..JOINTS {
+            let mut prev = -1.0;
+            for step in 0..=20 {
+                let a = NEUTRAL[j] + (AWKWARD[j] - NEUTRAL[j]) * step as f32 / 20.0;
+                let d = joint_discomfort(j, a);
+                assert!(d >= prev, "joint {j} not monotone at {a}");
+                prev = d;
+            }
+            assert!(prev > 0.9, "joint {j} at {} scores {prev}", AWKWARD[j]);
+        }
+    }
+
+    #[test]
+    fn rula_bands() {
+        // Neck 15 deg flexion is halfway between RULA 1 and 2: (1.5 - 1) / 3.
+        assert!((joint_discomfort(NECK_FLEXION, 15.0) - 0.5 / 3.0).abs() < 1e-6);
+        assert_eq!(joint_discomfort(NECK_FLEXION, -20.0), 1.0);
+        assert_eq!(joint_discomfort(ELBOW_FLEXION, 80.0), 0.0);
+        assert_eq!(joint_discomfort(ELBOW_FLEXION, 10.0), 1.0);
+        assert_eq!(
+            joint_discomfort(WRIST_FLEXION, -15.0),
+            joint_discomfort(WRIST_FLEXION, 15.0)
+        );
+        assert_eq!(joint_discomfort(7, 15.0), 0.0);
+        assert_eq!(joint_discomfort(WRIST_FLEXION, f32::NAN), 0.0);
+    }
+
+    #[test]
+    fn depth_band_and_falloff() {
+        let e = unsmoothed();
+        assert_eq!(e.depth_score(36.0), 1.0);
+        assert_eq!(e.depth_score(60.0), 1.0);
+        let one_sd = e.depth_score(72.0);
+        assert!((one_sd - libm::expf(-0.5)).abs() < 1e-6);
+        assert!((e.depth_score(24.0) - one_sd).abs() < 1e-6);
+        assert!(e.depth_score(0.0) < 0.02);
+    }
+
+    #[test]
+    fn centring_zone() {
+        let e = unsmoothed();
+        assert_eq!(e.centring(480.0, 540.0, &VIEW), 1.0);
+        assert_eq!(e.centring(480.0 + 240.0, 540.0, &VIEW), 1.0);
+        assert!((e.centring(480.0 + 360.0, 540.0, &VIEW) - 0.5).abs() < 1e-6);
+        assert_eq!(e.centring(960.0, 540.0, &VIEW), 0.0);
+        assert_eq!(e.centring(-100.0, 540.0, &VIEW), 0.0);
+    }
+
+    #[test]
+    fn missing_and_stale_posture_fall_back() {
+        let mut e = unsmoothed();
+        let r = e.update(0, None, Some(&GOOD_TIP), VIEW);
+        assert!(
+            r.flags
+                .contains(ActivityFlags::SENSOR_MISSING | ActivityFlags::POSTURE_FALLBACK)
+        );
+        assert_eq!(r.posture_score, 0.5);
+        // Geometric mean of 0.5, 1, 1.
+        assert!((r.activity - libm::powf(0.5, 1.0 / 3.0)).abs() < 1e-6);
+        // A sample is held across frames without a new one...
+        e.update(
+            10_000,
+            Some(&sample(10_000, NEUTRAL)),
+            Some(&GOOD_TIP),
+            VIEW,
+        );
+        let r = e.update(200_000, None, Some(&GOOD_TIP), VIEW);
+        assert!(r.flags.is_clean());
+        assert_eq!(r.posture_score, 1.0);
+        // ...until it is older than the timeout.
+        let r = e.update(210_001, None, Some(&GOOD_TIP), VIEW);
+        assert!(
+            r.flags
+                .contains(ActivityFlags::SENSOR_STALE | ActivityFlags::POSTURE_FALLBACK)
+        );
+        assert!(!r.flags.contains(ActivityFlags::SENSOR_MISSING));
+        assert_eq!(r.posture_score, 0.5);
+        // An older sample arriving late does not replace the newer one.
+        let r = e.update(
+            210_002,
+            Some(&sample(5_000, AWKWARD)),
+            Some(&GOOD_TIP),
+            VIEW,
+        );
+        assert!(r.flags.contains(ActivityFlags::SENSOR_STALE));
+    }
+
+    #[test]
+    fn invalid_joints_are_ignored_and_flagged() {
+        let mut e = unsmoothed();
+        let mut angles = NEUTRAL;
+        angles[NECK_FLEXION] = f32::NAN;
+        angles[TRUNK_FLEXION] = 500.0;
+        let r = e.update(0, Some(&sample(0, angles)), Some(&GOOD_TIP), VIEW);
+        assert!(
+            r.flags
+                .contains(ActivityFlags::SENSOR_INVALID | ActivityFlags::POSTURE_PARTIAL)
+        );
+        assert!(!r.flags.contains(ActivityFlags::POSTURE_FALLBACK));
+        assert_eq!(r.posture_score, 1.0);
+        // A joint the sensor marks as unmeasured is skipped without SENSOR_INVALID.
+        let s = PostureSample {
+            valid: 0b11_1110,
+            ..sample(1, AWKWARD)
+        };
+        let r = e.update(1, Some(&s), Some(&GOOD_TIP), VIEW);
+        assert!(r.flags.contains(ActivityFlags::POSTURE_PARTIAL));
+        assert!(!r.flags.contains(ActivityFlags::SENSOR_INVALID));
+        // No usable joint at all: fallback.
+        let s = PostureSample {
+            angles_deg: [f32::INFINITY; JOINTS],
+            ..sample(2, NEUTRAL)
+        };
+        let r = e.update(2, Some(&s), Some(&GOOD_TIP), VIEW);
+        assert!(
+            r.flags
+                .contains(ActivityFlags::SENSOR_INVALID | ActivityFlags::POSTURE_FALLBACK)
+        );
+        assert_eq!(r.posture_score, 0.5);
+    }
+
+    #[test]
+    fn lost_or_invalid_tip_uses_fallback_activity() {
+        let mut e = ActivityEstimator::new(ActivityConfig {
+            smoothing_tau_us: 0,
+            fallback_activity: 0.25,
+            ..ActivityConfig::DEFAULT
+        })
+        .unwrap();
+        let p = sample(0, NEUTRAL);
+        let r = e.update(0, Some(&p), None, VIEW);
+        assert!(r.flags.contains(ActivityFlags::TIP_LOST));
+        assert_eq!(
+            (r.activity, r.depth_score, r.tracking_score),
+            (0.25, 0.0, 0.0)
+        );
+        for bad in [
+            TipObservation {
+                x: f32::NAN,
+                ..GOOD_TIP
+            },
+            TipObservation {
+                d: f32::INFINITY,
+                ..GOOD_TIP
+            },
+            TipObservation {
+                d: -1.0,
+                ..GOOD_TIP
+            },
+            TipObservation {
+                d: 129.0,
+                ..GOOD_TIP
+            },
+            TipObservation {
+                confidence: f32::NAN,
+                ..GOOD_TIP
+            },
+        ] {
+            let r = e.update(1, Some(&p), Some(&bad), VIEW);
+            assert!(
+                r.flags
+                    .contains(ActivityFlags::TIP_INVALID | ActivityFlags::TIP_LOST)
+            );
+            assert_eq!(r.activity, 0.25);
+        }
+        let bad_view = ViewGeometry {
+            width: f32::NAN,
+            ..VIEW
+        };
+        let r = e.update(2, Some(&p), Some(&GOOD_TIP), bad_view);
+        assert!(r.flags.contains(ActivityFlags::VIEW_INVALID));
+        assert_eq!(r.activity, 0.25);
+        // Confidence outside [0, 1] is clamped, not rejected.
+        let r = e.update(
+            3,
+            Some(&p),
+            Some(&TipObservation {
+                confidence: 7.0,
+                ..GOOD_TIP
+            }),
+            VIEW,
+        );
+        assert_eq!(r.tracking_score, 1.0);
+    }
+
+    #[test]
+    fn smoothing_is_first_order() {
+        let mut e = ActivityEstimator::new(ActivityConfig::DEFAULT).unwrap();
+        let p = sample(0, NEUTRAL);
+        let r = e.update(0, Some(&p), None, VIEW);
+        assert_eq!(r.activity, 0.0);
+        // Step to activity 1; after one time constant (in 10 steps) 1 - 1/e of the way.
+        let mut r = r;
+        for i in 1..=10u64 {
+            let t = i * 50_000;
+            r = e.update(t, Some(&sample(t, NEUTRAL)), Some(&GOOD_TIP), VIEW);
+            assert_eq!(r.raw_activity, 1.0);
+        }
+        assert!(
+            (r.activity - (1.0 - libm::expf(-1.0))).abs() < 1e-5,
+            "{}",
+            r.activity
+        );
+        // Clock going backwards: the value holds.
+        let back = e.update(100_000, None, Some(&GOOD_TIP), VIEW);
+        assert!(back.flags.contains(ActivityFlags::CLOCK_BACKWARDS));
+        assert_eq!(back.activity, r.activity);
+        // A long gap converges fully.
+        let far = e.update(
+            100_000_000,
+            Some(&sample(100_000_000, NEUTRAL)),
+            Some(&GOOD_TIP),
+            VIEW,
+        );
+        assert_eq!(far.activity, 1.0);
+    }
+
+    #[test]
+    fn config_validation_names_the_field() {
+        let bad = ActivityConfig {
+            depth_band: [60.0, 36.0],
+            ..ActivityConfig::DEFAULT
+        };
+        let e = ActivityEstimator::new(bad).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "activity config: depth_band[1] = 36 is outside the allowed range [60, 4096]"
+        );
+        let bad = ActivityConfig {
+            weights: [0.0; 3],
+            ..ActivityConfig::DEFAULT
+        };
+        assert!(matches!(
+            bad.validate(),
+            Err(ActivityError::OutOfRange {
+                field: "weights (sum)",
+                ..
+            })
+        ));
+        let bad = ActivityConfig {
+            depth_falloff: f32::NAN,
+            ..ActivityConfig::DEFAULT
+        };
+        assert!(bad.validate().is_err());
+        let bad = ActivityConfig {
+            stale_after_us: 0,
+            ..ActivityConfig::DEFAULT
+        };
+        assert!(bad.validate().is_err());
+    }
+
+    #[test]
+    fn centidegrees() {
+        let s = PostureSample::from_centidegrees(7, [1050, -200, 0, 9000, 8000, -1500], 0x3f);
+        assert_eq!(s.angles_deg[0], 10.5);
+        assert_eq!(s.angles_deg[5], -15.0);
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(256))]
+        #[test]
+        fn never_nan(
+            angles in proptest::array::uniform6(proptest::num::f32::ANY),
+            valid in 0u8..=255,
+            ts in 0u64..1_000_000,
+            now in 0u64..1_000_000,
+            tip in proptest::array::uniform4(proptest::num::f32::ANY),
+            has_tip in proptest::bool::ANY,
+            view in proptest::array::uniform3(proptest::num::f32::ANY),
+        ) {
+            let mut e = ActivityEstimator::new(ActivityConfig::DEFAULT).unwrap();
+            let s = PostureSample { timestamp_us: ts, angles_deg: angles, valid };
+            let t = TipObservation { x: tip[0], y: tip[1], d: tip[2], confidence: tip[3] };
+            let v = ViewGeometry { width: view[0], height: view[1], max_disp: view[2] };
+            for k in 0..3u64 {
+                let r = e.update(now + k * 1000, Some(&s), has_tip.then_some(&t), v);
+                for x in [r.activity, r.raw_activity, r.posture_score, r.depth_score, r.tracking_score] {
+                    proptest::prop_assert!((0.0..=1.0).contains(&x), "{:?}", r);
+                }
+            }
+        }
+    }
+}

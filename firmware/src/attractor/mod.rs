@@ -1,0 +1,668 @@
+//! Attractor selection of the desired view.
+//!
+//! The desired tip position `x = (xL, yL, d)` (left-image pixels and disparity) explores a
+//! potential landscape `U` with a few attractor wells:
+//!
+//! ```text
+//! dx/dt = f(x) * activity + eta(t),   f = -dU/dx,   eta ~ white noise of intensity sigma
+//! ```
+//!
+//! With a high `activity` (a good field of view) `x` settles in the nearest well and stays
+//! there despite the noise; with a low one the landscape flattens and `x` random-walks away.
+//! The long-run density is the Boltzmann density `exp(-2 activity U(x) / sigma^2)`.
+//!
+//! * [`Well`] and [`Potential`]: up to `K` Gaussian wells
+//!   `U(x) = -sum_i a_i exp(-1/2 sum_k ((x_k - mu_ik) / s_ik)^2)` with the analytic gradient.
+//! * [`ExplorerConfig`] and [`Explorer`]: the bounded Euler-Maruyama integrator, a fixed number
+//!   of virtual-time sub-steps per frame, the noise drawn from a caller-provided
+//!   [`rand_core::RngCore`] (Box-Muller with `libm`, so the same seed gives the same trajectory
+//!   bit for bit on every platform).
+//! * `toml_config` (feature `std`): the potential file written by `autoscope fit-potential`.
+//!
+//! Everything here is `no_std`, allocation-free, and each call does the same amount of work
+//! (the gradient loop always runs over all `K` slots; unused slots have zero depth). See
+//! `docs/attractor.md` for the model, the bounds and the parameter ranges.
+
+use core::fmt;
+
+use nalgebra::Vector3;
+use rand_core::RngCore;
+
+#[cfg(feature = "std")]
+pub mod toml_config;
+
+/// Suggested well capacity for configurations (`Potential<MAX_WELLS>`); `fit-potential`
+/// accepts at most this many wells.
+pub const MAX_WELLS: usize = 8;
+/// Largest allowed magnitude of a well centre coordinate (pixels or disparity). Centres may lie
+/// outside the image (the state is clamped anyway), but not absurdly far.
+pub const MAX_CENTER_ABS: f32 = 1.0e5;
+/// Smallest allowed well depth (exclusive lower bound is 0; this is the inclusive minimum).
+pub const MIN_DEPTH: f32 = 1.0e-6;
+/// Largest allowed well depth.
+pub const MAX_DEPTH: f32 = 1.0e6;
+/// Smallest allowed well width (standard deviation along one axis).
+pub const MIN_WIDTH: f32 = 0.1;
+/// Largest allowed well width.
+pub const MAX_WIDTH: f32 = 1.0e5;
+/// Smallest allowed virtual-time sub-step.
+pub const MIN_DT: f32 = 1.0e-6;
+/// Largest allowed virtual-time sub-step.
+pub const MAX_DT: f32 = 1.0e4;
+/// Largest number of sub-steps per frame (bounds the work of one [`Explorer::step`]).
+pub const MAX_STEPS_PER_FRAME: u32 = 1024;
+/// Largest noise intensity per axis (image units per square root of virtual time).
+pub const MAX_SIGMA: f32 = 100.0;
+/// Smallest allowed drift cap per sub-step.
+pub const MIN_MAX_STEP: f32 = 1.0e-3;
+/// Largest allowed drift cap per sub-step.
+pub const MAX_MAX_STEP: f32 = 1.0e4;
+/// Largest image width or height, pixels.
+pub const MAX_IMAGE_SIZE: f32 = 16384.0;
+/// Largest disparity range.
+pub const MAX_DISPARITY: f32 = 4096.0;
+/// Largest `dt * depth / width^2` accepted by [`ExplorerConfig::check_stability`]: the explicit
+/// Euler step overshoots the bottom of a well beyond 1 and diverges beyond 2.
+pub const MAX_STIFFNESS: f32 = 1.0;
+
+const CENTER_FIELDS: [&str; 3] = ["center[0]", "center[1]", "center[2]"];
+const WIDTH_FIELDS: [&str; 3] = ["width[0]", "width[1]", "width[2]"];
+const SIGMA_FIELDS: [&str; 3] = ["sigma[0]", "sigma[1]", "sigma[2]"];
+
+/// Why a potential or an explorer configuration was rejected.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum AttractorError {
+    /// More wells than the potential's capacity `K`.
+    TooManyWells {
+        /// Wells given.
+        given: usize,
+        /// Capacity of the potential.
+        capacity: usize,
+    },
+    /// A field of a well is non-finite or outside its range.
+    WellOutOfRange {
+        /// Index of the well.
+        well: usize,
+        /// The field, e.g. `"width[2]"`.
+        field: &'static str,
+        /// The value given.
+        value: f32,
+        /// Smallest allowed value.
+        min: f32,
+        /// Largest allowed value.
+        max: f32,
+    },
+    /// A field of the explorer configuration is non-finite or outside its range.
+    ConfigOutOfRange {
+        /// The field, e.g. `"dt"` or `"sigma[1]"`.
+        field: &'static str,
+        /// The value given.
+        value: f32,
+        /// Smallest allowed value.
+        min: f32,
+        /// Largest allowed value.
+        max: f32,
+    },
+    /// `dt * depth / width^2` of a well is too large for a stable explicit Euler step.
+    TooStiff {
+        /// Index of the well.
+        well: usize,
+        /// Axis (0 = x, 1 = y, 2 = disparity).
+        axis: usize,
+        /// `dt * depth / width[axis]^2`.
+        stiffness: f32,
+        /// Largest accepted value ([`MAX_STIFFNESS`]).
+        max: f32,
+    },
+}
+
+impl fmt::Display for AttractorError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::TooManyWells { given, capacity } => {
+                write!(
+                    f,
+                    "{given} wells given, the potential holds at most {capacity}"
+                )
+            }
+            Self::WellOutOfRange {
+                well,
+                field,
+                value,
+                min,
+                max,
+            } => write!(
+                f,
+                "well[{well}].{field} = {value} is outside the allowed range [{min}, {max}]"
+            ),
+            Self::ConfigOutOfRange {
+                field,
+                value,
+                min,
+                max,
+            } => write!(
+                f,
+                "explorer config: {field} = {value} is outside the allowed range [{min}, {max}]"
+            ),
+            Self::TooStiff {
+                well,
+                axis,
+                stiffness,
+                max,
+            } => write!(
+                f,
+                "well[{well}] axis {axis}: dt * depth / width^2 = {stiffness} exceeds {max}; \
+                 lower dt or widen the well"
+            ),
+        }
+    }
+}
+
+impl core::error::Error for AttractorError {}
+
+/// `Ok` when `min <= value <= max` (so NaN is rejected).
+fn in_range(value: f32, min: f32, max: f32) -> bool {
+    value >= min && value <= max
+}
+
+/// One Gaussian attractor well, in image units (pixels for x and y, disparity for d).
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "std", derive(serde::Serialize, serde::Deserialize))]
+pub struct Well {
+    /// Centre `mu = (x, y, d)`.
+    pub center: [f32; 3],
+    /// Depth `a > 0`: the potential at the centre is `-a` (for an isolated well).
+    pub depth: f32,
+    /// Widths `s = (sx, sy, sd)`: the standard deviations of the Gaussian along each axis.
+    pub width: [f32; 3],
+}
+
+impl Well {
+    /// The default well for a 960x1080 eye: centred in the image at a comfortable working
+    /// disparity of 48, a quarter of the image wide and 24 disparities deep.
+    pub const DEFAULT_VIEW: Well = Well {
+        center: [480.0, 540.0, 48.0],
+        depth: 1.0,
+        width: [240.0, 270.0, 24.0],
+    };
+
+    /// Checks every field against its range; `index` names the well in the error.
+    pub fn validate(&self, index: usize) -> Result<(), AttractorError> {
+        for (k, &c) in self.center.iter().enumerate() {
+            if !in_range(c, -MAX_CENTER_ABS, MAX_CENTER_ABS) {
+                return Err(AttractorError::WellOutOfRange {
+                    well: index,
+                    field: CENTER_FIELDS[k],
+                    value: c,
+                    min: -MAX_CENTER_ABS,
+                    max: MAX_CENTER_ABS,
+                });
+            }
+        }
+        if !in_range(self.depth, MIN_DEPTH, MAX_DEPTH) {
+            return Err(AttractorError::WellOutOfRange {
+                well: index,
+                field: "depth",
+                value: self.depth,
+                min: MIN_DEPTH,
+                max: MAX_DEPTH,
+            });
+        }
+        for (k, &s) in self.width.iter().enumerate() {
+            if !in_range(s, MIN_WIDTH, MAX_WIDTH) {
+                return Err(AttractorError::WellOutOfRange {
+                    well: index,
+                    field: WIDTH_FIELDS[k],
+                    value: s,
+                    min: MIN_WIDTH,
+                    max: MAX_WIDTH,
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Precomputed form of one well slot: unused slots have `depth = 0` and contribute nothing.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Slot {
+    center: [f32; 3],
+    depth: f32,
+    /// `1 / s_k^2`.
+    inv_var: [f32; 3],
+}
+
+impl Slot {
+    const UNUSED: Slot = Slot {
+        center: [0.0; 3],
+        depth: 0.0,
+        inv_var: [0.0; 3],
+    };
+}
+
+/// A potential of up to `K` Gaussian wells,
+/// `U(x) = -sum_i a_i exp(-1/2 sum_k ((x_k - mu_ik) / s_ik)^2)`.
+///
+/// Built only through [`Potential::new`], which validates every well, so [`Potential::gradient`]
+/// is finite for every finite `x`. An empty potential is flat (`U = 0`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Potential<const K: usize> {
+    wells: [Well; K],
+    slots: [Slot; K],
+    len: usize,
+}
+
+impl<const K: usize> Potential<K> {
+    /// A potential from `wells` (at most `K`), each validated with [`Well::validate`].
+    pub fn new(wells: &[Well]) -> Result<Self, AttractorError> {
+        if wells.len() > K {
+            return Err(AttractorError::TooManyWells {
+                given: wells.len(),
+                capacity: K,
+            });
+        }
+        let mut p = Self::flat();
+        for (i, w) in wells.iter().enumerate() {
+            w.validate(i)?;
+            if let (Some(dst), Some(slot)) = (p.wells.get_mut(i), p.slots.get_mut(i)) {
+                *dst = *w;
+                *slot = Slot {
+                    center: w.center,
+                    depth: w.depth,
+                    inv_var: [
+                        1.0 / (w.width[0] * w.width[0]),
+                        1.0 / (w.width[1] * w.width[1]),
+                        1.0 / (w.width[2] * w.width[2]),
+                    ],
+                };
+            }
+        }
+        p.len = wells.len();
+        Ok(p)
+    }
+
+    /// The flat potential (no wells): the explorer then only diffuses.
+    pub fn flat() -> Self {
+        Self {
+            wells: [Well::DEFAULT_VIEW; K],
+            slots: [Slot::UNUSED; K],
+            len: 0,
+        }
+    }
+
+    /// The default potential: one [`Well::DEFAULT_VIEW`] (flat when `K = 0`).
+    pub fn default_view() -> Self {
+        Self::new(&[Well::DEFAULT_VIEW]).unwrap_or_else(|_| Self::flat())
+    }
+
+    /// The wells, in the order given.
+    pub fn wells(&self) -> &[Well] {
+        self.wells.get(..self.len).unwrap_or(&[])
+    }
+
+    /// Number of wells.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// `true` for the flat potential.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// `U(x)`. Finite for finite `x`.
+    pub fn potential(&self, x: [f32; 3]) -> f32 {
+        let mut u = 0.0f32;
+        for s in &self.slots {
+            let (e, _) = s.eval(x);
+            u -= s.depth * e;
+        }
+        u
+    }
+
+    /// `dU/dx` (the force is its negative). Finite for finite `x`: every term is bounded by
+    /// `depth * |x_k - mu_k| / s_k^2`.
+    pub fn gradient(&self, x: [f32; 3]) -> [f32; 3] {
+        let g = self.gradient_v(&Vector3::from(x));
+        [g.x, g.y, g.z]
+    }
+
+    /// The gradient on nalgebra vectors; runs over all `K` slots (constant work).
+    fn gradient_v(&self, x: &Vector3<f32>) -> Vector3<f32> {
+        let mut g = Vector3::zeros();
+        for s in &self.slots {
+            let (e, dz) = s.eval([x.x, x.y, x.z]);
+            // d/dx_k of -a exp(-q/2) = a exp(-q/2) (x_k - mu_k) / s_k^2.
+            g += dz * (s.depth * e);
+        }
+        g
+    }
+}
+
+impl Slot {
+    /// `(exp(-q/2), ((x_k - mu_k) / s_k^2)_k)` for this slot.
+    fn eval(&self, x: [f32; 3]) -> (f32, Vector3<f32>) {
+        let d = Vector3::new(
+            x[0] - self.center[0],
+            x[1] - self.center[1],
+            x[2] - self.center[2],
+        );
+        let w = Vector3::from(self.inv_var);
+        let dz = d.component_mul(&w);
+        let q = d.dot(&dz);
+        (libm::expf(-0.5 * q), dz)
+    }
+}
+
+impl<const K: usize> Default for Potential<K> {
+    fn default() -> Self {
+        Self::default_view()
+    }
+}
+
+/// The box the state is clamped to: `x` in `[0, width]`, `y` in `[0, height]`, `d` in
+/// `[0, max_disp]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Bounds {
+    /// Image width, pixels.
+    pub width: f32,
+    /// Image height, pixels.
+    pub height: f32,
+    /// Largest disparity.
+    pub max_disp: f32,
+}
+
+impl Bounds {
+    /// One eye of the default 1920x1080 side-by-side frame, disparities 0..128.
+    pub const DEFAULT_EYE: Bounds = Bounds {
+        width: 960.0,
+        height: 1080.0,
+        max_disp: 128.0,
+    };
+
+    fn upper(&self) -> [f32; 3] {
+        [self.width, self.height, self.max_disp]
+    }
+
+    /// The centre of the box (the fallback for a non-finite state).
+    pub fn center(&self) -> [f32; 3] {
+        [0.5 * self.width, 0.5 * self.height, 0.5 * self.max_disp]
+    }
+}
+
+/// Parameters of the Euler-Maruyama explorer.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExplorerConfig {
+    /// Virtual time of one sub-step, `[MIN_DT, MAX_DT]`.
+    pub dt: f32,
+    /// Sub-steps per call of [`Explorer::step`] (per frame), `1..=MAX_STEPS_PER_FRAME`.
+    pub steps_per_frame: u32,
+    /// Noise intensity per axis, image units per square root of virtual time, `[0, MAX_SIGMA]`.
+    /// A zero freezes that axis' noise (the axis still follows the drift).
+    pub sigma: [f32; 3],
+    /// Largest Euclidean length of the drift displacement `f * activity * dt` in one sub-step,
+    /// `[MIN_MAX_STEP, MAX_MAX_STEP]`.
+    pub max_step: f32,
+    /// The box the state is clamped to.
+    pub bounds: Bounds,
+}
+
+impl ExplorerConfig {
+    /// Defaults for a 960x1080 eye with [`Potential::default_view`]: 8 sub-steps of 64 virtual
+    /// time units per frame. At activity 1 the state stays within about 12 px (x, y) and 1.5
+    /// disparities (d) of the default well's centre; at activity 0 it random-walks about 1.6 px
+    /// per frame. See `docs/attractor.md` for the scaling rules.
+    pub const DEFAULT_EYE: ExplorerConfig = ExplorerConfig {
+        dt: 64.0,
+        steps_per_frame: 8,
+        sigma: [0.07, 0.07, 0.09],
+        max_step: 4.0,
+        bounds: Bounds::DEFAULT_EYE,
+    };
+
+    /// Checks every field against its range.
+    pub fn validate(&self) -> Result<(), AttractorError> {
+        let check = |field: &'static str, value: f32, min: f32, max: f32| {
+            if in_range(value, min, max) {
+                Ok(())
+            } else {
+                Err(AttractorError::ConfigOutOfRange {
+                    field,
+                    value,
+                    min,
+                    max,
+                })
+            }
+        };
+        check("dt", self.dt, MIN_DT, MAX_DT)?;
+        if self.steps_per_frame == 0 || self.steps_per_frame > MAX_STEPS_PER_FRAME {
+            return Err(AttractorError::ConfigOutOfRange {
+                field: "steps_per_frame",
+                value: self.steps_per_frame as f32,
+                min: 1.0,
+                max: MAX_STEPS_PER_FRAME as f32,
+            });
+        }
+        for (k, &s) in self.sigma.iter().enumerate() {
+            check(SIGMA_FIELDS[k], s, 0.0, MAX_SIGMA)?;
+        }
+        check("max_step", self.max_step, MIN_MAX_STEP, MAX_MAX_STEP)?;
+        check("bounds.width", self.bounds.width, 1.0, MAX_IMAGE_SIZE)?;
+        check("bounds.height", self.bounds.height, 1.0, MAX_IMAGE_SIZE)?;
+        check("bounds.max_disp", self.bounds.max_disp, 1.0, MAX_DISPARITY)?;
+        Ok(())
+    }
+
+    /// Checks that `dt * depth / width_k^2 <= MAX_STIFFNESS` for every well and axis, the
+    /// condition for the explicit Euler step not to overshoot a well's bottom. Optional: the
+    /// explorer stays bounded without it (the drift cap), but the dynamics are then wrong.
+    pub fn check_stability<const K: usize>(
+        &self,
+        potential: &Potential<K>,
+    ) -> Result<(), AttractorError> {
+        for (i, w) in potential.wells().iter().enumerate() {
+            for (axis, &s) in w.width.iter().enumerate() {
+                let stiffness = self.dt * w.depth / (s * s);
+                if !in_range(stiffness, 0.0, MAX_STIFFNESS) {
+                    return Err(AttractorError::TooStiff {
+                        well: i,
+                        axis,
+                        stiffness,
+                        max: MAX_STIFFNESS,
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Default for ExplorerConfig {
+    fn default() -> Self {
+        Self::DEFAULT_EYE
+    }
+}
+
+/// What the fallbacks did during the last [`Explorer::step`] or [`Explorer::reset`], for
+/// telemetry. A bit set of the associated constants.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct StepFlags(pub u8);
+
+impl StepFlags {
+    /// The activity was NaN (treated as 0) or outside `[0, 1]` (clamped).
+    pub const ACTIVITY_SANITISED: u8 = 1 << 0;
+    /// The drift of a sub-step was non-finite and was dropped (noise only for that sub-step).
+    pub const FORCE_NONFINITE: u8 = 1 << 1;
+    /// The drift of at least one sub-step was longer than `max_step` and was shortened.
+    pub const DRIFT_CAPPED: u8 = 1 << 2;
+    /// The state hit the bounds and was clamped.
+    pub const STATE_CLAMPED: u8 = 1 << 3;
+    /// A non-finite state component (from [`Explorer::reset`]) was replaced by the centre of the
+    /// bounds, or a non-finite candidate state was discarded.
+    pub const STATE_NONFINITE: u8 = 1 << 4;
+
+    /// `true` when every bit of `bits` is set.
+    pub fn contains(self, bits: u8) -> bool {
+        self.0 & bits == bits
+    }
+
+    /// `true` when no fallback acted.
+    pub fn is_clean(self) -> bool {
+        self.0 == 0
+    }
+}
+
+/// The Euler-Maruyama explorer: holds the desired view `x` and advances it one frame at a time.
+///
+/// Each [`step`](Self::step) runs exactly `steps_per_frame` sub-steps of
+/// `x <- clamp(x + cap(f(x) * activity * dt) + sigma * sqrt(dt) * N(0, I))`, drawing exactly
+/// four `u32` from the generator per sub-step whatever the parameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Explorer {
+    config: ExplorerConfig,
+    sigma_sqrt_dt: Vector3<f32>,
+    x: Vector3<f32>,
+    flags: StepFlags,
+}
+
+impl Explorer {
+    /// An explorer at `x0` (clamped to the bounds; non-finite components go to the centre).
+    pub fn new(config: ExplorerConfig, x0: [f32; 3]) -> Result<Self, AttractorError> {
+        config.validate()?;
+        let sqrt_dt = libm::sqrtf(config.dt);
+        let mut e = Self {
+            config,
+            sigma_sqrt_dt: Vector3::from(config.sigma) * sqrt_dt,
+            x: Vector3::from(config.bounds.center()),
+            flags: StepFlags::default(),
+        };
+        e.reset(x0);
+        Ok(e)
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &ExplorerConfig {
+        &self.config
+    }
+
+    /// The current desired view `(x, y, d)`; always finite and inside the bounds.
+    pub fn state(&self) -> [f32; 3] {
+        [self.x.x, self.x.y, self.x.z]
+    }
+
+    /// What the fallbacks did in the last call of [`step`](Self::step) or
+    /// [`reset`](Self::reset).
+    pub fn last_flags(&self) -> StepFlags {
+        self.flags
+    }
+
+    /// Moves the state to `x` (clamped to the bounds; a non-finite component is replaced by the
+    /// centre of the bounds on that axis and flagged).
+    pub fn reset(&mut self, x: [f32; 3]) {
+        let mut flags = 0u8;
+        let x = Vector3::from(x);
+        if !all_finite(&x) {
+            flags |= StepFlags::STATE_NONFINITE;
+        }
+        let center = Vector3::from(self.config.bounds.center());
+        let v = x.zip_map(&center, |c, m| if c.is_finite() { c } else { m });
+        let (clamped, hit) = clamp_box(v, &self.config.bounds);
+        if hit {
+            flags |= StepFlags::STATE_CLAMPED;
+        }
+        self.x = clamped;
+        self.flags = StepFlags(flags);
+    }
+
+    /// Advances one frame: exactly `steps_per_frame` sub-steps at the given `activity`
+    /// (NaN is treated as 0, values outside `[0, 1]` are clamped; both are flagged). Returns the
+    /// new state, always finite and inside the bounds.
+    pub fn step<const K: usize, R: RngCore + ?Sized>(
+        &mut self,
+        potential: &Potential<K>,
+        activity: f32,
+        rng: &mut R,
+    ) -> [f32; 3] {
+        let mut flags = 0u8;
+        let a = if activity.is_nan() {
+            flags |= StepFlags::ACTIVITY_SANITISED;
+            0.0
+        } else if !(0.0..=1.0).contains(&activity) {
+            flags |= StepFlags::ACTIVITY_SANITISED;
+            activity.clamp(0.0, 1.0)
+        } else {
+            activity
+        };
+        let gain = a * self.config.dt;
+        let max_step = self.config.max_step;
+        for _ in 0..self.config.steps_per_frame {
+            let mut drift = potential.gradient_v(&self.x) * (-gain);
+            if !all_finite(&drift) {
+                flags |= StepFlags::FORCE_NONFINITE;
+                drift = Vector3::zeros();
+            }
+            if cap_length(&mut drift, max_step) {
+                flags |= StepFlags::DRIFT_CAPPED;
+            }
+            let (n0, n1) = normal_pair(rng);
+            let (n2, _) = normal_pair(rng);
+            let noise = Vector3::new(n0, n1, n2).component_mul(&self.sigma_sqrt_dt);
+            let candidate = self.x + drift + noise;
+            if !all_finite(&candidate) {
+                // Unreachable with validated parameters (every term is bounded); keep the state.
+                flags |= StepFlags::STATE_NONFINITE;
+                continue;
+            }
+            let (clamped, hit) = clamp_box(candidate, &self.config.bounds);
+            if hit {
+                flags |= StepFlags::STATE_CLAMPED;
+            }
+            self.x = clamped;
+        }
+        self.flags = StepFlags(flags);
+        self.state()
+    }
+}
+
+fn all_finite(v: &Vector3<f32>) -> bool {
+    v.iter().all(|c| c.is_finite())
+}
+
+/// Shortens `v` to Euclidean length `max` if it is longer; `true` if it did. Overflow-safe: the
+/// length is computed on `v` scaled by its largest component.
+fn cap_length(v: &mut Vector3<f32>, max: f32) -> bool {
+    let m = v.amax();
+    if m <= max / 1.75 {
+        // |v| <= sqrt(3) * m < max: nothing to do (fast path, no square root needed).
+        return false;
+    }
+    let u = *v / m;
+    let len_u = libm::sqrtf(u.dot(&u));
+    let len = len_u * m;
+    if len > max {
+        *v = u * (max / len_u);
+        true
+    } else {
+        false
+    }
+}
+
+fn clamp_box(v: Vector3<f32>, b: &Bounds) -> (Vector3<f32>, bool) {
+    let upper = Vector3::from(b.upper());
+    let out = v.zip_map(&upper, |c, u| c.clamp(0.0, u));
+    (out, out != v)
+}
+
+/// Two independent standard normal deviates by the Box-Muller transform from two `u32` draws.
+/// `u1` lies in `(0, 1]` (24-bit grid), so the logarithm is finite and `|z| <= 5.77`.
+fn normal_pair<R: RngCore + ?Sized>(rng: &mut R) -> (f32, f32) {
+    const SCALE: f32 = 1.0 / 16_777_216.0;
+    let u1 = ((rng.next_u32() >> 8) as f32 + 1.0) * SCALE;
+    let u2 = (rng.next_u32() >> 8) as f32 * SCALE;
+    let r = libm::sqrtf(-2.0 * libm::logf(u1));
+    let (s, c) = libm::sincosf(core::f32::consts::TAU * u2);
+    (r * c, r * s)
+}
+
+#[cfg(test)]
+mod tests;

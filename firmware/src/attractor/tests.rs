@@ -1,0 +1,439 @@
+//! Unit tests of the potential, the validation and the explorer's bounds. The statistical tests
+//! (convergence, diffusion, Boltzmann density, switching rates) are in
+//! `firmware/tests/attractor_stats.rs`.
+
+extern crate std;
+use super::*;
+use rand_pcg::Pcg32;
+use std::string::ToString;
+
+fn rng(seed: u64) -> Pcg32 {
+    Pcg32::new(seed, 0xa02b_dbf7_bb3c_0a7)
+}
+
+const W1: Well = Well {
+    center: [300.0, 400.0, 40.0],
+    depth: 1.0,
+    width: [80.0, 60.0, 10.0],
+};
+const W2: Well = Well {
+    center: [700.0, 500.0, 60.0],
+    depth: 2.0,
+    width: [50.0, 90.0, 8.0],
+};
+
+#[test]
+fn gradient_matches_finite_differences() {
+    let p = Potential::<4>::new(&[W1, W2]).unwrap();
+    for x in [
+        [320.0f32, 380.0, 43.0],
+        [500.0, 450.0, 50.0],
+        [690.0, 560.0, 58.0],
+        [10.0, 1000.0, 100.0],
+    ] {
+        let g = p.gradient(x);
+        for k in 0..3 {
+            let h = if k == 2 { 0.05 } else { 0.5 };
+            let (mut a, mut b) = (x, x);
+            a[k] += h;
+            b[k] -= h;
+            let fd = (p.potential(a) as f64 - p.potential(b) as f64) / (2.0 * h as f64);
+            let tol = 2e-3 * (g[k].abs() as f64) + 2e-6;
+            assert!(
+                (fd - g[k] as f64).abs() <= tol,
+                "axis {k} at {x:?}: analytic {} vs fd {fd}",
+                g[k]
+            );
+        }
+    }
+    // Minimum of an isolated well: U = -a, zero gradient.
+    let p1 = Potential::<1>::new(&[W1]).unwrap();
+    assert_eq!(p1.potential(W1.center), -1.0);
+    assert_eq!(p1.gradient(W1.center), [0.0; 3]);
+}
+
+#[test]
+fn flat_and_default_potentials() {
+    let flat = Potential::<3>::flat();
+    assert!(flat.is_empty());
+    assert_eq!(flat.potential([1.0, 2.0, 3.0]), 0.0);
+    assert_eq!(flat.gradient([1.0, 2.0, 3.0]), [0.0; 3]);
+    let d = Potential::<MAX_WELLS>::default();
+    assert_eq!(d.wells(), &[Well::DEFAULT_VIEW]);
+    assert!(Potential::<0>::default_view().is_empty());
+    let cfg = ExplorerConfig::default();
+    cfg.validate().unwrap();
+    cfg.check_stability(&d).unwrap();
+    let e = Explorer::new(cfg, Well::DEFAULT_VIEW.center).unwrap();
+    assert_eq!(e.state(), Well::DEFAULT_VIEW.center);
+}
+
+#[test]
+fn well_validation_names_field_value_and_range() {
+    let e = Potential::<1>::new(&[W1, W2]).unwrap_err();
+    assert_eq!(
+        e,
+        AttractorError::TooManyWells {
+            given: 2,
+            capacity: 1
+        }
+    );
+    let bad = Well {
+        width: [80.0, 0.05, 10.0],
+        ..W1
+    };
+    let e = Potential::<4>::new(&[W1, bad]).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "well[1].width[1] = 0.05 is outside the allowed range [0.1, 100000]"
+    );
+    for (w, field) in [
+        (Well { depth: 0.0, ..W1 }, "depth"),
+        (
+            Well {
+                depth: f32::NAN,
+                ..W1
+            },
+            "depth",
+        ),
+        (
+            Well {
+                center: [0.0, f32::INFINITY, 0.0],
+                ..W1
+            },
+            "center[1]",
+        ),
+        (
+            Well {
+                center: [0.0, 0.0, -2.0e5],
+                ..W1
+            },
+            "center[2]",
+        ),
+        (
+            Well {
+                width: [f32::NAN, 1.0, 1.0],
+                ..W1
+            },
+            "width[0]",
+        ),
+    ] {
+        match Potential::<2>::new(&[w]) {
+            Err(AttractorError::WellOutOfRange {
+                well: 0, field: f, ..
+            }) => assert_eq!(f, field),
+            other => panic!("{w:?}: {other:?}"),
+        }
+    }
+}
+
+#[test]
+fn config_validation_names_field_value_and_range() {
+    let base = ExplorerConfig::DEFAULT_EYE;
+    let cases: [(ExplorerConfig, &str); 8] = [
+        (ExplorerConfig { dt: 0.0, ..base }, "dt"),
+        (
+            ExplorerConfig {
+                dt: f32::NAN,
+                ..base
+            },
+            "dt",
+        ),
+        (
+            ExplorerConfig {
+                steps_per_frame: 0,
+                ..base
+            },
+            "steps_per_frame",
+        ),
+        (
+            ExplorerConfig {
+                steps_per_frame: MAX_STEPS_PER_FRAME + 1,
+                ..base
+            },
+            "steps_per_frame",
+        ),
+        (
+            ExplorerConfig {
+                sigma: [0.1, -0.1, 0.1],
+                ..base
+            },
+            "sigma[1]",
+        ),
+        (
+            ExplorerConfig {
+                max_step: 0.0,
+                ..base
+            },
+            "max_step",
+        ),
+        (
+            ExplorerConfig {
+                bounds: Bounds {
+                    width: 0.0,
+                    ..Bounds::DEFAULT_EYE
+                },
+                ..base
+            },
+            "bounds.width",
+        ),
+        (
+            ExplorerConfig {
+                bounds: Bounds {
+                    max_disp: f32::INFINITY,
+                    ..Bounds::DEFAULT_EYE
+                },
+                ..base
+            },
+            "bounds.max_disp",
+        ),
+    ];
+    for (cfg, field) in cases {
+        match Explorer::new(cfg, [0.0; 3]) {
+            Err(AttractorError::ConfigOutOfRange { field: f, .. }) => assert_eq!(f, field),
+            other => panic!("{cfg:?}: {other:?}"),
+        }
+    }
+    let e = ExplorerConfig { dt: 0.0, ..base }.validate().unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "explorer config: dt = 0 is outside the allowed range [0.000001, 10000]"
+    );
+}
+
+#[test]
+fn stability_check() {
+    let p = Potential::<2>::new(&[W1, W2]).unwrap();
+    let ok = ExplorerConfig {
+        dt: 10.0,
+        ..ExplorerConfig::DEFAULT_EYE
+    };
+    ok.check_stability(&p).unwrap();
+    // W2 along d: dt * 2 / 64 > 1 for dt > 32.
+    let stiff = ExplorerConfig { dt: 40.0, ..ok };
+    assert!(matches!(
+        stiff.check_stability(&p),
+        Err(AttractorError::TooStiff {
+            well: 1,
+            axis: 2,
+            ..
+        })
+    ));
+}
+
+#[test]
+fn same_seed_same_trajectory_bit_for_bit() {
+    let p = Potential::<2>::new(&[W1, W2]).unwrap();
+    let cfg = ExplorerConfig {
+        dt: 10.0,
+        sigma: [0.5, 0.5, 0.1],
+        ..ExplorerConfig::DEFAULT_EYE
+    };
+    let run = |seed: u64| {
+        let mut e = Explorer::new(cfg, [500.0, 500.0, 50.0]).unwrap();
+        let mut r = rng(seed);
+        let mut out = [[0u32; 3]; 200];
+        for (i, o) in out.iter_mut().enumerate() {
+            let a = (i % 10) as f32 / 9.0;
+            *o = e.step(&p, a, &mut r).map(f32::to_bits);
+        }
+        out
+    };
+    let a = run(7);
+    assert_eq!(a, run(7));
+    assert_ne!(a, run(8));
+}
+
+#[test]
+fn golden_trajectory() {
+    // Regression guard for the numerics (libm is software, so this holds on every platform):
+    // the state after 100 frames from a fixed seed.
+    let p = Potential::<2>::new(&[W1, W2]).unwrap();
+    let cfg = ExplorerConfig {
+        dt: 10.0,
+        sigma: [0.5, 0.5, 0.1],
+        ..ExplorerConfig::DEFAULT_EYE
+    };
+    let mut e = Explorer::new(cfg, [500.0, 500.0, 50.0]).unwrap();
+    let mut r = rng(42);
+    for _ in 0..100 {
+        e.step(&p, 0.8, &mut r);
+    }
+    let bits = e.state().map(f32::to_bits);
+    assert_eq!(bits, GOLDEN, "state {:?}", e.state());
+}
+
+const GOLDEN: [u32; 3] = [1136540838, 1138502131, 1109384248];
+
+#[test]
+fn consumes_four_words_per_substep_whatever_the_input() {
+    // Constant work: the generator advances by the same amount for any activity and state.
+    let p = Potential::<2>::new(&[W1, W2]).unwrap();
+    let cfg = ExplorerConfig {
+        steps_per_frame: 5,
+        sigma: [0.0, 0.3, 0.0],
+        ..ExplorerConfig::DEFAULT_EYE
+    };
+    for activity in [0.0, 0.5, 1.0, f32::NAN, -3.0] {
+        let mut e = Explorer::new(cfg, [0.0, 1080.0, 0.0]).unwrap();
+        let mut r = rng(1);
+        e.step(&p, activity, &mut r);
+        let mut reference = rng(1);
+        for _ in 0..5 * 4 {
+            reference.next_u32();
+        }
+        assert_eq!(r.next_u32(), reference.next_u32(), "activity {activity}");
+    }
+}
+
+#[test]
+fn adversarial_inputs_stay_in_bounds() {
+    let cfg = ExplorerConfig {
+        dt: MAX_DT,
+        steps_per_frame: 16,
+        sigma: [MAX_SIGMA; 3],
+        max_step: MAX_MAX_STEP,
+        bounds: Bounds::DEFAULT_EYE,
+    };
+    // Huge gradients: the deepest, narrowest wells allowed, right inside the image.
+    let spike = Well {
+        center: [480.3, 540.7, 64.1],
+        depth: MAX_DEPTH,
+        width: [MIN_WIDTH; 3],
+    };
+    // Wells far outside the image and the disparity range.
+    let outside = Well {
+        center: [-MAX_CENTER_ABS, MAX_CENTER_ABS, -MAX_CENTER_ABS],
+        depth: MAX_DEPTH,
+        width: [MAX_WIDTH; 3],
+    };
+    let p = Potential::<2>::new(&[spike, outside]).unwrap();
+    let mut r = rng(3);
+    let mut e = Explorer::new(cfg, [480.0, 540.0, 64.0]).unwrap();
+    let mut capped = false;
+    for i in 0..500 {
+        let activity = [f32::NAN, f32::INFINITY, -1.0, 1.0, 0.5][i % 5];
+        let x = e.step(&p, activity, &mut r);
+        capped |= e.last_flags().contains(StepFlags::DRIFT_CAPPED);
+        assert!(x.iter().all(|v| v.is_finite()), "{x:?}");
+        assert!((0.0..=960.0).contains(&x[0]) && (0.0..=1080.0).contains(&x[1]));
+        assert!((0.0..=128.0).contains(&x[2]));
+        if activity.is_nan() || activity < 0.0 || activity > 1.0 {
+            assert!(e.last_flags().contains(StepFlags::ACTIVITY_SANITISED));
+        }
+    }
+    assert!(capped);
+    // The drift towards the far well pins the state to the corner.
+    let only_outside = Potential::<1>::new(&[outside]).unwrap();
+    let calm = ExplorerConfig {
+        sigma: [0.0; 3],
+        max_step: 50.0,
+        ..cfg
+    };
+    let mut e = Explorer::new(calm, [480.0, 540.0, 64.0]).unwrap();
+    for _ in 0..10 {
+        e.step(&only_outside, 1.0, &mut r);
+    }
+    assert_eq!(e.state(), [0.0, 1080.0, 0.0]);
+    assert!(e.last_flags().contains(StepFlags::STATE_CLAMPED));
+}
+
+#[test]
+fn drift_cap_limits_each_substep() {
+    let spike = Well {
+        center: [480.0, 540.0, 64.0],
+        depth: MAX_DEPTH,
+        width: [100.0, 100.0, 100.0],
+    };
+    let p = Potential::<1>::new(&[spike]).unwrap();
+    let cfg = ExplorerConfig {
+        dt: 1.0,
+        steps_per_frame: 1,
+        sigma: [0.0; 3],
+        max_step: 2.0,
+        bounds: Bounds::DEFAULT_EYE,
+    };
+    let mut e = Explorer::new(cfg, [400.0, 600.0, 64.0]).unwrap();
+    let before = e.state();
+    let after = e.step(&p, 1.0, &mut rng(0));
+    let d: f32 = (0..3)
+        .map(|k| (after[k] - before[k]).powi(2))
+        .sum::<f32>()
+        .sqrt();
+    assert!((d - 2.0).abs() < 1e-3, "moved {d}");
+    assert!(e.last_flags().contains(StepFlags::DRIFT_CAPPED));
+    // Towards the centre: -x, +y... i.e. x grows, y shrinks.
+    assert!(after[0] > before[0] && after[1] < before[1]);
+}
+
+#[test]
+fn reset_sanitises() {
+    let mut e = Explorer::new(ExplorerConfig::DEFAULT_EYE, [f32::NAN, 5000.0, -3.0]).unwrap();
+    assert_eq!(e.state(), [480.0, 1080.0, 0.0]);
+    assert!(
+        e.last_flags()
+            .contains(StepFlags::STATE_NONFINITE | StepFlags::STATE_CLAMPED)
+    );
+    e.reset([10.0, 20.0, 30.0]);
+    assert_eq!(e.state(), [10.0, 20.0, 30.0]);
+    assert!(e.last_flags().is_clean());
+    e.reset([f32::INFINITY, f32::NEG_INFINITY, f32::NAN]);
+    assert_eq!(e.state(), Bounds::DEFAULT_EYE.center());
+}
+
+#[test]
+fn normal_deviates_are_standard() {
+    let mut r = rng(11);
+    let n = 200_000;
+    let (mut s1, mut s2, mut s4, mut max) = (0.0f64, 0.0f64, 0.0f64, 0.0f32);
+    for _ in 0..n / 2 {
+        let (a, b) = normal_pair(&mut r);
+        for z in [a, b] {
+            let z64 = z as f64;
+            s1 += z64;
+            s2 += z64 * z64;
+            s4 += z64.powi(4);
+            max = max.max(z.abs());
+        }
+    }
+    let nf = n as f64;
+    assert!((s1 / nf).abs() < 0.01);
+    assert!((s2 / nf - 1.0).abs() < 0.01);
+    assert!((s4 / nf - 3.0).abs() < 0.06);
+    assert!(max <= 5.78);
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(128))]
+    #[test]
+    fn always_finite_and_in_bounds(
+        centers in proptest::array::uniform3(-MAX_CENTER_ABS..=MAX_CENTER_ABS),
+        depth in MIN_DEPTH..=MAX_DEPTH,
+        width in proptest::array::uniform3(MIN_WIDTH..=MAX_WIDTH),
+        x0 in proptest::array::uniform3(proptest::num::f32::ANY),
+        activity in proptest::num::f32::ANY,
+        dt in MIN_DT..=MAX_DT,
+        sigma in 0.0f32..=MAX_SIGMA,
+        max_step in MIN_MAX_STEP..=MAX_MAX_STEP,
+        seed in 0u64..1000,
+    ) {
+        let w = Well { center: centers, depth, width };
+        let p = Potential::<2>::new(&[w, Well { width: [MIN_WIDTH; 3], ..w }]).unwrap();
+        let cfg = ExplorerConfig {
+            dt,
+            steps_per_frame: 4,
+            sigma: [sigma; 3],
+            max_step,
+            bounds: Bounds { width: 640.0, height: 480.0, max_disp: 64.0 },
+        };
+        let mut e = Explorer::new(cfg, x0).unwrap();
+        let mut r = rng(seed);
+        for _ in 0..8 {
+            let x = e.step(&p, activity, &mut r);
+            proptest::prop_assert!(x.iter().all(|v| v.is_finite()));
+            proptest::prop_assert!((0.0..=640.0).contains(&x[0]));
+            proptest::prop_assert!((0.0..=480.0).contains(&x[1]));
+            proptest::prop_assert!((0.0..=64.0).contains(&x[2]));
+        }
+    }
+}

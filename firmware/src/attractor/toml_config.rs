@@ -1,0 +1,342 @@
+//! The potential file (feature `std`): the TOML written by `autoscope fit-potential` and loaded
+//! by the std contexts (real-time runtime, HIL).
+//!
+//! ```toml
+//! [[well]]
+//! center = [480.0, 540.0, 48.0]   # x, y (pixels), d (disparity)
+//! depth = 1.0
+//! width = [240.0, 270.0, 24.0]    # standard deviations along x, y, d
+//! ```
+//!
+//! At least one `[[well]]`, each with exactly the keys `center`, `depth` and `width` (numbers
+//! may be written as integers), no other top-level key. Wells are numbered from 0 in errors,
+//! `well[1].width` being the second table's `width`.
+
+extern crate std;
+
+use std::fmt::Write as _;
+use std::string::{String, ToString};
+
+use core::fmt;
+
+use super::{AttractorError, Potential, Well};
+
+/// Why a potential file was rejected.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PotentialTomlError {
+    /// Not valid TOML (the message names the line and column).
+    Syntax {
+        /// The parser's message.
+        message: String,
+    },
+    /// The file has no `[[well]]` table.
+    NoWells,
+    /// `well` is not an array of tables.
+    WellsNotTables,
+    /// A top-level key other than `well`.
+    UnknownTopLevelKey {
+        /// The key.
+        key: String,
+    },
+    /// A well lacks a key.
+    MissingKey {
+        /// Index of the well (0-based).
+        well: usize,
+        /// The key.
+        key: &'static str,
+    },
+    /// A well has a key other than `center`, `depth` and `width`.
+    UnknownKey {
+        /// Index of the well (0-based).
+        well: usize,
+        /// The key.
+        key: String,
+    },
+    /// A key has the wrong type or length.
+    WrongType {
+        /// Index of the well (0-based).
+        well: usize,
+        /// The key.
+        key: &'static str,
+        /// What was expected.
+        expected: &'static str,
+        /// What was found.
+        found: String,
+    },
+    /// More wells than the capacity of the potential being loaded.
+    TooManyWells {
+        /// Wells in the file.
+        count: usize,
+        /// Capacity.
+        capacity: usize,
+    },
+    /// A value is out of range (the inner error names the well, field, value and range).
+    Invalid(AttractorError),
+}
+
+impl fmt::Display for PotentialTomlError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Syntax { message } => write!(f, "potential file is not valid TOML: {message}"),
+            Self::NoWells => write!(f, "potential file has no [[well]] table"),
+            Self::WellsNotTables => write!(f, "`well` must be an array of tables ([[well]])"),
+            Self::UnknownTopLevelKey { key } => {
+                write!(
+                    f,
+                    "unknown top-level key `{key}` (only [[well]] tables are allowed)"
+                )
+            }
+            Self::MissingKey { well, key } => write!(f, "well[{well}]: missing key `{key}`"),
+            Self::UnknownKey { well, key } => write!(
+                f,
+                "well[{well}]: unknown key `{key}` (allowed: center, depth, width)"
+            ),
+            Self::WrongType {
+                well,
+                key,
+                expected,
+                found,
+            } => write!(f, "well[{well}].{key}: expected {expected}, found {found}"),
+            Self::TooManyWells { count, capacity } => write!(
+                f,
+                "potential file has {count} wells, the firmware holds at most {capacity}"
+            ),
+            Self::Invalid(e) => write!(f, "{e}"),
+        }
+    }
+}
+
+impl std::error::Error for PotentialTomlError {}
+
+impl From<AttractorError> for PotentialTomlError {
+    fn from(e: AttractorError) -> Self {
+        Self::Invalid(e)
+    }
+}
+
+fn describe(v: &toml::Value) -> String {
+    match v {
+        toml::Value::Array(a) => std::format!("an array of {} elements", a.len()),
+        other => {
+            let t = other.type_str();
+            let article = if t.starts_with(['a', 'e', 'i', 'o', 'u']) {
+                "an"
+            } else {
+                "a"
+            };
+            std::format!("{article} {t}")
+        }
+    }
+}
+
+fn number(v: &toml::Value) -> Option<f32> {
+    match v {
+        toml::Value::Float(f) => Some(*f as f32),
+        toml::Value::Integer(i) => Some(*i as f32),
+        _ => None,
+    }
+}
+
+fn triple(well: usize, key: &'static str, v: &toml::Value) -> Result<[f32; 3], PotentialTomlError> {
+    let err = || PotentialTomlError::WrongType {
+        well,
+        key,
+        expected: "an array of 3 numbers",
+        found: describe(v),
+    };
+    let toml::Value::Array(a) = v else {
+        return Err(err());
+    };
+    match a.as_slice() {
+        [x, y, z] => match (number(x), number(y), number(z)) {
+            (Some(x), Some(y), Some(z)) => Ok([x, y, z]),
+            _ => Err(err()),
+        },
+        _ => Err(err()),
+    }
+}
+
+/// Parses and validates the wells of a potential file, at most `K` of them.
+pub fn parse_potential_toml<const K: usize>(
+    text: &str,
+) -> Result<heapless::Vec<Well, K>, PotentialTomlError> {
+    let table: toml::Table =
+        text.parse()
+            .map_err(|e: toml::de::Error| PotentialTomlError::Syntax {
+                message: e.to_string().trim_end().to_string(),
+            })?;
+    // Sorted for a deterministic first error.
+    let mut keys: std::vec::Vec<&String> = table.keys().collect();
+    keys.sort();
+    if let Some(key) = keys.into_iter().find(|k| k.as_str() != "well") {
+        return Err(PotentialTomlError::UnknownTopLevelKey { key: key.clone() });
+    }
+    let wells = match table.get("well") {
+        None => return Err(PotentialTomlError::NoWells),
+        Some(toml::Value::Array(a)) => a,
+        Some(_) => return Err(PotentialTomlError::WellsNotTables),
+    };
+    if wells.is_empty() {
+        return Err(PotentialTomlError::NoWells);
+    }
+    if wells.len() > K {
+        return Err(PotentialTomlError::TooManyWells {
+            count: wells.len(),
+            capacity: K,
+        });
+    }
+    let mut out = heapless::Vec::new();
+    for (i, w) in wells.iter().enumerate() {
+        let toml::Value::Table(t) = w else {
+            return Err(PotentialTomlError::WellsNotTables);
+        };
+        let mut keys: std::vec::Vec<&String> = t.keys().collect();
+        keys.sort();
+        if let Some(key) = keys
+            .into_iter()
+            .find(|k| !matches!(k.as_str(), "center" | "depth" | "width"))
+        {
+            return Err(PotentialTomlError::UnknownKey {
+                well: i,
+                key: key.clone(),
+            });
+        }
+        let get = |key: &'static str| {
+            t.get(key)
+                .ok_or(PotentialTomlError::MissingKey { well: i, key })
+        };
+        let center = triple(i, "center", get("center")?)?;
+        let depth_v = get("depth")?;
+        let depth = number(depth_v).ok_or_else(|| PotentialTomlError::WrongType {
+            well: i,
+            key: "depth",
+            expected: "a number",
+            found: describe(depth_v),
+        })?;
+        let width = triple(i, "width", get("width")?)?;
+        let well = Well {
+            center,
+            depth,
+            width,
+        };
+        well.validate(i)?;
+        out.push(well)
+            .map_err(|_| PotentialTomlError::TooManyWells {
+                count: wells.len(),
+                capacity: K,
+            })?;
+    }
+    Ok(out)
+}
+
+/// Parses a potential file into a [`Potential`] of capacity `K`.
+pub fn load_potential<const K: usize>(text: &str) -> Result<Potential<K>, PotentialTomlError> {
+    let wells = parse_potential_toml::<K>(text)?;
+    Ok(Potential::new(&wells)?)
+}
+
+/// Writes `wells` in the potential-file format (each number with enough digits to read back
+/// the same `f32`).
+pub fn write_potential_toml(wells: &[Well]) -> String {
+    let mut s = String::new();
+    for (i, w) in wells.iter().enumerate() {
+        if i > 0 {
+            s.push('\n');
+        }
+        // `{:?}` prints the shortest representation that reads back to the same f32, always
+        // with a decimal point or exponent (so TOML reads a float, not an integer).
+        let _ = writeln!(s, "[[well]]");
+        let _ = writeln!(
+            s,
+            "center = [{:?}, {:?}, {:?}]",
+            w.center[0], w.center[1], w.center[2]
+        );
+        let _ = writeln!(s, "depth = {:?}", w.depth);
+        let _ = writeln!(
+            s,
+            "width = [{:?}, {:?}, {:?}]",
+            w.width[0], w.width[1], w.width[2]
+        );
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GOOD: &str = "[[well]]\ncenter = [480.0, 540, 48.5]\ndepth = 1.0\nwidth = [240.0, 270.0, 24.0]\n\n[[well]]\ncenter = [100.0, 200.0, 30.0]\ndepth = 0.25\nwidth = [50.0, 60.0, 5.0]\n";
+
+    #[test]
+    fn parses_good_file() {
+        let w = parse_potential_toml::<4>(GOOD).unwrap();
+        assert_eq!(w.len(), 2);
+        assert_eq!(w[0].center, [480.0, 540.0, 48.5]);
+        assert_eq!(w[1].depth, 0.25);
+        assert_eq!(w[1].width, [50.0, 60.0, 5.0]);
+        let p = load_potential::<4>(GOOD).unwrap();
+        assert_eq!(p.len(), 2);
+    }
+
+    #[test]
+    fn round_trip_is_exact() {
+        let wells = [
+            Well {
+                center: [480.123_46, -3.0e-3, 48.0],
+                depth: 1.0,
+                width: [240.0, 0.1, 1.0e5],
+            },
+            Well {
+                center: [1.0e5, 7.0, 0.0],
+                depth: 1.0e-6,
+                width: [3.333_333_3, 2.0, 16.5],
+            },
+        ];
+        let text = write_potential_toml(&wells);
+        let back = parse_potential_toml::<8>(&text).unwrap();
+        assert_eq!(back.as_slice(), &wells);
+    }
+
+    fn err(text: &str) -> String {
+        parse_potential_toml::<2>(text).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn errors_name_the_well_and_key() {
+        let missing = "[[well]]\ncenter = [1.0, 2.0, 3.0]\ndepth = 1.0\nwidth = [1.0, 1.0, 1.0]\n[[well]]\ncenter = [1.0, 2.0, 3.0]\ndepth = 1.0\n";
+        assert_eq!(err(missing), "well[1]: missing key `width`");
+        let short = "[[well]]\ncenter = [1.0, 2.0]\ndepth = 1.0\nwidth = [1.0, 1.0, 1.0]\n";
+        assert_eq!(
+            err(short),
+            "well[0].center: expected an array of 3 numbers, found an array of 2 elements"
+        );
+        let text_depth =
+            "[[well]]\ncenter = [1.0, 2.0, 3.0]\ndepth = \"deep\"\nwidth = [1.0, 1.0, 1.0]\n";
+        assert_eq!(
+            err(text_depth),
+            "well[0].depth: expected a number, found a string"
+        );
+        let extra = "[[well]]\ncenter = [1.0, 2.0, 3.0]\ndepth = 1.0\nwidth = [1.0, 1.0, 1.0]\nweight = 2\n";
+        assert!(err(extra).contains("well[0]: unknown key `weight`"));
+        let narrow = "[[well]]\ncenter = [1.0, 2.0, 3.0]\ndepth = 1.0\nwidth = [1.0, 0.01, 1.0]\n";
+        assert_eq!(
+            err(narrow),
+            "well[0].width[1] = 0.01 is outside the allowed range [0.1, 100000]"
+        );
+        let nan = "[[well]]\ncenter = [nan, 2.0, 3.0]\ndepth = 1.0\nwidth = [1.0, 1.0, 1.0]\n";
+        assert!(err(nan).starts_with("well[0].center[0] = NaN"));
+        assert!(err("[[well]\n").contains("line 1"));
+        assert_eq!(err(""), "potential file has no [[well]] table");
+        assert!(err("wells = 3\n").contains("unknown top-level key `wells`"));
+        assert_eq!(
+            err("well = 3\n"),
+            "`well` must be an array of tables ([[well]])"
+        );
+        let three =
+            "[[well]]\ncenter = [1.0, 2.0, 3.0]\ndepth = 1.0\nwidth = [1.0, 1.0, 1.0]\n".repeat(3);
+        assert_eq!(
+            err(&three),
+            "potential file has 3 wells, the firmware holds at most 2"
+        );
+    }
+}
