@@ -8,6 +8,8 @@
 #![warn(missing_docs)]
 
 pub mod control;
+pub mod activity;
+pub mod attractor;
 pub mod image;
 pub mod safety;
 pub mod track;
