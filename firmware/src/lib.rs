@@ -8,5 +8,6 @@
 #![warn(missing_docs)]
 
 pub mod image;
+pub mod stereo;
 
 pub use autoscope_protocol as protocol;

@@ -7,6 +7,8 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod stereo;
+
 /// Host tools for the Autoscope robotic laparoscope controller.
 #[derive(Parser)]
 #[command(name = "autoscope", version, about)]
@@ -19,6 +21,10 @@ struct Cli {
 enum Command {
     /// Print the protocol's limits and version.
     Info,
+    /// Run the stereo engine on a rectified pair, score it against ground truth, time it.
+    EvalStereo(stereo::EvalArgs),
+    /// Side-by-side frame in, side-by-side frame out: left RGB | grey disparity.
+    Depth(stereo::DepthArgs),
 }
 
 fn main() -> ExitCode {
@@ -32,5 +38,22 @@ fn main() -> ExitCode {
             );
             ExitCode::SUCCESS
         }
+        Command::EvalStereo(a) => match stereo::eval(&a) {
+            Ok(j) => {
+                println!("{j}");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("eval-stereo: {e}");
+                ExitCode::from(2)
+            }
+        },
+        Command::Depth(a) => match stereo::depth(&a) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("depth: {e}");
+                ExitCode::from(2)
+            }
+        },
     }
 }

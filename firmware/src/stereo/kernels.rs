@@ -1,0 +1,219 @@
+//! The inner loops of the engine, in a portable scalar version, and the dispatch to the SIMD
+//! versions in [`super::simd`]. Every kernel has exactly the same integer semantics on every
+//! backend (tested bit for bit), so the choice of backend changes speed only.
+//!
+//! Memory layout shared by all kernels:
+//! - a *cost vector* is `D` consecutive `u16` (one per disparity 0..D);
+//! - a *path slot* is `D + 2` consecutive `u8`: element 0 and element `D + 1` are [`PAD8`]
+//!   (they stand for disparities -1 and `D`), elements `1..=D` hold the path costs;
+//! - a *total row* has [`LEAD`] leading `PAD`s, then per pixel a slot of `S = D + 16` `u16`:
+//!   `D` totals followed by 16 `PAD`s.
+
+use super::simd;
+
+/// Filler for costs outside the disparity range. Larger than any real cost (all real costs are
+/// kept below it by the validation of the penalties) and still positive as `i16`.
+pub(crate) const PAD: u16 = 0x7FFF;
+/// Filler of the `u8` path slots (their costs never exceed 255).
+pub(crate) const PAD8: u8 = 0xFF;
+/// Leading padding of path and total arrays, in `u16`.
+pub(crate) const LEAD: usize = 16;
+/// Padding of each pixel slot after its `D` entries, in `u16`.
+pub(crate) const SLOT_PAD: usize = 16;
+
+/// Which implementation of the kernels runs. Built only from a verified [`super::Backend`].
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum Kernels {
+    Scalar,
+    #[cfg(target_arch = "x86_64")]
+    Avx2(simd::Avx2),
+    #[cfg(target_arch = "x86_64")]
+    Avx512(simd::Avx512),
+}
+
+impl Kernels {
+    /// One step of four path recurrences (left-to-right, top-left, top, top-right), each in
+    /// place on its `u8` slot (`D + 2` long); stores the sum of the four new path costs in
+    /// `sum`. Returns the minimum of each new path.
+    ///
+    /// `L(d) = C(d) + min(L'(d), L'(d-1) + p1, L'(d+1) + p1, min L' + p2) - min L'`, where
+    /// every `L` stays <= 62 + p2 <= 255 by the validation of `p2`.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    pub(crate) fn path4(
+        self,
+        n: usize,
+        cl: u64,
+        rrev: &[u64],
+        slots: [&mut [u8]; 4],
+        minprev: [u16; 4],
+        p1: u16,
+        p2: [u16; 4],
+        sum: &mut [u16],
+    ) -> [u16; 4] {
+        match self {
+            Self::Scalar => path4_scalar(n, cl, rrev, slots, minprev, p1, p2, sum),
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx2(t) => simd::path4_avx2(t, n, cl, rrev, slots, minprev, p1, p2, sum),
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx512(t) => simd::path4_avx512(t, n, cl, rrev, slots, minprev, p1, p2, sum),
+        }
+    }
+
+    /// One step of one path recurrence in place on `slot`; adds the new path costs to `sum`.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    pub(crate) fn path1(
+        self,
+        n: usize,
+        cl: u64,
+        rrev: &[u64],
+        slot: &mut [u8],
+        minprev: u16,
+        p1: u16,
+        p2: u16,
+        sum: &mut [u16],
+    ) -> u16 {
+        match self {
+            Self::Scalar => path1_scalar(n, cl, rrev, slot, minprev, p1, p2, sum),
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx2(t) => simd::path1_avx2(t, n, cl, rrev, slot, minprev, p1, p2, sum),
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx512(t) => simd::path1_avx512(t, n, cl, rrev, slot, minprev, p1, p2, sum),
+        }
+    }
+
+    /// Minimum of `t` and its first index.
+    #[inline]
+    pub(crate) fn wta(self, t: &[u16]) -> (u16, usize) {
+        match self {
+            Self::Scalar => wta_scalar(t),
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx2(k) => simd::wta_avx2(k, t),
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx512(k) => simd::wta_avx512(k, t),
+        }
+    }
+
+    /// Minimum of `t[d]` over `d` outside `lo..=hi` ([`PAD`] if there is none).
+    #[inline]
+    pub(crate) fn second_min(self, t: &[u16], lo: usize, hi: usize) -> u16 {
+        match self {
+            Self::Scalar => second_min_scalar(t, lo, hi),
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx2(k) => simd::second_min_avx2(k, t, lo, hi),
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx512(k) => simd::second_min_avx512(k, t, lo, hi),
+        }
+    }
+
+    /// Disparities of the right image from a total row (layout in the module docs):
+    /// `out[xr] = argmin_d total(xr + d, d)` over `d < D`, `xr + d < width`, first minimum.
+    #[inline]
+    pub(crate) fn right_min(self, trow: &[u16], width: usize, d: usize, out: &mut [u16]) {
+        match self {
+            Self::Scalar => right_min_scalar(trow, width, d, out),
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx2(k) => simd::right_min_avx2(k, trow, width, d, out),
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx512(k) => simd::right_min_avx2(k.avx2(), trow, width, d, out),
+        }
+    }
+}
+
+/// Scalar path step; the costs `popcount(cl ^ rrev[d])` are computed on the fly.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn path1_scalar(
+    n: usize,
+    cl: u64,
+    rrev: &[u64],
+    slot: &mut [u8],
+    minprev: u16,
+    p1: u16,
+    p2: u16,
+    sum: &mut [u16],
+) -> u16 {
+    if slot.len() < n + 2 || sum.len() < n || rrev.len() < n {
+        return PAD;
+    }
+    let cap = minprev.wrapping_add(p2);
+    let mut prev_m1 = u16::from(slot[0]);
+    let mut lmin = PAD;
+    for d in 0..n {
+        let old = u16::from(slot[d + 1]);
+        let next = u16::from(slot[d + 2]);
+        let t = old
+            .min(prev_m1.wrapping_add(p1))
+            .min(next.wrapping_add(p1))
+            .min(cap);
+        let cost = (cl ^ rrev[d]).count_ones() as u16;
+        let v = cost.wrapping_add(t.wrapping_sub(minprev));
+        prev_m1 = old;
+        // Truncation, as the SIMD narrowing stores; v <= 255 by construction.
+        slot[d + 1] = v as u8;
+        lmin = lmin.min(v);
+        sum[d] = sum[d].wrapping_add(v);
+    }
+    lmin
+}
+
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn path4_scalar(
+    n: usize,
+    cl: u64,
+    rrev: &[u64],
+    slots: [&mut [u8]; 4],
+    minprev: [u16; 4],
+    p1: u16,
+    p2: [u16; 4],
+    sum: &mut [u16],
+) -> [u16; 4] {
+    for v in sum.iter_mut().take(n) {
+        *v = 0;
+    }
+    let mut out = [PAD; 4];
+    for (i, slot) in slots.into_iter().enumerate() {
+        out[i] = path1_scalar(n, cl, rrev, slot, minprev[i], p1, p2[i], sum);
+    }
+    out
+}
+
+pub(crate) fn wta_scalar(t: &[u16]) -> (u16, usize) {
+    let mut best = PAD;
+    let mut idx = 0;
+    for (d, &v) in t.iter().enumerate() {
+        if v < best {
+            best = v;
+            idx = d;
+        }
+    }
+    (best, idx)
+}
+
+pub(crate) fn second_min_scalar(t: &[u16], lo: usize, hi: usize) -> u16 {
+    let mut best = PAD;
+    for (d, &v) in t.iter().enumerate() {
+        if (d < lo || d > hi) && v < best {
+            best = v;
+        }
+    }
+    best
+}
+
+pub(crate) fn right_min_scalar(trow: &[u16], width: usize, nd: usize, out: &mut [u16]) {
+    let s = nd + SLOT_PAD;
+    for xr in 0..width.min(out.len()) {
+        let mut b = PAD;
+        let mut bd = 0u16;
+        let dmax = nd.min(width - xr);
+        for d in 0..dmax {
+            let x = xr + d;
+            let v = trow.get(LEAD + x * s + d).copied().unwrap_or(PAD);
+            if v < b {
+                b = v;
+                bd = d as u16;
+            }
+        }
+        out[xr] = bd;
+    }
+}

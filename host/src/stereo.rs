@@ -1,0 +1,532 @@
+//! `autoscope eval-stereo` and `autoscope depth`: the firmware stereo engine on image files.
+
+use std::fs;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use autoscope_firmware::image::{Gray8View, Rgb8View, rgb_to_gray};
+use autoscope_firmware::stereo::{
+    Backend, BandPolicy, DISP_STEP, INVALID_DISPARITY, StereoConfig, compute_disparity,
+    scratch_len,
+};
+use clap::{Args, ValueEnum};
+use serde::Deserialize;
+
+/// CPU time of the calling thread in ms (excludes time the thread waited for a core, which
+/// matters on a shared machine).
+fn thread_cpu_ms() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; CLOCK_THREAD_CPUTIME_ID is supported on Linux.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    if rc != 0 {
+        return 0.0;
+    }
+    ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 / 1e6
+}
+
+/// Arguments of `autoscope eval-stereo`.
+#[derive(Args, Debug)]
+pub struct EvalArgs {
+    /// Left image (PNG or JPEG).
+    #[arg(long)]
+    pub left: PathBuf,
+    /// Right image (PNG or JPEG).
+    #[arg(long)]
+    pub right: PathBuf,
+    /// Disparity range 0..D (rounded up to a multiple of 16 for the engine).
+    #[arg(long)]
+    pub max_disp: u16,
+    /// Ground truth of the left image: PNG (value / scale, 0 = unknown) or PFM (inf or 0 =
+    /// unknown).
+    #[arg(long)]
+    pub gt: Option<PathBuf>,
+    /// Ground-truth scale: GT value = disparity * scale (PNG only).
+    #[arg(long, default_value_t = 1.0)]
+    pub gt_scale: f64,
+    /// Write the left disparity as Middlebury PFM (invalid = +inf).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Timed runs (median reported).
+    #[arg(long, default_value_t = 5)]
+    pub repeat: u32,
+    /// JSON file overriding fields of the engine configuration.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Implementation of the inner loops.
+    #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
+    pub backend: BackendArg,
+    /// Print the result as one JSON object (the only output format).
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Arguments of `autoscope depth`.
+#[derive(Args, Debug)]
+pub struct DepthArgs {
+    /// Side-by-side frame, left | right (PNG or JPEG).
+    #[arg(long)]
+    pub sbs: PathBuf,
+    /// Output PNG: left RGB | grey disparity (255 = max_disp, black = invalid).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Disparity range (rounded up to a multiple of 16).
+    #[arg(long, default_value_t = 64)]
+    pub max_disp: u16,
+    /// JSON file overriding fields of the engine configuration.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+/// `--backend` values.
+#[derive(ValueEnum, Clone, Copy, Debug)]
+pub enum BackendArg {
+    /// Fastest supported.
+    Auto,
+    /// Portable scalar code.
+    Scalar,
+    /// AVX2.
+    Avx2,
+    /// AVX-512.
+    Avx512,
+}
+
+impl From<BackendArg> for Backend {
+    fn from(b: BackendArg) -> Self {
+        match b {
+            BackendArg::Auto => Backend::Auto,
+            BackendArg::Scalar => Backend::Scalar,
+            BackendArg::Avx2 => Backend::Avx2,
+            BackendArg::Avx512 => Backend::Avx512,
+        }
+    }
+}
+
+/// Fields of a `--config` JSON file; every one optional.
+#[derive(Deserialize, Default, Debug)]
+#[serde(deny_unknown_fields)]
+struct ConfigFile {
+    p1: Option<u16>,
+    p2: Option<u16>,
+    p2_adapt: Option<u16>,
+    uniqueness: Option<u8>,
+    lr_max_diff: Option<u8>,
+    subpixel: Option<bool>,
+    fill_holes: Option<bool>,
+    /// "fill" or "invalid".
+    band: Option<String>,
+}
+
+/// An RGB image read from a file.
+pub struct RgbImage {
+    /// Width.
+    pub width: usize,
+    /// Height.
+    pub height: usize,
+    /// Packed RGB.
+    pub data: Vec<u8>,
+}
+
+impl RgbImage {
+    /// Grey conversion (BT.601, as OpenCV).
+    pub fn gray(&self) -> Vec<u8> {
+        self.data
+            .chunks_exact(3)
+            .map(|p| rgb_to_gray(p[0], p[1], p[2]))
+            .collect()
+    }
+}
+
+fn is_jpeg(bytes: &[u8]) -> bool {
+    bytes.starts_with(&[0xFF, 0xD8])
+}
+
+/// Reads a PNG or JPEG file as RGB.
+pub fn read_rgb(path: &Path) -> Result<RgbImage, String> {
+    let bytes = fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    if is_jpeg(&bytes) {
+        let mut dec = jpeg_decoder::Decoder::new(&bytes[..]);
+        let px = dec
+            .decode()
+            .map_err(|e| format!("{}: JPEG: {e}", path.display()))?;
+        let info = dec
+            .info()
+            .ok_or_else(|| format!("{}: JPEG without header", path.display()))?;
+        let (w, h) = (usize::from(info.width), usize::from(info.height));
+        let data = match info.pixel_format {
+            jpeg_decoder::PixelFormat::RGB24 => px,
+            jpeg_decoder::PixelFormat::L8 => px.iter().flat_map(|&g| [g, g, g]).collect(),
+            f => return Err(format!("{}: unsupported JPEG format {f:?}", path.display())),
+        };
+        check_len(path, &data, w * h * 3)?;
+        return Ok(RgbImage {
+            width: w,
+            height: h,
+            data,
+        });
+    }
+    let mut dec = png::Decoder::new(std::io::Cursor::new(&bytes[..]));
+    dec.set_transformations(png::Transformations::normalize_to_color8());
+    let mut reader = dec
+        .read_info()
+        .map_err(|e| format!("{}: not a PNG or JPEG image: {e}", path.display()))?;
+    let size = reader
+        .output_buffer_size()
+        .ok_or_else(|| format!("{}: PNG too large", path.display()))?;
+    let mut buf = vec![0u8; size];
+    let info = reader
+        .next_frame(&mut buf)
+        .map_err(|e| format!("{}: PNG: {e}", path.display()))?;
+    let (w, h) = (info.width as usize, info.height as usize);
+    let buf = &buf[..info.buffer_size()];
+    let data: Vec<u8> = match info.color_type {
+        png::ColorType::Rgb => buf.to_vec(),
+        png::ColorType::Rgba => buf.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect(),
+        png::ColorType::Grayscale => buf.iter().flat_map(|&g| [g, g, g]).collect(),
+        png::ColorType::GrayscaleAlpha => buf.chunks_exact(2).flat_map(|p| [p[0]; 3]).collect(),
+        png::ColorType::Indexed => {
+            return Err(format!("{}: indexed PNG not expanded", path.display()));
+        }
+    };
+    check_len(path, &data, w * h * 3)?;
+    Ok(RgbImage {
+        width: w,
+        height: h,
+        data,
+    })
+}
+
+fn check_len(path: &Path, data: &[u8], n: usize) -> Result<(), String> {
+    if data.len() != n || n == 0 {
+        return Err(format!("{}: decoded size does not match", path.display()));
+    }
+    Ok(())
+}
+
+/// Ground truth in pixels, `NaN` = unknown.
+pub fn read_gt(path: &Path, scale: f64) -> Result<(usize, usize, Vec<f32>), String> {
+    let bytes = fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    if bytes.starts_with(b"Pf") || bytes.starts_with(b"PF") {
+        return read_pfm(path, &bytes);
+    }
+    if !(scale.is_finite() && scale > 0.0) {
+        return Err(format!("--gt-scale {scale} must be positive"));
+    }
+    let mut dec = png::Decoder::new(std::io::Cursor::new(&bytes[..]));
+    dec.set_transformations(png::Transformations::EXPAND);
+    let mut reader = dec
+        .read_info()
+        .map_err(|e| format!("{}: not a PNG or PFM: {e}", path.display()))?;
+    let size = reader
+        .output_buffer_size()
+        .ok_or_else(|| format!("{}: PNG too large", path.display()))?;
+    let mut buf = vec![0u8; size];
+    let info = reader
+        .next_frame(&mut buf)
+        .map_err(|e| format!("{}: PNG: {e}", path.display()))?;
+    let (w, h) = (info.width as usize, info.height as usize);
+    let channels = info.color_type.samples();
+    let sixteen = info.bit_depth == png::BitDepth::Sixteen;
+    let bps = if sixteen { 2 } else { 1 };
+    let buf = &buf[..info.buffer_size()];
+    if buf.len() != w * h * channels * bps {
+        return Err(format!("{}: unexpected PNG layout", path.display()));
+    }
+    let gt = (0..w * h)
+        .map(|i| {
+            let o = i * channels * bps;
+            let v = if sixteen {
+                f64::from(u16::from_be_bytes([buf[o], buf[o + 1]]))
+            } else {
+                f64::from(buf[o])
+            };
+            if v == 0.0 {
+                f32::NAN
+            } else {
+                (v / scale) as f32
+            }
+        })
+        .collect();
+    Ok((w, h, gt))
+}
+
+fn read_pfm(path: &Path, bytes: &[u8]) -> Result<(usize, usize, Vec<f32>), String> {
+    let bad = |m: &str| format!("{}: PFM: {m}", path.display());
+    // Header: "Pf\n<w> <h>\n<scale>\n", whitespace separated.
+    let mut fields = Vec::new();
+    let mut pos = 0;
+    while fields.len() < 4 && pos < bytes.len() {
+        while pos < bytes.len() && bytes[pos].is_ascii_whitespace() {
+            pos += 1;
+        }
+        let start = pos;
+        while pos < bytes.len() && !bytes[pos].is_ascii_whitespace() {
+            pos += 1;
+        }
+        fields.push(String::from_utf8_lossy(&bytes[start..pos]).to_string());
+    }
+    pos += 1; // the single whitespace after the scale
+    if fields.len() < 4 || fields[0] != "Pf" {
+        return Err(bad("only grey PFM (Pf) is supported"));
+    }
+    let w: usize = fields[1].parse().map_err(|_| bad("bad width"))?;
+    let h: usize = fields[2].parse().map_err(|_| bad("bad height"))?;
+    let scale: f64 = fields[3].parse().map_err(|_| bad("bad scale"))?;
+    let n = w.checked_mul(h).ok_or_else(|| bad("too large"))?;
+    let data = bytes.get(pos..).ok_or_else(|| bad("truncated"))?;
+    if w == 0 || h == 0 || data.len() < n * 4 {
+        return Err(bad("truncated"));
+    }
+    let mut gt = vec![f32::NAN; n];
+    for row in 0..h {
+        for x in 0..w {
+            let o = (row * w + x) * 4;
+            let b = [data[o], data[o + 1], data[o + 2], data[o + 3]];
+            let v = if scale < 0.0 {
+                f32::from_le_bytes(b)
+            } else {
+                f32::from_be_bytes(b)
+            };
+            let y = h - 1 - row;
+            gt[y * w + x] = if v.is_finite() && v != 0.0 {
+                v
+            } else {
+                f32::NAN
+            };
+        }
+    }
+    Ok((w, h, gt))
+}
+
+/// Writes a disparity map (1/16 px, negative = invalid) as Middlebury PFM.
+pub fn write_pfm(path: &Path, w: usize, h: usize, disp: &[i16]) -> Result<(), String> {
+    let mut out = format!("Pf\n{w} {h}\n-1\n").into_bytes();
+    for y in (0..h).rev() {
+        for &v in &disp[y * w..(y + 1) * w] {
+            let f = if v < 0 {
+                f32::INFINITY
+            } else {
+                f32::from(v) / 16.0
+            };
+            out.extend_from_slice(&f.to_le_bytes());
+        }
+    }
+    fs::write(path, out).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+fn load_config(path: Option<&Path>, max_disp: u16) -> Result<StereoConfig, String> {
+    let nd = max_disp.div_ceil(DISP_STEP).saturating_mul(DISP_STEP);
+    let mut cfg = StereoConfig::with_max_disp(nd);
+    if let Some(p) = path {
+        let text = fs::read_to_string(p).map_err(|e| format!("{}: {e}", p.display()))?;
+        let f: ConfigFile =
+            serde_json::from_str(&text).map_err(|e| format!("{}: {e}", p.display()))?;
+        cfg.p1 = f.p1.unwrap_or(cfg.p1);
+        cfg.p2 = f.p2.unwrap_or(cfg.p2);
+        cfg.p2_adapt = f.p2_adapt.unwrap_or(cfg.p2_adapt);
+        cfg.uniqueness = f.uniqueness.unwrap_or(cfg.uniqueness);
+        cfg.lr_max_diff = f.lr_max_diff.unwrap_or(cfg.lr_max_diff);
+        cfg.subpixel = f.subpixel.unwrap_or(cfg.subpixel);
+        cfg.fill_holes = f.fill_holes.unwrap_or(cfg.fill_holes);
+        cfg.band = match f.band.as_deref() {
+            None => cfg.band,
+            Some("fill") => BandPolicy::Fill,
+            Some("invalid") => BandPolicy::Invalid,
+            Some(o) => {
+                return Err(format!(
+                    "{}: band = {o:?}, expected \"fill\" or \"invalid\"",
+                    p.display()
+                ));
+            }
+        };
+    }
+    cfg.validate().map_err(|e| e.to_string())?;
+    Ok(cfg)
+}
+
+/// Accuracy over known GT pixels with `x >= band` (invalid output counted as bad).
+#[derive(Debug, Clone, Copy)]
+pub struct Accuracy {
+    /// Percent with |d - gt| > 1 or invalid.
+    pub bad1: f64,
+    /// Percent with |d - gt| > 2 or invalid.
+    pub bad2: f64,
+    /// Percent with |d - gt| > 4 or invalid.
+    pub bad4: f64,
+    /// Mean |d - gt| over the valid ones.
+    pub mae: f64,
+    /// Fraction of the scored pixels with a valid output.
+    pub density: f64,
+}
+
+/// Scores `disp` (1/16 px) against `gt` (NaN = unknown) on columns `x >= band`.
+pub fn accuracy(disp: &[i16], gt: &[f32], w: usize, band: usize) -> Accuracy {
+    let (mut n, mut valid, mut b1, mut b2, mut b4, mut sum) = (0u64, 0u64, 0u64, 0u64, 0u64, 0.0);
+    for (i, (&d, &g)) in disp.iter().zip(gt).enumerate() {
+        if i % w < band || !g.is_finite() {
+            continue;
+        }
+        n += 1;
+        if d < 0 {
+            b1 += 1;
+            b2 += 1;
+            b4 += 1;
+            continue;
+        }
+        valid += 1;
+        let e = (f64::from(d) / 16.0 - f64::from(g)).abs();
+        sum += e;
+        b1 += u64::from(e > 1.0);
+        b2 += u64::from(e > 2.0);
+        b4 += u64::from(e > 4.0);
+    }
+    let pct = |v: u64| if n > 0 { 100.0 * v as f64 / n as f64 } else { 0.0 };
+    Accuracy {
+        bad1: pct(b1),
+        bad2: pct(b2),
+        bad4: pct(b4),
+        mae: if valid > 0 { sum / valid as f64 } else { 0.0 },
+        density: if n > 0 { valid as f64 / n as f64 } else { 0.0 },
+    }
+}
+
+/// Runs the engine on a grey pair; returns the disparities.
+pub fn run_engine(
+    l: &[u8],
+    r: &[u8],
+    w: usize,
+    h: usize,
+    cfg: &StereoConfig,
+    scratch: &mut Vec<u8>,
+) -> Result<Vec<i16>, String> {
+    let lv = Gray8View::packed(l, w, h).map_err(|e| e.to_string())?;
+    let rv = Gray8View::packed(r, w, h).map_err(|e| e.to_string())?;
+    scratch.resize(scratch_len(w, h, cfg.max_disp), 0);
+    let mut out = vec![0i16; w * h];
+    compute_disparity(&lv, &rv, cfg, &mut out, scratch).map_err(|e| e.to_string())?;
+    Ok(out)
+}
+
+/// `autoscope eval-stereo`.
+pub fn eval(a: &EvalArgs) -> Result<serde_json::Value, String> {
+    let l = read_rgb(&a.left)?;
+    let r = read_rgb(&a.right)?;
+    if (l.width, l.height) != (r.width, r.height) {
+        return Err(format!(
+            "left is {}x{}, right is {}x{}",
+            l.width, l.height, r.width, r.height
+        ));
+    }
+    if a.max_disp == 0 {
+        return Err("--max-disp must be at least 1".into());
+    }
+    let mut cfg = load_config(a.config.as_deref(), a.max_disp)?;
+    cfg.backend = a.backend.into();
+    if !cfg.backend.is_supported() {
+        return Err(format!("backend {:?} is not supported by this CPU", a.backend));
+    }
+    let (w, h) = (l.width, l.height);
+    let (lg, rg) = (l.gray(), r.gray());
+    let mut scratch = Vec::new();
+    let disp = run_engine(&lg, &rg, w, h, &cfg, &mut scratch)?;
+    let mut out = vec![0i16; w * h];
+    let lv = Gray8View::packed(&lg, w, h).map_err(|e| e.to_string())?;
+    let rv = Gray8View::packed(&rg, w, h).map_err(|e| e.to_string())?;
+    let mut times = Vec::new();
+    let mut cpu = Vec::new();
+    for _ in 0..a.repeat.max(1) {
+        let c0 = thread_cpu_ms();
+        let t0 = Instant::now();
+        compute_disparity(&lv, &rv, &cfg, &mut out, &mut scratch).map_err(|e| e.to_string())?;
+        times.push(t0.elapsed().as_secs_f64() * 1e3);
+        cpu.push(thread_cpu_ms() - c0);
+    }
+    times.sort_by(f64::total_cmp);
+    cpu.sort_by(f64::total_cmp);
+    let ms = times[times.len() / 2];
+    let cpu_ms = cpu[cpu.len() / 2];
+    let band = usize::from(a.max_disp).min(w);
+    let dens_all = accuracy(&disp, &vec![1.0f32; w * h], w, band).density;
+    let mut j = serde_json::json!({
+        "width": w,
+        "height": h,
+        "max_disp": a.max_disp,
+        "ms_median": ms,
+        "mde_per_s": (w * h) as f64 * f64::from(cfg.max_disp) / (ms / 1e3) / 1e6,
+        "density": dens_all,
+        "cpu_ms_median": cpu_ms,
+        "backend": format!("{:?}", if cfg.backend == Backend::Auto { Backend::best() } else { cfg.backend }),
+    });
+    if let Some(gtp) = &a.gt {
+        let (gw, gh, gt) = read_gt(gtp, a.gt_scale)?;
+        if (gw, gh) != (w, h) {
+            return Err(format!("ground truth is {gw}x{gh}, images are {w}x{h}"));
+        }
+        let acc = accuracy(&disp, &gt, w, band);
+        j["bad1"] = acc.bad1.into();
+        j["bad2"] = acc.bad2.into();
+        j["bad4"] = acc.bad4.into();
+        j["mae"] = acc.mae.into();
+        j["density"] = acc.density.into();
+    }
+    if let Some(p) = &a.out {
+        write_pfm(p, w, h, &disp)?;
+    }
+    Ok(j)
+}
+
+/// `autoscope depth`.
+pub fn depth(a: &DepthArgs) -> Result<(), String> {
+    let img = read_rgb(&a.sbs)?;
+    let view = Rgb8View::packed(&img.data, img.width, img.height).map_err(|e| e.to_string())?;
+    let (lv, rv) = view
+        .split_side_by_side()
+        .map_err(|e| format!("{}: {e}", a.sbs.display()))?;
+    if a.max_disp == 0 {
+        return Err("--max-disp must be at least 1".into());
+    }
+    let cfg = load_config(a.config.as_deref(), a.max_disp)?;
+    let (w, h) = (lv.width(), lv.height());
+    let mut lg = vec![0u8; w * h];
+    let mut rg = vec![0u8; w * h];
+    let mut lrgb = Vec::with_capacity(w * h * 3);
+    for y in 0..h {
+        let (Some(lr), Some(rr)) = (lv.row(y), rv.row(y)) else {
+            return Err("bad frame geometry".into());
+        };
+        lrgb.extend_from_slice(lr);
+        for x in 0..w {
+            lg[y * w + x] = rgb_to_gray(lr[3 * x], lr[3 * x + 1], lr[3 * x + 2]);
+            rg[y * w + x] = rgb_to_gray(rr[3 * x], rr[3 * x + 1], rr[3 * x + 2]);
+        }
+    }
+    let mut scratch = Vec::new();
+    let disp = run_engine(&lg, &rg, w, h, &cfg, &mut scratch)?;
+    let scale = 255.0 / (f64::from(cfg.max_disp) * 16.0);
+    let mut frame = Vec::with_capacity(w * h * 6);
+    for y in 0..h {
+        frame.extend_from_slice(&lrgb[y * w * 3..(y + 1) * w * 3]);
+        for &d in &disp[y * w..(y + 1) * w] {
+            let g = if d == INVALID_DISPARITY || d < 0 {
+                0
+            } else {
+                (f64::from(d) * scale).round().min(255.0) as u8
+            };
+            frame.extend_from_slice(&[g, g, g]);
+        }
+    }
+    let file = fs::File::create(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
+    let mut enc = png::Encoder::new(BufWriter::new(file), (2 * w) as u32, h as u32);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    let mut wr = enc
+        .write_header()
+        .map_err(|e| format!("{}: {e}", a.out.display()))?;
+    wr.write_image_data(&frame)
+        .map_err(|e| format!("{}: {e}", a.out.display()))?;
+    wr.finish().map_err(|e| format!("{}: {e}", a.out.display()))?;
+    Ok(())
+}
