@@ -13,5 +13,6 @@ pub mod attractor;
 pub mod image;
 pub mod safety;
 pub mod track;
+pub mod stereo;
 
 pub use autoscope_protocol as protocol;

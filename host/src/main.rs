@@ -8,6 +8,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod track;
+mod stereo;
 
 /// Host tools for the Autoscope robotic laparoscope controller.
 #[derive(Parser)]
@@ -23,6 +24,10 @@ enum Command {
     Info,
     /// Track instruments in a PNG frame with the firmware's core; prints JSON.
     Track(track::TrackArgs),
+    /// Run the stereo engine on a rectified pair, score it against ground truth, time it.
+    EvalStereo(stereo::EvalArgs),
+    /// Side-by-side frame in, side-by-side frame out: left RGB | grey disparity.
+    Depth(stereo::DepthArgs),
 }
 
 fn main() -> ExitCode {
@@ -37,5 +42,22 @@ fn main() -> ExitCode {
             ExitCode::SUCCESS
         }
         Command::Track(args) => track::run(args),
+        Command::EvalStereo(a) => match stereo::eval(&a) {
+            Ok(j) => {
+                println!("{j}");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("eval-stereo: {e}");
+                ExitCode::from(2)
+            }
+        },
+        Command::Depth(a) => match stereo::depth(&a) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("depth: {e}");
+                ExitCode::from(2)
+            }
+        },
     }
 }
