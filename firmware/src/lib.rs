@@ -7,12 +7,18 @@
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 
-pub mod control;
 pub mod activity;
 pub mod attractor;
+pub mod control;
+pub mod cycle;
+#[cfg(feature = "std")]
+pub mod heap;
 pub mod image;
+pub mod node;
+#[cfg(feature = "rt")]
+pub mod rt;
 pub mod safety;
-pub mod track;
 pub mod stereo;
+pub mod track;
 
 pub use autoscope_protocol as protocol;

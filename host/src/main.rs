@@ -7,8 +7,8 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-mod track;
 mod stereo;
+mod track;
 
 /// Host tools for the Autoscope robotic laparoscope controller.
 #[derive(Parser)]

@@ -132,9 +132,15 @@ impl fmt::Display for StereoError {
                 value,
                 min,
                 max,
-            } => write!(f, "stereo config: {field} = {value} is outside {min}..={max}"),
+            } => write!(
+                f,
+                "stereo config: {field} = {value} is outside {min}..={max}"
+            ),
             Self::MaxDispNotMultiple { max_disp } => {
-                write!(f, "stereo config: max_disp = {max_disp} is not a multiple of {DISP_STEP}")
+                write!(
+                    f,
+                    "stereo config: max_disp = {max_disp} is not a multiple of {DISP_STEP}"
+                )
             }
             Self::SizeMismatch { left, right } => write!(
                 f,
@@ -565,8 +571,7 @@ fn run(
     };
 
     for y in 0..h {
-        if !census::census_row(left, y, cl, b.ctmp) || !census::census_row(right, y, rrev, b.ctmp)
-        {
+        if !census::census_row(left, y, cl, b.ctmp) || !census::census_row(right, y, rrev, b.ctmp) {
             break;
         }
         rrev[..w].reverse();
@@ -659,9 +664,7 @@ fn run(
             } as i16;
             if cfg.uniqueness > 0 {
                 let second = k.second_min(tot, d.saturating_sub(1), d + 1);
-                if u32::from(second) * (100 - u32::from(cfg.uniqueness))
-                    < u32::from(best) * 100
-                {
+                if u32::from(second) * (100 - u32::from(cfg.uniqueness)) < u32::from(best) * 100 {
                     v = INVALID_DISPARITY;
                     stats.rejected_unique += 1;
                 }
@@ -704,10 +707,21 @@ const LK_RY: usize = 2;
 /// interpolated right window (7 x 5), `delta = 2 sum((R - L) gx) / sum(gx^2)` with
 /// `gx = R(x' + 1) - R(x' - 1)`. Returns the disparity in 1/16 px, or `None` where the window
 /// leaves the image or has too little horizontal texture.
-fn refine_lk(left: &Gray8View<'_>, right: &Gray8View<'_>, x: usize, y: usize, d: usize) -> Option<i32> {
+fn refine_lk(
+    left: &Gray8View<'_>,
+    right: &Gray8View<'_>,
+    x: usize,
+    y: usize,
+    d: usize,
+) -> Option<i32> {
     let w = left.width();
     let xr = x.checked_sub(d)?;
-    if xr < LK_RX + 1 || x + LK_RX >= w || xr + LK_RX + 1 >= w || y < LK_RY || y + LK_RY >= left.height() {
+    if xr < LK_RX + 1
+        || x + LK_RX >= w
+        || xr + LK_RX + 1 >= w
+        || y < LK_RY
+        || y + LK_RY >= left.height()
+    {
         return None;
     }
     let (mut num, mut den) = (0i32, 0i32);

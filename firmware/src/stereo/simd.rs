@@ -22,8 +22,8 @@ mod x86 {
     use core::sync::atomic::{AtomicU8, Ordering};
 
     use super::super::kernels::{
-        LEAD, PAD, SLOT_PAD, path1_scalar, path4_scalar, right_min_scalar,
-        second_min_scalar, wta_scalar,
+        LEAD, PAD, SLOT_PAD, path1_scalar, path4_scalar, right_min_scalar, second_min_scalar,
+        wta_scalar,
     };
 
     /// Proof that the CPU runs AVX2 (only built by [`Avx2::detect`]).
@@ -130,10 +130,7 @@ mod x86 {
     #[inline]
     #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2")]
     fn hmin512(v: __m512i) -> u16 {
-        let m = _mm256_min_epu16(
-            _mm512_castsi512_si256(v),
-            _mm512_extracti64x4_epi64::<1>(v),
-        );
+        let m = _mm256_min_epu16(_mm512_castsi512_si256(v), _mm512_extracti64x4_epi64::<1>(v));
         hmin256(m)
     }
 
@@ -268,7 +265,19 @@ mod x86 {
             return path1_scalar(n, cl, rrev, slot, minprev, p1, p2, sum);
         }
         // SAFETY: the token proves AVX2; lengths checked above.
-        unsafe { path_n_avx2::<1>(n, cl, rrev, [slot.as_mut_ptr()], [minprev], p1, [p2], sum, false)[0] }
+        unsafe {
+            path_n_avx2::<1>(
+                n,
+                cl,
+                rrev,
+                [slot.as_mut_ptr()],
+                [minprev],
+                p1,
+                [p2],
+                sum,
+                false,
+            )[0]
+        }
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -391,7 +400,17 @@ mod x86 {
         }
         // SAFETY: the token proves AVX-512 F/BW/VL/VPOPCNTDQ; lengths checked above.
         unsafe {
-            path_n_avx512::<1>(n, cl, rrev, [slot.as_mut_ptr()], [minprev], p1, [p2], sum, false)[0]
+            path_n_avx512::<1>(
+                n,
+                cl,
+                rrev,
+                [slot.as_mut_ptr()],
+                [minprev],
+                p1,
+                [p2],
+                sum,
+                false,
+            )[0]
         }
     }
 
@@ -466,11 +485,16 @@ mod x86 {
                 };
                 for i in 0..N {
                     let b = bp[i];
-                    let m1 = _mm512_cvtepu8_epi16(_mm256_maskz_loadu_epi8(mk, b.add(off) as *const i8));
-                    let cur =
-                        _mm512_cvtepu8_epi16(_mm256_maskz_loadu_epi8(mk, b.add(off + 1) as *const i8));
-                    let pl =
-                        _mm512_cvtepu8_epi16(_mm256_maskz_loadu_epi8(mk, b.add(off + 2) as *const i8));
+                    let m1 =
+                        _mm512_cvtepu8_epi16(_mm256_maskz_loadu_epi8(mk, b.add(off) as *const i8));
+                    let cur = _mm512_cvtepu8_epi16(_mm256_maskz_loadu_epi8(
+                        mk,
+                        b.add(off + 1) as *const i8,
+                    ));
+                    let pl = _mm512_cvtepu8_epi16(_mm256_maskz_loadu_epi8(
+                        mk,
+                        b.add(off + 2) as *const i8,
+                    ));
                     let t = _mm512_min_epu16(
                         cur,
                         _mm512_min_epu16(_mm512_add_epi16(m1, p1v), _mm512_add_epi16(pl, p1v)),
@@ -608,10 +632,8 @@ mod x86 {
         let mut off = 0;
         while off < n {
             let idx = _mm256_add_epi16(iota, _mm256_set1_epi16(off as i16));
-            let inside = _mm256_and_si256(
-                _mm256_cmpgt_epi16(idx, lo1),
-                _mm256_cmpgt_epi16(hi1, idx),
-            );
+            let inside =
+                _mm256_and_si256(_mm256_cmpgt_epi16(idx, lo1), _mm256_cmpgt_epi16(hi1, idx));
             // SAFETY: off + 16 <= n.
             let v = unsafe { _mm256_loadu_si256(p.add(off) as *const __m256i) };
             acc = _mm256_min_epu16(acc, _mm256_blendv_epi8(v, padv, inside));
@@ -696,9 +718,8 @@ mod x86 {
                 // that is a PAD of this slot or of the previous one (or the leading PADs).
                 // SAFETY: index LEAD + x*s + x - hi >= LEAD - 15 >= 1 and its last lane is
                 // at most LEAD + (width - 1) * s + nd + 15 < trow.len().
-                let v = unsafe {
-                    _mm256_loadu_si256(p.add(LEAD + x * s + x - hi) as *const __m256i)
-                };
+                let v =
+                    unsafe { _mm256_loadu_si256(p.add(LEAD + x * s + x - hi) as *const __m256i) };
                 let lt = _mm256_cmpgt_epi16(best, v);
                 best = _mm256_min_epi16(best, v);
                 bx = _mm256_blendv_epi8(bx, _mm256_set1_epi16(x as i16), lt);

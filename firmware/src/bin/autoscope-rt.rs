@@ -1,0 +1,161 @@
+//! `autoscope-rt`: the Autoscope controller on the real-time box.
+//!
+//! Opens the robot, console and (optional) sensor serial ports, receives frames from the host
+//! stream over TCP, and runs the control cycle at a fixed period. On SIGINT/SIGTERM, a closed
+//! port or any error it sends STOP, waits for the robot's ACK, and exits with a clear message.
+//!
+//! Exit codes: 0 stopped on a signal with STOP acknowledged; 1 stopped after an error (STOP
+//! sent); 2 bad arguments or configuration; 3 a port or the stream address could not be opened.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+use autoscope_firmware::cycle::Controller;
+use autoscope_firmware::heap::leak_memory;
+use autoscope_firmware::node::Node;
+use autoscope_firmware::rt::config::parse_rt_config;
+use autoscope_firmware::rt::{
+    FrameSlot, Port, Runtime, enter_realtime, open_serial, spawn_stream_server,
+};
+use clap::Parser;
+use rand_pcg::Pcg32;
+
+/// Autoscope real-time controller.
+///
+/// Example: autoscope-rt --config rt.toml
+#[derive(Parser)]
+#[command(name = "autoscope-rt", version, about, long_about = None)]
+struct Args {
+    /// TOML configuration (ports, stream, cycle, view, control, safety, potential).
+    #[arg(long)]
+    config: PathBuf,
+    /// Listen address of the frame stream (overrides the config; loopback by default).
+    #[arg(long)]
+    listen: Option<String>,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    let text = match std::fs::read_to_string(&args.config) {
+        Ok(t) => t,
+        Err(e) => {
+            eprintln!("autoscope-rt: cannot read {}: {e}", args.config.display());
+            return ExitCode::from(2);
+        }
+    };
+    let base = args.config.parent().map(PathBuf::from).unwrap_or_default();
+    let mut cfg = match parse_rt_config(&text, &base) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("autoscope-rt: {}: {e}", args.config.display());
+            return ExitCode::from(2);
+        }
+    };
+    if let Some(l) = args.listen {
+        cfg.listen = l;
+    }
+    let Ok(listen) = cfg.listen.parse() else {
+        eprintln!(
+            "autoscope-rt: --listen {} is not an address like 127.0.0.1:7700",
+            cfg.listen
+        );
+        return ExitCode::from(2);
+    };
+    let open = |path: &str| -> Result<Box<dyn Port>, String> {
+        open_serial(path, cfg.baud).map(|p| Box::new(p) as Box<dyn Port>)
+    };
+    let (robot, console) = match (open(&cfg.robot_port), open(&cfg.console_port)) {
+        (Ok(r), Ok(c)) => (r, c),
+        (Err(e), _) | (_, Err(e)) => {
+            eprintln!("autoscope-rt: {e}");
+            return ExitCode::from(3);
+        }
+    };
+    let sensor = match cfg.sensor_port.as_deref().map(open).transpose() {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("autoscope-rt: {e}");
+            return ExitCode::from(3);
+        }
+    };
+    let c = &cfg.controller;
+    let max_frame = c.eye_width * c.eye_height * 3 * 2;
+    let slot = FrameSlot::new(max_frame);
+    let addr = match spawn_stream_server(listen, slot.clone()) {
+        Ok((a, _)) => a,
+        Err(e) => {
+            eprintln!("autoscope-rt: cannot listen on {listen}: {e}");
+            return ExitCode::from(3);
+        }
+    };
+    let mem = leak_memory(&cfg.controller);
+    let controller = match Controller::new(
+        cfg.controller.clone(),
+        mem,
+        Pcg32::new(cfg.seed, 0xa02b_dbf7_bb3c_0a7),
+    ) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("autoscope-rt: {}: {e}", args.config.display());
+            return ExitCode::from(2);
+        }
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        if let Err(e) = signal_hook::flag::register(sig, stop.clone()) {
+            eprintln!("autoscope-rt: cannot handle signal {sig}: {e}");
+            return ExitCode::from(1);
+        }
+    }
+    if cfg.realtime {
+        for w in enter_realtime(cfg.priority) {
+            eprintln!("autoscope-rt: warning: {w}");
+        }
+    }
+    eprintln!(
+        "autoscope-rt: robot {}, console {}, sensor {}, frames on {addr}, period {} us",
+        cfg.robot_port,
+        cfg.console_port,
+        cfg.sensor_port.as_deref().unwrap_or("none"),
+        cfg.period_us
+    );
+    let mut rt = Runtime::new(
+        Node::new(controller),
+        robot,
+        console,
+        sensor,
+        slot,
+        cfg.period_us,
+    );
+    let result = rt.run(&stop);
+    let acked = rt.stop_robot(Duration::from_millis(500));
+    let misses = rt.deadline_misses;
+    match result {
+        Ok(()) if acked => {
+            eprintln!(
+                "autoscope-rt: stopped on signal; robot STOP acknowledged; {misses} deadline misses"
+            );
+            ExitCode::SUCCESS
+        }
+        Ok(()) => {
+            eprintln!(
+                "autoscope-rt: stopped on signal; robot did NOT acknowledge STOP within 500 ms (its own watchdog stops it)"
+            );
+            ExitCode::from(1)
+        }
+        Err(e) => {
+            eprintln!(
+                "autoscope-rt: {e}; STOP {}; exiting",
+                if acked {
+                    "acknowledged"
+                } else {
+                    "sent, not acknowledged (the robot's watchdog stops it)"
+                }
+            );
+            ExitCode::from(1)
+        }
+    }
+}

@@ -1,0 +1,919 @@
+//! The deterministic control cycle: [`Controller::step`] is the only entry point.
+//!
+//! Per frame: track the instruments in the left view -> the disparity of the tip of interest
+//! (full-resolution fast path, with the dense half-resolution map of the scene as fallback, or
+//! an external depth image) -> `x* = (xL*, yL*, d*)` -> activity -> attractor update of the
+//! desired `x` (or a fixed target for the baseline) -> `(dx, dy, dz)` -> command selection ->
+//! safety supervisor, which alone decides the robot frame.
+//!
+//! `step` reads no clock (time is an argument), allocates nothing (all memory is the caller's
+//! [`ControllerMemory`]), draws its randomness from the `RngCore` it was built with, and does
+//! work bounded by the configured frame size and capacities. The same inputs and seed give the
+//! same outputs bit for bit.
+
+use autoscope_protocol::console::{
+    ACTIVITY_SCALE, ConsoleCommand, ControllerMessage, Event, EventCode, POSITION_SCALE,
+    RefuseReason, StatusReport, SupervisorState, Telemetry, TelemetryFlags,
+};
+use autoscope_protocol::robot::{Command, Reply};
+use autoscope_protocol::sensor::{ErgoSample, JOINTS};
+use rand_core::RngCore;
+
+use crate::activity::{
+    ActivityConfig, ActivityEstimator, ActivityFlags, ActivityReport, PostureSample,
+    TipObservation, ViewGeometry,
+};
+use crate::attractor::{Bounds, Explorer, ExplorerConfig, MAX_WELLS, Potential, Well};
+use crate::control::{CommandSelector, ControlConfig, Decision, RangeError, ViewError};
+use crate::image::{Gray8Mut, Gray8View, ImageError, Rgb8View};
+use crate::safety::{MAX_EVENTS, SafetyConfig, Supervisor, SupervisorInputs};
+use crate::stereo::{self, StereoConfig, TipConfig};
+use crate::track::{PixelAspect, TrackConfig, TrackOutput, TrackScratch, Tracker};
+
+/// Largest number of console replies one cycle produces.
+pub const MAX_CONSOLE_REPLIES: usize = 4;
+
+/// How the desired view is chosen.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ViewMode {
+    /// The research's attractor selection model.
+    Attractor,
+    /// The "teach by showing" baseline: a fixed desired tip position `(x, y, d)`.
+    Fixed([f32; 3]),
+}
+
+/// Every parameter of the controller.
+#[derive(Debug, Clone)]
+pub struct ControllerConfig {
+    /// Width of one eye's view, pixels.
+    pub eye_width: usize,
+    /// Height of one eye's view, pixels.
+    pub eye_height: usize,
+    /// Pixel aspect of the views (2 for one eye of a side-by-side frame).
+    pub pixel_aspect: PixelAspect,
+    /// Tracking.
+    pub track: TrackConfig,
+    /// Tip disparity fast path (full resolution; `max_disp` in full-resolution pixels).
+    pub tip: TipConfig,
+    /// A tip disparity with a lower confidence falls back to the dense map (0..=1).
+    pub tip_min_confidence: f32,
+    /// Dense half-resolution disparity map (`max_disp` in half-resolution pixels).
+    pub dense: StereoConfig,
+    /// Attractor integration; its bounds must be the eye and the tip's disparity range.
+    pub explorer: ExplorerConfig,
+    /// The attractor wells (at most [`MAX_WELLS`]).
+    pub wells: heapless::Vec<Well, MAX_WELLS>,
+    /// Activity estimation.
+    pub activity: ActivityConfig,
+    /// Command selection.
+    pub control: ControlConfig,
+    /// The safety supervisor.
+    pub safety: SafetyConfig,
+    /// Attractor or fixed target.
+    pub mode: ViewMode,
+    /// A tip that jumps further than this between frames is not consistent (pixels).
+    pub max_tip_jump_px: f32,
+}
+
+impl ControllerConfig {
+    /// Defaults for an eye of `width` x `height` pixels with disparities up to `max_disp`
+    /// (full resolution) and a comfortable working disparity `working_disp`: one well centred in
+    /// the image at that disparity, the explorer and activity scaled to the view.
+    pub fn for_eye(
+        width: usize,
+        height: usize,
+        pixel_aspect: PixelAspect,
+        max_disp: u16,
+        working_disp: f32,
+    ) -> Self {
+        let (w, h) = (width as f32, height as f32);
+        let mut wells = heapless::Vec::new();
+        let _ = wells.push(Well {
+            center: [w / 2.0, h / 2.0, working_disp],
+            depth: 1.0,
+            width: [w / 4.0, h / 4.0, working_disp / 2.0],
+        });
+        // The explorer's defaults are tuned for a 960x1080 eye; noise scales with the view.
+        let scale = h / 1080.0;
+        let base = ExplorerConfig::DEFAULT_EYE;
+        let explorer = ExplorerConfig {
+            sigma: [
+                base.sigma[0] * scale,
+                base.sigma[1] * scale,
+                base.sigma[2] * working_disp / 48.0,
+            ],
+            bounds: Bounds {
+                width: w,
+                height: h,
+                max_disp: f32::from(max_disp),
+            },
+            ..base
+        };
+        let band = working_disp * 0.25;
+        let half_disp = (max_disp / 2).div_ceil(16).clamp(1, 32) * 16;
+        Self {
+            eye_width: width,
+            eye_height: height,
+            pixel_aspect,
+            track: TrackConfig::default(),
+            tip: TipConfig {
+                max_disp,
+                radius: 5,
+            },
+            tip_min_confidence: 0.05,
+            dense: StereoConfig::with_max_disp(half_disp),
+            explorer,
+            wells,
+            activity: ActivityConfig {
+                depth_band: [working_disp - band, working_disp + band],
+                depth_falloff: band,
+                ..ActivityConfig::DEFAULT
+            },
+            control: ControlConfig {
+                dead_band_px: (h / 12.0).max(4.0),
+                dead_band_disp: (working_disp / 8.0).max(1.0),
+                ..ControlConfig::default()
+            },
+            safety: SafetyConfig::default(),
+            mode: ViewMode::Attractor,
+            max_tip_jump_px: h / 6.0,
+        }
+    }
+
+    /// The baseline's fixed target: the image centre at the working disparity of the first
+    /// well.
+    pub fn centre_target(&self) -> [f32; 3] {
+        let d = self
+            .wells
+            .first()
+            .map_or(self.explorer.bounds.max_disp / 2.0, |w| w.center[2]);
+        [self.eye_width as f32 / 2.0, self.eye_height as f32 / 2.0, d]
+    }
+}
+
+/// Why a configuration was refused.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ConfigError {
+    /// A value outside its range.
+    Range(RangeError),
+    /// The tracking configuration.
+    Track(crate::track::TrackConfigError),
+    /// The stereo configuration.
+    Stereo(stereo::StereoError),
+    /// The attractor configuration.
+    Attractor(crate::attractor::AttractorError),
+    /// The activity configuration.
+    Activity(crate::activity::ActivityError),
+    /// The memory given does not fit the configuration.
+    Memory {
+        /// Which buffer.
+        buffer: &'static str,
+        /// Entries needed.
+        needed: usize,
+        /// Entries given.
+        got: usize,
+    },
+}
+
+impl core::fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Self::Range(e) => write!(f, "{e}"),
+            Self::Track(e) => write!(f, "track: {e:?}"),
+            Self::Stereo(e) => write!(f, "stereo: {e}"),
+            Self::Attractor(e) => write!(f, "attractor: {e}"),
+            Self::Activity(e) => write!(f, "activity: {e}"),
+            Self::Memory {
+                buffer,
+                needed,
+                got,
+            } => write!(
+                f,
+                "memory buffer {buffer} has {got} entries, {needed} needed"
+            ),
+        }
+    }
+}
+
+/// Buffer sizes [`ControllerMemory`] must have for a configuration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MemorySizes {
+    /// Bytes of each full-resolution grey view.
+    pub gray: usize,
+    /// Bytes of each half-resolution grey view.
+    pub half: usize,
+    /// Entries of the half-resolution disparity map.
+    pub disparity: usize,
+    /// Bytes of the stereo engine's scratch.
+    pub stereo_scratch: usize,
+}
+
+impl MemorySizes {
+    /// The sizes for `config`.
+    pub fn for_config(config: &ControllerConfig) -> Self {
+        let (w, h) = (config.eye_width, config.eye_height);
+        let (hw, hh) = ((w / 2).max(1), (h / 2).max(1));
+        Self {
+            gray: w * h,
+            half: hw * hh,
+            disparity: hw * hh,
+            stereo_scratch: stereo::scratch_len(hw, hh, config.dense.max_disp),
+        }
+    }
+}
+
+/// The controller's working memory, provided by the caller.
+pub struct ControllerMemory<'m> {
+    /// Tracking scratch.
+    pub track: &'m mut TrackScratch,
+    /// Left view, grey, full resolution.
+    pub gray_left: &'m mut [u8],
+    /// Right view, grey, full resolution.
+    pub gray_right: &'m mut [u8],
+    /// Left view, grey, half resolution.
+    pub half_left: &'m mut [u8],
+    /// Right view, grey, half resolution.
+    pub half_right: &'m mut [u8],
+    /// Dense half-resolution disparity map (1/16 px).
+    pub disparity: &'m mut [i16],
+    /// Stereo scratch.
+    pub stereo_scratch: &'m mut [u8],
+}
+
+/// A depth image from an external reconstruction unit: disparities of the left view in
+/// 1/16 px, `0xFFFF` unknown.
+#[derive(Debug, Clone, Copy)]
+pub struct DepthView<'a> {
+    /// Row-major disparities, `width * height` entries.
+    pub data: &'a [u16],
+    /// Width.
+    pub width: usize,
+    /// Height.
+    pub height: usize,
+}
+
+/// The two input modes.
+#[derive(Debug, Clone, Copy)]
+pub enum FrameViews<'a> {
+    /// Rectified left and right RGB views: the stereo engine measures depth.
+    Stereo {
+        /// Left view.
+        left: Rgb8View<'a>,
+        /// Right view.
+        right: Rgb8View<'a>,
+    },
+    /// The left view and a depth image from an external unit; the stereo engine is skipped.
+    LeftDepth {
+        /// Left view.
+        left: Rgb8View<'a>,
+        /// Its disparities.
+        depth: DepthView<'a>,
+    },
+}
+
+/// A camera frame.
+#[derive(Debug, Clone, Copy)]
+pub struct Frame<'a> {
+    /// Frame id.
+    pub id: u32,
+    /// Capture time on the controller's clock, us.
+    pub timestamp_us: u64,
+    /// The views.
+    pub views: FrameViews<'a>,
+}
+
+/// Everything one cycle reads.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Inputs<'a> {
+    /// A new frame, if one arrived since the last cycle.
+    pub frame: Option<Frame<'a>>,
+    /// The newest ergonomic sample received since the last cycle and when it arrived (us).
+    pub sensor: Option<(u64, ErgoSample)>,
+    /// Robot replies received since the last cycle, oldest first.
+    pub robot: &'a [Reply],
+    /// Console commands received since the last cycle, oldest first.
+    pub console: &'a [ConsoleCommand],
+}
+
+/// Everything one cycle produces.
+#[derive(Debug, Clone)]
+pub struct Outputs {
+    /// The one robot frame of this cycle and its sequence number.
+    pub robot: (Command, u16),
+    /// Telemetry of this cycle.
+    pub telemetry: Telemetry,
+    /// Events of this cycle.
+    pub events: heapless::Vec<Event, MAX_EVENTS>,
+    /// Answers to console requests.
+    pub console_replies: heapless::Vec<ControllerMessage, MAX_CONSOLE_REPLIES>,
+    /// The measured tip `x*`, if valid.
+    pub tip: Option<[f32; 3]>,
+    /// The desired view `x`.
+    pub desired: [f32; 3],
+    /// The activity report.
+    pub activity: ActivityReport,
+    /// The tracker's output (all instruments) for this frame, if a frame was processed.
+    pub track: Option<TrackOutput>,
+}
+
+/// Parameters settable from the console (SET_PARAM / GET_PARAM ids and units).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Param {
+    /// 1: control dead band in x/y, whole pixels (1..=500).
+    DeadBandPx = 1,
+    /// 2: control dead band in disparity, 1/16 px (8..=1600).
+    DeadBandDisp = 2,
+    /// 3: minimum move speed, per mille (1..=max speed).
+    MinSpeed = 3,
+    /// 4: maximum move speed, per mille (min speed..=1000).
+    MaxSpeed = 4,
+    /// 5: view mode, 0 attractor, 1 fixed target (only while disarmed).
+    Mode = 5,
+    /// 6: consecutive consistent frames to resume tracking (1..=60, only while disarmed).
+    ResumeFrames = 6,
+    /// 7: maximum continuous move time, ms (100..=30000, only while disarmed).
+    MaxMoveMs = 7,
+}
+
+impl Param {
+    fn from_id(id: u16) -> Option<Self> {
+        Some(match id {
+            1 => Self::DeadBandPx,
+            2 => Self::DeadBandDisp,
+            3 => Self::MinSpeed,
+            4 => Self::MaxSpeed,
+            5 => Self::Mode,
+            6 => Self::ResumeFrames,
+            7 => Self::MaxMoveMs,
+            _ => return None,
+        })
+    }
+}
+
+/// The controller.
+pub struct Controller<'m, R: RngCore> {
+    config: ControllerConfig,
+    mem: ControllerMemory<'m>,
+    rng: R,
+    tracker: Tracker,
+    potential: Potential<MAX_WELLS>,
+    explorer: Explorer,
+    activity: ActivityEstimator,
+    selector: CommandSelector,
+    supervisor: Supervisor,
+    cycle: u32,
+    frames: u32,
+    frames_rejected: u32,
+    last_frame_us: Option<u64>,
+    last_tip: Option<(u32, [f32; 3])>,
+    pending_sensor: Option<PostureSample>,
+    sensor_seen: bool,
+    sensor_stale_reported: bool,
+    last_flags: TelemetryFlags,
+    last_track: Option<TrackOutput>,
+}
+
+fn check_len(buffer: &'static str, got: usize, needed: usize) -> Result<(), ConfigError> {
+    if got < needed {
+        Err(ConfigError::Memory {
+            buffer,
+            needed,
+            got,
+        })
+    } else {
+        Ok(())
+    }
+}
+
+impl<'m, R: RngCore> Controller<'m, R> {
+    /// Validates `config` and `mem` and builds a disarmed controller drawing noise from `rng`.
+    pub fn new(
+        config: ControllerConfig,
+        mem: ControllerMemory<'m>,
+        rng: R,
+    ) -> Result<Self, ConfigError> {
+        let c = &config;
+        crate::control::check_range("eye_width", c.eye_width as f64, 16.0, 1920.0)
+            .map_err(ConfigError::Range)?;
+        crate::control::check_range("eye_height", c.eye_height as f64, 16.0, 1080.0)
+            .map_err(ConfigError::Range)?;
+        crate::control::check_range("tip_min_confidence", c.tip_min_confidence.into(), 0.0, 1.0)
+            .map_err(ConfigError::Range)?;
+        crate::control::check_range("max_tip_jump_px", c.max_tip_jump_px.into(), 1.0, 4096.0)
+            .map_err(ConfigError::Range)?;
+        c.control.validate().map_err(ConfigError::Range)?;
+        c.safety.validate().map_err(ConfigError::Range)?;
+        c.tip.validate().map_err(ConfigError::Stereo)?;
+        c.dense.validate().map_err(ConfigError::Stereo)?;
+        let b = c.explorer.bounds;
+        let eye_ok = b.width == c.eye_width as f32
+            && b.height == c.eye_height as f32
+            && b.max_disp == f32::from(c.tip.max_disp);
+        if !eye_ok {
+            return Err(ConfigError::Range(RangeError {
+                key: "explorer.bounds",
+                value: f64::from(b.width),
+                min: c.eye_width as f64,
+                max: c.eye_width as f64,
+            }));
+        }
+        let sizes = MemorySizes::for_config(c);
+        check_len("gray_left", mem.gray_left.len(), sizes.gray)?;
+        check_len("gray_right", mem.gray_right.len(), sizes.gray)?;
+        check_len("half_left", mem.half_left.len(), sizes.half)?;
+        check_len("half_right", mem.half_right.len(), sizes.half)?;
+        check_len("disparity", mem.disparity.len(), sizes.disparity)?;
+        check_len(
+            "stereo_scratch",
+            mem.stereo_scratch.len(),
+            sizes.stereo_scratch,
+        )?;
+        let tracker = Tracker::new(c.track).map_err(ConfigError::Track)?;
+        let potential = Potential::new(&c.wells).map_err(ConfigError::Attractor)?;
+        let start = match c.mode {
+            ViewMode::Fixed(t) => t,
+            ViewMode::Attractor => c.centre_target(),
+        };
+        let explorer = Explorer::new(c.explorer, start).map_err(ConfigError::Attractor)?;
+        let activity = ActivityEstimator::new(c.activity).map_err(ConfigError::Activity)?;
+        Ok(Self {
+            selector: CommandSelector::new(c.control),
+            supervisor: Supervisor::new(c.safety),
+            config,
+            mem,
+            rng,
+            tracker,
+            potential,
+            explorer,
+            activity,
+            cycle: 0,
+            frames: 0,
+            frames_rejected: 0,
+            last_frame_us: None,
+            last_tip: None,
+            pending_sensor: None,
+            sensor_seen: false,
+            sensor_stale_reported: false,
+            last_flags: TelemetryFlags::empty(),
+            last_track: None,
+        })
+    }
+
+    /// The configuration in use.
+    pub fn config(&self) -> &ControllerConfig {
+        &self.config
+    }
+
+    /// The supervisor's state.
+    pub fn state(&self) -> SupervisorState {
+        self.supervisor.state()
+    }
+
+    /// Frames rejected since start (wrong size, bad depth image).
+    pub fn frames_rejected(&self) -> u32 {
+        self.frames_rejected
+    }
+
+    /// Checks a frame against the configured geometry.
+    fn validate_frame(&self, f: &Frame<'_>) -> Result<(), ImageError> {
+        let (w, h) = (self.config.eye_width, self.config.eye_height);
+        let left = match f.views {
+            FrameViews::Stereo { left, right } => {
+                if (right.width(), right.height()) != (w, h) {
+                    return Err(ImageError::SizeMismatch);
+                }
+                left
+            }
+            FrameViews::LeftDepth { left, depth } => {
+                if (depth.width, depth.height) != (w, h) || depth.data.len() < w * h {
+                    return Err(ImageError::SizeMismatch);
+                }
+                left
+            }
+        };
+        if (left.width(), left.height()) != (w, h) {
+            return Err(ImageError::SizeMismatch);
+        }
+        Ok(())
+    }
+
+    /// Measures the tip of interest: `(id, [x, y, d], confidence)`.
+    fn measure(&mut self, f: &Frame<'_>, track: &TrackOutput) -> Option<(u32, [f32; 3], f32)> {
+        let inst = track.interest.filter(|i| i.frames_since_seen == 0)?;
+        // Sample the disparity inside the marker, halfway from the tip to the centroid: the
+        // tip itself lies on a depth edge.
+        let det = track.detections().iter().min_by(|a, b| {
+            let da = (a.tip[0] - inst.x).abs() + (a.tip[1] - inst.y).abs();
+            let db = (b.tip[0] - inst.x).abs() + (b.tip[1] - inst.y).abs();
+            da.total_cmp(&db)
+        })?;
+        let sx = 0.5 * (det.tip[0] + det.centroid[0]);
+        let sy = 0.5 * (det.tip[1] + det.centroid[1]);
+        let (w, h) = (self.config.eye_width, self.config.eye_height);
+        if !(sx.is_finite() && sy.is_finite()) {
+            return None;
+        }
+        let px = (sx.max(0.0) as usize).min(w - 1);
+        let py = (sy.max(0.0) as usize).min(h - 1);
+        let d = match f.views {
+            FrameViews::Stereo { .. } => self.stereo_disparity(px, py),
+            FrameViews::LeftDepth { depth, .. } => median_depth(&depth, px, py, 2),
+        }?;
+        let max_d = f32::from(self.config.tip.max_disp);
+        if !(d.is_finite() && (0.0..=max_d).contains(&d)) {
+            return None;
+        }
+        Some((inst.id, [inst.x, inst.y, d], inst.confidence))
+    }
+
+    /// The tip fast path at full resolution, else the dense half-resolution map.
+    fn stereo_disparity(&self, px: usize, py: usize) -> Option<f32> {
+        let (w, h) = (self.config.eye_width, self.config.eye_height);
+        let left = Gray8View::packed(self.mem.gray_left, w, h).ok()?;
+        let right = Gray8View::packed(self.mem.gray_right, w, h).ok()?;
+        if let Ok(t) = stereo::tip_disparity(&left, &right, px as u32, py as u32, &self.config.tip)
+            && t.consistent
+            && t.confidence.to_num::<f32>() >= self.config.tip_min_confidence
+        {
+            return Some(t.disparity.to_num::<f32>());
+        }
+        let (hw, hh) = ((w / 2).max(1), (h / 2).max(1));
+        let map = self.mem.disparity.get(..hw * hh)?;
+        let depth_like = |x: usize, y: usize| -> Option<f32> {
+            let v = *map.get(y * hw + x)?;
+            (v != stereo::INVALID_DISPARITY).then_some(f32::from(v) / 16.0 * 2.0)
+        };
+        median_window(hw, hh, px / 2, py / 2, 2, depth_like)
+    }
+
+    fn prepare_stereo(&mut self, left: &Rgb8View<'_>, right: &Rgb8View<'_>) -> bool {
+        let (w, h) = (self.config.eye_width, self.config.eye_height);
+        let (hw, hh) = ((w / 2).max(1), (h / 2).max(1));
+        let ok = (|| -> Option<()> {
+            left.to_gray(&mut Gray8Mut::packed(self.mem.gray_left, w, h).ok()?)
+                .ok()?;
+            right
+                .to_gray(&mut Gray8Mut::packed(self.mem.gray_right, w, h).ok()?)
+                .ok()?;
+            let gl = Gray8View::packed(self.mem.gray_left, w, h).ok()?;
+            let gr = Gray8View::packed(self.mem.gray_right, w, h).ok()?;
+            stereo::downsample2(&gl, &mut Gray8Mut::packed(self.mem.half_left, hw, hh).ok()?)
+                .ok()?;
+            stereo::downsample2(
+                &gr,
+                &mut Gray8Mut::packed(self.mem.half_right, hw, hh).ok()?,
+            )
+            .ok()?;
+            let hl = Gray8View::packed(self.mem.half_left, hw, hh).ok()?;
+            let hr = Gray8View::packed(self.mem.half_right, hw, hh).ok()?;
+            let out = self.mem.disparity.get_mut(..hw * hh)?;
+            stereo::compute_disparity(&hl, &hr, &self.config.dense, out, self.mem.stereo_scratch)
+                .ok()?;
+            Some(())
+        })();
+        ok.is_some()
+    }
+
+    fn handle_params(
+        &mut self,
+        console: &[ConsoleCommand],
+        replies: &mut heapless::Vec<ControllerMessage, MAX_CONSOLE_REPLIES>,
+        events: &mut heapless::Vec<Event, MAX_EVENTS>,
+        now: u64,
+    ) {
+        for cmd in console {
+            let reply = match *cmd {
+                ConsoleCommand::SetParam { param, value } => match self.set_param(param, value) {
+                    Ok(()) => {
+                        let _ = events.push(Event {
+                            time_us: now,
+                            code: EventCode::ParamChanged,
+                            value: i32::from(param),
+                        });
+                        ControllerMessage::ParamValue { param, value }
+                    }
+                    Err(reason) => ControllerMessage::ParamRefused {
+                        param,
+                        value,
+                        reason,
+                    },
+                },
+                ConsoleCommand::GetParam { param } => match self.get_param(param) {
+                    Some(value) => ControllerMessage::ParamValue { param, value },
+                    None => ControllerMessage::ParamRefused {
+                        param,
+                        value: 0,
+                        reason: RefuseReason::UnknownParam,
+                    },
+                },
+                ConsoleCommand::StatusRequest => ControllerMessage::Status(StatusReport {
+                    state: self.supervisor.state(),
+                    faults: self.supervisor.faults(),
+                    uptime_us: now,
+                    frames: self.frames,
+                    deadline_misses: 0,
+                }),
+                _ => continue,
+            };
+            let _ = replies.push(reply);
+        }
+    }
+
+    fn get_param(&self, id: u16) -> Option<i32> {
+        let c = &self.config;
+        Some(match Param::from_id(id)? {
+            Param::DeadBandPx => c.control.dead_band_px as i32,
+            Param::DeadBandDisp => (c.control.dead_band_disp * 16.0) as i32,
+            Param::MinSpeed => c.control.min_speed.into(),
+            Param::MaxSpeed => c.control.max_speed.into(),
+            Param::Mode => i32::from(matches!(c.mode, ViewMode::Fixed(_))),
+            Param::ResumeFrames => c.safety.resume_frames as i32,
+            Param::MaxMoveMs => (c.safety.max_move_us / 1000) as i32,
+        })
+    }
+
+    fn set_param(&mut self, id: u16, value: i32) -> Result<(), RefuseReason> {
+        let param = Param::from_id(id).ok_or(RefuseReason::UnknownParam)?;
+        let disarmed = self.supervisor.state() == SupervisorState::Disarmed;
+        let mut control = self.config.control;
+        let mut safety = self.config.safety;
+        match param {
+            Param::DeadBandPx => control.dead_band_px = value as f32,
+            Param::DeadBandDisp => control.dead_band_disp = value as f32 / 16.0,
+            Param::MinSpeed => control.min_speed = value.clamp(0, 0xFFFF) as u16,
+            Param::MaxSpeed => control.max_speed = value.clamp(0, 0xFFFF) as u16,
+            Param::Mode | Param::ResumeFrames | Param::MaxMoveMs if !disarmed => {
+                return Err(RefuseReason::NotWhileArmed);
+            }
+            Param::Mode => {
+                self.config.mode = match value {
+                    0 => ViewMode::Attractor,
+                    1 => ViewMode::Fixed(self.config.centre_target()),
+                    _ => return Err(RefuseReason::OutOfRange),
+                };
+                return Ok(());
+            }
+            Param::ResumeFrames => safety.resume_frames = value.max(0) as u32,
+            Param::MaxMoveMs => safety.max_move_us = (value.max(0) as u64) * 1000,
+        }
+        if value < 0 || control.validate().is_err() || safety.validate().is_err() {
+            return Err(RefuseReason::OutOfRange);
+        }
+        self.config.control = control;
+        self.config.safety = safety;
+        self.selector.set_config(control);
+        if !self.supervisor.set_config(safety) && safety != *self.supervisor.config() {
+            return Err(RefuseReason::NotWhileArmed);
+        }
+        Ok(())
+    }
+
+    /// One control cycle at controller time `now_us`.
+    pub fn step(&mut self, now_us: u64, inputs: &Inputs<'_>) -> Outputs {
+        let mut events = heapless::Vec::<Event, MAX_EVENTS>::new();
+        let mut replies = heapless::Vec::new();
+        self.cycle = self.cycle.wrapping_add(1);
+
+        // Sensor samples: convert the wire format to the activity estimator's.
+        let mut posture = None;
+        let mut sensor_invalid = false;
+        if let Some((received_us, s)) = inputs.sensor {
+            let mut angles = [0i32; JOINTS];
+            for (a, v) in angles.iter_mut().zip(s.angles_cdeg) {
+                *a = i32::from(v);
+            }
+            posture = Some(PostureSample::from_centidegrees(
+                received_us,
+                angles,
+                s.valid_mask,
+            ));
+            if self.sensor_stale_reported {
+                self.sensor_stale_reported = false;
+                let _ = events.push(Event {
+                    time_us: now_us,
+                    code: EventCode::SensorRestored,
+                    value: 0,
+                });
+            }
+            self.sensor_seen = true;
+            sensor_invalid = s.valid_mask == 0;
+        }
+        if posture.is_some() {
+            self.pending_sensor = posture;
+        }
+
+        // The frame: validate, track, measure.
+        let mut new_frame = false;
+        let mut tip: Option<(u32, [f32; 3], f32)> = None;
+        let mut external_depth = false;
+        let mut track_out = None;
+        if let Some(f) = inputs.frame {
+            match self.validate_frame(&f) {
+                Err(_) => {
+                    self.frames_rejected = self.frames_rejected.saturating_add(1);
+                    let _ = events.push(Event {
+                        time_us: now_us,
+                        code: EventCode::FrameRejected,
+                        value: f.id as i32,
+                    });
+                }
+                Ok(()) => {
+                    let (left, stereo_ok) = match f.views {
+                        FrameViews::Stereo { left, right } => {
+                            (left, self.prepare_stereo(&left, &right))
+                        }
+                        FrameViews::LeftDepth { left, .. } => {
+                            external_depth = true;
+                            (left, true)
+                        }
+                    };
+                    new_frame = true;
+                    self.frames = self.frames.saturating_add(1);
+                    self.last_frame_us = Some(f.timestamp_us);
+                    if let Ok(t) =
+                        self.tracker
+                            .process(&left, self.config.pixel_aspect, self.mem.track)
+                    {
+                        if stereo_ok {
+                            tip = self.measure(&f, &t);
+                        }
+                        track_out = Some(t);
+                    }
+                }
+            }
+        }
+        if new_frame {
+            self.last_track = track_out;
+        }
+
+        let frame_age_us = self.last_frame_us.map(|t| now_us.saturating_sub(t));
+        let tip_xyz = tip.map(|(_, p, _)| p);
+        let consistent = match (tip, self.last_tip) {
+            (Some((id, p, _)), Some((pid, q))) => {
+                let dx = p[0] - q[0];
+                let dy = p[1] - q[1];
+                id == pid && libm::sqrtf(dx * dx + dy * dy) <= self.config.max_tip_jump_px
+            }
+            _ => false,
+        };
+        if new_frame {
+            self.last_tip = tip.map(|(id, p, _)| (id, p));
+        }
+
+        // Activity and the desired view.
+        let view = ViewGeometry {
+            width: self.config.eye_width as f32,
+            height: self.config.eye_height as f32,
+            max_disp: f32::from(self.config.tip.max_disp),
+        };
+        let obs = tip.map(|(_, p, conf)| TipObservation {
+            x: p[0],
+            y: p[1],
+            d: p[2],
+            confidence: conf,
+        });
+        let pending = self.pending_sensor.take();
+        let activity = self
+            .activity
+            .update(now_us, pending.as_ref(), obs.as_ref(), view);
+        let stale = activity.flags.contains(ActivityFlags::SENSOR_STALE);
+        if stale && !self.sensor_stale_reported {
+            self.sensor_stale_reported = true;
+            let _ = events.push(Event {
+                time_us: now_us,
+                code: EventCode::SensorStale,
+                value: -1,
+            });
+        }
+        let desired = match self.config.mode {
+            ViewMode::Fixed(t) => t,
+            ViewMode::Attractor if new_frame => {
+                self.explorer
+                    .step(&self.potential, activity.activity, &mut self.rng)
+            }
+            ViewMode::Attractor => self.explorer.state(),
+        };
+
+        // Command selection, then the supervisor.
+        let request = match tip_xyz {
+            Some(p) => self.selector.decide(now_us, ViewError::between(p, desired)),
+            None => {
+                self.selector.halt(now_us);
+                Decision::Stop
+            }
+        };
+        self.handle_params(inputs.console, &mut replies, &mut events, now_us);
+        let sup = self.supervisor.step(&SupervisorInputs {
+            now_us,
+            console: inputs.console,
+            robot: inputs.robot,
+            frame_age_us,
+            new_frame,
+            tip_valid: tip.is_some(),
+            tip_consistent: consistent,
+            request,
+        });
+        if sup.halted || !sup.robot.0.is_motion() {
+            self.selector.halt(now_us);
+        }
+        for e in sup.events.iter() {
+            if events.push(*e).is_err() {
+                break;
+            }
+        }
+
+        let mut flags = TelemetryFlags::DESIRED_VALID;
+        flags.set(TelemetryFlags::TIP_VALID, tip.is_some());
+        flags.set(
+            TelemetryFlags::SENSOR_MISSING,
+            activity.flags.contains(ActivityFlags::SENSOR_MISSING) || !self.sensor_seen,
+        );
+        flags.set(TelemetryFlags::SENSOR_STALE, stale);
+        flags.set(
+            TelemetryFlags::SENSOR_INVALID,
+            sensor_invalid || activity.flags.contains(ActivityFlags::SENSOR_INVALID),
+        );
+        flags.set(TelemetryFlags::ROBOT_STALE, sup.robot_stale);
+        flags.set(TelemetryFlags::FRAME_STALE, sup.frame_stale);
+        flags.set(TelemetryFlags::LIMIT_REACHED, sup.limit_reached);
+        flags.set(TelemetryFlags::EXTERNAL_DEPTH, external_depth);
+        flags.set(
+            TelemetryFlags::BASELINE,
+            matches!(self.config.mode, ViewMode::Fixed(_)),
+        );
+        let capacity = self.last_track.is_some_and(|t| {
+            let c = t.conditions;
+            c.labels_exhausted || c.runs_exhausted
+        });
+        flags.set(TelemetryFlags::TRACK_CAPACITY, capacity);
+        self.last_flags = flags;
+
+        let fixed = |v: f32| (v * POSITION_SCALE as f32) as i32;
+        let (command, speed) = match sup.robot.0 {
+            Command::Move { speed, .. } => (Some(sup.robot.0.msg_type()), speed),
+            c => (Some(c.msg_type()), 0),
+        };
+        let telemetry = Telemetry {
+            cycle: self.cycle,
+            time_us: now_us,
+            state: sup.state,
+            command,
+            speed,
+            flags,
+            tip: tip_xyz.map_or([0; 3], |p| p.map(fixed)),
+            desired: desired.map(fixed),
+            activity: (activity.activity.clamp(0.0, 1.0) * f32::from(ACTIVITY_SCALE)) as u16,
+            instruments: self.last_track.map_or(0, |t| t.n_instruments),
+            cycle_us: 0,
+            deadline_misses: 0,
+            frames_dropped: self.frames_rejected,
+        };
+        Outputs {
+            robot: sup.robot,
+            telemetry,
+            events,
+            console_replies: replies,
+            tip: tip_xyz,
+            desired,
+            activity,
+            track: if new_frame { track_out } else { None },
+        }
+    }
+}
+
+/// Median of the valid values in a `(2r+1)^2` window (bounded: at most 81 values).
+fn median_window(
+    w: usize,
+    h: usize,
+    cx: usize,
+    cy: usize,
+    r: usize,
+    value: impl Fn(usize, usize) -> Option<f32>,
+) -> Option<f32> {
+    let mut vals = [0f32; 81];
+    let mut n = 0;
+    let r = r.min(4);
+    for y in cy.saturating_sub(r)..=(cy + r).min(h.saturating_sub(1)) {
+        for x in cx.saturating_sub(r)..=(cx + r).min(w.saturating_sub(1)) {
+            if let Some(v) = value(x, y)
+                && n < vals.len()
+            {
+                vals[n] = v;
+                n += 1;
+            }
+        }
+    }
+    if n == 0 {
+        return None;
+    }
+    let vals = &mut vals[..n];
+    vals.sort_unstable_by(f32::total_cmp);
+    Some(vals[n / 2])
+}
+
+fn median_depth(depth: &DepthView<'_>, x: usize, y: usize, r: usize) -> Option<f32> {
+    median_window(depth.width, depth.height, x, y, r, |x, y| {
+        let v = *depth.data.get(y * depth.width + x)?;
+        (v != autoscope_protocol::stream::DEPTH_INVALID).then_some(f32::from(v) / 16.0)
+    })
+}

@@ -1,0 +1,273 @@
+//! The controller on the wire: bytes in from the robot, sensor and console links, bytes out to
+//! the robot and the console, around one [`Controller::step`] per cycle.
+//!
+//! Both the real-time runtime (`autoscope-rt`) and the HIL emulator drive the controller
+//! through this layer, so the emulator exercises exactly the bytes the real box exchanges.
+//! Each link has its own [`FrameDecoder`] (resynchronising after garbage) and
+//! [`SeqTracker`]; a frame of the wrong link or with a payload that does not parse is counted
+//! and dropped, never acted on.
+
+use autoscope_protocol::console::{ConsoleCommand, ControllerMessage};
+use autoscope_protocol::robot::Reply;
+use autoscope_protocol::sensor::ErgoSample;
+use autoscope_protocol::{
+    CONTROL_LINK_ENCODED_LEN, FeedResult, FrameDecoder, Message, SeqTracker, encode,
+    wire_len_for_payload,
+};
+use rand_core::RngCore;
+
+use crate::cycle::{Controller, Frame, Inputs, Outputs};
+use crate::safety::MAX_EVENTS;
+
+/// Most robot replies taken per cycle (later ones wait for the next cycle's bytes).
+pub const MAX_ROBOT_REPLIES: usize = 16;
+/// Most console commands taken per cycle.
+pub const MAX_CONSOLE_COMMANDS: usize = 8;
+/// Bytes of robot output one cycle can need.
+pub const ROBOT_TX_LEN: usize = wire_len_for_payload(24);
+/// Bytes of console output one cycle can need: telemetry, events and replies.
+pub const CONSOLE_TX_LEN: usize =
+    (1 + MAX_EVENTS + crate::cycle::MAX_CONSOLE_REPLIES) * wire_len_for_payload(64);
+
+/// Counters of one link.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LinkStats {
+    /// Frames accepted.
+    pub frames: u32,
+    /// Candidates rejected by the decoder (bad CRC, COBS, overlong, version, type).
+    pub frame_errors: u32,
+    /// Frames with a good CRC whose payload did not parse, or that belong to another link.
+    pub rejected: u32,
+    /// Frames the sender numbered but that never arrived.
+    pub lost: u32,
+    /// Messages dropped because a cycle's capacity was full.
+    pub overflow: u32,
+}
+
+/// Bytes received on each link since the last cycle.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct LinkBytes<'a> {
+    /// From the robot.
+    pub robot: &'a [u8],
+    /// From the ergonomic sensors.
+    pub sensor: &'a [u8],
+    /// From the console.
+    pub console: &'a [u8],
+}
+
+/// What one node cycle wrote and decided.
+#[derive(Debug, Clone)]
+pub struct NodeOutput {
+    /// Bytes written to the robot buffer.
+    pub robot_len: usize,
+    /// Bytes written to the console buffer.
+    pub console_len: usize,
+    /// The controller's outputs.
+    pub outputs: Outputs,
+}
+
+/// The controller with its link decoders.
+pub struct Node<'m, R: RngCore> {
+    /// The controller.
+    pub controller: Controller<'m, R>,
+    robot_rx: FrameDecoder<CONTROL_LINK_ENCODED_LEN>,
+    sensor_rx: FrameDecoder<CONTROL_LINK_ENCODED_LEN>,
+    console_rx: FrameDecoder<CONTROL_LINK_ENCODED_LEN>,
+    robot_seq: SeqTracker,
+    sensor_seq: SeqTracker,
+    console_seq: SeqTracker,
+    console_tx_seq: u16,
+    /// Robot link counters.
+    pub robot_stats: LinkStats,
+    /// Sensor link counters.
+    pub sensor_stats: LinkStats,
+    /// Console link counters.
+    pub console_stats: LinkStats,
+    /// Console messages that did not fit the output buffer.
+    pub console_tx_dropped: u32,
+    cycle_us: u32,
+    deadline_misses: u32,
+    frames_dropped: u32,
+}
+
+/// Feeds `bytes` through `dec`, calling `on` for every message that parses.
+fn drain<const N: usize>(
+    dec: &mut FrameDecoder<N>,
+    seq: &mut SeqTracker,
+    stats: &mut LinkStats,
+    mut bytes: &[u8],
+    mut on: impl FnMut(Message<'_>) -> bool,
+) {
+    loop {
+        match dec.feed(bytes) {
+            FeedResult::Consumed => break,
+            FeedResult::Error { remaining, .. } => {
+                stats.frame_errors = stats.frame_errors.saturating_add(1);
+                bytes = remaining;
+            }
+            FeedResult::Frame { frame, remaining } => {
+                bytes = remaining;
+                let before = seq.lost;
+                seq.observe(frame.seq);
+                stats.lost = stats.lost.saturating_add(seq.lost - before);
+                match Message::parse(&frame) {
+                    Ok(m) => {
+                        if on(m) {
+                            stats.frames = stats.frames.saturating_add(1);
+                        } else {
+                            stats.rejected = stats.rejected.saturating_add(1);
+                        }
+                    }
+                    Err(_) => stats.rejected = stats.rejected.saturating_add(1),
+                }
+            }
+        }
+    }
+}
+
+impl<'m, R: RngCore> Node<'m, R> {
+    /// Wraps a controller.
+    pub fn new(controller: Controller<'m, R>) -> Self {
+        Self {
+            controller,
+            robot_rx: FrameDecoder::new(),
+            sensor_rx: FrameDecoder::new(),
+            console_rx: FrameDecoder::new(),
+            robot_seq: SeqTracker::new(),
+            sensor_seq: SeqTracker::new(),
+            console_seq: SeqTracker::new(),
+            console_tx_seq: 0,
+            robot_stats: LinkStats::default(),
+            sensor_stats: LinkStats::default(),
+            console_stats: LinkStats::default(),
+            console_tx_dropped: 0,
+            cycle_us: 0,
+            deadline_misses: 0,
+            frames_dropped: 0,
+        }
+    }
+
+    /// Timing figures the runtime measured, reported in the next telemetry.
+    pub fn set_timing(&mut self, cycle_us: u32, deadline_misses: u32, frames_dropped: u32) {
+        self.cycle_us = cycle_us;
+        self.deadline_misses = deadline_misses;
+        self.frames_dropped = frames_dropped;
+    }
+
+    /// Forgets partial frames of a link that was closed and reopened.
+    pub fn reset_links(&mut self) {
+        self.robot_rx.reset();
+        self.sensor_rx.reset();
+        self.console_rx.reset();
+    }
+
+    /// One cycle: decode the received bytes, step the controller, encode its output into
+    /// `robot_tx` (at least [`ROBOT_TX_LEN`] bytes) and `console_tx` (up to
+    /// [`CONSOLE_TX_LEN`] bytes; what does not fit is counted in `console_tx_dropped`).
+    pub fn cycle(
+        &mut self,
+        now_us: u64,
+        frame: Option<Frame<'_>>,
+        rx: LinkBytes<'_>,
+        robot_tx: &mut [u8],
+        console_tx: &mut [u8],
+    ) -> NodeOutput {
+        let mut replies = heapless::Vec::<Reply, MAX_ROBOT_REPLIES>::new();
+        let mut overflow = 0u32;
+        drain(
+            &mut self.robot_rx,
+            &mut self.robot_seq,
+            &mut self.robot_stats,
+            rx.robot,
+            |m| match m {
+                Message::RobotReply(r) => {
+                    if replies.push(r).is_err() {
+                        overflow += 1;
+                    }
+                    true
+                }
+                _ => false,
+            },
+        );
+        self.robot_stats.overflow = self.robot_stats.overflow.saturating_add(overflow);
+
+        let mut sample: Option<ErgoSample> = None;
+        drain(
+            &mut self.sensor_rx,
+            &mut self.sensor_seq,
+            &mut self.sensor_stats,
+            rx.sensor,
+            |m| match m {
+                Message::Sensor(s) => {
+                    // Keep the newest by the sensor's own clock.
+                    if sample.is_none_or(|p| s.timestamp_us >= p.timestamp_us) {
+                        sample = Some(s);
+                    }
+                    true
+                }
+                _ => false,
+            },
+        );
+
+        let mut console = heapless::Vec::<ConsoleCommand, MAX_CONSOLE_COMMANDS>::new();
+        let mut overflow = 0u32;
+        drain(
+            &mut self.console_rx,
+            &mut self.console_seq,
+            &mut self.console_stats,
+            rx.console,
+            |m| match m {
+                Message::Console(c) => {
+                    // An emergency stop is never dropped: it replaces the oldest command.
+                    if let Err(c) = console.push(c) {
+                        overflow += 1;
+                        if c == ConsoleCommand::EmergencyStop {
+                            console.remove(0);
+                            let _ = console.push(c);
+                        }
+                    }
+                    true
+                }
+                _ => false,
+            },
+        );
+        self.console_stats.overflow = self.console_stats.overflow.saturating_add(overflow);
+
+        let outputs = self.controller.step(
+            now_us,
+            &Inputs {
+                frame,
+                sensor: sample.map(|s| (now_us, s)),
+                robot: &replies,
+                console: &console,
+            },
+        );
+
+        let (cmd, seq) = outputs.robot;
+        let robot_len = encode(&Message::RobotCommand(cmd), seq, robot_tx).unwrap_or(0);
+
+        let mut telemetry = outputs.telemetry;
+        telemetry.cycle_us = self.cycle_us;
+        telemetry.deadline_misses = self.deadline_misses;
+        telemetry.frames_dropped = telemetry.frames_dropped.saturating_add(self.frames_dropped);
+        let mut console_len = 0;
+        let msgs = core::iter::once(ControllerMessage::Telemetry(telemetry))
+            .chain(outputs.events.iter().map(|e| ControllerMessage::Event(*e)))
+            .chain(outputs.console_replies.iter().copied());
+        for m in msgs {
+            let dst = console_tx.get_mut(console_len..).unwrap_or(&mut []);
+            match encode(&Message::Controller(m), self.console_tx_seq, dst) {
+                Ok(n) => {
+                    console_len += n;
+                    self.console_tx_seq = self.console_tx_seq.wrapping_add(1);
+                }
+                Err(_) => self.console_tx_dropped = self.console_tx_dropped.saturating_add(1),
+            }
+        }
+        NodeOutput {
+            robot_len,
+            console_len,
+            outputs,
+        }
+    }
+}

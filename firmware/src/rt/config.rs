@@ -1,0 +1,333 @@
+//! The runtime's TOML configuration, validated with errors that name the key, the value and
+//! the allowed range.
+
+extern crate std;
+
+use std::format;
+use std::path::{Path, PathBuf};
+use std::string::{String, ToString};
+
+use serde::Deserialize;
+
+use crate::cycle::{ControllerConfig, ViewMode};
+use crate::track::PixelAspect;
+
+/// A configuration that could not be used.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RtConfigError {
+    /// The key, e.g. `safety.robot_reply_timeout_ms` (or the file for I/O and syntax errors).
+    pub key: String,
+    /// The value given.
+    pub value: String,
+    /// What is allowed.
+    pub allowed: String,
+}
+
+impl std::fmt::Display for RtConfigError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "config: {} = {} is not allowed ({})",
+            self.key, self.value, self.allowed
+        )
+    }
+}
+
+impl std::error::Error for RtConfigError {}
+
+fn err(key: &str, value: impl ToString, allowed: impl ToString) -> RtConfigError {
+    RtConfigError {
+        key: key.to_string(),
+        value: value.to_string(),
+        allowed: allowed.to_string(),
+    }
+}
+
+fn range<T: PartialOrd + ToString + Copy>(
+    key: &str,
+    v: T,
+    lo: T,
+    hi: T,
+) -> Result<T, RtConfigError> {
+    if v >= lo && v <= hi {
+        Ok(v)
+    } else {
+        Err(err(
+            key,
+            v.to_string(),
+            format!("{}..={}", lo.to_string(), hi.to_string()),
+        ))
+    }
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Ports {
+    robot: Option<String>,
+    console: Option<String>,
+    sensor: Option<String>,
+    baud: Option<u32>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Stream {
+    listen: Option<String>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Cycle {
+    period_us: Option<u64>,
+    seed: Option<u64>,
+    realtime: Option<bool>,
+    priority: Option<u8>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct View {
+    eye_width: Option<usize>,
+    eye_height: Option<usize>,
+    pixel_aspect: Option<u8>,
+    max_disp: Option<u16>,
+    working_disp: Option<f32>,
+    mode: Option<String>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Control {
+    dead_band_px: Option<f32>,
+    dead_band_disp: Option<f32>,
+    min_speed: Option<u16>,
+    max_speed: Option<u16>,
+    min_reverse_dwell_ms: Option<u64>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Limits {
+    pan_mdeg: Option<[i32; 2]>,
+    tilt_mdeg: Option<[i32; 2]>,
+    insertion_um: Option<[i32; 2]>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Safety {
+    robot_reply_timeout_ms: Option<u64>,
+    max_frame_age_periods: Option<u32>,
+    resume_frames: Option<u32>,
+    max_move_ms: Option<u64>,
+    limits: Option<Limits>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PotentialRef {
+    file: Option<String>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct File {
+    ports: Option<Ports>,
+    stream: Option<Stream>,
+    cycle: Option<Cycle>,
+    view: Option<View>,
+    control: Option<Control>,
+    safety: Option<Safety>,
+    potential: Option<PotentialRef>,
+}
+
+/// The validated runtime configuration.
+#[derive(Debug, Clone)]
+pub struct RtConfig {
+    /// Robot serial port.
+    pub robot_port: String,
+    /// Console serial port.
+    pub console_port: String,
+    /// Ergonomic sensor serial port, if any.
+    pub sensor_port: Option<String>,
+    /// Baud rate of every port.
+    pub baud: u32,
+    /// Where the frame stream server listens (loopback unless given explicitly).
+    pub listen: String,
+    /// Cycle period, us.
+    pub period_us: u64,
+    /// Seed of the attractor noise.
+    pub seed: u64,
+    /// Try mlockall and SCHED_FIFO.
+    pub realtime: bool,
+    /// SCHED_FIFO priority.
+    pub priority: u8,
+    /// The controller's configuration.
+    pub controller: ControllerConfig,
+}
+
+/// Parses and validates a configuration; `base` resolves the potential file's path.
+pub fn parse_rt_config(text: &str, base: &Path) -> Result<RtConfig, RtConfigError> {
+    let file: File = toml::from_str(text).map_err(|e| RtConfigError {
+        key: "<syntax>".into(),
+        value: e.message().into(),
+        allowed: e
+            .span()
+            .map(|s| {
+                let line = text[..s.start.min(text.len())].lines().count().max(1);
+                format!("valid TOML; see line {line}")
+            })
+            .unwrap_or_else(|| "valid TOML".into()),
+    })?;
+    let ports = file.ports.unwrap_or_default();
+    let robot_port = ports
+        .robot
+        .ok_or_else(|| err("ports.robot", "<missing>", "a serial device path"))?;
+    let console_port = ports
+        .console
+        .ok_or_else(|| err("ports.console", "<missing>", "a serial device path"))?;
+    let baud = range(
+        "ports.baud",
+        ports.baud.unwrap_or(115_200),
+        9_600,
+        4_000_000,
+    )?;
+    let listen = file
+        .stream
+        .and_then(|s| s.listen)
+        .unwrap_or_else(|| "127.0.0.1:7700".into());
+    if listen.parse::<std::net::SocketAddr>().is_err() {
+        return Err(err(
+            "stream.listen",
+            &listen,
+            "an address like 127.0.0.1:7700",
+        ));
+    }
+    let cycle = file.cycle.unwrap_or_default();
+    let period_us = range(
+        "cycle.period_us",
+        cycle.period_us.unwrap_or(33_333),
+        5_000,
+        200_000,
+    )?;
+    let priority = range("cycle.priority", cycle.priority.unwrap_or(80), 1, 99)?;
+
+    let v = file.view.unwrap_or_default();
+    let eye_width = range("view.eye_width", v.eye_width.unwrap_or(960), 16, 1920)?;
+    let eye_height = range("view.eye_height", v.eye_height.unwrap_or(1080), 16, 1080)?;
+    let aspect = range("view.pixel_aspect", v.pixel_aspect.unwrap_or(2), 1, 4)?;
+    let max_disp = range("view.max_disp", v.max_disp.unwrap_or(64), 16, 512)?;
+    let working = range(
+        "view.working_disp",
+        v.working_disp.unwrap_or(32.0),
+        1.0,
+        f32::from(max_disp),
+    )?;
+    let pixel_aspect =
+        PixelAspect::new(aspect).ok_or_else(|| err("view.pixel_aspect", aspect, "1..=4"))?;
+    let mut c = ControllerConfig::for_eye(eye_width, eye_height, pixel_aspect, max_disp, working);
+    c.mode = match v.mode.as_deref().unwrap_or("attractor") {
+        "attractor" => ViewMode::Attractor,
+        "fixed" => ViewMode::Fixed(c.centre_target()),
+        other => return Err(err("view.mode", other, "\"attractor\" or \"fixed\"")),
+    };
+    if let Some(ctl) = file.control {
+        if let Some(x) = ctl.dead_band_px {
+            c.control.dead_band_px = range("control.dead_band_px", x, 1.0, 500.0)?;
+        }
+        if let Some(x) = ctl.dead_band_disp {
+            c.control.dead_band_disp = range("control.dead_band_disp", x, 0.5, 100.0)?;
+        }
+        if let Some(x) = ctl.min_speed {
+            c.control.min_speed = range("control.min_speed", x, 1, 1000)?;
+        }
+        if let Some(x) = ctl.max_speed {
+            c.control.max_speed = range("control.max_speed", x, c.control.min_speed, 1000)?;
+        }
+        if let Some(x) = ctl.min_reverse_dwell_ms {
+            c.control.min_reverse_dwell_us =
+                range("control.min_reverse_dwell_ms", x, 0, 5_000)? * 1000;
+        }
+    }
+    c.safety.frame_period_us = period_us;
+    if let Some(s) = file.safety {
+        if let Some(x) = s.robot_reply_timeout_ms {
+            c.safety.robot_reply_timeout_us =
+                range("safety.robot_reply_timeout_ms", x, 10, 1000)? * 1000;
+        }
+        if let Some(x) = s.max_frame_age_periods {
+            c.safety.max_frame_age_periods = range("safety.max_frame_age_periods", x, 1, 10)?;
+        }
+        if let Some(x) = s.resume_frames {
+            c.safety.resume_frames = range("safety.resume_frames", x, 1, 60)?;
+        }
+        if let Some(x) = s.max_move_ms {
+            c.safety.max_move_us = range("safety.max_move_ms", x, 100, 30_000)? * 1000;
+        }
+        if let Some(l) = s.limits {
+            let pair = |key: &str, v: Option<[i32; 2]>, cur: (i32, i32)| match v {
+                None => Ok(cur),
+                Some([lo, hi]) if lo <= hi => Ok((lo, hi)),
+                Some([lo, hi]) => Err(err(
+                    key,
+                    format!("[{lo}, {hi}]"),
+                    "[min, max] with min <= max",
+                )),
+            };
+            c.safety.limits.pan_mdeg = pair(
+                "safety.limits.pan_mdeg",
+                l.pan_mdeg,
+                c.safety.limits.pan_mdeg,
+            )?;
+            c.safety.limits.tilt_mdeg = pair(
+                "safety.limits.tilt_mdeg",
+                l.tilt_mdeg,
+                c.safety.limits.tilt_mdeg,
+            )?;
+            c.safety.limits.insertion_um = pair(
+                "safety.limits.insertion_um",
+                l.insertion_um,
+                c.safety.limits.insertion_um,
+            )?;
+        }
+    }
+    if let Some(file) = file.potential.and_then(|p| p.file) {
+        let path: PathBuf = base.join(&file);
+        let text = std::fs::read_to_string(&path).map_err(|e| {
+            err(
+                "potential.file",
+                path.display(),
+                format!("a readable file ({e})"),
+            )
+        })?;
+        let wells = crate::attractor::toml_config::parse_potential_toml::<
+            { crate::attractor::MAX_WELLS },
+        >(&text)
+        .map_err(|e| {
+            err(
+                "potential.file",
+                path.display(),
+                format!("a potential file: {e}"),
+            )
+        })?;
+        c.wells = wells;
+    }
+    c.control
+        .validate()
+        .map_err(|e| err(e.key, e.value, format!("{}..={}", e.min, e.max)))?;
+    c.safety
+        .validate()
+        .map_err(|e| err(e.key, e.value, format!("{}..={}", e.min, e.max)))?;
+    Ok(RtConfig {
+        robot_port,
+        console_port,
+        sensor_port: ports.sensor,
+        baud,
+        listen,
+        period_us,
+        seed: cycle.seed.unwrap_or(1),
+        realtime: cycle.realtime.unwrap_or(true),
+        priority,
+        controller: c,
+    })
+}

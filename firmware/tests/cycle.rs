@@ -1,0 +1,304 @@
+//! The control cycle end to end on synthetic stereo frames with known geometry: tip
+//! measurement, arming, motion only when safe, replay determinism, the external-depth mode.
+
+use autoscope_firmware::cycle::{
+    Controller, ControllerConfig, DepthView, Frame, FrameViews, Inputs, Outputs, ViewMode,
+};
+use autoscope_firmware::heap::leak_memory;
+use autoscope_firmware::image::Rgb8View;
+use autoscope_firmware::track::PixelAspect;
+use autoscope_protocol::console::{ConsoleCommand, EventCode, SupervisorState, TelemetryFlags};
+use autoscope_protocol::robot::{Command, LimitFlags, Reply, RobotFaults, Status};
+use rand_pcg::Pcg32;
+
+const W: usize = 640;
+const H: usize = 480;
+const BG_DISP: f32 = 20.0;
+const PERIOD: u64 = 33_333;
+
+fn hash(x: i32, y: i32) -> u32 {
+    let mut h = (x as u32).wrapping_mul(0x9E37_79B1) ^ (y as u32).wrapping_mul(0x85EB_CA77);
+    h ^= h >> 15;
+    h = h.wrapping_mul(0x2C1B_3C6D);
+    h ^ (h >> 12)
+}
+
+/// Tissue-like texture: smooth value noise, pinkish red (never passes the marker thresholds).
+fn tissue(x: f32, y: f32) -> [u8; 3] {
+    let (xi, yi) = ((x / 3.0).floor() as i32, (y / 3.0).floor() as i32);
+    let (fx, fy) = (x / 3.0 - xi as f32, y / 3.0 - yi as f32);
+    let v = |a, b| (hash(a, b) & 0xFF) as f32;
+    let top = v(xi, yi) * (1.0 - fx) + v(xi + 1, yi) * fx;
+    let bot = v(xi, yi + 1) * (1.0 - fx) + v(xi + 1, yi + 1) * fx;
+    let t = top * (1.0 - fy) + bot * fy;
+    [
+        (150.0 + t * 0.35) as u8,
+        (60.0 + t * 0.25) as u8,
+        (55.0 + t * 0.2) as u8,
+    ]
+}
+
+/// The instrument: a dark shaft from the top edge down to a green marker ending at the tip.
+struct Tool {
+    tip: [f32; 2],
+    disp: f32,
+}
+
+fn tool_color(t: &Tool, x: f32, y: f32) -> Option<[u8; 3]> {
+    let half = 8.0;
+    if (x - t.tip[0]).abs() > half || y > t.tip[1] {
+        return None;
+    }
+    let stripe = ((hash(x as i32, 7) & 0x1F) as u8).saturating_add(0);
+    if y > t.tip[1] - 60.0 {
+        Some([40, 175u8.saturating_add(stripe), 110])
+    } else {
+        Some([55 + stripe / 2, 55 + stripe / 2, 62])
+    }
+}
+
+fn render(tool: Option<&Tool>) -> (Vec<u8>, Vec<u8>) {
+    let mut left = vec![0u8; W * H * 3];
+    let mut right = vec![0u8; W * H * 3];
+    for y in 0..H {
+        for x in 0..W {
+            let (xf, yf) = (x as f32 + 0.5, y as f32 + 0.5);
+            let l = tool
+                .and_then(|t| tool_color(t, xf, yf))
+                .unwrap_or_else(|| tissue(xf, yf));
+            // The right view sees a left-view point at x_l at x_r = x_l - d.
+            let r = tool
+                .and_then(|t| tool_color(t, xf + t.disp, yf))
+                .unwrap_or_else(|| tissue(xf + BG_DISP, yf));
+            left[3 * (y * W + x)..3 * (y * W + x) + 3].copy_from_slice(&l);
+            right[3 * (y * W + x)..3 * (y * W + x) + 3].copy_from_slice(&r);
+        }
+    }
+    (left, right)
+}
+
+fn config(mode: ViewMode) -> ControllerConfig {
+    let mut c = ControllerConfig::for_eye(W, H, PixelAspect::SQUARE, 64, 32.0);
+    c.mode = mode;
+    c
+}
+
+/// A robot that answers every frame with an ACK and a STATUS.
+fn robot_replies(cmd: Command, seq: u16) -> Vec<Reply> {
+    vec![
+        Reply::Ack {
+            seq,
+            acked: cmd.msg_type(),
+        },
+        Reply::Status(Status {
+            pan_mdeg: 0,
+            tilt_mdeg: 0,
+            insertion_um: 80_000,
+            moving: cmd.is_motion(),
+            limits_reached: LimitFlags::empty(),
+            faults: RobotFaults::empty(),
+        }),
+    ]
+}
+
+/// Runs `n` cycles of a tip moving along a path (None: no instrument) and returns the outputs.
+fn run(seed: u64, mode: ViewMode, n: usize, path: impl Fn(usize) -> Option<Tool>) -> Vec<Outputs> {
+    let cfg = config(mode);
+    let mem = leak_memory(&cfg);
+    let mut ctl = Controller::new(cfg, mem, Pcg32::new(seed, 0xda3e_39cb_94b9_5bdb)).unwrap();
+    let mut replies: Vec<Reply> = Vec::new();
+    let mut outs = Vec::new();
+    for i in 0..n {
+        let now = (i as u64 + 1) * PERIOD;
+        let tool = path(i);
+        let (l, r) = render(tool.as_ref());
+        let left = Rgb8View::packed(&l, W, H).unwrap();
+        let right = Rgb8View::packed(&r, W, H).unwrap();
+        let console: &[ConsoleCommand] = if i == 2 { &[ConsoleCommand::Arm] } else { &[] };
+        let out = ctl.step(
+            now,
+            &Inputs {
+                frame: Some(Frame {
+                    id: i as u32,
+                    timestamp_us: now - 5_000,
+                    views: FrameViews::Stereo { left, right },
+                }),
+                sensor: None,
+                robot: &replies,
+                console,
+            },
+        );
+        replies = robot_replies(out.robot.0, out.robot.1);
+        outs.push(out);
+    }
+    outs
+}
+
+fn tool_at(x: f32, y: f32, disp: f32) -> Option<Tool> {
+    Some(Tool { tip: [x, y], disp })
+}
+
+#[test]
+fn measures_the_tip_and_its_disparity() {
+    let outs = run(1, ViewMode::Attractor, 4, |_| tool_at(400.0, 300.0, 36.0));
+    for o in &outs {
+        let tip = o.tip.expect("tip measured");
+        assert!((tip[0] - 400.0).abs() <= 2.0, "x {}", tip[0]);
+        assert!((tip[1] - 300.0).abs() <= 2.0, "y {}", tip[1]);
+        assert!((tip[2] - 36.0).abs() <= 0.5, "d {}", tip[2]);
+        assert!(o.telemetry.flags.contains(TelemetryFlags::TIP_VALID));
+    }
+}
+
+#[test]
+fn moves_only_when_armed_and_tracking_and_toward_the_target() {
+    // Tip right of and below the centre, nearer than the working disparity.
+    let outs = run(2, ViewMode::Attractor, 14, |_| tool_at(520.0, 260.0, 32.0));
+    for (i, o) in outs.iter().enumerate() {
+        if o.robot.0.is_motion() {
+            assert!(i >= 2, "moved before arming");
+            assert_eq!(o.telemetry.state, SupervisorState::Tracking);
+        }
+    }
+    let moves: Vec<_> = outs
+        .iter()
+        .filter_map(|o| match o.robot.0 {
+            Command::Move { direction, .. } => Some(direction),
+            _ => None,
+        })
+        .collect();
+    assert!(!moves.is_empty(), "never moved");
+    // dx = 520 - 320 = 200 px dominates: pan right.
+    assert!(
+        moves
+            .iter()
+            .all(|d| *d == autoscope_protocol::robot::Direction::Right)
+    );
+}
+
+#[test]
+fn losing_the_instrument_stops_the_robot() {
+    let outs = run(3, ViewMode::Attractor, 16, |i| {
+        (i < 11).then(|| Tool {
+            tip: [520.0, 240.0],
+            disp: 32.0,
+        })
+    });
+    assert!(outs[10].robot.0.is_motion(), "{:?}", outs[10].robot.0);
+    let lost = &outs[11];
+    assert_eq!(lost.robot.0, Command::Stop);
+    assert!(lost.events.iter().any(|e| e.code == EventCode::TrackLost));
+    assert!(outs[12..].iter().all(|o| !o.robot.0.is_motion()));
+}
+
+#[test]
+fn replay_with_the_same_seed_is_bit_identical() {
+    let path = |i: usize| tool_at(300.0 + 6.0 * i as f32, 200.0 + 2.0 * i as f32, 30.0);
+    let a = run(42, ViewMode::Attractor, 24, path);
+    let b = run(42, ViewMode::Attractor, 24, path);
+    let key = |o: &Outputs| {
+        (
+            o.robot,
+            o.telemetry,
+            o.events.clone(),
+            o.desired.map(f32::to_bits),
+        )
+    };
+    assert!(a.iter().map(key).eq(b.iter().map(key)));
+    // Another seed explores differently.
+    let c = run(43, ViewMode::Attractor, 24, path);
+    assert!(a.iter().zip(&c).any(|(x, y)| x.desired != y.desired));
+}
+
+#[test]
+fn baseline_holds_a_fixed_target() {
+    let target = [320.0, 240.0, 32.0];
+    let outs = run(5, ViewMode::Fixed(target), 8, |_| {
+        tool_at(330.0, 250.0, 32.0)
+    });
+    for o in &outs {
+        assert_eq!(o.desired, target);
+        assert!(o.telemetry.flags.contains(TelemetryFlags::BASELINE));
+        // Inside the dead band: never a move.
+        assert!(!o.robot.0.is_motion());
+    }
+}
+
+#[test]
+fn bad_frames_are_rejected_and_never_move_the_robot() {
+    let cfg = config(ViewMode::Attractor);
+    let mem = leak_memory(&cfg);
+    let mut ctl = Controller::new(cfg, mem, Pcg32::new(9, 1)).unwrap();
+    let small = vec![0u8; 320 * 240 * 3];
+    let view = Rgb8View::packed(&small, 320, 240).unwrap();
+    let mut replies = Vec::new();
+    for i in 0..20u64 {
+        let out = ctl.step(
+            (i + 1) * PERIOD,
+            &Inputs {
+                frame: Some(Frame {
+                    id: i as u32,
+                    timestamp_us: (i + 1) * PERIOD,
+                    views: FrameViews::Stereo {
+                        left: view,
+                        right: view,
+                    },
+                }),
+                sensor: None,
+                robot: &replies,
+                console: if i == 1 { &[ConsoleCommand::Arm] } else { &[] },
+            },
+        );
+        assert!(!out.robot.0.is_motion());
+        assert!(
+            out.events
+                .iter()
+                .any(|e| e.code == EventCode::FrameRejected)
+        );
+        replies = robot_replies(out.robot.0, out.robot.1);
+    }
+    assert_eq!(ctl.frames_rejected(), 20);
+}
+
+#[test]
+fn external_depth_mode_skips_the_stereo_engine() {
+    let cfg = config(ViewMode::Attractor);
+    let mem = leak_memory(&cfg);
+    let mut ctl = Controller::new(cfg, mem, Pcg32::new(11, 1)).unwrap();
+    let tool = Tool {
+        tip: [400.0, 300.0],
+        disp: 36.0,
+    };
+    let (l, _) = render(Some(&tool));
+    let depth: Vec<u16> = (0..W * H)
+        .map(|i| {
+            let (x, y) = ((i % W) as f32, (i / W) as f32);
+            if tool_color(&tool, x + 0.5, y + 0.5).is_some() {
+                36 * 16
+            } else {
+                (BG_DISP * 16.0) as u16
+            }
+        })
+        .collect();
+    let out = ctl.step(
+        PERIOD,
+        &Inputs {
+            frame: Some(Frame {
+                id: 0,
+                timestamp_us: PERIOD,
+                views: FrameViews::LeftDepth {
+                    left: Rgb8View::packed(&l, W, H).unwrap(),
+                    depth: DepthView {
+                        data: &depth,
+                        width: W,
+                        height: H,
+                    },
+                },
+            }),
+            ..Inputs::default()
+        },
+    );
+    let tip = out.tip.expect("tip");
+    assert_eq!(tip[2], 36.0);
+    assert!(out.telemetry.flags.contains(TelemetryFlags::EXTERNAL_DEPTH));
+}

@@ -1,0 +1,205 @@
+//! The runtime around the node: configuration errors, the frame stream server, cycles over
+//! in-memory ports, the safe shutdown.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use autoscope_firmware::cycle::Controller;
+use autoscope_firmware::heap::leak_memory;
+use autoscope_firmware::node::Node;
+use autoscope_firmware::rt::config::parse_rt_config;
+use autoscope_firmware::rt::{FrameSlot, MemPort, Port, Runtime, serve_stream};
+use autoscope_protocol::robot::{Command, Reply};
+use autoscope_protocol::stream::*;
+use autoscope_protocol::{FeedResult, FrameDecoder, MAX_WIRE_LEN, Message, MessageType, encode};
+
+const MINIMAL: &str = r#"
+[ports]
+robot = "/dev/null-robot"
+console = "/dev/null-console"
+[view]
+eye_width = 64
+eye_height = 48
+pixel_aspect = 1
+max_disp = 32
+working_disp = 16
+"#;
+
+#[test]
+fn config_errors_name_key_value_and_range() {
+    let base = std::path::Path::new(".");
+    assert!(parse_rt_config(MINIMAL, base).is_ok());
+    let bad = MINIMAL.replace("max_disp = 32", "max_disp = 4000");
+    let e = parse_rt_config(&bad, base).unwrap_err();
+    assert_eq!(e.key, "view.max_disp");
+    assert_eq!(e.value, "4000");
+    assert_eq!(e.allowed, "16..=512");
+    let e = parse_rt_config(
+        &format!("{MINIMAL}\n[safety]\nrobot_reply_timeout_ms = 5\n"),
+        base,
+    )
+    .unwrap_err();
+    assert_eq!(e.key, "safety.robot_reply_timeout_ms");
+    let e = parse_rt_config(&format!("{MINIMAL}\n[cycle]\nperoid_us = 5\n"), base).unwrap_err();
+    assert_eq!(e.key, "<syntax>", "{e}");
+    assert!(e.value.contains("peroid_us"), "{e}");
+    let e = parse_rt_config("[ports]\nrobot = \"x\"\n", base).unwrap_err();
+    assert_eq!(e.key, "ports.console");
+    let e = parse_rt_config(
+        &MINIMAL.replace("[view]", "[stream]\nlisten = \"nowhere\"\n[view]"),
+        base,
+    )
+    .unwrap_err();
+    assert_eq!(e.key, "stream.listen");
+}
+
+fn encode_vec(m: &Message<'_>, seq: u16) -> Vec<u8> {
+    let mut b = vec![0u8; MAX_WIRE_LEN];
+    let n = encode(m, seq, &mut b).unwrap();
+    b.truncate(n);
+    b
+}
+
+fn stream_bytes(id: u32, w: u16, h: u16, payload: &[u8]) -> Vec<u8> {
+    let hdr = FrameHeader {
+        frame_id: id,
+        width: w,
+        height: h,
+        layout: Layout::Separate,
+        pixel_format: PixelFormat::Rgb8,
+        timestamp_us: 0,
+    };
+    let mut out = encode_vec(&Message::Stream(StreamMessage::Header(hdr)), 0);
+    for (i, c) in payload.chunks(MAX_CHUNK_DATA).enumerate() {
+        out.extend(encode_vec(
+            &Message::Stream(StreamMessage::Chunk(FrameChunk {
+                frame_id: id,
+                offset: (i * MAX_CHUNK_DATA) as u32,
+                data: c,
+            })),
+            0,
+        ));
+    }
+    out.extend(encode_vec(
+        &Message::Stream(StreamMessage::End(FrameEnd {
+            frame_id: id,
+            checksum: frame_checksum(payload),
+        })),
+        0,
+    ));
+    out
+}
+
+#[test]
+fn stream_server_publishes_only_verified_frames() {
+    let payload: Vec<u8> = (0..64 * 48 * 3 * 2).map(|i| (i % 251) as u8).collect();
+    let good = stream_bytes(1, 64, 48, &payload);
+    // A second frame with one corrupted pixel byte inside a chunk: its chunk fails the CRC,
+    // so the frame is dropped whole.
+    let mut bad = stream_bytes(2, 64, 48, &payload);
+    let mid = bad.len() / 2;
+    bad[mid] ^= 0x40;
+    let third = stream_bytes(3, 64, 48, &payload);
+    let mut all = good.clone();
+    all.extend(&bad);
+    all.extend(&third);
+    let slot = FrameSlot::new(payload.len());
+    serve_stream(&all[..], &slot).unwrap();
+    let stats = &slot.stats;
+    assert_eq!(stats.frames.load(std::sync::atomic::Ordering::Relaxed), 2);
+    assert!(stats.dropped.load(std::sync::atomic::Ordering::Relaxed) >= 1);
+}
+
+fn runtime() -> (
+    Runtime<'static, rand_pcg::Pcg32>,
+    MemPort,
+    MemPort,
+    Arc<FrameSlot>,
+) {
+    let cfg = parse_rt_config(MINIMAL, std::path::Path::new(".")).unwrap();
+    let mem = leak_memory(&cfg.controller);
+    let ctl = Controller::new(cfg.controller.clone(), mem, rand_pcg::Pcg32::new(1, 1)).unwrap();
+    let (robot_ctl, robot_peer) = MemPort::pair(1 << 16);
+    let (console_ctl, console_peer) = MemPort::pair(1 << 16);
+    let slot = FrameSlot::new(64 * 48 * 3 * 2);
+    let rt = Runtime::new(
+        Node::new(ctl),
+        Box::new(robot_ctl),
+        Box::new(console_ctl),
+        None,
+        slot.clone(),
+        33_333,
+    );
+    (rt, robot_peer, console_peer, slot)
+}
+
+fn robot_frames(peer: &mut MemPort) -> Vec<(u16, Command)> {
+    let mut buf = vec![0u8; 1 << 16];
+    let n = peer.read_available(&mut buf).unwrap();
+    let mut dec = FrameDecoder::<128>::new();
+    let mut out = Vec::new();
+    let mut rest = &buf[..n];
+    loop {
+        match dec.feed(rest) {
+            FeedResult::Consumed => break,
+            FeedResult::Error { remaining, .. } => rest = remaining,
+            FeedResult::Frame { frame, remaining } => {
+                rest = remaining;
+                if let Ok(Message::RobotCommand(c)) = Message::parse(&frame) {
+                    out.push((frame.seq, c));
+                }
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn cycles_over_in_memory_ports_and_stops_safely() {
+    let (mut rt, mut robot, mut console, _slot) = runtime();
+    for i in 0..5 {
+        rt.cycle(i * 33_333).unwrap();
+    }
+    let sent = robot_frames(&mut robot);
+    assert_eq!(sent.len(), 5, "one robot frame per cycle");
+    // Never acknowledged: the start-up STOP is repeated.
+    assert!(sent.iter().all(|(_, c)| *c == Command::Stop));
+    let mut tel = vec![0u8; 1 << 16];
+    assert!(
+        console.read_available(&mut tel).unwrap() > 0,
+        "telemetry sent"
+    );
+
+    // Shutdown: a robot peer thread acknowledges STOP.
+    let peer = std::thread::spawn(move || {
+        for _ in 0..50 {
+            std::thread::sleep(Duration::from_millis(5));
+            for (seq, c) in robot_frames(&mut robot) {
+                if c == Command::Stop {
+                    let ack = encode_vec(
+                        &Message::RobotReply(Reply::Ack {
+                            seq,
+                            acked: MessageType::StopManipulation,
+                        }),
+                        seq,
+                    );
+                    robot.write_bytes(&ack).unwrap();
+                    return true;
+                }
+            }
+        }
+        false
+    });
+    assert!(rt.stop_robot(Duration::from_millis(500)));
+    assert!(peer.join().unwrap());
+}
+
+#[test]
+fn a_closed_port_ends_the_loop_with_an_error() {
+    let (mut rt, robot, _console, _slot) = runtime();
+    rt.cycle(0).unwrap();
+    robot.close();
+    let err = rt.cycle(33_333).unwrap_err();
+    assert!(err.to_string().contains("robot port failed"), "{err}");
+    assert!(!rt.stop_robot(Duration::from_millis(50)));
+}
