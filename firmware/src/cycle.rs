@@ -365,7 +365,8 @@ pub struct Controller<'m, R: RngCore> {
     frames: u32,
     frames_rejected: u32,
     last_frame_us: Option<u64>,
-    last_tip: Option<(u32, [f32; 3])>,
+    last_tip: Option<(u32, [f32; 3], f32)>,
+    last_consistent: bool,
     pending_sensor: Option<PostureSample>,
     sensor_seen: bool,
     sensor_stale_reported: bool,
@@ -451,6 +452,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
             frames_rejected: 0,
             last_frame_us: None,
             last_tip: None,
+            last_consistent: false,
             pending_sensor: None,
             sensor_seen: false,
             sensor_stale_reported: false,
@@ -747,18 +749,24 @@ impl<'m, R: RngCore> Controller<'m, R> {
         }
 
         let frame_age_us = self.last_frame_us.map(|t| now_us.saturating_sub(t));
-        let tip_xyz = tip.map(|(_, p, _)| p);
-        let consistent = match (tip, self.last_tip) {
-            (Some((id, p, _)), Some((pid, q))) => {
-                let dx = p[0] - q[0];
-                let dy = p[1] - q[1];
-                id == pid && libm::sqrtf(dx * dx + dy * dy) <= self.config.max_tip_jump_px
-            }
-            _ => false,
-        };
         if new_frame {
-            self.last_tip = tip.map(|(id, p, _)| (id, p));
+            let consistent = match (tip, self.last_tip) {
+                (Some((id, p, _)), Some((pid, q, _))) => {
+                    let dx = p[0] - q[0];
+                    let dy = p[1] - q[1];
+                    id == pid && libm::sqrtf(dx * dx + dy * dy) <= self.config.max_tip_jump_px
+                }
+                _ => false,
+            };
+            self.last_tip = tip;
+            self.last_consistent = consistent;
+        } else {
+            // No new frame this cycle: the last measurement stands until the frame-age
+            // watchdog declares it stale.
+            tip = self.last_tip;
         }
+        let consistent = self.last_consistent;
+        let tip_xyz = tip.map(|(_, p, _)| p);
 
         // Activity and the desired view.
         let view = ViewGeometry {

@@ -540,8 +540,10 @@ impl Supervisor {
                 self.enter(SupervisorState::Holding, &mut events, now);
                 halted = true;
             }
-            SupervisorState::Tracking if !inp.tip_valid => {
-                self.event(&mut events, now, EventCode::TrackLost, 0);
+            SupervisorState::Tracking if !inp.tip_valid || !inp.tip_consistent => {
+                // value 0: lost; 1: inconsistent (another instrument, or a jump).
+                let value = i32::from(inp.tip_valid);
+                self.event(&mut events, now, EventCode::TrackLost, value);
                 self.enter(SupervisorState::Holding, &mut events, now);
                 halted = true;
             }
@@ -787,6 +789,27 @@ mod tests {
         assert_eq!(out.state, SupervisorState::Tracking);
         assert!(has(&out, EventCode::TrackRegained));
         assert!(out.robot.0.is_motion());
+    }
+
+    #[test]
+    fn an_inconsistent_tip_holds_until_n_consistent_frames() {
+        let mut r = Rig::new();
+        r.armed_and_tracking();
+        r.now += PERIOD;
+        let replies = core::mem::take(&mut r.replies);
+        let out = r.sup.step(&SupervisorInputs {
+            now_us: r.now,
+            console: &[],
+            robot: &replies,
+            frame_age_us: Some(5_000),
+            new_frame: true,
+            tip_valid: true,
+            tip_consistent: false,
+            request: mv(Left),
+        });
+        assert_eq!(out.state, SupervisorState::Holding);
+        assert!(!out.robot.0.is_motion());
+        assert!(out.events.iter().any(|e| e.code == EventCode::TrackLost && e.value == 1));
     }
 
     #[test]

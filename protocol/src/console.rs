@@ -55,7 +55,7 @@ code_enum! {
         Disarmed = 2,
         /// Emergency stop (value: 0 console, 1 robot, 2 runtime).
         EmergencyStop = 3,
-        /// The instrument of interest was lost.
+        /// The instrument of interest was lost (value 0) or jumped / changed (value 1).
         TrackLost = 4,
         /// The instrument is tracked consistently again.
         TrackRegained = 5,
