@@ -396,7 +396,7 @@ pub fn joint_discomfort(j: usize, angle: f32) -> f32 {
         .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &(_, s)| {
             (lo.min(s), hi.max(s))
         });
-    if !(hi > lo) || !a.is_finite() {
+    if hi <= lo || !a.is_finite() {
         return 0.0;
     }
     ((interpolate(table, a) - lo) / (hi - lo)).clamp(0.0, 1.0)

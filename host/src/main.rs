@@ -7,6 +7,8 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod fit_potential;
+
 /// Host tools for the Autoscope robotic laparoscope controller.
 #[derive(Parser)]
 #[command(name = "autoscope", version, about)]
@@ -19,6 +21,8 @@ struct Cli {
 enum Command {
     /// Print the protocol's limits and version.
     Info,
+    /// Fit attractor wells to recorded desired views (CSV t,x,y,d) and write the potential file.
+    FitPotential(fit_potential::Args),
 }
 
 fn main() -> ExitCode {
@@ -32,5 +36,6 @@ fn main() -> ExitCode {
             );
             ExitCode::SUCCESS
         }
+        Command::FitPotential(args) => fit_potential::run(&args),
     }
 }

@@ -8,7 +8,7 @@ use rand_pcg::Pcg32;
 use std::string::ToString;
 
 fn rng(seed: u64) -> Pcg32 {
-    Pcg32::new(seed, 0xa02b_dbf7_bb3c_0a7)
+    Pcg32::new(seed, 0x0a02_bdbf_7bb3_c0a7)
 }
 
 const W1: Well = Well {
@@ -318,7 +318,7 @@ fn adversarial_inputs_stay_in_bounds() {
         assert!(x.iter().all(|v| v.is_finite()), "{x:?}");
         assert!((0.0..=960.0).contains(&x[0]) && (0.0..=1080.0).contains(&x[1]));
         assert!((0.0..=128.0).contains(&x[2]));
-        if activity.is_nan() || activity < 0.0 || activity > 1.0 {
+        if !(0.0..=1.0).contains(&activity) {
             assert!(e.last_flags().contains(StepFlags::ACTIVITY_SANITISED));
         }
     }

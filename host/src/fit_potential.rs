@@ -1,0 +1,857 @@
+//! `autoscope fit-potential`: attractor wells fitted to recorded desired views.
+//!
+//! ```text
+//! autoscope fit-potential --input RUNS.csv [--input MORE.csv ...] [--wells K] [--seed N]
+//!                         --out POTENTIAL.toml [--plot OUT.png]
+//! ```
+//!
+//! Reads the samples `(x, y, d)` of CSV files with a header line naming the columns `t,x,y,d`
+//! (any order; other columns are ignored; blank lines and `#` comments are skipped), fits a
+//! Gaussian mixture with diagonal covariances by EM (started from k-means++ and a few Lloyd
+//! iterations, deterministic for a seed), and writes the potential file the firmware loads
+//! (`autoscope_firmware::attractor::toml_config`): one `[[well]]` per component, heaviest
+//! first, `center` = the mean, `width` = the per-axis standard deviation, `depth` = the
+//! component's weight relative to the heaviest one (so the heaviest well has depth 1.0).
+//! A JSON summary goes to stdout. `--plot` draws the samples (x right, y down, as in the image)
+//! and each well's 1- and 2-sigma ellipses.
+//!
+//! Exit codes: 0 success, 2 bad arguments or input (the CSV error names the file, line and
+//! reason), 3 the output could not be written.
+
+use std::fmt;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use autoscope_firmware::attractor::{
+    MAX_WELLS, MAX_WIDTH, MIN_DEPTH, MIN_WIDTH, Potential, Well, toml_config,
+};
+use rand_core::{RngCore, SeedableRng};
+use rand_pcg::Pcg64;
+use serde::Serialize;
+
+/// Arguments of `autoscope fit-potential`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct Args {
+    /// Recorded desired views: CSV with a header line naming the columns t,x,y,d (repeatable).
+    #[arg(long = "input", required = true, value_name = "RUNS.csv")]
+    pub inputs: Vec<PathBuf>,
+    /// Number of wells to fit (1 to 8).
+    #[arg(long, default_value_t = 3, value_name = "K")]
+    pub wells: usize,
+    /// Seed of the k-means++ start (the fit is deterministic for a seed).
+    #[arg(long, default_value_t = 0, value_name = "N")]
+    pub seed: u64,
+    /// The potential file to write (TOML, loaded by the firmware config).
+    #[arg(long, value_name = "POTENTIAL.toml")]
+    pub out: PathBuf,
+    /// Also draw the fitted wells over the samples into this PNG.
+    #[arg(long, value_name = "OUT.png")]
+    pub plot: Option<PathBuf>,
+}
+
+/// A malformed CSV line.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CsvError {
+    /// 1-based line number (the header is line 1 unless preceded by blank or comment lines).
+    pub line: usize,
+    /// What is wrong.
+    pub reason: String,
+}
+
+impl fmt::Display for CsvError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "line {}: {}", self.line, self.reason)
+    }
+}
+
+/// Why `fit-potential` failed.
+#[derive(Debug)]
+pub enum FitError {
+    /// An argument is out of range.
+    BadArgs(String),
+    /// An input file could not be read.
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        error: std::io::Error,
+    },
+    /// An input file is malformed.
+    Csv {
+        /// The file.
+        path: PathBuf,
+        /// The line and reason.
+        error: CsvError,
+    },
+    /// Fewer samples than wells.
+    TooFewSamples {
+        /// Samples read.
+        samples: usize,
+        /// Wells asked for.
+        wells: usize,
+    },
+    /// The fitted wells do not pass the firmware's validation (e.g. coordinates beyond its
+    /// range).
+    Invalid(String),
+    /// An output file could not be written.
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// What failed.
+        error: String,
+    },
+}
+
+impl FitError {
+    /// The process exit code: 2 for bad arguments or input, 3 for an output error.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            Self::Write { .. } => 3,
+            _ => 2,
+        }
+    }
+}
+
+impl fmt::Display for FitError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::BadArgs(m) => write!(f, "{m}"),
+            Self::Read { path, error } => write!(f, "{}: {error}", path.display()),
+            Self::Csv { path, error } => write!(f, "{}:{error}", path.display()),
+            Self::TooFewSamples { samples, wells } => {
+                write!(f, "{samples} samples are too few to fit {wells} wells")
+            }
+            Self::Invalid(m) => write!(f, "fitted potential rejected: {m}"),
+            Self::Write { path, error } => write!(f, "cannot write {}: {error}", path.display()),
+        }
+    }
+}
+
+impl std::error::Error for FitError {}
+
+/// Parses the samples `(x, y, d)` of one CSV text.
+pub fn parse_csv(text: &str) -> Result<Vec<[f64; 3]>, CsvError> {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
+    let mut columns: Option<(usize, [usize; 3])> = None;
+    let mut out = Vec::new();
+    for (i, raw) in text.lines().enumerate() {
+        let line_no = i + 1;
+        let line = raw.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+        let Some((count, [cx, cy, cd])) = columns else {
+            let find = |name: &str| {
+                let hits: Vec<usize> = fields
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, f)| f.eq_ignore_ascii_case(name))
+                    .map(|(k, _)| k)
+                    .collect();
+                match hits.as_slice() {
+                    [k] => Ok(*k),
+                    [] => Err(CsvError {
+                        line: line_no,
+                        reason: format!(
+                            "header `{line}` lacks the column `{name}` (expected t,x,y,d)"
+                        ),
+                    }),
+                    _ => Err(CsvError {
+                        line: line_no,
+                        reason: format!("header `{line}` names the column `{name}` twice"),
+                    }),
+                }
+            };
+            find("t")?;
+            columns = Some((fields.len(), [find("x")?, find("y")?, find("d")?]));
+            continue;
+        };
+        if fields.len() != count {
+            return Err(CsvError {
+                line: line_no,
+                reason: format!("expected {count} fields, found {}", fields.len()),
+            });
+        }
+        let mut v = [0.0f64; 3];
+        for (slot, (col, name)) in v.iter_mut().zip([(cx, "x"), (cy, "y"), (cd, "d")]) {
+            let field = fields.get(col).copied().unwrap_or("");
+            *slot = match field.parse::<f64>() {
+                Ok(n) if n.is_finite() => n,
+                Ok(_) => {
+                    return Err(CsvError {
+                        line: line_no,
+                        reason: format!("{name} = `{field}` is not finite"),
+                    });
+                }
+                Err(_) => {
+                    return Err(CsvError {
+                        line: line_no,
+                        reason: format!("{name} = `{field}` is not a number"),
+                    });
+                }
+            };
+        }
+        out.push(v);
+    }
+    if columns.is_none() {
+        return Err(CsvError {
+            line: 1,
+            reason: "empty file: expected a header line t,x,y,d".into(),
+        });
+    }
+    Ok(out)
+}
+
+/// One fitted mixture component.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Component {
+    /// Mixture weight (the weights sum to 1).
+    pub weight: f64,
+    /// Mean.
+    pub mean: [f64; 3],
+    /// Per-axis variance.
+    pub var: [f64; 3],
+}
+
+/// The result of [`fit_mixture`].
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Mixture {
+    /// Components, heaviest first.
+    pub components: Vec<Component>,
+    /// Final log-likelihood of the samples.
+    pub log_likelihood: f64,
+    /// EM iterations run.
+    pub iterations: usize,
+    /// Whether the log-likelihood converged (relative change below 1e-10 per sample).
+    pub converged: bool,
+}
+
+const MAX_EM_ITERATIONS: usize = 1000;
+const LLOYD_ITERATIONS: usize = 20;
+
+fn uniform(rng: &mut Pcg64) -> f64 {
+    (rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
+fn mean_var(data: &[[f64; 3]]) -> ([f64; 3], [f64; 3]) {
+    let n = data.len().max(1) as f64;
+    let mut m = [0.0; 3];
+    for p in data {
+        for k in 0..3 {
+            m[k] += p[k] / n;
+        }
+    }
+    let mut v = [0.0; 3];
+    for p in data {
+        for k in 0..3 {
+            v[k] += (p[k] - m[k]).powi(2) / n;
+        }
+    }
+    (m, v)
+}
+
+/// k-means++ seeding and Lloyd refinement on standardised data; returns the centres.
+fn kmeans(data: &[[f64; 3]], k: usize, scale: [f64; 3], rng: &mut Pcg64) -> Vec<[f64; 3]> {
+    let dist2 = |a: &[f64; 3], b: &[f64; 3]| -> f64 {
+        (0..3).map(|j| ((a[j] - b[j]) / scale[j]).powi(2)).sum()
+    };
+    let n = data.len();
+    let mut centres = vec![data[(rng.next_u64() % n as u64) as usize]];
+    let mut d2: Vec<f64> = data.iter().map(|p| dist2(p, &centres[0])).collect();
+    while centres.len() < k {
+        let total: f64 = d2.iter().sum();
+        let idx = if total > 0.0 {
+            let target = uniform(rng) * total;
+            let mut acc = 0.0;
+            let mut chosen = n - 1;
+            for (i, &w) in d2.iter().enumerate() {
+                acc += w;
+                if acc > target {
+                    chosen = i;
+                    break;
+                }
+            }
+            chosen
+        } else {
+            (rng.next_u64() % n as u64) as usize
+        };
+        let c = data[idx];
+        for (p, d) in data.iter().zip(d2.iter_mut()) {
+            *d = d.min(dist2(p, &c));
+        }
+        centres.push(c);
+    }
+    let mut assign = vec![0usize; n];
+    for _ in 0..LLOYD_ITERATIONS {
+        let mut changed = false;
+        for (p, a) in data.iter().zip(assign.iter_mut()) {
+            let best = (0..k)
+                .min_by(|&i, &j| dist2(p, &centres[i]).total_cmp(&dist2(p, &centres[j])))
+                .unwrap_or(0);
+            changed |= best != *a;
+            *a = best;
+        }
+        let mut sums = vec![[0.0f64; 3]; k];
+        let mut counts = vec![0usize; k];
+        for (p, &a) in data.iter().zip(&assign) {
+            for j in 0..3 {
+                sums[a][j] += p[j];
+            }
+            counts[a] += 1;
+        }
+        for c in 0..k {
+            if counts[c] > 0 {
+                for j in 0..3 {
+                    centres[c][j] = sums[c][j] / counts[c] as f64;
+                }
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
+    centres
+}
+
+/// Fits a `k`-component Gaussian mixture with diagonal covariances to `data` by EM from a
+/// k-means++ start. Deterministic for a seed. Needs `data.len() >= k >= 1`.
+pub fn fit_mixture(data: &[[f64; 3]], k: usize, seed: u64) -> Mixture {
+    let n = data.len();
+    if n == 0 || k == 0 {
+        return Mixture {
+            components: Vec::new(),
+            log_likelihood: 0.0,
+            iterations: 0,
+            converged: false,
+        };
+    }
+    let k = k.min(n);
+    let mut rng = Pcg64::seed_from_u64(seed);
+    let (_, global_var) = mean_var(data);
+    let scale = global_var.map(|v| if v > 0.0 { v.sqrt() } else { 1.0 });
+    // Variance floor: the firmware's smallest width, or a millionth of the data's variance.
+    let floor = global_var.map(|v| (f64::from(MIN_WIDTH).powi(2)).max(1e-6 * v));
+    let centres = kmeans(data, k, scale, &mut rng);
+    let mut comps: Vec<Component> = centres
+        .iter()
+        .map(|&c| Component {
+            weight: 1.0 / k as f64,
+            mean: c,
+            var: [0.0; 3],
+        })
+        .collect();
+    // Initial variances and weights from the hard k-means assignment.
+    {
+        let dist2 = |a: &[f64; 3], b: &[f64; 3]| -> f64 {
+            (0..3).map(|j| ((a[j] - b[j]) / scale[j]).powi(2)).sum()
+        };
+        let mut counts = vec![0usize; k];
+        let mut sq = vec![[0.0f64; 3]; k];
+        for p in data {
+            let c = (0..k)
+                .min_by(|&i, &j| dist2(p, &centres[i]).total_cmp(&dist2(p, &centres[j])))
+                .unwrap_or(0);
+            counts[c] += 1;
+            for j in 0..3 {
+                sq[c][j] += (p[j] - centres[c][j]).powi(2);
+            }
+        }
+        for (c, comp) in comps.iter_mut().enumerate() {
+            comp.weight = (counts[c].max(1)) as f64 / (n + k) as f64;
+            for j in 0..3 {
+                comp.var[j] = if counts[c] > 1 {
+                    (sq[c][j] / counts[c] as f64).max(floor[j])
+                } else {
+                    global_var[j].max(floor[j])
+                };
+            }
+        }
+    }
+    let mut resp = vec![0.0f64; n * k];
+    let mut log_likelihood = f64::NEG_INFINITY;
+    let mut iterations = 0;
+    let mut converged = false;
+    let ln_2pi = (2.0 * std::f64::consts::PI).ln();
+    while iterations < MAX_EM_ITERATIONS {
+        iterations += 1;
+        // E step (log-sum-exp).
+        let consts: Vec<f64> = comps
+            .iter()
+            .map(|c| c.weight.ln() - 0.5 * (0..3).map(|j| ln_2pi + c.var[j].ln()).sum::<f64>())
+            .collect();
+        let mut ll = 0.0;
+        for (p, r) in data.iter().zip(resp.chunks_exact_mut(k)) {
+            let mut max = f64::NEG_INFINITY;
+            for (c, (comp, rc)) in comps.iter().zip(r.iter_mut()).enumerate() {
+                let q: f64 = (0..3)
+                    .map(|j| (p[j] - comp.mean[j]).powi(2) / comp.var[j])
+                    .sum();
+                *rc = consts[c] - 0.5 * q;
+                max = max.max(*rc);
+            }
+            let mut sum = 0.0;
+            for rc in r.iter_mut() {
+                *rc = (*rc - max).exp();
+                sum += *rc;
+            }
+            for rc in r.iter_mut() {
+                *rc /= sum;
+            }
+            ll += max + sum.ln();
+        }
+        // M step.
+        for (c, comp) in comps.iter_mut().enumerate() {
+            let nk: f64 = resp.chunks_exact(k).map(|r| r[c]).sum();
+            if nk < 1e-9 {
+                // A component that lost every sample keeps its place and width.
+                comp.weight = 0.0;
+                continue;
+            }
+            let mut mean = [0.0; 3];
+            for (p, r) in data.iter().zip(resp.chunks_exact(k)) {
+                for j in 0..3 {
+                    mean[j] += r[c] * p[j];
+                }
+            }
+            mean.iter_mut().for_each(|m| *m /= nk);
+            let mut var = [0.0; 3];
+            for (p, r) in data.iter().zip(resp.chunks_exact(k)) {
+                for j in 0..3 {
+                    var[j] += r[c] * (p[j] - mean[j]).powi(2);
+                }
+            }
+            for j in 0..3 {
+                var[j] = (var[j] / nk).max(floor[j]);
+            }
+            *comp = Component {
+                weight: nk / n as f64,
+                mean,
+                var,
+            };
+        }
+        // Keep weights positive for the logarithm (an emptied component gets a tiny weight).
+        for comp in comps.iter_mut() {
+            comp.weight = comp.weight.max(1e-12);
+        }
+        let change = ll - log_likelihood;
+        log_likelihood = ll;
+        if change.abs() <= 1e-10 * n as f64 {
+            converged = true;
+            break;
+        }
+    }
+    comps.sort_by(|a, b| {
+        b.weight
+            .total_cmp(&a.weight)
+            .then(a.mean[0].total_cmp(&b.mean[0]))
+            .then(a.mean[1].total_cmp(&b.mean[1]))
+    });
+    Mixture {
+        components: comps,
+        log_likelihood,
+        iterations,
+        converged,
+    }
+}
+
+/// The wells of a mixture: heaviest first, depth relative to the heaviest, width = standard
+/// deviation (clamped to the firmware's range).
+pub fn wells_of(mixture: &Mixture) -> Vec<Well> {
+    let max_w = mixture
+        .components
+        .iter()
+        .map(|c| c.weight)
+        .fold(0.0f64, f64::max)
+        .max(f64::MIN_POSITIVE);
+    mixture
+        .components
+        .iter()
+        .map(|c| Well {
+            center: c.mean.map(|m| m as f32),
+            depth: ((c.weight / max_w) as f32).max(MIN_DEPTH),
+            width: c.var.map(|v| (v.sqrt() as f32).clamp(MIN_WIDTH, MAX_WIDTH)),
+        })
+        .collect()
+}
+
+/// Draws the samples (x-y) and each well's 1- and 2-sigma ellipses into an RGB image.
+/// Returns `(width, height, pixels)`.
+pub fn render_plot(samples: &[[f64; 3]], wells: &[Well]) -> (u32, u32, Vec<u8>) {
+    const MAX_SIDE: f64 = 1000.0;
+    const PALETTE: [[u8; 3]; 8] = [
+        [220, 40, 40],
+        [30, 110, 220],
+        [20, 160, 60],
+        [230, 140, 0],
+        [150, 50, 190],
+        [0, 170, 170],
+        [200, 60, 140],
+        [120, 120, 0],
+    ];
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    let mut extend = |x: f64, y: f64| {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(y);
+        y1 = y1.max(y);
+    };
+    for p in samples {
+        extend(p[0], p[1]);
+    }
+    for w in wells {
+        let (cx, cy) = (f64::from(w.center[0]), f64::from(w.center[1]));
+        let (sx, sy) = (f64::from(w.width[0]), f64::from(w.width[1]));
+        extend(cx - 2.0 * sx, cy - 2.0 * sy);
+        extend(cx + 2.0 * sx, cy + 2.0 * sy);
+    }
+    if x0 > x1 {
+        (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
+    }
+    let pad = 0.04 * (x1 - x0).max(y1 - y0).max(1.0);
+    let (x0, x1, y0, y1) = (x0 - pad, x1 + pad, y0 - pad, y1 + pad);
+    let scale = (MAX_SIDE / (x1 - x0)).min(MAX_SIDE / (y1 - y0));
+    let width = (((x1 - x0) * scale).ceil() as u32).clamp(16, 1000);
+    let height = (((y1 - y0) * scale).ceil() as u32).clamp(16, 1000);
+    let mut img = vec![255u8; (width * height * 3) as usize];
+    let mut put = |px: f64, py: f64, rgb: [u8; 3], blend: f64| {
+        let (ix, iy) = (px.floor(), py.floor());
+        if ix < 0.0 || iy < 0.0 || ix >= f64::from(width) || iy >= f64::from(height) {
+            return;
+        }
+        let o = ((iy as u32 * width + ix as u32) * 3) as usize;
+        for (c, &v) in img[o..o + 3].iter_mut().zip(&rgb) {
+            *c = (f64::from(*c) * (1.0 - blend) + f64::from(v) * blend).round() as u8;
+        }
+    };
+    let to_px = |x: f64, y: f64| ((x - x0) * scale, (y - y0) * scale);
+    // Samples: translucent dots, so dense regions read darker.
+    for p in samples {
+        let (px, py) = to_px(p[0], p[1]);
+        for (dx, dy) in [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)] {
+            put(px + dx, py + dy, [40, 40, 40], 0.35);
+        }
+    }
+    for (i, w) in wells.iter().enumerate() {
+        let rgb = PALETTE[i % PALETTE.len()];
+        let (cx, cy) = (f64::from(w.center[0]), f64::from(w.center[1]));
+        let (sx, sy) = (f64::from(w.width[0]), f64::from(w.width[1]));
+        for (k, blend) in [(1.0, 1.0), (2.0, 0.6)] {
+            let perimeter = 2.0 * std::f64::consts::PI * k * sx.max(sy) * scale;
+            let steps = (perimeter * 2.0).max(64.0) as usize;
+            for s in 0..steps {
+                let a = s as f64 / steps as f64 * std::f64::consts::TAU;
+                let (px, py) = to_px(cx + k * sx * a.cos(), cy + k * sy * a.sin());
+                for (dx, dy) in [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)] {
+                    put(px + dx - 0.5, py + dy - 0.5, rgb, blend);
+                }
+            }
+        }
+        let (px, py) = to_px(cx, cy);
+        for t in -6..=6 {
+            let t = f64::from(t);
+            for o in [-0.5, 0.5] {
+                put(px + t, py + o, rgb, 1.0);
+                put(px + o, py + t, rgb, 1.0);
+            }
+        }
+    }
+    (width, height, img)
+}
+
+fn write_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<(), FitError> {
+    let err = |e: String| FitError::Write {
+        path: path.to_path_buf(),
+        error: e,
+    };
+    let file = std::fs::File::create(path).map_err(|e| err(e.to_string()))?;
+    let mut enc = png::Encoder::new(BufWriter::new(file), width, height);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    let mut writer = enc.write_header().map_err(|e| err(e.to_string()))?;
+    writer
+        .write_image_data(rgb)
+        .map_err(|e| err(e.to_string()))?;
+    writer.finish().map_err(|e| err(e.to_string()))
+}
+
+/// The JSON summary printed on success.
+#[derive(Debug, Serialize)]
+pub struct Summary {
+    /// Samples read, over all inputs.
+    pub samples: usize,
+    /// The fitted mixture.
+    pub mixture: Mixture,
+    /// The wells written.
+    pub wells: Vec<WellJson>,
+    /// The potential file written.
+    pub out: PathBuf,
+    /// The plot written, if any.
+    pub plot: Option<PathBuf>,
+}
+
+/// A well as JSON.
+#[derive(Debug, Serialize)]
+pub struct WellJson {
+    /// Centre.
+    pub center: [f32; 3],
+    /// Depth.
+    pub depth: f32,
+    /// Width.
+    pub width: [f32; 3],
+}
+
+/// Runs the command; the caller prints the error.
+pub fn execute(args: &Args) -> Result<Summary, FitError> {
+    if args.wells == 0 || args.wells > MAX_WELLS {
+        return Err(FitError::BadArgs(format!(
+            "--wells {} is outside 1..={MAX_WELLS}",
+            args.wells
+        )));
+    }
+    let mut samples = Vec::new();
+    for path in &args.inputs {
+        let text = std::fs::read_to_string(path).map_err(|error| FitError::Read {
+            path: path.clone(),
+            error,
+        })?;
+        let mut s = parse_csv(&text).map_err(|error| FitError::Csv {
+            path: path.clone(),
+            error,
+        })?;
+        samples.append(&mut s);
+    }
+    if samples.len() < args.wells {
+        return Err(FitError::TooFewSamples {
+            samples: samples.len(),
+            wells: args.wells,
+        });
+    }
+    let mixture = fit_mixture(&samples, args.wells, args.seed);
+    let wells = wells_of(&mixture);
+    Potential::<MAX_WELLS>::new(&wells).map_err(|e| FitError::Invalid(e.to_string()))?;
+    let mut text = format!(
+        "# Attractor potential written by `autoscope fit-potential` from {} samples\n\
+         # ({} wells, seed {}). Loaded by autoscope_firmware::attractor::toml_config.\n",
+        samples.len(),
+        args.wells,
+        args.seed
+    );
+    text.push_str(&toml_config::write_potential_toml(&wells));
+    std::fs::write(&args.out, text).map_err(|e| FitError::Write {
+        path: args.out.clone(),
+        error: e.to_string(),
+    })?;
+    if let Some(plot) = &args.plot {
+        let (w, h, rgb) = render_plot(&samples, &wells);
+        write_png(plot, w, h, &rgb)?;
+    }
+    Ok(Summary {
+        samples: samples.len(),
+        mixture,
+        wells: wells
+            .iter()
+            .map(|w| WellJson {
+                center: w.center,
+                depth: w.depth,
+                width: w.width,
+            })
+            .collect(),
+        out: args.out.clone(),
+        plot: args.plot.clone(),
+    })
+}
+
+/// Runs `autoscope fit-potential`: prints the JSON summary, or the error on stderr.
+pub fn run(args: &Args) -> ExitCode {
+    match execute(args) {
+        Ok(summary) => match serde_json::to_string_pretty(&summary) {
+            Ok(json) => {
+                println!("{json}");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::from(3)
+            }
+        },
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(e.exit_code())
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Samples of a known mixture (Box-Muller on a seeded generator).
+    fn mixture_samples(comps: &[(f64, [f64; 3], [f64; 3])], n: usize, seed: u64) -> String {
+        let mut rng = Pcg64::seed_from_u64(seed);
+        let mut normal = || {
+            let u1 = 1.0 - uniform(&mut rng);
+            let u2 = uniform(&mut rng);
+            (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+        };
+        let mut csv = String::from("t,x,y,d\n");
+        let total: f64 = comps.iter().map(|c| c.0).sum();
+        let mut t = 0.0;
+        for (w, mean, sd) in comps {
+            let count = (n as f64 * w / total).round() as usize;
+            for _ in 0..count {
+                let p: Vec<f64> = (0..3).map(|k| mean[k] + sd[k] * normal()).collect();
+                csv.push_str(&format!("{t:.3},{:.3},{:.3},{:.3}\n", p[0], p[1], p[2]));
+                t += 1.0 / 30.0;
+            }
+        }
+        csv
+    }
+
+    const KNOWN: [(f64, [f64; 3], [f64; 3]); 3] = [
+        (0.5, [480.0, 540.0, 48.0], [40.0, 50.0, 3.0]),
+        (0.3, [250.0, 300.0, 30.0], [30.0, 25.0, 2.0]),
+        (0.2, [700.0, 800.0, 70.0], [35.0, 40.0, 4.0]),
+    ];
+
+    #[test]
+    fn recovers_a_known_mixture() {
+        let data = parse_csv(&mixture_samples(&KNOWN, 3000, 1)).unwrap();
+        assert_eq!(data.len(), 3000);
+        for seed in [0, 1, 2] {
+            let m = fit_mixture(&data, 3, seed);
+            assert!(m.converged);
+            for (c, (w, mean, sd)) in m.components.iter().zip(KNOWN) {
+                assert!((c.weight - w).abs() < 0.02, "{c:?}");
+                for k in 0..3 {
+                    // Standard error of the mean is sd / sqrt(n w) < 1.7 % of sd.
+                    assert!(
+                        (c.mean[k] - mean[k]).abs() < 0.1 * sd[k],
+                        "{c:?} vs {mean:?}"
+                    );
+                    assert!(
+                        (c.var[k].sqrt() / sd[k] - 1.0).abs() < 0.1,
+                        "{c:?} vs {sd:?}"
+                    );
+                }
+            }
+            let wells = wells_of(&m);
+            assert_eq!(wells[0].depth, 1.0);
+            assert!((wells[2].depth - 0.4).abs() < 0.05);
+        }
+        // Deterministic for a seed.
+        assert_eq!(fit_mixture(&data, 3, 7), fit_mixture(&data, 3, 7));
+    }
+
+    #[test]
+    fn single_well_and_degenerate_data() {
+        let data = vec![[10.0, 20.0, 5.0]; 50];
+        let m = fit_mixture(&data, 2, 0);
+        let wells = wells_of(&m);
+        Potential::<MAX_WELLS>::new(&wells).unwrap();
+        for w in &wells {
+            assert_eq!(w.center, [10.0, 20.0, 5.0]);
+            assert_eq!(w.width, [MIN_WIDTH; 3]);
+        }
+        let one = fit_mixture(
+            &parse_csv(&mixture_samples(&KNOWN[..1], 500, 3)).unwrap(),
+            1,
+            0,
+        );
+        assert_eq!(one.components.len(), 1);
+        assert!((one.components[0].weight - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn csv_errors_name_line_and_reason() {
+        let err = |s: &str| parse_csv(s).unwrap_err().to_string();
+        assert_eq!(
+            err("t,x,y\n0,1,2\n"),
+            "line 1: header `t,x,y` lacks the column `d` (expected t,x,y,d)"
+        );
+        assert_eq!(
+            err("t,x,y,d\n0,1,2,3\n\n0.1,1,2\n"),
+            "line 4: expected 4 fields, found 3"
+        );
+        assert_eq!(
+            err("# recorded\nt,x,y,d\n0,1,2,3\n0.1,1,abc,3\n"),
+            "line 4: y = `abc` is not a number"
+        );
+        assert_eq!(
+            err("t,x,y,d\n0,NaN,2,3\n"),
+            "line 2: x = `NaN` is not finite"
+        );
+        assert_eq!(
+            err(""),
+            "line 1: empty file: expected a header line t,x,y,d"
+        );
+        assert!(err("t,x,x,y,d\n").contains("twice"));
+        // Column order, extra columns, CRLF and a BOM are fine.
+        let ok = parse_csv("\u{feff}d,t,y,x,activity\r\n3,0,2,1,0.9\r\n").unwrap();
+        assert_eq!(ok, vec![[1.0, 2.0, 3.0]]);
+    }
+
+    #[test]
+    fn writes_a_loadable_potential_and_a_plot() {
+        let dir = std::env::temp_dir().join(format!("autoscope-fit-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let a = dir.join("a.csv");
+        let b = dir.join("b.csv");
+        std::fs::write(&a, mixture_samples(&KNOWN[..2], 1200, 5)).unwrap();
+        std::fs::write(&b, mixture_samples(&KNOWN[2..], 400, 6)).unwrap();
+        let args = Args {
+            inputs: vec![a.clone(), b],
+            wells: 3,
+            seed: 4,
+            out: dir.join("potential.toml"),
+            plot: Some(dir.join("plot.png")),
+        };
+        let summary = execute(&args).unwrap();
+        assert_eq!(summary.samples, 1600);
+        // Round trip: the firmware parser reads back exactly the wells fitted.
+        let text = std::fs::read_to_string(&args.out).unwrap();
+        let back = toml_config::parse_potential_toml::<MAX_WELLS>(&text).unwrap();
+        assert_eq!(back.as_slice(), wells_of(&summary.mixture).as_slice());
+        toml_config::load_potential::<MAX_WELLS>(&text).unwrap();
+        // The plot decodes, with the wells' colours on it.
+        let decoder = png::Decoder::new(std::io::BufReader::new(
+            std::fs::File::open(args.plot.as_ref().unwrap()).unwrap(),
+        ));
+        let mut reader = decoder.read_info().unwrap();
+        let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+        let info = reader.next_frame(&mut buf).unwrap();
+        assert!(info.width >= 16 && info.height >= 16);
+        let red = buf.chunks_exact(3).filter(|p| p == &[220, 40, 40]).count();
+        assert!(red > 100, "{red} pixels of the first well's colour");
+        // Bad input: exit code 2 with the file and line; unwritable output: 3.
+        std::fs::write(&a, "t,x,y,d\n0,1,2,3\n1,2,3\n").unwrap();
+        let e = execute(&args).unwrap_err();
+        assert_eq!(e.exit_code(), 2);
+        assert!(
+            e.to_string()
+                .ends_with("a.csv:line 3: expected 4 fields, found 3"),
+            "{e}"
+        );
+        let e = execute(&Args {
+            wells: 9,
+            ..args.clone()
+        })
+        .unwrap_err();
+        assert_eq!(e.to_string(), "--wells 9 is outside 1..=8");
+        std::fs::write(&a, mixture_samples(&KNOWN, 300, 7)).unwrap();
+        let e = execute(&Args {
+            out: dir.join("no-such-dir").join("p.toml"),
+            ..args.clone()
+        })
+        .unwrap_err();
+        assert_eq!(e.exit_code(), 3);
+        let e = execute(&Args {
+            inputs: vec![dir.join("missing.csv")],
+            ..args
+        })
+        .unwrap_err();
+        assert_eq!(e.exit_code(), 2);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
