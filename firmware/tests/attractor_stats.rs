@@ -448,3 +448,36 @@ fn lower_activity_switches_wells_more_often_as_kramers_predicts() {
         );
     }
 }
+
+#[test]
+fn default_config_holds_the_default_view() {
+    // docs/attractor.md states the defaults' stationary spread at activity 1:
+    // width * sigma / sqrt(2 depth) = 11.9 px (x), 13.4 px (y), 1.53 disparities (d).
+    let p = Potential::<1>::default_view();
+    let cfg = ExplorerConfig::DEFAULT_EYE;
+    let center = Well::DEFAULT_VIEW.center;
+    let mut e = Explorer::new(cfg, center).unwrap();
+    let mut r = rng(20);
+    let samples = 300;
+    let mut sum2 = [0.0f64; 3];
+    for _ in 0..samples {
+        // 100 frames (about one relaxation time in x and y) between samples.
+        let mut x = [0.0; 3];
+        for _ in 0..100 {
+            x = e.step(&p, 1.0, &mut r);
+        }
+        for k in 0..3 {
+            sum2[k] += (f64::from(x[k]) - f64::from(center[k])).powi(2);
+        }
+    }
+    let w = Well::DEFAULT_VIEW.width;
+    for k in 0..3 {
+        let expected = f64::from(w[k]) * f64::from(cfg.sigma[k]) / 2f64.sqrt();
+        let sd = (sum2[k] / f64::from(samples)).sqrt();
+        eprintln!("axis {k}: spread {sd:.2}, predicted {expected:.2}");
+        assert!(
+            (sd / expected - 1.0).abs() < 0.3,
+            "axis {k}: {sd} vs {expected}"
+        );
+    }
+}
