@@ -481,3 +481,53 @@ fn default_config_holds_the_default_view() {
         );
     }
 }
+
+#[test]
+fn poor_ergonomics_lets_the_view_wander_good_ergonomics_holds_it() {
+    use autoscope_firmware::activity::{
+        ActivityConfig, ActivityEstimator, PostureSample, TipObservation, ViewGeometry,
+    };
+    let p = Potential::<1>::default_view();
+    let cfg = ExplorerConfig::DEFAULT_EYE;
+    let center = Well::DEFAULT_VIEW.center;
+    let tip = TipObservation {
+        x: 480.0,
+        y: 540.0,
+        d: 48.0,
+        confidence: 1.0,
+    };
+    let rms_distance = |angles: [f32; 6], seed: u64| {
+        let mut sum2 = 0.0f64;
+        let mut count = 0.0f64;
+        let mut r = rng(seed);
+        let mut last_activity = 0.0;
+        for _ in 0..10 {
+            let mut act = ActivityEstimator::new(ActivityConfig::DEFAULT).unwrap();
+            let mut e = Explorer::new(cfg, center).unwrap();
+            for frame in 0..2000u64 {
+                let now = frame * 33_333;
+                let s = PostureSample {
+                    timestamp_us: now,
+                    angles_deg: angles,
+                    valid: PostureSample::ALL_VALID,
+                };
+                let report = act.update(now, Some(&s), Some(&tip), ViewGeometry::DEFAULT_EYE);
+                last_activity = report.activity;
+                let x = e.step(&p, report.activity, &mut r);
+                sum2 += (0..2)
+                    .map(|k| (f64::from(x[k]) - f64::from(center[k])).powi(2))
+                    .sum::<f64>();
+                count += 1.0;
+            }
+        }
+        ((sum2 / count).sqrt(), last_activity)
+    };
+    let (good, a_good) = rms_distance([5.0, 0.0, 2.0, 10.0, 80.0, 0.0], 30);
+    let (poor, a_poor) = rms_distance([-25.0, 50.0, 95.0, 125.0, 140.0, 30.0], 31);
+    eprintln!("activity {a_good}: rms {good:.1} px; activity {a_poor}: rms {poor:.1} px");
+    assert_eq!((a_good, a_poor), (1.0, 0.0));
+    // Activity 1: spread sqrt(11.9^2 + 13.4^2) = 18 px; activity 0: a random walk of
+    // 1.6 px / frame per axis, rms over 2000 frames about sqrt(2 * 2.5 * 1000) = 71 px.
+    assert!(good < 25.0, "{good}");
+    assert!(poor > 2.5 * good, "{poor} vs {good}");
+}
