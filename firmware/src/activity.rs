@@ -453,8 +453,11 @@ impl ActivityEstimator {
         self.last_us = 0;
     }
 
-    /// The depth score of disparity `d` (finite).
+    /// The depth score of disparity `d` (0 for a non-finite `d`).
     pub fn depth_score(&self, d: f32) -> f32 {
+        if !d.is_finite() {
+            return 0.0;
+        }
         let [lo, hi] = self.config.depth_band;
         let dist = if d < lo {
             lo - d
@@ -467,13 +470,22 @@ impl ActivityEstimator {
         libm::expf(-0.5 * z * z).clamp(0.0, 1.0)
     }
 
-    /// The centring factor of `(x, y)` in `view` (valid geometry, finite coordinates).
+    /// The centring factor of `(x, y)` in `view` (0 for non-finite coordinates or an invalid
+    /// geometry).
     pub fn centring(&self, x: f32, y: f32, view: &ViewGeometry) -> f32 {
+        if !(x.is_finite() && y.is_finite() && view.is_valid()) {
+            return 0.0;
+        }
         let hw = 0.5 * view.width;
         let hh = 0.5 * view.height;
         let r = (libm::fabsf(x - hw) / hw).max(libm::fabsf(y - hh) / hh);
         let z = self.config.central_zone;
-        ((1.0 - r) / (1.0 - z)).clamp(0.0, 1.0)
+        let c = (1.0 - r) / (1.0 - z);
+        if c.is_finite() {
+            c.clamp(0.0, 1.0)
+        } else {
+            0.0
+        }
     }
 
     /// One update per frame. `posture` is the newest sensor sample if one arrived since the last
@@ -687,6 +699,8 @@ mod tests {
         assert!((one_sd - libm::expf(-0.5)).abs() < 1e-6);
         assert!((e.depth_score(24.0) - one_sd).abs() < 1e-6);
         assert!(e.depth_score(0.0) < 0.02);
+        assert_eq!(e.depth_score(f32::NAN), 0.0);
+        assert_eq!(e.depth_score(f32::INFINITY), 0.0);
     }
 
     #[test]
@@ -697,6 +711,12 @@ mod tests {
         assert!((e.centring(480.0 + 360.0, 540.0, &VIEW) - 0.5).abs() < 1e-6);
         assert_eq!(e.centring(960.0, 540.0, &VIEW), 0.0);
         assert_eq!(e.centring(-100.0, 540.0, &VIEW), 0.0);
+        assert_eq!(e.centring(f32::NAN, 540.0, &VIEW), 0.0);
+        let tiny = ViewGeometry {
+            width: f32::MIN_POSITIVE,
+            ..VIEW
+        };
+        assert_eq!(e.centring(1e30, 540.0, &tiny), 0.0);
     }
 
     #[test]
