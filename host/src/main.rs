@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand};
 
 mod stereo;
 mod track;
+mod fit_potential;
 
 /// Host tools for the Autoscope robotic laparoscope controller.
 #[derive(Parser)]
@@ -28,6 +29,8 @@ enum Command {
     EvalStereo(stereo::EvalArgs),
     /// Side-by-side frame in, side-by-side frame out: left RGB | grey disparity.
     Depth(stereo::DepthArgs),
+    /// Fit attractor wells to recorded desired views (CSV t,x,y,d) and write the potential file.
+    FitPotential(fit_potential::Args),
 }
 
 fn main() -> ExitCode {
@@ -59,5 +62,6 @@ fn main() -> ExitCode {
                 ExitCode::from(2)
             }
         },
+        Command::FitPotential(args) => fit_potential::run(&args),
     }
 }
