@@ -809,7 +809,11 @@ mod tests {
         });
         assert_eq!(out.state, SupervisorState::Holding);
         assert!(!out.robot.0.is_motion());
-        assert!(out.events.iter().any(|e| e.code == EventCode::TrackLost && e.value == 1));
+        assert!(
+            out.events
+                .iter()
+                .any(|e| e.code == EventCode::TrackLost && e.value == 1)
+        );
     }
 
     #[test]

@@ -302,3 +302,93 @@ fn external_depth_mode_skips_the_stereo_engine() {
     assert_eq!(tip[2], 36.0);
     assert!(out.telemetry.flags.contains(TelemetryFlags::EXTERNAL_DEPTH));
 }
+
+#[test]
+fn console_parameters_are_validated_and_answered() {
+    use autoscope_protocol::console::{ControllerMessage, RefuseReason};
+    let cfg = config(ViewMode::Attractor);
+    let mem = leak_memory(&cfg);
+    let mut ctl = Controller::new(cfg, mem, Pcg32::new(1, 1)).unwrap();
+    let step = |ctl: &mut Controller<'_, Pcg32>, cmds: &[ConsoleCommand], now: u64| {
+        ctl.step(
+            now,
+            &Inputs {
+                console: cmds,
+                ..Inputs::default()
+            },
+        )
+        .console_replies
+    };
+    let r = step(
+        &mut ctl,
+        &[ConsoleCommand::SetParam {
+            param: 1,
+            value: 25,
+        }],
+        PERIOD,
+    );
+    assert_eq!(
+        r[0],
+        ControllerMessage::ParamValue {
+            param: 1,
+            value: 25
+        }
+    );
+    let r = step(
+        &mut ctl,
+        &[ConsoleCommand::GetParam { param: 1 }],
+        2 * PERIOD,
+    );
+    assert_eq!(
+        r[0],
+        ControllerMessage::ParamValue {
+            param: 1,
+            value: 25
+        }
+    );
+    let r = step(
+        &mut ctl,
+        &[ConsoleCommand::SetParam { param: 1, value: 0 }],
+        3 * PERIOD,
+    );
+    assert!(matches!(
+        r[0],
+        ControllerMessage::ParamRefused {
+            reason: RefuseReason::OutOfRange,
+            ..
+        }
+    ));
+    let r = step(
+        &mut ctl,
+        &[ConsoleCommand::GetParam { param: 99 }],
+        4 * PERIOD,
+    );
+    assert!(matches!(
+        r[0],
+        ControllerMessage::ParamRefused {
+            reason: RefuseReason::UnknownParam,
+            ..
+        }
+    ));
+    // Mode changes only while disarmed.
+    step(&mut ctl, &[ConsoleCommand::Arm], 5 * PERIOD);
+    let r = step(
+        &mut ctl,
+        &[ConsoleCommand::SetParam { param: 5, value: 1 }],
+        6 * PERIOD,
+    );
+    assert!(matches!(
+        r[0],
+        ControllerMessage::ParamRefused {
+            reason: RefuseReason::NotWhileArmed,
+            ..
+        }
+    ));
+    // The refused value changed nothing.
+    let r = step(
+        &mut ctl,
+        &[ConsoleCommand::GetParam { param: 5 }],
+        7 * PERIOD,
+    );
+    assert_eq!(r[0], ControllerMessage::ParamValue { param: 5, value: 0 });
+}

@@ -7,9 +7,9 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod fit_potential;
 mod stereo;
 mod track;
-mod fit_potential;
 
 /// Host tools for the Autoscope robotic laparoscope controller.
 #[derive(Parser)]
