@@ -1,0 +1,468 @@
+//! Behaviour of the tracking core on rendered frames with ground truth, against plain reference
+//! implementations, on adversarial images, and over time.
+
+mod common;
+
+use autoscope_firmware::image::Rgb8View;
+use autoscope_firmware::track::binarize::pixel_in_class;
+use autoscope_firmware::track::morph::reference_pass;
+use autoscope_firmware::track::{
+    BitMask, ColorClass, Detection, InterestRule, Labeler, MAX_DETECTIONS, MAX_INSTRUMENTS,
+    PixelAspect, Range8, TrackConfig, TrackError, TrackOutput, TrackScratch, Tracker, binarize,
+    morph,
+};
+use common::{FrameSpec, INSTRUMENTS, Instrument, Rng, Scene};
+use proptest::prelude::*;
+
+/// Tracks one frame with a fresh tracker.
+fn track(rgb: &Rgb8View<'_>, aspect: u8, scratch: &mut TrackScratch) -> TrackOutput {
+    let mut t = Tracker::new(TrackConfig::default()).unwrap();
+    t.process(rgb, PixelAspect::new(aspect).unwrap(), scratch)
+        .unwrap()
+}
+
+/// Every ground-truth tip has a tracked tip within 2 px, and nothing else is tracked.
+fn check_tips(out: &TrackOutput, truth: &[(f64, f64)], insts: &[Instrument], what: &str) {
+    let tips = out.instruments();
+    assert_eq!(
+        tips.len(),
+        truth.len(),
+        "{what}: {} tracked, {} instruments: {tips:?}",
+        tips.len(),
+        truth.len()
+    );
+    let mut used = [false; MAX_INSTRUMENTS];
+    for (g, inst) in truth.iter().zip(insts) {
+        let (k, d) = tips
+            .iter()
+            .enumerate()
+            .filter(|(k, _)| !used[*k])
+            .map(|(k, t)| (k, (f64::from(t.x) - g.0).hypot(f64::from(t.y) - g.1)))
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .unwrap();
+        assert!(
+            d <= 2.0,
+            "{what}: tip {:?} is {d:.2} px from {g:?}",
+            tips[k]
+        );
+        used[k] = true;
+        // The axis points from the entry to the tip (square-pixel display coordinates).
+        let u = inst.dir();
+        let want = u.1.atan2(u.0).to_degrees();
+        let err = (f64::from(tips[k].axis_deg) - want + 540.0) % 360.0 - 180.0;
+        assert!(
+            err.abs() < 3.0,
+            "{what}: axis {} vs {want}",
+            tips[k].axis_deg
+        );
+    }
+}
+
+fn scene_case(spec: FrameSpec, n: usize, seed: u64, scratch: &mut TrackScratch) {
+    let scene = Scene::new(seed, &INSTRUMENTS[..n]);
+    let rgb = scene.render(&spec);
+    let view = Rgb8View::packed(&rgb, spec.w, spec.h).unwrap();
+    let out = track(&view, spec.aspect(), scratch);
+    check_tips(
+        &out,
+        &scene.truth(&spec),
+        &INSTRUMENTS[..n],
+        &format!("{}x{} n={n} seed={seed}", spec.w, spec.h),
+    );
+}
+
+#[test]
+fn tips_within_2px_fhd() {
+    let mut scratch = Box::new(TrackScratch::new());
+    for (n, seed) in [(1, 11), (4, 12)] {
+        scene_case(FrameSpec::FHD, n, seed, &mut scratch);
+    }
+}
+
+#[test]
+fn tips_within_2px_side_by_side_eye() {
+    let mut scratch = Box::new(TrackScratch::new());
+    for (n, seed) in [(2, 21), (3, 22), (4, 23)] {
+        scene_case(FrameSpec::SBS_EYE, n, seed, &mut scratch);
+    }
+}
+
+#[test]
+fn tips_within_2px_vga() {
+    let mut scratch = Box::new(TrackScratch::new());
+    for (n, seed) in [(1, 31), (2, 32), (3, 33), (4, 34)] {
+        scene_case(FrameSpec::VGA, n, seed, &mut scratch);
+    }
+}
+
+#[test]
+fn whole_side_by_side_frame_tracks_its_left_view() {
+    // Left eye: instruments 0..3; right eye: the same scene shifted by a disparity of 30
+    // canvas px. The whole frame is 1920x1080; its left half is tracked.
+    let spec = FrameSpec::SBS_EYE;
+    let left = Scene::new(41, &INSTRUMENTS[..3]);
+    let shifted: Vec<Instrument> = INSTRUMENTS[..3]
+        .iter()
+        .map(|i| Instrument {
+            entry: (i.entry.0 - 30.0, i.entry.1),
+            tip: (i.tip.0 - 30.0, i.tip.1),
+            ..*i
+        })
+        .collect();
+    let right = Scene::new(41, &shifted);
+    let (l, r) = (left.render(&spec), right.render(&spec));
+    let mut frame = vec![0u8; 1920 * 1080 * 3];
+    for y in 0..1080 {
+        frame[y * 5760..y * 5760 + 2880].copy_from_slice(&l[y * 2880..(y + 1) * 2880]);
+        frame[y * 5760 + 2880..(y + 1) * 5760].copy_from_slice(&r[y * 2880..(y + 1) * 2880]);
+    }
+    let whole = Rgb8View::packed(&frame, 1920, 1080).unwrap();
+    let (lv, _) = whole.split_side_by_side().unwrap();
+    let mut scratch = Box::new(TrackScratch::new());
+    let out = track(&lv, 2, &mut scratch);
+    check_tips(&out, &left.truth(&spec), &INSTRUMENTS[..3], "SBS frame");
+}
+
+fn random_image(w: usize, h: usize, p_marker: f64, seed: u64) -> Vec<u8> {
+    let mut rng = Rng::new(seed);
+    let mut v = vec![0u8; w * h * 3];
+    for px in v.chunks_exact_mut(3) {
+        if rng.f() < p_marker {
+            // A marker-like colour with jitter (some fall out of the ranges).
+            px[0] = (40.0 + rng.range(-40.0, 80.0)) as u8;
+            px[1] = (185.0 + rng.range(-110.0, 70.0)) as u8;
+            px[2] = (70.0 + rng.range(-70.0, 100.0)) as u8;
+        } else {
+            let r = rng.next_u64();
+            px.copy_from_slice(&r.to_le_bytes()[..3]);
+        }
+    }
+    v
+}
+
+/// Plain unpacked closing: per-pixel rule, then single 3x3 passes.
+fn reference_closed(rgb: &Rgb8View<'_>, c: &ColorClass, d: u8, e: u8) -> Vec<u8> {
+    let (w, h) = (rgb.width(), rgb.height());
+    let mut a: Vec<u8> = (0..w * h)
+        .map(|i| {
+            let [r, g, b] = rgb.pixel(i % w, i / w).unwrap();
+            u8::from(pixel_in_class(c, r, g, b))
+        })
+        .collect();
+    let mut b = vec![0u8; w * h];
+    for _ in 0..d {
+        reference_pass(&a, &mut b, w, h, true);
+        std::mem::swap(&mut a, &mut b);
+    }
+    for _ in 0..e {
+        reference_pass(&a, &mut b, w, h, false);
+        std::mem::swap(&mut a, &mut b);
+    }
+    a
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+
+    #[test]
+    fn closed_mask_equals_unpacked_reference(
+        w in 1usize..200, h in 1usize..40, seed in any::<u64>(),
+        p in prop_oneof![Just(0.01), Just(0.05), Just(0.3), Just(0.9)],
+        d in 0u8..5, e in 0u8..5,
+    ) {
+        let rgb = random_image(w, h, p, seed);
+        let view = Rgb8View::packed(&rgb, w, h).unwrap();
+        let c = ColorClass::GREEN_MARKER;
+        let want = reference_closed(&view, &c, d, e);
+        let mut m = Box::new(BitMask::new());
+        let mut tmp = Box::new(BitMask::new());
+        prop_assert!(binarize(&view, &c, &mut m));
+        morph::close(&mut m, &mut tmp, d, e);
+        for y in 0..h {
+            for x in 0..w {
+                prop_assert_eq!(m.get(x, y), want[y * w + x] == 1, "({}, {})", x, y);
+            }
+            // padding stays clear
+            let row = m.row(y).unwrap();
+            prop_assert_eq!(row[row.len() - 1] & !m.last_word_mask(), 0);
+        }
+    }
+
+    #[test]
+    fn labelling_equals_flood_fill(
+        w in 1usize..150, h in 1usize..40, seed in any::<u64>(),
+        p in prop_oneof![Just(0.1), Just(0.4), Just(0.6)],
+    ) {
+        let mut rng = Rng::new(seed);
+        let mut m = Box::new(BitMask::new());
+        m.reset(w, h);
+        let mut px = vec![false; w * h];
+        for (i, v) in px.iter_mut().enumerate() {
+            *v = rng.f() < p;
+            m.set(i % w, i / w, *v);
+        }
+        let mut lab = Box::new(Labeler::new());
+        lab.label(&m);
+        prop_assert!(!lab.conditions.labels_exhausted || lab.conditions.stopped_at_row.is_some());
+        if !lab.conditions.labels_exhausted && !lab.conditions.runs_exhausted {
+            let mut got: Vec<_> = lab.components().map(|c| (c.n, c.sx, c.sy, c.sxx, c.syy, c.sxy, c.x_min, c.x_max, c.y_min, c.y_max)).collect();
+            let mut want = flood_fill(&px, w, h);
+            got.sort_unstable();
+            want.sort_unstable();
+            prop_assert_eq!(got, want);
+        }
+    }
+}
+
+type Comp = (u64, u64, u64, u64, u64, u64, u16, u16, u16, u16);
+
+fn flood_fill(px: &[bool], w: usize, h: usize) -> Vec<Comp> {
+    let mut seen = vec![false; w * h];
+    let mut out = Vec::new();
+    for start in 0..w * h {
+        if !px[start] || seen[start] {
+            continue;
+        }
+        let mut stack = vec![start];
+        seen[start] = true;
+        let mut c: Comp = (0, 0, 0, 0, 0, 0, u16::MAX, 0, u16::MAX, 0);
+        while let Some(i) = stack.pop() {
+            let (x, y) = ((i % w) as u64, (i / w) as u64);
+            c.0 += 1;
+            c.1 += x;
+            c.2 += y;
+            c.3 += x * x;
+            c.4 += y * y;
+            c.5 += x * y;
+            c.6 = c.6.min(x as u16);
+            c.7 = c.7.max(x as u16);
+            c.8 = c.8.min(y as u16);
+            c.9 = c.9.max(y as u16);
+            for dy in -1i64..=1 {
+                for dx in -1i64..=1 {
+                    let (nx, ny) = (x as i64 + dx, y as i64 + dy);
+                    if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
+                        continue;
+                    }
+                    let j = ny as usize * w + nx as usize;
+                    if px[j] && !seen[j] {
+                        seen[j] = true;
+                        stack.push(j);
+                    }
+                }
+            }
+        }
+        out.push(c);
+    }
+    out
+}
+
+#[test]
+fn adversarial_images_give_defined_results() {
+    let (w, h) = (1920, 1080);
+    let mut scratch = Box::new(TrackScratch::new());
+    let no_morph = TrackConfig {
+        dilations: 0,
+        erosions: 0,
+        ..TrackConfig::default()
+    };
+    for (name, rgb) in common::adversarial(w, h) {
+        let view = Rgb8View::packed(&rgb, w, h).unwrap();
+        for cfg in [TrackConfig::default(), no_morph] {
+            let mut t = Tracker::new(cfg).unwrap();
+            let a = t.process(&view, PixelAspect::SQUARE, &mut scratch).unwrap();
+            let mut t2 = Tracker::new(cfg).unwrap();
+            let b = t2
+                .process(&view, PixelAspect::SQUARE, &mut scratch)
+                .unwrap();
+            assert_eq!(a, b, "{name}: deterministic");
+            assert!(a.n_instruments as usize <= MAX_INSTRUMENTS);
+            assert!(
+                a.n_runs as usize <= autoscope_firmware::track::MAX_RUNS,
+                "{name}"
+            );
+            let c = a.conditions;
+            match (name, cfg.dilations) {
+                // One component covering the frame: beyond the area filter, nothing tracked.
+                ("all foreground", _) => {
+                    assert_eq!(a.n_components, 1);
+                    assert_eq!(a.n_instruments, 0);
+                    assert!(!c.labels_exhausted && !c.runs_exhausted);
+                }
+                // 8-connected: the checkerboard is one component of 1M runs.
+                ("pixel checkerboard", 0) => assert!(c.runs_exhausted, "{name}: {c:?}"),
+                ("isolated dots, 8 px grid", _) => {
+                    assert!(c.labels_exhausted, "{name}: {c:?}");
+                    assert_eq!(
+                        a.n_components as usize,
+                        autoscope_firmware::track::MAX_LABELS
+                    );
+                }
+                _ => {}
+            }
+        }
+    }
+}
+
+#[test]
+fn oversized_frames_are_an_error() {
+    let rgb = vec![0u8; 1921 * 2 * 3];
+    let view = Rgb8View::packed(&rgb, 1921, 2).unwrap();
+    let mut scratch = Box::new(TrackScratch::new());
+    let mut t = Tracker::new(TrackConfig::default()).unwrap();
+    assert_eq!(
+        t.process(&view, PixelAspect::SQUARE, &mut scratch),
+        Err(TrackError::FrameTooLarge {
+            width: 1921,
+            height: 2
+        })
+    );
+}
+
+fn det(class: u8, x: f32, y: f32, area: u32) -> Detection {
+    Detection {
+        class,
+        area,
+        tip: [x, y],
+        centroid: [x, y],
+        ..Detection::default()
+    }
+}
+
+fn frame(dets: &[Detection]) -> TrackOutput {
+    let mut o = TrackOutput::default();
+    for (slot, d) in o.detections.iter_mut().zip(dets) {
+        *slot = *d;
+    }
+    o.n_detections = dets.len().min(MAX_DETECTIONS) as u8;
+    o
+}
+
+#[test]
+fn ids_are_stable_and_losses_counted() {
+    let cfg = TrackConfig {
+        max_missed: 2,
+        gate_px: 50.0,
+        ..TrackConfig::default()
+    };
+    let mut t = Tracker::new(cfg).unwrap();
+    let a = PixelAspect::SQUARE;
+    let mut o = frame(&[det(0, 100.0, 100.0, 500), det(0, 400.0, 300.0, 400)]);
+    t.associate(&mut o, a);
+    let ids: Vec<u32> = o.instruments().iter().map(|i| i.id).collect();
+    assert_eq!(ids, [1, 2]);
+    // Both move by 20 px, listed in the other order: ids follow the positions.
+    let mut o = frame(&[det(0, 420.0, 300.0, 400), det(0, 100.0, 120.0, 500)]);
+    t.associate(&mut o, a);
+    let i1 = o.instruments().iter().find(|i| i.id == 1).unwrap();
+    assert_eq!((i1.x, i1.y, i1.frames_since_seen), (100.0, 120.0, 0));
+    assert!(i1.confidence > cfg.confidence_gain);
+    // Instrument 2 disappears: kept for max_missed frames with a growing loss counter.
+    for k in 1..=2u16 {
+        let mut o = frame(&[det(0, 100.0, 120.0, 500)]);
+        t.associate(&mut o, a);
+        let i2 = o.instruments().iter().find(|i| i.id == 2).unwrap();
+        assert_eq!(i2.frames_since_seen, k);
+        assert_eq!((i2.x, i2.y), (420.0, 300.0));
+    }
+    let mut o = frame(&[det(0, 100.0, 120.0, 500)]);
+    t.associate(&mut o, a);
+    assert_eq!(o.n_instruments, 1, "dropped after max_missed");
+    // A detection outside the gate is a new instrument with a new id.
+    let mut o = frame(&[det(0, 100.0, 120.0, 500), det(0, 420.0, 300.0, 400)]);
+    t.associate(&mut o, a);
+    let ids: Vec<u32> = o.instruments().iter().map(|i| i.id).collect();
+    assert_eq!(ids, [1, 3]);
+    // A jump beyond the gate is not followed.
+    let mut o = frame(&[det(0, 300.0, 120.0, 500), det(0, 420.0, 300.0, 400)]);
+    t.associate(&mut o, a);
+    let i1 = o.instruments().iter().find(|i| i.id == 1).unwrap();
+    assert_eq!(i1.frames_since_seen, 1);
+    assert!(o.conditions.tracks_full || o.n_instruments == 3);
+}
+
+#[test]
+fn gating_uses_square_pixel_distances() {
+    // 30 px in x on a 2:1 pixel grid is 60 display px: outside a 50 px gate.
+    let cfg = TrackConfig {
+        gate_px: 50.0,
+        ..TrackConfig::default()
+    };
+    let mut t = Tracker::new(cfg).unwrap();
+    let a = PixelAspect::SIDE_BY_SIDE;
+    let mut o = frame(&[det(0, 100.0, 100.0, 500)]);
+    t.associate(&mut o, a);
+    let mut o = frame(&[det(0, 130.0, 100.0, 500)]);
+    t.associate(&mut o, a);
+    let ids: Vec<u32> = o.instruments().iter().map(|i| i.id).collect();
+    assert_eq!(ids, [1, 2]);
+}
+
+#[test]
+fn classes_never_swap_and_capacity_is_reported() {
+    let mut t = Tracker::new(TrackConfig {
+        n_classes: 2,
+        ..TrackConfig::default()
+    })
+    .unwrap();
+    let a = PixelAspect::SQUARE;
+    let mut o = frame(&[det(0, 100.0, 100.0, 500)]);
+    t.associate(&mut o, a);
+    // Same place, other class: a new track, not a match.
+    let mut o = frame(&[det(1, 101.0, 100.0, 500)]);
+    t.associate(&mut o, a);
+    assert_eq!(o.n_instruments, 2);
+    let dets: Vec<Detection> = (0..6)
+        .map(|k| det(0, 500.0 + 100.0 * k as f32, 500.0, 600 - k))
+        .collect();
+    let mut o = frame(&dets);
+    t.associate(&mut o, a);
+    assert_eq!(o.n_instruments as usize, MAX_INSTRUMENTS);
+    assert!(o.conditions.tracks_full);
+}
+
+#[test]
+fn instrument_of_interest_rules() {
+    let base = TrackConfig {
+        n_classes: 2,
+        classes: [
+            ColorClass::GREEN_MARKER,
+            ColorClass {
+                r: Range8::new(0, 80),
+                g: Range8::new(0, 120),
+                b: Range8::new(120, 255),
+                s: Range8::new(110, 255),
+            },
+            ColorClass::GREEN_MARKER,
+            ColorClass::GREEN_MARKER,
+        ],
+        ..TrackConfig::default()
+    };
+    let a = PixelAspect::SQUARE;
+    // The one that moved last.
+    let mut t = Tracker::new(base).unwrap();
+    let mut o = frame(&[det(0, 100.0, 100.0, 500), det(1, 400.0, 100.0, 500)]);
+    t.associate(&mut o, a);
+    let mut o = frame(&[det(0, 100.0, 100.0, 500), det(1, 420.0, 100.0, 500)]);
+    t.associate(&mut o, a);
+    assert_eq!(o.interest.map(|i| i.class), Some(1));
+    let mut o = frame(&[det(0, 130.0, 100.0, 500), det(1, 420.0, 100.0, 500)]);
+    t.associate(&mut o, a);
+    assert_eq!(o.interest.map(|i| i.class), Some(0));
+    // Sub-threshold jitter does not steal the interest.
+    let mut o = frame(&[det(0, 130.0, 100.0, 500), det(1, 421.0, 100.0, 500)]);
+    t.associate(&mut o, a);
+    assert_eq!(o.interest.map(|i| i.class), Some(0));
+    // A fixed class.
+    let mut t = Tracker::new(TrackConfig {
+        interest: InterestRule::Class(1),
+        ..base
+    })
+    .unwrap();
+    let mut o = frame(&[det(0, 100.0, 100.0, 900), det(1, 400.0, 100.0, 500)]);
+    t.associate(&mut o, a);
+    assert_eq!(o.interest.map(|i| (i.class, i.id)), Some((1, 2)));
+    let mut o = frame(&[det(0, 100.0, 100.0, 900)]);
+    t.associate(&mut o, a);
+    assert_eq!(o.interest.map(|i| i.frames_since_seen), Some(1));
+}
