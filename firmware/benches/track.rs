@@ -1,13 +1,21 @@
-//! Benchmark of the tracking core (`cargo bench -p autoscope-firmware --bench track`).
+//! Benchmark of the tracking core: `cargo bench -p autoscope-firmware --bench track`.
 //!
-//! Frames: the PNGs in `$TRACK_FRAMES` (e.g. the frames `track_anchor.py` writes, so that
-//! OpenCV and this core run on the same pixels), plus adversarial images made here. Prints the
-//! median ms per frame of `Tracker::process` on one thread, per stage and in total.
+//! Frames: the PNGs in `$TRACK_FRAMES` (the frames `track_anchor.py` writes, so that OpenCV and
+//! this core run on the same pixels; without it, frames rendered by `tests/common`), then the
+//! adversarial images of `tests/common` at 1920x1080. For each, the median and the minimum
+//! wall-clock ms per frame of `Tracker::process` on this thread over `$TRACK_REPS` runs
+//! (default 60), and the medians of its stages. Rounds (`$TRACK_ROUNDS`, default 3) repeat
+//! the whole set so that slow phases of a shared machine show up as round-to-round spread.
+
+#[path = "../tests/common/mod.rs"]
+mod common;
 
 use std::time::Instant;
 
 use autoscope_firmware::image::Rgb8View;
-use autoscope_firmware::track::{PixelAspect, TrackConfig, TrackScratch, Tracker};
+use autoscope_firmware::track::{
+    BitMask, PixelAspect, TrackConfig, TrackScratch, Tracker, binarize, morph,
+};
 
 fn load_png(path: &str) -> Option<(Vec<u8>, usize, usize)> {
     let dec = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).ok()?));
@@ -26,78 +34,130 @@ fn median(v: &mut [f64]) -> f64 {
     v[v.len() / 2]
 }
 
-fn time(
-    name: &str,
-    rgb: &[u8],
+struct Case {
+    name: String,
+    rgb: Vec<u8>,
     w: usize,
     h: usize,
     aspect: u8,
-    reps: usize,
-    scratch: &mut TrackScratch,
-) -> f64 {
-    let view = Rgb8View::packed(rgb, w, h).expect("view");
-    let mut tracker = Tracker::new(TrackConfig::default()).expect("config");
-    let aspect = PixelAspect::new(aspect).expect("aspect");
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+fn run(case: &Case, reps: usize, scratch: &mut TrackScratch, tmp: &mut BitMask) -> String {
+    let view = Rgb8View::packed(&case.rgb, case.w, case.h).expect("view");
+    let cfg = TrackConfig::default();
+    let mut tracker = Tracker::new(cfg).expect("config");
+    let aspect = PixelAspect::new(case.aspect).expect("aspect");
     let mut out = tracker.process(&view, aspect, scratch).expect("process");
-    let mut ts = Vec::with_capacity(reps);
+    let mut total = Vec::with_capacity(reps);
     for _ in 0..reps {
         let t = Instant::now();
         out = tracker.process(&view, aspect, scratch).expect("process");
-        ts.push(t.elapsed().as_secs_f64() * 1e3);
+        total.push(ms(t));
     }
-    let m = median(&mut ts);
-    let cfg = TrackConfig::default();
     let (mut tb, mut tm, mut tl) = (vec![], vec![], vec![]);
-    let mut tmp = Box::new(autoscope_firmware::track::BitMask::new());
     for _ in 0..reps {
         let t0 = Instant::now();
-        autoscope_firmware::track::binarize(&view, &cfg.classes[0], &mut scratch.mask);
+        binarize(&view, &cfg.classes[0], &mut scratch.mask);
+        tb.push(ms(t0));
         let t1 = Instant::now();
-        autoscope_firmware::track::morph::close(
-            &mut scratch.mask,
-            &mut tmp,
-            cfg.dilations,
-            cfg.erosions,
-        );
+        morph::close(&mut scratch.mask, tmp, cfg.dilations, cfg.erosions);
+        tm.push(ms(t1));
         let t2 = Instant::now();
         scratch.labeler.label(&scratch.mask);
-        let t3 = Instant::now();
-        tb.push((t1 - t0).as_secs_f64() * 1e3);
-        tm.push((t2 - t1).as_secs_f64() * 1e3);
-        tl.push((t3 - t2).as_secs_f64() * 1e3);
+        tl.push(ms(t2));
     }
-    println!(
-        "  stages: binarize {:.3} ms, close {:.3} ms, label {:.3} ms",
+    let min = total.iter().copied().fold(f64::INFINITY, f64::min);
+    format!(
+        "| {} | {}x{} | {} | **{:.3}** | {:.3} | {:.3} | {:.3} | {:.3} | {} | {} | {} | {:?} |",
+        case.name,
+        case.w,
+        case.h,
+        case.aspect,
+        median(&mut total),
+        min,
         median(&mut tb),
         median(&mut tm),
-        median(&mut tl)
-    );
-    println!(
-        "{name:<28} {w}x{h} aspect {aspect:?}: median {m:.3} ms ({} reps, {} runs, {} components, {} tips, conditions {:?})",
-        reps, out.n_runs, out.n_components, out.n_instruments, out.conditions
-    );
-    m
+        median(&mut tl),
+        out.n_runs,
+        out.n_components,
+        out.n_instruments,
+        out.conditions
+    )
 }
 
 fn main() {
-    let reps: usize = std::env::var("TRACK_REPS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(50);
-    let mut scratch = Box::new(TrackScratch::new());
-    if let Ok(dir) = std::env::var("TRACK_FRAMES") {
-        for (file, aspect) in [
-            ("frame_1920x1080.png", 1),
-            ("frame_960x1080.png", 2),
-            ("frame_640x480.png", 1),
-        ] {
-            let p = format!("{dir}/{file}");
-            match load_png(&p) {
-                Some((rgb, w, h)) => {
-                    time(file, &rgb, w, h, aspect, reps, &mut scratch);
+    let env = |k: &str, d: usize| {
+        std::env::var(k)
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(d)
+    };
+    let reps = env("TRACK_REPS", 60).max(1);
+    let rounds = env("TRACK_ROUNDS", 3).max(1);
+    let mut cases = Vec::new();
+    let sizes = [
+        ("frame_1920x1080.png", common::FrameSpec::FHD),
+        ("frame_960x1080.png", common::FrameSpec::SBS_EYE),
+        ("frame_640x480.png", common::FrameSpec::VGA),
+    ];
+    match std::env::var("TRACK_FRAMES") {
+        Ok(dir) => {
+            for (file, spec) in sizes {
+                let p = format!("{dir}/{file}");
+                match load_png(&p) {
+                    Some((rgb, w, h)) => cases.push(Case {
+                        name: file.into(),
+                        rgb,
+                        w,
+                        h,
+                        aspect: spec.aspect(),
+                    }),
+                    None => eprintln!("cannot read {p} as 8-bit RGB PNG"),
                 }
-                None => eprintln!("cannot read {p} as 8-bit RGB PNG"),
             }
+        }
+        Err(_) => {
+            let scene = common::Scene::new(7, &common::INSTRUMENTS[..3]);
+            for (file, spec) in sizes {
+                cases.push(Case {
+                    name: format!("rendered {file}"),
+                    rgb: scene.render(&spec),
+                    w: spec.w,
+                    h: spec.h,
+                    aspect: spec.aspect(),
+                });
+            }
+        }
+    }
+    for (name, rgb) in common::adversarial(1920, 1080) {
+        cases.push(Case {
+            name: format!("adversarial: {name}"),
+            rgb,
+            w: 1920,
+            h: 1080,
+            aspect: 1,
+        });
+    }
+    let mut scratch = Box::new(TrackScratch::new());
+    let mut tmp = Box::new(BitMask::new());
+    println!(
+        "avx2 binarization: {}",
+        autoscope_firmware::track::simd::avx2_available()
+    );
+    for round in 1..=rounds {
+        println!(
+            "\nround {round}/{rounds}, {reps} runs per case, ms per frame (wall clock, one thread)\n"
+        );
+        println!(
+            "| frame | size | aspect | median | min | binarize | close | label | runs | components | tips | conditions |"
+        );
+        println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+        for case in &cases {
+            println!("{}", run(case, reps, &mut scratch, &mut tmp));
         }
     }
 }

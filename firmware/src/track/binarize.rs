@@ -22,20 +22,20 @@ use crate::image::Rgb8View;
 
 /// Precomputed per-class constants of the per-pixel test.
 #[derive(Debug, Clone, Copy)]
-struct Kernel {
-    rlo: u8,
-    rspan: u8,
-    glo: u8,
-    gspan: u8,
-    blo: u8,
-    bspan: u8,
+pub(crate) struct Kernel {
+    pub(crate) rlo: u8,
+    pub(crate) rspan: u8,
+    pub(crate) glo: u8,
+    pub(crate) gspan: u8,
+    pub(crate) blo: u8,
+    pub(crate) bspan: u8,
     /// `S >= t_lo`: `t_lo` and `min(t_lo, 1)`.
-    t_lo: u16,
-    t_lo1: u16,
+    pub(crate) t_lo: u16,
+    pub(crate) t_lo1: u16,
     /// Upper test `S >= t_hi` (only when `has_hi`).
-    t_hi: u16,
-    t_hi1: u16,
-    has_hi: bool,
+    pub(crate) t_hi: u16,
+    pub(crate) t_hi1: u16,
+    pub(crate) has_hi: bool,
 }
 
 impl Kernel {
@@ -115,8 +115,20 @@ pub fn saturation_at_least(r: u8, g: u8, b: u8, t: u16) -> bool {
 }
 
 /// Binarizes `rgb` with class `c` into `out` (resized to the image). Returns `false` when the
-/// image is larger than the mask capacity (the mask is then left 0x0).
+/// image is larger than the mask capacity (the mask is then left 0x0). Uses the AVX2 path when
+/// the CPU has it ([`simd::avx2_available`](super::simd::avx2_available)), else the scalar path;
+/// both give the same bits.
 pub fn binarize(rgb: &Rgb8View<'_>, c: &ColorClass, out: &mut BitMask) -> bool {
+    binarize_with(rgb, c, out, true)
+}
+
+/// [`binarize`] with the SIMD path allowed or not (`allow_simd = false`: scalar only).
+pub fn binarize_with(
+    rgb: &Rgb8View<'_>,
+    c: &ColorClass,
+    out: &mut BitMask,
+    allow_simd: bool,
+) -> bool {
     let (w, h) = (rgb.width(), rgb.height());
     if !out.set_size(w, h) {
         out.reset(w, h);
@@ -129,8 +141,13 @@ pub fn binarize(rgb: &Rgb8View<'_>, c: &ColorClass, out: &mut BitMask) -> bool {
         let (Some(src), Some(dst)) = (rgb.row(y), out.row_mut(y)) else {
             return false;
         };
+        let done = if allow_simd {
+            super::simd::words(&k, src, dst.get_mut(..full).unwrap_or_default())
+        } else {
+            0
+        };
         let (chunks, tail) = src.as_chunks::<192>();
-        for (d, px) in dst.iter_mut().zip(chunks.iter()).take(full) {
+        for (d, px) in dst.iter_mut().zip(chunks.iter()).take(full).skip(done) {
             *d = k.word(px);
         }
         if rest > 0 {
@@ -195,8 +212,11 @@ mod tests {
         }
         let img = Rgb8View::packed(&buf, w, h).unwrap();
         let mut m = BitMask::new();
+        let mut m2 = BitMask::new();
         for c in &classes {
+            assert!(binarize_with(&img, c, &mut m2, false));
             assert!(binarize(&img, c, &mut m));
+            assert_eq!(m.words(), m2.words(), "SIMD and scalar paths agree");
             for y in 0..h {
                 for x in 0..w {
                     let [r, g, b] = img.pixel(x, y).unwrap();

@@ -50,7 +50,7 @@ impl Moments {
     pub fn of_run(y: u16, x0: u16, x1: u16) -> Self {
         let (a, b, yy) = (u64::from(x0), u64::from(x1), u64::from(y));
         let n = b - a + 1;
-        let sx = (a + b) * n / 2;
+        let sx = ((a + b) * n) >> 1; // (a + b) n is even
         let sxx = sum_sq(b) - if a > 0 { sum_sq(a - 1) } else { 0 };
         Self {
             n,
@@ -64,6 +64,21 @@ impl Moments {
             y_min: y,
             y_max: y,
         }
+    }
+
+    /// Adds the run `x0..=x1` on row `y` to a non-empty set.
+    #[inline]
+    pub fn add_run(&mut self, y: u16, x0: u16, x1: u16) {
+        let r = Self::of_run(y, x0, x1);
+        self.n += r.n;
+        self.sx += r.sx;
+        self.sy += r.sy;
+        self.sxx += r.sxx;
+        self.syy += r.syy;
+        self.sxy += r.sxy;
+        self.x_min = self.x_min.min(x0);
+        self.x_max = self.x_max.max(x1);
+        self.y_max = self.y_max.max(y);
     }
 
     /// Adds `o` into `self`.
@@ -276,28 +291,22 @@ impl Labeler {
                 break;
             }
             self.runs += n_cur;
+            let prev = &prev[..n_prev.min(MAX_RUNS_PER_ROW)];
+            let cur = &mut cur[..n_cur.min(MAX_RUNS_PER_ROW)];
             let mut j = 0usize; // first previous run that may still touch
-            for i in 0..n_cur {
-                let Some(run) = cur.get(i).copied() else {
-                    break;
-                };
-                let mut label: Option<u32> = None;
+            for run in cur.iter_mut() {
+                let (x0, x1) = (u32::from(run.x0), u32::from(run.x1));
                 // Skip previous runs entirely left of this one (they cannot touch later runs).
-                while let Some(p) = prev.get(j).filter(|_| j < n_prev) {
-                    if u32::from(p.x1) + 1 < u32::from(run.x0) {
-                        j += 1;
-                    } else {
-                        break;
-                    }
+                while j < prev.len() && u32::from(prev[j].x1) + 1 < x0 {
+                    j += 1;
                 }
+                let mut label: Option<u32> = None;
                 let mut k = j;
-                while let Some(p) = prev.get(k).copied().filter(|_| k < n_prev) {
-                    if u32::from(p.x0) > u32::from(run.x1) + 1 {
-                        break;
-                    }
+                while k < prev.len() && u32::from(prev[k].x0) <= x1 + 1 {
+                    let pl = prev[k].label;
                     label = Some(match label {
-                        None => self.forest.find(p.label),
-                        Some(l) => self.forest.union(l, p.label),
+                        None => self.forest.find(pl),
+                        Some(l) => self.forest.union(l, pl),
                     });
                     k += 1;
                 }
@@ -319,18 +328,16 @@ impl Labeler {
                             *p = l;
                         }
                         if let Some(m) = self.forest.moments.get_mut(l as usize) {
-                            *m = Moments::default();
+                            *m = Moments::of_run(y as u16, run.x0, run.x1);
                         }
-                        l
+                        run.label = l;
+                        continue;
                     }
                 };
-                let rm = Moments::of_run(y as u16, run.x0, run.x1);
                 if let Some(m) = self.forest.moments.get_mut(l as usize) {
-                    m.merge(&rm);
+                    m.add_run(y as u16, run.x0, run.x1);
                 }
-                if let Some(r) = cur.get_mut(i) {
-                    r.label = l;
-                }
+                run.label = l;
             }
             c ^= 1;
             n_prev = n_cur;

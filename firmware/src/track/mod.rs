@@ -23,6 +23,8 @@ pub mod config;
 pub mod label;
 pub mod mask;
 pub mod morph;
+#[allow(unsafe_code)]
+pub mod simd;
 pub mod tip;
 mod tracker;
 
@@ -48,7 +50,7 @@ pub const MAX_INSTRUMENTS: usize = 4;
 /// Most provisional labels per class and frame.
 pub const MAX_LABELS: usize = 2048;
 /// Most runs per class and frame.
-pub const MAX_RUNS: usize = 65_536;
+pub const MAX_RUNS: usize = 32_768;
 /// Most detections per frame (all classes; the largest are kept).
 pub const MAX_DETECTIONS: usize = 16;
 /// Largest dilation / erosion count.
@@ -121,9 +123,9 @@ impl fmt::Display for TrackError {
 pub struct TrackScratch {
     /// The mask of the last class processed, after the closing.
     pub mask: BitMask,
-    tmp: BitMask,
     /// The labeller (its components are those of the last class processed).
     pub labeler: Labeler,
+    tmp: BitMask,
 }
 
 impl TrackScratch {
@@ -131,8 +133,8 @@ impl TrackScratch {
     pub const fn new() -> Self {
         Self {
             mask: BitMask::new(),
-            tmp: BitMask::new(),
             labeler: Labeler::new(),
+            tmp: BitMask::new(),
         }
     }
 

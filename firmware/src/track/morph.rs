@@ -10,45 +10,53 @@
 //! a horizontal then a vertical segment. Both are computed here on words: horizontally by shifts
 //! with the neighbouring words' carries, vertically by OR/AND over the clipped rows.
 
-use super::mask::BitMask;
+use super::MAX_MORPH;
+use super::mask::{BitMask, MAX_WORDS_PER_ROW};
 
-/// Horizontal pass of radius `r` (1..=63) over one row from `src` into `dst`. `dilate` chooses
-/// OR (outside = 0) or AND (outside = 1). `last` masks the valid bits of the last word.
-fn horizontal_row(src: &[u64], dst: &mut [u64], r: u32, dilate: bool, last: u64) {
-    let n = src.len().min(dst.len());
-    let outside = if dilate { 0 } else { u64::MAX };
-    // For the erosion the padding bits of the last word count as outside (foreground).
-    let pad = if dilate { 0 } else { !last };
-    let mut prev = outside;
-    let mut w = match n {
-        0 => return,
-        1 => src[0] | pad,
-        _ => src[0],
-    };
+/// Horizontal pass of radius `R` over one row from `src` into `dst`: bit `x` of the result
+/// combines bits `x-R..=x+R` with OR (`DIL`, outside = 0) or AND (outside = 1; the padding bits
+/// of the last word count as outside). Shifts are constants and the row sits in a buffer with
+/// one outside word on each side, so the loop is branch-free and vectorises.
+fn horizontal<const R: u32, const DIL: bool>(src: &[u64], dst: &mut [u64], last: u64) {
+    let n = src.len().min(dst.len()).min(MAX_WORDS_PER_ROW);
+    if n == 0 {
+        return;
+    }
+    let outside = if DIL { 0 } else { u64::MAX };
+    let mut p = [outside; MAX_WORDS_PER_ROW + 2];
+    p[1..=n].copy_from_slice(&src[..n]);
+    if !DIL {
+        p[n] |= !last;
+    }
     for (i, d) in dst.iter_mut().enumerate().take(n) {
-        let next = match src.get(i + 1) {
-            Some(&v) if i + 2 == n => v | pad,
-            Some(&v) if i + 1 < n => v,
-            _ => outside,
-        };
+        let (l, w, r) = (p[i], p[i + 1], p[i + 2]);
         let mut acc = w;
-        // Bit x of the result combines bits x-r..=x+r of the source.
-        for k in 1..=r {
-            let from_left = (w << k) | (prev >> (64 - k));
-            let from_right = (w >> k) | (next << (64 - k));
-            if dilate {
-                acc |= from_left | from_right;
+        for k in 1..=R {
+            let from_left = (w << k) | (l >> (64 - k));
+            let from_right = (w >> k) | (r << (64 - k));
+            acc = if DIL {
+                acc | from_left | from_right
             } else {
-                acc &= from_left & from_right;
-            }
+                acc & from_left & from_right
+            };
         }
         *d = acc;
-        prev = w;
-        w = next;
     }
-    if n > 0 {
-        dst[n - 1] &= last;
+    dst[n - 1] &= last;
+}
+
+/// Horizontal pass of radius `r` (1..=[`MAX_MORPH`]) over one row.
+fn horizontal_row(src: &[u64], dst: &mut [u64], r: u32, dilate: bool, last: u64) {
+    macro_rules! go {
+        ($($r:literal)*) => {
+            match (r, dilate) {
+                $(($r, true) => horizontal::<$r, true>(src, dst, last),
+                  ($r, false) => horizontal::<$r, false>(src, dst, last),)*
+                _ => {}
+            }
+        };
     }
+    go!(1 2 3 4 5 6 7 8);
 }
 
 /// Vertical pass of radius `r` from `src` into `dst` (same size).
@@ -88,7 +96,7 @@ fn square(mask: &mut BitMask, tmp: &mut BitMask, n: u8, dilate: bool) {
     if n == 0 || mask.height() == 0 || !tmp.set_size(mask.width(), mask.height()) {
         return;
     }
-    let r = u32::from(n).min(63);
+    let r = u32::from(n).min(MAX_MORPH as u32);
     // Vertical segment into `tmp`, then the horizontal one back into `mask`.
     vertical(mask, tmp, r as usize, dilate);
     let last = mask.last_word_mask();
