@@ -89,6 +89,57 @@ fn run(case: &Case, reps: usize, scratch: &mut TrackScratch, tmp: &mut BitMask) 
     )
 }
 
+/// Reads a grey PNG (0 / 255) as booleans.
+fn load_mask(path: &str) -> Option<(Vec<bool>, usize, usize)> {
+    let dec = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).ok()?));
+    let mut r = dec.read_info().ok()?;
+    let mut buf = vec![0; r.output_buffer_size()?];
+    let info = r.next_frame(&mut buf).ok()?;
+    if info.color_type != png::ColorType::Grayscale || info.bit_depth != png::BitDepth::Eight {
+        return None;
+    }
+    buf.truncate(info.buffer_size());
+    Some((
+        buf.iter().map(|&v| v != 0).collect(),
+        info.width as usize,
+        info.height as usize,
+    ))
+}
+
+/// Compares our threshold and closed masks with the anchor's `reference/<W>x<H>_mask_*.png`.
+fn compare_reference_masks(frames_dir: &str, cases: &[Case], scratch: &mut TrackScratch) {
+    let ref_dir = format!("{frames_dir}/../reference");
+    let cfg = TrackConfig::default();
+    for case in cases.iter().filter(|c| !c.name.starts_with("adversarial")) {
+        let view = Rgb8View::packed(&case.rgb, case.w, case.h).expect("view");
+        for (stage, d, e) in [("threshold", 0, 0), ("closed", cfg.dilations, cfg.erosions)] {
+            let p = format!("{ref_dir}/{}x{}_mask_{stage}.png", case.w, case.h);
+            let Some((want, w, h)) = load_mask(&p) else {
+                eprintln!("no reference mask {p}");
+                continue;
+            };
+            let mask = scratch
+                .closed_mask(&view, &cfg.classes[0], d, e)
+                .expect("mask");
+            let differ = if (w, h) == (case.w, case.h) {
+                (0..w * h)
+                    .filter(|&i| mask.get(i % w, i / w) != want[i])
+                    .count()
+            } else {
+                usize::MAX
+            };
+            println!(
+                "mask after {stage:<9} {}x{}: {} of {} pixels differ from OpenCV's ({} set)",
+                case.w,
+                case.h,
+                differ,
+                w * h,
+                want.iter().filter(|&&v| v).count()
+            );
+        }
+    }
+}
+
 fn main() {
     let env = |k: &str, d: usize| {
         std::env::var(k)
@@ -144,6 +195,9 @@ fn main() {
     }
     let mut scratch = Box::new(TrackScratch::new());
     let mut tmp = Box::new(BitMask::new());
+    if let Ok(dir) = std::env::var("TRACK_FRAMES") {
+        compare_reference_masks(&dir, &cases, &mut scratch);
+    }
     println!(
         "avx2 binarization: {}",
         autoscope_firmware::track::simd::avx2_available()
