@@ -3,8 +3,7 @@
 //! This is the only module of the firmware with `unsafe` code: the `core::arch` intrinsics.
 //! The AVX2 function is only called after a run-time check ([`avx2_available`], CPUID and the
 //! OS's XCR0 state), and reads memory only through unaligned loads from slices whose length is
-//! checked before each load. Everything else of the pipeline is plain (auto-vectorised) Rust.
-#![allow(unsafe_code)]
+//! checked before each load (`#[allow(unsafe_code)]` is on its `mod` line). Everything else of the pipeline is plain (auto-vectorised) Rust.
 
 use super::binarize::Kernel;
 

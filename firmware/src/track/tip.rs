@@ -122,7 +122,7 @@ pub fn measure(
     let var_major = half_tr + disc + pix_major;
     let var_minor = (half_tr - disc).max(0.0) + pix_minor;
     let elongation = libm::sqrt(var_major / var_minor);
-    if !(elongation >= f64::from(min_elongation)) {
+    if elongation.is_nan() || elongation < f64::from(min_elongation) {
         return None;
     }
     let half = libm::sqrt(3.0 * var_major);

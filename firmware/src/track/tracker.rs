@@ -110,11 +110,12 @@ impl Tracker {
             let Some(s) = slot else { continue };
             for (di, d) in dets.iter().enumerate().take(n_det) {
                 let dd = dist(s, d);
-                if d.class == s.inst.class && dd <= self.cfg.gate_px {
-                    if let Some(p) = pairs.get_mut(n_pairs) {
-                        *p = (si as u8, di as u8, dd);
-                        n_pairs += 1;
-                    }
+                if d.class == s.inst.class
+                    && dd <= self.cfg.gate_px
+                    && let Some(p) = pairs.get_mut(n_pairs)
+                {
+                    *p = (si as u8, di as u8, dd);
+                    n_pairs += 1;
                 }
             }
         }
