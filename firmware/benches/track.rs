@@ -4,7 +4,8 @@
 //! this core run on the same pixels; without it, frames rendered by `tests/common`), then the
 //! adversarial images of `tests/common` at 1920x1080. For each, the median and the minimum
 //! wall-clock ms per frame of `Tracker::process` on this thread over `$TRACK_REPS` runs
-//! (default 60), and the medians of its stages. Rounds (`$TRACK_ROUNDS`, default 3) repeat
+//! (default 60), the median CPU time of the thread (`CLOCK_THREAD_CPUTIME_ID`,
+//! not counting the time other processes held the core), and the wall-clock medians of its stages. Rounds (`$TRACK_ROUNDS`, default 3) repeat
 //! the whole set so that slow phases of a shared machine show up as round-to-round spread.
 
 #[path = "../tests/common/mod.rs"]
@@ -42,8 +43,39 @@ struct Case {
     aspect: u8,
 }
 
+/// CPU time of this thread in ms (`clock_gettime(CLOCK_THREAD_CPUTIME_ID)`), or NaN.
+fn cpu_ms() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; the call only writes it.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    if rc != 0 {
+        return f64::NAN;
+    }
+    ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 / 1e6
+}
+
 fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
+}
+
+fn conditions(c: &autoscope_firmware::track::TrackConditions) -> String {
+    let names: Vec<&str> = [
+        (c.labels_exhausted, "labels_exhausted"),
+        (c.runs_exhausted, "runs_exhausted"),
+        (c.detections_truncated, "detections_truncated"),
+        (c.tracks_full, "tracks_full"),
+    ]
+    .into_iter()
+    .filter_map(|(on, n)| on.then_some(n))
+    .collect();
+    if names.is_empty() {
+        "-".into()
+    } else {
+        names.join(", ")
+    }
 }
 
 fn run(case: &Case, reps: usize, scratch: &mut TrackScratch, tmp: &mut BitMask) -> String {
@@ -53,10 +85,13 @@ fn run(case: &Case, reps: usize, scratch: &mut TrackScratch, tmp: &mut BitMask) 
     let aspect = PixelAspect::new(case.aspect).expect("aspect");
     let mut out = tracker.process(&view, aspect, scratch).expect("process");
     let mut total = Vec::with_capacity(reps);
+    let mut cpu = Vec::with_capacity(reps);
     for _ in 0..reps {
+        let c0 = cpu_ms();
         let t = Instant::now();
         out = tracker.process(&view, aspect, scratch).expect("process");
         total.push(ms(t));
+        cpu.push(cpu_ms() - c0);
     }
     let (mut tb, mut tm, mut tl) = (vec![], vec![], vec![]);
     for _ in 0..reps {
@@ -72,20 +107,21 @@ fn run(case: &Case, reps: usize, scratch: &mut TrackScratch, tmp: &mut BitMask) 
     }
     let min = total.iter().copied().fold(f64::INFINITY, f64::min);
     format!(
-        "| {} | {}x{} | {} | **{:.3}** | {:.3} | {:.3} | {:.3} | {:.3} | {} | {} | {} | {:?} |",
+        "| {} | {}x{} | {} | **{:.3}** | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {} | {} | {} |",
         case.name,
         case.w,
         case.h,
         case.aspect,
         median(&mut total),
         min,
+        median(&mut cpu),
         median(&mut tb),
         median(&mut tm),
         median(&mut tl),
         out.n_runs,
         out.n_components,
         out.n_instruments,
-        out.conditions
+        conditions(&out.conditions)
     )
 }
 
@@ -207,9 +243,9 @@ fn main() {
             "\nround {round}/{rounds}, {reps} runs per case, ms per frame (wall clock, one thread)\n"
         );
         println!(
-            "| frame | size | aspect | median | min | binarize | close | label | runs | components | tips | conditions |"
+            "| frame | size | aspect | median | min | CPU median | binarize | close | label | runs | components | tips | conditions |"
         );
-        println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+        println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
         for case in &cases {
             println!("{}", run(case, reps, &mut scratch, &mut tmp));
         }
