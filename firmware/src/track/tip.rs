@@ -44,6 +44,8 @@ pub struct Detection {
     pub tip: [f32; 2],
     /// Direction from the entry end to the tip, degrees, display coordinates (x right, y down).
     pub axis_deg: f32,
+    /// Central second moments `[Cxx, Cyy, Cxy]` of the pixel centres, display pixels².
+    pub moments: [f32; 3],
     /// Length along the axis, display pixels.
     pub length: f32,
     /// Ratio of the major to the minor axis length.
@@ -158,6 +160,7 @@ pub fn measure(
         centroid: [s.cx as f32, s.cy as f32],
         tip: [tip.0 as f32, tip.1 as f32],
         axis_deg: axis_deg as f32,
+        moments: [s.cxx as f32, s.cyy as f32, s.cxy as f32],
         length: length as f32,
         elongation: elongation as f32,
         scores: sc,
