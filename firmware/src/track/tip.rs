@@ -44,6 +44,8 @@ pub struct Detection {
     pub tip: [f32; 2],
     /// Direction from the entry end to the tip, degrees, display coordinates (x right, y down).
     pub axis_deg: f32,
+    /// Central second moments `[Cxx, Cyy, Cxy]` of the pixel centres, display pixels².
+    pub moments: [f32; 3],
     /// Length along the axis, display pixels.
     pub length: f32,
     /// Ratio of the major to the minor axis length.
@@ -122,7 +124,7 @@ pub fn measure(
     let var_major = half_tr + disc + pix_major;
     let var_minor = (half_tr - disc).max(0.0) + pix_minor;
     let elongation = libm::sqrt(var_major / var_minor);
-    if !(elongation >= f64::from(min_elongation)) {
+    if elongation.is_nan() || elongation < f64::from(min_elongation) {
         return None;
     }
     let half = libm::sqrt(3.0 * var_major);
@@ -158,6 +160,7 @@ pub fn measure(
         centroid: [s.cx as f32, s.cy as f32],
         tip: [tip.0 as f32, tip.1 as f32],
         axis_deg: axis_deg as f32,
+        moments: [s.cxx as f32, s.cyy as f32, s.cxy as f32],
         length: length as f32,
         elongation: elongation as f32,
         scores: sc,
