@@ -21,6 +21,16 @@ pub(crate) const LEAD: usize = 16;
 /// Padding of each pixel slot after its `D` entries, in `u16`.
 pub(crate) const SLOT_PAD: usize = 16;
 
+/// The right descriptors of a row as 8 byte planes (plane `b` = byte `b` of each descriptor,
+/// reversed like `rrev`, zero-padded), for kernels that match bytes; `start` is the index of
+/// disparity 0 of the current pixel in every plane.
+#[derive(Clone, Copy)]
+pub(crate) struct Planes<'a> {
+    pub bytes: &'a [u8],
+    pub stride: usize,
+    pub start: usize,
+}
+
 /// Which implementation of the kernels runs. Built only from a verified [`super::Backend`].
 #[derive(Clone, Copy, Debug)]
 pub(crate) enum Kernels {
@@ -45,6 +55,7 @@ impl Kernels {
         n: usize,
         cl: u64,
         rrev: &[u64],
+        planes: &Planes<'_>,
         slots: [&mut [u8]; 4],
         minprev: [u16; 4],
         p1: u16,
@@ -56,7 +67,7 @@ impl Kernels {
             #[cfg(target_arch = "x86_64")]
             Self::Avx2(t) => simd::path4_avx2(t, n, cl, rrev, slots, minprev, p1, p2, sum),
             #[cfg(target_arch = "x86_64")]
-            Self::Avx512(t) => simd::path4_avx512(t, n, cl, rrev, slots, minprev, p1, p2, sum),
+            Self::Avx512(t) => simd::path4_avx512(t, n, cl, rrev, planes, slots, minprev, p1, p2, sum),
         }
     }
 
@@ -68,6 +79,7 @@ impl Kernels {
         n: usize,
         cl: u64,
         rrev: &[u64],
+        planes: &Planes<'_>,
         slot: &mut [u8],
         minprev: u16,
         p1: u16,
@@ -79,8 +91,17 @@ impl Kernels {
             #[cfg(target_arch = "x86_64")]
             Self::Avx2(t) => simd::path1_avx2(t, n, cl, rrev, slot, minprev, p1, p2, sum),
             #[cfg(target_arch = "x86_64")]
-            Self::Avx512(t) => simd::path1_avx512(t, n, cl, rrev, slot, minprev, p1, p2, sum),
+            Self::Avx512(t) => simd::path1_avx512(t, n, cl, rrev, planes, slot, minprev, p1, p2, sum),
         }
+    }
+
+    /// Whether the kernels read the byte planes ([`Planes`]).
+    pub(crate) fn uses_planes(self) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        if let Self::Avx512(_) = self {
+            return true;
+        }
+        false
     }
 
     /// Minimum of `t` and its first index.

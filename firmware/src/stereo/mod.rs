@@ -34,7 +34,7 @@ use core::fmt;
 
 use crate::image::{Gray8Mut, Gray8View};
 pub use census::{CENSUS_BITS, CENSUS_RX, CENSUS_RY};
-use kernels::{Kernels, LEAD, PAD, PAD8, SLOT_PAD};
+use kernels::{Kernels, LEAD, PAD, PAD8, Planes, SLOT_PAD};
 pub use tip::{TipConfig, TipDisparity, tip_disparity};
 
 /// Fractional bits of the disparities written by [`compute_disparity`] (1/16 px).
@@ -179,7 +179,7 @@ pub enum Backend {
     Scalar,
     /// x86-64 AVX2 (16 disparities per instruction).
     Avx2,
-    /// x86-64 AVX-512 BW + VPOPCNTDQ (32 disparities per instruction).
+    /// x86-64 AVX-512 BW + BITALG (64 disparities per instruction).
     Avx512,
 }
 
@@ -259,10 +259,10 @@ impl Default for StereoConfig {
     fn default() -> Self {
         Self {
             max_disp: 64,
-            p1: 8,
-            p2: 96,
-            p2_adapt: 0,
-            uniqueness: 5,
+            p1: 24,
+            p2: 190,
+            p2_adapt: 16,
+            uniqueness: 15,
             lr_max_diff: 1,
             subpixel: true,
             fill_holes: true,
@@ -341,6 +341,7 @@ struct Layout {
     mins: usize,
     small: usize,
     ctmp: usize,
+    planes: usize,
     path: usize,
     single: usize,
 }
@@ -355,6 +356,7 @@ impl Layout {
             mins: width,
             small: width + 32,
             ctmp: census::census_tmp_len(width),
+            planes: 8 * (width + nd + 64),
             path: LEAD + width * s + SLOT_PAD,
             single: LEAD + s + SLOT_PAD,
         }
@@ -371,7 +373,7 @@ impl Layout {
 
     /// u8 entries.
     const fn u8_len(&self) -> usize {
-        self.ctmp + 3 * self.path + 2 * self.single
+        self.ctmp + self.planes + 3 * self.path + 2 * self.single
     }
 
     const fn total_words(&self) -> usize {
@@ -463,6 +465,7 @@ struct Buffers<'a> {
     dl: &'a mut [u16],
     dr: &'a mut [u16],
     ctmp: &'a mut [u8],
+    planes: &'a mut [u8],
     paths: [&'a mut [u8]; 3],
     l0: &'a mut [u8],
     l4: &'a mut [u8],
@@ -477,6 +480,7 @@ impl<'a> Buffers<'a> {
         let (dl, h) = h.split_at_mut(l.small);
         let (dr, _) = h.split_at_mut(l.small);
         let (ctmp, b) = b.split_at_mut(l.ctmp);
+        let (planes, b) = b.split_at_mut(l.planes);
         let (p0, b) = b.split_at_mut(l.path);
         let (p1, b) = b.split_at_mut(l.path);
         let (p2, b) = b.split_at_mut(l.path);
@@ -488,6 +492,7 @@ impl<'a> Buffers<'a> {
             dl,
             dr,
             ctmp,
+            planes,
             paths: [p0, p1, p2],
             l0,
             l4,
@@ -570,6 +575,17 @@ fn run(
             break;
         }
         rrev[..w].reverse();
+        let pstride = w + nd + 64;
+        if k.uses_planes() {
+            for (b, plane) in b.planes.chunks_exact_mut(pstride).enumerate() {
+                let n = rrev.len().min(pstride);
+                let (head, tail) = plane.split_at_mut(n);
+                for (p, &r) in head.iter_mut().zip(&rrev[..n]) {
+                    *p = (r >> (8 * b)) as u8;
+                }
+                tail.fill(0);
+            }
+        }
         let (Some(cur), Some(out_row)) = (left.row(y), out.get_mut(y * w..(y + 1) * w)) else {
             break;
         };
@@ -621,7 +637,12 @@ fn run(
             ) else {
                 break;
             };
-            let m = k.path4(nd, cl[x], rr, [s0, s1, s2, s3], minprev, p1, p2, tot);
+            let planes = Planes {
+                bytes: b.planes,
+                stride: pstride,
+                start: w - 1 - x,
+            };
+            let m = k.path4(nd, cl[x], rr, &planes, [s0, s1, s2, s3], minprev, p1, p2, tot);
             m0 = m[0];
             for i in 0..3 {
                 b.mins[i][slots[i]] = m[i + 1];
@@ -647,7 +668,12 @@ fn run(
                 cfg.p2
             };
             if let Some(slot) = b.l4.get_mut(LEAD - 1..LEAD + nd + 1) {
-                m4 = k.path1(nd, cl[x], rr, slot, m4, p1, p2, tot);
+                let planes = Planes {
+                    bytes: b.planes,
+                    stride: pstride,
+                    start: w - 1 - x,
+                };
+                m4 = k.path1(nd, cl[x], rr, &planes, slot, m4, p1, p2, tot);
             }
             let tot = &*tot;
             let (best, d) = k.wta(tot);
@@ -713,23 +739,24 @@ fn refine_lk(left: &Gray8View<'_>, right: &Gray8View<'_>, x: usize, y: usize, d:
     let (mut num, mut den) = (0i32, 0i32);
     for yy in y - LK_RY..=y + LK_RY {
         let (l, r) = (left.row(yy)?, right.row(yy)?);
-        let lw = l.get(x - LK_RX..=x + LK_RX)?;
-        let rw = r.get(xr - LK_RX - 1..=xr + LK_RX + 1)?;
-        for i in 0..lw.len() {
+        let lw: &[u8; 2 * LK_RX + 1] = l.get(x - LK_RX..=x + LK_RX)?.try_into().ok()?;
+        let rw: &[u8; 2 * LK_RX + 3] = r.get(xr - LK_RX - 1..=xr + LK_RX + 1)?.try_into().ok()?;
+        for i in 0..2 * LK_RX + 1 {
             let gx = i32::from(rw[i + 2]) - i32::from(rw[i]);
             let e = i32::from(rw[i + 1]) - i32::from(lw[i]);
             num += e * gx;
             den += gx * gx;
         }
     }
-    // Too little texture: at least 35 grey levels of gradient per pixel on average... (tuned
-    // loosely; below this the step is noise).
+    // Too little texture (mean |gx| below 8 grey levels): the step would be noise; keep the
+    // parabola.
     if den < 64 * ((2 * LK_RX + 1) * (2 * LK_RY + 1)) as i32 {
         return None;
     }
     let num = i64::from(num) * 32;
     let den = i64::from(den);
-    let delta = (2 * num + den.signum() * den) / (2 * den);
+    // Rounded to the nearest 1/16 (den > 0).
+    let delta = (2 * num + if num >= 0 { den } else { -den }) / (2 * den);
     let delta = delta.clamp(-16, 16) as i32;
     Some(((d as i32) << DISP_FRAC_BITS) + delta)
 }

@@ -22,7 +22,7 @@ mod x86 {
     use core::sync::atomic::{AtomicU8, Ordering};
 
     use super::super::kernels::{
-        LEAD, PAD, SLOT_PAD, path1_scalar, path4_scalar, right_min_scalar,
+        LEAD, PAD, Planes, SLOT_PAD, path1_scalar, path4_scalar, right_min_scalar,
         second_min_scalar, wta_scalar,
     };
 
@@ -30,7 +30,7 @@ mod x86 {
     #[derive(Clone, Copy, Debug)]
     pub(crate) struct Avx2(());
 
-    /// Proof that the CPU runs AVX-512 F/BW/VL/VPOPCNTDQ and AVX2 (only built by
+    /// Proof that the CPU runs AVX-512 F/BW/VL/BITALG and AVX2 (only built by
     /// [`Avx512::detect`]).
     #[derive(Clone, Copy, Debug)]
     pub(crate) struct Avx512(());
@@ -94,8 +94,8 @@ mod x86 {
         let f = ebx7 & (1 << 16) != 0;
         let bw = ebx7 & (1 << 30) != 0;
         let vl = ebx7 & (1 << 31) != 0;
-        let popcnt = ecx7 & (1 << 14) != 0;
-        probe_avx2() && f && bw && vl && popcnt && xcr0 & 0xE6 == 0xE6
+        let bitalg = ecx7 & (1 << 12) != 0;
+        probe_avx2() && f && bw && vl && bitalg && xcr0 & 0xE6 == 0xE6
     }
 
     impl Avx2 {
@@ -202,42 +202,6 @@ mod x86 {
                 acc = _mm256_or_si256(acc, _mm256_shuffle_epi8(s, *mask));
             }
             _mm256_permutevar8x32_epi32(acc, self.perm)
-        }
-    }
-
-    /// Costs of 8 disparities (in the low 8 u16 of an xmm) from 8 descriptors at `p`.
-    ///
-    /// # Safety
-    /// AVX-512 F/VPOPCNTDQ available, `p` valid for reading 8 `u64`.
-    #[inline]
-    #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx2")]
-    unsafe fn cost8_512(p: *const u64, c: __m512i) -> __m128i {
-        // SAFETY: by the contract.
-        let v = unsafe { _mm512_loadu_si512(p as *const __m512i) };
-        _mm512_cvtepi64_epi16(_mm512_popcnt_epi64(_mm512_xor_si512(v, c)))
-    }
-
-    /// Costs of 32 disparities (or 16, zero-extended, when `half`) from descriptors at `p`.
-    ///
-    /// # Safety
-    /// AVX-512 F/BW/VL/VPOPCNTDQ available, `p` valid for reading 32 (16 when `half`) `u64`.
-    #[inline]
-    #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx2")]
-    unsafe fn cost32_512(p: *const u64, c: __m512i, half: bool) -> __m512i {
-        // SAFETY: every read is within the first 16 (or 32) descriptors.
-        unsafe {
-            let a = _mm256_inserti128_si256::<1>(
-                _mm256_castsi128_si256(cost8_512(p, c)),
-                cost8_512(p.add(8), c),
-            );
-            if half {
-                return _mm512_zextsi256_si512(a);
-            }
-            let b = _mm256_inserti128_si256::<1>(
-                _mm256_castsi128_si256(cost8_512(p.add(16), c)),
-                cost8_512(p.add(24), c),
-            );
-            _mm512_inserti64x4::<1>(_mm512_castsi256_si512(a), b)
         }
     }
 
@@ -374,24 +338,33 @@ mod x86 {
         unsafe { _mm_storeu_si128(p as *mut __m128i, _mm256_castsi256_si128(packed)) };
     }
 
+    /// The AVX-512 kernel reads the right descriptors as 8 byte planes (see [`Planes`]).
+    fn planes_ok(n: usize, p: &Planes<'_>) -> bool {
+        p.start
+            .checked_add(n + 64)
+            .is_some_and(|e| e <= p.stride && p.stride.checked_mul(8).is_some_and(|t| t <= p.bytes.len()))
+    }
+
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn path1_avx512(
         _t: Avx512,
         n: usize,
         cl: u64,
         rrev: &[u64],
+        planes: &Planes<'_>,
         slot: &mut [u8],
         minprev: u16,
         p1: u16,
         p2: u16,
         sum: &mut [u16],
     ) -> u16 {
-        if !path_ok(n, rrev, slot, sum) {
+        if !path_ok(n, rrev, slot, sum) || !planes_ok(n, planes) {
             return path1_scalar(n, cl, rrev, slot, minprev, p1, p2, sum);
         }
-        // SAFETY: the token proves AVX-512 F/BW/VL/VPOPCNTDQ; lengths checked above.
+        // SAFETY: the token proves AVX-512 F/BW/VL/BITALG; lengths checked above.
         unsafe {
-            path_n_avx512::<1>(n, cl, rrev, [slot.as_mut_ptr()], [minprev], p1, [p2], sum, false)[0]
+            path_n_avx512::<1>(n, cl, planes, [slot.as_mut_ptr()], [minprev], p1, [p2], sum, false)
+                [0]
         }
     }
 
@@ -401,19 +374,20 @@ mod x86 {
         n: usize,
         cl: u64,
         rrev: &[u64],
+        planes: &Planes<'_>,
         slots: [&mut [u8]; 4],
         minprev: [u16; 4],
         p1: u16,
         p2: [u16; 4],
         sum: &mut [u16],
     ) -> [u16; 4] {
-        if !slots.iter().all(|s| path_ok(n, rrev, s, sum)) {
+        if !slots.iter().all(|s| path_ok(n, rrev, s, sum)) || !planes_ok(n, planes) {
             return path4_scalar(n, cl, rrev, slots, minprev, p1, p2, sum);
         }
         let ptrs = slots.map(|s| s.as_mut_ptr());
-        // SAFETY: the token proves AVX-512 F/BW/VL/VPOPCNTDQ; lengths of all four slots checked above,
-        // distinct `&mut` borrows do not alias.
-        unsafe { path_n_avx512::<4>(n, cl, rrev, ptrs, minprev, p1, p2, sum, true) }
+        // SAFETY: the token proves AVX-512 F/BW/VL/BITALG; lengths of all four slots checked
+        // above, distinct `&mut` borrows do not alias.
+        unsafe { path_n_avx512::<4>(n, cl, planes, ptrs, minprev, p1, p2, sum, true) }
     }
 
     /// Lane mask of the chunk of 32 starting at `off` of a vector of `n` (a multiple of 16).
@@ -422,16 +396,19 @@ mod x86 {
         if off + 32 <= n { u32::MAX } else { 0xFFFF }
     }
 
-    /// As [`path_n_avx2`], 32 lanes per step (the last step 16 when `n % 32 == 16`).
+    /// `N` paths, 64 disparities per step in `u8` lanes (saturating adds; equal to the scalar
+    /// `u16` arithmetic because every path cost stays <= 255 and the cap is clamped to 255,
+    /// which never binds below a slot value). Costs from the byte planes with VPOPCNTB.
     ///
     /// # Safety
-    /// AVX-512 F/BW/VL available; otherwise as [`path_n_avx2`].
-    #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx2")]
+    /// AVX-512 F/BW/VL/BITALG available; `n` a multiple of 16, `planes_ok(n, planes)`,
+    /// `sum.len() >= n`, each pointer valid for reads and writes of `n + 2` bytes, no aliasing.
+    #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512bitalg,avx2")]
     #[allow(clippy::too_many_arguments)]
     unsafe fn path_n_avx512<const N: usize>(
         n: usize,
         cl: u64,
-        rrev: &[u64],
+        planes: &Planes<'_>,
         bp: [*mut u8; N],
         minprev: [u16; N],
         p1: u16,
@@ -439,72 +416,87 @@ mod x86 {
         sum: &mut [u16],
         store: bool,
     ) -> [u16; N] {
-        let c64 = _mm512_set1_epi64(cl as i64);
-        let rp = rrev.as_ptr();
-        let p1v = _mm512_set1_epi16(p1 as i16);
+        let cb: [__m512i; 8] = core::array::from_fn(|b| _mm512_set1_epi8((cl >> (8 * b)) as i8));
+        let pp = planes.bytes.as_ptr();
+        let p1v = _mm512_set1_epi8(p1.min(255) as i8);
         let capv = core::array::from_fn::<_, N, _>(|i| {
-            _mm512_set1_epi16(minprev[i].wrapping_add(p2[i]) as i16)
+            _mm512_set1_epi8(minprev[i].saturating_add(p2[i]).min(255) as u8 as i8)
         });
-        let mpv = minprev.map(|m| _mm512_set1_epi16(m as i16));
-        let mut acc = [_mm512_set1_epi16(PAD as i16); N];
+        let mpv = minprev.map(|m| _mm512_set1_epi8(m.min(255) as u8 as i8));
+        let mut acc = [_mm512_set1_epi8(-1); N];
         let mut pending = [_mm512_setzero_si512(); N];
         let mut pending_off = 0usize;
-        let mut pending_mask = 0u32;
+        let mut pending_mask = 0u64;
         let sp = sum.as_mut_ptr();
         let mut off = 0;
         while off < n {
-            let mk = chunk_mask(off, n);
-            // SAFETY: the lanes enabled by `mk` are off..off + 32 or off..off + 16 <= n: slot
-            // bytes up to n + 2, rrev and sum elements below n. Masked-off lanes are not
-            // accessed. Pending stores cover the previous chunk, inside 1..=n.
+            let mk: u64 = if off + 64 <= n { u64::MAX } else { (1u64 << (n - off)) - 1 };
+            let (mlo, mhi) = (mk as u32, (mk >> 32) as u32);
+            // SAFETY: the lanes enabled by `mk` are off..min(off + 64, n): slot bytes up to
+            // n + 2, sum elements below n, plane bytes below start + n <= stride in each of the
+            // 8 planes. Masked-off lanes are not accessed. Pending stores cover the previous
+            // chunk, slot bytes 1..=n.
             unsafe {
-                let c = cost32_512(rp.add(off), c64, mk != u32::MAX);
-                let mut s = if store {
-                    _mm512_setzero_si512()
+                let mut c = _mm512_setzero_si512();
+                for (b, cbb) in cb.iter().enumerate() {
+                    let r = _mm512_maskz_loadu_epi8(
+                        mk,
+                        pp.add(b * planes.stride + planes.start + off) as *const i8,
+                    );
+                    c = _mm512_add_epi8(c, _mm512_popcnt_epi8(_mm512_xor_si512(r, *cbb)));
+                }
+                let (mut slo, mut shi) = if store {
+                    (_mm512_setzero_si512(), _mm512_setzero_si512())
                 } else {
-                    _mm512_maskz_loadu_epi16(mk, sp.add(off) as *const i16)
+                    (
+                        _mm512_maskz_loadu_epi16(mlo, sp.add(off) as *const i16),
+                        _mm512_maskz_loadu_epi16(mhi, sp.add(off + 32) as *const i16),
+                    )
                 };
                 for i in 0..N {
                     let b = bp[i];
-                    let m1 = _mm512_cvtepu8_epi16(_mm256_maskz_loadu_epi8(mk, b.add(off) as *const i8));
-                    let cur =
-                        _mm512_cvtepu8_epi16(_mm256_maskz_loadu_epi8(mk, b.add(off + 1) as *const i8));
-                    let pl =
-                        _mm512_cvtepu8_epi16(_mm256_maskz_loadu_epi8(mk, b.add(off + 2) as *const i8));
-                    let t = _mm512_min_epu16(
+                    let m1 = _mm512_maskz_loadu_epi8(mk, b.add(off) as *const i8);
+                    let cur = _mm512_maskz_loadu_epi8(mk, b.add(off + 1) as *const i8);
+                    let pl = _mm512_maskz_loadu_epi8(mk, b.add(off + 2) as *const i8);
+                    let t = _mm512_min_epu8(
                         cur,
-                        _mm512_min_epu16(_mm512_add_epi16(m1, p1v), _mm512_add_epi16(pl, p1v)),
+                        _mm512_min_epu8(_mm512_adds_epu8(m1, p1v), _mm512_adds_epu8(pl, p1v)),
                     );
-                    let t = _mm512_min_epu16(t, capv[i]);
-                    let v = _mm512_add_epi16(c, _mm512_sub_epi16(t, mpv[i]));
+                    let t = _mm512_min_epu8(t, capv[i]);
+                    let v = _mm512_add_epi8(c, _mm512_sub_epi8(t, mpv[i]));
                     if off > 0 {
-                        _mm512_mask_cvtepi16_storeu_epi8(
+                        _mm512_mask_storeu_epi8(
                             b.add(pending_off + 1) as *mut i8,
                             pending_mask,
                             pending[i],
                         );
                     }
                     pending[i] = v;
-                    acc[i] = _mm512_mask_min_epu16(acc[i], mk, acc[i], v);
-                    s = _mm512_add_epi16(s, v);
+                    acc[i] = _mm512_mask_min_epu8(acc[i], mk, acc[i], v);
+                    slo = _mm512_add_epi16(slo, _mm512_cvtepu8_epi16(_mm512_castsi512_si256(v)));
+                    shi = _mm512_add_epi16(
+                        shi,
+                        _mm512_cvtepu8_epi16(_mm512_extracti64x4_epi64::<1>(v)),
+                    );
                 }
-                _mm512_mask_storeu_epi16(sp.add(off) as *mut i16, mk, s);
+                _mm512_mask_storeu_epi16(sp.add(off) as *mut i16, mlo, slo);
+                _mm512_mask_storeu_epi16(sp.add(off + 32) as *mut i16, mhi, shi);
             }
             pending_off = off;
             pending_mask = mk;
-            off += 32;
+            off += 64;
         }
         for i in 0..N {
             // SAFETY: the last chunk's lanes lie in pending_off + 1..=n of each slot.
             unsafe {
-                _mm512_mask_cvtepi16_storeu_epi8(
-                    bp[i].add(pending_off + 1) as *mut i8,
-                    pending_mask,
-                    pending[i],
-                )
+                _mm512_mask_storeu_epi8(bp[i].add(pending_off + 1) as *mut i8, pending_mask, pending[i])
             };
         }
-        acc.map(|a| hmin512(a))
+        acc.map(|a| {
+            let m = _mm256_min_epu8(_mm512_castsi512_si256(a), _mm512_extracti64x4_epi64::<1>(a));
+            let m = _mm_min_epu8(_mm256_castsi256_si128(m), _mm256_extracti128_si256::<1>(m));
+            hmin256(_mm256_cvtepu8_epi16(m))
+        })
     }
 
     // ----------------------------------------------------------------------------------------
