@@ -530,3 +530,58 @@ pub fn depth(a: &DepthArgs) -> Result<(), String> {
     wr.finish().map_err(|e| format!("{}: {e}", a.out.display()))?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn data(name: &str) -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../data/aloe")
+            .join(name)
+    }
+
+    /// Regression guard on the real Middlebury pair: fails if accuracy drops below what the
+    /// tuned defaults reach (bad-2 9.60 %, bad-1 16.79 % on known pixels with x >= 224,
+    /// invalid = bad; see docs/BENCHMARKS.md), with a small margin.
+    #[test]
+    fn aloe_accuracy_regression() {
+        let l = read_rgb(&data("aloeL.jpg")).unwrap();
+        let r = read_rgb(&data("aloeR.jpg")).unwrap();
+        let (w, h, gt) = read_gt(&data("aloeGT.png"), 1.0).unwrap();
+        assert_eq!((w, h), (l.width, l.height));
+        let cfg = StereoConfig::with_max_disp(224);
+        let disp = run_engine(&l.gray(), &r.gray(), w, h, &cfg, &mut Vec::new()).unwrap();
+        let acc = accuracy(&disp, &gt, w, 224);
+        assert!(acc.bad2 <= 9.9, "bad-2 rose to {:.2} %", acc.bad2);
+        assert!(acc.bad1 <= 17.1, "bad-1 rose to {:.2} %", acc.bad1);
+        assert!(acc.density > 0.999);
+    }
+
+    #[test]
+    fn pfm_round_trip() {
+        let p = std::env::temp_dir().join(format!("autoscope-pfm-{}.pfm", std::process::id()));
+        let disp = [16i16, -1, 40, 0, 8, 1000];
+        write_pfm(&p, 3, 2, &disp).unwrap();
+        let (w, h, back) = read_gt(&p, 1.0).unwrap();
+        assert_eq!((w, h), (3, 2));
+        assert_eq!(back[0], 1.0);
+        assert!(back[1].is_nan());
+        assert_eq!(back[2], 2.5);
+        assert!(back[3].is_nan(), "0 = unknown in GT");
+        assert_eq!(back[5], 62.5);
+        let _ = fs::remove_file(&p);
+    }
+
+    #[test]
+    fn bad_files_are_errors() {
+        let p = std::env::temp_dir().join(format!("autoscope-bad-{}.png", std::process::id()));
+        fs::write(&p, b"not an image").unwrap();
+        assert!(read_rgb(&p).is_err());
+        assert!(read_gt(&p, 1.0).is_err());
+        fs::write(&p, b"Pf\n2 2\n-1\n").unwrap();
+        assert!(read_gt(&p, 1.0).is_err());
+        let _ = fs::remove_file(&p);
+        assert!(read_rgb(Path::new("/nonexistent/x.png")).is_err());
+    }
+}

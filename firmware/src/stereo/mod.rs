@@ -679,7 +679,9 @@ fn run(
             let (best, d) = k.wta(tot);
             b.dl[x] = d as u16;
             let mut v = if cfg.subpixel {
-                refine_lk(left, right, x, y, d).unwrap_or_else(|| subpixel16(tot, d))
+                refine_lk(left, right, x, y, d)
+                    .unwrap_or_else(|| subpixel16(tot, d))
+                    .clamp(0, ((nd as i32) - 1) << DISP_FRAC_BITS)
             } else {
                 (d as i32) << DISP_FRAC_BITS
             } as i16;

@@ -4,15 +4,72 @@ use std::vec::Vec;
 
 use super::*;
 
-pub(crate) struct Lcg(pub u64);
+/// Deterministic LCG for test images.
+struct Lcg(u64);
 impl Lcg {
-    pub fn next(&mut self) -> u32 {
+    fn next(&mut self) -> u32 {
         self.0 = self
             .0
             .wrapping_mul(6364136223846793005)
             .wrapping_add(1442695040888963407);
         (self.0 >> 33) as u32
     }
+}
+
+/// A continuous texture: two octaves of bilinear value noise (grid spacing 4 and 2 px).
+struct Texture {
+    g1: Vec<f64>,
+    g2: Vec<f64>,
+    gw: usize,
+}
+
+impl Texture {
+    fn new(seed: u64, w: usize, h: usize) -> Self {
+        let mut r = Lcg(seed);
+        let gw = w + 8;
+        let n = gw * (h + 8);
+        let g1 = (0..n).map(|_| f64::from(r.next() % 256)).collect();
+        let g2 = (0..n).map(|_| f64::from(r.next() % 256)).collect();
+        Self { g1, g2, gw }
+    }
+
+    fn octave(&self, g: &[f64], u: f64, v: f64) -> f64 {
+        let (iu, iv) = (u.floor(), v.floor());
+        let (fu, fv) = (u - iu, v - iv);
+        let (iu, iv) = (iu.max(0.0) as usize, iv.max(0.0) as usize);
+        let at = |a: usize, b: usize| g[(b * self.gw + a).min(g.len() - 1)];
+        let top = at(iu, iv) * (1.0 - fu) + at(iu + 1, iv) * fu;
+        let bot = at(iu, iv + 1) * (1.0 - fu) + at(iu + 1, iv + 1) * fu;
+        top * (1.0 - fv) + bot * fv
+    }
+
+    /// Grey value at continuous column `u` (>= -8) and row `y`.
+    fn at(&self, u: f64, y: usize) -> u8 {
+        let u = u + 8.0;
+        let a = self.octave(&self.g1, u / 4.0, y as f64 / 4.0);
+        let b = self.octave(&self.g2, u / 2.0, y as f64 / 2.0);
+        (0.6 * a + 0.4 * b).round().clamp(0.0, 255.0) as u8
+    }
+}
+
+/// A pair whose left pixel `x` has disparity `disp(x)`; the right image is rendered at the
+/// inverse mapping `xr -> x` given by `inv(xr)`.
+fn render(
+    w: usize,
+    h: usize,
+    seed: u64,
+    inv: impl Fn(f64) -> f64,
+) -> (Vec<u8>, Vec<u8>) {
+    let t = Texture::new(seed, 2 * w, h);
+    let mut l = vec![0u8; w * h];
+    let mut r = vec![0u8; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            l[y * w + x] = t.at(x as f64, y);
+            r[y * w + x] = t.at(inv(x as f64), y);
+        }
+    }
+    (l, r)
 }
 
 fn run_cfg(l: &[u8], r: &[u8], w: usize, h: usize, cfg: &StereoConfig) -> (Vec<i16>, StereoStats) {
@@ -24,19 +81,283 @@ fn run_cfg(l: &[u8], r: &[u8], w: usize, h: usize, cfg: &StereoConfig) -> (Vec<i
     (out, st)
 }
 
-#[test]
-fn smoke() {
-    let (w, h) = (80, 20);
-    let mut g = Lcg(1);
-    let l: Vec<u8> = (0..w * h).map(|_| g.next() as u8).collect();
-    let mut r = l.clone();
-    for y in 0..h {
-        for x in 0..w {
-            r[y * w + x] = l[y * w + (x + 5).min(w - 1)];
+/// Fraction of interior pixels within `tol` px of `gt(x)`, and the median absolute error.
+fn score(out: &[i16], w: usize, h: usize, x0: usize, gt: impl Fn(usize) -> f64) -> (f64, f64) {
+    let mut errs = Vec::new();
+    for y in 8..h - 8 {
+        for x in x0..w - 8 {
+            let v = out[y * w + x];
+            let e = if v < 0 {
+                f64::INFINITY
+            } else {
+                (f64::from(v) / 16.0 - gt(x)).abs()
+            };
+            errs.push(e);
         }
     }
-    let (out, st) = run_cfg(&l, &r, w, h, &StereoConfig::with_max_disp(16));
-    std::println!("{st:?}");
-    std::println!("{:?}", &out[10 * w..11 * w]);
-    assert_eq!(out[10 * w + 40], 5 * 16);
+    errs.sort_by(f64::total_cmp);
+    let within = errs.iter().filter(|&&e| e <= 0.25).count() as f64 / errs.len() as f64;
+    (within, errs[errs.len() / 2])
+}
+
+#[test]
+fn shifted_textures_recovered_within_quarter_pixel() {
+    let (w, h) = (192, 48);
+    for (i, &d) in [9.0, 9.25, 9.5, 14.75, 21.4].iter().enumerate() {
+        let (l, r) = render(w, h, 11 + i as u64, |xr| xr + d);
+        let (out, _) = run_cfg(&l, &r, w, h, &StereoConfig::with_max_disp(32));
+        let (within, median) = score(&out, w, h, 40, |_| d);
+        assert!(within >= 0.95, "d {d}: only {within} within 0.25 px");
+        assert!(median <= 0.15, "d {d}: median error {median}");
+    }
+}
+
+#[test]
+fn slanted_plane_recovered_within_quarter_pixel() {
+    // Left disparity d(x) = a + b x; the right pixel xr = x - d(x) = (1 - b) x - a.
+    let (w, h) = (240, 48);
+    let (a, b) = (6.0, 0.06);
+    let (l, r) = render(w, h, 5, |xr| (xr + a) / (1.0 - b));
+    let (out, _) = run_cfg(&l, &r, w, h, &StereoConfig::with_max_disp(32));
+    let (within, median) = score(&out, w, h, 40, |x| a + b * x as f64);
+    assert!(within >= 0.95, "only {within} within 0.25 px");
+    assert!(median <= 0.1, "median error {median}");
+}
+
+fn random_pair(g: &mut Lcg, w: usize, h: usize) -> (Vec<u8>, Vec<u8>) {
+    let d = (g.next() % 20) as f64 + 0.5;
+    let (l, mut r) = render(w, h, u64::from(g.next()), |xr| xr + d);
+    // Noise and an occluding block, so that every check and the hole filling trigger.
+    for v in r.iter_mut() {
+        *v = v.saturating_add((g.next() % 9) as u8);
+    }
+    for y in h / 3..h / 2 {
+        for x in w / 2..w / 2 + 12 {
+            r[y * w + x] = (g.next() % 256) as u8;
+        }
+    }
+    (l, r)
+}
+
+#[test]
+fn backends_are_bit_identical_on_random_images() {
+    let backends = [Backend::Scalar, Backend::Avx2, Backend::Avx512];
+    let mut g = Lcg(99);
+    let sizes = [(61usize, 17usize, 16u16), (130, 29, 48), (97, 20, 64), (40, 12, 32)];
+    for (case, &(w, h, nd)) in sizes.iter().enumerate() {
+        for variant in 0..3 {
+            let (l, r) = random_pair(&mut g, w, h);
+            let mut cfg = StereoConfig::with_max_disp(nd);
+            cfg.uniqueness = [0, 15, 30][variant];
+            cfg.lr_max_diff = [u8::MAX, 1, 0][variant];
+            cfg.p2_adapt = [0, 16, 4][variant];
+            cfg.subpixel = variant != 2;
+            cfg.fill_holes = variant != 1;
+            cfg.band = if variant == 1 {
+                BandPolicy::Invalid
+            } else {
+                BandPolicy::Fill
+            };
+            cfg.backend = Backend::Scalar;
+            let reference = run_cfg(&l, &r, w, h, &cfg);
+            for b in backends {
+                if !b.is_supported() {
+                    std::println!("backend {b:?} not supported here, skipped");
+                    continue;
+                }
+                cfg.backend = b;
+                let got = run_cfg(&l, &r, w, h, &cfg);
+                assert_eq!(got.0, reference.0, "case {case} variant {variant} {b:?}");
+                assert_eq!(got.1, reference.1, "case {case} variant {variant} {b:?}");
+            }
+        }
+    }
+}
+
+#[test]
+fn band_policy_and_hole_filling() {
+    let (w, h) = (120, 24);
+    let (l, r) = render(w, h, 3, |xr| xr + 7.0);
+    let mut cfg = StereoConfig::with_max_disp(32);
+    cfg.band = BandPolicy::Invalid;
+    let (out, st) = run_cfg(&l, &r, w, h, &cfg);
+    for y in 0..h {
+        assert!(out[y * w..y * w + 32].iter().all(|&v| v == INVALID_DISPARITY));
+        assert!(out[y * w + 32..(y + 1) * w].iter().all(|&v| v >= 0));
+    }
+    assert_eq!(st.valid as usize, (w - 32) * h);
+    cfg.band = BandPolicy::Fill;
+    let (out, st) = run_cfg(&l, &r, w, h, &cfg);
+    assert!(out.iter().all(|&v| v >= 0));
+    assert_eq!(st.valid as usize, w * h);
+    cfg.fill_holes = false;
+    cfg.uniqueness = 0;
+    let (out, st) = run_cfg(&l, &r, w, h, &cfg);
+    let invalid = out.iter().filter(|&&v| v < 0).count();
+    assert_eq!(invalid as u32, st.rejected_lr);
+    // The band cannot all be matched: pixels with x < d fail the left-right check.
+    assert!(invalid >= 5 * h, "{invalid}");
+}
+
+#[test]
+fn fill_row_takes_the_farther_neighbour() {
+    let mut row = [-1i16, 5, -1, -1, 9, -1, 3, -1];
+    assert_eq!(fill_row(&mut row), 5);
+    assert_eq!(row, [5, 5, 5, 5, 9, 3, 3, 3]);
+    let mut none = [-1i16; 4];
+    assert_eq!(fill_row(&mut none), 0);
+    assert_eq!(none, [-1; 4]);
+}
+
+#[test]
+fn errors_not_panics() {
+    let img = [0u8; 64 * 8];
+    let small = [0u8; 32 * 8];
+    let l = Gray8View::packed(&img, 64, 8).unwrap();
+    let r = Gray8View::packed(&small, 32, 8).unwrap();
+    let cfg = StereoConfig::with_max_disp(16);
+    let mut out = vec![0i16; 64 * 8];
+    let mut scratch = vec![0u8; scratch_len(64, 8, 16)];
+    assert_eq!(
+        compute_disparity(&l, &r, &cfg, &mut out, &mut scratch),
+        Err(StereoError::SizeMismatch {
+            left: (64, 8),
+            right: (32, 8)
+        })
+    );
+    assert_eq!(
+        compute_disparity(&l, &l, &cfg, &mut out[1..], &mut scratch),
+        Err(StereoError::OutputSize {
+            needed: 512,
+            got: 511
+        })
+    );
+    let n = scratch.len();
+    assert_eq!(
+        compute_disparity(&l, &l, &cfg, &mut out, &mut scratch[..n - 1]),
+        Err(StereoError::ScratchTooSmall {
+            needed: n,
+            got: n - 1
+        })
+    );
+    // Scratch that is long enough but misaligned still works (alignment slack).
+    assert!(compute_disparity(&l, &l, &cfg, &mut out, &mut scratch[1..]).is_err());
+    let mut big = vec![0u8; n + 8];
+    assert!(compute_disparity(&l, &l, &cfg, &mut out, &mut big[3..]).is_ok());
+    for (bad, field) in [
+        (StereoConfig::with_max_disp(0), "max_disp"),
+        (StereoConfig::with_max_disp(1024), "max_disp"),
+        (
+            StereoConfig {
+                p2: MAX_P2 + 1,
+                ..cfg
+            },
+            "p2",
+        ),
+        (StereoConfig { p1: 0, ..cfg }, "p1"),
+        (
+            StereoConfig {
+                uniqueness: 100,
+                ..cfg
+            },
+            "uniqueness",
+        ),
+    ] {
+        match compute_disparity(&l, &l, &bad, &mut out, &mut scratch) {
+            Err(StereoError::InvalidConfig { field: f, .. }) => assert_eq!(f, field),
+            other => panic!("{field}: {other:?}"),
+        }
+    }
+    assert_eq!(
+        StereoConfig::with_max_disp(24).validate(),
+        Err(StereoError::MaxDispNotMultiple { max_disp: 24 })
+    );
+    assert_eq!(scratch_len(0, 8, 16), usize::MAX);
+    assert_eq!(scratch_len(MAX_WIDTH + 1, 8, 16), usize::MAX);
+    // Disparity range wider than the image: works, everything is in the band.
+    let mut out2 = vec![0i16; 64 * 8];
+    let mut s2 = vec![0u8; scratch_len(64, 8, 128)];
+    assert!(
+        compute_disparity(&l, &l, &StereoConfig::with_max_disp(128), &mut out2, &mut s2).is_ok()
+    );
+    // Errors display their context.
+    let e = StereoConfig::with_max_disp(0).validate().unwrap_err();
+    assert_eq!(
+        std::format!("{e}"),
+        "stereo config: max_disp = 0 is outside 16..=512"
+    );
+}
+
+#[test]
+fn tiny_images_work() {
+    for (w, h) in [(1usize, 1usize), (2, 1), (1, 5), (17, 3)] {
+        let img: Vec<u8> = (0..w * h).map(|i| (i * 37) as u8).collect();
+        let (out, _) = run_cfg(&img, &img, w, h, &StereoConfig::with_max_disp(16));
+        assert_eq!(out.len(), w * h);
+    }
+}
+
+#[test]
+fn tip_disparity_on_shifted_texture() {
+    let (w, h) = (200, 40);
+    let d = 17.3;
+    let (l, r) = render(w, h, 21, |xr| xr + d);
+    let lv = Gray8View::packed(&l, w, h).unwrap();
+    let rv = Gray8View::packed(&r, w, h).unwrap();
+    let cfg = TipConfig {
+        max_disp: 40,
+        radius: 3,
+    };
+    let mut good = 0;
+    for (x, y) in [(60u32, 20u32), (100, 10), (150, 30), (190, 20), (45, 15)] {
+        let t = tip_disparity(&lv, &rv, x, y, &cfg).unwrap();
+        assert!(t.consistent, "({x}, {y})");
+        assert!(t.confidence.to_num::<f32>() > 0.2, "{t:?}");
+        if (t.disparity.to_num::<f64>() - d).abs() <= 0.25 {
+            good += 1;
+        }
+        assert!((t.disparity.to_num::<f64>() - d).abs() <= 0.5, "{t:?}");
+    }
+    assert!(good >= 4);
+    // A flat image has no confidence.
+    let flat = vec![128u8; w * h];
+    let fv = Gray8View::packed(&flat, w, h).unwrap();
+    let t = tip_disparity(&fv, &fv, 100, 20, &cfg).unwrap();
+    assert_eq!(t.confidence.to_bits(), 0);
+    assert_eq!(
+        tip_disparity(&lv, &rv, 200, 0, &cfg),
+        Err(StereoError::PointOutOfBounds {
+            x: 200,
+            y: 0,
+            width: 200,
+            height: 40
+        })
+    );
+    assert!(matches!(
+        tip_disparity(&lv, &rv, 0, 0, &TipConfig { radius: 0, ..cfg }),
+        Err(StereoError::InvalidConfig { field: "radius", .. })
+    ));
+    // Corners and the band do not panic.
+    for (x, y) in [(0u32, 0u32), (199, 39), (0, 39), (3, 2)] {
+        assert!(tip_disparity(&lv, &rv, x, y, &cfg).is_ok());
+    }
+}
+
+#[test]
+fn downsample_by_two() {
+    let src = [0u8, 2, 4, 6, 8, 10, 1, 3, 5, 7, 9, 11, 100, 100, 50, 50, 0, 0];
+    let sv = Gray8View::packed(&src, 6, 3).unwrap();
+    let mut dst = [0u8; 3];
+    let mut dv = Gray8Mut::packed(&mut dst, 3, 1).unwrap();
+    downsample2(&sv, &mut dv).unwrap();
+    assert_eq!(dst, [2, 6, 10]);
+    let mut wrong = [0u8; 4];
+    let mut wv = Gray8Mut::packed(&mut wrong, 2, 2).unwrap();
+    assert_eq!(
+        downsample2(&sv, &mut wv),
+        Err(StereoError::DestinationSize {
+            needed: (3, 1),
+            got: (2, 2)
+        })
+    );
 }
