@@ -51,10 +51,16 @@ impl fmt::Display for ImageError {
         match self {
             Self::EmptyImage => write!(f, "image width and height must be non-zero"),
             Self::StrideTooSmall { stride, row_bytes } => {
-                write!(f, "stride {stride} is smaller than a row ({row_bytes} bytes)")
+                write!(
+                    f,
+                    "stride {stride} is smaller than a row ({row_bytes} bytes)"
+                )
             }
             Self::BufferTooSmall { needed, got } => {
-                write!(f, "image buffer holds {got} bytes, the geometry needs {needed}")
+                write!(
+                    f,
+                    "image buffer holds {got} bytes, the geometry needs {needed}"
+                )
             }
             Self::RectOutOfBounds {
                 rect,

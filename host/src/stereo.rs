@@ -7,8 +7,7 @@ use std::time::Instant;
 
 use autoscope_firmware::image::{Gray8View, Rgb8View, rgb_to_gray};
 use autoscope_firmware::stereo::{
-    Backend, BandPolicy, DISP_STEP, INVALID_DISPARITY, StereoConfig, compute_disparity,
-    scratch_len,
+    Backend, BandPolicy, DISP_STEP, INVALID_DISPARITY, StereoConfig, compute_disparity, scratch_len,
 };
 use clap::{Args, ValueEnum};
 use serde::Deserialize;
@@ -184,7 +183,10 @@ pub fn read_rgb(path: &Path) -> Result<RgbImage, String> {
     let buf = &buf[..info.buffer_size()];
     let data: Vec<u8> = match info.color_type {
         png::ColorType::Rgb => buf.to_vec(),
-        png::ColorType::Rgba => buf.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect(),
+        png::ColorType::Rgba => buf
+            .chunks_exact(4)
+            .flat_map(|p| [p[0], p[1], p[2]])
+            .collect(),
         png::ColorType::Grayscale => buf.iter().flat_map(|&g| [g, g, g]).collect(),
         png::ColorType::GrayscaleAlpha => buf.chunks_exact(2).flat_map(|p| [p[0]; 3]).collect(),
         png::ColorType::Indexed => {
@@ -383,7 +385,13 @@ pub fn accuracy(disp: &[i16], gt: &[f32], w: usize, band: usize) -> Accuracy {
         b2 += u64::from(e > 2.0);
         b4 += u64::from(e > 4.0);
     }
-    let pct = |v: u64| if n > 0 { 100.0 * v as f64 / n as f64 } else { 0.0 };
+    let pct = |v: u64| {
+        if n > 0 {
+            100.0 * v as f64 / n as f64
+        } else {
+            0.0
+        }
+    };
     Accuracy {
         bad1: pct(b1),
         bad2: pct(b2),
@@ -426,7 +434,10 @@ pub fn eval(a: &EvalArgs) -> Result<serde_json::Value, String> {
     let mut cfg = load_config(a.config.as_deref(), a.max_disp)?;
     cfg.backend = a.backend.into();
     if !cfg.backend.is_supported() {
-        return Err(format!("backend {:?} is not supported by this CPU", a.backend));
+        return Err(format!(
+            "backend {:?} is not supported by this CPU",
+            a.backend
+        ));
     }
     let (w, h) = (l.width, l.height);
     let (lg, rg) = (l.gray(), r.gray());
@@ -527,7 +538,8 @@ pub fn depth(a: &DepthArgs) -> Result<(), String> {
         .map_err(|e| format!("{}: {e}", a.out.display()))?;
     wr.write_image_data(&frame)
         .map_err(|e| format!("{}: {e}", a.out.display()))?;
-    wr.finish().map_err(|e| format!("{}: {e}", a.out.display()))?;
+    wr.finish()
+        .map_err(|e| format!("{}: {e}", a.out.display()))?;
     Ok(())
 }
 

@@ -119,9 +119,9 @@ mod tests {
         let mut tmp = [0u8; census_tmp_len(23)];
         for y in 0..h {
             assert!(census_row(&v, y, &mut out, &mut tmp));
-            for x in 0..w {
-                assert_eq!(out[x], census_at(&v, x, y), "x {x} y {y}");
-                assert_eq!(out[x] >> CENSUS_BITS, 0);
+            for (x, &c) in out.iter().enumerate() {
+                assert_eq!(c, census_at(&v, x, y), "x {x} y {y}");
+                assert_eq!(c >> CENSUS_BITS, 0);
             }
         }
         let flat = [7u8; 23 * 9];

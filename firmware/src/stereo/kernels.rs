@@ -67,7 +67,9 @@ impl Kernels {
             #[cfg(target_arch = "x86_64")]
             Self::Avx2(t) => simd::path4_avx2(t, n, cl, rrev, slots, minprev, p1, p2, sum),
             #[cfg(target_arch = "x86_64")]
-            Self::Avx512(t) => simd::path4_avx512(t, n, cl, rrev, planes, slots, minprev, p1, p2, sum),
+            Self::Avx512(t) => {
+                simd::path4_avx512(t, n, cl, rrev, planes, slots, minprev, p1, p2, sum)
+            }
         }
     }
 
@@ -91,7 +93,9 @@ impl Kernels {
             #[cfg(target_arch = "x86_64")]
             Self::Avx2(t) => simd::path1_avx2(t, n, cl, rrev, slot, minprev, p1, p2, sum),
             #[cfg(target_arch = "x86_64")]
-            Self::Avx512(t) => simd::path1_avx512(t, n, cl, rrev, planes, slot, minprev, p1, p2, sum),
+            Self::Avx512(t) => {
+                simd::path1_avx512(t, n, cl, rrev, planes, slot, minprev, p1, p2, sum)
+            }
         }
     }
 

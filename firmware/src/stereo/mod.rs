@@ -132,9 +132,15 @@ impl fmt::Display for StereoError {
                 value,
                 min,
                 max,
-            } => write!(f, "stereo config: {field} = {value} is outside {min}..={max}"),
+            } => write!(
+                f,
+                "stereo config: {field} = {value} is outside {min}..={max}"
+            ),
             Self::MaxDispNotMultiple { max_disp } => {
-                write!(f, "stereo config: max_disp = {max_disp} is not a multiple of {DISP_STEP}")
+                write!(
+                    f,
+                    "stereo config: max_disp = {max_disp} is not a multiple of {DISP_STEP}"
+                )
             }
             Self::SizeMismatch { left, right } => write!(
                 f,
@@ -301,7 +307,7 @@ impl StereoConfig {
             DISP_STEP.into(),
             MAX_DISP.into(),
         )?;
-        if self.max_disp % DISP_STEP != 0 {
+        if !self.max_disp.is_multiple_of(DISP_STEP) {
             return Err(StereoError::MaxDispNotMultiple {
                 max_disp: self.max_disp,
             });
@@ -570,8 +576,7 @@ fn run(
     };
 
     for y in 0..h {
-        if !census::census_row(left, y, cl, b.ctmp) || !census::census_row(right, y, rrev, b.ctmp)
-        {
+        if !census::census_row(left, y, cl, b.ctmp) || !census::census_row(right, y, rrev, b.ctmp) {
             break;
         }
         rrev[..w].reverse();
@@ -642,7 +647,17 @@ fn run(
                 stride: pstride,
                 start: w - 1 - x,
             };
-            let m = k.path4(nd, cl[x], rr, &planes, [s0, s1, s2, s3], minprev, p1, p2, tot);
+            let m = k.path4(
+                nd,
+                cl[x],
+                rr,
+                &planes,
+                [s0, s1, s2, s3],
+                minprev,
+                p1,
+                p2,
+                tot,
+            );
             m0 = m[0];
             for i in 0..3 {
                 b.mins[i][slots[i]] = m[i + 1];
@@ -687,9 +702,7 @@ fn run(
             } as i16;
             if cfg.uniqueness > 0 {
                 let second = k.second_min(tot, d.saturating_sub(1), d + 1);
-                if u32::from(second) * (100 - u32::from(cfg.uniqueness))
-                    < u32::from(best) * 100
-                {
+                if u32::from(second) * (100 - u32::from(cfg.uniqueness)) < u32::from(best) * 100 {
                     v = INVALID_DISPARITY;
                     stats.rejected_unique += 1;
                 }
@@ -700,14 +713,17 @@ fn run(
         // Left-right consistency from the same totals.
         if cfg.lr_max_diff != u8::MAX {
             k.right_min(b.trow, w, nd, b.dr);
-            for x in 0..w {
-                if out_row[x] < 0 {
+            for (x, (o, &dl)) in out_row.iter_mut().zip(b.dl.iter()).enumerate() {
+                if *o < 0 {
                     continue;
                 }
-                let d = usize::from(b.dl[x]);
-                let ok = x >= d && b.dr[x - d].abs_diff(d as u16) <= u16::from(cfg.lr_max_diff);
+                let d = usize::from(dl);
+                let ok = x
+                    .checked_sub(d)
+                    .and_then(|xr| b.dr.get(xr))
+                    .is_some_and(|&dr| dr.abs_diff(dl) <= u16::from(cfg.lr_max_diff));
                 if !ok {
-                    out_row[x] = INVALID_DISPARITY;
+                    *o = INVALID_DISPARITY;
                     stats.rejected_lr += 1;
                 }
             }
@@ -732,10 +748,21 @@ const LK_RY: usize = 2;
 /// interpolated right window (7 x 5), `delta = 2 sum((R - L) gx) / sum(gx^2)` with
 /// `gx = R(x' + 1) - R(x' - 1)`. Returns the disparity in 1/16 px, or `None` where the window
 /// leaves the image or has too little horizontal texture.
-fn refine_lk(left: &Gray8View<'_>, right: &Gray8View<'_>, x: usize, y: usize, d: usize) -> Option<i32> {
+fn refine_lk(
+    left: &Gray8View<'_>,
+    right: &Gray8View<'_>,
+    x: usize,
+    y: usize,
+    d: usize,
+) -> Option<i32> {
     let w = left.width();
     let xr = x.checked_sub(d)?;
-    if xr < LK_RX + 1 || x + LK_RX >= w || xr + LK_RX + 1 >= w || y < LK_RY || y + LK_RY >= left.height() {
+    if xr < LK_RX + 1
+        || x + LK_RX >= w
+        || xr + LK_RX + 1 >= w
+        || y < LK_RY
+        || y + LK_RY >= left.height()
+    {
         return None;
     }
     let (mut num, mut den) = (0i32, 0i32);

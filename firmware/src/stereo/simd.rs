@@ -130,10 +130,7 @@ mod x86 {
     #[inline]
     #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2")]
     fn hmin512(v: __m512i) -> u16 {
-        let m = _mm256_min_epu16(
-            _mm512_castsi512_si256(v),
-            _mm512_extracti64x4_epi64::<1>(v),
-        );
+        let m = _mm256_min_epu16(_mm512_castsi512_si256(v), _mm512_extracti64x4_epi64::<1>(v));
         hmin256(m)
     }
 
@@ -213,7 +210,7 @@ mod x86 {
     // been loaded (`pending`).
 
     fn path_ok(n: usize, rrev: &[u64], slot: &[u8], sum: &[u16]) -> bool {
-        n > 0 && n % 16 == 0 && rrev.len() >= n && slot.len() >= n + 2 && sum.len() >= n
+        n > 0 && n.is_multiple_of(16) && rrev.len() >= n && slot.len() >= n + 2 && sum.len() >= n
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -232,7 +229,19 @@ mod x86 {
             return path1_scalar(n, cl, rrev, slot, minprev, p1, p2, sum);
         }
         // SAFETY: the token proves AVX2; lengths checked above.
-        unsafe { path_n_avx2::<1>(n, cl, rrev, [slot.as_mut_ptr()], [minprev], p1, [p2], sum, false)[0] }
+        unsafe {
+            path_n_avx2::<1>(
+                n,
+                cl,
+                rrev,
+                [slot.as_mut_ptr()],
+                [minprev],
+                p1,
+                [p2],
+                sum,
+                false,
+            )[0]
+        }
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -340,9 +349,9 @@ mod x86 {
 
     /// The AVX-512 kernel reads the right descriptors as 8 byte planes (see [`Planes`]).
     fn planes_ok(n: usize, p: &Planes<'_>) -> bool {
-        p.start
-            .checked_add(n + 64)
-            .is_some_and(|e| e <= p.stride && p.stride.checked_mul(8).is_some_and(|t| t <= p.bytes.len()))
+        p.start.checked_add(n + 64).is_some_and(|e| {
+            e <= p.stride && p.stride.checked_mul(8).is_some_and(|t| t <= p.bytes.len())
+        })
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -363,8 +372,17 @@ mod x86 {
         }
         // SAFETY: the token proves AVX-512 F/BW/VL/BITALG; lengths checked above.
         unsafe {
-            path_n_avx512::<1>(n, cl, planes, [slot.as_mut_ptr()], [minprev], p1, [p2], sum, false)
-                [0]
+            path_n_avx512::<1>(
+                n,
+                cl,
+                planes,
+                [slot.as_mut_ptr()],
+                [minprev],
+                p1,
+                [p2],
+                sum,
+                false,
+            )[0]
         }
     }
 
@@ -430,7 +448,11 @@ mod x86 {
         let sp = sum.as_mut_ptr();
         let mut off = 0;
         while off < n {
-            let mk: u64 = if off + 64 <= n { u64::MAX } else { (1u64 << (n - off)) - 1 };
+            let mk: u64 = if off + 64 <= n {
+                u64::MAX
+            } else {
+                (1u64 << (n - off)) - 1
+            };
             let (mlo, mhi) = (mk as u32, (mk >> 32) as u32);
             // SAFETY: the lanes enabled by `mk` are off..min(off + 64, n): slot bytes up to
             // n + 2, sum elements below n, plane bytes below start + n <= stride in each of the
@@ -489,7 +511,11 @@ mod x86 {
         for i in 0..N {
             // SAFETY: the last chunk's lanes lie in pending_off + 1..=n of each slot.
             unsafe {
-                _mm512_mask_storeu_epi8(bp[i].add(pending_off + 1) as *mut i8, pending_mask, pending[i])
+                _mm512_mask_storeu_epi8(
+                    bp[i].add(pending_off + 1) as *mut i8,
+                    pending_mask,
+                    pending[i],
+                )
             };
         }
         acc.map(|a| {
@@ -503,7 +529,7 @@ mod x86 {
     // Winner-take-all and uniqueness.
 
     pub(crate) fn wta_avx2(_t: Avx2, t: &[u16]) -> (u16, usize) {
-        if t.is_empty() || t.len() % 16 != 0 {
+        if t.is_empty() || !t.len().is_multiple_of(16) {
             return wta_scalar(t);
         }
         // SAFETY: the token proves AVX2; length checked above.
@@ -541,7 +567,7 @@ mod x86 {
     }
 
     pub(crate) fn wta_avx512(_t: Avx512, t: &[u16]) -> (u16, usize) {
-        if t.is_empty() || t.len() % 16 != 0 {
+        if t.is_empty() || !t.len().is_multiple_of(16) {
             return wta_scalar(t);
         }
         // SAFETY: the token proves AVX-512 F/BW/VL; length checked above.
@@ -581,7 +607,7 @@ mod x86 {
     }
 
     pub(crate) fn second_min_avx2(_t: Avx2, t: &[u16], lo: usize, hi: usize) -> u16 {
-        if t.len() % 16 != 0 || t.len() > i16::MAX as usize / 2 || hi > t.len() {
+        if !t.len().is_multiple_of(16) || t.len() > i16::MAX as usize / 2 || hi > t.len() {
             return second_min_scalar(t, lo, hi);
         }
         // SAFETY: the token proves AVX2; length checked above.
@@ -600,10 +626,8 @@ mod x86 {
         let mut off = 0;
         while off < n {
             let idx = _mm256_add_epi16(iota, _mm256_set1_epi16(off as i16));
-            let inside = _mm256_and_si256(
-                _mm256_cmpgt_epi16(idx, lo1),
-                _mm256_cmpgt_epi16(hi1, idx),
-            );
+            let inside =
+                _mm256_and_si256(_mm256_cmpgt_epi16(idx, lo1), _mm256_cmpgt_epi16(hi1, idx));
             // SAFETY: off + 16 <= n.
             let v = unsafe { _mm256_loadu_si256(p.add(off) as *const __m256i) };
             acc = _mm256_min_epu16(acc, _mm256_blendv_epi8(v, padv, inside));
@@ -613,7 +637,7 @@ mod x86 {
     }
 
     pub(crate) fn second_min_avx512(_t: Avx512, t: &[u16], lo: usize, hi: usize) -> u16 {
-        if t.len() % 16 != 0 || t.len() > i16::MAX as usize / 2 || hi > t.len() {
+        if !t.len().is_multiple_of(16) || t.len() > i16::MAX as usize / 2 || hi > t.len() {
             return second_min_scalar(t, lo, hi);
         }
         // SAFETY: the token proves AVX-512 F/BW/VL; length checked above.
@@ -660,7 +684,7 @@ mod x86 {
     pub(crate) fn right_min_avx2(_t: Avx2, trow: &[u16], width: usize, nd: usize, out: &mut [u16]) {
         let s = nd + SLOT_PAD;
         if nd == 0
-            || nd % 16 != 0
+            || !nd.is_multiple_of(16)
             || width > i16::MAX as usize / 2
             || out.len() < width
             || trow.len() < LEAD + width * s + SLOT_PAD
@@ -688,9 +712,8 @@ mod x86 {
                 // that is a PAD of this slot or of the previous one (or the leading PADs).
                 // SAFETY: index LEAD + x*s + x - hi >= LEAD - 15 >= 1 and its last lane is
                 // at most LEAD + (width - 1) * s + nd + 15 < trow.len().
-                let v = unsafe {
-                    _mm256_loadu_si256(p.add(LEAD + x * s + x - hi) as *const __m256i)
-                };
+                let v =
+                    unsafe { _mm256_loadu_si256(p.add(LEAD + x * s + x - hi) as *const __m256i) };
                 let lt = _mm256_cmpgt_epi16(best, v);
                 best = _mm256_min_epi16(best, v);
                 bx = _mm256_blendv_epi8(bx, _mm256_set1_epi16(x as i16), lt);

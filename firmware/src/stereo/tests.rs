@@ -54,12 +54,7 @@ impl Texture {
 
 /// A pair whose left pixel `x` has disparity `disp(x)`; the right image is rendered at the
 /// inverse mapping `xr -> x` given by `inv(xr)`.
-fn render(
-    w: usize,
-    h: usize,
-    seed: u64,
-    inv: impl Fn(f64) -> f64,
-) -> (Vec<u8>, Vec<u8>) {
+fn render(w: usize, h: usize, seed: u64, inv: impl Fn(f64) -> f64) -> (Vec<u8>, Vec<u8>) {
     let t = Texture::new(seed, 2 * w, h);
     let mut l = vec![0u8; w * h];
     let mut r = vec![0u8; w * h];
@@ -143,7 +138,12 @@ fn random_pair(g: &mut Lcg, w: usize, h: usize) -> (Vec<u8>, Vec<u8>) {
 fn backends_are_bit_identical_on_random_images() {
     let backends = [Backend::Scalar, Backend::Avx2, Backend::Avx512];
     let mut g = Lcg(99);
-    let sizes = [(61usize, 17usize, 16u16), (130, 29, 48), (97, 20, 64), (40, 12, 32)];
+    let sizes = [
+        (61usize, 17usize, 16u16),
+        (130, 29, 48),
+        (97, 20, 64),
+        (40, 12, 32),
+    ];
     for (case, &(w, h, nd)) in sizes.iter().enumerate() {
         for variant in 0..3 {
             let (l, r) = random_pair(&mut g, w, h);
@@ -182,7 +182,11 @@ fn band_policy_and_hole_filling() {
     cfg.band = BandPolicy::Invalid;
     let (out, st) = run_cfg(&l, &r, w, h, &cfg);
     for y in 0..h {
-        assert!(out[y * w..y * w + 32].iter().all(|&v| v == INVALID_DISPARITY));
+        assert!(
+            out[y * w..y * w + 32]
+                .iter()
+                .all(|&v| v == INVALID_DISPARITY)
+        );
         assert!(out[y * w + 32..(y + 1) * w].iter().all(|&v| v >= 0));
     }
     assert_eq!(st.valid as usize, (w - 32) * h);
@@ -278,7 +282,14 @@ fn errors_not_panics() {
     let mut out2 = vec![0i16; 64 * 8];
     let mut s2 = vec![0u8; scratch_len(64, 8, 128)];
     assert!(
-        compute_disparity(&l, &l, &StereoConfig::with_max_disp(128), &mut out2, &mut s2).is_ok()
+        compute_disparity(
+            &l,
+            &l,
+            &StereoConfig::with_max_disp(128),
+            &mut out2,
+            &mut s2
+        )
+        .is_ok()
     );
     // Errors display their context.
     let e = StereoConfig::with_max_disp(0).validate().unwrap_err();
@@ -335,7 +346,10 @@ fn tip_disparity_on_shifted_texture() {
     );
     assert!(matches!(
         tip_disparity(&lv, &rv, 0, 0, &TipConfig { radius: 0, ..cfg }),
-        Err(StereoError::InvalidConfig { field: "radius", .. })
+        Err(StereoError::InvalidConfig {
+            field: "radius",
+            ..
+        })
     ));
     // Corners and the band do not panic.
     for (x, y) in [(0u32, 0u32), (199, 39), (0, 39), (3, 2)] {
@@ -345,7 +359,9 @@ fn tip_disparity_on_shifted_texture() {
 
 #[test]
 fn downsample_by_two() {
-    let src = [0u8, 2, 4, 6, 8, 10, 1, 3, 5, 7, 9, 11, 100, 100, 50, 50, 0, 0];
+    let src = [
+        0u8, 2, 4, 6, 8, 10, 1, 3, 5, 7, 9, 11, 100, 100, 50, 50, 0, 0,
+    ];
     let sv = Gray8View::packed(&src, 6, 3).unwrap();
     let mut dst = [0u8; 3];
     let mut dv = Gray8Mut::packed(&mut dst, 3, 1).unwrap();

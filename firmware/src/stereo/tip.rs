@@ -74,6 +74,7 @@ const MAX_SPAN: usize = MAX_DISP as usize + 2 * TIP_MAX_RADIUS as usize;
 
 /// Window costs for disparities `0..nd` of a window centred at `(x, y)` of `refi` matched
 /// against `other` at `x + sign * d`. Out-of-image partners count as descriptor 0.
+#[allow(clippy::too_many_arguments)]
 fn window_costs(
     refi: &Gray8View<'_>,
     other: &Gray8View<'_>,
