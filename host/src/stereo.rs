@@ -5,9 +5,10 @@ use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use autoscope_firmware::image::{Gray8View, Rgb8View, rgb_to_gray};
+use autoscope_firmware::image::{Gray8Mut, Gray8View, Rgb8View, rgb_to_gray};
 use autoscope_firmware::stereo::{
-    Backend, BandPolicy, DISP_STEP, INVALID_DISPARITY, StereoConfig, compute_disparity, scratch_len,
+    Backend, BandPolicy, DISP_STEP, INVALID_DISPARITY, StereoConfig, compute_disparity,
+    downsample2, scratch_len,
 };
 use clap::{Args, ValueEnum};
 use serde::Deserialize;
@@ -58,6 +59,10 @@ pub struct EvalArgs {
     /// Implementation of the inner loops.
     #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
     pub backend: BackendArg,
+    /// Halve both images first (2 x 2 box, firmware `downsample2`); scores then need a GT of
+    /// the halved size. For timing the half-resolution map of the control cycle.
+    #[arg(long)]
+    pub half: bool,
     /// Print the result as one JSON object (the only output format).
     #[arg(long)]
     pub json: bool,
@@ -418,6 +423,14 @@ pub fn run_engine(
     Ok(out)
 }
 
+fn half(g: &[u8], w: usize, h: usize) -> Result<Vec<u8>, String> {
+    let src = Gray8View::packed(g, w, h).map_err(|e| e.to_string())?;
+    let mut out = vec![0u8; (w / 2) * (h / 2)];
+    let mut dst = Gray8Mut::packed(&mut out, w / 2, h / 2).map_err(|e| e.to_string())?;
+    downsample2(&src, &mut dst).map_err(|e| e.to_string())?;
+    Ok(out)
+}
+
 /// `autoscope eval-stereo`.
 pub fn eval(a: &EvalArgs) -> Result<serde_json::Value, String> {
     let l = read_rgb(&a.left)?;
@@ -439,8 +452,13 @@ pub fn eval(a: &EvalArgs) -> Result<serde_json::Value, String> {
             a.backend
         ));
     }
-    let (w, h) = (l.width, l.height);
-    let (lg, rg) = (l.gray(), r.gray());
+    let (mut w, mut h) = (l.width, l.height);
+    let (mut lg, mut rg) = (l.gray(), r.gray());
+    if a.half {
+        lg = half(&lg, w, h)?;
+        rg = half(&rg, w, h)?;
+        (w, h) = (w / 2, h / 2);
+    }
     let mut scratch = Vec::new();
     let disp = run_engine(&lg, &rg, w, h, &cfg, &mut scratch)?;
     let mut out = vec![0i16; w * h];

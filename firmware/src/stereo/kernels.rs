@@ -10,6 +10,7 @@
 //!   `D` totals followed by 16 `PAD`s.
 
 use super::simd;
+use super::{LK_RX, LK_RY};
 
 /// Filler for costs outside the disparity range. Larger than any real cost (all real costs are
 /// kept below it by the validation of the penalties) and still positive as `i16`.
@@ -96,6 +97,27 @@ impl Kernels {
             Self::Avx512(t) => {
                 simd::path1_avx512(t, n, cl, rrev, planes, slot, minprev, p1, p2, sum)
             }
+        }
+    }
+
+    /// Sums of the gradient sub-pixel step over a `(2 LK_RX + 1) x (2 LK_RY + 1)` window:
+    /// `(sum((R - L) gx), sum(gx^2))` with `gx = R(x' + 1) - R(x' - 1)`, the left window centred
+    /// at `x`, the right one at `xr`. The caller checks that both windows (and one more column on
+    /// each side of the right one) lie inside the rows.
+    #[inline]
+    pub(crate) fn lk_sums(
+        self,
+        lrows: &[&[u8]; 2 * LK_RY + 1],
+        rrows: &[&[u8]; 2 * LK_RY + 1],
+        x: usize,
+        xr: usize,
+    ) -> (i32, i32) {
+        match self {
+            Self::Scalar => lk_sums_scalar(lrows, rrows, x, xr),
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx2(t) => simd::lk_sums_avx2(t, lrows, rrows, x, xr),
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx512(t) => simd::lk_sums_avx2(t.avx2(), lrows, rrows, x, xr),
         }
     }
 
@@ -201,6 +223,30 @@ pub(crate) fn path4_scalar(
         out[i] = path1_scalar(n, cl, rrev, slot, minprev[i], p1, p2[i], sum);
     }
     out
+}
+
+pub(crate) fn lk_sums_scalar(
+    lrows: &[&[u8]; 2 * LK_RY + 1],
+    rrows: &[&[u8]; 2 * LK_RY + 1],
+    x: usize,
+    xr: usize,
+) -> (i32, i32) {
+    let (mut num, mut den) = (0i32, 0i32);
+    for (l, r) in lrows.iter().zip(rrows) {
+        let (Some(lw), Some(rw)) = (
+            l.get(x.wrapping_sub(LK_RX)..x + LK_RX + 1),
+            r.get(xr.wrapping_sub(LK_RX + 1)..xr + LK_RX + 2),
+        ) else {
+            return (0, 0);
+        };
+        for i in 0..lw.len() {
+            let gx = i32::from(rw[i + 2]) - i32::from(rw[i]);
+            let e = i32::from(rw[i + 1]) - i32::from(lw[i]);
+            num += e * gx;
+            den += gx * gx;
+        }
+    }
+    (num, den)
 }
 
 pub(crate) fn wta_scalar(t: &[u16]) -> (u16, usize) {

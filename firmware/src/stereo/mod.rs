@@ -694,7 +694,7 @@ fn run(
             let (best, d) = k.wta(tot);
             b.dl[x] = d as u16;
             let mut v = if cfg.subpixel {
-                refine_lk(left, right, x, y, d)
+                refine_lk(k, left, right, x, y, d)
                     .unwrap_or_else(|| subpixel16(tot, d))
                     .clamp(0, ((nd as i32) - 1) << DISP_FRAC_BITS)
             } else {
@@ -740,15 +740,17 @@ fn run(
 }
 
 /// Half-width and half-height of the window of [`refine_lk`].
-const LK_RX: usize = 3;
-const LK_RY: usize = 2;
+pub(crate) const LK_RX: usize = 3;
+pub(crate) const LK_RY: usize = 2;
 
 /// Gradient (Lucas-Kanade) sub-pixel refinement of an integer disparity `d` at `(x, y)`: one
 /// Gauss-Newton step of the grey-level SSD between the left window and the linearly
 /// interpolated right window (7 x 5), `delta = 2 sum((R - L) gx) / sum(gx^2)` with
 /// `gx = R(x' + 1) - R(x' - 1)`. Returns the disparity in 1/16 px, or `None` where the window
 /// leaves the image or has too little horizontal texture.
+#[allow(clippy::too_many_arguments)]
 fn refine_lk(
+    k: Kernels,
     left: &Gray8View<'_>,
     right: &Gray8View<'_>,
     x: usize,
@@ -765,18 +767,13 @@ fn refine_lk(
     {
         return None;
     }
-    let (mut num, mut den) = (0i32, 0i32);
-    for yy in y - LK_RY..=y + LK_RY {
-        let (l, r) = (left.row(yy)?, right.row(yy)?);
-        let lw: &[u8; 2 * LK_RX + 1] = l.get(x - LK_RX..=x + LK_RX)?.try_into().ok()?;
-        let rw: &[u8; 2 * LK_RX + 3] = r.get(xr - LK_RX - 1..=xr + LK_RX + 1)?.try_into().ok()?;
-        for i in 0..2 * LK_RX + 1 {
-            let gx = i32::from(rw[i + 2]) - i32::from(rw[i]);
-            let e = i32::from(rw[i + 1]) - i32::from(lw[i]);
-            num += e * gx;
-            den += gx * gx;
-        }
+    let mut lrows: [&[u8]; 2 * LK_RY + 1] = [&[]; 2 * LK_RY + 1];
+    let mut rrows: [&[u8]; 2 * LK_RY + 1] = [&[]; 2 * LK_RY + 1];
+    for i in 0..=2 * LK_RY {
+        lrows[i] = left.row(y - LK_RY + i)?;
+        rrows[i] = right.row(y - LK_RY + i)?;
     }
+    let (num, den) = k.lk_sums(&lrows, &rrows, x, xr);
     // Too little texture (mean |gx| below 8 grey levels): the step would be noise; keep the
     // parabola.
     if den < 64 * ((2 * LK_RX + 1) * (2 * LK_RY + 1)) as i32 {

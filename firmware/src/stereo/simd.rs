@@ -21,8 +21,10 @@ mod x86 {
     use core::arch::x86_64::*;
     use core::sync::atomic::{AtomicU8, Ordering};
 
+    use super::super::{LK_RX, LK_RY};
+
     use super::super::kernels::{
-        LEAD, PAD, Planes, SLOT_PAD, path1_scalar, path4_scalar, right_min_scalar,
+        LEAD, PAD, Planes, SLOT_PAD, lk_sums_scalar, path1_scalar, path4_scalar, right_min_scalar,
         second_min_scalar, wta_scalar,
     };
 
@@ -676,6 +678,66 @@ mod x86 {
             off += 32;
         }
         hmin512(acc)
+    }
+
+    // ----------------------------------------------------------------------------------------
+    // Gradient sub-pixel sums (window 7 x 5).
+
+    pub(crate) fn lk_sums_avx2(
+        _t: Avx2,
+        lrows: &[&[u8]; 2 * LK_RY + 1],
+        rrows: &[&[u8]; 2 * LK_RY + 1],
+        x: usize,
+        xr: usize,
+    ) -> (i32, i32) {
+        // 8-byte loads: left x - 3..x + 5, right xr - 4..xr + 6.
+        let ok = LK_RX == 3
+            && x >= LK_RX
+            && xr >= LK_RX + 1
+            && lrows.iter().all(|l| x + 5 <= l.len())
+            && rrows.iter().all(|r| xr + 6 <= r.len());
+        if !ok {
+            return lk_sums_scalar(lrows, rrows, x, xr);
+        }
+        // SAFETY: the token proves AVX2; the 8-byte windows were checked above.
+        unsafe { lk_sums_avx2_inner(lrows, rrows, x, xr) }
+    }
+
+    #[target_feature(enable = "avx2")]
+    unsafe fn lk_sums_avx2_inner(
+        lrows: &[&[u8]; 2 * LK_RY + 1],
+        rrows: &[&[u8]; 2 * LK_RY + 1],
+        x: usize,
+        xr: usize,
+    ) -> (i32, i32) {
+        // Lane 7 is outside the 7-wide window.
+        let keep = _mm_setr_epi16(-1, -1, -1, -1, -1, -1, -1, 0);
+        let mut num = _mm_setzero_si128();
+        let mut den = _mm_setzero_si128();
+        for (l, r) in lrows.iter().zip(rrows) {
+            // SAFETY: x - 3 + 8 <= l.len() and xr - 4 + 10 <= r.len(), checked by the caller.
+            let (lv, r0, r1, r2) = unsafe {
+                (
+                    _mm_loadl_epi64(l.as_ptr().add(x - 3) as *const __m128i),
+                    _mm_loadl_epi64(r.as_ptr().add(xr - 4) as *const __m128i),
+                    _mm_loadl_epi64(r.as_ptr().add(xr - 3) as *const __m128i),
+                    _mm_loadl_epi64(r.as_ptr().add(xr - 2) as *const __m128i),
+                )
+            };
+            let gx = _mm_and_si128(
+                _mm_sub_epi16(_mm_cvtepu8_epi16(r2), _mm_cvtepu8_epi16(r0)),
+                keep,
+            );
+            let e = _mm_sub_epi16(_mm_cvtepu8_epi16(r1), _mm_cvtepu8_epi16(lv));
+            num = _mm_add_epi32(num, _mm_madd_epi16(e, gx));
+            den = _mm_add_epi32(den, _mm_madd_epi16(gx, gx));
+        }
+        let hsum = |v: __m128i| {
+            let v = _mm_add_epi32(v, _mm_shuffle_epi32::<0b01_00_11_10>(v));
+            let v = _mm_add_epi32(v, _mm_shuffle_epi32::<0b10_11_00_01>(v));
+            _mm_cvtsi128_si32(v)
+        };
+        (hsum(num), hsum(den))
     }
 
     // ----------------------------------------------------------------------------------------
