@@ -5,9 +5,10 @@ use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use autoscope_firmware::image::{Gray8View, Rgb8View, rgb_to_gray};
+use autoscope_firmware::image::{Gray8Mut, Gray8View, Rgb8View, rgb_to_gray};
 use autoscope_firmware::stereo::{
-    Backend, BandPolicy, DISP_STEP, INVALID_DISPARITY, StereoConfig, compute_disparity, scratch_len,
+    Backend, BandPolicy, DISP_STEP, INVALID_DISPARITY, StereoConfig, compute_disparity,
+    downsample2, scratch_len,
 };
 use clap::{Args, ValueEnum};
 use serde::Deserialize;
@@ -58,6 +59,10 @@ pub struct EvalArgs {
     /// Implementation of the inner loops.
     #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
     pub backend: BackendArg,
+    /// Halve both images first (2 x 2 box, firmware `downsample2`); scores then need a GT of
+    /// the halved size. For timing the half-resolution map of the control cycle.
+    #[arg(long)]
+    pub half: bool,
     /// Print the result as one JSON object (the only output format).
     #[arg(long)]
     pub json: bool,
@@ -418,6 +423,14 @@ pub fn run_engine(
     Ok(out)
 }
 
+fn half(g: &[u8], w: usize, h: usize) -> Result<Vec<u8>, String> {
+    let src = Gray8View::packed(g, w, h).map_err(|e| e.to_string())?;
+    let mut out = vec![0u8; (w / 2) * (h / 2)];
+    let mut dst = Gray8Mut::packed(&mut out, w / 2, h / 2).map_err(|e| e.to_string())?;
+    downsample2(&src, &mut dst).map_err(|e| e.to_string())?;
+    Ok(out)
+}
+
 /// `autoscope eval-stereo`.
 pub fn eval(a: &EvalArgs) -> Result<serde_json::Value, String> {
     let l = read_rgb(&a.left)?;
@@ -439,8 +452,13 @@ pub fn eval(a: &EvalArgs) -> Result<serde_json::Value, String> {
             a.backend
         ));
     }
-    let (w, h) = (l.width, l.height);
-    let (lg, rg) = (l.gray(), r.gray());
+    let (mut w, mut h) = (l.width, l.height);
+    let (mut lg, mut rg) = (l.gray(), r.gray());
+    if a.half {
+        lg = half(&lg, w, h)?;
+        rg = half(&rg, w, h)?;
+        (w, h) = (w / 2, h / 2);
+    }
     let mut scratch = Vec::new();
     let disp = run_engine(&lg, &rg, w, h, &cfg, &mut scratch)?;
     let mut out = vec![0i16; w * h];
@@ -541,4 +559,59 @@ pub fn depth(a: &DepthArgs) -> Result<(), String> {
     wr.finish()
         .map_err(|e| format!("{}: {e}", a.out.display()))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn data(name: &str) -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../data/aloe")
+            .join(name)
+    }
+
+    /// Regression guard on the real Middlebury pair: fails if accuracy drops below what the
+    /// tuned defaults reach (bad-2 9.60 %, bad-1 16.79 % on known pixels with x >= 224,
+    /// invalid = bad; see docs/BENCHMARKS.md), with a small margin.
+    #[test]
+    fn aloe_accuracy_regression() {
+        let l = read_rgb(&data("aloeL.jpg")).unwrap();
+        let r = read_rgb(&data("aloeR.jpg")).unwrap();
+        let (w, h, gt) = read_gt(&data("aloeGT.png"), 1.0).unwrap();
+        assert_eq!((w, h), (l.width, l.height));
+        let cfg = StereoConfig::with_max_disp(224);
+        let disp = run_engine(&l.gray(), &r.gray(), w, h, &cfg, &mut Vec::new()).unwrap();
+        let acc = accuracy(&disp, &gt, w, 224);
+        assert!(acc.bad2 <= 9.9, "bad-2 rose to {:.2} %", acc.bad2);
+        assert!(acc.bad1 <= 17.1, "bad-1 rose to {:.2} %", acc.bad1);
+        assert!(acc.density > 0.999);
+    }
+
+    #[test]
+    fn pfm_round_trip() {
+        let p = std::env::temp_dir().join(format!("autoscope-pfm-{}.pfm", std::process::id()));
+        let disp = [16i16, -1, 40, 0, 8, 1000];
+        write_pfm(&p, 3, 2, &disp).unwrap();
+        let (w, h, back) = read_gt(&p, 1.0).unwrap();
+        assert_eq!((w, h), (3, 2));
+        assert_eq!(back[0], 1.0);
+        assert!(back[1].is_nan());
+        assert_eq!(back[2], 2.5);
+        assert!(back[3].is_nan(), "0 = unknown in GT");
+        assert_eq!(back[5], 62.5);
+        let _ = fs::remove_file(&p);
+    }
+
+    #[test]
+    fn bad_files_are_errors() {
+        let p = std::env::temp_dir().join(format!("autoscope-bad-{}.png", std::process::id()));
+        fs::write(&p, b"not an image").unwrap();
+        assert!(read_rgb(&p).is_err());
+        assert!(read_gt(&p, 1.0).is_err());
+        fs::write(&p, b"Pf\n2 2\n-1\n").unwrap();
+        assert!(read_gt(&p, 1.0).is_err());
+        let _ = fs::remove_file(&p);
+        assert!(read_rgb(Path::new("/nonexistent/x.png")).is_err());
+    }
 }

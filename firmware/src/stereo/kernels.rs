@@ -10,6 +10,7 @@
 //!   `D` totals followed by 16 `PAD`s.
 
 use super::simd;
+use super::{LK_RX, LK_RY};
 
 /// Filler for costs outside the disparity range. Larger than any real cost (all real costs are
 /// kept below it by the validation of the penalties) and still positive as `i16`.
@@ -20,6 +21,16 @@ pub(crate) const PAD8: u8 = 0xFF;
 pub(crate) const LEAD: usize = 16;
 /// Padding of each pixel slot after its `D` entries, in `u16`.
 pub(crate) const SLOT_PAD: usize = 16;
+
+/// The right descriptors of a row as 8 byte planes (plane `b` = byte `b` of each descriptor,
+/// reversed like `rrev`, zero-padded), for kernels that match bytes; `start` is the index of
+/// disparity 0 of the current pixel in every plane.
+#[derive(Clone, Copy)]
+pub(crate) struct Planes<'a> {
+    pub bytes: &'a [u8],
+    pub stride: usize,
+    pub start: usize,
+}
 
 /// Which implementation of the kernels runs. Built only from a verified [`super::Backend`].
 #[derive(Clone, Copy, Debug)]
@@ -45,6 +56,7 @@ impl Kernels {
         n: usize,
         cl: u64,
         rrev: &[u64],
+        planes: &Planes<'_>,
         slots: [&mut [u8]; 4],
         minprev: [u16; 4],
         p1: u16,
@@ -56,7 +68,9 @@ impl Kernels {
             #[cfg(target_arch = "x86_64")]
             Self::Avx2(t) => simd::path4_avx2(t, n, cl, rrev, slots, minprev, p1, p2, sum),
             #[cfg(target_arch = "x86_64")]
-            Self::Avx512(t) => simd::path4_avx512(t, n, cl, rrev, slots, minprev, p1, p2, sum),
+            Self::Avx512(t) => {
+                simd::path4_avx512(t, n, cl, rrev, planes, slots, minprev, p1, p2, sum)
+            }
         }
     }
 
@@ -68,6 +82,7 @@ impl Kernels {
         n: usize,
         cl: u64,
         rrev: &[u64],
+        planes: &Planes<'_>,
         slot: &mut [u8],
         minprev: u16,
         p1: u16,
@@ -79,8 +94,40 @@ impl Kernels {
             #[cfg(target_arch = "x86_64")]
             Self::Avx2(t) => simd::path1_avx2(t, n, cl, rrev, slot, minprev, p1, p2, sum),
             #[cfg(target_arch = "x86_64")]
-            Self::Avx512(t) => simd::path1_avx512(t, n, cl, rrev, slot, minprev, p1, p2, sum),
+            Self::Avx512(t) => {
+                simd::path1_avx512(t, n, cl, rrev, planes, slot, minprev, p1, p2, sum)
+            }
         }
+    }
+
+    /// Sums of the gradient sub-pixel step over a `(2 LK_RX + 1) x (2 LK_RY + 1)` window:
+    /// `(sum((R - L) gx), sum(gx^2))` with `gx = R(x' + 1) - R(x' - 1)`, the left window centred
+    /// at `x`, the right one at `xr`. The caller checks that both windows (and one more column on
+    /// each side of the right one) lie inside the rows.
+    #[inline]
+    pub(crate) fn lk_sums(
+        self,
+        lrows: &[&[u8]; 2 * LK_RY + 1],
+        rrows: &[&[u8]; 2 * LK_RY + 1],
+        x: usize,
+        xr: usize,
+    ) -> (i32, i32) {
+        match self {
+            Self::Scalar => lk_sums_scalar(lrows, rrows, x, xr),
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx2(t) => simd::lk_sums_avx2(t, lrows, rrows, x, xr),
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx512(t) => simd::lk_sums_avx2(t.avx2(), lrows, rrows, x, xr),
+        }
+    }
+
+    /// Whether the kernels read the byte planes ([`Planes`]).
+    pub(crate) fn uses_planes(self) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        if let Self::Avx512(_) = self {
+            return true;
+        }
+        false
     }
 
     /// Minimum of `t` and its first index.
@@ -176,6 +223,30 @@ pub(crate) fn path4_scalar(
         out[i] = path1_scalar(n, cl, rrev, slot, minprev[i], p1, p2[i], sum);
     }
     out
+}
+
+pub(crate) fn lk_sums_scalar(
+    lrows: &[&[u8]; 2 * LK_RY + 1],
+    rrows: &[&[u8]; 2 * LK_RY + 1],
+    x: usize,
+    xr: usize,
+) -> (i32, i32) {
+    let (mut num, mut den) = (0i32, 0i32);
+    for (l, r) in lrows.iter().zip(rrows) {
+        let (Some(lw), Some(rw)) = (
+            l.get(x.wrapping_sub(LK_RX)..x + LK_RX + 1),
+            r.get(xr.wrapping_sub(LK_RX + 1)..xr + LK_RX + 2),
+        ) else {
+            return (0, 0);
+        };
+        for i in 0..lw.len() {
+            let gx = i32::from(rw[i + 2]) - i32::from(rw[i]);
+            let e = i32::from(rw[i + 1]) - i32::from(lw[i]);
+            num += e * gx;
+            den += gx * gx;
+        }
+    }
+    (num, den)
 }
 
 pub(crate) fn wta_scalar(t: &[u16]) -> (u16, usize) {

@@ -21,16 +21,18 @@ mod x86 {
     use core::arch::x86_64::*;
     use core::sync::atomic::{AtomicU8, Ordering};
 
+    use super::super::{LK_RX, LK_RY};
+
     use super::super::kernels::{
-        LEAD, PAD, SLOT_PAD, path1_scalar, path4_scalar, right_min_scalar, second_min_scalar,
-        wta_scalar,
+        LEAD, PAD, Planes, SLOT_PAD, lk_sums_scalar, path1_scalar, path4_scalar, right_min_scalar,
+        second_min_scalar, wta_scalar,
     };
 
     /// Proof that the CPU runs AVX2 (only built by [`Avx2::detect`]).
     #[derive(Clone, Copy, Debug)]
     pub(crate) struct Avx2(());
 
-    /// Proof that the CPU runs AVX-512 F/BW/VL/VPOPCNTDQ and AVX2 (only built by
+    /// Proof that the CPU runs AVX-512 F/BW/VL/BITALG and AVX2 (only built by
     /// [`Avx512::detect`]).
     #[derive(Clone, Copy, Debug)]
     pub(crate) struct Avx512(());
@@ -94,8 +96,8 @@ mod x86 {
         let f = ebx7 & (1 << 16) != 0;
         let bw = ebx7 & (1 << 30) != 0;
         let vl = ebx7 & (1 << 31) != 0;
-        let popcnt = ecx7 & (1 << 14) != 0;
-        probe_avx2() && f && bw && vl && popcnt && xcr0 & 0xE6 == 0xE6
+        let bitalg = ecx7 & (1 << 12) != 0;
+        probe_avx2() && f && bw && vl && bitalg && xcr0 & 0xE6 == 0xE6
     }
 
     impl Avx2 {
@@ -202,42 +204,6 @@ mod x86 {
         }
     }
 
-    /// Costs of 8 disparities (in the low 8 u16 of an xmm) from 8 descriptors at `p`.
-    ///
-    /// # Safety
-    /// AVX-512 F/VPOPCNTDQ available, `p` valid for reading 8 `u64`.
-    #[inline]
-    #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx2")]
-    unsafe fn cost8_512(p: *const u64, c: __m512i) -> __m128i {
-        // SAFETY: by the contract.
-        let v = unsafe { _mm512_loadu_si512(p as *const __m512i) };
-        _mm512_cvtepi64_epi16(_mm512_popcnt_epi64(_mm512_xor_si512(v, c)))
-    }
-
-    /// Costs of 32 disparities (or 16, zero-extended, when `half`) from descriptors at `p`.
-    ///
-    /// # Safety
-    /// AVX-512 F/BW/VL/VPOPCNTDQ available, `p` valid for reading 32 (16 when `half`) `u64`.
-    #[inline]
-    #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx2")]
-    unsafe fn cost32_512(p: *const u64, c: __m512i, half: bool) -> __m512i {
-        // SAFETY: every read is within the first 16 (or 32) descriptors.
-        unsafe {
-            let a = _mm256_inserti128_si256::<1>(
-                _mm256_castsi128_si256(cost8_512(p, c)),
-                cost8_512(p.add(8), c),
-            );
-            if half {
-                return _mm512_zextsi256_si512(a);
-            }
-            let b = _mm256_inserti128_si256::<1>(
-                _mm256_castsi128_si256(cost8_512(p.add(16), c)),
-                cost8_512(p.add(24), c),
-            );
-            _mm512_inserti64x4::<1>(_mm512_castsi256_si512(a), b)
-        }
-    }
-
     // ----------------------------------------------------------------------------------------
     // Path recurrences on u8 slots.
     //
@@ -246,7 +212,7 @@ mod x86 {
     // been loaded (`pending`).
 
     fn path_ok(n: usize, rrev: &[u64], slot: &[u8], sum: &[u16]) -> bool {
-        n > 0 && n % 16 == 0 && rrev.len() >= n && slot.len() >= n + 2 && sum.len() >= n
+        n > 0 && n.is_multiple_of(16) && rrev.len() >= n && slot.len() >= n + 2 && sum.len() >= n
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -383,27 +349,35 @@ mod x86 {
         unsafe { _mm_storeu_si128(p as *mut __m128i, _mm256_castsi256_si128(packed)) };
     }
 
+    /// The AVX-512 kernel reads the right descriptors as 8 byte planes (see [`Planes`]).
+    fn planes_ok(n: usize, p: &Planes<'_>) -> bool {
+        p.start.checked_add(n + 64).is_some_and(|e| {
+            e <= p.stride && p.stride.checked_mul(8).is_some_and(|t| t <= p.bytes.len())
+        })
+    }
+
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn path1_avx512(
         _t: Avx512,
         n: usize,
         cl: u64,
         rrev: &[u64],
+        planes: &Planes<'_>,
         slot: &mut [u8],
         minprev: u16,
         p1: u16,
         p2: u16,
         sum: &mut [u16],
     ) -> u16 {
-        if !path_ok(n, rrev, slot, sum) {
+        if !path_ok(n, rrev, slot, sum) || !planes_ok(n, planes) {
             return path1_scalar(n, cl, rrev, slot, minprev, p1, p2, sum);
         }
-        // SAFETY: the token proves AVX-512 F/BW/VL/VPOPCNTDQ; lengths checked above.
+        // SAFETY: the token proves AVX-512 F/BW/VL/BITALG; lengths checked above.
         unsafe {
             path_n_avx512::<1>(
                 n,
                 cl,
-                rrev,
+                planes,
                 [slot.as_mut_ptr()],
                 [minprev],
                 p1,
@@ -420,19 +394,20 @@ mod x86 {
         n: usize,
         cl: u64,
         rrev: &[u64],
+        planes: &Planes<'_>,
         slots: [&mut [u8]; 4],
         minprev: [u16; 4],
         p1: u16,
         p2: [u16; 4],
         sum: &mut [u16],
     ) -> [u16; 4] {
-        if !slots.iter().all(|s| path_ok(n, rrev, s, sum)) {
+        if !slots.iter().all(|s| path_ok(n, rrev, s, sum)) || !planes_ok(n, planes) {
             return path4_scalar(n, cl, rrev, slots, minprev, p1, p2, sum);
         }
         let ptrs = slots.map(|s| s.as_mut_ptr());
-        // SAFETY: the token proves AVX-512 F/BW/VL/VPOPCNTDQ; lengths of all four slots checked above,
-        // distinct `&mut` borrows do not alias.
-        unsafe { path_n_avx512::<4>(n, cl, rrev, ptrs, minprev, p1, p2, sum, true) }
+        // SAFETY: the token proves AVX-512 F/BW/VL/BITALG; lengths of all four slots checked
+        // above, distinct `&mut` borrows do not alias.
+        unsafe { path_n_avx512::<4>(n, cl, planes, ptrs, minprev, p1, p2, sum, true) }
     }
 
     /// Lane mask of the chunk of 32 starting at `off` of a vector of `n` (a multiple of 16).
@@ -441,16 +416,19 @@ mod x86 {
         if off + 32 <= n { u32::MAX } else { 0xFFFF }
     }
 
-    /// As [`path_n_avx2`], 32 lanes per step (the last step 16 when `n % 32 == 16`).
+    /// `N` paths, 64 disparities per step in `u8` lanes (saturating adds; equal to the scalar
+    /// `u16` arithmetic because every path cost stays <= 255 and the cap is clamped to 255,
+    /// which never binds below a slot value). Costs from the byte planes with VPOPCNTB.
     ///
     /// # Safety
-    /// AVX-512 F/BW/VL available; otherwise as [`path_n_avx2`].
-    #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vpopcntdq,avx2")]
+    /// AVX-512 F/BW/VL/BITALG available; `n` a multiple of 16, `planes_ok(n, planes)`,
+    /// `sum.len() >= n`, each pointer valid for reads and writes of `n + 2` bytes, no aliasing.
+    #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512bitalg,avx2")]
     #[allow(clippy::too_many_arguments)]
     unsafe fn path_n_avx512<const N: usize>(
         n: usize,
         cl: u64,
-        rrev: &[u64],
+        planes: &Planes<'_>,
         bp: [*mut u8; N],
         minprev: [u16; N],
         p1: u16,
@@ -458,84 +436,102 @@ mod x86 {
         sum: &mut [u16],
         store: bool,
     ) -> [u16; N] {
-        let c64 = _mm512_set1_epi64(cl as i64);
-        let rp = rrev.as_ptr();
-        let p1v = _mm512_set1_epi16(p1 as i16);
+        let cb: [__m512i; 8] = core::array::from_fn(|b| _mm512_set1_epi8((cl >> (8 * b)) as i8));
+        let pp = planes.bytes.as_ptr();
+        let p1v = _mm512_set1_epi8(p1.min(255) as i8);
         let capv = core::array::from_fn::<_, N, _>(|i| {
-            _mm512_set1_epi16(minprev[i].wrapping_add(p2[i]) as i16)
+            _mm512_set1_epi8(minprev[i].saturating_add(p2[i]).min(255) as u8 as i8)
         });
-        let mpv = minprev.map(|m| _mm512_set1_epi16(m as i16));
-        let mut acc = [_mm512_set1_epi16(PAD as i16); N];
+        let mpv = minprev.map(|m| _mm512_set1_epi8(m.min(255) as u8 as i8));
+        let mut acc = [_mm512_set1_epi8(-1); N];
         let mut pending = [_mm512_setzero_si512(); N];
         let mut pending_off = 0usize;
-        let mut pending_mask = 0u32;
+        let mut pending_mask = 0u64;
         let sp = sum.as_mut_ptr();
         let mut off = 0;
         while off < n {
-            let mk = chunk_mask(off, n);
-            // SAFETY: the lanes enabled by `mk` are off..off + 32 or off..off + 16 <= n: slot
-            // bytes up to n + 2, rrev and sum elements below n. Masked-off lanes are not
-            // accessed. Pending stores cover the previous chunk, inside 1..=n.
+            let mk: u64 = if off + 64 <= n {
+                u64::MAX
+            } else {
+                (1u64 << (n - off)) - 1
+            };
+            let (mlo, mhi) = (mk as u32, (mk >> 32) as u32);
+            // SAFETY: the lanes enabled by `mk` are off..min(off + 64, n): slot bytes up to
+            // n + 2, sum elements below n, plane bytes below start + n <= stride in each of the
+            // 8 planes. Masked-off lanes are not accessed. Pending stores cover the previous
+            // chunk, slot bytes 1..=n.
             unsafe {
-                let c = cost32_512(rp.add(off), c64, mk != u32::MAX);
-                let mut s = if store {
-                    _mm512_setzero_si512()
+                let mut c = _mm512_setzero_si512();
+                for (b, cbb) in cb.iter().enumerate() {
+                    let r = _mm512_maskz_loadu_epi8(
+                        mk,
+                        pp.add(b * planes.stride + planes.start + off) as *const i8,
+                    );
+                    c = _mm512_add_epi8(c, _mm512_popcnt_epi8(_mm512_xor_si512(r, *cbb)));
+                }
+                let (mut slo, mut shi) = if store {
+                    (_mm512_setzero_si512(), _mm512_setzero_si512())
                 } else {
-                    _mm512_maskz_loadu_epi16(mk, sp.add(off) as *const i16)
+                    (
+                        _mm512_maskz_loadu_epi16(mlo, sp.add(off) as *const i16),
+                        _mm512_maskz_loadu_epi16(mhi, sp.add(off + 32) as *const i16),
+                    )
                 };
                 for i in 0..N {
                     let b = bp[i];
-                    let m1 =
-                        _mm512_cvtepu8_epi16(_mm256_maskz_loadu_epi8(mk, b.add(off) as *const i8));
-                    let cur = _mm512_cvtepu8_epi16(_mm256_maskz_loadu_epi8(
-                        mk,
-                        b.add(off + 1) as *const i8,
-                    ));
-                    let pl = _mm512_cvtepu8_epi16(_mm256_maskz_loadu_epi8(
-                        mk,
-                        b.add(off + 2) as *const i8,
-                    ));
-                    let t = _mm512_min_epu16(
+                    let m1 = _mm512_maskz_loadu_epi8(mk, b.add(off) as *const i8);
+                    let cur = _mm512_maskz_loadu_epi8(mk, b.add(off + 1) as *const i8);
+                    let pl = _mm512_maskz_loadu_epi8(mk, b.add(off + 2) as *const i8);
+                    let t = _mm512_min_epu8(
                         cur,
-                        _mm512_min_epu16(_mm512_add_epi16(m1, p1v), _mm512_add_epi16(pl, p1v)),
+                        _mm512_min_epu8(_mm512_adds_epu8(m1, p1v), _mm512_adds_epu8(pl, p1v)),
                     );
-                    let t = _mm512_min_epu16(t, capv[i]);
-                    let v = _mm512_add_epi16(c, _mm512_sub_epi16(t, mpv[i]));
+                    let t = _mm512_min_epu8(t, capv[i]);
+                    let v = _mm512_add_epi8(c, _mm512_sub_epi8(t, mpv[i]));
                     if off > 0 {
-                        _mm512_mask_cvtepi16_storeu_epi8(
+                        _mm512_mask_storeu_epi8(
                             b.add(pending_off + 1) as *mut i8,
                             pending_mask,
                             pending[i],
                         );
                     }
                     pending[i] = v;
-                    acc[i] = _mm512_mask_min_epu16(acc[i], mk, acc[i], v);
-                    s = _mm512_add_epi16(s, v);
+                    acc[i] = _mm512_mask_min_epu8(acc[i], mk, acc[i], v);
+                    slo = _mm512_add_epi16(slo, _mm512_cvtepu8_epi16(_mm512_castsi512_si256(v)));
+                    shi = _mm512_add_epi16(
+                        shi,
+                        _mm512_cvtepu8_epi16(_mm512_extracti64x4_epi64::<1>(v)),
+                    );
                 }
-                _mm512_mask_storeu_epi16(sp.add(off) as *mut i16, mk, s);
+                _mm512_mask_storeu_epi16(sp.add(off) as *mut i16, mlo, slo);
+                _mm512_mask_storeu_epi16(sp.add(off + 32) as *mut i16, mhi, shi);
             }
             pending_off = off;
             pending_mask = mk;
-            off += 32;
+            off += 64;
         }
         for i in 0..N {
             // SAFETY: the last chunk's lanes lie in pending_off + 1..=n of each slot.
             unsafe {
-                _mm512_mask_cvtepi16_storeu_epi8(
+                _mm512_mask_storeu_epi8(
                     bp[i].add(pending_off + 1) as *mut i8,
                     pending_mask,
                     pending[i],
                 )
             };
         }
-        acc.map(|a| hmin512(a))
+        acc.map(|a| {
+            let m = _mm256_min_epu8(_mm512_castsi512_si256(a), _mm512_extracti64x4_epi64::<1>(a));
+            let m = _mm_min_epu8(_mm256_castsi256_si128(m), _mm256_extracti128_si256::<1>(m));
+            hmin256(_mm256_cvtepu8_epi16(m))
+        })
     }
 
     // ----------------------------------------------------------------------------------------
     // Winner-take-all and uniqueness.
 
     pub(crate) fn wta_avx2(_t: Avx2, t: &[u16]) -> (u16, usize) {
-        if t.is_empty() || t.len() % 16 != 0 {
+        if t.is_empty() || !t.len().is_multiple_of(16) {
             return wta_scalar(t);
         }
         // SAFETY: the token proves AVX2; length checked above.
@@ -573,7 +569,7 @@ mod x86 {
     }
 
     pub(crate) fn wta_avx512(_t: Avx512, t: &[u16]) -> (u16, usize) {
-        if t.is_empty() || t.len() % 16 != 0 {
+        if t.is_empty() || !t.len().is_multiple_of(16) {
             return wta_scalar(t);
         }
         // SAFETY: the token proves AVX-512 F/BW/VL; length checked above.
@@ -613,7 +609,7 @@ mod x86 {
     }
 
     pub(crate) fn second_min_avx2(_t: Avx2, t: &[u16], lo: usize, hi: usize) -> u16 {
-        if t.len() % 16 != 0 || t.len() > i16::MAX as usize / 2 || hi > t.len() {
+        if !t.len().is_multiple_of(16) || t.len() > i16::MAX as usize / 2 || hi > t.len() {
             return second_min_scalar(t, lo, hi);
         }
         // SAFETY: the token proves AVX2; length checked above.
@@ -643,7 +639,7 @@ mod x86 {
     }
 
     pub(crate) fn second_min_avx512(_t: Avx512, t: &[u16], lo: usize, hi: usize) -> u16 {
-        if t.len() % 16 != 0 || t.len() > i16::MAX as usize / 2 || hi > t.len() {
+        if !t.len().is_multiple_of(16) || t.len() > i16::MAX as usize / 2 || hi > t.len() {
             return second_min_scalar(t, lo, hi);
         }
         // SAFETY: the token proves AVX-512 F/BW/VL; length checked above.
@@ -685,12 +681,72 @@ mod x86 {
     }
 
     // ----------------------------------------------------------------------------------------
+    // Gradient sub-pixel sums (window 7 x 5).
+
+    pub(crate) fn lk_sums_avx2(
+        _t: Avx2,
+        lrows: &[&[u8]; 2 * LK_RY + 1],
+        rrows: &[&[u8]; 2 * LK_RY + 1],
+        x: usize,
+        xr: usize,
+    ) -> (i32, i32) {
+        // 8-byte loads: left x - 3..x + 5, right xr - 4..xr + 6.
+        let ok = LK_RX == 3
+            && x >= LK_RX
+            && xr >= LK_RX + 1
+            && lrows.iter().all(|l| x + 5 <= l.len())
+            && rrows.iter().all(|r| xr + 6 <= r.len());
+        if !ok {
+            return lk_sums_scalar(lrows, rrows, x, xr);
+        }
+        // SAFETY: the token proves AVX2; the 8-byte windows were checked above.
+        unsafe { lk_sums_avx2_inner(lrows, rrows, x, xr) }
+    }
+
+    #[target_feature(enable = "avx2")]
+    unsafe fn lk_sums_avx2_inner(
+        lrows: &[&[u8]; 2 * LK_RY + 1],
+        rrows: &[&[u8]; 2 * LK_RY + 1],
+        x: usize,
+        xr: usize,
+    ) -> (i32, i32) {
+        // Lane 7 is outside the 7-wide window.
+        let keep = _mm_setr_epi16(-1, -1, -1, -1, -1, -1, -1, 0);
+        let mut num = _mm_setzero_si128();
+        let mut den = _mm_setzero_si128();
+        for (l, r) in lrows.iter().zip(rrows) {
+            // SAFETY: x - 3 + 8 <= l.len() and xr - 4 + 10 <= r.len(), checked by the caller.
+            let (lv, r0, r1, r2) = unsafe {
+                (
+                    _mm_loadl_epi64(l.as_ptr().add(x - 3) as *const __m128i),
+                    _mm_loadl_epi64(r.as_ptr().add(xr - 4) as *const __m128i),
+                    _mm_loadl_epi64(r.as_ptr().add(xr - 3) as *const __m128i),
+                    _mm_loadl_epi64(r.as_ptr().add(xr - 2) as *const __m128i),
+                )
+            };
+            let gx = _mm_and_si128(
+                _mm_sub_epi16(_mm_cvtepu8_epi16(r2), _mm_cvtepu8_epi16(r0)),
+                keep,
+            );
+            let e = _mm_sub_epi16(_mm_cvtepu8_epi16(r1), _mm_cvtepu8_epi16(lv));
+            num = _mm_add_epi32(num, _mm_madd_epi16(e, gx));
+            den = _mm_add_epi32(den, _mm_madd_epi16(gx, gx));
+        }
+        let hsum = |v: __m128i| {
+            let v = _mm_add_epi32(v, _mm_shuffle_epi32::<0b01_00_11_10>(v));
+            let v = _mm_add_epi32(v, _mm_shuffle_epi32::<0b10_11_00_01>(v));
+            _mm_cvtsi128_si32(v)
+        };
+        (hsum(num), hsum(den))
+    }
+
+    // ----------------------------------------------------------------------------------------
     // Right disparities from the total row.
 
     pub(crate) fn right_min_avx2(_t: Avx2, trow: &[u16], width: usize, nd: usize, out: &mut [u16]) {
         let s = nd + SLOT_PAD;
         if nd == 0
-            || nd % 16 != 0
+            || !nd.is_multiple_of(16)
             || width > i16::MAX as usize / 2
             || out.len() < width
             || trow.len() < LEAD + width * s + SLOT_PAD
