@@ -5,6 +5,7 @@
 
 use std::process::ExitCode;
 
+use autoscope_host::{exit_with, record_cmd};
 use clap::{Parser, Subcommand};
 
 /// Host tools for the Autoscope robotic laparoscope controller.
@@ -19,6 +20,8 @@ struct Cli {
 enum Command {
     /// Print the protocol's limits and version.
     Info,
+    /// Check, repair (--truncate) and print crash-safe recordings.
+    Record(record_cmd::RecordArgs),
 }
 
 fn main() -> ExitCode {
@@ -32,5 +35,6 @@ fn main() -> ExitCode {
             );
             ExitCode::SUCCESS
         }
+        Command::Record(args) => exit_with(record_cmd::run(args)),
     }
 }

@@ -1,0 +1,87 @@
+//! Library of the `autoscope` host tools: recordings, the serial console, the frame streamer
+//! and the colour tuner. The binary (`src/main.rs`) is a thin clap front end over it, and the
+//! tests drive the same code.
+
+// pub mod console;
+// pub mod image_io;
+pub mod record;
+pub mod record_cmd;
+// pub mod stream;
+// pub mod tune;
+
+use std::fmt;
+use std::process::ExitCode;
+
+/// How a command failed; each variant is one documented exit code.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Failure {
+    /// The command ran and found a problem (exit code 1), e.g. a damaged recording.
+    Found(String),
+    /// Bad arguments or input files (exit code 2).
+    BadInput(String),
+    /// An I/O or device error: a missing, busy or vanished port, a refused connection
+    /// (exit code 3).
+    Device(String),
+}
+
+impl Failure {
+    /// The process exit code of this failure.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            Self::Found(_) => 1,
+            Self::BadInput(_) => 2,
+            Self::Device(_) => 3,
+        }
+    }
+}
+
+impl fmt::Display for Failure {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Found(m) | Self::BadInput(m) | Self::Device(m) => f.write_str(m),
+        }
+    }
+}
+
+impl std::error::Error for Failure {}
+
+/// Prints the failure to stderr and turns a command's result into the process exit code.
+pub fn exit_with(result: Result<(), Failure>) -> ExitCode {
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(f) => {
+            eprintln!("autoscope: error: {f}");
+            ExitCode::from(f.exit_code())
+        }
+    }
+}
+
+/// A small deterministic PRNG (SplitMix64) for seeded fault injection and test data.
+#[derive(Debug, Clone)]
+pub struct SplitMix64(u64);
+
+impl SplitMix64 {
+    /// A generator with this seed.
+    pub fn new(seed: u64) -> Self {
+        Self(seed)
+    }
+
+    /// The next 64 random bits.
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// A uniform number in `[0, 1)`.
+    pub fn next_f64(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// A uniform integer in `0..n` (`n > 0`).
+    pub fn below(&mut self, n: u64) -> u64 {
+        self.next_u64() % n.max(1)
+    }
+}

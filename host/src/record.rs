@@ -1,0 +1,811 @@
+//! Crash-safe recordings: the length-prefixed, CRC-checked log of docs/recording.md.
+//!
+//! ```text
+//! file   = header record*
+//! header = magic "\x89ASLOG\r\n" | version: u16 | role: u8 | flags: u8 (0)
+//!          | created_unix_us: u64 | crc32c: u32 (of the 20 bytes before it)
+//! record = len: u32 | kind: u8 | time_us: u64 | payload (len bytes) | crc32c: u32
+//!          (the CRC covers len, kind, time_us and payload; all integers little-endian)
+//! ```
+//!
+//! [`RecordWriter`] builds every record completely in memory and hands it to the kernel in one
+//! `write`, unbuffered, so a `kill -9` of the writer loses at most the record being written
+//! (the page cache keeps everything else). A partially written record can never look valid: its
+//! length points past the end of the file, or its CRC does not match. [`RecordReader`] yields
+//! every complete record, skips a corrupt region in the middle (resynchronising on the next
+//! record whose CRC matches) and reports a torn tail; [`recover`] truncates that tail in place.
+
+use std::fmt;
+use std::fs::{File, OpenOptions};
+use std::io::{self, BufReader, Read, Seek, SeekFrom, Write};
+use std::path::{Path, PathBuf};
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use autoscope_protocol::CRC32C;
+
+/// First 8 bytes of every recording (PNG-style: a high byte, a name, CR LF).
+pub const MAGIC: [u8; 8] = *b"\x89ASLOG\r\n";
+/// Version of the recording format described here.
+pub const FORMAT_VERSION: u16 = 1;
+/// Bytes of the file header.
+pub const FILE_HEADER_LEN: usize = 24;
+/// Bytes of a record around its payload: len, kind, time_us before; crc after.
+pub const RECORD_OVERHEAD: usize = 4 + 1 + 8 + 4;
+/// Largest payload of one record: a whole 4096 x 4096 stereo RGB frame fits.
+pub const MAX_RECORD_PAYLOAD: usize = 1 << 27;
+const RECORD_PREFIX: usize = 4 + 1 + 8;
+
+macro_rules! kinds {
+    ($($(#[$m:meta])* $name:ident = $code:expr, $label:expr;)*) => {
+        /// What a record holds. RX/TX are seen from the process that wrote the recording.
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+        pub enum RecordKind { $($(#[$m])* $name = $code,)* }
+        impl RecordKind {
+            /// Every kind, in code order.
+            pub const ALL: &'static [RecordKind] = &[$(RecordKind::$name,)*];
+            /// The kind with this code.
+            pub const fn from_code(code: u8) -> Option<Self> {
+                match code { $($code => Some(Self::$name),)* _ => None }
+            }
+            /// The short name used by `autoscope record dump`.
+            pub const fn label(self) -> &'static str {
+                match self { $(Self::$name => $label,)* }
+            }
+        }
+    };
+}
+
+kinds! {
+    /// Bytes read from the console link, exactly as read (concatenated in order they are the
+    /// link's byte stream; decode them with `FrameDecoder`).
+    ConsoleRx = 0x01, "console-rx";
+    /// One wire frame written to the console link (delimiter included).
+    ConsoleTx = 0x02, "console-tx";
+    /// Bytes read from the robot link, as read.
+    RobotRx = 0x03, "robot-rx";
+    /// One wire frame written to the robot link.
+    RobotTx = 0x04, "robot-tx";
+    /// Bytes read from the ergonomic sensor link, as read.
+    SensorRx = 0x05, "sensor-rx";
+    /// One frame-stream wire frame (FRAME_HEADER or FRAME_END; chunks are carried by `Frame`).
+    StreamRx = 0x06, "stream-rx";
+    /// A complete, verified stereo frame: the 22-byte FRAME_HEADER payload, then the pixels.
+    Frame = 0x07, "frame";
+    /// Start of a controller cycle: cycle: u32, now_us: u64 (the time passed to `step`).
+    Cycle = 0x08, "cycle";
+    /// The controller configuration in force (UTF-8 TOML).
+    Config = 0x09, "config";
+    /// The seed of the controller's random number generator: u64.
+    Seed = 0x0A, "seed";
+    /// Free text (UTF-8): what the recorder noticed, e.g. a reconnect.
+    Note = 0x20, "note";
+    /// A link went up or down: link: u8 (kind code of its RX records), up: u8, then UTF-8 text.
+    Link = 0x21, "link";
+}
+
+/// Which program wrote a recording (byte 10 of the header).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Role {
+    /// Unknown or another tool.
+    Other = 0,
+    /// `autoscope console` on the host.
+    Console = 1,
+    /// The controller runtime `autoscope-rt`.
+    Controller = 2,
+    /// `autoscope stream`.
+    Stream = 3,
+    /// A test.
+    Test = 4,
+}
+
+impl Role {
+    /// The role with this code (unknown codes read as `Other`).
+    pub fn from_code(code: u8) -> Self {
+        match code {
+            1 => Self::Console,
+            2 => Self::Controller,
+            3 => Self::Stream,
+            4 => Self::Test,
+            _ => Self::Other,
+        }
+    }
+}
+
+/// The decoded file header.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FileHeader {
+    /// Format version.
+    pub version: u16,
+    /// The program that wrote it.
+    pub role: Role,
+    /// Wall-clock time of creation, microseconds since the Unix epoch.
+    pub created_unix_us: u64,
+}
+
+impl FileHeader {
+    /// The 24 header bytes.
+    pub fn to_bytes(&self) -> [u8; FILE_HEADER_LEN] {
+        let mut b = [0u8; FILE_HEADER_LEN];
+        b[..8].copy_from_slice(&MAGIC);
+        b[8..10].copy_from_slice(&self.version.to_le_bytes());
+        b[10] = self.role as u8;
+        b[11] = 0;
+        b[12..20].copy_from_slice(&self.created_unix_us.to_le_bytes());
+        let crc = CRC32C.checksum(&b[..20]);
+        b[20..24].copy_from_slice(&crc.to_le_bytes());
+        b
+    }
+
+    /// Parses and verifies a header.
+    pub fn parse(b: &[u8]) -> Result<Self, RecordError> {
+        if b.len() < FILE_HEADER_LEN {
+            return Err(RecordError::ShortHeader { len: b.len() });
+        }
+        if b[..8] != MAGIC {
+            return Err(RecordError::NotARecording);
+        }
+        let crc = u32::from_le_bytes([b[20], b[21], b[22], b[23]]);
+        if CRC32C.checksum(&b[..20]) != crc {
+            return Err(RecordError::BadHeaderCrc);
+        }
+        let version = u16::from_le_bytes([b[8], b[9]]);
+        if version != FORMAT_VERSION {
+            return Err(RecordError::UnsupportedVersion { version });
+        }
+        let mut t = [0u8; 8];
+        t.copy_from_slice(&b[12..20]);
+        Ok(Self {
+            version,
+            role: Role::from_code(b[10]),
+            created_unix_us: u64::from_le_bytes(t),
+        })
+    }
+}
+
+/// Why a recording could not be read or written.
+#[derive(Debug)]
+pub enum RecordError {
+    /// An I/O error on the file.
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        error: io::Error,
+    },
+    /// The file does not start with the recording magic.
+    NotARecording,
+    /// The file is shorter than its header.
+    ShortHeader {
+        /// Bytes present.
+        len: usize,
+    },
+    /// The header's CRC does not match.
+    BadHeaderCrc,
+    /// The format version is not one this build reads.
+    UnsupportedVersion {
+        /// The version found.
+        version: u16,
+    },
+    /// A payload larger than [`MAX_RECORD_PAYLOAD`] was offered to the writer.
+    PayloadTooLarge {
+        /// Its length.
+        len: usize,
+    },
+}
+
+impl fmt::Display for RecordError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Io { path, error } => write!(f, "{}: {error}", path.display()),
+            Self::NotARecording => write!(f, "not an autoscope recording (bad magic)"),
+            Self::ShortHeader { len } => write!(
+                f,
+                "file of {len} bytes is shorter than the {FILE_HEADER_LEN}-byte header"
+            ),
+            Self::BadHeaderCrc => write!(f, "the file header's CRC does not match"),
+            Self::UnsupportedVersion { version } => write!(
+                f,
+                "recording format version {version} (this build reads {FORMAT_VERSION})"
+            ),
+            Self::PayloadTooLarge { len } => write!(
+                f,
+                "record payload of {len} bytes exceeds the maximum {MAX_RECORD_PAYLOAD}"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for RecordError {}
+
+fn io_err(path: &Path) -> impl FnOnce(io::Error) -> RecordError + '_ {
+    move |error| RecordError::Io {
+        path: path.to_path_buf(),
+        error,
+    }
+}
+
+/// Microseconds since the Unix epoch now.
+pub fn unix_now_us() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_micros() as u64)
+}
+
+/// The bytes of one complete record.
+pub fn encode_record(kind: u8, time_us: u64, payload: &[u8], out: &mut Vec<u8>) {
+    out.clear();
+    out.reserve(RECORD_OVERHEAD + payload.len());
+    out.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+    out.push(kind);
+    out.extend_from_slice(&time_us.to_le_bytes());
+    out.extend_from_slice(payload);
+    let crc = CRC32C.checksum(out);
+    out.extend_from_slice(&crc.to_le_bytes());
+}
+
+/// Appends records to a recording, one unbuffered `write` per record.
+///
+/// Record times never decrease: a time older than the previous record's is raised to it.
+pub struct RecordWriter {
+    file: File,
+    path: PathBuf,
+    end: u64,
+    last_time: u64,
+    buf: Vec<u8>,
+    records: u64,
+    sync_every: bool,
+    split: usize,
+}
+
+impl RecordWriter {
+    /// Creates (or truncates) `path` and writes the header.
+    pub fn create(path: &Path, role: Role) -> Result<Self, RecordError> {
+        let mut file = File::create(path).map_err(io_err(path))?;
+        let header = FileHeader {
+            version: FORMAT_VERSION,
+            role,
+            created_unix_us: unix_now_us(),
+        };
+        file.write_all(&header.to_bytes()).map_err(io_err(path))?;
+        Ok(Self {
+            file,
+            path: path.to_path_buf(),
+            end: FILE_HEADER_LEN as u64,
+            last_time: 0,
+            buf: Vec::new(),
+            records: 0,
+            sync_every: false,
+            split: 1,
+        })
+    }
+
+    /// Opens `path` to add records at its end, after recovering it (a torn tail is truncated,
+    /// see [`recover`]); creates it when it does not exist or holds only a torn header.
+    /// Returns the writer and what recovery found.
+    pub fn append(path: &Path, role: Role) -> Result<(Self, Recovery), RecordError> {
+        match std::fs::metadata(path) {
+            Err(e) if e.kind() == io::ErrorKind::NotFound => {
+                return Ok((Self::create(path, role)?, Recovery::default()));
+            }
+            Err(e) => return Err(io_err(path)(e)),
+            Ok(m) if (m.len() as usize) < FILE_HEADER_LEN => {
+                // A header torn by a crash right after creation: nothing to keep, if it is ours.
+                let bytes = std::fs::read(path).map_err(io_err(path))?;
+                if MAGIC.starts_with(&bytes[..bytes.len().min(MAGIC.len())]) {
+                    return Ok((Self::create(path, role)?, Recovery::default()));
+                }
+                return Err(RecordError::ShortHeader { len: bytes.len() });
+            }
+            Ok(_) => {}
+        }
+        let recovery = recover(path, true)?;
+        let mut file = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open(path)
+            .map_err(io_err(path))?;
+        let end = file.seek(SeekFrom::End(0)).map_err(io_err(path))?;
+        Ok((
+            Self {
+                file,
+                path: path.to_path_buf(),
+                end,
+                last_time: recovery.last_time_us,
+                buf: Vec::new(),
+                records: 0,
+                sync_every: false,
+                split: 1,
+            },
+            recovery,
+        ))
+    }
+
+    /// With `true`, every record is also flushed to the disk (`fdatasync`): survives a power
+    /// loss, not only a killed process, at the cost of a disk round trip per record.
+    pub fn set_sync_every_record(&mut self, on: bool) {
+        self.sync_every = on;
+    }
+
+    /// Fault injection for crash tests: write each record in `pieces` separate `write` calls,
+    /// so that killing the process can tear a record (1, the default, is one call).
+    pub fn set_split_writes(&mut self, pieces: usize) {
+        self.split = pieces.max(1);
+    }
+
+    /// Records written by this writer.
+    pub fn records(&self) -> u64 {
+        self.records
+    }
+
+    /// The file's path.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Writes one record stamped with the current wall-clock time.
+    pub fn write(&mut self, kind: RecordKind, payload: &[u8]) -> Result<(), RecordError> {
+        self.write_at(kind as u8, unix_now_us(), payload)
+    }
+
+    /// Writes one record with an explicit kind code and time (microseconds).
+    ///
+    /// On a failed or short write the file is cut back to the end of the last complete record,
+    /// so no partial record stays in front of the next one.
+    pub fn write_at(&mut self, kind: u8, time_us: u64, payload: &[u8]) -> Result<(), RecordError> {
+        if payload.len() > MAX_RECORD_PAYLOAD {
+            return Err(RecordError::PayloadTooLarge { len: payload.len() });
+        }
+        let time_us = time_us.max(self.last_time);
+        encode_record(kind, time_us, payload, &mut self.buf);
+        let piece = self.buf.len().div_ceil(self.split);
+        let written = self
+            .buf
+            .chunks(piece.max(1))
+            .try_for_each(|p| (&self.file).write_all(p));
+        if let Err(e) = written {
+            let _ = self.file.set_len(self.end);
+            let _ = self.file.seek(SeekFrom::Start(self.end));
+            return Err(io_err(&self.path)(e));
+        }
+        if self.sync_every {
+            self.file.sync_data().map_err(io_err(&self.path))?;
+        }
+        self.end += self.buf.len() as u64;
+        self.last_time = time_us;
+        self.records += 1;
+        Ok(())
+    }
+
+    /// Flushes everything written so far to the disk.
+    pub fn sync(&mut self) -> Result<(), RecordError> {
+        self.file.sync_data().map_err(io_err(&self.path))
+    }
+}
+
+/// One record read back.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Record {
+    /// Byte offset of the record in the file.
+    pub offset: u64,
+    /// Kind code (see [`RecordKind`]; unknown codes from newer writers are kept).
+    pub kind: u8,
+    /// Recorder time, microseconds since the Unix epoch.
+    pub time_us: u64,
+    /// The payload.
+    pub payload: Vec<u8>,
+}
+
+impl Record {
+    /// The kind, if this build knows it.
+    pub fn kind(&self) -> Option<RecordKind> {
+        RecordKind::from_code(self.kind)
+    }
+
+    /// Bytes the record takes in the file.
+    pub fn file_len(&self) -> u64 {
+        (RECORD_OVERHEAD + self.payload.len()) as u64
+    }
+}
+
+/// Damage found while reading.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Damage {
+    /// The file ends inside a record (or in bytes that are not a record): a writer was killed
+    /// mid-record. Everything before `offset` is intact.
+    TornTail {
+        /// Where the torn record starts.
+        offset: u64,
+        /// Bytes from there to the end of the file.
+        bytes: u64,
+    },
+    /// Bytes in the middle that are not a valid record; reading resumed at the next one.
+    Corrupt {
+        /// Where the bad bytes start.
+        offset: u64,
+        /// How many bytes were skipped.
+        bytes: u64,
+    },
+}
+
+impl fmt::Display for Damage {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::TornTail { offset, bytes } => write!(
+                f,
+                "truncated {bytes} bytes of a torn record at offset {offset}"
+            ),
+            Self::Corrupt { offset, bytes } => write!(
+                f,
+                "skipped {bytes} corrupt bytes at offset {offset} (resynchronised on the next valid record)"
+            ),
+        }
+    }
+}
+
+/// Reads the records of a recording in order.
+pub struct RecordReader<R: Read + Seek> {
+    inner: BufReader<R>,
+    /// Position of `inner` (so seeks within its buffer stay in the buffer).
+    pos: u64,
+    header: FileHeader,
+    offset: u64,
+    file_len: u64,
+    last_time: u64,
+    damage: Vec<Damage>,
+    done: bool,
+}
+
+impl RecordReader<File> {
+    /// Opens a recording file.
+    pub fn open(path: &Path) -> Result<Self, RecordError> {
+        let file = File::open(path).map_err(io_err(path))?;
+        Self::new(file).map_err(|e| match e {
+            RecordError::Io { error, .. } => io_err(path)(error),
+            e => e,
+        })
+    }
+}
+
+/// Outcome of reading one candidate record at an offset.
+enum Candidate {
+    Valid(Record),
+    /// Not enough bytes left for the record it announces.
+    Short,
+    /// Complete but invalid (bad CRC, unknown kind, impossible length).
+    Invalid,
+}
+
+impl<R: Read + Seek> RecordReader<R> {
+    /// Reads and checks the header of `inner`.
+    pub fn new(mut inner: R) -> Result<Self, RecordError> {
+        let path = PathBuf::from("<recording>");
+        let file_len = inner.seek(SeekFrom::End(0)).map_err(io_err(&path))?;
+        inner.seek(SeekFrom::Start(0)).map_err(io_err(&path))?;
+        let mut head = Vec::with_capacity(FILE_HEADER_LEN);
+        (&mut inner)
+            .take(FILE_HEADER_LEN as u64)
+            .read_to_end(&mut head)
+            .map_err(io_err(&path))?;
+        let header = FileHeader::parse(&head)?;
+        Ok(Self {
+            inner: BufReader::with_capacity(1 << 16, inner),
+            pos: FILE_HEADER_LEN as u64,
+            header,
+            offset: FILE_HEADER_LEN as u64,
+            file_len,
+            last_time: 0,
+            damage: Vec::new(),
+            done: false,
+        })
+    }
+
+    /// The file header.
+    pub fn header(&self) -> &FileHeader {
+        &self.header
+    }
+
+    /// Damage found so far (complete after the last record was read).
+    pub fn damage(&self) -> &[Damage] {
+        &self.damage
+    }
+
+    /// Offset just past the last valid record read.
+    pub fn valid_end(&self) -> u64 {
+        self.offset
+    }
+
+    fn goto(&mut self, at: u64) -> io::Result<()> {
+        if at != self.pos {
+            self.inner.seek_relative(at as i64 - self.pos as i64)?;
+            self.pos = at;
+        }
+        Ok(())
+    }
+
+    fn read_exact(&mut self, buf: &mut [u8]) -> io::Result<()> {
+        self.inner.read_exact(buf)?;
+        self.pos += buf.len() as u64;
+        Ok(())
+    }
+
+    fn read_candidate(&mut self, at: u64) -> io::Result<Candidate> {
+        let left = self.file_len.saturating_sub(at);
+        if left < RECORD_OVERHEAD as u64 {
+            return Ok(Candidate::Short);
+        }
+        self.goto(at)?;
+        let mut prefix = [0u8; RECORD_PREFIX];
+        self.read_exact(&mut prefix)?;
+        let len = u32::from_le_bytes([prefix[0], prefix[1], prefix[2], prefix[3]]) as usize;
+        let kind = prefix[4];
+        let mut t = [0u8; 8];
+        t.copy_from_slice(&prefix[5..13]);
+        let time_us = u64::from_le_bytes(t);
+        if len > MAX_RECORD_PAYLOAD || time_us < self.last_time {
+            return Ok(Candidate::Invalid);
+        }
+        if (RECORD_OVERHEAD + len) as u64 > left {
+            return Ok(Candidate::Short);
+        }
+        let mut payload = vec![0u8; len];
+        self.read_exact(&mut payload)?;
+        let mut crc = [0u8; 4];
+        self.read_exact(&mut crc)?;
+        let mut digest = CRC32C.digest();
+        digest.update(&prefix);
+        digest.update(&payload);
+        if digest.finalize() != u32::from_le_bytes(crc) {
+            return Ok(Candidate::Invalid);
+        }
+        Ok(Candidate::Valid(Record {
+            offset: at,
+            kind,
+            time_us,
+            payload,
+        }))
+    }
+
+    /// Scans from `from` for the next offset holding a valid record of a known kind.
+    fn resync(&mut self, from: u64) -> io::Result<Option<Record>> {
+        let mut at = from;
+        while at + RECORD_OVERHEAD as u64 <= self.file_len {
+            self.goto(at + 4)?;
+            let mut kind = [0u8; 1];
+            self.read_exact(&mut kind)?;
+            if RecordKind::from_code(kind[0]).is_some()
+                && let Candidate::Valid(r) = self.read_candidate(at)?
+            {
+                return Ok(Some(r));
+            }
+            at += 1;
+        }
+        Ok(None)
+    }
+
+    /// The next complete record, or `None` at the end (then see [`Self::damage`]).
+    pub fn next_record(&mut self) -> io::Result<Option<Record>> {
+        if self.done {
+            return Ok(None);
+        }
+        let at = self.offset;
+        if at >= self.file_len {
+            self.done = true;
+            return Ok(None);
+        }
+        let found = match self.read_candidate(at)? {
+            Candidate::Valid(r) => Some(r),
+            Candidate::Short | Candidate::Invalid => match self.resync(at + 1)? {
+                Some(r) => {
+                    self.damage.push(Damage::Corrupt {
+                        offset: at,
+                        bytes: r.offset - at,
+                    });
+                    Some(r)
+                }
+                None => {
+                    self.damage.push(Damage::TornTail {
+                        offset: at,
+                        bytes: self.file_len - at,
+                    });
+                    self.done = true;
+                    None
+                }
+            },
+        };
+        if let Some(r) = &found {
+            self.offset = r.offset + r.file_len();
+            self.last_time = r.time_us;
+        }
+        Ok(found)
+    }
+}
+
+/// What [`recover`] found.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Recovery {
+    /// Complete records in the file.
+    pub records: u64,
+    /// Damage found (a torn tail is last).
+    pub damage: Vec<Damage>,
+    /// Whether a torn tail was cut off.
+    pub truncated: bool,
+    /// Time of the last complete record.
+    pub last_time_us: u64,
+}
+
+/// Checks a recording; with `truncate`, cuts a torn tail off in place (and syncs the file).
+pub fn recover(path: &Path, truncate: bool) -> Result<Recovery, RecordError> {
+    let mut reader = RecordReader::open(path)?;
+    let mut out = Recovery::default();
+    while let Some(r) = reader.next_record().map_err(io_err(path))? {
+        out.records += 1;
+        out.last_time_us = r.time_us;
+    }
+    out.damage = reader.damage().to_vec();
+    if truncate && let Some(Damage::TornTail { offset, .. }) = out.damage.last().copied() {
+        let file = OpenOptions::new()
+            .write(true)
+            .open(path)
+            .map_err(io_err(path))?;
+        file.set_len(offset).map_err(io_err(path))?;
+        file.sync_all().map_err(io_err(path))?;
+        out.truncated = true;
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample_file(n: usize) -> (tempfile::TempDir, PathBuf, Vec<u64>) {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("rec.aslog");
+        let mut w = RecordWriter::create(&path, Role::Test).unwrap();
+        let mut ends = vec![FILE_HEADER_LEN as u64];
+        for i in 0..n {
+            let payload: Vec<u8> = (0..(i * 7 % 40)).map(|b| (b + i) as u8).collect();
+            w.write_at(RecordKind::ConsoleRx as u8, 1000 + i as u64, &payload)
+                .unwrap();
+            ends.push(std::fs::metadata(&path).unwrap().len());
+        }
+        (dir, path, ends)
+    }
+
+    fn read_all(path: &Path) -> (Vec<Record>, Vec<Damage>) {
+        let mut r = RecordReader::open(path).unwrap();
+        let mut out = Vec::new();
+        while let Some(rec) = r.next_record().unwrap() {
+            out.push(rec);
+        }
+        (out, r.damage().to_vec())
+    }
+
+    #[test]
+    fn header_round_trips_and_rejects_damage() {
+        let h = FileHeader {
+            version: FORMAT_VERSION,
+            role: Role::Console,
+            created_unix_us: 123_456,
+        };
+        let b = h.to_bytes();
+        assert_eq!(FileHeader::parse(&b).unwrap(), h);
+        let mut bad = b;
+        bad[13] ^= 1;
+        assert!(matches!(
+            FileHeader::parse(&bad),
+            Err(RecordError::BadHeaderCrc)
+        ));
+        bad = b;
+        bad[0] = b'A';
+        assert!(matches!(
+            FileHeader::parse(&bad),
+            Err(RecordError::NotARecording)
+        ));
+        assert!(matches!(
+            FileHeader::parse(&b[..10]),
+            Err(RecordError::ShortHeader { len: 10 })
+        ));
+    }
+
+    #[test]
+    fn every_truncation_point_keeps_every_complete_record() {
+        let (_dir, path, ends) = sample_file(12);
+        let full = std::fs::read(&path).unwrap();
+        for cut in FILE_HEADER_LEN..=full.len() {
+            std::fs::write(&path, &full[..cut]).unwrap();
+            let (recs, damage) = read_all(&path);
+            let complete = ends.iter().filter(|&&e| e <= cut as u64).count() - 1;
+            assert_eq!(recs.len(), complete, "cut at {cut}");
+            for (i, r) in recs.iter().enumerate() {
+                assert_eq!(r.time_us, 1000 + i as u64);
+                assert_eq!(r.payload.len(), i * 7 % 40);
+            }
+            let valid_end = ends[complete];
+            if valid_end == cut as u64 {
+                assert!(damage.is_empty(), "cut at {cut}: {damage:?}");
+            } else {
+                assert_eq!(
+                    damage,
+                    vec![Damage::TornTail {
+                        offset: valid_end,
+                        bytes: cut as u64 - valid_end
+                    }]
+                );
+                let rec = recover(&path, true).unwrap();
+                assert!(rec.truncated);
+                assert_eq!(std::fs::metadata(&path).unwrap().len(), valid_end);
+                assert!(read_all(&path).1.is_empty());
+            }
+        }
+    }
+
+    #[test]
+    fn corrupt_record_in_the_middle_is_skipped_and_reported() {
+        let (_dir, path, ends) = sample_file(10);
+        let mut bytes = std::fs::read(&path).unwrap();
+        // Flip a payload byte of record 4 (its CRC then fails).
+        let at = ends[4] as usize + RECORD_PREFIX + 1;
+        bytes[at] ^= 0x40;
+        std::fs::write(&path, &bytes).unwrap();
+        let (recs, damage) = read_all(&path);
+        assert_eq!(recs.len(), 9);
+        assert!(recs.iter().all(|r| r.time_us != 1004));
+        assert_eq!(
+            damage,
+            vec![Damage::Corrupt {
+                offset: ends[4],
+                bytes: ends[5] - ends[4]
+            }]
+        );
+        // A corrupt length field is also skipped.
+        let mut bytes = std::fs::read(&path).unwrap();
+        bytes[ends[7] as usize + 2] = 0x7f;
+        std::fs::write(&path, &bytes).unwrap();
+        let (recs, damage) = read_all(&path);
+        assert_eq!(recs.len(), 8);
+        assert_eq!(damage.len(), 2);
+    }
+
+    #[test]
+    fn append_truncates_a_torn_tail_and_continues() {
+        let (_dir, path, ends) = sample_file(5);
+        let full = std::fs::read(&path).unwrap();
+        std::fs::write(&path, &full[..ends[5] as usize - 3]).unwrap();
+        let (mut w, rec) = RecordWriter::append(&path, Role::Test).unwrap();
+        assert_eq!(rec.records, 4);
+        assert!(rec.truncated);
+        assert_eq!(
+            rec.damage[0].to_string(),
+            format!(
+                "truncated {} bytes of a torn record at offset {}",
+                ends[5] - 3 - ends[4],
+                ends[4]
+            )
+        );
+        // Times never go backwards.
+        w.write_at(RecordKind::Note as u8, 5, b"after restart").unwrap();
+        let (recs, damage) = read_all(&path);
+        assert!(damage.is_empty());
+        assert_eq!(recs.len(), 5);
+        assert_eq!(recs[4].payload, b"after restart");
+        assert_eq!(recs[4].time_us, 1003);
+    }
+
+    #[test]
+    fn append_creates_missing_file_and_replaces_torn_header() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("new.aslog");
+        let (mut w, rec) = RecordWriter::append(&path, Role::Test).unwrap();
+        assert_eq!(rec, Recovery::default());
+        w.write(RecordKind::Note, b"x").unwrap();
+        drop(w);
+        std::fs::write(&path, &MAGIC[..5]).unwrap();
+        let (mut w, _) = RecordWriter::append(&path, Role::Test).unwrap();
+        w.write(RecordKind::Note, b"y").unwrap();
+        let (recs, _) = read_all(&path);
+        assert_eq!(recs.len(), 1);
+        std::fs::write(&path, b"hello").unwrap();
+        assert!(RecordWriter::append(&path, Role::Test).is_err());
+    }
+}
