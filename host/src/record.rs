@@ -255,6 +255,7 @@ pub struct RecordWriter {
     records: u64,
     sync_every: bool,
     split: usize,
+    split_pause: std::time::Duration,
 }
 
 impl RecordWriter {
@@ -276,6 +277,7 @@ impl RecordWriter {
             records: 0,
             sync_every: false,
             split: 1,
+            split_pause: std::time::Duration::ZERO,
         })
     }
 
@@ -315,6 +317,7 @@ impl RecordWriter {
                 records: 0,
                 sync_every: false,
                 split: 1,
+                split_pause: std::time::Duration::ZERO,
             },
             recovery,
         ))
@@ -326,10 +329,12 @@ impl RecordWriter {
         self.sync_every = on;
     }
 
-    /// Fault injection for crash tests: write each record in `pieces` separate `write` calls,
-    /// so that killing the process can tear a record (1, the default, is one call).
-    pub fn set_split_writes(&mut self, pieces: usize) {
+    /// Fault injection for crash tests: write each record in `pieces` separate `write` calls
+    /// with `pause` between them, so that killing the process tears records (1, the default,
+    /// is one call).
+    pub fn set_split_writes(&mut self, pieces: usize, pause: std::time::Duration) {
         self.split = pieces.max(1);
+        self.split_pause = pause;
     }
 
     /// Records written by this writer.
@@ -361,7 +366,13 @@ impl RecordWriter {
         let written = self
             .buf
             .chunks(piece.max(1))
-            .try_for_each(|p| (&self.file).write_all(p));
+            .enumerate()
+            .try_for_each(|(i, p)| {
+                if i > 0 && !self.split_pause.is_zero() {
+                    std::thread::sleep(self.split_pause);
+                }
+                (&self.file).write_all(p)
+            });
         if let Err(e) = written {
             let _ = self.file.set_len(self.end);
             let _ = self.file.seek(SeekFrom::Start(self.end));
@@ -784,7 +795,8 @@ mod tests {
             )
         );
         // Times never go backwards.
-        w.write_at(RecordKind::Note as u8, 5, b"after restart").unwrap();
+        w.write_at(RecordKind::Note as u8, 5, b"after restart")
+            .unwrap();
         let (recs, damage) = read_all(&path);
         assert!(damage.is_empty());
         assert_eq!(recs.len(), 5);

@@ -13,8 +13,10 @@ use crate::record::{
 
 /// Arguments of `autoscope record`.
 #[derive(Args, Debug)]
-#[command(after_help = "Examples:\n  autoscope record check session.aslog --truncate\n  \
-                        autoscope record dump session.aslog --json | head")]
+#[command(
+    after_help = "Examples:\n  autoscope record check session.aslog --truncate\n  \
+                        autoscope record dump session.aslog --json | head"
+)]
 pub struct RecordArgs {
     #[command(subcommand)]
     command: RecordCommand,
@@ -187,8 +189,10 @@ fn dump(file: &Path, json: bool) -> Result<(), Failure> {
 }
 
 fn label(r: &Record) -> String {
-    r.kind()
-        .map_or_else(|| format!("kind-{:#04x}", r.kind), |k| k.label().to_string())
+    r.kind().map_or_else(
+        || format!("kind-{:#04x}", r.kind),
+        |k| k.label().to_string(),
+    )
 }
 
 fn record_text(r: &Record, frames: &[String]) -> String {
@@ -244,7 +248,7 @@ fn torture(file: &Path, seed: u64, split: usize, max: u64) -> Result<(), Failure
     for d in &rec.damage {
         eprintln!("{}: {d}", file.display());
     }
-    w.set_split_writes(split);
+    w.set_split_writes(split, std::time::Duration::from_micros(200));
     let mut next = rec.records;
     let stdout = std::io::stdout();
     while next <= max {

@@ -63,7 +63,10 @@ fn check_file(file: &Path, acknowledged: Option<u64>) -> u64 {
         );
     }
     if let Some(a) = acknowledged {
-        assert!(n > a, "record {a} was acknowledged but only {n} were recovered");
+        assert!(
+            n > a,
+            "record {a} was acknowledged but only {n} were recovered"
+        );
     }
     n
 }
@@ -80,12 +83,19 @@ fn killed_writer_loses_at_most_the_record_being_written() {
         let split = if round % 2 == 1 { 3 } else { 1 };
         let acked = run_and_kill(&file, split, 50 + rng.below(200), &mut rng);
         let n = check_file(&file, acked);
-        assert!(n >= total, "round {round}: records went from {total} to {n}");
+        assert!(
+            n >= total,
+            "round {round}: records went from {total} to {n}"
+        );
         let rec = recover(&file, false).unwrap();
         torn += rec.damage.len();
         total = n;
     }
     assert!(total >= 8 * 50);
+    assert!(
+        torn > 0,
+        "no kill tore a record: the torn-tail path was not exercised"
+    );
     // The next writer appends after recovery: the file ends intact and complete.
     let rec = recover(&file, true).unwrap();
     assert_eq!(rec.records, total);
