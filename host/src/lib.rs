@@ -2,7 +2,7 @@
 //! and the colour tuner. The binary (`src/main.rs`) is a thin clap front end over it, and the
 //! tests drive the same code.
 
-// pub mod console;
+pub mod console;
 // pub mod image_io;
 pub mod record;
 pub mod record_cmd;

@@ -5,7 +5,7 @@
 
 use std::process::ExitCode;
 
-use autoscope_host::{exit_with, record_cmd};
+use autoscope_host::{console, exit_with, record_cmd};
 use clap::{Parser, Subcommand};
 
 /// Host tools for the Autoscope robotic laparoscope controller.
@@ -20,6 +20,8 @@ struct Cli {
 enum Command {
     /// Print the protocol's limits and version.
     Info,
+    /// Live telemetry and control of the controller over its console serial port.
+    Console(console::ConsoleArgs),
     /// Check, repair (--truncate) and print crash-safe recordings.
     Record(record_cmd::RecordArgs),
 }
@@ -35,6 +37,7 @@ fn main() -> ExitCode {
             );
             ExitCode::SUCCESS
         }
+        Command::Console(args) => exit_with(console::run(args)),
         Command::Record(args) => exit_with(record_cmd::run(args)),
     }
 }

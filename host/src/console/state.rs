@@ -1,0 +1,513 @@
+//! What the console knows about the controller, and how it prints it.
+
+use std::collections::{BTreeMap, VecDeque};
+
+use autoscope_protocol::console::{
+    ACTIVITY_SCALE, ConsoleCommand, ControllerMessage, Event, EventCode, POSITION_SCALE,
+    RefuseReason, StatusReport, SupervisorState, Telemetry, TelemetryFlags,
+};
+use autoscope_protocol::{MessageType, SeqEvent, SeqTracker};
+use serde_json::json;
+
+/// One point of the live plots.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    /// Controller cycle.
+    pub cycle: u32,
+    /// Tip x* in pixels, when valid.
+    pub tip_x: Option<f64>,
+    /// Desired x in pixels, when valid.
+    pub desired_x: Option<f64>,
+    /// Activity, 0..1.
+    pub activity: f64,
+}
+
+/// Counters of the console link.
+#[derive(Debug, Clone, Default)]
+pub struct LinkStats {
+    /// Frames decoded and parsed.
+    pub frames: u64,
+    /// Candidates the decoder rejected (bad CRC, COBS, ...).
+    pub decode_errors: u64,
+    /// Frames with a good CRC that did not parse (or belong to another link).
+    pub parse_errors: u64,
+    /// Bytes received.
+    pub bytes_rx: u64,
+    /// Commands sent.
+    pub commands_tx: u64,
+    /// Sequence numbers of the controller's frames (lost, duplicated, reordered).
+    pub seq: SeqTracker,
+    /// Times the port was (re)opened.
+    pub connects: u64,
+    /// Times the port vanished.
+    pub disconnects: u64,
+    /// Whether the port is open now.
+    pub connected: bool,
+    /// The last decode or parse error.
+    pub last_error: Option<String>,
+}
+
+/// The console's model of the controller.
+#[derive(Debug, Clone)]
+pub struct ConsoleState {
+    /// Latest telemetry.
+    pub telemetry: Option<Telemetry>,
+    /// Latest status report.
+    pub status: Option<StatusReport>,
+    /// Recent samples for the plots, oldest first.
+    pub history: VecDeque<Sample>,
+    /// Recent events, oldest first.
+    pub events: VecDeque<Event>,
+    /// Parameter values reported by the controller.
+    pub params: BTreeMap<u16, i32>,
+    /// The controller's answer to the last parameter request.
+    pub last_reply: Option<String>,
+    /// Link counters.
+    pub stats: LinkStats,
+    capacity: usize,
+}
+
+/// Capacity of the event log.
+pub const EVENT_LOG: usize = 200;
+
+impl ConsoleState {
+    /// Empty state keeping `history` plot samples.
+    pub fn new(history: usize) -> Self {
+        Self {
+            telemetry: None,
+            status: None,
+            history: VecDeque::with_capacity(history),
+            events: VecDeque::with_capacity(EVENT_LOG),
+            params: BTreeMap::new(),
+            last_reply: None,
+            stats: LinkStats::default(),
+            capacity: history.max(1),
+        }
+    }
+
+    /// Takes in one message from the controller with its sequence number.
+    pub fn apply(&mut self, seq: u16, msg: &ControllerMessage) -> SeqEvent {
+        self.stats.frames += 1;
+        let ev = self.stats.seq.observe(seq);
+        match msg {
+            ControllerMessage::Telemetry(t) => {
+                self.telemetry = Some(*t);
+                if self.history.len() == self.capacity {
+                    self.history.pop_front();
+                }
+                self.history.push_back(Sample {
+                    cycle: t.cycle,
+                    tip_x: t
+                        .flags
+                        .contains(TelemetryFlags::TIP_VALID)
+                        .then(|| px(t.tip[0])),
+                    desired_x: t
+                        .flags
+                        .contains(TelemetryFlags::DESIRED_VALID)
+                        .then(|| px(t.desired[0])),
+                    activity: f64::from(t.activity) / f64::from(ACTIVITY_SCALE),
+                });
+            }
+            ControllerMessage::Event(e) => {
+                if self.events.len() == EVENT_LOG {
+                    self.events.pop_front();
+                }
+                self.events.push_back(*e);
+            }
+            ControllerMessage::ParamValue { param, value } => {
+                self.params.insert(*param, *value);
+                self.last_reply = Some(format!("parameter {param} = {value}"));
+            }
+            ControllerMessage::ParamRefused {
+                param,
+                value,
+                reason,
+            } => {
+                self.last_reply = Some(format!(
+                    "REFUSED: parameter {param} = {value}: {}",
+                    refuse_text(*reason)
+                ));
+            }
+            ControllerMessage::Status(s) => self.status = Some(*s),
+        }
+        ev
+    }
+}
+
+/// 1/16 px fixed point to pixels.
+pub fn px(v: i32) -> f64 {
+    f64::from(v) / f64::from(POSITION_SCALE)
+}
+
+/// Upper-case name of a supervisor state.
+pub fn state_name(s: SupervisorState) -> &'static str {
+    match s {
+        SupervisorState::Disarmed => "DISARMED",
+        SupervisorState::ArmedIdle => "ARMED-IDLE",
+        SupervisorState::Tracking => "TRACKING",
+        SupervisorState::Holding => "HOLDING",
+        SupervisorState::Fault => "FAULT",
+        SupervisorState::EmergencyStopped => "E-STOPPED",
+    }
+}
+
+/// The protocol name of a robot command.
+pub fn command_name(c: MessageType) -> &'static str {
+    match c {
+        MessageType::MoveLeft => "MOVE_LEFT",
+        MessageType::MoveRight => "MOVE_RIGHT",
+        MessageType::MoveUp => "MOVE_UP",
+        MessageType::MoveDown => "MOVE_DOWN",
+        MessageType::MoveForward => "MOVE_FORWARD",
+        MessageType::MoveBack => "MOVE_BACK",
+        MessageType::StopManipulation => "STOP",
+        MessageType::SetLimit => "SET_LIMIT",
+        MessageType::Heartbeat => "HEARTBEAT",
+        MessageType::RobotStatusRequest => "STATUS_REQUEST",
+        _ => "?",
+    }
+}
+
+/// snake_case name of an event code.
+pub fn event_name(c: EventCode) -> &'static str {
+    match c {
+        EventCode::Armed => "armed",
+        EventCode::Disarmed => "disarmed",
+        EventCode::EmergencyStop => "emergency_stop",
+        EventCode::TrackLost => "track_lost",
+        EventCode::TrackRegained => "track_regained",
+        EventCode::RobotTimeout => "robot_timeout",
+        EventCode::FrameStale => "frame_stale",
+        EventCode::SensorStale => "sensor_stale",
+        EventCode::LimitReached => "limit_reached",
+        EventCode::RobotFault => "robot_fault",
+        EventCode::ParamChanged => "param_changed",
+        EventCode::MaxMoveTime => "max_move_time",
+        EventCode::StopAcknowledged => "stop_acknowledged",
+        EventCode::RobotNack => "robot_nack",
+        EventCode::LimitMismatch => "limit_mismatch",
+        EventCode::DeadlineMiss => "deadline_miss",
+        EventCode::FrameRejected => "frame_rejected",
+        EventCode::SensorRestored => "sensor_restored",
+    }
+}
+
+/// Why a parameter change was refused, in words.
+pub fn refuse_text(r: RefuseReason) -> &'static str {
+    match r {
+        RefuseReason::UnknownParam => "unknown parameter",
+        RefuseReason::OutOfRange => "value out of range",
+        RefuseReason::NotWhileArmed => "only while disarmed",
+    }
+}
+
+fn refuse_name(r: RefuseReason) -> &'static str {
+    match r {
+        RefuseReason::UnknownParam => "unknown_param",
+        RefuseReason::OutOfRange => "out_of_range",
+        RefuseReason::NotWhileArmed => "not_while_armed",
+    }
+}
+
+/// Names of the set flags, `|`-separated (empty when none).
+pub fn flag_names(f: TelemetryFlags) -> String {
+    f.iter_names()
+        .map(|(n, _)| n.to_ascii_lowercase())
+        .collect::<Vec<_>>()
+        .join("|")
+}
+
+fn seconds(us: u64) -> String {
+    format!("{}.{:06}", us / 1_000_000, us % 1_000_000)
+}
+
+fn triple(v: [i32; 3]) -> String {
+    format!("({:.2}, {:.2}, {:.2})", px(v[0]), px(v[1]), px(v[2]))
+}
+
+/// One text line for a controller message.
+pub fn message_line(seq: u16, msg: &ControllerMessage) -> String {
+    match msg {
+        ControllerMessage::Telemetry(t) => {
+            let tip = if t.flags.contains(TelemetryFlags::TIP_VALID) {
+                triple(t.tip)
+            } else {
+                "-".into()
+            };
+            let desired = if t.flags.contains(TelemetryFlags::DESIRED_VALID) {
+                triple(t.desired)
+            } else {
+                "-".into()
+            };
+            let cmd = match t.command {
+                Some(c) if (c as u8) <= 0x15 => format!("{}@{}", command_name(c), t.speed),
+                Some(c) => command_name(c).to_string(),
+                None => "none".into(),
+            };
+            format!(
+                "telemetry cycle={} t={}s state={} tip={tip} desired={desired} activity={:.4} \
+                 command={cmd} instruments={} cycle_us={} deadline_misses={} frames_dropped={} \
+                 flags={}",
+                t.cycle,
+                seconds(t.time_us),
+                state_name(t.state),
+                f64::from(t.activity) / f64::from(ACTIVITY_SCALE),
+                t.instruments,
+                t.cycle_us,
+                t.deadline_misses,
+                t.frames_dropped,
+                flag_names(t.flags),
+            )
+        }
+        ControllerMessage::Event(e) => format!(
+            "event t={}s {} value={} (seq {seq})",
+            seconds(e.time_us),
+            event_name(e.code),
+            e.value
+        ),
+        ControllerMessage::ParamValue { param, value } => {
+            format!("param {param} = {value}")
+        }
+        ControllerMessage::ParamRefused {
+            param,
+            value,
+            reason,
+        } => format!("param {param} = {value} REFUSED: {}", refuse_text(*reason)),
+        ControllerMessage::Status(s) => format!(
+            "status state={} faults={:#06x} uptime={}s frames={} deadline_misses={}",
+            state_name(s.state),
+            s.faults.bits(),
+            seconds(s.uptime_us),
+            s.frames,
+            s.deadline_misses
+        ),
+    }
+}
+
+/// One JSON object for a controller message.
+pub fn message_json(seq: u16, msg: &ControllerMessage) -> serde_json::Value {
+    match msg {
+        ControllerMessage::Telemetry(t) => json!({
+            "type": "telemetry",
+            "seq": seq,
+            "cycle": t.cycle,
+            "time_us": t.time_us,
+            "state": state_name(t.state).to_ascii_lowercase(),
+            "command": t.command.map(command_name),
+            "speed": t.speed,
+            "flags": t.flags.bits(),
+            "flag_names": flag_names(t.flags),
+            "tip_valid": t.flags.contains(TelemetryFlags::TIP_VALID),
+            "tip_px": [px(t.tip[0]), px(t.tip[1]), px(t.tip[2])],
+            "desired_valid": t.flags.contains(TelemetryFlags::DESIRED_VALID),
+            "desired_px": [px(t.desired[0]), px(t.desired[1]), px(t.desired[2])],
+            "activity": f64::from(t.activity) / f64::from(ACTIVITY_SCALE),
+            "instruments": t.instruments,
+            "cycle_us": t.cycle_us,
+            "deadline_misses": t.deadline_misses,
+            "frames_dropped": t.frames_dropped,
+        }),
+        ControllerMessage::Event(e) => json!({
+            "type": "event",
+            "seq": seq,
+            "time_us": e.time_us,
+            "code": event_name(e.code),
+            "value": e.value,
+        }),
+        ControllerMessage::ParamValue { param, value } => json!({
+            "type": "param_value", "seq": seq, "param": param, "value": value,
+        }),
+        ControllerMessage::ParamRefused {
+            param,
+            value,
+            reason,
+        } => json!({
+            "type": "param_refused", "seq": seq, "param": param, "value": value,
+            "reason": refuse_name(*reason),
+        }),
+        ControllerMessage::Status(s) => json!({
+            "type": "status",
+            "seq": seq,
+            "state": state_name(s.state).to_ascii_lowercase(),
+            "faults": s.faults.bits(),
+            "uptime_us": s.uptime_us,
+            "frames": s.frames,
+            "deadline_misses": s.deadline_misses,
+        }),
+    }
+}
+
+/// An operator command typed in line mode or the TUI prompt.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Input {
+    /// Send this to the controller.
+    Send(ConsoleCommand),
+    /// Leave the console.
+    Quit,
+}
+
+/// Parses `id=value` (or `id value`) into a parameter id and value.
+pub fn parse_assignment(s: &str) -> Result<(u16, i32), String> {
+    let s = s.trim();
+    let (id, value) = s
+        .split_once('=')
+        .or_else(|| s.split_once(char::is_whitespace))
+        .ok_or_else(|| format!("expected ID=VALUE, got {s:?}"))?;
+    let id = id
+        .trim()
+        .parse::<u16>()
+        .map_err(|_| format!("parameter id {:?} is not an integer 0..=65535", id.trim()))?;
+    let value = value
+        .trim()
+        .parse::<i32>()
+        .map_err(|_| format!("value {:?} is not a 32-bit integer", value.trim()))?;
+    Ok((id, value))
+}
+
+/// Parses one line-mode command: `arm`, `disarm`, `estop` (or `stop`, `e`), `set ID=VALUE`,
+/// `get ID`, `status`, `quit`. Empty lines give `None`.
+pub fn parse_line(line: &str) -> Result<Option<Input>, String> {
+    let line = line.trim();
+    let (word, rest) = line.split_once(char::is_whitespace).unwrap_or((line, ""));
+    let cmd = match word.to_ascii_lowercase().as_str() {
+        "" => return Ok(None),
+        "arm" | "a" => ConsoleCommand::Arm,
+        "disarm" | "d" => ConsoleCommand::Disarm,
+        "estop" | "e-stop" | "e" | "stop" => ConsoleCommand::EmergencyStop,
+        "status" | "s" => ConsoleCommand::StatusRequest,
+        "set" | "p" => {
+            let (param, value) = parse_assignment(rest)?;
+            ConsoleCommand::SetParam { param, value }
+        }
+        "get" | "g" => ConsoleCommand::GetParam {
+            param: rest.trim().parse().map_err(|_| {
+                format!("parameter id {:?} is not an integer 0..=65535", rest.trim())
+            })?,
+        },
+        "quit" | "q" | "exit" => return Ok(Some(Input::Quit)),
+        other => {
+            return Err(format!(
+                "unknown command {other:?} (arm, disarm, estop, set ID=VALUE, get ID, status, quit)"
+            ));
+        }
+    };
+    Ok(Some(Input::Send(cmd)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    pub(crate) fn telemetry(cycle: u32) -> Telemetry {
+        Telemetry {
+            cycle,
+            time_us: 1_500_000 + u64::from(cycle) * 16_667,
+            state: SupervisorState::Tracking,
+            command: Some(MessageType::MoveLeft),
+            speed: 400,
+            flags: TelemetryFlags::TIP_VALID | TelemetryFlags::DESIRED_VALID,
+            tip: [160 * 16 + 8, 90 * 16, 20 * 16],
+            desired: [150 * 16, 90 * 16, 18 * 16],
+            activity: 5120,
+            instruments: 2,
+            cycle_us: 812,
+            deadline_misses: 1,
+            frames_dropped: 3,
+        }
+    }
+
+    #[test]
+    fn state_keeps_latest_history_events_and_replies() {
+        let mut s = ConsoleState::new(3);
+        for c in 0..5 {
+            s.apply(c as u16, &ControllerMessage::Telemetry(telemetry(c)));
+        }
+        assert_eq!(s.history.len(), 3);
+        assert_eq!(s.history[0].cycle, 2);
+        assert_eq!(s.history[2].tip_x, Some(160.5));
+        assert_eq!(s.history[2].desired_x, Some(150.0));
+        assert_eq!(s.history[2].activity, 0.512);
+        // A gap of 2 frames.
+        let ev = s.apply(
+            7,
+            &ControllerMessage::ParamRefused {
+                param: 3,
+                value: 9,
+                reason: RefuseReason::OutOfRange,
+            },
+        );
+        assert_eq!(ev, SeqEvent::Gap { lost: 2 });
+        assert_eq!(s.stats.seq.lost, 2);
+        assert_eq!(
+            s.last_reply.as_deref(),
+            Some("REFUSED: parameter 3 = 9: value out of range")
+        );
+        s.apply(8, &ControllerMessage::ParamValue { param: 3, value: 4 });
+        assert_eq!(s.params.get(&3), Some(&4));
+        assert_eq!(s.stats.frames, 7);
+    }
+
+    #[test]
+    fn lines_and_json_name_every_field() {
+        let t = ControllerMessage::Telemetry(telemetry(7));
+        let line = message_line(1, &t);
+        assert!(line.starts_with("telemetry cycle=7 t=1.616669s state=TRACKING"));
+        assert!(line.contains("tip=(160.50, 90.00, 20.00)"));
+        assert!(line.contains("command=MOVE_LEFT@400"));
+        assert!(line.contains("flags=tip_valid|desired_valid"));
+        let j = message_json(1, &t);
+        assert_eq!(j["state"], "tracking");
+        assert_eq!(j["tip_px"][0], 160.5);
+        assert_eq!(j["command"], "MOVE_LEFT");
+        assert_eq!(j["activity"], 0.512);
+        let e = ControllerMessage::Event(Event {
+            time_us: 2_000_001,
+            code: EventCode::TrackLost,
+            value: -1,
+        });
+        assert_eq!(message_json(2, &e)["code"], "track_lost");
+        assert_eq!(
+            message_line(2, &e),
+            "event t=2.000001s track_lost value=-1 (seq 2)"
+        );
+    }
+
+    #[test]
+    fn commands_parse_and_bad_ones_say_why() {
+        assert_eq!(
+            parse_line("arm").unwrap(),
+            Some(Input::Send(ConsoleCommand::Arm))
+        );
+        assert_eq!(
+            parse_line(" ESTOP ").unwrap(),
+            Some(Input::Send(ConsoleCommand::EmergencyStop))
+        );
+        assert_eq!(
+            parse_line("set 12=-300").unwrap(),
+            Some(Input::Send(ConsoleCommand::SetParam {
+                param: 12,
+                value: -300
+            }))
+        );
+        assert_eq!(
+            parse_line("set 12 5").unwrap(),
+            Some(Input::Send(ConsoleCommand::SetParam {
+                param: 12,
+                value: 5
+            }))
+        );
+        assert_eq!(
+            parse_line("get 4").unwrap(),
+            Some(Input::Send(ConsoleCommand::GetParam { param: 4 }))
+        );
+        assert_eq!(parse_line("").unwrap(), None);
+        assert_eq!(parse_line("quit").unwrap(), Some(Input::Quit));
+        assert!(parse_line("set 70000=1").unwrap_err().contains("70000"));
+        assert!(parse_line("set 1=x").unwrap_err().contains("\"x\""));
+        assert!(
+            parse_line("launch")
+                .unwrap_err()
+                .contains("unknown command")
+        );
+    }
+}
