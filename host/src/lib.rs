@@ -3,10 +3,10 @@
 //! tests drive the same code.
 
 pub mod console;
-// pub mod image_io;
+pub mod image_io;
 pub mod record;
 pub mod record_cmd;
-// pub mod stream;
+pub mod stream;
 // pub mod tune;
 
 use std::fmt;

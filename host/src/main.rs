@@ -5,7 +5,7 @@
 
 use std::process::ExitCode;
 
-use autoscope_host::{console, exit_with, record_cmd};
+use autoscope_host::{console, exit_with, record_cmd, stream};
 use clap::{Parser, Subcommand};
 
 /// Host tools for the Autoscope robotic laparoscope controller.
@@ -22,6 +22,8 @@ enum Command {
     Info,
     /// Live telemetry and control of the controller over its console serial port.
     Console(console::ConsoleArgs),
+    /// Send stereo frames to the controller over the frame stream (TCP).
+    Stream(stream::StreamArgs),
     /// Check, repair (--truncate) and print crash-safe recordings.
     Record(record_cmd::RecordArgs),
 }
@@ -38,6 +40,7 @@ fn main() -> ExitCode {
             ExitCode::SUCCESS
         }
         Command::Console(args) => exit_with(console::run(args)),
+        Command::Stream(args) => exit_with(stream::run(args)),
         Command::Record(args) => exit_with(record_cmd::run(args)),
     }
 }
