@@ -7,7 +7,7 @@ pub mod image_io;
 pub mod record;
 pub mod record_cmd;
 pub mod stream;
-// pub mod tune;
+pub mod tune;
 
 use std::fmt;
 use std::process::ExitCode;

@@ -5,7 +5,7 @@
 
 use std::process::ExitCode;
 
-use autoscope_host::{console, exit_with, record_cmd, stream};
+use autoscope_host::{console, exit_with, record_cmd, stream, tune};
 use clap::{Parser, Subcommand};
 
 /// Host tools for the Autoscope robotic laparoscope controller.
@@ -24,6 +24,8 @@ enum Command {
     Console(console::ConsoleArgs),
     /// Send stereo frames to the controller over the frame stream (TCP).
     Stream(stream::StreamArgs),
+    /// Propose marker colour thresholds from regions of a frame; write a mask overlay PNG.
+    Tune(tune::TuneArgs),
     /// Check, repair (--truncate) and print crash-safe recordings.
     Record(record_cmd::RecordArgs),
 }
@@ -41,6 +43,7 @@ fn main() -> ExitCode {
         }
         Command::Console(args) => exit_with(console::run(args)),
         Command::Stream(args) => exit_with(stream::run(args)),
+        Command::Tune(args) => exit_with(tune::run(args)),
         Command::Record(args) => exit_with(record_cmd::run(args)),
     }
 }

@@ -1,0 +1,305 @@
+//! `autoscope tune` on rendered laparoscope frames: the thresholds it proposes from boxes
+//! around the markers give a mask that matches the true marker mask (IoU >= 0.9 on the frame,
+//! >= 0.85 on another frame it never saw).
+
+use std::process::Command;
+
+use autoscope_host::SplitMix64;
+use autoscope_host::image_io::{RgbImage, load_png_rgb, save_png_rgb};
+use autoscope_host::tune::{Roi, propose, threshold_mask};
+
+const TISSUE: [f64; 3] = [200.0, 92.0, 88.0];
+const TISSUE_DARK: [f64; 3] = [150.0, 46.0, 50.0];
+const FAT: [f64; 3] = [222.0, 172.0, 120.0];
+const SHAFT: [f64; 3] = [35.0, 37.0, 40.0];
+const JAWS: [f64; 3] = [152.0, 158.0, 160.0];
+const BAND: [f64; 3] = [40.0, 185.0, 70.0];
+
+struct Instrument {
+    tip: (f64, f64),
+    /// Direction from the entry point towards the tip (normalised here).
+    dir: (f64, f64),
+}
+
+const RADIUS: f64 = 11.0;
+const JAW: f64 = 18.0;
+const GAP: f64 = 4.0;
+const BAND_LEN: f64 = 30.0;
+
+fn clamp01(v: f64) -> f64 {
+    v.clamp(0.0, 1.0)
+}
+
+/// Smooth value noise in [0, 1] from a few random sinusoids.
+struct Noise(Vec<(f64, f64, f64)>);
+
+impl Noise {
+    fn new(rng: &mut SplitMix64, scale: f64) -> Self {
+        Self(
+            (0..6)
+                .map(|_| {
+                    let a = rng.next_f64() * std::f64::consts::TAU;
+                    let f = scale * (0.5 + rng.next_f64());
+                    (
+                        f * a.cos(),
+                        f * a.sin(),
+                        rng.next_f64() * std::f64::consts::TAU,
+                    )
+                })
+                .collect(),
+        )
+    }
+    fn at(&self, x: f64, y: f64) -> f64 {
+        let s: f64 = self
+            .0
+            .iter()
+            .map(|(fx, fy, p)| (fx * x + fy * y + p).sin())
+            .sum();
+        clamp01(0.5 + s / (2.0 * (self.0.len() as f64).sqrt()))
+    }
+}
+
+fn mix(a: [f64; 3], b: [f64; 3], t: f64) -> [f64; 3] {
+    [0, 1, 2].map(|i| a[i] * (1.0 - t) + b[i] * t)
+}
+
+/// Renders a frame and its true marker mask.
+fn render(seed: u64, w: usize, h: usize, instruments: &[Instrument]) -> (RgbImage, Vec<bool>) {
+    let mut rng = SplitMix64::new(seed);
+    let bright = Noise::new(&mut rng, 0.02);
+    let dark = Noise::new(&mut rng, 0.015);
+    let fat = Noise::new(&mut rng, 0.012);
+    let glints: Vec<(f64, f64, f64, f64)> = (0..25)
+        .map(|_| {
+            (
+                rng.next_f64() * w as f64,
+                rng.next_f64() * h as f64,
+                2.0 + 7.0 * rng.next_f64(),
+                2.0 + 4.0 * rng.next_f64(),
+            )
+        })
+        .collect();
+    let mut data = Vec::with_capacity(w * h * 3);
+    let mut truth = vec![false; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let (fx, fy) = (x as f64, y as f64);
+            let d = clamp01((dark.at(fx, fy) - 0.55) / 0.35);
+            let mut c = mix(TISSUE, TISSUE_DARK, 0.7 * d);
+            let f = clamp01((fat.at(fx, fy) - 0.72) / 0.2);
+            c = mix(c, FAT, 0.8 * f);
+            let b = 0.8 + 0.3 * bright.at(fx, fy);
+            c = c.map(|v| v * b);
+            for &(gx, gy, rx, ry) in &glints {
+                let e = ((fx - gx) / rx).powi(2) + ((fy - gy) / ry).powi(2);
+                if e < 9.0 {
+                    c = mix(c, [255.0; 3], clamp01(1.6 * (-e).exp()));
+                }
+            }
+            for inst in instruments {
+                let n = (inst.dir.0.hypot(inst.dir.1)).max(1e-9);
+                let u = (inst.dir.0 / n, inst.dir.1 / n);
+                let s = (inst.tip.0 - fx) * u.0 + (inst.tip.1 - fy) * u.1;
+                let dd = (fx - inst.tip.0) * -u.1 + (fy - inst.tip.1) * u.0;
+                if s < -1.0 {
+                    continue;
+                }
+                let rad = if s >= JAW {
+                    RADIUS
+                } else {
+                    RADIUS * (0.5 + 0.3 * clamp01(s / JAW))
+                };
+                let cover = clamp01(rad - dd.abs() + 0.5) * clamp01(s + 0.5);
+                if cover <= 0.0 {
+                    continue;
+                }
+                let q = clamp01(dd.abs() / rad);
+                let shade = 0.55 + 0.45 * (1.0 - q * q).sqrt();
+                let (b0, b1) = (JAW + GAP, JAW + GAP + BAND_LEN);
+                let w_band = clamp01(s - b0 + 0.5) * clamp01(b1 - s + 0.5);
+                let w_jaw = clamp01(JAW - s + 0.5);
+                let w_shaft = clamp01(1.0 - w_band - w_jaw);
+                let mut col = [0, 1, 2]
+                    .map(|i| (SHAFT[i] * w_shaft + BAND[i] * w_band + JAWS[i] * w_jaw) * shade);
+                let streak = 0.85 * (-0.5 * ((dd - 0.3 * rad) / 1.4).powi(2)).exp();
+                col = mix(col, [255.0; 3], streak);
+                c = mix(c, col, cover);
+                truth[y * w + x] = cover * w_band >= 0.5 && streak < 0.3;
+            }
+            let rr2 = 0.5 * ((fx - w as f64 / 2.0) / (w as f64 / 2.0)).powi(2)
+                + 0.5 * ((fy - h as f64 / 2.0) / (h as f64 / 2.0)).powi(2);
+            let vig = 1.0 - 0.35 * rr2;
+            for v in c {
+                // Sensor noise, sigma about 3.
+                let nz: f64 = (0..4).map(|_| rng.next_f64() - 0.5).sum::<f64>() * 5.2;
+                data.push((v * vig + nz).round().clamp(0.0, 255.0) as u8);
+            }
+        }
+    }
+    (
+        RgbImage {
+            width: w,
+            height: h,
+            data,
+        },
+        truth,
+    )
+}
+
+/// A box around each instrument's marker band, padded by 3 px.
+fn band_rois(instruments: &[Instrument], w: usize, h: usize) -> Vec<Roi> {
+    instruments
+        .iter()
+        .map(|inst| {
+            let n = inst.dir.0.hypot(inst.dir.1);
+            let u = (inst.dir.0 / n, inst.dir.1 / n);
+            let pts = [JAW + GAP, JAW + GAP + BAND_LEN]
+                .map(|s| (inst.tip.0 - u.0 * s, inst.tip.1 - u.1 * s));
+            let pad = RADIUS + 3.0;
+            let x0 = (pts[0].0.min(pts[1].0) - pad).max(0.0) as usize;
+            let y0 = (pts[0].1.min(pts[1].1) - pad).max(0.0) as usize;
+            let x1 = ((pts[0].0.max(pts[1].0) + pad) as usize).min(w - 1);
+            let y1 = ((pts[0].1.max(pts[1].1) + pad) as usize).min(h - 1);
+            Roi {
+                x: x0,
+                y: y0,
+                w: x1 - x0 + 1,
+                h: y1 - y0 + 1,
+            }
+        })
+        .collect()
+}
+
+fn iou(mask: &[u8], truth: &[bool]) -> f64 {
+    let inter = mask
+        .iter()
+        .zip(truth)
+        .filter(|(m, t)| **m != 0 && **t)
+        .count();
+    let union = mask
+        .iter()
+        .zip(truth)
+        .filter(|(m, t)| **m != 0 || **t)
+        .count();
+    inter as f64 / union.max(1) as f64
+}
+
+fn scene_a() -> Vec<Instrument> {
+    vec![
+        Instrument {
+            tip: (200.0, 150.0),
+            dir: (1.0, 0.6),
+        },
+        Instrument {
+            tip: (330.0, 190.0),
+            dir: (-1.0, 0.2),
+        },
+        Instrument {
+            tip: (250.0, 260.0),
+            dir: (0.1, -1.0),
+        },
+    ]
+}
+
+fn scene_b() -> Vec<Instrument> {
+    vec![
+        Instrument {
+            tip: (150.0, 220.0),
+            dir: (0.8, -0.9),
+        },
+        Instrument {
+            tip: (310.0, 120.0),
+            dir: (-0.7, 1.0),
+        },
+    ]
+}
+
+#[test]
+fn proposed_thresholds_reproduce_the_true_marker_mask() {
+    let (w, h) = (480, 360);
+    let insts = scene_a();
+    let (img, truth) = render(1, w, h, &insts);
+    let rois = band_rois(&insts, w, h);
+    let p = propose(&img, &rois).unwrap();
+    let mask = threshold_mask(&img, &p.thresholds);
+    let on_frame = iou(&mask, &truth);
+    assert!(
+        on_frame >= 0.9,
+        "IoU {on_frame:.3} with {:?} ({} marker pixels)",
+        p.thresholds,
+        p.marker_pixels
+    );
+    // Another frame (other texture, glints, noise and instrument poses).
+    let insts_b = scene_b();
+    let (img_b, truth_b) = render(2, w, h, &insts_b);
+    let held_out = iou(&threshold_mask(&img_b, &p.thresholds), &truth_b);
+    assert!(held_out >= 0.85, "held-out IoU {held_out:.3}");
+    eprintln!(
+        "IoU {on_frame:.3} on the frame, {held_out:.3} held out; {}",
+        p.thresholds.cli()
+    );
+}
+
+#[test]
+fn tune_command_prints_thresholds_and_writes_the_overlay_and_mask() {
+    let (w, h) = (480, 360);
+    let insts = scene_a();
+    let (img, truth) = render(1, w, h, &insts);
+    let dir = tempfile::tempdir().unwrap();
+    let frame = dir.path().join("frame.png");
+    save_png_rgb(&frame, &img).unwrap();
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_autoscope"));
+    cmd.arg("tune").arg("--image").arg(&frame);
+    for r in band_rois(&insts, w, h) {
+        cmd.arg("--roi")
+            .arg(format!("{},{},{},{}", r.x, r.y, r.w, r.h));
+    }
+    let mask_path = dir.path().join("mask.png");
+    cmd.arg("--mask").arg(&mask_path);
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("[track.thresholds]"), "{text}");
+    let cli = text
+        .lines()
+        .find_map(|l| l.strip_prefix("# autoscope track --thresholds "))
+        .expect("the --thresholds line");
+    assert!(cli.starts_with("R=") && cli.contains(",S="), "{cli}");
+    let overlay = load_png_rgb(&dir.path().join("frame.tune-overlay.png")).unwrap();
+    assert_eq!((overlay.width, overlay.height), (w, h));
+    let mask = load_png_rgb(&mask_path).unwrap();
+    let m: Vec<u8> = mask
+        .data
+        .chunks_exact(3)
+        .map(|p| u8::from(p[0] > 127))
+        .collect();
+    assert!(iou(&m, &truth) >= 0.9);
+    // The overlay paints exactly the mask magenta.
+    let painted = overlay
+        .data
+        .chunks_exact(3)
+        .zip(&m)
+        .filter(|(p, m)| (p == &[255, 0, 255]) != (**m != 0))
+        .count();
+    assert_eq!(painted, 0);
+
+    // Bad input: a region outside the image, a missing file.
+    let out = Command::new(env!("CARGO_BIN_EXE_autoscope"))
+        .args(["tune", "--image"])
+        .arg(&frame)
+        .args(["--roi", "470,350,20,20"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("outside the 480x360 image"));
+    let out = Command::new(env!("CARGO_BIN_EXE_autoscope"))
+        .args(["tune", "--image", "/no/such/frame.png", "--roi", "1,1,2,2"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/no/such/frame.png"));
+}
