@@ -5,6 +5,7 @@
 
 use std::process::ExitCode;
 
+use autoscope_host::{console, exit_with, record_cmd, stream, tune};
 use clap::{Parser, Subcommand};
 
 mod fit_potential;
@@ -31,6 +32,14 @@ enum Command {
     Depth(stereo::DepthArgs),
     /// Fit attractor wells to recorded desired views (CSV t,x,y,d) and write the potential file.
     FitPotential(fit_potential::Args),
+    /// Live telemetry and control of the controller over its console serial port.
+    Console(console::ConsoleArgs),
+    /// Send stereo frames to the controller over the frame stream (TCP).
+    Stream(stream::StreamArgs),
+    /// Propose marker colour thresholds from regions of a frame; write a mask overlay PNG.
+    Tune(tune::TuneArgs),
+    /// Check, repair (--truncate) and print crash-safe recordings.
+    Record(record_cmd::RecordArgs),
 }
 
 fn main() -> ExitCode {
@@ -63,5 +72,9 @@ fn main() -> ExitCode {
             }
         },
         Command::FitPotential(args) => fit_potential::run(&args),
+        Command::Console(args) => exit_with(console::run(args)),
+        Command::Stream(args) => exit_with(stream::run(args)),
+        Command::Tune(args) => exit_with(tune::run(args)),
+        Command::Record(args) => exit_with(record_cmd::run(args)),
     }
 }
