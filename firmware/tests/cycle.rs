@@ -179,7 +179,7 @@ fn moves_only_when_armed_and_tracking_and_toward_the_target() {
 #[test]
 fn losing_the_instrument_stops_the_robot() {
     let outs = run(3, ViewMode::Attractor, 16, |i| {
-        (i < 11).then(|| Tool {
+        (i < 11).then_some(Tool {
             tip: [520.0, 240.0],
             disp: 32.0,
         })

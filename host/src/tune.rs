@@ -542,15 +542,9 @@ mod tests {
     fn range_search_separates_two_populations() {
         let mut pos = [0u64; 256];
         let mut neg = [0u64; 256];
-        for v in 100..=120 {
-            pos[v] = 10;
-        }
-        for v in 0..=90 {
-            neg[v] = 50;
-        }
-        for v in 130..=255 {
-            neg[v] = 50;
-        }
+        pos[100..=120].fill(10);
+        neg[0..=90].fill(50);
+        neg[130..=255].fill(50);
         let (lo, hi, score) = best_range(&pos, &neg, 210, false);
         // Any range inside the gaps is perfect; the search keeps the first (widest low end).
         assert!(

@@ -95,7 +95,7 @@ fn main() -> ExitCode {
     let controller = match Controller::new(
         cfg.controller.clone(),
         mem,
-        Pcg32::new(cfg.seed, 0xa02b_dbf7_bb3c_0a7),
+        Pcg32::new(cfg.seed, 0x0a02_bdbf_7bb3_c0a7),
     ) {
         Ok(c) => c,
         Err(e) => {

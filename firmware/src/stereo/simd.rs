@@ -693,7 +693,7 @@ mod x86 {
         // 8-byte loads: left x - 3..x + 5, right xr - 4..xr + 6.
         let ok = LK_RX == 3
             && x >= LK_RX
-            && xr >= LK_RX + 1
+            && xr > LK_RX
             && lrows.iter().all(|l| x + 5 <= l.len())
             && rrows.iter().all(|r| xr + 6 <= r.len());
         if !ok {
