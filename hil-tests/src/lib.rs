@@ -1,1 +1,6 @@
-//! HIL
+//! Autoscope hardware-in-the-loop emulator.
+#![warn(missing_docs)]
+
+pub mod camera;
+pub mod rng;
+pub mod robot;

@@ -1,0 +1,667 @@
+//! The stereo endoscope renderer: rectified left/right RGB8 views of a textured tissue surface
+//! and instruments (dark metallic shafts from their own trocars, with a coloured marker on the
+//! distal 10 mm), lit by a light at the scope tip (distance falloff, Lambert shading, white
+//! specular highlights on tissue and shafts) with seeded sensor noise; and the exact ground
+//! truth of every frame.
+//!
+//! Camera convention (binding: the controller relies on it). The scope frame has X right, Y
+//! down, Z forward along the optical axis, which lies midway between the two rectified
+//! cameras: the left camera sits at `-b/2`, the right at `+b/2` along X. A point (X, Y, Z)
+//! projects to `xL = cx + f (X + b/2) / Z`, `xR = cx + f (X - b/2) / Z`, `y = cy + f Y / Z`,
+//! disparity `d = xL - xR = f b / Z`. Pixel `(i, j)` has its centre at coordinates `(i, j)`;
+//! `cx = (width - 1) / 2`, `cy = (height - 1) / 2`.
+//!
+//! World frame: origin at the remote centre of motion (the scope's trocar), X right, Y down,
+//! Z into the patient. The scope axis for pan `p` and tilt `t` is
+//! `(sin p cos t, -sin t, cos p cos t)`; the camera tip sits at `insertion` along it.
+
+use crate::rng::SplitMix64;
+
+/// A 3-vector.
+pub type V3 = [f64; 3];
+
+fn add(a: V3, b: V3) -> V3 {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+fn sub(a: V3, b: V3) -> V3 {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+fn scale(a: V3, s: f64) -> V3 {
+    [a[0] * s, a[1] * s, a[2] * s]
+}
+fn dot(a: V3, b: V3) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+fn norm(a: V3) -> V3 {
+    let l = dot(a, a).sqrt();
+    if l > 0.0 { scale(a, 1.0 / l) } else { a }
+}
+
+/// The pose of the scope's camera frame in the world.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScopePose {
+    /// The camera tip (midway between the two cameras), world mm.
+    pub origin: V3,
+    /// Camera X axis (right) in world coordinates.
+    pub x: V3,
+    /// Camera Y axis (down).
+    pub y: V3,
+    /// Camera Z axis (forward, the optical axis).
+    pub z: V3,
+}
+
+impl ScopePose {
+    /// The camera frame for the robot joints (pan deg, tilt deg, insertion mm).
+    pub fn from_joints(pan_deg: f64, tilt_deg: f64, insertion_mm: f64) -> Self {
+        let (sp, cp) = pan_deg.to_radians().sin_cos();
+        let (st, ct) = tilt_deg.to_radians().sin_cos();
+        let z = [sp * ct, -st, cp * ct];
+        let x = [cp, 0.0, -sp];
+        let y = [st * sp, ct, st * cp];
+        Self {
+            origin: scale(z, insertion_mm),
+            x,
+            y,
+            z,
+        }
+    }
+
+    /// A world point in scope coordinates.
+    pub fn to_camera(&self, p: V3) -> V3 {
+        let d = sub(p, self.origin);
+        [dot(d, self.x), dot(d, self.y), dot(d, self.z)]
+    }
+
+    /// A scope-frame point in world coordinates.
+    pub fn to_world(&self, c: V3) -> V3 {
+        add(
+            self.origin,
+            add(
+                scale(self.x, c[0]),
+                add(scale(self.y, c[1]), scale(self.z, c[2])),
+            ),
+        )
+    }
+}
+
+/// Optics and sensor of the stereo endoscope.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraConfig {
+    /// Width of one eye's image, pixels.
+    pub width: usize,
+    /// Height, pixels.
+    pub height: usize,
+    /// Focal length, pixels.
+    pub focal_px: f64,
+    /// Stereo baseline, mm.
+    pub baseline_mm: f64,
+    /// Standard deviation of the sensor noise, 8-bit levels.
+    pub noise_sigma: f64,
+    /// Distance at which the light gain is 1, mm.
+    pub light_ref_mm: f64,
+}
+
+impl CameraConfig {
+    /// 640 x 480 per eye, 70 degree horizontal field of view, 4 mm baseline (tests).
+    pub fn test() -> Self {
+        Self {
+            width: 640,
+            height: 480,
+            focal_px: 457.0,
+            baseline_mm: 4.0,
+            noise_sigma: 2.0,
+            light_ref_mm: 70.0,
+        }
+    }
+
+    /// 960 x 1080 per eye (a 1920 x 1080 side-by-side frame), same field of view horizontally.
+    pub fn benchmark() -> Self {
+        Self {
+            width: 960,
+            height: 1080,
+            focal_px: 685.5,
+            ..Self::test()
+        }
+    }
+
+    /// Principal point x.
+    pub fn cx(&self) -> f64 {
+        (self.width as f64 - 1.0) / 2.0
+    }
+
+    /// Principal point y.
+    pub fn cy(&self) -> f64 {
+        (self.height as f64 - 1.0) / 2.0
+    }
+
+    /// Left-image pixel, disparity and depth of a scope-frame point (None behind the camera).
+    pub fn project(&self, c: V3) -> Option<(f64, f64, f64)> {
+        if c[2] <= 1.0 {
+            return None;
+        }
+        let f = self.focal_px;
+        let xl = self.cx() + f * (c[0] + self.baseline_mm / 2.0) / c[2];
+        let y = self.cy() + f * c[1] / c[2];
+        Some((xl, y, f * self.baseline_mm / c[2]))
+    }
+}
+
+/// Marker colour classes. Thresholds (8-bit RGB; S = 255 (max - min) / max as in OpenCV HSV):
+/// class 0 (green): R <= 110, G >= 80, B <= 160, S >= 110;
+/// class 1 (blue): R <= 110, G <= 140, B >= 120, S >= 110.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+pub enum MarkerClass {
+    /// Class 0, base colour (40, 190, 110).
+    Green,
+    /// Class 1, base colour (40, 90, 200).
+    Blue,
+}
+
+impl MarkerClass {
+    /// Base albedo, 8-bit RGB.
+    pub fn color(self) -> [f64; 3] {
+        match self {
+            Self::Green => [40.0, 190.0, 110.0],
+            Self::Blue => [40.0, 90.0, 200.0],
+        }
+    }
+
+    /// Whether an 8-bit pixel passes this class's threshold.
+    pub fn matches(self, r: u8, g: u8, b: u8) -> bool {
+        let max = r.max(g).max(b);
+        let min = r.min(g).min(b);
+        let s = if max == 0 {
+            0
+        } else {
+            255 * u32::from(max - min) / u32::from(max)
+        };
+        match self {
+            Self::Green => r <= 110 && g >= 80 && b <= 160 && s >= 110,
+            Self::Blue => r <= 110 && g <= 140 && b >= 120 && s >= 110,
+        }
+    }
+}
+
+/// One instrument in the scene, world mm.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Instrument {
+    /// Its trocar (entry point in the abdominal wall).
+    pub trocar: V3,
+    /// Its tip (the distal end of the marker).
+    pub tip: V3,
+    /// Shaft radius, mm.
+    pub radius_mm: f64,
+    /// Marker class.
+    pub marker: MarkerClass,
+}
+
+/// Length of the coloured marker at the distal end, mm (the pointed end included).
+pub const MARKER_LEN_MM: f64 = 10.0;
+/// Length of the pointed distal end (a cone from the shaft radius to the tip), mm.
+pub const TIP_CONE_MM: f64 = 3.5;
+
+/// Ground truth of one instrument in one frame.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct InstrumentTruth {
+    /// Tip in the left image, x (px).
+    pub x: f64,
+    /// Tip in the left image, y (px).
+    pub y: f64,
+    /// Disparity of the tip, px (`f b / Z`).
+    pub disparity: f64,
+    /// Depth of the tip along the optical axis, mm.
+    pub depth_mm: f64,
+    /// Whether the tip lies inside the left image, in front of the camera.
+    pub in_view: bool,
+}
+
+/// Ground truth of every instrument (None: not in the scene, or behind the camera).
+pub fn truth(cfg: &CameraConfig, pose: &ScopePose, instruments: &[Instrument]) -> Vec<Option<InstrumentTruth>> {
+    instruments
+        .iter()
+        .map(|ins| {
+            let c = pose.to_camera(ins.tip);
+            cfg.project(c).map(|(x, y, d)| InstrumentTruth {
+                x,
+                y,
+                disparity: d,
+                depth_mm: c[2],
+                in_view: x >= 0.0
+                    && x <= cfg.width as f64 - 1.0
+                    && y >= 0.0
+                    && y <= cfg.height as f64 - 1.0,
+            })
+        })
+        .collect()
+}
+
+/// Texels per side of the tissue texture.
+const TEX: usize = 1024;
+/// Texel size, mm.
+const TEXEL_MM: f64 = 0.25;
+
+/// The tissue: a bumpy surface `Z = plane_z + h(X, Y)` with a procedural albedo.
+pub struct Tissue {
+    /// Mean depth of the surface, world mm.
+    pub plane_z: f64,
+    /// Per texel: r, g, b (0..255 albedo), height mm, dh/dx, dh/dy.
+    tex: Vec<[f32; 6]>,
+}
+
+fn hash2(ix: i64, iy: i64, seed: u64) -> f64 {
+    let mut h = (ix as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ (iy as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
+        ^ seed.wrapping_mul(0x1656_67B1_9E37_79F9);
+    h ^= h >> 29;
+    h = h.wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    h ^= h >> 32;
+    (h >> 11) as f64 / (1u64 << 53) as f64
+}
+
+fn value_noise(x: f64, y: f64, seed: u64) -> f64 {
+    let (fx, fy) = (x.floor(), y.floor());
+    let (ix, iy) = (fx as i64, fy as i64);
+    let (tx, ty) = (x - fx, y - fy);
+    let (sx, sy) = (tx * tx * (3.0 - 2.0 * tx), ty * ty * (3.0 - 2.0 * ty));
+    let a = hash2(ix, iy, seed);
+    let b = hash2(ix + 1, iy, seed);
+    let c = hash2(ix, iy + 1, seed);
+    let d = hash2(ix + 1, iy + 1, seed);
+    let top = a + (b - a) * sx;
+    let bot = c + (d - c) * sx;
+    top + (bot - top) * sy
+}
+
+fn fbm(x: f64, y: f64, seed: u64, octaves: u32) -> f64 {
+    let (mut sum, mut amp, mut fr, mut norm) = (0.0, 1.0, 1.0, 0.0);
+    for o in 0..octaves {
+        sum += amp * value_noise(x * fr, y * fr, seed.wrapping_add(u64::from(o)));
+        norm += amp;
+        amp *= 0.5;
+        fr *= 2.0;
+    }
+    sum / norm
+}
+
+impl Tissue {
+    /// A procedural tissue surface at mean depth `plane_z` (world mm), from `seed`.
+    pub fn new(seed: u64, plane_z: f64) -> Self {
+        let mut tex = vec![[0f32; 6]; TEX * TEX];
+        let half = TEX as f64 * TEXEL_MM / 2.0;
+        for j in 0..TEX {
+            for i in 0..TEX {
+                let x = i as f64 * TEXEL_MM - half;
+                let y = j as f64 * TEXEL_MM - half;
+                let h = 3.0 * (fbm(x / 25.0, y / 25.0, seed ^ 0x11, 3) - 0.5) * 2.0;
+                let m = 0.72 + 0.45 * fbm(x / 3.0, y / 3.0, seed ^ 0x22, 5);
+                let fine = fbm(x / 0.6, y / 0.6, seed ^ 0x33, 2) - 0.5;
+                let vein = (fbm(x / 12.0, y / 12.0, seed ^ 0x44, 4) - 0.5).abs();
+                let mut rgb = [190.0 * m, 80.0 * m + 18.0 * fine, 70.0 * m + 14.0 * fine];
+                if vein < 0.025 {
+                    let k = 1.0 - 0.45 * (1.0 - vein / 0.025);
+                    rgb = [rgb[0] * k, rgb[1] * k * 0.8, rgb[2] * k * 1.05];
+                }
+                let t = &mut tex[j * TEX + i];
+                t[0] = rgb[0] as f32;
+                t[1] = rgb[1] as f32;
+                t[2] = rgb[2] as f32;
+                t[3] = h as f32;
+            }
+        }
+        for j in 0..TEX {
+            for i in 0..TEX {
+                let h = |a: usize, b: usize| tex[b.min(TEX - 1) * TEX + a.min(TEX - 1)][3];
+                let gx = (h(i + 1, j) - h(i.saturating_sub(1), j)) / (2.0 * TEXEL_MM as f32);
+                let gy = (h(i, j + 1) - h(i, j.saturating_sub(1))) / (2.0 * TEXEL_MM as f32);
+                tex[j * TEX + i][4] = gx;
+                tex[j * TEX + i][5] = gy;
+            }
+        }
+        Self { plane_z, tex }
+    }
+
+    fn sample(&self, x: f64, y: f64) -> [f32; 6] {
+        let half = TEX as f64 * TEXEL_MM / 2.0;
+        let u = ((x + half) / TEXEL_MM).clamp(0.0, (TEX - 2) as f64);
+        let v = ((y + half) / TEXEL_MM).clamp(0.0, (TEX - 2) as f64);
+        let (iu, iv) = (u as usize, v as usize);
+        let (fu, fv) = ((u - iu as f64) as f32, (v - iv as f64) as f32);
+        let a = &self.tex[iv * TEX + iu];
+        let b = &self.tex[iv * TEX + iu + 1];
+        let c = &self.tex[(iv + 1) * TEX + iu];
+        let d = &self.tex[(iv + 1) * TEX + iu + 1];
+        let mut out = [0f32; 6];
+        for k in 0..6 {
+            let top = a[k] + (b[k] - a[k]) * fu;
+            let bot = c[k] + (d[k] - c[k]) * fu;
+            out[k] = top + (bot - top) * fv;
+        }
+        out
+    }
+
+    /// Height of the surface at world (x, y), mm (for scripts that keep tips above it).
+    pub fn surface_z(&self, x: f64, y: f64) -> f64 {
+        self.plane_z + f64::from(self.sample(x, y)[3])
+    }
+}
+
+/// Renders stereo frames.
+pub struct StereoRenderer {
+    /// Optics.
+    pub cfg: CameraConfig,
+    /// The tissue.
+    pub tissue: Tissue,
+    noise: SplitMix64,
+}
+
+struct Hit {
+    t: f64,
+    rgb: [f64; 3],
+}
+
+impl StereoRenderer {
+    /// A renderer with tissue at mean depth `plane_z` mm; `seed` drives texture and noise.
+    pub fn new(cfg: CameraConfig, seed: u64, plane_z: f64) -> Self {
+        Self {
+            cfg,
+            tissue: Tissue::new(seed, plane_z),
+            noise: SplitMix64::derive(seed, 0xCA3E),
+        }
+    }
+
+    fn gain(&self, dist: f64) -> f64 {
+        (self.cfg.light_ref_mm / dist.max(1.0)).powf(1.2).clamp(0.25, 1.3)
+    }
+
+    fn shade_ray(&self, o: V3, d: V3, instruments: &[Instrument]) -> [f64; 3] {
+        let dl = dot(d, d).sqrt();
+        let l = scale(d, -1.0 / dl); // toward the light at the scope tip (coaxial)
+        let mut best: Option<Hit> = None;
+        // Tissue.
+        if d[2] > 1e-9 {
+            let pz = self.tissue.plane_z;
+            let mut t = (pz - o[2]) / d[2];
+            if t > 0.0 {
+                for _ in 0..3 {
+                    let p = add(o, scale(d, t));
+                    let h = f64::from(self.tissue.sample(p[0], p[1])[3]);
+                    t = (pz + h - o[2]) / d[2];
+                }
+                let p = add(o, scale(d, t));
+                let s = self.tissue.sample(p[0], p[1]);
+                let n = norm([-f64::from(s[4]), -f64::from(s[5]), -1.0]);
+                let ndl = dot(n, l).max(0.0);
+                let g = self.gain(t * dl);
+                let spec = ndl.powi(60) * 150.0 * g;
+                let k = g * (0.3 + 0.7 * ndl);
+                best = Some(Hit {
+                    t,
+                    rgb: [
+                        f64::from(s[0]) * k + spec,
+                        f64::from(s[1]) * k + spec,
+                        f64::from(s[2]) * k + spec,
+                    ],
+                });
+            }
+        }
+        for ins in instruments {
+            let axis = sub(ins.tip, ins.trocar);
+            let len = dot(axis, axis).sqrt();
+            if len <= 0.0 {
+                continue;
+            }
+            let u = scale(axis, 1.0 / len);
+            let r2 = ins.radius_mm * ins.radius_mm;
+            let w = sub(o, ins.trocar);
+            let du = dot(d, u);
+            let wu = dot(w, u);
+            let a = dot(d, d) - du * du;
+            let b = dot(d, w) - du * wu;
+            let c = dot(w, w) - wu * wu - r2;
+            let shaft_len = len - TIP_CONE_MM;
+            let mut cand: Option<(f64, V3, f64)> = None; // t, normal, axial s
+            if a > 1e-12 {
+                let disc = b * b - a * c;
+                if disc >= 0.0 {
+                    let t = (-b - disc.sqrt()) / a;
+                    if t > 0.0 {
+                        let s = wu + t * du;
+                        if (0.0..=shaft_len).contains(&s) {
+                            let p = add(o, scale(d, t));
+                            let n = norm(sub(sub(p, ins.trocar), scale(u, s)));
+                            cand = Some((t, n, s));
+                        }
+                    }
+                }
+            }
+            // The pointed distal end: a cone with its apex at the tip, axis -u.
+            let (sa, ca) = (ins.radius_mm / TIP_CONE_MM).atan().sin_cos();
+            let k = ca * ca;
+            let wp = sub(o, ins.tip);
+            let (da, wa) = (-du, -dot(wp, u));
+            let qa = da * da - k * dot(d, d);
+            let qb = da * wa - k * dot(d, wp);
+            let qc = wa * wa - k * dot(wp, wp);
+            let mut roots = [f64::NAN; 2];
+            if qa.abs() > 1e-12 {
+                let disc = qb * qb - qa * qc;
+                if disc >= 0.0 {
+                    let sq = disc.sqrt();
+                    roots = [(-qb - sq) / qa, (-qb + sq) / qa];
+                    if roots[0] > roots[1] {
+                        roots.swap(0, 1);
+                    }
+                }
+            }
+            for t in roots {
+                if !(t > 0.0) || cand.is_some_and(|(tc, _, _)| tc <= t) {
+                    continue;
+                }
+                let v = add(wp, scale(d, t));
+                let h = -dot(v, u);
+                if (0.0..=TIP_CONE_MM).contains(&h) {
+                    let radial = norm(add(v, scale(u, h)));
+                    let n = norm(add(scale(radial, ca), scale(u, sa)));
+                    cand = Some((t, n, len - h));
+                    break;
+                }
+            }
+            let Some((t, n, s)) = cand else { continue };
+            if best.as_ref().is_some_and(|h| h.t <= t) {
+                continue;
+            }
+            let ndl = dot(n, l).abs();
+            let g = self.gain(t * dl);
+            let rgb = if s >= len - MARKER_LEN_MM {
+                let k = g * (0.75 + 0.25 * ndl);
+                let c = ins.marker.color();
+                [c[0] * k, c[1] * k, c[2] * k]
+            } else {
+                let k = g * (0.4 + 0.6 * ndl);
+                let spec = ndl.powi(30) * 120.0 * g;
+                [60.0 * k + spec, 60.0 * k + spec, 65.0 * k + spec]
+            };
+            best = Some(Hit { t, rgb });
+        }
+        best.map_or([10.0, 5.0, 5.0], |h| h.rgb)
+    }
+
+    /// Renders the left and right RGB8 images (packed, `width * height * 3` bytes each).
+    pub fn render(
+        &mut self,
+        pose: &ScopePose,
+        instruments: &[Instrument],
+        left: &mut Vec<u8>,
+        right: &mut Vec<u8>,
+    ) {
+        let (w, h) = (self.cfg.width, self.cfg.height);
+        let (f, cx, cy) = (self.cfg.focal_px, self.cfg.cx(), self.cfg.cy());
+        let half_b = self.cfg.baseline_mm / 2.0;
+        let sigma = self.cfg.noise_sigma;
+        // Triangular noise from two bytes: std of (a + b - 255) is 255 / sqrt(6) = 104.1.
+        let nk = sigma / 104.1;
+        for (eye, buf) in [(-1.0, &mut *left), (1.0, &mut *right)] {
+            buf.clear();
+            buf.resize(w * h * 3, 0);
+            let o = add(pose.origin, scale(pose.x, eye * half_b));
+            for j in 0..h {
+                let dy = (j as f64 - cy) / f;
+                let row = add(pose.z, scale(pose.y, dy));
+                for i in 0..w {
+                    let dx = (i as f64 - cx) / f;
+                    let d = add(row, scale(pose.x, dx));
+                    let rgb = self.shade_ray(o, d, instruments);
+                    let r = self.noise.next().to_le_bytes();
+                    let px = &mut buf[(j * w + i) * 3..(j * w + i) * 3 + 3];
+                    for k in 0..3 {
+                        let n = (f64::from(r[2 * k]) + f64::from(r[2 * k + 1]) - 255.0) * nk;
+                        px[k] = (rgb[k] + n).round().clamp(0.0, 255.0) as u8;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Packs a left and a right image into one side-by-side RGB8 frame (`2 width x height`).
+pub fn side_by_side(left: &[u8], right: &[u8], width: usize, height: usize) -> Vec<u8> {
+    let mut out = Vec::with_capacity(left.len() + right.len());
+    for j in 0..height {
+        out.extend_from_slice(&left[j * width * 3..(j + 1) * width * 3]);
+        out.extend_from_slice(&right[j * width * 3..(j + 1) * width * 3]);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scene() -> (CameraConfig, ScopePose, Vec<Instrument>) {
+        let cfg = CameraConfig::test();
+        let pose = ScopePose::from_joints(3.0, -2.0, 70.0);
+        // A tip 45 mm in front of the camera, 6 mm right, 4 mm down.
+        let tip = pose.to_world([6.0, 4.0, 45.0]);
+        let ins = Instrument {
+            trocar: [110.0, -10.0, 10.0],
+            tip,
+            radius_mm: 2.5,
+            marker: MarkerClass::Green,
+        };
+        (cfg, pose, vec![ins])
+    }
+
+    #[test]
+    fn projection_follows_the_convention() {
+        let cfg = CameraConfig::test();
+        let (xl, y, d) = cfg.project([2.0, -1.0, 50.0]).unwrap();
+        let xr = cfg.cx() + cfg.focal_px * (2.0 - 2.0) / 50.0;
+        assert!((xl - (319.5 + 457.0 * 4.0 / 50.0)).abs() < 1e-9);
+        assert!((xl - xr - d).abs() < 1e-9);
+        assert!((d - 457.0 * 4.0 / 50.0).abs() < 1e-9);
+        assert!((y - (239.5 - 457.0 / 50.0)).abs() < 1e-9);
+        // Pan right: a point straight ahead moves left in the image.
+        let p0 = ScopePose::from_joints(0.0, 0.0, 70.0);
+        let p1 = ScopePose::from_joints(2.0, 0.0, 70.0);
+        let w = p0.to_world([0.0, 0.0, 60.0]);
+        let (x1, _, _) = cfg.project(p1.to_camera(w)).unwrap();
+        let (x0, _, _) = cfg.project(p0.to_camera(w)).unwrap();
+        assert!(x1 < x0);
+        // Tilt up: it moves down.
+        let p2 = ScopePose::from_joints(0.0, 2.0, 70.0);
+        let (_, y2, _) = cfg.project(p2.to_camera(w)).unwrap();
+        assert!(y2 > cfg.cy());
+        // Deeper: disparity grows.
+        let p3 = ScopePose::from_joints(0.0, 0.0, 80.0);
+        let (_, _, d3) = cfg.project(p3.to_camera(w)).unwrap();
+        assert!(d3 > cfg.project(p0.to_camera(w)).unwrap().2);
+    }
+
+    #[test]
+    fn marker_colours_pass_only_their_class_and_tissue_passes_none() {
+        for k in [0.5, 0.7, 1.0, 1.3] {
+            let g = MarkerClass::Green.color().map(|c| (c * k) as u8);
+            let b = MarkerClass::Blue.color().map(|c| (c * k) as u8);
+            assert!(MarkerClass::Green.matches(g[0], g[1], g[2]), "{g:?}");
+            assert!(!MarkerClass::Blue.matches(g[0], g[1], g[2]), "{g:?}");
+            assert!(!MarkerClass::Green.matches(b[0], b[1], b[2]), "{b:?}");
+        }
+        for k in [0.65, 1.0, 1.3] {
+            let b = MarkerClass::Blue.color().map(|c| (c * k) as u8);
+            assert!(MarkerClass::Blue.matches(b[0], b[1], b[2]), "{b:?}");
+        }
+        // Rendered tissue (no instrument) never passes either threshold.
+        let (cfg, pose, _) = scene();
+        let mut r = StereoRenderer::new(cfg, 5, 130.0);
+        let (mut l, mut rr) = (Vec::new(), Vec::new());
+        r.render(&pose, &[], &mut l, &mut rr);
+        for px in l.chunks(3).chain(rr.chunks(3)) {
+            assert!(!MarkerClass::Green.matches(px[0], px[1], px[2]), "{px:?}");
+            assert!(!MarkerClass::Blue.matches(px[0], px[1], px[2]), "{px:?}");
+        }
+        // It is textured: the standard deviation of the green channel is well above the noise.
+        let g: Vec<f64> = l.chunks(3).map(|p| f64::from(p[1])).collect();
+        let mean = g.iter().sum::<f64>() / g.len() as f64;
+        let var = g.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / g.len() as f64;
+        assert!(var.sqrt() > 8.0, "std {}", var.sqrt());
+    }
+
+    #[test]
+    fn rendered_marker_tip_matches_ground_truth() {
+        let (cfg, pose, ins) = scene();
+        let gt = truth(&cfg, &pose, &ins)[0].unwrap();
+        assert!(gt.in_view);
+        let c = pose.to_camera(ins[0].tip);
+        assert!((gt.disparity - cfg.focal_px * cfg.baseline_mm / c[2]).abs() < 1e-9);
+        let mut r = StereoRenderer::new(cfg.clone(), 9, 130.0);
+        let (mut l, mut rr) = (Vec::new(), Vec::new());
+        r.render(&pose, &ins, &mut l, &mut rr);
+        // The shaft's direction in the image, from the tip toward the trocar.
+        let back = pose.to_world([6.0, 4.0, 45.0]);
+        let towards = add(back, scale(norm(sub(ins[0].trocar, ins[0].tip)), 5.0));
+        let (bx, by, _) = cfg.project(pose.to_camera(towards)).unwrap();
+        let dir = norm([gt.x - bx, gt.y - by, 0.0]);
+        // Marker pixels: the most distal one along the shaft direction is the tip.
+        let (w, _) = (cfg.width, cfg.height);
+        let mut best = f64::MIN;
+        let mut count = 0;
+        let mut across = Vec::new();
+        for (k, px) in l.chunks(3).enumerate() {
+            if MarkerClass::Green.matches(px[0], px[1], px[2]) {
+                count += 1;
+                let (x, y) = ((k % w) as f64, (k / w) as f64);
+                let along = (x - gt.x) * dir[0] + (y - gt.y) * dir[1];
+                best = best.max(along);
+                if along > -3.0 {
+                    across.push((x - gt.x) * -dir[1] + (y - gt.y) * dir[0]);
+                }
+            }
+        }
+        assert!(count > 200, "{count} marker pixels");
+        // Pixel centres lie within half a pixel of any edge point: allow 1 px.
+        assert!(best.abs() <= 1.0, "distal end {best} px from the GT tip");
+        let mid = across.iter().sum::<f64>() / across.len() as f64;
+        assert!(mid.abs() <= 1.0, "marker centre line {mid} px off");
+        // Disparity: the right image's marker is shifted left by d.
+        let mut best_r = f64::MIN;
+        for (k, px) in rr.chunks(3).enumerate() {
+            if MarkerClass::Green.matches(px[0], px[1], px[2]) {
+                let (x, y) = ((k % w) as f64, (k / w) as f64);
+                best_r = best_r.max((x - (gt.x - gt.disparity)) * dir[0] + (y - gt.y) * dir[1]);
+            }
+        }
+        assert!(best_r.abs() <= 1.0, "right tip off by {best_r}");
+    }
+
+    #[test]
+    fn rendering_is_deterministic_per_seed() {
+        let (cfg, pose, ins) = scene();
+        let mut a = StereoRenderer::new(cfg.clone(), 3, 130.0);
+        let mut b = StereoRenderer::new(cfg, 3, 130.0);
+        let (mut l1, mut r1, mut l2, mut r2) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        a.render(&pose, &ins, &mut l1, &mut r1);
+        b.render(&pose, &ins, &mut l2, &mut r2);
+        assert_eq!(l1, l2);
+        assert_eq!(r1, r2);
+    }
+}

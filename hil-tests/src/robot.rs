@@ -1,0 +1,669 @@
+//! The AESOP-class robot emulator: an endoscope holder pivoting about a remote centre of motion
+//! (RCM) at the trocar, with three joints: pan (yaw about the RCM, + = the camera looks right),
+//! tilt (pitch, + = looks up) and insertion (distance from the RCM to the camera tip along the
+//! scope axis, + = deeper).
+//!
+//! It speaks the robot link of the wire protocol: it decodes commands from a byte stream,
+//! answers every accepted command with ACK + STATUS, a refused one with NACK + STATUS and a
+//! STATUS_REQUEST with STATUS, after a configurable latency. Physics is stepped in virtual time
+//! (1 ms steps in the scenario runner) and is fully deterministic.
+//!
+//! Motion model (per joint): a MOVE sets the commanded velocity of its joint to
+//! `speed / 1000 * max_speed` (sign from the direction) and zero for the other joints; the
+//! velocity follows the command under the acceleration limit. HEARTBEAT means "hold still":
+//! the commanded velocity becomes zero (normal deceleration). STOP_MANIPULATION stops with the
+//! stop deceleration. The movable range (SET_LIMIT intersected with the joint limits) is never
+//! left: the velocity toward an end is capped by the braking envelope `sqrt(2 a d)` and the
+//! position is clamped at the end; a MOVE into a reached end is refused (NACK LimitReached).
+//! Before SET_LIMIT every MOVE is refused (NACK NoLimits, fault bit NO_LIMITS).
+//! Watchdog: the robot stands still at most `watchdog_us` (100 ms) after the last command
+//! frame: once `silence + braking time >= watchdog_us` it brakes with the stop deceleration and
+//! raises WATCHDOG (cleared by the next accepted MOVE).
+
+use std::collections::VecDeque;
+
+use autoscope_protocol::robot::{
+    Command, Direction, LimitFlags, Limits, NackReason, Reply, RobotFaults, Status,
+};
+use autoscope_protocol::{
+    CONTROL_LINK_ENCODED_LEN, FeedResult, FrameDecoder, MAX_WIRE_LEN, Message, MessageType,
+    ParseError, encode,
+};
+
+/// Joint indices.
+pub const PAN: usize = 0;
+/// Tilt joint index.
+pub const TILT: usize = 1;
+/// Insertion joint index.
+pub const INSERTION: usize = 2;
+
+/// Physical parameters of the emulated robot. Angles in degrees, insertion in millimetres.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotConfig {
+    /// Maximum joint speed (speed 1000): deg/s, deg/s, mm/s.
+    pub max_speed: [f64; 3],
+    /// Acceleration limit of normal motion: deg/s^2, deg/s^2, mm/s^2.
+    pub accel: [f64; 3],
+    /// Deceleration of STOP_MANIPULATION and of the watchdog.
+    pub stop_decel: [f64; 3],
+    /// Hardware joint range (protocol units: millidegrees, micrometres).
+    pub joint_limits: Limits,
+    /// The robot stands still at most this long after the last command frame.
+    pub watchdog_us: u64,
+    /// Processing latency from a received command to its reply.
+    pub reply_latency_us: u64,
+    /// Initial pose: pan deg, tilt deg, insertion mm.
+    pub initial: [f64; 3],
+}
+
+impl Default for RobotConfig {
+    fn default() -> Self {
+        Self {
+            max_speed: [20.0, 20.0, 30.0],
+            accel: [80.0, 80.0, 120.0],
+            stop_decel: [1500.0, 1500.0, 2000.0],
+            joint_limits: Limits {
+                pan_mdeg: (-60_000, 60_000),
+                tilt_mdeg: (-50_000, 50_000),
+                insertion_um: (20_000, 200_000),
+            },
+            watchdog_us: 100_000,
+            reply_latency_us: 2_000,
+            initial: [0.0, 0.0, 70.0],
+        }
+    }
+}
+
+/// One command frame the robot received, for the runner's metrics.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Received {
+    /// Virtual time of receipt, microseconds.
+    pub t_us: u64,
+    /// The command.
+    pub command: Command,
+    /// Whether it was accepted (ACK) or refused (NACK).
+    pub accepted: bool,
+}
+
+/// The emulated robot.
+pub struct RobotEmulator {
+    cfg: RobotConfig,
+    pos: [f64; 3],
+    vel: [f64; 3],
+    cmd_vel: [f64; 3],
+    stopping: bool,
+    limits: Option<Limits>,
+    range: [(f64, f64); 3],
+    decoder: FrameDecoder<CONTROL_LINK_ENCODED_LEN>,
+    tx_seq: u16,
+    last_frame_us: Option<u64>,
+    faults: RobotFaults,
+    outbox: VecDeque<(u64, Vec<u8>)>,
+    log: Vec<Received>,
+    decode_errors: u32,
+}
+
+fn range_of(l: &Limits) -> [(f64, f64); 3] {
+    [
+        (f64::from(l.pan_mdeg.0) / 1e3, f64::from(l.pan_mdeg.1) / 1e3),
+        (f64::from(l.tilt_mdeg.0) / 1e3, f64::from(l.tilt_mdeg.1) / 1e3),
+        (
+            f64::from(l.insertion_um.0) / 1e3,
+            f64::from(l.insertion_um.1) / 1e3,
+        ),
+    ]
+}
+
+fn intersect(a: (i32, i32), b: (i32, i32)) -> (i32, i32) {
+    let lo = a.0.max(b.0);
+    let hi = a.1.min(b.1);
+    if lo <= hi { (lo, hi) } else { (lo, lo) }
+}
+
+/// Axis and sign of a direction.
+pub fn axis_of(d: Direction) -> (usize, f64) {
+    match d {
+        Direction::Left => (PAN, -1.0),
+        Direction::Right => (PAN, 1.0),
+        Direction::Up => (TILT, 1.0),
+        Direction::Down => (TILT, -1.0),
+        Direction::Forward => (INSERTION, 1.0),
+        Direction::Back => (INSERTION, -1.0),
+    }
+}
+
+/// Half a protocol unit (0.5 millidegree / 0.5 micrometre): an end closer than this is reached.
+const AT_END: f64 = 0.5e-3;
+
+impl RobotEmulator {
+    /// A robot at its initial pose, without limits, standing still.
+    pub fn new(cfg: RobotConfig) -> Self {
+        let range = range_of(&cfg.joint_limits);
+        let mut pos = cfg.initial;
+        for (p, (lo, hi)) in pos.iter_mut().zip(range) {
+            *p = p.clamp(lo, hi);
+        }
+        Self {
+            cfg,
+            pos,
+            vel: [0.0; 3],
+            cmd_vel: [0.0; 3],
+            stopping: false,
+            limits: None,
+            range,
+            decoder: FrameDecoder::new(),
+            tx_seq: 0,
+            last_frame_us: None,
+            faults: RobotFaults::NO_LIMITS,
+            outbox: VecDeque::new(),
+            log: Vec::new(),
+            decode_errors: 0,
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &RobotConfig {
+        &self.cfg
+    }
+
+    /// Pose: pan deg, tilt deg, insertion mm.
+    pub fn pose(&self) -> [f64; 3] {
+        self.pos
+    }
+
+    /// Joint velocities: deg/s, deg/s, mm/s.
+    pub fn velocity(&self) -> [f64; 3] {
+        self.vel
+    }
+
+    /// Whether every joint stands still.
+    pub fn is_still(&self) -> bool {
+        self.vel.iter().all(|v| *v == 0.0)
+    }
+
+    /// The range set by SET_LIMIT as received (before intersecting with the joint limits).
+    pub fn limits(&self) -> Option<Limits> {
+        self.limits
+    }
+
+    /// Active faults.
+    pub fn faults(&self) -> RobotFaults {
+        self.faults
+    }
+
+    /// Frames rejected by the decoder (corrupted bytes) so far.
+    pub fn decode_errors(&self) -> u32 {
+        self.decode_errors
+    }
+
+    /// Which ends of the movable range are reached.
+    pub fn limit_flags(&self) -> LimitFlags {
+        let mut f = LimitFlags::empty();
+        if self.limits.is_none() {
+            return f;
+        }
+        let ends = [
+            (LimitFlags::PAN_MIN, LimitFlags::PAN_MAX),
+            (LimitFlags::TILT_MIN, LimitFlags::TILT_MAX),
+            (LimitFlags::INSERTION_MIN, LimitFlags::INSERTION_MAX),
+        ];
+        for i in 0..3 {
+            let (lo, hi) = self.range[i];
+            if self.pos[i] <= lo + AT_END {
+                f |= ends[i].0;
+            }
+            if self.pos[i] >= hi - AT_END {
+                f |= ends[i].1;
+            }
+        }
+        f
+    }
+
+    /// The STATUS the robot would report now.
+    pub fn status(&self) -> Status {
+        let mut faults = self.faults;
+        let j = range_of(&self.cfg.joint_limits);
+        if (0..3).any(|i| self.pos[i] <= j[i].0 + AT_END || self.pos[i] >= j[i].1 - AT_END) {
+            faults |= RobotFaults::JOINT_LIMIT;
+        }
+        Status {
+            pan_mdeg: (self.pos[PAN] * 1e3).round() as i32,
+            tilt_mdeg: (self.pos[TILT] * 1e3).round() as i32,
+            insertion_um: (self.pos[INSERTION] * 1e3).round() as i32,
+            moving: !self.is_still(),
+            limits_reached: self.limit_flags(),
+            faults,
+        }
+    }
+
+    /// Takes the log of received command frames.
+    pub fn take_log(&mut self) -> Vec<Received> {
+        std::mem::take(&mut self.log)
+    }
+
+    fn queue(&mut self, now_us: u64, msg: Message<'_>) {
+        let mut buf = [0u8; MAX_WIRE_LEN];
+        if let Ok(n) = encode(&msg, self.tx_seq, &mut buf) {
+            self.tx_seq = self.tx_seq.wrapping_add(1);
+            self.outbox
+                .push_back((now_us + self.cfg.reply_latency_us, buf[..n].to_vec()));
+        }
+    }
+
+    fn reply(&mut self, now_us: u64, r: Option<Reply>) {
+        if let Some(r) = r {
+            self.queue(now_us, Message::RobotReply(r));
+        }
+        let st = self.status();
+        self.queue(now_us, Message::RobotReply(Reply::Status(st)));
+        // A reported link fault is cleared once it was reported.
+        self.faults.remove(RobotFaults::LINK);
+    }
+
+    /// Feeds bytes received at `now_us` from the controller; handles every complete frame.
+    pub fn receive(&mut self, now_us: u64, mut bytes: &[u8]) {
+        loop {
+            // Decode one step; copy what we need out of the decoder before handling it.
+            let (parsed, rest) = match self.decoder.feed(bytes) {
+                FeedResult::Consumed => break,
+                FeedResult::Frame { frame, remaining } => {
+                    let seq = frame.seq;
+                    let t = frame.msg_type;
+                    (Some((seq, t, Message::parse(&frame).map(|m| match m {
+                        Message::RobotCommand(c) => Ok(c),
+                        _ => Err(()),
+                    }))), remaining)
+                }
+                FeedResult::Error { remaining, .. } => {
+                    self.decode_errors += 1;
+                    self.faults |= RobotFaults::LINK;
+                    (None, remaining)
+                }
+            };
+            bytes = rest;
+            if let Some((seq, t, res)) = parsed {
+                self.last_frame_us = Some(now_us);
+                self.handle(now_us, seq, t, res);
+            }
+        }
+    }
+
+    fn handle(
+        &mut self,
+        now_us: u64,
+        seq: u16,
+        t: MessageType,
+        res: Result<Result<Command, ()>, ParseError>,
+    ) {
+        let nack = |reason| Reply::Nack {
+            seq,
+            acked: t,
+            reason,
+        };
+        let cmd = match res {
+            Ok(Ok(c)) => c,
+            Ok(Err(())) => return self.reply(now_us, Some(nack(NackReason::Unsupported))),
+            Err(_) => return self.reply(now_us, Some(nack(NackReason::InvalidParameter))),
+        };
+        let accepted = match cmd {
+            Command::Move { direction, speed } => {
+                if self.limits.is_none() {
+                    self.refuse_motion();
+                    Some(NackReason::NoLimits)
+                } else if self.limit_flags().contains(direction.limit_flag()) {
+                    self.refuse_motion();
+                    Some(NackReason::LimitReached)
+                } else {
+                    let (axis, sign) = axis_of(direction);
+                    self.cmd_vel = [0.0; 3];
+                    self.cmd_vel[axis] =
+                        sign * f64::from(speed) / 1000.0 * self.cfg.max_speed[axis];
+                    self.stopping = false;
+                    self.faults.remove(RobotFaults::WATCHDOG);
+                    None
+                }
+            }
+            Command::Stop => {
+                self.cmd_vel = [0.0; 3];
+                self.stopping = true;
+                None
+            }
+            Command::Heartbeat => {
+                self.cmd_vel = [0.0; 3];
+                None
+            }
+            Command::SetLimit(l) => {
+                let j = self.cfg.joint_limits;
+                let eff = Limits {
+                    pan_mdeg: intersect(l.pan_mdeg, j.pan_mdeg),
+                    tilt_mdeg: intersect(l.tilt_mdeg, j.tilt_mdeg),
+                    insertion_um: intersect(l.insertion_um, j.insertion_um),
+                };
+                self.limits = Some(l);
+                self.range = range_of(&eff);
+                self.faults.remove(RobotFaults::NO_LIMITS);
+                None
+            }
+            Command::StatusRequest => {
+                self.log.push(Received {
+                    t_us: now_us,
+                    command: cmd,
+                    accepted: true,
+                });
+                return self.reply(now_us, None);
+            }
+        };
+        self.log.push(Received {
+            t_us: now_us,
+            command: cmd,
+            accepted: accepted.is_none(),
+        });
+        let r = match accepted {
+            None => Reply::Ack { seq, acked: t },
+            Some(reason) => nack(reason),
+        };
+        self.reply(now_us, Some(r));
+    }
+
+    fn refuse_motion(&mut self) {
+        self.cmd_vel = [0.0; 3];
+    }
+
+    /// Advances the physics by `dt_us` to `now_us` (the end of the step).
+    pub fn step(&mut self, now_us: u64, dt_us: u64) {
+        let dt = dt_us as f64 * 1e-6;
+        // Watchdog: stand still no later than `watchdog_us` after the last command frame.
+        let silence = self
+            .last_frame_us
+            .map_or(u64::MAX, |t| now_us.saturating_sub(t));
+        let braking_us = (0..3)
+            .map(|i| self.vel[i].abs() / self.cfg.stop_decel[i])
+            .fold(0.0, f64::max)
+            * 1e6;
+        let wants_motion = self.cmd_vel.iter().any(|v| *v != 0.0);
+        if (wants_motion || !self.is_still())
+            && silence as f64 + braking_us + dt_us as f64 >= self.cfg.watchdog_us as f64
+        {
+            if wants_motion || !self.stopping {
+                self.faults |= RobotFaults::WATCHDOG;
+            }
+            self.cmd_vel = [0.0; 3];
+            self.stopping = true;
+        }
+        for i in 0..3 {
+            let (lo, hi) = self.range[i];
+            let a_brake = self.cfg.accel[i];
+            let p = self.pos[i];
+            let vmax_pos = if p < hi {
+                (2.0 * a_brake * (hi - p)).sqrt()
+            } else {
+                0.0
+            };
+            let vmax_neg = if p > lo {
+                (2.0 * a_brake * (p - lo)).sqrt()
+            } else {
+                0.0
+            };
+            let target = self.cmd_vel[i].clamp(-vmax_neg, vmax_pos);
+            let a = if self.stopping {
+                self.cfg.stop_decel[i]
+            } else {
+                self.cfg.accel[i]
+            };
+            let dv = (target - self.vel[i]).clamp(-a * dt, a * dt);
+            let mut v = (self.vel[i] + dv).clamp(-vmax_neg, vmax_pos);
+            let mut np = p + v * dt;
+            if p <= hi && np > hi {
+                np = hi;
+                v = 0.0;
+            }
+            if p >= lo && np < lo {
+                np = lo;
+                v = 0.0;
+            }
+            self.pos[i] = np;
+            self.vel[i] = v;
+        }
+        if self.stopping && self.is_still() {
+            self.stopping = false;
+        }
+    }
+
+    /// Appends the reply bytes due by `now_us` to `out`.
+    pub fn poll_tx(&mut self, now_us: u64, out: &mut Vec<u8>) {
+        while let Some((t, _)) = self.outbox.front() {
+            if *t > now_us {
+                break;
+            }
+            if let Some((_, b)) = self.outbox.pop_front() {
+                out.extend_from_slice(&b);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use autoscope_protocol::robot::Reply;
+
+    fn frame(cmd: Command, seq: u16) -> Vec<u8> {
+        let mut b = [0u8; MAX_WIRE_LEN];
+        let n = encode(&Message::RobotCommand(cmd), seq, &mut b).unwrap();
+        b[..n].to_vec()
+    }
+
+    fn replies(bytes: &[u8]) -> Vec<Reply> {
+        let mut dec = FrameDecoder::<CONTROL_LINK_ENCODED_LEN>::new();
+        let mut out = Vec::new();
+        let mut rest = bytes;
+        loop {
+            match dec.feed(rest) {
+                FeedResult::Consumed => break,
+                FeedResult::Frame { frame, remaining } => {
+                    if let Ok(Message::RobotReply(r)) = Message::parse(&frame) {
+                        out.push(r);
+                    }
+                    rest = remaining;
+                }
+                FeedResult::Error { remaining, .. } => rest = remaining,
+            }
+        }
+        out
+    }
+
+    fn limits() -> Limits {
+        Limits {
+            pan_mdeg: (-10_000, 10_000),
+            tilt_mdeg: (-8_000, 8_000),
+            insertion_um: (50_000, 90_000),
+        }
+    }
+
+    /// Runs `ms` milliseconds, sending `cmd` every `every_ms` (0 = never).
+    fn run(r: &mut RobotEmulator, t0: u64, ms: u64, cmd: Option<Command>, every_ms: u64) -> u64 {
+        let mut t = t0;
+        for k in 0..ms {
+            if let Some(c) = cmd {
+                if every_ms > 0 && k % every_ms == 0 {
+                    r.receive(t, &frame(c, k as u16));
+                }
+            }
+            t += 1000;
+            r.step(t, 1000);
+        }
+        t
+    }
+
+    #[test]
+    fn refuses_motion_before_set_limit_then_moves_right() {
+        let mut r = RobotEmulator::new(RobotConfig::default());
+        let mv = Command::Move {
+            direction: Direction::Right,
+            speed: 1000,
+        };
+        r.receive(0, &frame(mv, 1));
+        let mut out = Vec::new();
+        r.poll_tx(10_000, &mut out);
+        let rep = replies(&out);
+        assert_eq!(rep.len(), 2);
+        assert!(matches!(
+            rep[0],
+            Reply::Nack {
+                seq: 1,
+                reason: NackReason::NoLimits,
+                ..
+            }
+        ));
+        match rep[1] {
+            Reply::Status(s) => assert!(s.faults.contains(RobotFaults::NO_LIMITS)),
+            _ => panic!("expected STATUS"),
+        }
+        r.receive(0, &frame(Command::SetLimit(limits()), 2));
+        let t = run(&mut r, 0, 1000, Some(mv), 30);
+        // Accelerates at 80 deg/s^2 to 20 deg/s: after 1 s pan = 20 - 20^2/(2*80) = 17.5 deg,
+        // but the range ends at 10 deg: it stands there, exactly.
+        assert_eq!(r.status().pan_mdeg, 10_000);
+        assert!(r.is_still());
+        assert!(r.limit_flags().contains(LimitFlags::PAN_MAX));
+        // A further move right is refused with LimitReached; a move left is accepted.
+        r.receive(t, &frame(mv, 100));
+        r.receive(
+            t,
+            &frame(
+                Command::Move {
+                    direction: Direction::Left,
+                    speed: 500,
+                },
+                101,
+            ),
+        );
+        let mut out = Vec::new();
+        r.poll_tx(t + 10_000, &mut out);
+        let rep = replies(&out);
+        assert!(rep.iter().any(|x| matches!(
+            x,
+            Reply::Nack {
+                seq: 100,
+                reason: NackReason::LimitReached,
+                ..
+            }
+        )));
+        assert!(rep.iter().any(|x| matches!(x, Reply::Ack { seq: 101, .. })));
+    }
+
+    #[test]
+    fn speed_and_acceleration_limits() {
+        let mut r = RobotEmulator::new(RobotConfig::default());
+        r.receive(0, &frame(Command::SetLimit(limits()), 0));
+        let up = Command::Move {
+            direction: Direction::Up,
+            speed: 500,
+        };
+        // 0.1 s at 80 deg/s^2 reaches 8 deg/s; speed 500 caps at 10 deg/s.
+        run(&mut r, 0, 100, Some(up), 30);
+        assert!((r.velocity()[TILT] - 8.0).abs() < 1e-9, "{:?}", r.velocity());
+        run(&mut r, 100_000, 200, Some(up), 30);
+        assert!((r.velocity()[TILT] - 10.0).abs() < 1e-9);
+        assert_eq!(r.velocity()[PAN], 0.0);
+        // The limit of tilt is never exceeded over a long push.
+        let mut max_tilt = f64::MIN;
+        let mut t = 300_000;
+        for _ in 0..2000 {
+            t = run(&mut r, t, 1, Some(up), 1);
+            max_tilt = max_tilt.max(r.pose()[TILT]);
+        }
+        assert!(max_tilt <= 8.0, "{max_tilt}");
+        assert_eq!(r.status().tilt_mdeg, 8_000);
+    }
+
+    #[test]
+    fn watchdog_stands_still_within_100_ms_of_silence() {
+        let mut r = RobotEmulator::new(RobotConfig::default());
+        r.receive(0, &frame(Command::SetLimit(limits()), 0));
+        let fwd = Command::Move {
+            direction: Direction::Forward,
+            speed: 1000,
+        };
+        let mut t = run(&mut r, 0, 500, Some(fwd), 33);
+        // Last frame at 495 ms (k = 495); keep stepping silently.
+        assert!(!r.is_still());
+        let last_frame = 495_000;
+        let mut still_at = None;
+        while t < 1_000_000 {
+            t = run(&mut r, t, 1, None, 0);
+            if r.is_still() && still_at.is_none() {
+                still_at = Some(t);
+            }
+        }
+        let still_at = still_at.expect("stopped");
+        assert!(still_at - last_frame <= 100_000, "{still_at}");
+        assert!(still_at - last_frame >= 80_000, "{still_at}");
+        assert!(r.faults().contains(RobotFaults::WATCHDOG));
+        // A new move clears it.
+        r.receive(t, &frame(fwd, 999));
+        assert!(!r.faults().contains(RobotFaults::WATCHDOG));
+    }
+
+    #[test]
+    fn stop_uses_the_stop_deceleration_and_replies_after_latency() {
+        let cfg = RobotConfig {
+            reply_latency_us: 5_000,
+            ..RobotConfig::default()
+        };
+        let mut r = RobotEmulator::new(cfg);
+        r.receive(0, &frame(Command::SetLimit(limits()), 0));
+        let t = run(
+            &mut r,
+            0,
+            400,
+            Some(Command::Move {
+                direction: Direction::Left,
+                speed: 1000,
+            }),
+            30,
+        );
+        let v = r.velocity()[PAN].abs();
+        assert!(v > 19.0);
+        let mut out = Vec::new();
+        r.poll_tx(t + 10_000, &mut out);
+        r.receive(t, &frame(Command::Stop, 7));
+        let mut out = Vec::new();
+        r.poll_tx(t + 4_999, &mut out);
+        assert!(out.is_empty(), "reply before its latency");
+        r.poll_tx(t + 5_000, &mut out);
+        let rep = replies(&out);
+        assert!(matches!(
+            rep[0],
+            Reply::Ack {
+                seq: 7,
+                acked: MessageType::StopManipulation
+            }
+        ));
+        assert!(matches!(rep[1], Reply::Status(_)));
+        // 20 deg/s at 1500 deg/s^2: still within 14 ms.
+        let t2 = run(&mut r, t, 14, None, 0);
+        assert!(r.is_still(), "{:?} at {t2}", r.velocity());
+    }
+
+    #[test]
+    fn corrupted_bytes_raise_link_fault_and_status_request_answers() {
+        let mut r = RobotEmulator::new(RobotConfig::default());
+        let mut f = frame(Command::Heartbeat, 3);
+        f[2] ^= 0x40;
+        r.receive(0, &f);
+        assert_eq!(r.decode_errors(), 1);
+        r.receive(0, &frame(Command::StatusRequest, 4));
+        let mut out = Vec::new();
+        r.poll_tx(1_000_000, &mut out);
+        let rep = replies(&out);
+        assert_eq!(rep.len(), 1);
+        match rep[0] {
+            Reply::Status(s) => {
+                assert!(s.faults.contains(RobotFaults::LINK));
+                assert_eq!(s.insertion_um, 70_000);
+            }
+            _ => panic!(),
+        }
+    }
+}
