@@ -4,3 +4,5 @@
 pub mod camera;
 pub mod rng;
 pub mod robot;
+pub mod faults;
+pub mod link;
