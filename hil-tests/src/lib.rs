@@ -6,3 +6,4 @@ pub mod rng;
 pub mod robot;
 pub mod faults;
 pub mod link;
+pub mod surgeon;
