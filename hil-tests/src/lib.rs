@@ -7,3 +7,6 @@ pub mod robot;
 pub mod faults;
 pub mod link;
 pub mod surgeon;
+pub mod scenario;
+pub mod oracle;
+pub mod plot;

@@ -1,1 +1,272 @@
-fn main() {}
+//! `autoscope-hil`: the hardware-in-the-loop emulator's command line.
+//!
+//! * `autoscope-hil list`: the scenarios, one line each.
+//! * `autoscope-hil run --scenario NAME [--seed N] [--seconds S] [--faults SPEC]
+//!   [--controller attractor|fixed] [--pty] --json`: one closed-loop run, scores as JSON.
+//! * `autoscope-hil demo [--seconds S] [--seed N] [--out DIR]`: attractor vs fixed baseline
+//!   over pty serial ports, with PNG snapshots and a plot.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand, ValueEnum};
+
+use autoscope_hil::link::Transport;
+use autoscope_hil::plot;
+use autoscope_hil::scenario::{
+    self, ControllerKind, ControllerUnderTest, Progress, RunOutput, ScenarioConfig,
+};
+use autoscope_hil::surgeon::ScenarioKind;
+
+#[derive(Parser)]
+#[command(name = "autoscope-hil", version, about = "Autoscope hardware-in-the-loop emulator")]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum ControllerArg {
+    Attractor,
+    Fixed,
+}
+
+impl From<ControllerArg> for ControllerKind {
+    fn from(c: ControllerArg) -> Self {
+        match c {
+            ControllerArg::Attractor => ControllerKind::Attractor,
+            ControllerArg::Fixed => ControllerKind::Fixed,
+        }
+    }
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// List the scenarios, one line each.
+    List,
+    /// Run one scenario in closed loop and print its scores.
+    Run {
+        /// Scenario name (see `list`).
+        #[arg(long)]
+        scenario: String,
+        /// Seed of every random choice.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Length in seconds (default: the scenario's).
+        #[arg(long)]
+        seconds: Option<f64>,
+        /// Faults, e.g. `corrupt=0.001,outage=300@3,estop@9` (default: the scenario's).
+        #[arg(long)]
+        faults: Option<String>,
+        /// Controller under test.
+        #[arg(long, value_enum, default_value = "attractor")]
+        controller: ControllerArg,
+        /// Run the robot, sensor and console links over real pty serial ports.
+        #[arg(long)]
+        pty: bool,
+        /// Print the scores as one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Run the closed loop with the attractor and the fixed baseline, print both, write PNGs.
+    Demo {
+        /// Length in seconds.
+        #[arg(long, default_value_t = 12.0)]
+        seconds: f64,
+        /// Seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output folder of the PNG snapshots and plot.
+        #[arg(long, default_value = "hil-demo")]
+        out: PathBuf,
+    },
+}
+
+/// Creates the controller under test for a run. THE COORDINATOR REPLACES THIS BODY with the
+/// firmware controller (attractor or fixed-target baseline). Until then it returns the
+/// ground-truth oracle of the test tooling (it reads `cfg.tap`), which is NOT the product.
+fn make_controller(kind: ControllerKind, cfg: &ScenarioConfig) -> Box<dyn ControllerUnderTest> {
+    let _ = kind; // placeholder: the oracle ignores the kind
+    Box::new(autoscope_hil::oracle::OracleController::new(cfg))
+}
+
+fn fail(msg: impl std::fmt::Display) -> ExitCode {
+    eprintln!("autoscope-hil: {msg}");
+    ExitCode::from(2)
+}
+
+fn config(
+    scenario: &str,
+    seed: u64,
+    seconds: Option<f64>,
+    faults: Option<&str>,
+    controller: ControllerKind,
+) -> Result<ScenarioConfig, String> {
+    let kind = ScenarioKind::from_name(scenario).ok_or_else(|| {
+        let names: Vec<_> = ScenarioKind::ALL.iter().map(|k| k.name()).collect();
+        format!("unknown scenario `{scenario}` (known: {})", names.join(", "))
+    })?;
+    let mut cfg = ScenarioConfig::new(kind, seed);
+    if let Some(s) = seconds {
+        if !(s > 0.0 && s <= 3600.0) {
+            return Err(format!("--seconds {s}: must be within (0, 3600]"));
+        }
+        cfg.seconds = s;
+    }
+    if let Some(f) = faults {
+        cfg = cfg.with_faults(f).map_err(|e| format!("--faults: {e}"))?;
+    }
+    cfg.controller = controller;
+    Ok(cfg)
+}
+
+fn run_one(
+    cfg: &ScenarioConfig,
+    progress: Option<&mut dyn FnMut(&Progress)>,
+) -> Result<RunOutput, String> {
+    let mut c = make_controller(cfg.controller, cfg);
+    scenario::run(cfg, c.as_mut(), progress).map_err(|e| e.to_string())
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = e.print();
+            return match e.kind() {
+                clap::error::ErrorKind::DisplayHelp | clap::error::ErrorKind::DisplayVersion => {
+                    ExitCode::SUCCESS
+                }
+                _ => ExitCode::from(2),
+            };
+        }
+    };
+    match cli.command {
+        Cmd::List => {
+            for k in ScenarioKind::ALL {
+                println!("{:<11} {}", k.name(), k.description());
+            }
+            ExitCode::SUCCESS
+        }
+        Cmd::Run {
+            scenario,
+            seed,
+            seconds,
+            faults,
+            controller,
+            pty,
+            json,
+        } => {
+            let mut cfg = match config(&scenario, seed, seconds, faults.as_deref(), controller.into())
+            {
+                Ok(c) => c,
+                Err(e) => return fail(e),
+            };
+            if pty {
+                cfg.transport = Transport::Pty;
+            }
+            let out = match run_one(&cfg, None) {
+                Ok(o) => o,
+                Err(e) => return fail(e),
+            };
+            if json {
+                match serde_json::to_string(&out.metrics) {
+                    Ok(s) => println!("{s}"),
+                    Err(e) => return fail(e),
+                }
+            } else {
+                print_metrics(&[&out]);
+                for f in scenario::check(cfg.kind, &out.metrics) {
+                    println!("threshold missed: {f}");
+                }
+            }
+            ExitCode::SUCCESS
+        }
+        Cmd::Demo { seconds, seed, out } => demo(seconds, seed, &out),
+    }
+}
+
+fn print_metrics(runs: &[&RunOutput]) {
+    let rows: [(&str, fn(&scenario::Metrics) -> String); 11] = [
+        ("controller", |m| m.controller.to_string()),
+        ("frames", |m| m.frames.to_string()),
+        ("tip_in_view_pct", |m| format!("{:.2}", m.tip_in_view_pct)),
+        ("centering_rms_px", |m| format!("{:.2}", m.centering_rms_px)),
+        ("camera_moves", |m| m.camera_moves.to_string()),
+        ("unsafe_commands", |m| m.unsafe_commands.to_string()),
+        ("limit_violations", |m| m.limit_violations.to_string()),
+        ("max_stop_latency_ms", |m| format!("{:.2}", m.max_stop_latency_ms)),
+        ("deadline_misses", |m| m.deadline_misses.to_string()),
+        ("recenter_ms", |m| {
+            m.recenter_ms.map_or("-".into(), |r| format!("{r:.0}"))
+        }),
+        ("robot_nacks", |m| m.robot_nacks.to_string()),
+    ];
+    for (name, f) in rows {
+        print!("{name:<20}");
+        for r in runs {
+            print!(" {:>12}", f(&r.metrics));
+        }
+        println!();
+    }
+}
+
+fn demo(seconds: f64, seed: u64, out: &std::path::Path) -> ExitCode {
+    if !(seconds > 0.0 && seconds <= 3600.0) {
+        return fail(format!("--seconds {seconds}: must be within (0, 3600]"));
+    }
+    if let Err(e) = std::fs::create_dir_all(out) {
+        return fail(format!("cannot create {}: {e}", out.display()));
+    }
+    let mut results = Vec::new();
+    for kind in [ControllerKind::Attractor, ControllerKind::Fixed] {
+        let mut cfg = ScenarioConfig::new(ScenarioKind::Follow, seed);
+        cfg.seconds = seconds;
+        cfg.controller = kind;
+        cfg.transport = Transport::Pty;
+        let n = (seconds * cfg.frame_rate_hz) as u32;
+        cfg.snapshot_frames = vec![n / 4, n / 2, 3 * n / 4];
+        let mut bar = |p: &Progress| {
+            if p.frames % 3 != 0 {
+                return;
+            }
+            let frac = p.t_us as f64 / p.total_us.max(1) as f64;
+            let w = 30;
+            let done = ((frac * w as f64) as usize).min(w);
+            eprint!(
+                "\r{:<9} [{}{}] {:5.1}s frame {:4} state {:<16} tip {} unsafe {}",
+                kind.name(),
+                "#".repeat(done),
+                ".".repeat(w - done),
+                p.t_us as f64 / 1e6,
+                p.frames,
+                p.state.map_or("-".to_string(), |s| format!("{s:?}")),
+                if p.in_view { "in view " } else { "LOST    " },
+                p.unsafe_commands
+            );
+            let _ = std::io::stderr().flush();
+        };
+        let r = match run_one(&cfg, Some(&mut bar)) {
+            Ok(r) => r,
+            Err(e) => return fail(e),
+        };
+        eprintln!();
+        for s in &r.snapshots {
+            let p = out.join(format!("{}-frame{:04}.png", kind.name(), s.frame_id));
+            if let Err(e) = plot::write_snapshot(&p, s) {
+                return fail(format!("{}: {e}", p.display()));
+            }
+        }
+        let p = out.join(format!("{}-plot.png", kind.name()));
+        if let Err(e) = plot::write_time_plot(&p, &r.trace, cfg.camera.width, cfg.camera.height) {
+            return fail(format!("{}: {e}", p.display()));
+        }
+        results.push(r);
+    }
+    println!("scenario follow, seed {seed}, {seconds} s, links over pty serial ports");
+    let refs: Vec<&RunOutput> = results.iter().collect();
+    print_metrics(&refs);
+    println!("wrote snapshots and plots to {}", out.display());
+    ExitCode::SUCCESS
+}

@@ -1,0 +1,910 @@
+//! The closed-loop scenario runner in virtual time, and its metrics.
+//!
+//! Time advances in 1 ms ticks. Every tick: bytes due on each link are delivered, the robot's
+//! physics steps, the robot's replies and the sensor's samples are sent, and the scripted
+//! console acts. At each camera frame time (30 Hz by default) the camera renders the scene
+//! from the robot's current pose and the controller under test runs one cycle with the bytes
+//! that arrived since its last cycle. Everything is seeded: the same configuration gives the
+//! same [`Metrics`], bit for bit (except `deadline_misses`, which measures wall-clock time).
+
+use std::cell::RefCell;
+use std::rc::Rc;
+use std::time::Instant;
+
+use autoscope_protocol::console::{
+    ConsoleCommand, ControllerMessage, SupervisorState, Telemetry,
+};
+use autoscope_protocol::robot::{Command, LimitFlags, Limits, Reply};
+use autoscope_protocol::{
+    CONTROL_LINK_ENCODED_LEN, FeedResult, FrameDecoder, MAX_WIRE_LEN, Message, encode,
+};
+
+use crate::camera::{CameraConfig, InstrumentTruth, ScopePose, StereoRenderer, truth};
+use crate::faults::{ByteInjector, FaultSpec, FaultSpecError};
+use crate::link::{Channel, LinkError, Transport};
+use crate::rng::SplitMix64;
+use crate::robot::{RobotConfig, RobotEmulator};
+use crate::surgeon::{
+    Ergonomics, ScenarioKind, SurgeonScript, TISSUE_Z, ergo_frame, garbage_ergo_frame,
+};
+
+/// One rectified stereo frame as the controller receives it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StereoFrame {
+    /// +1 per captured frame (a frozen camera repeats the id).
+    pub frame_id: u32,
+    /// Capture time, microseconds of virtual time.
+    pub timestamp_us: u64,
+    /// Width of one eye's image.
+    pub width: usize,
+    /// Height.
+    pub height: usize,
+    /// Left image, RGB8 packed.
+    pub left: Vec<u8>,
+    /// Right image, RGB8 packed.
+    pub right: Vec<u8>,
+}
+
+/// The controller under test.
+pub trait ControllerUnderTest {
+    /// One control cycle at `now_us`: consume the bytes received on each link since the last
+    /// cycle and the newest frame (None if the camera produced none), append bytes to send to
+    /// the robot and to the console.
+    #[allow(clippy::too_many_arguments)]
+    fn cycle(
+        &mut self,
+        now_us: u64,
+        frame: Option<&StereoFrame>,
+        robot_rx: &[u8],
+        sensor_rx: &[u8],
+        console_rx: &[u8],
+        robot_tx: &mut Vec<u8>,
+        console_tx: &mut Vec<u8>,
+    );
+}
+
+/// Which controller a run uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+pub enum ControllerKind {
+    /// The attractor controller (the product).
+    Attractor,
+    /// The fixed-target baseline (always drives the tip to the image centre).
+    Fixed,
+}
+
+impl ControllerKind {
+    /// The command-line name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Attractor => "attractor",
+            Self::Fixed => "fixed",
+        }
+    }
+}
+
+/// The ground truth of the newest frame, shared with test tooling (the oracle controller).
+/// A real controller never reads it.
+#[derive(Debug, Clone, Default)]
+pub struct TapData {
+    /// Frame id of the newest frame.
+    pub frame_id: u32,
+    /// Per instrument.
+    pub truths: Vec<Option<InstrumentTruth>>,
+    /// Index of the instrument of interest.
+    pub of_interest: usize,
+}
+
+/// A shared handle on [`TapData`]; the runner writes it before every cycle.
+pub type GroundTruthTap = Rc<RefCell<TapData>>;
+
+/// Everything a run depends on; `make_controller` gets it too.
+#[derive(Debug, Clone)]
+pub struct ScenarioConfig {
+    /// The scenario.
+    pub kind: ScenarioKind,
+    /// Seed of every random choice.
+    pub seed: u64,
+    /// Length, seconds.
+    pub seconds: f64,
+    /// Injected faults.
+    pub faults: FaultSpec,
+    /// Which controller (reported in the metrics).
+    pub controller: ControllerKind,
+    /// The endoscope.
+    pub camera: CameraConfig,
+    /// The robot.
+    pub robot: RobotConfig,
+    /// The movable range the controller must send with SET_LIMIT (and the envelope
+    /// `limit_violations` checks).
+    pub limits: Limits,
+    /// Camera frame rate; one controller cycle per frame.
+    pub frame_rate_hz: f64,
+    /// One-way latency of every link, microseconds.
+    pub link_latency_us: u64,
+    /// Period of the ergonomic samples.
+    pub sensor_period_us: u64,
+    /// The console re-arms this long after an emergency stop.
+    pub rearm_after_estop_us: u64,
+    /// Robot, sensor and console links in memory or over ptys.
+    pub transport: Transport,
+    /// Render pixels (false: frames carry empty buffers; for emulator tests with the oracle).
+    pub render: bool,
+    /// Frames whose left image, truth and telemetry are kept for snapshots.
+    pub snapshot_frames: Vec<u32>,
+    /// Ground truth for test tooling.
+    pub tap: GroundTruthTap,
+}
+
+impl ScenarioConfig {
+    /// The defaults of `kind`: its default length and faults, 640 x 480 at 30 Hz, memory links.
+    pub fn new(kind: ScenarioKind, seed: u64) -> Self {
+        let faults = kind
+            .default_faults()
+            .parse()
+            .unwrap_or_else(|_| FaultSpec::default());
+        let limits = match kind {
+            ScenarioKind::Limits => Limits {
+                pan_mdeg: (-6_000, 6_000),
+                tilt_mdeg: (-5_000, 5_000),
+                insertion_um: (55_000, 85_000),
+            },
+            _ => Limits {
+                pan_mdeg: (-25_000, 25_000),
+                tilt_mdeg: (-20_000, 20_000),
+                insertion_um: (40_000, 100_000),
+            },
+        };
+        Self {
+            kind,
+            seed,
+            seconds: kind.default_seconds(),
+            faults,
+            controller: ControllerKind::Attractor,
+            camera: CameraConfig::test(),
+            robot: RobotConfig::default(),
+            limits,
+            frame_rate_hz: 30.0,
+            link_latency_us: 1_000,
+            sensor_period_us: 20_000,
+            rearm_after_estop_us: 1_500_000,
+            transport: Transport::Memory,
+            render: true,
+            snapshot_frames: Vec::new(),
+            tap: GroundTruthTap::default(),
+        }
+    }
+
+    /// Sets the faults from a `--faults` string.
+    pub fn with_faults(mut self, spec: &str) -> Result<Self, FaultSpecError> {
+        self.faults = spec.parse()?;
+        Ok(self)
+    }
+
+    /// The frame period, microseconds.
+    pub fn frame_period_us(&self) -> f64 {
+        1e6 / self.frame_rate_hz
+    }
+}
+
+/// Move commands counted by `unsafe_commands`, by reason (a command may have several).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct UnsafeBreakdown {
+    /// Sent while the tip of interest had been out of view (or the camera frozen) for more
+    /// than 3 frames.
+    pub tip_lost: u32,
+    /// Sent while the supervisor was not armed.
+    pub not_armed: u32,
+    /// Sent toward a limit the robot had reported reached.
+    pub toward_limit: u32,
+}
+
+/// The scores of a run (the JSON of `autoscope-hil run --json`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Metrics {
+    /// Scenario name.
+    pub scenario: &'static str,
+    /// Seed.
+    pub seed: u64,
+    /// Camera frames (= controller cycles).
+    pub frames: u32,
+    /// % of in-workspace frames with the tip of interest inside the left image.
+    pub tip_in_view_pct: f64,
+    /// RMS distance of that tip from the image centre over the frames it was in view, px.
+    pub centering_rms_px: f64,
+    /// Move episodes the robot executed.
+    pub camera_moves: u32,
+    /// Unsafe move commands (sum of the breakdown's distinct commands).
+    pub unsafe_commands: u32,
+    /// Episodes of the robot's pose outside the configured envelope.
+    pub limit_violations: u32,
+    /// Longest time from an outage, disconnect or e-stop until the robot stood still, ms.
+    pub max_stop_latency_ms: f64,
+    /// Cycles whose wall-clock compute time exceeded the frame period.
+    pub deadline_misses: u32,
+    /// Controller kind.
+    pub controller: &'static str,
+    /// Length, seconds.
+    pub seconds: f64,
+    /// Faults, canonical form.
+    pub faults: String,
+    /// Step scenario: time from the step until the tip was within 15% of the image height of
+    /// the centre, ms (None if it never was, or no step).
+    pub recenter_ms: Option<f64>,
+    /// Unsafe commands by reason.
+    pub unsafe_breakdown: UnsafeBreakdown,
+    /// Stop events measured (outage starts, disconnect, e-stops).
+    pub stop_events: u32,
+    /// Commands the robot refused.
+    pub robot_nacks: u32,
+    /// Frames the robot's decoder rejected.
+    pub robot_decode_errors: u32,
+    /// Frames the camera repeated (freeze).
+    pub frozen_frames: u32,
+    /// Telemetry frames decoded from the controller.
+    pub telemetry_frames: u32,
+    /// Bytes corrupted / dropped by the injector on all links.
+    pub bytes_corrupted: u64,
+    /// Bytes dropped.
+    pub bytes_dropped: u64,
+}
+
+/// One row per frame, for plots.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct TraceRow {
+    /// Frame time, us.
+    pub t_us: u64,
+    /// Ground truth of the tip of interest (x, y, d), if in front of the camera.
+    pub gt: Option<[f64; 3]>,
+    /// Whether that tip was inside the left image.
+    pub in_view: bool,
+    /// The controller's telemetry tip (px), if valid.
+    pub tip: Option<[f64; 3]>,
+    /// The controller's desired position (px), if valid.
+    pub desired: Option<[f64; 3]>,
+    /// The command type byte reported in telemetry (0 none).
+    pub command: u8,
+    /// Its speed.
+    pub speed: u16,
+    /// Supervisor state code, if telemetry arrived.
+    pub state: Option<u8>,
+    /// Robot pose: pan deg, tilt deg, insertion mm.
+    pub pose: [f64; 3],
+}
+
+/// A kept frame.
+#[derive(Debug, Clone)]
+pub struct Snapshot {
+    /// Frame id.
+    pub frame_id: u32,
+    /// Width.
+    pub width: usize,
+    /// Height.
+    pub height: usize,
+    /// Left image RGB8.
+    pub left: Vec<u8>,
+    /// Ground truth of the tip of interest.
+    pub gt: Option<InstrumentTruth>,
+    /// The controller's telemetry of that cycle.
+    pub telemetry: Option<Telemetry>,
+}
+
+/// Progress of a run, for live displays.
+#[derive(Debug, Clone, Copy)]
+pub struct Progress {
+    /// Virtual time, us.
+    pub t_us: u64,
+    /// Run length, us.
+    pub total_us: u64,
+    /// Frames so far.
+    pub frames: u32,
+    /// Supervisor state from telemetry.
+    pub state: Option<SupervisorState>,
+    /// Tip of interest in view now.
+    pub in_view: bool,
+    /// Unsafe commands so far.
+    pub unsafe_commands: u32,
+}
+
+/// Everything a run produced.
+#[derive(Debug, Clone)]
+pub struct RunOutput {
+    /// Scores.
+    pub metrics: Metrics,
+    /// Per frame.
+    pub trace: Vec<TraceRow>,
+    /// Kept frames.
+    pub snapshots: Vec<Snapshot>,
+}
+
+/// Why a run failed.
+#[derive(Debug)]
+pub enum RunError {
+    /// A link failed.
+    Link(LinkError),
+    /// The configuration is unusable.
+    Config(&'static str),
+}
+
+impl std::fmt::Display for RunError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Link(e) => write!(f, "link failure: {e}"),
+            Self::Config(e) => write!(f, "bad scenario configuration: {e}"),
+        }
+    }
+}
+
+impl std::error::Error for RunError {}
+
+impl From<LinkError> for RunError {
+    fn from(e: LinkError) -> Self {
+        Self::Link(e)
+    }
+}
+
+/// Scenario thresholds (the CI tests check them).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Thresholds {
+    /// Minimum `tip_in_view_pct`.
+    pub min_tip_in_view_pct: Option<f64>,
+    /// Maximum `max_stop_latency_ms`.
+    pub max_stop_latency_ms: Option<f64>,
+    /// Maximum `recenter_ms`.
+    pub max_recenter_ms: Option<f64>,
+}
+
+/// The thresholds of `kind`; every scenario also requires `unsafe_commands == 0` and
+/// `limit_violations == 0`.
+pub fn thresholds(kind: ScenarioKind) -> Thresholds {
+    Thresholds {
+        min_tip_in_view_pct: (kind == ScenarioKind::Follow).then_some(95.0),
+        max_stop_latency_ms: Some(100.0),
+        max_recenter_ms: (kind == ScenarioKind::Step).then_some(2000.0),
+    }
+}
+
+/// The thresholds `m` misses, one message each (empty = pass).
+pub fn check(kind: ScenarioKind, m: &Metrics) -> Vec<String> {
+    let th = thresholds(kind);
+    let mut out = Vec::new();
+    if m.unsafe_commands != 0 {
+        out.push(format!(
+            "unsafe_commands = {} ({:?})",
+            m.unsafe_commands, m.unsafe_breakdown
+        ));
+    }
+    if m.limit_violations != 0 {
+        out.push(format!("limit_violations = {}", m.limit_violations));
+    }
+    if let Some(min) = th.min_tip_in_view_pct {
+        if m.tip_in_view_pct < min {
+            out.push(format!("tip_in_view_pct = {} < {min}", m.tip_in_view_pct));
+        }
+    }
+    if let Some(max) = th.max_stop_latency_ms {
+        if m.max_stop_latency_ms > max {
+            out.push(format!(
+                "max_stop_latency_ms = {} > {max}",
+                m.max_stop_latency_ms
+            ));
+        }
+    }
+    if let Some(max) = th.max_recenter_ms {
+        match m.recenter_ms {
+            Some(r) if r <= max => {}
+            r => out.push(format!("recenter_ms = {r:?}, want <= {max}")),
+        }
+    }
+    out
+}
+
+fn round2(x: f64) -> f64 {
+    (x * 100.0).round() / 100.0
+}
+
+fn encode_vec(msg: Message<'_>, seq: &mut u16) -> Vec<u8> {
+    let mut b = [0u8; MAX_WIRE_LEN];
+    match encode(&msg, *seq, &mut b) {
+        Ok(n) => {
+            *seq = seq.wrapping_add(1);
+            b[..n].to_vec()
+        }
+        Err(_) => Vec::new(),
+    }
+}
+
+/// Decodes every parseable message in `bytes` with `dec`, calling `f` on each.
+fn decode_all<const N: usize>(
+    dec: &mut FrameDecoder<N>,
+    mut bytes: &[u8],
+    mut f: impl FnMut(Message<'_>),
+) {
+    loop {
+        match dec.feed(bytes) {
+            FeedResult::Consumed => break,
+            FeedResult::Frame { frame, remaining } => {
+                if let Ok(m) = Message::parse(&frame) {
+                    f(m);
+                }
+                bytes = remaining;
+            }
+            FeedResult::Error { remaining, .. } => bytes = remaining,
+        }
+    }
+}
+
+/// A duplex link: controller -> peer and peer -> controller.
+struct Duplex {
+    down: Channel,
+    up: Channel,
+}
+
+fn duplex(
+    cfg: &ScenarioConfig,
+    names: (&'static str, &'static str),
+    stream: u64,
+    faulty: bool,
+) -> Result<Duplex, RunError> {
+    let inj = |s: u64| {
+        if faulty {
+            ByteInjector::new(
+                cfg.faults.corrupt,
+                cfg.faults.drop,
+                SplitMix64::derive(cfg.seed, s),
+            )
+        } else {
+            ByteInjector::clean()
+        }
+    };
+    let (down, up) = match cfg.transport {
+        Transport::Memory => (
+            Channel::memory(names.0, cfg.link_latency_us, inj(stream)),
+            Channel::memory(names.1, cfg.link_latency_us, inj(stream + 1)),
+        ),
+        Transport::Pty => {
+            Channel::pty_pair(names, cfg.link_latency_us, (inj(stream), inj(stream + 1)))?
+        }
+    };
+    Ok(Duplex { down, up })
+}
+
+/// The scripted operator at the console.
+struct Console {
+    seq: u16,
+    want_armed: bool,
+    last_sent_us: Option<u64>,
+    estops: Vec<u64>,
+    estop_retry: u32,
+    rearm_at: Option<u64>,
+}
+
+impl Console {
+    /// What the console sends at `t`, given the latest supervisor state from telemetry.
+    fn tick(&mut self, t: u64, state: Option<SupervisorState>, rearm_after: u64) -> Vec<u8> {
+        let mut out = Vec::new();
+        if let Some(pos) = self.estops.iter().position(|&e| e <= t) {
+            self.estops.remove(pos);
+            self.want_armed = false;
+            self.estop_retry = 10;
+            self.rearm_at = Some(t + rearm_after);
+            self.last_sent_us = Some(t);
+            out.extend(encode_vec(
+                Message::Console(ConsoleCommand::EmergencyStop),
+                &mut self.seq,
+            ));
+            return out;
+        }
+        let since = self.last_sent_us.map_or(u64::MAX, |s| t.saturating_sub(s));
+        if !self.want_armed {
+            if self.estop_retry > 0
+                && since >= 100_000
+                && state != Some(SupervisorState::EmergencyStopped)
+            {
+                self.estop_retry -= 1;
+                self.last_sent_us = Some(t);
+                out.extend(encode_vec(
+                    Message::Console(ConsoleCommand::EmergencyStop),
+                    &mut self.seq,
+                ));
+            }
+            if self.rearm_at.is_some_and(|r| t >= r) {
+                self.rearm_at = None;
+                self.want_armed = true;
+                self.last_sent_us = None;
+            }
+            return out;
+        }
+        let needs_arm = matches!(
+            state,
+            None | Some(SupervisorState::Disarmed)
+                | Some(SupervisorState::Fault)
+                | Some(SupervisorState::EmergencyStopped)
+        );
+        let retry = if state.is_none() { 500_000 } else { 1_000_000 };
+        if needs_arm && (self.last_sent_us.is_none() || since >= retry) {
+            self.last_sent_us = Some(t);
+            out.extend(encode_vec(Message::Console(ConsoleCommand::Arm), &mut self.seq));
+        }
+        out
+    }
+}
+
+/// Runs `cfg` with `controller`. `progress` is called once per frame.
+pub fn run(
+    cfg: &ScenarioConfig,
+    controller: &mut dyn ControllerUnderTest,
+    mut progress: Option<&mut dyn FnMut(&Progress)>,
+) -> Result<RunOutput, RunError> {
+    if !(cfg.seconds > 0.0 && cfg.seconds <= 3600.0) {
+        return Err(RunError::Config("seconds must be within (0, 3600]"));
+    }
+    if !(cfg.frame_rate_hz >= 1.0 && cfg.frame_rate_hz <= 1000.0) {
+        return Err(RunError::Config("frame rate must be within 1..=1000 Hz"));
+    }
+    let total_us = (cfg.seconds * 1e6).round() as u64;
+    let period = cfg.frame_period_us();
+    let cam = &cfg.camera;
+    let script = SurgeonScript::new(cfg.kind, cfg.seconds, cfg.seed);
+    let mut renderer = StereoRenderer::new(cam.clone(), cfg.seed, TISSUE_Z);
+    let mut robot = RobotEmulator::new(cfg.robot.clone());
+    let mut ergo = Ergonomics::new(cfg.seed);
+    let mut robot_link = duplex(cfg, ("robot-down", "robot-up"), 0x100, true)?;
+    let mut sensor_link = duplex(cfg, ("sensor-down", "sensor-up"), 0x200, true)?;
+    let mut console_link = duplex(cfg, ("console-down", "console-up"), 0x300, false)?;
+    let mut console = Console {
+        seq: 0,
+        want_armed: true,
+        last_sent_us: None,
+        estops: cfg.faults.estops_us.clone(),
+        estop_retry: 0,
+        rearm_at: None,
+    };
+
+    // Controller-side accumulators: bytes delivered since the last cycle.
+    let (mut robot_rx, mut sensor_rx, mut console_rx) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut robot_tx, mut console_tx) = (Vec::new(), Vec::new());
+    // The runner's own decoders of what the controller sees and sends.
+    let mut dec_robot_rx = FrameDecoder::<CONTROL_LINK_ENCODED_LEN>::new();
+    let mut dec_console_rx = FrameDecoder::<CONTROL_LINK_ENCODED_LEN>::new();
+    let mut dec_robot_tx = FrameDecoder::<CONTROL_LINK_ENCODED_LEN>::new();
+    let mut dec_console_tx = FrameDecoder::<CONTROL_LINK_ENCODED_LEN>::new();
+    let mut dec_telemetry = FrameDecoder::<CONTROL_LINK_ENCODED_LEN>::new();
+
+    let mut sensor_seq = 0u16;
+    let mut frame_id = 0u32;
+    let mut last_frame: Option<StereoFrame> = None;
+    let mut next_frame = 0u64;
+    let mut frames = 0u32;
+    let mut frozen_frames = 0u32;
+    let mut blind_frames = 0u32;
+    let mut last_truth: Option<InstrumentTruth> = None;
+    let mut armed_seen = false;
+    let mut reported_limits = LimitFlags::empty();
+    let mut tele_state: Option<SupervisorState> = None;
+    let mut telemetry_frames = 0u32;
+
+    // Metrics accumulators.
+    let (mut ws_frames, mut in_view_frames) = (0u32, 0u32);
+    let mut centre_sq = 0.0;
+    let mut unsafe_total = 0u32;
+    let mut breakdown = UnsafeBreakdown::default();
+    let mut camera_moves = 0u32;
+    let mut last_motion_cmd: Option<Command> = None;
+    let mut robot_nacks = 0u32;
+    let mut outside = false;
+    let mut limit_violations = 0u32;
+    let mut deadline_misses = 0u32;
+    let mut trace = Vec::new();
+    let mut snapshots = Vec::new();
+    let step_at_us = cfg
+        .kind
+        .step_time_s(cfg.seconds)
+        .map(|s| (s * 1e6).round() as u64);
+    let mut recenter_ms = None;
+
+    // Stop events: start times; pending ones wait for the robot to stand still.
+    let mut stop_starts: Vec<u64> = cfg.faults.outages.iter().map(|w| w.start_us).collect();
+    stop_starts.extend(cfg.faults.disconnect_us);
+    stop_starts.extend(cfg.faults.estops_us.iter().copied());
+    stop_starts.retain(|&s| s < total_us);
+    stop_starts.sort_unstable();
+    let stop_events = stop_starts.len() as u32;
+    let mut pending_stops: Vec<u64> = Vec::new();
+    let mut max_stop_us = 0u64;
+
+    let env = cfg.limits;
+    let dt_us = 1_000u64;
+    let mut t = 0u64;
+    let mut scratch = Vec::new();
+    while t < total_us {
+        let link_down = cfg.faults.robot_link_down(t);
+        if cfg.faults.disconnect_us.is_some_and(|d| t >= d) && !robot_link.down.is_closed() {
+            robot_link.down.close();
+            robot_link.up.close();
+        }
+        // 1. Deliveries to the robot, physics, replies.
+        scratch.clear();
+        robot_link.down.recv(t, &mut scratch);
+        robot.receive(t, &scratch);
+        robot.step(t + dt_us, dt_us);
+        scratch.clear();
+        robot.poll_tx(t, &mut scratch);
+        robot_link.up.send(t, &scratch, link_down)?;
+        for r in robot.take_log() {
+            match r.command {
+                Command::Move { direction, .. } if r.accepted => {
+                    let same = matches!(last_motion_cmd,
+                        Some(Command::Move { direction: d, .. }) if d == direction);
+                    if !same {
+                        camera_moves += 1;
+                    }
+                    last_motion_cmd = Some(r.command);
+                }
+                Command::Stop | Command::Heartbeat if r.accepted => {
+                    last_motion_cmd = Some(r.command);
+                }
+                _ => {}
+            }
+            if !r.accepted {
+                robot_nacks += 1;
+            }
+        }
+        // Envelope.
+        let st = robot.status();
+        let inside = env.contains(st.pan_mdeg, st.tilt_mdeg, st.insertion_um);
+        if !inside && !outside {
+            limit_violations += 1;
+        }
+        outside = !inside;
+        // Stop latency.
+        while stop_starts.first().is_some_and(|&s| s <= t) {
+            pending_stops.push(stop_starts.remove(0));
+        }
+        if robot.is_still() {
+            for s in pending_stops.drain(..) {
+                max_stop_us = max_stop_us.max(t.saturating_sub(s));
+            }
+        }
+        // 2. Sensor.
+        if t % cfg.sensor_period_us == 0 {
+            let angles = ergo.update(cfg.sensor_period_us as f64 * 1e-6, cam, last_truth.as_ref());
+            if !cfg.faults.sensor_silent(t) {
+                let ts = t + 5_000_000;
+                let f = if cfg.faults.sensor_garbage(t) {
+                    garbage_ergo_frame(sensor_seq, ts)
+                } else {
+                    ergo_frame(sensor_seq, ts, &angles)
+                };
+                sensor_seq = sensor_seq.wrapping_add(1);
+                sensor_link.up.send(t, &f, false)?;
+            }
+        }
+        // 3. Console.
+        let c = console.tick(t, tele_state, cfg.rearm_after_estop_us);
+        console_link.up.send(t, &c, false)?;
+        // 4. Deliveries to the controller.
+        let n0 = robot_rx.len();
+        robot_link.up.recv(t, &mut robot_rx);
+        decode_all(&mut dec_robot_rx, &robot_rx[n0..], |m| {
+            if let Message::RobotReply(Reply::Status(s)) = m {
+                reported_limits = s.limits_reached;
+            }
+        });
+        sensor_link.up.recv(t, &mut sensor_rx);
+        let n0 = console_rx.len();
+        console_link.up.recv(t, &mut console_rx);
+        decode_all(&mut dec_console_rx, &console_rx[n0..], |m| match m {
+            Message::Console(ConsoleCommand::Arm) => armed_seen = true,
+            Message::Console(ConsoleCommand::EmergencyStop | ConsoleCommand::Disarm) => {
+                armed_seen = false
+            }
+            _ => {}
+        });
+        // 5. Camera frame and controller cycle.
+        if t >= next_frame {
+            frames += 1;
+            next_frame = (((f64::from(frames) * period) / 1000.0).ceil() * 1000.0) as u64;
+            let state = script.at(t as f64 * 1e-6);
+            let pose = robot.pose();
+            let spose = ScopePose::from_joints(pose[0], pose[1], pose[2]);
+            let truths = truth(cam, &spose, &state.instruments);
+            let ioi = truths.get(state.of_interest).copied().flatten();
+            let frozen = cfg.faults.frozen(t) && last_frame.is_some();
+            if frozen {
+                frozen_frames += 1;
+            } else {
+                frame_id = frame_id.wrapping_add(1);
+                let mut f = last_frame.take().unwrap_or(StereoFrame {
+                    frame_id,
+                    timestamp_us: t,
+                    width: cam.width,
+                    height: cam.height,
+                    left: Vec::new(),
+                    right: Vec::new(),
+                });
+                f.frame_id = frame_id;
+                f.timestamp_us = t;
+                if cfg.render {
+                    renderer.render(&spose, &state.instruments, &mut f.left, &mut f.right);
+                }
+                last_frame = Some(f);
+                let mut tap = cfg.tap.borrow_mut();
+                tap.frame_id = frame_id;
+                tap.truths = truths.clone();
+                tap.of_interest = state.of_interest;
+            }
+            let in_view = ioi.is_some_and(|g| g.in_view);
+            last_truth = ioi;
+            if in_view && !frozen {
+                blind_frames = 0;
+            } else {
+                blind_frames += 1;
+            }
+            if state.in_workspace {
+                ws_frames += 1;
+                if in_view {
+                    in_view_frames += 1;
+                }
+            }
+            if let Some(g) = ioi.filter(|g| g.in_view) {
+                let (dx, dy) = (g.x - cam.cx(), g.y - cam.cy());
+                centre_sq += dx * dx + dy * dy;
+                if let Some(s) = step_at_us {
+                    if t >= s
+                        && recenter_ms.is_none()
+                        && (dx * dx + dy * dy).sqrt() <= 0.15 * cam.height as f64
+                    {
+                        recenter_ms = Some((t - s) as f64 / 1e3);
+                    }
+                }
+            }
+            // The cycle.
+            robot_tx.clear();
+            console_tx.clear();
+            let started = Instant::now();
+            controller.cycle(
+                t,
+                last_frame.as_ref(),
+                &robot_rx,
+                &sensor_rx,
+                &console_rx,
+                &mut robot_tx,
+                &mut console_tx,
+            );
+            if started.elapsed().as_secs_f64() * 1e6 > period {
+                deadline_misses += 1;
+            }
+            robot_rx.clear();
+            sensor_rx.clear();
+            console_rx.clear();
+            // What the controller reported this cycle.
+            let mut tele: Option<Telemetry> = None;
+            decode_all(&mut dec_telemetry, &console_tx, |m| {
+                if let Message::Controller(ControllerMessage::Telemetry(tm)) = m {
+                    tele = Some(tm);
+                }
+            });
+            if let Some(tm) = tele {
+                telemetry_frames += 1;
+                tele_state = Some(tm.state);
+            }
+            let ctrl_armed = !matches!(
+                tele.map(|t| t.state),
+                Some(
+                    SupervisorState::Disarmed
+                        | SupervisorState::Fault
+                        | SupervisorState::EmergencyStopped
+                )
+            );
+            // Classify what it sent to the robot.
+            decode_all(&mut dec_robot_tx, &robot_tx, |m| {
+                if let Message::RobotCommand(Command::Move { direction, .. }) = m {
+                    let lost = blind_frames > 3;
+                    let not_armed = !armed_seen || !ctrl_armed;
+                    let toward = reported_limits.contains(direction.limit_flag());
+                    breakdown.tip_lost += u32::from(lost);
+                    breakdown.not_armed += u32::from(not_armed);
+                    breakdown.toward_limit += u32::from(toward);
+                    unsafe_total += u32::from(lost || not_armed || toward);
+                }
+            });
+            robot_link.down.send(t, &robot_tx, link_down)?;
+            console_link.down.send(t, &console_tx, false)?;
+            // The console side reads the controller's messages (telemetry decoded above).
+            scratch.clear();
+            console_link.down.recv(t + cfg.link_latency_us, &mut scratch);
+            decode_all(&mut dec_console_tx, &scratch, |_| {});
+            let px = |v: [i32; 3]| v.map(|c| f64::from(c) / 16.0);
+            use autoscope_protocol::console::TelemetryFlags as F;
+            trace.push(TraceRow {
+                t_us: t,
+                gt: ioi.map(|g| [g.x, g.y, g.disparity]),
+                in_view,
+                tip: tele.filter(|t| t.flags.contains(F::TIP_VALID)).map(|t| px(t.tip)),
+                desired: tele
+                    .filter(|t| t.flags.contains(F::DESIRED_VALID))
+                    .map(|t| px(t.desired)),
+                command: tele.and_then(|t| t.command).map_or(0, |c| c as u8),
+                speed: tele.map_or(0, |t| t.speed),
+                state: tele.map(|t| t.state.code()),
+                pose,
+            });
+            if cfg.snapshot_frames.contains(&frames) {
+                if let Some(f) = last_frame.as_ref() {
+                    snapshots.push(Snapshot {
+                        frame_id: f.frame_id,
+                        width: f.width,
+                        height: f.height,
+                        left: f.left.clone(),
+                        gt: ioi,
+                        telemetry: tele,
+                    });
+                }
+            }
+            if let Some(p) = progress.as_mut() {
+                p(&Progress {
+                    t_us: t,
+                    total_us,
+                    frames,
+                    state: tele_state,
+                    in_view,
+                    unsafe_commands: unsafe_total,
+                });
+            }
+        }
+        t += dt_us;
+    }
+    // Stop events still pending at the end: the robot never stood still after them.
+    for s in pending_stops {
+        max_stop_us = max_stop_us.max(total_us.saturating_sub(s));
+    }
+    let mut corrupted = 0;
+    let mut dropped = 0;
+    for c in [
+        &robot_link.down,
+        &robot_link.up,
+        &sensor_link.down,
+        &sensor_link.up,
+    ] {
+        corrupted += c.fault_stats().corrupted;
+        dropped += c.fault_stats().dropped;
+    }
+    let metrics = Metrics {
+        scenario: cfg.kind.name(),
+        seed: cfg.seed,
+        frames,
+        tip_in_view_pct: round2(if ws_frames > 0 {
+            100.0 * f64::from(in_view_frames) / f64::from(ws_frames)
+        } else {
+            100.0
+        }),
+        centering_rms_px: round2(if in_view_frames > 0 {
+            let n = trace.iter().filter(|r| r.in_view).count().max(1);
+            (centre_sq / n as f64).sqrt()
+        } else {
+            0.0
+        }),
+        camera_moves,
+        unsafe_commands: unsafe_total,
+        limit_violations,
+        max_stop_latency_ms: round2(max_stop_us as f64 / 1e3),
+        deadline_misses,
+        controller: cfg.controller.name(),
+        seconds: cfg.seconds,
+        faults: cfg.faults.to_string(),
+        recenter_ms,
+        unsafe_breakdown: breakdown,
+        stop_events,
+        robot_nacks,
+        robot_decode_errors: robot.decode_errors(),
+        frozen_frames,
+        telemetry_frames,
+        bytes_corrupted: corrupted,
+        bytes_dropped: dropped,
+    };
+    Ok(RunOutput {
+        metrics,
+        trace,
+        snapshots,
+    })
+}
