@@ -1,0 +1,131 @@
+//! The product under test: the firmware's [`Node`] (wire decoding, [`Controller::step`],
+//! encoding) behind the runner's [`ControllerUnderTest`] interface.
+//!
+//! Its configuration comes from the scenario's camera the way an integrator would derive it
+//! from a calibration: the working disparity is `f b / Z` at the surgeon's working distance,
+//! the disparity range covers an instrument 20 mm in front of the lens, and the movable range
+//! sent with SET_LIMIT is the scenario's.
+
+use autoscope_firmware::cycle::{
+    ConfigError, Controller, ControllerConfig, Frame, FrameViews, ViewMode,
+};
+use autoscope_firmware::heap::leak_memory;
+use autoscope_firmware::image::Rgb8View;
+use autoscope_firmware::node::{CONSOLE_TX_LEN, LinkBytes, Node, ROBOT_TX_LEN};
+use autoscope_firmware::track::{ColorClass, InterestRule, PixelAspect, Range8};
+use rand_pcg::Pcg32;
+
+use crate::camera::CameraConfig;
+use crate::scenario::{ControllerKind, ControllerUnderTest, ScenarioConfig, StereoFrame};
+use crate::surgeon::WORK_Z;
+
+/// Closest instrument distance the disparity range covers, mm.
+pub const NEAREST_Z_MM: f64 = 20.0;
+
+/// The blue marker class of the emulator's second instrument (class 1).
+pub const BLUE_MARKER: ColorClass = ColorClass {
+    r: Range8::new(0, 110),
+    g: Range8::new(0, 140),
+    b: Range8::new(120, 255),
+    s: Range8::new(110, 255),
+};
+
+/// The controller configuration for a scenario's camera, limits and controller kind.
+pub fn firmware_config(cfg: &ScenarioConfig) -> ControllerConfig {
+    firmware_config_for(&cfg.camera, cfg.controller, cfg.frame_rate_hz, cfg.limits)
+}
+
+/// The controller configuration for `camera` (the emulator renders square pixels, also for
+/// its 960 x 1080 eye).
+pub fn firmware_config_for(
+    camera: &CameraConfig,
+    kind: ControllerKind,
+    frame_rate_hz: f64,
+    limits: autoscope_protocol::robot::Limits,
+) -> ControllerConfig {
+    let (w, h) = (camera.width, camera.height);
+    let aspect = PixelAspect::SQUARE;
+    let fb = camera.focal_px * camera.baseline_mm;
+    let working = (fb / WORK_Z) as f32;
+    let max_disp = ((fb / NEAREST_Z_MM).ceil() as u16).div_ceil(16).clamp(1, 16) * 16;
+    let mut c = ControllerConfig::for_eye(w, h, aspect, max_disp, working);
+    c.track.classes[1] = BLUE_MARKER;
+    c.track.n_classes = 2;
+    c.track.interest = InterestRule::LastMoved;
+    c.safety.limits = limits;
+    c.safety.frame_period_us = (1e6 / frame_rate_hz).round() as u64;
+    if kind == ControllerKind::Fixed {
+        c.mode = ViewMode::Fixed([(w as f32 - 1.0) / 2.0, (h as f32 - 1.0) / 2.0, working]);
+    }
+    c
+}
+
+/// The firmware controller: a [`Node`] over leaked fixed memory (one allocation per run; the
+/// cycle itself never allocates).
+pub struct FirmwareController {
+    node: Node<'static, Pcg32>,
+    robot_buf: [u8; ROBOT_TX_LEN],
+    console_buf: Box<[u8]>,
+}
+
+impl FirmwareController {
+    /// A controller for the scenario `cfg`, seeded from the scenario's seed.
+    pub fn new(cfg: &ScenarioConfig) -> Result<Self, ConfigError> {
+        Self::with_config(firmware_config(cfg), cfg.seed)
+    }
+
+    /// A controller with an explicit configuration.
+    pub fn with_config(config: ControllerConfig, seed: u64) -> Result<Self, ConfigError> {
+        let mem = leak_memory(&config);
+        let ctl = Controller::new(config, mem, Pcg32::new(seed, 0x0a02_bdbf_7bb3_c0a7))?;
+        Ok(Self {
+            node: Node::new(ctl),
+            robot_buf: [0; ROBOT_TX_LEN],
+            console_buf: vec![0u8; CONSOLE_TX_LEN].into_boxed_slice(),
+        })
+    }
+
+    /// The wrapped node (statistics, the controller).
+    pub fn node(&self) -> &Node<'static, Pcg32> {
+        &self.node
+    }
+}
+
+fn views(f: &StereoFrame) -> Option<Frame<'_>> {
+    let left = Rgb8View::packed(&f.left, f.width, f.height).ok()?;
+    let right = Rgb8View::packed(&f.right, f.width, f.height).ok()?;
+    Some(Frame {
+        id: f.frame_id,
+        timestamp_us: f.timestamp_us,
+        views: FrameViews::Stereo { left, right },
+    })
+}
+
+impl ControllerUnderTest for FirmwareController {
+    fn cycle(
+        &mut self,
+        now_us: u64,
+        frame: Option<&StereoFrame>,
+        robot_rx: &[u8],
+        sensor_rx: &[u8],
+        console_rx: &[u8],
+        robot_tx: &mut Vec<u8>,
+        console_tx: &mut Vec<u8>,
+    ) {
+        // A frame whose buffers do not match its size is not a frame (never half-used).
+        let frame = frame.and_then(views);
+        let out = self.node.cycle(
+            now_us,
+            frame,
+            LinkBytes {
+                robot: robot_rx,
+                sensor: sensor_rx,
+                console: console_rx,
+            },
+            &mut self.robot_buf,
+            &mut self.console_buf,
+        );
+        robot_tx.extend_from_slice(&self.robot_buf[..out.robot_len]);
+        console_tx.extend_from_slice(&self.console_buf[..out.console_len]);
+    }
+}
