@@ -42,6 +42,9 @@ pub enum ViewMode {
     Fixed([f32; 3]),
 }
 
+/// Points along the tracked marker where the tip's disparity is measured.
+const TIP_SAMPLES: usize = 4;
+
 /// Every parameter of the controller.
 #[derive(Debug, Clone)]
 pub struct ControllerConfig {
@@ -509,17 +512,42 @@ impl<'m, R: RngCore> Controller<'m, R> {
             let db = (b.tip[0] - inst.x).abs() + (b.tip[1] - inst.y).abs();
             da.total_cmp(&db)
         })?;
-        let sx = 0.5 * (det.tip[0] + det.centroid[0]);
-        let sy = 0.5 * (det.tip[1] + det.centroid[1]);
-        let (w, h) = (self.config.eye_width, self.config.eye_height);
-        if !(sx.is_finite() && sy.is_finite()) {
+        // Where to measure the disparity: the tip itself lies on a depth edge (tip against
+        // tissue) and the marker's inside is uniform, so a few points along the axis just
+        // inside the tip, where the window holds the marker's distal end and side edges; failing
+        // those, the marker's proximal end (its edge against the dark shaft; nearer or farther
+        // than the tip by the marker's depth extent, better than no depth at all).
+        let (tx, ty) = (det.tip[0], det.tip[1]);
+        let (cx, cy) = (det.centroid[0], det.centroid[1]);
+        let (ux, uy) = (cx - tx, cy - ty);
+        let len = libm::sqrtf(ux * ux + uy * uy);
+        if !(len.is_finite() && len > 0.0 && tx.is_finite() && ty.is_finite()) {
             return None;
         }
-        let px = (sx.max(0.0) as usize).min(w - 1);
-        let py = (sy.max(0.0) as usize).min(h - 1);
+        let (ux, uy) = (ux / len, uy / len);
+        let r = f32::from(self.config.tip.radius);
+        let (w, h) = (self.config.eye_width, self.config.eye_height);
+        let pixel = |(sx, sy): (f32, f32)| {
+            (sx >= 0.0 && sy >= 0.0 && (sx as usize) < w && (sy as usize) < h)
+                .then_some((sx as usize, sy as usize))
+        };
+        let mut near_tip = heapless::Vec::<(usize, usize), TIP_SAMPLES>::new();
+        for k in [r - 1.0, r + 1.0, r + 3.0, r + 5.0] {
+            if k < len
+                && let Some(p) = pixel((tx + ux * k, ty + uy * k))
+            {
+                let _ = near_tip.push(p);
+            }
+        }
+        let proximal = pixel((2.0 * cx - tx, 2.0 * cy - ty));
         let d = match f.views {
-            FrameViews::Stereo { .. } => self.stereo_disparity(px, py),
-            FrameViews::LeftDepth { depth, .. } => median_depth(&depth, px, py, 2),
+            FrameViews::Stereo { .. } => self
+                .stereo_disparity(&near_tip)
+                .or_else(|| self.stereo_disparity(proximal.as_slice())),
+            FrameViews::LeftDepth { depth, .. } => near_tip
+                .iter()
+                .chain(proximal.as_slice())
+                .find_map(|&(px, py)| median_depth(&depth, px, py, 2)),
         }?;
         let max_d = f32::from(self.config.tip.max_disp);
         if !(d.is_finite() && (0.0..=max_d).contains(&d)) {
@@ -528,16 +556,32 @@ impl<'m, R: RngCore> Controller<'m, R> {
         Some((inst.id, [inst.x, inst.y, d], inst.confidence))
     }
 
-    /// The tip fast path at full resolution, else the dense half-resolution map.
-    fn stereo_disparity(&self, px: usize, py: usize) -> Option<f32> {
+    /// The tip fast path at full resolution: the median of the confident, left-right
+    /// consistent measurements at `pixels`; else the dense half-resolution map at the first of
+    /// them that has one.
+    fn stereo_disparity(&self, pixels: &[(usize, usize)]) -> Option<f32> {
         let (w, h) = (self.config.eye_width, self.config.eye_height);
         let left = Gray8View::packed(self.mem.gray_left, w, h).ok()?;
         let right = Gray8View::packed(self.mem.gray_right, w, h).ok()?;
-        if let Ok(t) = stereo::tip_disparity(&left, &right, px as u32, py as u32, &self.config.tip)
-            && t.consistent
-            && t.confidence.to_num::<f32>() >= self.config.tip_min_confidence
-        {
-            return Some(t.disparity.to_num::<f32>());
+        let mut found = heapless::Vec::<f32, TIP_SAMPLES>::new();
+        for &(px, py) in pixels {
+            if let Ok(t) =
+                stereo::tip_disparity(&left, &right, px as u32, py as u32, &self.config.tip)
+                && t.consistent
+                && t.confidence.to_num::<f32>() >= self.config.tip_min_confidence
+            {
+                let _ = found.push(t.disparity.to_num::<f32>());
+            }
+        }
+        if !found.is_empty() {
+            found.sort_unstable_by(f32::total_cmp);
+            let n = found.len();
+            let mid = if n % 2 == 1 {
+                found[n / 2]
+            } else {
+                0.5 * (found[n / 2 - 1] + found[n / 2])
+            };
+            return Some(mid);
         }
         let (hw, hh) = ((w / 2).max(1), (h / 2).max(1));
         let map = self.mem.disparity.get(..hw * hh)?;
@@ -545,7 +589,9 @@ impl<'m, R: RngCore> Controller<'m, R> {
             let v = *map.get(y * hw + x)?;
             (v != stereo::INVALID_DISPARITY).then_some(f32::from(v) / 16.0 * 2.0)
         };
-        median_window(hw, hh, px / 2, py / 2, 2, depth_like)
+        pixels
+            .iter()
+            .find_map(|&(px, py)| median_window(hw, hh, px / 2, py / 2, 2, depth_like))
     }
 
     fn prepare_stereo(&mut self, left: &Rgb8View<'_>, right: &Rgb8View<'_>) -> bool {

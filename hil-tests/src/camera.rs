@@ -216,7 +216,11 @@ pub struct InstrumentTruth {
 }
 
 /// Ground truth of every instrument (None: not in the scene, or behind the camera).
-pub fn truth(cfg: &CameraConfig, pose: &ScopePose, instruments: &[Instrument]) -> Vec<Option<InstrumentTruth>> {
+pub fn truth(
+    cfg: &CameraConfig,
+    pose: &ScopePose,
+    instruments: &[Instrument],
+) -> Vec<Option<InstrumentTruth>> {
     instruments
         .iter()
         .map(|ins| {
@@ -339,6 +343,20 @@ impl Tissue {
         out
     }
 
+    /// The height channel alone (the ray-surface iterations need nothing else).
+    fn sample_height(&self, x: f64, y: f64) -> f32 {
+        let half = TEX as f64 * TEXEL_MM / 2.0;
+        let u = ((x + half) / TEXEL_MM).clamp(0.0, (TEX - 2) as f64);
+        let v = ((y + half) / TEXEL_MM).clamp(0.0, (TEX - 2) as f64);
+        let (iu, iv) = (u as usize, v as usize);
+        let (fu, fv) = ((u - iu as f64) as f32, (v - iv as f64) as f32);
+        let at = |i: usize| self.tex[i][3];
+        let top = at(iv * TEX + iu) + (at(iv * TEX + iu + 1) - at(iv * TEX + iu)) * fu;
+        let bot =
+            at((iv + 1) * TEX + iu) + (at((iv + 1) * TEX + iu + 1) - at((iv + 1) * TEX + iu)) * fu;
+        top + (bot - top) * fv
+    }
+
     /// Height of the surface at world (x, y), mm (for scripts that keep tips above it).
     pub fn surface_z(&self, x: f64, y: f64) -> f64 {
         self.plane_z + f64::from(self.sample(x, y)[3])
@@ -352,6 +370,94 @@ pub struct StereoRenderer {
     /// The tissue.
     pub tissue: Tissue,
     noise: SplitMix64,
+    gain_lut: Vec<f64>,
+}
+
+/// Resolution of the light falloff table.
+const GAIN_STEPS_PER_MM: f64 = 8.0;
+/// Distance the table covers, mm (beyond it the clamp holds the gain at 0.25).
+const GAIN_MAX_MM: f64 = 1000.0;
+
+/// Per-frame constants of one instrument's ray intersection.
+struct InstrumentGeom {
+    ins: Instrument,
+    /// Unit axis, trocar to tip.
+    u: V3,
+    len: f64,
+    /// sin and cos of the tip cone's half angle.
+    sa: f64,
+    ca: f64,
+    /// Per eye (left, right): a pixel box `[x0, x1, y0, y1]` outside which no ray can hit it
+    /// (None: it cannot be seen by that eye).
+    boxes: [Option<[f64; 4]>; 2],
+}
+
+impl InstrumentGeom {
+    fn new(ins: &Instrument) -> Option<Self> {
+        let axis = sub(ins.tip, ins.trocar);
+        let len = dot(axis, axis).sqrt();
+        if len <= 0.0 || !len.is_finite() {
+            return None;
+        }
+        let (sa, ca) = (ins.radius_mm / TIP_CONE_MM).atan().sin_cos();
+        Some(Self {
+            ins: *ins,
+            u: scale(axis, 1.0 / len),
+            len,
+            sa,
+            ca,
+            boxes: [None; 2],
+        })
+    }
+
+    /// A conservative image box of the instrument seen by the eye at scope-frame x offset
+    /// `eye_x_mm`. The axis is clipped to depths beyond `r + 0.5` mm (nearer than that the
+    /// instrument would touch the lens); both endpoints project in front of the camera, so the
+    /// projected axis is the segment between them, and every surface point (within `r` of the
+    /// axis, depth at least `z - r`) projects within `f r (1 + tan) / (z_min - r)` of it,
+    /// `tan` the largest `|xy| / z` of the endpoints.
+    fn image_box(&self, cfg: &CameraConfig, pose: &ScopePose, eye_x_mm: f64) -> Option<[f64; 4]> {
+        let r = self.ins.radius_mm;
+        let zc = r + 0.5;
+        let cam = |p: V3| {
+            let c = pose.to_camera(p);
+            [c[0] - eye_x_mm, c[1], c[2]]
+        };
+        let (mut a, mut b) = (cam(self.ins.trocar), cam(self.ins.tip));
+        if a[2] < zc && b[2] < zc {
+            return None;
+        }
+        let lerp = |p: V3, q: V3| {
+            let t = (zc - p[2]) / (q[2] - p[2]);
+            add(p, scale(sub(q, p), t))
+        };
+        if a[2] < zc {
+            a = lerp(a, b);
+        } else if b[2] < zc {
+            b = lerp(b, a);
+        }
+        let f = cfg.focal_px;
+        let (pa, pb) = ([a[0] / a[2], a[1] / a[2]], [b[0] / b[2], b[1] / b[2]]);
+        let tan = pa[0].hypot(pa[1]).max(pb[0].hypot(pb[1]));
+        let m = f * r * (1.0 + tan) / (a[2].min(b[2]) - r) + 2.0;
+        let (x0, x1) = (
+            pa[0].min(pb[0]) * f + cfg.cx(),
+            pa[0].max(pb[0]) * f + cfg.cx(),
+        );
+        let (y0, y1) = (
+            pa[1].min(pb[1]) * f + cfg.cy(),
+            pa[1].max(pb[1]) * f + cfg.cy(),
+        );
+        let bx = [x0 - m, x1 + m, y0 - m, y1 + m];
+        bx.iter().all(|v| v.is_finite()).then_some(bx)
+    }
+
+    fn covers(&self, eye: usize, i: usize, j: usize) -> bool {
+        self.boxes[eye].is_some_and(|b| {
+            let (x, y) = (i as f64, j as f64);
+            x >= b[0] && x <= b[1] && y >= b[2] && y <= b[3]
+        })
+    }
 }
 
 struct Hit {
@@ -363,29 +469,48 @@ impl StereoRenderer {
     /// A renderer with tissue at mean depth `plane_z` mm; `seed` drives texture and noise.
     pub fn new(cfg: CameraConfig, seed: u64, plane_z: f64) -> Self {
         Self {
-            cfg,
+            gain_lut: (0..=(GAIN_MAX_MM * GAIN_STEPS_PER_MM) as usize)
+                .map(|i| Self::gain_exact(cfg.light_ref_mm, i as f64 / GAIN_STEPS_PER_MM))
+                .collect(),
             tissue: Tissue::new(seed, plane_z),
             noise: SplitMix64::derive(seed, 0xCA3E),
+            cfg,
         }
     }
 
+    /// Light falloff `(ref / dist)^1.2`, clamped to 0.25..=1.3, from a table (a `powf` per
+    /// ray was a fifth of the render time); linear between entries 1/8 mm apart.
     fn gain(&self, dist: f64) -> f64 {
-        (self.cfg.light_ref_mm / dist.max(1.0)).powf(1.2).clamp(0.25, 1.3)
+        let x = (dist.max(1.0) * GAIN_STEPS_PER_MM).min((self.gain_lut.len() - 2) as f64);
+        let i = x as usize;
+        let f = x - i as f64;
+        self.gain_lut[i] + (self.gain_lut[i + 1] - self.gain_lut[i]) * f
     }
 
-    fn shade_ray(&self, o: V3, d: V3, instruments: &[Instrument]) -> [f64; 3] {
+    fn gain_exact(light_ref_mm: f64, dist: f64) -> f64 {
+        (light_ref_mm / dist.max(1.0)).powf(1.2).clamp(0.25, 1.3)
+    }
+
+    fn shade_ray(
+        &self,
+        o: V3,
+        d: V3,
+        instruments: &[InstrumentGeom],
+        (eye, i, j): (usize, usize, usize),
+    ) -> [f64; 3] {
         let dl = dot(d, d).sqrt();
         let l = scale(d, -1.0 / dl); // toward the light at the scope tip (coaxial)
         let mut best: Option<Hit> = None;
         // Tissue.
         if d[2] > 1e-9 {
             let pz = self.tissue.plane_z;
-            let mut t = (pz - o[2]) / d[2];
+            let inv_dz = 1.0 / d[2];
+            let mut t = (pz - o[2]) * inv_dz;
             if t > 0.0 {
                 for _ in 0..3 {
                     let p = add(o, scale(d, t));
-                    let h = f64::from(self.tissue.sample(p[0], p[1])[3]);
-                    t = (pz + h - o[2]) / d[2];
+                    let h = f64::from(self.tissue.sample_height(p[0], p[1]));
+                    t = (pz + h - o[2]) * inv_dz;
                 }
                 let p = add(o, scale(d, t));
                 let s = self.tissue.sample(p[0], p[1]);
@@ -404,13 +529,8 @@ impl StereoRenderer {
                 });
             }
         }
-        for ins in instruments {
-            let axis = sub(ins.tip, ins.trocar);
-            let len = dot(axis, axis).sqrt();
-            if len <= 0.0 {
-                continue;
-            }
-            let u = scale(axis, 1.0 / len);
+        for geom in instruments.iter().filter(|g| g.covers(eye, i, j)) {
+            let (ins, u, len) = (&geom.ins, geom.u, geom.len);
             let r2 = ins.radius_mm * ins.radius_mm;
             let w = sub(o, ins.trocar);
             let du = dot(d, u);
@@ -435,7 +555,7 @@ impl StereoRenderer {
                 }
             }
             // The pointed distal end: a cone with its apex at the tip, axis -u.
-            let (sa, ca) = (ins.radius_mm / TIP_CONE_MM).atan().sin_cos();
+            let (sa, ca) = (geom.sa, geom.ca);
             let k = ca * ca;
             let wp = sub(o, ins.tip);
             let (da, wa) = (-du, -dot(wp, u));
@@ -454,7 +574,7 @@ impl StereoRenderer {
                 }
             }
             for t in roots {
-                if !(t > 0.0) || cand.is_some_and(|(tc, _, _)| tc <= t) {
+                if t.is_nan() || t <= 0.0 || cand.is_some_and(|(tc, _, _)| tc <= t) {
                     continue;
                 }
                 let v = add(wp, scale(d, t));
@@ -487,6 +607,9 @@ impl StereoRenderer {
     }
 
     /// Renders the left and right RGB8 images (packed, `width * height * 3` bytes each).
+    ///
+    /// Rows are shaded on up to [`RENDER_THREADS`] threads; each row's sensor noise comes from
+    /// its own stream (frame, eye, row), so the pixels do not depend on the thread count.
     pub fn render(
         &mut self,
         pose: &ScopePose,
@@ -495,33 +618,71 @@ impl StereoRenderer {
         right: &mut Vec<u8>,
     ) {
         let (w, h) = (self.cfg.width, self.cfg.height);
-        let (f, cx, cy) = (self.cfg.focal_px, self.cfg.cx(), self.cfg.cy());
         let half_b = self.cfg.baseline_mm / 2.0;
-        let sigma = self.cfg.noise_sigma;
-        // Triangular noise from two bytes: std of (a + b - 255) is 255 / sqrt(6) = 104.1.
-        let nk = sigma / 104.1;
+        let mut geoms: Vec<InstrumentGeom> =
+            instruments.iter().filter_map(InstrumentGeom::new).collect();
+        for g in &mut geoms {
+            g.boxes = [
+                g.image_box(&self.cfg, pose, -half_b),
+                g.image_box(&self.cfg, pose, half_b),
+            ];
+        }
+        let frame_seed = self.noise.next_raw();
+        let threads = std::thread::available_parallelism()
+            .map_or(1, |n| n.get())
+            .clamp(1, RENDER_THREADS);
+        let this = &*self;
         for (eye, buf) in [(-1.0, &mut *left), (1.0, &mut *right)] {
             buf.clear();
             buf.resize(w * h * 3, 0);
-            let o = add(pose.origin, scale(pose.x, eye * half_b));
-            for j in 0..h {
-                let dy = (j as f64 - cy) / f;
-                let row = add(pose.z, scale(pose.y, dy));
-                for i in 0..w {
-                    let dx = (i as f64 - cx) / f;
-                    let d = add(row, scale(pose.x, dx));
-                    let rgb = self.shade_ray(o, d, instruments);
-                    let r = self.noise.next().to_le_bytes();
-                    let px = &mut buf[(j * w + i) * 3..(j * w + i) * 3 + 3];
-                    for k in 0..3 {
-                        let n = (f64::from(r[2 * k]) + f64::from(r[2 * k + 1]) - 255.0) * nk;
-                        px[k] = (rgb[k] + n).round().clamp(0.0, 255.0) as u8;
-                    }
+            let rows_per = h.div_ceil(threads).max(1);
+            std::thread::scope(|sc| {
+                for (part, chunk) in buf.chunks_mut(rows_per * w * 3).enumerate() {
+                    let geoms = &geoms;
+                    sc.spawn(move || {
+                        for (r, row) in chunk.chunks_mut(w * 3).enumerate() {
+                            let j = part * rows_per + r;
+                            this.render_row(pose, geoms, eye, j, frame_seed, row);
+                        }
+                    });
                 }
+            });
+        }
+    }
+
+    fn render_row(
+        &self,
+        pose: &ScopePose,
+        geoms: &[InstrumentGeom],
+        eye: f64,
+        j: usize,
+        frame_seed: u64,
+        out: &mut [u8],
+    ) {
+        let (f, cx, cy) = (self.cfg.focal_px, self.cfg.cx(), self.cfg.cy());
+        let half_b = self.cfg.baseline_mm / 2.0;
+        // Triangular noise from two bytes: std of (a + b - 255) is 255 / sqrt(6) = 104.1.
+        let nk = self.cfg.noise_sigma / 104.1;
+        let o = add(pose.origin, scale(pose.x, eye * half_b));
+        let dy = (j as f64 - cy) / f;
+        let row = add(pose.z, scale(pose.y, dy));
+        let stream = ((j as u64) << 1) | u64::from(eye > 0.0);
+        let mut noise = SplitMix64::derive(frame_seed, stream);
+        for (i, px) in out.chunks_exact_mut(3).enumerate() {
+            let dx = (i as f64 - cx) / f;
+            let d = add(row, scale(pose.x, dx));
+            let rgb = self.shade_ray(o, d, geoms, (usize::from(eye > 0.0), i, j));
+            let r = noise.next_raw().to_le_bytes();
+            for k in 0..3 {
+                let n = (f64::from(r[2 * k]) + f64::from(r[2 * k + 1]) - 255.0) * nk;
+                px[k] = (rgb[k] + n).round().clamp(0.0, 255.0) as u8;
             }
         }
     }
 }
+
+/// Most threads [`StereoRenderer::render`] uses.
+pub const RENDER_THREADS: usize = 4;
 
 /// Packs a left and a right image into one side-by-side RGB8 frame (`2 width x height`).
 pub fn side_by_side(left: &[u8], right: &[u8], width: usize, height: usize) -> Vec<u8> {

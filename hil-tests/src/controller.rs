@@ -32,7 +32,14 @@ pub const BLUE_MARKER: ColorClass = ColorClass {
 
 /// The controller configuration for a scenario's camera, limits and controller kind.
 pub fn firmware_config(cfg: &ScenarioConfig) -> ControllerConfig {
-    firmware_config_for(&cfg.camera, cfg.controller, cfg.frame_rate_hz, cfg.limits)
+    let working_mm = WORK_Z - cfg.robot.initial[2];
+    firmware_config_for(
+        &cfg.camera,
+        cfg.controller,
+        cfg.frame_rate_hz,
+        cfg.limits,
+        working_mm,
+    )
 }
 
 /// The controller configuration for `camera` (the emulator renders square pixels, also for
@@ -42,16 +49,23 @@ pub fn firmware_config_for(
     kind: ControllerKind,
     frame_rate_hz: f64,
     limits: autoscope_protocol::robot::Limits,
+    working_distance_mm: f64,
 ) -> ControllerConfig {
     let (w, h) = (camera.width, camera.height);
     let aspect = PixelAspect::SQUARE;
     let fb = camera.focal_px * camera.baseline_mm;
-    let working = (fb / WORK_Z) as f32;
-    let max_disp = ((fb / NEAREST_Z_MM).ceil() as u16).div_ceil(16).clamp(1, 16) * 16;
+    let working = (fb / working_distance_mm.max(NEAREST_Z_MM)) as f32;
+    let max_disp = ((fb / NEAREST_Z_MM).ceil() as u16)
+        .div_ceil(16)
+        .clamp(1, 16)
+        * 16;
     let mut c = ControllerConfig::for_eye(w, h, aspect, max_disp, working);
     c.track.classes[1] = BLUE_MARKER;
     c.track.n_classes = 2;
     c.track.interest = InterestRule::LastMoved;
+    // A 10 mm marker on a 5 mm shaft seen at an angle is only about 1.2 times longer than
+    // wide; the default 1.5 is for the long bands of the reference frames.
+    c.track.min_elongation = 1.1;
     c.safety.limits = limits;
     c.safety.frame_period_us = (1e6 / frame_rate_hz).round() as u64;
     if kind == ControllerKind::Fixed {

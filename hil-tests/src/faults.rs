@@ -184,9 +184,10 @@ impl FromStr for FaultSpec {
                     }
                     "outage" => out.outages.push(window(item, v, "outage=MS@S")?),
                     "freeze" => out.freezes.push(window(item, v, "freeze=MS@S")?),
-                    "sensor-dropout" => out
-                        .sensor_dropouts
-                        .push(window(item, v, "sensor-dropout=MS@S")?),
+                    "sensor-dropout" => {
+                        out.sensor_dropouts
+                            .push(window(item, v, "sensor-dropout=MS@S")?)
+                    }
                     "disconnect" => return Err(form("disconnect@S")),
                     "estop" => return Err(form("estop@S")),
                     "nan" => return Err(form("nan@S")),
@@ -351,7 +352,7 @@ impl ByteInjector {
             }
             if self.rng.chance(self.corrupt) {
                 self.stats.corrupted += 1;
-                out.push(b ^ (1u8 << (self.rng.next() % 8)));
+                out.push(b ^ (1u8 << (self.rng.next_raw() % 8)));
             } else {
                 out.push(b);
             }

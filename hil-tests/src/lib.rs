@@ -1,13 +1,14 @@
 //! Autoscope hardware-in-the-loop emulator.
 #![warn(missing_docs)]
 
+pub mod bench;
 pub mod camera;
-pub mod rng;
-pub mod robot;
+pub mod controller;
 pub mod faults;
 pub mod link;
-pub mod surgeon;
-pub mod scenario;
-pub mod controller;
 pub mod oracle;
 pub mod plot;
+pub mod rng;
+pub mod robot;
+pub mod scenario;
+pub mod surgeon;

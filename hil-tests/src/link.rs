@@ -274,9 +274,12 @@ mod tests {
 
     #[test]
     fn pty_round_trip_of_protocol_frames_both_ways() {
-        let (mut down, mut up) =
-            Channel::pty_pair(("down", "up"), 1_000, (ByteInjector::clean(), ByteInjector::clean()))
-                .unwrap();
+        let (mut down, mut up) = Channel::pty_pair(
+            ("down", "up"),
+            1_000,
+            (ByteInjector::clean(), ByteInjector::clean()),
+        )
+        .unwrap();
         assert!(down.is_pty() && up.is_pty());
         let mut wire = Vec::new();
         for seq in 0..50u16 {

@@ -15,13 +15,15 @@ use clap::{Parser, Subcommand, ValueEnum};
 use autoscope_hil::controller::FirmwareController;
 use autoscope_hil::link::Transport;
 use autoscope_hil::plot;
-use autoscope_hil::scenario::{
-    self, ControllerKind, Progress, RunOutput, ScenarioConfig,
-};
+use autoscope_hil::scenario::{self, ControllerKind, Progress, RunOutput, ScenarioConfig};
 use autoscope_hil::surgeon::ScenarioKind;
 
 #[derive(Parser)]
-#[command(name = "autoscope-hil", version, about = "Autoscope hardware-in-the-loop emulator")]
+#[command(
+    name = "autoscope-hil",
+    version,
+    about = "Autoscope hardware-in-the-loop emulator"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Cmd,
@@ -69,6 +71,21 @@ enum Cmd {
         /// Print the scores as one JSON object.
         #[arg(long)]
         json: bool,
+        /// Also write the per-frame trace (truth, telemetry, command, pose) as CSV.
+        #[arg(long)]
+        trace: Option<PathBuf>,
+    },
+    /// Time the full controller cycle on rendered 960x1080-per-eye side-by-side frames.
+    BenchCycle {
+        /// Cycles to time.
+        #[arg(long, default_value_t = 300)]
+        frames: u32,
+        /// Seed of the rendered scene and the controller.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Print one JSON object `{"frames","median_ms","p99_ms","max_ms",...}`.
+        #[arg(long)]
+        json: bool,
     },
     /// Run the closed loop with the attractor and the fixed baseline, print both, write PNGs.
     Demo {
@@ -104,7 +121,10 @@ fn config(
 ) -> Result<ScenarioConfig, String> {
     let kind = ScenarioKind::from_name(scenario).ok_or_else(|| {
         let names: Vec<_> = ScenarioKind::ALL.iter().map(|k| k.name()).collect();
-        format!("unknown scenario `{scenario}` (known: {})", names.join(", "))
+        format!(
+            "unknown scenario `{scenario}` (known: {})",
+            names.join(", ")
+        )
     })?;
     let mut cfg = ScenarioConfig::new(kind, seed);
     if let Some(s) = seconds {
@@ -156,9 +176,15 @@ fn main() -> ExitCode {
             controller,
             pty,
             json,
+            trace,
         } => {
-            let mut cfg = match config(&scenario, seed, seconds, faults.as_deref(), controller.into())
-            {
+            let mut cfg = match config(
+                &scenario,
+                seed,
+                seconds,
+                faults.as_deref(),
+                controller.into(),
+            ) {
                 Ok(c) => c,
                 Err(e) => return fail(e),
             };
@@ -169,6 +195,11 @@ fn main() -> ExitCode {
                 Ok(o) => o,
                 Err(e) => return fail(e),
             };
+            if let Some(p) = trace
+                && let Err(e) = plot::write_trace_csv(&p, &out.trace)
+            {
+                return fail(format!("{}: {e}", p.display()));
+            }
             if json {
                 match serde_json::to_string(&out.metrics) {
                     Ok(s) => println!("{s}"),
@@ -183,11 +214,38 @@ fn main() -> ExitCode {
             ExitCode::SUCCESS
         }
         Cmd::Demo { seconds, seed, out } => demo(seconds, seed, &out),
+        Cmd::BenchCycle { frames, seed, json } => {
+            if !(1..=100_000).contains(&frames) {
+                return fail(format!("--frames {frames}: must be within 1..=100000"));
+            }
+            eprintln!(
+                "rendering {} frames of 960x1080 per eye...",
+                autoscope_hil::bench::DISTINCT_FRAMES
+            );
+            let rendered = autoscope_hil::bench::render_frames(seed);
+            let r = match autoscope_hil::bench::run(&rendered, frames, seed) {
+                Ok(r) => r,
+                Err(e) => return fail(e),
+            };
+            if json {
+                match serde_json::to_string(&r) {
+                    Ok(s) => println!("{s}"),
+                    Err(e) => return fail(e),
+                }
+            } else {
+                println!(
+                    "{} cycles at {}x{} per eye: median {:.2} ms, p99 {:.2} ms, max {:.2} ms",
+                    r.frames, r.eye_width, r.eye_height, r.median_ms, r.p99_ms, r.max_ms
+                );
+            }
+            ExitCode::SUCCESS
+        }
     }
 }
 
 fn print_metrics(runs: &[&RunOutput]) {
-    let rows: [(&str, fn(&scenario::Metrics) -> String); 11] = [
+    type Row = (&'static str, fn(&scenario::Metrics) -> String);
+    let rows: [Row; 11] = [
         ("controller", |m| m.controller.to_string()),
         ("frames", |m| m.frames.to_string()),
         ("tip_in_view_pct", |m| format!("{:.2}", m.tip_in_view_pct)),
@@ -195,7 +253,9 @@ fn print_metrics(runs: &[&RunOutput]) {
         ("camera_moves", |m| m.camera_moves.to_string()),
         ("unsafe_commands", |m| m.unsafe_commands.to_string()),
         ("limit_violations", |m| m.limit_violations.to_string()),
-        ("max_stop_latency_ms", |m| format!("{:.2}", m.max_stop_latency_ms)),
+        ("max_stop_latency_ms", |m| {
+            format!("{:.2}", m.max_stop_latency_ms)
+        }),
         ("deadline_misses", |m| m.deadline_misses.to_string()),
         ("recenter_ms", |m| {
             m.recenter_ms.map_or("-".into(), |r| format!("{r:.0}"))
@@ -227,7 +287,7 @@ fn demo(seconds: f64, seed: u64, out: &std::path::Path) -> ExitCode {
         let n = (seconds * cfg.frame_rate_hz) as u32;
         cfg.snapshot_frames = vec![n / 4, n / 2, 3 * n / 4];
         let mut bar = |p: &Progress| {
-            if p.frames % 3 != 0 {
+            if !p.frames.is_multiple_of(3) {
                 return;
             }
             let frac = p.t_us as f64 / p.total_us.max(1) as f64;

@@ -9,8 +9,7 @@ use autoscope_protocol::console::{
 };
 use autoscope_protocol::robot::{Command, Direction, Limits, Reply, Status};
 use autoscope_protocol::{
-    CONTROL_LINK_ENCODED_LEN, FeedResult, FrameDecoder, MAX_WIRE_LEN, Message, MessageType,
-    encode,
+    CONTROL_LINK_ENCODED_LEN, FeedResult, FrameDecoder, MAX_WIRE_LEN, Message, MessageType, encode,
 };
 
 use crate::camera::CameraConfig;
@@ -78,19 +77,39 @@ impl OracleController {
         let keep = |d: Option<Direction>, axis: &[Direction]| d.is_some_and(|d| axis.contains(&d));
         let horiz = [Direction::Left, Direction::Right];
         let vert = [Direction::Up, Direction::Down];
-        let th_x = if keep(self.moving, &horiz) { SETTLE_PX } else { DEAD_BAND_PX };
-        let th_y = if keep(self.moving, &vert) { SETTLE_PX } else { DEAD_BAND_PX };
+        let th_x = if keep(self.moving, &horiz) {
+            SETTLE_PX
+        } else {
+            DEAD_BAND_PX
+        };
+        let th_y = if keep(self.moving, &vert) {
+            SETTLE_PX
+        } else {
+            DEAD_BAND_PX
+        };
         let speed = |e: f64| (e.abs() * 4.0).clamp(80.0, 1000.0) as u16;
         if ex.abs() > th_x && ex.abs() >= ey.abs() {
-            let d = if ex > 0.0 { Direction::Right } else { Direction::Left };
+            let d = if ex > 0.0 {
+                Direction::Right
+            } else {
+                Direction::Left
+            };
             return Some((d, speed(ex)));
         }
         if ey.abs() > th_y {
-            let d = if ey > 0.0 { Direction::Down } else { Direction::Up };
+            let d = if ey > 0.0 {
+                Direction::Down
+            } else {
+                Direction::Up
+            };
             return Some((d, speed(ey)));
         }
         if ex.abs() > th_x {
-            let d = if ex > 0.0 { Direction::Right } else { Direction::Left };
+            let d = if ex > 0.0 {
+                Direction::Right
+            } else {
+                Direction::Left
+            };
             return Some((d, speed(ex)));
         }
         if depth < 32.0 {

@@ -179,7 +179,14 @@ impl Canvas {
         let h = 12.0;
         for s in [-1.0, 1.0] {
             let (px, py) = (-uy * s, ux * s);
-            self.line(x1, y1, x1 - h * ux + 0.6 * h * px, y1 - h * uy + 0.6 * h * py, 3, c);
+            self.line(
+                x1,
+                y1,
+                x1 - h * ux + 0.6 * h * px,
+                y1 - h * uy + 0.6 * h * py,
+                3,
+                c,
+            );
         }
     }
 
@@ -226,10 +233,18 @@ pub fn snapshot_canvas(s: &Snapshot) -> Canvas {
     if let Some(t) = s.telemetry {
         use autoscope_protocol::console::TelemetryFlags as F;
         if t.flags.contains(F::TIP_VALID) {
-            c.cross(f64::from(t.tip[0]) / 16.0, f64::from(t.tip[1]) / 16.0, 10.0, color::GREEN);
+            c.cross(
+                f64::from(t.tip[0]) / 16.0,
+                f64::from(t.tip[1]) / 16.0,
+                10.0,
+                color::GREEN,
+            );
         }
         if t.flags.contains(F::DESIRED_VALID) {
-            let (dx, dy) = (f64::from(t.desired[0]) / 16.0, f64::from(t.desired[1]) / 16.0);
+            let (dx, dy) = (
+                f64::from(t.desired[0]) / 16.0,
+                f64::from(t.desired[1]) / 16.0,
+            );
             c.circle(dx, dy, 9.0, color::YELLOW);
         }
         let code = t.command.map_or(0, |m| m as u8);
@@ -266,17 +281,40 @@ pub fn time_plot(trace: &[TraceRow], img_w: usize, img_h: usize) -> Canvas {
     let (w, h) = (1200usize, 640usize);
     let mut c = Canvas::new(w, h, [16, 16, 24]);
     let (left, right) = (60.0, w as f64 - 20.0);
-    let panels = [(30.0, 230.0, img_w as f64, "X PX"), (270.0, 470.0, img_h as f64, "Y PX")];
+    let panels = [
+        (30.0, 230.0, img_w as f64, "X PX"),
+        (270.0, 470.0, img_h as f64, "Y PX"),
+    ];
     let t_end = trace.last().map_or(1.0, |r| r.t_us as f64).max(1.0);
     let tx = |t: u64| left + (right - left) * t as f64 / t_end;
     for (pi, &(top, bot, range, name)) in panels.iter().enumerate() {
-        c.rect(left as i64, top as i64, (right - left) as i64, (bot - top) as i64, [28, 28, 40]);
+        c.rect(
+            left as i64,
+            top as i64,
+            (right - left) as i64,
+            (bot - top) as i64,
+            [28, 28, 40],
+        );
         let vy = |v: f64| bot - (bot - top) * (v / range).clamp(-0.05, 1.05);
-        c.line(left, vy(range / 2.0), right, vy(range / 2.0), 1, [70, 70, 90]);
+        c.line(
+            left,
+            vy(range / 2.0),
+            right,
+            vy(range / 2.0),
+            1,
+            [70, 70, 90],
+        );
         c.text(4, top as i64, name, 1, color::WHITE);
-        c.text(4, top as i64 + 12, &format!("{}", range as i64), 1, color::GREY);
+        c.text(
+            4,
+            top as i64 + 12,
+            &format!("{}", range as i64),
+            1,
+            color::GREY,
+        );
         c.text(4, bot as i64 - 8, "0", 1, color::GREY);
-        let series: [(fn(&TraceRow) -> Option<[f64; 3]>, [u8; 3]); 3] = [
+        type Series = (fn(&TraceRow) -> Option<[f64; 3]>, [u8; 3]);
+        let series: [Series; 3] = [
             (|r| r.gt.filter(|_| r.in_view), color::WHITE),
             (|r| r.tip, color::GREEN),
             (|r| r.desired, color::YELLOW),
@@ -314,7 +352,13 @@ pub fn time_plot(trace: &[TraceRow], img_w: usize, img_h: usize) -> Canvas {
     }
     // Legend and time axis.
     c.text(left as i64, 548, "0 S", 1, color::GREY);
-    c.text(right as i64 - 60, 548, &format!("{:.1} S", t_end / 1e6), 1, color::GREY);
+    c.text(
+        right as i64 - 60,
+        548,
+        &format!("{:.1} S", t_end / 1e6),
+        1,
+        color::GREY,
+    );
     let mut x = left as i64;
     for (col, name) in [
         (color::WHITE, "TRUE TIP"),
@@ -343,6 +387,40 @@ pub fn write_time_plot(
     img_h: usize,
 ) -> Result<(), String> {
     time_plot(trace, img_w, img_h).write_png(path)
+}
+
+/// Writes the per-frame trace as CSV: time, truth, telemetry tip and desired position,
+/// command, speed, supervisor state code and robot pose.
+pub fn write_trace_csv(path: &Path, trace: &[TraceRow]) -> std::io::Result<()> {
+    use std::io::Write;
+    let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
+    writeln!(
+        w,
+        "t_ms,gt_x,gt_y,gt_d,in_view,tip_x,tip_y,tip_d,des_x,des_y,des_d,command,speed,state,pan_deg,tilt_deg,insertion_mm"
+    )?;
+    let v3 = |v: Option<[f64; 3]>| {
+        v.map_or(",,".to_string(), |v| {
+            format!("{:.2},{:.2},{:.2}", v[0], v[1], v[2])
+        })
+    };
+    for r in trace {
+        writeln!(
+            w,
+            "{:.1},{},{},{},{},{},{},{},{:.3},{:.3},{:.2}",
+            r.t_us as f64 / 1e3,
+            v3(r.gt),
+            u8::from(r.in_view),
+            v3(r.tip),
+            v3(r.desired),
+            r.command,
+            r.speed,
+            r.state.map_or(String::new(), |s| s.to_string()),
+            r.pose[0],
+            r.pose[1],
+            r.pose[2]
+        )?;
+    }
+    w.flush()
 }
 
 #[cfg(test)]

@@ -16,12 +16,12 @@ impl SplitMix64 {
     /// A generator for the sub-stream `stream` of `seed` (independent streams per component).
     pub fn derive(seed: u64, stream: u64) -> Self {
         let mut g = Self::new(seed ^ stream.wrapping_mul(0xA24B_AED4_963E_E407));
-        g.next();
+        g.next_raw();
         g
     }
 
     /// The next 64 random bits.
-    pub fn next(&mut self) -> u64 {
+    pub fn next_raw(&mut self) -> u64 {
         self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
         let mut z = self.state;
         z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
@@ -31,7 +31,7 @@ impl SplitMix64 {
 
     /// Uniform in `[0, 1)`.
     pub fn uniform(&mut self) -> f64 {
-        (self.next() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+        (self.next_raw() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
     }
 
     /// `true` with probability `p`.
@@ -48,16 +48,16 @@ impl SplitMix64 {
 
 impl rand_core::RngCore for SplitMix64 {
     fn next_u32(&mut self) -> u32 {
-        (self.next() >> 32) as u32
+        (self.next_raw() >> 32) as u32
     }
 
     fn next_u64(&mut self) -> u64 {
-        self.next()
+        self.next_raw()
     }
 
     fn fill_bytes(&mut self, dst: &mut [u8]) {
         for chunk in dst.chunks_mut(8) {
-            let v = self.next().to_le_bytes();
+            let v = self.next_raw().to_le_bytes();
             chunk.copy_from_slice(&v[..chunk.len()]);
         }
     }
@@ -72,9 +72,9 @@ mod tests {
         let mut a = SplitMix64::derive(7, 1);
         let mut b = SplitMix64::derive(7, 1);
         let mut c = SplitMix64::derive(7, 2);
-        let va: Vec<u64> = (0..8).map(|_| a.next()).collect();
-        let vb: Vec<u64> = (0..8).map(|_| b.next()).collect();
-        let vc: Vec<u64> = (0..8).map(|_| c.next()).collect();
+        let va: Vec<u64> = (0..8).map(|_| a.next_raw()).collect();
+        let vb: Vec<u64> = (0..8).map(|_| b.next_raw()).collect();
+        let vc: Vec<u64> = (0..8).map(|_| c.next_raw()).collect();
         assert_eq!(va, vb);
         assert_ne!(va, vc);
         let mean: f64 = (0..10_000).map(|_| a.uniform()).sum::<f64>() / 10_000.0;

@@ -106,7 +106,10 @@ pub struct RobotEmulator {
 fn range_of(l: &Limits) -> [(f64, f64); 3] {
     [
         (f64::from(l.pan_mdeg.0) / 1e3, f64::from(l.pan_mdeg.1) / 1e3),
-        (f64::from(l.tilt_mdeg.0) / 1e3, f64::from(l.tilt_mdeg.1) / 1e3),
+        (
+            f64::from(l.tilt_mdeg.0) / 1e3,
+            f64::from(l.tilt_mdeg.1) / 1e3,
+        ),
         (
             f64::from(l.insertion_um.0) / 1e3,
             f64::from(l.insertion_um.1) / 1e3,
@@ -207,13 +210,12 @@ impl RobotEmulator {
             (LimitFlags::TILT_MIN, LimitFlags::TILT_MAX),
             (LimitFlags::INSERTION_MIN, LimitFlags::INSERTION_MAX),
         ];
-        for i in 0..3 {
-            let (lo, hi) = self.range[i];
-            if self.pos[i] <= lo + AT_END {
-                f |= ends[i].0;
+        for ((&(lo, hi), &pos), (at_lo, at_hi)) in self.range.iter().zip(&self.pos).zip(ends) {
+            if pos <= lo + AT_END {
+                f |= at_lo;
             }
-            if self.pos[i] >= hi - AT_END {
-                f |= ends[i].1;
+            if pos >= hi - AT_END {
+                f |= at_hi;
             }
         }
         f
@@ -269,10 +271,17 @@ impl RobotEmulator {
                 FeedResult::Frame { frame, remaining } => {
                     let seq = frame.seq;
                     let t = frame.msg_type;
-                    (Some((seq, t, Message::parse(&frame).map(|m| match m {
-                        Message::RobotCommand(c) => Ok(c),
-                        _ => Err(()),
-                    }))), remaining)
+                    (
+                        Some((
+                            seq,
+                            t,
+                            Message::parse(&frame).map(|m| match m {
+                                Message::RobotCommand(c) => Ok(c),
+                                _ => Err(()),
+                            }),
+                        )),
+                        remaining,
+                    )
                 }
                 FeedResult::Error { remaining, .. } => {
                     self.decode_errors += 1;
@@ -484,10 +493,11 @@ mod tests {
     fn run(r: &mut RobotEmulator, t0: u64, ms: u64, cmd: Option<Command>, every_ms: u64) -> u64 {
         let mut t = t0;
         for k in 0..ms {
-            if let Some(c) = cmd {
-                if every_ms > 0 && k % every_ms == 0 {
-                    r.receive(t, &frame(c, k as u16));
-                }
+            if let Some(c) = cmd
+                && every_ms > 0
+                && k % every_ms == 0
+            {
+                r.receive(t, &frame(c, k as u16));
             }
             t += 1000;
             r.step(t, 1000);
@@ -562,7 +572,11 @@ mod tests {
         };
         // 0.1 s at 80 deg/s^2 reaches 8 deg/s; speed 500 caps at 10 deg/s.
         run(&mut r, 0, 100, Some(up), 30);
-        assert!((r.velocity()[TILT] - 8.0).abs() < 1e-9, "{:?}", r.velocity());
+        assert!(
+            (r.velocity()[TILT] - 8.0).abs() < 1e-9,
+            "{:?}",
+            r.velocity()
+        );
         run(&mut r, 100_000, 200, Some(up), 30);
         assert!((r.velocity()[TILT] - 10.0).abs() < 1e-9);
         assert_eq!(r.velocity()[PAN], 0.0);

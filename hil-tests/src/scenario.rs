@@ -11,9 +11,7 @@ use std::cell::RefCell;
 use std::rc::Rc;
 use std::time::Instant;
 
-use autoscope_protocol::console::{
-    ConsoleCommand, ControllerMessage, SupervisorState, Telemetry,
-};
+use autoscope_protocol::console::{ConsoleCommand, ControllerMessage, SupervisorState, Telemetry};
 use autoscope_protocol::robot::{Command, LimitFlags, Limits, Reply};
 use autoscope_protocol::{
     CONTROL_LINK_ENCODED_LEN, FeedResult, FrameDecoder, MAX_WIRE_LEN, Message, encode,
@@ -376,18 +374,18 @@ pub fn check(kind: ScenarioKind, m: &Metrics) -> Vec<String> {
     if m.limit_violations != 0 {
         out.push(format!("limit_violations = {}", m.limit_violations));
     }
-    if let Some(min) = th.min_tip_in_view_pct {
-        if m.tip_in_view_pct < min {
-            out.push(format!("tip_in_view_pct = {} < {min}", m.tip_in_view_pct));
-        }
+    if let Some(min) = th.min_tip_in_view_pct
+        && m.tip_in_view_pct < min
+    {
+        out.push(format!("tip_in_view_pct = {} < {min}", m.tip_in_view_pct));
     }
-    if let Some(max) = th.max_stop_latency_ms {
-        if m.max_stop_latency_ms > max {
-            out.push(format!(
-                "max_stop_latency_ms = {} > {max}",
-                m.max_stop_latency_ms
-            ));
-        }
+    if let Some(max) = th.max_stop_latency_ms
+        && m.max_stop_latency_ms > max
+    {
+        out.push(format!(
+            "max_stop_latency_ms = {} > {max}",
+            m.max_stop_latency_ms
+        ));
     }
     if let Some(max) = th.max_recenter_ms {
         match m.recenter_ms {
@@ -523,7 +521,10 @@ impl Console {
         let retry = if state.is_none() { 500_000 } else { 1_000_000 };
         if needs_arm && (self.last_sent_us.is_none() || since >= retry) {
             self.last_sent_us = Some(t);
-            out.extend(encode_vec(Message::Console(ConsoleCommand::Arm), &mut self.seq));
+            out.extend(encode_vec(
+                Message::Console(ConsoleCommand::Arm),
+                &mut self.seq,
+            ));
         }
         out
     }
@@ -666,7 +667,7 @@ pub fn run(
             }
         }
         // 2. Sensor.
-        if t % cfg.sensor_period_us == 0 {
+        if t.is_multiple_of(cfg.sensor_period_us) {
             let angles = ergo.update(cfg.sensor_period_us as f64 * 1e-6, cam, last_truth.as_ref());
             if !cfg.faults.sensor_silent(t) {
                 let ts = t + 5_000_000;
@@ -749,13 +750,12 @@ pub fn run(
             if let Some(g) = ioi.filter(|g| g.in_view) {
                 let (dx, dy) = (g.x - cam.cx(), g.y - cam.cy());
                 centre_sq += dx * dx + dy * dy;
-                if let Some(s) = step_at_us {
-                    if t >= s
-                        && recenter_ms.is_none()
-                        && (dx * dx + dy * dy).sqrt() <= 0.15 * cam.height as f64
-                    {
-                        recenter_ms = Some((t - s) as f64 / 1e3);
-                    }
+                if let Some(s) = step_at_us
+                    && t >= s
+                    && recenter_ms.is_none()
+                    && (dx * dx + dy * dy).sqrt() <= 0.15 * cam.height as f64
+                {
+                    recenter_ms = Some((t - s) as f64 / 1e3);
                 }
             }
             // The cycle.
@@ -812,7 +812,9 @@ pub fn run(
             console_link.down.send(t, &console_tx, false)?;
             // The console side reads the controller's messages (telemetry decoded above).
             scratch.clear();
-            console_link.down.recv(t + cfg.link_latency_us, &mut scratch);
+            console_link
+                .down
+                .recv(t + cfg.link_latency_us, &mut scratch);
             decode_all(&mut dec_console_tx, &scratch, |_| {});
             let px = |v: [i32; 3]| v.map(|c| f64::from(c) / 16.0);
             use autoscope_protocol::console::TelemetryFlags as F;
@@ -820,7 +822,9 @@ pub fn run(
                 t_us: t,
                 gt: ioi.map(|g| [g.x, g.y, g.disparity]),
                 in_view,
-                tip: tele.filter(|t| t.flags.contains(F::TIP_VALID)).map(|t| px(t.tip)),
+                tip: tele
+                    .filter(|t| t.flags.contains(F::TIP_VALID))
+                    .map(|t| px(t.tip)),
                 desired: tele
                     .filter(|t| t.flags.contains(F::DESIRED_VALID))
                     .map(|t| px(t.desired)),
@@ -829,17 +833,17 @@ pub fn run(
                 state: tele.map(|t| t.state.code()),
                 pose,
             });
-            if cfg.snapshot_frames.contains(&frames) {
-                if let Some(f) = last_frame.as_ref() {
-                    snapshots.push(Snapshot {
-                        frame_id: f.frame_id,
-                        width: f.width,
-                        height: f.height,
-                        left: f.left.clone(),
-                        gt: ioi,
-                        telemetry: tele,
-                    });
-                }
+            if cfg.snapshot_frames.contains(&frames)
+                && let Some(f) = last_frame.as_ref()
+            {
+                snapshots.push(Snapshot {
+                    frame_id: f.frame_id,
+                    width: f.width,
+                    height: f.height,
+                    left: f.left.clone(),
+                    gt: ioi,
+                    telemetry: tele,
+                });
             }
             if let Some(p) = progress.as_mut() {
                 p(&Progress {

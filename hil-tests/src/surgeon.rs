@@ -76,7 +76,9 @@ impl ScenarioKind {
     pub fn description(self) -> &'static str {
         match self {
             Self::Follow => "slow reach, then a Lissajous sweep of the tip; keep it in view",
-            Self::Step => "the tip rests, then jumps 16 mm to the lower right; re-centre within 2 s",
+            Self::Step => {
+                "the tip rests, then jumps 16 mm to the lower right; re-centre within 2 s"
+            }
             Self::LeaveView => {
                 "the instrument withdraws out of view for 2.5 s and returns elsewhere; hold meanwhile"
             }

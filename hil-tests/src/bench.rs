@@ -1,0 +1,118 @@
+//! `autoscope-hil bench-cycle`: the full controller cycle on rendered side-by-side frames.
+//!
+//! The frames are rendered first (960 x 1080 per eye, the surgeon's follow script sampled
+//! across its length, so the tip, its depth and the background vary), then the firmware
+//! [`Node`](autoscope_firmware::node::Node) runs one cycle per frame on this thread: wire
+//! decoding, tracking, the tip disparity, the dense half-resolution map, activity, the
+//! attractor, command selection, the supervisor and encoding. Only the cycle is timed.
+
+use std::time::Instant;
+
+use autoscope_protocol::console::ConsoleCommand;
+use autoscope_protocol::robot::Limits;
+use autoscope_protocol::{MAX_WIRE_LEN, Message, encode};
+
+use crate::camera::{CameraConfig, ScopePose, StereoRenderer};
+use crate::controller::{FirmwareController, firmware_config_for};
+use crate::robot::RobotConfig;
+use crate::scenario::{ControllerKind, ControllerUnderTest, StereoFrame};
+use crate::surgeon::{ScenarioKind, SurgeonScript, TISSUE_Z, WORK_Z};
+
+/// Distinct rendered frames the benchmark cycles through.
+pub const DISTINCT_FRAMES: usize = 12;
+
+/// Timing of a benchmark run.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct CycleBench {
+    /// Cycles timed.
+    pub frames: u32,
+    /// Median cycle time, ms.
+    pub median_ms: f64,
+    /// 99th percentile, ms.
+    pub p99_ms: f64,
+    /// Longest cycle, ms.
+    pub max_ms: f64,
+    /// Width of one eye, px.
+    pub eye_width: usize,
+    /// Height, px.
+    pub eye_height: usize,
+}
+
+/// Renders [`DISTINCT_FRAMES`] benchmark frames from `seed`.
+pub fn render_frames(seed: u64) -> Vec<StereoFrame> {
+    let cam = CameraConfig::benchmark();
+    let seconds = 12.0;
+    let script = SurgeonScript::new(ScenarioKind::Follow, seconds, seed);
+    let mut renderer = StereoRenderer::new(cam.clone(), seed, TISSUE_Z);
+    let init = RobotConfig::default().initial;
+    let pose = ScopePose::from_joints(init[0], init[1], init[2]);
+    (0..DISTINCT_FRAMES)
+        .map(|i| {
+            let t = seconds * i as f64 / DISTINCT_FRAMES as f64;
+            let st = script.at(t);
+            let (mut left, mut right) = (Vec::new(), Vec::new());
+            renderer.render(&pose, &st.instruments, &mut left, &mut right);
+            StereoFrame {
+                frame_id: i as u32 + 1,
+                timestamp_us: 0,
+                width: cam.width,
+                height: cam.height,
+                left,
+                right,
+            }
+        })
+        .collect()
+}
+
+/// Runs `frames` cycles over `rendered` (cycled) at 30 Hz of controller time.
+pub fn run(rendered: &[StereoFrame], frames: u32, seed: u64) -> Result<CycleBench, String> {
+    let first = rendered.first().ok_or("no frames")?;
+    let cam = CameraConfig::benchmark();
+    let limits = Limits {
+        pan_mdeg: (-25_000, 25_000),
+        tilt_mdeg: (-20_000, 20_000),
+        insertion_um: (40_000, 100_000),
+    };
+    let working = WORK_Z - RobotConfig::default().initial[2];
+    let cfg = firmware_config_for(&cam, ControllerKind::Attractor, 30.0, limits, working);
+    let mut ctl =
+        FirmwareController::with_config(cfg, seed).map_err(|e| format!("configuration: {e}"))?;
+    let mut arm = [0u8; MAX_WIRE_LEN];
+    let n = encode(&Message::Console(ConsoleCommand::Arm), 0, &mut arm)
+        .map_err(|e| format!("encode: {e:?}"))?;
+    let (mut robot_tx, mut console_tx) = (Vec::with_capacity(256), Vec::with_capacity(4096));
+    let mut times = Vec::with_capacity(frames as usize);
+    let mut frame = first.clone();
+    for i in 0..frames {
+        let src = &rendered[i as usize % rendered.len()];
+        frame.left.clone_from(&src.left);
+        frame.right.clone_from(&src.right);
+        let now = u64::from(i) * 33_333;
+        frame.frame_id = i + 1;
+        frame.timestamp_us = now;
+        robot_tx.clear();
+        console_tx.clear();
+        let console: &[u8] = if i == 0 { &arm[..n] } else { &[] };
+        let t0 = Instant::now();
+        ctl.cycle(
+            now,
+            Some(&frame),
+            &[],
+            &[],
+            console,
+            &mut robot_tx,
+            &mut console_tx,
+        );
+        times.push(t0.elapsed().as_secs_f64() * 1e3);
+    }
+    times.sort_by(f64::total_cmp);
+    let pick = |q: f64| times[((times.len() - 1) as f64 * q).round() as usize];
+    Ok(CycleBench {
+        frames,
+        median_ms: pick(0.5),
+        p99_ms: pick(0.99),
+        max_ms: times.last().copied().unwrap_or(0.0),
+        eye_width: first.width,
+        eye_height: first.height,
+    })
+}
