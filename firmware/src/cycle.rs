@@ -62,6 +62,10 @@ pub struct ControllerConfig {
     pub tip_min_confidence: f32,
     /// Dense half-resolution disparity map (`max_disp` in half-resolution pixels).
     pub dense: StereoConfig,
+    /// The dense map is computed in this many horizontal bands, one band per frame (1..=16),
+    /// so that every cycle does the same bounded share of the work; a band's values are at
+    /// most `dense_bands` frames old. The tip's own disparity is measured every frame.
+    pub dense_bands: u8,
     /// Attractor integration; its bounds must be the eye and the tip's disparity range.
     pub explorer: ExplorerConfig,
     /// The attractor wells (at most [`MAX_WELLS`]).
@@ -125,6 +129,8 @@ impl ControllerConfig {
             },
             tip_min_confidence: 0.05,
             dense: StereoConfig::with_max_disp(half_disp),
+            // About 68 half-resolution rows per band: 8 bands at FHD side-by-side, 4 at VGA.
+            dense_bands: (height / 2).div_ceil(68).clamp(1, 16) as u8,
             explorer,
             wells,
             activity: ActivityConfig {
@@ -364,6 +370,8 @@ pub struct Controller<'m, R: RngCore> {
     activity: ActivityEstimator,
     selector: CommandSelector,
     supervisor: Supervisor,
+    /// Tip-disparity window searches run this cycle (see [`Controller::pad_tip_work`]).
+    tip_searches: core::cell::Cell<u8>,
     cycle: u32,
     frames: u32,
     frames_rejected: u32,
@@ -405,6 +413,8 @@ impl<'m, R: RngCore> Controller<'m, R> {
             .map_err(ConfigError::Range)?;
         crate::control::check_range("max_tip_jump_px", c.max_tip_jump_px.into(), 1.0, 4096.0)
             .map_err(ConfigError::Range)?;
+        crate::control::check_range("dense_bands", c.dense_bands.into(), 1.0, 16.0)
+            .map_err(ConfigError::Range)?;
         c.control.validate().map_err(ConfigError::Range)?;
         c.safety.validate().map_err(ConfigError::Range)?;
         c.tip.validate().map_err(ConfigError::Stereo)?;
@@ -433,6 +443,8 @@ impl<'m, R: RngCore> Controller<'m, R> {
             sizes.stereo_scratch,
         )?;
         let tracker = Tracker::new(c.track).map_err(ConfigError::Track)?;
+        // No band computed yet: no depth anywhere (0 would be a valid disparity).
+        mem.disparity.fill(stereo::INVALID_DISPARITY);
         let potential = Potential::new(&c.wells).map_err(ConfigError::Attractor)?;
         let start = match c.mode {
             ViewMode::Fixed(t) => t,
@@ -441,6 +453,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
         let explorer = Explorer::new(c.explorer, start).map_err(ConfigError::Attractor)?;
         let activity = ActivityEstimator::new(c.activity).map_err(ConfigError::Activity)?;
         Ok(Self {
+            tip_searches: core::cell::Cell::new(0),
             selector: CommandSelector::new(c.control),
             supervisor: Supervisor::new(c.safety),
             config,
@@ -565,6 +578,8 @@ impl<'m, R: RngCore> Controller<'m, R> {
         let right = Gray8View::packed(self.mem.gray_right, w, h).ok()?;
         let mut found = heapless::Vec::<f32, TIP_SAMPLES>::new();
         for &(px, py) in pixels {
+            self.tip_searches
+                .set(self.tip_searches.get().saturating_add(1));
             if let Ok(t) =
                 stereo::tip_disparity(&left, &right, px as u32, py as u32, &self.config.tip)
                 && t.consistent
@@ -594,6 +609,25 @@ impl<'m, R: RngCore> Controller<'m, R> {
             .find_map(|&(px, py)| median_window(hw, hh, px / 2, py / 2, 2, depth_like))
     }
 
+    /// Runs the tip-disparity searches this cycle did not need (no instrument, or fewer
+    /// sample points) at the image centre and discards them, so that every stereo cycle does
+    /// the same [`TIP_SAMPLES`] + 1 searches whatever the content: the cycle's cost is its
+    /// worst case every time, and a deadline met once is met always.
+    fn pad_tip_work(&self) {
+        let (w, h) = (self.config.eye_width, self.config.eye_height);
+        let (Ok(left), Ok(right)) = (
+            Gray8View::packed(self.mem.gray_left, w, h),
+            Gray8View::packed(self.mem.gray_right, w, h),
+        ) else {
+            return;
+        };
+        let (cx, cy) = ((w / 2) as u32, (h / 2) as u32);
+        for _ in usize::from(self.tip_searches.get())..TIP_SAMPLES + 1 {
+            let r = stereo::tip_disparity(&left, &right, cx, cy, &self.config.tip);
+            core::hint::black_box(&r);
+        }
+    }
+
     fn prepare_stereo(&mut self, left: &Rgb8View<'_>, right: &Rgb8View<'_>) -> bool {
         let (w, h) = (self.config.eye_width, self.config.eye_height);
         let (hw, hh) = ((w / 2).max(1), (h / 2).max(1));
@@ -612,11 +646,27 @@ impl<'m, R: RngCore> Controller<'m, R> {
                 &mut Gray8Mut::packed(self.mem.half_right, hw, hh).ok()?,
             )
             .ok()?;
-            let hl = Gray8View::packed(self.mem.half_left, hw, hh).ok()?;
-            let hr = Gray8View::packed(self.mem.half_right, hw, hh).ok()?;
-            let out = self.mem.disparity.get_mut(..hw * hh)?;
-            stereo::compute_disparity(&hl, &hr, &self.config.dense, out, self.mem.stereo_scratch)
+            // This frame's band of the dense map (its vertical paths start afresh at its top).
+            let bands = usize::from(self.config.dense_bands.max(1));
+            let band_rows = hh.div_ceil(bands);
+            let band = self.frames as usize % bands;
+            let (y0, y1) = ((band * band_rows).min(hh), ((band + 1) * band_rows).min(hh));
+            if y0 < y1 {
+                let rows = y0 * hw..y1 * hw;
+                let hl =
+                    Gray8View::packed(self.mem.half_left.get(rows.clone())?, hw, y1 - y0).ok()?;
+                let hr =
+                    Gray8View::packed(self.mem.half_right.get(rows.clone())?, hw, y1 - y0).ok()?;
+                let out = self.mem.disparity.get_mut(rows)?;
+                stereo::compute_disparity(
+                    &hl,
+                    &hr,
+                    &self.config.dense,
+                    out,
+                    self.mem.stereo_scratch,
+                )
                 .ok()?;
+            }
             Some(())
         })();
         ok.is_some()
@@ -783,7 +833,11 @@ impl<'m, R: RngCore> Controller<'m, R> {
                             .process(&left, self.config.pixel_aspect, self.mem.track)
                     {
                         if stereo_ok {
+                            self.tip_searches.set(0);
                             tip = self.measure(&f, &t);
+                            if !external_depth {
+                                self.pad_tip_work();
+                            }
                         }
                         track_out = Some(t);
                     }
