@@ -15,6 +15,8 @@ pub mod cycle;
 pub mod heap;
 pub mod image;
 pub mod node;
+#[cfg(feature = "std")]
+pub mod record;
 #[cfg(feature = "rt")]
 pub mod rt;
 pub mod safety;

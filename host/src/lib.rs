@@ -4,8 +4,9 @@
 
 pub mod console;
 pub mod image_io;
-pub mod record;
+pub use autoscope_firmware::record;
 pub mod record_cmd;
+pub mod replay;
 pub mod stream;
 pub mod tune;
 

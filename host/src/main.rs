@@ -5,7 +5,7 @@
 
 use std::process::ExitCode;
 
-use autoscope_host::{console, exit_with, record_cmd, stream, tune};
+use autoscope_host::{console, exit_with, record_cmd, replay, stream, tune};
 use clap::{Parser, Subcommand};
 
 mod fit_potential;
@@ -40,6 +40,9 @@ enum Command {
     Tune(tune::TuneArgs),
     /// Check, repair (--truncate) and print crash-safe recordings.
     Record(record_cmd::RecordArgs),
+    /// Re-run the controller on an `autoscope-rt --record` recording; report whether its
+    /// outputs match bit for bit.
+    Replay(replay::ReplayArgs),
 }
 
 fn main() -> ExitCode {
@@ -76,5 +79,6 @@ fn main() -> ExitCode {
         Command::Stream(args) => exit_with(stream::run(args)),
         Command::Tune(args) => exit_with(tune::run(args)),
         Command::Record(args) => exit_with(record_cmd::run(args)),
+        Command::Replay(args) => exit_with(replay::run(args)),
     }
 }

@@ -79,6 +79,26 @@ impl FrameHeader {
         }
     }
 
+    /// The FRAME_HEADER payload of this header (the bytes inside the wire frame).
+    pub fn to_bytes(&self) -> [u8; Self::LEN] {
+        let mut out = [0u8; Self::LEN];
+        let mut w = Writer::new(&mut out);
+        StreamMessage::Header(*self).emit(&mut w);
+        out
+    }
+
+    /// Parses and checks a FRAME_HEADER payload (as written by [`FrameHeader::to_bytes`]).
+    pub fn from_bytes(payload: &[u8]) -> Result<Self, ParseError> {
+        match StreamMessage::parse(MessageType::FrameHeader, payload)? {
+            StreamMessage::Header(h) => Ok(h),
+            _ => Err(ParseError::InvalidField {
+                msg_type: MessageType::FrameHeader,
+                field: "type",
+                value: 0,
+            }),
+        }
+    }
+
     fn check(&self) -> Result<(), (&'static str, i64)> {
         if self.width == 0 || self.width > MAX_DIMENSION {
             return Err(("width", i64::from(self.width)));

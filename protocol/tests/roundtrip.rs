@@ -287,4 +287,12 @@ proptest! {
     fn frame_ends(frame_id in any::<u32>(), checksum in any::<u32>(), seq in any::<u16>()) {
         round_trip(Message::Stream(StreamMessage::End(FrameEnd { frame_id, checksum })), seq)?;
     }
+
+    /// The header's bare payload (as recordings store it) round-trips; a short one is refused.
+    #[test]
+    fn frame_header_payload_bytes(h in header()) {
+        let b = h.to_bytes();
+        prop_assert_eq!(FrameHeader::from_bytes(&b).ok(), Some(h));
+        prop_assert!(FrameHeader::from_bytes(&b[..FrameHeader::LEN - 1]).is_err());
+    }
 }

@@ -16,9 +16,10 @@ use std::time::Duration;
 use autoscope_firmware::cycle::Controller;
 use autoscope_firmware::heap::leak_memory;
 use autoscope_firmware::node::Node;
+use autoscope_firmware::record::{RecordWriter, Role};
 use autoscope_firmware::rt::config::parse_rt_config;
 use autoscope_firmware::rt::{
-    FrameSlot, Port, Runtime, enter_realtime, open_serial, spawn_stream_server,
+    FrameSlot, Port, RNG_STREAM, Runtime, enter_realtime, open_serial, spawn_stream_server,
 };
 use clap::Parser;
 use rand_pcg::Pcg32;
@@ -35,6 +36,10 @@ struct Args {
     /// Listen address of the frame stream (overrides the config; loopback by default).
     #[arg(long)]
     listen: Option<String>,
+    /// Record every cycle's inputs and outputs (crash-safe log, docs/recording.md) for
+    /// `autoscope replay FILE`. Frames are recorded whole: meant for test sessions.
+    #[arg(long)]
+    record: Option<PathBuf>,
 }
 
 fn main() -> ExitCode {
@@ -95,7 +100,7 @@ fn main() -> ExitCode {
     let controller = match Controller::new(
         cfg.controller.clone(),
         mem,
-        Pcg32::new(cfg.seed, 0x0a02_bdbf_7bb3_c0a7),
+        Pcg32::new(cfg.seed, RNG_STREAM),
     ) {
         Ok(c) => c,
         Err(e) => {
@@ -130,7 +135,22 @@ fn main() -> ExitCode {
         slot,
         cfg.period_us,
     );
+    if let Some(path) = &args.record {
+        let started = RecordWriter::create(path, Role::Controller).and_then(|w| {
+            let base = std::fs::canonicalize(&base).unwrap_or(base.clone());
+            rt.record_to(w, &text, &base.to_string_lossy(), cfg.seed)
+        });
+        if let Err(e) = started {
+            eprintln!("autoscope-rt: cannot record to {}: {e}", path.display());
+            let _ = rt.stop_robot(Duration::from_millis(500));
+            return ExitCode::from(2);
+        }
+        eprintln!("autoscope-rt: recording every cycle to {}", path.display());
+    }
     let result = rt.run(&stop);
+    if let Some(e) = rt.recording_error() {
+        eprintln!("autoscope-rt: warning: the recording stopped: {e}");
+    }
     let acked = rt.stop_robot(Duration::from_millis(500));
     let misses = rt.deadline_misses;
     match result {

@@ -28,6 +28,71 @@ use autoscope_protocol::{
 use crate::cycle::{DepthView, Frame, FrameViews};
 use crate::image::Rgb8View;
 use crate::node::{CONSOLE_TX_LEN, LinkBytes, Node, ROBOT_TX_LEN};
+use crate::record::{RecordError, RecordKind, RecordWriter};
+
+/// Stream of the controller's PCG32 generator (its seed comes from the configuration).
+pub const RNG_STREAM: u64 = 0x0a02_bdbf_7bb3_c0a7;
+
+/// Bytes of a `Cycle` record written by the runtime: cycle: u32, now_us: u64, then the timing
+/// the node reports in this cycle's telemetry (cycle_us: u32, deadline_misses: u32,
+/// frames_dropped: u32), then the arrival time of this cycle's frame on the controller clock
+/// (frame_us: u64, `u64::MAX` when there is none). All little-endian.
+pub const CYCLE_RECORD_LEN: usize = 4 + 8 + 4 + 4 + 4 + 8;
+
+/// A `Cycle` record's fields (see [`CYCLE_RECORD_LEN`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CycleRecord {
+    /// Cycle number, from 0.
+    pub cycle: u32,
+    /// The time passed to the cycle.
+    pub now_us: u64,
+    /// Timing in force for this cycle's telemetry: compute time of the previous cycle, us.
+    pub cycle_us: u32,
+    /// Deadline misses so far.
+    pub deadline_misses: u32,
+    /// Frames dropped so far.
+    pub frames_dropped: u32,
+    /// Arrival time of this cycle's frame (controller clock), if one was taken.
+    pub frame_us: Option<u64>,
+}
+
+impl CycleRecord {
+    /// The record payload.
+    pub fn to_bytes(&self) -> [u8; CYCLE_RECORD_LEN] {
+        let mut b = [0u8; CYCLE_RECORD_LEN];
+        b[0..4].copy_from_slice(&self.cycle.to_le_bytes());
+        b[4..12].copy_from_slice(&self.now_us.to_le_bytes());
+        b[12..16].copy_from_slice(&self.cycle_us.to_le_bytes());
+        b[16..20].copy_from_slice(&self.deadline_misses.to_le_bytes());
+        b[20..24].copy_from_slice(&self.frames_dropped.to_le_bytes());
+        b[24..32].copy_from_slice(&self.frame_us.unwrap_or(u64::MAX).to_le_bytes());
+        b
+    }
+
+    /// Parses a record payload (`None` if its length is wrong).
+    pub fn from_bytes(b: &[u8]) -> Option<Self> {
+        let b: &[u8; CYCLE_RECORD_LEN] = b.try_into().ok()?;
+        let u32_at = |i: usize| u32::from_le_bytes([b[i], b[i + 1], b[i + 2], b[i + 3]]);
+        let u64_at = |i: usize| {
+            let mut a = [0u8; 8];
+            a.copy_from_slice(&b[i..i + 8]);
+            u64::from_le_bytes(a)
+        };
+        let frame_us = u64_at(24);
+        Some(Self {
+            cycle: u32_at(0),
+            now_us: u64_at(4),
+            cycle_us: u32_at(12),
+            deadline_misses: u32_at(16),
+            frames_dropped: u32_at(20),
+            frame_us: (frame_us != u64::MAX).then_some(frame_us),
+        })
+    }
+}
+
+/// The prefix of the `Note` record that names the directory the configuration's relative
+/// paths (the potential file) were resolved against.
+pub const CONFIG_BASE_NOTE: &str = "config-base=";
 
 /// A byte link to a peer (a serial port, a pseudo-terminal, an in-memory pipe).
 pub trait Port: Send {
@@ -246,6 +311,13 @@ pub struct Runtime<'m, R: rand_core::RngCore> {
     pub frames_unusable: u32,
     /// Robot replies seen by the runtime itself (shutdown).
     stop_decoder: Box<FrameDecoder<MAX_ENCODED_LEN>>,
+    /// Cycles run.
+    cycles: u32,
+    /// The timing last passed to the node (reported in the next telemetry).
+    timing: (u32, u32, u32),
+    recorder: Option<RecordWriter>,
+    record_frame: Vec<u8>,
+    recording_error: Option<RecordError>,
 }
 
 impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
@@ -280,7 +352,47 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
             deadline_misses: 0,
             frames_unusable: 0,
             stop_decoder: Box::new(FrameDecoder::new()),
+            cycles: 0,
+            timing: (0, 0, 0),
+            recorder: None,
+            record_frame: Vec::new(),
+            recording_error: None,
         }
+    }
+
+    /// Records every following cycle's inputs and outputs into `writer` for `autoscope
+    /// replay`: first the configuration text (`Config`), the directory its relative paths are
+    /// resolved against (`Note`, [`CONFIG_BASE_NOTE`]) and the seed (`Seed`); then per cycle a
+    /// `Cycle` record ([`CycleRecord`]), the bytes read from each link (`RobotRx`, `SensorRx`,
+    /// `ConsoleRx`, when any), the frame taken (`Frame`: FRAME_HEADER payload, then the
+    /// pixels), and the bytes written (`RobotTx`, `ConsoleTx`, one record each, possibly
+    /// empty). Recording does file I/O in the loop (a whole frame per cycle): it is meant for
+    /// test sessions and bench work, not for a deadline-critical deployment. A write error
+    /// stops the recording (see [`Runtime::recording_error`]), never the control.
+    pub fn record_to(
+        &mut self,
+        mut writer: RecordWriter,
+        config_text: &str,
+        config_base: &str,
+        seed: u64,
+    ) -> Result<(), RecordError> {
+        writer.write_at(RecordKind::Config as u8, 0, config_text.as_bytes())?;
+        let note = std::format!("{CONFIG_BASE_NOTE}{config_base}");
+        writer.write_at(RecordKind::Note as u8, 0, note.as_bytes())?;
+        writer.write_at(RecordKind::Seed as u8, 0, &seed.to_le_bytes())?;
+        self.record_frame = Vec::with_capacity(self.slot.max_bytes + FrameHeader::LEN);
+        self.recorder = Some(writer);
+        Ok(())
+    }
+
+    /// Why the recording stopped, if it failed.
+    pub fn recording_error(&self) -> Option<&RecordError> {
+        self.recording_error.as_ref()
+    }
+
+    /// The recording, if one is running (to sync or inspect it).
+    pub fn recorder(&mut self) -> Option<&mut RecordWriter> {
+        self.recorder.as_mut()
     }
 
     /// Microseconds since the runtime started.
@@ -332,6 +444,40 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
             + self.slot.stats.malformed.load(Ordering::Relaxed)
             + self.frames_unusable;
         let new_frame = frame.is_some();
+        if let Some(w) = self.recorder.as_mut() {
+            let rec = CycleRecord {
+                cycle: self.cycles,
+                now_us,
+                cycle_us: self.timing.0,
+                deadline_misses: self.timing.1,
+                frames_dropped: self.timing.2,
+                frame_us: newer
+                    .map(|(_, a)| a.saturating_duration_since(self.start).as_micros() as u64),
+            };
+            let links = [
+                (RecordKind::RobotRx, &self.rx_robot[..nr]),
+                (RecordKind::SensorRx, &self.rx_sensor[..ns]),
+                (RecordKind::ConsoleRx, &self.rx_console[..nc]),
+            ];
+            let mut result = w.write_at(RecordKind::Cycle as u8, now_us, &rec.to_bytes());
+            for (kind, bytes) in links {
+                if result.is_ok() && !bytes.is_empty() {
+                    result = w.write_at(kind as u8, now_us, bytes);
+                }
+            }
+            if result.is_ok()
+                && let Some((hdr, _)) = newer
+            {
+                self.record_frame.clear();
+                self.record_frame.extend_from_slice(&hdr.to_bytes());
+                self.record_frame.extend_from_slice(&self.frame_buf);
+                result = w.write_at(RecordKind::Frame as u8, now_us, &self.record_frame);
+            }
+            if let Err(e) = result {
+                self.recorder = None;
+                self.recording_error = Some(e);
+            }
+        }
         let out = self.node.cycle(
             now_us,
             frame,
@@ -355,12 +501,25 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
                 link: "console",
                 error,
             })?;
+        let (rl, cl) = (out.robot_len, out.console_len);
+        let (tx_robot, tx_console) = (&self.tx_robot, &self.tx_console);
+        if let Some(w) = self.recorder.as_mut() {
+            let result = w
+                .write_at(RecordKind::RobotTx as u8, now_us, &tx_robot[..rl])
+                .and_then(|()| w.write_at(RecordKind::ConsoleTx as u8, now_us, &tx_console[..cl]));
+            if let Err(e) = result {
+                self.recorder = None;
+                self.recording_error = Some(e);
+            }
+        }
         let compute_us = t0.elapsed().as_micros().min(u32::MAX as u128) as u32;
         if u64::from(compute_us) > self.period_us {
             self.deadline_misses = self.deadline_misses.saturating_add(1);
         }
+        self.timing = (compute_us, self.deadline_misses, dropped);
         self.node
             .set_timing(compute_us, self.deadline_misses, dropped);
+        self.cycles = self.cycles.wrapping_add(1);
         Ok(CycleReport {
             command: out.outputs.robot.0,
             compute_us,
@@ -430,7 +589,7 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
 
 /// Views of a streamed frame for the controller, or `None` if its layout or format is not
 /// usable (the controller then sees no frame, and its watchdog stops the robot).
-fn frame_views<'a>(
+pub fn frame_views<'a>(
     h: &FrameHeader,
     buf: &'a [u8],
     depth: &'a mut [u16],

@@ -15,11 +15,17 @@
 //! every complete record, skips a corrupt region in the middle (resynchronising on the next
 //! record whose CRC matches) and reports a torn tail; [`recover`] truncates that tail in place.
 
+extern crate std;
+
 use std::fmt;
 use std::fs::{File, OpenOptions};
 use std::io::{self, BufReader, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
+#[allow(unused_imports)]
+use std::prelude::rust_2024::*;
 use std::time::{SystemTime, UNIX_EPOCH};
+#[allow(unused_imports)]
+use std::{format, vec};
 
 use autoscope_protocol::CRC32C;
 

@@ -1,0 +1,268 @@
+//! `autoscope-rt --record` then `autoscope replay`: the runtime over in-memory ports with an
+//! acknowledging robot, console commands and streamed frames, recorded; the replay matches bit
+//! for bit; a changed output byte is found at its cycle; a torn tail replays the complete
+//! cycles; the command's exit codes.
+
+use std::path::{Path, PathBuf};
+use std::process::Command as Process;
+
+use autoscope_firmware::cycle::Controller;
+use autoscope_firmware::heap::leak_memory;
+use autoscope_firmware::node::Node;
+use autoscope_firmware::rt::config::parse_rt_config;
+use autoscope_firmware::rt::{FrameSlot, MemPort, Port, RNG_STREAM, Runtime};
+use autoscope_host::record::{RecordKind, RecordReader, RecordWriter, Role};
+use autoscope_host::replay::{ReplayArgs, replay};
+use autoscope_protocol::console::ConsoleCommand;
+use autoscope_protocol::robot::{Command, LimitFlags, Reply, RobotFaults, Status};
+use autoscope_protocol::stream::{FrameHeader, Layout, PixelFormat};
+use autoscope_protocol::{FeedResult, FrameDecoder, MAX_WIRE_LEN, Message, encode};
+
+const CONFIG: &str = r#"
+[cycle]
+seed = 42
+[ports]
+robot = "/dev/null-robot"
+console = "/dev/null-console"
+[view]
+eye_width = 64
+eye_height = 48
+pixel_aspect = 1
+max_disp = 32
+working_disp = 12
+"#;
+
+const W: usize = 64;
+const H: usize = 48;
+const CYCLES: u32 = 40;
+
+fn wire(m: &Message<'_>, seq: u16) -> Vec<u8> {
+    let mut b = vec![0u8; MAX_WIRE_LEN];
+    let n = encode(m, seq, &mut b).unwrap();
+    b.truncate(n);
+    b
+}
+
+/// A textured left/right pair (disparity 8) with a green marker whose tip moves with `i`.
+fn frame(i: u32) -> Vec<u8> {
+    let tex = |x: i64, y: i64| {
+        let h = ((x * 73 + y * 151) ^ (x * y * 31)) as u32;
+        let v = (h.wrapping_mul(2_654_435_761) >> 24) as u8;
+        [150 + v / 4, 60 + v / 5, 55 + v / 6]
+    };
+    let tip_y = 20 + (i % 10) as i64;
+    let marker = |x: i64, y: i64| (28..34).contains(&x) && (tip_y - 14..tip_y).contains(&y);
+    let mut out = Vec::with_capacity(W * H * 6);
+    for eye in 0..2 {
+        for y in 0..H as i64 {
+            for x in 0..W as i64 {
+                let xs = if eye == 0 { x } else { x + 8 };
+                let px = if marker(xs, y) {
+                    [40, 190, 110]
+                } else {
+                    tex(xs, y)
+                };
+                out.extend_from_slice(&px);
+            }
+        }
+    }
+    out
+}
+
+/// Runs the runtime for `CYCLES` cycles with a recording into `path`.
+fn record_session(path: &Path) {
+    let cfg = parse_rt_config(CONFIG, Path::new(".")).unwrap();
+    let mem = leak_memory(&cfg.controller);
+    let ctl = Controller::new(
+        cfg.controller.clone(),
+        mem,
+        rand_pcg::Pcg32::new(cfg.seed, RNG_STREAM),
+    )
+    .unwrap();
+    let (robot_ctl, mut robot) = MemPort::pair(1 << 16);
+    let (console_ctl, mut console) = MemPort::pair(1 << 16);
+    let slot = FrameSlot::new(W * H * 6);
+    let mut rt = Runtime::new(
+        Node::new(ctl),
+        Box::new(robot_ctl),
+        Box::new(console_ctl),
+        None,
+        slot.clone(),
+        33_333,
+    );
+    let writer = RecordWriter::create(path, Role::Controller).unwrap();
+    rt.record_to(writer, CONFIG, ".", cfg.seed).unwrap();
+    let mut dec = FrameDecoder::<256>::new();
+    let mut buf = vec![0u8; 1 << 16];
+    let mut robot_seq = 0u16;
+    for i in 0..CYCLES {
+        if i == 2 {
+            console
+                .write_bytes(&wire(&Message::Console(ConsoleCommand::Arm), 0))
+                .unwrap();
+        }
+        if i % 2 == 0 {
+            let hdr = FrameHeader {
+                frame_id: i + 1,
+                width: W as u16,
+                height: H as u16,
+                layout: Layout::Separate,
+                pixel_format: PixelFormat::Rgb8,
+                timestamp_us: u64::from(i) * 33_333,
+            };
+            slot.publish(hdr, &frame(i));
+        }
+        rt.cycle(u64::from(i) * 33_333).unwrap();
+        // The robot acknowledges every command and reports its status.
+        let n = robot.read_available(&mut buf).unwrap();
+        let mut rest = &buf[..n];
+        loop {
+            match dec.feed(rest) {
+                FeedResult::Consumed => break,
+                FeedResult::Error { remaining, .. } => rest = remaining,
+                FeedResult::Frame { frame, remaining } => {
+                    rest = remaining;
+                    if let Ok(Message::RobotCommand(c)) = Message::parse(&frame) {
+                        let ack = Reply::Ack {
+                            seq: frame.seq,
+                            acked: c.msg_type(),
+                        };
+                        let status = Reply::Status(Status {
+                            pan_mdeg: 0,
+                            tilt_mdeg: 0,
+                            insertion_um: 70_000,
+                            moving: matches!(c, Command::Move { .. }),
+                            limits_reached: LimitFlags::empty(),
+                            faults: RobotFaults::empty(),
+                        });
+                        for r in [ack, status] {
+                            robot
+                                .write_bytes(&wire(&Message::RobotReply(r), robot_seq))
+                                .unwrap();
+                            robot_seq = robot_seq.wrapping_add(1);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    assert!(rt.recording_error().is_none());
+}
+
+fn args(file: &Path) -> ReplayArgs {
+    ReplayArgs {
+        file: file.to_path_buf(),
+        config_base: None,
+        json: false,
+    }
+}
+
+/// Copies a recording, changing the payload of the `nth` record of `kind` with `f`.
+fn rewrite(src: &Path, dst: &Path, kind: RecordKind, nth: usize, f: impl Fn(&mut Vec<u8>)) {
+    let mut reader = RecordReader::open(src).unwrap();
+    let mut w = RecordWriter::create(dst, Role::Controller).unwrap();
+    let mut seen = 0;
+    while let Some(mut r) = reader.next_record().unwrap() {
+        if r.kind() == Some(kind) {
+            if seen == nth {
+                f(&mut r.payload);
+            }
+            seen += 1;
+        }
+        w.write_at(r.kind, r.time_us, &r.payload).unwrap();
+    }
+}
+
+fn session() -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("session.aslog");
+    record_session(&path);
+    (dir, path)
+}
+
+#[test]
+fn a_recorded_session_replays_bit_for_bit() {
+    let (_dir, path) = session();
+    let r = replay(&args(&path)).unwrap();
+    assert!(r.matches, "{r:?}");
+    assert_eq!(r.cycles, CYCLES);
+    assert_eq!(r.frames, CYCLES / 2);
+    assert!(r.robot_bytes > 0 && r.console_bytes > 0);
+    assert!(!r.torn_tail);
+}
+
+#[test]
+fn a_changed_output_byte_is_found_at_its_cycle() {
+    let (dir, path) = session();
+    let bad = dir.path().join("bad.aslog");
+    rewrite(&path, &bad, RecordKind::ConsoleTx, 17, |p| p[5] ^= 1);
+    let r = replay(&args(&bad)).unwrap();
+    assert!(!r.matches);
+    let m = r.first_mismatch.unwrap();
+    assert_eq!((m.cycle, m.link, m.first_difference), (17, "console", 5));
+}
+
+#[test]
+fn a_changed_input_changes_the_outputs() {
+    // Replay is a real re-run: a different recorded frame gives different telemetry.
+    let (dir, path) = session();
+    let bad = dir.path().join("frame.aslog");
+    rewrite(&path, &bad, RecordKind::Frame, 5, |p| {
+        let n = p.len();
+        p[FrameHeader::LEN..n].fill(128);
+    });
+    let r = replay(&args(&bad)).unwrap();
+    assert!(!r.matches, "{r:?}");
+    assert_eq!(
+        r.first_mismatch.unwrap().cycle,
+        10,
+        "frame 5 is taken in cycle 10"
+    );
+}
+
+#[test]
+fn a_torn_tail_replays_the_complete_cycles() {
+    let (dir, path) = session();
+    let torn = dir.path().join("torn.aslog");
+    let bytes = std::fs::read(&path).unwrap();
+    std::fs::write(&torn, &bytes[..bytes.len() - 7]).unwrap();
+    let r = replay(&args(&torn)).unwrap();
+    assert!(r.matches, "{r:?}");
+    assert!(r.torn_tail);
+    assert_eq!(
+        r.cycles,
+        CYCLES - 1,
+        "the last cycle lost its console output"
+    );
+}
+
+#[test]
+fn the_command_exit_codes() {
+    let (dir, path) = session();
+    let exe = env!("CARGO_BIN_EXE_autoscope");
+    let out = Process::new(exe)
+        .args(["replay", path.to_str().unwrap(), "--json"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(0), "{out:?}");
+    let j: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(j["match"], true);
+    assert_eq!(j["cycles"], CYCLES);
+
+    let bad = dir.path().join("bad.aslog");
+    rewrite(&path, &bad, RecordKind::RobotTx, 3, |p| p[2] ^= 0x10);
+    let out = Process::new(exe)
+        .args(["replay", bad.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    assert!(String::from_utf8_lossy(&out.stdout).contains("MISMATCH"));
+
+    let missing = dir.path().join("missing.aslog");
+    let out = Process::new(exe)
+        .args(["replay", missing.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    assert!(!out.stderr.is_empty());
+}
