@@ -53,6 +53,38 @@ fn config_errors_name_key_value_and_range() {
     assert_eq!(e.key, "stream.listen");
 }
 
+#[test]
+fn the_example_configuration_is_valid() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
+    let text = std::fs::read_to_string(dir.join("rt.example.toml")).unwrap();
+    let c = parse_rt_config(&text, &dir).unwrap();
+    assert_eq!(
+        (c.controller.eye_width, c.controller.eye_height),
+        (960, 1080)
+    );
+    assert_eq!(c.listen, "127.0.0.1:7700");
+    assert_eq!(c.controller.safety.limits.pan_mdeg, (-40_000, 40_000));
+}
+
+#[test]
+fn the_track_table_sets_marker_classes_and_filters() {
+    let base = std::path::Path::new(".");
+    let text = format!(
+        "{MINIMAL}\n[track]\nmin_elongation = 1.1\ninterest = 1\n\
+         [[track.class]]\ng = [90, 255]\n[[track.class]]\nr = [0, 110]\nb = [120, 255]\n"
+    );
+    let c = parse_rt_config(&text, base).unwrap().controller.track;
+    assert_eq!(c.n_classes, 2);
+    assert_eq!((c.classes[0].g.lo, c.classes[1].b.lo), (90, 120));
+    assert_eq!(c.min_elongation, 1.1);
+    let bad = format!("{MINIMAL}\n[track]\nmin_elongation = 0.5\n");
+    let e = parse_rt_config(&bad, base).unwrap_err();
+    assert_eq!(e.key, "track");
+    assert!(e.value.contains("min_elongation"), "{e}");
+    let bad = format!("{MINIMAL}\n[track]\nelongation = 2\n");
+    assert_eq!(parse_rt_config(&bad, base).unwrap_err().key, "<syntax>");
+}
+
 fn encode_vec(m: &Message<'_>, seq: u16) -> Vec<u8> {
     let mut b = vec![0u8; MAX_WIRE_LEN];
     let n = encode(m, seq, &mut b).unwrap();

@@ -14,12 +14,11 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use autoscope_firmware::image::Rgb8View;
+use autoscope_firmware::rt::config::{TrackFile, apply_track_file};
 use autoscope_firmware::track::{
-    ColorClass, InterestRule, MAX_CLASSES, PixelAspect, Range8, TrackConfig, TrackOutput,
-    TrackScratch, Tracker,
+    ColorClass, MAX_CLASSES, PixelAspect, Range8, TrackConfig, TrackOutput, TrackScratch, Tracker,
 };
 use clap::Args;
-use serde::Deserialize;
 
 /// Arguments of `autoscope track`.
 #[derive(Args, Debug)]
@@ -49,94 +48,6 @@ pub struct TrackArgs {
     /// Print JSON (the only output format).
     #[arg(long)]
     json: bool,
-}
-
-/// A TOML colour class: inclusive `[lo, hi]` per channel.
-#[derive(Deserialize, Debug)]
-#[serde(deny_unknown_fields)]
-struct ClassFile {
-    r: Option<[u8; 2]>,
-    g: Option<[u8; 2]>,
-    b: Option<[u8; 2]>,
-    s: Option<[u8; 2]>,
-}
-
-#[derive(Deserialize, Debug)]
-#[serde(untagged)]
-enum InterestFile {
-    Class(u8),
-    Rule(String),
-}
-
-/// The TOML file: every field optional, defaults from `TrackConfig::default()`.
-#[derive(Deserialize, Debug, Default)]
-#[serde(deny_unknown_fields)]
-struct ConfigFile {
-    class: Option<Vec<ClassFile>>,
-    dilations: Option<u8>,
-    erosions: Option<u8>,
-    min_area_ppm: Option<u32>,
-    min_area_floor: Option<u32>,
-    max_area_ppm: Option<u32>,
-    min_elongation: Option<f32>,
-    gate_px: Option<f32>,
-    max_missed: Option<u16>,
-    confidence_gain: Option<f32>,
-    confidence_decay: Option<f32>,
-    move_threshold_px: Option<f32>,
-    interest: Option<InterestFile>,
-}
-
-fn range(v: Option<[u8; 2]>, default: Range8) -> Range8 {
-    v.map_or(default, |[lo, hi]| Range8::new(lo, hi))
-}
-
-fn apply_file(cfg: &mut TrackConfig, f: ConfigFile) -> Result<(), String> {
-    if let Some(classes) = f.class {
-        if classes.is_empty() || classes.len() > MAX_CLASSES {
-            return Err(format!(
-                "the config needs 1..={MAX_CLASSES} [[class]] tables, it has {}",
-                classes.len()
-            ));
-        }
-        let d = ColorClass::GREEN_MARKER;
-        for (slot, c) in cfg.classes.iter_mut().zip(&classes) {
-            *slot = ColorClass {
-                r: range(c.r, d.r),
-                g: range(c.g, d.g),
-                b: range(c.b, d.b),
-                s: range(c.s, d.s),
-            };
-        }
-        cfg.n_classes = classes.len() as u8;
-    }
-    macro_rules! set {
-        ($($f:ident),*) => { $( if let Some(v) = f.$f { cfg.$f = v; } )* };
-    }
-    set!(
-        dilations,
-        erosions,
-        min_area_ppm,
-        min_area_floor,
-        max_area_ppm,
-        min_elongation,
-        gate_px,
-        max_missed,
-        confidence_gain,
-        confidence_decay,
-        move_threshold_px
-    );
-    match f.interest {
-        None => {}
-        Some(InterestFile::Class(c)) => cfg.interest = InterestRule::Class(c),
-        Some(InterestFile::Rule(s)) if s == "last-moved" => cfg.interest = InterestRule::LastMoved,
-        Some(InterestFile::Rule(s)) => {
-            return Err(format!(
-                "interest = {s:?}: expected \"last-moved\" or a class index"
-            ));
-        }
-    }
-    Ok(())
 }
 
 /// Parses `R=0..110,G=80..255,B=0..160,S=110..255` (any subset, any order) over `base`.
@@ -307,9 +218,8 @@ fn run_inner(args: TrackArgs) -> Result<String, String> {
     let mut cfg = TrackConfig::default();
     if let Some(path) = &args.config {
         let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        let f: ConfigFile =
-            toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
-        apply_file(&mut cfg, f).map_err(|e| format!("{}: {e}", path.display()))?;
+        let f: TrackFile = toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+        apply_track_file(&mut cfg, f).map_err(|e| format!("{}: {e}", path.display()))?;
     }
     if let Some(t) = &args.thresholds {
         cfg.classes[0] = parse_thresholds(t, cfg.classes[0])?;

@@ -9,8 +9,103 @@ use std::string::{String, ToString};
 
 use serde::Deserialize;
 
+use std::vec::Vec;
+
 use crate::cycle::{ControllerConfig, ViewMode};
-use crate::track::PixelAspect;
+use crate::track::{ColorClass, InterestRule, MAX_CLASSES, PixelAspect, Range8, TrackConfig};
+
+/// A TOML colour class: inclusive `[lo, hi]` per channel.
+#[derive(Deserialize, Debug)]
+#[serde(deny_unknown_fields)]
+#[allow(missing_docs)]
+pub struct ClassFile {
+    r: Option<[u8; 2]>,
+    g: Option<[u8; 2]>,
+    b: Option<[u8; 2]>,
+    s: Option<[u8; 2]>,
+}
+
+#[derive(Deserialize, Debug)]
+#[serde(untagged)]
+#[allow(missing_docs)]
+pub enum InterestFile {
+    Class(u8),
+    Rule(String),
+}
+
+/// The tracker's TOML (`autoscope track --config`, the `[track]` table of the runtime's
+/// configuration): every field optional, defaults from `TrackConfig::default()`.
+#[derive(Deserialize, Debug, Default)]
+#[serde(deny_unknown_fields)]
+#[allow(missing_docs)]
+pub struct TrackFile {
+    class: Option<Vec<ClassFile>>,
+    dilations: Option<u8>,
+    erosions: Option<u8>,
+    min_area_ppm: Option<u32>,
+    min_area_floor: Option<u32>,
+    max_area_ppm: Option<u32>,
+    min_elongation: Option<f32>,
+    gate_px: Option<f32>,
+    max_missed: Option<u16>,
+    confidence_gain: Option<f32>,
+    confidence_decay: Option<f32>,
+    move_threshold_px: Option<f32>,
+    interest: Option<InterestFile>,
+}
+
+fn range8(v: Option<[u8; 2]>, default: Range8) -> Range8 {
+    v.map_or(default, |[lo, hi]| Range8::new(lo, hi))
+}
+
+/// Applies `f` over `cfg` (the ranges are checked when the tracker is built).
+pub fn apply_track_file(cfg: &mut TrackConfig, f: TrackFile) -> Result<(), String> {
+    if let Some(classes) = f.class {
+        if classes.is_empty() || classes.len() > MAX_CLASSES {
+            return Err(format!(
+                "the config needs 1..={MAX_CLASSES} [[class]] tables, it has {}",
+                classes.len()
+            ));
+        }
+        let d = ColorClass::GREEN_MARKER;
+        for (slot, c) in cfg.classes.iter_mut().zip(&classes) {
+            *slot = ColorClass {
+                r: range8(c.r, d.r),
+                g: range8(c.g, d.g),
+                b: range8(c.b, d.b),
+                s: range8(c.s, d.s),
+            };
+        }
+        cfg.n_classes = classes.len() as u8;
+    }
+    macro_rules! set {
+        ($($f:ident),*) => { $( if let Some(v) = f.$f { cfg.$f = v; } )* };
+    }
+    set!(
+        dilations,
+        erosions,
+        min_area_ppm,
+        min_area_floor,
+        max_area_ppm,
+        min_elongation,
+        gate_px,
+        max_missed,
+        confidence_gain,
+        confidence_decay,
+        move_threshold_px
+    );
+    match f.interest {
+        None => {}
+        Some(InterestFile::Class(c)) => cfg.interest = InterestRule::Class(c),
+        Some(InterestFile::Rule(s)) if s == "last-moved" => cfg.interest = InterestRule::LastMoved,
+        Some(InterestFile::Rule(s)) => {
+            return Err(format!(
+                "interest = {s:?}: expected \"last-moved\" or a class index"
+            ));
+        }
+    }
+    Ok(())
+}
 
 /// A configuration that could not be used.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -139,6 +234,7 @@ struct File {
     control: Option<Control>,
     safety: Option<Safety>,
     potential: Option<PotentialRef>,
+    track: Option<TrackFile>,
 }
 
 /// The validated runtime configuration.
@@ -226,6 +322,12 @@ pub fn parse_rt_config(text: &str, base: &Path) -> Result<RtConfig, RtConfigErro
     let pixel_aspect =
         PixelAspect::new(aspect).ok_or_else(|| err("view.pixel_aspect", aspect, "1..=4"))?;
     let mut c = ControllerConfig::for_eye(eye_width, eye_height, pixel_aspect, max_disp, working);
+    if let Some(t) = file.track {
+        apply_track_file(&mut c.track, t).map_err(|e| err("track", e, "see docs/tracking.md"))?;
+    }
+    c.track
+        .validate()
+        .map_err(|e| err("track", e, "see docs/tracking.md"))?;
     c.mode = match v.mode.as_deref().unwrap_or("attractor") {
         "attractor" => ViewMode::Attractor,
         "fixed" => ViewMode::Fixed(c.centre_target()),
