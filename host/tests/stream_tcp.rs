@@ -124,6 +124,72 @@ fn pairs_arrive_intact_with_matching_checksums() {
     }
 }
 
+/// The same sabotage against the controller's own stream server (`autoscope-rt`'s): every
+/// sabotaged frame is dropped and counted, every other one is published, and the frame the
+/// controller takes is exactly the one sent.
+#[test]
+fn the_controller_stream_server_drops_sabotaged_frames_and_publishes_intact_ones() {
+    use autoscope_firmware::rt::{FrameSlot, spawn_stream_server};
+    use std::sync::atomic::Ordering;
+    let dir = tempfile::tempdir().unwrap();
+    let expected = write_pairs(dir.path(), 3);
+    let slot = FrameSlot::new(W * H * 6);
+    let (addr, _server) =
+        spawn_stream_server("127.0.0.1:0".parse().unwrap(), slot.clone()).unwrap();
+    let (code, out, err) = stream(&[
+        "--to",
+        &addr.to_string(),
+        "--frames",
+        dir.path().to_str().unwrap(),
+        "--fps",
+        "0",
+        "--loop",
+        "--count",
+        "40",
+        "--inject-drop",
+        "0.05",
+        "--inject-corrupt",
+        "0.05",
+        "--seed",
+        "11",
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let stats: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    let faulted = stats["frames_fault_injected"].as_u64().unwrap();
+    assert!(faulted > 0 && faulted < 40, "{stats}");
+    let t0 = std::time::Instant::now();
+    let (frames, dropped) = loop {
+        let f = u64::from(slot.stats.frames.load(Ordering::Relaxed));
+        let d = u64::from(slot.stats.dropped.load(Ordering::Relaxed));
+        if f + d >= 40 || t0.elapsed() > std::time::Duration::from_secs(20) {
+            break (f, d);
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    };
+    assert_eq!(frames, 40 - faulted, "published frames");
+    assert_eq!(dropped, faulted, "dropped frames");
+    assert!(
+        slot.stats.malformed.load(Ordering::Relaxed) > 0,
+        "corrupt chunks fail their CRC"
+    );
+    let mut seen = 0;
+    let mut buf = Vec::new();
+    let (h, _) = slot
+        .take_newer(&mut seen, &mut buf)
+        .expect("a published frame");
+    assert_eq!(
+        buf,
+        expected[h.frame_id as usize % 3],
+        "frame {}",
+        h.frame_id
+    );
+    assert_eq!(
+        frame_checksum(&buf),
+        frame_checksum(&expected[h.frame_id as usize % 3])
+    );
+}
+
 #[test]
 fn injected_drops_lose_exactly_the_sabotaged_frames_and_nothing_corrupt_gets_through() {
     let dir = tempfile::tempdir().unwrap();

@@ -183,8 +183,9 @@ impl FrameSlot {
         self.stats.frames.fetch_add(1, Ordering::Relaxed);
     }
 
-    /// If a frame newer than `seen` is there, swaps it into `buf` and returns it.
-    fn take_newer(&self, seen: &mut u64, buf: &mut Vec<u8>) -> Option<(FrameHeader, Instant)> {
+    /// If a frame newer than `seen` is there, swaps it into `buf` and returns it with its
+    /// arrival time (`seen` is the slot's publication counter; start from 0).
+    pub fn take_newer(&self, seen: &mut u64, buf: &mut Vec<u8>) -> Option<(FrameHeader, Instant)> {
         let mut s = self.inner.lock().ok()?;
         if s.seq == *seen {
             return None;
@@ -217,13 +218,16 @@ pub fn serve_stream(mut conn: impl Read, slot: &FrameSlot) -> io::Result<()> {
                 FeedResult::Frame { frame, remaining } => {
                     rest = remaining;
                     match Message::parse(&frame) {
-                        Ok(Message::Stream(m)) => match asm.push(&m) {
-                            Ok(Some((h, payload))) => slot.publish(h, payload),
-                            Ok(None) => {}
-                            Err(_) => {
-                                slot.stats.dropped.fetch_add(1, Ordering::Relaxed);
+                        Ok(Message::Stream(m)) => {
+                            // Count frames, not errors: the chunks that follow a lost one
+                            // are refused too, but it is one frame that was dropped.
+                            let before = asm.frames_dropped;
+                            if let Ok(Some((h, payload))) = asm.push(&m) {
+                                slot.publish(h, payload);
                             }
-                        },
+                            let lost = asm.frames_dropped.saturating_sub(before);
+                            slot.stats.dropped.fetch_add(lost, Ordering::Relaxed);
+                        }
                         _ => {
                             slot.stats.malformed.fetch_add(1, Ordering::Relaxed);
                         }
