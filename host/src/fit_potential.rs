@@ -32,6 +32,12 @@ use serde::Serialize;
 
 /// Arguments of `autoscope fit-potential`.
 #[derive(clap::Args, Debug, Clone)]
+#[command(
+    after_help = "Example:\n  autoscope fit-potential --input run1.csv --input run2.csv \
+                        --wells 3 --out potential.toml --plot wells.png\n\n\
+                        Exit codes: 0 fitted and written; 2 bad arguments or input files; \
+                        3 the output could not be written."
+)]
 pub struct Args {
     /// Recorded desired views: CSV with a header line naming the columns t,x,y,d (repeatable).
     #[arg(long = "input", required = true, value_name = "RUNS.csv")]

@@ -30,6 +30,11 @@ fn thread_cpu_ms() -> f64 {
 
 /// Arguments of `autoscope eval-stereo`.
 #[derive(Args, Debug)]
+#[command(
+    after_help = "Example:\n  autoscope eval-stereo --left data/aloe/aloeL.jpg \
+                        --right data/aloe/aloeR.jpg --max-disp 224 --gt data/aloe/aloeGT.png --json\n\n\
+                        Exit codes: 0 evaluated; 2 bad arguments, images or configuration."
+)]
 pub struct EvalArgs {
     /// Left image (PNG or JPEG).
     #[arg(long)]
@@ -70,6 +75,10 @@ pub struct EvalArgs {
 
 /// Arguments of `autoscope depth`.
 #[derive(Args, Debug)]
+#[command(
+    after_help = "Example:\n  autoscope depth --sbs frame_sbs.png --out depth_sbs.png --max-disp 64\n\n\
+                        Exit codes: 0 written; 2 bad arguments, image or configuration."
+)]
 pub struct DepthArgs {
     /// Side-by-side frame, left | right (PNG or JPEG).
     #[arg(long)]

@@ -22,6 +22,10 @@ use clap::Args;
 
 /// Arguments of `autoscope track`.
 #[derive(Args, Debug)]
+#[command(after_help = "Example:\n  autoscope track --image frame.png --sbs \
+                        --thresholds R=0..110,G=80..255,B=0..160,S=110..255 --overlay out.png --json\n\n\
+                        Exit codes: 0 tracked (possibly nothing found); 2 bad arguments, \
+                        image or configuration.")]
 pub struct TrackArgs {
     /// The frame (8-bit RGB, RGBA or grey PNG).
     #[arg(long)]
