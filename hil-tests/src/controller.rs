@@ -66,6 +66,10 @@ pub fn firmware_config_for(
     // A 10 mm marker on a 5 mm shaft seen at an angle is only about 1.2 times longer than
     // wide; the default 1.5 is for the long bands of the reference frames.
     c.track.min_elongation = 1.1;
+    // The emulated holder pans at up to 20 deg/s: reach full speed at 3 dead bands (the
+    // default 5 lags a sweeping surgeon by a whole dead band).
+    c.control.full_speed_at = 3.0;
+    c.control.max_speed = 900;
     c.safety.limits = limits;
     c.safety.frame_period_us = (1e6 / frame_rate_hz).round() as u64;
     if kind == ControllerKind::Fixed {

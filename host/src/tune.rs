@@ -87,10 +87,11 @@ impl Thresholds {
         )
     }
 
-    /// A TOML snippet for the controller configuration.
+    /// A TOML snippet for the controller configuration (a `[[track.class]]` table of
+    /// `autoscope-rt`'s configuration; `[[class]]` in `autoscope track --config`).
     pub fn toml(&self) -> String {
         format!(
-            "[track.thresholds]\nr = [{}, {}]\ng = [{}, {}]\nb = [{}, {}]\ns = [{}, {}]\n",
+            "[[track.class]]\nr = [{}, {}]\ng = [{}, {}]\nb = [{}, {}]\ns = [{}, {}]\n",
             self.r.0, self.r.1, self.g.0, self.g.1, self.b.0, self.b.1, self.s.0, self.s.1
         )
     }

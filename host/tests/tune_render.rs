@@ -263,7 +263,20 @@ fn tune_command_prints_thresholds_and_writes_the_overlay_and_mask() {
         String::from_utf8_lossy(&out.stderr)
     );
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(text.contains("[track.thresholds]"), "{text}");
+    // The snippet goes into autoscope-rt's configuration as it is.
+    let lines: Vec<&str> = text.lines().collect();
+    let at = lines
+        .iter()
+        .position(|l| *l == "[[track.class]]")
+        .unwrap_or_else(|| panic!("no [[track.class]] table in {text}"));
+    let snippet = lines[at..at + 5].join("\n");
+    let rt = format!(
+        "[ports]\nrobot = \"r\"\nconsole = \"c\"\n[view]\neye_width = 480\neye_height = 360\n\
+         pixel_aspect = 1\n{snippet}\n"
+    );
+    let cfg = autoscope_firmware::rt::config::parse_rt_config(&rt, std::path::Path::new("."))
+        .unwrap_or_else(|e| panic!("{e}\n{rt}"));
+    assert_eq!(cfg.controller.track.n_classes, 1);
     let cli = text
         .lines()
         .find_map(|l| l.strip_prefix("# autoscope track --thresholds "))
