@@ -8,9 +8,11 @@
 
 use std::time::Instant;
 
-use autoscope_protocol::console::ConsoleCommand;
+use autoscope_protocol::console::{ConsoleCommand, ControllerMessage, TelemetryFlags};
 use autoscope_protocol::robot::Limits;
-use autoscope_protocol::{MAX_WIRE_LEN, Message, encode};
+use autoscope_protocol::{
+    CONTROL_LINK_ENCODED_LEN, FeedResult, FrameDecoder, MAX_WIRE_LEN, Message, encode,
+};
 
 use crate::camera::{CameraConfig, ScopePose, StereoRenderer};
 use crate::controller::{FirmwareController, firmware_config_for};
@@ -36,6 +38,9 @@ pub struct CycleBench {
     pub eye_width: usize,
     /// Height, px.
     pub eye_height: usize,
+    /// Cycles whose telemetry reported a valid tip (the frames exercise tracking and the tip
+    /// disparity, not only the dense map).
+    pub tip_valid_cycles: u32,
 }
 
 /// Renders [`DISTINCT_FRAMES`] benchmark frames from `seed`.
@@ -83,6 +88,8 @@ pub fn run(rendered: &[StereoFrame], frames: u32, seed: u64) -> Result<CycleBenc
     let (mut robot_tx, mut console_tx) = (Vec::with_capacity(256), Vec::with_capacity(4096));
     let mut times = Vec::with_capacity(frames as usize);
     let mut frame = first.clone();
+    let mut dec = FrameDecoder::<CONTROL_LINK_ENCODED_LEN>::new();
+    let mut tip_valid_cycles = 0u32;
     for i in 0..frames {
         let src = &rendered[i as usize % rendered.len()];
         frame.left.clone_from(&src.left);
@@ -104,6 +111,21 @@ pub fn run(rendered: &[StereoFrame], frames: u32, seed: u64) -> Result<CycleBenc
             &mut console_tx,
         );
         times.push(t0.elapsed().as_secs_f64() * 1e3);
+        let mut rest = &console_tx[..];
+        loop {
+            match dec.feed(rest) {
+                FeedResult::Consumed => break,
+                FeedResult::Error { remaining, .. } => rest = remaining,
+                FeedResult::Frame { frame, remaining } => {
+                    rest = remaining;
+                    if let Ok(Message::Controller(ControllerMessage::Telemetry(t))) =
+                        Message::parse(&frame)
+                    {
+                        tip_valid_cycles += u32::from(t.flags.contains(TelemetryFlags::TIP_VALID));
+                    }
+                }
+            }
+        }
     }
     times.sort_by(f64::total_cmp);
     let pick = |q: f64| times[((times.len() - 1) as f64 * q).round() as usize];
@@ -114,5 +136,6 @@ pub fn run(rendered: &[StereoFrame], frames: u32, seed: u64) -> Result<CycleBenc
         max_ms: times.last().copied().unwrap_or(0.0),
         eye_width: first.width,
         eye_height: first.height,
+        tip_valid_cycles,
     })
 }

@@ -91,8 +91,11 @@ pub struct CameraConfig {
     pub width: usize,
     /// Height, pixels.
     pub height: usize,
-    /// Focal length, pixels.
+    /// Horizontal focal length, pixels (disparities are in these pixels).
     pub focal_px: f64,
+    /// Pixel aspect, width over height (2: one eye of a side-by-side frame, each pixel twice
+    /// as wide as tall); the vertical focal length is `focal_px * pixel_aspect`.
+    pub pixel_aspect: f64,
     /// Stereo baseline, mm.
     pub baseline_mm: f64,
     /// Standard deviation of the sensor noise, 8-bit levels.
@@ -108,20 +111,29 @@ impl CameraConfig {
             width: 640,
             height: 480,
             focal_px: 457.0,
+            pixel_aspect: 1.0,
             baseline_mm: 4.0,
             noise_sigma: 2.0,
             light_ref_mm: 70.0,
         }
     }
 
-    /// 960 x 1080 per eye (a 1920 x 1080 side-by-side frame), same field of view horizontally.
+    /// 960 x 1080 per eye of a 1920 x 1080 side-by-side frame: the same 70 degree horizontal
+    /// field of view as a full 1920-pixel sensor, squeezed into 2:1 pixels (horizontal focal
+    /// 685.5 px, vertical 1371 px).
     pub fn benchmark() -> Self {
         Self {
             width: 960,
             height: 1080,
             focal_px: 685.5,
+            pixel_aspect: 2.0,
             ..Self::test()
         }
+    }
+
+    /// Vertical focal length, pixels.
+    pub fn focal_y_px(&self) -> f64 {
+        self.focal_px * self.pixel_aspect
     }
 
     /// Principal point x.
@@ -141,7 +153,7 @@ impl CameraConfig {
         }
         let f = self.focal_px;
         let xl = self.cx() + f * (c[0] + self.baseline_mm / 2.0) / c[2];
-        let y = self.cy() + f * c[1] / c[2];
+        let y = self.cy() + self.focal_y_px() * c[1] / c[2];
         Some((xl, y, f * self.baseline_mm / c[2]))
     }
 }
@@ -436,17 +448,17 @@ impl InstrumentGeom {
         } else if b[2] < zc {
             b = lerp(b, a);
         }
-        let f = cfg.focal_px;
+        let (f, fy) = (cfg.focal_px, cfg.focal_y_px());
         let (pa, pb) = ([a[0] / a[2], a[1] / a[2]], [b[0] / b[2], b[1] / b[2]]);
         let tan = pa[0].hypot(pa[1]).max(pb[0].hypot(pb[1]));
-        let m = f * r * (1.0 + tan) / (a[2].min(b[2]) - r) + 2.0;
+        let m = f.max(fy) * r * (1.0 + tan) / (a[2].min(b[2]) - r) + 2.0;
         let (x0, x1) = (
             pa[0].min(pb[0]) * f + cfg.cx(),
             pa[0].max(pb[0]) * f + cfg.cx(),
         );
         let (y0, y1) = (
-            pa[1].min(pb[1]) * f + cfg.cy(),
-            pa[1].max(pb[1]) * f + cfg.cy(),
+            pa[1].min(pb[1]) * fy + cfg.cy(),
+            pa[1].max(pb[1]) * fy + cfg.cy(),
         );
         let bx = [x0 - m, x1 + m, y0 - m, y1 + m];
         bx.iter().all(|v| v.is_finite()).then_some(bx)
@@ -664,7 +676,7 @@ impl StereoRenderer {
         // Triangular noise from two bytes: std of (a + b - 255) is 255 / sqrt(6) = 104.1.
         let nk = self.cfg.noise_sigma / 104.1;
         let o = add(pose.origin, scale(pose.x, eye * half_b));
-        let dy = (j as f64 - cy) / f;
+        let dy = (j as f64 - cy) / self.cfg.focal_y_px();
         let row = add(pose.z, scale(pose.y, dy));
         let stream = ((j as u64) << 1) | u64::from(eye > 0.0);
         let mut noise = SplitMix64::derive(frame_seed, stream);

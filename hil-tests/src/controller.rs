@@ -42,8 +42,8 @@ pub fn firmware_config(cfg: &ScenarioConfig) -> ControllerConfig {
     )
 }
 
-/// The controller configuration for `camera` (the emulator renders square pixels, also for
-/// its 960 x 1080 eye).
+/// The controller configuration for `camera` (2:1 pixels for the 960 x 1080 side-by-side
+/// eye, square otherwise).
 pub fn firmware_config_for(
     camera: &CameraConfig,
     kind: ControllerKind,
@@ -52,7 +52,11 @@ pub fn firmware_config_for(
     working_distance_mm: f64,
 ) -> ControllerConfig {
     let (w, h) = (camera.width, camera.height);
-    let aspect = PixelAspect::SQUARE;
+    let aspect = if camera.pixel_aspect >= 1.5 {
+        PixelAspect::SIDE_BY_SIDE
+    } else {
+        PixelAspect::SQUARE
+    };
     let fb = camera.focal_px * camera.baseline_mm;
     let working = (fb / working_distance_mm.max(NEAREST_Z_MM)) as f32;
     let max_disp = ((fb / NEAREST_Z_MM).ceil() as u16)
