@@ -554,9 +554,9 @@ impl<'m, R: RngCore> Controller<'m, R> {
         }
         let proximal = pixel((2.0 * cx - tx, 2.0 * cy - ty));
         let d = match f.views {
-            FrameViews::Stereo { .. } => self
-                .stereo_disparity(&near_tip)
-                .or_else(|| self.stereo_disparity(proximal.as_slice())),
+            FrameViews::Stereo { left, right } => self
+                .stereo_disparity(&left, &right, &near_tip)
+                .or_else(|| self.stereo_disparity(&left, &right, proximal.as_slice())),
             FrameViews::LeftDepth { depth, .. } => near_tip
                 .iter()
                 .chain(proximal.as_slice())
@@ -572,8 +572,19 @@ impl<'m, R: RngCore> Controller<'m, R> {
     /// The tip fast path at full resolution: the median of the confident, left-right
     /// consistent measurements at `pixels`; else the dense half-resolution map at the first of
     /// them that has one.
-    fn stereo_disparity(&self, pixels: &[(usize, usize)]) -> Option<f32> {
+    fn stereo_disparity(
+        &mut self,
+        left_rgb: &Rgb8View<'_>,
+        right_rgb: &Rgb8View<'_>,
+        pixels: &[(usize, usize)],
+    ) -> Option<f32> {
         let (w, h) = (self.config.eye_width, self.config.eye_height);
+        if let (Some(y0), Some(y1)) = (
+            pixels.iter().map(|p| p.1).min(),
+            pixels.iter().map(|p| p.1).max(),
+        ) {
+            self.gray_rows_for_search(left_rgb, right_rgb, y0, y1)?;
+        }
         let left = Gray8View::packed(self.mem.gray_left, w, h).ok()?;
         let right = Gray8View::packed(self.mem.gray_right, w, h).ok()?;
         let mut found = heapless::Vec::<f32, TIP_SAMPLES>::new();
@@ -613,8 +624,15 @@ impl<'m, R: RngCore> Controller<'m, R> {
     /// sample points) at the image centre and discards them, so that every stereo cycle does
     /// the same [`TIP_SAMPLES`] + 1 searches whatever the content: the cycle's cost is its
     /// worst case every time, and a deadline met once is met always.
-    fn pad_tip_work(&self) {
+    fn pad_tip_work(&mut self, left_rgb: &Rgb8View<'_>, right_rgb: &Rgb8View<'_>) {
         let (w, h) = (self.config.eye_width, self.config.eye_height);
+        // The same grey conversion a real search does.
+        if self
+            .gray_rows_for_search(left_rgb, right_rgb, h / 2, h / 2)
+            .is_none()
+        {
+            return;
+        }
         let (Ok(left), Ok(right)) = (
             Gray8View::packed(self.mem.gray_left, w, h),
             Gray8View::packed(self.mem.gray_right, w, h),
@@ -628,30 +646,68 @@ impl<'m, R: RngCore> Controller<'m, R> {
         }
     }
 
+    /// Converts to grey the full-resolution rows a tip search at rows `y0..=y1` reads (its
+    /// window and the census around it). Only the rows a cycle reads are converted: the
+    /// others keep older frames' values and are never read.
+    fn gray_rows_for_search(
+        &mut self,
+        left: &Rgb8View<'_>,
+        right: &Rgb8View<'_>,
+        y0: usize,
+        y1: usize,
+    ) -> Option<()> {
+        let m = usize::from(self.config.tip.radius) + stereo::CENSUS_RY;
+        self.gray_rows(left, right, y0.saturating_sub(m), y1.saturating_add(m + 1))
+    }
+
+    /// Converts rows `y0..y1` (clipped) of both views to grey.
+    fn gray_rows(
+        &mut self,
+        left: &Rgb8View<'_>,
+        right: &Rgb8View<'_>,
+        y0: usize,
+        y1: usize,
+    ) -> Option<()> {
+        let (w, h) = (self.config.eye_width, self.config.eye_height);
+        left.to_gray_rows(
+            &mut Gray8Mut::packed(self.mem.gray_left, w, h).ok()?,
+            y0,
+            y1,
+        )
+        .ok()?;
+        right
+            .to_gray_rows(
+                &mut Gray8Mut::packed(self.mem.gray_right, w, h).ok()?,
+                y0,
+                y1,
+            )
+            .ok()
+    }
+
     fn prepare_stereo(&mut self, left: &Rgb8View<'_>, right: &Rgb8View<'_>) -> bool {
         let (w, h) = (self.config.eye_width, self.config.eye_height);
         let (hw, hh) = ((w / 2).max(1), (h / 2).max(1));
         let ok = (|| -> Option<()> {
-            left.to_gray(&mut Gray8Mut::packed(self.mem.gray_left, w, h).ok()?)
-                .ok()?;
-            right
-                .to_gray(&mut Gray8Mut::packed(self.mem.gray_right, w, h).ok()?)
-                .ok()?;
-            let gl = Gray8View::packed(self.mem.gray_left, w, h).ok()?;
-            let gr = Gray8View::packed(self.mem.gray_right, w, h).ok()?;
-            stereo::downsample2(&gl, &mut Gray8Mut::packed(self.mem.half_left, hw, hh).ok()?)
-                .ok()?;
-            stereo::downsample2(
-                &gr,
-                &mut Gray8Mut::packed(self.mem.half_right, hw, hh).ok()?,
-            )
-            .ok()?;
-            // This frame's band of the dense map (its vertical paths start afresh at its top).
+            // This frame's band of the dense map (its vertical paths start afresh at its top):
+            // only its rows are converted to grey and halved.
             let bands = usize::from(self.config.dense_bands.max(1));
             let band_rows = hh.div_ceil(bands);
             let band = self.frames as usize % bands;
             let (y0, y1) = ((band * band_rows).min(hh), ((band + 1) * band_rows).min(hh));
             if y0 < y1 {
+                let (fy0, fy1) = (2 * y0, 2 * y1);
+                self.gray_rows(left, right, fy0, fy1)?;
+                let full = fy0 * w..fy1 * w;
+                let half = y0 * hw..y1 * hw;
+                for (g, hbuf) in [
+                    (&*self.mem.gray_left, &mut *self.mem.half_left),
+                    (&*self.mem.gray_right, &mut *self.mem.half_right),
+                ] {
+                    let src = Gray8View::packed(g.get(full.clone())?, w, fy1 - fy0).ok()?;
+                    let mut dst =
+                        Gray8Mut::packed(hbuf.get_mut(half.clone())?, hw, y1 - y0).ok()?;
+                    stereo::downsample2(&src, &mut dst).ok()?;
+                }
                 let rows = y0 * hw..y1 * hw;
                 let hl =
                     Gray8View::packed(self.mem.half_left.get(rows.clone())?, hw, y1 - y0).ok()?;
@@ -835,8 +891,8 @@ impl<'m, R: RngCore> Controller<'m, R> {
                         if stereo_ok {
                             self.tip_searches.set(0);
                             tip = self.measure(&f, &t);
-                            if !external_depth {
-                                self.pad_tip_work();
+                            if let FrameViews::Stereo { left, right } = f.views {
+                                self.pad_tip_work(&left, &right);
                             }
                         }
                         track_out = Some(t);

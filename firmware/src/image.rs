@@ -245,10 +245,21 @@ impl Rgb8View<'_> {
 
     /// Converts to grey into `out` with the documented luma formula [`rgb_to_gray`].
     pub fn to_gray(&self, out: &mut Gray8Mut<'_>) -> Result<(), ImageError> {
+        self.to_gray_rows(out, 0, self.height)
+    }
+
+    /// Converts rows `y0..y1` (clipped to the image) to grey into the same rows of `out`
+    /// (same size as this view); the other rows of `out` are left as they are.
+    pub fn to_gray_rows(
+        &self,
+        out: &mut Gray8Mut<'_>,
+        y0: usize,
+        y1: usize,
+    ) -> Result<(), ImageError> {
         if out.width() != self.width || out.height() != self.height {
             return Err(ImageError::SizeMismatch);
         }
-        for y in 0..self.height {
+        for y in y0..y1.min(self.height) {
             let (Some(src), Some(dst)) = (self.row(y), out.row_mut(y)) else {
                 return Err(ImageError::SizeMismatch);
             };

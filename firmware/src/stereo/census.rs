@@ -78,6 +78,33 @@ pub(crate) fn census_row(img: &Gray8View<'_>, y: usize, out: &mut [u64], tmp: &m
 
 /// Census descriptor of one pixel (replicated border), for the sparse tip path.
 pub(crate) fn census_at(img: &Gray8View<'_>, x: usize, y: usize) -> u64 {
+    // Interior pixels (the whole window inside the image): plain row slices, no clamping;
+    // the same bits in the same order as the general path below.
+    if x >= CENSUS_RX
+        && x + CENSUS_RX < img.width()
+        && y >= CENSUS_RY
+        && y + CENSUS_RY < img.height()
+        && let Some(c) = img.pixel(x, y)
+    {
+        let mut d = 0u64;
+        let mut bit = 0u32;
+        for yy in y - CENSUS_RY..=y + CENSUS_RY {
+            let Some(win) = img
+                .row(yy)
+                .and_then(|r| r.get(x - CENSUS_RX..=x + CENSUS_RX))
+            else {
+                return 0;
+            };
+            for (i, &q) in win.iter().enumerate() {
+                if yy == y && i == CENSUS_RX {
+                    continue;
+                }
+                d |= u64::from(q < c) << bit;
+                bit += 1;
+            }
+        }
+        return d;
+    }
     let w = img.width() as isize;
     let h = img.height() as isize;
     let c = img.pixel(x, y).unwrap_or(0);
