@@ -6,7 +6,6 @@ pub mod camera;
 pub mod controller;
 pub mod faults;
 pub mod link;
-pub mod oracle;
 pub mod plot;
 pub mod rng;
 pub mod robot;

@@ -7,8 +7,6 @@
 //! that arrived since its last cycle. Everything is seeded: the same configuration gives the
 //! same [`Metrics`], bit for bit (except `deadline_misses`, which measures wall-clock time).
 
-use std::cell::RefCell;
-use std::rc::Rc;
 use std::time::Instant;
 
 use autoscope_protocol::console::{ConsoleCommand, ControllerMessage, SupervisorState, Telemetry};
@@ -80,22 +78,7 @@ impl ControllerKind {
     }
 }
 
-/// The ground truth of the newest frame, shared with test tooling (the oracle controller).
-/// A real controller never reads it.
-#[derive(Debug, Clone, Default)]
-pub struct TapData {
-    /// Frame id of the newest frame.
-    pub frame_id: u32,
-    /// Per instrument.
-    pub truths: Vec<Option<InstrumentTruth>>,
-    /// Index of the instrument of interest.
-    pub of_interest: usize,
-}
-
-/// A shared handle on [`TapData`]; the runner writes it before every cycle.
-pub type GroundTruthTap = Rc<RefCell<TapData>>;
-
-/// Everything a run depends on; `make_controller` gets it too.
+/// Everything a run depends on (the controller under test derives its configuration from it).
 #[derive(Debug, Clone)]
 pub struct ScenarioConfig {
     /// The scenario.
@@ -125,12 +108,8 @@ pub struct ScenarioConfig {
     pub rearm_after_estop_us: u64,
     /// Robot, sensor and console links in memory or over ptys.
     pub transport: Transport,
-    /// Render pixels (false: frames carry empty buffers; for emulator tests with the oracle).
-    pub render: bool,
     /// Frames whose left image, truth and telemetry are kept for snapshots.
     pub snapshot_frames: Vec<u32>,
-    /// Ground truth for test tooling.
-    pub tap: GroundTruthTap,
 }
 
 impl ScenarioConfig {
@@ -166,9 +145,7 @@ impl ScenarioConfig {
             sensor_period_us: 20_000,
             rearm_after_estop_us: 1_500_000,
             transport: Transport::Memory,
-            render: true,
             snapshot_frames: Vec::new(),
-            tap: GroundTruthTap::default(),
         }
     }
 
@@ -725,14 +702,8 @@ pub fn run(
                 });
                 f.frame_id = frame_id;
                 f.timestamp_us = t;
-                if cfg.render {
-                    renderer.render(&spose, &state.instruments, &mut f.left, &mut f.right);
-                }
+                renderer.render(&spose, &state.instruments, &mut f.left, &mut f.right);
                 last_frame = Some(f);
-                let mut tap = cfg.tap.borrow_mut();
-                tap.frame_id = frame_id;
-                tap.truths = truths.clone();
-                tap.of_interest = state.of_interest;
             }
             let in_view = ioi.is_some_and(|g| g.in_view);
             last_truth = ioi;
