@@ -239,12 +239,21 @@ pub fn unix_now_us() -> u64 {
 
 /// The bytes of one complete record.
 pub fn encode_record(kind: u8, time_us: u64, payload: &[u8], out: &mut Vec<u8>) {
+    encode_record_parts(kind, time_us, &[payload], out);
+}
+
+/// [`encode_record`] of the concatenation of `parts` (a header and a frame's pixels, without
+/// first copying them together).
+pub fn encode_record_parts(kind: u8, time_us: u64, parts: &[&[u8]], out: &mut Vec<u8>) {
+    let len: usize = parts.iter().map(|p| p.len()).sum();
     out.clear();
-    out.reserve(RECORD_OVERHEAD + payload.len());
-    out.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+    out.reserve(RECORD_OVERHEAD + len);
+    out.extend_from_slice(&(len as u32).to_le_bytes());
     out.push(kind);
     out.extend_from_slice(&time_us.to_le_bytes());
-    out.extend_from_slice(payload);
+    for p in parts {
+        out.extend_from_slice(p);
+    }
     let crc = CRC32C.checksum(out);
     out.extend_from_slice(&crc.to_le_bytes());
 }
@@ -363,11 +372,22 @@ impl RecordWriter {
     /// On a failed or short write the file is cut back to the end of the last complete record,
     /// so no partial record stays in front of the next one.
     pub fn write_at(&mut self, kind: u8, time_us: u64, payload: &[u8]) -> Result<(), RecordError> {
-        if payload.len() > MAX_RECORD_PAYLOAD {
-            return Err(RecordError::PayloadTooLarge { len: payload.len() });
+        self.write_parts_at(kind, time_us, &[payload])
+    }
+
+    /// [`RecordWriter::write_at`] with the payload given as consecutive parts.
+    pub fn write_parts_at(
+        &mut self,
+        kind: u8,
+        time_us: u64,
+        parts: &[&[u8]],
+    ) -> Result<(), RecordError> {
+        let len: usize = parts.iter().map(|p| p.len()).sum();
+        if len > MAX_RECORD_PAYLOAD {
+            return Err(RecordError::PayloadTooLarge { len });
         }
         let time_us = time_us.max(self.last_time);
-        encode_record(kind, time_us, payload, &mut self.buf);
+        encode_record_parts(kind, time_us, parts, &mut self.buf);
         let piece = self.buf.len().div_ceil(self.split);
         let written = self
             .buf

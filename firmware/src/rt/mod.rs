@@ -320,7 +320,6 @@ pub struct Runtime<'m, R: rand_core::RngCore> {
     /// The timing last passed to the node (reported in the next telemetry).
     timing: (u32, u32, u32),
     recorder: Option<RecordWriter>,
-    record_frame: Vec<u8>,
     recording_error: Option<RecordError>,
 }
 
@@ -359,7 +358,6 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
             cycles: 0,
             timing: (0, 0, 0),
             recorder: None,
-            record_frame: Vec::new(),
             recording_error: None,
         }
     }
@@ -384,7 +382,6 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
         let note = std::format!("{CONFIG_BASE_NOTE}{config_base}");
         writer.write_at(RecordKind::Note as u8, 0, note.as_bytes())?;
         writer.write_at(RecordKind::Seed as u8, 0, &seed.to_le_bytes())?;
-        self.record_frame = Vec::with_capacity(self.slot.max_bytes + FrameHeader::LEN);
         self.recorder = Some(writer);
         Ok(())
     }
@@ -437,8 +434,9 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
             (c.eye_width, c.eye_height)
         };
         let mut frame = None;
-        if let Some((hdr, arrived)) = newer {
-            let ts = arrived.saturating_duration_since(self.start).as_micros() as u64;
+        let frame_us =
+            newer.map(|(_, a)| a.saturating_duration_since(self.start).as_micros() as u64);
+        if let (Some((hdr, _)), Some(ts)) = (newer, frame_us) {
             frame = frame_views(&hdr, &self.frame_buf, &mut self.depth_buf, w, h, ts);
             if frame.is_none() {
                 self.frames_unusable = self.frames_unusable.saturating_add(1);
@@ -455,8 +453,7 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
                 cycle_us: self.timing.0,
                 deadline_misses: self.timing.1,
                 frames_dropped: self.timing.2,
-                frame_us: newer
-                    .map(|(_, a)| a.saturating_duration_since(self.start).as_micros() as u64),
+                frame_us,
             };
             let links = [
                 (RecordKind::RobotRx, &self.rx_robot[..nr]),
@@ -472,10 +469,8 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
             if result.is_ok()
                 && let Some((hdr, _)) = newer
             {
-                self.record_frame.clear();
-                self.record_frame.extend_from_slice(&hdr.to_bytes());
-                self.record_frame.extend_from_slice(&self.frame_buf);
-                result = w.write_at(RecordKind::Frame as u8, now_us, &self.record_frame);
+                let parts: [&[u8]; 2] = [&hdr.to_bytes(), &self.frame_buf];
+                result = w.write_parts_at(RecordKind::Frame as u8, now_us, &parts);
             }
             if let Err(e) = result {
                 self.recorder = None;
