@@ -9,16 +9,14 @@
 use std::time::Instant;
 
 use autoscope_protocol::console::{ConsoleCommand, ControllerMessage, TelemetryFlags};
-use autoscope_protocol::robot::Limits;
 use autoscope_protocol::{
     CONTROL_LINK_ENCODED_LEN, FeedResult, FrameDecoder, MAX_WIRE_LEN, Message, encode,
 };
 
 use crate::camera::{CameraConfig, ScopePose, StereoRenderer};
-use crate::controller::{FirmwareController, firmware_config_for};
-use crate::robot::RobotConfig;
-use crate::scenario::{ControllerKind, ControllerUnderTest, StereoFrame};
-use crate::surgeon::{ScenarioKind, SurgeonScript, TISSUE_Z, WORK_Z};
+use crate::controller::FirmwareController;
+use crate::scenario::{ControllerUnderTest, ScenarioConfig, StereoFrame};
+use crate::surgeon::{ScenarioKind, SurgeonScript, TISSUE_Z};
 
 /// Distinct rendered frames the benchmark cycles through.
 pub const DISTINCT_FRAMES: usize = 12;
@@ -43,17 +41,24 @@ pub struct CycleBench {
     pub tip_valid_cycles: u32,
 }
 
-/// Renders [`DISTINCT_FRAMES`] benchmark frames from `seed`.
-pub fn render_frames(seed: u64) -> Vec<StereoFrame> {
-    let cam = CameraConfig::benchmark();
-    let seconds = 12.0;
-    let script = SurgeonScript::new(ScenarioKind::Follow, seconds, seed);
-    let mut renderer = StereoRenderer::new(cam.clone(), seed, TISSUE_Z);
-    let init = RobotConfig::default().initial;
+/// The benchmark's scenario: follow, with the 960 x 1080 per-eye side-by-side camera.
+pub fn bench_config(seed: u64) -> ScenarioConfig {
+    let mut cfg = ScenarioConfig::new(ScenarioKind::Follow, seed);
+    cfg.camera = CameraConfig::benchmark();
+    cfg
+}
+
+/// Renders [`DISTINCT_FRAMES`] frames of `cfg`'s surgeon script (sampled over its length) from
+/// the robot's initial pose.
+pub fn render_frames(cfg: &ScenarioConfig) -> Vec<StereoFrame> {
+    let cam = &cfg.camera;
+    let script = SurgeonScript::new(cfg.kind, cfg.seconds, cfg.seed);
+    let mut renderer = StereoRenderer::new(cam.clone(), cfg.seed, TISSUE_Z);
+    let init = cfg.robot.initial;
     let pose = ScopePose::from_joints(init[0], init[1], init[2]);
     (0..DISTINCT_FRAMES)
         .map(|i| {
-            let t = seconds * i as f64 / DISTINCT_FRAMES as f64;
+            let t = cfg.seconds * i as f64 / DISTINCT_FRAMES as f64;
             let st = script.at(t);
             let (mut left, mut right) = (Vec::new(), Vec::new());
             renderer.render(&pose, &st.instruments, &mut left, &mut right);
@@ -69,32 +74,30 @@ pub fn render_frames(seed: u64) -> Vec<StereoFrame> {
         .collect()
 }
 
-/// Runs `frames` cycles over `rendered` (cycled) at 30 Hz of controller time.
-pub fn run(rendered: &[StereoFrame], frames: u32, seed: u64) -> Result<CycleBench, String> {
-    let first = rendered.first().ok_or("no frames")?;
-    let cam = CameraConfig::benchmark();
-    let limits = Limits {
-        pan_mdeg: (-25_000, 25_000),
-        tilt_mdeg: (-20_000, 20_000),
-        insertion_um: (40_000, 100_000),
-    };
-    let working = WORK_Z - RobotConfig::default().initial[2];
-    let cfg = firmware_config_for(&cam, ControllerKind::Attractor, 30.0, limits, working);
-    let mut ctl =
-        FirmwareController::with_config(cfg, seed).map_err(|e| format!("configuration: {e}"))?;
+/// Runs `frames` cycles of `cfg`'s controller over `rendered` (cycled; each frame's id and
+/// time are set in place) at the scenario's frame rate.
+pub fn run(
+    cfg: &ScenarioConfig,
+    rendered: &mut [StereoFrame],
+    frames: u32,
+) -> Result<CycleBench, String> {
+    let n_rendered = rendered.len();
+    let (width, height) = rendered
+        .first()
+        .map(|f| (f.width, f.height))
+        .ok_or("no frames")?;
+    let period_us = cfg.frame_period_us().round() as u64;
+    let mut ctl = FirmwareController::new(cfg).map_err(|e| format!("configuration: {e}"))?;
     let mut arm = [0u8; MAX_WIRE_LEN];
     let n = encode(&Message::Console(ConsoleCommand::Arm), 0, &mut arm)
         .map_err(|e| format!("encode: {e:?}"))?;
     let (mut robot_tx, mut console_tx) = (Vec::with_capacity(256), Vec::with_capacity(4096));
     let mut times = Vec::with_capacity(frames as usize);
-    let mut frame = first.clone();
     let mut dec = FrameDecoder::<CONTROL_LINK_ENCODED_LEN>::new();
     let mut tip_valid_cycles = 0u32;
     for i in 0..frames {
-        let src = &rendered[i as usize % rendered.len()];
-        frame.left.clone_from(&src.left);
-        frame.right.clone_from(&src.right);
-        let now = u64::from(i) * 33_333;
+        let frame = &mut rendered[i as usize % n_rendered];
+        let now = u64::from(i) * period_us;
         frame.frame_id = i + 1;
         frame.timestamp_us = now;
         robot_tx.clear();
@@ -103,7 +106,7 @@ pub fn run(rendered: &[StereoFrame], frames: u32, seed: u64) -> Result<CycleBenc
         let t0 = Instant::now();
         ctl.cycle(
             now,
-            Some(&frame),
+            Some(&*frame),
             &[],
             &[],
             console,
@@ -134,8 +137,8 @@ pub fn run(rendered: &[StereoFrame], frames: u32, seed: u64) -> Result<CycleBenc
         median_ms: pick(0.5),
         p99_ms: pick(0.99),
         max_ms: times.last().copied().unwrap_or(0.0),
-        eye_width: first.width,
-        eye_height: first.height,
+        eye_width: width,
+        eye_height: height,
         tip_valid_cycles,
     })
 }

@@ -15,7 +15,6 @@ use autoscope_firmware::node::{CONSOLE_TX_LEN, LinkBytes, Node, ROBOT_TX_LEN};
 use autoscope_firmware::track::{ColorClass, InterestRule, PixelAspect, Range8};
 use rand_pcg::Pcg32;
 
-use crate::camera::CameraConfig;
 use crate::scenario::{ControllerKind, ControllerUnderTest, ScenarioConfig, StereoFrame};
 use crate::surgeon::WORK_Z;
 
@@ -30,27 +29,11 @@ pub const BLUE_MARKER: ColorClass = ColorClass {
     s: Range8::new(110, 255),
 };
 
-/// The controller configuration for a scenario's camera, limits and controller kind.
+/// The controller configuration for a scenario's camera (2:1 pixels for the 960 x 1080
+/// side-by-side eye, square otherwise), robot, limits, frame rate and controller kind.
 pub fn firmware_config(cfg: &ScenarioConfig) -> ControllerConfig {
-    let working_mm = WORK_Z - cfg.robot.initial[2];
-    firmware_config_for(
-        &cfg.camera,
-        cfg.controller,
-        cfg.frame_rate_hz,
-        cfg.limits,
-        working_mm,
-    )
-}
-
-/// The controller configuration for `camera` (2:1 pixels for the 960 x 1080 side-by-side
-/// eye, square otherwise).
-pub fn firmware_config_for(
-    camera: &CameraConfig,
-    kind: ControllerKind,
-    frame_rate_hz: f64,
-    limits: autoscope_protocol::robot::Limits,
-    working_distance_mm: f64,
-) -> ControllerConfig {
+    let camera = &cfg.camera;
+    let working_distance_mm = WORK_Z - cfg.robot.initial[2];
     let (w, h) = (camera.width, camera.height);
     let aspect = if camera.pixel_aspect >= 1.5 {
         PixelAspect::SIDE_BY_SIDE
@@ -74,9 +57,9 @@ pub fn firmware_config_for(
     // default 5 lags a sweeping surgeon by a whole dead band).
     c.control.full_speed_at = 3.0;
     c.control.max_speed = 900;
-    c.safety.limits = limits;
-    c.safety.frame_period_us = (1e6 / frame_rate_hz).round() as u64;
-    if kind == ControllerKind::Fixed {
+    c.safety.limits = cfg.limits;
+    c.safety.frame_period_us = (1e6 / cfg.frame_rate_hz).round() as u64;
+    if cfg.controller == ControllerKind::Fixed {
         c.mode = ViewMode::Fixed([(w as f32 - 1.0) / 2.0, (h as f32 - 1.0) / 2.0, working]);
     }
     c

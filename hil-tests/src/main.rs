@@ -222,8 +222,9 @@ fn main() -> ExitCode {
                 "rendering {} frames of 960x1080 per eye...",
                 autoscope_hil::bench::DISTINCT_FRAMES
             );
-            let rendered = autoscope_hil::bench::render_frames(seed);
-            let r = match autoscope_hil::bench::run(&rendered, frames, seed) {
+            let cfg = autoscope_hil::bench::bench_config(seed);
+            let mut rendered = autoscope_hil::bench::render_frames(&cfg);
+            let r = match autoscope_hil::bench::run(&cfg, &mut rendered, frames) {
                 Ok(r) => r,
                 Err(e) => return fail(e),
             };
