@@ -518,8 +518,6 @@ impl<'m, R: RngCore> Controller<'m, R> {
     /// Measures the tip of interest: `(id, [x, y, d], confidence)`.
     fn measure(&mut self, f: &Frame<'_>, track: &TrackOutput) -> Option<(u32, [f32; 3], f32)> {
         let inst = track.interest.filter(|i| i.frames_since_seen == 0)?;
-        // Sample the disparity inside the marker, halfway from the tip to the centroid: the
-        // tip itself lies on a depth edge.
         let det = track.detections().iter().min_by(|a, b| {
             let da = (a.tip[0] - inst.x).abs() + (a.tip[1] - inst.y).abs();
             let db = (b.tip[0] - inst.x).abs() + (b.tip[1] - inst.y).abs();

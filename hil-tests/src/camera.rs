@@ -336,37 +336,36 @@ impl Tissue {
         Self { plane_z, tex }
     }
 
-    fn sample(&self, x: f64, y: f64) -> [f32; 6] {
+    /// The four texels around world (x, y) (top-left index) and the bilinear weights.
+    fn texel(x: f64, y: f64) -> (usize, f32, f32) {
         let half = TEX as f64 * TEXEL_MM / 2.0;
         let u = ((x + half) / TEXEL_MM).clamp(0.0, (TEX - 2) as f64);
         let v = ((y + half) / TEXEL_MM).clamp(0.0, (TEX - 2) as f64);
         let (iu, iv) = (u as usize, v as usize);
-        let (fu, fv) = ((u - iu as f64) as f32, (v - iv as f64) as f32);
-        let a = &self.tex[iv * TEX + iu];
-        let b = &self.tex[iv * TEX + iu + 1];
-        let c = &self.tex[(iv + 1) * TEX + iu];
-        let d = &self.tex[(iv + 1) * TEX + iu + 1];
-        let mut out = [0f32; 6];
-        for k in 0..6 {
-            let top = a[k] + (b[k] - a[k]) * fu;
-            let bot = c[k] + (d[k] - c[k]) * fu;
-            out[k] = top + (bot - top) * fv;
-        }
-        out
+        (
+            iv * TEX + iu,
+            (u - iu as f64) as f32,
+            (v - iv as f64) as f32,
+        )
+    }
+
+    /// Channel `k` of the texture at world (x, y), bilinear.
+    fn channel(&self, i: usize, fu: f32, fv: f32, k: usize) -> f32 {
+        let at = |j: usize| self.tex[j][k];
+        let top = at(i) + (at(i + 1) - at(i)) * fu;
+        let bot = at(i + TEX) + (at(i + TEX + 1) - at(i + TEX)) * fu;
+        top + (bot - top) * fv
+    }
+
+    fn sample(&self, x: f64, y: f64) -> [f32; 6] {
+        let (i, fu, fv) = Self::texel(x, y);
+        core::array::from_fn(|k| self.channel(i, fu, fv, k))
     }
 
     /// The height channel alone (the ray-surface iterations need nothing else).
     fn sample_height(&self, x: f64, y: f64) -> f32 {
-        let half = TEX as f64 * TEXEL_MM / 2.0;
-        let u = ((x + half) / TEXEL_MM).clamp(0.0, (TEX - 2) as f64);
-        let v = ((y + half) / TEXEL_MM).clamp(0.0, (TEX - 2) as f64);
-        let (iu, iv) = (u as usize, v as usize);
-        let (fu, fv) = ((u - iu as f64) as f32, (v - iv as f64) as f32);
-        let at = |i: usize| self.tex[i][3];
-        let top = at(iv * TEX + iu) + (at(iv * TEX + iu + 1) - at(iv * TEX + iu)) * fu;
-        let bot =
-            at((iv + 1) * TEX + iu) + (at((iv + 1) * TEX + iu + 1) - at((iv + 1) * TEX + iu)) * fu;
-        top + (bot - top) * fv
+        let (i, fu, fv) = Self::texel(x, y);
+        self.channel(i, fu, fv, 3)
     }
 
     /// Height of the surface at world (x, y), mm (for scripts that keep tips above it).
