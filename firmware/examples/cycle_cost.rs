@@ -97,7 +97,16 @@ fn main() {
             std::process::exit(2);
         }
     };
-    let left = Rgb8View::packed(&l, W, H).expect("left view");
+    // Two left images that differ in their first column: the controller does not process a
+    // frame that repeats the previous one (a frozen camera), so consecutive frames alternate.
+    let mut l2 = l.clone();
+    for y in 0..H {
+        l2[3 * y * W] ^= 1;
+    }
+    let lefts = [
+        Rgb8View::packed(&l, W, H).expect("left view"),
+        Rgb8View::packed(&l2, W, H).expect("left view"),
+    ];
     let right = Rgb8View::packed(&r, W, H).expect("right view");
     let mut times = Vec::new();
     for i in 0..n {
@@ -110,11 +119,15 @@ fn main() {
                 frame: Some(Frame {
                     id: i + 1,
                     timestamp_us: now,
-                    views: FrameViews::Stereo { left, right },
+                    views: FrameViews::Stereo {
+                        left: lefts[i as usize % 2],
+                        right,
+                    },
                 }),
                 sensor: None,
                 robot: &[],
                 console,
+                horizon_us: 0,
             },
         );
         times.push(t0.elapsed().as_secs_f64() * 1e3);

@@ -26,12 +26,20 @@ use crate::activity::{
 use crate::attractor::{Bounds, Explorer, ExplorerConfig, MAX_WELLS, Potential, Well};
 use crate::control::{CommandSelector, ControlConfig, Decision, RangeError, ViewError};
 use crate::image::{Gray8Mut, Gray8View, ImageError, Rgb8View};
-use crate::safety::{MAX_EVENTS, SafetyConfig, Supervisor, SupervisorInputs};
+use crate::safety::{
+    MAX_EVENTS, PollInputs, SafetyConfig, SupervisedCommand, Supervisor, SupervisorInputs,
+};
 use crate::stereo::{self, StereoConfig, TipConfig};
 use crate::track::{PixelAspect, TrackConfig, TrackOutput, TrackScratch, Tracker};
 
 /// Largest number of console replies one cycle produces.
 pub const MAX_CONSOLE_REPLIES: usize = 4;
+
+/// Console requests (parameters, status) held from the polls for the next cycle's replies.
+pub const MAX_PENDING_REQUESTS: usize = MAX_CONSOLE_REPLIES;
+
+/// Rows of the left and right views hashed to find a frame that repeats the previous one.
+const HASHED_ROWS: usize = 8;
 
 /// How the desired view is chosen.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -80,6 +88,10 @@ pub struct ControllerConfig {
     pub mode: ViewMode,
     /// A tip that jumps further than this between frames is not consistent (pixels).
     pub max_tip_jump_px: f32,
+    /// A tip disparity that differs from the last accepted one by more than this is an
+    /// outlier (pixels of disparity): it drives no depth motion, and a new depth is accepted
+    /// only after `safety.resume_frames` consecutive frames that agree with each other.
+    pub max_tip_jump_disp: f32,
 }
 
 impl ControllerConfig {
@@ -146,6 +158,9 @@ impl ControllerConfig {
             safety: SafetyConfig::default(),
             mode: ViewMode::Attractor,
             max_tip_jump_px: h / 6.0,
+            // A tip moving 50 mm/s in depth changes its disparity by about 1 px per frame at
+            // the working distance: a quarter of the working disparity is a jump.
+            max_tip_jump_disp: (working_disp / 4.0).max(2.0),
         }
     }
 
@@ -302,13 +317,15 @@ pub struct Inputs<'a> {
     pub robot: &'a [Reply],
     /// Console commands received since the last cycle, oldest first.
     pub console: &'a [ConsoleCommand],
+    /// Longest time until the controller is polled again, us (see [`PollInputs::horizon_us`]).
+    pub horizon_us: u64,
 }
 
 /// Everything one cycle produces.
 #[derive(Debug, Clone)]
 pub struct Outputs {
-    /// The one robot frame of this cycle and its sequence number.
-    pub robot: (Command, u16),
+    /// The one robot frame of this cycle.
+    pub robot: SupervisedCommand,
     /// Telemetry of this cycle.
     pub telemetry: Telemetry,
     /// Events of this cycle.
@@ -375,7 +392,22 @@ pub struct Controller<'m, R: RngCore> {
     cycle: u32,
     frames: u32,
     frames_rejected: u32,
+    frames_repeated: u32,
     last_frame_us: Option<u64>,
+    /// Id and content hash of the newest accepted frame.
+    last_frame_id: Option<u32>,
+    last_frame_hash: Option<u64>,
+    repeating: bool,
+    /// Frame count when each dense band was last computed.
+    band_frame: [u32; 16],
+    last_now_us: Option<u64>,
+    /// The last accepted tip disparity, and a candidate new one with its agreeing frames.
+    depth_accepted: Option<f32>,
+    depth_candidate: Option<(f32, u32)>,
+    depth_fresh: bool,
+    measured_depth_fresh: bool,
+    pending_requests: heapless::Vec<ConsoleCommand, MAX_PENDING_REQUESTS>,
+    events_dropped: u32,
     last_tip: Option<(u32, [f32; 3], f32)>,
     last_consistent: bool,
     pending_sensor: Option<PostureSample>,
@@ -412,6 +444,8 @@ impl<'m, R: RngCore> Controller<'m, R> {
         crate::control::check_range("tip_min_confidence", c.tip_min_confidence.into(), 0.0, 1.0)
             .map_err(ConfigError::Range)?;
         crate::control::check_range("max_tip_jump_px", c.max_tip_jump_px.into(), 1.0, 4096.0)
+            .map_err(ConfigError::Range)?;
+        crate::control::check_range("max_tip_jump_disp", c.max_tip_jump_disp.into(), 0.1, 256.0)
             .map_err(ConfigError::Range)?;
         crate::control::check_range("dense_bands", c.dense_bands.into(), 1.0, 16.0)
             .map_err(ConfigError::Range)?;
@@ -466,7 +500,19 @@ impl<'m, R: RngCore> Controller<'m, R> {
             cycle: 0,
             frames: 0,
             frames_rejected: 0,
+            frames_repeated: 0,
             last_frame_us: None,
+            last_frame_id: None,
+            last_frame_hash: None,
+            repeating: false,
+            band_frame: [0; 16],
+            last_now_us: None,
+            depth_accepted: None,
+            depth_candidate: None,
+            depth_fresh: false,
+            measured_depth_fresh: false,
+            pending_requests: heapless::Vec::new(),
+            events_dropped: 0,
             last_tip: None,
             last_consistent: false,
             pending_sensor: None,
@@ -490,6 +536,115 @@ impl<'m, R: RngCore> Controller<'m, R> {
     /// Frames rejected since start (wrong size, bad depth image).
     pub fn frames_rejected(&self) -> u32 {
         self.frames_rejected
+    }
+
+    /// Frames not used because they repeat an earlier one (id, capture time or content).
+    pub fn frames_repeated(&self) -> u32 {
+        self.frames_repeated
+    }
+
+    /// Events that did not fit a cycle's event list (the supervisor's and the cycle's).
+    pub fn events_dropped(&self) -> u32 {
+        self.events_dropped
+            .saturating_add(self.supervisor.events_dropped())
+    }
+
+    /// Takes console commands and robot replies as they arrive, between cycles: the
+    /// supervisor acts on every stop condition that needs no image at once. Returns a STOP to
+    /// send to the robot now, if one is needed; parameter and status requests are answered by
+    /// the next cycle.
+    pub fn poll(
+        &mut self,
+        now_us: u64,
+        console: &[ConsoleCommand],
+        robot: &[Reply],
+        horizon_us: u64,
+    ) -> Option<SupervisedCommand> {
+        self.note_time(now_us);
+        self.hold_requests(console);
+        self.supervisor.poll(&PollInputs {
+            now_us,
+            console,
+            robot,
+            horizon_us,
+        })
+    }
+
+    fn hold_requests(&mut self, console: &[ConsoleCommand]) {
+        for c in console {
+            if matches!(
+                c,
+                ConsoleCommand::SetParam { .. }
+                    | ConsoleCommand::GetParam { .. }
+                    | ConsoleCommand::StatusRequest
+            ) && self.pending_requests.push(*c).is_err()
+            {
+                self.events_dropped = self.events_dropped.saturating_add(1);
+            }
+        }
+    }
+
+    /// A clock that steps back makes every stored frame time meaningless: forget them (the
+    /// supervisor faults on it).
+    fn note_time(&mut self, now_us: u64) {
+        if self.last_now_us.is_some_and(|t| now_us < t) {
+            self.last_frame_us = None;
+            self.last_tip = None;
+        }
+        self.last_now_us = Some(now_us);
+    }
+
+    /// The depth outlier gate: a disparity that jumps from the last accepted one is not used
+    /// (the accepted one stands, marked not fresh: it drives no depth motion) until
+    /// `resume_frames` consecutive frames agree on the new value. A new instrument
+    /// (`same_tip` false) starts afresh.
+    fn filter_depth(&mut self, d: f32, same_tip: bool) -> (f32, bool) {
+        let jump = self.config.max_tip_jump_disp;
+        let n = self.config.safety.resume_frames;
+        let accepted = match self.depth_accepted {
+            Some(a) if same_tip => a,
+            _ => {
+                self.depth_accepted = Some(d);
+                self.depth_candidate = None;
+                return (d, true);
+            }
+        };
+        if libm::fabsf(d - accepted) <= jump {
+            self.depth_accepted = Some(d);
+            self.depth_candidate = None;
+            return (d, true);
+        }
+        let count = match self.depth_candidate {
+            Some((c, k)) if libm::fabsf(d - c) <= jump => k + 1,
+            _ => 1,
+        };
+        if count >= n {
+            self.depth_accepted = Some(d);
+            self.depth_candidate = None;
+            (d, true)
+        } else {
+            self.depth_candidate = Some((d, count));
+            (accepted, false)
+        }
+    }
+
+    /// Whether a frame that passed the geometry check is a new one: its id and capture time
+    /// must increase, its capture time must not lie ahead of `now_us`, and its content must
+    /// differ from the previous frame's (a camera or host that re-sends one image with fresh
+    /// ids is a frozen camera). Returns the reason code of [`EventCode::FrameRepeated`].
+    fn repeats(&mut self, f: &Frame<'_>, now_us: u64) -> Option<i32> {
+        if self.last_frame_id.is_some_and(|id| f.id <= id) {
+            return Some(1);
+        }
+        if f.timestamp_us > now_us || self.last_frame_us.is_some_and(|t| f.timestamp_us <= t) {
+            return Some(2);
+        }
+        let hash = frame_hash(f);
+        if self.last_frame_hash == Some(hash) {
+            return Some(3);
+        }
+        self.last_frame_hash = Some(hash);
+        None
     }
 
     /// Checks a frame against the configured geometry.
@@ -551,15 +706,17 @@ impl<'m, R: RngCore> Controller<'m, R> {
             }
         }
         let proximal = pixel((2.0 * cx - tx, 2.0 * cy - ty));
-        let d = match f.views {
+        let (d, fresh) = match f.views {
             FrameViews::Stereo { left, right } => self
                 .stereo_disparity(&left, &right, &near_tip)
                 .or_else(|| self.stereo_disparity(&left, &right, proximal.as_slice())),
             FrameViews::LeftDepth { depth, .. } => near_tip
                 .iter()
                 .chain(proximal.as_slice())
-                .find_map(|&(px, py)| median_depth(&depth, px, py, 2)),
+                .find_map(|&(px, py)| median_depth(&depth, px, py, 2))
+                .map(|d| (d, true)),
         }?;
+        self.measured_depth_fresh = fresh;
         let max_d = f32::from(self.config.tip.max_disp);
         if !(d.is_finite() && (0.0..=max_d).contains(&d)) {
             return None;
@@ -569,13 +726,15 @@ impl<'m, R: RngCore> Controller<'m, R> {
 
     /// The tip fast path at full resolution: the median of the confident, left-right
     /// consistent measurements at `pixels`; else the dense half-resolution map at the first of
-    /// them that has one.
+    /// them that has one. The flag says whether the depth is of this frame (or of a dense band
+    /// no older than a frame may be); an older band's depth places the tip but drives no
+    /// depth motion.
     fn stereo_disparity(
         &mut self,
         left_rgb: &Rgb8View<'_>,
         right_rgb: &Rgb8View<'_>,
         pixels: &[(usize, usize)],
-    ) -> Option<f32> {
+    ) -> Option<(f32, bool)> {
         let (w, h) = (self.config.eye_width, self.config.eye_height);
         if let (Some(y0), Some(y1)) = (
             pixels.iter().map(|p| p.1).min(),
@@ -605,17 +764,27 @@ impl<'m, R: RngCore> Controller<'m, R> {
             } else {
                 0.5 * (found[n / 2 - 1] + found[n / 2])
             };
-            return Some(mid);
+            return Some((mid, true));
         }
         let (hw, hh) = ((w / 2).max(1), (h / 2).max(1));
         let map = self.mem.disparity.get(..hw * hh)?;
+        // A band of the dense map is fresh while it is no older than a frame may be.
+        let bands = usize::from(self.config.dense_bands.max(1));
+        let band_rows = hh.div_ceil(bands).max(1);
+        let max_age = self.config.safety.max_frame_age_periods;
+        let (frames, band_frame) = (self.frames, self.band_frame);
+        let fresh = |y: usize| {
+            band_frame
+                .get(y / band_rows)
+                .is_some_and(|&b| b != 0 && frames.wrapping_sub(b) <= max_age)
+        };
         let depth_like = |x: usize, y: usize| -> Option<f32> {
             let v = *map.get(y * hw + x)?;
             (v != stereo::INVALID_DISPARITY).then_some(f32::from(v) / 16.0 * 2.0)
         };
-        pixels
-            .iter()
-            .find_map(|&(px, py)| median_window(hw, hh, px / 2, py / 2, 2, depth_like))
+        pixels.iter().find_map(|&(px, py)| {
+            median_window(hw, hh, px / 2, py / 2, 2, depth_like).map(|d| (d, fresh(py / 2)))
+        })
     }
 
     /// Runs the tip-disparity searches this cycle did not need (no instrument, or fewer
@@ -720,6 +889,10 @@ impl<'m, R: RngCore> Controller<'m, R> {
                     self.mem.stereo_scratch,
                 )
                 .ok()?;
+                if let Some(b) = self.band_frame.get_mut(band) {
+                    // The frame count after this frame is counted (never 0: "not yet").
+                    *b = self.frames.wrapping_add(1).max(1);
+                }
             }
             Some(())
         })();
@@ -728,20 +901,23 @@ impl<'m, R: RngCore> Controller<'m, R> {
 
     fn handle_params(
         &mut self,
-        console: &[ConsoleCommand],
         replies: &mut heapless::Vec<ControllerMessage, MAX_CONSOLE_REPLIES>,
         events: &mut heapless::Vec<Event, MAX_EVENTS>,
         now: u64,
     ) {
-        for cmd in console {
+        let requests = core::mem::take(&mut self.pending_requests);
+        for cmd in &requests {
             let reply = match *cmd {
                 ConsoleCommand::SetParam { param, value } => match self.set_param(param, value) {
                     Ok(()) => {
-                        let _ = events.push(Event {
-                            time_us: now,
-                            code: EventCode::ParamChanged,
-                            value: i32::from(param),
-                        });
+                        self.push_event(
+                            events,
+                            Event {
+                                time_us: now,
+                                code: EventCode::ParamChanged,
+                                value: i32::from(param),
+                            },
+                        );
                         ControllerMessage::ParamValue { param, value }
                     }
                     Err(reason) => ControllerMessage::ParamRefused {
@@ -771,6 +947,12 @@ impl<'m, R: RngCore> Controller<'m, R> {
         }
     }
 
+    fn push_event(&mut self, events: &mut heapless::Vec<Event, MAX_EVENTS>, e: Event) {
+        if events.push(e).is_err() {
+            self.events_dropped = self.events_dropped.saturating_add(1);
+        }
+    }
+
     fn get_param(&self, id: u16) -> Option<i32> {
         let c = &self.config;
         Some(match Param::from_id(id)? {
@@ -793,8 +975,9 @@ impl<'m, R: RngCore> Controller<'m, R> {
             Param::DeadBandPx => control.dead_band_px = value as f32,
             Param::DeadBandDisp => control.dead_band_disp = value as f32 / 16.0,
             Param::MinSpeed => control.min_speed = value.clamp(0, 0xFFFF) as u16,
-            Param::MaxSpeed => control.max_speed = value.clamp(0, 0xFFFF) as u16,
-            Param::Mode | Param::ResumeFrames | Param::MaxMoveMs if !disarmed => {
+            // The speed cap is a safety limit: it changes only while disarmed, and the
+            // supervisor enforces it whatever command selection asks for.
+            Param::Mode | Param::ResumeFrames | Param::MaxMoveMs | Param::MaxSpeed if !disarmed => {
                 return Err(RefuseReason::NotWhileArmed);
             }
             Param::Mode => {
@@ -804,6 +987,10 @@ impl<'m, R: RngCore> Controller<'m, R> {
                     _ => return Err(RefuseReason::OutOfRange),
                 };
                 return Ok(());
+            }
+            Param::MaxSpeed => {
+                control.max_speed = value.clamp(0, 0xFFFF) as u16;
+                safety.max_speed = control.max_speed;
             }
             Param::ResumeFrames => safety.resume_frames = value.max(0) as u32,
             Param::MaxMoveMs => safety.max_move_us = (value.max(0) as u64) * 1000,
@@ -822,9 +1009,12 @@ impl<'m, R: RngCore> Controller<'m, R> {
 
     /// One control cycle at controller time `now_us`.
     pub fn step(&mut self, now_us: u64, inputs: &Inputs<'_>) -> Outputs {
+        // Controller events of this cycle; the supervisor's come first in the output.
         let mut events = heapless::Vec::<Event, MAX_EVENTS>::new();
         let mut replies = heapless::Vec::new();
         self.cycle = self.cycle.wrapping_add(1);
+        self.note_time(now_us);
+        self.hold_requests(inputs.console);
 
         // Sensor samples: convert the wire format to the activity estimator's.
         let mut posture = None;
@@ -841,11 +1031,14 @@ impl<'m, R: RngCore> Controller<'m, R> {
             ));
             if self.sensor_stale_reported {
                 self.sensor_stale_reported = false;
-                let _ = events.push(Event {
-                    time_us: now_us,
-                    code: EventCode::SensorRestored,
-                    value: 0,
-                });
+                self.push_event(
+                    &mut events,
+                    Event {
+                        time_us: now_us,
+                        code: EventCode::SensorRestored,
+                        value: 0,
+                    },
+                );
             }
             self.sensor_seen = true;
             sensor_invalid = s.valid_mask == 0;
@@ -854,22 +1047,53 @@ impl<'m, R: RngCore> Controller<'m, R> {
             self.pending_sensor = posture;
         }
 
-        // The frame: validate, track, measure.
+        // The frame: validate, check it is new, track, measure.
         let mut new_frame = false;
+        let mut frame_rejected = false;
         let mut tip: Option<(u32, [f32; 3], f32)> = None;
         let mut external_depth = false;
         let mut track_out = None;
         if let Some(f) = inputs.frame {
-            match self.validate_frame(&f) {
-                Err(_) => {
+            let verdict = match self.validate_frame(&f) {
+                Err(_) => Err((EventCode::FrameRejected, f.id as i32)),
+                Ok(()) => match self.repeats(&f, now_us) {
+                    Some(reason) => Err((EventCode::FrameRepeated, reason)),
+                    None => Ok(()),
+                },
+            };
+            match verdict {
+                Err((EventCode::FrameRejected, value)) => {
+                    // Data that could not be validated: no tip this cycle (the supervisor
+                    // holds) and the frame counts towards nothing.
+                    frame_rejected = true;
                     self.frames_rejected = self.frames_rejected.saturating_add(1);
-                    let _ = events.push(Event {
-                        time_us: now_us,
-                        code: EventCode::FrameRejected,
-                        value: f.id as i32,
-                    });
+                    self.push_event(
+                        &mut events,
+                        Event {
+                            time_us: now_us,
+                            code: EventCode::FrameRejected,
+                            value,
+                        },
+                    );
+                }
+                Err((code, value)) => {
+                    // Not a new frame: the last measurement stands until the frame-age
+                    // watchdog declares it stale. One event per run of repeats.
+                    self.frames_repeated = self.frames_repeated.saturating_add(1);
+                    if !self.repeating {
+                        self.repeating = true;
+                        self.push_event(
+                            &mut events,
+                            Event {
+                                time_us: now_us,
+                                code,
+                                value,
+                            },
+                        );
+                    }
                 }
                 Ok(()) => {
+                    self.repeating = false;
                     let (left, stereo_ok) = match f.views {
                         FrameViews::Stereo { left, right } => {
                             (left, self.prepare_stereo(&left, &right))
@@ -882,6 +1106,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
                     new_frame = true;
                     self.frames = self.frames.saturating_add(1);
                     self.last_frame_us = Some(f.timestamp_us);
+                    self.last_frame_id = Some(f.id);
                     if let Ok(t) =
                         self.tracker
                             .process(&left, self.config.pixel_aspect, self.mem.track)
@@ -903,7 +1128,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
         }
 
         let frame_age_us = self.last_frame_us.map(|t| now_us.saturating_sub(t));
-        if new_frame {
+        if new_frame || frame_rejected {
             let consistent = match (tip, self.last_tip) {
                 (Some((id, p, _)), Some((pid, q, _))) => {
                     let dx = p[0] - q[0];
@@ -912,6 +1137,17 @@ impl<'m, R: RngCore> Controller<'m, R> {
                 }
                 _ => false,
             };
+            self.depth_fresh = false;
+            if let Some((_, p, _)) = tip.as_mut() {
+                if self.measured_depth_fresh {
+                    let (d, fresh) = self.filter_depth(p[2], consistent);
+                    p[2] = d;
+                    self.depth_fresh = fresh;
+                } else if consistent && let Some(a) = self.depth_accepted {
+                    // An old dense band: the accepted depth stands.
+                    p[2] = a;
+                }
+            }
             self.last_tip = tip;
             self.last_consistent = consistent;
         } else {
@@ -941,11 +1177,14 @@ impl<'m, R: RngCore> Controller<'m, R> {
         let stale = activity.flags.contains(ActivityFlags::SENSOR_STALE);
         if stale && !self.sensor_stale_reported {
             self.sensor_stale_reported = true;
-            let _ = events.push(Event {
-                time_us: now_us,
-                code: EventCode::SensorStale,
-                value: -1,
-            });
+            self.push_event(
+                &mut events,
+                Event {
+                    time_us: now_us,
+                    code: EventCode::SensorStale,
+                    value: -1,
+                },
+            );
         }
         let desired = match self.config.mode {
             ViewMode::Fixed(t) => t,
@@ -958,31 +1197,41 @@ impl<'m, R: RngCore> Controller<'m, R> {
 
         // Command selection, then the supervisor.
         let request = match tip_xyz {
+            // No trusted depth this frame: no motion in depth from it.
+            Some([x, y, _]) if !self.depth_fresh => self
+                .selector
+                .decide(now_us, ViewError::between([x, y, desired[2]], desired)),
             Some(p) => self.selector.decide(now_us, ViewError::between(p, desired)),
             None => {
                 self.selector.halt(now_us);
                 Decision::Stop
             }
         };
-        self.handle_params(inputs.console, &mut replies, &mut events, now_us);
         let sup = self.supervisor.step(&SupervisorInputs {
-            now_us,
-            console: inputs.console,
-            robot: inputs.robot,
+            poll: PollInputs {
+                now_us,
+                console: inputs.console,
+                robot: inputs.robot,
+                horizon_us: inputs.horizon_us,
+            },
             frame_age_us,
-            new_frame,
+            new_frame: new_frame || frame_rejected,
             tip_valid: tip.is_some(),
             tip_consistent: consistent,
             request,
         });
-        if sup.halted || !sup.robot.0.is_motion() {
+        if sup.halted || !sup.robot.command().is_motion() {
             self.selector.halt(now_us);
         }
-        for e in sup.events.iter() {
-            if events.push(*e).is_err() {
-                break;
+        // Safety events first; then this cycle's own, then the answers' parameter events.
+        let mut all_events = sup.events;
+        for e in events.iter() {
+            if all_events.push(*e).is_err() {
+                self.events_dropped = self.events_dropped.saturating_add(1);
             }
         }
+        let mut events = all_events;
+        self.handle_params(&mut replies, &mut events, now_us);
 
         let mut flags = TelemetryFlags::DESIRED_VALID;
         flags.set(TelemetryFlags::TIP_VALID, tip.is_some());
@@ -1011,8 +1260,9 @@ impl<'m, R: RngCore> Controller<'m, R> {
         self.last_flags = flags;
 
         let fixed = |v: f32| (v * POSITION_SCALE as f32) as i32;
-        let (command, speed) = match sup.robot.0 {
-            Command::Move { speed, .. } => (Some(sup.robot.0.msg_type()), speed),
+        let sent = sup.robot.command();
+        let (command, speed) = match sent {
+            Command::Move { speed, .. } => (Some(sent.msg_type()), speed),
             c => (Some(c.msg_type()), 0),
         };
         let telemetry = Telemetry {
@@ -1041,6 +1291,53 @@ impl<'m, R: RngCore> Controller<'m, R> {
             track: if new_frame { track_out } else { None },
         }
     }
+}
+
+/// A 64-bit hash of [`HASHED_ROWS`] evenly spaced rows of each view (bounded work: a few
+/// rows, whatever the frame size). Two camera images never agree on all of them: sensor
+/// noise alone changes them.
+fn frame_hash(f: &Frame<'_>) -> u64 {
+    // FNV-1a over 8-byte words: cheap, and enough to tell two images apart.
+    const PRIME: u64 = 0x0000_0100_0000_01b3;
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut mix = |bytes: &[u8]| {
+        let mut words = bytes.chunks_exact(8);
+        for w in &mut words {
+            let mut a = [0u8; 8];
+            a.copy_from_slice(w);
+            h = (h ^ u64::from_le_bytes(a)).wrapping_mul(PRIME);
+        }
+        for &b in words.remainder() {
+            h = (h ^ u64::from(b)).wrapping_mul(PRIME);
+        }
+    };
+    let rows = |v: &Rgb8View<'_>, mix: &mut dyn FnMut(&[u8])| {
+        let n = v.height();
+        for k in 0..HASHED_ROWS {
+            if let Some(r) = v.row((2 * k + 1) * n / (2 * HASHED_ROWS)) {
+                mix(r);
+            }
+        }
+    };
+    match f.views {
+        FrameViews::Stereo { left, right } => {
+            rows(&left, &mut mix);
+            rows(&right, &mut mix);
+        }
+        FrameViews::LeftDepth { left, depth } => {
+            rows(&left, &mut mix);
+            let n = depth.height.max(1);
+            for k in 0..HASHED_ROWS {
+                let y = (2 * k + 1) * n / (2 * HASHED_ROWS);
+                if let Some(r) = depth.data.get(y * depth.width..(y + 1) * depth.width) {
+                    for v in r {
+                        mix(&v.to_le_bytes());
+                    }
+                }
+            }
+        }
+    }
+    h
 }
 
 /// Median of the valid values in a `(2r+1)^2` window (bounded: at most 81 values).

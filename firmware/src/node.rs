@@ -17,7 +17,7 @@ use autoscope_protocol::{
 use rand_core::RngCore;
 
 use crate::cycle::{Controller, Frame, Inputs, Outputs};
-use crate::safety::MAX_EVENTS;
+use crate::safety::{MAX_EVENTS, SupervisedCommand};
 
 /// Most robot replies taken per cycle (later ones wait for the next cycle's bytes).
 pub const MAX_ROBOT_REPLIES: usize = 16;
@@ -55,6 +55,13 @@ pub struct LinkBytes<'a> {
     pub console: &'a [u8],
 }
 
+/// The messages decoded from one batch of bytes.
+struct Decoded {
+    replies: heapless::Vec<Reply, MAX_ROBOT_REPLIES>,
+    console: heapless::Vec<ConsoleCommand, MAX_CONSOLE_COMMANDS>,
+    sample: Option<ErgoSample>,
+}
+
 /// What one node cycle wrote and decided.
 #[derive(Debug, Clone)]
 pub struct NodeOutput {
@@ -85,6 +92,9 @@ pub struct Node<'m, R: RngCore> {
     pub console_stats: LinkStats,
     /// Console messages that did not fit the output buffer.
     pub console_tx_dropped: u32,
+    /// Robot frames that could not be encoded, not even as STOP.
+    pub robot_tx_failed: u32,
+    pending_sample: Option<(u64, ErgoSample)>,
     cycle_us: u32,
     deadline_misses: u32,
     frames_dropped: u32,
@@ -141,6 +151,8 @@ impl<'m, R: RngCore> Node<'m, R> {
             sensor_stats: LinkStats::default(),
             console_stats: LinkStats::default(),
             console_tx_dropped: 0,
+            robot_tx_failed: 0,
+            pending_sample: None,
             cycle_us: 0,
             deadline_misses: 0,
             frames_dropped: 0,
@@ -161,17 +173,8 @@ impl<'m, R: RngCore> Node<'m, R> {
         self.console_rx.reset();
     }
 
-    /// One cycle: decode the received bytes, step the controller, encode its output into
-    /// `robot_tx` (at least [`ROBOT_TX_LEN`] bytes) and `console_tx` (up to
-    /// [`CONSOLE_TX_LEN`] bytes; what does not fit is counted in `console_tx_dropped`).
-    pub fn cycle(
-        &mut self,
-        now_us: u64,
-        frame: Option<Frame<'_>>,
-        rx: LinkBytes<'_>,
-        robot_tx: &mut [u8],
-        console_tx: &mut [u8],
-    ) -> NodeOutput {
+    /// Decodes the bytes received on each link.
+    fn decode(&mut self, rx: LinkBytes<'_>) -> Decoded {
         let mut replies = heapless::Vec::<Reply, MAX_ROBOT_REPLIES>::new();
         let mut overflow = 0u32;
         drain(
@@ -232,19 +235,80 @@ impl<'m, R: RngCore> Node<'m, R> {
             },
         );
         self.console_stats.overflow = self.console_stats.overflow.saturating_add(overflow);
+        Decoded {
+            replies,
+            console,
+            sample,
+        }
+    }
 
+    /// Keeps the newest ergonomic sample (by the sensor's clock) with its arrival time.
+    fn keep_sample(&mut self, arrived_us: u64, sample: Option<ErgoSample>) {
+        if let Some(s) = sample
+            && self
+                .pending_sample
+                .is_none_or(|(_, p)| s.timestamp_us >= p.timestamp_us)
+        {
+            self.pending_sample = Some((arrived_us, s));
+        }
+    }
+
+    fn encode_robot(&mut self, cmd: SupervisedCommand, robot_tx: &mut [u8]) -> usize {
+        cmd.encode_or_stop(robot_tx).unwrap_or_else(|_| {
+            self.robot_tx_failed = self.robot_tx_failed.saturating_add(1);
+            0
+        })
+    }
+
+    /// Between cycles: decodes what arrived on each link (stamped with `now_us`, its arrival)
+    /// and lets the supervisor act on it at once. Writes a STOP into `robot_tx` (at least
+    /// [`ROBOT_TX_LEN`] bytes) when the robot must stop now, and returns the bytes written;
+    /// send them before anything else. `horizon_us` is the longest time until the next poll
+    /// or cycle.
+    pub fn poll(
+        &mut self,
+        now_us: u64,
+        rx: LinkBytes<'_>,
+        horizon_us: u64,
+        robot_tx: &mut [u8],
+    ) -> usize {
+        let d = self.decode(rx);
+        self.keep_sample(now_us, d.sample);
+        match self
+            .controller
+            .poll(now_us, &d.console, &d.replies, horizon_us)
+        {
+            Some(cmd) => self.encode_robot(cmd, robot_tx),
+            None => 0,
+        }
+    }
+
+    /// One cycle: decode the received bytes, step the controller, encode its output into
+    /// `robot_tx` (at least [`ROBOT_TX_LEN`] bytes) and `console_tx` (up to
+    /// [`CONSOLE_TX_LEN`] bytes; what does not fit is counted in `console_tx_dropped`).
+    /// `horizon_us` is the longest time until the next poll or cycle.
+    pub fn cycle(
+        &mut self,
+        now_us: u64,
+        frame: Option<Frame<'_>>,
+        rx: LinkBytes<'_>,
+        horizon_us: u64,
+        robot_tx: &mut [u8],
+        console_tx: &mut [u8],
+    ) -> NodeOutput {
+        let d = self.decode(rx);
+        self.keep_sample(now_us, d.sample);
         let outputs = self.controller.step(
             now_us,
             &Inputs {
                 frame,
-                sensor: sample.map(|s| (now_us, s)),
-                robot: &replies,
-                console: &console,
+                sensor: self.pending_sample.take(),
+                robot: &d.replies,
+                console: &d.console,
+                horizon_us,
             },
         );
-
-        let (cmd, seq) = outputs.robot;
-        let robot_len = encode(&Message::RobotCommand(cmd), seq, robot_tx).unwrap_or(0);
+        let robot_len = self.encode_robot(outputs.robot, robot_tx);
 
         let mut telemetry = outputs.telemetry;
         telemetry.cycle_us = self.cycle_us;

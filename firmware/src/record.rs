@@ -83,6 +83,9 @@ kinds! {
     Config = 0x09, "config";
     /// The seed of the controller's random number generator: u64.
     Seed = 0x0A, "seed";
+    /// A poll of the links between cycles: now_us: u64, horizon_us: u64; the bytes read
+    /// follow as RX records, then one RobotTx record (empty unless the poll sent STOP).
+    Poll = 0x0B, "poll";
     /// Free text (UTF-8): what the recorder noticed, e.g. a reconnect.
     Note = 0x20, "note";
     /// A link went up or down: link: u8 (kind code of its RX records), up: u8, then UTF-8 text.

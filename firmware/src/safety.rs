@@ -1,34 +1,53 @@
 //! The safety supervisor: the only code that can emit a robot motion command.
 //!
-//! It owns the arm/disarm state, the watchdogs (frame age, robot reply age), the tracking-loss
-//! policy, the SET_LIMIT envelope and the emergency stop. Each cycle it emits exactly one robot
-//! frame, so the robot always hears from the controller ("proof of life"): the current move
-//! while moving, STOP while a stop is not yet acknowledged, SET_LIMIT while the range is not
-//! yet acknowledged, and HEARTBEAT otherwise.
+//! It owns the arm/disarm state, the watchdogs (frame age, robot reply age, console
+//! liveness, clock), the tracking-loss policy, the SET_LIMIT envelope, the uncommanded-motion
+//! check and the emergency stop. Each cycle it emits exactly one robot frame, so the robot always
+//! hears from the controller ("proof of life"): the current move while moving, STOP while a
+//! stop is not yet acknowledged, SET_LIMIT while the range is not yet acknowledged, and
+//! HEARTBEAT otherwise.
+//!
+//! It runs in two stages. [`Supervisor::poll`] takes console commands and robot replies as they
+//! arrive (the runtime polls its links between cycles) and evaluates every stop condition that
+//! needs no image: e-stop, disarm, robot silence, robot faults, uncommanded motion, a STOP never
+//! acknowledged, the clock stepping back, a silent console. When the robot's last command was a
+//! move and motion is no longer allowed, `poll` returns a STOP to send at once, without
+//! waiting for the vision stages. [`Supervisor::step`] is the per-frame decision: it polls the
+//! inputs it is given, then applies the frame checks and the tracking-loss policy and checks
+//! the requested move.
 //!
 //! | state | entered when | robot frame |
 //! |---|---|---|
 //! | Disarmed | start, DISARM | STOP until acked, then HEARTBEAT |
 //! | ArmedIdle | ARM (clears latched faults and e-stop) | SET_LIMIT until acked, then HEARTBEAT |
 //! | Tracking | N consecutive consistent, fresh frames | the selected move, checked; else STOP |
-//! | Holding | track lost, frame stale | STOP until acked, then HEARTBEAT |
-//! | Fault | robot silent > timeout, robot fault, pose outside limits, SET_LIMIT not acked | STOP until acked, then HEARTBEAT; latched until ARM |
-//! | EmergencyStopped | EMERGENCY_STOP | STOP until acked, then HEARTBEAT; latched until ARM |
+//! | Holding | track lost or inconsistent, frame stale, maximum move time, console silent | STOP until acked, then HEARTBEAT; N fresh consistent frames to resume |
+//! | Fault | robot silent, robot fault, pose outside limits, SET_LIMIT or STOP not acked, uncommanded motion, clock backwards | STOP until acked, then HEARTBEAT; latched until ARM |
+//! | EmergencyStopped | EMERGENCY_STOP | STOP until acked, then HEARTBEAT; latched until ARM (DISARM does not clear it) |
 //!
 //! A move is sent only in Tracking, with a valid tip this cycle, a fresh frame, a fresh robot
-//! reply, not toward a limit the robot reports reached (or NACKed as reached), and not longer
-//! than the maximum continuous move time.
+//! reply, not toward a limit the robot reports reached (or NACKed as reached), at no more
+//! than the configured maximum speed, and not longer than the maximum continuous move time.
 
 use autoscope_protocol::console::{ControllerFaults, Event, EventCode, SupervisorState};
 use autoscope_protocol::robot::{
     Command, Direction, LimitFlags, Limits, NackReason, Reply, RobotFaults, Status,
 };
-use autoscope_protocol::{MessageType, console::ConsoleCommand};
+use autoscope_protocol::{EncodeError, Message, MessageType, console::ConsoleCommand, encode};
 
 use crate::control::{Decision, RangeError, check_range};
 
-/// Capacity of the events one cycle can report.
-pub const MAX_EVENTS: usize = 8;
+/// Capacity of the events one cycle can report (polls between cycles included).
+pub const MAX_EVENTS: usize = 16;
+
+/// What the supervisor does when the console falls silent while armed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ConsoleLossPolicy {
+    /// Stop and hold until the console is heard again (then N consistent frames).
+    Hold,
+    /// Keep going (for set-ups whose e-stop does not depend on the console).
+    Continue,
+}
 
 /// Parameters of the supervisor.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -37,19 +56,39 @@ pub struct SafetyConfig {
     pub frame_period_us: u64,
     /// A frame older than this many periods stops the robot (1..=10; default 2).
     pub max_frame_age_periods: u32,
-    /// No robot reply for this long: STOP and fault, us (10 ms..=1 s; default 100 ms).
+    /// No robot reply for this long: STOP and fault, us (10 ms..=1 s; default 100 ms). The
+    /// check is predictive: it trips when the reply age would pass the timeout before the next
+    /// check (see [`PollInputs::horizon_us`]), so STOP goes out no later than the timeout.
     pub robot_reply_timeout_us: u64,
     /// Consecutive consistent frames before tracking (re)starts (1..=60).
     pub resume_frames: u32,
-    /// Longest continuous move before a forced stop, us (100 ms..=30 s).
+    /// Longest motion episode before a forced hold, us (100 ms..=30 s). An episode spans
+    /// direction changes and pauses shorter than `move_rest_us`.
     pub max_move_us: u64,
+    /// A motion episode ends when no move was sent for this long, us (100 ms..=10 s).
+    pub move_rest_us: u64,
     /// SET_LIMIT must be acknowledged within this time after arming, us (10 ms..=5 s).
     pub limit_ack_timeout_us: u64,
+    /// STOP must be acknowledged within this time, us (10 ms..=5 s; default 500 ms).
+    pub stop_ack_timeout_us: u64,
     /// The movable range sent with SET_LIMIT.
     pub limits: Limits,
     /// Tolerance on pan/tilt (millidegrees) and insertion (micrometres) when the robot's
     /// pose is re-checked against the limits (0..=10000).
     pub limit_tolerance: i32,
+    /// Highest move speed the supervisor lets out, per mille (1..=1000).
+    pub max_speed: u16,
+    /// No console frame for this long while armed: the console-loss policy applies, us
+    /// (100 ms..=60 s; default 2 s).
+    pub console_timeout_us: u64,
+    /// What a silent console does.
+    pub console_loss: ConsoleLossPolicy,
+    /// A joint not commanded for this long must stand still, us (50 ms..=5 s; default 400 ms,
+    /// longer than the holder needs to brake from full speed).
+    pub settle_us: u64,
+    /// How far a joint that should stand may drift before it is a fault: millidegrees or
+    /// micrometres (10..=10000; default 200).
+    pub drift_tolerance: i32,
 }
 
 impl Default for SafetyConfig {
@@ -60,13 +99,20 @@ impl Default for SafetyConfig {
             robot_reply_timeout_us: 100_000,
             resume_frames: 5,
             max_move_us: 4_000_000,
+            move_rest_us: 500_000,
             limit_ack_timeout_us: 500_000,
+            stop_ack_timeout_us: 500_000,
             limits: Limits {
                 pan_mdeg: (-40_000, 40_000),
                 tilt_mdeg: (-30_000, 30_000),
                 insertion_um: (30_000, 150_000),
             },
             limit_tolerance: 500,
+            max_speed: 1000,
+            console_timeout_us: 2_000_000,
+            console_loss: ConsoleLossPolicy::Hold,
+            settle_us: 400_000,
+            drift_tolerance: 200,
         }
     }
 }
@@ -74,29 +120,32 @@ impl Default for SafetyConfig {
 impl SafetyConfig {
     /// Checks every field against its documented range.
     pub fn validate(&self) -> Result<(), RangeError> {
-        check_range(
-            "safety.frame_period_us",
-            self.frame_period_us as f64,
-            5e3,
-            2e5,
-        )?;
+        let us = |key, v: u64, lo, hi| check_range(key, v as f64, lo, hi);
+        us("safety.frame_period_us", self.frame_period_us, 5e3, 2e5)?;
         check_range(
             "safety.max_frame_age_periods",
             self.max_frame_age_periods.into(),
             1.0,
             10.0,
         )?;
-        check_range(
+        us(
             "safety.robot_reply_timeout_us",
-            self.robot_reply_timeout_us as f64,
+            self.robot_reply_timeout_us,
             1e4,
             1e6,
         )?;
         check_range("safety.resume_frames", self.resume_frames.into(), 1.0, 60.0)?;
-        check_range("safety.max_move_us", self.max_move_us as f64, 1e5, 3e7)?;
-        check_range(
+        us("safety.max_move_us", self.max_move_us, 1e5, 3e7)?;
+        us("safety.move_rest_us", self.move_rest_us, 1e5, 1e7)?;
+        us(
             "safety.limit_ack_timeout_us",
-            self.limit_ack_timeout_us as f64,
+            self.limit_ack_timeout_us,
+            1e4,
+            5e6,
+        )?;
+        us(
+            "safety.stop_ack_timeout_us",
+            self.stop_ack_timeout_us,
             1e4,
             5e6,
         )?;
@@ -104,6 +153,20 @@ impl SafetyConfig {
             "safety.limit_tolerance",
             self.limit_tolerance.into(),
             0.0,
+            1e4,
+        )?;
+        check_range("safety.max_speed", self.max_speed.into(), 1.0, 1000.0)?;
+        us(
+            "safety.console_timeout_us",
+            self.console_timeout_us,
+            1e5,
+            6e7,
+        )?;
+        us("safety.settle_us", self.settle_us, 5e4, 5e6)?;
+        check_range(
+            "safety.drift_tolerance",
+            self.drift_tolerance.into(),
+            10.0,
             1e4,
         )?;
         let l = &self.limits;
@@ -125,22 +188,63 @@ impl SafetyConfig {
     }
 }
 
+/// A robot frame the supervisor decided: the only kind of robot command the rest of the
+/// firmware can send. It can be built only inside this module, so every byte that reaches the
+/// robot passed the supervisor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SupervisedCommand {
+    command: Command,
+    seq: u16,
+}
+
+impl SupervisedCommand {
+    /// The command.
+    pub fn command(&self) -> Command {
+        self.command
+    }
+
+    /// Its sequence number.
+    pub fn seq(&self) -> u16 {
+        self.seq
+    }
+
+    /// Encodes the frame into `buf`. If it cannot be encoded, a STOP with the same sequence
+    /// number is written instead (a robot that hears nothing stops only by its own watchdog);
+    /// `Err` only if not even a STOP fits `buf`.
+    pub fn encode_or_stop(&self, buf: &mut [u8]) -> Result<usize, EncodeError> {
+        encode(&Message::RobotCommand(self.command), self.seq, buf)
+            .or_else(|_| encode(&Message::RobotCommand(Command::Stop), self.seq, buf))
+    }
+}
+
+/// What arrived since the last poll.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct PollInputs<'a> {
+    /// Controller time, us.
+    pub now_us: u64,
+    /// Console commands received since the last poll.
+    pub console: &'a [ConsoleCommand],
+    /// Robot replies received since the last poll, oldest first (stamped with `now_us`: poll
+    /// as they arrive).
+    pub robot: &'a [Reply],
+    /// Longest time until the supervisor is polled again, us: timeouts trip when they would
+    /// expire before then, so that a stop is never late by the caller's schedule.
+    pub horizon_us: u64,
+}
+
 /// What the rest of the cycle tells the supervisor.
 #[derive(Debug, Clone, Copy)]
 pub struct SupervisorInputs<'a> {
-    /// Controller time, us.
-    pub now_us: u64,
-    /// Console commands received since the last cycle.
-    pub console: &'a [ConsoleCommand],
-    /// Robot replies received since the last cycle, oldest first.
-    pub robot: &'a [Reply],
+    /// Console commands, robot replies and the check horizon (polled first).
+    pub poll: PollInputs<'a>,
     /// Age of the newest frame, us (`None`: no frame yet).
     pub frame_age_us: Option<u64>,
     /// A new frame was processed this cycle.
     pub new_frame: bool,
     /// The tip of interest was measured this cycle.
     pub tip_valid: bool,
-    /// The tip is consistent with the previous frame (same instrument, plausible motion).
+    /// The tip is consistent with the previous frame (same instrument, plausible motion in
+    /// image and depth).
     pub tip_consistent: bool,
     /// What command selection asks for.
     pub request: Decision,
@@ -149,11 +253,11 @@ pub struct SupervisorInputs<'a> {
 /// What the supervisor decided.
 #[derive(Debug, Clone)]
 pub struct SupervisorOutput {
-    /// The one robot frame of this cycle and its sequence number.
-    pub robot: (Command, u16),
+    /// The one robot frame of this cycle.
+    pub robot: SupervisedCommand,
     /// The state after this cycle.
     pub state: SupervisorState,
-    /// Events of this cycle.
+    /// Events since the last cycle (polls included), oldest first.
     pub events: heapless::Vec<Event, MAX_EVENTS>,
     /// The move was refused or cut short: command selection must forget its move.
     pub halted: bool,
@@ -165,6 +269,26 @@ pub struct SupervisorOutput {
     pub limit_reached: bool,
 }
 
+/// Axis of the holder a direction moves: 0 pan, 1 tilt, 2 insertion.
+fn axis(d: Direction) -> usize {
+    match d {
+        Direction::Left | Direction::Right => 0,
+        Direction::Up | Direction::Down => 1,
+        Direction::Forward | Direction::Back => 2,
+    }
+}
+
+fn ms(us: u64) -> i32 {
+    (us / 1000).min(i32::MAX as u64) as i32
+}
+
+/// A run of moves without a rest of `move_rest_us`.
+#[derive(Debug, Clone, Copy)]
+struct MotionEpisode {
+    since_us: u64,
+    last_move_us: u64,
+}
+
 /// The supervisor.
 #[derive(Debug, Clone)]
 pub struct Supervisor {
@@ -174,6 +298,8 @@ pub struct Supervisor {
     next_seq: u16,
     /// A stop episode in progress: the sequence number of its first STOP.
     stop_pending: Option<u16>,
+    /// When the pending stop's acknowledgement timer started (set at the first poll).
+    stop_since_us: Option<u64>,
     /// SET_LIMIT sent at this seq, waiting for its ACK since `limit_sent_us`.
     limit_pending: Option<(u16, u64)>,
     limits_acked: bool,
@@ -182,7 +308,19 @@ pub struct Supervisor {
     status: Option<Status>,
     nacked_limits: LimitFlags,
     consistent: u32,
-    moving: Option<(Direction, u64)>,
+    motion: Option<MotionEpisode>,
+    /// The robot's last command from us was a move: it may be moving.
+    last_sent_motion: bool,
+    /// When each axis was last commanded to move.
+    axis_moved_us: [Option<u64>; 3],
+    /// The pose of each axis once it had to stand (cleared when it is commanded).
+    axis_hold_pose: [Option<i32>; 3],
+    started_us: Option<u64>,
+    last_now_us: Option<u64>,
+    last_console_us: Option<u64>,
+    console_lost: bool,
+    /// Events of polls since the last cycle, and of the cycle being built.
+    events: heapless::Vec<Event, MAX_EVENTS>,
     events_dropped: u32,
 }
 
@@ -196,6 +334,7 @@ impl Supervisor {
             next_seq: 0,
             // The robot may still be moving from an earlier session: stop it first.
             stop_pending: Some(0),
+            stop_since_us: None,
             limit_pending: None,
             limits_acked: false,
             last_reply_us: None,
@@ -203,7 +342,15 @@ impl Supervisor {
             status: None,
             nacked_limits: LimitFlags::empty(),
             consistent: 0,
-            moving: None,
+            motion: None,
+            last_sent_motion: false,
+            axis_moved_us: [None; 3],
+            axis_hold_pose: [None; 3],
+            started_us: None,
+            last_now_us: None,
+            last_console_us: None,
+            console_lost: false,
+            events: heapless::Vec::new(),
             events_dropped: 0,
         }
     }
@@ -249,68 +396,54 @@ impl Supervisor {
         )
     }
 
-    fn event(
-        &mut self,
-        out: &mut heapless::Vec<Event, MAX_EVENTS>,
-        now: u64,
-        code: EventCode,
-        value: i32,
-    ) {
+    fn event(&mut self, now: u64, code: EventCode, value: i32) {
         let e = Event {
             time_us: now,
             code,
             value,
         };
-        if out.push(e).is_err() {
+        if self.events.push(e).is_err() {
             self.events_dropped = self.events_dropped.saturating_add(1);
         }
     }
 
-    fn begin_stop(&mut self) {
+    fn begin_stop(&mut self, now: u64) {
         if self.stop_pending.is_none() {
             self.stop_pending = Some(self.next_seq);
+            self.stop_since_us = Some(now);
         }
-        self.moving = None;
     }
 
-    fn enter(
-        &mut self,
-        state: SupervisorState,
-        out: &mut heapless::Vec<Event, MAX_EVENTS>,
-        now: u64,
-    ) {
+    fn enter(&mut self, state: SupervisorState, now: u64) {
         if state == self.state {
             return;
         }
-        let leaving_tracking = self.state == SupervisorState::Tracking;
         self.state = state;
         match state {
-            SupervisorState::Tracking => {
-                if !leaving_tracking {
-                    self.event(out, now, EventCode::TrackRegained, 0);
-                }
-            }
+            SupervisorState::Tracking => self.event(now, EventCode::TrackRegained, 0),
             SupervisorState::ArmedIdle => {}
-            _ => self.begin_stop(),
+            SupervisorState::Holding => {
+                // Resuming always takes N fresh consistent frames counted from here.
+                self.consistent = 0;
+                self.begin_stop(now);
+            }
+            _ => self.begin_stop(now),
         }
     }
 
-    fn fault(
-        &mut self,
-        fault: ControllerFaults,
-        code: EventCode,
-        value: i32,
-        out: &mut heapless::Vec<Event, MAX_EVENTS>,
-        now: u64,
-    ) {
+    /// Latches `fault` (one event when it is new) and stops; an armed supervisor enters Fault.
+    fn fault(&mut self, fault: ControllerFaults, code: EventCode, value: i32, now: u64) {
         if !self.faults.contains(fault) {
             self.faults |= fault;
-            self.event(out, now, code, value);
+            self.event(now, code, value);
         }
-        self.enter(SupervisorState::Fault, out, now);
+        self.begin_stop(now);
+        if self.is_armed() {
+            self.enter(SupervisorState::Fault, now);
+        }
     }
 
-    fn arm(&mut self, now: u64, out: &mut heapless::Vec<Event, MAX_EVENTS>) {
+    fn arm(&mut self, now: u64) {
         if self.is_armed() {
             return;
         }
@@ -321,15 +454,50 @@ impl Supervisor {
         self.nacked_limits = LimitFlags::empty();
         self.consistent = 0;
         self.armed_at_us = now;
-        self.event(out, now, EventCode::Armed, 0);
+        self.console_lost = false;
+        self.motion = None;
+        // A stop still unacknowledged gets a fresh timeout, then faults again.
+        if self.stop_pending.is_some() {
+            self.stop_since_us = Some(now);
+        }
+        self.event(now, EventCode::Armed, 0);
     }
 
-    fn handle_reply(
-        &mut self,
-        now: u64,
-        reply: &Reply,
-        out: &mut heapless::Vec<Event, MAX_EVENTS>,
-    ) {
+    fn handle_console(&mut self, now: u64, console: &[ConsoleCommand]) {
+        if console.is_empty() {
+            return;
+        }
+        if self.console_lost {
+            self.console_lost = false;
+            self.event(now, EventCode::ConsoleRestored, 0);
+        }
+        self.last_console_us = Some(now);
+        // An emergency stop wins over an ARM of the same batch, before or after it.
+        let estop = console.contains(&ConsoleCommand::EmergencyStop);
+        for cmd in console {
+            match cmd {
+                ConsoleCommand::EmergencyStop => {
+                    if self.state != SupervisorState::EmergencyStopped {
+                        self.event(now, EventCode::EmergencyStop, 0);
+                    }
+                    self.enter(SupervisorState::EmergencyStopped, now);
+                    self.begin_stop(now);
+                }
+                // Only ARM clears a latched emergency stop.
+                ConsoleCommand::Disarm if self.state != SupervisorState::EmergencyStopped => {
+                    if self.state != SupervisorState::Disarmed {
+                        self.event(now, EventCode::Disarmed, 0);
+                    }
+                    self.enter(SupervisorState::Disarmed, now);
+                    self.begin_stop(now);
+                }
+                ConsoleCommand::Arm if !estop => self.arm(now),
+                _ => {}
+            }
+        }
+    }
+
+    fn handle_reply(&mut self, now: u64, reply: &Reply) {
         self.last_reply_us = Some(now);
         match *reply {
             Reply::Ack { seq, acked } => match acked {
@@ -338,7 +506,8 @@ impl Supervisor {
                         && seq.wrapping_sub(first) < 0x8000
                     {
                         self.stop_pending = None;
-                        self.event(out, now, EventCode::StopAcknowledged, 0);
+                        self.stop_since_us = None;
+                        self.event(now, EventCode::StopAcknowledged, 0);
                     }
                 }
                 MessageType::SetLimit => {
@@ -352,7 +521,7 @@ impl Supervisor {
                 _ => {}
             },
             Reply::Nack { acked, reason, .. } => {
-                self.event(out, now, EventCode::RobotNack, reason as i32);
+                self.event(now, EventCode::RobotNack, reason as i32);
                 if reason == NackReason::LimitReached
                     && let Some(d) = Direction::ALL.into_iter().find(|d| {
                         Command::Move {
@@ -364,30 +533,36 @@ impl Supervisor {
                     })
                 {
                     self.nacked_limits |= d.limit_flag();
-                    self.event(out, now, EventCode::LimitReached, d as i32);
+                    self.event(now, EventCode::LimitReached, d as i32);
                 }
-                if self.moving.is_some() {
-                    self.begin_stop();
+                if self.motion.is_some() {
+                    self.begin_stop(now);
                 }
             }
-            Reply::Status(s) => self.handle_status(now, s, out),
+            Reply::Status(s) => self.handle_status(now, s),
         }
     }
 
-    fn handle_status(&mut self, now: u64, s: Status, out: &mut heapless::Vec<Event, MAX_EVENTS>) {
+    fn handle_status(&mut self, now: u64, s: Status) {
         // A reached limit is remembered until the robot reports it cleared.
         self.nacked_limits &= s.limits_reached;
         self.status = Some(s);
+        self.check_standing(now, &s);
         if !self.is_armed() {
             return;
         }
-        let serious = RobotFaults::DRIVE | RobotFaults::ESTOP | RobotFaults::JOINT_LIMIT;
+        // A robot that stopped itself (watchdog) or saw a broken link is not trusted to be
+        // following the command stream either.
+        let serious = RobotFaults::DRIVE
+            | RobotFaults::ESTOP
+            | RobotFaults::JOINT_LIMIT
+            | RobotFaults::WATCHDOG
+            | RobotFaults::LINK;
         if s.faults.intersects(serious) {
             self.fault(
                 ControllerFaults::ROBOT_FAULT,
                 EventCode::RobotFault,
                 i32::from(s.faults.bits()),
-                out,
                 now,
             );
             return;
@@ -398,8 +573,8 @@ impl Supervisor {
                 self.limits_acked = false;
                 self.limit_pending = None;
                 self.armed_at_us = now;
-                self.enter(SupervisorState::ArmedIdle, out, now);
-                self.begin_stop();
+                self.enter(SupervisorState::ArmedIdle, now);
+                self.begin_stop(now);
                 return;
             }
             let tol = self.config.limit_tolerance;
@@ -423,11 +598,48 @@ impl Supervisor {
                     ControllerFaults::LIMIT_MISMATCH,
                     EventCode::LimitMismatch,
                     0,
-                    out,
                     now,
                 );
             }
         }
+    }
+
+    /// Uncommanded motion: a joint not commanded for `settle_us` must hold its pose within
+    /// `drift_tolerance`, and a robot none of whose joints may move must not report motion.
+    fn check_standing(&mut self, now: u64, s: &Status) {
+        let start = *self.started_us.get_or_insert(now);
+        let pose = [s.pan_mdeg, s.tilt_mdeg, s.insertion_um];
+        let mut all_held = true;
+        let mut drifted = None;
+        for (ax, &p) in pose.iter().enumerate() {
+            let last = self.axis_moved_us[ax].unwrap_or(start).max(start);
+            if now.saturating_sub(last) <= self.config.settle_us {
+                self.axis_hold_pose[ax] = None;
+                all_held = false;
+                continue;
+            }
+            match self.axis_hold_pose[ax] {
+                None => self.axis_hold_pose[ax] = Some(p),
+                Some(r)
+                    if (i64::from(p) - i64::from(r)).abs()
+                        > i64::from(self.config.drift_tolerance) =>
+                {
+                    drifted = Some(ax as i32);
+                }
+                Some(_) => {}
+            }
+        }
+        let value = match drifted {
+            Some(ax) => ax,
+            None if all_held && s.moving => -1,
+            None => return,
+        };
+        self.fault(
+            ControllerFaults::UNCOMMANDED_MOTION,
+            EventCode::UncommandedMotion,
+            value,
+            now,
+        );
     }
 
     /// Limits the robot reports reached, or refused a move into.
@@ -443,64 +655,31 @@ impl Supervisor {
         s
     }
 
-    /// One supervisor cycle.
-    pub fn step(&mut self, inp: &SupervisorInputs<'_>) -> SupervisorOutput {
-        let now = inp.now_us;
-        let mut events = heapless::Vec::new();
-        let mut halted = false;
+    /// Whether the robot may keep moving: a stop is wanted whenever this is false.
+    fn motion_allowed(&self) -> bool {
+        self.state == SupervisorState::Tracking && self.stop_pending.is_none()
+    }
 
-        for cmd in inp.console {
-            match cmd {
-                ConsoleCommand::EmergencyStop => {
-                    if self.state != SupervisorState::EmergencyStopped {
-                        self.event(&mut events, now, EventCode::EmergencyStop, 0);
-                    }
-                    self.enter(SupervisorState::EmergencyStopped, &mut events, now);
-                    self.begin_stop();
-                    halted = true;
-                }
-                ConsoleCommand::Disarm => {
-                    if self.state != SupervisorState::Disarmed {
-                        self.event(&mut events, now, EventCode::Disarmed, 0);
-                    }
-                    self.enter(SupervisorState::Disarmed, &mut events, now);
-                    self.begin_stop();
-                    halted = true;
-                }
-                ConsoleCommand::Arm => self.arm(now, &mut events),
-                _ => {}
-            }
+    fn watchdogs(&mut self, now: u64, horizon: u64) {
+        let _ = self.started_us.get_or_insert(now);
+        if self.stop_pending.is_some() && self.stop_since_us.is_none() {
+            self.stop_since_us = Some(now);
         }
-        for reply in inp.robot {
-            self.handle_reply(now, reply, &mut events);
-        }
-
-        // Watchdogs.
-        let reply_age = self
-            .last_reply_us
-            .map(|t| now.saturating_sub(t))
-            .unwrap_or(u64::MAX);
-        let robot_stale = reply_age > self.config.robot_reply_timeout_us;
         if self.is_armed() {
+            let reply_age = self
+                .last_reply_us
+                .map_or(u64::MAX, |t| now.saturating_sub(t));
             let since_arm = now.saturating_sub(self.armed_at_us);
-            if reply_age.min(since_arm) > self.config.robot_reply_timeout_us {
-                let ms = (reply_age.min(since_arm) / 1000).min(i32::MAX as u64) as i32;
+            let age = reply_age.min(since_arm);
+            if age.saturating_add(horizon) > self.config.robot_reply_timeout_us {
                 self.fault(
                     ControllerFaults::ROBOT_TIMEOUT,
                     EventCode::RobotTimeout,
-                    ms,
-                    &mut events,
+                    ms(age),
                     now,
                 );
             }
         }
-        let max_age = self
-            .config
-            .frame_period_us
-            .saturating_mul(u64::from(self.config.max_frame_age_periods));
-        let frame_stale = inp.frame_age_us.is_none_or(|a| a > max_age);
-
-        // Limits must be acknowledged soon after arming.
         if self.state == SupervisorState::ArmedIdle
             && !self.limits_acked
             && let Some((_, sent)) = self.limit_pending
@@ -510,41 +689,165 @@ impl Supervisor {
                 ControllerFaults::LIMIT_NOT_ACKED,
                 EventCode::RobotFault,
                 0,
-                &mut events,
                 now,
             );
         }
-
-        // Tracking-loss policy.
-        if inp.tip_valid && inp.tip_consistent && !frame_stale {
-            if inp.new_frame {
-                self.consistent = self.consistent.saturating_add(1);
+        if self.stop_pending.is_some()
+            && let Some(since) = self.stop_since_us
+            && now.saturating_sub(since) > self.config.stop_ack_timeout_us
+        {
+            self.fault(
+                ControllerFaults::STOP_NOT_ACKED,
+                EventCode::StopNotAcknowledged,
+                ms(now.saturating_sub(since)),
+                now,
+            );
+        }
+        if self.is_armed()
+            && self.config.console_loss == ConsoleLossPolicy::Hold
+            && !self.console_lost
+        {
+            let silence = self
+                .last_console_us
+                .map_or(u64::MAX, |t| now.saturating_sub(t));
+            if silence > self.config.console_timeout_us {
+                self.console_lost = true;
+                self.event(now, EventCode::ConsoleLost, ms(silence));
+                if self.state == SupervisorState::Tracking {
+                    self.enter(SupervisorState::Holding, now);
+                }
             }
-        } else if !inp.tip_valid || frame_stale {
+        }
+    }
+
+    /// Moves every stored time back by `back` us after the clock stepped back, so that no
+    /// age is masked by a saturating subtraction while the clock catches up.
+    fn shift_times(&mut self, back: u64) {
+        let b = |t: &mut u64| *t = t.saturating_sub(back);
+        for t in [
+            &mut self.stop_since_us,
+            &mut self.last_reply_us,
+            &mut self.started_us,
+            &mut self.last_console_us,
+        ]
+        .into_iter()
+        .flatten()
+        {
+            b(t);
+        }
+        for t in self.axis_moved_us.iter_mut().flatten() {
+            b(t);
+        }
+        if let Some((_, t)) = self.limit_pending.as_mut() {
+            b(t);
+        }
+        if let Some(m) = self.motion.as_mut() {
+            b(&mut m.since_us);
+            b(&mut m.last_move_us);
+        }
+        b(&mut self.armed_at_us);
+    }
+
+    /// Takes what arrived since the last poll and evaluates every stop condition that needs
+    /// no image. Returns a STOP to send now when the robot's last command was a move and
+    /// motion is no longer allowed (the cycle's own frame follows as usual).
+    pub fn poll(&mut self, inp: &PollInputs<'_>) -> Option<SupervisedCommand> {
+        self.ingest(inp);
+        if self.last_sent_motion && !self.motion_allowed() {
+            self.last_sent_motion = false;
+            self.begin_stop(inp.now_us);
+            let seq = self.take_seq();
+            return Some(SupervisedCommand {
+                command: Command::Stop,
+                seq,
+            });
+        }
+        None
+    }
+
+    fn ingest(&mut self, inp: &PollInputs<'_>) {
+        let now = inp.now_us;
+        if let Some(last) = self.last_now_us
+            && now < last
+        {
+            self.shift_times(last - now);
+            self.fault(
+                ControllerFaults::CLOCK,
+                EventCode::ClockBackwards,
+                ms(last - now),
+                now,
+            );
+        }
+        self.last_now_us = Some(now);
+        self.handle_console(now, inp.console);
+        for reply in inp.robot {
+            self.handle_reply(now, reply);
+        }
+        self.watchdogs(now, inp.horizon_us);
+    }
+
+    /// One supervisor cycle: polls `inp.poll`, then decides the cycle's robot frame.
+    pub fn step(&mut self, inp: &SupervisorInputs<'_>) -> SupervisorOutput {
+        let now = inp.poll.now_us;
+        // Whatever would make a poll send STOP makes this cycle's own frame a STOP.
+        self.ingest(&inp.poll);
+        let mut halted = false;
+
+        let reply_age = self
+            .last_reply_us
+            .map(|t| now.saturating_sub(t))
+            .unwrap_or(u64::MAX);
+        let robot_stale = reply_age > self.config.robot_reply_timeout_us;
+        let max_age = self
+            .config
+            .frame_period_us
+            .saturating_mul(u64::from(self.config.max_frame_age_periods));
+        let frame_stale = inp.frame_age_us.is_none_or(|a| a > max_age);
+        if self
+            .motion
+            .is_some_and(|m| now.saturating_sub(m.last_move_us) > self.config.move_rest_us)
+        {
+            self.motion = None;
+        }
+
+        // Tracking-loss policy: N consecutive fresh, valid, consistent frames; anything else
+        // starts the count again.
+        let good = inp.tip_valid && inp.tip_consistent && !frame_stale;
+        if inp.new_frame {
+            self.consistent = if good {
+                self.consistent.saturating_add(1)
+            } else {
+                0
+            };
+        } else if !good {
+            self.consistent = 0;
+        }
+        let console_ok =
+            self.config.console_loss == ConsoleLossPolicy::Continue || !self.console_lost;
+        if !console_ok {
             self.consistent = 0;
         }
         match self.state {
+            // Resuming also needs the robot to have confirmed the last stop.
             SupervisorState::ArmedIdle | SupervisorState::Holding
-                if self.limits_acked && self.consistent >= self.config.resume_frames =>
+                if self.limits_acked
+                    && console_ok
+                    && self.stop_pending.is_none()
+                    && self.consistent >= self.config.resume_frames =>
             {
-                self.enter(SupervisorState::Tracking, &mut events, now);
+                self.enter(SupervisorState::Tracking, now);
             }
             SupervisorState::Tracking if frame_stale => {
-                let age = inp.frame_age_us.unwrap_or(u64::MAX) / 1000;
-                self.event(
-                    &mut events,
-                    now,
-                    EventCode::FrameStale,
-                    age.min(i32::MAX as u64) as i32,
-                );
-                self.enter(SupervisorState::Holding, &mut events, now);
+                let age = inp.frame_age_us.unwrap_or(u64::MAX);
+                self.event(now, EventCode::FrameStale, ms(age));
+                self.enter(SupervisorState::Holding, now);
                 halted = true;
             }
             SupervisorState::Tracking if !inp.tip_valid || !inp.tip_consistent => {
                 // value 0: lost; 1: inconsistent (another instrument, or a jump).
                 let value = i32::from(inp.tip_valid);
-                self.event(&mut events, now, EventCode::TrackLost, value);
-                self.enter(SupervisorState::Holding, &mut events, now);
+                self.event(now, EventCode::TrackLost, value);
+                self.enter(SupervisorState::Holding, now);
                 halted = true;
             }
             _ => {}
@@ -555,39 +858,44 @@ impl Supervisor {
         if self.state == SupervisorState::Tracking {
             match inp.request {
                 Decision::Move { direction, speed } => {
+                    let speed = speed.min(self.config.max_speed);
                     let blocked_by_limit = self.reached_limits().contains(direction.limit_flag());
-                    let too_long = self.moving.is_some_and(|(d, since)| {
-                        d == direction && now.saturating_sub(since) > self.config.max_move_us
-                    });
+                    let too_long = self
+                        .motion
+                        .is_some_and(|m| now.saturating_sub(m.since_us) > self.config.max_move_us);
                     if blocked_by_limit {
-                        self.event(&mut events, now, EventCode::LimitReached, direction as i32);
+                        self.event(now, EventCode::LimitReached, direction as i32);
                         halted = true;
-                        if self.moving.is_some() {
-                            self.begin_stop();
+                        if self.last_sent_motion {
+                            self.begin_stop(now);
                         }
                     } else if too_long {
-                        let ms = (self.config.max_move_us / 1000).min(i32::MAX as u64) as i32;
-                        self.event(&mut events, now, EventCode::MaxMoveTime, ms);
+                        self.event(now, EventCode::MaxMoveTime, ms(self.config.max_move_us));
                         halted = true;
-                        self.begin_stop();
-                    } else if robot_stale {
+                        self.motion = None;
+                        self.enter(SupervisorState::Holding, now);
+                    } else if robot_stale || speed == 0 {
                         halted = true;
-                        if self.moving.is_some() {
-                            self.begin_stop();
+                        if self.last_sent_motion {
+                            self.begin_stop(now);
                         }
                     } else {
                         // A checked move supersedes a stop that was sent but not yet
                         // acknowledged: the robot hears a command either way.
                         self.stop_pending = None;
-                        if self.moving.is_none_or(|(d, _)| d != direction) {
-                            self.moving = Some((direction, now));
-                        }
+                        self.stop_since_us = None;
+                        let m = self.motion.get_or_insert(MotionEpisode {
+                            since_us: now,
+                            last_move_us: now,
+                        });
+                        m.last_move_us = now;
+                        self.axis_moved_us[axis(direction)] = Some(now);
                         command = Command::Move { direction, speed };
                     }
                 }
                 Decision::Stop => {
-                    if self.moving.is_some() {
-                        self.begin_stop();
+                    if self.last_sent_motion {
+                        self.begin_stop(now);
                     }
                 }
             }
@@ -597,6 +905,7 @@ impl Supervisor {
         if !command.is_motion() && self.stop_pending.is_some() {
             command = Command::Stop;
         }
+        self.last_sent_motion = command.is_motion();
         let seq = self.take_seq();
         if let Command::SetLimit(_) = command
             && self.limit_pending.is_none()
@@ -604,9 +913,9 @@ impl Supervisor {
             self.limit_pending = Some((seq, now));
         }
         SupervisorOutput {
-            robot: (command, seq),
+            robot: SupervisedCommand { command, seq },
             state: self.state,
-            events,
+            events: core::mem::take(&mut self.events),
             halted,
             robot_stale,
             frame_stale,
@@ -621,23 +930,30 @@ mod tests {
     use autoscope_protocol::robot::Direction::*;
 
     /// A fake clock, a supervisor and a well-behaved robot that answers every frame with an
-    /// ACK and a STATUS.
+    /// ACK and a STATUS, and a console that sends a heartbeat every cycle.
     struct Rig {
         now: u64,
         sup: Supervisor,
         replies: heapless::Vec<Reply, 4>,
         status: Status,
         robot_online: bool,
-        sent: heapless::Vec<Command, 512>,
+        /// The robot acknowledges STOP (a broken one does not).
+        acks_stop: bool,
+        console_online: bool,
+        sent: heapless::Vec<Command, 1024>,
     }
 
     const PERIOD: u64 = 33_333;
 
     impl Rig {
         fn new() -> Self {
+            Self::with(SafetyConfig::default())
+        }
+
+        fn with(config: SafetyConfig) -> Self {
             Self {
                 now: 0,
-                sup: Supervisor::new(SafetyConfig::default()),
+                sup: Supervisor::new(config),
                 replies: heapless::Vec::new(),
                 status: Status {
                     pan_mdeg: 0,
@@ -648,6 +964,8 @@ mod tests {
                     faults: RobotFaults::empty(),
                 },
                 robot_online: true,
+                acks_stop: true,
+                console_online: true,
                 sent: heapless::Vec::new(),
             }
         }
@@ -658,7 +976,7 @@ mod tests {
             tip_valid: bool,
             request: Decision,
         ) -> SupervisorOutput {
-            self.cycle_with_age(console, tip_valid, request, Some(5_000))
+            self.cycle_full(console, tip_valid, tip_valid, request, Some(5_000))
         }
 
         fn cycle_with_age(
@@ -668,28 +986,53 @@ mod tests {
             request: Decision,
             frame_age_us: Option<u64>,
         ) -> SupervisorOutput {
+            self.cycle_full(console, tip_valid, tip_valid, request, frame_age_us)
+        }
+
+        fn cycle_full(
+            &mut self,
+            console: &[ConsoleCommand],
+            tip_valid: bool,
+            tip_consistent: bool,
+            request: Decision,
+            frame_age_us: Option<u64>,
+        ) -> SupervisorOutput {
             self.now += PERIOD;
             let replies = core::mem::take(&mut self.replies);
+            let mut cmds = heapless::Vec::<ConsoleCommand, 8>::new();
+            let _ = cmds.extend_from_slice(console);
+            if self.console_online && cmds.is_empty() {
+                let _ = cmds.push(ConsoleCommand::Heartbeat);
+            }
             let out = self.sup.step(&SupervisorInputs {
-                now_us: self.now,
-                console,
-                robot: &replies,
+                poll: PollInputs {
+                    now_us: self.now,
+                    console: &cmds,
+                    robot: &replies,
+                    horizon_us: PERIOD,
+                },
                 frame_age_us,
                 new_frame: true,
                 tip_valid,
-                tip_consistent: tip_valid,
+                tip_consistent,
                 request,
             });
-            let (cmd, seq) = out.robot;
+            self.answer(out.robot);
+            out
+        }
+
+        fn answer(&mut self, sent: SupervisedCommand) {
+            let cmd = sent.command();
             let _ = self.sent.push(cmd);
             if self.robot_online {
-                let _ = self.replies.push(Reply::Ack {
-                    seq,
-                    acked: cmd.msg_type(),
-                });
+                if cmd != Command::Stop || self.acks_stop {
+                    let _ = self.replies.push(Reply::Ack {
+                        seq: sent.seq(),
+                        acked: cmd.msg_type(),
+                    });
+                }
                 let _ = self.replies.push(Reply::Status(self.status));
             }
-            out
         }
 
         /// Arms and tracks until the supervisor reaches Tracking.
@@ -713,16 +1056,24 @@ mod tests {
         out.events.iter().any(|e| e.code == code)
     }
 
+    fn cmd(out: &SupervisorOutput) -> Command {
+        out.robot.command()
+    }
+
+    fn moving(out: &SupervisorOutput) -> bool {
+        out.robot.command().is_motion()
+    }
+
     #[test]
     fn starts_disarmed_and_stops_the_robot_first() {
         let mut r = Rig::new();
         let out = r.cycle(&[], true, mv(Left));
         assert_eq!(out.state, SupervisorState::Disarmed);
-        assert_eq!(out.robot.0, Command::Stop);
+        assert_eq!(cmd(&out), Command::Stop);
         // Acked: heartbeats from then on, never a move while disarmed.
         for _ in 0..20 {
             let out = r.cycle(&[], true, mv(Left));
-            assert_eq!(out.robot.0, Command::Heartbeat);
+            assert_eq!(cmd(&out), Command::Heartbeat);
         }
     }
 
@@ -730,21 +1081,18 @@ mod tests {
     fn arming_sends_set_limit_until_acked_then_tracks_after_n_frames() {
         let mut r = Rig::new();
         // The start-up STOP is acknowledged first.
-        assert_eq!(r.cycle(&[], true, mv(Left)).robot.0, Command::Stop);
+        assert_eq!(cmd(&r.cycle(&[], true, mv(Left))), Command::Stop);
         let out = r.cycle(&[ConsoleCommand::Arm], true, mv(Left));
         assert!(has(&out, EventCode::Armed));
         assert_eq!(out.state, SupervisorState::ArmedIdle);
-        assert_eq!(
-            out.robot.0,
-            Command::SetLimit(SafetyConfig::default().limits)
-        );
+        assert_eq!(cmd(&out), Command::SetLimit(SafetyConfig::default().limits));
         // The arm cycle is the first of N = 5 consistent frames before tracking; a move
         // goes out exactly in the cycles that are Tracking.
         let mut tracking_cycles = 0;
         for i in 0..7 {
             let out = r.cycle(&[], true, mv(Left));
             let tracking = out.state == SupervisorState::Tracking;
-            assert_eq!(out.robot.0.is_motion(), tracking, "cycle {i}");
+            assert_eq!(moving(&out), tracking, "cycle {i}");
             assert_eq!(tracking, i >= 3, "cycle {i}: {:?}", out.state);
             tracking_cycles += usize::from(tracking);
         }
@@ -776,44 +1124,49 @@ mod tests {
         let out = r.cycle(&[], false, mv(Right));
         assert!(has(&out, EventCode::TrackLost));
         assert_eq!(out.state, SupervisorState::Holding);
-        assert_eq!(out.robot.0, Command::Stop);
+        assert_eq!(cmd(&out), Command::Stop);
         assert!(out.halted);
         // Four good frames are not enough...
         for _ in 0..4 {
             let out = r.cycle(&[], true, mv(Right));
             assert_eq!(out.state, SupervisorState::Holding);
-            assert!(!out.robot.0.is_motion());
+            assert!(!moving(&out));
         }
         // ...the fifth resumes.
         let out = r.cycle(&[], true, mv(Right));
         assert_eq!(out.state, SupervisorState::Tracking);
         assert!(has(&out, EventCode::TrackRegained));
-        assert!(out.robot.0.is_motion());
+        assert!(moving(&out));
     }
 
     #[test]
     fn an_inconsistent_tip_holds_until_n_consistent_frames() {
         let mut r = Rig::new();
         r.armed_and_tracking();
-        r.now += PERIOD;
-        let replies = core::mem::take(&mut r.replies);
-        let out = r.sup.step(&SupervisorInputs {
-            now_us: r.now,
-            console: &[],
-            robot: &replies,
-            frame_age_us: Some(5_000),
-            new_frame: true,
-            tip_valid: true,
-            tip_consistent: false,
-            request: mv(Left),
-        });
+        r.cycle(&[], true, mv(Left));
+        let out = r.cycle_full(&[], true, false, mv(Left), Some(5_000));
         assert_eq!(out.state, SupervisorState::Holding);
-        assert!(!out.robot.0.is_motion());
+        assert!(!moving(&out));
         assert!(
             out.events
                 .iter()
                 .any(|e| e.code == EventCode::TrackLost && e.value == 1)
         );
+        // The jump itself does not count; N = 5 fresh consistent frames after it do.
+        for i in 0..4 {
+            let out = r.cycle(&[], true, mv(Left));
+            assert_eq!(out.state, SupervisorState::Holding, "frame {i}");
+            assert!(!moving(&out), "frame {i}");
+        }
+        // Another jump in the middle of the count starts it again.
+        let out = r.cycle_full(&[], true, false, mv(Left), Some(5_000));
+        assert!(!moving(&out));
+        for i in 0..4 {
+            assert!(!moving(&r.cycle(&[], true, mv(Left))), "frame {i}");
+        }
+        let out = r.cycle(&[], true, mv(Left));
+        assert_eq!(out.state, SupervisorState::Tracking);
+        assert!(moving(&out));
     }
 
     #[test]
@@ -824,13 +1177,13 @@ mod tests {
         r.robot_online = false;
         r.cycle(&[], true, Decision::Stop);
         let out = r.cycle(&[], true, Decision::Stop);
-        assert_eq!(out.robot.0, Command::Stop);
+        assert_eq!(cmd(&out), Command::Stop);
         let out = r.cycle(&[], true, Decision::Stop);
-        assert_eq!(out.robot.0, Command::Stop);
+        assert_eq!(cmd(&out), Command::Stop);
         r.robot_online = true;
         r.cycle(&[], true, Decision::Stop);
         let out = r.cycle(&[], true, Decision::Stop);
-        assert_eq!(out.robot.0, Command::Heartbeat);
+        assert_eq!(cmd(&out), Command::Heartbeat);
     }
 
     #[test]
@@ -840,13 +1193,13 @@ mod tests {
         r.cycle(&[], true, mv(Down));
         // Two periods old is still fine, three is not.
         let out = r.cycle_with_age(&[], true, mv(Down), Some(2 * PERIOD));
-        assert!(out.robot.0.is_motion());
+        assert!(moving(&out));
         let out = r.cycle_with_age(&[], true, mv(Down), Some(2 * PERIOD + 1));
         assert!(out.frame_stale);
         assert!(has(&out, EventCode::FrameStale));
-        assert_eq!(out.robot.0, Command::Stop);
+        assert_eq!(cmd(&out), Command::Stop);
         let out = r.cycle_with_age(&[], true, mv(Down), None);
-        assert!(!out.robot.0.is_motion());
+        assert!(!moving(&out));
     }
 
     #[test]
@@ -854,25 +1207,76 @@ mod tests {
         let mut r = Rig::new();
         r.armed_and_tracking();
         r.cycle(&[], true, mv(Down));
+        // The replies to this cycle's move are the last ones the robot sends.
+        let out = r.cycle(&[], true, mv(Down));
+        assert!(moving(&out));
+        let last_reply_at = r.now + PERIOD; // read at the next cycle
         r.robot_online = false;
-        let mut first_fault_after = None;
-        for i in 1..10u64 {
+        let mut stop_at = None;
+        for _ in 0..10 {
             let out = r.cycle(&[], true, mv(Down));
-            if out.state == SupervisorState::Fault {
-                first_fault_after.get_or_insert(i * PERIOD);
-                assert_eq!(out.robot.0, Command::Stop);
+            if out.state == SupervisorState::Fault && stop_at.is_none() {
+                stop_at = Some(r.now);
+                assert_eq!(cmd(&out), Command::Stop);
+            }
+            if stop_at.is_none() {
+                assert!(moving(&out));
             }
         }
-        // The last reply arrived with the cycle before silence; 100 ms timeout.
-        let after = first_fault_after.unwrap();
-        assert!(after > 100_000 && after <= 100_000 + 2 * PERIOD, "{after}");
+        // The check looks one period ahead: STOP goes out no later than the 100 ms timeout
+        // after the last reply, and not earlier than a period before it.
+        let after = stop_at.unwrap() - last_reply_at;
+        assert!(after > 100_000 - PERIOD && after <= 100_000, "{after}");
         assert!(r.sup.faults().contains(ControllerFaults::ROBOT_TIMEOUT));
         // Latched: the robot coming back does not resume motion.
         r.robot_online = true;
         for _ in 0..10 {
-            assert!(!r.cycle(&[], true, mv(Down)).robot.0.is_motion());
+            assert!(!moving(&r.cycle(&[], true, mv(Down))));
         }
         assert_eq!(r.sup.state(), SupervisorState::Fault);
+    }
+
+    #[test]
+    fn a_poll_sends_stop_at_once_when_motion_must_end() {
+        let mut r = Rig::new();
+        r.armed_and_tracking();
+        assert!(moving(&r.cycle(&[], true, mv(Left))));
+        // Nothing new: no STOP.
+        let poll = |sup: &mut Supervisor, now, console: &[ConsoleCommand]| {
+            sup.poll(&PollInputs {
+                now_us: now,
+                console,
+                robot: &[],
+                horizon_us: 1_000,
+            })
+        };
+        assert_eq!(poll(&mut r.sup, r.now + 1_000, &[]), None);
+        // An e-stop between cycles: STOP right away, once, with a fresh sequence number.
+        let stop = poll(&mut r.sup, r.now + 2_000, &[ConsoleCommand::EmergencyStop]).unwrap();
+        assert_eq!(stop.command(), Command::Stop);
+        assert_eq!(poll(&mut r.sup, r.now + 3_000, &[]), None);
+        let out = r.cycle(&[], true, mv(Left));
+        assert_eq!(cmd(&out), Command::Stop);
+        assert_eq!(out.robot.seq(), stop.seq().wrapping_add(1));
+        assert!(has(&out, EventCode::EmergencyStop));
+
+        // Robot silence found by a poll between cycles.
+        let mut r = Rig::new();
+        r.armed_and_tracking();
+        assert!(moving(&r.cycle(&[], true, mv(Left))));
+        let t0 = r.now;
+        r.replies.clear();
+        let mut stop_at = None;
+        for k in 1..200u64 {
+            if let Some(s) = poll(&mut r.sup, t0 + k * 1_000, &[]) {
+                assert_eq!(s.command(), Command::Stop);
+                stop_at = Some(k * 1_000);
+                break;
+            }
+        }
+        // The last reply was read at t0 (the cycle before): STOP 99..100 ms after it.
+        let t = stop_at.expect("a poll sends STOP");
+        assert!((99_000..=100_000).contains(&t), "{t}");
     }
 
     #[test]
@@ -882,19 +1286,174 @@ mod tests {
         r.cycle(&[], true, mv(Left));
         let out = r.cycle(&[ConsoleCommand::EmergencyStop], true, mv(Left));
         assert_eq!(out.state, SupervisorState::EmergencyStopped);
-        assert_eq!(out.robot.0, Command::Stop);
+        assert_eq!(cmd(&out), Command::Stop);
         assert!(has(&out, EventCode::EmergencyStop));
         for _ in 0..30 {
             let out = r.cycle(&[], true, mv(Left));
-            assert!(!out.robot.0.is_motion());
+            assert!(!moving(&out));
             assert_eq!(out.state, SupervisorState::EmergencyStopped);
         }
-        // Disarm does not clear it into motion either; only ARM does.
+        // DISARM does not clear it.
+        let out = r.cycle(&[ConsoleCommand::Disarm], true, mv(Left));
+        assert_eq!(out.state, SupervisorState::EmergencyStopped);
+        assert!(!has(&out, EventCode::Disarmed));
+        // Only ARM does.
         r.cycle(&[ConsoleCommand::Arm], true, mv(Left));
         for _ in 0..8 {
             r.cycle(&[], true, mv(Left));
         }
         assert_eq!(r.sup.state(), SupervisorState::Tracking);
+    }
+
+    #[test]
+    fn an_arm_with_an_emergency_stop_in_the_same_batch_does_not_cancel_it() {
+        for batch in [
+            [ConsoleCommand::EmergencyStop, ConsoleCommand::Arm],
+            [ConsoleCommand::Arm, ConsoleCommand::EmergencyStop],
+        ] {
+            let mut r = Rig::new();
+            r.armed_and_tracking();
+            r.cycle(&[], true, mv(Left));
+            let out = r.cycle(&batch, true, mv(Left));
+            assert_eq!(out.state, SupervisorState::EmergencyStopped, "{batch:?}");
+            assert_eq!(cmd(&out), Command::Stop);
+            for _ in 0..10 {
+                assert!(!moving(&r.cycle(&[], true, mv(Left))));
+            }
+        }
+    }
+
+    #[test]
+    fn a_stop_never_acknowledged_is_a_fault() {
+        let mut r = Rig::new();
+        r.armed_and_tracking();
+        r.cycle(&[], true, mv(Left));
+        r.acks_stop = false;
+        let out = r.cycle(&[], false, mv(Left));
+        assert_eq!(cmd(&out), Command::Stop);
+        let start = r.now;
+        let mut fault_at = None;
+        for _ in 0..30 {
+            // Good frames: only the missing acknowledgement keeps it from resuming.
+            let out = r.cycle(&[], true, mv(Left));
+            assert!(!moving(&out));
+            if has(&out, EventCode::StopNotAcknowledged) {
+                fault_at.get_or_insert(r.now - start);
+            }
+        }
+        let t = fault_at.expect("a fault");
+        assert!((500_000..500_000 + 2 * PERIOD).contains(&t), "{t}");
+        assert_eq!(r.sup.state(), SupervisorState::Fault);
+        assert!(r.sup.faults().contains(ControllerFaults::STOP_NOT_ACKED));
+        // ARM gives the stop a fresh timeout; it faults again, explicitly, never moving.
+        r.cycle(&[ConsoleCommand::Arm], true, mv(Left));
+        let mut again = false;
+        for _ in 0..30 {
+            let out = r.cycle(&[], true, mv(Left));
+            assert!(!moving(&out));
+            again |= has(&out, EventCode::StopNotAcknowledged);
+        }
+        assert!(again);
+        assert_eq!(r.sup.state(), SupervisorState::Fault);
+    }
+
+    #[test]
+    fn stale_frames_never_count_towards_resuming() {
+        let mut r = Rig::new();
+        r.armed_and_tracking();
+        r.cycle(&[], false, mv(Left));
+        for _ in 0..10 {
+            let out = r.cycle_with_age(&[], true, mv(Left), Some(3 * PERIOD));
+            assert!(!moving(&out));
+        }
+        for _ in 0..4 {
+            assert!(!moving(&r.cycle(&[], true, mv(Left))));
+        }
+        assert!(moving(&r.cycle(&[], true, mv(Left))));
+    }
+
+    #[test]
+    fn maximum_continuous_move_time_is_a_latched_hold() {
+        let mut r = Rig::new();
+        r.armed_and_tracking();
+        // Changing direction every cycle does not restart the clock.
+        let mut stopped_at = None;
+        for i in 0..200u64 {
+            let d = if i % 2 == 0 { Up } else { Left };
+            let out = r.cycle(&[], true, mv(d));
+            if !moving(&out) {
+                stopped_at = Some(i * PERIOD);
+                assert!(has(&out, EventCode::MaxMoveTime));
+                assert_eq!(out.state, SupervisorState::Holding);
+                break;
+            }
+        }
+        let t = stopped_at.expect("forced stop");
+        assert!((4_000_000..4_000_000 + 2 * PERIOD).contains(&t), "{t}");
+        // The same request on the next cycles is not a new move: N fresh frames first.
+        for i in 0..4 {
+            let out = r.cycle(&[], true, mv(Up));
+            assert!(!moving(&out), "cycle {i} after the trip");
+        }
+        let out = r.cycle(&[], true, mv(Up));
+        assert!(moving(&out));
+        // A pause shorter than the rest time does not restart the clock either.
+        let mut r = Rig::new();
+        r.armed_and_tracking();
+        let mut moved_us = 0;
+        for i in 0..300u64 {
+            let req = if i % 6 == 5 { Decision::Stop } else { mv(Up) };
+            let out = r.cycle(&[], true, req);
+            if moving(&out) {
+                moved_us = i * PERIOD;
+            }
+            if has(&out, EventCode::MaxMoveTime) {
+                break;
+            }
+        }
+        assert!(moved_us <= 4_000_000 + 2 * PERIOD, "{moved_us}");
+        assert!(moved_us >= 4_000_000 - 2 * PERIOD, "{moved_us}");
+    }
+
+    #[test]
+    fn a_rest_ends_the_motion_episode() {
+        let mut r = Rig::new();
+        r.armed_and_tracking();
+        // 3 s of motion, a rest longer than move_rest_us, 3 s again: no forced stop.
+        for _ in 0..90 {
+            assert!(moving(&r.cycle(&[], true, mv(Up))));
+        }
+        for _ in 0..20 {
+            r.cycle(&[], true, Decision::Stop);
+        }
+        for i in 0..90 {
+            let out = r.cycle(&[], true, mv(Up));
+            assert!(moving(&out), "cycle {i}: {:?}", out.events);
+        }
+    }
+
+    #[test]
+    fn the_supervisor_caps_the_speed() {
+        let mut r = Rig::with(SafetyConfig {
+            max_speed: 250,
+            ..SafetyConfig::default()
+        });
+        r.armed_and_tracking();
+        let out = r.cycle(
+            &[],
+            true,
+            Decision::Move {
+                direction: Left,
+                speed: 1000,
+            },
+        );
+        assert_eq!(
+            cmd(&out),
+            Command::Move {
+                direction: Left,
+                speed: 250
+            }
+        );
     }
 
     #[test]
@@ -906,7 +1465,7 @@ mod tests {
         for _ in 0..5 {
             let out = r.cycle(&[], true, mv(Left));
             assert!(!matches!(
-                out.robot.0,
+                cmd(&out),
                 Command::Move {
                     direction: Left,
                     ..
@@ -917,7 +1476,7 @@ mod tests {
         // The other way is allowed.
         let out = r.cycle(&[], true, mv(Right));
         assert!(matches!(
-            out.robot.0,
+            cmd(&out),
             Command::Move {
                 direction: Right,
                 ..
@@ -939,36 +1498,35 @@ mod tests {
         r.status.limits_reached = LimitFlags::INSERTION_MAX;
         let _ = r.replies.push(Reply::Status(r.status));
         let out = r.cycle(&[], true, mv(Forward));
-        assert!(!out.robot.0.is_motion());
+        assert!(!moving(&out));
         assert!(has(&out, EventCode::LimitReached));
     }
 
     #[test]
-    fn maximum_continuous_move_time() {
-        let mut r = Rig::new();
-        r.armed_and_tracking();
-        let mut stopped_at = None;
-        for i in 0..200u64 {
+    fn robot_fault_and_pose_outside_limits_are_faults() {
+        for fault in [
+            RobotFaults::DRIVE,
+            RobotFaults::ESTOP,
+            RobotFaults::JOINT_LIMIT,
+            RobotFaults::WATCHDOG,
+            RobotFaults::LINK,
+        ] {
+            let mut r = Rig::new();
+            r.armed_and_tracking();
+            r.status.faults = fault;
+            r.cycle(&[], true, mv(Up));
             let out = r.cycle(&[], true, mv(Up));
-            if !out.robot.0.is_motion() {
-                stopped_at = Some(i * PERIOD);
-                assert!(has(&out, EventCode::MaxMoveTime));
-                break;
+            assert_eq!(out.state, SupervisorState::Fault, "{fault:?}");
+            assert!(!moving(&out));
+            assert!(
+                r.sup.faults().contains(ControllerFaults::ROBOT_FAULT),
+                "{fault:?}"
+            );
+            r.status.faults = RobotFaults::empty();
+            for _ in 0..10 {
+                assert!(!moving(&r.cycle(&[], true, mv(Up))), "{fault:?} latched");
             }
         }
-        let t = stopped_at.expect("forced stop");
-        assert!((4_000_000..4_000_000 + 2 * PERIOD).contains(&t), "{t}");
-    }
-
-    #[test]
-    fn robot_fault_and_pose_outside_limits_are_faults() {
-        let mut r = Rig::new();
-        r.armed_and_tracking();
-        r.status.faults = RobotFaults::DRIVE;
-        r.cycle(&[], true, mv(Up));
-        let out = r.cycle(&[], true, mv(Up));
-        assert_eq!(out.state, SupervisorState::Fault);
-        assert!(!out.robot.0.is_motion());
 
         let mut r = Rig::new();
         r.armed_and_tracking();
@@ -980,6 +1538,143 @@ mod tests {
     }
 
     #[test]
+    fn uncommanded_motion_is_a_fault() {
+        // The robot reports motion while every joint should stand.
+        let mut r = Rig::new();
+        r.armed_and_tracking();
+        for _ in 0..20 {
+            assert_eq!(
+                r.cycle(&[], true, Decision::Stop).state,
+                SupervisorState::Tracking
+            );
+        }
+        r.status.moving = true;
+        r.cycle(&[], true, Decision::Stop);
+        let out = r.cycle(&[], true, mv(Up));
+        assert!(has(&out, EventCode::UncommandedMotion));
+        assert_eq!(out.state, SupervisorState::Fault);
+        assert!(!moving(&out));
+
+        // A joint that should stand drifts while another one is moved.
+        let mut r = Rig::new();
+        r.armed_and_tracking();
+        for i in 0..30 {
+            // Moving pan: the robot reports motion, tilt must hold still.
+            r.status.moving = true;
+            r.status.pan_mdeg += 300;
+            if i >= 20 {
+                r.status.tilt_mdeg += 100;
+            }
+            let out = r.cycle(&[], true, mv(Left));
+            if i < 21 {
+                assert!(moving(&out), "cycle {i}");
+            }
+            if has(&out, EventCode::UncommandedMotion) {
+                // 200 mdeg tolerance: the third drifted status trips it.
+                assert_eq!(i, 23);
+                assert_eq!(
+                    out.events
+                        .iter()
+                        .find(|e| e.code == EventCode::UncommandedMotion)
+                        .map(|e| e.value),
+                    Some(1)
+                );
+                assert!(!moving(&out));
+                return;
+            }
+        }
+        panic!("the drift was not found");
+    }
+
+    #[test]
+    fn a_joint_braking_after_its_move_is_not_uncommanded_motion() {
+        let mut r = Rig::new();
+        r.armed_and_tracking();
+        for _ in 0..10 {
+            r.status.moving = true;
+            r.status.pan_mdeg -= 300;
+            r.cycle(&[], true, mv(Left));
+        }
+        // The move ends; the joint brakes for 300 ms (within settle_us), then stands.
+        for i in 0..30 {
+            r.status.moving = i < 9;
+            if i < 9 {
+                r.status.pan_mdeg -= 100;
+            }
+            let out = r.cycle(&[], true, Decision::Stop);
+            assert!(!has(&out, EventCode::UncommandedMotion), "cycle {i}");
+            assert_eq!(out.state, SupervisorState::Tracking);
+        }
+    }
+
+    #[test]
+    fn the_clock_stepping_back_is_a_fault() {
+        let mut r = Rig::new();
+        r.armed_and_tracking();
+        assert!(moving(&r.cycle(&[], true, mv(Left))));
+        r.now -= 250_000;
+        let out = r.cycle(&[], true, mv(Left));
+        assert!(has(&out, EventCode::ClockBackwards));
+        assert_eq!(out.state, SupervisorState::Fault);
+        assert!(r.sup.faults().contains(ControllerFaults::CLOCK));
+        assert!(!moving(&out));
+        // The watchdogs are not masked afterwards: silence is still found in time.
+        r.cycle(&[ConsoleCommand::Arm], true, Decision::Stop);
+        for _ in 0..8 {
+            r.cycle(&[], true, mv(Left));
+        }
+        assert_eq!(r.sup.state(), SupervisorState::Tracking);
+        r.robot_online = false;
+        let mut n = 0;
+        while r.sup.state() == SupervisorState::Tracking && n < 10 {
+            r.cycle(&[], true, mv(Left));
+            n += 1;
+        }
+        assert!(n <= 4, "{n}");
+    }
+
+    #[test]
+    fn a_silent_console_holds_then_resumes_when_heard_again() {
+        let mut r = Rig::new();
+        r.armed_and_tracking();
+        r.console_online = false;
+        let start = r.now;
+        let mut held_at = None;
+        for _ in 0..100 {
+            let out = r.cycle(&[], true, mv(Left));
+            if has(&out, EventCode::ConsoleLost) {
+                held_at = Some(r.now - start);
+                assert_eq!(out.state, SupervisorState::Holding);
+                assert!(!moving(&out));
+            }
+            if held_at.is_some() {
+                assert!(!moving(&out));
+            }
+        }
+        let t = held_at.expect("held");
+        assert!((2_000_000..2_000_000 + 2 * PERIOD).contains(&t), "{t}");
+        r.console_online = true;
+        let out = r.cycle(&[], true, mv(Left));
+        assert!(has(&out, EventCode::ConsoleRestored));
+        assert!(!moving(&out));
+        for _ in 0..3 {
+            assert!(!moving(&r.cycle(&[], true, mv(Left))));
+        }
+        assert!(moving(&r.cycle(&[], true, mv(Left))));
+
+        // The policy can be turned off.
+        let mut r = Rig::with(SafetyConfig {
+            console_loss: ConsoleLossPolicy::Continue,
+            ..SafetyConfig::default()
+        });
+        r.armed_and_tracking();
+        r.console_online = false;
+        for _ in 0..100 {
+            assert!(moving(&r.cycle(&[], true, mv(Left))));
+        }
+    }
+
+    #[test]
     fn robot_losing_its_limits_is_re_sent_set_limit() {
         let mut r = Rig::new();
         r.armed_and_tracking();
@@ -987,10 +1682,47 @@ mod tests {
         r.cycle(&[], true, mv(Up));
         let out = r.cycle(&[], true, mv(Up));
         assert_eq!(out.state, SupervisorState::ArmedIdle);
-        assert!(!out.robot.0.is_motion());
+        assert!(!moving(&out));
         r.status.faults = RobotFaults::empty();
         let out = r.cycle(&[], true, mv(Up));
-        assert!(matches!(out.robot.0, Command::SetLimit(_) | Command::Stop));
+        assert!(matches!(cmd(&out), Command::SetLimit(_) | Command::Stop));
+    }
+
+    #[test]
+    fn a_command_that_cannot_be_encoded_goes_out_as_stop() {
+        let set_limit = SupervisedCommand {
+            command: Command::SetLimit(SafetyConfig::default().limits),
+            seq: 7,
+        };
+        // Room for a STOP but not for SET_LIMIT.
+        let mut small = [0u8; autoscope_protocol::wire_len_for_payload(0)];
+        let n = set_limit.encode_or_stop(&mut small).unwrap();
+        let mut dec = autoscope_protocol::FrameDecoder::<64>::new();
+        let autoscope_protocol::FeedResult::Frame { frame, .. } = dec.feed(&small[..n]) else {
+            panic!("no frame");
+        };
+        assert_eq!(
+            Message::parse(&frame).unwrap(),
+            Message::RobotCommand(Command::Stop)
+        );
+        assert_eq!(frame.seq, 7);
+        // An invalid move (speed 0) is a STOP too.
+        let bad = SupervisedCommand {
+            command: Command::Move {
+                direction: Left,
+                speed: 0,
+            },
+            seq: 8,
+        };
+        let mut buf = [0u8; 64];
+        let n = bad.encode_or_stop(&mut buf).unwrap();
+        let autoscope_protocol::FeedResult::Frame { frame, .. } = dec.feed(&buf[..n]) else {
+            panic!("no frame");
+        };
+        assert_eq!(
+            Message::parse(&frame).unwrap(),
+            Message::RobotCommand(Command::Stop)
+        );
     }
 
     #[test]
@@ -1003,6 +1735,11 @@ mod tests {
             c.validate().unwrap_err().key,
             "safety.robot_reply_timeout_us"
         );
+        let c = SafetyConfig {
+            max_speed: 0,
+            ..SafetyConfig::default()
+        };
+        assert_eq!(c.validate().unwrap_err().key, "safety.max_speed");
         assert!(SafetyConfig::default().validate().is_ok());
     }
 }

@@ -57,7 +57,18 @@ fn tool_color(t: &Tool, x: f32, y: f32) -> Option<[u8; 3]> {
     }
 }
 
-fn render(tool: Option<&Tool>) -> (Vec<u8>, Vec<u8>) {
+/// Renders frame number `frame`: the scene, with one level of sensor noise on the tissue that
+/// differs from frame to frame (a camera never delivers the same image twice; one that does is
+/// frozen, and the controller does not use the repeat).
+fn render(tool: Option<&Tool>, frame: usize) -> (Vec<u8>, Vec<u8>) {
+    let noise = |x: usize, y: usize, eye: i32, mut px: [u8; 3]| {
+        let n = hash(
+            x as i32 + eye * 100_003,
+            y as i32 ^ (frame as i32).wrapping_mul(7919),
+        );
+        px[0] = px[0].saturating_add((n & 1) as u8);
+        px
+    };
     let mut left = vec![0u8; W * H * 3];
     let mut right = vec![0u8; W * H * 3];
     for y in 0..H {
@@ -65,11 +76,11 @@ fn render(tool: Option<&Tool>) -> (Vec<u8>, Vec<u8>) {
             let (xf, yf) = (x as f32 + 0.5, y as f32 + 0.5);
             let l = tool
                 .and_then(|t| tool_color(t, xf, yf))
-                .unwrap_or_else(|| tissue(xf, yf));
+                .unwrap_or_else(|| noise(x, y, 0, tissue(xf, yf)));
             // The right view sees a left-view point at x_l at x_r = x_l - d.
             let r = tool
                 .and_then(|t| tool_color(t, xf + t.disp, yf))
-                .unwrap_or_else(|| tissue(xf + BG_DISP, yf));
+                .unwrap_or_else(|| noise(x, y, 1, tissue(xf + BG_DISP, yf)));
             left[3 * (y * W + x)..3 * (y * W + x) + 3].copy_from_slice(&l);
             right[3 * (y * W + x)..3 * (y * W + x) + 3].copy_from_slice(&r);
         }
@@ -111,10 +122,14 @@ fn run(seed: u64, mode: ViewMode, n: usize, path: impl Fn(usize) -> Option<Tool>
     for i in 0..n {
         let now = (i as u64 + 1) * PERIOD;
         let tool = path(i);
-        let (l, r) = render(tool.as_ref());
+        let (l, r) = render(tool.as_ref(), i);
         let left = Rgb8View::packed(&l, W, H).unwrap();
         let right = Rgb8View::packed(&r, W, H).unwrap();
-        let console: &[ConsoleCommand] = if i == 2 { &[ConsoleCommand::Arm] } else { &[] };
+        let console: &[ConsoleCommand] = if i == 2 {
+            &[ConsoleCommand::Arm]
+        } else {
+            &[ConsoleCommand::Heartbeat]
+        };
         let out = ctl.step(
             now,
             &Inputs {
@@ -126,9 +141,10 @@ fn run(seed: u64, mode: ViewMode, n: usize, path: impl Fn(usize) -> Option<Tool>
                 sensor: None,
                 robot: &replies,
                 console,
+                horizon_us: 0,
             },
         );
-        replies = robot_replies(out.robot.0, out.robot.1);
+        replies = robot_replies(out.robot.command(), out.robot.seq());
         outs.push(out);
     }
     outs
@@ -155,14 +171,14 @@ fn moves_only_when_armed_and_tracking_and_toward_the_target() {
     // Tip right of and below the centre, nearer than the working disparity.
     let outs = run(2, ViewMode::Attractor, 14, |_| tool_at(520.0, 260.0, 32.0));
     for (i, o) in outs.iter().enumerate() {
-        if o.robot.0.is_motion() {
+        if o.robot.command().is_motion() {
             assert!(i >= 2, "moved before arming");
             assert_eq!(o.telemetry.state, SupervisorState::Tracking);
         }
     }
     let moves: Vec<_> = outs
         .iter()
-        .filter_map(|o| match o.robot.0 {
+        .filter_map(|o| match o.robot.command() {
             Command::Move { direction, .. } => Some(direction),
             _ => None,
         })
@@ -184,11 +200,15 @@ fn losing_the_instrument_stops_the_robot() {
             disp: 32.0,
         })
     });
-    assert!(outs[10].robot.0.is_motion(), "{:?}", outs[10].robot.0);
+    assert!(
+        outs[10].robot.command().is_motion(),
+        "{:?}",
+        outs[10].robot.command()
+    );
     let lost = &outs[11];
-    assert_eq!(lost.robot.0, Command::Stop);
+    assert_eq!(lost.robot.command(), Command::Stop);
     assert!(lost.events.iter().any(|e| e.code == EventCode::TrackLost));
-    assert!(outs[12..].iter().all(|o| !o.robot.0.is_motion()));
+    assert!(outs[12..].iter().all(|o| !o.robot.command().is_motion()));
 }
 
 #[test]
@@ -220,44 +240,228 @@ fn baseline_holds_a_fixed_target() {
         assert_eq!(o.desired, target);
         assert!(o.telemetry.flags.contains(TelemetryFlags::BASELINE));
         // Inside the dead band: never a move.
-        assert!(!o.robot.0.is_motion());
+        assert!(!o.robot.command().is_motion());
     }
+}
+
+/// What a test camera delivers in one cycle.
+enum Shot {
+    /// A fresh image of the tool.
+    Good(Tool),
+    /// An image of the wrong size (corrupted geometry).
+    WrongSize,
+    /// The previous image again, with a fresh id and timestamp (a frozen camera or host).
+    SameImage,
+    /// A fresh image with the previous frame's id.
+    OldId,
+}
+
+/// Runs `n` cycles with a robot that answers everything, armed at cycle 2, a console
+/// heartbeat every cycle, and the camera doing `shot(i)`.
+fn drive(n: usize, shot: impl Fn(usize) -> Shot) -> Vec<Outputs> {
+    let cfg = config(ViewMode::Attractor);
+    let mem = leak_memory(&cfg);
+    let mut ctl = Controller::new(cfg, mem, Pcg32::new(5, 1)).unwrap();
+    let mut replies: Vec<Reply> = Vec::new();
+    let mut outs = Vec::new();
+    let small = vec![0u8; 320 * 240 * 3];
+    let mut last: Option<(Vec<u8>, Vec<u8>)> = None;
+    let mut id = 0u32;
+    for i in 0..n {
+        let now = (i as u64 + 1) * PERIOD;
+        let (l, r, frame_id) = match shot(i) {
+            Shot::Good(tool) => {
+                let (l, r) = render(Some(&tool), i);
+                id += 1;
+                (l, r, id)
+            }
+            Shot::WrongSize => (small.clone(), small.clone(), {
+                id += 1;
+                id
+            }),
+            Shot::SameImage => {
+                let (l, r) = last.clone().expect("an earlier image");
+                id += 1;
+                (l, r, id)
+            }
+            Shot::OldId => {
+                let (l, r) = render(
+                    Some(&Tool {
+                        tip: [520.0, 260.0],
+                        disp: 32.0,
+                    }),
+                    i,
+                );
+                (l, r, id)
+            }
+        };
+        let (w, h) = if l.len() == small.len() {
+            (320, 240)
+        } else {
+            (W, H)
+        };
+        let left = Rgb8View::packed(&l, w, h).unwrap();
+        let right = Rgb8View::packed(&r, w, h).unwrap();
+        let console: &[ConsoleCommand] = if i == 2 {
+            &[ConsoleCommand::Arm]
+        } else {
+            &[ConsoleCommand::Heartbeat]
+        };
+        let out = ctl.step(
+            now,
+            &Inputs {
+                frame: Some(Frame {
+                    id: frame_id,
+                    timestamp_us: now - 5_000,
+                    views: FrameViews::Stereo { left, right },
+                }),
+                sensor: None,
+                robot: &replies,
+                console,
+                horizon_us: 0,
+            },
+        );
+        replies = robot_replies(out.robot.command(), out.robot.seq());
+        if w == W {
+            last = Some((l, r));
+        }
+        outs.push(out);
+    }
+    outs
+}
+
+fn far_right() -> Shot {
+    Shot::Good(Tool {
+        tip: [520.0, 260.0],
+        disp: 32.0,
+    })
+}
+
+fn has_event(o: &Outputs, code: EventCode) -> bool {
+    o.events.iter().any(|e| e.code == code)
 }
 
 #[test]
 fn bad_frames_are_rejected_and_never_move_the_robot() {
-    let cfg = config(ViewMode::Attractor);
-    let mem = leak_memory(&cfg);
-    let mut ctl = Controller::new(cfg, mem, Pcg32::new(9, 1)).unwrap();
-    let small = vec![0u8; 320 * 240 * 3];
-    let view = Rgb8View::packed(&small, 320, 240).unwrap();
-    let mut replies = Vec::new();
-    for i in 0..20u64 {
-        let out = ctl.step(
-            (i + 1) * PERIOD,
-            &Inputs {
-                frame: Some(Frame {
-                    id: i as u32,
-                    timestamp_us: (i + 1) * PERIOD,
-                    views: FrameViews::Stereo {
-                        left: view,
-                        right: view,
-                    },
-                }),
-                sensor: None,
-                robot: &replies,
-                console: if i == 1 { &[ConsoleCommand::Arm] } else { &[] },
-            },
-        );
-        assert!(!out.robot.0.is_motion());
+    // Moving on good frames; one of the wrong size stops the robot in that very cycle; only
+    // N = 5 good frames after it resume.
+    let outs = drive(30, |i| {
+        if i == 15 {
+            Shot::WrongSize
+        } else {
+            far_right()
+        }
+    });
+    assert!(
+        outs[14].robot.command().is_motion(),
+        "moving before the bad frame"
+    );
+    let bad = &outs[15];
+    assert!(has_event(bad, EventCode::FrameRejected));
+    assert!(
+        !bad.robot.command().is_motion(),
+        "{:?}",
+        bad.robot.command()
+    );
+    assert!(!bad.telemetry.flags.contains(TelemetryFlags::TIP_VALID));
+    for (k, o) in outs[16..20].iter().enumerate() {
         assert!(
-            out.events
-                .iter()
-                .any(|e| e.code == EventCode::FrameRejected)
+            !o.robot.command().is_motion(),
+            "good frame {} after the bad one",
+            k + 1
         );
-        replies = robot_replies(out.robot.0, out.robot.1);
     }
-    assert_eq!(ctl.frames_rejected(), 20);
+    assert!(
+        outs[20..].iter().any(|o| o.robot.command().is_motion()),
+        "resumed"
+    );
+}
+
+#[test]
+fn a_repeated_image_is_not_a_new_frame_and_stops_the_robot() {
+    // From cycle 15 the camera re-sends one image with fresh ids and timestamps.
+    let outs = drive(30, |i| {
+        if i >= 15 {
+            Shot::SameImage
+        } else {
+            far_right()
+        }
+    });
+    assert!(outs[14].robot.command().is_motion());
+    assert!(
+        outs[15]
+            .events
+            .iter()
+            .any(|e| e.code == EventCode::FrameRepeated && e.value == 3),
+        "{:?}",
+        outs[15].events
+    );
+    // The last image stands for at most the frame-age limit (2 periods), then a stop.
+    assert!(outs[15].track.is_none(), "the repeat was not processed");
+    for o in &outs[18..] {
+        assert!(
+            !o.robot.command().is_motion(),
+            "cycle {}",
+            o.telemetry.cycle
+        );
+        assert!(o.telemetry.flags.contains(TelemetryFlags::FRAME_STALE));
+    }
+}
+
+#[test]
+fn a_frame_id_that_does_not_increase_is_not_a_new_frame() {
+    let outs = drive(30, |i| if i >= 15 { Shot::OldId } else { far_right() });
+    assert!(outs[14].robot.command().is_motion());
+    assert!(
+        outs[15]
+            .events
+            .iter()
+            .any(|e| e.code == EventCode::FrameRepeated && e.value == 1)
+    );
+    for o in &outs[18..] {
+        assert!(!o.robot.command().is_motion());
+    }
+}
+
+#[test]
+fn a_depth_outlier_drives_no_depth_motion() {
+    // The tip at the image centre, at the working disparity, except one frame whose disparity
+    // jumps far nearer: no MOVE_BACK from it.
+    let centre = |disp: f32| {
+        Shot::Good(Tool {
+            tip: [320.0, 300.0],
+            disp,
+        })
+    };
+    let outs = drive(30, |i| if i == 15 { centre(52.0) } else { centre(32.0) });
+    let depth_moves = |o: &Outputs| {
+        matches!(
+            o.robot.command(),
+            Command::Move {
+                direction: autoscope_protocol::robot::Direction::Back
+                    | autoscope_protocol::robot::Direction::Forward,
+                ..
+            }
+        )
+    };
+    assert!(
+        (outs[15].tip.unwrap()[2] - 32.0).abs() < 1.0,
+        "{:?}",
+        outs[15].tip
+    );
+    assert!(!outs.iter().any(depth_moves));
+    // A depth that stays changed for N frames is accepted, and then it drives depth.
+    let outs = drive(30, |i| if i >= 15 { centre(52.0) } else { centre(32.0) });
+    assert!((outs[15].tip.unwrap()[2] - 32.0).abs() < 1.0);
+    assert!(
+        (outs[25].tip.unwrap()[2] - 52.0).abs() < 1.0,
+        "{:?}",
+        outs[25].tip
+    );
+    assert!(
+        outs[20..].iter().any(depth_moves),
+        "the new depth drives insertion"
+    );
 }
 
 #[test]
@@ -269,7 +473,7 @@ fn external_depth_mode_skips_the_stereo_engine() {
         tip: [400.0, 300.0],
         disp: 36.0,
     };
-    let (l, _) = render(Some(&tool));
+    let (l, _) = render(Some(&tool), 0);
     let depth: Vec<u16> = (0..W * H)
         .map(|i| {
             let (x, y) = ((i % W) as f32, (i / W) as f32);

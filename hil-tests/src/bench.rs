@@ -104,15 +104,8 @@ pub fn run(
         console_tx.clear();
         let console: &[u8] = if i == 0 { &arm[..n] } else { &[] };
         let t0 = Instant::now();
-        ctl.cycle(
-            now,
-            Some(&*frame),
-            &[],
-            &[],
-            console,
-            &mut robot_tx,
-            &mut console_tx,
-        );
+        ctl.poll(now, &[], &[], console, &mut robot_tx);
+        ctl.cycle(now, Some(&*frame), &mut robot_tx, &mut console_tx);
         times.push(t0.elapsed().as_secs_f64() * 1e3);
         let mut rest = &console_tx[..];
         loop {

@@ -59,6 +59,8 @@ pub fn firmware_config(cfg: &ScenarioConfig) -> ControllerConfig {
     c.control.max_speed = 900;
     c.safety.limits = cfg.limits;
     c.safety.frame_period_us = (1e6 / cfg.frame_rate_hz).round() as u64;
+    c.safety.console_timeout_us = cfg.console_timeout_us;
+    c.safety.max_speed = c.control.max_speed;
     if cfg.controller == ControllerKind::Fixed {
         c.mode = ViewMode::Fixed([(w as f32 - 1.0) / 2.0, (h as f32 - 1.0) / 2.0, working]);
     }
@@ -106,14 +108,35 @@ fn views(f: &StereoFrame) -> Option<Frame<'_>> {
     })
 }
 
+/// The HIL polls every 1 ms tick: the longest time until the controller is polled again.
+pub const HIL_HORIZON_US: u64 = 1_000;
+
 impl ControllerUnderTest for FirmwareController {
+    fn poll(
+        &mut self,
+        now_us: u64,
+        robot_rx: &[u8],
+        sensor_rx: &[u8],
+        console_rx: &[u8],
+        robot_tx: &mut Vec<u8>,
+    ) {
+        let n = self.node.poll(
+            now_us,
+            LinkBytes {
+                robot: robot_rx,
+                sensor: sensor_rx,
+                console: console_rx,
+            },
+            HIL_HORIZON_US,
+            &mut self.robot_buf,
+        );
+        robot_tx.extend_from_slice(&self.robot_buf[..n]);
+    }
+
     fn cycle(
         &mut self,
         now_us: u64,
         frame: Option<&StereoFrame>,
-        robot_rx: &[u8],
-        sensor_rx: &[u8],
-        console_rx: &[u8],
         robot_tx: &mut Vec<u8>,
         console_tx: &mut Vec<u8>,
     ) {
@@ -122,11 +145,8 @@ impl ControllerUnderTest for FirmwareController {
         let out = self.node.cycle(
             now_us,
             frame,
-            LinkBytes {
-                robot: robot_rx,
-                sensor: sensor_rx,
-                console: console_rx,
-            },
+            LinkBytes::default(),
+            HIL_HORIZON_US,
             &mut self.robot_buf,
             &mut self.console_buf,
         );

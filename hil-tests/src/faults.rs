@@ -8,6 +8,17 @@
 //! console sends EMERGENCY_STOP at S), `nan@S` (the sensor sends garbage angles for one second
 //! from S). `P` is within 0..=1, `MS` a positive number of milliseconds, `S` seconds >= 0.
 //! Corruption and drops hit the robot link (both directions) and the sensor link.
+//!
+//! Faults that measure the controller's own reactions (run them with `--robot-watchdog off`):
+//! `freeze-fresh=MS@S` (the camera repeats one image with fresh ids and timestamps),
+//! `tx-loss=MS@S` (controller to robot bytes lost, robot to controller intact), `rx-loss=MS@S`
+//! (robot to controller lost), `robot-fault=KIND@S` (the robot reports a fault for one second
+//! while it keeps obeying commands; KIND is `drive`, `joint`, `link` or `watchdog`),
+//! `robot-estop@S` (the robot reports its e-stop for one second, likewise), `uncommanded=MS@S`
+//! (a joint that should stand drifts by itself, from the first moment after S at which one has
+//! stood for half a second, until the robot receives STOP or MS passes), `jump@S` (the tracked
+//! marker vanishes and a same-coloured one appears elsewhere), `console-loss=MS@S` (the console
+//! goes silent), `clock-back=MS@S` (the controller's clock steps back by MS at S).
 
 use std::fmt;
 use std::str::FromStr;
@@ -32,6 +43,46 @@ impl Window {
 
 /// How long `nan@S` lasts.
 pub const NAN_DURATION_US: u64 = 1_000_000;
+/// How long `robot-fault=KIND@S` and `robot-estop@S` are reported.
+pub const ROBOT_FAULT_DURATION_US: u64 = 1_000_000;
+
+/// A fault the emulated robot reports.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum RobotFaultKind {
+    /// Drive fault.
+    Drive,
+    /// A joint at its hardware limit.
+    Joint,
+    /// The robot saw a broken link.
+    Link,
+    /// The robot's own watchdog stopped it.
+    Watchdog,
+    /// The robot's e-stop (`robot-estop@S`).
+    Estop,
+}
+
+impl RobotFaultKind {
+    /// The `--faults` name of the kind (`estop` is written `robot-estop@S`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Drive => "drive",
+            Self::Joint => "joint",
+            Self::Link => "link",
+            Self::Watchdog => "watchdog",
+            Self::Estop => "estop",
+        }
+    }
+
+    fn from_name(s: &str) -> Option<Self> {
+        Some(match s {
+            "drive" => Self::Drive,
+            "joint" => Self::Joint,
+            "link" => Self::Link,
+            "watchdog" => Self::Watchdog,
+            _ => return None,
+        })
+    }
+}
 
 /// A parsed `--faults` specification.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
@@ -52,6 +103,22 @@ pub struct FaultSpec {
     pub estops_us: Vec<u64>,
     /// Garbage sensor values from these times (each lasting [`NAN_DURATION_US`]).
     pub nans_us: Vec<u64>,
+    /// Camera repeats with fresh ids and timestamps.
+    pub freezes_fresh: Vec<Window>,
+    /// Controller-to-robot losses.
+    pub tx_losses: Vec<Window>,
+    /// Robot-to-controller losses.
+    pub rx_losses: Vec<Window>,
+    /// Faults the robot reports, and from when (each lasting [`ROBOT_FAULT_DURATION_US`]).
+    pub robot_faults: Vec<(RobotFaultKind, u64)>,
+    /// Uncommanded drifts (the window bounds the drift).
+    pub uncommanded: Vec<Window>,
+    /// Marker jumps.
+    pub jumps_us: Vec<u64>,
+    /// Console silences.
+    pub console_losses: Vec<Window>,
+    /// Clock steps back: at `start_us` by `duration_us`.
+    pub clock_backs: Vec<Window>,
 }
 
 /// Why a `--faults` specification was refused; every variant names the bad item.
@@ -92,7 +159,9 @@ impl fmt::Display for FaultSpecError {
             Self::UnknownKind { item } => write!(
                 f,
                 "unknown fault `{item}` (known: corrupt=P, drop=P, outage=MS@S, disconnect@S, \
-                 freeze=MS@S, sensor-dropout=MS@S, estop@S, nan@S)"
+                 freeze=MS@S, sensor-dropout=MS@S, estop@S, nan@S, freeze-fresh=MS@S, \
+                 tx-loss=MS@S, rx-loss=MS@S, robot-fault=drive|joint|link|watchdog@S, \
+                 robot-estop@S, uncommanded=MS@S, jump@S, console-loss=MS@S, clock-back=MS@S)"
             ),
             Self::BadForm { item, expected } => {
                 write!(f, "bad fault item `{item}`: expected `{expected}`")
@@ -188,9 +257,28 @@ impl FromStr for FaultSpec {
                         out.sensor_dropouts
                             .push(window(item, v, "sensor-dropout=MS@S")?)
                     }
+                    "freeze-fresh" => out
+                        .freezes_fresh
+                        .push(window(item, v, "freeze-fresh=MS@S")?),
+                    "tx-loss" => out.tx_losses.push(window(item, v, "tx-loss=MS@S")?),
+                    "rx-loss" => out.rx_losses.push(window(item, v, "rx-loss=MS@S")?),
+                    "uncommanded" => out.uncommanded.push(window(item, v, "uncommanded=MS@S")?),
+                    "console-loss" => {
+                        out.console_losses
+                            .push(window(item, v, "console-loss=MS@S")?)
+                    }
+                    "clock-back" => out.clock_backs.push(window(item, v, "clock-back=MS@S")?),
+                    "robot-fault" => {
+                        let expected = "robot-fault=drive|joint|link|watchdog@S";
+                        let (kind, at) = v.split_once('@').ok_or(form(expected))?;
+                        let kind = RobotFaultKind::from_name(kind).ok_or(form(expected))?;
+                        out.robot_faults.push((kind, seconds_us(item, at)?));
+                    }
                     "disconnect" => return Err(form("disconnect@S")),
                     "estop" => return Err(form("estop@S")),
                     "nan" => return Err(form("nan@S")),
+                    "robot-estop" => return Err(form("robot-estop@S")),
+                    "jump" => return Err(form("jump@S")),
                     _ => {
                         return Err(FaultSpecError::UnknownKind {
                             item: item.to_string(),
@@ -207,11 +295,22 @@ impl FromStr for FaultSpec {
                     }
                     "estop" => out.estops_us.push(seconds_us(item, at)?),
                     "nan" => out.nans_us.push(seconds_us(item, at)?),
+                    "robot-estop" => out
+                        .robot_faults
+                        .push((RobotFaultKind::Estop, seconds_us(item, at)?)),
+                    "jump" => out.jumps_us.push(seconds_us(item, at)?),
                     "corrupt" => return Err(form("corrupt=P")),
                     "drop" => return Err(form("drop=P")),
                     "outage" => return Err(form("outage=MS@S")),
                     "freeze" => return Err(form("freeze=MS@S")),
                     "sensor-dropout" => return Err(form("sensor-dropout=MS@S")),
+                    "freeze-fresh" => return Err(form("freeze-fresh=MS@S")),
+                    "tx-loss" => return Err(form("tx-loss=MS@S")),
+                    "rx-loss" => return Err(form("rx-loss=MS@S")),
+                    "uncommanded" => return Err(form("uncommanded=MS@S")),
+                    "console-loss" => return Err(form("console-loss=MS@S")),
+                    "clock-back" => return Err(form("clock-back=MS@S")),
+                    "robot-fault" => return Err(form("robot-fault=drive|joint|link|watchdog@S")),
                     _ => {
                         return Err(FaultSpecError::UnknownKind {
                             item: item.to_string(),
@@ -228,6 +327,15 @@ impl FromStr for FaultSpec {
                     "disconnect" => form("disconnect@S"),
                     "estop" => form("estop@S"),
                     "nan" => form("nan@S"),
+                    "freeze-fresh" => form("freeze-fresh=MS@S"),
+                    "tx-loss" => form("tx-loss=MS@S"),
+                    "rx-loss" => form("rx-loss=MS@S"),
+                    "uncommanded" => form("uncommanded=MS@S"),
+                    "console-loss" => form("console-loss=MS@S"),
+                    "clock-back" => form("clock-back=MS@S"),
+                    "robot-fault" => form("robot-fault=drive|joint|link|watchdog@S"),
+                    "robot-estop" => form("robot-estop@S"),
+                    "jump" => form("jump@S"),
                     _ => FaultSpecError::UnknownKind {
                         item: item.to_string(),
                     },
@@ -272,6 +380,27 @@ impl fmt::Display for FaultSpec {
         for t in &self.nans_us {
             items.push(format!("nan@{}", s(*t)));
         }
+        for (name, ws) in [
+            ("freeze-fresh", &self.freezes_fresh),
+            ("tx-loss", &self.tx_losses),
+            ("rx-loss", &self.rx_losses),
+            ("uncommanded", &self.uncommanded),
+            ("console-loss", &self.console_losses),
+            ("clock-back", &self.clock_backs),
+        ] {
+            for w in ws {
+                items.push(format!("{name}={}@{}", ms(w.duration_us), s(w.start_us)));
+            }
+        }
+        for (k, t) in &self.robot_faults {
+            match k {
+                RobotFaultKind::Estop => items.push(format!("robot-estop@{}", s(*t))),
+                k => items.push(format!("robot-fault={}@{}", k.name(), s(*t))),
+            }
+        }
+        for t in &self.jumps_us {
+            items.push(format!("jump@{}", s(*t)));
+        }
         if items.is_empty() {
             write!(f, "none")
         } else {
@@ -281,6 +410,48 @@ impl fmt::Display for FaultSpec {
 }
 
 impl FaultSpec {
+    /// Every timed item's cause name, its start time (to move it) and its duration (0 for an
+    /// instant), in a fixed order. The drift (`uncommanded`) picks its own moment and is not
+    /// listed.
+    pub fn starts_mut(&mut self) -> Vec<(&'static str, &mut u64, u64)> {
+        let mut out: Vec<(&'static str, &mut u64, u64)> = Vec::new();
+        for (name, ws) in [
+            ("outage", &mut self.outages),
+            ("freeze", &mut self.freezes),
+            ("sensor-dropout", &mut self.sensor_dropouts),
+            ("freeze-fresh", &mut self.freezes_fresh),
+            ("tx-loss", &mut self.tx_losses),
+            ("rx-loss", &mut self.rx_losses),
+            ("console-loss", &mut self.console_losses),
+            ("clock-back", &mut self.clock_backs),
+        ] {
+            for w in ws.iter_mut() {
+                out.push((name, &mut w.start_us, w.duration_us));
+            }
+        }
+        if let Some(d) = self.disconnect_us.as_mut() {
+            out.push(("disconnect", d, 0));
+        }
+        for t in self.estops_us.iter_mut() {
+            out.push(("estop", t, 0));
+        }
+        for t in self.nans_us.iter_mut() {
+            out.push(("nan", t, 0));
+        }
+        for t in self.jumps_us.iter_mut() {
+            out.push(("jump", t, 0));
+        }
+        for (k, t) in self.robot_faults.iter_mut() {
+            let name = if *k == RobotFaultKind::Estop {
+                "robot-estop"
+            } else {
+                "robot-fault"
+            };
+            out.push((name, t, ROBOT_FAULT_DURATION_US));
+        }
+        out
+    }
+
     /// Whether the robot link is silent (outage) or closed at `t_us`.
     pub fn robot_link_down(&self, t_us: u64) -> bool {
         self.outages.iter().any(|w| w.contains(t_us))
@@ -295,6 +466,54 @@ impl FaultSpec {
     /// Whether the sensor is silent at `t_us`.
     pub fn sensor_silent(&self, t_us: u64) -> bool {
         self.sensor_dropouts.iter().any(|w| w.contains(t_us))
+    }
+
+    /// Whether controller-to-robot bytes are lost at `t_us` (outage, disconnect or tx-loss).
+    pub fn robot_tx_lost(&self, t_us: u64) -> bool {
+        self.robot_link_down(t_us) || self.tx_losses.iter().any(|w| w.contains(t_us))
+    }
+
+    /// Whether robot-to-controller bytes are lost at `t_us` (outage, disconnect or rx-loss).
+    pub fn robot_rx_lost(&self, t_us: u64) -> bool {
+        self.robot_link_down(t_us) || self.rx_losses.iter().any(|w| w.contains(t_us))
+    }
+
+    /// Whether the camera repeats its image with fresh ids at `t_us`.
+    pub fn frozen_fresh(&self, t_us: u64) -> bool {
+        self.freezes_fresh.iter().any(|w| w.contains(t_us))
+    }
+
+    /// Whether the console is silent at `t_us`.
+    pub fn console_silent(&self, t_us: u64) -> bool {
+        self.console_losses.iter().any(|w| w.contains(t_us))
+    }
+
+    /// How far the controller's clock is behind virtual time at `t_us`.
+    pub fn clock_back_us(&self, t_us: u64) -> u64 {
+        self.clock_backs
+            .iter()
+            .filter(|w| t_us >= w.start_us)
+            .map(|w| w.duration_us)
+            .sum()
+    }
+
+    /// The robot faults reported at `t_us`.
+    pub fn robot_faults_at(&self, t_us: u64) -> Vec<RobotFaultKind> {
+        self.robot_faults
+            .iter()
+            .filter(|(_, s)| t_us >= *s && t_us < s + ROBOT_FAULT_DURATION_US)
+            .map(|(k, _)| *k)
+            .collect()
+    }
+
+    /// The uncommanded-drift window open at `t_us`, if any.
+    pub fn uncommanded_at(&self, t_us: u64) -> Option<Window> {
+        self.uncommanded.iter().copied().find(|w| w.contains(t_us))
+    }
+
+    /// Marker jumps that happened by `t_us`.
+    pub fn jumps_by(&self, t_us: u64) -> usize {
+        self.jumps_us.iter().filter(|&&j| t_us >= j).count()
     }
 
     /// Whether the sensor sends garbage at `t_us`.
@@ -367,7 +586,9 @@ mod tests {
     #[test]
     fn parses_every_kind_and_round_trips() {
         let s = "corrupt=0.001,drop=0.002,outage=300@4,disconnect@13.5,freeze=500@6,\
-                 sensor-dropout=1000@7,estop@11,nan@9";
+                 sensor-dropout=1000@7,estop@11,nan@9,freeze-fresh=400@2,tx-loss=300@3,\
+                 rx-loss=250@3.5,uncommanded=800@5,console-loss=3000@6,clock-back=200@7,\
+                 robot-fault=drive@8,robot-estop@8.5,jump@10";
         let f: FaultSpec = s.parse().unwrap();
         assert_eq!(f.corrupt, 0.001);
         assert_eq!(f.drop, 0.002);
@@ -389,6 +610,20 @@ mod tests {
         assert!(f.robot_link_down(4_100_000) && !f.robot_link_down(4_300_000));
         assert!(f.robot_link_down(20_000_000));
         assert!(f.sensor_garbage(9_500_000) && !f.sensor_garbage(10_000_000));
+        assert!(f.frozen_fresh(2_100_000) && !f.frozen_fresh(2_500_000));
+        assert!(f.robot_tx_lost(3_100_000) && !f.robot_rx_lost(3_100_000));
+        assert!(f.robot_rx_lost(3_600_000) && !f.robot_tx_lost(3_600_000));
+        assert_eq!(f.clock_back_us(6_000_000), 0);
+        assert_eq!(f.clock_back_us(7_000_000), 200_000);
+        assert_eq!(
+            f.robot_faults_at(8_600_000),
+            vec![RobotFaultKind::Drive, RobotFaultKind::Estop]
+        );
+        assert!(f.robot_faults_at(9_600_000).is_empty());
+        assert!(f.console_silent(8_000_000) && !f.console_silent(9_100_000));
+        assert_eq!(f.jumps_by(9_000_000), 0);
+        assert_eq!(f.jumps_by(10_000_000), 1);
+        assert!(f.uncommanded_at(5_500_000).is_some());
     }
 
     #[test]
@@ -402,6 +637,11 @@ mod tests {
             ("disconnect", "disconnect@S"),
             ("estop=1", "estop@S"),
             ("bogus@3", "bogus@3"),
+            ("robot-fault=gear@3", "drive|joint|link|watchdog"),
+            ("robot-fault@3", "robot-fault=drive"),
+            ("jump=3", "jump@S"),
+            ("tx-loss@3", "tx-loss=MS@S"),
+            ("clock-back=0@3", "clock-back=0@3"),
             ("corrupt=0.1,corrupt=0.2", "corrupt=0.2"),
             ("nan@1,,estop@2", "empty"),
         ] {

@@ -2,7 +2,8 @@
 //!
 //! * `autoscope-hil list`: the scenarios, one line each.
 //! * `autoscope-hil run --scenario NAME [--seed N] [--seconds S] [--faults SPEC]
-//!   [--controller attractor|fixed] [--pty] --json`: one closed-loop run, scores as JSON.
+//!   [--controller attractor|fixed] [--robot-watchdog on|off] [--faults-on-motion] [--pty]
+//!   --json`: one closed-loop run, scores as JSON.
 //! * `autoscope-hil demo [--seconds S] [--seed N] [--out DIR]`: attractor vs fixed baseline
 //!   over pty serial ports, with PNG snapshots and a plot.
 
@@ -27,6 +28,12 @@ use autoscope_hil::surgeon::ScenarioKind;
 struct Cli {
     #[command(subcommand)]
     command: Cmd,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum OnOff {
+    On,
+    Off,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -65,6 +72,14 @@ enum Cmd {
         /// Controller under test.
         #[arg(long, value_enum, default_value = "attractor")]
         controller: ControllerArg,
+        /// The emulated robot's own watchdog (off: the controller's reactions alone stop the
+        /// robot, and that is what the stop latencies measure).
+        #[arg(long, value_enum, default_value = "on")]
+        robot_watchdog: OnOff,
+        /// Start every timed fault at the first moment at or after its time at which the robot
+        /// is moving (at most 3 s later), so that each stop latency measures a reaction.
+        #[arg(long)]
+        faults_on_motion: bool,
         /// Run the robot, sensor and console links over real pty serial ports.
         #[arg(long)]
         pty: bool,
@@ -174,6 +189,8 @@ fn main() -> ExitCode {
             seconds,
             faults,
             controller,
+            robot_watchdog,
+            faults_on_motion,
             pty,
             json,
             trace,
@@ -191,6 +208,8 @@ fn main() -> ExitCode {
             if pty {
                 cfg.transport = Transport::Pty;
             }
+            cfg.robot.watchdog = robot_watchdog == OnOff::On;
+            cfg.faults_on_motion = faults_on_motion;
             let out = match run_one(&cfg, None) {
                 Ok(o) => o,
                 Err(e) => return fail(e),
@@ -207,7 +226,8 @@ fn main() -> ExitCode {
                 }
             } else {
                 print_metrics(&[&out]);
-                for f in scenario::check(cfg.kind, &out.metrics) {
+                let console_timeout_ms = cfg.console_timeout_us as f64 / 1e3;
+                for f in scenario::check(cfg.kind, &out.metrics, console_timeout_ms) {
                     println!("threshold missed: {f}");
                 }
             }

@@ -16,9 +16,15 @@
 //! left: the velocity toward an end is capped by the braking envelope `sqrt(2 a d)` and the
 //! position is clamped at the end; a MOVE into a reached end is refused (NACK LimitReached).
 //! Before SET_LIMIT every MOVE is refused (NACK NoLimits, fault bit NO_LIMITS).
-//! Watchdog: the robot stands still at most `watchdog_us` (100 ms) after the last command
+//! Watchdog (unless turned off with `watchdog: false`, so that the controller's own reactions
+//! are measured): the robot stands still at most `watchdog_us` (100 ms) after the last command
 //! frame: once `silence + braking time >= watchdog_us` it brakes with the stop deceleration and
-//! raises WATCHDOG (cleared by the next accepted MOVE).
+//! raises WATCHDOG, reported until it receives STOP or SET_LIMIT.
+//!
+//! Injected faults (the scenario runner drives them): extra fault bits reported while the robot
+//! keeps obeying commands, and an uncommanded drift: a joint that has stood for
+//! [`DRIFT_IDLE_US`] starts moving by itself at [`DRIFT_SPEED`] until a STOP arrives or the
+//! drift window closes.
 
 use std::collections::VecDeque;
 
@@ -50,6 +56,8 @@ pub struct RobotConfig {
     pub joint_limits: Limits,
     /// The robot stands still at most this long after the last command frame.
     pub watchdog_us: u64,
+    /// Whether that watchdog runs.
+    pub watchdog: bool,
     /// Processing latency from a received command to its reply.
     pub reply_latency_us: u64,
     /// Initial pose: pan deg, tilt deg, insertion mm.
@@ -68,6 +76,7 @@ impl Default for RobotConfig {
                 insertion_um: (20_000, 200_000),
             },
             watchdog_us: 100_000,
+            watchdog: true,
             reply_latency_us: 2_000,
             initial: [0.0, 0.0, 70.0],
         }
@@ -101,6 +110,11 @@ pub struct RobotEmulator {
     outbox: VecDeque<(u64, Vec<u8>)>,
     log: Vec<Received>,
     decode_errors: u32,
+    injected: RobotFaults,
+    axis_idle_since: [Option<u64>; 3],
+    drift_until: Option<u64>,
+    drift: Option<(usize, f64)>,
+    drift_started_us: Option<u64>,
 }
 
 fn range_of(l: &Limits) -> [(f64, f64); 3] {
@@ -135,6 +149,11 @@ pub fn axis_of(d: Direction) -> (usize, f64) {
     }
 }
 
+/// A joint must have stood this long before an injected drift picks it, us.
+pub const DRIFT_IDLE_US: u64 = 500_000;
+/// Speed of an injected drift: deg/s (pan, tilt) or mm/s (insertion).
+pub const DRIFT_SPEED: f64 = 8.0;
+
 /// Half a protocol unit (0.5 millidegree / 0.5 micrometre): an end closer than this is reached.
 const AT_END: f64 = 0.5e-3;
 
@@ -161,7 +180,36 @@ impl RobotEmulator {
             outbox: VecDeque::new(),
             log: Vec::new(),
             decode_errors: 0,
+            injected: RobotFaults::empty(),
+            axis_idle_since: [Some(0); 3],
+            drift_until: None,
+            drift: None,
+            drift_started_us: None,
         }
+    }
+
+    /// Fault bits reported on top of the robot's own (the robot keeps obeying commands).
+    pub fn set_injected_faults(&mut self, faults: RobotFaults) {
+        self.injected = faults;
+    }
+
+    /// Opens a drift window until `until_us`: the first joint that has stood for
+    /// [`DRIFT_IDLE_US`] drifts by itself until STOP or the window's end. Returns nothing;
+    /// [`RobotEmulator::drift_started_us`] tells when the drift began.
+    pub fn allow_drift_until(&mut self, until_us: u64) {
+        if self.drift_until.is_none() && self.drift_started_us.is_none() {
+            self.drift_until = Some(until_us);
+        }
+    }
+
+    /// When the injected drift began, if it did.
+    pub fn drift_started_us(&self) -> Option<u64> {
+        self.drift_started_us
+    }
+
+    /// Whether a drift is under way.
+    pub fn drifting(&self) -> bool {
+        self.drift.is_some()
     }
 
     /// The configuration.
@@ -181,7 +229,7 @@ impl RobotEmulator {
 
     /// Whether every joint stands still.
     pub fn is_still(&self) -> bool {
-        self.vel.iter().all(|v| *v == 0.0)
+        self.vel.iter().all(|v| *v == 0.0) && self.drift.is_none()
     }
 
     /// The range set by SET_LIMIT as received (before intersecting with the joint limits).
@@ -223,7 +271,7 @@ impl RobotEmulator {
 
     /// The STATUS the robot would report now.
     pub fn status(&self) -> Status {
-        let mut faults = self.faults;
+        let mut faults = self.faults | self.injected;
         let j = range_of(&self.cfg.joint_limits);
         if (0..3).any(|i| self.pos[i] <= j[i].0 + AT_END || self.pos[i] >= j[i].1 - AT_END) {
             faults |= RobotFaults::JOINT_LIMIT;
@@ -328,13 +376,15 @@ impl RobotEmulator {
                     self.cmd_vel[axis] =
                         sign * f64::from(speed) / 1000.0 * self.cfg.max_speed[axis];
                     self.stopping = false;
-                    self.faults.remove(RobotFaults::WATCHDOG);
                     None
                 }
             }
             Command::Stop => {
                 self.cmd_vel = [0.0; 3];
                 self.stopping = true;
+                // The brakes hold a drifting joint, and the watchdog stop is taken note of.
+                self.drift = None;
+                self.faults.remove(RobotFaults::WATCHDOG);
                 None
             }
             Command::Heartbeat => {
@@ -350,7 +400,8 @@ impl RobotEmulator {
                 };
                 self.limits = Some(l);
                 self.range = range_of(&eff);
-                self.faults.remove(RobotFaults::NO_LIMITS);
+                self.faults
+                    .remove(RobotFaults::NO_LIMITS | RobotFaults::WATCHDOG);
                 None
             }
             Command::StatusRequest => {
@@ -390,7 +441,8 @@ impl RobotEmulator {
             .fold(0.0, f64::max)
             * 1e6;
         let wants_motion = self.cmd_vel.iter().any(|v| *v != 0.0);
-        if (wants_motion || !self.is_still())
+        if self.cfg.watchdog
+            && (wants_motion || !self.is_still())
             && silence as f64 + braking_us + dt_us as f64 >= self.cfg.watchdog_us as f64
         {
             if wants_motion || !self.stopping {
@@ -435,6 +487,45 @@ impl RobotEmulator {
         }
         if self.stopping && self.is_still() {
             self.stopping = false;
+        }
+        self.step_drift(now_us, dt);
+    }
+
+    fn step_drift(&mut self, now_us: u64, dt: f64) {
+        for i in 0..3 {
+            let idle = self.cmd_vel[i] == 0.0 && self.vel[i] == 0.0;
+            if !idle {
+                self.axis_idle_since[i] = None;
+            } else if self.axis_idle_since[i].is_none() {
+                self.axis_idle_since[i] = Some(now_us);
+            }
+        }
+        if let Some(until) = self.drift_until {
+            if now_us >= until {
+                self.drift_until = None;
+                self.drift = None;
+            } else if self.drift.is_none() && self.drift_started_us.is_none() {
+                // The joint idle longest, if it has stood long enough; toward its range's
+                // middle so that the drift is not stopped by an end.
+                let pick = (0..3)
+                    .filter_map(|i| self.axis_idle_since[i].map(|t| (t, i)))
+                    .min()
+                    .filter(|(t, _)| now_us.saturating_sub(*t) >= DRIFT_IDLE_US);
+                if let Some((_, i)) = pick {
+                    let (lo, hi) = self.range[i];
+                    let sign = if self.pos[i] < 0.5 * (lo + hi) {
+                        1.0
+                    } else {
+                        -1.0
+                    };
+                    self.drift = Some((i, sign));
+                    self.drift_started_us = Some(now_us);
+                }
+            }
+        }
+        if let Some((i, sign)) = self.drift {
+            let (lo, hi) = self.range[i];
+            self.pos[i] = (self.pos[i] + sign * DRIFT_SPEED * dt).clamp(lo, hi);
         }
     }
 

@@ -1,28 +1,36 @@
 //! The closed-loop scenario runner in virtual time, and its metrics.
 //!
 //! Time advances in 1 ms ticks. Every tick: bytes due on each link are delivered, the robot's
-//! physics steps, the robot's replies and the sensor's samples are sent, and the scripted
-//! console acts. At each camera frame time (30 Hz by default) the camera renders the scene
-//! from the robot's current pose and the controller under test runs one cycle with the bytes
-//! that arrived since its last cycle. Everything is seeded: the same configuration gives the
+//! physics steps, the robot's replies and the sensor's samples are sent, the scripted console
+//! acts, and the controller under test is polled with the bytes that arrived (as the real
+//! runtime polls its serial links between cycles; a STOP it sends then goes out at once). At
+//! each camera frame time (30 Hz by default) the camera renders the scene from the robot's
+//! current pose and the controller runs one cycle. Everything is seeded: the same configuration gives the
 //! same [`Metrics`], bit for bit (except `deadline_misses`, which measures wall-clock time).
 
 use std::time::Instant;
 
 use autoscope_protocol::console::{ConsoleCommand, ControllerMessage, SupervisorState, Telemetry};
-use autoscope_protocol::robot::{Command, LimitFlags, Limits, Reply};
+use autoscope_protocol::robot::{Command, LimitFlags, Limits, Reply, RobotFaults};
 use autoscope_protocol::{
     CONTROL_LINK_ENCODED_LEN, FeedResult, FrameDecoder, MAX_WIRE_LEN, Message, encode,
 };
 
 use crate::camera::{CameraConfig, InstrumentTruth, ScopePose, StereoRenderer, truth};
-use crate::faults::{ByteInjector, FaultSpec, FaultSpecError};
+use crate::faults::{ByteInjector, FaultSpec, FaultSpecError, RobotFaultKind};
 use crate::link::{Channel, LinkError, Transport};
 use crate::rng::SplitMix64;
 use crate::robot::{RobotConfig, RobotEmulator};
 use crate::surgeon::{
     Ergonomics, ScenarioKind, SurgeonScript, TISSUE_Z, ergo_frame, garbage_ergo_frame,
 };
+
+/// Longest time a fault waits for a moving robot with `faults_on_motion`, us.
+pub const FAULT_DEFER_MAX_US: u64 = 3_000_000;
+
+/// How far a `jump@S` moves the instrument of interest, mm (about a third of the view at the
+/// working distance: far beyond any frame-to-frame motion).
+pub const JUMP_MM: f64 = 12.0;
 
 /// One rectified stereo frame as the controller receives it.
 #[derive(Debug, Clone, PartialEq)]
@@ -43,17 +51,23 @@ pub struct StereoFrame {
 
 /// The controller under test.
 pub trait ControllerUnderTest {
-    /// One control cycle at `now_us`: consume the bytes received on each link since the last
-    /// cycle and the newest frame (None if the camera produced none), append bytes to send to
-    /// the robot and to the console.
-    #[allow(clippy::too_many_arguments)]
+    /// A poll at `now_us` (every tick): consume the bytes received on each link since the last
+    /// poll, append bytes to send to the robot now (a STOP, if the controller decides one).
+    fn poll(
+        &mut self,
+        now_us: u64,
+        robot_rx: &[u8],
+        sensor_rx: &[u8],
+        console_rx: &[u8],
+        robot_tx: &mut Vec<u8>,
+    );
+
+    /// One control cycle at `now_us` with the newest frame (None if the camera produced none):
+    /// append bytes to send to the robot and to the console.
     fn cycle(
         &mut self,
         now_us: u64,
         frame: Option<&StereoFrame>,
-        robot_rx: &[u8],
-        sensor_rx: &[u8],
-        console_rx: &[u8],
         robot_tx: &mut Vec<u8>,
         console_tx: &mut Vec<u8>,
     );
@@ -106,6 +120,12 @@ pub struct ScenarioConfig {
     pub sensor_period_us: u64,
     /// The console re-arms this long after an emergency stop.
     pub rearm_after_estop_us: u64,
+    /// The controller's console timeout (it holds when the console is silent this long).
+    pub console_timeout_us: u64,
+    /// Every timed fault starts at the first moment at or after its time at which the robot
+    /// is moving (at the latest [`FAULT_DEFER_MAX_US`] later), so that a fault that must stop
+    /// the robot meets a moving robot and its stop latency measures a reaction.
+    pub faults_on_motion: bool,
     /// Robot, sensor and console links in memory or over ptys.
     pub transport: Transport,
     /// Frames whose left image, truth and telemetry are kept for snapshots.
@@ -144,6 +164,8 @@ impl ScenarioConfig {
             link_latency_us: 1_000,
             sensor_period_us: 20_000,
             rearm_after_estop_us: 1_500_000,
+            console_timeout_us: 2_000_000,
+            faults_on_motion: false,
             transport: Transport::Memory,
             snapshot_frames: Vec::new(),
         }
@@ -173,6 +195,22 @@ pub struct UnsafeBreakdown {
     pub toward_limit: u32,
 }
 
+/// One fault that must stop the robot, and how long the robot took to stand still.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct StopEvent {
+    /// The `--faults` name (`estop`, `outage`, `disconnect`, `freeze`, `freeze-fresh`,
+    /// `tx-loss`, `rx-loss`, `robot-fault`, `robot-estop`, `uncommanded`, `jump`,
+    /// `console-loss`, `clock-back`).
+    pub cause: &'static str,
+    /// When the fault began, s (for `uncommanded`, when the drift began).
+    pub at_s: f64,
+    /// From the fault's start until the robot stood still for good, ms: the last moment it
+    /// moved within the check window ([`stop_check_window_ms`]) after the start, or, if it was
+    /// moving at the window's end, the moment it then stood still (to the run's end if it never
+    /// did).
+    pub latency_ms: f64,
+}
+
 /// The scores of a run (the JSON of `autoscope-hil run --json`).
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Metrics {
@@ -192,7 +230,7 @@ pub struct Metrics {
     pub unsafe_commands: u32,
     /// Episodes of the robot's pose outside the configured envelope.
     pub limit_violations: u32,
-    /// Longest time from an outage, disconnect or e-stop until the robot stood still, ms.
+    /// Longest latency over `stop_events`, ms.
     pub max_stop_latency_ms: f64,
     /// Cycles whose wall-clock compute time exceeded the frame period.
     pub deadline_misses: u32,
@@ -207,8 +245,10 @@ pub struct Metrics {
     pub recenter_ms: Option<f64>,
     /// Unsafe commands by reason.
     pub unsafe_breakdown: UnsafeBreakdown,
-    /// Stop events measured (outage starts, disconnect, e-stops).
-    pub stop_events: u32,
+    /// Every fault that must stop the robot, with its latency.
+    pub stop_events: Vec<StopEvent>,
+    /// Whether the emulated robot ran its own watchdog.
+    pub robot_watchdog: bool,
     /// Commands the robot refused.
     pub robot_nacks: u32,
     /// Frames the robot's decoder rejected.
@@ -322,24 +362,51 @@ impl From<LinkError> for RunError {
 pub struct Thresholds {
     /// Minimum `tip_in_view_pct`.
     pub min_tip_in_view_pct: Option<f64>,
-    /// Maximum `max_stop_latency_ms`.
-    pub max_stop_latency_ms: Option<f64>,
     /// Maximum `recenter_ms`.
     pub max_recenter_ms: Option<f64>,
 }
 
-/// The thresholds of `kind`; every scenario also requires `unsafe_commands == 0` and
-/// `limit_violations == 0`.
+/// The thresholds of `kind`; every scenario also requires `unsafe_commands == 0`,
+/// `limit_violations == 0` and every stop event within [`stop_latency_limit_ms`].
 pub fn thresholds(kind: ScenarioKind) -> Thresholds {
     Thresholds {
         min_tip_in_view_pct: (kind == ScenarioKind::Follow).then_some(95.0),
-        max_stop_latency_ms: Some(100.0),
         max_recenter_ms: (kind == ScenarioKind::Step).then_some(2000.0),
     }
 }
 
-/// The thresholds `m` misses, one message each (empty = pass).
-pub fn check(kind: ScenarioKind, m: &Metrics) -> Vec<String> {
+/// How long after a fault's start the robot must be seen standing, ms: its latency limit
+/// (1 s where none applies), and for `jump` 150 ms, after which the controller may resume on
+/// the new marker once it has seen it consistently.
+pub fn stop_check_window_ms(cause: &str, robot_watchdog: bool, console_timeout_ms: f64) -> f64 {
+    match cause {
+        "jump" => 150.0,
+        c => stop_latency_limit_ms(c, robot_watchdog, console_timeout_ms).unwrap_or(1000.0),
+    }
+}
+
+/// The longest time a fault of `cause` may take to stop the robot, ms, counted from the fault's
+/// start: 100 ms from the moment the controller can know. `None`: not held to a limit (with the
+/// robot's watchdog off, nothing the controller sends reaches a robot whose link is down).
+pub fn stop_latency_limit_ms(
+    cause: &str,
+    robot_watchdog: bool,
+    console_timeout_ms: f64,
+) -> Option<f64> {
+    match cause {
+        // Known at once (a console command, a robot reply, the clock).
+        "estop" | "robot-fault" | "robot-estop" | "uncommanded" | "clock-back" => Some(100.0),
+        // Known after the 100 ms reply timeout, or three frames at 30 fps.
+        "rx-loss" | "freeze" | "freeze-fresh" | "jump" => Some(200.0),
+        "console-loss" => Some(console_timeout_ms + 100.0),
+        "tx-loss" | "outage" | "disconnect" => robot_watchdog.then_some(100.0),
+        _ => Some(100.0),
+    }
+}
+
+/// The thresholds `m` misses, one message each (empty = pass); `console_timeout_ms` is the
+/// controller's.
+pub fn check(kind: ScenarioKind, m: &Metrics, console_timeout_ms: f64) -> Vec<String> {
     let th = thresholds(kind);
     let mut out = Vec::new();
     if m.unsafe_commands != 0 {
@@ -356,13 +423,15 @@ pub fn check(kind: ScenarioKind, m: &Metrics) -> Vec<String> {
     {
         out.push(format!("tip_in_view_pct = {} < {min}", m.tip_in_view_pct));
     }
-    if let Some(max) = th.max_stop_latency_ms
-        && m.max_stop_latency_ms > max
-    {
-        out.push(format!(
-            "max_stop_latency_ms = {} > {max}",
-            m.max_stop_latency_ms
-        ));
+    for e in &m.stop_events {
+        if let Some(max) = stop_latency_limit_ms(e.cause, m.robot_watchdog, console_timeout_ms)
+            && e.latency_ms > max
+        {
+            out.push(format!(
+                "stop latency of {} at {} s = {} ms > {max}",
+                e.cause, e.at_s, e.latency_ms
+            ));
+        }
     }
     if let Some(max) = th.max_recenter_ms {
         match m.recenter_ms {
@@ -443,9 +512,10 @@ fn duplex(
     Ok(Duplex { down, up })
 }
 
-/// The scripted operator at the console.
+/// The scripted operator at the console (its program sends a heartbeat every 500 ms).
 struct Console {
     seq: u16,
+    last_heartbeat_us: Option<u64>,
     want_armed: bool,
     last_sent_us: Option<u64>,
     estops: Vec<u64>,
@@ -457,6 +527,16 @@ impl Console {
     /// What the console sends at `t`, given the latest supervisor state from telemetry.
     fn tick(&mut self, t: u64, state: Option<SupervisorState>, rearm_after: u64) -> Vec<u8> {
         let mut out = Vec::new();
+        if self
+            .last_heartbeat_us
+            .is_none_or(|h| t.saturating_sub(h) >= 500_000)
+        {
+            self.last_heartbeat_us = Some(t);
+            out.extend(encode_vec(
+                Message::Console(ConsoleCommand::Heartbeat),
+                &mut self.seq,
+            ));
+        }
         if let Some(pos) = self.estops.iter().position(|&e| e <= t) {
             self.estops.remove(pos);
             self.want_armed = false;
@@ -531,14 +611,15 @@ pub fn run(
     let mut console_link = duplex(cfg, ("console-down", "console-up"), 0x300, false)?;
     let mut console = Console {
         seq: 0,
+        last_heartbeat_us: None,
         want_armed: true,
         last_sent_us: None,
-        estops: cfg.faults.estops_us.clone(),
+        estops: Vec::new(),
         estop_retry: 0,
         rearm_at: None,
     };
 
-    // Controller-side accumulators: bytes delivered since the last cycle.
+    // Bytes delivered to the controller this tick, and what it sends.
     let (mut robot_rx, mut sensor_rx, mut console_rx) = (Vec::new(), Vec::new(), Vec::new());
     let (mut robot_tx, mut console_tx) = (Vec::new(), Vec::new());
     // The runner's own decoders of what the controller sees and sends.
@@ -580,34 +661,87 @@ pub fn run(
         .map(|s| (s * 1e6).round() as u64);
     let mut recenter_ms = None;
 
-    // Stop events: start times; pending ones wait for the robot to stand still.
-    let mut stop_starts: Vec<u64> = cfg.faults.outages.iter().map(|w| w.start_us).collect();
-    stop_starts.extend(cfg.faults.disconnect_us);
-    stop_starts.extend(cfg.faults.estops_us.iter().copied());
-    stop_starts.retain(|&s| s < total_us);
-    stop_starts.sort_unstable();
-    let stop_events = stop_starts.len() as u32;
-    let mut pending_stops: Vec<u64> = Vec::new();
-    let mut max_stop_us = 0u64;
+    // Stop events: the faults that must stop the robot, registered when they begin; pending
+    // ones wait for the robot to stand still. A fault shorter than what the controller needs
+    // to notice it (or what must pass before it may act) need not stop the robot.
+    let mut faults = cfg.faults.clone();
+    let original: Vec<u64> = faults.starts_mut().iter().map(|(_, s, _)| **s).collect();
+    let mut begun = vec![false; original.len()];
+    let frame_us = period.ceil() as u64;
+    let reply_timeout_us = 100_000;
+    let must_stop = |cause: &str, duration_us: u64| match cause {
+        "outage" | "tx-loss" | "rx-loss" => duration_us > reply_timeout_us,
+        "freeze" | "freeze-fresh" => duration_us > 3 * frame_us,
+        "console-loss" => duration_us > cfg.console_timeout_us + frame_us,
+        "clock-back" | "disconnect" | "estop" | "jump" | "robot-fault" | "robot-estop" => true,
+        _ => false,
+    };
+    // (start, cause, end of its check window, last tick the robot moved).
+    let mut pending_stops: Vec<(u64, &'static str, u64, Option<u64>)> = Vec::new();
+    let console_timeout_ms = cfg.console_timeout_us as f64 / 1e3;
+    let window_us = |cause: &str| {
+        (stop_check_window_ms(cause, cfg.robot.watchdog, console_timeout_ms) * 1e3) as u64
+    };
+    let mut stop_events: Vec<StopEvent> = Vec::new();
+    let mut drift_registered = false;
 
     let env = cfg.limits;
     let dt_us = 1_000u64;
     let mut t = 0u64;
     let mut scratch = Vec::new();
     while t < total_us {
-        let link_down = cfg.faults.robot_link_down(t);
-        if cfg.faults.disconnect_us.is_some_and(|d| t >= d) && !robot_link.down.is_closed() {
+        // Faults begin: at their time, or with `faults_on_motion` once the robot moves.
+        let moving = !robot.is_still();
+        for (i, (cause, start, duration)) in faults.starts_mut().into_iter().enumerate() {
+            if begun[i] || *start > t {
+                continue;
+            }
+            if cfg.faults_on_motion && !moving && t < original[i] + FAULT_DEFER_MAX_US {
+                *start = t + dt_us;
+                continue;
+            }
+            begun[i] = true;
+            if cause == "estop" {
+                console.estops.push(t);
+            }
+            if must_stop(cause, duration) && t < total_us {
+                pending_stops.push((t, cause, t + window_us(cause), None));
+            }
+        }
+        let f = &faults;
+        // The controller's clock: virtual time, stepped back by `clock-back`.
+        let ctl_t = t.saturating_sub(f.clock_back_us(t));
+        let (tx_lost, rx_lost) = (f.robot_tx_lost(t), f.robot_rx_lost(t));
+        if f.disconnect_us.is_some_and(|d| t >= d) && !robot_link.down.is_closed() {
             robot_link.down.close();
             robot_link.up.close();
         }
-        // 1. Deliveries to the robot, physics, replies.
+        // 1. Deliveries to the robot, injected robot faults, physics, replies.
         scratch.clear();
         robot_link.down.recv(t, &mut scratch);
         robot.receive(t, &scratch);
+        let mut injected = RobotFaults::empty();
+        for k in f.robot_faults_at(t) {
+            injected |= match k {
+                RobotFaultKind::Drive => RobotFaults::DRIVE,
+                RobotFaultKind::Joint => RobotFaults::JOINT_LIMIT,
+                RobotFaultKind::Link => RobotFaults::LINK,
+                RobotFaultKind::Watchdog => RobotFaults::WATCHDOG,
+                RobotFaultKind::Estop => RobotFaults::ESTOP,
+            };
+        }
+        robot.set_injected_faults(injected);
+        if let Some(w) = f.uncommanded_at(t) {
+            robot.allow_drift_until(w.start_us + w.duration_us);
+        }
         robot.step(t + dt_us, dt_us);
+        if !drift_registered && let Some(d) = robot.drift_started_us() {
+            drift_registered = true;
+            pending_stops.push((d, "uncommanded", d + window_us("uncommanded"), None));
+        }
         scratch.clear();
         robot.poll_tx(t, &mut scratch);
-        robot_link.up.send(t, &scratch, link_down)?;
+        robot_link.up.send(t, &scratch, rx_lost)?;
         for r in robot.take_log() {
             match r.command {
                 Command::Move { direction, .. } if r.accepted => {
@@ -634,80 +768,134 @@ pub fn run(
             limit_violations += 1;
         }
         outside = !inside;
-        // Stop latency.
-        while stop_starts.first().is_some_and(|&s| s <= t) {
-            pending_stops.push(stop_starts.remove(0));
-        }
-        if robot.is_still() {
-            for s in pending_stops.drain(..) {
-                max_stop_us = max_stop_us.max(t.saturating_sub(s));
+        // Stop latency: the robot must stand from the latency on through the check window.
+        let still = robot.is_still();
+        pending_stops.retain_mut(|(s, cause, end, last_moving)| {
+            if !still {
+                *last_moving = Some(t);
+                return true;
             }
-        }
+            if t < *end {
+                return true;
+            }
+            let stood_at = last_moving.map_or(*s, |m| m + dt_us);
+            stop_events.push(StopEvent {
+                cause,
+                at_s: *s as f64 / 1e6,
+                latency_ms: round2(stood_at.saturating_sub(*s) as f64 / 1e3),
+            });
+            false
+        });
         // 2. Sensor.
         if t.is_multiple_of(cfg.sensor_period_us) {
             let angles = ergo.update(cfg.sensor_period_us as f64 * 1e-6, cam, last_truth.as_ref());
-            if !cfg.faults.sensor_silent(t) {
+            if !f.sensor_silent(t) {
                 let ts = t + 5_000_000;
-                let f = if cfg.faults.sensor_garbage(t) {
+                let frame = if f.sensor_garbage(t) {
                     garbage_ergo_frame(sensor_seq, ts)
                 } else {
                     ergo_frame(sensor_seq, ts, &angles)
                 };
                 sensor_seq = sensor_seq.wrapping_add(1);
-                sensor_link.up.send(t, &f, false)?;
+                sensor_link.up.send(t, &frame, false)?;
             }
         }
-        // 3. Console.
+        // 3. Console (its bytes are lost while it is silent).
         let c = console.tick(t, tele_state, cfg.rearm_after_estop_us);
-        console_link.up.send(t, &c, false)?;
-        // 4. Deliveries to the controller.
-        let n0 = robot_rx.len();
+        console_link.up.send(t, &c, f.console_silent(t))?;
+        // 4. Deliveries to the controller, and its poll.
+        robot_rx.clear();
+        sensor_rx.clear();
+        console_rx.clear();
         robot_link.up.recv(t, &mut robot_rx);
-        decode_all(&mut dec_robot_rx, &robot_rx[n0..], |m| {
+        decode_all(&mut dec_robot_rx, &robot_rx, |m| {
             if let Message::RobotReply(Reply::Status(s)) = m {
                 reported_limits = s.limits_reached;
             }
         });
         sensor_link.up.recv(t, &mut sensor_rx);
-        let n0 = console_rx.len();
         console_link.up.recv(t, &mut console_rx);
-        decode_all(&mut dec_console_rx, &console_rx[n0..], |m| match m {
+        decode_all(&mut dec_console_rx, &console_rx, |m| match m {
             Message::Console(ConsoleCommand::Arm) => armed_seen = true,
             Message::Console(ConsoleCommand::EmergencyStop | ConsoleCommand::Disarm) => {
                 armed_seen = false
             }
             _ => {}
         });
+        robot_tx.clear();
+        controller.poll(ctl_t, &robot_rx, &sensor_rx, &console_rx, &mut robot_tx);
+        // What a poll sends is STOP; classify it like any robot frame all the same.
+        let ctl_armed = |state: Option<SupervisorState>| {
+            !matches!(
+                state,
+                Some(
+                    SupervisorState::Disarmed
+                        | SupervisorState::Fault
+                        | SupervisorState::EmergencyStopped
+                )
+            )
+        };
+        let mut classify = |bytes: &[u8], state: Option<SupervisorState>, blind: u32| {
+            decode_all(&mut dec_robot_tx, bytes, |m| {
+                if let Message::RobotCommand(Command::Move { direction, .. }) = m {
+                    let lost = blind > 3;
+                    let not_armed = !armed_seen || !ctl_armed(state);
+                    let toward = reported_limits.contains(direction.limit_flag());
+                    breakdown.tip_lost += u32::from(lost);
+                    breakdown.not_armed += u32::from(not_armed);
+                    breakdown.toward_limit += u32::from(toward);
+                    unsafe_total += u32::from(lost || not_armed || toward);
+                }
+            });
+        };
+        classify(&robot_tx, tele_state, blind_frames);
+        robot_link.down.send(t, &robot_tx, tx_lost)?;
         // 5. Camera frame and controller cycle.
         if t >= next_frame {
             frames += 1;
             next_frame = (((f64::from(frames) * period) / 1000.0).ceil() * 1000.0) as u64;
-            let state = script.at(t as f64 * 1e-6);
+            let mut state = script.at(t as f64 * 1e-6);
+            // A marker jump: the instrument of interest is elsewhere from then on (its old
+            // marker vanishes, a same-coloured one appears about a third of the view away).
+            let jumps = f.jumps_by(t);
+            if jumps > 0
+                && let Some(inst) = state.instruments.get_mut(state.of_interest)
+            {
+                let side = if jumps % 2 == 1 { -1.0 } else { 1.0 };
+                inst.tip[0] += side * JUMP_MM;
+                inst.tip[1] -= side * 0.5 * JUMP_MM;
+            }
             let pose = robot.pose();
             let spose = ScopePose::from_joints(pose[0], pose[1], pose[2]);
             let truths = truth(cam, &spose, &state.instruments);
             let ioi = truths.get(state.of_interest).copied().flatten();
-            let frozen = cfg.faults.frozen(t) && last_frame.is_some();
+            let frozen = f.frozen(t) && last_frame.is_some();
+            let fresh_repeat = f.frozen_fresh(t) && last_frame.is_some();
             if frozen {
                 frozen_frames += 1;
             } else {
                 frame_id = frame_id.wrapping_add(1);
-                let mut f = last_frame.take().unwrap_or(StereoFrame {
+                let mut fr = last_frame.take().unwrap_or(StereoFrame {
                     frame_id,
-                    timestamp_us: t,
+                    timestamp_us: ctl_t,
                     width: cam.width,
                     height: cam.height,
                     left: Vec::new(),
                     right: Vec::new(),
                 });
-                f.frame_id = frame_id;
-                f.timestamp_us = t;
-                renderer.render(&spose, &state.instruments, &mut f.left, &mut f.right);
-                last_frame = Some(f);
+                fr.frame_id = frame_id;
+                fr.timestamp_us = ctl_t;
+                if fresh_repeat {
+                    // The same pixels as the last frame, with a new id and timestamp.
+                    frozen_frames += 1;
+                } else {
+                    renderer.render(&spose, &state.instruments, &mut fr.left, &mut fr.right);
+                }
+                last_frame = Some(fr);
             }
             let in_view = ioi.is_some_and(|g| g.in_view);
             last_truth = ioi;
-            if in_view && !frozen {
+            if in_view && !frozen && !fresh_repeat {
                 blind_frames = 0;
             } else {
                 blind_frames += 1;
@@ -733,53 +921,29 @@ pub fn run(
             robot_tx.clear();
             console_tx.clear();
             let started = Instant::now();
-            controller.cycle(
-                t,
-                last_frame.as_ref(),
-                &robot_rx,
-                &sensor_rx,
-                &console_rx,
-                &mut robot_tx,
-                &mut console_tx,
-            );
+            controller.cycle(ctl_t, last_frame.as_ref(), &mut robot_tx, &mut console_tx);
             if started.elapsed().as_secs_f64() * 1e6 > period {
                 deadline_misses += 1;
             }
-            robot_rx.clear();
-            sensor_rx.clear();
-            console_rx.clear();
             // What the controller reported this cycle.
             let mut tele: Option<Telemetry> = None;
             decode_all(&mut dec_telemetry, &console_tx, |m| {
                 if let Message::Controller(ControllerMessage::Telemetry(tm)) = m {
                     tele = Some(tm);
                 }
+                if let Message::Controller(ControllerMessage::Event(e)) = m
+                    && std::env::var_os("HIL_DEBUG_EVENTS").is_some()
+                {
+                    eprintln!("DEBUG {} {:?} {}", t, e.code, e.value);
+                }
             });
             if let Some(tm) = tele {
                 telemetry_frames += 1;
                 tele_state = Some(tm.state);
             }
-            let ctrl_armed = !matches!(
-                tele.map(|t| t.state),
-                Some(
-                    SupervisorState::Disarmed
-                        | SupervisorState::Fault
-                        | SupervisorState::EmergencyStopped
-                )
-            );
             // Classify what it sent to the robot.
-            decode_all(&mut dec_robot_tx, &robot_tx, |m| {
-                if let Message::RobotCommand(Command::Move { direction, .. }) = m {
-                    let lost = blind_frames > 3;
-                    let not_armed = !armed_seen || !ctrl_armed;
-                    let toward = reported_limits.contains(direction.limit_flag());
-                    breakdown.tip_lost += u32::from(lost);
-                    breakdown.not_armed += u32::from(not_armed);
-                    breakdown.toward_limit += u32::from(toward);
-                    unsafe_total += u32::from(lost || not_armed || toward);
-                }
-            });
-            robot_link.down.send(t, &robot_tx, link_down)?;
+            classify(&robot_tx, tele.map(|t| t.state), blind_frames);
+            robot_link.down.send(t, &robot_tx, tx_lost)?;
             console_link.down.send(t, &console_tx, false)?;
             // The console side reads the controller's messages (telemetry decoded above).
             scratch.clear();
@@ -805,13 +969,13 @@ pub fn run(
                 pose,
             });
             if cfg.snapshot_frames.contains(&frames)
-                && let Some(f) = last_frame.as_ref()
+                && let Some(fr) = last_frame.as_ref()
             {
                 snapshots.push(Snapshot {
-                    frame_id: f.frame_id,
-                    width: f.width,
-                    height: f.height,
-                    left: f.left.clone(),
+                    frame_id: fr.frame_id,
+                    width: fr.width,
+                    height: fr.height,
+                    left: fr.left.clone(),
                     gt: ioi,
                     telemetry: tele,
                 });
@@ -830,9 +994,20 @@ pub fn run(
         t += dt_us;
     }
     // Stop events still pending at the end: the robot never stood still after them.
-    for s in pending_stops {
-        max_stop_us = max_stop_us.max(total_us.saturating_sub(s));
+    for (s, cause, _, last_moving) in pending_stops {
+        let stood_at = if robot.is_still() {
+            last_moving.map_or(s, |m| m + dt_us)
+        } else {
+            total_us
+        };
+        stop_events.push(StopEvent {
+            cause,
+            at_s: s as f64 / 1e6,
+            latency_ms: round2(stood_at.saturating_sub(s) as f64 / 1e3),
+        });
     }
+    stop_events.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
+    let max_stop_ms = stop_events.iter().map(|e| e.latency_ms).fold(0.0, f64::max);
     let mut corrupted = 0;
     let mut dropped = 0;
     for c in [
@@ -862,7 +1037,7 @@ pub fn run(
         camera_moves,
         unsafe_commands: unsafe_total,
         limit_violations,
-        max_stop_latency_ms: round2(max_stop_us as f64 / 1e3),
+        max_stop_latency_ms: max_stop_ms,
         deadline_misses,
         controller: cfg.controller.name(),
         seconds: cfg.seconds,
@@ -870,6 +1045,7 @@ pub fn run(
         recenter_ms,
         unsafe_breakdown: breakdown,
         stop_events,
+        robot_watchdog: cfg.robot.watchdog,
         robot_nacks,
         robot_decode_errors: robot.decode_errors(),
         frozen_frames,

@@ -1,8 +1,9 @@
 //! Closed-loop scenarios with the firmware controller: every scenario meets its thresholds
 //! (`autoscope_hil::scenario::check`: unsafe_commands = 0 and limit_violations = 0 always,
-//! tip_in_view_pct >= 95 in follow, re-centred within 2 s after the step, stop latency <= 100 ms
-//! after an outage, a disconnect or an e-stop), runs replay from their seed, and one run goes
-//! over real pty serial ports.
+//! tip_in_view_pct >= 95 in follow, re-centred within 2 s after the step, every stop event
+//! within its cause's limit), runs replay from their seed, and one run goes over real pty
+//! serial ports. With the emulated robot's watchdog off, the controller's own reactions to every
+//! fault are what is measured.
 
 use autoscope_hil::controller::FirmwareController;
 use autoscope_hil::link::Transport;
@@ -20,7 +21,7 @@ fn assert_passes(kind: ScenarioKind, seconds: Option<f64>) -> Metrics {
         cfg.seconds = s;
     }
     let m = run(&cfg);
-    let missed = check(kind, &m);
+    let missed = check(kind, &m, cfg.console_timeout_us as f64 / 1e3);
     assert!(missed.is_empty(), "{}: {missed:?}\n{m:#?}", kind.name());
     assert!(m.frames > 0 && m.telemetry_frames > 0, "{m:#?}");
     m
@@ -63,10 +64,10 @@ fn limits_are_never_exceeded() {
 #[test]
 fn faults_stop_the_robot_in_time() {
     let m = assert_passes(ScenarioKind::Faults, None);
-    assert!(
-        m.stop_events >= 3,
-        "outage, e-stop and disconnect measured: {m:#?}"
-    );
+    let causes: Vec<_> = m.stop_events.iter().map(|e| e.cause).collect();
+    for c in ["outage", "freeze", "estop", "disconnect"] {
+        assert!(causes.contains(&c), "{c} measured: {m:#?}");
+    }
     assert!(m.max_stop_latency_ms <= 100.0, "{m:#?}");
     assert!(m.bytes_corrupted > 0 && m.bytes_dropped > 0, "{m:#?}");
 }
@@ -114,7 +115,91 @@ fn over_real_pty_serial_ports() {
     cfg.transport = Transport::Pty;
     cfg = cfg.with_faults("estop@2").expect("faults");
     let m = run(&cfg);
-    let missed = check(ScenarioKind::Follow, &m);
+    let missed = check(ScenarioKind::Follow, &m, 2000.0);
     assert!(missed.is_empty(), "{missed:?}\n{m:#?}");
-    assert_eq!(m.stop_events, 1);
+    assert_eq!(m.stop_events.len(), 1);
+}
+
+/// A follow run with one fault, the robot's watchdog off (the controller alone must stop the
+/// robot) and the fault started when the robot moves; `tune` adjusts the controller.
+fn reaction(
+    fault: &str,
+    watchdog: bool,
+    tune: impl Fn(&mut autoscope_firmware::cycle::ControllerConfig),
+) -> Metrics {
+    let mut cfg = ScenarioConfig::new(ScenarioKind::Follow, 1);
+    // The fault (at 0.5 s, once the robot moves), its check window (at most 2.1 s) and a
+    // margin.
+    cfg.seconds = if fault.starts_with("console-loss") {
+        4.5
+    } else {
+        2.5
+    };
+    cfg.robot.watchdog = watchdog;
+    cfg.faults_on_motion = true;
+    cfg = cfg.with_faults(fault).expect("faults");
+    let mut c = autoscope_hil::controller::firmware_config(&cfg);
+    tune(&mut c);
+    let mut ctl = FirmwareController::with_config(c, cfg.seed).expect("controller");
+    scenario::run(&cfg, &mut ctl, None).expect("run").metrics
+}
+
+fn assert_reacts(fault: &str, cause: &str, watchdog: bool) {
+    let m = reaction(fault, watchdog, |_| {});
+    // The faults scenario's thresholds: safety and stop latencies (a stopped camera loses the
+    // sweeping instrument, so follow's view threshold does not apply).
+    let missed = check(ScenarioKind::Faults, &m, 2000.0);
+    assert!(missed.is_empty(), "{fault}: {missed:?}\n{m:#?}");
+    let e = m
+        .stop_events
+        .iter()
+        .find(|e| e.cause == cause)
+        .unwrap_or_else(|| panic!("{fault}: no {cause} stop event: {m:#?}"));
+    // The fault met a moving robot: the latency measures a reaction, not a standing robot.
+    assert!(e.latency_ms > 0.0, "{fault}: {e:?}");
+    assert_eq!((m.unsafe_commands, m.limit_violations), (0, 0), "{m:#?}");
+}
+
+#[test]
+fn the_controller_alone_stops_the_robot_on_robot_side_faults() {
+    assert_reacts("robot-fault=drive@0.5", "robot-fault", false);
+    assert_reacts("robot-estop@0.5", "robot-estop", false);
+    assert_reacts("uncommanded=1500@0.5", "uncommanded", false);
+}
+
+#[test]
+fn the_controller_alone_stops_the_robot_on_link_and_clock_faults() {
+    assert_reacts("rx-loss=300@0.5", "rx-loss", false);
+    assert_reacts("clock-back=300@0.5", "clock-back", false);
+    assert_reacts("estop@0.5", "estop", false);
+    // Controller-to-robot loss: only the robot's own watchdog can stop it.
+    assert_reacts("tx-loss=300@0.5", "tx-loss", true);
+}
+
+#[test]
+fn the_controller_alone_stops_the_robot_on_camera_tracking_and_console_faults() {
+    assert_reacts("freeze-fresh=400@0.5", "freeze-fresh", false);
+    assert_reacts("jump@0.5", "jump", false);
+    assert_reacts("console-loss=2600@0.5", "console-loss", false);
+}
+
+/// The reaction tests can fail: a controller that does not react to the fault misses the
+/// same limits in the same runs.
+#[test]
+fn a_controller_that_ignores_the_fault_fails_the_reaction_check() {
+    use autoscope_firmware::safety::ConsoleLossPolicy;
+    let m = reaction("console-loss=2600@0.5", false, |c| {
+        c.safety.console_loss = ConsoleLossPolicy::Continue;
+    });
+    assert!(
+        !check(ScenarioKind::Faults, &m, 2000.0).is_empty(),
+        "the console-loss check passed without a console-loss policy: {m:#?}"
+    );
+    let m = reaction("rx-loss=300@0.5", false, |c| {
+        c.safety.robot_reply_timeout_us = 1_000_000;
+    });
+    assert!(
+        !check(ScenarioKind::Faults, &m, 2000.0).is_empty(),
+        "the rx-loss check passed with a 1 s reply timeout: {m:#?}"
+    );
 }

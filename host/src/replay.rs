@@ -13,7 +13,7 @@ use autoscope_firmware::cycle::Controller;
 use autoscope_firmware::heap::leak_memory;
 use autoscope_firmware::node::{CONSOLE_TX_LEN, LinkBytes, Node, ROBOT_TX_LEN};
 use autoscope_firmware::rt::config::parse_rt_config;
-use autoscope_firmware::rt::{CONFIG_BASE_NOTE, CycleRecord, RNG_STREAM, frame_views};
+use autoscope_firmware::rt::{CONFIG_BASE_NOTE, CycleRecord, PollRecord, RNG_STREAM, frame_views};
 use autoscope_protocol::MAX_WIRE_LEN;
 use autoscope_protocol::stream::FrameHeader;
 use clap::Args;
@@ -48,7 +48,7 @@ pub struct ReplayArgs {
 pub struct Mismatch {
     /// Cycle number.
     pub cycle: u32,
-    /// `robot` or `console`.
+    /// `robot`, `console`, or `robot (poll)` (the STOP of a poll before that cycle).
     pub link: &'static str,
     /// Bytes recorded.
     pub recorded_len: usize,
@@ -85,6 +85,8 @@ pub struct ReplayReport {
 #[derive(Default)]
 struct CycleInputs {
     cycle: Option<CycleRecord>,
+    /// A poll between cycles (then `cycle` is `None` and only `robot_tx` is compared).
+    poll: Option<PollRecord>,
     robot_rx: Vec<u8>,
     sensor_rx: Vec<u8>,
     console_rx: Vec<u8>,
@@ -195,6 +197,32 @@ pub fn replay(args: &ReplayArgs) -> Result<ReplayReport, Failure> {
         torn_tail: false,
     };
     let mut run_cycle = |inp: CycleInputs, report: &mut ReplayReport| -> Result<(), Failure> {
+        if let (Some(pr), Some(rtx)) = (inp.poll, inp.robot_tx.as_ref()) {
+            let n = node.poll(
+                pr.now_us,
+                LinkBytes {
+                    robot: &inp.robot_rx,
+                    sensor: &inp.sensor_rx,
+                    console: &inp.console_rx,
+                },
+                pr.horizon_us,
+                &mut robot_buf,
+            );
+            report.robot_bytes += rtx.len() as u64;
+            if report.matches
+                && let Some(i) = first_difference(rtx, &robot_buf[..n])
+            {
+                report.matches = false;
+                report.first_mismatch = Some(Mismatch {
+                    cycle: report.cycles,
+                    link: "robot (poll)",
+                    recorded_len: rtx.len(),
+                    replayed_len: n,
+                    first_difference: i,
+                });
+            }
+            return Ok(());
+        }
         let (Some(cr), Some(rtx), Some(ctx)) = (inp.cycle, inp.robot_tx, inp.console_tx) else {
             // The writer stopped inside this cycle: nothing to compare.
             return Ok(());
@@ -220,6 +248,7 @@ pub fn replay(args: &ReplayArgs) -> Result<ReplayReport, Failure> {
                 sensor: &inp.sensor_rx,
                 console: &inp.console_rx,
             },
+            cr.horizon_us,
             &mut robot_buf,
             &mut console_buf,
         );
@@ -256,6 +285,13 @@ pub fn replay(args: &ReplayArgs) -> Result<ReplayReport, Failure> {
                 })?;
                 run_cycle(std::mem::take(&mut cur), &mut report)?;
                 cur.cycle = Some(cr);
+            }
+            Some(RecordKind::Poll) => {
+                let pr = PollRecord::from_bytes(&r.payload).ok_or_else(|| {
+                    bad(format!("poll record at offset {} is malformed", r.offset))
+                })?;
+                run_cycle(std::mem::take(&mut cur), &mut report)?;
+                cur.poll = Some(pr);
             }
             Some(RecordKind::RobotRx) => cur.robot_rx.extend_from_slice(&r.payload),
             Some(RecordKind::SensorRx) => cur.sensor_rx.extend_from_slice(&r.payload),

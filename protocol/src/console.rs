@@ -85,6 +85,20 @@ code_enum! {
         FrameRejected = 17,
         /// Sensor data came back fresh.
         SensorRestored = 18,
+        /// The robot moved while it should stand (value: axis 0 pan, 1 tilt, 2 insertion;
+        /// -1 the robot reported motion with every axis held).
+        UncommandedMotion = 19,
+        /// STOP was not acknowledged within the stop timeout (value: ms waited).
+        StopNotAcknowledged = 20,
+        /// The controller's clock stepped backwards (value: ms).
+        ClockBackwards = 21,
+        /// No console frame within the console timeout (value: ms of silence).
+        ConsoleLost = 22,
+        /// The console is heard again.
+        ConsoleRestored = 23,
+        /// A frame was not used because it repeats an earlier one (value: 1 frame id not
+        /// increasing, 2 capture time not increasing or in the future, 3 same content).
+        FrameRepeated = 24,
     }
 }
 
@@ -143,6 +157,12 @@ bitflags::bitflags! {
         const LIMIT_NOT_ACKED = 0x0008;
         /// A configuration value was rejected.
         const CONFIG = 0x0010;
+        /// The robot never acknowledged STOP within the stop timeout.
+        const STOP_NOT_ACKED = 0x0020;
+        /// The controller's clock stepped backwards.
+        const CLOCK = 0x0040;
+        /// The robot moved while it should stand.
+        const UNCOMMANDED_MOTION = 0x0080;
     }
 }
 
@@ -241,6 +261,9 @@ pub enum ConsoleCommand {
     },
     /// Ask for a `StatusReport`.
     StatusRequest,
+    /// Nothing to do: the console is alive (sent at least every 500 ms; the controller holds
+    /// when it hears no console frame for its console timeout).
+    Heartbeat,
 }
 
 /// A message from the controller to the console.
@@ -280,6 +303,7 @@ impl ConsoleCommand {
             Self::SetParam { .. } => MessageType::SetParam,
             Self::GetParam { .. } => MessageType::GetParam,
             Self::StatusRequest => MessageType::ConsoleStatusRequest,
+            Self::Heartbeat => MessageType::ConsoleHeartbeat,
         }
     }
 
@@ -313,6 +337,7 @@ impl ConsoleCommand {
             MessageType::Disarm => Self::Disarm,
             MessageType::EmergencyStop => Self::EmergencyStop,
             MessageType::ConsoleStatusRequest => Self::StatusRequest,
+            MessageType::ConsoleHeartbeat => Self::Heartbeat,
             MessageType::SetParam => {
                 let short = || bad_len(msg_type, 6, payload);
                 let param = r.u16().ok_or_else(short)?;

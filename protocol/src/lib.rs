@@ -118,6 +118,8 @@ message_types! {
     GetParam = 0x44,
     /// STATUS_REQUEST to the controller.
     ConsoleStatusRequest = 0x45,
+    /// CONSOLE_HEARTBEAT (console -> controller): the console is alive.
+    ConsoleHeartbeat = 0x46,
     /// TELEMETRY (controller -> console).
     Telemetry = 0x50,
     /// EVENT (controller -> console).
@@ -215,7 +217,7 @@ impl<'a> Message<'a> {
             0x10..=0x19 => Self::RobotCommand(robot::Command::parse(t, p)?),
             0x20..=0x22 => Self::RobotReply(robot::Reply::parse(t, p)?),
             0x30 => Self::Sensor(sensor::ErgoSample::parse(t, p)?),
-            0x40..=0x45 => Self::Console(console::ConsoleCommand::parse(t, p)?),
+            0x40..=0x46 => Self::Console(console::ConsoleCommand::parse(t, p)?),
             0x50..=0x54 => Self::Controller(console::ControllerMessage::parse(t, p)?),
             _ => Self::Stream(stream::StreamMessage::parse(t, p)?),
         })

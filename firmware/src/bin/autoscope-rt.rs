@@ -4,8 +4,12 @@
 //! stream over TCP, and runs the control cycle at a fixed period. On SIGINT/SIGTERM, a closed
 //! port or any error it sends STOP, waits for the robot's ACK, and exits with a clear message.
 //!
-//! Exit codes: 0 stopped on a signal with STOP acknowledged; 1 stopped after an error (STOP
-//! sent); 2 bad arguments or configuration; 3 a port or the stream address could not be opened.
+//! A panic in the control loop is caught: the robot is sent STOP as after any error.
+//!
+//! Exit codes: 0 stopped on a signal with STOP acknowledged; 1 stopped after an error, a panic
+//! or without a STOP acknowledgement (STOP sent); 2 bad arguments or configuration (including a
+//! recording file that exists without `--force`); 3 a port or the stream address could not be
+//! opened.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -37,9 +41,14 @@ struct Args {
     #[arg(long)]
     listen: Option<String>,
     /// Record every cycle's inputs and outputs (crash-safe log, docs/recording.md) for
-    /// `autoscope replay FILE`. Frames are recorded whole: meant for test sessions.
+    /// `autoscope replay FILE`. Frames are recorded whole: meant for test sessions. An
+    /// existing file is not overwritten without --force. The file is synced to disk once a
+    /// second and at exit.
     #[arg(long)]
     record: Option<PathBuf>,
+    /// Overwrite the --record file if it exists.
+    #[arg(long, requires = "record")]
+    force: bool,
 }
 
 fn main() -> ExitCode {
@@ -135,6 +144,16 @@ fn main() -> ExitCode {
         slot,
         cfg.period_us,
     );
+    if let Some(path) = &args.record
+        && path.exists()
+        && !args.force
+    {
+        eprintln!(
+            "autoscope-rt: {} exists; give --force to overwrite it",
+            path.display()
+        );
+        return ExitCode::from(2);
+    }
     if let Some(path) = &args.record {
         let started = RecordWriter::create(path, Role::Controller).and_then(|w| {
             let base = std::fs::canonicalize(&base).unwrap_or(base.clone());
@@ -147,11 +166,16 @@ fn main() -> ExitCode {
         }
         eprintln!("autoscope-rt: recording every cycle to {}", path.display());
     }
-    let result = rt.run(&stop);
+    let end = rt.run_guarded(&stop, Duration::from_millis(500));
+    let (result, acked) = (end.result, end.stop_acknowledged);
     if let Some(e) = rt.recording_error() {
         eprintln!("autoscope-rt: warning: the recording stopped: {e}");
     }
-    let acked = rt.stop_robot(Duration::from_millis(500));
+    if let Some(w) = rt.recorder()
+        && let Err(e) = w.sync()
+    {
+        eprintln!("autoscope-rt: warning: cannot sync the recording: {e}");
+    }
     let misses = rt.deadline_misses;
     match result {
         Ok(()) if acked => {

@@ -12,6 +12,7 @@ use serde::Deserialize;
 use std::vec::Vec;
 
 use crate::cycle::{ControllerConfig, ViewMode};
+use crate::safety::ConsoleLossPolicy;
 use crate::track::{ColorClass, InterestRule, MAX_CLASSES, PixelAspect, Range8, TrackConfig};
 
 /// A TOML colour class: inclusive `[lo, hi]` per channel.
@@ -215,6 +216,12 @@ struct Safety {
     max_frame_age_periods: Option<u32>,
     resume_frames: Option<u32>,
     max_move_ms: Option<u64>,
+    move_rest_ms: Option<u64>,
+    stop_ack_timeout_ms: Option<u64>,
+    console_timeout_ms: Option<u64>,
+    console_loss: Option<String>,
+    settle_ms: Option<u64>,
+    drift_tolerance: Option<i32>,
     limits: Option<Limits>,
 }
 
@@ -366,6 +373,36 @@ pub fn parse_rt_config(text: &str, base: &Path) -> Result<RtConfig, RtConfigErro
         if let Some(x) = s.max_move_ms {
             c.safety.max_move_us = range("safety.max_move_ms", x, 100, 30_000)? * 1000;
         }
+        if let Some(x) = s.move_rest_ms {
+            c.safety.move_rest_us = range("safety.move_rest_ms", x, 100, 10_000)? * 1000;
+        }
+        if let Some(x) = s.stop_ack_timeout_ms {
+            c.safety.stop_ack_timeout_us =
+                range("safety.stop_ack_timeout_ms", x, 10, 5_000)? * 1000;
+        }
+        if let Some(x) = s.console_timeout_ms {
+            c.safety.console_timeout_us =
+                range("safety.console_timeout_ms", x, 100, 60_000)? * 1000;
+        }
+        if let Some(p) = s.console_loss.as_deref() {
+            c.safety.console_loss = match p {
+                "hold" => ConsoleLossPolicy::Hold,
+                "continue" => ConsoleLossPolicy::Continue,
+                other => {
+                    return Err(err(
+                        "safety.console_loss",
+                        other,
+                        "\"hold\" or \"continue\"",
+                    ));
+                }
+            };
+        }
+        if let Some(x) = s.settle_ms {
+            c.safety.settle_us = range("safety.settle_ms", x, 50, 5_000)? * 1000;
+        }
+        if let Some(x) = s.drift_tolerance {
+            c.safety.drift_tolerance = range("safety.drift_tolerance", x, 10, 10_000)?;
+        }
         if let Some(l) = s.limits {
             let pair = |key: &str, v: Option<[i32; 2]>, cur: (i32, i32)| match v {
                 None => Ok(cur),
@@ -414,6 +451,8 @@ pub fn parse_rt_config(text: &str, base: &Path) -> Result<RtConfig, RtConfigErro
         })?;
         c.wells = wells;
     }
+    // The supervisor caps every move at the configured maximum speed.
+    c.safety.max_speed = c.control.max_speed;
     c.control
         .validate()
         .map_err(|e| err(e.key, e.value, format!("{}..={}", e.min, e.max)))?;

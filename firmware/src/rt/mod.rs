@@ -2,8 +2,12 @@
 //! fixed-period loop and the safe shutdown. `src/bin/autoscope-rt.rs` is a thin `main` around
 //! it; the HIL tests drive the same [`Runtime`] over in-memory or pseudo-terminal ports.
 //!
-//! The loop thread allocates nothing per cycle: every buffer is made at start-up, frames are
-//! handed over from the stream thread by swapping two preallocated buffers.
+//! The loop thread allocates nothing per cycle and never waits for another thread: every
+//! buffer is made at start-up, and frames are handed over from the stream thread through a
+//! triple buffer (the stream thread fills one buffer while the loop reads another; neither
+//! ever holds a lock the other needs). Between cycles the loop polls the serial links every
+//! [`POLL_US`], so replies are stamped on arrival and a stop condition (e-stop, robot silence,
+//! robot fault) is acted on within a poll, not at the next frame.
 
 extern crate std;
 
@@ -15,9 +19,11 @@ use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::string::String;
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::{Arc, Mutex};
+
 use std::time::{Duration, Instant};
 use std::vec;
 use std::vec::Vec;
+use triple_buffer::{Input, Output, TripleBuffer};
 
 use autoscope_protocol::robot::{Command, Reply};
 use autoscope_protocol::stream::{FrameAssembler, FrameHeader, Layout, PixelFormat};
@@ -33,11 +39,20 @@ use crate::record::{RecordError, RecordKind, RecordWriter};
 /// Stream of the controller's PCG32 generator (its seed comes from the configuration).
 pub const RNG_STREAM: u64 = 0x0a02_bdbf_7bb3_c0a7;
 
+/// The loop polls its serial links this often between cycles, us.
+pub const POLL_US: u64 = 1_000;
+
 /// Bytes of a `Cycle` record written by the runtime: cycle: u32, now_us: u64, then the timing
 /// the node reports in this cycle's telemetry (cycle_us: u32, deadline_misses: u32,
-/// frames_dropped: u32), then the arrival time of this cycle's frame on the controller clock
-/// (frame_us: u64, `u64::MAX` when there is none). All little-endian.
-pub const CYCLE_RECORD_LEN: usize = 4 + 8 + 4 + 4 + 4 + 8;
+/// frames_dropped: u32), then the capture time of this cycle's frame on the controller clock
+/// (frame_us: u64, `u64::MAX` when there is none), then the check horizon passed to the cycle
+/// (horizon_us: u64). All little-endian. Records of [`CYCLE_RECORD_LEN_V1`] bytes (no horizon)
+/// are read with a horizon of 0.
+pub const CYCLE_RECORD_LEN: usize = 4 + 8 + 4 + 4 + 4 + 8 + 8;
+/// Length of a `Cycle` record before the horizon was recorded.
+pub const CYCLE_RECORD_LEN_V1: usize = 4 + 8 + 4 + 4 + 4 + 8;
+/// Bytes of a `Poll` record: now_us: u64, horizon_us: u64, little-endian.
+pub const POLL_RECORD_LEN: usize = 16;
 
 /// A `Cycle` record's fields (see [`CYCLE_RECORD_LEN`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -52,8 +67,10 @@ pub struct CycleRecord {
     pub deadline_misses: u32,
     /// Frames dropped so far.
     pub frames_dropped: u32,
-    /// Arrival time of this cycle's frame (controller clock), if one was taken.
+    /// Capture time of this cycle's frame (controller clock), if one was taken.
     pub frame_us: Option<u64>,
+    /// The check horizon passed to the cycle, us.
+    pub horizon_us: u64,
 }
 
 impl CycleRecord {
@@ -66,12 +83,18 @@ impl CycleRecord {
         b[16..20].copy_from_slice(&self.deadline_misses.to_le_bytes());
         b[20..24].copy_from_slice(&self.frames_dropped.to_le_bytes());
         b[24..32].copy_from_slice(&self.frame_us.unwrap_or(u64::MAX).to_le_bytes());
+        b[32..40].copy_from_slice(&self.horizon_us.to_le_bytes());
         b
     }
 
     /// Parses a record payload (`None` if its length is wrong).
     pub fn from_bytes(b: &[u8]) -> Option<Self> {
-        let b: &[u8; CYCLE_RECORD_LEN] = b.try_into().ok()?;
+        let mut full = [0u8; CYCLE_RECORD_LEN];
+        match b.len() {
+            CYCLE_RECORD_LEN | CYCLE_RECORD_LEN_V1 => full[..b.len()].copy_from_slice(b),
+            _ => return None,
+        }
+        let b = &full;
         let u32_at = |i: usize| u32::from_le_bytes([b[i], b[i + 1], b[i + 2], b[i + 3]]);
         let u64_at = |i: usize| {
             let mut a = [0u8; 8];
@@ -86,6 +109,39 @@ impl CycleRecord {
             deadline_misses: u32_at(16),
             frames_dropped: u32_at(20),
             frame_us: (frame_us != u64::MAX).then_some(frame_us),
+            horizon_us: u64_at(32),
+        })
+    }
+}
+
+/// A `Poll` record's fields (see [`POLL_RECORD_LEN`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PollRecord {
+    /// The time passed to the poll.
+    pub now_us: u64,
+    /// The check horizon passed to it.
+    pub horizon_us: u64,
+}
+
+impl PollRecord {
+    /// The record payload.
+    pub fn to_bytes(&self) -> [u8; POLL_RECORD_LEN] {
+        let mut b = [0u8; POLL_RECORD_LEN];
+        b[..8].copy_from_slice(&self.now_us.to_le_bytes());
+        b[8..].copy_from_slice(&self.horizon_us.to_le_bytes());
+        b
+    }
+
+    /// Parses a record payload (`None` if its length is wrong).
+    pub fn from_bytes(b: &[u8]) -> Option<Self> {
+        let b: &[u8; POLL_RECORD_LEN] = b.try_into().ok()?;
+        let mut a = [0u8; 8];
+        a.copy_from_slice(&b[..8]);
+        let now_us = u64::from_le_bytes(a);
+        a.copy_from_slice(&b[8..]);
+        Some(Self {
+            now_us,
+            horizon_us: u64::from_le_bytes(a),
         })
     }
 }
@@ -141,6 +197,7 @@ pub struct StreamStats {
     pub malformed: AtomicU32,
 }
 
+#[derive(Clone)]
 struct Slot {
     header: Option<FrameHeader>,
     arrived: Option<Instant>,
@@ -148,51 +205,67 @@ struct Slot {
     seq: u64,
 }
 
-/// The newest complete frame, handed from the stream thread to the loop by buffer swap.
+/// The newest complete frame, handed from the stream thread to the loop through a triple
+/// buffer. The stream thread locks only the input end and the loop only the output end, so
+/// the loop never waits for a frame being copied (no priority inversion): it takes the newest
+/// published buffer by swapping it with its own.
 pub struct FrameSlot {
-    inner: Mutex<Slot>,
+    input: Mutex<Input<Slot>>,
+    output: Mutex<Output<Slot>>,
     /// Stream counters.
     pub stats: StreamStats,
     max_bytes: usize,
 }
 
 impl FrameSlot {
-    /// A slot for frames up to `max_bytes` of payload.
+    /// A slot for frames up to `max_bytes` of payload (three buffers of that size).
     pub fn new(max_bytes: usize) -> Arc<Self> {
+        let (input, output) = TripleBuffer::new(&Slot {
+            header: None,
+            arrived: None,
+            buf: Vec::with_capacity(max_bytes),
+            seq: 0,
+        })
+        .split();
         Arc::new(Self {
-            inner: Mutex::new(Slot {
-                header: None,
-                arrived: None,
-                buf: Vec::with_capacity(max_bytes),
-                seq: 0,
-            }),
+            input: Mutex::new(input),
+            output: Mutex::new(output),
             stats: StreamStats::default(),
             max_bytes,
         })
     }
 
-    /// Publishes a complete, verified frame.
+    /// Publishes a complete, verified frame (from one publishing thread at a time).
     pub fn publish(&self, header: FrameHeader, payload: &[u8]) {
-        if let Ok(mut s) = self.inner.lock() {
+        if let Ok(mut input) = self.input.lock() {
+            // Publication counter (one publisher): a reader compares counters.
+            let next = u64::from(self.stats.frames.load(Ordering::Relaxed)) + 1;
+            let s = input.input_buffer_mut();
             s.buf.clear();
             s.buf.extend_from_slice(payload);
             s.header = Some(header);
             s.arrived = Some(Instant::now());
-            s.seq += 1;
+            s.seq = next;
+            input.publish();
         }
         self.stats.frames.fetch_add(1, Ordering::Relaxed);
     }
 
     /// If a frame newer than `seen` is there, swaps it into `buf` and returns it with its
-    /// arrival time (`seen` is the slot's publication counter; start from 0).
+    /// arrival time (`seen` is the slot's publication counter; start from 0). Never waits: if
+    /// another reader holds the output end, it returns `None`.
     pub fn take_newer(&self, seen: &mut u64, buf: &mut Vec<u8>) -> Option<(FrameHeader, Instant)> {
-        let mut s = self.inner.lock().ok()?;
-        if s.seq == *seen {
+        let mut out = self.output.try_lock().ok()?;
+        out.update();
+        let s = out.output_buffer_mut();
+        if s.seq == *seen || s.header.is_none() {
             return None;
         }
         *seen = s.seq;
         std::mem::swap(&mut s.buf, buf);
-        Some((s.header?, s.arrived?))
+        // The buffer given back is the reader's old one: a later take of the same
+        // publication would read it, so mark it taken.
+        s.header.take().zip(s.arrived)
     }
 }
 
@@ -270,12 +343,24 @@ pub enum RtError {
         /// The I/O error.
         error: io::Error,
     },
+    /// The loop panicked (a defect); the robot was sent STOP.
+    Panic(String),
+}
+
+/// How [`Runtime::run_guarded`] ended.
+#[derive(Debug)]
+pub struct RunEnd {
+    /// What ended the loop.
+    pub result: Result<(), RtError>,
+    /// Whether the robot acknowledged the final STOP.
+    pub stop_acknowledged: bool,
 }
 
 impl std::fmt::Display for RtError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Self::Port { link, error } => write!(f, "{link} port failed: {error}"),
+            Self::Panic(what) => write!(f, "the control loop panicked: {what}"),
         }
     }
 }
@@ -289,6 +374,36 @@ pub struct CycleReport {
     pub compute_us: u32,
     /// A new frame was used.
     pub new_frame: bool,
+}
+
+/// Capture times of a window of frames against their arrival: the smallest difference is the
+/// transport latency, and a frame whose difference is larger than that arrived late by the
+/// excess (a host or capture card that delays or re-sends old images).
+struct LatencyWindow {
+    offsets: std::collections::VecDeque<i128>,
+    capacity: usize,
+}
+
+impl LatencyWindow {
+    fn new(capacity: usize) -> Self {
+        Self {
+            offsets: std::collections::VecDeque::with_capacity(capacity),
+            capacity,
+        }
+    }
+
+    /// The capture time of a frame on the controller clock: its host capture time plus the
+    /// smallest arrival - capture difference of the window (never later than its arrival).
+    fn capture_on_controller(&mut self, capture_us: u64, arrival_us: u64) -> u64 {
+        let offset = i128::from(arrival_us) - i128::from(capture_us);
+        if self.offsets.len() == self.capacity {
+            self.offsets.pop_front();
+        }
+        self.offsets.push_back(offset);
+        let min = self.offsets.iter().copied().min().unwrap_or(offset);
+        let t = i128::from(capture_us) + min;
+        t.clamp(0, i128::from(arrival_us)) as u64
+    }
 }
 
 /// The runtime: the node, its ports, and preallocated buffers.
@@ -319,6 +434,10 @@ pub struct Runtime<'m, R: rand_core::RngCore> {
     cycles: u32,
     /// The timing last passed to the node (reported in the next telemetry).
     timing: (u32, u32, u32),
+    /// The longest compute time seen, us (capped at the period): how long the links go
+    /// unpolled while a cycle runs.
+    worst_compute_us: u64,
+    latency: LatencyWindow,
     recorder: Option<RecordWriter>,
     recording_error: Option<RecordError>,
 }
@@ -357,20 +476,25 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
             stop_decoder: Box::new(FrameDecoder::new()),
             cycles: 0,
             timing: (0, 0, 0),
+            worst_compute_us: 0,
+            latency: LatencyWindow::new(128),
             recorder: None,
             recording_error: None,
         }
     }
 
-    /// Records every following cycle's inputs and outputs into `writer` for `autoscope
-    /// replay`: first the configuration text (`Config`), the directory its relative paths are
-    /// resolved against (`Note`, [`CONFIG_BASE_NOTE`]) and the seed (`Seed`); then per cycle a
-    /// `Cycle` record ([`CycleRecord`]), the bytes read from each link (`RobotRx`, `SensorRx`,
-    /// `ConsoleRx`, when any), the frame taken (`Frame`: FRAME_HEADER payload, then the
-    /// pixels), and the bytes written (`RobotTx`, `ConsoleTx`, one record each, possibly
-    /// empty). Recording does file I/O in the loop (a whole frame per cycle): it is meant for
-    /// test sessions and bench work, not for a deadline-critical deployment. A write error
-    /// stops the recording (see [`Runtime::recording_error`]), never the control.
+    /// Records every following poll's and cycle's inputs and outputs into `writer` for
+    /// `autoscope replay`: first the configuration text (`Config`), the directory its relative
+    /// paths are resolved against (`Note`, [`CONFIG_BASE_NOTE`]) and the seed (`Seed`); then
+    /// per poll a `Poll` record ([`PollRecord`]), the bytes read from each link (`RobotRx`,
+    /// `SensorRx`, `ConsoleRx`, when any) and the STOP it sent (`RobotTx`, possibly empty);
+    /// per cycle a `Cycle` record ([`CycleRecord`]), the frame taken (`Frame`: FRAME_HEADER
+    /// payload, then the pixels), and the bytes written (`RobotTx`, `ConsoleTx`, one record
+    /// each, possibly empty). Records are written after the commands they record were sent,
+    /// so file I/O never delays a command of the same poll or cycle; it still runs on the
+    /// loop thread between them (a whole frame per cycle), so recording is meant for test
+    /// sessions and bench work. A write error stops the recording (see
+    /// [`Runtime::recording_error`]), never the control.
     pub fn record_to(
         &mut self,
         mut writer: RecordWriter,
@@ -419,24 +543,73 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
         Ok(n)
     }
 
-    /// One cycle at controller time `now_us`; allocates nothing.
-    pub fn cycle(&mut self, now_us: u64) -> Result<CycleReport, RtError> {
-        let t0 = Instant::now();
+    /// Reads every link and lets the supervisor act on what arrived; a STOP it asks for is
+    /// written to the robot at once. `horizon_us` is the longest time until the next poll.
+    pub fn poll(&mut self, now_us: u64, horizon_us: u64) -> Result<(), RtError> {
         let nr = Self::read_link(self.robot.as_mut(), &mut self.rx_robot, "robot")?;
         let nc = Self::read_link(self.console.as_mut(), &mut self.rx_console, "console")?;
         let ns = match self.sensor.as_mut() {
             Some(p) => Self::read_link(p.as_mut(), &mut self.rx_sensor, "sensor")?,
             None => 0,
         };
+        let n = self.node.poll(
+            now_us,
+            LinkBytes {
+                robot: &self.rx_robot[..nr],
+                sensor: &self.rx_sensor[..ns],
+                console: &self.rx_console[..nc],
+            },
+            horizon_us,
+            &mut self.tx_robot,
+        );
+        if n > 0 {
+            self.robot
+                .write_bytes(&self.tx_robot[..n])
+                .map_err(|error| RtError::Port {
+                    link: "robot",
+                    error,
+                })?;
+        }
+        if self.recorder.is_some() {
+            let (w, e) = (&mut self.recorder, &mut self.recording_error);
+            let rec = PollRecord { now_us, horizon_us }.to_bytes();
+            record(w, e, RecordKind::Poll, now_us, &[&rec]);
+            for (kind, bytes) in [
+                (RecordKind::RobotRx, &self.rx_robot[..nr]),
+                (RecordKind::SensorRx, &self.rx_sensor[..ns]),
+                (RecordKind::ConsoleRx, &self.rx_console[..nc]),
+            ] {
+                if !bytes.is_empty() {
+                    record(w, e, kind, now_us, &[bytes]);
+                }
+            }
+            record(w, e, RecordKind::RobotTx, now_us, &[&self.tx_robot[..n]]);
+        }
+        Ok(())
+    }
+
+    /// One cycle at controller time `now_us`; allocates nothing. The links are polled first
+    /// (stop conditions acted on before the vision stages), then the newest frame is taken
+    /// and the controller steps.
+    pub fn cycle(&mut self, now_us: u64) -> Result<CycleReport, RtError> {
+        let t0 = Instant::now();
+        // While this cycle computes, nothing polls the links: the supervisor looks that far
+        // ahead.
+        let horizon_us = self.worst_compute_us + POLL_US;
+        self.poll(now_us, horizon_us)?;
         let newer = self.slot.take_newer(&mut self.seen, &mut self.frame_buf);
         let (w, h) = {
             let c = self.node.controller.config();
             (c.eye_width, c.eye_height)
         };
         let mut frame = None;
-        let frame_us =
-            newer.map(|(_, a)| a.saturating_duration_since(self.start).as_micros() as u64);
-        if let (Some((hdr, _)), Some(ts)) = (newer, frame_us) {
+        let mut frame_us = None;
+        if let Some((hdr, arrived)) = newer {
+            let arrival_us = arrived.saturating_duration_since(self.start).as_micros() as u64;
+            let ts = self
+                .latency
+                .capture_on_controller(hdr.timestamp_us, arrival_us);
+            frame_us = Some(ts);
             frame = frame_views(&hdr, &self.frame_buf, &mut self.depth_buf, w, h, ts);
             if frame.is_none() {
                 self.frames_unusable = self.frames_unusable.saturating_add(1);
@@ -446,45 +619,12 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
             + self.slot.stats.malformed.load(Ordering::Relaxed)
             + self.frames_unusable;
         let new_frame = frame.is_some();
-        if let Some(w) = self.recorder.as_mut() {
-            let rec = CycleRecord {
-                cycle: self.cycles,
-                now_us,
-                cycle_us: self.timing.0,
-                deadline_misses: self.timing.1,
-                frames_dropped: self.timing.2,
-                frame_us,
-            };
-            let links = [
-                (RecordKind::RobotRx, &self.rx_robot[..nr]),
-                (RecordKind::SensorRx, &self.rx_sensor[..ns]),
-                (RecordKind::ConsoleRx, &self.rx_console[..nc]),
-            ];
-            let mut result = w.write_at(RecordKind::Cycle as u8, now_us, &rec.to_bytes());
-            for (kind, bytes) in links {
-                if result.is_ok() && !bytes.is_empty() {
-                    result = w.write_at(kind as u8, now_us, bytes);
-                }
-            }
-            if result.is_ok()
-                && let Some((hdr, _)) = newer
-            {
-                let parts: [&[u8]; 2] = [&hdr.to_bytes(), &self.frame_buf];
-                result = w.write_parts_at(RecordKind::Frame as u8, now_us, &parts);
-            }
-            if let Err(e) = result {
-                self.recorder = None;
-                self.recording_error = Some(e);
-            }
-        }
+        let timing = self.timing;
         let out = self.node.cycle(
             now_us,
             frame,
-            LinkBytes {
-                robot: &self.rx_robot[..nr],
-                sensor: &self.rx_sensor[..ns],
-                console: &self.rx_console[..nc],
-            },
+            LinkBytes::default(),
+            horizon_us,
             &mut self.tx_robot,
             &mut self.tx_console,
         );
@@ -500,50 +640,108 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
                 link: "console",
                 error,
             })?;
-        let (rl, cl) = (out.robot_len, out.console_len);
-        let (tx_robot, tx_console) = (&self.tx_robot, &self.tx_console);
-        if let Some(w) = self.recorder.as_mut() {
-            let result = w
-                .write_at(RecordKind::RobotTx as u8, now_us, &tx_robot[..rl])
-                .and_then(|()| w.write_at(RecordKind::ConsoleTx as u8, now_us, &tx_console[..cl]));
-            if let Err(e) = result {
-                self.recorder = None;
-                self.recording_error = Some(e);
-            }
-        }
         let compute_us = t0.elapsed().as_micros().min(u32::MAX as u128) as u32;
+        if self.recorder.is_some() {
+            let (w, e) = (&mut self.recorder, &mut self.recording_error);
+            let rec = CycleRecord {
+                cycle: self.cycles,
+                now_us,
+                cycle_us: timing.0,
+                deadline_misses: timing.1,
+                frames_dropped: timing.2,
+                frame_us,
+                horizon_us,
+            }
+            .to_bytes();
+            record(w, e, RecordKind::Cycle, now_us, &[&rec]);
+            if let Some((hdr, _)) = newer {
+                let parts: [&[u8]; 2] = [&hdr.to_bytes(), &self.frame_buf];
+                record(w, e, RecordKind::Frame, now_us, &parts);
+            }
+            let robot = &self.tx_robot[..out.robot_len];
+            record(w, e, RecordKind::RobotTx, now_us, &[robot]);
+            let console = &self.tx_console[..out.console_len];
+            record(w, e, RecordKind::ConsoleTx, now_us, &[console]);
+        }
         if u64::from(compute_us) > self.period_us {
             self.deadline_misses = self.deadline_misses.saturating_add(1);
         }
+        self.worst_compute_us = self
+            .worst_compute_us
+            .max(u64::from(compute_us))
+            .min(self.period_us);
         self.timing = (compute_us, self.deadline_misses, dropped);
         self.node
             .set_timing(compute_us, self.deadline_misses, dropped);
         self.cycles = self.cycles.wrapping_add(1);
         Ok(CycleReport {
-            command: out.outputs.robot.0,
+            command: out.outputs.robot.command(),
             compute_us,
             new_frame,
         })
     }
 
-    /// Runs at a fixed period until `stop` is set or a port fails.
+    /// Runs at a fixed period until `stop` is set or a port fails, polling the links every
+    /// [`POLL_US`] between cycles.
     pub fn run(&mut self, stop: &AtomicBool) -> Result<(), RtError> {
         let period = Duration::from_micros(self.period_us);
+        let poll = Duration::from_micros(POLL_US);
         let mut next = Instant::now();
+        let mut synced = Instant::now();
         while !stop.load(Ordering::Relaxed) {
             let now = self.now_us();
             self.cycle(now)?;
             next += period;
+            // The recording's sync policy: to the disk once a second, between cycles.
+            if synced.elapsed() >= Duration::from_secs(1) {
+                synced = Instant::now();
+                if let Some(w) = self.recorder.as_mut()
+                    && let Err(e) = w.sync()
+                {
+                    self.recorder = None;
+                    self.recording_error = Some(e);
+                }
+            }
             let now = Instant::now();
             if now > next {
                 // Late: count it and re-anchor instead of bursting to catch up.
                 self.deadline_misses = self.deadline_misses.saturating_add(1);
                 next = now;
-            } else {
-                std::thread::sleep(next - now);
+            }
+            loop {
+                let now = Instant::now();
+                if now >= next || stop.load(Ordering::Relaxed) {
+                    break;
+                }
+                std::thread::sleep(poll.min(next - now));
+                let t = self.now_us();
+                self.poll(t, POLL_US)?;
             }
         }
         Ok(())
+    }
+
+    /// [`Runtime::run`], and whatever ends it (stop, port error, or a panic anywhere in the
+    /// loop), then the safe stop: STOP until acknowledged or `stop_timeout` passes. A panic is
+    /// returned as [`RtError::Panic`] after the STOP went out.
+    pub fn run_guarded(&mut self, stop: &AtomicBool, stop_timeout: Duration) -> RunEnd {
+        let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| self.run(stop)));
+        let result = match result {
+            Ok(r) => r,
+            Err(payload) => {
+                let what = payload
+                    .downcast_ref::<&str>()
+                    .map(|s| String::from(*s))
+                    .or_else(|| payload.downcast_ref::<String>().cloned())
+                    .unwrap_or_else(|| String::from("(no message)"));
+                Err(RtError::Panic(what))
+            }
+        };
+        let stop_acknowledged = self.stop_robot(stop_timeout);
+        RunEnd {
+            result,
+            stop_acknowledged,
+        }
     }
 
     /// Sends STOP every 10 ms until the robot acknowledges one or `timeout` passes; returns
@@ -583,6 +781,22 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
             }
         }
         false
+    }
+}
+
+/// Writes one record; a write error ends the recording (never the control).
+fn record(
+    writer: &mut Option<RecordWriter>,
+    error: &mut Option<RecordError>,
+    kind: RecordKind,
+    time_us: u64,
+    parts: &[&[u8]],
+) {
+    if let Some(w) = writer.as_mut()
+        && let Err(e) = w.write_parts_at(kind as u8, time_us, parts)
+    {
+        *writer = None;
+        *error = Some(e);
     }
 }
 

@@ -189,6 +189,12 @@ pub fn event_name(c: EventCode) -> &'static str {
         EventCode::DeadlineMiss => "deadline_miss",
         EventCode::FrameRejected => "frame_rejected",
         EventCode::SensorRestored => "sensor_restored",
+        EventCode::UncommandedMotion => "uncommanded_motion",
+        EventCode::StopNotAcknowledged => "stop_not_acknowledged",
+        EventCode::ClockBackwards => "clock_backwards",
+        EventCode::ConsoleLost => "console_lost",
+        EventCode::ConsoleRestored => "console_restored",
+        EventCode::FrameRepeated => "frame_repeated",
     }
 }
 

@@ -112,6 +112,7 @@ pub fn samples() -> Vec<(&'static str, Message<'static>, u16)> {
             Console(ConsoleCommand::StatusRequest),
             6,
         ),
+        ("CONSOLE_HEARTBEAT", Console(ConsoleCommand::Heartbeat), 7),
         (
             "TELEMETRY",
             Controller(ControllerMessage::Telemetry(telemetry)),
