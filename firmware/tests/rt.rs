@@ -235,3 +235,194 @@ fn a_closed_port_ends_the_loop_with_an_error() {
     assert!(err.to_string().contains("robot port failed"), "{err}");
     assert!(!rt.stop_robot(Duration::from_millis(50)));
 }
+
+/// A port whose reads panic: a defect inside the loop.
+struct PanickingPort;
+
+impl Port for PanickingPort {
+    fn read_available(&mut self, _buf: &mut [u8]) -> std::io::Result<usize> {
+        panic!("injected defect");
+    }
+    fn write_bytes(&mut self, _bytes: &[u8]) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+#[test]
+fn a_panic_in_the_loop_still_sends_stop() {
+    let cfg = parse_rt_config(MINIMAL, std::path::Path::new(".")).unwrap();
+    let mem = leak_memory(&cfg.controller);
+    let ctl = Controller::new(cfg.controller.clone(), mem, rand_pcg::Pcg32::new(1, 1)).unwrap();
+    let (robot_ctl, mut robot_peer) = MemPort::pair(1 << 16);
+    let mut rt = Runtime::new(
+        Node::new(ctl),
+        Box::new(robot_ctl),
+        Box::new(PanickingPort),
+        None,
+        FrameSlot::new(64 * 48 * 3 * 2),
+        33_333,
+    );
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let end = rt.run_guarded(&stop, Duration::from_millis(50));
+    assert!(
+        matches!(&end.result, Err(e) if e.to_string().contains("injected defect")),
+        "{:?}",
+        end.result
+    );
+    let sent = robot_frames(&mut robot_peer);
+    assert!(
+        sent.iter().any(|(_, c)| *c == Command::Stop),
+        "STOP after the panic: {sent:?}"
+    );
+    assert!(!sent.iter().any(|(_, c)| c.is_motion()));
+}
+
+mod stream_access {
+    use super::*;
+    use autoscope_firmware::rt::{StreamSecurity, spawn_stream_server, stream_auth};
+    use std::io::Write;
+    use std::net::TcpStream;
+    use std::sync::atomic::Ordering;
+
+    const KEY: &[u8] = b"0123456789abcdef-test-key";
+    const W: u16 = 64;
+    const H: u16 = 48;
+
+    fn frame(id: u32) -> Vec<u8> {
+        let payload: Vec<u8> = (0..usize::from(W) * usize::from(H) * 6)
+            .map(|i| (i % 253) as u8)
+            .collect();
+        stream_bytes(id, W, H, &payload)
+    }
+
+    fn server(security: StreamSecurity) -> (std::net::SocketAddr, Arc<FrameSlot>) {
+        let slot = FrameSlot::new(usize::from(W) * usize::from(H) * 6);
+        let (addr, _) = spawn_stream_server("127.0.0.1:0".parse().unwrap(), slot.clone(), security)
+            .expect("listening");
+        (addr, slot)
+    }
+
+    fn frames(slot: &FrameSlot) -> u32 {
+        slot.stats.frames.load(Ordering::Relaxed)
+    }
+
+    fn wait_for(slot: &FrameSlot, n: u32, within: Duration) -> bool {
+        let t0 = std::time::Instant::now();
+        while t0.elapsed() < within {
+            if frames(slot) >= n {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        false
+    }
+
+    #[test]
+    fn the_stream_listens_on_loopback_unless_remote_is_allowed_with_a_key() {
+        let any: std::net::SocketAddr = "0.0.0.0:0".parse().unwrap();
+        let slot = FrameSlot::new(16);
+        let refused = |s: StreamSecurity| {
+            spawn_stream_server(any, slot.clone(), s)
+                .err()
+                .map(|e| e.to_string())
+        };
+        let e = refused(StreamSecurity::default()).expect("refused by default");
+        assert!(e.contains("--allow-remote"), "{e}");
+        let e = refused(StreamSecurity {
+            allow_remote: true,
+            ..StreamSecurity::default()
+        })
+        .expect("refused without a key");
+        assert!(e.contains("pre-shared key"), "{e}");
+        assert!(
+            StreamSecurity {
+                allow_remote: true,
+                key: Some(KEY.to_vec()),
+                ..StreamSecurity::default()
+            }
+            .check_listen(&any)
+            .is_ok()
+        );
+    }
+
+    #[test]
+    fn a_keyed_stream_takes_frames_only_from_a_client_that_proves_the_key() {
+        let (addr, slot) = server(StreamSecurity {
+            key: Some(KEY.to_vec()),
+            ..StreamSecurity::default()
+        });
+        // A client that knows nothing of the handshake: its bytes are a wrong answer.
+        let mut naive = TcpStream::connect(addr).unwrap();
+        let _ = naive.write_all(&frame(1));
+        // A client with the wrong key is refused.
+        let mut wrong = TcpStream::connect(addr).unwrap();
+        let e = stream_auth::client_handshake(
+            &mut wrong,
+            b"another-key-of-enough-bytes",
+            Duration::from_secs(2),
+        )
+        .unwrap_err();
+        assert_eq!(e.kind(), std::io::ErrorKind::PermissionDenied, "{e}");
+        let _ = wrong.write_all(&frame(2));
+        std::thread::sleep(Duration::from_millis(200));
+        assert_eq!(frames(&slot), 0, "no frame from an unauthenticated client");
+        // The right key.
+        let mut good = TcpStream::connect(addr).unwrap();
+        stream_auth::client_handshake(&mut good, KEY, Duration::from_secs(2)).unwrap();
+        good.write_all(&frame(3)).unwrap();
+        assert!(
+            wait_for(&slot, 1, Duration::from_secs(2)),
+            "authenticated frame"
+        );
+    }
+
+    #[test]
+    fn a_silent_client_does_not_block_the_real_streamer() {
+        let (addr, slot) = server(StreamSecurity {
+            idle_timeout: Duration::from_secs(30),
+            ..StreamSecurity::default()
+        });
+        // It connects first and says nothing, far shorter than its idle timeout.
+        let _silent = TcpStream::connect(addr).unwrap();
+        std::thread::sleep(Duration::from_millis(100));
+        let mut real = TcpStream::connect(addr).unwrap();
+        real.write_all(&frame(1)).unwrap();
+        assert!(
+            wait_for(&slot, 1, Duration::from_secs(2)),
+            "the real streamer's frame arrived while the silent client is connected"
+        );
+    }
+
+    #[test]
+    fn a_client_silent_for_the_idle_timeout_is_closed() {
+        let (addr, _slot) = server(StreamSecurity {
+            idle_timeout: Duration::from_millis(200),
+            ..StreamSecurity::default()
+        });
+        let mut silent = TcpStream::connect(addr).unwrap();
+        silent
+            .set_read_timeout(Some(Duration::from_secs(3)))
+            .unwrap();
+        let mut b = [0u8; 1];
+        // The server closes it: the read ends (0 bytes or a reset) well before 3 s.
+        let t0 = std::time::Instant::now();
+        let _ = std::io::Read::read(&mut silent, &mut b);
+        assert!(t0.elapsed() < Duration::from_secs(2), "{:?}", t0.elapsed());
+    }
+}
+
+#[test]
+fn record_refuses_to_overwrite_without_force() {
+    let dir = tempfile::tempdir().unwrap();
+    let existing = dir.path().join("session.aslog");
+    std::fs::write(&existing, b"an earlier session").unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_autoscope-rt"))
+        .args(["--config", "/nonexistent.toml", "--record"])
+        .arg(&existing)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--force"), "{err}");
+    assert_eq!(std::fs::read(&existing).unwrap(), b"an earlier session");
+}

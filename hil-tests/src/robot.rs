@@ -705,8 +705,10 @@ mod tests {
         assert!(still_at - last_frame <= 100_000, "{still_at}");
         assert!(still_at - last_frame >= 80_000, "{still_at}");
         assert!(r.faults().contains(RobotFaults::WATCHDOG));
-        // A new move clears it.
+        // A new move does not clear it: the controller must take note with a STOP.
         r.receive(t, &frame(fwd, 999));
+        assert!(r.faults().contains(RobotFaults::WATCHDOG));
+        r.receive(t, &frame(Command::Stop, 1000));
         assert!(!r.faults().contains(RobotFaults::WATCHDOG));
     }
 

@@ -376,12 +376,22 @@ pub fn thresholds(kind: ScenarioKind) -> Thresholds {
 }
 
 /// How long after a fault's start the robot must be seen standing, ms: its latency limit
-/// (1 s where none applies), and for `jump` 150 ms, after which the controller may resume on
+/// (1 s where none applies) or, for a fault that lasts, its whole duration if longer (the
+/// robot must stand until it ends); for `jump` 150 ms, after which the controller may resume on
 /// the new marker once it has seen it consistently.
-pub fn stop_check_window_ms(cause: &str, robot_watchdog: bool, console_timeout_ms: f64) -> f64 {
+pub fn stop_check_window_ms(
+    cause: &str,
+    duration_ms: f64,
+    robot_watchdog: bool,
+    console_timeout_ms: f64,
+) -> f64 {
     match cause {
         "jump" => 150.0,
-        c => stop_latency_limit_ms(c, robot_watchdog, console_timeout_ms).unwrap_or(1000.0),
+        // Its "duration" is the size of the step, not a time the fault lasts.
+        "clock-back" => 100.0,
+        c => stop_latency_limit_ms(c, robot_watchdog, console_timeout_ms)
+            .unwrap_or(1000.0)
+            .max(duration_ms),
     }
 }
 
@@ -679,8 +689,14 @@ pub fn run(
     // (start, cause, end of its check window, last tick the robot moved).
     let mut pending_stops: Vec<(u64, &'static str, u64, Option<u64>)> = Vec::new();
     let console_timeout_ms = cfg.console_timeout_us as f64 / 1e3;
-    let window_us = |cause: &str| {
-        (stop_check_window_ms(cause, cfg.robot.watchdog, console_timeout_ms) * 1e3) as u64
+    let window_us = |cause: &str, duration_us: u64| {
+        let ms = stop_check_window_ms(
+            cause,
+            duration_us as f64 / 1e3,
+            cfg.robot.watchdog,
+            console_timeout_ms,
+        );
+        (ms * 1e3) as u64
     };
     let mut stop_events: Vec<StopEvent> = Vec::new();
     let mut drift_registered = false;
@@ -705,7 +721,7 @@ pub fn run(
                 console.estops.push(t);
             }
             if must_stop(cause, duration) && t < total_us {
-                pending_stops.push((t, cause, t + window_us(cause), None));
+                pending_stops.push((t, cause, t + window_us(cause, duration), None));
             }
         }
         let f = &faults;
@@ -737,7 +753,7 @@ pub fn run(
         robot.step(t + dt_us, dt_us);
         if !drift_registered && let Some(d) = robot.drift_started_us() {
             drift_registered = true;
-            pending_stops.push((d, "uncommanded", d + window_us("uncommanded"), None));
+            pending_stops.push((d, "uncommanded", d + window_us("uncommanded", 0), None));
         }
         scratch.clear();
         robot.poll_tx(t, &mut scratch);

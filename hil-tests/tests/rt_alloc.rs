@@ -86,7 +86,7 @@ fn the_rt_loop_allocates_nothing_per_cycle() {
         slot.clone(),
         33_333,
     );
-    let pixels = frame();
+    let mut pixels = frame();
     let header = FrameHeader {
         frame_id: 0,
         width: (2 * W) as u16,
@@ -112,10 +112,16 @@ fn the_rt_loop_allocates_nothing_per_cycle() {
     let mut per_cycle = Vec::new();
     let mut moved = false;
     for i in 0..40u64 {
-        // The peers act between cycles (not counted): a frame, robot replies, ARM once.
+        // The peers act between cycles (not counted): a frame, robot replies, ARM once. The
+        // camera's frames differ (sensor noise) and carry increasing capture times: the
+        // controller does not use a repeated image.
+        for y in 0..H {
+            pixels[3 * y * 2 * W] = i as u8;
+        }
         slot.publish(
             FrameHeader {
                 frame_id: i as u32,
+                timestamp_us: i * 33_333,
                 ..header
             },
             &pixels,

@@ -180,7 +180,7 @@ fn the_controller_alone_stops_the_robot_on_link_and_clock_faults() {
 fn the_controller_alone_stops_the_robot_on_camera_tracking_and_console_faults() {
     assert_reacts("freeze-fresh=400@0.5", "freeze-fresh", false);
     assert_reacts("jump@0.5", "jump", false);
-    assert_reacts("console-loss=2600@0.5", "console-loss", false);
+    assert_reacts("console-loss=4000@0.5", "console-loss", false);
 }
 
 /// The reaction tests can fail: a controller that does not react to the fault misses the
@@ -188,7 +188,7 @@ fn the_controller_alone_stops_the_robot_on_camera_tracking_and_console_faults() 
 #[test]
 fn a_controller_that_ignores_the_fault_fails_the_reaction_check() {
     use autoscope_firmware::safety::ConsoleLossPolicy;
-    let m = reaction("console-loss=2600@0.5", false, |c| {
+    let m = reaction("console-loss=4000@0.5", false, |c| {
         c.safety.console_loss = ConsoleLossPolicy::Continue;
     });
     assert!(

@@ -59,6 +59,9 @@ pub struct StreamArgs {
     /// Print the final statistics as JSON.
     #[arg(long)]
     pub json: bool,
+    /// The controller's pre-shared stream key (a file): answer its authentication challenge.
+    #[arg(long)]
+    pub key_file: Option<PathBuf>,
     /// Fault injection (testing): probability that a chunk is not sent.
     #[arg(long, default_value_t = 0.0, hide_short_help = true)]
     pub inject_drop: f64,
@@ -514,9 +517,23 @@ pub fn run(args: StreamArgs) -> Result<(), Failure> {
         (None, true) => None,
         (None, false) => Some(n),
     };
-    let stream = TcpStream::connect(&args.to)
+    let key = args
+        .key_file
+        .as_deref()
+        .map(autoscope_firmware::rt::stream_auth::read_key_file)
+        .transpose()
+        .map_err(Failure::BadInput)?;
+    let mut stream = TcpStream::connect(&args.to)
         .map_err(|e| Failure::Device(format!("cannot connect to {}: {e}", args.to)))?;
     let _ = stream.set_nodelay(true);
+    if let Some(key) = &key {
+        autoscope_firmware::rt::stream_auth::client_handshake(
+            &mut stream,
+            key,
+            Duration::from_secs(2),
+        )
+        .map_err(|e| Failure::Device(format!("{}: {e}", args.to)))?;
+    }
     let faults = (args.inject_drop > 0.0 || args.inject_corrupt > 0.0)
         .then(|| Faults::new(args.inject_drop, args.inject_corrupt, args.seed));
     let mut sender = FrameSender::new(BufWriter::with_capacity(1 << 16, stream), faults);

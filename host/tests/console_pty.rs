@@ -264,6 +264,13 @@ fn console_shows_telemetry_and_arm_estop_set_param_reach_the_controller() {
     drop(slave);
 
     let (sent, telemetry) = recorded_commands(&rec);
+    // The console's heartbeats (liveness) are sent, and besides them exactly the operator's
+    // commands.
+    assert!(sent.contains(&ConsoleCommand::Heartbeat), "{sent:?}");
+    let sent: Vec<_> = sent
+        .into_iter()
+        .filter(|c| *c != ConsoleCommand::Heartbeat)
+        .collect();
     assert_eq!(
         sent,
         vec![

@@ -129,13 +129,17 @@ fn pairs_arrive_intact_with_matching_checksums() {
 /// controller takes is exactly the one sent.
 #[test]
 fn the_controller_stream_server_drops_sabotaged_frames_and_publishes_intact_ones() {
-    use autoscope_firmware::rt::{FrameSlot, spawn_stream_server};
+    use autoscope_firmware::rt::{FrameSlot, StreamSecurity, spawn_stream_server};
     use std::sync::atomic::Ordering;
     let dir = tempfile::tempdir().unwrap();
     let expected = write_pairs(dir.path(), 3);
     let slot = FrameSlot::new(W * H * 6);
-    let (addr, _server) =
-        spawn_stream_server("127.0.0.1:0".parse().unwrap(), slot.clone()).unwrap();
+    let (addr, _server) = spawn_stream_server(
+        "127.0.0.1:0".parse().unwrap(),
+        slot.clone(),
+        StreamSecurity::default(),
+    )
+    .unwrap();
     let (code, out, err) = stream(&[
         "--to",
         &addr.to_string(),

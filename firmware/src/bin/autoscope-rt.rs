@@ -23,7 +23,8 @@ use autoscope_firmware::node::Node;
 use autoscope_firmware::record::{RecordWriter, Role};
 use autoscope_firmware::rt::config::parse_rt_config;
 use autoscope_firmware::rt::{
-    FrameSlot, Port, RNG_STREAM, Runtime, enter_realtime, open_serial, spawn_stream_server,
+    FrameSlot, Port, RNG_STREAM, Runtime, StreamSecurity, enter_realtime, open_serial,
+    spawn_stream_server, stream_auth,
 };
 use clap::Parser;
 use rand_pcg::Pcg32;
@@ -40,6 +41,13 @@ struct Args {
     /// Listen address of the frame stream (overrides the config; loopback by default).
     #[arg(long)]
     listen: Option<String>,
+    /// Accept a non-loopback frame-stream address (needs --stream-key-file).
+    #[arg(long)]
+    allow_remote: bool,
+    /// The frame stream's pre-shared key (a file of at least 16 bytes): every stream
+    /// connection must answer an HMAC-SHA256 challenge with it (docs/protocol.md).
+    #[arg(long)]
+    stream_key_file: Option<PathBuf>,
     /// Record every cycle's inputs and outputs (crash-safe log, docs/recording.md) for
     /// `autoscope replay FILE`. Frames are recorded whole: meant for test sessions. An
     /// existing file is not overwritten without --force. The file is synced to disk once a
@@ -53,6 +61,16 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = Args::parse();
+    if let Some(path) = &args.record
+        && path.exists()
+        && !args.force
+    {
+        eprintln!(
+            "autoscope-rt: {} exists; give --force to overwrite it",
+            path.display()
+        );
+        return ExitCode::from(2);
+    }
     let text = match std::fs::read_to_string(&args.config) {
         Ok(t) => t,
         Err(e) => {
@@ -97,8 +115,29 @@ fn main() -> ExitCode {
     };
     let c = &cfg.controller;
     let max_frame = c.eye_width * c.eye_height * 3 * 2;
+    let key_file = args.stream_key_file.clone().or(cfg.stream_key_file.clone());
+    let key = match key_file
+        .as_deref()
+        .map(stream_auth::read_key_file)
+        .transpose()
+    {
+        Ok(k) => k,
+        Err(e) => {
+            eprintln!("autoscope-rt: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let security = StreamSecurity {
+        allow_remote: args.allow_remote || cfg.stream_allow_remote,
+        key,
+        ..StreamSecurity::default()
+    };
+    if let Err(e) = security.check_listen(&listen) {
+        eprintln!("autoscope-rt: {e}");
+        return ExitCode::from(2);
+    }
     let slot = FrameSlot::new(max_frame);
-    let addr = match spawn_stream_server(listen, slot.clone()) {
+    let addr = match spawn_stream_server(listen, slot.clone(), security) {
         Ok((a, _)) => a,
         Err(e) => {
             eprintln!("autoscope-rt: cannot listen on {listen}: {e}");
@@ -144,16 +183,6 @@ fn main() -> ExitCode {
         slot,
         cfg.period_us,
     );
-    if let Some(path) = &args.record
-        && path.exists()
-        && !args.force
-    {
-        eprintln!(
-            "autoscope-rt: {} exists; give --force to overwrite it",
-            path.display()
-        );
-        return ExitCode::from(2);
-    }
     if let Some(path) = &args.record {
         let started = RecordWriter::create(path, Role::Controller).and_then(|w| {
             let base = std::fs::canonicalize(&base).unwrap_or(base.clone());

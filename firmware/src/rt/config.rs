@@ -169,6 +169,8 @@ struct Ports {
 #[serde(deny_unknown_fields)]
 struct Stream {
     listen: Option<String>,
+    allow_remote: Option<bool>,
+    key_file: Option<String>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -257,6 +259,11 @@ pub struct RtConfig {
     pub baud: u32,
     /// Where the frame stream server listens (loopback unless given explicitly).
     pub listen: String,
+    /// Accept a non-loopback listen address (needs a key).
+    pub stream_allow_remote: bool,
+    /// The frame stream's pre-shared key file (resolved against the configuration's
+    /// directory), if any.
+    pub stream_key_file: Option<PathBuf>,
     /// Cycle period, us.
     pub period_us: u64,
     /// Seed of the attractor noise.
@@ -295,10 +302,10 @@ pub fn parse_rt_config(text: &str, base: &Path) -> Result<RtConfig, RtConfigErro
         9_600,
         4_000_000,
     )?;
-    let listen = file
-        .stream
-        .and_then(|s| s.listen)
-        .unwrap_or_else(|| "127.0.0.1:7700".into());
+    let stream = file.stream.unwrap_or_default();
+    let stream_allow_remote = stream.allow_remote.unwrap_or(false);
+    let stream_key_file = stream.key_file.map(|f| base.join(f));
+    let listen = stream.listen.unwrap_or_else(|| "127.0.0.1:7700".into());
     if listen.parse::<std::net::SocketAddr>().is_err() {
         return Err(err(
             "stream.listen",
@@ -465,6 +472,8 @@ pub fn parse_rt_config(text: &str, base: &Path) -> Result<RtConfig, RtConfigErro
         sensor_port: ports.sensor,
         baud,
         listen,
+        stream_allow_remote,
+        stream_key_file,
         period_us,
         seed: cycle.seed.unwrap_or(1),
         realtime: cycle.realtime.unwrap_or(true),

@@ -12,11 +12,14 @@
 extern crate std;
 
 pub mod config;
+pub mod stream_auth;
+
+pub use stream_auth::StreamSecurity;
 
 use std::boxed::Box;
 use std::io::{self, Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
-use std::string::String;
+use std::string::{String, ToString};
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::{Arc, Mutex};
 
@@ -311,13 +314,29 @@ pub fn serve_stream(mut conn: impl Read, slot: &FrameSlot) -> io::Result<()> {
     }
 }
 
-/// Listens for frame streams on `addr` (one connection at a time) in a background thread.
+/// Most connections in their handshake at once (a flood of connections cannot exhaust the
+/// box).
+const MAX_HANDSHAKES: usize = 4;
+
+/// Listens for frame streams on `addr` in a background thread, under `security`: loopback
+/// unless `allow_remote` with a key; with a key every connection must answer the challenge
+/// (see [`stream_auth`]). Each connection is handled in its own thread; the newest
+/// authenticated one replaces the one before (a silent or stale client cannot block the real
+/// streamer), and one that sends nothing for the idle timeout is closed. Every connection is
+/// logged to stderr.
 pub fn spawn_stream_server(
     addr: SocketAddr,
     slot: Arc<FrameSlot>,
+    security: StreamSecurity,
 ) -> io::Result<(SocketAddr, std::thread::JoinHandle<()>)> {
+    security
+        .check_listen(&addr)
+        .map_err(|e| io::Error::new(io::ErrorKind::PermissionDenied, e))?;
     let listener = TcpListener::bind(addr)?;
     let local = listener.local_addr()?;
+    let security = Arc::new(security);
+    let current: Arc<Mutex<Option<TcpStream>>> = Arc::new(Mutex::new(None));
+    let handshakes = Arc::new(AtomicU32::new(0));
     let handle = std::thread::Builder::new()
         .name("autoscope-stream".into())
         .spawn(move || {
@@ -325,12 +344,88 @@ pub fn spawn_stream_server(
                 let Ok(conn): io::Result<TcpStream> = conn else {
                     continue;
                 };
-                let _ = conn.set_nodelay(true);
-                // A broken connection drops its partial frame; the next one starts clean.
-                let _ = serve_stream(conn, &slot);
+                let peer = conn
+                    .peer_addr()
+                    .map_or_else(|_| String::from("?"), |a| a.to_string());
+                if handshakes.load(Ordering::Relaxed) as usize >= MAX_HANDSHAKES {
+                    std::eprintln!("autoscope-rt: stream: {peer} refused: too many connections");
+                    continue;
+                }
+                handshakes.fetch_add(1, Ordering::Relaxed);
+                let (slot, security, current, handshakes) = (
+                    slot.clone(),
+                    security.clone(),
+                    current.clone(),
+                    handshakes.clone(),
+                );
+                let spawned = std::thread::Builder::new()
+                    .name("autoscope-stream-conn".into())
+                    .spawn(move || {
+                        serve_connection(conn, &peer, &slot, &security, &current, &handshakes)
+                    });
+                if spawned.is_err() {
+                    std::eprintln!("autoscope-rt: stream: cannot serve a connection");
+                }
             }
         })?;
     Ok((local, handle))
+}
+
+fn serve_connection(
+    mut conn: TcpStream,
+    peer: &str,
+    slot: &FrameSlot,
+    security: &StreamSecurity,
+    current: &Mutex<Option<TcpStream>>,
+    handshakes: &AtomicU32,
+) {
+    let _ = conn.set_nodelay(true);
+    let verdict = match &security.key {
+        Some(key) => stream_auth::server_handshake(&mut conn, key, security.handshake_timeout)
+            .map(|ok| if ok { "authenticated" } else { "" }),
+        None => Ok("no key: loopback only"),
+    };
+    handshakes.fetch_sub(1, Ordering::Relaxed);
+    let how = match verdict {
+        Ok("") => {
+            std::eprintln!("autoscope-rt: stream: {peer} refused: wrong key");
+            return;
+        }
+        Ok(how) => how,
+        Err(e) => {
+            std::eprintln!("autoscope-rt: stream: {peer} refused: handshake failed ({e})");
+            return;
+        }
+    };
+    std::eprintln!("autoscope-rt: stream: {peer} connected ({how})");
+    if conn.set_read_timeout(Some(security.idle_timeout)).is_err() {
+        return;
+    }
+    // The newest stream wins: close the one before.
+    if let (Ok(mut cur), Ok(mine)) = (current.lock(), conn.try_clone())
+        && let Some(prev) = cur.replace(mine)
+    {
+        let _ = prev.shutdown(std::net::Shutdown::Both);
+    }
+    // Closed explicitly at the end: the copy kept for "the newest wins" would keep it open.
+    let closer = conn.try_clone();
+    // A broken or silent connection drops its partial frame; the next one starts clean.
+    let why = match serve_stream(conn, slot) {
+        Ok(()) => String::from("closed by the sender"),
+        Err(e)
+            if matches!(
+                e.kind(),
+                io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
+            ) =>
+        {
+            std::format!("silent for {} ms", security.idle_timeout.as_millis())
+        }
+        Err(e) => e.to_string(),
+    };
+    if let Ok(c) = closer {
+        let _ = c.shutdown(std::net::Shutdown::Both);
+    }
+    std::eprintln!("autoscope-rt: stream: {peer} ended: {why}");
 }
 
 /// Why the loop stopped.
@@ -947,5 +1042,30 @@ impl Port for MemPort {
         let mut q = self.tx.lock().map_err(|_| io::Error::other("poisoned"))?;
         q.extend(bytes.iter().copied());
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::LatencyWindow;
+
+    #[test]
+    fn capture_times_map_onto_the_controller_clock_by_the_smallest_latency() {
+        let mut w = LatencyWindow::new(8);
+        // The host's clock is 1 s ahead; frames arrive 4..6 ms after capture.
+        let host = |t: u64| t + 1_000_000;
+        assert_eq!(w.capture_on_controller(host(0), 5_000), 5_000);
+        assert_eq!(
+            w.capture_on_controller(host(33_000), 37_000),
+            33_000 + 4_000
+        );
+        // Later frames keep the 4 ms transport latency.
+        assert_eq!(w.capture_on_controller(host(66_000), 72_000), 70_000);
+        // A frame delivered 200 ms late is 200 ms old on the controller's clock.
+        assert_eq!(w.capture_on_controller(host(99_000), 303_000), 103_000);
+        // An old image re-sent with its old capture time stays old however late it arrives.
+        assert_eq!(w.capture_on_controller(host(99_000), 500_000), 103_000);
+        // Never later than the arrival.
+        assert!(w.capture_on_controller(host(2_000_000), 600_000) <= 600_000);
     }
 }

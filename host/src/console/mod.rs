@@ -202,7 +202,12 @@ pub struct Session {
     recorder: Option<RecordWriter>,
     backoff: Duration,
     next_attempt: Instant,
+    last_heartbeat: Option<Instant>,
 }
+
+/// How often the console tells the controller it is alive (the controller holds the robot
+/// when it hears no console frame for its console timeout, 2 s by default).
+pub const HEARTBEAT_EVERY: Duration = Duration::from_millis(250);
 
 impl Session {
     /// A session on `port`; opens it now. With `wait`, a port that cannot be opened is
@@ -226,6 +231,7 @@ impl Session {
             recorder,
             backoff: BACKOFF_MIN,
             next_attempt: Instant::now(),
+            last_heartbeat: None,
         };
         let mut out = Vec::new();
         match Link::open(&s.port, s.baud) {
@@ -315,7 +321,18 @@ impl Session {
         match link.poll(&mut self.state, out) {
             Ok(bytes) if !bytes.is_empty() => self.record(RecordKind::ConsoleRx, &bytes),
             Ok(_) => {}
-            Err(e) => self.vanished(&e.to_string(), out),
+            Err(e) => return self.vanished(&e.to_string(), out),
+        }
+        if self
+            .last_heartbeat
+            .is_none_or(|t| t.elapsed() >= HEARTBEAT_EVERY)
+            && let Some(link) = &mut self.link
+        {
+            self.last_heartbeat = Some(Instant::now());
+            match link.send(ConsoleCommand::Heartbeat) {
+                Ok(wire) => self.record(RecordKind::ConsoleTx, &wire),
+                Err(e) => self.vanished(&format!("write failed: {e}"), out),
+            }
         }
     }
 
