@@ -319,6 +319,8 @@ pub struct Supervisor {
     last_now_us: Option<u64>,
     last_console_us: Option<u64>,
     console_lost: bool,
+    /// A stop episode began since the last robot frame went out.
+    stop_began: bool,
     /// Events of polls since the last cycle, and of the cycle being built.
     events: heapless::Vec<Event, MAX_EVENTS>,
     events_dropped: u32,
@@ -350,6 +352,7 @@ impl Supervisor {
             last_now_us: None,
             last_console_us: None,
             console_lost: false,
+            stop_began: false,
             events: heapless::Vec::new(),
             events_dropped: 0,
         }
@@ -411,6 +414,7 @@ impl Supervisor {
         if self.stop_pending.is_none() {
             self.stop_pending = Some(self.next_seq);
             self.stop_since_us = Some(now);
+            self.stop_began = true;
         }
     }
 
@@ -749,13 +753,16 @@ impl Supervisor {
     }
 
     /// Takes what arrived since the last poll and evaluates every stop condition that needs
-    /// no image. Returns a STOP to send now when the robot's last command was a move and
-    /// motion is no longer allowed (the cycle's own frame follows as usual).
+    /// no image. Returns a STOP to send now when a stop began in this poll, or when the
+    /// robot's last command was a move and motion is no longer allowed (the cycle's own frame
+    /// follows as usual).
     pub fn poll(&mut self, inp: &PollInputs<'_>) -> Option<SupervisedCommand> {
         self.ingest(inp);
-        if self.last_sent_motion && !self.motion_allowed() {
+        if self.stop_began || (self.last_sent_motion && !self.motion_allowed()) {
             self.last_sent_motion = false;
+            self.stop_began = false;
             self.begin_stop(inp.now_us);
+            self.stop_began = false;
             let seq = self.take_seq();
             return Some(SupervisedCommand {
                 command: Command::Stop,
@@ -906,6 +913,7 @@ impl Supervisor {
             command = Command::Stop;
         }
         self.last_sent_motion = command.is_motion();
+        self.stop_began = false;
         let seq = self.take_seq();
         if let Command::SetLimit(_) = command
             && self.limit_pending.is_none()

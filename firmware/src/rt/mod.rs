@@ -45,6 +45,11 @@ pub const RNG_STREAM: u64 = 0x0a02_bdbf_7bb3_c0a7;
 /// The loop polls its serial links this often between cycles, us.
 pub const POLL_US: u64 = 1_000;
 
+/// The horizon of a poll between cycles: the next poll, plus one poll interval for the
+/// stamping itself (a reply is stamped at the poll after it arrived, up to `POLL_US` late), so
+/// that STOP goes out within the reply timeout of the robot's last reply as the robot sent it.
+pub const POLL_HORIZON_US: u64 = 2 * POLL_US;
+
 /// Bytes of a `Cycle` record written by the runtime: cycle: u32, now_us: u64, then the timing
 /// the node reports in this cycle's telemetry (cycle_us: u32, deadline_misses: u32,
 /// frames_dropped: u32), then the capture time of this cycle's frame on the controller clock
@@ -690,7 +695,7 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
         let t0 = Instant::now();
         // While this cycle computes, nothing polls the links: the supervisor looks that far
         // ahead.
-        let horizon_us = self.worst_compute_us + POLL_US;
+        let horizon_us = self.worst_compute_us + POLL_HORIZON_US;
         self.poll(now_us, horizon_us)?;
         let newer = self.slot.take_newer(&mut self.seen, &mut self.frame_buf);
         let (w, h) = {
@@ -810,7 +815,7 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
                 }
                 std::thread::sleep(poll.min(next - now));
                 let t = self.now_us();
-                self.poll(t, POLL_US)?;
+                self.poll(t, POLL_HORIZON_US)?;
             }
         }
         Ok(())
