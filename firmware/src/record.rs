@@ -195,6 +195,9 @@ pub enum RecordError {
         /// The version found.
         version: u16,
     },
+    /// The recording's writer thread fell behind (no free buffer) or ended: the recording
+    /// stopped there; the control was never delayed.
+    Backlog,
     /// A payload larger than [`MAX_RECORD_PAYLOAD`] was offered to the writer.
     PayloadTooLarge {
         /// Its length.
@@ -219,6 +222,10 @@ impl fmt::Display for RecordError {
             Self::PayloadTooLarge { len } => write!(
                 f,
                 "record payload of {len} bytes exceeds the maximum {MAX_RECORD_PAYLOAD}"
+            ),
+            Self::Backlog => write!(
+                f,
+                "the recording writer fell behind the control loop; the recording stopped there"
             ),
         }
     }

@@ -321,6 +321,8 @@ pub struct Supervisor {
     console_lost: bool,
     /// A stop episode began since the last robot frame went out.
     stop_began: bool,
+    /// A NACK "limit reached" arrived and its STATUS is still to come.
+    nack_just_received: bool,
     /// Events of polls since the last cycle, and of the cycle being built.
     events: heapless::Vec<Event, MAX_EVENTS>,
     events_dropped: u32,
@@ -353,6 +355,7 @@ impl Supervisor {
             last_console_us: None,
             console_lost: false,
             stop_began: false,
+            nack_just_received: false,
             events: heapless::Vec::new(),
             events_dropped: 0,
         }
@@ -537,6 +540,8 @@ impl Supervisor {
                     })
                 {
                     self.nacked_limits |= d.limit_flag();
+                    // The STATUS that comes with this NACK does not clear it; a later one may.
+                    self.nack_just_received = true;
                     self.event(now, EventCode::LimitReached, d as i32);
                 }
                 if self.motion.is_some() {
@@ -549,7 +554,9 @@ impl Supervisor {
 
     fn handle_status(&mut self, now: u64, s: Status) {
         // A reached limit is remembered until the robot reports it cleared.
-        self.nacked_limits &= s.limits_reached;
+        if !core::mem::take(&mut self.nack_just_received) {
+            self.nacked_limits &= s.limits_reached;
+        }
         self.status = Some(s);
         self.check_standing(now, &s);
         if !self.is_armed() {
@@ -659,11 +666,6 @@ impl Supervisor {
         s
     }
 
-    /// Whether the robot may keep moving: a stop is wanted whenever this is false.
-    fn motion_allowed(&self) -> bool {
-        self.state == SupervisorState::Tracking && self.stop_pending.is_none()
-    }
-
     fn watchdogs(&mut self, now: u64, horizon: u64) {
         let _ = self.started_us.get_or_insert(now);
         if self.stop_pending.is_some() && self.stop_since_us.is_none() {
@@ -753,15 +755,12 @@ impl Supervisor {
     }
 
     /// Takes what arrived since the last poll and evaluates every stop condition that needs
-    /// no image. Returns a STOP to send now when a stop began in this poll, or when the
-    /// robot's last command was a move and motion is no longer allowed (the cycle's own frame
-    /// follows as usual).
+    /// no image. Returns a STOP to send now when a stop began in this poll (every way out of
+    /// Tracking begins one); the cycle's own frame follows as usual.
     pub fn poll(&mut self, inp: &PollInputs<'_>) -> Option<SupervisedCommand> {
         self.ingest(inp);
-        if self.stop_began || (self.last_sent_motion && !self.motion_allowed()) {
+        if self.stop_began {
             self.last_sent_motion = false;
-            self.stop_began = false;
-            self.begin_stop(inp.now_us);
             self.stop_began = false;
             let seq = self.take_seq();
             return Some(SupervisedCommand {
@@ -1560,6 +1559,13 @@ mod tests {
         r.cycle(&[], true, Decision::Stop);
         let out = r.cycle(&[], true, mv(Up));
         assert!(has(&out, EventCode::UncommandedMotion));
+        assert!(
+            out.events
+                .iter()
+                .any(|e| e.code == EventCode::UncommandedMotion && e.value == -1),
+            "{:?}",
+            out.events
+        );
         assert_eq!(out.state, SupervisorState::Fault);
         assert!(!moving(&out));
 
@@ -1595,6 +1601,285 @@ mod tests {
     }
 
     #[test]
+    fn each_direction_is_watched_on_its_own_joint() {
+        // Tilt is moved; pan, which should stand, drifts: found (axis 0).
+        let mut r = Rig::new();
+        r.armed_and_tracking();
+        for i in 0..30 {
+            r.status.moving = true;
+            r.status.tilt_mdeg += 300;
+            if i >= 20 {
+                r.status.pan_mdeg += 100;
+            }
+            let out = r.cycle(&[], true, mv(Up));
+            if let Some(e) = out
+                .events
+                .iter()
+                .find(|e| e.code == EventCode::UncommandedMotion)
+            {
+                assert_eq!(e.value, 0);
+                assert!(!moving(&out));
+                // Insertion moved, tilt drifts: found (axis 1).
+                let mut r = Rig::new();
+                r.armed_and_tracking();
+                for j in 0..30 {
+                    r.status.moving = true;
+                    r.status.insertion_um += 300;
+                    if j >= 20 {
+                        r.status.tilt_mdeg -= 100;
+                    }
+                    let out = r.cycle(&[], true, mv(Forward));
+                    if let Some(e) = out
+                        .events
+                        .iter()
+                        .find(|e| e.code == EventCode::UncommandedMotion)
+                    {
+                        assert_eq!(e.value, 1);
+                        return;
+                    }
+                }
+                panic!("the tilt drift was not found");
+            }
+        }
+        panic!("the pan drift was not found");
+    }
+
+    #[test]
+    fn disarm_stops_and_never_moves_again() {
+        let mut r = Rig::new();
+        r.armed_and_tracking();
+        assert!(moving(&r.cycle(&[], true, mv(Left))));
+        let out = r.cycle(&[ConsoleCommand::Disarm], true, mv(Left));
+        assert_eq!(out.state, SupervisorState::Disarmed);
+        assert!(has(&out, EventCode::Disarmed));
+        assert_eq!(cmd(&out), Command::Stop);
+        for _ in 0..20 {
+            assert!(!moving(&r.cycle(&[], true, mv(Left))));
+        }
+    }
+
+    #[test]
+    fn event_values_are_milliseconds() {
+        let mut r = Rig::new();
+        r.armed_and_tracking();
+        let mut value = None;
+        for _ in 0..200 {
+            let out = r.cycle(&[], true, mv(Up));
+            if let Some(e) = out.events.iter().find(|e| e.code == EventCode::MaxMoveTime) {
+                value = Some(e.value);
+                break;
+            }
+        }
+        assert_eq!(value, Some(4_000));
+        r.robot_online = false;
+        for _ in 0..10 {
+            let out = r.cycle(&[], true, mv(Up));
+            if let Some(e) = out
+                .events
+                .iter()
+                .find(|e| e.code == EventCode::RobotTimeout)
+            {
+                // The reply age when the predictive check tripped: more than the timeout less
+                // one period, at most the timeout.
+                assert!((66..=100).contains(&e.value), "{}", e.value);
+                return;
+            }
+        }
+        panic!("no robot timeout");
+    }
+
+    #[test]
+    fn a_nack_limit_reached_is_remembered_until_the_robot_reports_it_cleared() {
+        let mut r = Rig::new();
+        r.armed_and_tracking();
+        r.cycle(&[], true, mv(Back));
+        // The robot refuses MOVE_BACK as "limit reached" without setting its limit flag.
+        r.replies.clear();
+        let _ = r.replies.push(Reply::Nack {
+            seq: 0,
+            acked: MessageType::MoveBack,
+            reason: NackReason::LimitReached,
+        });
+        let _ = r.replies.push(Reply::Status(r.status));
+        // From its next reply on, the robot reports the limit reached.
+        r.status.limits_reached = LimitFlags::INSERTION_MIN;
+        let out = r.cycle(&[], true, mv(Back));
+        assert!(!moving(&out));
+        assert!(
+            out.events
+                .iter()
+                .any(|e| e.code == EventCode::LimitReached && e.value == Back as i32)
+        );
+        // Blocked while the robot still reports that limit reached...
+        for _ in 0..3 {
+            let out = r.cycle(&[], true, mv(Back));
+            assert!(!matches!(
+                cmd(&out),
+                Command::Move {
+                    direction: Back,
+                    ..
+                }
+            ));
+        }
+        // ...other directions are not...
+        assert!(matches!(
+            cmd(&r.cycle(&[], true, mv(Forward))),
+            Command::Move {
+                direction: Forward,
+                ..
+            }
+        ));
+        // ...and it is released once the robot reports it cleared.
+        r.status.limits_reached = LimitFlags::empty();
+        r.cycle(&[], true, Decision::Stop);
+        let mut released = false;
+        for _ in 0..3 {
+            released |= matches!(
+                cmd(&r.cycle(&[], true, mv(Back))),
+                Command::Move {
+                    direction: Back,
+                    ..
+                }
+            );
+        }
+        assert!(released);
+        // A NACK for another reason blocks nothing.
+        let mut r = Rig::new();
+        r.armed_and_tracking();
+        r.cycle(&[], true, mv(Back));
+        r.replies.clear();
+        let _ = r.replies.push(Reply::Nack {
+            seq: 0,
+            acked: MessageType::MoveBack,
+            reason: NackReason::InvalidParameter,
+        });
+        let _ = r.replies.push(Reply::Status(r.status));
+        r.cycle(&[], true, Decision::Stop);
+        let mut moved = false;
+        for _ in 0..3 {
+            moved |= matches!(
+                cmd(&r.cycle(&[], true, mv(Back))),
+                Command::Move {
+                    direction: Back,
+                    ..
+                }
+            );
+        }
+        assert!(moved);
+    }
+
+    #[test]
+    fn a_robot_that_never_acknowledges_set_limit_is_a_fault() {
+        // It answers everything else, so the reply timeout never trips.
+        let mut r = Rig::new();
+        let mut start = None;
+        let mut fault_at = None;
+        for i in 0..40 {
+            let console: &[ConsoleCommand] = if i == 1 { &[ConsoleCommand::Arm] } else { &[] };
+            let out = r.cycle(console, true, mv(Up));
+            if i == 1 {
+                start = Some(r.now);
+            }
+            assert!(!moving(&out));
+            if matches!(cmd(&out), Command::SetLimit(_)) {
+                // Drop the ACK of SET_LIMIT; keep the STATUS.
+                r.replies.retain(|x| !matches!(x, Reply::Ack { .. }));
+            }
+            if out.state == SupervisorState::Fault && fault_at.is_none() {
+                fault_at = Some(r.now - start.unwrap());
+            }
+        }
+        assert!(r.sup.faults().contains(ControllerFaults::LIMIT_NOT_ACKED));
+        assert!(!r.sup.faults().contains(ControllerFaults::ROBOT_TIMEOUT));
+        let t = fault_at.expect("fault");
+        assert!((500_000..500_000 + 2 * PERIOD).contains(&t), "{t}");
+    }
+
+    #[test]
+    fn after_the_clock_steps_back_a_standing_joint_is_still_watched() {
+        let mut r = Rig::new();
+        r.now = 10_000_000;
+        r.armed_and_tracking();
+        for _ in 0..5 {
+            r.cycle(&[], true, mv(Left));
+        }
+        // The clock steps back 5 s: pan's last move now lies "in the future".
+        r.now -= 5_000_000;
+        r.cycle(&[], true, Decision::Stop);
+        assert!(r.sup.faults().contains(ControllerFaults::CLOCK));
+        r.cycle(&[ConsoleCommand::Arm], true, Decision::Stop);
+        for _ in 0..20 {
+            r.cycle(&[], true, Decision::Stop);
+        }
+        // Pan stood for well over settle_us on the new clock; now it drifts.
+        let mut found = false;
+        for _ in 0..6 {
+            r.status.pan_mdeg += 150;
+            found |= has(
+                &r.cycle(&[], true, Decision::Stop),
+                EventCode::UncommandedMotion,
+            );
+        }
+        assert!(found, "a drift after the clock step went unnoticed");
+    }
+
+    #[test]
+    fn a_poll_and_a_cycle_at_the_same_instant_are_not_a_clock_step() {
+        let mut r = Rig::new();
+        r.armed_and_tracking();
+        for _ in 0..10 {
+            // The HIL polls and then cycles within one tick: the same controller time.
+            let _ = r.sup.poll(&PollInputs {
+                now_us: r.now + PERIOD,
+                console: &[ConsoleCommand::Heartbeat],
+                robot: &[],
+                horizon_us: 1_000,
+            });
+            let out = r.cycle(&[], true, mv(Left));
+            assert!(!has(&out, EventCode::ClockBackwards));
+            assert!(moving(&out));
+        }
+    }
+
+    #[test]
+    fn cycles_without_a_new_frame_neither_count_nor_reset() {
+        let mut r = Rig::new();
+        r.armed_and_tracking();
+        r.cycle(&[], false, mv(Left));
+        // Two fresh consistent frames, then cycles without a new frame (the last tip stands),
+        // then three more frames: N = 5 reached only by the frames.
+        let no_frame = |r: &mut Rig| {
+            r.now += PERIOD;
+            let replies = core::mem::take(&mut r.replies);
+            let out = r.sup.step(&SupervisorInputs {
+                poll: PollInputs {
+                    now_us: r.now,
+                    console: &[ConsoleCommand::Heartbeat],
+                    robot: &replies,
+                    horizon_us: PERIOD,
+                },
+                frame_age_us: Some(PERIOD),
+                new_frame: false,
+                tip_valid: true,
+                tip_consistent: true,
+                request: mv(Left),
+            });
+            r.answer(out.robot);
+            out
+        };
+        for _ in 0..2 {
+            assert!(!moving(&r.cycle(&[], true, mv(Left))));
+        }
+        for _ in 0..3 {
+            assert!(!moving(&no_frame(&mut r)));
+        }
+        for _ in 0..2 {
+            assert!(!moving(&r.cycle(&[], true, mv(Left))));
+        }
+        assert!(moving(&r.cycle(&[], true, mv(Left))));
+    }
+
+    #[test]
     fn a_joint_braking_after_its_move_is_not_uncommanded_motion() {
         let mut r = Rig::new();
         r.armed_and_tracking();
@@ -1622,7 +1907,15 @@ mod tests {
         assert!(moving(&r.cycle(&[], true, mv(Left))));
         r.now -= 250_000;
         let out = r.cycle(&[], true, mv(Left));
-        assert!(has(&out, EventCode::ClockBackwards));
+        // 250 ms back, less the period the rig's clock then advanced.
+        assert!(
+            out.events
+                .iter()
+                .any(|e| e.code == EventCode::ClockBackwards
+                    && e.value == ((250_000 - PERIOD) / 1000) as i32),
+            "{:?}",
+            out.events
+        );
         assert_eq!(out.state, SupervisorState::Fault);
         assert!(r.sup.faults().contains(ControllerFaults::CLOCK));
         assert!(!moving(&out));
@@ -1748,6 +2041,14 @@ mod tests {
             ..SafetyConfig::default()
         };
         assert_eq!(c.validate().unwrap_err().key, "safety.max_speed");
+        let mut c = SafetyConfig::default();
+        c.limits.tilt_mdeg = (5_000, -5_000);
+        assert_eq!(c.validate().unwrap_err().key, "safety.limits.tilt_mdeg");
+        c.limits.tilt_mdeg = (5_000, 5_000);
+        assert!(
+            c.validate().is_ok(),
+            "an empty range on one axis is allowed"
+        );
         assert!(SafetyConfig::default().validate().is_ok());
     }
 }

@@ -146,7 +146,7 @@ fn record_session(path: &Path) {
             }
         }
     }
-    assert!(rt.recording_error().is_none());
+    assert!(rt.recording_error().is_none(), "{:?}", rt.recording_error());
 }
 
 fn args(file: &Path) -> ReplayArgs {

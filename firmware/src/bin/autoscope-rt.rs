@@ -200,10 +200,8 @@ fn main() -> ExitCode {
     if let Some(e) = rt.recording_error() {
         eprintln!("autoscope-rt: warning: the recording stopped: {e}");
     }
-    if let Some(w) = rt.recorder()
-        && let Err(e) = w.sync()
-    {
-        eprintln!("autoscope-rt: warning: cannot sync the recording: {e}");
+    if let Err(e) = rt.finish_recording() {
+        eprintln!("autoscope-rt: warning: the recording's end was not written: {e}");
     }
     let misses = rt.deadline_misses;
     match result {

@@ -12,6 +12,7 @@
 extern crate std;
 
 pub mod config;
+pub mod recorder;
 pub mod stream_auth;
 
 pub use stream_auth::StreamSecurity;
@@ -538,7 +539,7 @@ pub struct Runtime<'m, R: rand_core::RngCore> {
     /// unpolled while a cycle runs.
     worst_compute_us: u64,
     latency: LatencyWindow,
-    recorder: Option<RecordWriter>,
+    recorder: Option<recorder::RecordQueue>,
     recording_error: Option<RecordError>,
 }
 
@@ -590,11 +591,11 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
     /// `SensorRx`, `ConsoleRx`, when any) and the STOP it sent (`RobotTx`, possibly empty);
     /// per cycle a `Cycle` record ([`CycleRecord`]), the frame taken (`Frame`: FRAME_HEADER
     /// payload, then the pixels), and the bytes written (`RobotTx`, `ConsoleTx`, one record
-    /// each, possibly empty). Records are written after the commands they record were sent,
-    /// so file I/O never delays a command of the same poll or cycle; it still runs on the
-    /// loop thread between them (a whole frame per cycle), so recording is meant for test
-    /// sessions and bench work. A write error stops the recording (see
-    /// [`Runtime::recording_error`]), never the control.
+    /// each, possibly empty). Records are queued after the commands they record were sent and
+    /// written by a thread of their own ([`recorder::RecordQueue`]): the loop copies each into
+    /// a preallocated buffer and never waits for the disk. A write error, or a writer that
+    /// falls behind, stops the recording (see [`Runtime::recording_error`]), never the
+    /// control. [`Runtime::finish_recording`] (or dropping the runtime) writes out the rest.
     pub fn record_to(
         &mut self,
         mut writer: RecordWriter,
@@ -606,7 +607,13 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
         let note = std::format!("{CONFIG_BASE_NOTE}{config_base}");
         writer.write_at(RecordKind::Note as u8, 0, note.as_bytes())?;
         writer.write_at(RecordKind::Seed as u8, 0, &seed.to_le_bytes())?;
-        self.recorder = Some(writer);
+        let max_record = self.slot.max_bytes + autoscope_protocol::stream::FrameHeader::LEN;
+        let queue =
+            recorder::RecordQueue::start(writer, max_record).map_err(|error| RecordError::Io {
+                path: std::path::PathBuf::from("(recorder thread)"),
+                error,
+            })?;
+        self.recorder = Some(queue);
         Ok(())
     }
 
@@ -615,9 +622,12 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
         self.recording_error.as_ref()
     }
 
-    /// The recording, if one is running (to sync or inspect it).
-    pub fn recorder(&mut self) -> Option<&mut RecordWriter> {
-        self.recorder.as_mut()
+    /// Ends the recording: waits until every queued record is written and synced.
+    pub fn finish_recording(&mut self) -> Result<(), RecordError> {
+        match self.recorder.take() {
+            Some(mut q) => q.finish(),
+            None => Ok(()),
+        }
     }
 
     /// Microseconds since the runtime started.
@@ -795,8 +805,8 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
             // The recording's sync policy: to the disk once a second, between cycles.
             if synced.elapsed() >= Duration::from_secs(1) {
                 synced = Instant::now();
-                if let Some(w) = self.recorder.as_mut()
-                    && let Err(e) = w.sync()
+                if let Some(q) = self.recorder.as_mut()
+                    && let Err(e) = q.sync()
                 {
                     self.recorder = None;
                     self.recording_error = Some(e);
@@ -884,18 +894,18 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
     }
 }
 
-/// Writes one record; a write error ends the recording (never the control).
+/// Queues one record; an error ends the recording (never the control).
 fn record(
-    writer: &mut Option<RecordWriter>,
+    queue: &mut Option<recorder::RecordQueue>,
     error: &mut Option<RecordError>,
     kind: RecordKind,
     time_us: u64,
     parts: &[&[u8]],
 ) {
-    if let Some(w) = writer.as_mut()
-        && let Err(e) = w.write_parts_at(kind as u8, time_us, parts)
+    if let Some(q) = queue.as_mut()
+        && let Err(e) = q.write(kind as u8, time_us, parts)
     {
-        *writer = None;
+        *queue = None;
         *error = Some(e);
     }
 }
