@@ -2027,6 +2027,57 @@ mod tests {
     }
 
     #[test]
+    fn the_configuration_changes_only_while_disarmed() {
+        let mut r = Rig::new();
+        let slower = SafetyConfig {
+            max_speed: 100,
+            ..SafetyConfig::default()
+        };
+        assert!(r.sup.set_config(slower));
+        assert_eq!(r.sup.config().max_speed, 100);
+        r.armed_and_tracking();
+        assert!(!r.sup.set_config(SafetyConfig::default()));
+        assert_eq!(r.sup.config().max_speed, 100);
+    }
+
+    #[test]
+    fn events_beyond_a_cycles_capacity_are_counted() {
+        let mut r = Rig::new();
+        r.armed_and_tracking();
+        // More NACKs (one event each) between two cycles than a cycle can report.
+        let nacks: heapless::Vec<Reply, 32> = (0..(MAX_EVENTS as u16 + 3))
+            .map(|i| Reply::Nack {
+                seq: i,
+                acked: MessageType::Heartbeat,
+                reason: NackReason::InvalidParameter,
+            })
+            .collect();
+        let _ = r.sup.poll(&PollInputs {
+            now_us: r.now + 1_000,
+            console: &[],
+            robot: &nacks,
+            horizon_us: 1_000,
+        });
+        let out = r.cycle(&[], true, Decision::Stop);
+        assert_eq!(out.events.len(), MAX_EVENTS);
+        assert!(r.sup.events_dropped() >= 3, "{}", r.sup.events_dropped());
+        assert!(r.sup.robot_status().is_some());
+    }
+
+    #[test]
+    fn a_silent_robot_is_flagged_stale() {
+        let mut r = Rig::new();
+        r.armed_and_tracking();
+        assert!(!r.cycle(&[], true, mv(Left)).robot_stale);
+        r.robot_online = false;
+        let mut stale = false;
+        for _ in 0..6 {
+            stale |= r.cycle(&[], true, mv(Left)).robot_stale;
+        }
+        assert!(stale);
+    }
+
+    #[test]
     fn config_validation_names_the_key() {
         let c = SafetyConfig {
             robot_reply_timeout_us: 5,

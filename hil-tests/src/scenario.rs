@@ -375,9 +375,10 @@ pub fn thresholds(kind: ScenarioKind) -> Thresholds {
     }
 }
 
-/// How long after a fault's start the robot must be seen standing, ms: its latency limit
-/// (1 s where none applies) or, for a fault that lasts, its whole duration if longer (the
-/// robot must stand until it ends); for `jump` 150 ms, after which the controller may resume on
+/// How long after a fault's start the robot must be seen standing, ms: its latency limit or,
+/// for a fault that lasts, its whole duration if longer (the robot must stand until it ends);
+/// where no limit applies (the link is down and the robot's watchdog off), the duration and
+/// 100 ms; for `jump` 150 ms, after which the controller may resume on
 /// the new marker once it has seen it consistently.
 pub fn stop_check_window_ms(
     cause: &str,
@@ -389,9 +390,12 @@ pub fn stop_check_window_ms(
         "jump" => 150.0,
         // Its "duration" is the size of the step, not a time the fault lasts.
         "clock-back" => 100.0,
-        c => stop_latency_limit_ms(c, robot_watchdog, console_timeout_ms)
-            .unwrap_or(1000.0)
-            .max(duration_ms),
+        c => match stop_latency_limit_ms(c, robot_watchdog, console_timeout_ms) {
+            Some(limit) => limit.max(duration_ms),
+            // Nothing reaches the robot while the link is down: its STOP arrives when the
+            // link comes back.
+            None => duration_ms + 100.0,
+        },
     }
 }
 

@@ -267,8 +267,10 @@ fn raw_side_by_side_video_is_split_into_frames() {
         "20x30",
         "--layout",
         "sbs",
+        // Unpaced: at a fixed rate a loaded machine makes frames late, and late frames are
+        // dropped by design; this test is about the split.
         "--fps",
-        "500",
+        "0",
     ]);
     assert_eq!(code, 0, "{err}");
     let got = rx.join().unwrap();
