@@ -426,3 +426,29 @@ fn record_refuses_to_overwrite_without_force() {
     assert!(err.contains("--force"), "{err}");
     assert_eq!(std::fs::read(&existing).unwrap(), b"an earlier session");
 }
+
+#[test]
+fn the_loop_takes_a_frame_while_the_stream_thread_is_copying_the_next() {
+    let slot = FrameSlot::new(64);
+    let header = FrameHeader {
+        frame_id: 1,
+        width: 4,
+        height: 2,
+        layout: Layout::SideBySide,
+        pixel_format: PixelFormat::Rgb8,
+        timestamp_us: 0,
+    };
+    slot.publish(header, &[7u8; 24]);
+    // The stream thread is in the middle of the next frame's copy.
+    let busy = slot.hold_publisher();
+    let (mut seen, mut buf) = (0u64, Vec::with_capacity(64));
+    let got = slot.take_newer(&mut seen, &mut buf);
+    assert_eq!(
+        got.map(|(h, _)| h.frame_id),
+        Some(1),
+        "no waiting, no lost frame"
+    );
+    assert_eq!(buf, vec![7u8; 24]);
+    drop(busy);
+    assert!(slot.take_newer(&mut seen, &mut buf).is_none(), "taken once");
+}

@@ -260,6 +260,13 @@ impl FrameSlot {
         self.stats.frames.fetch_add(1, Ordering::Relaxed);
     }
 
+    /// Holds the publishing end as a publisher does while it copies a frame (for tests:
+    /// the loop must still take the frame published before, without waiting).
+    #[doc(hidden)]
+    pub fn hold_publisher(&self) -> impl Sized + '_ {
+        self.input.lock().ok()
+    }
+
     /// If a frame newer than `seen` is there, swaps it into `buf` and returns it with its
     /// arrival time (`seen` is the slot's publication counter; start from 0). Never waits: if
     /// another reader holds the output end, it returns `None`.
