@@ -191,11 +191,13 @@ fn console_watches_and_commands_the_controller_driving_the_emulated_robot() {
         "arming sends SET_LIMIT to the robot"
     );
 
+    // The STOP can reach the robot before the console prints the e-stopped telemetry (the
+    // controller acts on the e-stop in its next 1 ms poll): look from the e-stop on.
+    let n_before = log.lock().unwrap().len();
     writeln!(stdin, "estop").unwrap();
     wait_line(&lines, "e-stopped telemetry", |l| {
         l.contains("\"e-stopped\"")
     });
-    let n_before = log.lock().unwrap().len();
     let t0 = Instant::now();
     loop {
         let stopped = log.lock().unwrap()[n_before.saturating_sub(1)..]
@@ -213,11 +215,16 @@ fn console_watches_and_commands_the_controller_driving_the_emulated_robot() {
     // Latched: nothing but STOP (or heartbeats) from now on.
     std::thread::sleep(Duration::from_millis(300));
     let log_after = log.lock().unwrap();
+    let first_stop = n_before
+        + log_after[n_before..]
+            .iter()
+            .position(|r| r.command == Command::Stop)
+            .expect("a STOP after the e-stop");
     assert!(
-        log_after[n_before..]
+        log_after[first_stop..]
             .iter()
             .all(|r| !matches!(r.command, Command::Move { .. })),
-        "no move after the e-stop"
+        "no move after the e-stop's STOP"
     );
     drop(log_after);
 
