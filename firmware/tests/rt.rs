@@ -452,3 +452,47 @@ fn the_loop_takes_a_frame_while_the_stream_thread_is_copying_the_next() {
     drop(busy);
     assert!(slot.take_newer(&mut seen, &mut buf).is_none(), "taken once");
 }
+
+#[test]
+fn a_frame_that_arrives_while_the_cycle_starts_is_used() {
+    use autoscope_protocol::console::{ControllerMessage, EventCode};
+    let (mut rt, _robot, mut console, slot) = runtime();
+    // Published after the cycle's clock was read (2 ms into the run, the cycle runs at 0): it
+    // arrived "after now".
+    std::thread::sleep(Duration::from_millis(2));
+    let payload = vec![9u8; 64 * 48 * 3 * 2];
+    slot.publish(
+        FrameHeader {
+            frame_id: 1,
+            width: 64,
+            height: 48,
+            layout: Layout::Separate,
+            pixel_format: PixelFormat::Rgb8,
+            timestamp_us: 0,
+        },
+        &payload,
+    );
+    assert!(rt.cycle(0).unwrap().new_frame);
+    let mut buf = vec![0u8; 1 << 16];
+    let n = console.read_available(&mut buf).unwrap();
+    let mut dec = FrameDecoder::<256>::new();
+    let mut rest = &buf[..n];
+    let mut events = Vec::new();
+    loop {
+        match dec.feed(rest) {
+            FeedResult::Consumed => break,
+            FeedResult::Error { remaining, .. } => rest = remaining,
+            FeedResult::Frame { frame, remaining } => {
+                rest = remaining;
+                if let Ok(Message::Controller(ControllerMessage::Event(e))) = Message::parse(&frame)
+                {
+                    events.push(e.code);
+                }
+            }
+        }
+    }
+    assert!(
+        !events.contains(&EventCode::FrameRepeated),
+        "the frame was refused as captured in the future: {events:?}"
+    );
+}

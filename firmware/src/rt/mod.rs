@@ -722,7 +722,10 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
         let mut frame = None;
         let mut frame_us = None;
         if let Some((hdr, arrived)) = newer {
-            let arrival_us = arrived.saturating_duration_since(self.start).as_micros() as u64;
+            // A frame that arrived after `now_us` was read (during this cycle's poll) counts as
+            // arriving now: a capture time ahead of the cycle's clock is refused downstream.
+            let arrival_us =
+                (arrived.saturating_duration_since(self.start).as_micros() as u64).min(now_us);
             let ts = self
                 .latency
                 .capture_on_controller(hdr.timestamp_us, arrival_us);
@@ -757,7 +760,6 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
                 link: "console",
                 error,
             })?;
-        let compute_us = t0.elapsed().as_micros().min(u32::MAX as u128) as u32;
         if self.recorder.is_some() {
             let (w, e) = (&mut self.recorder, &mut self.recording_error);
             let rec = CycleRecord {
@@ -780,6 +782,9 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
             let console = &self.tx_console[..out.console_len];
             record(w, e, RecordKind::ConsoleTx, now_us, &[console]);
         }
+        // Everything the loop did this cycle, the recording's copies included: the links went
+        // unpolled that long.
+        let compute_us = t0.elapsed().as_micros().min(u32::MAX as u128) as u32;
         if u64::from(compute_us) > self.period_us {
             self.deadline_misses = self.deadline_misses.saturating_add(1);
         }
