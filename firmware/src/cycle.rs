@@ -38,6 +38,9 @@ pub const MAX_CONSOLE_REPLIES: usize = 4;
 /// Console requests (parameters, status) held from the polls for the next cycle's replies.
 pub const MAX_PENDING_REQUESTS: usize = MAX_CONSOLE_REPLIES;
 
+/// A measured tip: instrument id, `[x, y, d]`, confidence.
+type TipMeasure = (u32, [f32; 3], f32);
+
 /// Rows of the left and right views hashed to find a frame that repeats the previous one.
 const HASHED_ROWS: usize = 8;
 
@@ -392,7 +395,6 @@ pub struct Controller<'m, R: RngCore> {
     cycle: u32,
     frames: u32,
     frames_rejected: u32,
-    frames_repeated: u32,
     last_frame_us: Option<u64>,
     /// Id and content hash of the newest accepted frame.
     last_frame_id: Option<u32>,
@@ -405,10 +407,9 @@ pub struct Controller<'m, R: RngCore> {
     depth_accepted: Option<f32>,
     depth_candidate: Option<(f32, u32)>,
     depth_fresh: bool,
-    measured_depth_fresh: bool,
     pending_requests: heapless::Vec<ConsoleCommand, MAX_PENDING_REQUESTS>,
     events_dropped: u32,
-    last_tip: Option<(u32, [f32; 3], f32)>,
+    last_tip: Option<TipMeasure>,
     last_consistent: bool,
     pending_sensor: Option<PostureSample>,
     sensor_seen: bool,
@@ -500,7 +501,6 @@ impl<'m, R: RngCore> Controller<'m, R> {
             cycle: 0,
             frames: 0,
             frames_rejected: 0,
-            frames_repeated: 0,
             last_frame_us: None,
             last_frame_id: None,
             last_frame_hash: None,
@@ -510,7 +510,6 @@ impl<'m, R: RngCore> Controller<'m, R> {
             depth_accepted: None,
             depth_candidate: None,
             depth_fresh: false,
-            measured_depth_fresh: false,
             pending_requests: heapless::Vec::new(),
             events_dropped: 0,
             last_tip: None,
@@ -536,11 +535,6 @@ impl<'m, R: RngCore> Controller<'m, R> {
     /// Frames rejected since start (wrong size, bad depth image).
     pub fn frames_rejected(&self) -> u32 {
         self.frames_rejected
-    }
-
-    /// Frames not used because they repeat an earlier one (id, capture time or content).
-    pub fn frames_repeated(&self) -> u32 {
-        self.frames_repeated
     }
 
     /// Events that did not fit a cycle's event list (the supervisor's and the cycle's).
@@ -670,8 +664,8 @@ impl<'m, R: RngCore> Controller<'m, R> {
         Ok(())
     }
 
-    /// Measures the tip of interest: `(id, [x, y, d], confidence)`.
-    fn measure(&mut self, f: &Frame<'_>, track: &TrackOutput) -> Option<(u32, [f32; 3], f32)> {
+    /// Measures the tip of interest: `((id, [x, y, d], confidence), depth of this frame)`.
+    fn measure(&mut self, f: &Frame<'_>, track: &TrackOutput) -> Option<(TipMeasure, bool)> {
         let inst = track.interest.filter(|i| i.frames_since_seen == 0)?;
         let det = track.detections().iter().min_by(|a, b| {
             let da = (a.tip[0] - inst.x).abs() + (a.tip[1] - inst.y).abs();
@@ -716,12 +710,11 @@ impl<'m, R: RngCore> Controller<'m, R> {
                 .find_map(|&(px, py)| median_depth(&depth, px, py, 2))
                 .map(|d| (d, true)),
         }?;
-        self.measured_depth_fresh = fresh;
         let max_d = f32::from(self.config.tip.max_disp);
         if !(d.is_finite() && (0.0..=max_d).contains(&d)) {
             return None;
         }
-        Some((inst.id, [inst.x, inst.y, d], inst.confidence))
+        Some(((inst.id, [inst.x, inst.y, d], inst.confidence), fresh))
     }
 
     /// The tip fast path at full resolution: the median of the confident, left-right
@@ -1050,19 +1043,14 @@ impl<'m, R: RngCore> Controller<'m, R> {
         // The frame: validate, check it is new, track, measure.
         let mut new_frame = false;
         let mut frame_rejected = false;
-        let mut tip: Option<(u32, [f32; 3], f32)> = None;
+        let mut tip: Option<TipMeasure> = None;
+        let mut measured_fresh = false;
         let mut external_depth = false;
         let mut track_out = None;
         if let Some(f) = inputs.frame {
-            let verdict = match self.validate_frame(&f) {
-                Err(_) => Err((EventCode::FrameRejected, f.id as i32)),
-                Ok(()) => match self.repeats(&f, now_us) {
-                    Some(reason) => Err((EventCode::FrameRepeated, reason)),
-                    None => Ok(()),
-                },
-            };
-            match verdict {
-                Err((EventCode::FrameRejected, value)) => {
+            let repeat = self.validate_frame(&f).map(|()| self.repeats(&f, now_us));
+            match repeat {
+                Err(_) => {
                     // Data that could not be validated: no tip this cycle (the supervisor
                     // holds) and the frame counts towards nothing.
                     frame_rejected = true;
@@ -1072,27 +1060,26 @@ impl<'m, R: RngCore> Controller<'m, R> {
                         Event {
                             time_us: now_us,
                             code: EventCode::FrameRejected,
-                            value,
+                            value: f.id as i32,
                         },
                     );
                 }
-                Err((code, value)) => {
+                Ok(Some(reason)) => {
                     // Not a new frame: the last measurement stands until the frame-age
                     // watchdog declares it stale. One event per run of repeats.
-                    self.frames_repeated = self.frames_repeated.saturating_add(1);
                     if !self.repeating {
                         self.repeating = true;
                         self.push_event(
                             &mut events,
                             Event {
                                 time_us: now_us,
-                                code,
-                                value,
+                                code: EventCode::FrameRepeated,
+                                value: reason,
                             },
                         );
                     }
                 }
-                Ok(()) => {
+                Ok(None) => {
                     self.repeating = false;
                     let (left, stereo_ok) = match f.views {
                         FrameViews::Stereo { left, right } => {
@@ -1113,7 +1100,9 @@ impl<'m, R: RngCore> Controller<'m, R> {
                     {
                         if stereo_ok {
                             self.tip_searches.set(0);
-                            tip = self.measure(&f, &t);
+                            (tip, measured_fresh) = self
+                                .measure(&f, &t)
+                                .map_or((None, false), |(m, fresh)| (Some(m), fresh));
                             if let FrameViews::Stereo { left, right } = f.views {
                                 self.pad_tip_work(&left, &right);
                             }
@@ -1139,7 +1128,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
             };
             self.depth_fresh = false;
             if let Some((_, p, _)) = tip.as_mut() {
-                if self.measured_depth_fresh {
+                if measured_fresh {
                     let (d, fresh) = self.filter_depth(p[2], consistent);
                     p[2] = d;
                     self.depth_fresh = fresh;
