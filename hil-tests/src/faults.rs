@@ -498,12 +498,11 @@ impl FaultSpec {
     }
 
     /// The robot faults reported at `t_us`.
-    pub fn robot_faults_at(&self, t_us: u64) -> Vec<RobotFaultKind> {
+    pub fn robot_faults_at(&self, t_us: u64) -> impl Iterator<Item = RobotFaultKind> + '_ {
         self.robot_faults
             .iter()
-            .filter(|(_, s)| t_us >= *s && t_us < s + ROBOT_FAULT_DURATION_US)
+            .filter(move |(_, s)| t_us >= *s && t_us < s + ROBOT_FAULT_DURATION_US)
             .map(|(k, _)| *k)
-            .collect()
     }
 
     /// The uncommanded-drift window open at `t_us`, if any.
@@ -616,10 +615,10 @@ mod tests {
         assert_eq!(f.clock_back_us(6_000_000), 0);
         assert_eq!(f.clock_back_us(7_000_000), 200_000);
         assert_eq!(
-            f.robot_faults_at(8_600_000),
+            f.robot_faults_at(8_600_000).collect::<Vec<_>>(),
             vec![RobotFaultKind::Drive, RobotFaultKind::Estop]
         );
-        assert!(f.robot_faults_at(9_600_000).is_empty());
+        assert_eq!(f.robot_faults_at(9_600_000).count(), 0);
         assert!(f.console_silent(8_000_000) && !f.console_silent(9_100_000));
         assert_eq!(f.jumps_by(9_000_000), 0);
         assert_eq!(f.jumps_by(10_000_000), 1);

@@ -712,20 +712,23 @@ pub fn run(
     while t < total_us {
         // Faults begin: at their time, or with `faults_on_motion` once the robot moves.
         let moving = !robot.is_still();
-        for (i, (cause, start, duration)) in faults.starts_mut().into_iter().enumerate() {
-            if begun[i] || *start > t {
-                continue;
-            }
-            if cfg.faults_on_motion && !moving && t < original[i] + FAULT_DEFER_MAX_US {
-                *start = t + dt_us;
-                continue;
-            }
-            begun[i] = true;
-            if cause == "estop" {
-                console.estops.push(t);
-            }
-            if must_stop(cause, duration) && t < total_us {
-                pending_stops.push((t, cause, t + window_us(cause, duration), None));
+        // Once every fault has begun there is nothing to schedule (no list built per tick).
+        if !begun.iter().all(|&b| b) {
+            for (i, (cause, start, duration)) in faults.starts_mut().into_iter().enumerate() {
+                if begun[i] || *start > t {
+                    continue;
+                }
+                if cfg.faults_on_motion && !moving && t < original[i] + FAULT_DEFER_MAX_US {
+                    *start = t + dt_us;
+                    continue;
+                }
+                begun[i] = true;
+                if cause == "estop" {
+                    console.estops.push(t);
+                }
+                if must_stop(cause, duration) && t < total_us {
+                    pending_stops.push((t, cause, t + window_us(cause, duration), None));
+                }
             }
         }
         let f = &faults;
