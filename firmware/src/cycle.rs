@@ -537,6 +537,11 @@ impl<'m, R: RngCore> Controller<'m, R> {
         self.frames_rejected
     }
 
+    /// Robot ACKs that named a frame never sent, or sent with another type.
+    pub fn robot_acks_unmatched(&self) -> u32 {
+        self.supervisor.acks_unmatched()
+    }
+
     /// Events that did not fit a cycle's event list (the supervisor's and the cycle's).
     pub fn events_dropped(&self) -> u32 {
         self.events_dropped

@@ -7,7 +7,7 @@
 //! [`SeqTracker`]; a frame of the wrong link or with a payload that does not parse is counted
 //! and dropped, never acted on.
 
-use autoscope_protocol::console::{ConsoleCommand, ControllerMessage};
+use autoscope_protocol::console::{ConsoleCommand, ControllerMessage, LinkHealth, LinkId};
 use autoscope_protocol::robot::Reply;
 use autoscope_protocol::sensor::ErgoSample;
 use autoscope_protocol::{
@@ -25,9 +25,10 @@ pub const MAX_ROBOT_REPLIES: usize = 16;
 pub const MAX_CONSOLE_COMMANDS: usize = 8;
 /// Bytes of robot output one cycle can need.
 pub const ROBOT_TX_LEN: usize = wire_len_for_payload(24);
-/// Bytes of console output one cycle can need: telemetry, events and replies.
+/// Bytes of console output one cycle can need: telemetry, one link's health, events and
+/// replies.
 pub const CONSOLE_TX_LEN: usize =
-    (1 + MAX_EVENTS + crate::cycle::MAX_CONSOLE_REPLIES) * wire_len_for_payload(64);
+    (2 + MAX_EVENTS + crate::cycle::MAX_CONSOLE_REPLIES) * wire_len_for_payload(64);
 
 /// Counters of one link.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -42,6 +43,27 @@ pub struct LinkStats {
     pub lost: u32,
     /// Messages dropped because a cycle's capacity was full.
     pub overflow: u32,
+    /// When the last frame was accepted, us.
+    pub last_rx_us: Option<u64>,
+}
+
+impl LinkStats {
+    /// The link's health report at `now_us`.
+    pub fn health(&self, link: LinkId, now_us: u64, unmatched: u32, tx_dropped: u32) -> LinkHealth {
+        LinkHealth {
+            link,
+            frames: self.frames,
+            decode_errors: self.frame_errors,
+            rejected: self.rejected,
+            seq_gaps: self.lost,
+            overflow: self.overflow,
+            unmatched,
+            tx_dropped,
+            last_rx_age_ms: self.last_rx_us.map_or(u32::MAX, |t| {
+                (now_us.saturating_sub(t) / 1000).min(u64::from(u32::MAX - 1)) as u32
+            }),
+        }
+    }
 }
 
 /// Bytes received on each link since the last cycle.
@@ -95,6 +117,8 @@ pub struct Node<'m, R: RngCore> {
     /// Robot frames that could not be encoded, not even as STOP.
     pub robot_tx_failed: u32,
     pending_sample: Option<(u64, ErgoSample)>,
+    /// The link whose health the next cycle reports.
+    next_health: usize,
     cycle_us: u32,
     deadline_misses: u32,
     frames_dropped: u32,
@@ -105,6 +129,7 @@ fn drain<const N: usize>(
     dec: &mut FrameDecoder<N>,
     seq: &mut SeqTracker,
     stats: &mut LinkStats,
+    now_us: u64,
     mut bytes: &[u8],
     mut on: impl FnMut(Message<'_>) -> bool,
 ) {
@@ -124,6 +149,7 @@ fn drain<const N: usize>(
                     Ok(m) => {
                         if on(m) {
                             stats.frames = stats.frames.saturating_add(1);
+                            stats.last_rx_us = Some(now_us);
                         } else {
                             stats.rejected = stats.rejected.saturating_add(1);
                         }
@@ -153,6 +179,7 @@ impl<'m, R: RngCore> Node<'m, R> {
             console_tx_dropped: 0,
             robot_tx_failed: 0,
             pending_sample: None,
+            next_health: 0,
             cycle_us: 0,
             deadline_misses: 0,
             frames_dropped: 0,
@@ -173,14 +200,31 @@ impl<'m, R: RngCore> Node<'m, R> {
         self.console_rx.reset();
     }
 
-    /// Decodes the bytes received on each link.
-    fn decode(&mut self, rx: LinkBytes<'_>) -> Decoded {
+    /// The health report of `link` at `now_us`.
+    pub fn link_health(&self, link: LinkId, now_us: u64) -> LinkHealth {
+        match link {
+            LinkId::Robot => self.robot_stats.health(
+                link,
+                now_us,
+                self.controller.robot_acks_unmatched(),
+                self.robot_tx_failed,
+            ),
+            LinkId::Sensor => self.sensor_stats.health(link, now_us, 0, 0),
+            LinkId::Console => self
+                .console_stats
+                .health(link, now_us, 0, self.console_tx_dropped),
+        }
+    }
+
+    /// Decodes the bytes received on each link at `now_us`.
+    fn decode(&mut self, now_us: u64, rx: LinkBytes<'_>) -> Decoded {
         let mut replies = heapless::Vec::<Reply, MAX_ROBOT_REPLIES>::new();
         let mut overflow = 0u32;
         drain(
             &mut self.robot_rx,
             &mut self.robot_seq,
             &mut self.robot_stats,
+            now_us,
             rx.robot,
             |m| match m {
                 Message::RobotReply(r) => {
@@ -199,6 +243,7 @@ impl<'m, R: RngCore> Node<'m, R> {
             &mut self.sensor_rx,
             &mut self.sensor_seq,
             &mut self.sensor_stats,
+            now_us,
             rx.sensor,
             |m| match m {
                 Message::Sensor(s) => {
@@ -218,6 +263,7 @@ impl<'m, R: RngCore> Node<'m, R> {
             &mut self.console_rx,
             &mut self.console_seq,
             &mut self.console_stats,
+            now_us,
             rx.console,
             |m| match m {
                 Message::Console(c) => {
@@ -272,7 +318,7 @@ impl<'m, R: RngCore> Node<'m, R> {
         horizon_us: u64,
         robot_tx: &mut [u8],
     ) -> usize {
-        let d = self.decode(rx);
+        let d = self.decode(now_us, rx);
         self.keep_sample(now_us, d.sample);
         match self
             .controller
@@ -296,7 +342,7 @@ impl<'m, R: RngCore> Node<'m, R> {
         robot_tx: &mut [u8],
         console_tx: &mut [u8],
     ) -> NodeOutput {
-        let d = self.decode(rx);
+        let d = self.decode(now_us, rx);
         self.keep_sample(now_us, d.sample);
         let outputs = self.controller.step(
             now_us,
@@ -314,8 +360,12 @@ impl<'m, R: RngCore> Node<'m, R> {
         telemetry.cycle_us = self.cycle_us;
         telemetry.deadline_misses = self.deadline_misses;
         telemetry.frames_dropped = telemetry.frames_dropped.saturating_add(self.frames_dropped);
+        let link = LinkId::ALL[self.next_health % LinkId::ALL.len()];
+        self.next_health = (self.next_health + 1) % LinkId::ALL.len();
+        let health = self.link_health(link, now_us);
         let mut console_len = 0;
         let msgs = core::iter::once(ControllerMessage::Telemetry(telemetry))
+            .chain(core::iter::once(ControllerMessage::LinkHealth(health)))
             .chain(outputs.events.iter().map(|e| ControllerMessage::Event(*e)))
             .chain(outputs.console_replies.iter().copied());
         for m in msgs {

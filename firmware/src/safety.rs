@@ -278,6 +278,10 @@ fn axis(d: Direction) -> usize {
     }
 }
 
+/// Robot frames remembered for ACK matching: more than a reply timeout's worth of cycles and
+/// polls at the shortest frame period.
+pub const SENT_HISTORY: usize = 64;
+
 fn ms(us: u64) -> i32 {
     (us / 1000).min(i32::MAX as u64) as i32
 }
@@ -304,6 +308,11 @@ pub struct Supervisor {
     limit_pending: Option<(u16, u64)>,
     limits_acked: bool,
     last_reply_us: Option<u64>,
+    /// When the robot's last STATUS arrived: moves need a pose younger than the reply timeout.
+    last_status_us: Option<u64>,
+    /// The type of each of the last [`SENT_HISTORY`] robot frames, by `seq % SENT_HISTORY`: an
+    /// ACK counts only if it names the sequence number and type of a frame that was sent.
+    sent_types: [u8; SENT_HISTORY],
     armed_at_us: u64,
     status: Option<Status>,
     nacked_limits: LimitFlags,
@@ -326,6 +335,7 @@ pub struct Supervisor {
     /// Events of polls since the last cycle, and of the cycle being built.
     events: heapless::Vec<Event, MAX_EVENTS>,
     events_dropped: u32,
+    acks_unmatched: u32,
 }
 
 impl Supervisor {
@@ -342,6 +352,8 @@ impl Supervisor {
             limit_pending: None,
             limits_acked: false,
             last_reply_us: None,
+            last_status_us: None,
+            sent_types: [0; SENT_HISTORY],
             armed_at_us: 0,
             status: None,
             nacked_limits: LimitFlags::empty(),
@@ -358,6 +370,7 @@ impl Supervisor {
             nack_just_received: false,
             events: heapless::Vec::new(),
             events_dropped: 0,
+            acks_unmatched: 0,
         }
     }
 
@@ -393,6 +406,16 @@ impl Supervisor {
     /// Events that did not fit a cycle's event list.
     pub fn events_dropped(&self) -> u32 {
         self.events_dropped
+    }
+
+    /// ACKs that named a frame never sent, or sent with another type (ignored as ACKs).
+    pub fn acks_unmatched(&self) -> u32 {
+        self.acks_unmatched
+    }
+
+    /// Microseconds since the robot's last reply at `now_us` (`None` before the first).
+    pub fn robot_reply_age_us(&self, now_us: u64) -> Option<u64> {
+        self.last_reply_us.map(|t| now_us.saturating_sub(t))
     }
 
     fn is_armed(&self) -> bool {
@@ -504,11 +527,23 @@ impl Supervisor {
         }
     }
 
+    /// Whether `seq` is one of the last [`SENT_HISTORY`] frames sent and was of type `t`.
+    fn was_sent(&self, seq: u16, t: MessageType) -> bool {
+        let back = self.next_seq.wrapping_sub(seq);
+        (1..=SENT_HISTORY as u16).contains(&back)
+            && self.sent_types[usize::from(seq) % SENT_HISTORY] == t as u8
+    }
+
     fn handle_reply(&mut self, now: u64, reply: &Reply) {
         self.last_reply_us = Some(now);
         match *reply {
+            Reply::Ack { seq, acked } if !self.was_sent(seq, acked) => {
+                // Names a frame never sent (or of another type): an answer, but no ACK.
+                self.acks_unmatched = self.acks_unmatched.saturating_add(1);
+            }
             Reply::Ack { seq, acked } => match acked {
                 MessageType::StopManipulation => {
+                    // Any STOP of the episode: they all ask for the same thing.
                     if let Some(first) = self.stop_pending
                         && seq.wrapping_sub(first) < 0x8000
                     {
@@ -548,7 +583,10 @@ impl Supervisor {
                     self.begin_stop(now);
                 }
             }
-            Reply::Status(s) => self.handle_status(now, s),
+            Reply::Status(s) => {
+                self.last_status_us = Some(now);
+                self.handle_status(now, s);
+            }
         }
     }
 
@@ -660,10 +698,12 @@ impl Supervisor {
             | self.nacked_limits
     }
 
-    fn take_seq(&mut self) -> u16 {
-        let s = self.next_seq;
+    /// Numbers the robot frame about to go out and remembers its type.
+    fn issue(&mut self, command: Command) -> SupervisedCommand {
+        let seq = self.next_seq;
         self.next_seq = self.next_seq.wrapping_add(1);
-        s
+        self.sent_types[usize::from(seq) % SENT_HISTORY] = command.msg_type() as u8;
+        SupervisedCommand { command, seq }
     }
 
     fn watchdogs(&mut self, now: u64, horizon: u64) {
@@ -733,6 +773,7 @@ impl Supervisor {
         for t in [
             &mut self.stop_since_us,
             &mut self.last_reply_us,
+            &mut self.last_status_us,
             &mut self.started_us,
             &mut self.last_console_us,
         ]
@@ -762,11 +803,7 @@ impl Supervisor {
         if self.stop_began {
             self.last_sent_motion = false;
             self.stop_began = false;
-            let seq = self.take_seq();
-            return Some(SupervisedCommand {
-                command: Command::Stop,
-                seq,
-            });
+            return Some(self.issue(Command::Stop));
         }
         None
     }
@@ -799,11 +836,11 @@ impl Supervisor {
         self.ingest(&inp.poll);
         let mut halted = false;
 
-        let reply_age = self
-            .last_reply_us
-            .map(|t| now.saturating_sub(t))
-            .unwrap_or(u64::MAX);
-        let robot_stale = reply_age > self.config.robot_reply_timeout_us;
+        // A move needs the robot alive and its pose known: a robot that answers without STATUS
+        // never gets one (its pose could not be checked against the limits).
+        let age = |t: Option<u64>| t.map_or(u64::MAX, |t| now.saturating_sub(t));
+        let robot_stale = age(self.last_reply_us).max(age(self.last_status_us))
+            > self.config.robot_reply_timeout_us;
         let max_age = self
             .config
             .frame_period_us
@@ -913,14 +950,14 @@ impl Supervisor {
         }
         self.last_sent_motion = command.is_motion();
         self.stop_began = false;
-        let seq = self.take_seq();
+        let robot = self.issue(command);
         if let Command::SetLimit(_) = command
             && self.limit_pending.is_none()
         {
-            self.limit_pending = Some((seq, now));
+            self.limit_pending = Some((robot.seq, now));
         }
         SupervisorOutput {
-            robot: SupervisedCommand { command, seq },
+            robot,
             state: self.state,
             events: core::mem::take(&mut self.events),
             halted,
@@ -946,6 +983,12 @@ mod tests {
         robot_online: bool,
         /// The robot acknowledges STOP (a broken one does not).
         acks_stop: bool,
+        /// Added to the sequence number an ACK names (a broken robot's is not 0).
+        ack_seq_offset: u16,
+        /// The type every ACK names, instead of the acknowledged frame's (a broken robot).
+        ack_type: Option<MessageType>,
+        /// The robot sends STATUS with its replies (a broken one does not).
+        sends_status: bool,
         console_online: bool,
         sent: heapless::Vec<Command, 1024>,
     }
@@ -972,6 +1015,9 @@ mod tests {
                 },
                 robot_online: true,
                 acks_stop: true,
+                ack_seq_offset: 0,
+                ack_type: None,
+                sends_status: true,
                 console_online: true,
                 sent: heapless::Vec::new(),
             }
@@ -1034,11 +1080,13 @@ mod tests {
             if self.robot_online {
                 if cmd != Command::Stop || self.acks_stop {
                     let _ = self.replies.push(Reply::Ack {
-                        seq: sent.seq(),
-                        acked: cmd.msg_type(),
+                        seq: sent.seq().wrapping_add(self.ack_seq_offset),
+                        acked: self.ack_type.unwrap_or(cmd.msg_type()),
                     });
                 }
-                let _ = self.replies.push(Reply::Status(self.status));
+                if self.sends_status {
+                    let _ = self.replies.push(Reply::Status(self.status));
+                }
             }
         }
 
@@ -2062,6 +2110,66 @@ mod tests {
         assert_eq!(out.events.len(), MAX_EVENTS);
         assert!(r.sup.events_dropped() >= 3, "{}", r.sup.events_dropped());
         assert!(r.sup.robot_status().is_some());
+    }
+
+    #[test]
+    fn an_ack_naming_a_frame_never_sent_acknowledges_nothing() {
+        // A robot that numbers its ACKs one ahead (e.g. with its own counter) names STOPs that
+        // were never sent: the stop stays unacknowledged and faults.
+        let mut r = Rig::new();
+        r.ack_seq_offset = 1;
+        let mut faulted_at = None;
+        for i in 0..30 {
+            let out = r.cycle(&[], true, Decision::Stop);
+            assert_ne!(
+                cmd(&out),
+                Command::Heartbeat,
+                "cycle {i}: the stop counted as acked"
+            );
+            if faulted_at.is_none() && r.sup.faults().contains(ControllerFaults::STOP_NOT_ACKED) {
+                faulted_at = Some(i);
+            }
+        }
+        assert!(faulted_at.is_some(), "never faulted");
+        assert!(r.sup.acks_unmatched() > 0);
+        // The same robot with correct numbering: acknowledged in the first cycle.
+        let mut r = Rig::new();
+        r.cycle(&[], true, Decision::Stop);
+        assert_eq!(cmd(&r.cycle(&[], true, Decision::Stop)), Command::Heartbeat);
+        assert_eq!(r.sup.acks_unmatched(), 0);
+    }
+
+    #[test]
+    fn an_ack_naming_a_set_limit_never_sent_does_not_acknowledge_the_range() {
+        let mut r = Rig::new();
+        r.cycle(&[], true, Decision::Stop);
+        // From here every ACK names the frame after the one it answers, which is not sent yet
+        // when the ACK arrives: the range is never acknowledged and no move goes out.
+        r.ack_seq_offset = 1;
+        r.cycle(&[ConsoleCommand::Arm], true, Decision::Stop);
+        for _ in 0..20 {
+            let out = r.cycle(&[], true, mv(Left));
+            assert!(!moving(&out));
+        }
+        assert!(r.sup.faults().contains(ControllerFaults::LIMIT_NOT_ACKED));
+    }
+
+    #[test]
+    fn a_robot_that_never_reports_its_pose_never_gets_a_move() {
+        let mut r = Rig::new();
+        r.sends_status = false;
+        r.cycle(&[ConsoleCommand::Arm], true, Decision::Stop);
+        for _ in 0..30 {
+            let out = r.cycle(&[], true, mv(Left));
+            assert!(!moving(&out));
+            assert!(out.robot_stale);
+        }
+        // Alive all along (its ACKs come in time): not a fault, only no motion.
+        assert!(r.sup.faults().is_empty(), "{:?}", r.sup.faults());
+        // Once it reports its pose it moves.
+        r.sends_status = true;
+        let moved = (0..10).any(|_| moving(&r.cycle(&[], true, mv(Left))));
+        assert!(moved);
     }
 
     #[test]

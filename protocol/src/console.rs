@@ -238,6 +238,50 @@ impl StatusReport {
     pub const LEN: usize = 1 + 2 + 8 + 4 + 4;
 }
 
+code_enum! {
+    /// The link a [`LinkHealth`] report describes.
+    LinkId: u8 {
+        /// The robot link.
+        Robot = 0,
+        /// The ergonomic-sensor link.
+        Sensor = 1,
+        /// The console link.
+        Console = 2,
+    }
+}
+
+/// Counters of one of the controller's serial links since start, so that whoever debugs a
+/// robot bridge, a sensor or a console sees what the controller received and threw away.
+/// The controller sends one link's report per cycle, in turn.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct LinkHealth {
+    /// Which link.
+    pub link: LinkId,
+    /// Frames accepted (good CRC, parsed, of this link).
+    pub frames: u32,
+    /// Candidates the decoder rejected: bad COBS, bad CRC, too short, overlong, another
+    /// protocol version, an unknown type.
+    pub decode_errors: u32,
+    /// Frames with a good CRC whose payload did not parse, or of another link's type.
+    pub rejected: u32,
+    /// Frames the sender numbered that never arrived (sequence gaps).
+    pub seq_gaps: u32,
+    /// Accepted frames dropped because one cycle's capacity was full.
+    pub overflow: u32,
+    /// Replies that answer nothing sent (robot ACKs naming a frame never sent, or sent with
+    /// another type); 0 on the other links.
+    pub unmatched: u32,
+    /// Frames for this link that could not be sent (encoding failed or did not fit).
+    pub tx_dropped: u32,
+    /// Milliseconds since the last accepted frame, `u32::MAX` if none arrived yet.
+    pub last_rx_age_ms: u32,
+}
+
+impl LinkHealth {
+    /// Payload length.
+    pub const LEN: usize = 1 + 8 * 4;
+}
+
 /// A message from the console to the controller.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum ConsoleCommand {
@@ -291,6 +335,8 @@ pub enum ControllerMessage {
     },
     /// Status.
     Status(StatusReport),
+    /// One link's counters.
+    LinkHealth(LinkHealth),
 }
 
 impl ConsoleCommand {
@@ -363,6 +409,7 @@ impl ControllerMessage {
             Self::ParamValue { .. } => MessageType::ParamValue,
             Self::ParamRefused { .. } => MessageType::ParamRefused,
             Self::Status(_) => MessageType::ControllerStatus,
+            Self::LinkHealth(_) => MessageType::LinkHealth,
         }
     }
 
@@ -373,6 +420,7 @@ impl ControllerMessage {
             Self::ParamValue { .. } => 6,
             Self::ParamRefused { .. } => 7,
             Self::Status(_) => StatusReport::LEN,
+            Self::LinkHealth(_) => LinkHealth::LEN,
         }
     }
 
@@ -430,6 +478,21 @@ impl ControllerMessage {
                 w.u64(s.uptime_us);
                 w.u32(s.frames);
                 w.u32(s.deadline_misses);
+            }
+            Self::LinkHealth(h) => {
+                w.u8(h.link.code());
+                for v in [
+                    h.frames,
+                    h.decode_errors,
+                    h.rejected,
+                    h.seq_gaps,
+                    h.overflow,
+                    h.unmatched,
+                    h.tx_dropped,
+                    h.last_rx_age_ms,
+                ] {
+                    w.u32(v);
+                }
             }
         }
     }
@@ -531,6 +594,26 @@ impl ControllerMessage {
                     uptime_us: r.u64().ok_or_else(short)?,
                     frames: r.u32().ok_or_else(short)?,
                     deadline_misses: r.u32().ok_or_else(short)?,
+                })
+            }
+            MessageType::LinkHealth => {
+                let short = || bad_len(msg_type, LinkHealth::LEN, payload);
+                let l = r.u8().ok_or_else(short)?;
+                let link = LinkId::from_code(l).ok_or(invalid("link", i64::from(l)))?;
+                let mut v = [0u32; 8];
+                for x in v.iter_mut() {
+                    *x = r.u32().ok_or_else(short)?;
+                }
+                Self::LinkHealth(LinkHealth {
+                    link,
+                    frames: v[0],
+                    decode_errors: v[1],
+                    rejected: v[2],
+                    seq_gaps: v[3],
+                    overflow: v[4],
+                    unmatched: v[5],
+                    tx_dropped: v[6],
+                    last_rx_age_ms: v[7],
                 })
             }
             _ => return Err(ParseError::WrongLink { msg_type }),

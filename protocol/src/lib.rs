@@ -130,6 +130,8 @@ message_types! {
     ParamRefused = 0x53,
     /// STATUS from the controller.
     ControllerStatus = 0x54,
+    /// LINK_HEALTH (controller -> console): one link's counters.
+    LinkHealth = 0x55,
     /// FRAME_HEADER (frame stream).
     FrameHeader = 0x60,
     /// FRAME_CHUNK (frame stream).
@@ -218,7 +220,7 @@ impl<'a> Message<'a> {
             0x20..=0x22 => Self::RobotReply(robot::Reply::parse(t, p)?),
             0x30 => Self::Sensor(sensor::ErgoSample::parse(t, p)?),
             0x40..=0x46 => Self::Console(console::ConsoleCommand::parse(t, p)?),
-            0x50..=0x54 => Self::Controller(console::ControllerMessage::parse(t, p)?),
+            0x50..=0x55 => Self::Controller(console::ControllerMessage::parse(t, p)?),
             _ => Self::Stream(stream::StreamMessage::parse(t, p)?),
         })
     }

@@ -203,6 +203,14 @@ fn main() -> ExitCode {
     if let Err(e) = rt.finish_recording() {
         eprintln!("autoscope-rt: warning: the recording's end was not written: {e}");
     }
+    let now_us = rt.now_us();
+    for link in autoscope_protocol::console::LinkId::ALL {
+        let h = rt.node.link_health(*link, now_us);
+        eprintln!(
+            "autoscope-rt: {}",
+            autoscope_firmware::rt::link_log::totals_line(&h)
+        );
+    }
     let misses = rt.deadline_misses;
     match result {
         Ok(()) if acked => {

@@ -12,6 +12,7 @@
 extern crate std;
 
 pub mod config;
+pub mod link_log;
 pub mod recorder;
 pub mod stream_auth;
 
@@ -548,6 +549,7 @@ pub struct Runtime<'m, R: rand_core::RngCore> {
     latency: LatencyWindow,
     recorder: Option<recorder::RecordQueue>,
     recording_error: Option<RecordError>,
+    link_log: link_log::LinkLog,
 }
 
 impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
@@ -588,6 +590,7 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
             latency: LatencyWindow::new(128),
             recorder: None,
             recording_error: None,
+            link_log: link_log::LinkLog::default(),
         }
     }
 
@@ -814,9 +817,12 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
             let now = self.now_us();
             self.cycle(now)?;
             next += period;
-            // The recording's sync policy: to the disk once a second, between cycles.
+            // Once a second, between cycles: the recording to the disk, link losses to stderr.
             if synced.elapsed() >= Duration::from_secs(1) {
                 synced = Instant::now();
+                for line in self.link_log.changes(&self.node, now) {
+                    std::eprintln!("autoscope-rt: {line}");
+                }
                 if let Some(q) = self.recorder.as_mut()
                     && let Err(e) = q.sync()
                 {

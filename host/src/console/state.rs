@@ -3,8 +3,8 @@
 use std::collections::{BTreeMap, VecDeque};
 
 use autoscope_protocol::console::{
-    ACTIVITY_SCALE, ConsoleCommand, ControllerMessage, Event, EventCode, POSITION_SCALE,
-    RefuseReason, StatusReport, SupervisorState, Telemetry, TelemetryFlags,
+    ACTIVITY_SCALE, ConsoleCommand, ControllerMessage, Event, EventCode, LinkHealth, LinkId,
+    POSITION_SCALE, RefuseReason, StatusReport, SupervisorState, Telemetry, TelemetryFlags,
 };
 use autoscope_protocol::{MessageType, SeqEvent, SeqTracker};
 use serde_json::json;
@@ -64,6 +64,8 @@ pub struct ConsoleState {
     pub last_reply: Option<String>,
     /// Link counters.
     pub stats: LinkStats,
+    /// The controller's own report on each of its links (robot, sensor, console).
+    pub links: [Option<LinkHealth>; 3],
     capacity: usize,
 }
 
@@ -81,6 +83,7 @@ impl ConsoleState {
             params: BTreeMap::new(),
             last_reply: None,
             stats: LinkStats::default(),
+            links: [None; 3],
             capacity: history.max(1),
         }
     }
@@ -129,6 +132,9 @@ impl ConsoleState {
                 ));
             }
             ControllerMessage::Status(s) => self.status = Some(*s),
+            ControllerMessage::LinkHealth(h) => {
+                self.links[usize::from(h.link.code()) % 3] = Some(*h);
+            }
         }
         ev
     }
@@ -287,7 +293,43 @@ pub fn message_line(seq: u16, msg: &ControllerMessage) -> String {
             s.frames,
             s.deadline_misses
         ),
+        ControllerMessage::LinkHealth(h) => format!("link {}", link_health_text(h)),
     }
+}
+
+/// The name of a controller link.
+pub fn link_name(l: LinkId) -> &'static str {
+    match l {
+        LinkId::Robot => "robot",
+        LinkId::Sensor => "sensor",
+        LinkId::Console => "console",
+    }
+}
+
+/// Milliseconds since the link's last frame, or `never`.
+pub fn age_text(ms: u32) -> String {
+    if ms == u32::MAX {
+        "never".into()
+    } else {
+        format!("{ms} ms ago")
+    }
+}
+
+/// One line of a link's counters.
+pub fn link_health_text(h: &LinkHealth) -> String {
+    format!(
+        "{:<7} frames {} | decode errors {} | rejected {} | seq gaps {} | overflow {} | \
+         unmatched acks {} | tx dropped {} | last frame {}",
+        link_name(h.link),
+        h.frames,
+        h.decode_errors,
+        h.rejected,
+        h.seq_gaps,
+        h.overflow,
+        h.unmatched,
+        h.tx_dropped,
+        age_text(h.last_rx_age_ms)
+    )
 }
 
 /// One JSON object for a controller message.
@@ -339,6 +381,19 @@ pub fn message_json(seq: u16, msg: &ControllerMessage) -> serde_json::Value {
             "uptime_us": s.uptime_us,
             "frames": s.frames,
             "deadline_misses": s.deadline_misses,
+        }),
+        ControllerMessage::LinkHealth(h) => json!({
+            "type": "link_health",
+            "seq": seq,
+            "link": link_name(h.link),
+            "frames": h.frames,
+            "decode_errors": h.decode_errors,
+            "rejected": h.rejected,
+            "seq_gaps": h.seq_gaps,
+            "overflow": h.overflow,
+            "unmatched": h.unmatched,
+            "tx_dropped": h.tx_dropped,
+            "last_rx_age_ms": (h.last_rx_age_ms != u32::MAX).then_some(h.last_rx_age_ms),
         }),
     }
 }

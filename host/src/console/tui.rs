@@ -200,11 +200,41 @@ fn status_lines(state: &ConsoleState) -> Vec<Line<'static>> {
     ]
 }
 
+/// One line per controller link: yellow when it threw frames away, red when it is silent.
+fn link_lines(state: &ConsoleState) -> Vec<Line<'static>> {
+    use autoscope_protocol::console::LinkId;
+    LinkId::ALL
+        .iter()
+        .map(|&l| match state.links[usize::from(l.code()) % 3] {
+            None => Line::from(format!("{:<7} (no report yet)", super::state::link_name(l))),
+            Some(h) => {
+                let silent = h.last_rx_age_ms > 1000;
+                let errors = h.decode_errors
+                    + h.rejected
+                    + h.seq_gaps
+                    + h.overflow
+                    + h.unmatched
+                    + h.tx_dropped
+                    > 0;
+                let style = if silent {
+                    Style::default().fg(Color::Red)
+                } else if errors {
+                    Style::default().fg(Color::Yellow)
+                } else {
+                    Style::default()
+                };
+                Line::styled(super::state::link_health_text(&h), style)
+            }
+        })
+        .collect()
+}
+
 /// Draws the whole console.
 pub fn draw(f: &mut Frame<'_>, state: &ConsoleState, view: &View) {
-    let [top, plot, act, bottom, help] = Layout::vertical([
+    let [top, plot, act, links, bottom, help] = Layout::vertical([
         Constraint::Length(8),
         Constraint::Min(6),
+        Constraint::Length(5),
         Constraint::Length(5),
         Constraint::Length(8),
         Constraint::Length(1),
@@ -230,6 +260,11 @@ pub fn draw(f: &mut Frame<'_>, state: &ConsoleState, view: &View) {
             .max(100)
             .style(Style::default().fg(Color::Cyan)),
         act,
+    );
+    f.render_widget(
+        Paragraph::new(link_lines(state))
+            .block(Block::bordered().title(" controller's links (as the controller counts them) ")),
+        links,
     );
     let [events, replies] =
         Layout::horizontal([Constraint::Percentage(60), Constraint::Percentage(40)]).areas(bottom);

@@ -156,6 +156,21 @@ pub fn samples() -> Vec<(&'static str, Message<'static>, u16)> {
             1238,
         ),
         (
+            "LINK_HEALTH",
+            Controller(ControllerMessage::LinkHealth(LinkHealth {
+                link: LinkId::Robot,
+                frames: 1800,
+                decode_errors: 3,
+                rejected: 1,
+                seq_gaps: 2,
+                overflow: 0,
+                unmatched: 4,
+                tx_dropped: 0,
+                last_rx_age_ms: 12,
+            })),
+            1239,
+        ),
+        (
             "FRAME_HEADER",
             Stream(StreamMessage::Header(FrameHeader {
                 frame_id: 17,
