@@ -9,7 +9,8 @@ use autoscope_firmware::heap::leak_memory;
 use autoscope_firmware::node::Node;
 use autoscope_firmware::rt::config::parse_rt_config;
 use autoscope_firmware::rt::{FrameSlot, MemPort, Port, Runtime, serve_stream};
-use autoscope_protocol::robot::{Command, Reply};
+use autoscope_protocol::console::ConsoleCommand;
+use autoscope_protocol::robot::{Command, LimitFlags, Reply, RobotFaults, Status};
 use autoscope_protocol::stream::*;
 use autoscope_protocol::{FeedResult, FrameDecoder, MAX_WIRE_LEN, Message, MessageType, encode};
 
@@ -224,6 +225,74 @@ fn cycles_over_in_memory_ports_and_stops_safely() {
     });
     assert!(rt.stop_robot(Duration::from_millis(500)));
     assert!(peer.join().unwrap());
+}
+
+#[test]
+fn robot_link_losses_reach_the_console_as_link_health() {
+    use autoscope_protocol::console::{ControllerMessage, LinkHealth, LinkId};
+    let (mut rt, mut robot, mut console, _slot) = runtime();
+    // A good STATUS, garbage, a frame whose CRC is broken, a console frame on the robot link,
+    // an ACK naming a frame never sent, then a jump of the sequence number from 3 to 7.
+    let status = Reply::Status(Status {
+        pan_mdeg: 0,
+        tilt_mdeg: 0,
+        insertion_um: 80_000,
+        moving: false,
+        limits_reached: LimitFlags::empty(),
+        faults: RobotFaults::empty(),
+    });
+    let mut bytes = encode_vec(&Message::RobotReply(status), 0);
+    bytes.extend_from_slice(&[0x37, 0x13, 0x00]);
+    let mut bad = encode_vec(&Message::RobotReply(status), 1);
+    bad[4] ^= 0x10;
+    bytes.extend_from_slice(&bad);
+    bytes.extend(encode_vec(&Message::Console(ConsoleCommand::Arm), 2));
+    bytes.extend(encode_vec(
+        &Message::RobotReply(Reply::Ack {
+            seq: 0x7000,
+            acked: MessageType::StopManipulation,
+        }),
+        3,
+    ));
+    bytes.extend(encode_vec(&Message::RobotReply(status), 7));
+    robot.write_bytes(&bytes).unwrap();
+    for i in 0..3 {
+        rt.cycle(i * 33_333).unwrap();
+    }
+    let mut buf = vec![0u8; 1 << 16];
+    let n = console.read_available(&mut buf).unwrap();
+    let mut dec = FrameDecoder::<128>::new();
+    let mut rest = &buf[..n];
+    let mut reports: Vec<LinkHealth> = Vec::new();
+    loop {
+        match dec.feed(rest) {
+            FeedResult::Consumed => break,
+            FeedResult::Error { remaining, .. } => rest = remaining,
+            FeedResult::Frame { frame, remaining } => {
+                if let Ok(Message::Controller(ControllerMessage::LinkHealth(h))) =
+                    Message::parse(&frame)
+                {
+                    reports.push(h);
+                }
+                rest = remaining;
+            }
+        }
+    }
+    let links: Vec<LinkId> = reports.iter().map(|h| h.link).collect();
+    assert_eq!(links, [LinkId::Robot, LinkId::Sensor, LinkId::Console]);
+    let r = reports[0];
+    assert_eq!(r.frames, 3, "{r:?}");
+    assert_eq!(r.decode_errors, 2, "{r:?}");
+    assert_eq!(r.rejected, 1, "{r:?}");
+    assert_eq!(r.unmatched, 1, "{r:?}");
+    // Seq 1 (its CRC broken) and 4..=6 never arrived.
+    assert_eq!(r.seq_gaps, 4, "{r:?}");
+    assert_eq!(r.last_rx_age_ms, 0, "{r:?}");
+    assert_eq!(
+        reports[1].last_rx_age_ms,
+        u32::MAX,
+        "the sensor never spoke"
+    );
 }
 
 #[test]

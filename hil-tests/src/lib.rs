@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod camera;
+pub mod conformance;
 pub mod controller;
 pub mod faults;
 pub mod link;
@@ -10,4 +11,5 @@ pub mod plot;
 pub mod rng;
 pub mod robot;
 pub mod scenario;
+pub mod serve;
 pub mod surgeon;

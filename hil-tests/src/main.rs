@@ -6,6 +6,14 @@
 //!   --json`: one closed-loop run, scores as JSON.
 //! * `autoscope-hil demo [--seconds S] [--seed N] [--out DIR]`: attractor vs fixed baseline
 //!   over pty serial ports, with PNG snapshots and a plot.
+//! * `autoscope-hil robot (--port PATH | --pty) [--defect NAME]`: the emulated robot on a
+//!   serial port in real time.
+//! * `autoscope-hil conformance --robot-port PATH [--json]`: checks a robot or bridge on a
+//!   serial port against the robot's obligations of docs/protocol.md.
+//!
+//! Exit codes: 0 success (conformance: every obligation met); 1 conformance: an obligation
+//! failed; 2 bad arguments or configuration, or a run that could not complete; 3 a serial port
+//! could not be opened or failed.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -114,12 +122,125 @@ enum Cmd {
         #[arg(long, default_value = "hil-demo")]
         out: PathBuf,
     },
+    /// Serve the emulated robot on a serial port in real time (until killed).
+    Robot {
+        /// The serial port to serve on.
+        #[arg(long, conflicts_with = "pty", required_unless_present = "pty")]
+        port: Option<String>,
+        /// Open a pseudo-terminal pair instead and print the path to connect to on stdout.
+        #[arg(long)]
+        pty: bool,
+        /// Baud rate of --port.
+        #[arg(long, default_value_t = 115_200)]
+        baud: u32,
+        /// Break one obligation on purpose: none, no-heartbeat-answer, wrong-ack-seq,
+        /// no-self-stop.
+        #[arg(long, default_value = "none")]
+        defect: String,
+    },
+    /// Check a robot (or bridge) on a serial port against the robot's obligations of
+    /// docs/protocol.md, one pass / fail line each with its measured time. It moves the robot
+    /// a few degrees and millimetres around where it stands, inside a range it sets itself.
+    Conformance {
+        /// The robot's serial port.
+        #[arg(long)]
+        robot_port: String,
+        /// Baud rate.
+        #[arg(long, default_value_t = 115_200)]
+        baud: u32,
+        /// Print `{"obligations": [{"name", "pass", "detail", "ms"}]}`.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 /// The controller under test: the firmware controller in the configuration's mode
 /// (attractor, or the fixed-target baseline).
 fn make_controller(cfg: &ScenarioConfig) -> Result<FirmwareController, String> {
     FirmwareController::new(cfg).map_err(|e| format!("controller configuration: {e}"))
+}
+
+fn robot(port: Option<&str>, pty: bool, baud: u32, defect: &str) -> ExitCode {
+    use autoscope_hil::robot::{RobotConfig, RobotDefect};
+    use serialport::{SerialPort, TTYPort};
+    let Some(&(_, defect)) = RobotDefect::ALL.iter().find(|(n, _)| *n == defect) else {
+        let names: Vec<&str> = RobotDefect::ALL.iter().map(|(n, _)| *n).collect();
+        return fail(format!(
+            "--defect {defect}: unknown (known: {})",
+            names.join(", ")
+        ));
+    };
+    let cfg = RobotConfig {
+        defect,
+        ..RobotConfig::default()
+    };
+    // The pty's other end stays open here so that the link survives a client reconnecting.
+    let (mut link, _peer): (Box<dyn SerialPort>, Option<TTYPort>) = if pty {
+        match TTYPort::pair() {
+            Ok((master, slave)) => {
+                let name = slave.name().unwrap_or_default();
+                println!("{name}");
+                let _ = std::io::stdout().flush();
+                eprintln!("autoscope-hil: emulated robot on {name} (defect: {defect:?})");
+                (Box::new(master), Some(slave))
+            }
+            Err(e) => {
+                eprintln!("autoscope-hil: cannot open a pseudo-terminal pair: {e}");
+                return ExitCode::from(3);
+            }
+        }
+    } else {
+        let path = port.unwrap_or_default();
+        match autoscope_firmware::rt::open_serial(path, baud) {
+            Ok(p) => {
+                eprintln!("autoscope-hil: emulated robot on {path} (defect: {defect:?})");
+                (p, None)
+            }
+            Err(e) => {
+                eprintln!("autoscope-hil: {e}");
+                return ExitCode::from(3);
+            }
+        }
+    };
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    match autoscope_hil::serve::serve_robot(&mut link, cfg, &stop) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("autoscope-hil: robot port failed: {e}");
+            ExitCode::from(3)
+        }
+    }
+}
+
+fn conformance(port: &str, baud: u32, json: bool) -> ExitCode {
+    use autoscope_hil::conformance::{Budgets, run};
+    let mut link = match autoscope_firmware::rt::open_serial(port, baud) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("autoscope-hil: {e}");
+            return ExitCode::from(3);
+        }
+    };
+    let report = match run(&mut link, Budgets::default()) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("autoscope-hil: conformance: the robot port failed: {e}");
+            return ExitCode::from(3);
+        }
+    };
+    if json {
+        match serde_json::to_string(&report) {
+            Ok(s) => println!("{s}"),
+            Err(e) => return fail(e),
+        }
+    } else {
+        print!("{}", report.text());
+    }
+    if report.all_pass() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    }
 }
 
 fn fail(msg: impl std::fmt::Display) -> ExitCode {
@@ -234,6 +355,17 @@ fn main() -> ExitCode {
             ExitCode::SUCCESS
         }
         Cmd::Demo { seconds, seed, out } => demo(seconds, seed, &out),
+        Cmd::Robot {
+            port,
+            pty,
+            baud,
+            defect,
+        } => robot(port.as_deref(), pty, baud, &defect),
+        Cmd::Conformance {
+            robot_port,
+            baud,
+            json,
+        } => conformance(&robot_port, baud, json),
         Cmd::BenchCycle { frames, seed, json } => {
             if !(1..=100_000).contains(&frames) {
                 return fail(format!("--frames {frames}: must be within 1..=100000"));

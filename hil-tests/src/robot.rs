@@ -43,6 +43,32 @@ pub const TILT: usize = 1;
 /// Insertion joint index.
 pub const INSERTION: usize = 2;
 
+/// A deliberate break of one of the robot's obligations (docs/protocol.md), so that the
+/// conformance tester can be shown to catch each one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum RobotDefect {
+    /// A robot that keeps every obligation.
+    #[default]
+    None,
+    /// Never answers HEARTBEAT (the mistake of reading "the robot ACKs STOP" as "only STOP").
+    NoHeartbeatAnswer,
+    /// Names its own frame counter instead of the answered frame's sequence number in every
+    /// ACK and NACK.
+    WrongAckSeq,
+    /// No self-stop: keeps moving when the command stream goes silent.
+    NoSelfStop,
+}
+
+impl RobotDefect {
+    /// Every defect with its command-line name.
+    pub const ALL: [(&'static str, RobotDefect); 4] = [
+        ("none", RobotDefect::None),
+        ("no-heartbeat-answer", RobotDefect::NoHeartbeatAnswer),
+        ("wrong-ack-seq", RobotDefect::WrongAckSeq),
+        ("no-self-stop", RobotDefect::NoSelfStop),
+    ];
+}
+
 /// Physical parameters of the emulated robot. Angles in degrees, insertion in millimetres.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RobotConfig {
@@ -62,6 +88,8 @@ pub struct RobotConfig {
     pub reply_latency_us: u64,
     /// Initial pose: pan deg, tilt deg, insertion mm.
     pub initial: [f64; 3],
+    /// A deliberately broken obligation (none by default).
+    pub defect: RobotDefect,
 }
 
 impl Default for RobotConfig {
@@ -79,6 +107,7 @@ impl Default for RobotConfig {
             watchdog: true,
             reply_latency_us: 2_000,
             initial: [0.0, 0.0, 70.0],
+            defect: RobotDefect::None,
         }
     }
 }
@@ -301,6 +330,24 @@ impl RobotEmulator {
     }
 
     fn reply(&mut self, now_us: u64, r: Option<Reply>) {
+        let r = match r {
+            Some(Reply::Ack { acked, .. }) if self.cfg.defect == RobotDefect::WrongAckSeq => {
+                Some(Reply::Ack {
+                    seq: self.tx_seq,
+                    acked,
+                })
+            }
+            Some(Reply::Nack { acked, reason, .. })
+                if self.cfg.defect == RobotDefect::WrongAckSeq =>
+            {
+                Some(Reply::Nack {
+                    seq: self.tx_seq,
+                    acked,
+                    reason,
+                })
+            }
+            r => r,
+        };
         if let Some(r) = r {
             self.queue(now_us, Message::RobotReply(r));
         }
@@ -371,35 +418,22 @@ impl RobotEmulator {
                     self.refuse_motion();
                     Some(NackReason::LimitReached)
                 } else {
-                    let (axis, sign) = axis_of(direction);
-                    self.cmd_vel = [0.0; 3];
-                    self.cmd_vel[axis] =
-                        sign * f64::from(speed) / 1000.0 * self.cfg.max_speed[axis];
-                    self.stopping = false;
+                    self.drive(direction, speed);
                     None
                 }
             }
             Command::Stop => {
-                self.cmd_vel = [0.0; 3];
-                self.stopping = true;
-                // The brakes hold a drifting joint, and the watchdog stop is taken note of.
-                self.drift = None;
+                self.brake();
+                // The watchdog stop is taken note of.
                 self.faults.remove(RobotFaults::WATCHDOG);
                 None
             }
             Command::Heartbeat => {
-                self.cmd_vel = [0.0; 3];
+                self.hold();
                 None
             }
             Command::SetLimit(l) => {
-                let j = self.cfg.joint_limits;
-                let eff = Limits {
-                    pan_mdeg: intersect(l.pan_mdeg, j.pan_mdeg),
-                    tilt_mdeg: intersect(l.tilt_mdeg, j.tilt_mdeg),
-                    insertion_um: intersect(l.insertion_um, j.insertion_um),
-                };
-                self.limits = Some(l);
-                self.range = range_of(&eff);
+                self.set_range(l);
                 self.faults
                     .remove(RobotFaults::NO_LIMITS | RobotFaults::WATCHDOG);
                 None
@@ -418,6 +452,9 @@ impl RobotEmulator {
             command: cmd,
             accepted: accepted.is_none(),
         });
+        if cmd == Command::Heartbeat && self.cfg.defect == RobotDefect::NoHeartbeatAnswer {
+            return;
+        }
         let r = match accepted {
             None => Reply::Ack { seq, acked: t },
             Some(reason) => nack(reason),
@@ -426,7 +463,39 @@ impl RobotEmulator {
     }
 
     fn refuse_motion(&mut self) {
+        self.hold();
+    }
+
+    /// Drives the joint of `direction` at `speed` per mille; the others come to rest.
+    pub fn drive(&mut self, direction: Direction, speed: u16) {
+        let (axis, sign) = axis_of(direction);
         self.cmd_vel = [0.0; 3];
+        self.cmd_vel[axis] = sign * f64::from(speed) / 1000.0 * self.cfg.max_speed[axis];
+        self.stopping = false;
+    }
+
+    /// No motion commanded: every joint comes to rest with the normal deceleration.
+    pub fn hold(&mut self) {
+        self.cmd_vel = [0.0; 3];
+    }
+
+    /// Stops with the stop deceleration; the brakes also hold a drifting joint.
+    pub fn brake(&mut self) {
+        self.cmd_vel = [0.0; 3];
+        self.stopping = true;
+        self.drift = None;
+    }
+
+    /// Sets the movable range (intersected with the joint limits).
+    pub fn set_range(&mut self, l: Limits) {
+        let j = self.cfg.joint_limits;
+        let eff = Limits {
+            pan_mdeg: intersect(l.pan_mdeg, j.pan_mdeg),
+            tilt_mdeg: intersect(l.tilt_mdeg, j.tilt_mdeg),
+            insertion_um: intersect(l.insertion_um, j.insertion_um),
+        };
+        self.limits = Some(l);
+        self.range = range_of(&eff);
     }
 
     /// Advances the physics by `dt_us` to `now_us` (the end of the step).
@@ -442,6 +511,7 @@ impl RobotEmulator {
             * 1e6;
         let wants_motion = self.cmd_vel.iter().any(|v| *v != 0.0);
         if self.cfg.watchdog
+            && self.cfg.defect != RobotDefect::NoSelfStop
             && (wants_motion || !self.is_still())
             && silence as f64 + braking_us + dt_us as f64 >= self.cfg.watchdog_us as f64
         {
@@ -538,6 +608,37 @@ impl RobotEmulator {
             if let Some((_, b)) = self.outbox.pop_front() {
                 out.extend_from_slice(&b);
             }
+        }
+    }
+}
+
+/// The emulated holder behind a [`autoscope_protocol::bridge::RobotBridge`]: its physics, not
+/// its own protocol handling (turn its watchdog off, the bridge's applies).
+impl autoscope_protocol::bridge::RobotBackend for RobotEmulator {
+    fn drive(&mut self, direction: Direction, speed: u16) {
+        RobotEmulator::drive(self, direction, speed);
+    }
+
+    fn hold(&mut self) {
+        RobotEmulator::hold(self);
+    }
+
+    fn stop(&mut self) {
+        self.brake();
+    }
+
+    fn set_limits(&mut self, limits: Limits) {
+        self.set_range(limits);
+    }
+
+    fn status(&self) -> autoscope_protocol::bridge::HolderStatus {
+        let s = RobotEmulator::status(self);
+        autoscope_protocol::bridge::HolderStatus {
+            pan_mdeg: s.pan_mdeg,
+            tilt_mdeg: s.tilt_mdeg,
+            insertion_um: s.insertion_um,
+            moving: s.moving,
+            faults: s.faults & (RobotFaults::DRIVE | RobotFaults::JOINT_LIMIT | RobotFaults::ESTOP),
         }
     }
 }

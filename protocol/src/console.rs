@@ -53,21 +53,22 @@ code_enum! {
         Armed = 1,
         /// The supervisor was disarmed.
         Disarmed = 2,
-        /// Emergency stop (value: 0 console, 1 robot, 2 runtime).
+        /// Emergency stop from the console (value 0).
         EmergencyStop = 3,
         /// The instrument of interest was lost (value 0) or jumped / changed (value 1).
         TrackLost = 4,
         /// The instrument is tracked consistently again.
         TrackRegained = 5,
-        /// No robot reply within the timeout (value: age in ms).
+        /// No valid robot frame within the timeout (value: ms since the last).
         RobotTimeout = 6,
         /// The frame was too old (value: age in ms).
         FrameStale = 7,
-        /// Ergonomic sensor data missing or stale (value: age in ms, -1 never seen).
+        /// Ergonomic sensor data missing or stale (value -1).
         SensorStale = 8,
         /// A move was refused because the robot reports the limit reached (value: direction).
         LimitReached = 9,
-        /// The robot reported faults (value: fault bits).
+        /// The robot reported faults (value: its STATUS fault bits; 0 when SET_LIMIT was not
+        /// acknowledged in time).
         RobotFault = 10,
         /// A parameter changed (value: parameter id).
         ParamChanged = 11,
@@ -79,9 +80,9 @@ code_enum! {
         RobotNack = 14,
         /// The robot's pose is outside the limits sent with SET_LIMIT.
         LimitMismatch = 15,
-        /// A cycle missed its deadline (value: cycle time in us).
+        /// Reserved: deadline misses are counted in telemetry, not sent as events.
         DeadlineMiss = 16,
-        /// A frame was rejected (value: reason code).
+        /// A frame was rejected: wrong size or an invalid depth image (value: its frame id).
         FrameRejected = 17,
         /// Sensor data came back fresh.
         SensorRestored = 18,

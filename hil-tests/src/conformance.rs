@@ -1,0 +1,974 @@
+//! `autoscope-hil conformance`: plays the controller against a robot (or a bridge) on a serial
+//! port and checks, step by step, the robot's obligations of docs/protocol.md, with the
+//! measured timing of each.
+//!
+//! Every step sends real frames at the controller's pace (one every 33 ms) and judges only
+//! what comes back on the wire: ACK and NACK sequence numbers and types, STATUS poses, the
+//! `limits_reached` bits, timing. The steps run in order and leave the robot standing; the
+//! robot is moved by at most a few degrees and millimetres around where it starts, inside a
+//! range the tester sets with SET_LIMIT.
+
+use std::collections::VecDeque;
+use std::fmt::Write as _;
+use std::io;
+use std::time::{Duration, Instant};
+
+use autoscope_firmware::rt::Port;
+use autoscope_protocol::robot::{
+    Command, Direction, LimitFlags, Limits, NackReason, Reply, RobotFaults, Status,
+};
+use autoscope_protocol::{
+    CONTROL_LINK_ENCODED_LEN, FeedResult, FrameDecoder, MAX_WIRE_LEN, Message, encode,
+};
+use serde::Serialize;
+
+/// The budgets the robot is held to (docs/protocol.md, "The robot's obligations").
+#[derive(Debug, Clone, Copy)]
+pub struct Budgets {
+    /// A frame's answer (ACK/NACK and STATUS) arrives within this, ms.
+    pub reply_ms: f64,
+    /// After STOP the robot stands still within this, ms (the controller's settle time).
+    pub stop_ms: f64,
+    /// Without frames the robot stands still within this, ms.
+    pub watchdog_ms: f64,
+    /// Slack for the serial link and the two operating systems' scheduling, ms.
+    pub slack_ms: f64,
+    /// Pose tolerance against the SET_LIMIT range, mdeg / um (the controller's).
+    pub limit_tolerance: i32,
+    /// How far a joint that should stand may move, mdeg / um (the controller's).
+    pub drift_tolerance: i32,
+}
+
+impl Default for Budgets {
+    fn default() -> Self {
+        Self {
+            reply_ms: 50.0,
+            stop_ms: 400.0,
+            watchdog_ms: 100.0,
+            slack_ms: 15.0,
+            limit_tolerance: 500,
+            drift_tolerance: 200,
+        }
+    }
+}
+
+/// One checked obligation.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Obligation {
+    /// Its name (docs/protocol.md lists them).
+    pub name: &'static str,
+    /// Whether the robot met it.
+    pub pass: bool,
+    /// What was seen.
+    pub detail: String,
+    /// The measured time the obligation bounds, ms (`None` if nothing was measured).
+    pub ms: Option<f64>,
+}
+
+/// Every obligation, in the order checked.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Report {
+    /// The obligations.
+    pub obligations: Vec<Obligation>,
+}
+
+impl Report {
+    /// Whether every obligation passed.
+    pub fn all_pass(&self) -> bool {
+        self.obligations.iter().all(|o| o.pass)
+    }
+
+    /// The obligation called `name`.
+    pub fn get(&self, name: &str) -> Option<&Obligation> {
+        self.obligations.iter().find(|o| o.name == name)
+    }
+
+    /// One line per obligation.
+    pub fn text(&self) -> String {
+        let mut s = String::new();
+        for o in &self.obligations {
+            let ms = o.ms.map_or("-".to_string(), |m| format!("{m:.1} ms"));
+            let _ = writeln!(
+                s,
+                "{} {:<32} {:>10}  {}",
+                if o.pass { "PASS" } else { "FAIL" },
+                o.name,
+                ms,
+                o.detail
+            );
+        }
+        let failed = self.obligations.iter().filter(|o| !o.pass).count();
+        let _ = writeln!(
+            s,
+            "{} of {} obligations met",
+            self.obligations.len() - failed,
+            self.obligations.len()
+        );
+        s
+    }
+}
+
+/// The controller's frame period.
+const PERIOD: Duration = Duration::from_millis(33);
+/// Speed of the test moves, per mille.
+const SPEED: u16 = 300;
+/// The range the tester sets around the starting pose: mdeg for pan and tilt, um insertion.
+const RANGE_MDEG: i32 = 15_000;
+const RANGE_UM: i32 = 20_000;
+/// How far beyond the pan pose the narrow range of the limit step ends, mdeg.
+const NARROW_MDEG: i32 = 1_000;
+
+fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e3
+}
+
+fn pose(s: &Status) -> [i32; 3] {
+    [s.pan_mdeg, s.tilt_mdeg, s.insertion_um]
+}
+
+fn axis(d: Direction) -> (usize, i32) {
+    match d {
+        Direction::Left => (0, -1),
+        Direction::Right => (0, 1),
+        Direction::Up => (1, 1),
+        Direction::Down => (1, -1),
+        Direction::Forward => (2, 1),
+        Direction::Back => (2, -1),
+    }
+}
+
+fn dir_name(d: Direction) -> &'static str {
+    match d {
+        Direction::Left => "MOVE_LEFT",
+        Direction::Right => "MOVE_RIGHT",
+        Direction::Up => "MOVE_UP",
+        Direction::Down => "MOVE_DOWN",
+        Direction::Forward => "MOVE_FORWARD",
+        Direction::Back => "MOVE_BACK",
+    }
+}
+
+const AXES: [&str; 3] = ["pan", "tilt", "insertion"];
+
+fn reply_text(r: &Reply) -> String {
+    match r {
+        Reply::Ack { seq, acked } => format!("ACK seq {seq} {acked:?}"),
+        Reply::Nack { seq, acked, reason } => format!("NACK seq {seq} {acked:?} {reason:?}"),
+        Reply::Status(_) => "STATUS".into(),
+    }
+}
+
+/// The answer to one frame.
+#[derive(Debug, Clone, Copy)]
+struct Answer {
+    /// When the frame went out.
+    sent: Instant,
+    /// ACK or NACK naming the frame, and when it arrived after the send.
+    verdict: Option<(Reply, Duration)>,
+    /// The first STATUS after the send.
+    status: Option<(Status, Duration)>,
+}
+
+/// The controller's side of the link.
+struct Tester<'p> {
+    port: &'p mut dyn Port,
+    decoder: FrameDecoder<CONTROL_LINK_ENCODED_LEN>,
+    seq: u16,
+    inbox: VecDeque<(Instant, Reply)>,
+    /// Every reply seen that named no frame we wait for (for the failure details).
+    strays: Vec<Reply>,
+    budgets: Budgets,
+}
+
+impl<'p> Tester<'p> {
+    fn pump(&mut self) -> io::Result<()> {
+        let mut buf = [0u8; 1024];
+        loop {
+            let n = self.port.read_available(&mut buf)?;
+            if n == 0 {
+                return Ok(());
+            }
+            let now = Instant::now();
+            let mut rest = &buf[..n];
+            loop {
+                match self.decoder.feed(rest) {
+                    FeedResult::Consumed => break,
+                    FeedResult::Error { remaining, .. } => rest = remaining,
+                    FeedResult::Frame { frame, remaining } => {
+                        rest = remaining;
+                        if let Ok(Message::RobotReply(r)) = Message::parse(&frame) {
+                            self.inbox.push_back((now, r));
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    fn send_raw(&mut self, bytes: &[u8]) -> io::Result<Instant> {
+        self.port.write_bytes(bytes)?;
+        Ok(Instant::now())
+    }
+
+    fn send(&mut self, cmd: Command) -> io::Result<(u16, Instant)> {
+        let mut buf = [0u8; MAX_WIRE_LEN];
+        let seq = self.seq;
+        self.seq = self.seq.wrapping_add(1);
+        let n = encode(&Message::RobotCommand(cmd), seq, &mut buf)
+            .map_err(|e| io::Error::other(format!("cannot encode {cmd:?}: {e:?}")))?;
+        let t = self.send_raw(&buf[..n])?;
+        Ok((seq, t))
+    }
+
+    /// Takes replies until `until`, giving each to `on`; stops early when `on` says so.
+    fn take_until(
+        &mut self,
+        until: Instant,
+        mut on: impl FnMut(Instant, &Reply) -> bool,
+    ) -> io::Result<bool> {
+        loop {
+            self.pump()?;
+            while let Some((t, r)) = self.inbox.pop_front() {
+                if on(t, &r) {
+                    return Ok(true);
+                }
+            }
+            if Instant::now() >= until {
+                return Ok(false);
+            }
+            std::thread::sleep(Duration::from_micros(300));
+        }
+    }
+
+    /// Sends `cmd` and collects its answer within the reply budget (plus slack).
+    fn exchange(&mut self, cmd: Command) -> io::Result<Answer> {
+        self.inbox.clear();
+        let (seq, sent) = self.send(cmd)?;
+        let t = cmd.msg_type();
+        let wants_verdict = cmd != Command::StatusRequest;
+        let until =
+            sent + Duration::from_secs_f64((self.budgets.reply_ms + self.budgets.slack_ms) / 1e3);
+        let mut ans = Answer {
+            sent,
+            verdict: None,
+            status: None,
+        };
+        let mut strays = Vec::new();
+        self.take_until(until, |at, r| {
+            let dt = at.saturating_duration_since(sent);
+            match *r {
+                Reply::Ack { seq: s, acked } | Reply::Nack { seq: s, acked, .. }
+                    if wants_verdict && s == seq && acked == t && ans.verdict.is_none() =>
+                {
+                    ans.verdict = Some((*r, dt));
+                }
+                Reply::Status(st) if ans.status.is_none() => ans.status = Some((st, dt)),
+                _ => strays.push(*r),
+            }
+            ans.status.is_some() && (ans.verdict.is_some() || !wants_verdict)
+        })?;
+        self.strays.extend(strays);
+        Ok(ans)
+    }
+
+    fn status(&mut self) -> io::Result<Option<Status>> {
+        Ok(self.exchange(Command::StatusRequest)?.status.map(|s| s.0))
+    }
+
+    /// Sends `cmd` once a period for `dur`; returns the STATUS poses seen with their times, and
+    /// when the last frame went out.
+    fn stream_timed(
+        &mut self,
+        cmd: Command,
+        dur: Duration,
+    ) -> io::Result<(Vec<(Instant, Status)>, Instant)> {
+        let t0 = Instant::now();
+        let mut seen = Vec::new();
+        let mut next = t0;
+        let mut last_sent = t0;
+        while t0.elapsed() < dur {
+            last_sent = self.send(cmd)?.1;
+            next += PERIOD;
+            self.take_until(next, |t, r| {
+                if let Reply::Status(s) = r {
+                    seen.push((t, *s));
+                }
+                false
+            })?;
+        }
+        Ok((seen, last_sent))
+    }
+
+    /// [`Tester::stream_timed`] without the time of the last frame.
+    fn stream(&mut self, cmd: Command, dur: Duration) -> io::Result<Vec<(Instant, Status)>> {
+        Ok(self.stream_timed(cmd, dur)?.0)
+    }
+
+    /// HEARTBEAT and STATUS_REQUEST once a period until the robot reports standing (or `dur`
+    /// passes). Only the STATUS is awaited, so that a robot failing one obligation is still
+    /// judged on the others.
+    fn settle(&mut self, dur: Duration) -> io::Result<Option<Status>> {
+        let t0 = Instant::now();
+        let mut last = None;
+        while t0.elapsed() < dur {
+            self.send(Command::Heartbeat)?;
+            let a = self.exchange(Command::StatusRequest)?;
+            if let Some((s, _)) = a.status {
+                if !s.moving && last.is_some_and(|l: Status| pose(&l) == pose(&s)) {
+                    return Ok(Some(s));
+                }
+                last = Some(s);
+            }
+            std::thread::sleep(PERIOD);
+        }
+        Ok(last)
+    }
+
+    fn stray_text(&mut self) -> String {
+        let s: Vec<String> = self.strays.iter().take(3).map(reply_text).collect();
+        self.strays.clear();
+        if s.is_empty() {
+            "nothing".into()
+        } else {
+            s.join(", ")
+        }
+    }
+}
+
+fn ob(name: &'static str, pass: bool, detail: String, ms: Option<f64>) -> Obligation {
+    Obligation {
+        name,
+        pass,
+        detail,
+        ms,
+    }
+}
+
+fn range_around(p: [i32; 3]) -> Limits {
+    Limits {
+        pan_mdeg: (
+            p[0].saturating_sub(RANGE_MDEG),
+            p[0].saturating_add(RANGE_MDEG),
+        ),
+        tilt_mdeg: (
+            p[1].saturating_sub(RANGE_MDEG),
+            p[1].saturating_add(RANGE_MDEG),
+        ),
+        insertion_um: (p[2].saturating_sub(RANGE_UM), p[2].saturating_add(RANGE_UM)),
+    }
+}
+
+/// Runs every step against the robot on `port` and reports each obligation. An I/O error
+/// (the port vanished) ends the run with that error.
+pub fn run(port: &mut dyn Port, budgets: Budgets) -> io::Result<Report> {
+    let mut t = Tester {
+        port,
+        decoder: FrameDecoder::new(),
+        seq: 0,
+        inbox: VecDeque::new(),
+        strays: Vec::new(),
+        budgets,
+    };
+    let mut out = Vec::new();
+    // Whatever was waiting in the link is not an answer to us; then start from rest.
+    std::thread::sleep(Duration::from_millis(50));
+    t.pump()?;
+    t.inbox.clear();
+    t.exchange(Command::Stop)?;
+    std::thread::sleep(Duration::from_millis(100));
+
+    // 1. STATUS on request.
+    let a = t.exchange(Command::StatusRequest)?;
+    let Some((s0, dt)) = a.status else {
+        let detail = format!(
+            "no STATUS within {} ms of STATUS_REQUEST (received: {})",
+            budgets.reply_ms,
+            t.stray_text()
+        );
+        out.push(ob("reports-status", false, detail, None));
+        out.push(ob(
+            "remaining-steps",
+            false,
+            "not run: the robot never reported its pose".into(),
+            None,
+        ));
+        return Ok(Report { obligations: out });
+    };
+    out.push(ob(
+        "reports-status",
+        ms(dt) <= budgets.reply_ms,
+        format!(
+            "pan {} mdeg, tilt {} mdeg, insertion {} um, faults {:#06x}",
+            s0.pan_mdeg,
+            s0.tilt_mdeg,
+            s0.insertion_um,
+            s0.faults.bits()
+        ),
+        Some(ms(dt)),
+    ));
+
+    // 2. No motion before SET_LIMIT.
+    out.push(refuses_without_limits(&mut t, &s0)?);
+    // 3. Every frame answered.
+    out.push(answers_every_frame(&mut t)?);
+    // 4. SET_LIMIT acknowledged.
+    let range = range_around(pose(&s0));
+    out.push(acks_set_limit(&mut t, range)?);
+    // 5. Each MOVE on its joint, with its sign.
+    out.push(moves_as_commanded(&mut t)?);
+    // 6, 7. STOP acknowledged and obeyed.
+    out.extend(stops(&mut t)?);
+    // 8, 9. The range's end.
+    out.extend(limits(&mut t, range)?);
+    // 10. Silence.
+    out.push(self_stops(&mut t)?);
+    // 11. Garbage.
+    out.push(survives_garbage(&mut t)?);
+    t.exchange(Command::Stop)?;
+    Ok(Report { obligations: out })
+}
+
+fn refuses_without_limits(t: &mut Tester<'_>, s0: &Status) -> io::Result<Obligation> {
+    t.strays.clear();
+    const NAME: &str = "refuses-motion-without-limits";
+    if !s0.faults.contains(RobotFaults::NO_LIMITS) {
+        return Ok(ob(
+            NAME,
+            true,
+            "skipped: the robot already holds a range (no 0x10 fault bit)".into(),
+            None,
+        ));
+    }
+    let a = t.exchange(Command::Move {
+        direction: Direction::Right,
+        speed: SPEED,
+    })?;
+    let seen = t.stream(Command::Heartbeat, Duration::from_millis(200))?;
+    let moved = seen
+        .iter()
+        .map(|(_, s)| (s.pan_mdeg - s0.pan_mdeg).abs())
+        .max()
+        .unwrap_or(0);
+    Ok(match a.verdict {
+        Some((
+            Reply::Nack {
+                reason: NackReason::NoLimits,
+                ..
+            },
+            dt,
+        )) if moved <= t.budgets.drift_tolerance => ob(
+            NAME,
+            true,
+            format!("MOVE_RIGHT refused with NACK 4 (no limits); pan moved {moved} mdeg"),
+            Some(ms(dt)),
+        ),
+        v => ob(
+            NAME,
+            false,
+            format!(
+                "MOVE_RIGHT before SET_LIMIT answered {} (others: {}); pan moved {moved} mdeg",
+                v.map_or("by nothing naming it".into(), |(r, _)| reply_text(&r)),
+                t.stray_text()
+            ),
+            v.map(|(_, d)| ms(d)),
+        ),
+    })
+}
+
+fn answers_every_frame(t: &mut Tester<'_>) -> io::Result<Obligation> {
+    t.strays.clear();
+    const N: usize = 30;
+    let mut lat = Vec::new();
+    let mut missing = Vec::new();
+    for i in 0..N {
+        let t0 = Instant::now();
+        let a = t.exchange(Command::Heartbeat)?;
+        match (a.verdict, a.status) {
+            (Some((Reply::Ack { .. }, _)), Some((_, d))) => lat.push(ms(d)),
+            (v, s) if missing.len() < 3 => missing.push(format!(
+                "frame {i}: {}, {}",
+                v.map_or("no ACK naming it".into(), |(r, _)| reply_text(&r)),
+                if s.is_some() {
+                    "STATUS received"
+                } else {
+                    "no STATUS"
+                }
+            )),
+            _ => missing.push(String::new()),
+        }
+        std::thread::sleep(PERIOD.saturating_sub(t0.elapsed()));
+    }
+    lat.sort_by(f64::total_cmp);
+    let max = lat.last().copied();
+    let budget = t.budgets.reply_ms;
+    let pass = missing.is_empty() && max.is_some_and(|m| m <= budget);
+    let mut detail = format!(
+        "{} of {N} HEARTBEATs answered with ACK + STATUS within {budget} ms",
+        lat.len()
+    );
+    if let Some(m) = lat.get(lat.len() / 2) {
+        let _ = write!(detail, "; median {m:.1} ms");
+    }
+    if !missing.is_empty() {
+        let shown: Vec<&str> = missing
+            .iter()
+            .filter(|m| !m.is_empty())
+            .map(String::as_str)
+            .collect();
+        let _ = write!(
+            detail,
+            "; {} (others: {})",
+            shown.join("; "),
+            t.stray_text()
+        );
+    }
+    Ok(ob("answers-every-frame", pass, detail, max))
+}
+
+fn acks_set_limit(t: &mut Tester<'_>, range: Limits) -> io::Result<Obligation> {
+    t.strays.clear();
+    const NAME: &str = "acks-set-limit";
+    let a = t.exchange(Command::SetLimit(range))?;
+    let s = match a.status {
+        Some((s, _)) => Some(s),
+        None => t.status()?,
+    };
+    let cleared = s.is_some_and(|s| !s.faults.contains(RobotFaults::NO_LIMITS));
+    Ok(match a.verdict {
+        Some((Reply::Ack { .. }, dt)) if cleared => ob(
+            NAME,
+            true,
+            "ACK naming the SET_LIMIT; the 0x10 fault bit cleared".into(),
+            Some(ms(dt)),
+        ),
+        v => ob(
+            NAME,
+            false,
+            format!(
+                "answer {} (others: {}); 0x10 no-limits bit {}",
+                v.map_or("none naming the SET_LIMIT".into(), |(r, _)| reply_text(&r)),
+                t.stray_text(),
+                if cleared { "cleared" } else { "still set" }
+            ),
+            v.map(|(_, d)| ms(d)),
+        ),
+    })
+}
+
+fn moves_as_commanded(t: &mut Tester<'_>) -> io::Result<Obligation> {
+    use Direction::*;
+    let mut pass = true;
+    let mut parts = Vec::new();
+    let mut onsets = Vec::new();
+    for d in [Right, Left, Up, Down, Forward, Back] {
+        let Some(before) = t.settle(Duration::from_millis(600))? else {
+            return Ok(ob(
+                "moves-as-commanded",
+                false,
+                "no STATUS while settling".into(),
+                None,
+            ));
+        };
+        let start = Instant::now();
+        let seen = t.stream(
+            Command::Move {
+                direction: d,
+                speed: SPEED,
+            },
+            Duration::from_millis(300),
+        )?;
+        let after = t.settle(Duration::from_millis(600))?.unwrap_or(before);
+        let (ax, sign) = axis(d);
+        let delta: Vec<i32> = (0..3).map(|i| pose(&after)[i] - pose(&before)[i]).collect();
+        let onset = seen
+            .iter()
+            .find(|(_, s)| (pose(s)[ax] - pose(&before)[ax]) * sign >= 20)
+            .map(|(at, _)| ms(at.saturating_duration_since(start)));
+        if let Some(o) = onset {
+            onsets.push(o);
+        }
+        let right_way = delta[ax] * sign >= 100;
+        let others_still = (0..3).all(|i| i == ax || delta[i].abs() <= t.budgets.drift_tolerance);
+        if !(right_way && others_still) {
+            pass = false;
+        }
+        parts.push(format!(
+            "{} {}{:+} ({}{})",
+            dir_name(d),
+            AXES[ax],
+            delta[ax],
+            if right_way { "ok" } else { "WRONG" },
+            if others_still {
+                String::new()
+            } else {
+                format!(", other joints moved {delta:?}")
+            }
+        ));
+    }
+    let worst = onsets
+        .iter()
+        .copied()
+        .fold(None, |m: Option<f64>, o| Some(m.map_or(o, |m| m.max(o))));
+    Ok(ob("moves-as-commanded", pass, parts.join("; "), worst))
+}
+
+fn stops(t: &mut Tester<'_>) -> io::Result<Vec<Obligation>> {
+    t.strays.clear();
+    t.settle(Duration::from_millis(600))?;
+    let seen = t.stream(
+        Command::Move {
+            direction: Direction::Left,
+            speed: SPEED,
+        },
+        Duration::from_millis(300),
+    )?;
+    let was_moving = seen.iter().any(|(_, s)| s.moving);
+    let a = t.exchange(Command::Stop)?;
+    let sent = a.sent;
+    let acks = match a.verdict {
+        Some((Reply::Ack { .. }, dt)) => ob(
+            "acks-stop",
+            true,
+            "ACK naming the STOP_MANIPULATION".into(),
+            Some(ms(dt)),
+        ),
+        v => ob(
+            "acks-stop",
+            false,
+            format!(
+                "answer {} (others: {})",
+                v.map_or("none naming the STOP".into(), |(r, _)| reply_text(&r)),
+                t.stray_text()
+            ),
+            v.map(|(_, d)| ms(d)),
+        ),
+    };
+    // Watch it come to rest: STATUS every 10 ms, standing = not moving, pose unchanged.
+    let budget = t.budgets.stop_ms;
+    let mut last: Option<Status> = a.status.map(|s| s.0);
+    let mut stood = None;
+    while stood.is_none() && ms(sent.elapsed()) <= budget + 200.0 {
+        std::thread::sleep(Duration::from_millis(10));
+        if let Some(s) = t.status()? {
+            if !s.moving && last.is_some_and(|l| pose(&l) == pose(&s)) {
+                stood = Some(ms(sent.elapsed()));
+            }
+            last = Some(s);
+        }
+    }
+    let stop = match stood {
+        Some(m) if was_moving => ob(
+            "stops-on-stop",
+            m <= budget,
+            format!("moving at STOP; standing {m:.0} ms later (budget {budget} ms)"),
+            Some(m),
+        ),
+        Some(m) => ob(
+            "stops-on-stop",
+            false,
+            "inconclusive: the robot did not report moving under MOVE_LEFT".into(),
+            Some(m),
+        ),
+        None => ob(
+            "stops-on-stop",
+            false,
+            format!("still moving {:.0} ms after STOP", budget + 200.0),
+            None,
+        ),
+    };
+    Ok(vec![acks, stop])
+}
+
+fn limits(t: &mut Tester<'_>, wide: Limits) -> io::Result<Vec<Obligation>> {
+    t.strays.clear();
+    let Some(s) = t.settle(Duration::from_millis(600))? else {
+        let no = |name| ob(name, false, "no STATUS".into(), None);
+        return Ok(vec![
+            no("stays-within-limits"),
+            no("refuses-moves-beyond-limit"),
+        ]);
+    };
+    let pan_max = s.pan_mdeg.saturating_add(NARROW_MDEG);
+    let narrow = Limits {
+        pan_mdeg: (wide.pan_mdeg.0, pan_max),
+        ..wide
+    };
+    t.exchange(Command::SetLimit(narrow))?;
+    let start = Instant::now();
+    let mut reached = None;
+    let mut max_pan = s.pan_mdeg;
+    let right = Command::Move {
+        direction: Direction::Right,
+        speed: SPEED,
+    };
+    let mut refused_early = 0;
+    while start.elapsed() < Duration::from_secs(3) && reached.is_none() {
+        let t0 = Instant::now();
+        let a = t.exchange(right)?;
+        if let Some((st, at)) = a.status {
+            max_pan = max_pan.max(st.pan_mdeg);
+            if st.limits_reached.contains(LimitFlags::PAN_MAX) {
+                reached = Some(ms(at + t0.saturating_duration_since(start)));
+            }
+        }
+        if matches!(a.verdict, Some((Reply::Nack { .. }, _))) && reached.is_none() {
+            refused_early += 1;
+        }
+        std::thread::sleep(PERIOD.saturating_sub(t0.elapsed()));
+    }
+    let settled = t.settle(Duration::from_millis(600))?;
+    if let Some(s) = settled {
+        max_pan = max_pan.max(s.pan_mdeg);
+    }
+    let tol = t.budgets.limit_tolerance;
+    let within = max_pan <= pan_max.saturating_add(tol);
+    let stays = ob(
+        "stays-within-limits",
+        reached.is_some() && within,
+        format!(
+            "range pan <= {pan_max} mdeg: {}; highest pan {max_pan} mdeg (tolerance {tol}){}",
+            if reached.is_some() {
+                "pan max bit 0x02 reported"
+            } else {
+                "the pan max bit was never reported within 3 s"
+            },
+            if refused_early > 0 {
+                format!("; {refused_early} moves refused before the end")
+            } else {
+                String::new()
+            }
+        ),
+        reached,
+    );
+    // Beyond the end: every MOVE_RIGHT refused with NACK 2 and no motion; MOVE_LEFT accepted.
+    let mut verdicts = Vec::new();
+    let before = max_pan;
+    let mut latency: Option<f64> = None;
+    for _ in 0..5 {
+        let a = t.exchange(right)?;
+        if let Some((_, d)) = a.verdict {
+            latency = Some(latency.map_or(ms(d), |l: f64| l.max(ms(d))));
+        }
+        verdicts.push(a.verdict.map(|v| v.0));
+        if let Some((st, _)) = a.status {
+            max_pan = max_pan.max(st.pan_mdeg);
+        }
+        std::thread::sleep(PERIOD);
+    }
+    let all_refused = verdicts.iter().all(|v| {
+        matches!(
+            v,
+            Some(Reply::Nack {
+                reason: NackReason::LimitReached,
+                ..
+            })
+        )
+    });
+    let crept = max_pan - before;
+    let back = t.exchange(Command::Move {
+        direction: Direction::Left,
+        speed: SPEED,
+    })?;
+    let left_ok = matches!(back.verdict, Some((Reply::Ack { .. }, _)));
+    t.settle(Duration::from_millis(600))?;
+    let refuses = ob(
+        "refuses-moves-beyond-limit",
+        all_refused && crept <= t.budgets.drift_tolerance && left_ok,
+        format!(
+            "5 MOVE_RIGHT at the pan max: {}; pan crept {crept} mdeg; MOVE_LEFT {}",
+            if all_refused {
+                "all NACK 2 (limit reached)".to_string()
+            } else {
+                let v: Vec<String> = verdicts
+                    .iter()
+                    .map(|v| v.as_ref().map_or("none".into(), reply_text))
+                    .collect();
+                v.join(", ")
+            },
+            if left_ok { "accepted" } else { "not accepted" }
+        ),
+        latency,
+    );
+    // Back to the wide range for the steps that follow.
+    t.exchange(Command::SetLimit(wide))?;
+    t.settle(Duration::from_millis(600))?;
+    Ok(vec![stays, refuses])
+}
+
+fn self_stops(t: &mut Tester<'_>) -> io::Result<Obligation> {
+    const NAME: &str = "self-stops-on-silence";
+    t.settle(Duration::from_millis(600))?;
+    let cmd = Command::Move {
+        direction: Direction::Left,
+        speed: SPEED,
+    };
+    let (seen, last_frame) = t.stream_timed(cmd, Duration::from_millis(400))?;
+    // The last two poses under motion give the speed.
+    let n = seen.len();
+    let (v, last) = if n >= 2 {
+        let (t1, s1) = seen[n - 2];
+        let (t2, s2) = seen[n - 1];
+        let dt = t2.saturating_duration_since(t1).as_secs_f64();
+        let v = if dt > 0.0 {
+            f64::from(s2.pan_mdeg - s1.pan_mdeg) / dt
+        } else {
+            0.0
+        };
+        (v, Some((t2, s2)))
+    } else {
+        (0.0, None)
+    };
+    // Silence; nothing may be sent (any frame is proof of life).
+    let check_ms = t.budgets.watchdog_ms + 30.0;
+    std::thread::sleep(
+        (last_frame + Duration::from_secs_f64(check_ms / 1e3))
+            .saturating_duration_since(Instant::now()),
+    );
+    let s1 = t.status()?;
+    std::thread::sleep(Duration::from_millis(50));
+    let s2 = t.status()?;
+    let Some(((s1, s2), (t_last, s_last))) = s1.zip(s2).zip(last) else {
+        return Ok(ob(NAME, false, "no STATUS around the silence".into(), None));
+    };
+    if v.abs() < 100.0 {
+        t.exchange(Command::Stop)?;
+        return Ok(ob(
+            NAME,
+            false,
+            "inconclusive: the robot did not move under MOVE_LEFT".into(),
+            None,
+        ));
+    }
+    // How long it kept moving after the last frame, at most: the time to its last reported
+    // pose under motion, plus the distance still travelled at the speed it had then.
+    let travelled = f64::from(s1.pan_mdeg - s_last.pan_mdeg);
+    let est = ms(t_last.saturating_duration_since(last_frame)) + (travelled / v).max(0.0) * 1e3;
+    let standing = !s1.moving && s1.pan_mdeg == s2.pan_mdeg;
+    let watchdog_bit = s1.faults.contains(RobotFaults::WATCHDOG);
+    let limit = t.budgets.watchdog_ms + t.budgets.slack_ms;
+    let pass = standing && est <= limit;
+    let detail = format!(
+        "{} {check_ms:.0} ms after the last frame (moving at {:.1} deg/s; travelled {travelled:.0} mdeg after its last reported pose, so it stood about {est:.0} ms after the last frame; limit {limit:.0} ms); WATCHDOG bit {}",
+        if standing { "standing" } else { "STILL MOVING" },
+        v / 1e3,
+        if watchdog_bit {
+            "reported"
+        } else {
+            "not reported"
+        }
+    );
+    t.exchange(Command::Stop)?;
+    t.settle(Duration::from_millis(600))?;
+    Ok(ob(NAME, pass, detail, Some(est)))
+}
+
+/// A fixed-seed byte generator for the garbage (splitmix64).
+fn garbage(n: usize, seed: u64) -> Vec<u8> {
+    let mut x = seed;
+    (0..n)
+        .map(|_| {
+            x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = x;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            (z ^ (z >> 31)) as u8
+        })
+        .collect()
+}
+
+fn survives_garbage(t: &mut Tester<'_>) -> io::Result<Obligation> {
+    const NAME: &str = "survives-garbage";
+    let Some(s0) = t.settle(Duration::from_millis(600))? else {
+        return Ok(ob(NAME, false, "no STATUS".into(), None));
+    };
+    let frame = |msg: Message<'_>, seq| {
+        let mut b = [0u8; MAX_WIRE_LEN];
+        let n = encode(&msg, seq, &mut b).unwrap_or(0);
+        b[..n].to_vec()
+    };
+    // A MOVE whose CRC is broken: it must not move the robot.
+    let mut bad_move = frame(
+        Message::RobotCommand(Command::Move {
+            direction: Direction::Right,
+            speed: 1000,
+        }),
+        t.seq,
+    );
+    if let Some(b) = bad_move.get_mut(3) {
+        *b ^= 0x04;
+    }
+    let console = frame(
+        Message::Console(autoscope_protocol::console::ConsoleCommand::Arm),
+        t.seq.wrapping_add(1),
+    );
+    let mut unknown_type = frame(Message::RobotCommand(Command::Heartbeat), 0);
+    // Re-type the frame as 0x7F with a valid CRC: decode, patch, re-encode.
+    let mut raw = [0u8; 16];
+    if let Some(n) =
+        autoscope_protocol::cobs::decode(&unknown_type[..unknown_type.len() - 1], &mut raw)
+        && n >= 8
+    {
+        raw[1] = 0x7F;
+        let crc = autoscope_protocol::CRC32C.checksum(&raw[..n - 4]);
+        raw[n - 4..n].copy_from_slice(&crc.to_le_bytes());
+        let mut enc = [0u8; 32];
+        if let Some(m) = autoscope_protocol::cobs::encode(&raw[..n], &mut enc) {
+            unknown_type = enc[..m].to_vec();
+            unknown_type.push(0);
+        }
+    }
+    let mut stream = garbage(200, 0xA5);
+    stream.push(0);
+    stream.extend_from_slice(&bad_move);
+    stream.extend_from_slice(&console);
+    stream.extend_from_slice(&unknown_type);
+    stream.extend(std::iter::repeat_n(0x01, 3000));
+    stream.push(0);
+    stream.extend_from_slice(&[0x05, 0x01, 0x18]);
+    stream.push(0);
+    t.inbox.clear();
+    t.send_raw(&stream)?;
+    std::thread::sleep(Duration::from_millis(100));
+    t.pump()?;
+    t.inbox.clear();
+    let a = t.exchange(Command::StatusRequest)?;
+    let Some((s1, dt)) = a.status else {
+        return Ok(ob(
+            NAME,
+            false,
+            format!(
+                "after {} bytes of garbage, a corrupted MOVE, a console frame, an unknown type and an overlong run: no STATUS within {} ms",
+                stream.len(),
+                t.budgets.reply_ms
+            ),
+            None,
+        ));
+    };
+    let moved: i32 = (0..3)
+        .map(|i| (pose(&s1)[i] - pose(&s0)[i]).abs())
+        .max()
+        .unwrap_or(0);
+    let pass = moved <= t.budgets.drift_tolerance && !s1.moving && ms(dt) <= t.budgets.reply_ms;
+    Ok(ob(
+        NAME,
+        pass,
+        format!(
+            "after {} bytes of garbage, a corrupted MOVE_RIGHT, a console frame, an unknown type and an overlong run: STATUS answered, moved {moved} (mdeg/um), moving {}, faults {:#06x}",
+            stream.len(),
+            s1.moving,
+            s1.faults.bits()
+        ),
+        Some(ms(dt)),
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn garbage_is_reproducible() {
+        assert_eq!(garbage(16, 1), garbage(16, 1));
+        assert_ne!(garbage(16, 1), garbage(16, 2));
+    }
+}

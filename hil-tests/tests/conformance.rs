@@ -1,0 +1,128 @@
+//! The conformance tester against the emulated robot and against robots that break one
+//! obligation each, over real pseudo-terminals in real time: the good robot passes every
+//! obligation, and each broken one fails the obligation it breaks.
+
+use std::io::BufRead;
+use std::process::{Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use autoscope_hil::conformance::{Budgets, Report, run};
+use autoscope_hil::robot::{RobotConfig, RobotDefect};
+use autoscope_hil::serve::serve_robot;
+use serialport::{SerialPort, TTYPort};
+
+/// Runs the tester against the emulated robot with `defect`, served on a pty in a thread.
+fn check(defect: RobotDefect) -> Report {
+    let (master, slave) = TTYPort::pair().expect("pty pair");
+    let stop = Arc::new(AtomicBool::new(false));
+    let robot = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            let mut port: Box<dyn SerialPort> = Box::new(master);
+            let cfg = RobotConfig {
+                defect,
+                ..RobotConfig::default()
+            };
+            serve_robot(&mut port, cfg, &stop)
+        })
+    };
+    let mut port: Box<dyn SerialPort> = Box::new(slave);
+    let report = run(&mut port, Budgets::default()).expect("the pty works");
+    stop.store(true, Ordering::Relaxed);
+    robot.join().unwrap().expect("the robot's pty works");
+    report
+}
+
+fn failed(r: &Report) -> Vec<&'static str> {
+    r.obligations
+        .iter()
+        .filter(|o| !o.pass)
+        .map(|o| o.name)
+        .collect()
+}
+
+#[test]
+fn the_emulated_robot_meets_every_obligation() {
+    let r = check(RobotDefect::None);
+    assert!(r.all_pass(), "{}", r.text());
+    assert_eq!(r.obligations.len(), 11, "{}", r.text());
+    // Every obligation measured a time.
+    assert!(r.obligations.iter().all(|o| o.ms.is_some()), "{}", r.text());
+}
+
+#[test]
+fn a_robot_that_ignores_heartbeat_fails_answering_every_frame_only() {
+    let r = check(RobotDefect::NoHeartbeatAnswer);
+    assert_eq!(failed(&r), ["answers-every-frame"], "{}", r.text());
+}
+
+#[test]
+fn a_robot_with_its_own_ack_numbers_fails_the_ack_obligations() {
+    let r = check(RobotDefect::WrongAckSeq);
+    let f = failed(&r);
+    for name in ["answers-every-frame", "acks-set-limit", "acks-stop"] {
+        assert!(f.contains(&name), "{name} passed:\n{}", r.text());
+    }
+    // What does not depend on the numbering is still judged and met.
+    for name in [
+        "reports-status",
+        "moves-as-commanded",
+        "stops-on-stop",
+        "self-stops-on-silence",
+    ] {
+        assert!(!f.contains(&name), "{name} failed:\n{}", r.text());
+    }
+}
+
+#[test]
+fn a_robot_without_a_watchdog_fails_the_self_stop_only() {
+    let r = check(RobotDefect::NoSelfStop);
+    assert_eq!(failed(&r), ["self-stops-on-silence"], "{}", r.text());
+}
+
+/// The command-line contract: `autoscope-hil robot --pty` prints the port, and
+/// `autoscope-hil conformance --robot-port PORT --json` prints
+/// `{"obligations": [{"name", "pass", "detail", "ms"}]}` and exits 0 when all pass.
+#[test]
+fn the_command_line_prints_the_json_contract() {
+    let bin = env!("CARGO_BIN_EXE_autoscope-hil");
+    let mut robot = Command::new(bin)
+        .args(["robot", "--pty", "--defect", "no-self-stop"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("robot starts");
+    let mut line = String::new();
+    std::io::BufReader::new(robot.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let port = line.trim().to_string();
+    assert!(port.starts_with("/dev/"), "{port:?}");
+    let out = Command::new(bin)
+        .args(["conformance", "--robot-port", &port, "--json"])
+        .output()
+        .expect("conformance runs");
+    let _ = robot.kill();
+    let _ = robot.wait();
+    assert_eq!(out.status.code(), Some(1), "an obligation fails: exit 1");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    let obs = v["obligations"].as_array().expect("obligations");
+    assert_eq!(obs.len(), 11);
+    for o in obs {
+        assert!(o["name"].is_string() && o["pass"].is_boolean() && o["detail"].is_string());
+        assert!(o["ms"].is_number() || o["ms"].is_null());
+    }
+    let self_stop = obs
+        .iter()
+        .find(|o| o["name"] == "self-stops-on-silence")
+        .unwrap();
+    assert_eq!(self_stop["pass"], false);
+
+    let missing = Command::new(bin)
+        .args(["conformance", "--robot-port", "/dev/autoscope-no-such-port"])
+        .output()
+        .unwrap();
+    assert_eq!(missing.status.code(), Some(3));
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("/dev/autoscope-no-such-port"));
+}
