@@ -31,7 +31,10 @@ use autoscope_hil::surgeon::ScenarioKind;
 #[command(
     name = "autoscope-hil",
     version,
-    about = "Autoscope hardware-in-the-loop emulator"
+    about = "Autoscope hardware-in-the-loop emulator",
+    after_help = "Exit codes: 0 success (conformance: every obligation met); 1 conformance: an \
+                  obligation failed; 2 bad arguments, or a run that could not complete; 3 a \
+                  serial port could not be opened or failed."
 )]
 struct Cli {
     #[command(subcommand)]

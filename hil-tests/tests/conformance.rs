@@ -126,3 +126,25 @@ fn the_command_line_prints_the_json_contract() {
     assert_eq!(missing.status.code(), Some(3));
     assert!(String::from_utf8_lossy(&missing.stderr).contains("/dev/autoscope-no-such-port"));
 }
+
+/// `hil-tests/spec-robot/robot.py`, written by someone who read only docs/protocol.md, meets
+/// every obligation: the spec alone is enough to build a robot.
+#[test]
+fn the_robot_written_from_the_spec_alone_meets_every_obligation() {
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/spec-robot/robot.py");
+    let mut robot = Command::new("python3")
+        .args([script, "--pty"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("python3 runs (CI installs it)");
+    let mut line = String::new();
+    std::io::BufReader::new(robot.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let mut port = autoscope_firmware::rt::open_serial(line.trim(), 115_200).expect("its pty");
+    let report = run(&mut port, Budgets::default()).expect("the pty works");
+    let _ = robot.kill();
+    let _ = robot.wait();
+    assert!(report.all_pass(), "{}", report.text());
+}

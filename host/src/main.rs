@@ -14,7 +14,14 @@ mod track;
 
 /// Host tools for the Autoscope robotic laparoscope controller.
 #[derive(Parser)]
-#[command(name = "autoscope", version, about)]
+#[command(
+    name = "autoscope",
+    version,
+    about,
+    after_help = "Exit codes: 0 success; 1 the command ran and found a problem (e.g. a replay \
+                  mismatch); 2 bad arguments or input files; 3 an I/O or device error (missing, \
+                  busy or vanished port)."
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

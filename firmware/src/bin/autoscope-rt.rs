@@ -33,7 +33,16 @@ use rand_pcg::Pcg32;
 ///
 /// Example: autoscope-rt --config rt.toml
 #[derive(Parser)]
-#[command(name = "autoscope-rt", version, about, long_about = None)]
+#[command(
+    name = "autoscope-rt",
+    version,
+    about,
+    long_about = None,
+    after_help = "Exit codes: 0 stopped on a signal with the robot's STOP acknowledged; 1 stopped \
+                  after an error or a panic, or without a STOP acknowledgement (STOP sent); 2 bad \
+                  arguments or configuration (a --record file that exists without --force); 3 a \
+                  port or the stream address could not be opened."
+)]
 struct Args {
     /// TOML configuration (ports, stream, cycle, view, control, safety, potential).
     #[arg(long)]
