@@ -413,11 +413,6 @@ impl Supervisor {
         self.acks_unmatched
     }
 
-    /// Microseconds since the robot's last reply at `now_us` (`None` before the first).
-    pub fn robot_reply_age_us(&self, now_us: u64) -> Option<u64> {
-        self.last_reply_us.map(|t| now_us.saturating_sub(t))
-    }
-
     fn is_armed(&self) -> bool {
         matches!(
             self.state,
@@ -2115,11 +2110,12 @@ mod tests {
     #[test]
     fn an_ack_naming_a_frame_never_sent_acknowledges_nothing() {
         // A robot that numbers its ACKs one ahead (e.g. with its own counter) names STOPs that
-        // were never sent: the stop stays unacknowledged and faults.
+        // were never sent: the stop stays unacknowledged and faults. More cycles than the
+        // history holds, so that the history's slot of the named number was a STOP too.
         let mut r = Rig::new();
         r.ack_seq_offset = 1;
         let mut faulted_at = None;
-        for i in 0..30 {
+        for i in 0..(2 * SENT_HISTORY) {
             let out = r.cycle(&[], true, Decision::Stop);
             assert_ne!(
                 cmd(&out),

@@ -351,6 +351,7 @@ mod tests {
         vel: [i32; 3],
         limits: Option<Limits>,
         stops: u32,
+        faults: RobotFaults,
     }
 
     impl RobotBackend for Toy {
@@ -381,7 +382,7 @@ mod tests {
                 tilt_mdeg: self.pose[1],
                 insertion_um: self.pose[2],
                 moving: self.vel != [0; 3],
-                faults: RobotFaults::empty(),
+                faults: self.faults,
             }
         }
     }
@@ -393,6 +394,7 @@ mod tests {
                 vel: [0; 3],
                 limits: None,
                 stops: 0,
+                faults: RobotFaults::empty(),
             },
             BridgeConfig::default(),
         )
@@ -468,6 +470,8 @@ mod tests {
             })
         ));
         send(&mut b, 1, Command::SetLimit(range()), 2);
+        let [a, _] = send(&mut b, 1, mv, 3);
+        assert!(matches!(a, Some(Reply::Ack { .. })), "{a:?}");
         let mut refused = false;
         for i in 0..10u16 {
             let [a, _] = send(&mut b, 2 + u64::from(i), mv, 3 + i);
@@ -484,7 +488,98 @@ mod tests {
             );
         }
         assert!(refused, "never refused the move into the reached end");
-        assert!(b.backend().pose[0] <= 100 + 50, "{:?}", b.backend().pose);
+        let pan = b.backend().pose[0];
+        assert!((100..=150).contains(&pan), "stopped at the end: {pan}");
+    }
+
+    fn status_of(r: [Option<Reply>; 2]) -> Status {
+        match r {
+            [_, Some(Reply::Status(s))] | [Some(Reply::Status(s)), None] => s,
+            other => panic!("no status: {other:?}"),
+        }
+    }
+
+    fn mv(direction: Direction) -> Command {
+        Command::Move {
+            direction,
+            speed: 500,
+        }
+    }
+
+    #[test]
+    fn both_ends_of_every_axis_are_reported_and_refused() {
+        let mut b = bridge();
+        send(&mut b, 0, Command::SetLimit(range()), 1);
+        assert_eq!(b.limits(), Some(range()));
+        // In the middle: every direction accepted, no end reached.
+        let s = status_of(send(&mut b, 1, Command::StatusRequest, 2));
+        assert!(s.limits_reached.is_empty(), "{s:?}");
+        for (i, (pose, d, flag)) in [
+            ([-1000, 0, 50_000], Left, LimitFlags::PAN_MIN),
+            ([100, 0, 50_000], Right, LimitFlags::PAN_MAX),
+            ([0, -1000, 50_000], Down, LimitFlags::TILT_MIN),
+            ([0, 1000, 50_000], Up, LimitFlags::TILT_MAX),
+            ([0, 0, 0], Back, LimitFlags::INSERTION_MIN),
+            ([0, 0, 100_000], Forward, LimitFlags::INSERTION_MAX),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let seq = 10 + 2 * i as u16;
+            b.backend_mut().pose = pose;
+            b.backend_mut().vel = [0; 3];
+            // Driving the opposite way first: the refusal must bring it to rest.
+            let [a, _] = send(&mut b, 2, mv(d.opposite()), seq);
+            assert!(matches!(a, Some(Reply::Ack { .. })), "{d:?}: {a:?}");
+            assert_ne!(b.backend().vel, [0; 3]);
+            let [a, s] = send(&mut b, 2, mv(d), seq + 1);
+            assert!(
+                matches!(
+                    a,
+                    Some(Reply::Nack {
+                        reason: NackReason::LimitReached,
+                        ..
+                    })
+                ),
+                "{d:?}: {a:?}"
+            );
+            assert_eq!(b.backend().vel, [0; 3], "{d:?}: a refused move holds");
+            let Some(Reply::Status(s)) = s else { panic!() };
+            assert_eq!(s.limits_reached, flag, "{d:?}");
+        }
+        assert_eq!(b.stats.refused, 6);
+    }
+
+    #[test]
+    fn the_holders_own_faults_pass_and_only_those() {
+        let mut b = bridge();
+        send(&mut b, 0, Command::SetLimit(range()), 1);
+        let s = status_of(send(&mut b, 1, Command::StatusRequest, 2));
+        assert_eq!(s.faults, RobotFaults::empty());
+        // A backend reporting link-level bits of its own does not set them: the bridge owns
+        // WATCHDOG, NO_LIMITS and LINK.
+        b.backend_mut().faults = RobotFaults::DRIVE | RobotFaults::WATCHDOG | RobotFaults::LINK;
+        let s = status_of(send(&mut b, 2, Command::StatusRequest, 3));
+        assert_eq!(s.faults, RobotFaults::DRIVE);
+        b.backend_mut().faults = RobotFaults::ESTOP | RobotFaults::JOINT_LIMIT;
+        let s = status_of(send(&mut b, 3, Command::StatusRequest, 4));
+        assert_eq!(s.faults, RobotFaults::ESTOP | RobotFaults::JOINT_LIMIT);
+    }
+
+    #[test]
+    fn a_holder_moving_by_itself_is_stopped_on_silence_too() {
+        let mut b = bridge();
+        send(&mut b, 0, Command::SetLimit(range()), 1);
+        send(&mut b, 0, Command::Heartbeat, 2);
+        // Not commanded, but moving (still braking, or drifting).
+        b.backend_mut().vel = [0, 5, 0];
+        b.tick(79_000);
+        assert_eq!(b.backend().stops, 0);
+        b.tick(80_000);
+        assert_eq!(b.backend().stops, 1);
+        // Once per silence.
+        b.tick(90_000);
+        assert_eq!(b.backend().stops, 1);
     }
 
     #[test]

@@ -223,7 +223,20 @@ fn link_lines(state: &ConsoleState) -> Vec<Line<'static>> {
                 } else {
                     Style::default()
                 };
-                Line::styled(super::state::link_health_text(&h), style)
+                let text = format!(
+                    "{:<7} rx {}  decode errors {}  rejected {}  gaps {}  overflow {}  \
+                     unmatched {}  tx dropped {}  last {}",
+                    super::state::link_name(h.link),
+                    h.frames,
+                    h.decode_errors,
+                    h.rejected,
+                    h.seq_gaps,
+                    h.overflow,
+                    h.unmatched,
+                    h.tx_dropped,
+                    super::state::age_text(h.last_rx_age_ms)
+                );
+                Line::styled(text, style)
             }
         })
         .collect()
@@ -456,6 +469,57 @@ mod tests {
             s.push('\n');
         }
         s
+    }
+
+    #[test]
+    fn screen_shows_each_controller_link_with_its_losses_and_age() {
+        use autoscope_protocol::console::{LinkHealth, LinkId};
+        let mut st = ConsoleState::new(10);
+        let s = screen(&st, &view());
+        assert!(s.contains("robot   (no report yet)"), "{s}");
+        st.apply(
+            1,
+            &ControllerMessage::LinkHealth(LinkHealth {
+                link: LinkId::Robot,
+                frames: 1800,
+                decode_errors: 3,
+                rejected: 1,
+                seq_gaps: 2,
+                overflow: 0,
+                unmatched: 4,
+                tx_dropped: 0,
+                last_rx_age_ms: 12,
+            }),
+        );
+        st.apply(
+            2,
+            &ControllerMessage::LinkHealth(LinkHealth {
+                link: LinkId::Sensor,
+                frames: 0,
+                decode_errors: 0,
+                rejected: 0,
+                seq_gaps: 0,
+                overflow: 0,
+                unmatched: 0,
+                tx_dropped: 0,
+                last_rx_age_ms: u32::MAX,
+            }),
+        );
+        let s = screen(&st, &view());
+        let robot = s.lines().find(|l| l.contains("robot   rx")).expect(&s);
+        for part in [
+            "rx 1800",
+            "decode errors 3",
+            "rejected 1",
+            "gaps 2",
+            "unmatched 4",
+            "last 12 ms ago",
+        ] {
+            assert!(robot.contains(part), "{part}: {robot}");
+        }
+        let sensor = s.lines().find(|l| l.contains("sensor  rx")).expect(&s);
+        assert!(sensor.contains("last never"), "{sensor}");
+        assert!(s.contains("console (no report yet)"), "{s}");
     }
 
     #[test]
