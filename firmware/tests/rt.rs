@@ -171,19 +171,13 @@ fn robot_frames(peer: &mut MemPort) -> Vec<(u16, Command)> {
     let n = peer.read_available(&mut buf).unwrap();
     let mut dec = FrameDecoder::<128>::new();
     let mut out = Vec::new();
-    let mut rest = &buf[..n];
-    loop {
-        match dec.feed(rest) {
-            FeedResult::Consumed => break,
-            FeedResult::Error { remaining, .. } => rest = remaining,
-            FeedResult::Frame { frame, remaining } => {
-                rest = remaining;
-                if let Ok(Message::RobotCommand(c)) = Message::parse(&frame) {
-                    out.push((frame.seq, c));
-                }
-            }
+    dec.for_each_frame(&buf[..n], |f| {
+        if let Ok(f) = f
+            && let Ok(Message::RobotCommand(c)) = Message::parse(&f)
+        {
+            out.push((f.seq, c));
         }
-    }
+    });
     out
 }
 
@@ -262,22 +256,14 @@ fn robot_link_losses_reach_the_console_as_link_health() {
     let mut buf = vec![0u8; 1 << 16];
     let n = console.read_available(&mut buf).unwrap();
     let mut dec = FrameDecoder::<128>::new();
-    let mut rest = &buf[..n];
     let mut reports: Vec<LinkHealth> = Vec::new();
-    loop {
-        match dec.feed(rest) {
-            FeedResult::Consumed => break,
-            FeedResult::Error { remaining, .. } => rest = remaining,
-            FeedResult::Frame { frame, remaining } => {
-                if let Ok(Message::Controller(ControllerMessage::LinkHealth(h))) =
-                    Message::parse(&frame)
-                {
-                    reports.push(h);
-                }
-                rest = remaining;
-            }
+    dec.for_each_frame(&buf[..n], |f| {
+        if let Ok(f) = f
+            && let Ok(Message::Controller(ControllerMessage::LinkHealth(h))) = Message::parse(&f)
+        {
+            reports.push(h);
         }
-    }
+    });
     let links: Vec<LinkId> = reports.iter().map(|h| h.link).collect();
     assert_eq!(links, [LinkId::Robot, LinkId::Sensor, LinkId::Console]);
     let r = reports[0];

@@ -15,7 +15,7 @@ use autoscope_protocol::console::{
     ConsoleCommand, ControllerMessage, EventCode, LinkId, SupervisorState,
 };
 use autoscope_protocol::robot::{Direction, Limits, RobotFaults};
-use autoscope_protocol::{FeedResult, FrameDecoder, MAX_WIRE_LEN, Message, encode};
+use autoscope_protocol::{FrameDecoder, MAX_WIRE_LEN, Message, encode};
 use serialport::{SerialPort, TTYPort};
 
 /// A holder that integrates the commanded velocity (one mdeg or um per ms per 10 per mille).
@@ -117,31 +117,22 @@ fn console_thread(
             last_tx = Instant::now();
         }
         let n = port.read_available(&mut rx).unwrap_or(0);
-        let mut rest = &rx[..n];
-        loop {
-            match dec.feed(rest) {
-                FeedResult::Consumed => break,
-                FeedResult::Error { remaining, .. } => rest = remaining,
-                FeedResult::Frame { frame, remaining } => {
-                    rest = remaining;
-                    let mut h = heard.lock().unwrap();
-                    match Message::parse(&frame) {
-                        Ok(Message::Controller(ControllerMessage::Telemetry(t))) => {
-                            h.states.push((Instant::now(), t.state));
-                        }
-                        Ok(Message::Controller(ControllerMessage::Event(e))) => {
-                            h.events.push(e.code)
-                        }
-                        Ok(Message::Controller(ControllerMessage::LinkHealth(l)))
-                            if l.link == LinkId::Robot =>
-                        {
-                            h.robot_link = Some(l);
-                        }
-                        _ => {}
-                    }
+        dec.for_each_frame(&rx[..n], |f| {
+            let Ok(frame) = f else { return };
+            let mut h = heard.lock().unwrap();
+            match Message::parse(&frame) {
+                Ok(Message::Controller(ControllerMessage::Telemetry(t))) => {
+                    h.states.push((Instant::now(), t.state));
                 }
+                Ok(Message::Controller(ControllerMessage::Event(e))) => h.events.push(e.code),
+                Ok(Message::Controller(ControllerMessage::LinkHealth(l)))
+                    if l.link == LinkId::Robot =>
+                {
+                    h.robot_link = Some(l);
+                }
+                _ => {}
             }
-        }
+        });
         std::thread::sleep(Duration::from_millis(2));
     }
 }

@@ -17,9 +17,7 @@ use autoscope_firmware::rt::Port;
 use autoscope_protocol::robot::{
     Command, Direction, LimitFlags, Limits, NackReason, Reply, RobotFaults, Status,
 };
-use autoscope_protocol::{
-    CONTROL_LINK_ENCODED_LEN, FeedResult, FrameDecoder, MAX_WIRE_LEN, Message, encode,
-};
+use autoscope_protocol::{CONTROL_LINK_ENCODED_LEN, FrameDecoder, MAX_WIRE_LEN, Message, encode};
 use serde::Serialize;
 
 /// The budgets the robot is held to (docs/protocol.md, "The robot's obligations").
@@ -189,19 +187,14 @@ impl<'p> Tester<'p> {
                 return Ok(());
             }
             let now = Instant::now();
-            let mut rest = &buf[..n];
-            loop {
-                match self.decoder.feed(rest) {
-                    FeedResult::Consumed => break,
-                    FeedResult::Error { remaining, .. } => rest = remaining,
-                    FeedResult::Frame { frame, remaining } => {
-                        rest = remaining;
-                        if let Ok(Message::RobotReply(r)) = Message::parse(&frame) {
-                            self.inbox.push_back((now, r));
-                        }
-                    }
+            let inbox = &mut self.inbox;
+            self.decoder.for_each_frame(&buf[..n], |f| {
+                if let Ok(f) = f
+                    && let Ok(Message::RobotReply(r)) = Message::parse(&f)
+                {
+                    inbox.push_back((now, r));
                 }
-            }
+            });
         }
     }
 

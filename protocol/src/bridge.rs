@@ -414,15 +414,14 @@ mod tests {
         let mut out = [None; 2];
         let mut k = 0;
         b.receive(now, &wire[..n], &mut |bytes| {
-            let mut dec = FrameDecoder::<CONTROL_LINK_ENCODED_LEN>::new();
-            let mut rest = bytes;
-            while let FeedResult::Frame { frame, remaining } = dec.feed(rest) {
-                if let Ok(Message::RobotReply(r)) = Message::parse(&frame) {
+            FrameDecoder::<CONTROL_LINK_ENCODED_LEN>::new().for_each_frame(bytes, |f| {
+                if let Ok(f) = f
+                    && let Ok(Message::RobotReply(r)) = Message::parse(&f)
+                {
                     out[k] = Some(r);
                     k += 1;
                 }
-                rest = remaining;
-            }
+            });
         });
         out
     }

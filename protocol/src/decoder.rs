@@ -98,6 +98,28 @@ impl<const N: usize> FrameDecoder<N> {
         self.overflowed = false;
     }
 
+    /// Consumes all of `input`, calling `on` with every verified frame and every rejected
+    /// candidate in order: the decode loop every link needs, written once.
+    pub fn for_each_frame(
+        &mut self,
+        mut input: &[u8],
+        mut on: impl FnMut(Result<RawFrame<'_>, FrameError>),
+    ) {
+        loop {
+            match self.feed(input) {
+                FeedResult::Consumed => return,
+                FeedResult::Frame { frame, remaining } => {
+                    on(Ok(frame));
+                    input = remaining;
+                }
+                FeedResult::Error { error, remaining } => {
+                    on(Err(error));
+                    input = remaining;
+                }
+            }
+        }
+    }
+
     /// Consumes input up to the next completed frame or error.
     pub fn feed<'d, 'i>(&'d mut self, input: &'i [u8]) -> FeedResult<'d, 'i> {
         let mut i = 0;

@@ -18,29 +18,21 @@ fn decode_all<const N: usize>(stream: &[u8], chunk: usize) -> Vec<Outcome> {
     let mut dec = FrameDecoder::<N>::new();
     let mut out = Vec::new();
     for piece in stream.chunks(chunk.max(1)) {
-        let mut rest = piece;
-        loop {
-            match dec.feed(rest) {
-                FeedResult::Consumed => break,
-                FeedResult::Frame { frame, remaining } => {
-                    // Never a frame whose CRC does not match its contents.
-                    let mut bytes = vec![VERSION, frame.msg_type as u8];
-                    bytes.extend_from_slice(&frame.seq.to_le_bytes());
-                    bytes.extend_from_slice(frame.payload);
-                    assert_eq!(CRC32C.checksum(&bytes), frame.crc, "frame with a bad CRC");
-                    out.push(Outcome::Frame(
-                        frame.msg_type,
-                        frame.seq,
-                        frame.payload.to_vec(),
-                    ));
-                    rest = remaining;
-                }
-                FeedResult::Error { error, remaining } => {
-                    out.push(Outcome::Error(error));
-                    rest = remaining;
-                }
+        dec.for_each_frame(piece, |r| match r {
+            Ok(frame) => {
+                // Never a frame whose CRC does not match its contents.
+                let mut bytes = vec![VERSION, frame.msg_type as u8];
+                bytes.extend_from_slice(&frame.seq.to_le_bytes());
+                bytes.extend_from_slice(frame.payload);
+                assert_eq!(CRC32C.checksum(&bytes), frame.crc, "frame with a bad CRC");
+                out.push(Outcome::Frame(
+                    frame.msg_type,
+                    frame.seq,
+                    frame.payload.to_vec(),
+                ));
             }
-        }
+            Err(error) => out.push(Outcome::Error(error)),
+        });
     }
     out
 }

@@ -318,8 +318,8 @@ pub fn age_text(ms: u32) -> String {
 /// One line of a link's counters.
 pub fn link_health_text(h: &LinkHealth) -> String {
     format!(
-        "{:<7} frames {} | decode errors {} | rejected {} | seq gaps {} | overflow {} | \
-         unmatched acks {} | tx dropped {} | last frame {}",
+        "{:<7} rx {}  decode errors {}  rejected {}  gaps {}  overflow {}  unmatched {}  \
+         tx dropped {}  last {}",
         link_name(h.link),
         h.frames,
         h.decode_errors,

@@ -223,20 +223,7 @@ fn link_lines(state: &ConsoleState) -> Vec<Line<'static>> {
                 } else {
                     Style::default()
                 };
-                let text = format!(
-                    "{:<7} rx {}  decode errors {}  rejected {}  gaps {}  overflow {}  \
-                     unmatched {}  tx dropped {}  last {}",
-                    super::state::link_name(h.link),
-                    h.frames,
-                    h.decode_errors,
-                    h.rejected,
-                    h.seq_gaps,
-                    h.overflow,
-                    h.unmatched,
-                    h.tx_dropped,
-                    super::state::age_text(h.last_rx_age_ms)
-                );
-                Line::styled(text, style)
+                Line::styled(super::state::link_health_text(&h), style)
             }
         })
         .collect()
