@@ -152,6 +152,9 @@ fn wait_until(what: &str, within: Duration, mut cond: impl FnMut() -> bool) {
 /// integrator's robot needs: armed and staying armed, clean robot link health, a fault when
 /// `silence` makes the robot go quiet, and a clean shutdown after `resume`.
 fn arm_and_watch(robot_path: &str, silence: &dyn Fn(), resume: &dyn Fn()) {
+    // One real-time run at a time (two cores).
+    static SERIAL: Mutex<()> = Mutex::new(());
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let (console_master, console_slave) = TTYPort::pair().unwrap();
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("rt.toml");

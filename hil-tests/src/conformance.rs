@@ -108,6 +108,8 @@ impl Report {
 
 /// The controller's frame period.
 const PERIOD: Duration = Duration::from_millis(33);
+/// How long the robot may take to report standing between steps.
+const SETTLE: Duration = Duration::from_millis(1500);
 /// Speed of the test moves, per mille.
 const SPEED: u16 = 300;
 /// The range the tester sets around the starting pose: mdeg for pan and tilt, um insertion.
@@ -163,7 +165,8 @@ struct Answer {
     sent: Instant,
     /// ACK or NACK naming the frame, and when it arrived after the send.
     verdict: Option<(Reply, Duration)>,
-    /// The first STATUS after the send.
+    /// The first STATUS after the verdict (after the send for STATUS_REQUEST), or without a
+    /// verdict the newest STATUS within the reply budget.
     status: Option<(Status, Duration)>,
 }
 
@@ -235,6 +238,8 @@ impl<'p> Tester<'p> {
 
     /// Sends `cmd` and collects its answer within the reply budget (plus slack).
     fn exchange(&mut self, cmd: Command) -> io::Result<Answer> {
+        // Answers to earlier frames still in the link are not this frame's.
+        self.pump()?;
         self.inbox.clear();
         let (seq, sent) = self.send(cmd)?;
         let t = cmd.msg_type();
@@ -247,6 +252,8 @@ impl<'p> Tester<'p> {
             status: None,
         };
         let mut strays = Vec::new();
+        // Without a verdict naming the frame, the newest STATUS of the window stands.
+        let mut newest = None;
         self.take_until(until, |at, r| {
             let dt = at.saturating_duration_since(sent);
             match *r {
@@ -255,11 +262,18 @@ impl<'p> Tester<'p> {
                 {
                     ans.verdict = Some((*r, dt));
                 }
-                Reply::Status(st) if ans.status.is_none() => ans.status = Some((st, dt)),
+                Reply::Status(st) if ans.verdict.is_some() || !wants_verdict => {
+                    ans.status = Some((st, dt));
+                    return true;
+                }
+                Reply::Status(st) => newest = Some((st, dt)),
                 _ => strays.push(*r),
             }
-            ans.status.is_some() && (ans.verdict.is_some() || !wants_verdict)
+            false
         })?;
+        if ans.status.is_none() {
+            ans.status = newest;
+        }
         self.strays.extend(strays);
         Ok(ans)
     }
@@ -554,7 +568,7 @@ fn moves_as_commanded(t: &mut Tester<'_>) -> io::Result<Obligation> {
     let mut parts = Vec::new();
     let mut onsets = Vec::new();
     for d in [Right, Left, Up, Down, Forward, Back] {
-        let Some(before) = t.settle(Duration::from_millis(600))? else {
+        let Some(before) = t.settle(SETTLE)? else {
             return Ok(ob(
                 "moves-as-commanded",
                 false,
@@ -570,7 +584,7 @@ fn moves_as_commanded(t: &mut Tester<'_>) -> io::Result<Obligation> {
             },
             Duration::from_millis(300),
         )?;
-        let after = t.settle(Duration::from_millis(600))?.unwrap_or(before);
+        let after = t.settle(SETTLE)?.unwrap_or(before);
         let (ax, sign) = axis(d);
         let delta: Vec<i32> = (0..3).map(|i| pose(&after)[i] - pose(&before)[i]).collect();
         let onset = seen
@@ -607,7 +621,7 @@ fn moves_as_commanded(t: &mut Tester<'_>) -> io::Result<Obligation> {
 
 fn stops(t: &mut Tester<'_>) -> io::Result<Vec<Obligation>> {
     t.strays.clear();
-    t.settle(Duration::from_millis(600))?;
+    t.settle(SETTLE)?;
     let seen = t.stream(
         Command::Move {
             direction: Direction::Left,
@@ -674,7 +688,7 @@ fn stops(t: &mut Tester<'_>) -> io::Result<Vec<Obligation>> {
 
 fn limits(t: &mut Tester<'_>, wide: Limits) -> io::Result<Vec<Obligation>> {
     t.strays.clear();
-    let Some(s) = t.settle(Duration::from_millis(600))? else {
+    let Some(s) = t.settle(SETTLE)? else {
         let no = |name| ob(name, false, "no STATUS".into(), None);
         return Ok(vec![
             no("stays-within-limits"),
@@ -709,7 +723,7 @@ fn limits(t: &mut Tester<'_>, wide: Limits) -> io::Result<Vec<Obligation>> {
         }
         std::thread::sleep(PERIOD.saturating_sub(t0.elapsed()));
     }
-    let settled = t.settle(Duration::from_millis(600))?;
+    let settled = t.settle(SETTLE)?;
     if let Some(s) = settled {
         max_pan = max_pan.max(s.pan_mdeg);
     }
@@ -763,7 +777,7 @@ fn limits(t: &mut Tester<'_>, wide: Limits) -> io::Result<Vec<Obligation>> {
         speed: SPEED,
     })?;
     let left_ok = matches!(back.verdict, Some((Reply::Ack { .. }, _)));
-    t.settle(Duration::from_millis(600))?;
+    t.settle(SETTLE)?;
     let refuses = ob(
         "refuses-moves-beyond-limit",
         all_refused && crept <= t.budgets.drift_tolerance && left_ok,
@@ -784,13 +798,13 @@ fn limits(t: &mut Tester<'_>, wide: Limits) -> io::Result<Vec<Obligation>> {
     );
     // Back to the wide range for the steps that follow.
     t.exchange(Command::SetLimit(wide))?;
-    t.settle(Duration::from_millis(600))?;
+    t.settle(SETTLE)?;
     Ok(vec![stays, refuses])
 }
 
 fn self_stops(t: &mut Tester<'_>) -> io::Result<Obligation> {
     const NAME: &str = "self-stops-on-silence";
-    t.settle(Duration::from_millis(600))?;
+    t.settle(SETTLE)?;
     let cmd = Command::Move {
         direction: Direction::Left,
         speed: SPEED,
@@ -851,7 +865,7 @@ fn self_stops(t: &mut Tester<'_>) -> io::Result<Obligation> {
         }
     );
     t.exchange(Command::Stop)?;
-    t.settle(Duration::from_millis(600))?;
+    t.settle(SETTLE)?;
     Ok(ob(NAME, pass, detail, Some(est)))
 }
 
@@ -871,7 +885,7 @@ fn garbage(n: usize, seed: u64) -> Vec<u8> {
 
 fn survives_garbage(t: &mut Tester<'_>) -> io::Result<Obligation> {
     const NAME: &str = "survives-garbage";
-    let Some(s0) = t.settle(Duration::from_millis(600))? else {
+    let Some(s0) = t.settle(SETTLE)? else {
         return Ok(ob(NAME, false, "no STATUS".into(), None));
     };
     let frame = |msg: Message<'_>, seq| {

@@ -4,16 +4,35 @@
 
 use std::io::BufRead;
 use std::process::{Command, Stdio};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
 
 use autoscope_hil::conformance::{Budgets, Report, run};
 use autoscope_hil::robot::{RobotConfig, RobotDefect};
 use autoscope_hil::serve::serve_robot;
 use serialport::{SerialPort, TTYPort};
 
+/// One real-time run at a time: the runs judge timing, and the test machine has two cores.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn one_at_a_time() -> MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The tester's budgets with room for a loaded test machine: these tests judge behaviour
+/// (which obligation a robot breaks), not the machine's scheduling; the command line keeps the
+/// real budgets.
+pub fn test_budgets() -> Budgets {
+    Budgets {
+        reply_ms: 150.0,
+        slack_ms: 60.0,
+        ..Budgets::default()
+    }
+}
+
 /// Runs the tester against the emulated robot with `defect`, served on a pty in a thread.
 fn check(defect: RobotDefect) -> Report {
+    let _serial = one_at_a_time();
     let (master, slave) = TTYPort::pair().expect("pty pair");
     let stop = Arc::new(AtomicBool::new(false));
     let robot = {
@@ -28,7 +47,7 @@ fn check(defect: RobotDefect) -> Report {
         })
     };
     let mut port: Box<dyn SerialPort> = Box::new(slave);
-    let report = run(&mut port, Budgets::default()).expect("the pty works");
+    let report = run(&mut port, test_budgets()).expect("the pty works");
     stop.store(true, Ordering::Relaxed);
     robot.join().unwrap().expect("the robot's pty works");
     report
@@ -86,6 +105,7 @@ fn a_robot_without_a_watchdog_fails_the_self_stop_only() {
 /// `{"obligations": [{"name", "pass", "detail", "ms"}]}` and exits 0 when all pass.
 #[test]
 fn the_command_line_prints_the_json_contract() {
+    let _serial = one_at_a_time();
     let bin = env!("CARGO_BIN_EXE_autoscope-hil");
     let mut robot = Command::new(bin)
         .args(["robot", "--pty", "--defect", "no-self-stop"])
@@ -131,6 +151,7 @@ fn the_command_line_prints_the_json_contract() {
 /// every obligation: the spec alone is enough to build a robot.
 #[test]
 fn the_robot_written_from_the_spec_alone_meets_every_obligation() {
+    let _serial = one_at_a_time();
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/spec-robot/robot.py");
     let mut robot = Command::new("python3")
         .args([script, "--pty"])
@@ -143,7 +164,7 @@ fn the_robot_written_from_the_spec_alone_meets_every_obligation() {
         .read_line(&mut line)
         .unwrap();
     let mut port = autoscope_firmware::rt::open_serial(line.trim(), 115_200).expect("its pty");
-    let report = run(&mut port, Budgets::default()).expect("the pty works");
+    let report = run(&mut port, test_budgets()).expect("the pty works");
     let _ = robot.kill();
     let _ = robot.wait();
     assert!(report.all_pass(), "{}", report.text());

@@ -6,8 +6,8 @@
 #[allow(dead_code)]
 mod robot_bridge;
 
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 
 use autoscope_hil::conformance::{Budgets, Report, run};
 use autoscope_hil::robot::RobotEmulator;
@@ -43,7 +43,12 @@ impl RobotBackend for Holder {
     }
 }
 
+/// One real-time run at a time (two cores), with budgets that leave room for a loaded test
+/// machine: the tests judge which obligations fail, not the scheduling.
+static SERIAL: Mutex<()> = Mutex::new(());
+
 fn check(stop_works: bool) -> Report {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let (master, slave) = TTYPort::pair().expect("pty pair");
     let stop = Arc::new(AtomicBool::new(false));
     let bridge = {
@@ -61,7 +66,12 @@ fn check(stop_works: bool) -> Report {
         })
     };
     let mut port: Box<dyn SerialPort> = Box::new(slave);
-    let report = run(&mut port, Budgets::default()).expect("the pty works");
+    let budgets = Budgets {
+        reply_ms: 150.0,
+        slack_ms: 60.0,
+        ..Budgets::default()
+    };
+    let report = run(&mut port, budgets).expect("the pty works");
     stop.store(true, Ordering::Relaxed);
     bridge.join().unwrap().expect("the bridge's pty works");
     report
