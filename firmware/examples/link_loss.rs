@@ -17,7 +17,7 @@ use autoscope_firmware::rt::config::parse_rt_config;
 use autoscope_firmware::rt::{FrameSlot, MemPort, Port, Runtime};
 use autoscope_protocol::console::ConsoleCommand;
 use autoscope_protocol::robot::{Command, LimitFlags, Reply, RobotFaults, Status};
-use autoscope_protocol::{FeedResult, FrameDecoder, MAX_WIRE_LEN, Message, encode};
+use autoscope_protocol::{FrameDecoder, MAX_WIRE_LEN, Message, encode};
 
 const CONFIG: &str = r#"
 [ports]
@@ -96,20 +96,14 @@ fn trial(answer_for: Duration) -> Option<Duration> {
             answering = false;
         }
         let n = robot.read_available(&mut rx).unwrap_or(0);
-        let mut rest = &rx[..n];
         let mut commands = Vec::new();
-        loop {
-            match dec.feed(rest) {
-                FeedResult::Consumed => break,
-                FeedResult::Error { remaining, .. } => rest = remaining,
-                FeedResult::Frame { frame, remaining } => {
-                    rest = remaining;
-                    if let Ok(Message::RobotCommand(c)) = Message::parse(&frame) {
-                        commands.push((frame.seq, c));
-                    }
-                }
+        dec.for_each_frame(&rx[..n], |r| {
+            if let Ok(frame) = r
+                && let Ok(Message::RobotCommand(c)) = Message::parse(&frame)
+            {
+                commands.push((frame.seq, c));
             }
-        }
+        });
         for (seq, c) in commands {
             if answering {
                 for r in [

@@ -11,8 +11,7 @@ use autoscope_protocol::console::{ConsoleCommand, ControllerMessage, LinkHealth,
 use autoscope_protocol::robot::Reply;
 use autoscope_protocol::sensor::ErgoSample;
 use autoscope_protocol::{
-    CONTROL_LINK_ENCODED_LEN, FeedResult, FrameDecoder, Message, SeqTracker, encode,
-    wire_len_for_payload,
+    CONTROL_LINK_ENCODED_LEN, FrameDecoder, Message, SeqTracker, encode, wire_len_for_payload,
 };
 use rand_core::RngCore;
 
@@ -130,35 +129,25 @@ fn drain<const N: usize>(
     seq: &mut SeqTracker,
     stats: &mut LinkStats,
     now_us: u64,
-    mut bytes: &[u8],
+    bytes: &[u8],
     mut on: impl FnMut(Message<'_>) -> bool,
 ) {
-    loop {
-        match dec.feed(bytes) {
-            FeedResult::Consumed => break,
-            FeedResult::Error { remaining, .. } => {
-                stats.frame_errors = stats.frame_errors.saturating_add(1);
-                bytes = remaining;
+    dec.for_each_frame(bytes, |f| {
+        let Ok(frame) = f else {
+            stats.frame_errors = stats.frame_errors.saturating_add(1);
+            return;
+        };
+        let before = seq.lost;
+        seq.observe(frame.seq);
+        stats.lost = stats.lost.saturating_add(seq.lost - before);
+        match Message::parse(&frame) {
+            Ok(m) if on(m) => {
+                stats.frames = stats.frames.saturating_add(1);
+                stats.last_rx_us = Some(now_us);
             }
-            FeedResult::Frame { frame, remaining } => {
-                bytes = remaining;
-                let before = seq.lost;
-                seq.observe(frame.seq);
-                stats.lost = stats.lost.saturating_add(seq.lost - before);
-                match Message::parse(&frame) {
-                    Ok(m) => {
-                        if on(m) {
-                            stats.frames = stats.frames.saturating_add(1);
-                            stats.last_rx_us = Some(now_us);
-                        } else {
-                            stats.rejected = stats.rejected.saturating_add(1);
-                        }
-                    }
-                    Err(_) => stats.rejected = stats.rejected.saturating_add(1),
-                }
-            }
+            _ => stats.rejected = stats.rejected.saturating_add(1),
         }
-    }
+    });
 }
 
 impl<'m, R: RngCore> Node<'m, R> {

@@ -12,7 +12,7 @@ use autoscope_firmware::rt::{FrameSlot, MemPort, Port, Runtime, serve_stream};
 use autoscope_protocol::console::ConsoleCommand;
 use autoscope_protocol::robot::{Command, LimitFlags, Reply, RobotFaults, Status};
 use autoscope_protocol::stream::*;
-use autoscope_protocol::{FeedResult, FrameDecoder, MAX_WIRE_LEN, Message, MessageType, encode};
+use autoscope_protocol::{FrameDecoder, MAX_WIRE_LEN, Message, MessageType, encode};
 
 const MINIMAL: &str = r#"
 [ports]
@@ -531,21 +531,14 @@ fn a_frame_that_arrives_while_the_cycle_starts_is_used() {
     let mut buf = vec![0u8; 1 << 16];
     let n = console.read_available(&mut buf).unwrap();
     let mut dec = FrameDecoder::<256>::new();
-    let mut rest = &buf[..n];
     let mut events = Vec::new();
-    loop {
-        match dec.feed(rest) {
-            FeedResult::Consumed => break,
-            FeedResult::Error { remaining, .. } => rest = remaining,
-            FeedResult::Frame { frame, remaining } => {
-                rest = remaining;
-                if let Ok(Message::Controller(ControllerMessage::Event(e))) = Message::parse(&frame)
-                {
-                    events.push(e.code);
-                }
-            }
+    dec.for_each_frame(&buf[..n], |r| {
+        if let Ok(frame) = r
+            && let Ok(Message::Controller(ControllerMessage::Event(e))) = Message::parse(&frame)
+        {
+            events.push(e.code);
         }
-    }
+    });
     assert!(
         !events.contains(&EventCode::FrameRepeated),
         "the frame was refused as captured in the future: {events:?}"

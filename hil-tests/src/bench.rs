@@ -9,9 +9,7 @@
 use std::time::Instant;
 
 use autoscope_protocol::console::{ConsoleCommand, ControllerMessage, TelemetryFlags};
-use autoscope_protocol::{
-    CONTROL_LINK_ENCODED_LEN, FeedResult, FrameDecoder, MAX_WIRE_LEN, Message, encode,
-};
+use autoscope_protocol::{CONTROL_LINK_ENCODED_LEN, FrameDecoder, MAX_WIRE_LEN, Message, encode};
 
 use crate::camera::{CameraConfig, ScopePose, StereoRenderer};
 use crate::controller::FirmwareController;
@@ -107,21 +105,14 @@ pub fn run(
         ctl.poll(now, &[], &[], console, &mut robot_tx);
         ctl.cycle(now, Some(&*frame), &mut robot_tx, &mut console_tx);
         times.push(t0.elapsed().as_secs_f64() * 1e3);
-        let mut rest = &console_tx[..];
-        loop {
-            match dec.feed(rest) {
-                FeedResult::Consumed => break,
-                FeedResult::Error { remaining, .. } => rest = remaining,
-                FeedResult::Frame { frame, remaining } => {
-                    rest = remaining;
-                    if let Ok(Message::Controller(ControllerMessage::Telemetry(t))) =
-                        Message::parse(&frame)
-                    {
-                        tip_valid_cycles += u32::from(t.flags.contains(TelemetryFlags::TIP_VALID));
-                    }
-                }
+        dec.for_each_frame(&console_tx, |r| {
+            if let Ok(frame) = r
+                && let Ok(Message::Controller(ControllerMessage::Telemetry(t))) =
+                    Message::parse(&frame)
+            {
+                tip_valid_cycles += u32::from(t.flags.contains(TelemetryFlags::TIP_VALID));
             }
-        }
+        });
     }
     times.sort_by(f64::total_cmp);
     let pick = |q: f64| times[((times.len() - 1) as f64 * q).round() as usize];

@@ -657,19 +657,13 @@ mod tests {
     fn replies(bytes: &[u8]) -> Vec<Reply> {
         let mut dec = FrameDecoder::<CONTROL_LINK_ENCODED_LEN>::new();
         let mut out = Vec::new();
-        let mut rest = bytes;
-        loop {
-            match dec.feed(rest) {
-                FeedResult::Consumed => break,
-                FeedResult::Frame { frame, remaining } => {
-                    if let Ok(Message::RobotReply(r)) = Message::parse(&frame) {
-                        out.push(r);
-                    }
-                    rest = remaining;
-                }
-                FeedResult::Error { remaining, .. } => rest = remaining,
+        dec.for_each_frame(bytes, |f| {
+            if let Ok(frame) = f
+                && let Ok(Message::RobotReply(r)) = Message::parse(&frame)
+            {
+                out.push(r);
             }
-        }
+        });
         out
     }
 

@@ -12,9 +12,7 @@ use std::time::Instant;
 
 use autoscope_protocol::console::{ConsoleCommand, ControllerMessage, SupervisorState, Telemetry};
 use autoscope_protocol::robot::{Command, LimitFlags, Limits, Reply, RobotFaults};
-use autoscope_protocol::{
-    CONTROL_LINK_ENCODED_LEN, FeedResult, FrameDecoder, MAX_WIRE_LEN, Message, encode,
-};
+use autoscope_protocol::{CONTROL_LINK_ENCODED_LEN, FrameDecoder, MAX_WIRE_LEN, Message, encode};
 
 use crate::camera::{CameraConfig, InstrumentTruth, ScopePose, StereoRenderer, truth};
 use crate::faults::{ByteInjector, FaultSpec, FaultSpecError, RobotFaultKind};
@@ -474,21 +472,16 @@ fn encode_vec(msg: Message<'_>, seq: &mut u16) -> Vec<u8> {
 /// Decodes every parseable message in `bytes` with `dec`, calling `f` on each.
 fn decode_all<const N: usize>(
     dec: &mut FrameDecoder<N>,
-    mut bytes: &[u8],
+    bytes: &[u8],
     mut f: impl FnMut(Message<'_>),
 ) {
-    loop {
-        match dec.feed(bytes) {
-            FeedResult::Consumed => break,
-            FeedResult::Frame { frame, remaining } => {
-                if let Ok(m) = Message::parse(&frame) {
-                    f(m);
-                }
-                bytes = remaining;
-            }
-            FeedResult::Error { remaining, .. } => bytes = remaining,
+    dec.for_each_frame(bytes, |r| {
+        if let Ok(frame) = r
+            && let Ok(m) = Message::parse(&frame)
+        {
+            f(m);
         }
-    }
+    });
 }
 
 /// A duplex link: controller -> peer and peer -> controller.

@@ -3,7 +3,7 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use autoscope_protocol::{FeedResult, FrameDecoder, MAX_ENCODED_LEN, Message};
+use autoscope_protocol::{FrameDecoder, MAX_ENCODED_LEN, Message};
 use clap::{Args, Subcommand};
 
 use crate::Failure;
@@ -124,23 +124,15 @@ fn check(file: &Path, truncate: bool) -> Result<(), Failure> {
 /// Decodes the wire frames in a link record's bytes into short descriptions.
 fn describe_frames(decoder: &mut FrameDecoder<MAX_ENCODED_LEN>, bytes: &[u8]) -> Vec<String> {
     let mut out = Vec::new();
-    let mut input = bytes;
-    loop {
-        match decoder.feed(input) {
-            FeedResult::Consumed => break,
-            FeedResult::Frame { frame, remaining } => {
-                out.push(match Message::parse(&frame) {
-                    Ok(m) => format!("seq={} {m:?}", frame.seq),
-                    Err(e) => format!("seq={} unparsable: {e}", frame.seq),
-                });
-                input = remaining;
-            }
-            FeedResult::Error { error, remaining } => {
-                out.push(format!("bad frame: {error}"));
-                input = remaining;
-            }
-        }
-    }
+    decoder.for_each_frame(bytes, |r| {
+        out.push(match r {
+            Ok(frame) => match Message::parse(&frame) {
+                Ok(m) => format!("seq={} {m:?}", frame.seq),
+                Err(e) => format!("seq={} unparsable: {e}", frame.seq),
+            },
+            Err(error) => format!("bad frame: {error}"),
+        })
+    });
     out
 }
 

@@ -191,21 +191,13 @@ fn recorded_commands(path: &Path) -> (Vec<ConsoleCommand>, usize) {
     assert!(r.damage().is_empty());
     let mut dec = FrameDecoder::<MAX_ENCODED_LEN>::new();
     let mut telemetry = 0;
-    let mut input = &rx_bytes[..];
-    loop {
-        match dec.feed(input) {
-            FeedResult::Consumed => break,
-            FeedResult::Frame { frame, remaining } => {
-                if let Ok(Message::Controller(ControllerMessage::Telemetry(_))) =
-                    Message::parse(&frame)
-                {
-                    telemetry += 1;
-                }
-                input = remaining;
-            }
-            FeedResult::Error { remaining, .. } => input = remaining,
+    dec.for_each_frame(&rx_bytes, |r| {
+        if let Ok(frame) = r
+            && let Ok(Message::Controller(ControllerMessage::Telemetry(_))) = Message::parse(&frame)
+        {
+            telemetry += 1;
         }
-    }
+    });
     (cmds, telemetry)
 }
 

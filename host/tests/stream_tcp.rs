@@ -11,7 +11,7 @@ use std::thread::JoinHandle;
 use autoscope_host::SplitMix64;
 use autoscope_host::image_io::{RgbImage, save_png_rgb};
 use autoscope_protocol::stream::{FrameAssembler, FrameHeader, Layout, frame_checksum};
-use autoscope_protocol::{FeedResult, FrameDecoder, MAX_ENCODED_LEN, Message};
+use autoscope_protocol::{FrameDecoder, MAX_ENCODED_LEN, Message};
 
 const W: usize = 40;
 const H: usize = 30;
@@ -43,25 +43,18 @@ fn receiver() -> (String, JoinHandle<Received>) {
         let mut buf = vec![0u8; 1 << 20];
         let mut asm = FrameAssembler::new(&mut buf);
         let mut out = Received::default();
-        let mut input = &bytes[..];
-        loop {
-            match dec.feed(input) {
-                FeedResult::Consumed => break,
-                FeedResult::Frame { frame, remaining } => {
-                    input = remaining;
-                    let Ok(Message::Stream(m)) = Message::parse(&frame) else {
-                        panic!("not a stream message");
-                    };
-                    if let Ok(Some((h, px))) = asm.push(&m) {
-                        out.frames.push((h, px.to_vec()));
-                    }
-                }
-                FeedResult::Error { remaining, .. } => {
-                    out.decode_errors += 1;
-                    input = remaining;
-                }
+        dec.for_each_frame(&bytes, |r| {
+            let Ok(frame) = r else {
+                out.decode_errors += 1;
+                return;
+            };
+            let Ok(Message::Stream(m)) = Message::parse(&frame) else {
+                panic!("not a stream message");
+            };
+            if let Ok(Some((h, px))) = asm.push(&m) {
+                out.frames.push((h, px.to_vec()));
             }
-        }
+        });
         out.dropped = asm.frames_dropped;
         assert_eq!(asm.frames_completed as usize, out.frames.len());
         out

@@ -890,22 +890,20 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
             let Ok(n) = self.robot.read_available(&mut rx) else {
                 return false;
             };
-            let mut rest = &rx[..n];
-            loop {
-                match self.stop_decoder.feed(rest) {
-                    FeedResult::Consumed => break,
-                    FeedResult::Error { remaining, .. } => rest = remaining,
-                    FeedResult::Frame { frame, remaining } => {
-                        rest = remaining;
-                        if let Ok(Message::RobotReply(Reply::Ack {
+            let mut acked = false;
+            self.stop_decoder.for_each_frame(&rx[..n], |f| {
+                acked |= f.is_ok_and(|frame| {
+                    matches!(
+                        Message::parse(&frame),
+                        Ok(Message::RobotReply(Reply::Ack {
                             acked: MessageType::StopManipulation,
                             ..
-                        })) = Message::parse(&frame)
-                        {
-                            return true;
-                        }
-                    }
-                }
+                        }))
+                    )
+                });
+            });
+            if acked {
+                return true;
             }
         }
         false
