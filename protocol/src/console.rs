@@ -278,9 +278,25 @@ pub struct LinkHealth {
     pub last_rx_age_ms: u32,
 }
 
+impl LinkId {
+    /// The link's name in logs and on the console.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Self::Robot => "robot",
+            Self::Sensor => "sensor",
+            Self::Console => "console",
+        }
+    }
+}
+
 impl LinkHealth {
     /// Payload length.
     pub const LEN: usize = 1 + 8 * 4;
+
+    /// Milliseconds since the last accepted frame, `None` if none arrived yet.
+    pub fn last_frame_age_ms(&self) -> Option<u32> {
+        (self.last_rx_age_ms != u32::MAX).then_some(self.last_rx_age_ms)
+    }
 }
 
 /// A message from the console to the controller.

@@ -549,7 +549,6 @@ pub struct Runtime<'m, R: rand_core::RngCore> {
     latency: LatencyWindow,
     recorder: Option<recorder::RecordQueue>,
     recording_error: Option<RecordError>,
-    link_log: link_log::LinkLog,
 }
 
 impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
@@ -590,7 +589,6 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
             latency: LatencyWindow::new(128),
             recorder: None,
             recording_error: None,
-            link_log: link_log::LinkLog::default(),
         }
     }
 
@@ -813,15 +811,18 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
         let poll = Duration::from_micros(POLL_US);
         let mut next = Instant::now();
         let mut synced = Instant::now();
+        // Without a thread for it (it could not be started) the links are not logged.
+        let link_logger = link_log::LinkLog::start().ok();
         while !stop.load(Ordering::Relaxed) {
             let now = self.now_us();
             self.cycle(now)?;
             next += period;
-            // Once a second, between cycles: the recording to the disk, link losses to stderr.
+            // Once a second, between cycles: the recording to the disk, the link counters to
+            // the link log's thread.
             if synced.elapsed() >= Duration::from_secs(1) {
                 synced = Instant::now();
-                for line in self.link_log.changes(&self.node, now) {
-                    std::eprintln!("autoscope-rt: {line}");
+                if let Some(log) = &link_logger {
+                    log.offer(link_log::snapshot(|l| self.node.link_health(l, now)));
                 }
                 if let Some(q) = self.recorder.as_mut()
                     && let Err(e) = q.sync()

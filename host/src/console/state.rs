@@ -3,7 +3,7 @@
 use std::collections::{BTreeMap, VecDeque};
 
 use autoscope_protocol::console::{
-    ACTIVITY_SCALE, ConsoleCommand, ControllerMessage, Event, EventCode, LinkHealth, LinkId,
+    ACTIVITY_SCALE, ConsoleCommand, ControllerMessage, Event, EventCode, LinkHealth,
     POSITION_SCALE, RefuseReason, StatusReport, SupervisorState, Telemetry, TelemetryFlags,
 };
 use autoscope_protocol::{MessageType, SeqEvent, SeqTracker};
@@ -297,22 +297,10 @@ pub fn message_line(seq: u16, msg: &ControllerMessage) -> String {
     }
 }
 
-/// The name of a controller link.
-pub fn link_name(l: LinkId) -> &'static str {
-    match l {
-        LinkId::Robot => "robot",
-        LinkId::Sensor => "sensor",
-        LinkId::Console => "console",
-    }
-}
-
 /// Milliseconds since the link's last frame, or `never`.
-pub fn age_text(ms: u32) -> String {
-    if ms == u32::MAX {
-        "never".into()
-    } else {
-        format!("{ms} ms ago")
-    }
+fn age_text(h: &LinkHealth) -> String {
+    h.last_frame_age_ms()
+        .map_or("never".into(), |ms| format!("{ms} ms ago"))
 }
 
 /// One line of a link's counters.
@@ -320,7 +308,7 @@ pub fn link_health_text(h: &LinkHealth) -> String {
     format!(
         "{:<7} rx {}  decode errors {}  rejected {}  gaps {}  overflow {}  unmatched {}  \
          tx dropped {}  last {}",
-        link_name(h.link),
+        h.link.name(),
         h.frames,
         h.decode_errors,
         h.rejected,
@@ -328,7 +316,7 @@ pub fn link_health_text(h: &LinkHealth) -> String {
         h.overflow,
         h.unmatched,
         h.tx_dropped,
-        age_text(h.last_rx_age_ms)
+        age_text(h)
     )
 }
 
@@ -385,7 +373,7 @@ pub fn message_json(seq: u16, msg: &ControllerMessage) -> serde_json::Value {
         ControllerMessage::LinkHealth(h) => json!({
             "type": "link_health",
             "seq": seq,
-            "link": link_name(h.link),
+            "link": h.link.name(),
             "frames": h.frames,
             "decode_errors": h.decode_errors,
             "rejected": h.rejected,
@@ -393,7 +381,7 @@ pub fn message_json(seq: u16, msg: &ControllerMessage) -> serde_json::Value {
             "overflow": h.overflow,
             "unmatched": h.unmatched,
             "tx_dropped": h.tx_dropped,
-            "last_rx_age_ms": (h.last_rx_age_ms != u32::MAX).then_some(h.last_rx_age_ms),
+            "last_rx_age_ms": h.last_frame_age_ms(),
         }),
     }
 }

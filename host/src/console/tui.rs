@@ -206,7 +206,7 @@ fn link_lines(state: &ConsoleState) -> Vec<Line<'static>> {
     LinkId::ALL
         .iter()
         .map(|&l| match state.links[usize::from(l.code()) % 3] {
-            None => Line::from(format!("{:<7} (no report yet)", super::state::link_name(l))),
+            None => Line::from(format!("{:<7} (no report yet)", l.name())),
             Some(h) => {
                 let silent = h.last_rx_age_ms > 1000;
                 let errors = h.decode_errors
