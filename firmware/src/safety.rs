@@ -831,11 +831,13 @@ impl Supervisor {
         self.ingest(&inp.poll);
         let mut halted = false;
 
-        // A move needs the robot alive and its pose known: a robot that answers without STATUS
-        // never gets one (its pose could not be checked against the limits).
-        let age = |t: Option<u64>| t.map_or(u64::MAX, |t| now.saturating_sub(t));
-        let robot_stale = age(self.last_reply_us).max(age(self.last_status_us))
-            > self.config.robot_reply_timeout_us;
+        // A move needs the robot's pose known: a robot that answers without STATUS never gets
+        // one (its pose could not be checked against the limits). A STATUS is also a reply, so
+        // its age bounds the reply age too.
+        let status_age = self
+            .last_status_us
+            .map_or(u64::MAX, |t| now.saturating_sub(t));
+        let robot_stale = status_age > self.config.robot_reply_timeout_us;
         let max_age = self
             .config
             .frame_period_us
