@@ -136,10 +136,9 @@ enum Cmd {
         /// Baud rate of --port.
         #[arg(long, default_value_t = 115_200)]
         baud: u32,
-        /// Break one obligation on purpose: none, no-heartbeat-answer, wrong-ack-seq,
-        /// no-self-stop.
-        #[arg(long, default_value = "none")]
-        defect: String,
+        /// Break one obligation on purpose.
+        #[arg(long, value_enum, default_value = "none")]
+        defect: autoscope_hil::robot::RobotDefect,
     },
     /// Check a robot (or bridge) on a serial port against the robot's obligations of
     /// docs/protocol.md, one pass / fail line each with its measured time. It moves the robot
@@ -163,50 +162,26 @@ fn make_controller(cfg: &ScenarioConfig) -> Result<FirmwareController, String> {
     FirmwareController::new(cfg).map_err(|e| format!("controller configuration: {e}"))
 }
 
-fn robot(port: Option<&str>, pty: bool, baud: u32, defect: &str) -> ExitCode {
-    use autoscope_hil::robot::{RobotConfig, RobotDefect};
-    use serialport::{SerialPort, TTYPort};
-    let Some(&(_, defect)) = RobotDefect::ALL.iter().find(|(n, _)| *n == defect) else {
-        let names: Vec<&str> = RobotDefect::ALL.iter().map(|(n, _)| *n).collect();
-        return fail(format!(
-            "--defect {defect}: unknown (known: {})",
-            names.join(", ")
-        ));
+fn robot(port: Option<&str>, baud: u32, defect: autoscope_hil::robot::RobotDefect) -> ExitCode {
+    use autoscope_hil::robot::RobotConfig;
+    use autoscope_hil::serve::{ServedLink, serve_robot};
+    let mut link = match ServedLink::open(port, baud) {
+        Ok(l) => l,
+        Err(e) => {
+            eprintln!("autoscope-hil: {e}");
+            return ExitCode::from(3);
+        }
     };
+    eprintln!(
+        "autoscope-hil: emulated robot on {} (defect: {defect:?})",
+        link.name
+    );
     let cfg = RobotConfig {
         defect,
         ..RobotConfig::default()
     };
-    // The pty's other end stays open here so that the link survives a client reconnecting.
-    let (mut link, _peer): (Box<dyn SerialPort>, Option<TTYPort>) = if pty {
-        match TTYPort::pair() {
-            Ok((master, slave)) => {
-                let name = slave.name().unwrap_or_default();
-                println!("{name}");
-                let _ = std::io::stdout().flush();
-                eprintln!("autoscope-hil: emulated robot on {name} (defect: {defect:?})");
-                (Box::new(master), Some(slave))
-            }
-            Err(e) => {
-                eprintln!("autoscope-hil: cannot open a pseudo-terminal pair: {e}");
-                return ExitCode::from(3);
-            }
-        }
-    } else {
-        let path = port.unwrap_or_default();
-        match autoscope_firmware::rt::open_serial(path, baud) {
-            Ok(p) => {
-                eprintln!("autoscope-hil: emulated robot on {path} (defect: {defect:?})");
-                (p, None)
-            }
-            Err(e) => {
-                eprintln!("autoscope-hil: {e}");
-                return ExitCode::from(3);
-            }
-        }
-    };
     let stop = std::sync::atomic::AtomicBool::new(false);
-    match autoscope_hil::serve::serve_robot(&mut link, cfg, &stop) {
+    match serve_robot(&mut link.port, cfg, &stop) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("autoscope-hil: robot port failed: {e}");
@@ -363,7 +338,7 @@ fn main() -> ExitCode {
             pty,
             baud,
             defect,
-        } => robot(port.as_deref(), pty, baud, &defect),
+        } => robot(if pty { None } else { port.as_deref() }, baud, defect),
         Cmd::Conformance {
             robot_port,
             baud,

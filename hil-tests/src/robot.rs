@@ -45,7 +45,7 @@ pub const INSERTION: usize = 2;
 
 /// A deliberate break of one of the robot's obligations (docs/protocol.md), so that the
 /// conformance tester can be shown to catch each one.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum RobotDefect {
     /// A robot that keeps every obligation.
     #[default]
@@ -57,16 +57,6 @@ pub enum RobotDefect {
     WrongAckSeq,
     /// No self-stop: keeps moving when the command stream goes silent.
     NoSelfStop,
-}
-
-impl RobotDefect {
-    /// Every defect with its command-line name.
-    pub const ALL: [(&'static str, RobotDefect); 4] = [
-        ("none", RobotDefect::None),
-        ("no-heartbeat-answer", RobotDefect::NoHeartbeatAnswer),
-        ("wrong-ack-seq", RobotDefect::WrongAckSeq),
-        ("no-self-stop", RobotDefect::NoSelfStop),
-    ];
 }
 
 /// Physical parameters of the emulated robot. Angles in degrees, insertion in millimetres.
@@ -330,24 +320,17 @@ impl RobotEmulator {
     }
 
     fn reply(&mut self, now_us: u64, r: Option<Reply>) {
-        let r = match r {
-            Some(Reply::Ack { acked, .. }) if self.cfg.defect == RobotDefect::WrongAckSeq => {
-                Some(Reply::Ack {
-                    seq: self.tx_seq,
-                    acked,
-                })
-            }
-            Some(Reply::Nack { acked, reason, .. })
-                if self.cfg.defect == RobotDefect::WrongAckSeq =>
-            {
-                Some(Reply::Nack {
-                    seq: self.tx_seq,
-                    acked,
-                    reason,
-                })
-            }
-            r => r,
-        };
+        // The defect's ACK and NACK name the robot's own frame counter.
+        let own = self.tx_seq;
+        let r = r.map(|r| match (self.cfg.defect, r) {
+            (RobotDefect::WrongAckSeq, Reply::Ack { acked, .. }) => Reply::Ack { seq: own, acked },
+            (RobotDefect::WrongAckSeq, Reply::Nack { acked, reason, .. }) => Reply::Nack {
+                seq: own,
+                acked,
+                reason,
+            },
+            (_, r) => r,
+        });
         if let Some(r) = r {
             self.queue(now_us, Message::RobotReply(r));
         }
@@ -412,10 +395,10 @@ impl RobotEmulator {
         let accepted = match cmd {
             Command::Move { direction, speed } => {
                 if self.limits.is_none() {
-                    self.refuse_motion();
+                    self.hold();
                     Some(NackReason::NoLimits)
                 } else if self.limit_flags().contains(direction.limit_flag()) {
-                    self.refuse_motion();
+                    self.hold();
                     Some(NackReason::LimitReached)
                 } else {
                     self.drive(direction, speed);
@@ -460,10 +443,6 @@ impl RobotEmulator {
             Some(reason) => nack(reason),
         };
         self.reply(now_us, Some(r));
-    }
-
-    fn refuse_motion(&mut self) {
-        self.hold();
     }
 
     /// Drives the joint of `direction` at `speed` per mille; the others come to rest.
@@ -632,13 +611,14 @@ impl autoscope_protocol::bridge::RobotBackend for RobotEmulator {
     }
 
     fn status(&self) -> autoscope_protocol::bridge::HolderStatus {
+        // The bridge keeps only the holder's own fault bits of these.
         let s = RobotEmulator::status(self);
         autoscope_protocol::bridge::HolderStatus {
             pan_mdeg: s.pan_mdeg,
             tilt_mdeg: s.tilt_mdeg,
             insertion_um: s.insertion_um,
             moving: s.moving,
-            faults: s.faults & (RobotFaults::DRIVE | RobotFaults::JOINT_LIMIT | RobotFaults::ESTOP),
+            faults: s.faults,
         }
     }
 }

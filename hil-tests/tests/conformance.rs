@@ -19,17 +19,6 @@ fn one_at_a_time() -> MutexGuard<'static, ()> {
     SERIAL.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// The tester's budgets with room for a loaded test machine: these tests judge behaviour
-/// (which obligation a robot breaks), not the machine's scheduling; the command line keeps the
-/// real budgets.
-pub fn test_budgets() -> Budgets {
-    Budgets {
-        reply_ms: 150.0,
-        slack_ms: 60.0,
-        ..Budgets::default()
-    }
-}
-
 /// Runs the tester against the emulated robot with `defect`, served on a pty in a thread.
 fn check(defect: RobotDefect) -> Report {
     let _serial = one_at_a_time();
@@ -47,7 +36,7 @@ fn check(defect: RobotDefect) -> Report {
         })
     };
     let mut port: Box<dyn SerialPort> = Box::new(slave);
-    let report = run(&mut port, test_budgets()).expect("the pty works");
+    let report = run(&mut port, Budgets::loaded_machine()).expect("the pty works");
     stop.store(true, Ordering::Relaxed);
     robot.join().unwrap().expect("the robot's pty works");
     report
@@ -164,7 +153,7 @@ fn the_robot_written_from_the_spec_alone_meets_every_obligation() {
         .read_line(&mut line)
         .unwrap();
     let mut port = autoscope_firmware::rt::open_serial(line.trim(), 115_200).expect("its pty");
-    let report = run(&mut port, test_budgets()).expect("the pty works");
+    let report = run(&mut port, Budgets::loaded_machine()).expect("the pty works");
     let _ = robot.kill();
     let _ = robot.wait();
     assert!(report.all_pass(), "{}", report.text());

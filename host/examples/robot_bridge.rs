@@ -14,16 +14,16 @@
 //! docs/integration.md shows what to replace for a real one. Exit codes: 0 stopped, 2 bad
 //! arguments, 3 the port could not be opened or failed.
 
-use std::io::{self, Write};
+use std::io;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use autoscope_firmware::rt::Port;
 use autoscope_hil::robot::{RobotConfig, RobotEmulator};
+use autoscope_hil::serve::ServedLink;
 use autoscope_protocol::bridge::{BridgeConfig, RobotBackend, RobotBridge};
 use clap::Parser;
-use serialport::{SerialPort, TTYPort};
 
 /// A robot bridge serving the emulated holder.
 #[derive(Parser)]
@@ -100,31 +100,17 @@ fn main() -> ExitCode {
             };
         }
     };
-    let (mut port, _peer): (Box<dyn SerialPort>, Option<TTYPort>) = if args.pty {
-        match TTYPort::pair() {
-            Ok((master, slave)) => {
-                println!("{}", slave.name().unwrap_or_default());
-                let _ = io::stdout().flush();
-                (Box::new(master), Some(slave))
-            }
-            Err(e) => {
-                eprintln!("robot_bridge: cannot open a pseudo-terminal pair: {e}");
-                return ExitCode::from(3);
-            }
-        }
-    } else {
-        let path = args.port.unwrap_or_default();
-        match autoscope_firmware::rt::open_serial(&path, args.baud) {
-            Ok(p) => (p, None),
-            Err(e) => {
-                eprintln!("robot_bridge: {e}");
-                return ExitCode::from(3);
-            }
+    let path = if args.pty { None } else { args.port.as_deref() };
+    let mut link = match ServedLink::open(path, args.baud) {
+        Ok(l) => l,
+        Err(e) => {
+            eprintln!("robot_bridge: {e}");
+            return ExitCode::from(3);
         }
     };
     let mut bridge = RobotBridge::new(emulated_holder(), BridgeConfig::default());
     let stop = AtomicBool::new(false);
-    let result = serve(&mut port, &mut bridge, &stop, |holder, now_us| {
+    let result = serve(&mut link.port, &mut bridge, &stop, |holder, now_us| {
         holder.step(now_us, 1_000)
     });
     eprintln!("robot_bridge: {:?}", bridge.stats);

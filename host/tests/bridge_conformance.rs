@@ -43,8 +43,7 @@ impl RobotBackend for Holder {
     }
 }
 
-/// One real-time run at a time (two cores), with budgets that leave room for a loaded test
-/// machine: the tests judge which obligations fail, not the scheduling.
+/// One real-time run at a time (two cores).
 static SERIAL: Mutex<()> = Mutex::new(());
 
 fn check(stop_works: bool) -> Report {
@@ -66,12 +65,7 @@ fn check(stop_works: bool) -> Report {
         })
     };
     let mut port: Box<dyn SerialPort> = Box::new(slave);
-    let budgets = Budgets {
-        reply_ms: 150.0,
-        slack_ms: 60.0,
-        ..Budgets::default()
-    };
-    let report = run(&mut port, budgets).expect("the pty works");
+    let report = run(&mut port, Budgets::loaded_machine()).expect("the pty works");
     stop.store(true, Ordering::Relaxed);
     bridge.join().unwrap().expect("the bridge's pty works");
     report

@@ -41,6 +41,19 @@ pub struct Budgets {
     pub drift_tolerance: i32,
 }
 
+impl Budgets {
+    /// Budgets with room for a loaded machine (150 ms answers, 60 ms slack), for automated
+    /// tests that judge which obligation a robot breaks rather than the machine's scheduling.
+    /// The command line keeps [`Budgets::default`].
+    pub fn loaded_machine() -> Self {
+        Self {
+            reply_ms: 150.0,
+            slack_ms: 60.0,
+            ..Self::default()
+        }
+    }
+}
+
 impl Default for Budgets {
     fn default() -> Self {
         Self {
