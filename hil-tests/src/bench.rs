@@ -37,6 +37,9 @@ pub struct CycleBench {
     /// Cycles whose telemetry reported a valid tip (the frames exercise tracking and the tip
     /// disparity, not only the dense map).
     pub tip_valid_cycles: u32,
+    /// Cycles whose frame shows the tip (inside the image, its marker visible near it, as in
+    /// a run's `tip_visible_frames`): what `tip_valid_cycles` is to be read against.
+    pub tip_visible_cycles: u32,
 }
 
 /// The benchmark's scenario: follow, with the 960 x 1080 per-eye side-by-side camera.
@@ -49,6 +52,18 @@ pub fn bench_config(seed: u64) -> ScenarioConfig {
 /// Renders [`DISTINCT_FRAMES`] frames of `cfg`'s surgeon script (sampled over its length) from
 /// the robot's initial pose.
 pub fn render_frames(cfg: &ScenarioConfig) -> Vec<StereoFrame> {
+    render_frames_with_truth(cfg)
+        .into_iter()
+        .map(|(f, _)| f)
+        .collect()
+}
+
+/// [`render_frames`] with, per frame, whether it shows the tip of interest.
+pub fn render_frames_with_truth(cfg: &ScenarioConfig) -> Vec<(StereoFrame, bool)> {
+    let min_px = crate::controller::firmware_config(cfg)
+        .track
+        .area_bounds(cfg.camera.width * cfg.camera.height)
+        .0;
     let cam = &cfg.camera;
     let script = SurgeonScript::new(cfg.kind, cfg.seconds, cfg.seed);
     let mut renderer = StereoRenderer::new(cam.clone(), cfg.seed, TISSUE_Z);
@@ -60,23 +75,41 @@ pub fn render_frames(cfg: &ScenarioConfig) -> Vec<StereoFrame> {
             let st = script.at(t);
             let (mut left, mut right) = (Vec::new(), Vec::new());
             renderer.render(&pose, &st.instruments, &mut left, &mut right);
-            StereoFrame {
+            let visible = crate::camera::truth(cam, &pose, &st.instruments)
+                .get(st.of_interest)
+                .copied()
+                .flatten()
+                .filter(|g| g.in_view)
+                .is_some_and(|g| {
+                    let v = crate::camera::marker_visibility(
+                        renderer.left_marker_owner(),
+                        cam.width,
+                        cam.pixel_aspect,
+                        st.of_interest,
+                        (g.x, g.y),
+                    );
+                    v.near_tip_px > 0 && v.marker_px >= min_px
+                });
+            let frame = StereoFrame {
                 frame_id: i as u32 + 1,
                 timestamp_us: 0,
                 width: cam.width,
                 height: cam.height,
                 left,
                 right,
-            }
+            };
+            (frame, visible)
         })
         .collect()
 }
 
 /// Runs `frames` cycles of `cfg`'s controller over `rendered` (cycled; each frame's id and
-/// time are set in place) at the scenario's frame rate.
+/// time are set in place) at the scenario's frame rate; `visible[i]` says whether frame `i`
+/// shows the tip.
 pub fn run(
     cfg: &ScenarioConfig,
     rendered: &mut [StereoFrame],
+    visible: &[bool],
     frames: u32,
 ) -> Result<CycleBench, String> {
     let n_rendered = rendered.len();
@@ -93,7 +126,9 @@ pub fn run(
     let mut times = Vec::with_capacity(frames as usize);
     let mut dec = FrameDecoder::<CONTROL_LINK_ENCODED_LEN>::new();
     let mut tip_valid_cycles = 0u32;
+    let mut tip_visible_cycles = 0u32;
     for i in 0..frames {
+        tip_visible_cycles += u32::from(visible.get(i as usize % n_rendered) == Some(&true));
         let frame = &mut rendered[i as usize % n_rendered];
         let now = u64::from(i) * period_us;
         frame.frame_id = i + 1;
@@ -124,5 +159,6 @@ pub fn run(
         eye_width: width,
         eye_height: height,
         tip_valid_cycles,
+        tip_visible_cycles,
     })
 }

@@ -251,6 +251,45 @@ pub fn truth(
         .collect()
 }
 
+/// What the left image shows of one instrument's marker (from the renderer's marker-owner
+/// map, so occlusion by the other instrument or the tissue is accounted for).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct MarkerVisibility {
+    /// Pixels showing the marker.
+    pub marker_px: u32,
+    /// Of those, the pixels within [`TIP_VISIBLE_RADIUS_PX`] of the true tip.
+    pub near_tip_px: u32,
+}
+
+/// Radius around the true tip within which marker pixels make the tip visible, in pixel rows
+/// (square display units: a horizontal offset counts `pixel_aspect` times).
+pub const TIP_VISIBLE_RADIUS_PX: f64 = 3.0;
+
+/// Counts the marker pixels of instrument `index` in a marker-owner map of `width` x `height`
+/// (see [`StereoRenderer::left_marker_owner`]) and those near its true tip `(x, y)`.
+pub fn marker_visibility(
+    owner: &[u8],
+    width: usize,
+    pixel_aspect: f64,
+    index: usize,
+    tip: (f64, f64),
+) -> MarkerVisibility {
+    let Ok(id) = u8::try_from(index + 1) else {
+        return MarkerVisibility::default();
+    };
+    let mut v = MarkerVisibility::default();
+    let r2 = TIP_VISIBLE_RADIUS_PX * TIP_VISIBLE_RADIUS_PX;
+    for (k, _) in owner.iter().enumerate().filter(|(_, o)| **o == id) {
+        v.marker_px += 1;
+        let (x, y) = ((k % width.max(1)) as f64, (k / width.max(1)) as f64);
+        let (dx, dy) = ((x - tip.0) * pixel_aspect, y - tip.1);
+        if dx * dx + dy * dy <= r2 {
+            v.near_tip_px += 1;
+        }
+    }
+    v
+}
+
 /// Texels per side of the tissue texture.
 const TEX: usize = 1024;
 /// Texel size, mm.
@@ -382,6 +421,7 @@ pub struct StereoRenderer {
     pub tissue: Tissue,
     noise: SplitMix64,
     gain_lut: Vec<f64>,
+    left_marker_owner: Vec<u8>,
 }
 
 /// Resolution of the light falloff table.
@@ -392,6 +432,8 @@ const GAIN_MAX_MM: f64 = 1000.0;
 /// Per-frame constants of one instrument's ray intersection.
 struct InstrumentGeom {
     ins: Instrument,
+    /// Index of the instrument in the scene (the marker owner id is this + 1).
+    index: usize,
     /// Unit axis, trocar to tip.
     u: V3,
     len: f64,
@@ -404,7 +446,7 @@ struct InstrumentGeom {
 }
 
 impl InstrumentGeom {
-    fn new(ins: &Instrument) -> Option<Self> {
+    fn new(index: usize, ins: &Instrument) -> Option<Self> {
         let axis = sub(ins.tip, ins.trocar);
         let len = dot(axis, axis).sqrt();
         if len <= 0.0 || !len.is_finite() {
@@ -413,6 +455,7 @@ impl InstrumentGeom {
         let (sa, ca) = (ins.radius_mm / TIP_CONE_MM).atan().sin_cos();
         Some(Self {
             ins: *ins,
+            index,
             u: scale(axis, 1.0 / len),
             len,
             sa,
@@ -474,6 +517,8 @@ impl InstrumentGeom {
 struct Hit {
     t: f64,
     rgb: [f64; 3],
+    /// The instrument whose marker was hit + 1, or 0.
+    marker_owner: u8,
 }
 
 impl StereoRenderer {
@@ -485,6 +530,7 @@ impl StereoRenderer {
                 .collect(),
             tissue: Tissue::new(seed, plane_z),
             noise: SplitMix64::derive(seed, 0xCA3E),
+            left_marker_owner: Vec::new(),
             cfg,
         }
     }
@@ -508,7 +554,7 @@ impl StereoRenderer {
         d: V3,
         instruments: &[InstrumentGeom],
         (eye, i, j): (usize, usize, usize),
-    ) -> [f64; 3] {
+    ) -> ([f64; 3], u8) {
         let dl = dot(d, d).sqrt();
         let l = scale(d, -1.0 / dl); // toward the light at the scope tip (coaxial)
         let mut best: Option<Hit> = None;
@@ -537,6 +583,7 @@ impl StereoRenderer {
                         f64::from(s[1]) * k + spec,
                         f64::from(s[2]) * k + spec,
                     ],
+                    marker_owner: 0,
                 });
             }
         }
@@ -603,7 +650,8 @@ impl StereoRenderer {
             }
             let ndl = dot(n, l).abs();
             let g = self.gain(t * dl);
-            let rgb = if s >= len - MARKER_LEN_MM {
+            let on_marker = s >= len - MARKER_LEN_MM;
+            let rgb = if on_marker {
                 let k = g * (0.75 + 0.25 * ndl);
                 let c = ins.marker.color();
                 [c[0] * k, c[1] * k, c[2] * k]
@@ -612,9 +660,18 @@ impl StereoRenderer {
                 let spec = ndl.powi(30) * 120.0 * g;
                 [60.0 * k + spec, 60.0 * k + spec, 65.0 * k + spec]
             };
-            best = Some(Hit { t, rgb });
+            let marker_owner = if on_marker {
+                u8::try_from(geom.index + 1).unwrap_or(u8::MAX)
+            } else {
+                0
+            };
+            best = Some(Hit {
+                t,
+                rgb,
+                marker_owner,
+            });
         }
-        best.map_or([10.0, 5.0, 5.0], |h| h.rgb)
+        best.map_or(([10.0, 5.0, 5.0], 0), |h| (h.rgb, h.marker_owner))
     }
 
     /// Renders the left and right RGB8 images (packed, `width * height * 3` bytes each).
@@ -630,8 +687,11 @@ impl StereoRenderer {
     ) {
         let (w, h) = (self.cfg.width, self.cfg.height);
         let half_b = self.cfg.baseline_mm / 2.0;
-        let mut geoms: Vec<InstrumentGeom> =
-            instruments.iter().filter_map(InstrumentGeom::new).collect();
+        let mut geoms: Vec<InstrumentGeom> = instruments
+            .iter()
+            .enumerate()
+            .filter_map(|(k, ins)| InstrumentGeom::new(k, ins))
+            .collect();
         for g in &mut geoms {
             g.boxes = [
                 g.image_box(&self.cfg, pose, -half_b),
@@ -642,23 +702,46 @@ impl StereoRenderer {
         let threads = std::thread::available_parallelism()
             .map_or(1, |n| n.get())
             .clamp(1, RENDER_THREADS);
+        let mut owner = std::mem::take(&mut self.left_marker_owner);
+        owner.clear();
+        owner.resize(w * h, 0);
+        // The right eye's owners are not kept (the truth is of the left image).
+        let mut right_owner = vec![0u8; w * h];
         let this = &*self;
-        for (eye, buf) in [(-1.0, &mut *left), (1.0, &mut *right)] {
+        for (eye, buf, own) in [
+            (-1.0, &mut *left, &mut owner),
+            (1.0, &mut *right, &mut right_owner),
+        ] {
             buf.clear();
             buf.resize(w * h * 3, 0);
             let rows_per = h.div_ceil(threads).max(1);
             std::thread::scope(|sc| {
-                for (part, chunk) in buf.chunks_mut(rows_per * w * 3).enumerate() {
+                for (part, (chunk, own_chunk)) in buf
+                    .chunks_mut(rows_per * w * 3)
+                    .zip(own.chunks_mut(rows_per * w))
+                    .enumerate()
+                {
                     let geoms = &geoms;
                     sc.spawn(move || {
-                        for (r, row) in chunk.chunks_mut(w * 3).enumerate() {
+                        for (r, (row, own_row)) in chunk
+                            .chunks_mut(w * 3)
+                            .zip(own_chunk.chunks_mut(w))
+                            .enumerate()
+                        {
                             let j = part * rows_per + r;
-                            this.render_row(pose, geoms, eye, j, frame_seed, row);
+                            this.render_row(pose, geoms, eye, j, frame_seed, (row, own_row));
                         }
                     });
                 }
             });
         }
+        self.left_marker_owner = owner;
+    }
+
+    /// The left image of the last [`render`](Self::render), one byte a pixel: the index + 1
+    /// of the instrument whose marker the pixel shows, 0 for anything else.
+    pub fn left_marker_owner(&self) -> &[u8] {
+        &self.left_marker_owner
     }
 
     fn render_row(
@@ -668,7 +751,7 @@ impl StereoRenderer {
         eye: f64,
         j: usize,
         frame_seed: u64,
-        out: &mut [u8],
+        (out, owner): (&mut [u8], &mut [u8]),
     ) {
         let (f, cx, cy) = (self.cfg.focal_px, self.cfg.cx(), self.cfg.cy());
         let half_b = self.cfg.baseline_mm / 2.0;
@@ -679,10 +762,11 @@ impl StereoRenderer {
         let row = add(pose.z, scale(pose.y, dy));
         let stream = ((j as u64) << 1) | u64::from(eye > 0.0);
         let mut noise = SplitMix64::derive(frame_seed, stream);
-        for (i, px) in out.chunks_exact_mut(3).enumerate() {
+        for (i, (px, own)) in out.chunks_exact_mut(3).zip(owner.iter_mut()).enumerate() {
             let dx = (i as f64 - cx) / f;
             let d = add(row, scale(pose.x, dx));
-            let rgb = self.shade_ray(o, d, geoms, (usize::from(eye > 0.0), i, j));
+            let (rgb, marker_owner) = self.shade_ray(o, d, geoms, (usize::from(eye > 0.0), i, j));
+            *own = marker_owner;
             let r = noise.next_raw().to_le_bytes();
             for k in 0..3 {
                 let n = (f64::from(r[2 * k]) + f64::from(r[2 * k + 1]) - 255.0) * nk;

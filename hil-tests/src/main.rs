@@ -353,8 +353,11 @@ fn main() -> ExitCode {
                 autoscope_hil::bench::DISTINCT_FRAMES
             );
             let cfg = autoscope_hil::bench::bench_config(seed);
-            let mut rendered = autoscope_hil::bench::render_frames(&cfg);
-            let r = match autoscope_hil::bench::run(&cfg, &mut rendered, frames) {
+            let (mut rendered, visible): (Vec<_>, Vec<_>) =
+                autoscope_hil::bench::render_frames_with_truth(&cfg)
+                    .into_iter()
+                    .unzip();
+            let r = match autoscope_hil::bench::run(&cfg, &mut rendered, &visible, frames) {
                 Ok(r) => r,
                 Err(e) => return fail(e),
             };
@@ -376,10 +379,21 @@ fn main() -> ExitCode {
 
 fn print_metrics(runs: &[&RunOutput]) {
     type Row = (&'static str, fn(&scenario::Metrics) -> String);
-    let rows: [Row; 11] = [
+    let rows: [Row; 14] = [
         ("controller", |m| m.controller.to_string()),
         ("frames", |m| m.frames.to_string()),
         ("tip_in_view_pct", |m| format!("{:.2}", m.tip_in_view_pct)),
+        ("tip_tracked_pct", |m| {
+            m.tip_tracked_pct.map_or("-".into(), |v| format!("{v:.2}"))
+        }),
+        ("tip_precision_pct", |m| {
+            m.tip_precision_pct
+                .map_or("-".into(), |v| format!("{v:.2}"))
+        }),
+        ("tip_error_px p50/95", |m| {
+            m.tip_error_px
+                .map_or("-".into(), |e| format!("{:.1}/{:.1}", e.median, e.p95))
+        }),
         ("centering_rms_px", |m| format!("{:.2}", m.centering_rms_px)),
         ("camera_moves", |m| m.camera_moves.to_string()),
         ("unsafe_commands", |m| m.unsafe_commands.to_string()),

@@ -396,7 +396,7 @@ pub fn write_trace_csv(path: &Path, trace: &[TraceRow]) -> std::io::Result<()> {
     let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
     writeln!(
         w,
-        "t_ms,gt_x,gt_y,gt_d,in_view,tip_x,tip_y,tip_d,des_x,des_y,des_d,command,speed,state,pan_deg,tilt_deg,insertion_mm"
+        "t_ms,gt_x,gt_y,gt_d,in_view,tip_x,tip_y,tip_d,des_x,des_y,des_d,command,speed,state,pan_deg,tilt_deg,insertion_mm,tip_visible"
     )?;
     let v3 = |v: Option<[f64; 3]>| {
         v.map_or(",,".to_string(), |v| {
@@ -406,7 +406,7 @@ pub fn write_trace_csv(path: &Path, trace: &[TraceRow]) -> std::io::Result<()> {
     for r in trace {
         writeln!(
             w,
-            "{:.1},{},{},{},{},{},{},{},{:.3},{:.3},{:.2}",
+            "{:.1},{},{},{},{},{},{},{},{:.3},{:.3},{:.2},{}",
             r.t_us as f64 / 1e3,
             v3(r.gt),
             u8::from(r.in_view),
@@ -417,7 +417,8 @@ pub fn write_trace_csv(path: &Path, trace: &[TraceRow]) -> std::io::Result<()> {
             r.state.map_or(String::new(), |s| s.to_string()),
             r.pose[0],
             r.pose[1],
-            r.pose[2]
+            r.pose[2],
+            u8::from(r.tip_visible)
         )?;
     }
     w.flush()

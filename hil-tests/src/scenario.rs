@@ -259,7 +259,48 @@ pub struct Metrics {
     pub bytes_corrupted: u64,
     /// Bytes dropped.
     pub bytes_dropped: u64,
+    /// Frames whose left image shows the tip of interest: the tip inside the image, marker
+    /// pixels of its instrument within 3 px of it, and at least the tracker's smallest
+    /// component area of them in all (frozen and repeated frames are not counted).
+    pub tip_visible_frames: u32,
+    /// Tracking recall: of the frames showing the tip, the percentage in which the controller
+    /// reported a tip (null when no frame showed it).
+    pub tip_tracked_pct: Option<f64>,
+    /// Tracking precision: of the frames in which the controller reported a tip, the
+    /// percentage whose tip lies within [`TIP_PRECISE_PX`] of the true tip (null without a
+    /// reported tip).
+    pub tip_precision_pct: Option<f64>,
+    /// Distance from the reported to the true tip (pixel rows; a column counts the pixel
+    /// aspect), over the frames with a reported tip (null without one).
+    pub tip_error_px: Option<ErrorStats>,
 }
+
+/// Median and 95th percentile of a distance.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct ErrorStats {
+    /// Median.
+    pub median: f64,
+    /// 95th percentile (nearest rank).
+    pub p95: f64,
+}
+
+impl ErrorStats {
+    /// The statistics of `v` (None when empty); sorts `v`.
+    pub fn of(v: &mut [f64]) -> Option<Self> {
+        if v.is_empty() {
+            return None;
+        }
+        v.sort_by(f64::total_cmp);
+        let rank = |q: f64| v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1];
+        Some(Self {
+            median: round2(rank(0.5)),
+            p95: round2(rank(0.95)),
+        })
+    }
+}
+
+/// A reported tip within this distance of the true tip (pixel rows) is precise.
+pub const TIP_PRECISE_PX: f64 = 5.0;
 
 /// One row per frame, for plots.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -282,6 +323,8 @@ pub struct TraceRow {
     pub state: Option<u8>,
     /// Robot pose: pan deg, tilt deg, insertion mm.
     pub pose: [f64; 3],
+    /// Whether the left image showed the tip of interest (see [`Metrics::tip_visible_frames`]).
+    pub tip_visible: bool,
 }
 
 /// A kept frame.
@@ -660,6 +703,14 @@ pub fn run(
     let mut outside = false;
     let mut limit_violations = 0u32;
     let mut deadline_misses = 0u32;
+    // Tracking against the truth: frames showing the tip, those with a reported tip, errors.
+    let min_marker_px = crate::controller::firmware_config(cfg)
+        .track
+        .area_bounds(cam.width * cam.height)
+        .0;
+    let (mut visible_frames, mut visible_tracked, mut reported, mut precise) =
+        (0u32, 0u32, 0u32, 0u32);
+    let mut tip_errors: Vec<f64> = Vec::new();
     let mut trace = Vec::new();
     let mut snapshots = Vec::new();
     let step_at_us = cfg
@@ -910,6 +961,18 @@ pub fn run(
                 last_frame = Some(fr);
             }
             let in_view = ioi.is_some_and(|g| g.in_view);
+            let fresh_image = !frozen && !fresh_repeat;
+            let tip_visible = fresh_image
+                && ioi.filter(|g| g.in_view).is_some_and(|g| {
+                    let v = crate::camera::marker_visibility(
+                        renderer.left_marker_owner(),
+                        cam.width,
+                        cam.pixel_aspect,
+                        state.of_interest,
+                        (g.x, g.y),
+                    );
+                    v.near_tip_px > 0 && v.marker_px >= min_marker_px
+                });
             last_truth = ioi;
             if in_view && !frozen && !fresh_repeat {
                 blind_frames = 0;
@@ -969,6 +1032,21 @@ pub fn run(
             decode_all(&mut dec_console_tx, &scratch, |_| {});
             let px = |v: [i32; 3]| v.map(|c| f64::from(c) / 16.0);
             use autoscope_protocol::console::TelemetryFlags as F;
+            let reported_tip = tele
+                .filter(|t| t.flags.contains(F::TIP_VALID))
+                .map(|t| px(t.tip));
+            if tip_visible {
+                visible_frames += 1;
+                visible_tracked += u32::from(reported_tip.is_some());
+            }
+            if fresh_image && let Some(tip) = reported_tip {
+                reported += 1;
+                if let Some(g) = ioi {
+                    let e = ((tip[0] - g.x) * cam.pixel_aspect).hypot(tip[1] - g.y);
+                    precise += u32::from(e <= TIP_PRECISE_PX);
+                    tip_errors.push(e);
+                }
+            }
             trace.push(TraceRow {
                 t_us: t,
                 gt: ioi.map(|g| [g.x, g.y, g.disparity]),
@@ -983,6 +1061,7 @@ pub fn run(
                 speed: tele.map_or(0, |t| t.speed),
                 state: tele.map(|t| t.state.code()),
                 pose,
+                tip_visible,
             });
             if cfg.snapshot_frames.contains(&frames)
                 && let Some(fr) = last_frame.as_ref()
@@ -1068,6 +1147,12 @@ pub fn run(
         telemetry_frames,
         bytes_corrupted: corrupted,
         bytes_dropped: dropped,
+        tip_visible_frames: visible_frames,
+        tip_tracked_pct: (visible_frames > 0)
+            .then(|| round2(100.0 * f64::from(visible_tracked) / f64::from(visible_frames))),
+        tip_precision_pct: (reported > 0)
+            .then(|| round2(100.0 * f64::from(precise) / f64::from(reported))),
+        tip_error_px: ErrorStats::of(&mut tip_errors),
     };
     Ok(RunOutput {
         metrics,

@@ -260,25 +260,31 @@ impl SurgeonScript {
                 }
             }
             ScenarioKind::TwoTools => {
+                // A hand-over: the first instrument works, is put down beside the view in the
+                // 1.5 s before the swap (still the one in use), and rests; the second rests
+                // until the swap and works from then on. At no time do both move.
                 let swap = self.seconds / 2.0;
+                let park_from = (swap - 1.5).max(0.0);
                 let park0 = [12.0, -6.0, WORK_Z];
                 let rest1 = [-12.0, 6.0, WORK_Z];
-                let (tip0, tip1) = if t < swap {
+                let work0 = |t: f64| {
                     let f = self.follow_tip(t);
-                    ([f[0] * 0.6 + 4.0, f[1] * 0.6, WORK_Z], rest1)
+                    [f[0] * 0.6 + 4.0, f[1] * 0.6, WORK_Z]
+                };
+                let tip0 = if t < park_from {
+                    work0(t)
                 } else {
-                    let last0 = {
-                        let f = self.follow_tip(swap);
-                        [f[0] * 0.6 + 4.0, f[1] * 0.6, WORK_Z]
-                    };
+                    lerp(work0(park_from), park0, smooth((t - park_from) / 1.5))
+                };
+                let tip1 = if t < swap {
+                    rest1
+                } else {
                     let u = t - swap;
-                    let tip0 = lerp(last0, park0, smooth(u / 1.5));
-                    let w = [
+                    [
                         -12.0 + 10.0 * (2.0 * PI * u / 6.0).sin(),
                         6.0 - 5.0 * (2.0 * PI * u / 4.0).sin(),
                         WORK_Z,
-                    ];
-                    (tip0, w)
+                    ]
                 };
                 ScriptState {
                     instruments: vec![instrument(0, tip0), instrument(1, tip1)],

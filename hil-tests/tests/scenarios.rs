@@ -31,6 +31,11 @@ fn assert_passes(kind: ScenarioKind, seconds: Option<f64>) -> Metrics {
 fn follow_keeps_the_tip_in_view() {
     let m = assert_passes(ScenarioKind::Follow, Some(8.0));
     assert!(m.camera_moves > 0, "the camera never moved: {m:#?}");
+    // Tracking against the truth: the tip is reported in the frames that show it, where it is.
+    assert!(m.tip_visible_frames > 200, "{m:#?}");
+    assert!(m.tip_tracked_pct.is_some_and(|r| r >= 99.0), "{m:#?}");
+    assert!(m.tip_precision_pct.is_some_and(|p| p >= 99.0), "{m:#?}");
+    assert!(m.tip_error_px.is_some_and(|e| e.p95 <= 5.0), "{m:#?}");
 }
 
 #[test]

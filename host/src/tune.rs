@@ -1,34 +1,48 @@
-//! `autoscope tune`: proposes the tracker's colour thresholds (R, G, B ranges and a minimum
-//! HSV saturation S) from marker pixels the user boxes in a frame.
+//! `autoscope tune`: proposes the tracker's colour thresholds (R, G, B ranges and an HSV
+//! saturation range S) for one marker colour from a few small boxes on some of its markers.
 //!
-//! 1. Marker pixels: inside the regions, the pixels whose colour (quantised to 16 levels a
-//!    channel) is at least [`LIKELIHOOD_RATIO`] times more frequent inside the regions than in
-//!    a ring around them (the regions hold the marker plus some background, the ring holds
-//!    the background next to it), and belongs to the marker colour: the most frequent such colour and
-//!    the such colours connected to it in the colour cube that hold at least 1/[`MODE_FRACTION`]
-//!    of its count (this leaves out the instrument's jaws and highlights, also rare outside).
-//! 2. Start: the 1st..99th percentiles of the marker pixels' R, G, B and S.
-//! 3. Coordinate ascent: each range in turn is set to the one that maximises the IoU of the
-//!    threshold mask with the marker pixels over the whole frame (exact, from histograms of the
-//!    pixels that pass the other ranges), until nothing changes.
-//! 4. Margin: each bound then moves out to the middle of the gap it can widen into without
-//!    taking in more than 0.1 % of the marker count of extra background, so that the next frame
-//!    (other lighting, the other eye) is still inside.
+//! The boxes need not cover every marker: other markers of the same colour, and the rest of a
+//! boxed marker, are expected outside them. So the evidence is colour *densities*, not counts:
 //!
-//! S is OpenCV's 8-bit HSV saturation, bit-exact: `S = (diff * round((255 << 12) / V) + 2048)
-//! >> 12` with `V = max(R, G, B)`, `diff = V - min(R, G, B)`, 0 when `V = 0`.
+//! 1. Marker colours: colours (quantised to 16 levels a channel) at least [`LIKELIHOOD_RATIO`]
+//!    times more frequent, as a fraction of the pixels, inside the boxes than outside; of the
+//!    groups of such colours connected in the colour cube, the one holding the most boxed pixels,
+//!    and in it the colours that hold at least 1/[`MODE_FRACTION`] of its most frequent one (this
+//!    leaves out jaws, highlights and background a box may hold). Positives: the boxed pixels of
+//!    a marker colour.
+//! 2. Background: the pixels outside the boxes whose colour is not a marker colour nor next to
+//!    one in the colour cube (next to one: the unboxed markers and their shading, neither
+//!    counted for nor against); the boxed pixels of other colours.
+//! 3. Start from the positives' 1st..99th percentiles of R, G, B and S; coordinate ascent sets
+//!    each range in turn to the one that maximises positives / (positives + background
+//!    accepted), exact from histograms, until nothing changes.
+//! 4. Margin: each bound moves out to the middle of the gap it can widen into before it takes
+//!    in more than [`BACKGROUND_ALLOWANCE`] of the background; the gap on each side is reported
+//!    (levels of headroom before background enters), so a tight margin is visible.
+//!
+//! S is the firmware's own saturation, `round(255 (max - min) / max)`
+//! ([`autoscope_firmware::track::saturation`]), and the masks are the firmware's
+//! ([`pixel_in_class`]): the thresholds mean in the controller exactly what they meant here.
 
 use std::path::{Path, PathBuf};
 
 use clap::Args;
 
+use autoscope_firmware::track::{ColorClass, Range8, pixel_in_class, saturation};
+
 use crate::Failure;
 use crate::image_io::{RgbImage, load_png_rgb, save_png_gray, save_png_rgb};
 
-/// How much more frequent a colour must be inside the regions to count as marker.
+/// How much more frequent (as a fraction of the pixels) a colour must be inside the boxes than
+/// outside to count as a marker colour.
 pub const LIKELIHOOD_RATIO: f64 = 4.0;
+/// Least saturation (at a colour bin's centre) of a marker colour.
+pub const MIN_MARKER_SATURATION: u8 = 60;
 /// A marker colour bin holds at least 1/this of the most frequent one.
 pub const MODE_FRACTION: u64 = 50;
+/// The background a bound may take in while it widens for margin: this fraction of the
+/// background pixels (at least one).
+pub const BACKGROUND_ALLOWANCE: f64 = 1e-5;
 
 /// A region of interest in pixels.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -96,42 +110,28 @@ impl Thresholds {
         )
     }
 
-    /// Whether a pixel passes.
+    /// The firmware's colour class of these thresholds.
+    pub fn class(&self) -> ColorClass {
+        ColorClass {
+            r: Range8::new(self.r.0, self.r.1),
+            g: Range8::new(self.g.0, self.g.1),
+            b: Range8::new(self.b.0, self.b.1),
+            s: Range8::new(self.s.0, self.s.1),
+        }
+    }
+
+    /// Whether a pixel passes (the firmware's rule).
     pub fn accepts(&self, p: [u8; 3]) -> bool {
-        let s = saturation(p);
-        (self.r.0..=self.r.1).contains(&p[0])
-            && (self.g.0..=self.g.1).contains(&p[1])
-            && (self.b.0..=self.b.1).contains(&p[2])
-            && (self.s.0..=self.s.1).contains(&s)
+        pixel_in_class(&self.class(), p[0], p[1], p[2])
     }
-}
-
-const fn sdiv_table() -> [u32; 256] {
-    let mut t = [0u32; 256];
-    let mut v = 1;
-    while v < 256 {
-        // round((255 << 12) / v), exact in integers (no ties occur).
-        t[v] = ((255u32 << 12) * 2 + v as u32) / (2 * v as u32);
-        v += 1;
-    }
-    t
-}
-
-static SDIV: [u32; 256] = sdiv_table();
-
-/// OpenCV's 8-bit HSV saturation of an RGB pixel (bit-exact).
-pub fn saturation(p: [u8; 3]) -> u8 {
-    let v = p[0].max(p[1]).max(p[2]);
-    let mn = p[0].min(p[1]).min(p[2]);
-    let diff = u32::from(v - mn);
-    ((diff * SDIV[v as usize] + (1 << 11)) >> 12) as u8
 }
 
 /// The mask of an image under thresholds, one byte a pixel (1 = marker).
 pub fn threshold_mask(img: &RgbImage, t: &Thresholds) -> Vec<u8> {
+    let c = t.class();
     img.data
         .chunks_exact(3)
-        .map(|p| u8::from(t.accepts([p[0], p[1], p[2]])))
+        .map(|p| u8::from(pixel_in_class(&c, p[0], p[1], p[2])))
         .collect()
 }
 
@@ -140,12 +140,21 @@ pub fn threshold_mask(img: &RgbImage, t: &Thresholds) -> Vec<u8> {
 pub struct Proposal {
     /// The thresholds.
     pub thresholds: Thresholds,
-    /// Pixels labelled as marker inside the regions.
+    /// Pixels labelled as marker inside the regions (the positives).
     pub marker_pixels: u64,
     /// Marker pixels the thresholds accept.
     pub true_positives: u64,
-    /// Other pixels they accept.
+    /// Background pixels they accept.
     pub false_positives: u64,
+    /// Background pixels (the reference the false positives are counted in).
+    pub background_pixels: u64,
+    /// Pixels outside the boxes of a colour at or next to a marker colour that the thresholds
+    /// accept (the unboxed markers, mostly).
+    pub other_marker_pixels: u64,
+    /// Headroom of each bound, `[below lo, above hi]` levels for R, G, B, S: how far it could
+    /// move out before more than the allowance of background enters (None for a bound at 0 or
+    /// 255, which has nowhere to move).
+    pub margin: [[Option<u8>; 2]; 4],
 }
 
 impl Proposal {
@@ -202,9 +211,13 @@ fn best_range(pos: &[u64; 256], neg: &[u64; 256], p: u64, lo_only: bool) -> (u8,
     best
 }
 
-/// Proposes thresholds from the marker pixels in `rois`.
+/// Proposes thresholds from the marker pixels in `rois` (one or more boxes on markers of one
+/// colour).
 pub fn propose(img: &RgbImage, rois: &[Roi]) -> Result<Proposal, Failure> {
     let (w, h) = (img.width, img.height);
+    if rois.is_empty() {
+        return Err(Failure::BadInput("give at least one --roi".into()));
+    }
     for r in rois {
         if r.x + r.w > w || r.y + r.h > h {
             return Err(Failure::BadInput(format!(
@@ -222,77 +235,123 @@ pub fn propose(img: &RgbImage, rois: &[Roi]) -> Result<Proposal, Failure> {
     let px: Vec<[u8; CH]> = img
         .data
         .chunks_exact(3)
-        .map(|p| [p[0], p[1], p[2], saturation([p[0], p[1], p[2]])])
+        .map(|p| [p[0], p[1], p[2], saturation(p[0], p[1], p[2])])
         .collect();
     let bin = |p: &[u8; CH]| {
         (usize::from(p[0]) >> 4) << 8 | (usize::from(p[1]) >> 4) << 4 | usize::from(p[2]) >> 4
     };
-    // The background reference: a ring around each region (the scene varies across the
-    // frame, so the colours next to the marker are what it must stand out from).
-    let mut near = vec![false; w * h];
-    for r in rois {
-        let m = (r.w.max(r.h) / 2).max(8);
-        for y in r.y.saturating_sub(m)..(r.y + r.h + m).min(h) {
-            near[y * w + r.x.saturating_sub(m)..y * w + (r.x + r.w + m).min(w)].fill(true);
-        }
-    }
     let mut hin = vec![0u64; 4096];
     let mut hout = vec![0u64; 4096];
-    for ((p, &ins), &nr) in px.iter().zip(&inside).zip(&near) {
+    for (p, &ins) in px.iter().zip(&inside) {
         if ins {
             hin[bin(p)] += 1;
-        } else if nr {
+        } else {
             hout[bin(p)] += 1;
         }
     }
     let n_in = hin.iter().sum::<u64>().max(1) as f64;
     let n_out = hout.iter().sum::<u64>().max(1) as f64;
+    let min_in = ((n_in / 500.0) as u64).max(2);
+    // A bin's saturation at its centre colour: markers are saturated colours (the class rule
+    // has an S floor), so the dark shaft, grey jaws and white glints a box may hold never join.
+    let bin_saturation = |b: usize| {
+        let c = |v: usize| (v * 16 + 8) as u8;
+        saturation(c(b >> 8), c((b >> 4) & 15), c(b & 15))
+    };
     let candidate: Vec<bool> = (0..4096)
         .map(|b| {
-            hin[b] >= 3
-                && (hout[b] == 0
-                    || (hin[b] as f64 / n_in) > LIKELIHOOD_RATIO * (hout[b] as f64 / n_out))
+            hin[b] >= min_in
+                && bin_saturation(b) >= MIN_MARKER_SATURATION
+                && (hin[b] as f64 / n_in) >= LIKELIHOOD_RATIO * (hout[b] as f64 / n_out)
         })
         .collect();
-    // The marker colour: the most frequent candidate colour and the candidate colours
-    // connected to it (26-neighbours in the quantised RGB cube) that are not rare.
-    let mut is_marker_bin = vec![false; 4096];
-    if let Some(mode) = (0..4096).filter(|&b| candidate[b]).max_by_key(|&b| hin[b]) {
-        let min_count = (hin[mode] / MODE_FRACTION).max(3);
-        let mut stack = vec![mode];
-        is_marker_bin[mode] = true;
-        while let Some(b) = stack.pop() {
-            let (r, g, bl) = ((b >> 8) as i32, ((b >> 4) & 15) as i32, (b & 15) as i32);
-            for dr in -1..=1 {
-                for dg in -1..=1 {
-                    for db in -1..=1 {
-                        let (nr, ng, nb) = (r + dr, g + dg, bl + db);
-                        if !(0..16).contains(&nr)
-                            || !(0..16).contains(&ng)
-                            || !(0..16).contains(&nb)
-                        {
-                            continue;
-                        }
-                        let n = (nr << 8 | ng << 4 | nb) as usize;
-                        if !is_marker_bin[n] && candidate[n] && hin[n] >= min_count {
-                            is_marker_bin[n] = true;
-                            stack.push(n);
-                        }
+    let neighbours = |b: usize| {
+        let (r, g, bl) = ((b >> 8) as i32, ((b >> 4) & 15) as i32, (b & 15) as i32);
+        let mut v = Vec::with_capacity(26);
+        for dr in -1..=1 {
+            for dg in -1..=1 {
+                for db in -1..=1 {
+                    let (nr, ng, nb) = (r + dr, g + dg, bl + db);
+                    if (dr, dg, db) != (0, 0, 0)
+                        && (0..16).contains(&nr)
+                        && (0..16).contains(&ng)
+                        && (0..16).contains(&nb)
+                    {
+                        v.push((nr << 8 | ng << 4 | nb) as usize);
                     }
                 }
             }
         }
+        v
+    };
+    // The marker colour: of the groups of candidate colours connected in the quantised RGB
+    // cube (26-neighbours), the one holding the most boxed pixels (a marker's shading spreads
+    // it over many colours, so a single frequent colour of the background a box holds must not
+    // win); in it, the colours holding at least 1/MODE_FRACTION of its most frequent one.
+    let mut group = vec![usize::MAX; 4096];
+    let mut best: Option<(u64, usize)> = None;
+    for seed in 0..4096 {
+        if !candidate[seed] || group[seed] != usize::MAX {
+            continue;
+        }
+        group[seed] = seed;
+        let (mut stack, mut total) = (vec![seed], 0u64);
+        while let Some(b) = stack.pop() {
+            total += hin[b];
+            for n in neighbours(b) {
+                if candidate[n] && group[n] == usize::MAX {
+                    group[n] = seed;
+                    stack.push(n);
+                }
+            }
+        }
+        if best.is_none_or(|(t, _)| total > t) {
+            best = Some((total, seed));
+        }
     }
-    let label: Vec<bool> = px
+    let mut is_marker_bin = vec![false; 4096];
+    if let Some((_, g)) = best {
+        let mode = (0..4096)
+            .filter(|&b| group[b] == g)
+            .map(|b| hin[b])
+            .max()
+            .unwrap_or(0);
+        let min_count = (mode / MODE_FRACTION).max(min_in);
+        for b in 0..4096 {
+            is_marker_bin[b] = group[b] == g && hin[b] >= min_count;
+        }
+    }
+    // Colours at or next to a marker colour: outside the boxes, neither for nor against.
+    let mut near_marker = is_marker_bin.clone();
+    for b in (0..4096).filter(|&b| is_marker_bin[b]) {
+        for n in neighbours(b) {
+            near_marker[n] = true;
+        }
+    }
+    #[derive(Clone, Copy, PartialEq)]
+    enum Kind {
+        Positive,
+        Background,
+        Unknown,
+    }
+    let kind: Vec<Kind> = px
         .iter()
         .zip(&inside)
-        .map(|(p, &ins)| ins && is_marker_bin[bin(p)])
+        .map(
+            |(p, &ins)| match (ins, is_marker_bin[bin(p)], near_marker[bin(p)]) {
+                (true, true, _) => Kind::Positive,
+                (true, false, _) | (false, _, false) => Kind::Background,
+                (false, _, true) => Kind::Unknown,
+            },
+        )
         .collect();
-    let p_count = label.iter().filter(|&&l| l).count() as u64;
+    let p_count = kind.iter().filter(|&&k| k == Kind::Positive).count() as u64;
+    let bg_count = kind.iter().filter(|&&k| k == Kind::Background).count() as u64;
     if p_count < 10 {
         return Err(Failure::BadInput(format!(
-            "the regions hold only {p_count} pixels whose colour is rarer outside them: \
-             box the markers (and little else), and give every marker a region"
+            "the boxes hold only {p_count} pixels of a colour that is denser inside them than \
+             outside: put the boxes on markers (one or a few small boxes, e.g. 8x8, inside \
+             the marker bands)"
         )));
     }
     // Start from robust percentiles of the marker pixels.
@@ -300,8 +359,8 @@ pub fn propose(img: &RgbImage, rois: &[Roi]) -> Result<Proposal, Failure> {
     let mut hi = [255u8; CH];
     for c in 0..CH {
         let mut hist = [0u64; 256];
-        for (p, &l) in px.iter().zip(&label) {
-            if l {
+        for (p, &k) in px.iter().zip(&kind) {
+            if k == Kind::Positive {
                 hist[usize::from(p[c])] += 1;
             }
         }
@@ -311,9 +370,9 @@ pub fn propose(img: &RgbImage, rois: &[Roi]) -> Result<Proposal, Failure> {
     let hists = |c: usize, lo: &[u8; CH], hi: &[u8; CH]| {
         let mut pos = [0u64; 256];
         let mut neg = [0u64; 256];
-        for (p, &l) in px.iter().zip(&label) {
-            if passes(p, lo, hi, c) {
-                if l {
+        for (p, &k) in px.iter().zip(&kind) {
+            if k != Kind::Unknown && passes(p, lo, hi, c) {
+                if k == Kind::Positive {
                     pos[usize::from(p[c])] += 1;
                 } else {
                     neg[usize::from(p[c])] += 1;
@@ -338,7 +397,8 @@ pub fn propose(img: &RgbImage, rois: &[Roi]) -> Result<Proposal, Failure> {
         }
     }
     // Margin: move each bound into the middle of the gap it can widen into for free.
-    let allowance = (p_count / 1000).max(1);
+    let allowance = ((bg_count as f64 * BACKGROUND_ALLOWANCE) as u64).max(1);
+    let mut margin = [[None; 2]; CH];
     for c in 0..CH {
         let (_, neg) = hists(c, &lo, &hi);
         let mut extra = 0;
@@ -347,7 +407,9 @@ pub fn propose(img: &RgbImage, rois: &[Roi]) -> Result<Proposal, Failure> {
             extra += neg[usize::from(v - 1)];
             v -= 1;
         }
-        lo[c] -= (lo[c] - v) / 2;
+        let gap = lo[c] - v;
+        lo[c] -= gap / 2;
+        margin[c][0] = (lo[c] > 0).then_some(gap - gap / 2);
         if c == 3 {
             continue;
         }
@@ -357,7 +419,9 @@ pub fn propose(img: &RgbImage, rois: &[Roi]) -> Result<Proposal, Failure> {
             extra += neg[usize::from(v + 1)];
             v += 1;
         }
-        hi[c] += (v - hi[c]) / 2;
+        let gap = v - hi[c];
+        hi[c] += gap / 2;
+        margin[c][1] = (hi[c] < 255).then_some(gap - gap / 2);
     }
     let thresholds = Thresholds {
         r: (lo[0], hi[0]),
@@ -365,13 +429,14 @@ pub fn propose(img: &RgbImage, rois: &[Roi]) -> Result<Proposal, Failure> {
         b: (lo[2], hi[2]),
         s: (lo[3], hi[3]),
     };
-    let (mut tp, mut fp) = (0, 0);
-    for (p, &l) in px.iter().zip(&label) {
-        if passes(p, &lo, &hi, usize::MAX) {
-            if l {
-                tp += 1;
-            } else {
-                fp += 1;
+    let class = thresholds.class();
+    let (mut tp, mut fp, mut other) = (0, 0, 0);
+    for (p, &k) in px.iter().zip(&kind) {
+        if pixel_in_class(&class, p[0], p[1], p[2]) {
+            match k {
+                Kind::Positive => tp += 1,
+                Kind::Background => fp += 1,
+                Kind::Unknown => other += 1,
             }
         }
     }
@@ -380,6 +445,9 @@ pub fn propose(img: &RgbImage, rois: &[Roi]) -> Result<Proposal, Failure> {
         marker_pixels: p_count,
         true_positives: tp,
         false_positives: fp,
+        background_pixels: bg_count,
+        other_marker_pixels: other,
+        margin,
     })
 }
 
@@ -416,17 +484,21 @@ pub fn overlay(img: &RgbImage, mask: &[u8], rois: &[Roi]) -> RgbImage {
 /// Arguments of `autoscope tune`.
 #[derive(Args, Debug, Clone)]
 #[command(after_help = "Example:\n  \
-    autoscope tune --image frame.png --roi 410,220,60,40 --roi 900,610,50,50 --overlay mask.png\n\n\
-Box every marker band in the frame with a --roi (a little background inside is fine; a marker\n\
-left outside every region counts against the thresholds). Prints a config snippet and the\n\
---thresholds argument of `autoscope track`.")]
+    autoscope tune --image frame.png --roi 512,609,8,8 --roi 1192,274,8,8 --overlay mask.png\n\n\
+Put one or a few small boxes (--roi X,Y,W,H, e.g. 8x8) inside marker bands of one colour; the\n\
+other markers of that colour may stay unboxed (run once per colour). Prints a config snippet,\n\
+the --thresholds argument of `autoscope track`, the margin of every bound and the tips the\n\
+firmware's tracker finds with the thresholds in this frame.")]
 pub struct TuneArgs {
     /// The frame (PNG, one view).
     #[arg(long)]
     pub image: PathBuf,
-    /// A region X,Y,W,H around a marker (repeat for each marker).
+    /// A box X,Y,W,H inside a marker (repeat for more boxes; one is enough).
     #[arg(long = "roi", value_parser = parse_roi, required = true)]
     pub rois: Vec<Roi>,
+    /// Pixel aspect of the frame for the tracking check (2 = one eye of a side-by-side frame).
+    #[arg(long, default_value_t = 1)]
+    pub pixel_aspect: u8,
     /// Where to write the mask overlay PNG (default: IMAGE_STEM.tune-overlay.png beside it).
     #[arg(long)]
     pub overlay: Option<PathBuf>,
@@ -445,10 +517,30 @@ fn default_overlay(image: &Path) -> PathBuf {
     image.with_file_name(format!("{stem}.tune-overlay.png"))
 }
 
+/// The tips the firmware's tracker (default configuration, class 0 = `t`) finds in `img`.
+pub fn tips_found(img: &RgbImage, t: &Thresholds, aspect: u8) -> Result<Vec<[f32; 2]>, Failure> {
+    use autoscope_firmware::image::Rgb8View;
+    use autoscope_firmware::track::{PixelAspect, TrackConfig, TrackScratch, Tracker};
+    let aspect = PixelAspect::new(aspect)
+        .ok_or_else(|| Failure::BadInput(format!("--pixel-aspect {aspect}: expected 1..=4")))?;
+    let mut cfg = TrackConfig::default();
+    cfg.classes[0] = t.class();
+    let mut tracker =
+        Tracker::new(cfg).map_err(|e| Failure::BadInput(format!("thresholds: {e}")))?;
+    let view = Rgb8View::packed(&img.data, img.width, img.height)
+        .map_err(|e| Failure::BadInput(format!("image: {e}")))?;
+    let mut scratch = Box::new(TrackScratch::new());
+    let out = tracker
+        .process(&view, aspect, &mut scratch)
+        .map_err(|e| Failure::BadInput(format!("tracking: {e}")))?;
+    Ok(out.instruments().iter().map(|i| [i.x, i.y]).collect())
+}
+
 /// Runs `autoscope tune`.
 pub fn run(args: TuneArgs) -> Result<(), Failure> {
     let img = load_png_rgb(&args.image)?;
     let p = propose(&img, &args.rois)?;
+    let tips = tips_found(&img, &p.thresholds, args.pixel_aspect)?;
     let mask = threshold_mask(&img, &p.thresholds);
     let overlay_path = args
         .overlay
@@ -460,8 +552,11 @@ pub fn run(args: TuneArgs) -> Result<(), Failure> {
         save_png_gray(m, img.width, img.height, &bytes)?;
     }
     let t = p.thresholds;
-    let precision = p.true_positives as f64 / (p.true_positives + p.false_positives).max(1) as f64;
     let recall = p.true_positives as f64 / p.marker_pixels.max(1) as f64;
+    let bg_rate = p.false_positives as f64 / p.background_pixels.max(1) as f64;
+    let m = p.margin;
+    let min_margin = m.iter().flatten().flatten().min().copied();
+    let fmt = |v: Option<u8>| v.map_or("-".to_string(), |v| v.to_string());
     if args.json {
         println!(
             "{}",
@@ -471,28 +566,60 @@ pub fn run(args: TuneArgs) -> Result<(), Failure> {
                 "marker_pixels": p.marker_pixels,
                 "true_positives": p.true_positives,
                 "false_positives": p.false_positives,
-                "iou": p.iou(),
-                "precision": precision,
+                "background_pixels": p.background_pixels,
+                "other_marker_pixels": p.other_marker_pixels,
                 "recall": recall,
+                "background_accepted": bg_rate,
+                "margin": {"r": m[0], "g": m[1], "b": m[2], "s": m[3], "min": min_margin},
+                "tips": tips,
                 "overlay": overlay_path,
             })
         );
     } else {
         println!(
-            "# autoscope tune: {} marker pixels in {} region(s) of {}",
+            "# autoscope tune: {} marker pixels in {} box(es) of {}",
             p.marker_pixels,
             args.rois.len(),
             args.image.display()
         );
         println!(
-            "# mask vs marker pixels: IoU {:.3}, precision {precision:.3}, recall {recall:.3} \
-             ({} other pixels accepted)",
-            p.iou(),
-            p.false_positives
+            "# boxed marker pixels accepted {:.1} %; background accepted {} of {} ({:.4} %); \
+             {} pixels of the marker colour outside the boxes accepted",
+            100.0 * recall,
+            p.false_positives,
+            p.background_pixels,
+            100.0 * bg_rate,
+            p.other_marker_pixels
+        );
+        println!(
+            "# margin, levels before background enters below lo / above hi (- at 0 or 255): \
+             R {}/{} G {}/{} B {}/{} S {}/{}; smallest {}{}",
+            fmt(m[0][0]),
+            fmt(m[0][1]),
+            fmt(m[1][0]),
+            fmt(m[1][1]),
+            fmt(m[2][0]),
+            fmt(m[2][1]),
+            fmt(m[3][0]),
+            fmt(m[3][1]),
+            fmt(min_margin),
+            if min_margin.is_some_and(|v| v < 4) {
+                " (tight: another frame's lighting may cross it)"
+            } else {
+                ""
+            }
         );
         print!("{}", t.toml());
         println!();
         println!("# autoscope track --thresholds {}", t.cli());
+        println!(
+            "# the firmware's tracker finds {} tip(s) with them in this frame: {}",
+            tips.len(),
+            tips.iter()
+                .map(|t| format!("({:.1}, {:.1})", t[0], t[1]))
+                .collect::<Vec<_>>()
+                .join(" ")
+        );
         println!("# overlay: {}", overlay_path.display());
     }
     Ok(())
@@ -501,27 +628,6 @@ pub fn run(args: TuneArgs) -> Result<(), Failure> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn saturation_matches_the_opencv_formula_on_every_pair() {
-        // The fixed-point formula of track_anchor.py (check_saturation_formula), with its
-        // table computed in floating point as numpy does.
-        for v in 0..=255u32 {
-            for mn in 0..=v {
-                let table = if v == 0 {
-                    0
-                } else {
-                    ((255u64 << 12) as f64 / f64::from(v)).round() as u64
-                };
-                let want = ((u64::from(v - mn) * table + (1 << 11)) >> 12) as u8;
-                let p = [v as u8, ((v + mn) / 2) as u8, mn as u8];
-                assert_eq!(saturation(p), want, "v={v} min={mn}");
-            }
-        }
-        assert_eq!(saturation([0, 0, 0]), 0);
-        assert_eq!(saturation([255, 0, 0]), 255);
-        assert_eq!(saturation([40, 185, 70]), 200);
-    }
 
     #[test]
     fn roi_parsing_names_the_problem() {

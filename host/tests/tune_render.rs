@@ -316,3 +316,71 @@ fn tune_command_prints_thresholds_and_writes_the_overlay_and_mask() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("/no/such/frame.png"));
 }
+
+/// Four instruments, two 8 x 8 boxes inside the bands of two of them: the thresholds make the
+/// firmware's tracker find all four tips (the centres of the bands' distal edges) and nothing
+/// else, on this frame and on another frame it never saw.
+#[test]
+fn two_small_boxes_on_two_of_four_markers_find_all_four_tips() {
+    let (w, h) = (640, 480);
+    let insts = vec![
+        Instrument {
+            tip: (240.0, 170.0),
+            dir: (1.0, 0.6),
+        },
+        Instrument {
+            tip: (430.0, 210.0),
+            dir: (-1.0, 0.2),
+        },
+        Instrument {
+            tip: (330.0, 330.0),
+            dir: (0.1, -1.0),
+        },
+        Instrument {
+            tip: (180.0, 360.0),
+            dir: (0.8, -0.5),
+        },
+    ];
+    let along = |inst: &Instrument, s: f64| {
+        let n = inst.dir.0.hypot(inst.dir.1);
+        (
+            inst.tip.0 - inst.dir.0 / n * s,
+            inst.tip.1 - inst.dir.1 / n * s,
+        )
+    };
+    let (img, _) = render(3, w, h, &insts);
+    let boxes: Vec<Roi> = [0, 2]
+        .iter()
+        .map(|&i| {
+            let c = along(&insts[i], JAW + GAP + BAND_LEN / 2.0);
+            Roi {
+                x: c.0 as usize - 4,
+                y: c.1 as usize - 4,
+                w: 8,
+                h: 8,
+            }
+        })
+        .collect();
+    let p = propose(&img, &boxes).unwrap();
+    let check = |img: &RgbImage, insts: &[Instrument], what: &str| {
+        let tips = autoscope_host::tune::tips_found(img, &p.thresholds, 1).unwrap();
+        assert_eq!(
+            tips.len(),
+            insts.len(),
+            "{what}: {tips:?} with {}",
+            p.thresholds.cli()
+        );
+        for inst in insts {
+            let want = along(inst, JAW + GAP);
+            let d = tips
+                .iter()
+                .map(|t| (f64::from(t[0]) - want.0).hypot(f64::from(t[1]) - want.1))
+                .fold(f64::INFINITY, f64::min);
+            assert!(d <= 3.0, "{what}: no tip within 3 px of {want:?}: {tips:?}");
+        }
+    };
+    check(&img, &insts, "the tuned frame");
+    let held_out = scene_b();
+    let (img_b, _) = render(4, 480, 360, &held_out);
+    check(&img_b, &held_out, "a frame never seen");
+}

@@ -114,6 +114,18 @@ pub fn saturation_at_least(r: u8, g: u8, b: u8, t: u16) -> bool {
     mx > 0 && 255 * (mx - mn) + mx / 2 >= u32::from(t) * mx
 }
 
+/// The rounded saturation `S = round(255 (max - min) / max)` itself (0 when `max = 0`): the
+/// largest `t` with [`saturation_at_least`]`(r, g, b, t)`, so a range `lo..=hi` of it is exactly
+/// the class rule's (for tools that histogram S, such as `autoscope tune`).
+pub fn saturation(r: u8, g: u8, b: u8) -> u8 {
+    let mx = u32::from(r.max(g).max(b));
+    let mn = u32::from(r.min(g).min(b));
+    if mx == 0 {
+        return 0;
+    }
+    ((255 * (mx - mn) + mx / 2) / mx).min(255) as u8
+}
+
 /// Binarizes `rgb` with class `c` into `out` (resized to the image). Returns `false` when the
 /// image is larger than the mask capacity (the mask is then left 0x0). Uses the AVX2 path when
 /// the CPU has it ([`simd::avx2_available`](super::simd::avx2_available)), else the scalar path;
@@ -167,6 +179,22 @@ pub fn binarize_with(
 mod tests {
     use super::*;
     use crate::track::config::Range8;
+
+    #[test]
+    fn saturation_value_agrees_with_the_threshold_test() {
+        for mx in 0..=255u8 {
+            for mn in 0..=mx {
+                let sv = saturation(mx, mn, mn);
+                for t in 0..=256u16 {
+                    assert_eq!(
+                        saturation_at_least(mx, mn, mn, t),
+                        u16::from(sv) >= t,
+                        "max {mx} min {mn} t {t}"
+                    );
+                }
+            }
+        }
+    }
 
     #[test]
     fn saturation_rule_is_rounded_255_d_over_v() {

@@ -121,9 +121,25 @@ pub struct LabelConditions {
     pub stopped_at_row: Option<u16>,
 }
 
+/// One run of a labelled mask: row `y`, columns `x0..=x1`, and its component.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LabeledRun {
+    /// Row.
+    pub y: u16,
+    /// First column.
+    pub x0: u16,
+    /// Last column (inclusive).
+    pub x1: u16,
+    /// The component: the root label, as given by [`Labeler::components_labeled`].
+    pub component: u16,
+}
+
 /// The labeller's state and output: provisional labels with union-find parents and moments.
 pub struct Labeler {
     forest: Forest,
+    /// Every run of the last labelling (the first `runs` are valid), with its provisional label
+    /// until the end of [`Labeler::label`] and its root from then on.
+    store: [LabeledRun; MAX_RUNS],
     /// Runs of the previous and the current row (`rows[cur]` is the current one).
     rows: [[Run; MAX_RUNS_PER_ROW]; 2],
     /// Runs found in the last frame.
@@ -200,6 +216,20 @@ fn row_runs(words: &[u64], width: usize, out: &mut [Run]) -> usize {
     n
 }
 
+/// Stores run `run` of row `y` at `at` (within capacity; [`Labeler::label`] checks the run
+/// count before a row is labelled) and returns the next position.
+fn keep_run(store: &mut [LabeledRun; MAX_RUNS], at: usize, y: usize, run: &Run) -> usize {
+    if let Some(s) = store.get_mut(at) {
+        *s = LabeledRun {
+            y: y as u16,
+            x0: run.x0,
+            x1: run.x1,
+            component: run.label as u16,
+        };
+    }
+    at + 1
+}
+
 impl Forest {
     fn find(&mut self, mut l: u32) -> u32 {
         // Path halving; labels always point to smaller or equal indices, so this terminates.
@@ -259,6 +289,12 @@ impl Labeler {
                 }; MAX_LABELS],
                 n_labels: 0,
             },
+            store: [LabeledRun {
+                y: 0,
+                x0: 0,
+                x1: 0,
+                component: 0,
+            }; MAX_RUNS],
             rows: [[Run {
                 x0: 0,
                 x1: 0,
@@ -273,8 +309,30 @@ impl Labeler {
         }
     }
 
-    /// Labels `mask`; the components are then available from [`Labeler::components`].
+    /// Labels `mask`; the components are then available from [`Labeler::components`], their
+    /// runs from [`Labeler::labeled_runs`].
     pub fn label(&mut self, mask: &BitMask) {
+        self.label_rows(mask);
+        // Every label to its root: parents always point to smaller or equal indices, so one
+        // ascending pass suffices.
+        let n = self.forest.n_labels.min(MAX_LABELS);
+        for l in 0..n {
+            let p = self.forest.parent[l] as usize;
+            if p < l {
+                self.forest.parent[l] = self.forest.parent[p];
+            }
+        }
+        let n_runs = self.runs.min(MAX_RUNS);
+        for r in &mut self.store[..n_runs] {
+            r.component = self
+                .forest
+                .parent
+                .get(usize::from(r.component))
+                .map_or(r.component, |&p| p as u16);
+        }
+    }
+
+    fn label_rows(&mut self, mask: &BitMask) {
         self.forest.n_labels = 0;
         self.runs = 0;
         self.conditions = LabelConditions::default();
@@ -290,6 +348,7 @@ impl Labeler {
                 self.conditions.stopped_at_row = Some(y as u16);
                 break;
             }
+            let mut stored = self.runs;
             self.runs += n_cur;
             let prev = &prev[..n_prev.min(MAX_RUNS_PER_ROW)];
             let cur = &mut cur[..n_cur.min(MAX_RUNS_PER_ROW)];
@@ -320,6 +379,8 @@ impl Labeler {
                         if self.forest.n_labels >= MAX_LABELS {
                             self.conditions.labels_exhausted = true;
                             self.conditions.stopped_at_row = Some(y as u16);
+                            // Only the runs labelled so far are kept.
+                            self.runs = stored;
                             return;
                         }
                         let l = self.forest.n_labels as u32;
@@ -331,6 +392,7 @@ impl Labeler {
                             *m = Moments::of_run(y as u16, run.x0, run.x1);
                         }
                         run.label = l;
+                        stored = keep_run(&mut self.store, stored, y, run);
                         continue;
                     }
                 };
@@ -338,6 +400,7 @@ impl Labeler {
                     m.add_run(y as u16, run.x0, run.x1);
                 }
                 run.label = l;
+                stored = keep_run(&mut self.store, stored, y, run);
             }
             c ^= 1;
             n_prev = n_cur;
@@ -355,6 +418,24 @@ impl Labeler {
             .enumerate()
             .filter(|(i, (p, m))| **p as usize == *i && m.n > 0)
             .map(|(_, (_, m))| m)
+    }
+
+    /// The components of the last labelling with their root labels (the `component` of their
+    /// runs in [`Labeler::labeled_runs`]).
+    pub fn components_labeled(&self) -> impl Iterator<Item = (u16, &Moments)> {
+        let f = &self.forest;
+        f.parent
+            .iter()
+            .zip(f.moments.iter())
+            .take(f.n_labels)
+            .enumerate()
+            .filter(|(i, (p, m))| **p as usize == *i && m.n > 0)
+            .map(|(i, (_, m))| (i as u16, m))
+    }
+
+    /// Every run of the last labelling, top to bottom, with its component.
+    pub fn labeled_runs(&self) -> &[LabeledRun] {
+        &self.store[..self.runs.min(MAX_RUNS)]
     }
 
     /// Number of components of the last labelling.

@@ -5,8 +5,8 @@
 //!    [`BitMask`] (64 pixels a word);
 //! 2. [`morph::close`]: `dilations` then `erosions` with the 3x3 square, OpenCV's border rule;
 //! 3. [`Labeler`]: 8-connected components by runs with union-find, exact integer moments;
-//! 4. [`tip::measure`]: principal axis, elongation and the tip of each component whose area is
-//!    in bounds;
+//! 4. [`tip::measure`]: principal axis, elongation, the shaft side and the tip of each of the
+//!    (at most [`MAX_DETECTIONS`] largest) components whose area is in bounds;
 //!
 //! then the detections of all classes are associated with up to [`MAX_INSTRUMENTS`] tracks that
 //! keep stable ids (see [`Tracker`]). The rules are written out in `docs/tracking.md`.
@@ -30,7 +30,7 @@ mod tracker;
 
 use core::fmt;
 
-pub use binarize::binarize;
+pub use binarize::{binarize, pixel_in_class, saturation};
 pub use config::{ColorClass, InterestRule, Range8, TrackConfig, TrackConfigError};
 pub use label::{LabelConditions, Labeler, Moments};
 pub use mask::BitMask;
@@ -117,7 +117,7 @@ impl fmt::Display for TrackError {
     }
 }
 
-/// Scratch memory of one frame (about 0.8 MB): two full-size masks and the labeller. Hold it in
+/// Scratch memory of one frame (about 1.1 MB): two full-size masks and the labeller. Hold it in
 /// a long-lived struct (or a `static`); it carries no state between frames.
 #[derive(Debug, Default)]
 pub struct TrackScratch {
@@ -237,12 +237,34 @@ pub fn detect(
         out.conditions.labels_exhausted |= lc.labels_exhausted;
         out.conditions.runs_exhausted |= lc.runs_exhausted;
         out.n_runs = out.n_runs.saturating_add(scratch.labeler.runs as u32);
-        for m in scratch.labeler.components() {
+        // The largest MAX_DETECTIONS components in bounds are measured (bounded work).
+        let mut kept = heapless::Vec::<(u16, Moments), MAX_DETECTIONS>::new();
+        for (id, m) in scratch.labeler.components_labeled() {
             out.n_components = out.n_components.saturating_add(1);
             if m.n < u64::from(min_area) || m.n > u64::from(max_area) {
                 continue;
             }
-            if let Some(d) = tip::measure(m, ci as u8, aspect.get(), cfg.min_elongation, rgb) {
+            if kept.push((id, *m)).is_err() {
+                out.conditions.detections_truncated = true;
+                if let Some(smallest) = kept.iter_mut().min_by_key(|(_, k)| k.n)
+                    && smallest.1.n < m.n
+                {
+                    *smallest = (id, *m);
+                }
+            }
+        }
+        let runs = scratch.labeler.labeled_runs();
+        for (id, m) in &kept {
+            let d = tip::measure(
+                m,
+                *id,
+                runs,
+                ci as u8,
+                aspect.get(),
+                cfg.min_elongation,
+                rgb,
+            );
+            if let Some(d) = d {
                 push_detection(out, d);
             }
         }

@@ -19,7 +19,7 @@
 //! the image border.
 
 use super::binarize::saturation_at_least;
-use super::label::Moments;
+use super::label::{LabeledRun, Moments};
 use crate::image::Rgb8View;
 
 /// Samples beyond each end for the entry test.
@@ -104,10 +104,110 @@ fn border_distance(rgb: &Rgb8View<'_>, x: f64, y: f64, a: f64) -> f64 {
     dx.min(dy)
 }
 
-/// Measures component `m` of class `class`; `None` when it fails the elongation filter (area
-/// is filtered by the caller). `a` is the pixel aspect.
+/// Directions of the support and ring test, evenly spaced over the full turn.
+pub const RING_DIRECTIONS: usize = 16;
+/// Distances beyond the component's edge at which the ring test samples, in units of the
+/// component's size `sqrt(area)` (display pixels): far enough to pass a thin dark ring between a
+/// marker and the jaws, near enough to stay on the shaft.
+pub const RING_OFFSETS: [f64; 4] = [0.25, 0.5, 0.75, 1.0];
+/// Half the spread across each ring direction of its three test points, in units of the
+/// component's size.
+pub const RING_SPREAD: f64 = 0.1;
+/// Shaft evidence (ring samples, weighted by direction) from which the shaft side decides the
+/// tip direction.
+pub const MIN_SHAFT_EVIDENCE: f64 = 1.5;
+/// Elongation from which the principal axis, rather than the shaft side, gives the tip
+/// direction (the shaft side still gives its sign).
+pub const AXIS_ELONGATION: f64 = 1.4;
+/// Ring samples that are shaft-like or outside the image with which a component passes the
+/// elongation filter all the same (a marker seen nearly end-on, its shaft beside it).
+pub const MIN_SHAFT_SAMPLES: u8 = 4;
+/// The tip is the mean of the pixels within this distance of the distal extreme, display px.
+pub const TIP_BAND: f64 = 1.5;
+
+/// The runs of `component` among `runs` (sorted by row), restricted to its rows.
+fn component_runs<'a>(
+    runs: &'a [LabeledRun],
+    component: u16,
+    m: &Moments,
+) -> impl Iterator<Item = &'a LabeledRun> + Clone + 'a {
+    let lo = runs.partition_point(|r| r.y < m.y_min);
+    let hi = runs.partition_point(|r| r.y <= m.y_max);
+    runs.get(lo..hi)
+        .unwrap_or(&[])
+        .iter()
+        .filter(move |r| r.component == component)
+}
+
+/// The largest projections of the component's pixel centres onto each of `dirs` (display
+/// units, relative to the centroid), in one pass over its runs.
+fn supports<'a, const N: usize>(
+    runs: impl Iterator<Item = &'a LabeledRun>,
+    s: &Shape,
+    a: f64,
+    dirs: &[(f64, f64); N],
+) -> [f64; N] {
+    let mut best = [f64::NEG_INFINITY; N];
+    for r in runs {
+        let y = f64::from(r.y) - s.cy;
+        let (x0, x1) = ((f64::from(r.x0) - s.cx) * a, (f64::from(r.x1) - s.cx) * a);
+        for (b, &(dx, dy)) in best.iter_mut().zip(dirs) {
+            *b = b.max((x0 * dx).max(x1 * dx) + y * dy);
+        }
+    }
+    best
+}
+
+/// The mean position (view px) of the component's pixels whose projection onto `v` is at least
+/// `t` (display units relative to the centroid).
+fn mean_beyond<'a>(
+    runs: impl Iterator<Item = &'a LabeledRun>,
+    s: &Shape,
+    a: f64,
+    v: (f64, f64),
+    t: f64,
+) -> Option<(f64, f64)> {
+    let (mut n, mut sx, mut sy) = (0.0f64, 0.0f64, 0.0f64);
+    let slope = a * v.0;
+    for r in runs {
+        let (x0, x1) = (f64::from(r.x0), f64::from(r.x1));
+        let base = (f64::from(r.y) - s.cy) * v.1 - s.cx * slope;
+        // proj(x) = base + slope x >= t.
+        let (lo, hi) = if slope.abs() < 1e-9 {
+            if base >= t { (x0, x1) } else { continue }
+        } else if slope > 0.0 {
+            (x0.max(libm::ceil((t - base) / slope - 1e-9)), x1)
+        } else {
+            (x0, x1.min(libm::floor((t - base) / slope + 1e-9)))
+        };
+        if hi < lo {
+            continue;
+        }
+        let k = hi - lo + 1.0;
+        n += k;
+        sx += k * (lo + hi) * 0.5;
+        sy += k * f64::from(r.y);
+    }
+    (n > 0.0).then(|| (sx / n, sy / n))
+}
+
+/// Measures component `component` (moments `m`, runs among `runs`) of class `class`; `None`
+/// when it fails the elongation filter (area is filtered by the caller). `a` is the pixel
+/// aspect.
+///
+/// The tip direction comes from the shaft: [`RING_DIRECTIONS`] directions around the
+/// centroid, at [`RING_OFFSETS`] (times its size) beyond the component's support in each, are tested for
+/// shaft-like pixels (or the image border), and the tip lies opposite their weighted mean
+/// direction; for an elongated component (>= [`AXIS_ELONGATION`]) the principal axis gives
+/// the direction and the shaft only its sign. Without shaft evidence the axis end farther from
+/// the image border is the tip. The tip is the mean of the pixels within [`TIP_BAND`] of the
+/// component's extreme in that direction: the centre of a band's distal edge, the apex of a
+/// pointed end, however foreshortened (an elongated component's tip is then projected onto its
+/// axis, which removes the bias of a corner).
 pub fn measure(
     m: &Moments,
+    component: u16,
+    runs: &[LabeledRun],
     class: u8,
     a: u8,
     min_elongation: f32,
@@ -124,35 +224,80 @@ pub fn measure(
     let var_major = half_tr + disc + pix_major;
     let var_minor = (half_tr - disc).max(0.0) + pix_minor;
     let elongation = libm::sqrt(var_major / var_minor);
-    if elongation.is_nan() || elongation < f64::from(min_elongation) {
+    if elongation.is_nan() {
         return None;
     }
-    let half = libm::sqrt(3.0 * var_major);
-    let length = 2.0 * half;
-    // End points in view pixels: display offset (ux, uy) * t maps to (ux t / a, uy t).
-    let end = |sign: f64, t: f64| (s.cx + sign * ux * t / af, s.cy + sign * uy * t);
-    let mut scores = [0u8; 2];
-    for (score, sign) in scores.iter_mut().zip([1.0, -1.0]) {
-        for k in 0..SIDE_SAMPLES {
-            let frac = 0.3 + 1.2 * k as f64 / (SIDE_SAMPLES - 1) as f64;
-            let (x, y) = end(sign, half + frac * length);
-            *score += u8::from(entry_like(rgb, x, y));
-        }
+    let own = component_runs(runs, component, m);
+    // The ring test: shaft evidence around the component.
+    let to_view = |px: f64, py: f64| (s.cx + px / af, s.cy + py);
+    let (mut shaft_x, mut shaft_y, mut samples) = (0.0, 0.0, 0u8);
+    // Directions 0..16 of the ring, then the two ends of the principal axis.
+    let mut dirs = [(0.0f64, 0.0f64); RING_DIRECTIONS + 2];
+    for (k, d) in dirs.iter_mut().take(RING_DIRECTIONS).enumerate() {
+        let ang = 2.0 * core::f64::consts::PI * k as f64 / RING_DIRECTIONS as f64;
+        let (dy, dx) = libm::sincos(ang);
+        *d = (dx, dy);
     }
-    let (p, q) = (end(1.0, half), end(-1.0, half));
-    let tip_plus = match scores[0].cmp(&scores[1]) {
-        core::cmp::Ordering::Less => true,
-        core::cmp::Ordering::Greater => false,
-        core::cmp::Ordering::Equal => {
-            border_distance(rgb, p.0, p.1, af) >= border_distance(rgb, q.0, q.1, af)
+    dirs[RING_DIRECTIONS] = (ux, uy);
+    dirs[RING_DIRECTIONS + 1] = (-ux, -uy);
+    let h = supports(own.clone(), &s, af, &dirs);
+    let size = libm::sqrt(m.n as f64 * af);
+    // Directions of the ring, then the axis ends (an elongated marker's shaft lies there).
+    let mut weights = [0u8; RING_DIRECTIONS + 2];
+    for ((w, &(dx, dy)), &hk) in weights.iter_mut().zip(&dirs).zip(&h) {
+        for off in RING_OFFSETS {
+            let r = hk + 0.5 + off * size;
+            // The point and two beside it across the direction: a highlight streak along the
+            // shaft's middle must not hide the shaft.
+            let side = RING_SPREAD * size;
+            let hit = [0.0, side, -side].iter().any(|&q| {
+                let (x, y) = to_view(r * dx - q * dy, r * dy + q * dx);
+                entry_like(rgb, x, y)
+            });
+            *w += u8::from(hit);
+        }
+        shaft_x += f64::from(*w) * dx;
+        shaft_y += f64::from(*w) * dy;
+        samples = samples.saturating_add(*w);
+    }
+    if elongation < f64::from(min_elongation) && samples < MIN_SHAFT_SAMPLES {
+        return None;
+    }
+    let evidence = libm::sqrt(shaft_x * shaft_x + shaft_y * shaft_y);
+    let v = if evidence >= MIN_SHAFT_EVIDENCE {
+        let v0 = (-shaft_x / evidence, -shaft_y / evidence);
+        if elongation >= AXIS_ELONGATION {
+            if ux * v0.0 + uy * v0.1 >= 0.0 {
+                (ux, uy)
+            } else {
+                (-ux, -uy)
+            }
+        } else {
+            v0
+        }
+    } else {
+        // No shaft in sight: the axis end farther from the image border.
+        let (p, q) = (h[RING_DIRECTIONS], h[RING_DIRECTIONS + 1]);
+        let (pe, qe) = (to_view(p * ux, p * uy), to_view(-q * ux, -q * uy));
+        if border_distance(rgb, pe.0, pe.1, af) >= border_distance(rgb, qe.0, qe.1, af) {
+            (ux, uy)
+        } else {
+            (-ux, -uy)
         }
     };
-    let (tip, sign, sc) = if tip_plus {
-        (p, 1.0, scores)
-    } else {
-        (q, -1.0, [scores[1], scores[0]])
-    };
-    let axis_deg = libm::atan2(sign * uy, sign * ux).to_degrees();
+    let [far, near] = supports(own.clone(), &s, af, &[v, (-v.0, -v.1)]);
+    let mut tip = mean_beyond(own, &s, af, v, far - TIP_BAND)?;
+    if elongation >= AXIS_ELONGATION {
+        // A band's distal edge centre and a pointed end's apex lie on the axis.
+        let along = (tip.0 - s.cx) * af * v.0 + (tip.1 - s.cy) * v.1;
+        tip = to_view(along * v.0, along * v.1);
+    }
+    let mut scores = [0u8; 2];
+    for (&(dx, dy), &w) in dirs.iter().zip(&weights) {
+        let side = usize::from(dx * v.0 + dy * v.1 < 0.0);
+        scores[side] = scores[side].saturating_add(w);
+    }
+    let axis_deg = libm::atan2(v.1, v.0).to_degrees();
     Some(Detection {
         class,
         area: m.n.min(u64::from(u32::MAX)) as u32,
@@ -161,8 +306,8 @@ pub fn measure(
         tip: [tip.0 as f32, tip.1 as f32],
         axis_deg: axis_deg as f32,
         moments: [s.cxx as f32, s.cyy as f32, s.cxy as f32],
-        length: length as f32,
+        length: (far + near + 1.0) as f32,
         elongation: elongation as f32,
-        scores: sc,
+        scores,
     })
 }

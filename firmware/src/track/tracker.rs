@@ -54,6 +54,7 @@ pub struct Tracker {
     slots: [Option<Slot>; MAX_INSTRUMENTS],
     next_id: u32,
     frame: u64,
+    camera_moving: bool,
 }
 
 impl Tracker {
@@ -65,12 +66,20 @@ impl Tracker {
             slots: [None; MAX_INSTRUMENTS],
             next_id: 1,
             frame: 0,
+            camera_moving: false,
         })
     }
 
     /// The configuration.
     pub fn config(&self) -> &TrackConfig {
         &self.cfg
+    }
+
+    /// Whether the camera moves during the next frames: while it does, every tip moves in the
+    /// image, so no track counts as moved for [`InterestRule::LastMoved`] (its anchor follows it
+    /// instead; the rule then sees only motion made while the camera stands).
+    pub fn set_camera_moving(&mut self, moving: bool) {
+        self.camera_moving = moving;
     }
 
     /// Forgets every track (ids keep counting up).
@@ -141,7 +150,9 @@ impl Tracker {
                 i.confidence = (i.confidence + self.cfg.confidence_gain).min(1.0);
                 let mdx = i.x * a - s.anchor[0];
                 let mdy = i.y - s.anchor[1];
-                if libm::sqrtf(mdx * mdx + mdy * mdy) > self.cfg.move_threshold_px {
+                if self.camera_moving {
+                    s.anchor = [i.x * a, i.y];
+                } else if libm::sqrtf(mdx * mdx + mdy * mdy) > self.cfg.move_threshold_px {
                     s.anchor = [i.x * a, i.y];
                     s.last_move = self.frame;
                 }
@@ -210,10 +221,13 @@ impl Tracker {
                         .then(y.inst.id.cmp(&x.inst.id))
                 })
                 .map(|s| s.inst),
+            // Seen in this frame first: a track kept through a few missed frames must not hold
+            // the interest against one in view.
             InterestRule::LastMoved => live
                 .max_by(|x, y| {
-                    x.last_move
-                        .cmp(&y.last_move)
+                    (x.inst.frames_since_seen == 0)
+                        .cmp(&(y.inst.frames_since_seen == 0))
+                        .then(x.last_move.cmp(&y.last_move))
                         .then(x.inst.confidence.total_cmp(&y.inst.confidence))
                         .then(y.inst.id.cmp(&x.inst.id))
                 })
