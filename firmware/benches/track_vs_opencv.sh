@@ -4,9 +4,9 @@
 # images) and `autoscope track --repeat 100`, interleaved, ROUNDS times, in one session.
 # Usage (from the workspace root, after `python3 -m venv /tmp/ocv && /tmp/ocv/bin/pip install
 # numpy opencv-python-headless` and `cargo build --release -p autoscope-host`):
-#   sh firmware/benches/track_vs_opencv.sh [ANCHORS_DIR] [OUT_DIR] [ROUNDS]
+#   sh firmware/benches/track_vs_opencv.sh [ANCHORS_DIR (default: the copy in firmware/benches/anchors)] [OUT_DIR] [ROUNDS]
 set -e
-ANCHORS=${1:-../shared/anchors}
+ANCHORS=${1:-firmware/benches/anchors}
 OUT=${2:-/tmp/ocv-track}
 ROUNDS=${3:-3}
 ROOT=$(pwd)
