@@ -56,10 +56,6 @@ pub enum ViewMode {
 /// Points along the tracked marker where the tip's disparity is measured.
 const TIP_SAMPLES: usize = 4;
 
-/// Frames after a motion command during which the camera counts as moving (the robot brakes
-/// and the frame in flight was exposed while it moved).
-pub const CAMERA_SETTLE_FRAMES: u8 = 3;
-
 /// Every parameter of the controller.
 #[derive(Debug, Clone)]
 pub struct ControllerConfig {
@@ -411,9 +407,6 @@ pub struct Controller<'m, R: RngCore> {
     depth_accepted: Option<f32>,
     depth_candidate: Option<(f32, u32)>,
     depth_fresh: bool,
-    /// Frames during which the camera still counts as moving after the last motion command
-    /// (the tracker's last-moved rule must not take the image motion for instrument motion).
-    camera_settle_frames: u8,
     pending_requests: heapless::Vec<ConsoleCommand, MAX_PENDING_REQUESTS>,
     events_dropped: u32,
     last_tip: Option<TipMeasure>,
@@ -517,7 +510,6 @@ impl<'m, R: RngCore> Controller<'m, R> {
             depth_accepted: None,
             depth_candidate: None,
             depth_fresh: false,
-            camera_settle_frames: 0,
             pending_requests: heapless::Vec::new(),
             events_dropped: 0,
             last_tip: None,
@@ -1107,9 +1099,6 @@ impl<'m, R: RngCore> Controller<'m, R> {
                     self.frames = self.frames.saturating_add(1);
                     self.last_frame_us = Some(f.timestamp_us);
                     self.last_frame_id = Some(f.id);
-                    self.tracker
-                        .set_camera_moving(self.camera_settle_frames > 0);
-                    self.camera_settle_frames = self.camera_settle_frames.saturating_sub(1);
                     if let Ok(t) =
                         self.tracker
                             .process(&left, self.config.pixel_aspect, self.mem.track)
@@ -1227,8 +1216,6 @@ impl<'m, R: RngCore> Controller<'m, R> {
         });
         if sup.halted || !sup.robot.command().is_motion() {
             self.selector.halt(now_us);
-        } else {
-            self.camera_settle_frames = CAMERA_SETTLE_FRAMES;
         }
         // Safety events first; then this cycle's own, then the answers' parameter events.
         let mut all_events = sup.events;

@@ -466,3 +466,66 @@ fn instrument_of_interest_rules() {
     t.associate(&mut o, a);
     assert_eq!(o.interest.map(|i| i.frames_since_seen), Some(1));
 }
+
+/// The last-moved rule on rendered frames while the camera pans: both instruments shift in the
+/// image, but only one moves against the tissue; the static one never takes the interest, and
+/// when it starts moving (the other at rest) it does within a few frames.
+#[test]
+fn the_camera_panning_does_not_move_the_interest_to_a_resting_instrument() {
+    let a0 = INSTRUMENTS[0];
+    let b0 = INSTRUMENTS[1];
+    let moved = |i: Instrument, d: (f64, f64)| Instrument {
+        entry: (i.entry.0 + d.0, i.entry.1 + d.1),
+        tip: (i.tip.0 + d.0, i.tip.1 + d.1),
+        ..i
+    };
+    let spec = FrameSpec::VGA;
+    let (cw, ch) = (480usize, 360usize);
+    let mut tracker = Tracker::new(TrackConfig::default()).unwrap();
+    let mut scratch = Box::new(TrackScratch::new());
+    let mut interest_at = |a: Instrument, b: Instrument, pan: usize| {
+        let img = Scene::new(5, &[a, b]).render(&spec);
+        // The camera: a 480 x 360 window of the 640 x 480 frame, panned right.
+        let (x0, y0) = (40 + pan, 60);
+        let view = Rgb8View::new(&img[(y0 * 640 + x0) * 3..], cw, ch, 640 * 3).unwrap();
+        let out = tracker
+            .process(&view, PixelAspect::SQUARE, &mut scratch)
+            .unwrap();
+        let i = out.interest.expect("an instrument of interest");
+        let near = |p: (f64, f64)| {
+            let (x, y) = spec.map(p);
+            (f64::from(i.x) - (x - x0 as f64)).hypot(f64::from(i.y) - (y - y0 as f64)) < 4.0
+        };
+        (near(a.marker_distal()), near(b.marker_distal()))
+    };
+    // A works (moves against the tissue, 4 px a frame) while the camera pans 2 px a frame.
+    for k in 0..8 {
+        let a = moved(a0, (9.0 * k as f64, 6.0 * k as f64));
+        let got = interest_at(a, b0, 2 * k);
+        if k >= 3 {
+            assert_eq!(got, (true, false), "frame {k}: A should be of interest");
+        }
+    }
+    // A rests, the camera still pans: B, resting too, must not take the interest.
+    let a_end = moved(a0, (63.0, 42.0));
+    for k in 8..16 {
+        let got = interest_at(a_end, b0, 2 * k);
+        assert_eq!(
+            got,
+            (true, false),
+            "frame {k}: B took the interest while resting"
+        );
+    }
+    // B starts working (6 px a frame), the camera stands: B takes the interest within 3 frames.
+    let mut switched_at = None;
+    for k in 0..8 {
+        let b = moved(b0, (-12.0 * k as f64, 9.0 * k as f64));
+        if interest_at(a_end, b, 32).1 && switched_at.is_none() {
+            switched_at = Some(k);
+        }
+    }
+    assert!(
+        switched_at.is_some_and(|k| k <= 3),
+        "B took the interest at {switched_at:?}"
+    );
+}

@@ -58,8 +58,9 @@ pub enum InterestRule {
     /// The most confident live instrument of this marker class (index into
     /// [`TrackConfig::classes`]).
     Class(u8),
-    /// The live instrument that moved last (by more than
-    /// [`TrackConfig::move_threshold_px`] since its previous move).
+    /// The instrument that moved last against the tissue (by more than
+    /// [`TrackConfig::move_threshold_px`] over the last frames, the camera's own motion taken
+    /// out; see `docs/tracking.md`, section 5).
     LastMoved,
 }
 
@@ -92,7 +93,8 @@ pub struct TrackConfig {
     pub confidence_gain: f32,
     /// Factor applied to confidence on a missed frame (0..1).
     pub confidence_decay: f32,
-    /// Motion (display px) since the last move that counts as a new move.
+    /// Motion against the tissue (display px) over the last
+    /// [`MOTION_WINDOW`](super::MOTION_WINDOW) frames that counts as a move.
     pub move_threshold_px: f32,
     /// Which instrument is of interest.
     pub interest: InterestRule,

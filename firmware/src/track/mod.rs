@@ -20,6 +20,7 @@
 
 pub mod binarize;
 pub mod config;
+pub mod egomotion;
 pub mod label;
 pub mod mask;
 pub mod morph;
@@ -35,7 +36,7 @@ pub use config::{ColorClass, InterestRule, Range8, TrackConfig, TrackConfigError
 pub use label::{LabelConditions, Labeler, Moments};
 pub use mask::BitMask;
 pub use tip::Detection;
-pub use tracker::{TrackedInstrument, Tracker};
+pub use tracker::{MOTION_WINDOW, PARALLAX_ALLOWANCE, TrackedInstrument, Tracker};
 
 use crate::image::Rgb8View;
 

@@ -1,6 +1,7 @@
 //! Temporal association of detections with up to [`MAX_INSTRUMENTS`] tracks.
 
 use super::config::{InterestRule, TrackConfig, TrackConfigError};
+use super::egomotion::ShiftEstimator;
 use super::tip::Detection;
 use super::{
     MAX_DETECTIONS, MAX_INSTRUMENTS, PixelAspect, TrackError, TrackOutput, TrackScratch, detect,
@@ -29,13 +30,48 @@ pub struct TrackedInstrument {
     pub frames_since_seen: u16,
 }
 
+/// Frames of motion the instrument-of-interest rule looks back over.
+pub const MOTION_WINDOW: usize = 4;
+/// The fraction of the camera's own motion over the window that a track must move against the
+/// tissue, besides `move_threshold_px`, to take the interest.
+pub const PARALLAX_ALLOWANCE: f32 = 0.25;
+
 #[derive(Debug, Clone, Copy, Default)]
 struct Slot {
     inst: TrackedInstrument,
-    /// Position at the last move (display units).
-    anchor: [f32; 2],
-    /// Frame number of the last move (0 = never moved).
-    last_move: u64,
+    /// Its tip in the frames it was seen, newest last, in display units with the camera's own
+    /// motion taken out (the image shifts accumulated since the tracker started subtracted).
+    steady: [[f32; 2]; MOTION_WINDOW + 1],
+    /// Entries of `steady` in use.
+    n_steady: u8,
+    /// Its tip lay within half the marker's length of the image border in the frame it was last
+    /// seen (a marker cut there changes shape as the view moves, so its motion is not the
+    /// instrument's).
+    at_border: bool,
+}
+
+impl Slot {
+    fn push_steady(&mut self, p: [f32; 2]) {
+        let n = usize::from(self.n_steady);
+        if n < self.steady.len() {
+            self.steady[n] = p;
+            self.n_steady += 1;
+        } else {
+            self.steady.rotate_left(1);
+            self.steady[MOTION_WINDOW] = p;
+        }
+    }
+
+    /// How far its tip moved against the tissue over the last [`MOTION_WINDOW`] frames it was
+    /// seen in, display units.
+    fn motion(&self) -> f32 {
+        let n = usize::from(self.n_steady).min(self.steady.len());
+        if n < 2 {
+            return 0.0;
+        }
+        let (a, b) = (self.steady[0], self.steady[n - 1]);
+        libm::sqrtf((b[0] - a[0]) * (b[0] - a[0]) + (b[1] - a[1]) * (b[1] - a[1]))
+    }
 }
 
 /// The tracker: configuration and temporal state (fixed capacity of [`MAX_INSTRUMENTS`]).
@@ -54,7 +90,20 @@ pub struct Tracker {
     slots: [Option<Slot>; MAX_INSTRUMENTS],
     next_id: u32,
     frame: u64,
-    camera_moving: bool,
+    /// The camera's own motion: image shifts from frame to frame, and their sum (display units).
+    shift: ShiftEstimator,
+    pending_shift: [f32; 2],
+    total_shift: [f32; 2],
+    /// The image centre of the last frame, display units.
+    centre: [f32; 2],
+    /// The instrument of interest of the last frame.
+    interest_id: Option<u32>,
+    /// The pixel aspect of the last frame.
+    aspect: f32,
+    /// The last frame's size, pixels.
+    size: (u16, u16),
+    /// `total_shift` in the last [`MOTION_WINDOW`] + 1 frames, newest last.
+    shift_history: [[f32; 2]; MOTION_WINDOW + 1],
 }
 
 impl Tracker {
@@ -66,7 +115,14 @@ impl Tracker {
             slots: [None; MAX_INSTRUMENTS],
             next_id: 1,
             frame: 0,
-            camera_moving: false,
+            shift: ShiftEstimator::new(),
+            pending_shift: [0.0; 2],
+            total_shift: [0.0; 2],
+            centre: [0.0; 2],
+            interest_id: None,
+            aspect: 1.0,
+            size: (0, 0),
+            shift_history: [[0.0; 2]; MOTION_WINDOW + 1],
         })
     }
 
@@ -75,16 +131,11 @@ impl Tracker {
         &self.cfg
     }
 
-    /// Whether the camera moves during the next frames: while it does, every tip moves in the
-    /// image, so no track counts as moved for [`InterestRule::LastMoved`] (its anchor follows it
-    /// instead; the rule then sees only motion made while the camera stands).
-    pub fn set_camera_moving(&mut self, moving: bool) {
-        self.camera_moving = moving;
-    }
-
     /// Forgets every track (ids keep counting up).
     pub fn reset(&mut self) {
         self.slots = [None; MAX_INSTRUMENTS];
+        self.interest_id = None;
+        self.shift.reset();
     }
 
     /// Processes one frame (the view of one eye; `aspect` = its pixel aspect) and returns the
@@ -97,6 +148,18 @@ impl Tracker {
     ) -> Result<TrackOutput, TrackError> {
         let mut out = TrackOutput::default();
         detect(&self.cfg, rgb, aspect, scratch, &mut out)?;
+        let a = f32::from(aspect.get());
+        if let Some((dx, dy)) = self.shift.update(rgb) {
+            self.pending_shift = [dx * a, dy];
+        }
+        self.centre = [
+            (rgb.width() as f32 - 1.0) * 0.5 * a,
+            (rgb.height() as f32 - 1.0) * 0.5,
+        ];
+        self.size = (
+            u16::try_from(rgb.width()).unwrap_or(u16::MAX),
+            u16::try_from(rgb.height()).unwrap_or(u16::MAX),
+        );
         self.associate(&mut out, aspect);
         Ok(out)
     }
@@ -105,6 +168,21 @@ impl Tracker {
     pub fn associate(&mut self, out: &mut TrackOutput, aspect: PixelAspect) {
         self.frame += 1;
         let a = f32::from(aspect.get());
+        self.aspect = a;
+        self.total_shift[0] += self.pending_shift[0];
+        self.total_shift[1] += self.pending_shift[1];
+        self.pending_shift = [0.0; 2];
+        self.shift_history.rotate_left(1);
+        self.shift_history[MOTION_WINDOW] = self.total_shift;
+        let (w, h) = self.size;
+        // The tip within half the marker's length of the image border: the border may be cutting
+        // the marker's distal part, and then the tip moves as the view does.
+        let touches_border = |d: &Detection| {
+            let (x, y) = (d.tip[0], d.tip[1]);
+            let to_border = (x.min(f32::from(w) - 1.0 - x) * a).min(y.min(f32::from(h) - 1.0 - y));
+            w > 0 && to_border < 0.5 * d.length
+        };
+        let steady = |x: f32, y: f32, t: [f32; 2]| [x * a - t[0], y - t[1]];
         let n_det = usize::from(out.n_detections).min(MAX_DETECTIONS);
         let dets: [Detection; MAX_DETECTIONS] = out.detections;
         let dist = |s: &Slot, d: &Detection| {
@@ -148,14 +226,9 @@ impl Tracker {
                 i.axis_deg = d.axis_deg;
                 i.frames_since_seen = 0;
                 i.confidence = (i.confidence + self.cfg.confidence_gain).min(1.0);
-                let mdx = i.x * a - s.anchor[0];
-                let mdy = i.y - s.anchor[1];
-                if self.camera_moving {
-                    s.anchor = [i.x * a, i.y];
-                } else if libm::sqrtf(mdx * mdx + mdy * mdy) > self.cfg.move_threshold_px {
-                    s.anchor = [i.x * a, i.y];
-                    s.last_move = self.frame;
-                }
+                let p = steady(i.x, i.y, self.total_shift);
+                s.push_steady(p);
+                s.at_border = touches_border(d);
             }
         }
         for (si, slot) in self.slots.iter_mut().enumerate() {
@@ -181,6 +254,8 @@ impl Tracker {
             };
             let id = self.next_id;
             self.next_id = self.next_id.wrapping_add(1).max(1);
+            let mut steady_at = [[0.0; 2]; MOTION_WINDOW + 1];
+            steady_at[0] = steady(d.tip[0], d.tip[1], self.total_shift);
             *free = Some(Slot {
                 inst: TrackedInstrument {
                     id,
@@ -192,8 +267,9 @@ impl Tracker {
                     confidence: self.cfg.confidence_gain,
                     frames_since_seen: 0,
                 },
-                anchor: [d.tip[0] * a, d.tip[1]],
-                last_move: 0,
+                steady: steady_at,
+                n_steady: 1,
+                at_border: touches_border(d),
             });
         }
         // Report, ordered by id.
@@ -209,11 +285,14 @@ impl Tracker {
         out.interest = self.interest();
     }
 
-    /// The instrument of interest under the configured rule.
-    fn interest(&self) -> Option<TrackedInstrument> {
-        let live = self.slots.iter().flatten();
-        match self.cfg.interest {
-            InterestRule::Class(c) => live
+    /// The instrument of interest under the configured rule (the last-moved rule keeps its
+    /// choice from frame to frame).
+    fn interest(&mut self) -> Option<TrackedInstrument> {
+        let chosen = match self.cfg.interest {
+            InterestRule::Class(c) => self
+                .slots
+                .iter()
+                .flatten()
                 .filter(|s| s.inst.class == c)
                 .max_by(|x, y| {
                     (y.inst.frames_since_seen.cmp(&x.inst.frames_since_seen))
@@ -221,17 +300,68 @@ impl Tracker {
                         .then(y.inst.id.cmp(&x.inst.id))
                 })
                 .map(|s| s.inst),
-            // Seen in this frame first: a track kept through a few missed frames must not hold
-            // the interest against one in view.
-            InterestRule::LastMoved => live
-                .max_by(|x, y| {
-                    (x.inst.frames_since_seen == 0)
-                        .cmp(&(y.inst.frames_since_seen == 0))
-                        .then(x.last_move.cmp(&y.last_move))
-                        .then(x.inst.confidence.total_cmp(&y.inst.confidence))
+            InterestRule::LastMoved => self.last_moved(),
+        };
+        self.interest_id = chosen.map(|i| i.id);
+        chosen
+    }
+
+    /// The last-moved rule: among the tracks seen in this frame whose tips are clear of the image
+    /// border (by half their marker's length),
+    /// the one that moved against the tissue by more than `move_threshold_px` plus
+    /// [`PARALLAX_ALLOWANCE`] times the camera's own motion over the last [`MOTION_WINDOW`]
+    /// frames, and more than the current instrument of interest, takes the interest; otherwise the current one
+    /// keeps it while seen. With no current one seen: the seen track that moved most (above the
+    /// threshold), else the seen track nearest the image centre (where a camera is placed to
+    /// look), else the current one while it is kept, else the most confident.
+    fn last_moved(&self) -> Option<TrackedInstrument> {
+        let seen = || {
+            self.slots
+                .iter()
+                .flatten()
+                .filter(|s| s.inst.frames_since_seen == 0)
+        };
+        let current = self
+            .interest_id
+            .and_then(|id| self.slots.iter().flatten().find(|s| s.inst.id == id));
+        // The camera's own motion over the window: an instrument standing still moves against
+        // the tissue by a fraction of it (parallax: it is nearer the lens), so a mover must
+        // exceed a quarter of it besides the threshold.
+        let (o, n) = (self.shift_history[0], self.shift_history[MOTION_WINDOW]);
+        let camera = libm::sqrtf((n[0] - o[0]) * (n[0] - o[0]) + (n[1] - o[1]) * (n[1] - o[1]));
+        let needed = self.cfg.move_threshold_px + PARALLAX_ALLOWANCE * camera;
+        let mover = seen()
+            .filter(|s| !s.at_border && s.motion() > needed)
+            .max_by(|x, y| {
+                x.motion()
+                    .total_cmp(&y.motion())
+                    .then(y.inst.id.cmp(&x.inst.id))
+            });
+        match (current.filter(|c| c.inst.frames_since_seen == 0), mover) {
+            (Some(c), Some(m)) if m.inst.id != c.inst.id && m.motion() > c.motion() => {
+                return Some(m.inst);
+            }
+            (Some(c), _) => return Some(c.inst),
+            (None, Some(m)) => return Some(m.inst),
+            (None, None) => {}
+        }
+        let (centre, a) = (self.centre, self.aspect);
+        let dist = |s: &Slot| {
+            let dx = s.inst.x * a - centre[0];
+            let dy = s.inst.y - centre[1];
+            dx * dx + dy * dy
+        };
+        seen()
+            .min_by(|x, y| dist(x).total_cmp(&dist(y)).then(x.inst.id.cmp(&y.inst.id)))
+            .or(current)
+            .or_else(|| {
+                self.slots.iter().flatten().max_by(|x, y| {
+                    x.inst
+                        .confidence
+                        .total_cmp(&y.inst.confidence)
                         .then(y.inst.id.cmp(&x.inst.id))
                 })
-                .map(|s| s.inst),
-        }
+            })
+            .map(|s| s.inst)
     }
 }
