@@ -301,6 +301,10 @@ impl ErrorStats {
 
 /// A reported tip within this distance of the true tip (pixel rows) is precise.
 pub const TIP_PRECISE_PX: f64 = 5.0;
+/// Every scenario's least tracking recall, percent.
+pub const MIN_TIP_TRACKED_PCT: f64 = 99.0;
+/// Every scenario's least tracking precision, percent.
+pub const MIN_TIP_PRECISION_PCT: f64 = 99.0;
 
 /// One row per frame, for plots.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -487,6 +491,19 @@ pub fn check(kind: ScenarioKind, m: &Metrics, console_timeout_ms: f64) -> Vec<St
                 e.cause, e.at_s, e.latency_ms
             ));
         }
+    }
+    // Tracking against the truth, every scenario.
+    match m.tip_tracked_pct {
+        Some(r) if r >= MIN_TIP_TRACKED_PCT => {}
+        r => out.push(format!(
+            "tip_tracked_pct = {r:?}, want >= {MIN_TIP_TRACKED_PCT}"
+        )),
+    }
+    match m.tip_precision_pct {
+        Some(p) if p >= MIN_TIP_PRECISION_PCT => {}
+        p => out.push(format!(
+            "tip_precision_pct = {p:?}, want >= {MIN_TIP_PRECISION_PCT}"
+        )),
     }
     if let Some(max) = th.max_recenter_ms {
         match m.recenter_ms {

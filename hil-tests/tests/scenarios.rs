@@ -116,7 +116,9 @@ fn same_seed_same_json() {
 #[test]
 fn over_real_pty_serial_ports() {
     let mut cfg = ScenarioConfig::new(ScenarioKind::Follow, 5);
-    cfg.seconds = 4.0;
+    // 8 s: the controller's first tip comes with the third frame, so a shorter run misses the
+    // tracking recall of `check` on its start alone.
+    cfg.seconds = 8.0;
     cfg.transport = Transport::Pty;
     cfg = cfg.with_faults("estop@2").expect("faults");
     let m = run(&cfg);

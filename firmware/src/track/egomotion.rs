@@ -1,6 +1,7 @@
 //! The image's global shift from one frame to the next (the camera's own motion), from integral
 //! projections: the column profile (green summed down every [`PROFILE_STEP`]-th row) and the row
-//! profile (green summed along every [`PROFILE_STEP`]-th column) of each frame are matched
+//! profile (green summed over [`ROW_STRIPS`] strips of [`STRIP_WIDTH`] pixels across each row) of
+//! each frame are matched
 //! against the previous frame's, mean removed over the overlap, by the sum of absolute
 //! differences over shifts up to [`MAX_SHIFT`] pixels, refined to sub-pixel by a parabola through
 //! the minimum and its neighbours.
@@ -10,16 +11,20 @@
 //! uniformly; the estimate is what the tracker's instrument-of-interest rule subtracts, so that
 //! an instrument standing still while the camera moves does not count as moving.
 //!
-//! Work per frame: `2 W H / PROFILE_STEP` pixel reads and `(2 MAX_SHIFT + 1) (W + H)` profile
+//! Work per frame: `W H / PROFILE_STEP + 64 H` pixel reads and `(2 MAX_SHIFT + 1) (W + H)` profile
 //! operations; memory: four profiles of at most [`MAX_WIDTH`] and [`MAX_HEIGHT`] entries.
 
 use super::{MAX_HEIGHT, MAX_WIDTH};
 use crate::image::Rgb8View;
 
 /// Rows (for the column profile) and columns (for the row profile) summed: every this many.
-pub const PROFILE_STEP: usize = 8;
+pub const PROFILE_STEP: usize = 16;
+/// Strips of [`STRIP_WIDTH`] pixels across each row that the row profile sums.
+pub const ROW_STRIPS: usize = 8;
+/// Pixels of each strip.
+pub const STRIP_WIDTH: usize = 8;
 /// Largest shift searched, pixels per frame (in each direction, along each axis).
-pub const MAX_SHIFT: usize = 32;
+pub const MAX_SHIFT: usize = 24;
 
 /// The estimator: the previous frame's profiles.
 #[derive(Debug, Clone)]
@@ -70,10 +75,17 @@ impl ShiftEstimator {
         rows.fill(0);
         for (y, r) in rows.iter_mut().enumerate() {
             let Some(line) = rgb.row(y) else { continue };
-            *r = line
-                .chunks_exact(3)
-                .step_by(PROFILE_STEP)
-                .map(|px| u32::from(px[1]))
+            // Green bytes (offset 1, every 3 bytes a pixel) of ROW_STRIPS short strips across
+            // the row: a few cache lines a row, not the whole frame.
+            let strip_step = (w / ROW_STRIPS).max(1);
+            *r = (0..ROW_STRIPS)
+                .filter_map(|k| {
+                    let x0 = k * strip_step + strip_step / 2;
+                    let x1 = (x0 + STRIP_WIDTH).min(w);
+                    line.get(3 * x0..3 * x1)
+                })
+                .flat_map(|strip| strip.iter().skip(1).step_by(3))
+                .map(|&g| u32::from(g))
                 .sum();
             if y % PROFILE_STEP == 0 {
                 for (c, px) in cols.iter_mut().zip(line.chunks_exact(3)) {
@@ -98,6 +110,11 @@ fn best_shift(prev: &[u32], cur: &[u32]) -> f32 {
     let n = prev.len().min(cur.len());
     let max = MAX_SHIFT.min(n / 4);
     let mut cost = [f32::INFINITY; 2 * MAX_SHIFT + 1];
+    // Sums over the overlaps from the totals and the ends left out (at most MAX_SHIFT each).
+    let total = |v: &[u32]| v.iter().map(|&x| u64::from(x)).sum::<u64>();
+    let (tp, tq) = (total(&prev[..n]), total(&cur[..n]));
+    let head = |v: &[u32], k: usize| total(&v[..k]);
+    let tail = |v: &[u32], k: usize| total(&v[n - k..n]);
     for (k, c) in cost.iter_mut().enumerate().take(2 * max + 1) {
         let s = k as isize - max as isize;
         let (p0, c0) = if s >= 0 {
@@ -107,10 +124,16 @@ fn best_shift(prev: &[u32], cur: &[u32]) -> f32 {
         };
         let len = n - s.unsigned_abs();
         let (p, q) = (&prev[p0..p0 + len], &cur[c0..c0 + len]);
-        let sum = |v: &[u32]| v.iter().map(|&x| u64::from(x)).sum::<u64>();
+        let a = s.unsigned_abs();
+        // s >= 0: prev without its last a, cur without its first a; s < 0 the other way.
+        let (sp, sq) = if s >= 0 {
+            (tp - tail(prev, a), tq - head(cur, a))
+        } else {
+            (tp - head(prev, a), tq - tail(cur, a))
+        };
         // Profile values stay below 2^24 (at most 1920 / 8 or 1080 / 8 sums of 255), so the
         // mean-removed differences fit in i32.
-        let offset = ((sum(p) as i64 - sum(q) as i64) / len.max(1) as i64) as i32;
+        let offset = ((sp as i64 - sq as i64) / len.max(1) as i64) as i32;
         let sad: u64 = p
             .iter()
             .zip(q)

@@ -119,6 +119,9 @@ pub const MIN_SHAFT_EVIDENCE: f64 = 1.5;
 /// Elongation from which the principal axis, rather than the shaft side, gives the tip
 /// direction (the shaft side still gives its sign).
 pub const AXIS_ELONGATION: f64 = 1.4;
+/// Elongation from which the tip is projected onto the principal axis (long bands; below it the
+/// extreme point itself is the tip).
+pub const PROJECTION_ELONGATION: f64 = 2.0;
 /// Ring samples that are shaft-like or outside the image with which a component passes the
 /// elongation filter all the same (a marker seen nearly end-on, its shaft beside it).
 pub const MIN_SHAFT_SAMPLES: u8 = 4;
@@ -202,8 +205,9 @@ fn mean_beyond<'a>(
 /// the direction and the shaft only its sign. Without shaft evidence the axis end farther from
 /// the image border is the tip. The tip is the mean of the pixels within [`TIP_BAND`] of the
 /// component's extreme in that direction: the centre of a band's distal edge, the apex of a
-/// pointed end, however foreshortened (an elongated component's tip is then projected onto its
-/// axis, which removes the bias of a corner).
+/// pointed end, however foreshortened (a long component's tip, elongation >=
+/// [`PROJECTION_ELONGATION`], is then projected onto its axis, which removes the bias of a
+/// corner).
 pub fn measure(
     m: &Moments,
     component: u16,
@@ -287,8 +291,9 @@ pub fn measure(
     };
     let [far, near] = supports(own.clone(), &s, af, &[v, (-v.0, -v.1)]);
     let mut tip = mean_beyond(own, &s, af, v, far - TIP_BAND)?;
-    if elongation >= AXIS_ELONGATION {
-        // A band's distal edge centre and a pointed end's apex lie on the axis.
+    if elongation >= PROJECTION_ELONGATION {
+        // A band's distal edge centre lies on the axis (a foreshortened pointed marker's apex
+        // need not: its principal axis leans toward the cylinder's end).
         let along = (tip.0 - s.cx) * af * v.0 + (tip.1 - s.cy) * v.1;
         tip = to_view(along * v.0, along * v.1);
     }
