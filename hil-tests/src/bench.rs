@@ -75,21 +75,14 @@ pub fn render_frames_with_truth(cfg: &ScenarioConfig) -> Vec<(StereoFrame, bool)
             let st = script.at(t);
             let (mut left, mut right) = (Vec::new(), Vec::new());
             renderer.render(&pose, &st.instruments, &mut left, &mut right);
-            let visible = crate::camera::truth(cam, &pose, &st.instruments)
-                .get(st.of_interest)
-                .copied()
-                .flatten()
-                .filter(|g| g.in_view)
-                .is_some_and(|g| {
-                    let v = crate::camera::marker_visibility(
-                        renderer.left_marker_owner(),
-                        cam.width,
-                        cam.pixel_aspect,
-                        st.of_interest,
-                        (g.x, g.y),
-                    );
-                    v.near_tip_px > 0 && v.marker_px >= min_px
-                });
+            let truth = crate::camera::truth(cam, &pose, &st.instruments);
+            let visible = crate::camera::tip_shown(
+                renderer.left_marker_owner(),
+                cam,
+                st.of_interest,
+                truth.get(st.of_interest).copied().flatten(),
+                min_px,
+            );
             let frame = StereoFrame {
                 frame_id: i as u32 + 1,
                 timestamp_us: 0,

@@ -290,6 +290,22 @@ pub fn marker_visibility(
     v
 }
 
+/// Whether the left image (marker-owner map `owner`) shows the tip of instrument `index` whose
+/// truth is `truth`: inside the image, marker pixels near it, and at least `min_marker_px` of
+/// them in all.
+pub fn tip_shown(
+    owner: &[u8],
+    cfg: &CameraConfig,
+    index: usize,
+    truth: Option<InstrumentTruth>,
+    min_marker_px: u32,
+) -> bool {
+    truth.filter(|g| g.in_view).is_some_and(|g| {
+        let v = marker_visibility(owner, cfg.width, cfg.pixel_aspect, index, (g.x, g.y));
+        v.near_tip_px > 0 && v.marker_px >= min_marker_px
+    })
+}
+
 /// Texels per side of the tissue texture.
 const TEX: usize = 1024;
 /// Texel size, mm.

@@ -980,16 +980,13 @@ pub fn run(
             let in_view = ioi.is_some_and(|g| g.in_view);
             let fresh_image = !frozen && !fresh_repeat;
             let tip_visible = fresh_image
-                && ioi.filter(|g| g.in_view).is_some_and(|g| {
-                    let v = crate::camera::marker_visibility(
-                        renderer.left_marker_owner(),
-                        cam.width,
-                        cam.pixel_aspect,
-                        state.of_interest,
-                        (g.x, g.y),
-                    );
-                    v.near_tip_px > 0 && v.marker_px >= min_marker_px
-                });
+                && crate::camera::tip_shown(
+                    renderer.left_marker_owner(),
+                    cam,
+                    state.of_interest,
+                    ioi,
+                    min_marker_px,
+                );
             last_truth = ioi;
             if in_view && !frozen && !fresh_repeat {
                 blind_frames = 0;

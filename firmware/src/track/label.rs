@@ -410,14 +410,7 @@ impl Labeler {
     /// The components of the last labelling (roots with their moments), in order of their
     /// first (top-most, then left-most) run.
     pub fn components(&self) -> impl Iterator<Item = &Moments> {
-        let f = &self.forest;
-        f.parent
-            .iter()
-            .zip(f.moments.iter())
-            .take(f.n_labels)
-            .enumerate()
-            .filter(|(i, (p, m))| **p as usize == *i && m.n > 0)
-            .map(|(_, (_, m))| m)
+        self.components_labeled().map(|(_, m)| m)
     }
 
     /// The components of the last labelling with their root labels (the `component` of their
