@@ -75,7 +75,7 @@ fn main() {
                 );
             }
         }
-        if !(v.near_tip_px > 0 && v.marker_px >= min_px) {
+        if !v.shows_tip(min_px) {
             continue;
         }
         vis += 1;

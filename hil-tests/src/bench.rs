@@ -50,16 +50,8 @@ pub fn bench_config(seed: u64) -> ScenarioConfig {
 }
 
 /// Renders [`DISTINCT_FRAMES`] frames of `cfg`'s surgeon script (sampled over its length) from
-/// the robot's initial pose.
-pub fn render_frames(cfg: &ScenarioConfig) -> Vec<StereoFrame> {
-    render_frames_with_truth(cfg)
-        .into_iter()
-        .map(|(f, _)| f)
-        .collect()
-}
-
-/// [`render_frames`] with, per frame, whether it shows the tip of interest.
-pub fn render_frames_with_truth(cfg: &ScenarioConfig) -> Vec<(StereoFrame, bool)> {
+/// the robot's initial pose, each with whether it shows the tip of interest.
+pub fn render_frames(cfg: &ScenarioConfig) -> Vec<(StereoFrame, bool)> {
     let min_px = crate::controller::firmware_config(cfg)
         .track
         .area_bounds(cfg.camera.width * cfg.camera.height)

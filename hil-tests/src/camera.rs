@@ -261,6 +261,14 @@ pub struct MarkerVisibility {
     pub near_tip_px: u32,
 }
 
+impl MarkerVisibility {
+    /// Whether this shows the tip: marker pixels near it, and at least `min_marker_px` of them
+    /// in all.
+    pub fn shows_tip(&self, min_marker_px: u32) -> bool {
+        self.near_tip_px > 0 && self.marker_px >= min_marker_px
+    }
+}
+
 /// Radius around the true tip within which marker pixels make the tip visible, in pixel rows
 /// (square display units: a horizontal offset counts `pixel_aspect` times).
 pub const TIP_VISIBLE_RADIUS_PX: f64 = 3.0;
@@ -301,8 +309,8 @@ pub fn tip_shown(
     min_marker_px: u32,
 ) -> bool {
     truth.filter(|g| g.in_view).is_some_and(|g| {
-        let v = marker_visibility(owner, cfg.width, cfg.pixel_aspect, index, (g.x, g.y));
-        v.near_tip_px > 0 && v.marker_px >= min_marker_px
+        marker_visibility(owner, cfg.width, cfg.pixel_aspect, index, (g.x, g.y))
+            .shows_tip(min_marker_px)
     })
 }
 
@@ -437,7 +445,8 @@ pub struct StereoRenderer {
     pub tissue: Tissue,
     noise: SplitMix64,
     gain_lut: Vec<f64>,
-    left_marker_owner: Vec<u8>,
+    /// Marker-owner maps of the last render, left and right eye.
+    marker_owner: [Vec<u8>; 2],
 }
 
 /// Resolution of the light falloff table.
@@ -546,7 +555,7 @@ impl StereoRenderer {
                 .collect(),
             tissue: Tissue::new(seed, plane_z),
             noise: SplitMix64::derive(seed, 0xCA3E),
-            left_marker_owner: Vec::new(),
+            marker_owner: [Vec::new(), Vec::new()],
             cfg,
         }
     }
@@ -718,11 +727,13 @@ impl StereoRenderer {
         let threads = std::thread::available_parallelism()
             .map_or(1, |n| n.get())
             .clamp(1, RENDER_THREADS);
-        let mut owner = std::mem::take(&mut self.left_marker_owner);
-        owner.clear();
-        owner.resize(w * h, 0);
-        // The right eye's owners are not kept (the truth is of the left image).
-        let mut right_owner = vec![0u8; w * h];
+        // Both eyes' owner maps are written (the rows are shaded the same way); the right
+        // eye's is scratch, kept only so that no frame allocates it anew.
+        let [mut owner, mut right_owner] = std::mem::take(&mut self.marker_owner);
+        for o in [&mut owner, &mut right_owner] {
+            o.clear();
+            o.resize(w * h, 0);
+        }
         let this = &*self;
         for (eye, buf, own) in [
             (-1.0, &mut *left, &mut owner),
@@ -751,13 +762,13 @@ impl StereoRenderer {
                 }
             });
         }
-        self.left_marker_owner = owner;
+        self.marker_owner = [owner, right_owner];
     }
 
     /// The left image of the last [`render`](Self::render), one byte a pixel: the index + 1
     /// of the instrument whose marker the pixel shows, 0 for anything else.
     pub fn left_marker_owner(&self) -> &[u8] {
-        &self.left_marker_owner
+        &self.marker_owner[0]
     }
 
     fn render_row(

@@ -354,7 +354,7 @@ fn main() -> ExitCode {
             );
             let cfg = autoscope_hil::bench::bench_config(seed);
             let (mut rendered, visible): (Vec<_>, Vec<_>) =
-                autoscope_hil::bench::render_frames_with_truth(&cfg)
+                autoscope_hil::bench::render_frames(&cfg)
                     .into_iter()
                     .unzip();
             let r = match autoscope_hil::bench::run(&cfg, &mut rendered, &visible, frames) {

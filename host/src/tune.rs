@@ -157,13 +157,6 @@ pub struct Proposal {
     pub margin: [[Option<u8>; 2]; 4],
 }
 
-impl Proposal {
-    /// IoU of the mask with the marker pixels.
-    pub fn iou(&self) -> f64 {
-        self.true_positives as f64 / (self.marker_pixels + self.false_positives).max(1) as f64
-    }
-}
-
 const CH: usize = 4; // R, G, B, S
 
 fn passes(px: &[u8; CH], lo: &[u8; CH], hi: &[u8; CH], skip: usize) -> bool {

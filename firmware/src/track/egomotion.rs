@@ -17,7 +17,7 @@
 use super::{MAX_HEIGHT, MAX_WIDTH};
 use crate::image::Rgb8View;
 
-/// Rows (for the column profile) and columns (for the row profile) summed: every this many.
+/// The column profile sums every this many rows.
 pub const PROFILE_STEP: usize = 16;
 /// Strips of [`STRIP_WIDTH`] pixels across each row that the row profile sums.
 pub const ROW_STRIPS: usize = 8;
@@ -26,13 +26,14 @@ pub const STRIP_WIDTH: usize = 8;
 /// Largest shift searched, pixels per frame (in each direction, along each axis).
 pub const MAX_SHIFT: usize = 24;
 
-/// The estimator: the previous frame's profiles.
+/// The estimator: this and the previous frame's profiles.
 #[derive(Debug, Clone)]
 pub struct ShiftEstimator {
-    cols: [u32; MAX_WIDTH],
-    rows: [u32; MAX_HEIGHT],
-    prev_cols: [u32; MAX_WIDTH],
-    prev_rows: [u32; MAX_HEIGHT],
+    /// Column and row profiles, two of each; `cur` says which pair is this frame's (the other is
+    /// the previous frame's), so a frame swaps an index, not the arrays.
+    cols: [[u32; MAX_WIDTH]; 2],
+    rows: [[u32; MAX_HEIGHT]; 2],
+    cur: usize,
     size: Option<(usize, usize)>,
 }
 
@@ -46,10 +47,9 @@ impl ShiftEstimator {
     /// No previous frame.
     pub const fn new() -> Self {
         Self {
-            cols: [0; MAX_WIDTH],
-            rows: [0; MAX_HEIGHT],
-            prev_cols: [0; MAX_WIDTH],
-            prev_rows: [0; MAX_HEIGHT],
+            cols: [[0; MAX_WIDTH]; 2],
+            rows: [[0; MAX_HEIGHT]; 2],
+            cur: 0,
             size: None,
         }
     }
@@ -68,28 +68,29 @@ impl ShiftEstimator {
             self.size = None;
             return None;
         }
-        core::mem::swap(&mut self.cols, &mut self.prev_cols);
-        core::mem::swap(&mut self.rows, &mut self.prev_rows);
-        let (cols, rows) = (&mut self.cols[..w], &mut self.rows[..h]);
+        self.cur ^= 1;
+        let (c, p) = (self.cur, self.cur ^ 1);
+        let (cols, rows) = (&mut self.cols[c][..w], &mut self.rows[c][..h]);
         cols.fill(0);
-        rows.fill(0);
+        let strip_step = (w / ROW_STRIPS).max(1);
         for (y, r) in rows.iter_mut().enumerate() {
-            let Some(line) = rgb.row(y) else { continue };
+            let Some(line) = rgb.row(y) else {
+                *r = 0;
+                continue;
+            };
             // Green bytes (offset 1, every 3 bytes a pixel) of ROW_STRIPS short strips across
             // the row: a few cache lines a row, not the whole frame.
-            let strip_step = (w / ROW_STRIPS).max(1);
-            *r = (0..ROW_STRIPS)
-                .filter_map(|k| {
-                    let x0 = k * strip_step + strip_step / 2;
-                    let x1 = (x0 + STRIP_WIDTH).min(w);
-                    line.get(3 * x0..3 * x1)
-                })
-                .flat_map(|strip| strip.iter().skip(1).step_by(3))
-                .map(|&g| u32::from(g))
-                .sum();
+            let mut sum = 0u32;
+            for k in 0..ROW_STRIPS {
+                let x0 = k * strip_step + strip_step / 2;
+                for x in x0..(x0 + STRIP_WIDTH).min(w) {
+                    sum += line.get(3 * x + 1).map_or(0, |&g| u32::from(g));
+                }
+            }
+            *r = sum;
             if y % PROFILE_STEP == 0 {
-                for (c, px) in cols.iter_mut().zip(line.chunks_exact(3)) {
-                    *c += u32::from(px[1]);
+                for (col, px) in cols.iter_mut().zip(line.chunks_exact(3)) {
+                    *col += u32::from(px[1]);
                 }
             }
         }
@@ -97,8 +98,8 @@ impl ShiftEstimator {
         if prev != Some((w, h)) {
             return None;
         }
-        let dx = best_shift(&self.prev_cols[..w], &self.cols[..w]);
-        let dy = best_shift(&self.prev_rows[..h], &self.rows[..h]);
+        let dx = best_shift(&self.cols[p][..w], &self.cols[c][..w]);
+        let dy = best_shift(&self.rows[p][..h], &self.rows[c][..h]);
         Some((dx, dy))
     }
 }
@@ -131,7 +132,7 @@ fn best_shift(prev: &[u32], cur: &[u32]) -> f32 {
         } else {
             (tp - head(prev, a), tq - tail(cur, a))
         };
-        // Profile values stay below 2^24 (at most 1920 / 8 or 1080 / 8 sums of 255), so the
+        // Profile values stay far below 2^31 (at most 1080 / 16 or 64 sums of 255), so the
         // mean-removed differences fit in i32.
         let offset = ((sp as i64 - sq as i64) / len.max(1) as i64) as i32;
         let sad: u64 = p

@@ -9,21 +9,14 @@
 //! (`(a² cos² + sin²) / 12`), i.e. the variances of the area the pixels cover.
 //!
 //! # Tip rule
-//! A marker band is a rectangle along the instrument, so its extent along the axis follows from
-//! the variance: a uniform segment of length `L` has variance `L² / 12`, so the two ends lie at
-//! `centroid ± sqrt(3 var_major) u`. The *entry* end is the one whose continuation along the
-//! axis is the instrument's dark shaft or leaves the image: at 8 points beyond each end, from 0.3
-//! to 1.5 band lengths out, a point scores when it is outside the image or shaft-like (HSV
-//! `V < 100` and `S < 70`). The end with the higher score is the entry; the other is the tip
-//! (the centre of the marker's distal edge, sub-pixel). On a tie the tip is the end farther from
-//! the image border.
+//! See [`measure`]: the tip direction comes from where the dark shaft (or the image border) lies
+//! around the component, and the tip is the component's extreme in that direction, from its
+//! runs. `docs/tracking.md`, section 4, gives the rule and why it replaced the variance rule.
 
 use super::binarize::saturation_at_least;
 use super::label::{LabeledRun, Moments};
 use crate::image::Rgb8View;
 
-/// Samples beyond each end for the entry test.
-pub const SIDE_SAMPLES: usize = 8;
 /// Shaft-like pixel: `V = max(R,G,B)` below this...
 pub const SHAFT_V_MAX: u8 = 100;
 /// ... and saturation below this.
@@ -50,7 +43,7 @@ pub struct Detection {
     pub length: f32,
     /// Ratio of the major to the minor axis length.
     pub elongation: f32,
-    /// Entry-test scores (0..=8) beyond the tip end and beyond the entry end.
+    /// Ring-test scores: shaft-like (or outside) samples on the tip side and on the entry side.
     pub scores: [u8; 2],
 }
 
@@ -235,7 +228,8 @@ pub fn measure(
     // The ring test: shaft evidence around the component.
     let to_view = |px: f64, py: f64| (s.cx + px / af, s.cy + py);
     let (mut shaft_x, mut shaft_y, mut samples) = (0.0, 0.0, 0u8);
-    // Directions 0..16 of the ring, then the two ends of the principal axis.
+    // Directions of the ring, then the two ends of the principal axis (an elongated marker's
+    // shaft lies there).
     let mut dirs = [(0.0f64, 0.0f64); RING_DIRECTIONS + 2];
     for (k, d) in dirs.iter_mut().take(RING_DIRECTIONS).enumerate() {
         let ang = 2.0 * core::f64::consts::PI * k as f64 / RING_DIRECTIONS as f64;
@@ -246,14 +240,13 @@ pub fn measure(
     dirs[RING_DIRECTIONS + 1] = (-ux, -uy);
     let h = supports(own.clone(), &s, af, &dirs);
     let size = libm::sqrt(m.n as f64 * af);
-    // Directions of the ring, then the axis ends (an elongated marker's shaft lies there).
+    // The point and two beside it across each direction: a highlight streak along the shaft's
+    // middle must not hide the shaft.
+    let side = RING_SPREAD * size;
     let mut weights = [0u8; RING_DIRECTIONS + 2];
     for ((w, &(dx, dy)), &hk) in weights.iter_mut().zip(&dirs).zip(&h) {
         for off in RING_OFFSETS {
             let r = hk + 0.5 + off * size;
-            // The point and two beside it across the direction: a highlight streak along the
-            // shaft's middle must not hide the shaft.
-            let side = RING_SPREAD * size;
             let hit = [0.0, side, -side].iter().any(|&q| {
                 let (x, y) = to_view(r * dx - q * dy, r * dy + q * dx);
                 entry_like(rgb, x, y)

@@ -89,7 +89,6 @@ pub struct Tracker {
     cfg: TrackConfig,
     slots: [Option<Slot>; MAX_INSTRUMENTS],
     next_id: u32,
-    frame: u64,
     /// The camera's own motion: image shifts from frame to frame, and their sum (display units).
     shift: ShiftEstimator,
     pending_shift: [f32; 2],
@@ -114,7 +113,6 @@ impl Tracker {
             cfg,
             slots: [None; MAX_INSTRUMENTS],
             next_id: 1,
-            frame: 0,
             shift: ShiftEstimator::new(),
             pending_shift: [0.0; 2],
             total_shift: [0.0; 2],
@@ -149,7 +147,10 @@ impl Tracker {
         let mut out = TrackOutput::default();
         detect(&self.cfg, rgb, aspect, scratch, &mut out)?;
         let a = f32::from(aspect.get());
-        if let Some((dx, dy)) = self.shift.update(rgb) {
+        // Only the last-moved rule needs the camera's own motion.
+        if self.cfg.interest == InterestRule::LastMoved
+            && let Some((dx, dy)) = self.shift.update(rgb)
+        {
             self.pending_shift = [dx * a, dy];
         }
         self.centre = [
@@ -166,7 +167,6 @@ impl Tracker {
 
     /// Association and the instrument of interest, given `out.detections`.
     pub fn associate(&mut self, out: &mut TrackOutput, aspect: PixelAspect) {
-        self.frame += 1;
         let a = f32::from(aspect.get());
         self.aspect = a;
         self.total_shift[0] += self.pending_shift[0];
