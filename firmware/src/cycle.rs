@@ -74,8 +74,10 @@ pub struct ControllerConfig {
     /// Dense half-resolution disparity map (`max_disp` in half-resolution pixels).
     pub dense: StereoConfig,
     /// The dense map is computed in this many horizontal bands, one band per frame (1..=16),
-    /// so that every cycle does the same bounded share of the work; a band's values are at
-    /// most `dense_bands` frames old. The tip's own disparity is measured every frame.
+    /// so that every cycle does the same bounded share of the work. The frame's band is the
+    /// one at the tip's rows when the tip needs the dense map there and that band is older than
+    /// `max_frame_age_periods` (or was never computed, as on the first frame); otherwise the
+    /// band computed longest ago. The tip's own disparity is measured every frame.
     pub dense_bands: u8,
     /// Attractor integration; its bounds must be the eye and the tip's disparity range.
     pub explorer: ExplorerConfig,
@@ -402,6 +404,8 @@ pub struct Controller<'m, R: RngCore> {
     repeating: bool,
     /// Frame count when each dense band was last computed.
     band_frame: [u32; 16],
+    /// Whether this frame's one dense band has been computed (see [`Controller::dense_band`]).
+    band_done: bool,
     last_now_us: Option<u64>,
     /// The last accepted tip disparity, and a candidate new one with its agreeing frames.
     depth_accepted: Option<f32>,
@@ -506,6 +510,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
             last_frame_hash: None,
             repeating: false,
             band_frame: [0; 16],
+            band_done: false,
             last_now_us: None,
             depth_accepted: None,
             depth_candidate: None,
@@ -765,17 +770,20 @@ impl<'m, R: RngCore> Controller<'m, R> {
             return Some((mid, true));
         }
         let (hw, hh) = ((w / 2).max(1), (h / 2).max(1));
+        let band_rows = hh
+            .div_ceil(usize::from(self.config.dense_bands.max(1)))
+            .max(1);
+        // The frame's one band goes where the tip needs it when that band is stale: the tip
+        // then has a depth of this frame even on the first frame, and the other bands wait one
+        // frame (see `dense_band`).
+        if let Some(&(_, py)) = pixels.first() {
+            let band = (py / 2) / band_rows;
+            if !self.band_done && !self.band_fresh(band) {
+                self.dense_band(left_rgb, right_rgb, band);
+            }
+        }
         let map = self.mem.disparity.get(..hw * hh)?;
-        // A band of the dense map is fresh while it is no older than a frame may be.
-        let bands = usize::from(self.config.dense_bands.max(1));
-        let band_rows = hh.div_ceil(bands).max(1);
-        let max_age = self.config.safety.max_frame_age_periods;
-        let (frames, band_frame) = (self.frames, self.band_frame);
-        let fresh = |y: usize| {
-            band_frame
-                .get(y / band_rows)
-                .is_some_and(|&b| b != 0 && frames.wrapping_sub(b) <= max_age)
-        };
+        let fresh = |y: usize| self.band_fresh(y / band_rows);
         let depth_like = |x: usize, y: usize| -> Option<f32> {
             let v = *map.get(y * hw + x)?;
             (v != stereo::INVALID_DISPARITY).then_some(f32::from(v) / 16.0 * 2.0)
@@ -849,15 +857,46 @@ impl<'m, R: RngCore> Controller<'m, R> {
             .ok()
     }
 
-    fn prepare_stereo(&mut self, left: &Rgb8View<'_>, right: &Rgb8View<'_>) -> bool {
+    /// Whether dense band `band` is no older than a frame may be (never computed: not fresh).
+    fn band_fresh(&self, band: usize) -> bool {
+        let max_age = self.config.safety.max_frame_age_periods;
+        self.band_frame
+            .get(band)
+            .is_some_and(|&b| b != 0 && self.frames.wrapping_sub(b) <= max_age)
+    }
+
+    /// The band computed longest ago (never computed counts as oldest; ties: the first), so
+    /// that the bands not claimed by the tip take turns.
+    fn stalest_band(&self) -> usize {
+        let bands = usize::from(self.config.dense_bands.clamp(1, 16));
+        let frames = self.frames;
+        (0..bands)
+            .max_by_key(|&k| {
+                let b = self.band_frame.get(k).copied().unwrap_or(0);
+                let age = if b == 0 {
+                    u32::MAX
+                } else {
+                    frames.wrapping_sub(b)
+                };
+                (age, core::cmp::Reverse(k))
+            })
+            .unwrap_or(0)
+    }
+
+    /// Computes band `band` of the dense half-resolution map from this frame (its vertical
+    /// paths start afresh at its top; only its rows are converted to grey and halved). One band
+    /// a frame: the first call of a frame computes, later ones do nothing, so every cycle does
+    /// the same bounded share of the work. Returns whether the band was computed.
+    fn dense_band(&mut self, left: &Rgb8View<'_>, right: &Rgb8View<'_>, band: usize) -> bool {
+        if self.band_done {
+            return false;
+        }
+        self.band_done = true;
         let (w, h) = (self.config.eye_width, self.config.eye_height);
         let (hw, hh) = ((w / 2).max(1), (h / 2).max(1));
         let ok = (|| -> Option<()> {
-            // This frame's band of the dense map (its vertical paths start afresh at its top):
-            // only its rows are converted to grey and halved.
             let bands = usize::from(self.config.dense_bands.max(1));
             let band_rows = hh.div_ceil(bands);
-            let band = self.frames as usize % bands;
             let (y0, y1) = ((band * band_rows).min(hh), ((band + 1) * band_rows).min(hh));
             if y0 < y1 {
                 let (fy0, fy1) = (2 * y0, 2 * y1);
@@ -888,8 +927,8 @@ impl<'m, R: RngCore> Controller<'m, R> {
                 )
                 .ok()?;
                 if let Some(b) = self.band_frame.get_mut(band) {
-                    // The frame count after this frame is counted (never 0: "not yet").
-                    *b = self.frames.wrapping_add(1).max(1);
+                    // This frame's count (never 0: "not yet").
+                    *b = self.frames.max(1);
                 }
             }
             Some(())
@@ -1086,33 +1125,35 @@ impl<'m, R: RngCore> Controller<'m, R> {
                 }
                 Ok(None) => {
                     self.repeating = false;
-                    let (left, stereo_ok) = match f.views {
-                        FrameViews::Stereo { left, right } => {
-                            (left, self.prepare_stereo(&left, &right))
-                        }
+                    let left = match f.views {
+                        FrameViews::Stereo { left, .. } => left,
                         FrameViews::LeftDepth { left, .. } => {
                             external_depth = true;
-                            (left, true)
+                            left
                         }
                     };
                     new_frame = true;
                     self.frames = self.frames.saturating_add(1);
+                    self.band_done = false;
                     self.last_frame_us = Some(f.timestamp_us);
                     self.last_frame_id = Some(f.id);
                     if let Ok(t) =
                         self.tracker
                             .process(&left, self.config.pixel_aspect, self.mem.track)
                     {
-                        if stereo_ok {
-                            self.tip_searches.set(0);
-                            (tip, measured_fresh) = self
-                                .measure(&f, &t)
-                                .map_or((None, false), |(m, fresh)| (Some(m), fresh));
-                            if let FrameViews::Stereo { left, right } = f.views {
-                                self.pad_tip_work(&left, &right);
-                            }
+                        self.tip_searches.set(0);
+                        (tip, measured_fresh) = self
+                            .measure(&f, &t)
+                            .map_or((None, false), |(m, fresh)| (Some(m), fresh));
+                        if let FrameViews::Stereo { left, right } = f.views {
+                            self.pad_tip_work(&left, &right);
                         }
                         track_out = Some(t);
+                    }
+                    // The frame's dense band, unless the tip claimed it: the stalest one.
+                    if let FrameViews::Stereo { left, right } = f.views {
+                        let band = self.stalest_band();
+                        self.dense_band(&left, &right, band);
                     }
                 }
             }

@@ -422,6 +422,39 @@ fn classes_never_swap_and_capacity_is_reported() {
 }
 
 #[test]
+fn a_new_detection_replaces_the_track_unseen_for_longest_when_the_table_is_full() {
+    // A camera that swept past four positions leaves four coasting tracks; the instrument seen
+    // now, at a fifth place, must still be tracked (and the tracks seen now never given up).
+    let mut t = Tracker::new(TrackConfig::default()).unwrap();
+    let a = PixelAspect::SQUARE;
+    for k in 0..MAX_INSTRUMENTS {
+        let mut o = frame(&[det(0, 100.0 + 300.0 * k as f32, 100.0, 500)]);
+        t.associate(&mut o, a);
+    }
+    // Track 1 is unseen for 4 frames, track 4 for 1; track 4 is seen again now.
+    let mut o = frame(&[det(0, 1000.0, 100.0, 500), det(0, 500.0, 700.0, 500)]);
+    t.associate(&mut o, a);
+    assert!(!o.conditions.tracks_full);
+    let ids: Vec<u32> = o.instruments().iter().map(|i| i.id).collect();
+    assert_eq!(
+        ids,
+        [2, 3, 4, 5],
+        "track 1 (unseen longest) gave its slot to the new one"
+    );
+    let new = o.instruments().iter().find(|i| i.id == 5).unwrap();
+    assert_eq!((new.x, new.y, new.frames_since_seen), (500.0, 700.0, 0));
+    // With every track seen in this frame, a fifth detection is the one left out.
+    let dets: Vec<Detection> = (0..5)
+        .map(|k| det(0, 100.0 + 300.0 * k as f32, 1000.0, 600 - k))
+        .collect();
+    let mut t = Tracker::new(TrackConfig::default()).unwrap();
+    let mut o = frame(&dets);
+    t.associate(&mut o, a);
+    assert_eq!(o.n_instruments as usize, MAX_INSTRUMENTS);
+    assert!(o.conditions.tracks_full);
+}
+
+#[test]
 fn instrument_of_interest_rules() {
     let base = TrackConfig {
         n_classes: 2,

@@ -83,7 +83,9 @@ impl Slot {
 /// area and axis, `frames_since_seen = 0` and `confidence += gain` (capped at 1). An unmatched
 /// track keeps its last position, `frames_since_seen += 1`, `confidence *= decay`, and is dropped
 /// when `frames_since_seen > max_missed`. Unmatched detections, largest first, open new tracks
-/// with fresh ids in free slots (`confidence = gain`).
+/// with fresh ids in free slots (`confidence = gain`); with every slot taken, a new track
+/// replaces the track unseen for longest (never one seen in this frame), and only when every
+/// track was seen in this frame is the detection dropped (`tracks_full`).
 #[derive(Debug, Clone)]
 pub struct Tracker {
     cfg: TrackConfig,
@@ -248,7 +250,27 @@ impl Tracker {
             if det_done[di] {
                 continue;
             }
-            let Some(free) = self.slots.iter_mut().find(|s| s.is_none()) else {
+            // A free slot, else the track unseen for longest: a detection of this frame is
+            // worth more than a track coasting on an old position (a camera that swept past
+            // several positions would otherwise fill the table with tracks that are gone).
+            // Tracks seen in this frame are never given up.
+            let free = match self.slots.iter().position(Option::is_none) {
+                Some(k) => Some(k),
+                None => self
+                    .slots
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(k, s)| s.as_ref().map(|s| (k, s.inst)))
+                    .filter(|(_, i)| i.frames_since_seen > 0)
+                    .max_by(|(ka, a), (kb, b)| {
+                        a.frames_since_seen
+                            .cmp(&b.frames_since_seen)
+                            .then(b.confidence.total_cmp(&a.confidence))
+                            .then(kb.cmp(ka))
+                    })
+                    .map(|(k, _)| k),
+            };
+            let Some(free) = free.and_then(|k| self.slots.get_mut(k)) else {
                 out.conditions.tracks_full = true;
                 break;
             };
