@@ -2,7 +2,9 @@
 //! ground truth: re-renders every frame from the scope pose of a `--trace` CSV and reports,
 //! per frame that shows the tip and is missed (or tracked far from the truth), what the
 //! tracker saw. A development tool for the tracker; the closed-loop figures are in every
-//! run's JSON (`tip_tracked_pct`, `tip_precision_pct`, `tip_error_px`).
+//! run's JSON (`tip_tracked_pct`, `tip_precision_pct`, `tip_error_px`). With `DUMP_DIR` set,
+//! each missed frame's left image is written there as `miss-T.png` (T in ms); `EXPOSURE_MS`
+//! and `MARKER_GLOSS` override the camera's (as `run --marker-gloss` does).
 //!
 //! ```sh
 //! autoscope-hil run --scenario follow --seed 1 --trace /tmp/follow.csv
@@ -11,7 +13,9 @@
 
 use autoscope_firmware::image::Rgb8View;
 use autoscope_firmware::track::{PixelAspect, TrackScratch, Tracker};
-use autoscope_hil::camera::{ScopePose, StereoRenderer, marker_visibility, truth};
+use autoscope_hil::camera::{
+    Instrument, ScopePose, StereoRenderer, exposure_samples, marker_visibility, truth,
+};
 use autoscope_hil::controller::firmware_config;
 use autoscope_hil::scenario::{ScenarioConfig, TIP_PRECISE_PX};
 use autoscope_hil::surgeon::{ScenarioKind, SurgeonScript, TISSUE_Z};
@@ -25,7 +29,19 @@ fn main() {
     let kind = ScenarioKind::from_name(scenario).expect("scenario");
     let seed: u64 = seed.parse().expect("seed");
     let cfg = ScenarioConfig::new(kind, seed);
-    let cam = cfg.camera.clone();
+    let mut cam = cfg.camera.clone();
+    if let Some(e) = std::env::var("EXPOSURE_MS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        cam.exposure_ms = e;
+    }
+    if let Some(g) = std::env::var("MARKER_GLOSS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        cam.marker_gloss = g;
+    }
     let fw = firmware_config(&cfg);
     let min_px = fw.track.area_bounds(cam.width * cam.height).0;
     let aspect = if cam.pixel_aspect >= 1.5 {
@@ -46,7 +62,9 @@ fn main() {
         let pose: Vec<f64> = f[14..17].iter().map(|v| v.parse().expect("pose")).collect();
         let spose = ScopePose::from_joints(pose[0], pose[1], pose[2]);
         let st = script.at(t_ms * 1e-3);
-        renderer.render(&spose, &st.instruments, &mut l, &mut r);
+        let samples = exposure_samples(&cam, &spose, t_ms * 1e-3, |ts| script.at(ts).instruments);
+        let samples: Vec<&[Instrument]> = samples.iter().map(Vec::as_slice).collect();
+        renderer.render_exposure(&spose, &samples, &mut l, &mut r);
         let g = truth(&cam, &spose, &st.instruments)[st.of_interest];
         let view = Rgb8View::packed(&l, cam.width, cam.height).expect("view");
         let out = tracker.process(&view, aspect, &mut scratch).expect("track");
@@ -91,6 +109,18 @@ fn main() {
                 "t {t_ms:8.1} truth ({:6.1},{:6.1}) marker_px {:5} comps {:3}",
                 g.x, g.y, v.marker_px, out.n_components
             );
+            if let Some(dir) = std::env::var_os("DUMP_DIR") {
+                let path = std::path::Path::new(&dir).join(format!("miss-{t_ms:.0}.png"));
+                if let Ok(f) = std::fs::File::create(&path) {
+                    let mut e = png::Encoder::new(
+                        std::io::BufWriter::new(f),
+                        cam.width as u32,
+                        cam.height as u32,
+                    );
+                    e.set_color(png::ColorType::Rgb);
+                    let _ = e.write_header().map(|mut w| w.write_image_data(&l));
+                }
+            }
             if let Some((e, d)) = best {
                 print!(
                     "  best det err {e:5.1} tip ({:6.1},{:6.1}) area {} elong {:.2} len {:.1} scores {:?}",

@@ -102,6 +102,12 @@ pub struct CameraConfig {
     pub noise_sigma: f64,
     /// Distance at which the light gain is 1, mm.
     pub light_ref_mm: f64,
+    /// Shutter time, ms: a moving instrument is smeared over the path it takes while the
+    /// shutter is open (see [`StereoRenderer::render_exposure`]).
+    pub exposure_ms: f64,
+    /// Peak of the markers' specular highlight, 8-bit levels at gain 1, added to every channel
+    /// (0: matte markers, as coloured tape is; [`GLOSSY_MARKER`]: a glossy one).
+    pub marker_gloss: f64,
 }
 
 impl CameraConfig {
@@ -115,6 +121,10 @@ impl CameraConfig {
             baseline_mm: 4.0,
             noise_sigma: 2.0,
             light_ref_mm: 70.0,
+            // 1/125 s: the endoscope's light source at the working distance allows a short
+            // shutter (a longer one, up to the frame period, is a parameter away).
+            exposure_ms: 8.0,
+            marker_gloss: 0.0,
         }
     }
 
@@ -206,6 +216,15 @@ pub struct Instrument {
     /// Marker class.
     pub marker: MarkerClass,
 }
+
+/// A glossy marker's highlight peak ([`CameraConfig::marker_gloss`], `run --marker-gloss`):
+/// its streak over a marker seen side-on close up is 12 px wide on the 640 x 480 camera, twice
+/// what the tracker's closing bridges, and splits the marker in two.
+pub const GLOSSY_MARKER: f64 = 160.0;
+/// Sharpness of the marker's highlight (the power of the cosine of the angle around the axis
+/// from the light): at 32 with a peak of [`GLOSSY_MARKER`] the streak of a marker seen side-on
+/// fails the colour thresholds over about 0.45 of the marker's radius, 0.34 at 45 degrees.
+pub const MARKER_GLOSS_EXPONENT: i32 = 32;
 
 /// Length of the coloured marker at the distal end, mm (the pointed end included).
 pub const MARKER_LEN_MM: f64 = 10.0;
@@ -622,7 +641,7 @@ impl StereoRenderer {
             let b = dot(d, w) - du * wu;
             let c = dot(w, w) - wu * wu - r2;
             let shaft_len = len - TIP_CONE_MM;
-            let mut cand: Option<(f64, V3, f64)> = None; // t, normal, axial s
+            let mut cand: Option<(f64, V3, f64, V3)> = None; // t, normal, axial s, radial
             if a > 1e-12 {
                 let disc = b * b - a * c;
                 if disc >= 0.0 {
@@ -632,7 +651,7 @@ impl StereoRenderer {
                         if (0.0..=shaft_len).contains(&s) {
                             let p = add(o, scale(d, t));
                             let n = norm(sub(sub(p, ins.trocar), scale(u, s)));
-                            cand = Some((t, n, s));
+                            cand = Some((t, n, s, n));
                         }
                     }
                 }
@@ -657,7 +676,7 @@ impl StereoRenderer {
                 }
             }
             for t in roots {
-                if t.is_nan() || t <= 0.0 || cand.is_some_and(|(tc, _, _)| tc <= t) {
+                if t.is_nan() || t <= 0.0 || cand.is_some_and(|(tc, ..)| tc <= t) {
                     continue;
                 }
                 let v = add(wp, scale(d, t));
@@ -665,11 +684,13 @@ impl StereoRenderer {
                 if (0.0..=TIP_CONE_MM).contains(&h) {
                     let radial = norm(add(v, scale(u, h)));
                     let n = norm(add(scale(radial, ca), scale(u, sa)));
-                    cand = Some((t, n, len - h));
+                    cand = Some((t, n, len - h, radial));
                     break;
                 }
             }
-            let Some((t, n, s)) = cand else { continue };
+            let Some((t, n, s, radial)) = cand else {
+                continue;
+            };
             if best.as_ref().is_some_and(|h| h.t <= t) {
                 continue;
             }
@@ -679,7 +700,26 @@ impl StereoRenderer {
             let rgb = if on_marker {
                 let k = g * (0.75 + 0.25 * ndl);
                 let c = ins.marker.color();
-                [c[0] * k, c[1] * k, c[2] * k]
+                // A glossy marker: a white streak along the side that faces the coaxial light,
+                // desaturated and clipped where it is brightest (in the tracker's eyes, not the
+                // marker's colour). The streak follows the angle around the axis from the
+                // light's direction (a rough cylinder under a light of some size, not a mirror
+                // under a point), so an inclined marker shows it too, weaker by the sine of the
+                // inclination: a marker seen end-on shows little of its side.
+                let lu = dot(l, u);
+                let side = sub(l, scale(u, lu));
+                let sin_incl = dot(side, side).sqrt();
+                // On the pointed end the normal leans toward the tip: a marker pointing away
+                // from the lens shows a weaker streak on its cone than on its cylinder.
+                let lean = dot(n, l) - dot(radial, l);
+                let around = if sin_incl > 1e-6 {
+                    ((dot(radial, side) + lean) / sin_incl).max(0.0)
+                } else {
+                    0.0
+                };
+                let spec =
+                    around.powi(MARKER_GLOSS_EXPONENT) * self.cfg.marker_gloss * g * sin_incl;
+                [c[0] * k + spec, c[1] * k + spec, c[2] * k + spec]
             } else {
                 let k = g * (0.4 + 0.6 * ndl);
                 let spec = ndl.powi(30) * 120.0 * g;
@@ -699,10 +739,8 @@ impl StereoRenderer {
         best.map_or(([10.0, 5.0, 5.0], 0), |h| (h.rgb, h.marker_owner))
     }
 
-    /// Renders the left and right RGB8 images (packed, `width * height * 3` bytes each).
-    ///
-    /// Rows are shaded on up to [`RENDER_THREADS`] threads; each row's sensor noise comes from
-    /// its own stream (frame, eye, row), so the pixels do not depend on the thread count.
+    /// Renders the left and right RGB8 images (packed, `width * height * 3` bytes each) of a
+    /// still scene: [`render_exposure`](Self::render_exposure) with one sample.
     pub fn render(
         &mut self,
         pose: &ScopePose,
@@ -710,14 +748,41 @@ impl StereoRenderer {
         left: &mut Vec<u8>,
         right: &mut Vec<u8>,
     ) {
+        self.render_exposure(pose, &[instruments], left, right);
+    }
+
+    /// Renders one exposure: `samples` are the instruments at evenly spaced moments while the
+    /// shutter is open (see [`exposure_samples`]), and every pixel that any of them may cover is
+    /// the mean of its colour at each moment (the sensor integrates the light, then clips), so a
+    /// moving marker is smeared along its path and mixed with what lies behind it. The marker
+    /// owner map is that of the middle sample (the frame's own moment, where the truth is).
+    /// Other pixels are shaded once.
+    ///
+    /// Rows are shaded on up to [`RENDER_THREADS`] threads; each row's sensor noise comes from
+    /// its own stream (frame, eye, row), so the pixels do not depend on the thread count.
+    pub fn render_exposure(
+        &mut self,
+        pose: &ScopePose,
+        samples: &[&[Instrument]],
+        left: &mut Vec<u8>,
+        right: &mut Vec<u8>,
+    ) {
         let (w, h) = (self.cfg.width, self.cfg.height);
         let half_b = self.cfg.baseline_mm / 2.0;
-        let mut geoms: Vec<InstrumentGeom> = instruments
+        let mut sets: Vec<Vec<InstrumentGeom>> = samples
             .iter()
-            .enumerate()
-            .filter_map(|(k, ins)| InstrumentGeom::new(k, ins))
+            .map(|instruments| {
+                instruments
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(k, ins)| InstrumentGeom::new(k, ins))
+                    .collect()
+            })
             .collect();
-        for g in &mut geoms {
+        if sets.is_empty() {
+            sets.push(Vec::new());
+        }
+        for g in sets.iter_mut().flatten() {
             g.boxes = [
                 g.image_box(&self.cfg, pose, -half_b),
                 g.image_box(&self.cfg, pose, half_b),
@@ -748,7 +813,7 @@ impl StereoRenderer {
                     .zip(own.chunks_mut(rows_per * w))
                     .enumerate()
                 {
-                    let geoms = &geoms;
+                    let sets = &sets;
                     sc.spawn(move || {
                         for (r, (row, own_row)) in chunk
                             .chunks_mut(w * 3)
@@ -756,7 +821,7 @@ impl StereoRenderer {
                             .enumerate()
                         {
                             let j = part * rows_per + r;
-                            this.render_row(pose, geoms, eye, j, frame_seed, (row, own_row));
+                            this.render_row(pose, sets, eye, j, frame_seed, (row, own_row));
                         }
                     });
                 }
@@ -774,7 +839,7 @@ impl StereoRenderer {
     fn render_row(
         &self,
         pose: &ScopePose,
-        geoms: &[InstrumentGeom],
+        sets: &[Vec<InstrumentGeom>],
         eye: f64,
         j: usize,
         frame_seed: u64,
@@ -789,10 +854,30 @@ impl StereoRenderer {
         let row = add(pose.z, scale(pose.y, dy));
         let stream = ((j as u64) << 1) | u64::from(eye > 0.0);
         let mut noise = SplitMix64::derive(frame_seed, stream);
+        let e = usize::from(eye > 0.0);
+        let middle = sets.len() / 2;
+        let still: &[InstrumentGeom] = sets.get(middle).map_or(&[], Vec::as_slice);
+        let inv_n = 1.0 / sets.len().max(1) as f64;
         for (i, (px, own)) in out.chunks_exact_mut(3).zip(owner.iter_mut()).enumerate() {
             let dx = (i as f64 - cx) / f;
             let d = add(row, scale(pose.x, dx));
-            let (rgb, marker_owner) = self.shade_ray(o, d, geoms, (usize::from(eye > 0.0), i, j));
+            let moving = sets.len() > 1 && sets.iter().flatten().any(|g| g.covers(e, i, j));
+            let (rgb, marker_owner) = if moving {
+                let mut sum = [0.0; 3];
+                let mut marker_owner = 0;
+                for (k, set) in sets.iter().enumerate() {
+                    let (c, m) = self.shade_ray(o, d, set, (e, i, j));
+                    for (s, c) in sum.iter_mut().zip(c) {
+                        *s += c;
+                    }
+                    if k == middle {
+                        marker_owner = m;
+                    }
+                }
+                (sum.map(|s| s * inv_n), marker_owner)
+            } else {
+                self.shade_ray(o, d, still, (e, i, j))
+            };
             *own = marker_owner;
             let r = noise.next_raw().to_le_bytes();
             for k in 0..3 {
@@ -801,6 +886,58 @@ impl StereoRenderer {
             }
         }
     }
+}
+
+/// Sub-exposure samples: at most this many moments per exposure.
+pub const MAX_EXPOSURE_SAMPLES: usize = 9;
+/// A tip that would cross more than this many display pixels while the shutter is open has
+/// jumped (a scripted teleport, faster than any hand), not moved: the frame is rendered sharp.
+pub const MAX_BLUR_PX: f64 = 48.0;
+
+/// The instruments at the moments of one exposure centred on `t_s` (seconds), for
+/// [`StereoRenderer::render_exposure`]: `scene_at(t)` gives the instruments at time `t`. As many
+/// moments (odd, so the middle one is `t_s` itself, at most [`MAX_EXPOSURE_SAMPLES`]) as keep
+/// each step of the fastest tip's image path within about a pixel; one (a sharp frame) when no
+/// tip moves by half a pixel, when a tip jumps by more than [`MAX_BLUR_PX`], or when the
+/// instruments change in number.
+pub fn exposure_samples(
+    cam: &CameraConfig,
+    pose: &ScopePose,
+    t_s: f64,
+    scene_at: impl Fn(f64) -> Vec<Instrument>,
+) -> Vec<Vec<Instrument>> {
+    let half = cam.exposure_ms * 0.5e-3;
+    let now = scene_at(t_s);
+    if half <= 0.0 || !half.is_finite() {
+        return vec![now];
+    }
+    let (open, close) = (scene_at(t_s - half), scene_at(t_s + half));
+    if open.len() != now.len() || close.len() != now.len() {
+        return vec![now];
+    }
+    let image = |p: V3| {
+        cam.project(pose.to_camera(p))
+            .map(|(x, y, _)| (x * cam.pixel_aspect, y))
+    };
+    let mut path_px: f64 = 0.0;
+    for (a, b) in open.iter().zip(&close) {
+        if let (Some(p), Some(q)) = (image(a.tip), image(b.tip)) {
+            path_px = path_px.max((q.0 - p.0).hypot(q.1 - p.1));
+        }
+    }
+    if !(0.5..=MAX_BLUR_PX).contains(&path_px) {
+        return vec![now];
+    }
+    let n = (2 * (path_px / 2.0).ceil() as usize + 1).clamp(3, MAX_EXPOSURE_SAMPLES);
+    (0..n)
+        .map(|k| {
+            if k == n / 2 {
+                now.clone()
+            } else {
+                scene_at(t_s + half * (2.0 * k as f64 / (n - 1) as f64 - 1.0))
+            }
+        })
+        .collect()
 }
 
 /// Most threads [`StereoRenderer::render`] uses.

@@ -94,6 +94,10 @@ enum Cmd {
         /// Run the robot, sensor and console links over real pty serial ports.
         #[arg(long)]
         pty: bool,
+        /// Peak of the markers' specular highlight, 8-bit levels (0: matte, the default; 160:
+        /// a glossy marker whose streak can split it, docs/hil.md), 0..=255.
+        #[arg(long, default_value_t = 0.0, value_parser = parse_gloss)]
+        marker_gloss: f64,
         /// Print the scores as one JSON object.
         #[arg(long)]
         json: bool,
@@ -291,6 +295,7 @@ fn main() -> ExitCode {
             robot_watchdog,
             faults_on_motion,
             pty,
+            marker_gloss,
             json,
             trace,
         } => {
@@ -309,6 +314,7 @@ fn main() -> ExitCode {
             }
             cfg.robot.watchdog = robot_watchdog == OnOff::On;
             cfg.faults_on_motion = faults_on_motion;
+            cfg.camera.marker_gloss = marker_gloss;
             let out = match run_one(&cfg, None) {
                 Ok(o) => o,
                 Err(e) => return fail(e),
@@ -473,4 +479,16 @@ fn demo(seconds: f64, seed: u64, out: &std::path::Path) -> ExitCode {
     print_metrics(&refs);
     println!("wrote snapshots and plots to {}", out.display());
     ExitCode::SUCCESS
+}
+
+/// `--marker-gloss`: a level in 0..=255.
+fn parse_gloss(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .parse()
+        .map_err(|_| format!("`{s}` is not a number (0..=255)"))?;
+    if (0.0..=255.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("{v} is outside 0..=255"))
+    }
 }

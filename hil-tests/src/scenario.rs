@@ -14,7 +14,7 @@ use autoscope_protocol::console::{ConsoleCommand, ControllerMessage, SupervisorS
 use autoscope_protocol::robot::{Command, LimitFlags, Limits, Reply, RobotFaults};
 use autoscope_protocol::{CONTROL_LINK_ENCODED_LEN, FrameDecoder, MAX_WIRE_LEN, Message, encode};
 
-use crate::camera::{CameraConfig, InstrumentTruth, ScopePose, StereoRenderer, truth};
+use crate::camera::{CameraConfig, Instrument, InstrumentTruth, ScopePose, StereoRenderer, truth};
 use crate::faults::{ByteInjector, FaultSpec, FaultSpecError, RobotFaultKind};
 use crate::link::{Channel, LinkError, Transport};
 use crate::rng::SplitMix64;
@@ -938,17 +938,22 @@ pub fn run(
         if t >= next_frame {
             frames += 1;
             next_frame = (((f64::from(frames) * period) / 1000.0).ceil() * 1000.0) as u64;
-            let mut state = script.at(t as f64 * 1e-6);
             // A marker jump: the instrument of interest is elsewhere from then on (its old
             // marker vanishes, a same-coloured one appears about a third of the view away).
             let jumps = f.jumps_by(t);
-            if jumps > 0
-                && let Some(inst) = state.instruments.get_mut(state.of_interest)
-            {
-                let side = if jumps % 2 == 1 { -1.0 } else { 1.0 };
-                inst.tip[0] += side * JUMP_MM;
-                inst.tip[1] -= side * 0.5 * JUMP_MM;
-            }
+            let scene_at = |ts: f64| {
+                let mut state = script.at(ts);
+                if jumps > 0
+                    && let Some(inst) = state.instruments.get_mut(state.of_interest)
+                {
+                    let side = if jumps % 2 == 1 { -1.0 } else { 1.0 };
+                    inst.tip[0] += side * JUMP_MM;
+                    inst.tip[1] -= side * 0.5 * JUMP_MM;
+                }
+                state
+            };
+            let t_s = t as f64 * 1e-6;
+            let state = scene_at(t_s);
             let pose = robot.pose();
             let spose = ScopePose::from_joints(pose[0], pose[1], pose[2]);
             let truths = truth(cam, &spose, &state.instruments);
@@ -973,7 +978,11 @@ pub fn run(
                     // The same pixels as the last frame, with a new id and timestamp.
                     frozen_frames += 1;
                 } else {
-                    renderer.render(&spose, &state.instruments, &mut fr.left, &mut fr.right);
+                    let samples = crate::camera::exposure_samples(cam, &spose, t_s, |ts| {
+                        scene_at(ts).instruments
+                    });
+                    let samples: Vec<&[Instrument]> = samples.iter().map(Vec::as_slice).collect();
+                    renderer.render_exposure(&spose, &samples, &mut fr.left, &mut fr.right);
                 }
                 last_frame = Some(fr);
             }
