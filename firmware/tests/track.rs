@@ -421,6 +421,48 @@ fn classes_never_swap_and_capacity_is_reported() {
     assert!(o.conditions.tracks_full);
 }
 
+/// Paints a streak `half_width` px either side of instrument 0's axis over its whole marker
+/// band, distal edge included, in colour `rgb` (FHD canvas = frame pixels).
+fn paint_streak(img: &mut [u8], w: usize, inst: &Instrument, half_width: f64, rgb: [u8; 3]) {
+    let u = inst.dir();
+    let d = inst.marker_distal();
+    for (k, px) in img.chunks_exact_mut(3).enumerate() {
+        let (x, y) = ((k % w) as f64 - d.0, (k / w) as f64 - d.1);
+        let along = x * u.0 + y * u.1;
+        let across = -x * u.1 + y * u.0;
+        if across.abs() <= half_width && (-inst.band_len - 4.0..=2.0).contains(&along) {
+            px.copy_from_slice(&rgb);
+        }
+    }
+}
+
+#[test]
+fn a_marker_split_by_a_white_highlight_is_one_marker_with_its_tip() {
+    // A streak 18 px wide (0.7 of the radius, three times what the closing bridges) over the
+    // whole band, its distal edge included: two slivers, each with a "tip" 6-9 px beside the
+    // true one unless they are joined and the streak filled in.
+    let spec = FrameSpec::FHD;
+    let inst = INSTRUMENTS[0];
+    let scene = Scene::new(21, &[inst]);
+    let truth = scene.truth(&spec)[0];
+    let mut scratch = Box::new(TrackScratch::new());
+    let mut img = scene.render(&spec);
+    paint_streak(&mut img, spec.w, &inst, 9.0, [252, 254, 250]);
+    let view = Rgb8View::packed(&img, spec.w, spec.h).unwrap();
+    let out = track(&view, 1, &mut scratch);
+    assert_eq!(out.n_detections, 1, "{:?}", out.detections());
+    let d = out.detections()[0];
+    let err = (f64::from(d.tip[0]) - truth.0).hypot(f64::from(d.tip[1]) - truth.1);
+    assert!(err <= 2.5, "tip {:?} is {err:.2} px from {truth:?}", d.tip);
+    // The same gap in the shaft's dark grey (another instrument across the marker, a shadow)
+    // is not a highlight: two slivers stay two.
+    let mut img = scene.render(&spec);
+    paint_streak(&mut img, spec.w, &inst, 9.0, [45, 45, 50]);
+    let view = Rgb8View::packed(&img, spec.w, spec.h).unwrap();
+    let out = track(&view, 1, &mut scratch);
+    assert_eq!(out.n_detections, 2, "{:?}", out.detections());
+}
+
 #[test]
 fn a_new_detection_replaces_the_track_unseen_for_longest_when_the_table_is_full() {
     // A camera that swept past four positions leaves four coasting tracks; the instrument seen

@@ -5,7 +5,9 @@
 //!    [`BitMask`] (64 pixels a word);
 //! 2. [`morph::close`]: `dilations` then `erosions` with the 3x3 square, OpenCV's border rule;
 //! 3. [`Labeler`]: 8-connected components by runs with union-find, exact integer moments;
-//! 4. [`tip::measure`]: principal axis, elongation, the shaft side and the tip of each of the
+//! 4. [`highlight`]: components of one class that a specular streak split are joined, with
+//!    the streak filled in;
+//! 5. [`tip::measure`]: principal axis, elongation, the shaft side and the tip of each of the
 //!    (at most [`MAX_DETECTIONS`] largest) components whose area is in bounds;
 //!
 //! then the detections of all classes are associated with up to [`MAX_INSTRUMENTS`] tracks that
@@ -21,6 +23,7 @@
 pub mod binarize;
 pub mod config;
 pub mod egomotion;
+pub mod highlight;
 pub mod label;
 pub mod mask;
 pub mod morph;
@@ -118,15 +121,24 @@ impl fmt::Display for TrackError {
     }
 }
 
-/// Scratch memory of one frame (about 1.1 MB): two full-size masks and the labeller. Hold it in
+/// Scratch memory of one frame (about 1.1 MB): two full-size masks, the labeller and the runs of
+/// a joined marker. Hold it in
 /// a long-lived struct (or a `static`); it carries no state between frames.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct TrackScratch {
     /// The mask of the last class processed, after the closing.
     pub mask: BitMask,
     /// The labeller (its components are those of the last class processed).
     pub labeler: Labeler,
     tmp: BitMask,
+    /// The runs of a marker joined across a highlight (see [`highlight::fill`]).
+    joined: [label::LabeledRun; highlight::MAX_JOINED_RUNS],
+}
+
+impl Default for TrackScratch {
+    fn default() -> Self {
+        Self::new()
+    }
 }
 
 impl TrackScratch {
@@ -136,6 +148,12 @@ impl TrackScratch {
             mask: BitMask::new(),
             labeler: Labeler::new(),
             tmp: BitMask::new(),
+            joined: [label::LabeledRun {
+                y: 0,
+                x0: 0,
+                x1: 0,
+                component: 0,
+            }; highlight::MAX_JOINED_RUNS],
         }
     }
 
@@ -215,7 +233,7 @@ pub(crate) fn push_detection(out: &mut TrackOutput, d: Detection) {
     }
 }
 
-/// Detects the components of every class in `rgb` (steps 1-4) into `out.detections`, sorted by
+/// Detects the components of every class in `rgb` (steps 1-5) into `out.detections`, sorted by
 /// area (largest first), then by position.
 pub fn detect(
     cfg: &TrackConfig,
@@ -238,11 +256,14 @@ pub fn detect(
         out.conditions.labels_exhausted |= lc.labels_exhausted;
         out.conditions.runs_exhausted |= lc.runs_exhausted;
         out.n_runs = out.n_runs.saturating_add(scratch.labeler.runs as u32);
-        // The largest MAX_DETECTIONS components in bounds are measured (bounded work).
+        // The largest MAX_DETECTIONS components in bounds, or large enough to be a marker's
+        // part, are candidates (bounded work); parts one highlight split are joined, and the
+        // joined components in bounds are measured.
+        let fragment_min = min_area / 4;
         let mut kept = heapless::Vec::<(u16, Moments), MAX_DETECTIONS>::new();
         for (id, m) in scratch.labeler.components_labeled() {
             out.n_components = out.n_components.saturating_add(1);
-            if m.n < u64::from(min_area) || m.n > u64::from(max_area) {
+            if m.n < u64::from(fragment_min) || m.n > u64::from(max_area) {
                 continue;
             }
             if kept.push((id, *m)).is_err() {
@@ -254,17 +275,74 @@ pub fn detect(
                 }
             }
         }
+        // group[i]: the first candidate of i's group (candidates joined pairwise, in order).
+        let mut group = [0usize; MAX_DETECTIONS];
+        for (i, g) in group.iter_mut().enumerate() {
+            *g = i;
+        }
+        let af = f64::from(aspect.get());
+        for i in 0..kept.len() {
+            for j in i + 1..kept.len() {
+                if group[j] != group[i]
+                    && highlight::bridged(&scratch.mask, rgb, class, af, &kept[i].1, &kept[j].1)
+                {
+                    let (from, to) = (group[j], group[i]);
+                    for g in group.iter_mut() {
+                        if *g == from {
+                            *g = to;
+                        }
+                    }
+                }
+            }
+        }
         let runs = scratch.labeler.labeled_runs();
-        for (id, m) in &kept {
-            let d = tip::measure(
-                m,
-                *id,
-                runs,
-                ci as u8,
-                aspect.get(),
-                cfg.min_elongation,
-                rgb,
-            );
+        for lead in 0..kept.len() {
+            if group[lead] != lead {
+                continue;
+            }
+            let mut ids = heapless::Vec::<u16, MAX_DETECTIONS>::new();
+            let mut m = Moments::default();
+            for (k, (id, mk)) in kept.iter().enumerate() {
+                if group[k] == lead {
+                    let _ = ids.push(*id);
+                    m.merge(mk);
+                }
+            }
+            if m.n < u64::from(min_area) || m.n > u64::from(max_area) {
+                continue;
+            }
+            let joined = if ids.len() > 1 {
+                highlight::fill(
+                    &mut scratch.tmp,
+                    (runs, &ids, &m),
+                    rgb,
+                    class,
+                    af,
+                    &mut scratch.joined,
+                )
+            } else {
+                None
+            };
+            let d = match joined {
+                Some((jm, n)) => tip::measure(
+                    &jm,
+                    &[0],
+                    scratch.joined.get(..n).unwrap_or(&[]),
+                    ci as u8,
+                    aspect.get(),
+                    cfg.min_elongation,
+                    rgb,
+                ),
+                None => tip::measure(
+                    &m,
+                    &ids,
+                    runs,
+                    ci as u8,
+                    aspect.get(),
+                    cfg.min_elongation,
+                    rgb,
+                ),
+            };
             if let Some(d) = d {
                 push_detection(out, d);
             }

@@ -98,7 +98,7 @@ fn border_distance(rgb: &Rgb8View<'_>, x: f64, y: f64, a: f64) -> f64 {
 }
 
 /// Directions of the support and ring test, evenly spaced over the full turn.
-pub const RING_DIRECTIONS: usize = 16;
+pub const RING_DIRECTIONS: usize = 32;
 /// Distances beyond the component's edge at which the ring test samples, in units of the
 /// component's size `sqrt(area)` (display pixels): far enough to pass a thin dark ring between a
 /// marker and the jaws, near enough to stay on the shaft.
@@ -121,10 +121,10 @@ pub const MIN_SHAFT_SAMPLES: u8 = 4;
 /// The tip is the mean of the pixels within this distance of the distal extreme, display px.
 pub const TIP_BAND: f64 = 1.5;
 
-/// The runs of `component` among `runs` (sorted by row), restricted to its rows.
+/// The runs of `components` among `runs` (sorted by row), restricted to their rows.
 fn component_runs<'a>(
     runs: &'a [LabeledRun],
-    component: u16,
+    components: &'a [u16],
     m: &Moments,
 ) -> impl Iterator<Item = &'a LabeledRun> + Clone + 'a {
     let lo = runs.partition_point(|r| r.y < m.y_min);
@@ -132,7 +132,7 @@ fn component_runs<'a>(
     runs.get(lo..hi)
         .unwrap_or(&[])
         .iter()
-        .filter(move |r| r.component == component)
+        .filter(move |r| components.contains(&r.component))
 }
 
 /// The largest projections of the component's pixel centres onto each of `dirs` (display
@@ -187,7 +187,8 @@ fn mean_beyond<'a>(
     (n > 0.0).then(|| (sx / n, sy / n))
 }
 
-/// Measures component `component` (moments `m`, runs among `runs`) of class `class`; `None`
+/// Measures the marker made of `components` (one, or the parts a highlight split, see
+/// [`super::highlight`]; moments `m` of them all, runs among `runs`) of class `class`; `None`
 /// when it fails the elongation filter (area is filtered by the caller). `a` is the pixel
 /// aspect.
 ///
@@ -203,7 +204,7 @@ fn mean_beyond<'a>(
 /// corner).
 pub fn measure(
     m: &Moments,
-    component: u16,
+    components: &[u16],
     runs: &[LabeledRun],
     class: u8,
     a: u8,
@@ -224,7 +225,7 @@ pub fn measure(
     if elongation.is_nan() {
         return None;
     }
-    let own = component_runs(runs, component, m);
+    let own = component_runs(runs, components, m);
     // The ring test: shaft evidence around the component.
     let to_view = |px: f64, py: f64| (s.cx + px / af, s.cy + py);
     let (mut shaft_x, mut shaft_y, mut samples) = (0.0, 0.0, 0u8);
@@ -244,7 +245,7 @@ pub fn measure(
     // middle must not hide the shaft.
     let side = RING_SPREAD * size;
     let mut weights = [0u8; RING_DIRECTIONS + 2];
-    for ((w, &(dx, dy)), &hk) in weights.iter_mut().zip(&dirs).zip(&h) {
+    for (k, ((w, &(dx, dy)), &hk)) in weights.iter_mut().zip(&dirs).zip(&h).enumerate() {
         for off in RING_OFFSETS {
             let r = hk + 0.5 + off * size;
             let hit = [0.0, side, -side].iter().any(|&q| {
@@ -253,17 +254,28 @@ pub fn measure(
             });
             *w += u8::from(hit);
         }
-        shaft_x += f64::from(*w) * dx;
-        shaft_y += f64::from(*w) * dy;
+        // The axis ends' samples weigh in only where there is an axis: a marker seen end-on
+        // has an arbitrary principal axis, and its samples would pull the shaft side toward it.
+        if k < RING_DIRECTIONS || elongation >= AXIS_ELONGATION {
+            shaft_x += f64::from(*w) * dx;
+            shaft_y += f64::from(*w) * dy;
+        }
         samples = samples.saturating_add(*w);
     }
     if elongation < f64::from(min_elongation) && samples < MIN_SHAFT_SAMPLES {
         return None;
     }
     let evidence = libm::sqrt(shaft_x * shaft_x + shaft_y * shaft_y);
+    // A component cut by the image border has a principal axis of its cut shape, not of the
+    // instrument (a pointed end entering from the border is a triangle standing on the border):
+    // the shaft side alone gives its direction.
+    let cut = m.x_min == 0
+        || m.y_min == 0
+        || usize::from(m.x_max) + 1 >= rgb.width()
+        || usize::from(m.y_max) + 1 >= rgb.height();
     let v = if evidence >= MIN_SHAFT_EVIDENCE {
         let v0 = (-shaft_x / evidence, -shaft_y / evidence);
-        if elongation >= AXIS_ELONGATION {
+        if elongation >= AXIS_ELONGATION && !cut {
             if ux * v0.0 + uy * v0.1 >= 0.0 {
                 (ux, uy)
             } else {
