@@ -7,9 +7,8 @@
 //! each with a "tip" beside the true one. Two components of one class are one marker split by a
 //! highlight when the straight line between their centroids leaves the mask only on pixels of
 //! the marker's colour whitened ([`whitened`]) and for at most [`MAX_GAP_FRACTION`] of their
-//! joint size. The caller then measures
-//! them as one component, with the highlight between them filled in ([`fill`]): the tip rule
-//! then sees the whole marker. Dark gaps (the other
+//! joint size. The caller then measures them as one component, with the highlight between them
+//! filled in ([`fill`]): the tip rule then sees the whole marker. Dark gaps (the other
 //! instrument's shaft across the marker, tissue shadow) never merge, and neither do components
 //! far apart.
 //!
@@ -155,7 +154,7 @@ fn fill_line(
     }
 }
 
-/// The marker made of `components` (their runs among `runs`, joint moments `m`: the `parts`) with the
+/// The marker made of `components` (their runs among `runs`, joint moments `m`) with the
 /// highlight between them filled in: their pixels painted into `canvas` (cleared first), the
 /// whitened stretches between them along rows, then along columns, filled where at most
 /// `MAX_GAP_FRACTION * sqrt(area)` long, and the result's runs written to `out` (component 0).
