@@ -130,6 +130,7 @@ fn fill_line(
     max_gap: usize,
     at: impl Fn(usize) -> (usize, usize),
 ) {
+    let key = key_channel(class);
     let mut last_set: Option<usize> = None;
     for k in 0..len {
         let (x, y) = at(k);
@@ -141,8 +142,7 @@ fn fill_line(
             && k - p - 1 <= max_gap
             && (p + 1..k).all(|q| {
                 let (qx, qy) = at(q);
-                rgb.pixel(qx, qy)
-                    .is_some_and(|px| whitened(class, key_channel(class), px))
+                rgb.pixel(qx, qy).is_some_and(|px| whitened(class, key, px))
             })
         {
             for q in p + 1..k {
