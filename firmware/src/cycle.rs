@@ -49,8 +49,13 @@ const HASHED_ROWS: usize = 8;
 pub enum ViewMode {
     /// The research's attractor selection model.
     Attractor,
-    /// The "teach by showing" baseline: a fixed desired tip position `(x, y, d)`.
+    /// A fixed desired tip position `(x, y, d)` (the image-centre baseline, or a target set
+    /// by [`Controller::set_fixed_target`]).
     Fixed([f32; 3]),
+    /// "Teach by showing", the prior art: the desired view is the tip's position `(x, y, d)`
+    /// in the first consistent frame with a fresh depth after the controller is armed, then
+    /// held until it is disarmed (re-arming teaches again).
+    Teach,
 }
 
 /// Points along the tracked marker where the tip's disparity is measured.
@@ -358,7 +363,7 @@ pub enum Param {
     MinSpeed = 3,
     /// 4: maximum move speed, per mille (min speed..=1000).
     MaxSpeed = 4,
-    /// 5: view mode, 0 attractor, 1 fixed target (only while disarmed).
+    /// 5: view mode, 0 attractor, 1 fixed target, 2 teach by showing (only while disarmed).
     Mode = 5,
     /// 6: consecutive consistent frames to resume tracking (1..=60, only while disarmed).
     ResumeFrames = 6,
@@ -415,6 +420,8 @@ pub struct Controller<'m, R: RngCore> {
     events_dropped: u32,
     last_tip: Option<TipMeasure>,
     last_consistent: bool,
+    /// The view taught in [`ViewMode::Teach`] since the last arming.
+    taught: Option<[f32; 3]>,
     pending_sensor: Option<PostureSample>,
     sensor_seen: bool,
     sensor_stale_reported: bool,
@@ -487,7 +494,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
         let potential = Potential::new(&c.wells).map_err(ConfigError::Attractor)?;
         let start = match c.mode {
             ViewMode::Fixed(t) => t,
-            ViewMode::Attractor => c.centre_target(),
+            ViewMode::Attractor | ViewMode::Teach => c.centre_target(),
         };
         let explorer = Explorer::new(c.explorer, start).map_err(ConfigError::Attractor)?;
         let activity = ActivityEstimator::new(c.activity).map_err(ConfigError::Activity)?;
@@ -519,12 +526,27 @@ impl<'m, R: RngCore> Controller<'m, R> {
             events_dropped: 0,
             last_tip: None,
             last_consistent: false,
+            taught: None,
             pending_sensor: None,
             sensor_seen: false,
             sensor_stale_reported: false,
             last_flags: TelemetryFlags::empty(),
             last_track: None,
         })
+    }
+
+    /// Switches to [`ViewMode::Fixed`] at `target` `(x, y, d)`, at any time (an operator or a
+    /// supervising program aiming the view). Refused, changing nothing, unless every component
+    /// is finite and inside the explorer's bounds.
+    pub fn set_fixed_target(&mut self, target: [f32; 3]) -> Result<(), RangeError> {
+        let b = self.config.explorer.bounds;
+        let upper = [b.width - 1.0, b.height - 1.0, b.max_disp];
+        const KEYS: [&str; 3] = ["target.x", "target.y", "target.d"];
+        for ((&v, &max), key) in target.iter().zip(upper.iter()).zip(KEYS) {
+            crate::control::check_range(key, v.into(), 0.0, max.into())?;
+        }
+        self.config.mode = ViewMode::Fixed(target);
+        Ok(())
     }
 
     /// The configuration in use.
@@ -997,7 +1019,11 @@ impl<'m, R: RngCore> Controller<'m, R> {
             Param::DeadBandDisp => (c.control.dead_band_disp * 16.0) as i32,
             Param::MinSpeed => c.control.min_speed.into(),
             Param::MaxSpeed => c.control.max_speed.into(),
-            Param::Mode => i32::from(matches!(c.mode, ViewMode::Fixed(_))),
+            Param::Mode => match c.mode {
+                ViewMode::Attractor => 0,
+                ViewMode::Fixed(_) => 1,
+                ViewMode::Teach => 2,
+            },
             Param::ResumeFrames => c.safety.resume_frames as i32,
             Param::MaxMoveMs => (c.safety.max_move_us / 1000) as i32,
         })
@@ -1021,6 +1047,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
                 self.config.mode = match value {
                     0 => ViewMode::Attractor,
                     1 => ViewMode::Fixed(self.config.centre_target()),
+                    2 => ViewMode::Teach,
                     _ => return Err(RefuseReason::OutOfRange),
                 };
                 return Ok(());
@@ -1228,6 +1255,28 @@ impl<'m, R: RngCore> Controller<'m, R> {
                     .step(&self.potential, activity.activity, &mut self.rng)
             }
             ViewMode::Attractor => self.explorer.state(),
+            ViewMode::Teach => {
+                let armed = matches!(
+                    self.supervisor.state(),
+                    SupervisorState::ArmedIdle
+                        | SupervisorState::Tracking
+                        | SupervisorState::Holding
+                );
+                if !armed {
+                    self.taught = None;
+                } else if self.taught.is_none()
+                    && new_frame
+                    && consistent
+                    && self.depth_fresh
+                    && let Some(p) = tip_xyz
+                {
+                    self.taught = Some(p);
+                }
+                // Until a view is taught the tip is where it should be: no motion.
+                self.taught
+                    .or(tip_xyz)
+                    .unwrap_or_else(|| self.explorer.state())
+            }
         };
 
         // Command selection, then the supervisor.
@@ -1285,7 +1334,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
         flags.set(TelemetryFlags::EXTERNAL_DEPTH, external_depth);
         flags.set(
             TelemetryFlags::BASELINE,
-            matches!(self.config.mode, ViewMode::Fixed(_)),
+            !matches!(self.config.mode, ViewMode::Attractor),
         );
         let capacity = self.last_track.is_some_and(|t| {
             let c = t.conditions;

@@ -81,6 +81,7 @@ fn converges_to_the_nearest_attractor_and_stays() {
         sigma: [0.02, 0.02, 0.005],
         max_step: 10.0,
         bounds: Bounds::DEFAULT_EYE,
+        margin: 0.0,
     };
     cfg.check_stability(&p).unwrap();
     // Start points up to about 1.8 widths from a well, nearer to it (in width units).
@@ -150,6 +151,7 @@ fn activity_zero_diffuses_with_variance_sigma2_t() {
             height: 16384.0,
             max_disp: 4096.0,
         },
+        margin: 0.0,
     };
     let x0 = [8192.0f32, 8192.0, 2048.0];
     let checkpoints = [5usize, 25, 100];
@@ -246,6 +248,7 @@ fn boltzmann_1d<const F: usize>(activity: f32, seed: u64, factors: [f64; F]) -> 
             height: 100.0,
             max_disp: 64.0,
         },
+        margin: 0.0,
     };
     // Decorrelated samples: 1024 sub-steps (about 20 relaxation times of the deeper well at
     // activity 1) between samples, more at lower activity where the drift is weaker.
@@ -330,6 +333,7 @@ fn long_run_matches_boltzmann_density_2d() {
             height: 600.0,
             max_disp: 64.0,
         },
+        margin: 0.0,
     };
     let n = 4000;
     let seed = 5;
@@ -390,6 +394,7 @@ fn lower_activity_switches_wells_more_often_as_kramers_predicts() {
             height: 100.0,
             max_disp: 64.0,
         },
+        margin: 0.0,
     };
     // Barrier height and curvatures of U (f64, on a fine grid).
     let u = |x: f64| u64_potential(&wells, [x, 50.0, 32.0], 1);
@@ -530,4 +535,89 @@ fn poor_ergonomics_lets_the_view_wander_good_ergonomics_holds_it() {
     // 1.6 px / frame per axis, rms over 2000 frames about sqrt(2 * 2.5 * 1000) = 71 px.
     assert!(good < 25.0, "{good}");
     assert!(poor > 2.5 * good, "{poor} vs {good}");
+}
+
+/// Problem II's mechanism without the closed loop's lags: three wells (three phases' views,
+/// with the derived noise of `autoscope fit-potential`), an activity that is high only near the
+/// view the current phase wants, and a phase change every 20 s. The view must find each
+/// phase's well and hold it; with an activity blind to the view (the same mean everywhere) it
+/// stays wherever it is, so the feedback, not the noise, does the selection.
+#[test]
+fn activity_feedback_selects_the_phase_well_and_a_blind_activity_does_not() {
+    let centres = [
+        [100.0f32, 150.0, 18.0],
+        [210.0, 90.0, 22.0],
+        [210.0, 165.0, 20.0],
+    ];
+    // Barrier 16 and stiffness 0.2 at a width of 12 px: D = 0.2 * 144, sigma^2 = 2 D / 16.
+    let depth = 0.2 * 144.0;
+    let wells: Vec<Well> = centres
+        .iter()
+        .map(|&center| Well {
+            center,
+            depth,
+            width: [12.0, 12.0, (2.0f32 * depth).sqrt()],
+        })
+        .collect();
+    let potential = Potential::<8>::new(&wells).unwrap();
+    let sigma = (2.0 * depth / 16.0).sqrt();
+    let cfg = ExplorerConfig {
+        dt: 1.0,
+        steps_per_frame: 64,
+        sigma: [sigma, sigma, 0.05],
+        max_step: 12.0,
+        bounds: Bounds {
+            width: 320.0,
+            height: 240.0,
+            max_disp: 48.0,
+        },
+        margin: 0.1,
+    };
+    cfg.check_stability(&potential).unwrap();
+    const PHASE_FRAMES: usize = 600;
+    let dist = |x: [f32; 3], c: [f32; 3]| (x[0] - c[0]).hypot(x[1] - c[1]);
+    let run = |blind: bool, seed: u64| {
+        let mut e = Explorer::new(cfg, centres[0]).unwrap();
+        let mut r = rng(seed);
+        let (mut held, mut reach) = (Vec::new(), Vec::new());
+        for phase in 0..9 {
+            let want = centres[phase % 3];
+            let (mut near, mut first) = (0usize, None);
+            for f in 0..PHASE_FRAMES {
+                let d = dist(e.state(), want);
+                let a = if blind {
+                    0.45
+                } else {
+                    0.3 + 0.6 * (-(d * d) / (2.0 * 15.0 * 15.0)).exp()
+                };
+                let x = e.step(&potential, a, &mut r);
+                if dist(x, want) < 20.0 {
+                    near += 1;
+                    first.get_or_insert(f);
+                }
+            }
+            held.push(near as f32 / PHASE_FRAMES as f32);
+            reach.push(first.unwrap_or(PHASE_FRAMES));
+        }
+        (held, reach)
+    };
+    let (mut with, mut blind, mut reaches) = (0.0f32, 0.0f32, Vec::new());
+    for seed in 1..=4 {
+        let (held, reach) = run(false, seed);
+        println!("seed {seed}: held {held:?}, frames to reach {reach:?}");
+        let (held_blind, _) = run(true, seed);
+        println!("seed {seed}: blind activity held {held_blind:?}");
+        with += held.iter().sum::<f32>() / held.len() as f32 / 4.0;
+        blind += held_blind.iter().sum::<f32>() / held_blind.len() as f32 / 4.0;
+        reaches.extend(reach);
+    }
+    reaches.sort_unstable();
+    let median_reach = reaches[reaches.len() / 2];
+    println!(
+        "held with feedback {with:.3}, blind {blind:.3}, median frames to reach {median_reach}"
+    );
+    assert!(with > 0.55, "the phase's view held {with}");
+    assert!(with > blind + 0.2, "feedback {with} vs blind {blind}");
+    // Half the phases find their well within 10 s (300 frames at 30 per second).
+    assert!(median_reach <= 300, "{reaches:?}");
 }

@@ -244,6 +244,59 @@ fn baseline_holds_a_fixed_target() {
     }
 }
 
+#[test]
+fn teach_by_showing_holds_the_view_shown_when_armed() {
+    // The tip rests at (300, 200) until the arming (cycle 2) and a little after, then moves.
+    let path = |i: usize| {
+        if i < 6 {
+            tool_at(300.0, 200.0, 30.0)
+        } else {
+            tool_at(300.0 + 12.0 * (i - 5) as f32, 200.0, 30.0)
+        }
+    };
+    let outs = run(5, ViewMode::Teach, 14, path);
+    // Before it is armed nothing is taught: the desired view is the tip itself, no motion.
+    for o in &outs[..2] {
+        let (tip, desired) = (o.tip.expect("tip"), o.desired);
+        assert!((tip[0] - desired[0]).abs() < 1e-3, "{tip:?} {desired:?}");
+        assert!(!o.robot.command().is_motion());
+    }
+    // Armed: the first consistent view is taught and then held while the tip moves away.
+    let taught = outs[5].desired;
+    assert!(
+        (taught[0] - 300.0).abs() <= 2.0 && (taught[1] - 200.0).abs() <= 2.0,
+        "{taught:?}"
+    );
+    for o in &outs[5..] {
+        assert_eq!(o.desired, taught);
+        assert!(o.telemetry.flags.contains(TelemetryFlags::BASELINE));
+    }
+    // The tip now lies far right of the taught view: the holder is sent after it.
+    assert!(
+        outs[10..].iter().any(|o| o.robot.command().is_motion()),
+        "{:?}",
+        outs.iter().map(|o| o.robot.command()).collect::<Vec<_>>()
+    );
+}
+
+#[test]
+fn a_fixed_target_is_set_only_inside_the_view() {
+    let cfg = config(ViewMode::Attractor);
+    let mem = leak_memory(&cfg);
+    let mut ctl = Controller::new(cfg, mem, Pcg32::new(1, 2)).unwrap();
+    assert!(ctl.set_fixed_target([100.0, 50.0, 20.0]).is_ok());
+    assert_eq!(ctl.config().mode, ViewMode::Fixed([100.0, 50.0, 20.0]));
+    for bad in [
+        [f32::NAN, 50.0, 20.0],
+        [-1.0, 50.0, 20.0],
+        [100.0, 1.0e6, 20.0],
+        [100.0, 50.0, 1.0e4],
+    ] {
+        assert!(ctl.set_fixed_target(bad).is_err(), "{bad:?}");
+        assert_eq!(ctl.config().mode, ViewMode::Fixed([100.0, 50.0, 20.0]));
+    }
+}
+
 /// What a test camera delivers in one cycle.
 enum Shot {
     /// A fresh image of the tool.

@@ -55,6 +55,53 @@ fn config_errors_name_key_value_and_range() {
 }
 
 #[test]
+fn a_potential_file_is_loaded_with_its_explorer_and_refused_when_unstable_or_outside() {
+    let dir = std::env::temp_dir().join(format!("autoscope-rt-potential-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let well = |center: &str, depth: f32, width: &str| {
+        format!("[[well]]\ncenter = [{center}]\ndepth = {depth:?}\nwidth = [{width}]\n")
+    };
+    let explorer = "[explorer]\ndt = 1.0\nsteps_per_frame = 16\nsigma = [1.0, 1.0, 0.2]\n\
+                    max_step = 4.0\nmargin = 0.1\n";
+    let with = |potential: &str| {
+        std::fs::write(dir.join("p.toml"), potential).unwrap();
+        parse_rt_config(
+            &format!("{MINIMAL}\n[attractor]\npotential = \"p.toml\"\n"),
+            &dir,
+        )
+    };
+    let good = format!(
+        "{explorer}{}",
+        well("20.0, 30.0, 16.0", 2.0, "5.0, 5.0, 2.0")
+    );
+    let c = with(&good).unwrap().controller;
+    assert_eq!(c.wells.len(), 1);
+    assert_eq!((c.explorer.steps_per_frame, c.explorer.margin), (16, 0.1));
+    assert_eq!(c.explorer.bounds.width, 64.0, "the bounds stay the eye's");
+    // dt * depth / width^2 = 1 * 50 / 4 > 1: the Euler step would overshoot.
+    let stiff = format!(
+        "{explorer}{}",
+        well("20.0, 30.0, 16.0", 50.0, "5.0, 5.0, 2.0")
+    );
+    let e = with(&stiff).unwrap_err();
+    assert_eq!(e.key, "attractor.potential");
+    assert!(e.allowed.contains("stably"), "{e}");
+    let outside = format!(
+        "{explorer}{}",
+        well("200.0, 30.0, 16.0", 2.0, "5.0, 5.0, 2.0")
+    );
+    assert!(
+        with(&outside)
+            .unwrap_err()
+            .allowed
+            .contains("inside the view")
+    );
+    let bad_key = good.replace("margin = 0.1", "margin = 0.1\nseed = 4");
+    assert!(with(&bad_key).unwrap_err().allowed.contains("seed"));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn the_example_configuration_is_valid() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
     let text = std::fs::read_to_string(dir.join("rt.example.toml")).unwrap();

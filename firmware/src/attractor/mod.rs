@@ -405,7 +405,13 @@ pub struct ExplorerConfig {
     pub max_step: f32,
     /// The box the state is clamped to.
     pub bounds: Bounds,
+    /// The state is kept this fraction of each axis' extent inside the box, `[0, MAX_MARGIN]`
+    /// (0.1: the desired tip position never nearer than a tenth of the image to its border).
+    pub margin: f32,
 }
+
+/// Largest [`ExplorerConfig::margin`].
+pub const MAX_MARGIN: f32 = 0.45;
 
 impl ExplorerConfig {
     /// Defaults for a 960x1080 eye with [`Potential::default_view`]: 8 sub-steps of 64 virtual
@@ -418,6 +424,7 @@ impl ExplorerConfig {
         sigma: [0.07, 0.07, 0.09],
         max_step: 4.0,
         bounds: Bounds::DEFAULT_EYE,
+        margin: 0.0,
     };
 
     /// Checks every field against its range.
@@ -447,6 +454,7 @@ impl ExplorerConfig {
             check(SIGMA_FIELDS[k], s, 0.0, MAX_SIGMA)?;
         }
         check("max_step", self.max_step, MIN_MAX_STEP, MAX_MAX_STEP)?;
+        check("margin", self.margin, 0.0, MAX_MARGIN)?;
         check("bounds.width", self.bounds.width, 1.0, MAX_IMAGE_SIZE)?;
         check("bounds.height", self.bounds.height, 1.0, MAX_IMAGE_SIZE)?;
         check("bounds.max_disp", self.bounds.max_disp, 1.0, MAX_DISPARITY)?;
@@ -566,7 +574,7 @@ impl Explorer {
         }
         let center = Vector3::from(self.config.bounds.center());
         let v = x.zip_map(&center, |c, m| if c.is_finite() { c } else { m });
-        let (clamped, hit) = clamp_box(v, &self.config.bounds);
+        let (clamped, hit) = clamp_box(v, &self.config.bounds, self.config.margin);
         if hit {
             flags |= StepFlags::STATE_CLAMPED;
         }
@@ -613,7 +621,7 @@ impl Explorer {
                 flags |= StepFlags::STATE_NONFINITE;
                 continue;
             }
-            let (clamped, hit) = clamp_box(candidate, &self.config.bounds);
+            let (clamped, hit) = clamp_box(candidate, &self.config.bounds, self.config.margin);
             if hit {
                 flags |= StepFlags::STATE_CLAMPED;
             }
@@ -647,9 +655,9 @@ fn cap_length(v: &mut Vector3<f32>, max: f32) -> bool {
     }
 }
 
-fn clamp_box(v: Vector3<f32>, b: &Bounds) -> (Vector3<f32>, bool) {
+fn clamp_box(v: Vector3<f32>, b: &Bounds, margin: f32) -> (Vector3<f32>, bool) {
     let upper = Vector3::from(b.upper());
-    let out = v.zip_map(&upper, |c, u| c.clamp(0.0, u));
+    let out = v.zip_map(&upper, |c, u| c.clamp(margin * u, (1.0 - margin) * u));
     (out, out != v)
 }
 

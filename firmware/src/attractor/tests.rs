@@ -294,6 +294,7 @@ fn adversarial_inputs_stay_in_bounds() {
         sigma: [MAX_SIGMA; 3],
         max_step: MAX_MAX_STEP,
         bounds: Bounds::DEFAULT_EYE,
+        margin: 0.0,
     };
     // Huge gradients: the deepest, narrowest wells allowed, right inside the image.
     let spike = Well {
@@ -352,6 +353,7 @@ fn drift_cap_limits_each_substep() {
         sigma: [0.0; 3],
         max_step: 2.0,
         bounds: Bounds::DEFAULT_EYE,
+        margin: 0.0,
     };
     let mut e = Explorer::new(cfg, [400.0, 600.0, 64.0]).unwrap();
     let before = e.state();
@@ -425,6 +427,7 @@ proptest::proptest! {
             sigma: [sigma; 3],
             max_step,
             bounds: Bounds { width: 640.0, height: 480.0, max_disp: 64.0 },
+            margin: 0.0,
         };
         let mut e = Explorer::new(cfg, x0).unwrap();
         let mut r = rng(seed);

@@ -9,8 +9,22 @@
 //! ```
 //!
 //! At least one `[[well]]`, each with exactly the keys `center`, `depth` and `width` (numbers
-//! may be written as integers), no other top-level key. Wells are numbered from 0 in errors,
-//! `well[1].width` being the second table's `width`.
+//! may be written as integers). Wells are numbered from 0 in errors, `well[1].width` being the
+//! second table's `width`.
+//!
+//! An optional `[explorer]` table sets the integration the potential was derived for (its
+//! depths are scaled to that noise, see `docs/attractor.md`), every key required but `margin`:
+//!
+//! ```toml
+//! [explorer]
+//! dt = 1.0                  # virtual time of one sub-step
+//! steps_per_frame = 8
+//! sigma = [3.2, 3.2, 0.4]   # noise per square root of virtual time: x, y (pixels), d
+//! max_step = 24.0           # longest drift of one sub-step
+//! margin = 0.1              # optional: the view kept a tenth of each axis from its edges
+//! ```
+//!
+//! No other top-level key.
 
 extern crate std;
 
@@ -19,7 +33,48 @@ use std::string::{String, ToString};
 
 use core::fmt;
 
-use super::{AttractorError, Potential, Well};
+use super::{AttractorError, ExplorerConfig, Potential, Well};
+
+/// The integration parameters a potential file may carry (its `[explorer]` table); the
+/// bounds come from the eye the controller runs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExplorerParams {
+    /// Virtual time of one sub-step.
+    pub dt: f32,
+    /// Sub-steps per frame.
+    pub steps_per_frame: u32,
+    /// Noise intensity per axis.
+    pub sigma: [f32; 3],
+    /// Longest drift of one sub-step.
+    pub max_step: f32,
+    /// Fraction of each axis kept free at the box's edges (`margin`; 0 when the file omits it).
+    pub margin: f32,
+}
+
+impl ExplorerParams {
+    /// `base` with these parameters (its bounds kept), validated.
+    pub fn apply(&self, base: &ExplorerConfig) -> Result<ExplorerConfig, AttractorError> {
+        let c = ExplorerConfig {
+            dt: self.dt,
+            steps_per_frame: self.steps_per_frame,
+            sigma: self.sigma,
+            max_step: self.max_step,
+            bounds: base.bounds,
+            margin: self.margin,
+        };
+        c.validate()?;
+        Ok(c)
+    }
+}
+
+/// A whole potential file: the wells and, if given, the integration they were derived for.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PotentialFile<const K: usize> {
+    /// The wells.
+    pub wells: heapless::Vec<Well, K>,
+    /// The `[explorer]` table.
+    pub explorer: Option<ExplorerParams>,
+}
 
 /// Why a potential file was rejected.
 #[derive(Debug, Clone, PartialEq)]
@@ -72,6 +127,11 @@ pub enum PotentialTomlError {
     },
     /// A value is out of range (the inner error names the well, field, value and range).
     Invalid(AttractorError),
+    /// The `[explorer]` table is malformed.
+    Explorer {
+        /// What is wrong, naming the key.
+        message: String,
+    },
 }
 
 impl fmt::Display for PotentialTomlError {
@@ -83,7 +143,8 @@ impl fmt::Display for PotentialTomlError {
             Self::UnknownTopLevelKey { key } => {
                 write!(
                     f,
-                    "unknown top-level key `{key}` (only [[well]] tables are allowed)"
+                    "unknown top-level key `{key}` (only [[well]] tables and [explorer] are \
+                     allowed)"
                 )
             }
             Self::MissingKey { well, key } => write!(f, "well[{well}]: missing key `{key}`"),
@@ -102,6 +163,7 @@ impl fmt::Display for PotentialTomlError {
                 "potential file has {count} wells, the firmware holds at most {capacity}"
             ),
             Self::Invalid(e) => write!(f, "{e}"),
+            Self::Explorer { message } => write!(f, "explorer: {message}"),
         }
     }
 }
@@ -156,10 +218,83 @@ fn triple(well: usize, key: &'static str, v: &toml::Value) -> Result<[f32; 3], P
     }
 }
 
-/// Parses and validates the wells of a potential file, at most `K` of them.
+/// Parses and validates the wells of a potential file, at most `K` of them (an `[explorer]`
+/// table is checked and ignored: see [`parse_potential_file`]).
 pub fn parse_potential_toml<const K: usize>(
     text: &str,
 ) -> Result<heapless::Vec<Well, K>, PotentialTomlError> {
+    parse_potential_file::<K>(text).map(|f| f.wells)
+}
+
+fn explorer_params(v: &toml::Value) -> Result<ExplorerParams, PotentialTomlError> {
+    let bad = |message: String| PotentialTomlError::Explorer { message };
+    let toml::Value::Table(t) = v else {
+        return Err(bad(std::format!("expected a table, found {}", describe(v))));
+    };
+    let mut keys: std::vec::Vec<&String> = t.keys().collect();
+    keys.sort();
+    if let Some(key) = keys.into_iter().find(|k| {
+        !matches!(
+            k.as_str(),
+            "dt" | "steps_per_frame" | "sigma" | "max_step" | "margin"
+        )
+    }) {
+        return Err(bad(std::format!(
+            "unknown key `{key}` (allowed: dt, steps_per_frame, sigma, max_step, margin)"
+        )));
+    }
+    let get = |key: &'static str| {
+        t.get(key)
+            .ok_or_else(|| bad(std::format!("missing key `{key}`")))
+    };
+    let num = |key: &'static str| {
+        let v = get(key)?;
+        number(v).ok_or_else(|| {
+            bad(std::format!(
+                "{key}: expected a number, found {}",
+                describe(v)
+            ))
+        })
+    };
+    let steps = match get("steps_per_frame")? {
+        toml::Value::Integer(i) => u32::try_from(*i).map_err(|_| {
+            bad(std::format!(
+                "steps_per_frame = {i} is outside the allowed range"
+            ))
+        })?,
+        other => {
+            return Err(bad(std::format!(
+                "steps_per_frame: expected an integer, found {}",
+                describe(other)
+            )));
+        }
+    };
+    let sigma_v = get("sigma")?;
+    let sigma = triple(0, "sigma", sigma_v).map_err(|_| {
+        bad(std::format!(
+            "sigma: expected an array of 3 numbers, found {}",
+            describe(sigma_v)
+        ))
+    })?;
+    let p = ExplorerParams {
+        dt: num("dt")?,
+        steps_per_frame: steps,
+        sigma,
+        max_step: num("max_step")?,
+        margin: match t.get("margin") {
+            None => 0.0,
+            Some(_) => num("margin")?,
+        },
+    };
+    // The ranges (bounds are the eye's, checked when applied).
+    p.apply(&ExplorerConfig::DEFAULT_EYE)?;
+    Ok(p)
+}
+
+/// Parses and validates a potential file: its wells (at most `K`) and its `[explorer]`.
+pub fn parse_potential_file<const K: usize>(
+    text: &str,
+) -> Result<PotentialFile<K>, PotentialTomlError> {
     let table: toml::Table =
         text.parse()
             .map_err(|e: toml::de::Error| PotentialTomlError::Syntax {
@@ -168,9 +303,13 @@ pub fn parse_potential_toml<const K: usize>(
     // Sorted for a deterministic first error.
     let mut keys: std::vec::Vec<&String> = table.keys().collect();
     keys.sort();
-    if let Some(key) = keys.into_iter().find(|k| k.as_str() != "well") {
+    if let Some(key) = keys
+        .into_iter()
+        .find(|k| !matches!(k.as_str(), "well" | "explorer"))
+    {
         return Err(PotentialTomlError::UnknownTopLevelKey { key: key.clone() });
     }
+    let explorer = table.get("explorer").map(explorer_params).transpose()?;
     let wells = match table.get("well") {
         None => return Err(PotentialTomlError::NoWells),
         Some(toml::Value::Array(a)) => a,
@@ -226,7 +365,10 @@ pub fn parse_potential_toml<const K: usize>(
                 capacity: K,
             })?;
     }
-    Ok(out)
+    Ok(PotentialFile {
+        wells: out,
+        explorer,
+    })
 }
 
 /// Parses a potential file into a [`Potential`] of capacity `K`.
@@ -238,7 +380,24 @@ pub fn load_potential<const K: usize>(text: &str) -> Result<Potential<K>, Potent
 /// Writes `wells` in the potential-file format (each number with enough digits to read back
 /// the same `f32`).
 pub fn write_potential_toml(wells: &[Well]) -> String {
+    write_potential_file(wells, None)
+}
+
+/// Writes `wells` and, if given, the `[explorer]` table.
+pub fn write_potential_file(wells: &[Well], explorer: Option<&ExplorerParams>) -> String {
     let mut s = String::new();
+    if let Some(e) = explorer {
+        let _ = writeln!(s, "[explorer]");
+        let _ = writeln!(s, "dt = {:?}", e.dt);
+        let _ = writeln!(s, "steps_per_frame = {}", e.steps_per_frame);
+        let _ = writeln!(
+            s,
+            "sigma = [{:?}, {:?}, {:?}]",
+            e.sigma[0], e.sigma[1], e.sigma[2]
+        );
+        let _ = writeln!(s, "max_step = {:?}", e.max_step);
+        let _ = writeln!(s, "margin = {:?}\n", e.margin);
+    }
     for (i, w) in wells.iter().enumerate() {
         if i > 0 {
             s.push('\n');
@@ -295,6 +454,40 @@ mod tests {
         let text = write_potential_toml(&wells);
         let back = parse_potential_toml::<8>(&text).unwrap();
         assert_eq!(back.as_slice(), &wells);
+        let e = ExplorerParams {
+            dt: 1.0,
+            steps_per_frame: 8,
+            sigma: [3.25, 3.0, 0.4],
+            max_step: 24.0,
+            margin: 0.1,
+        };
+        let text = write_potential_file(&wells, Some(&e));
+        let back = parse_potential_file::<8>(&text).unwrap();
+        assert_eq!(back.wells.as_slice(), &wells);
+        assert_eq!(back.explorer, Some(e));
+    }
+
+    #[test]
+    fn explorer_errors_name_the_key() {
+        let well = "[[well]]\ncenter = [1.0, 2.0, 3.0]\ndepth = 1.0\nwidth = [1.0, 1.0, 1.0]\n";
+        let ex = |body: &str| {
+            parse_potential_file::<2>(&std::format!("[explorer]\n{body}\n{well}"))
+                .unwrap_err()
+                .to_string()
+        };
+        let ok = "dt = 1.0\nsteps_per_frame = 8\nsigma = [3.0, 3.0, 0.4]\nmax_step = 24.0";
+        assert!(parse_potential_file::<2>(&std::format!("[explorer]\n{ok}\n{well}")).is_ok());
+        assert!(ex(&ok.replace("dt = 1.0\n", "")).contains("missing key `dt`"));
+        assert!(ex(&std::format!("{ok}\nseed = 3")).contains("unknown key `seed`"));
+        assert!(
+            ex(&ok.replace("steps_per_frame = 8", "steps_per_frame = 0"))
+                .contains("steps_per_frame")
+        );
+        assert!(
+            ex(&ok.replace("sigma = [3.0, 3.0, 0.4]", "sigma = [3.0, 300.0, 0.4]"))
+                .contains("sigma")
+        );
+        assert!(ex(&ok.replace("sigma = [3.0, 3.0, 0.4]", "sigma = 3")).contains("sigma"));
     }
 
     fn err(text: &str) -> String {

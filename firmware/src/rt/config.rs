@@ -235,7 +235,14 @@ struct PotentialRef {
 
 #[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
+struct AttractorRef {
+    potential: Option<String>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
 struct File {
+    attractor: Option<AttractorRef>,
     ports: Option<Ports>,
     stream: Option<Stream>,
     cycle: Option<Cycle>,
@@ -274,6 +281,40 @@ pub struct RtConfig {
     pub priority: u8,
     /// The controller's configuration.
     pub controller: ControllerConfig,
+}
+
+/// Loads a potential file's wells and `[explorer]` parameters into `c`, then checks that the
+/// explorer integrates it stably ([`crate::attractor::ExplorerConfig::check_stability`]) and
+/// that every well's centre lies inside the eye and the disparity range. On error (a message
+/// saying why) `c` is unchanged.
+pub fn apply_potential_file(c: &mut ControllerConfig, text: &str) -> Result<(), String> {
+    use crate::attractor::{MAX_WELLS, Potential, toml_config};
+    let file = toml_config::parse_potential_file::<MAX_WELLS>(text)
+        .map_err(|e| format!("a potential file: {e}"))?;
+    let explorer = match &file.explorer {
+        Some(p) => p
+            .apply(&c.explorer)
+            .map_err(|e| format!("a valid [explorer]: {e}"))?,
+        None => c.explorer,
+    };
+    let potential = Potential::<MAX_WELLS>::new(&file.wells).map_err(|e| e.to_string())?;
+    explorer
+        .check_stability(&potential)
+        .map_err(|e| format!("a potential the explorer integrates stably: {e}"))?;
+    let b = explorer.bounds;
+    for (i, w) in file.wells.iter().enumerate() {
+        let [x, y, d] = w.center;
+        if !(x >= 0.0 && x <= b.width && y >= 0.0 && y <= b.height && d >= 0.0 && d <= b.max_disp) {
+            return Err(format!(
+                "well[{i}].center = [{x}, {y}, {d}] inside the view ({} x {} px, disparities \
+                 0..={})",
+                b.width, b.height, b.max_disp
+            ));
+        }
+    }
+    c.wells = file.wells;
+    c.explorer = explorer;
+    Ok(())
 }
 
 /// Parses and validates a configuration; `base` resolves the potential file's path.
@@ -345,7 +386,14 @@ pub fn parse_rt_config(text: &str, base: &Path) -> Result<RtConfig, RtConfigErro
     c.mode = match v.mode.as_deref().unwrap_or("attractor") {
         "attractor" => ViewMode::Attractor,
         "fixed" => ViewMode::Fixed(c.centre_target()),
-        other => return Err(err("view.mode", other, "\"attractor\" or \"fixed\"")),
+        "teach" => ViewMode::Teach,
+        other => {
+            return Err(err(
+                "view.mode",
+                other,
+                "\"attractor\", \"fixed\" or \"teach\"",
+            ));
+        }
     };
     if let Some(ctl) = file.control {
         if let Some(x) = ctl.dead_band_px {
@@ -437,26 +485,20 @@ pub fn parse_rt_config(text: &str, base: &Path) -> Result<RtConfig, RtConfigErro
             )?;
         }
     }
-    if let Some(file) = file.potential.and_then(|p| p.file) {
+    let potential_file = file
+        .attractor
+        .and_then(|a| a.potential)
+        .map(|f| ("attractor.potential", f))
+        .or_else(|| {
+            file.potential
+                .and_then(|p| p.file)
+                .map(|f| ("potential.file", f))
+        });
+    if let Some((key, file)) = potential_file {
         let path: PathBuf = base.join(&file);
-        let text = std::fs::read_to_string(&path).map_err(|e| {
-            err(
-                "potential.file",
-                path.display(),
-                format!("a readable file ({e})"),
-            )
-        })?;
-        let wells = crate::attractor::toml_config::parse_potential_toml::<
-            { crate::attractor::MAX_WELLS },
-        >(&text)
-        .map_err(|e| {
-            err(
-                "potential.file",
-                path.display(),
-                format!("a potential file: {e}"),
-            )
-        })?;
-        c.wells = wells;
+        let text = std::fs::read_to_string(&path)
+            .map_err(|e| err(key, path.display(), format!("a readable file ({e})")))?;
+        apply_potential_file(&mut c, &text).map_err(|e| err(key, path.display(), e))?;
     }
     // The supervisor caps every move at the configured maximum speed.
     c.safety.max_speed = c.control.max_speed;
