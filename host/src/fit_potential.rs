@@ -1,19 +1,21 @@
 //! `autoscope fit-potential`: attractor wells fitted to recorded desired views.
 //!
 //! ```text
-//! autoscope fit-potential --input RUNS.csv [--input MORE.csv ...] [--wells K] [--seed N]
-//!                         --out POTENTIAL.toml [--plot OUT.png]
+//! autoscope fit-potential --input VIEWS.csv [--input MORE.csv ...] [--wells K|auto]
+//!                         [--min-activity A] [--seed N] --out POTENTIAL.toml [--plot OUT.png]
 //! ```
 //!
 //! Reads the samples `(x, y, d)` of CSV files with a header line naming the columns `t,x,y,d`
-//! (any order; other columns are ignored; blank lines and `#` comments are skipped), fits a
-//! Gaussian mixture with diagonal covariances by EM (started from k-means++ and a few Lloyd
-//! iterations, deterministic for a seed), and writes the potential file the firmware loads
-//! (`autoscope_firmware::attractor::toml_config`): one `[[well]]` per component, heaviest
-//! first, `center` = the mean, `width` = the per-axis standard deviation, `depth` = the
-//! component's weight relative to the heaviest one (so the heaviest well has depth 1.0).
-//! A JSON summary goes to stdout. `--plot` draws the samples (x right, y down, as in the image)
-//! and each well's 1- and 2-sigma ellipses.
+//! and optionally `activity` (any order; other columns are ignored; blank lines and `#`
+//! comments are skipped; `autoscope export-views` and `autoscope-hil learn` write them). With
+//! an `activity` column only the samples of at least `--min-activity` count: the views the
+//! controller itself judged good. It fits a Gaussian mixture with diagonal covariances by EM
+//! (started from k-means++ and a few Lloyd iterations, deterministic for a seed) with `K`
+//! components, or with `auto` the number of 1 to 8 of lowest BIC, and writes the potential
+//! file the firmware loads (`autoscope_firmware::attractor::toml_config`): the wells and the
+//! `[explorer]` noise derived from the density as [`crate::potential_model`] documents (U from
+//! `-ln p` scaled to the noise). A JSON summary goes to stdout. `--plot` draws the samples (x
+//! right, y down, as in the image) and each well's 1- and 2-sigma ellipses.
 //!
 //! Exit codes: 0 success, 2 bad arguments or input (the CSV error names the file, line and
 //! reason), 3 the output could not be written.
@@ -39,12 +41,22 @@ use serde::Serialize;
                         3 the output could not be written."
 )]
 pub struct Args {
-    /// Recorded desired views: CSV with a header line naming the columns t,x,y,d (repeatable).
-    #[arg(long = "input", required = true, value_name = "RUNS.csv")]
+    /// Recorded views: CSV with a header line naming the columns t,x,y,d and optionally
+    /// activity (repeatable).
+    #[arg(long = "input", required = true, value_name = "VIEWS.csv")]
     pub inputs: Vec<PathBuf>,
-    /// Number of wells to fit (1 to 8).
-    #[arg(long, default_value_t = 3, value_name = "K")]
-    pub wells: usize,
+    /// Number of wells to fit (1 to 8), or `auto`: the number of lowest BIC.
+    #[arg(long, default_value = "auto", value_name = "K|auto", value_parser = parse_wells)]
+    pub wells: WellCount,
+    /// With an activity column, only samples of at least this activity are fitted (0..=1).
+    #[arg(long, default_value_t = 0.6, value_name = "A")]
+    pub min_activity: f64,
+    /// The heaviest well's barrier at activity 1, in units of sigma^2/2 (1..=40).
+    #[arg(long, default_value_t = crate::potential_model::Derivation::default().barrier)]
+    pub barrier: f64,
+    /// The heaviest well's stiffness per sub-step at activity 1 (0.001..=0.5).
+    #[arg(long, default_value_t = crate::potential_model::Derivation::default().stiffness)]
+    pub stiffness: f64,
     /// Seed of the k-means++ start (the fit is deterministic for a seed).
     #[arg(long, default_value_t = 0, value_name = "N")]
     pub seed: u64,
@@ -54,6 +66,28 @@ pub struct Args {
     /// Also draw the fitted wells over the samples into this PNG.
     #[arg(long, value_name = "OUT.png")]
     pub plot: Option<PathBuf>,
+}
+
+/// How many wells to fit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WellCount {
+    /// The number of lowest BIC, 1 to [`MAX_WELLS`].
+    Auto,
+    /// Exactly this many.
+    Fixed(usize),
+}
+
+/// `--wells`: `auto` or a count.
+pub fn parse_wells(s: &str) -> Result<WellCount, String> {
+    if s.eq_ignore_ascii_case("auto") {
+        return Ok(WellCount::Auto);
+    }
+    match s.parse::<usize>() {
+        Ok(k) if (1..=MAX_WELLS).contains(&k) => Ok(WellCount::Fixed(k)),
+        _ => Err(format!(
+            "`{s}`: expected auto or a count within 1..={MAX_WELLS}"
+        )),
+    }
 }
 
 /// A malformed CSV line.
@@ -138,8 +172,17 @@ impl std::error::Error for FitError {}
 
 /// Parses the samples `(x, y, d)` of one CSV text.
 pub fn parse_csv(text: &str) -> Result<Vec<[f64; 3]>, CsvError> {
+    Ok(parse_views(text)?.into_iter().map(|(v, _)| v).collect())
+}
+
+/// One recorded view: `(x, y, d)` and the activity, if the file has that column.
+pub type View = ([f64; 3], Option<f64>);
+
+/// Parses the samples `(x, y, d)` of one CSV text with their activity, if it has that column.
+pub fn parse_views(text: &str) -> Result<Vec<View>, CsvError> {
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut columns: Option<(usize, [usize; 3])> = None;
+    let mut activity_col: Option<usize> = None;
     let mut out = Vec::new();
     for (i, raw) in text.lines().enumerate() {
         let line_no = i + 1;
@@ -172,6 +215,9 @@ pub fn parse_csv(text: &str) -> Result<Vec<[f64; 3]>, CsvError> {
             };
             find("t")?;
             columns = Some((fields.len(), [find("x")?, find("y")?, find("d")?]));
+            activity_col = fields
+                .iter()
+                .position(|f| f.eq_ignore_ascii_case("activity"));
             continue;
         };
         if fields.len() != count {
@@ -199,7 +245,22 @@ pub fn parse_csv(text: &str) -> Result<Vec<[f64; 3]>, CsvError> {
                 }
             };
         }
-        out.push(v);
+        let activity = match activity_col {
+            None => None,
+            Some(col) => {
+                let field = fields.get(col).copied().unwrap_or("");
+                match field.parse::<f64>() {
+                    Ok(a) if (0.0..=1.0).contains(&a) => Some(a),
+                    _ => {
+                        return Err(CsvError {
+                            line: line_no,
+                            reason: format!("activity = `{field}` is not a number in 0..=1"),
+                        });
+                    }
+                }
+            }
+        };
+        out.push((v, activity));
     }
     if columns.is_none() {
         return Err(CsvError {
@@ -595,6 +656,8 @@ pub struct Summary {
     pub out: PathBuf,
     /// The plot written, if any.
     pub plot: Option<PathBuf>,
+    /// Every number of wells tried and its BIC.
+    pub bic: Vec<crate::potential_model::BicRow>,
 }
 
 /// A well as JSON.
@@ -610,10 +673,10 @@ pub struct WellJson {
 
 /// Runs the command; the caller prints the error.
 pub fn execute(args: &Args) -> Result<Summary, FitError> {
-    if args.wells == 0 || args.wells > MAX_WELLS {
+    if !(0.0..=1.0).contains(&args.min_activity) {
         return Err(FitError::BadArgs(format!(
-            "--wells {} is outside 1..={MAX_WELLS}",
-            args.wells
+            "--min-activity {} is outside 0..=1",
+            args.min_activity
         )));
     }
     let mut samples = Vec::new();
@@ -622,29 +685,54 @@ pub fn execute(args: &Args) -> Result<Summary, FitError> {
             path: path.clone(),
             error,
         })?;
-        let mut s = parse_csv(&text).map_err(|error| FitError::Csv {
+        let views = parse_views(&text).map_err(|error| FitError::Csv {
             path: path.clone(),
             error,
         })?;
-        samples.append(&mut s);
+        samples.extend(
+            views
+                .into_iter()
+                .filter(|(_, a)| a.is_none_or(|a| a >= args.min_activity))
+                .map(|(v, _)| v),
+        );
     }
-    if samples.len() < args.wells {
+    let least = match args.wells {
+        WellCount::Auto => 1,
+        WellCount::Fixed(k) => k,
+    };
+    if samples.len() < least.max(8) {
         return Err(FitError::TooFewSamples {
             samples: samples.len(),
-            wells: args.wells,
+            wells: least,
         });
     }
-    let mixture = fit_mixture(&samples, args.wells, args.seed);
-    let wells = wells_of(&mixture);
+    let (mixture, bic) = match args.wells {
+        WellCount::Auto => crate::potential_model::select_mixture(&samples, MAX_WELLS, args.seed),
+        WellCount::Fixed(k) => {
+            let m = fit_mixture(&samples, k, args.seed);
+            let b = crate::potential_model::bic(&m, samples.len());
+            (m, vec![crate::potential_model::BicRow { wells: k, bic: b }])
+        }
+    };
+    let derivation = crate::potential_model::Derivation {
+        barrier: args.barrier,
+        stiffness: args.stiffness,
+        ..Default::default()
+    };
+    derivation
+        .validate()
+        .map_err(|e| FitError::BadArgs(format!("--{e}")))?;
+    let (wells, explorer) =
+        crate::potential_model::derive(&mixture, &derivation).map_err(FitError::Invalid)?;
     Potential::<MAX_WELLS>::new(&wells).map_err(|e| FitError::Invalid(e.to_string()))?;
     let mut text = format!(
         "# Attractor potential written by `autoscope fit-potential` from {} samples\n\
          # ({} wells, seed {}). Loaded by autoscope_firmware::attractor::toml_config.\n",
         samples.len(),
-        args.wells,
+        wells.len(),
         args.seed
     );
-    text.push_str(&toml_config::write_potential_toml(&wells));
+    text.push_str(&toml_config::write_potential_file(&wells, Some(&explorer)));
     std::fs::write(&args.out, text).map_err(|e| FitError::Write {
         path: args.out.clone(),
         error: e.to_string(),
@@ -666,6 +754,7 @@ pub fn execute(args: &Args) -> Result<Summary, FitError> {
             .collect(),
         out: args.out.clone(),
         plot: args.plot.clone(),
+        bic,
     })
 }
 
@@ -808,7 +897,10 @@ mod tests {
         std::fs::write(&b, mixture_samples(&KNOWN[2..], 400, 6)).unwrap();
         let args = Args {
             inputs: vec![a.clone(), b],
-            wells: 3,
+            wells: WellCount::Fixed(3),
+            min_activity: 0.6,
+            barrier: 16.0,
+            stiffness: 0.2,
             seed: 4,
             out: dir.join("potential.toml"),
             plot: Some(dir.join("plot.png")),
@@ -817,9 +909,20 @@ mod tests {
         assert_eq!(summary.samples, 1600);
         // Round trip: the firmware parser reads back exactly the wells fitted.
         let text = std::fs::read_to_string(&args.out).unwrap();
-        let back = toml_config::parse_potential_toml::<MAX_WELLS>(&text).unwrap();
-        assert_eq!(back.as_slice(), wells_of(&summary.mixture).as_slice());
+        let back = toml_config::parse_potential_file::<MAX_WELLS>(&text).unwrap();
+        assert_eq!(back.wells.len(), 3);
+        for (w, j) in back.wells.iter().zip(&summary.wells) {
+            assert_eq!((w.center, w.depth, w.width), (j.center, j.depth, j.width));
+        }
+        assert!(back.explorer.is_some(), "the derived noise is written");
         toml_config::load_potential::<MAX_WELLS>(&text).unwrap();
+        // `auto` picks the three components the samples were drawn from.
+        let auto = execute(&Args {
+            wells: WellCount::Auto,
+            ..args.clone()
+        })
+        .unwrap();
+        assert_eq!(auto.wells.len(), 3, "{:?}", auto.bic);
         // The plot decodes, with the wells' colours on it.
         let decoder = png::Decoder::new(std::io::BufReader::new(
             std::fs::File::open(args.plot.as_ref().unwrap()).unwrap(),
@@ -839,12 +942,14 @@ mod tests {
                 .ends_with("a.csv:line 3: expected 4 fields, found 3"),
             "{e}"
         );
+        assert!(parse_wells("9").is_err());
+        assert_eq!(parse_wells("AUTO"), Ok(WellCount::Auto));
         let e = execute(&Args {
-            wells: 9,
+            min_activity: 2.0,
             ..args.clone()
         })
         .unwrap_err();
-        assert_eq!(e.to_string(), "--wells 9 is outside 1..=8");
+        assert_eq!(e.to_string(), "--min-activity 2 is outside 0..=1");
         std::fs::write(&a, mixture_samples(&KNOWN, 300, 7)).unwrap();
         let e = execute(&Args {
             out: dir.join("no-such-dir").join("p.toml"),

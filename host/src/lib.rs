@@ -3,7 +3,9 @@
 //! tests drive the same code.
 
 pub mod console;
+pub mod fit_potential;
 pub mod image_io;
+pub mod potential_model;
 pub use autoscope_firmware::record;
 pub mod record_cmd;
 pub mod replay;

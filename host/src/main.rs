@@ -5,10 +5,9 @@
 
 use std::process::ExitCode;
 
-use autoscope_host::{console, exit_with, record_cmd, replay, stream, tune};
+use autoscope_host::{console, exit_with, fit_potential, record_cmd, replay, stream, tune};
 use clap::{Parser, Subcommand};
 
-mod fit_potential;
 mod stereo;
 mod track;
 

@@ -1,0 +1,361 @@
+//! From recorded good views to a potential the attractor explorer integrates: the number of
+//! wells by BIC, then the wells' depths and widths and the explorer's noise derived from the
+//! fitted density (docs/attractor.md, "The learned potential").
+//!
+//! The explorer integrates `dx = -activity grad U dt + sigma dW`. At a constant activity `a`
+//! its stationary density is `exp(-2 a U / sigma^2)`: a potential `U = -(sigma^2 / 2) beta
+//! ln p` makes it `p^(a beta)`, the recorded density sharpened by `a beta`. The firmware's
+//! potential is a sum of Gaussian wells, so the derivation matches it to `-ln p` well by well:
+//!
+//! * components closer than [`MERGE_DISTANCE`] are merged first (one mode of the density, one
+//!   well); each component `i` (weight `w_i`, mean `mu_i`, standard deviations `s_i`) becomes
+//!   a well at `mu_i`;
+//! * its depth `D_i` sets the barrier `2 a D_i / sigma^2 = a beta_i` that the explorer must
+//!   climb to leave it: `beta_i = beta + ln(p_i / p_max)` (at most [`Derivation::barrier`],
+//!   at least half of it), `p_i = w_i / (s_x s_y s_d)` the component's density at its mean;
+//!   Kramers' law makes the mean escape time grow as `exp(a beta_i)`, so a good view
+//!   (activity near 1) holds the view and a poor one (activity near 0) frees it;
+//! * the heaviest well's stiffness `D / s^2` per sub-step is [`Derivation::stiffness`] in x
+//!   and y (`s` the geometric mean of its x and y widths): that fixes `D_max`, then
+//!   `sigma_xy^2 = 2 D_max / beta`;
+//! * widths are the components' standard deviations, x and y at least two thirds of `s`, and
+//!   the disparity width at least `sqrt(2 D_i)` (a stiffness of at most 1/2 there: the
+//!   explicit Euler step must not overshoot); the disparity noise is `sigma_xy` scaled by the
+//!   heaviest component's disparity spread over `s` and by [`DEPTH_PACE`], so that the
+//!   desired depth explores at a quarter of the pace x and y do relative to what was recorded
+//!   (a wandering depth drives the holder in and out, toward the tissue);
+//! * the explorer keeps the view [`VIEW_MARGIN`] of the image away from its edges.
+
+use autoscope_firmware::attractor::toml_config::ExplorerParams;
+use autoscope_firmware::attractor::{MAX_WELLS, MAX_WIDTH, MIN_DEPTH, MIN_WIDTH, Well};
+use serde::Serialize;
+
+use crate::fit_potential::{Mixture, fit_mixture};
+
+/// The disparity noise relative to x and y's, per unit of recorded spread.
+pub const DEPTH_PACE: f64 = 0.25;
+
+/// The derived explorer keeps the desired view this fraction of the image (and of the
+/// disparity range) away from its edges: a tip aimed at the border is soon out of view.
+pub const VIEW_MARGIN: f32 = 0.1;
+
+/// The constants of the derivation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Derivation {
+    /// The heaviest well's barrier at activity 1, in units of `sigma^2 / 2` (`beta`).
+    pub barrier: f64,
+    /// The heaviest well's stiffness per sub-step along x and y at activity 1.
+    pub stiffness: f64,
+    /// Sub-steps per frame (virtual time 1 each).
+    pub steps_per_frame: u32,
+    /// Components lighter than this fraction of the samples are dropped (views passed
+    /// through, not held).
+    pub min_weight: f64,
+}
+
+impl Default for Derivation {
+    /// Barrier 16, stiffness 0.2, 64 sub-steps a frame, components of at least 2 %: at
+    /// activity 0.9 the heaviest well holds for minutes, at 0.3 the view leaves it within a
+    /// second (docs/attractor.md gives the escape times).
+    fn default() -> Self {
+        Self {
+            barrier: 16.0,
+            stiffness: 0.2,
+            steps_per_frame: 64,
+            min_weight: 0.02,
+        }
+    }
+}
+
+impl Derivation {
+    /// Checks the constants' ranges.
+    pub fn validate(&self) -> Result<(), String> {
+        let check = |name: &str, v: f64, lo: f64, hi: f64| {
+            if v.is_finite() && (lo..=hi).contains(&v) {
+                Ok(())
+            } else {
+                Err(format!("{name} = {v} is outside {lo}..={hi}"))
+            }
+        };
+        check("barrier", self.barrier, 1.0, 40.0)?;
+        check("stiffness", self.stiffness, 1e-3, 0.5)?;
+        check(
+            "steps_per_frame",
+            f64::from(self.steps_per_frame),
+            1.0,
+            1024.0,
+        )?;
+        check("min_weight", self.min_weight, 0.0, 0.5)
+    }
+}
+
+/// One candidate number of wells and its Bayesian information criterion.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct BicRow {
+    /// Components.
+    pub wells: usize,
+    /// `-2 ln L + (7 k - 1) ln n` (lower is better).
+    pub bic: f64,
+}
+
+/// The BIC of a mixture fitted to `n` samples (diagonal covariances in 3 dimensions: 7
+/// parameters per component, less one for the weights' sum).
+pub fn bic(m: &Mixture, n: usize) -> f64 {
+    let k = m.components.len() as f64;
+    -2.0 * m.log_likelihood + (7.0 * k - 1.0) * (n.max(1) as f64).ln()
+}
+
+/// Starts of EM per number of components in [`select_mixture`].
+pub const RESTARTS: u64 = 4;
+
+/// Fits 1 to `max_wells` components (at most [`MAX_WELLS`] and the sample count) and keeps
+/// the one of lowest BIC (each the best of [`RESTARTS`] starts); returns it with every
+/// candidate's BIC.
+pub fn select_mixture(data: &[[f64; 3]], max_wells: usize, seed: u64) -> (Mixture, Vec<BicRow>) {
+    let top = max_wells.clamp(1, MAX_WELLS).min(data.len().max(1));
+    let mut rows = Vec::new();
+    let mut best: Option<(f64, Mixture)> = None;
+    for k in 1..=top {
+        // EM finds a local optimum: the best of a few k-means++ starts.
+        let m = (0..RESTARTS)
+            .map(|r| fit_mixture(data, k, seed.wrapping_add(r)))
+            .max_by(|a, b| a.log_likelihood.total_cmp(&b.log_likelihood))
+            .unwrap_or_else(|| fit_mixture(data, k, seed));
+        let b = bic(&m, data.len());
+        rows.push(BicRow { wells: k, bic: b });
+        if best.as_ref().is_none_or(|(bb, _)| b < *bb) {
+            best = Some((b, m));
+        }
+    }
+    let mixture = best.map(|(_, m)| m).unwrap_or(Mixture {
+        components: Vec::new(),
+        log_likelihood: 0.0,
+        iterations: 0,
+        converged: false,
+    });
+    (mixture, rows)
+}
+
+/// Components whose means lie within this many combined standard deviations (along x and y;
+/// `|mu_a - mu_b| / sqrt(s_a^2 + s_b^2)`) are one mode of the density: they become one well.
+pub const MERGE_DISTANCE: f64 = 2.5;
+
+/// Merges the closest pair of components while it lies within [`MERGE_DISTANCE`] (moments
+/// matched). A mixture often spends several components on one non-Gaussian mode; as wells they
+/// would add up into a basin far deeper than the mode's density says.
+fn merge_overlapping(comps: &mut Vec<crate::fit_potential::Component>) {
+    use crate::fit_potential::Component;
+    let distance = |a: &Component, b: &Component| {
+        (0..2)
+            .map(|k| (a.mean[k] - b.mean[k]).powi(2) / (a.var[k] + b.var[k]).max(1e-12))
+            .sum::<f64>()
+            .sqrt()
+    };
+    loop {
+        let mut best: Option<(f64, usize, usize)> = None;
+        for i in 0..comps.len() {
+            for j in i + 1..comps.len() {
+                let d = distance(&comps[i], &comps[j]);
+                if d < MERGE_DISTANCE && best.is_none_or(|(bd, ..)| d < bd) {
+                    best = Some((d, i, j));
+                }
+            }
+        }
+        let Some((_, i, j)) = best else { return };
+        let (a, b) = (comps[i], comps[j]);
+        let w = a.weight + b.weight;
+        let mut merged = Component {
+            weight: w,
+            mean: [0.0; 3],
+            var: [0.0; 3],
+        };
+        for k in 0..3 {
+            let m = (a.weight * a.mean[k] + b.weight * b.mean[k]) / w;
+            let second = (a.weight * (a.var[k] + a.mean[k] * a.mean[k])
+                + b.weight * (b.var[k] + b.mean[k] * b.mean[k]))
+                / w;
+            merged.mean[k] = m;
+            merged.var[k] = (second - m * m).max(0.0);
+        }
+        comps[i] = merged;
+        comps.swap_remove(j);
+    }
+}
+
+/// The wells and explorer parameters of `mixture` (see the module docs). Errors when no
+/// component is heavy enough or a value falls outside the firmware's ranges.
+pub fn derive(mixture: &Mixture, d: &Derivation) -> Result<(Vec<Well>, ExplorerParams), String> {
+    d.validate()?;
+    let mut comps: Vec<_> = mixture
+        .components
+        .iter()
+        .filter(|c| c.weight >= d.min_weight && c.var.iter().all(|v| v.is_finite()))
+        .copied()
+        .collect();
+    merge_overlapping(&mut comps);
+    comps.sort_by(|a, b| b.weight.total_cmp(&a.weight));
+    comps.truncate(MAX_WELLS);
+    let Some(first) = comps.first() else {
+        return Err(format!(
+            "no mixture component holds {:.0} % of the samples",
+            100.0 * d.min_weight
+        ));
+    };
+    let sd = |c: &crate::fit_potential::Component, k: usize| c.var[k].max(0.0).sqrt();
+    let s_bar =
+        (sd(first, 0).max(f64::from(MIN_WIDTH)) * sd(first, 1).max(f64::from(MIN_WIDTH))).sqrt();
+    let floor_xy = (s_bar / 1.5).max(f64::from(MIN_WIDTH));
+    let density = |c: &crate::fit_potential::Component| {
+        let s: f64 = (0..3).map(|k| sd(c, k).max(f64::from(MIN_WIDTH))).product();
+        c.weight / s
+    };
+    let p_max = comps.iter().map(density).fold(0.0f64, f64::max);
+    let d_max = d.stiffness * s_bar * s_bar;
+    let sigma_xy = (2.0 * d_max / d.barrier).sqrt();
+    let mut wells = Vec::with_capacity(comps.len());
+    for c in &comps {
+        let beta = (d.barrier + (density(c) / p_max).ln()).clamp(d.barrier / 2.0, d.barrier);
+        let depth = d_max * beta / d.barrier;
+        let sx = sd(c, 0).max(floor_xy);
+        let sy = sd(c, 1).max(floor_xy);
+        let s_d = sd(c, 2).max((2.0 * depth).sqrt());
+        wells.push(Well {
+            center: c.mean.map(|m| m as f32),
+            depth: (depth as f32).max(MIN_DEPTH),
+            width: [sx, sy, s_d].map(|s| (s as f32).clamp(MIN_WIDTH, MAX_WIDTH)),
+        });
+    }
+    // The disparity explores at a quarter of the recorded spread's pace (relative to x and
+    // y), not the (stability-widened) well's: a desired depth that wanders drives the holder
+    // in and out, toward the tissue, the axis that should move least.
+    let sigma_d = DEPTH_PACE * sigma_xy * sd(first, 2).max(f64::from(MIN_WIDTH)) / s_bar;
+    let params = ExplorerParams {
+        dt: 1.0,
+        steps_per_frame: d.steps_per_frame,
+        sigma: [sigma_xy as f32, sigma_xy as f32, sigma_d as f32],
+        max_step: (s_bar as f32).max(1.0),
+        margin: VIEW_MARGIN,
+    };
+    let check = params
+        .apply(&autoscope_firmware::attractor::ExplorerConfig::DEFAULT_EYE)
+        .map_err(|e| e.to_string())?;
+    let potential = autoscope_firmware::attractor::Potential::<MAX_WELLS>::new(&wells)
+        .map_err(|e| e.to_string())?;
+    check
+        .check_stability(&potential)
+        .map_err(|e| e.to_string())?;
+    Ok((wells, params))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fit_potential::Component;
+
+    fn gauss_cloud(centres: &[([f64; 3], [f64; 3], usize)]) -> Vec<[f64; 3]> {
+        // Box-Muller on a seeded SplitMix64.
+        let mut state = 0x9E37_79B9_7F4A_7C15u64;
+        let mut uniform = || {
+            state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = state;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut normal = || {
+            let (u1, u2) = (1.0 - uniform(), uniform());
+            (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+        };
+        let mut out = Vec::new();
+        for &(c, s, n) in centres {
+            for _ in 0..n {
+                out.push([
+                    c[0] + s[0] * normal(),
+                    c[1] + s[1] * normal(),
+                    c[2] + s[2] * normal(),
+                ]);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn bic_finds_three_separated_clusters() {
+        let data = gauss_cloud(&[
+            ([100.0, 150.0, 16.0], [8.0, 8.0, 0.8], 343),
+            ([210.0, 80.0, 23.0], [8.0, 8.0, 0.8], 343),
+            ([210.0, 160.0, 19.0], [8.0, 8.0, 0.8], 343),
+        ]);
+        let (m, rows) = select_mixture(&data, 6, 1);
+        assert_eq!(m.components.len(), 3, "{rows:?}");
+        let (wells, params) = derive(&m, &Derivation::default()).unwrap();
+        assert_eq!(wells.len(), 3);
+        let mut xs: Vec<f32> = wells.iter().map(|w| w.center[0]).collect();
+        xs.sort_by(f32::total_cmp);
+        assert!(
+            (xs[0] - 100.0).abs() < 2.0 && (xs[2] - 210.0).abs() < 2.0,
+            "{xs:?}"
+        );
+        // Equal clusters: equal depths, the heaviest at the designed stiffness and barrier.
+        let d0 = f64::from(wells[0].depth);
+        let s = f64::from(wells[0].width[0]);
+        assert!((d0 / (s * s) - 0.2).abs() < 0.04, "{d0} {s}");
+        let sigma = f64::from(params.sigma[0]);
+        let deepest = wells.iter().map(|w| f64::from(w.depth)).fold(0.0, f64::max);
+        assert!((2.0 * deepest / (sigma * sigma) - 16.0).abs() < 0.1);
+        assert_eq!(params.steps_per_frame, 64);
+        for w in &wells {
+            assert!((f64::from(w.depth) - d0).abs() < 0.25 * d0, "{wells:?}");
+        }
+    }
+
+    #[test]
+    fn components_of_one_mode_become_one_well() {
+        let comp = |weight: f64, x: f64| Component {
+            weight,
+            mean: [x, 100.0, 20.0],
+            var: [64.0, 64.0, 1.0],
+        };
+        let m = Mixture {
+            components: vec![comp(0.3, 50.0), comp(0.2, 62.0), comp(0.5, 150.0)],
+            log_likelihood: 0.0,
+            iterations: 1,
+            converged: true,
+        };
+        let (wells, _) = derive(&m, &Derivation::default()).unwrap();
+        assert_eq!(wells.len(), 2, "{wells:?}");
+        let left = wells.iter().find(|w| w.center[0] < 100.0).unwrap();
+        assert!((left.center[0] - 54.8).abs() < 1e-3, "{left:?}");
+        // 0.6 * (64 + 50^2) + 0.4 * (64 + 62^2) - 54.8^2 = 98.56: the spread of both.
+        assert!((f64::from(left.width[0]) - 98.56f64.sqrt()).abs() < 1e-3);
+    }
+
+    #[test]
+    fn a_rarer_view_is_a_shallower_well_and_a_stray_one_none() {
+        let comp = |weight: f64, x: f64| Component {
+            weight,
+            mean: [x, 100.0, 20.0],
+            var: [64.0, 64.0, 1.0],
+        };
+        let m = Mixture {
+            components: vec![comp(0.7, 50.0), comp(0.29, 150.0), comp(0.01, 250.0)],
+            log_likelihood: 0.0,
+            iterations: 1,
+            converged: true,
+        };
+        let (wells, _) = derive(&m, &Derivation::default()).unwrap();
+        assert_eq!(wells.len(), 2, "the 1 % component is dropped");
+        assert!(wells[1].depth < wells[0].depth);
+        // Barrier ratio follows the density ratio: ln(0.29 / 0.7) less in units of sigma^2/2.
+        let beta1 = 16.0 * f64::from(wells[1].depth) / f64::from(wells[0].depth);
+        assert!(
+            (beta1 - (16.0 + (0.29f64 / 0.7).ln())).abs() < 1e-3,
+            "{beta1}"
+        );
+        let none = Mixture {
+            components: vec![comp(0.01, 50.0)],
+            ..m
+        };
+        assert!(derive(&none, &Derivation::default()).is_err());
+    }
+}
