@@ -128,6 +128,18 @@ impl CameraConfig {
         }
     }
 
+    /// 320 x 240 per eye, the [`CameraConfig::test`] optics at half the resolution: the
+    /// statistics mode of the long procedure runs (a quarter of the pixels to render and to
+    /// process; the controller is configured for this eye as for any other).
+    pub fn statistics() -> Self {
+        Self {
+            width: 320,
+            height: 240,
+            focal_px: 228.5,
+            ..Self::test()
+        }
+    }
+
     /// 960 x 1080 per eye of a 1920 x 1080 side-by-side frame: the same 70 degree horizontal
     /// field of view as a full 1920-pixel sensor, squeezed into 2:1 pixels (horizontal focal
     /// 685.5 px, vertical 1371 px).
@@ -421,8 +433,10 @@ impl Tissue {
     /// The four texels around world (x, y) (top-left index) and the bilinear weights.
     fn texel(x: f64, y: f64) -> (usize, f32, f32) {
         let half = TEX as f64 * TEXEL_MM / 2.0;
-        let u = ((x + half) / TEXEL_MM).clamp(0.0, (TEX - 2) as f64);
-        let v = ((y + half) / TEXEL_MM).clamp(0.0, (TEX - 2) as f64);
+        // TEXEL_MM is a power of two: multiplying by its inverse is exact.
+        const PER_MM: f64 = 1.0 / TEXEL_MM;
+        let u = ((x + half) * PER_MM).clamp(0.0, (TEX - 2) as f64);
+        let v = ((y + half) * PER_MM).clamp(0.0, (TEX - 2) as f64);
         let (iu, iv) = (u as usize, v as usize);
         (
             iv * TEX + iu,
@@ -441,7 +455,14 @@ impl Tissue {
 
     fn sample(&self, x: f64, y: f64) -> [f32; 6] {
         let (i, fu, fv) = Self::texel(x, y);
-        core::array::from_fn(|k| self.channel(i, fu, fv, k))
+        // The four texels once, then every channel as `channel` blends it.
+        let (a, b) = (self.tex[i], self.tex[i + 1]);
+        let (c, d) = (self.tex[i + TEX], self.tex[i + TEX + 1]);
+        core::array::from_fn(|k| {
+            let top = a[k] + (b[k] - a[k]) * fu;
+            let bot = c[k] + (d[k] - c[k]) * fu;
+            top + (bot - top) * fv
+        })
     }
 
     /// The height channel alone (the ray-surface iterations need nothing else).
@@ -466,6 +487,22 @@ pub struct StereoRenderer {
     gain_lut: Vec<f64>,
     /// Marker-owner maps of the last render, left and right eye.
     marker_owner: [Vec<u8>; 2],
+    /// The tissue seen by every pixel of each eye from `tissue_pose` (ray parameter and
+    /// colour, or none): the tissue does not move, so while the scope stands still only the
+    /// instruments need shading. Bit for bit what shading the tissue anew gives.
+    tissue_cache: [Vec<TissueHit>; 2],
+    tissue_pose: Option<ScopePose>,
+    /// Threads shading rows (0: one per core, at most [`RENDER_THREADS`]).
+    pub threads: usize,
+}
+
+/// What one pixel's ray meets on the tissue: whether it does, the ray parameter and the
+/// shaded colour.
+#[derive(Debug, Clone, Copy)]
+struct TissueHit {
+    hit: bool,
+    t: f64,
+    rgb: [f64; 3],
 }
 
 /// Resolution of the light falloff table.
@@ -484,9 +521,28 @@ struct InstrumentGeom {
     /// sin and cos of the tip cone's half angle.
     sa: f64,
     ca: f64,
-    /// Per eye (left, right): a pixel box `[x0, x1, y0, y1]` outside which no ray can hit it
-    /// (None: it cannot be seen by that eye).
-    boxes: [Option<[f64; 4]>; 2],
+    /// Per eye (left, right): pixel boxes `[x0, x1, y0, y1]` outside which no ray can hit it
+    /// (none: it cannot be seen by that eye).
+    boxes: [PieceBoxes; 2],
+}
+
+/// Pieces the instrument's axis is cut into for its image boxes.
+const AXIS_PIECES: usize = 12;
+
+/// The image boxes of the pieces of one instrument's axis that can be seen, clipped to the
+/// image.
+#[derive(Debug, Clone, Copy, Default)]
+struct PieceBoxes {
+    boxes: [[f64; 4]; AXIS_PIECES],
+    len: usize,
+}
+
+impl PieceBoxes {
+    fn contains(&self, x: f64, y: f64) -> bool {
+        self.boxes[..self.len]
+            .iter()
+            .any(|b| x >= b[0] && x <= b[1] && y >= b[2] && y <= b[3])
+    }
 }
 
 impl InstrumentGeom {
@@ -504,17 +560,20 @@ impl InstrumentGeom {
             len,
             sa,
             ca,
-            boxes: [None; 2],
+            boxes: [PieceBoxes::default(); 2],
         })
     }
 
-    /// A conservative image box of the instrument seen by the eye at scope-frame x offset
+    /// Conservative image boxes of the instrument seen by the eye at scope-frame x offset
     /// `eye_x_mm`. The axis is clipped to depths beyond `r + 0.5` mm (nearer than that the
-    /// instrument would touch the lens); both endpoints project in front of the camera, so the
-    /// projected axis is the segment between them, and every surface point (within `r` of the
-    /// axis, depth at least `z - r`) projects within `f r (1 + tan) / (z_min - r)` of it,
-    /// `tan` the largest `|xy| / z` of the endpoints.
-    fn image_box(&self, cfg: &CameraConfig, pose: &ScopePose, eye_x_mm: f64) -> Option<[f64; 4]> {
+    /// instrument would touch the lens) and cut into [`AXIS_PIECES`] pieces, shorter toward
+    /// the lens (depths in geometric progression). Every surface point lies within `r` of the
+    /// axis, so inside the camera-frame box of its piece grown by `r`, whose depths are all
+    /// positive; its image lies between the extreme `X / Z` and `Y / Z` of that box's corners.
+    /// The boxes are clipped to the image (plus a pixel) and empty ones dropped, so the pieces
+    /// near the lens, far outside the view, cost nothing.
+    fn image_boxes(&self, cfg: &CameraConfig, pose: &ScopePose, eye_x_mm: f64) -> PieceBoxes {
+        let mut out = PieceBoxes::default();
         let r = self.ins.radius_mm;
         let zc = r + 0.5;
         let cam = |p: V3| {
@@ -523,38 +582,79 @@ impl InstrumentGeom {
         };
         let (mut a, mut b) = (cam(self.ins.trocar), cam(self.ins.tip));
         if a[2] < zc && b[2] < zc {
-            return None;
+            return out;
         }
-        let lerp = |p: V3, q: V3| {
-            let t = (zc - p[2]) / (q[2] - p[2]);
-            add(p, scale(sub(q, p), t))
+        let lerp = |p: V3, q: V3, z: f64| {
+            let t = if q[2] != p[2] {
+                (z - p[2]) / (q[2] - p[2])
+            } else {
+                0.0
+            };
+            add(p, scale(sub(q, p), t.clamp(0.0, 1.0)))
         };
         if a[2] < zc {
-            a = lerp(a, b);
+            a = lerp(a, b, zc);
         } else if b[2] < zc {
-            b = lerp(b, a);
+            b = lerp(b, a, zc);
         }
+        // Near end first; depths in geometric progression from it to the far end.
+        let (near, far) = if a[2] <= b[2] { (a, b) } else { (b, a) };
+        let ratio = (far[2] / near[2]).max(1.0);
         let (f, fy) = (cfg.focal_px, cfg.focal_y_px());
-        let (pa, pb) = ([a[0] / a[2], a[1] / a[2]], [b[0] / b[2], b[1] / b[2]]);
-        let tan = pa[0].hypot(pa[1]).max(pb[0].hypot(pb[1]));
-        let m = f.max(fy) * r * (1.0 + tan) / (a[2].min(b[2]) - r) + 2.0;
-        let (x0, x1) = (
-            pa[0].min(pb[0]) * f + cfg.cx(),
-            pa[0].max(pb[0]) * f + cfg.cx(),
-        );
-        let (y0, y1) = (
-            pa[1].min(pb[1]) * fy + cfg.cy(),
-            pa[1].max(pb[1]) * fy + cfg.cy(),
-        );
-        let bx = [x0 - m, x1 + m, y0 - m, y1 + m];
-        bx.iter().all(|v| v.is_finite()).then_some(bx)
+        let (w, h) = (cfg.width as f64, cfg.height as f64);
+        let mut p0 = near;
+        for k in 1..=AXIS_PIECES {
+            let p1 = if k == AXIS_PIECES {
+                far
+            } else if far[2] > near[2] {
+                lerp(
+                    near,
+                    far,
+                    near[2] * ratio.powf(k as f64 / AXIS_PIECES as f64),
+                )
+            } else {
+                // Constant depth: equal steps along the axis.
+                add(near, scale(sub(far, near), k as f64 / AXIS_PIECES as f64))
+            };
+            let lo = [
+                p0[0].min(p1[0]) - r,
+                p0[1].min(p1[1]) - r,
+                p0[2].min(p1[2]) - r,
+            ];
+            let hi = [
+                p0[0].max(p1[0]) + r,
+                p0[1].max(p1[1]) + r,
+                p0[2].max(p1[2]) + r,
+            ];
+            p0 = p1;
+            // X / Z over the corners: extreme at the extreme X and Z (Z > 0 throughout).
+            let ext = |l: f64, u: f64| {
+                let q = [l / lo[2], l / hi[2], u / lo[2], u / hi[2]];
+                (
+                    q.iter().copied().fold(f64::INFINITY, f64::min),
+                    q.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+                )
+            };
+            let (x0, x1) = ext(lo[0], hi[0]);
+            let (y0, y1) = ext(lo[1], hi[1]);
+            let bx = [
+                (x0 * f + cfg.cx() - 1.0).max(-1.0),
+                (x1 * f + cfg.cx() + 1.0).min(w),
+                (y0 * fy + cfg.cy() - 1.0).max(-1.0),
+                (y1 * fy + cfg.cy() + 1.0).min(h),
+            ];
+            if bx.iter().all(|v| v.is_finite()) && bx[0] <= bx[1] && bx[2] <= bx[3] {
+                out.boxes[out.len] = bx;
+                out.len += 1;
+            }
+        }
+        out
     }
 
     fn covers(&self, eye: usize, i: usize, j: usize) -> bool {
-        self.boxes[eye].is_some_and(|b| {
-            let (x, y) = (i as f64, j as f64);
-            x >= b[0] && x <= b[1] && y >= b[2] && y <= b[3]
-        })
+        self.boxes
+            .get(eye)
+            .is_some_and(|b| b.contains(i as f64, j as f64))
     }
 }
 
@@ -575,6 +675,9 @@ impl StereoRenderer {
             tissue: Tissue::new(seed, plane_z),
             noise: SplitMix64::derive(seed, 0xCA3E),
             marker_owner: [Vec::new(), Vec::new()],
+            tissue_cache: [Vec::new(), Vec::new()],
+            tissue_pose: None,
+            threads: 0,
             cfg,
         }
     }
@@ -592,45 +695,71 @@ impl StereoRenderer {
         (light_ref_mm / dist.max(1.0)).powf(1.2).clamp(0.25, 1.3)
     }
 
+    /// The tissue as the ray `o + t d` meets it.
+    fn shade_tissue(&self, o: V3, d: V3) -> TissueHit {
+        self.shade_tissue_lanes(o, &[d])[0]
+    }
+
+    /// [`shade_tissue`](Self::shade_tissue) of `N` rays from `o` at once: the same arithmetic
+    /// per ray, in lock step, so that the rays' dependent chains (three surface iterations,
+    /// each a texture fetch) overlap instead of waiting on each other.
+    fn shade_tissue_lanes<const N: usize>(&self, o: V3, ds: &[V3; N]) -> [TissueHit; N] {
+        let pz = self.tissue.plane_z;
+        let mut out = [TissueHit::NONE; N];
+        let inv_dz: [f64; N] = core::array::from_fn(|k| 1.0 / ds[k][2]);
+        let mut t: [f64; N] = core::array::from_fn(|k| (pz - o[2]) * inv_dz[k]);
+        let live: [bool; N] = core::array::from_fn(|k| ds[k][2] > 1e-9 && t[k] > 0.0);
+        if !live.iter().any(|&l| l) {
+            return out;
+        }
+        for _ in 0..3 {
+            for (t, (d, inv)) in t.iter_mut().zip(ds.iter().zip(&inv_dz)) {
+                let p = add(o, scale(*d, *t));
+                let h = f64::from(self.tissue.sample_height(p[0], p[1]));
+                *t = (pz + h - o[2]) * inv;
+            }
+        }
+        for (hit, ((&d, &t), &live)) in out.iter_mut().zip(ds.iter().zip(&t).zip(&live)) {
+            if !live {
+                continue;
+            }
+            let dl = dot(d, d).sqrt();
+            let l = scale(d, -1.0 / dl); // toward the light at the scope tip (coaxial)
+            let p = add(o, scale(d, t));
+            let s = self.tissue.sample(p[0], p[1]);
+            let n = norm([-f64::from(s[4]), -f64::from(s[5]), -1.0]);
+            let ndl = dot(n, l).max(0.0);
+            let g = self.gain(t * dl);
+            let spec = ndl.powi(60) * 150.0 * g;
+            let kk = g * (0.3 + 0.7 * ndl);
+            *hit = TissueHit {
+                hit: true,
+                t,
+                rgb: [
+                    f64::from(s[0]) * kk + spec,
+                    f64::from(s[1]) * kk + spec,
+                    f64::from(s[2]) * kk + spec,
+                ],
+            };
+        }
+        out
+    }
+
+    /// The colour of the ray `o + t d` in front of the tissue hit `tissue`, and the instrument
+    /// whose marker it shows (+1, or 0).
     fn shade_ray(
         &self,
         o: V3,
         d: V3,
+        tissue: TissueHit,
         instruments: &[InstrumentGeom],
         (eye, i, j): (usize, usize, usize),
     ) -> ([f64; 3], u8) {
-        let dl = dot(d, d).sqrt();
-        let l = scale(d, -1.0 / dl); // toward the light at the scope tip (coaxial)
-        let mut best: Option<Hit> = None;
-        // Tissue.
-        if d[2] > 1e-9 {
-            let pz = self.tissue.plane_z;
-            let inv_dz = 1.0 / d[2];
-            let mut t = (pz - o[2]) * inv_dz;
-            if t > 0.0 {
-                for _ in 0..3 {
-                    let p = add(o, scale(d, t));
-                    let h = f64::from(self.tissue.sample_height(p[0], p[1]));
-                    t = (pz + h - o[2]) * inv_dz;
-                }
-                let p = add(o, scale(d, t));
-                let s = self.tissue.sample(p[0], p[1]);
-                let n = norm([-f64::from(s[4]), -f64::from(s[5]), -1.0]);
-                let ndl = dot(n, l).max(0.0);
-                let g = self.gain(t * dl);
-                let spec = ndl.powi(60) * 150.0 * g;
-                let k = g * (0.3 + 0.7 * ndl);
-                best = Some(Hit {
-                    t,
-                    rgb: [
-                        f64::from(s[0]) * k + spec,
-                        f64::from(s[1]) * k + spec,
-                        f64::from(s[2]) * k + spec,
-                    ],
-                    marker_owner: 0,
-                });
-            }
-        }
+        let mut best: Option<Hit> = tissue.hit.then_some(Hit {
+            t: tissue.t,
+            rgb: tissue.rgb,
+            marker_owner: 0,
+        });
         for geom in instruments.iter().filter(|g| g.covers(eye, i, j)) {
             let (ins, u, len) = (&geom.ins, geom.u, geom.len);
             let r2 = ins.radius_mm * ins.radius_mm;
@@ -694,6 +823,8 @@ impl StereoRenderer {
             if best.as_ref().is_some_and(|h| h.t <= t) {
                 continue;
             }
+            let dl = dot(d, d).sqrt();
+            let l = scale(d, -1.0 / dl); // toward the light at the scope tip (coaxial)
             let ndl = dot(n, l).abs();
             let g = self.gain(t * dl);
             let on_marker = s >= len - MARKER_LEN_MM;
@@ -784,14 +915,16 @@ impl StereoRenderer {
         }
         for g in sets.iter_mut().flatten() {
             g.boxes = [
-                g.image_box(&self.cfg, pose, -half_b),
-                g.image_box(&self.cfg, pose, half_b),
+                g.image_boxes(&self.cfg, pose, -half_b),
+                g.image_boxes(&self.cfg, pose, half_b),
             ];
         }
         let frame_seed = self.noise.next_raw();
-        let threads = std::thread::available_parallelism()
-            .map_or(1, |n| n.get())
-            .clamp(1, RENDER_THREADS);
+        let threads = match self.threads {
+            0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+            n => n,
+        }
+        .clamp(1, RENDER_THREADS);
         // Both eyes' owner maps are written (the rows are shaded the same way); the right
         // eye's is scratch, kept only so that no frame allocates it anew.
         let [mut owner, mut right_owner] = std::mem::take(&mut self.marker_owner);
@@ -799,35 +932,55 @@ impl StereoRenderer {
             o.clear();
             o.resize(w * h, 0);
         }
+        let [mut left_tissue, mut right_tissue] = std::mem::take(&mut self.tissue_cache);
+        let tissue_known = self.tissue_pose == Some(*pose)
+            && left_tissue.len() == w * h
+            && right_tissue.len() == w * h;
+        if !tissue_known {
+            for c in [&mut left_tissue, &mut right_tissue] {
+                c.clear();
+                c.resize(w * h, TissueHit::NONE);
+            }
+        }
         let this = &*self;
-        for (eye, buf, own) in [
-            (-1.0, &mut *left, &mut owner),
-            (1.0, &mut *right, &mut right_owner),
+        for (eye, buf, own, tissue) in [
+            (-1.0, &mut *left, &mut owner, &mut left_tissue),
+            (1.0, &mut *right, &mut right_owner, &mut right_tissue),
         ] {
             buf.clear();
             buf.resize(w * h * 3, 0);
             let rows_per = h.div_ceil(threads).max(1);
             std::thread::scope(|sc| {
-                for (part, (chunk, own_chunk)) in buf
+                for (part, ((chunk, own_chunk), tissue_chunk)) in buf
                     .chunks_mut(rows_per * w * 3)
                     .zip(own.chunks_mut(rows_per * w))
+                    .zip(tissue.chunks_mut(rows_per * w))
                     .enumerate()
                 {
                     let sets = &sets;
                     sc.spawn(move || {
-                        for (r, (row, own_row)) in chunk
+                        for (r, ((row, own_row), tissue_row)) in chunk
                             .chunks_mut(w * 3)
                             .zip(own_chunk.chunks_mut(w))
+                            .zip(tissue_chunk.chunks_mut(w))
                             .enumerate()
                         {
                             let j = part * rows_per + r;
-                            this.render_row(pose, sets, eye, j, frame_seed, (row, own_row));
+                            let rows = RowBuffers {
+                                out: row,
+                                owner: own_row,
+                                tissue: tissue_row,
+                                tissue_known,
+                            };
+                            this.render_row(pose, sets, eye, j, frame_seed, rows);
                         }
                     });
                 }
             });
         }
         self.marker_owner = [owner, right_owner];
+        self.tissue_cache = [left_tissue, right_tissue];
+        self.tissue_pose = Some(*pose);
     }
 
     /// The left image of the last [`render`](Self::render), one byte a pixel: the index + 1
@@ -843,8 +996,14 @@ impl StereoRenderer {
         eye: f64,
         j: usize,
         frame_seed: u64,
-        (out, owner): (&mut [u8], &mut [u8]),
+        rows: RowBuffers<'_>,
     ) {
+        let RowBuffers {
+            out,
+            owner,
+            tissue,
+            tissue_known,
+        } = rows;
         let (f, cx, cy) = (self.cfg.focal_px, self.cfg.cx(), self.cfg.cy());
         let half_b = self.cfg.baseline_mm / 2.0;
         // Triangular noise from two bytes: std of (a + b - 255) is 255 / sqrt(6) = 104.1.
@@ -858,15 +1017,33 @@ impl StereoRenderer {
         let middle = sets.len() / 2;
         let still: &[InstrumentGeom] = sets.get(middle).map_or(&[], Vec::as_slice);
         let inv_n = 1.0 / sets.len().max(1) as f64;
-        for (i, (px, own)) in out.chunks_exact_mut(3).zip(owner.iter_mut()).enumerate() {
+        let ray = |i: usize| add(row, scale(pose.x, (i as f64 - cx) / f));
+        if !tissue_known {
+            const LANES: usize = 8;
+            let done = tissue.len() - tissue.len() % LANES;
+            for (c, hits) in tissue[..done].chunks_exact_mut(LANES).enumerate() {
+                let ds: [V3; LANES] = core::array::from_fn(|k| ray(c * LANES + k));
+                hits.copy_from_slice(&self.shade_tissue_lanes(o, &ds));
+            }
+            for (i, hit) in tissue.iter_mut().enumerate().skip(done) {
+                *hit = self.shade_tissue(o, ray(i));
+            }
+        }
+        for (i, ((px, own), seen)) in out
+            .chunks_exact_mut(3)
+            .zip(owner.iter_mut())
+            .zip(tissue.iter_mut())
+            .enumerate()
+        {
             let dx = (i as f64 - cx) / f;
             let d = add(row, scale(pose.x, dx));
+            let seen = *seen;
             let moving = sets.len() > 1 && sets.iter().flatten().any(|g| g.covers(e, i, j));
             let (rgb, marker_owner) = if moving {
                 let mut sum = [0.0; 3];
                 let mut marker_owner = 0;
                 for (k, set) in sets.iter().enumerate() {
-                    let (c, m) = self.shade_ray(o, d, set, (e, i, j));
+                    let (c, m) = self.shade_ray(o, d, seen, set, (e, i, j));
                     for (s, c) in sum.iter_mut().zip(c) {
                         *s += c;
                     }
@@ -876,16 +1053,33 @@ impl StereoRenderer {
                 }
                 (sum.map(|s| s * inv_n), marker_owner)
             } else {
-                self.shade_ray(o, d, still, (e, i, j))
+                self.shade_ray(o, d, seen, still, (e, i, j))
             };
             *own = marker_owner;
             let r = noise.next_raw().to_le_bytes();
             for k in 0..3 {
                 let n = (f64::from(r[2 * k]) + f64::from(r[2 * k + 1]) - 255.0) * nk;
-                px[k] = (rgb[k] + n).round().clamp(0.0, 255.0) as u8;
+                // Round half up (as `round` on the non-negative values kept), without its call.
+                px[k] = (rgb[k] + n + 0.5).clamp(0.0, 255.0) as u8;
             }
         }
     }
+}
+
+impl TissueHit {
+    const NONE: TissueHit = TissueHit {
+        hit: false,
+        t: 0.0,
+        rgb: [0.0; 3],
+    };
+}
+
+/// One row's buffers for [`StereoRenderer::render_row`].
+struct RowBuffers<'a> {
+    out: &'a mut [u8],
+    owner: &'a mut [u8],
+    tissue: &'a mut [TissueHit],
+    tissue_known: bool,
 }
 
 /// Sub-exposure samples: at most this many moments per exposure.
