@@ -15,8 +15,12 @@ use autoscope_firmware::node::{CONSOLE_TX_LEN, LinkBytes, Node, ROBOT_TX_LEN};
 use autoscope_firmware::track::{ColorClass, InterestRule, PixelAspect, Range8};
 use rand_pcg::Pcg32;
 
+use autoscope_firmware::rt::config::apply_potential_file;
+
+use crate::profile::{Profile, Schedule};
+use crate::rng::SplitMix64;
 use crate::scenario::{ControllerKind, ControllerUnderTest, ScenarioConfig, StereoFrame};
-use crate::surgeon::WORK_Z;
+use crate::surgeon::{ScenarioKind, WORK_Z};
 
 /// Closest instrument distance the disparity range covers, mm.
 pub const NEAREST_Z_MM: f64 = 20.0;
@@ -30,8 +34,24 @@ pub const BLUE_MARKER: ColorClass = ColorClass {
 };
 
 /// The controller configuration for a scenario's camera (2:1 pixels for the 960 x 1080
-/// side-by-side eye, square otherwise), robot, limits, frame rate and controller kind.
+/// side-by-side eye, square otherwise), robot, limits, frame rate and controller kind, with
+/// the scenario's potential file applied (the attractor only; [`ScenarioConfig::check`]
+/// refuses a potential that does not apply).
 pub fn firmware_config(cfg: &ScenarioConfig) -> ControllerConfig {
+    let mut c = firmware_config_base(cfg);
+    if cfg.controller == ControllerKind::Attractor
+        && let Some(text) = &cfg.potential
+    {
+        let mut with = c.clone();
+        if apply_potential_file(&mut with, text).is_ok() {
+            c = with;
+        }
+    }
+    c
+}
+
+/// [`firmware_config`] without the potential file.
+pub fn firmware_config_base(cfg: &ScenarioConfig) -> ControllerConfig {
     let camera = &cfg.camera;
     let working_distance_mm = WORK_Z - cfg.robot.initial[2];
     let (w, h) = (camera.width, camera.height);
@@ -61,8 +81,26 @@ pub fn firmware_config(cfg: &ScenarioConfig) -> ControllerConfig {
     c.safety.frame_period_us = (1e6 / cfg.frame_rate_hz).round() as u64;
     c.safety.console_timeout_us = cfg.console_timeout_us;
     c.safety.max_speed = c.control.max_speed;
-    if cfg.controller == ControllerKind::Fixed {
-        c.mode = ViewMode::Fixed([(w as f32 - 1.0) / 2.0, (h as f32 - 1.0) / 2.0, working]);
+    if cfg.kind == ScenarioKind::Procedure {
+        // Where the surgeon wants the view is theirs to say: the activity follows their
+        // posture, the tip's depth only where it leaves the range the holder can give, and
+        // the centring only at the image edge. The dead band is tight enough for a view to be
+        // held within a phase's tolerance (8 % of the image height).
+        let near = (fb / 25.0) as f32;
+        let far = (fb / 75.0) as f32;
+        c.activity.depth_band = [far, near];
+        c.activity.depth_falloff = far.max(1.0);
+        c.activity.central_zone = 0.9;
+        c.activity.weights = [4.0, 0.5, 0.5];
+        c.activity.smoothing_tau_us = 100_000;
+        c.control.dead_band_px = (h as f32 / 16.0).max(4.0);
+    }
+    match cfg.controller {
+        ControllerKind::Fixed | ControllerKind::Assistant => {
+            c.mode = ViewMode::Fixed([(w as f32 - 1.0) / 2.0, (h as f32 - 1.0) / 2.0, working]);
+        }
+        ControllerKind::Teach => c.mode = ViewMode::Teach,
+        ControllerKind::Attractor => {}
     }
     c
 }
@@ -95,6 +133,132 @@ impl FirmwareController {
     /// The wrapped node (statistics, the controller).
     pub fn node(&self) -> &Node<'static, Pcg32> {
         &self.node
+    }
+}
+
+/// The controller a scenario names: the firmware controller, wrapped by the emulated
+/// assistant for [`ControllerKind::Assistant`].
+pub fn for_scenario(cfg: &ScenarioConfig) -> Result<Box<dyn ControllerUnderTest>, ConfigError> {
+    let inner = FirmwareController::new(cfg)?;
+    Ok(match (cfg.controller, cfg.schedule(), &cfg.profile) {
+        (ControllerKind::Assistant, Some(schedule), Some(profile)) => {
+            Box::new(Assistant::new(inner, cfg, profile.clone(), schedule))
+        }
+        _ => Box::new(inner),
+    })
+}
+
+/// An emulated human camera assistant: knows the surgeon's phase and its preferred view, and
+/// aims the holder there through the firmware controller's fixed target like a person would:
+/// after a phase change it reacts within 0.6 to 1.4 s, in one change out of six it misses the
+/// change for another 2 to 4 s (a lapse), and each aim is off by a seeded error (a standard
+/// deviation of a quarter of the tolerance in position, 4 % in depth). The firmware controller
+/// under it does the tracking, the commands and the safety, as it would for any target.
+pub struct Assistant {
+    inner: FirmwareController,
+    profile: Profile,
+    schedule: Schedule,
+    /// Image width and height, and `f b` (disparity times depth, px mm).
+    eye: (f32, f32, f64),
+    rng: SplitMix64,
+    /// The phase occurrence aimed at, and when the assistant will aim at the next one.
+    aimed: Option<usize>,
+    aim_at_s: Option<f64>,
+}
+
+impl Assistant {
+    /// An assistant over `inner` for the run `cfg`.
+    pub fn new(
+        inner: FirmwareController,
+        cfg: &ScenarioConfig,
+        profile: Profile,
+        schedule: Schedule,
+    ) -> Self {
+        let cam = &cfg.camera;
+        Self {
+            inner,
+            profile,
+            schedule,
+            eye: (
+                cam.width as f32,
+                cam.height as f32,
+                cam.focal_px * cam.baseline_mm,
+            ),
+            rng: SplitMix64::derive(cfg.seed, 0xA551),
+            aimed: None,
+            aim_at_s: None,
+        }
+    }
+
+    /// Re-aims when the phase has changed and the assistant has noticed.
+    fn attend(&mut self, now_us: u64) {
+        let t = now_us as f64 * 1e-6;
+        let k = self.schedule.occurrence(t);
+        if self.aimed == Some(k) {
+            return;
+        }
+        let due = match (self.aimed, self.aim_at_s) {
+            // The first phase is known before the procedure starts.
+            (None, _) => t,
+            (Some(_), Some(at)) => at,
+            (Some(_), None) => {
+                let mut delay = 0.6 + 0.8 * self.rng.uniform();
+                if self.rng.uniform() < 1.0 / 6.0 {
+                    delay += 2.0 + 2.0 * self.rng.uniform();
+                }
+                self.aim_at_s = Some(t + delay);
+                return;
+            }
+        };
+        if t < due {
+            return;
+        }
+        let i = self.schedule.spans.get(k).map_or(0, |s| s.2);
+        let Some(p) = self.profile.phases.get(i) else {
+            return;
+        };
+        let (w, h, fb) = self.eye;
+        let err = 0.25 * p.tolerance * f64::from(h);
+        let x = p.view[0] * f64::from(w) + err * self.rng.gauss();
+        let y = p.view[1] * f64::from(h) + err * self.rng.gauss();
+        let depth = p.depth_mm * (1.0 + 0.04 * self.rng.gauss());
+        let target = [
+            (x as f32).clamp(0.0, w - 1.0),
+            (y as f32).clamp(0.0, h - 1.0),
+            (fb / depth.max(1.0)) as f32,
+        ];
+        let ctl = &mut self.inner.node.controller;
+        let b = ctl.config().explorer.bounds;
+        let target = [target[0], target[1], target[2].clamp(0.0, b.max_disp)];
+        if ctl.set_fixed_target(target).is_ok() {
+            self.aimed = Some(k);
+            self.aim_at_s = None;
+        }
+    }
+}
+
+impl ControllerUnderTest for Assistant {
+    fn poll(
+        &mut self,
+        now_us: u64,
+        robot_rx: &[u8],
+        sensor_rx: &[u8],
+        console_rx: &[u8],
+        robot_tx: &mut Vec<u8>,
+    ) {
+        self.inner
+            .poll(now_us, robot_rx, sensor_rx, console_rx, robot_tx);
+    }
+
+    fn cycle(
+        &mut self,
+        now_us: u64,
+        frame: Option<&StereoFrame>,
+        robot_tx: &mut Vec<u8>,
+        console_tx: &mut Vec<u8>,
+    ) {
+        self.attend(now_us);
+        self.inner.cycle(now_us, frame, robot_tx, console_tx);
     }
 }
 

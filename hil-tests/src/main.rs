@@ -1,11 +1,17 @@
 //! `autoscope-hil`: the hardware-in-the-loop emulator's command line.
 //!
-//! * `autoscope-hil list`: the scenarios, one line each.
+//! * `autoscope-hil list`: the scenarios and the built-in surgeon profiles, one line each.
 //! * `autoscope-hil run --scenario NAME [--seed N] [--seconds S] [--faults SPEC]
-//!   [--controller attractor|fixed] [--robot-watchdog on|off] [--faults-on-motion] [--pty]
-//!   --json`: one closed-loop run, scores as JSON.
-//! * `autoscope-hil demo [--seconds S] [--seed N] [--out DIR]`: attractor vs fixed baseline
-//!   over pty serial ports, with PNG snapshots and a plot.
+//!   [--controller attractor|teach|fixed|assistant] [--profile P] [--potential FILE]
+//!   [--robot-watchdog on|off] [--faults-on-motion] [--pty] --json`: one closed-loop run,
+//!   scores as JSON.
+//! * `autoscope-hil demo [--seconds S] [--seed N] [--out DIR] [--profile P] [--potential F]`:
+//!   the procedure with the learned potential, teach by showing and the fixed centre over pty
+//!   serial ports, with PNG snapshots and plots.
+//! * `autoscope-hil learn --profile P --seeds A..B [--seconds S] --out POTENTIAL.toml`: the
+//!   emulated assistant's sessions fitted into a potential.
+//! * `autoscope-hil compare --profile P [--potential F] --seeds A..B [--seconds S]
+//!   [--controllers LIST] --json`: every controller on every seed, scored and paired.
 //! * `autoscope-hil robot (--port PATH | --pty) [--defect NAME]`: the emulated robot on a
 //!   serial port in real time.
 //! * `autoscope-hil conformance --robot-port PATH [--json]`: checks a robot or bridge on a
@@ -21,11 +27,12 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand, ValueEnum};
 
-use autoscope_hil::controller::FirmwareController;
 use autoscope_hil::link::Transport;
 use autoscope_hil::plot;
+use autoscope_hil::profile::Profile;
 use autoscope_hil::scenario::{self, ControllerKind, Progress, RunOutput, ScenarioConfig};
 use autoscope_hil::surgeon::ScenarioKind;
+use autoscope_host::potential_model::Derivation;
 
 #[derive(Parser)]
 #[command(
@@ -50,14 +57,18 @@ enum OnOff {
 #[derive(Clone, Copy, ValueEnum)]
 enum ControllerArg {
     Attractor,
+    Teach,
     Fixed,
+    Assistant,
 }
 
 impl From<ControllerArg> for ControllerKind {
     fn from(c: ControllerArg) -> Self {
         match c {
             ControllerArg::Attractor => ControllerKind::Attractor,
+            ControllerArg::Teach => ControllerKind::Teach,
             ControllerArg::Fixed => ControllerKind::Fixed,
+            ControllerArg::Assistant => ControllerKind::Assistant,
         }
     }
 }
@@ -80,9 +91,18 @@ enum Cmd {
         /// Faults, e.g. `corrupt=0.001,outage=300@3,estop@9` (default: the scenario's).
         #[arg(long)]
         faults: Option<String>,
-        /// Controller under test.
+        /// Controller under test: the attractor (the learned potential with --potential, else
+        /// one well at the image centre), teach by showing, the fixed image centre, or the
+        /// emulated camera assistant (procedure scenario).
         #[arg(long, value_enum, default_value = "attractor")]
         controller: ControllerArg,
+        /// The surgeon profile of the procedure scenario: a built-in name (see `list`) or a
+        /// TOML file.
+        #[arg(long, value_name = "NAME|FILE.toml")]
+        profile: Option<String>,
+        /// The attractor's potential file (as written by `learn` or `autoscope fit-potential`).
+        #[arg(long, value_name = "POTENTIAL.toml")]
+        potential: Option<PathBuf>,
         /// The emulated robot's own watchdog (off: the controller's reactions alone stop the
         /// robot, and that is what the stop latencies measure).
         #[arg(long, value_enum, default_value = "on")]
@@ -105,6 +125,62 @@ enum Cmd {
         #[arg(long)]
         trace: Option<PathBuf>,
     },
+    /// Learn a potential: the emulated camera assistant's sessions with a surgeon profile,
+    /// their good views fitted (wells by BIC) and derived into a potential file.
+    Learn {
+        /// The surgeon profile: a built-in name (see `list`) or a TOML file.
+        #[arg(long, value_name = "NAME|FILE.toml")]
+        profile: String,
+        /// Seeds of the sessions, A..B inclusive.
+        #[arg(long, value_name = "A..B")]
+        seeds: String,
+        /// Length of each session, s.
+        #[arg(long, default_value_t = 100.0)]
+        seconds: f64,
+        /// The potential file to write.
+        #[arg(long, value_name = "POTENTIAL.toml")]
+        out: PathBuf,
+        /// Also write the recorded views (t,x,y,d,activity; `autoscope fit-potential` reads it).
+        #[arg(long, value_name = "VIEWS.csv")]
+        views: Option<PathBuf>,
+        /// Runs in parallel (default: one per core).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// The heaviest well's barrier at activity 1, in units of sigma^2/2 (1..=40).
+        #[arg(long, default_value_t = Derivation::default().barrier)]
+        barrier: f64,
+        /// The heaviest well's stiffness per sub-step at activity 1 (0.001..=0.5).
+        #[arg(long, default_value_t = Derivation::default().stiffness)]
+        stiffness: f64,
+    },
+    /// Score controllers on the same seeds: the surgeon's hidden discomfort, preferred views,
+    /// adaptation after phase changes, safety; paired differences attractor minus the others.
+    Compare {
+        /// Scenario name (see `list`).
+        #[arg(long, default_value = "procedure")]
+        scenario: String,
+        /// The surgeon profile: a built-in name (see `list`) or a TOML file.
+        #[arg(long, value_name = "NAME|FILE.toml")]
+        profile: Option<String>,
+        /// The attractor's potential file (as `learn` writes it).
+        #[arg(long, value_name = "POTENTIAL.toml")]
+        potential: Option<PathBuf>,
+        /// Seeds, A..B inclusive.
+        #[arg(long, value_name = "A..B")]
+        seeds: String,
+        /// Length of each run, s (default: the scenario's).
+        #[arg(long)]
+        seconds: Option<f64>,
+        /// Controllers, comma separated: attractor, teach, fixed, assistant.
+        #[arg(long, default_value = "attractor,teach,fixed,assistant")]
+        controllers: String,
+        /// Runs in parallel (default: one per core).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Print one JSON object (else a table).
+        #[arg(long)]
+        json: bool,
+    },
     /// Time the full controller cycle on rendered 960x1080-per-eye side-by-side frames.
     BenchCycle {
         /// Cycles to time.
@@ -117,11 +193,20 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
-    /// Run the closed loop with the attractor and the fixed baseline, print both, write PNGs.
+    /// The procedure with a surgeon's hidden preferences: the attractor on its learned
+    /// potential, teach by showing and the fixed centre on the same seed; print all three,
+    /// write snapshots and plots.
     Demo {
         /// Length in seconds.
-        #[arg(long, default_value_t = 12.0)]
+        #[arg(long, default_value_t = 60.0)]
         seconds: f64,
+        /// The surgeon profile: a built-in name (see `list`) or a TOML file.
+        #[arg(long, default_value = "surgeon-a", value_name = "NAME|FILE.toml")]
+        profile: String,
+        /// The attractor's potential (default: the one learned for surgeon-a, shipped in
+        /// hil-tests/profiles/).
+        #[arg(long, value_name = "POTENTIAL.toml")]
+        potential: Option<PathBuf>,
         /// Seed.
         #[arg(long, default_value_t = 1)]
         seed: u64,
@@ -162,8 +247,30 @@ enum Cmd {
 
 /// The controller under test: the firmware controller in the configuration's mode
 /// (attractor, or the fixed-target baseline).
-fn make_controller(cfg: &ScenarioConfig) -> Result<FirmwareController, String> {
-    FirmwareController::new(cfg).map_err(|e| format!("controller configuration: {e}"))
+fn make_controller(cfg: &ScenarioConfig) -> Result<Box<dyn scenario::ControllerUnderTest>, String> {
+    autoscope_hil::controller::for_scenario(cfg)
+        .map_err(|e| format!("controller configuration: {e}"))
+}
+
+/// Sets the profile (a built-in name or a file) and the potential file of `cfg`, checked.
+fn with_profile_and_potential(
+    mut cfg: ScenarioConfig,
+    profile: Option<&str>,
+    potential: Option<&std::path::Path>,
+) -> Result<ScenarioConfig, String> {
+    if let Some(p) = profile {
+        cfg.profile = Some(Profile::named_or_file(p).map_err(|e| format!("--profile: {e}"))?);
+    }
+    if let Some(p) = potential {
+        let text =
+            std::fs::read_to_string(p).map_err(|e| format!("--potential {}: {e}", p.display()))?;
+        cfg.potential = Some(text);
+    }
+    cfg.check().map_err(|e| match potential {
+        Some(p) => format!("--potential {}: {e}", p.display()),
+        None => e.to_string(),
+    })?;
+    Ok(cfg)
 }
 
 fn robot(port: Option<&str>, baud: u32, defect: autoscope_hil::robot::RobotDefect) -> ExitCode {
@@ -263,7 +370,7 @@ fn run_one(
     progress: Option<&mut dyn FnMut(&Progress)>,
 ) -> Result<RunOutput, String> {
     let mut c = make_controller(cfg)?;
-    scenario::run(cfg, &mut c, progress).map_err(|e| e.to_string())
+    scenario::run(cfg, c.as_mut(), progress).map_err(|e| e.to_string())
 }
 
 fn main() -> ExitCode {
@@ -284,6 +391,22 @@ fn main() -> ExitCode {
             for k in ScenarioKind::ALL {
                 println!("{:<11} {}", k.name(), k.description());
             }
+            println!("\nsurgeon profiles (--profile NAME, or a TOML file):");
+            for (name, _) in autoscope_hil::profile::BUILTIN {
+                if let Some(p) = Profile::builtin(name) {
+                    let phases: Vec<String> = p
+                        .phases
+                        .iter()
+                        .map(|ph| {
+                            format!(
+                                "{} {:.0}s at ({:.2}, {:.2}) {:.0} mm",
+                                ph.name, ph.seconds, ph.view[0], ph.view[1], ph.depth_mm
+                            )
+                        })
+                        .collect();
+                    println!("{name:<11} {}", phases.join("; "));
+                }
+            }
             ExitCode::SUCCESS
         }
         Cmd::Run {
@@ -292,6 +415,8 @@ fn main() -> ExitCode {
             seconds,
             faults,
             controller,
+            profile,
+            potential,
             robot_watchdog,
             faults_on_motion,
             pty,
@@ -299,13 +424,15 @@ fn main() -> ExitCode {
             json,
             trace,
         } => {
-            let mut cfg = match config(
+            let cfg = config(
                 &scenario,
                 seed,
                 seconds,
                 faults.as_deref(),
                 controller.into(),
-            ) {
+            )
+            .and_then(|c| with_profile_and_potential(c, profile.as_deref(), potential.as_deref()));
+            let mut cfg = match cfg {
                 Ok(c) => c,
                 Err(e) => return fail(e),
             };
@@ -338,7 +465,57 @@ fn main() -> ExitCode {
             }
             ExitCode::SUCCESS
         }
-        Cmd::Demo { seconds, seed, out } => demo(seconds, seed, &out),
+        Cmd::Demo {
+            seconds,
+            seed,
+            out,
+            profile,
+            potential,
+        } => demo(seconds, seed, &out, &profile, potential.as_deref()),
+        Cmd::Learn {
+            profile,
+            seeds,
+            seconds,
+            out,
+            views,
+            threads,
+            barrier,
+            stiffness,
+        } => {
+            let d = Derivation {
+                barrier,
+                stiffness,
+                ..Derivation::default()
+            };
+            learn(
+                &profile,
+                &seeds,
+                seconds,
+                &out,
+                views.as_deref(),
+                threads,
+                &d,
+            )
+        }
+        Cmd::Compare {
+            scenario,
+            profile,
+            potential,
+            seeds,
+            seconds,
+            controllers,
+            threads,
+            json,
+        } => compare_cmd(
+            &scenario,
+            profile.as_deref(),
+            potential.as_deref(),
+            &seeds,
+            seconds,
+            &controllers,
+            threads,
+            json,
+        ),
         Cmd::Robot {
             port,
             pty,
@@ -385,9 +562,23 @@ fn main() -> ExitCode {
 
 fn print_metrics(runs: &[&RunOutput]) {
     type Row = (&'static str, fn(&scenario::Metrics) -> String);
-    let rows: [Row; 14] = [
+    let rows: [Row; 19] = [
         ("controller", |m| m.controller.to_string()),
         ("frames", |m| m.frames.to_string()),
+        ("discomfort_mean", |m| {
+            m.discomfort_mean.map_or("-".into(), |v| format!("{v:.3}"))
+        }),
+        ("preferred_view_pct", |m| {
+            m.preferred_view_pct
+                .map_or("-".into(), |v| format!("{v:.1}"))
+        }),
+        ("activity_mean", |m| {
+            m.activity_mean.map_or("-".into(), |v| format!("{v:.3}"))
+        }),
+        ("adapt_ms", |m| {
+            m.adapt_ms.map_or("-".into(), |v| format!("{v:.0}"))
+        }),
+        ("phase_changes", |m| m.phase_changes.to_string()),
         ("tip_in_view_pct", |m| format!("{:.2}", m.tip_in_view_pct)),
         ("tip_tracked_pct", |m| {
             m.tip_tracked_pct.map_or("-".into(), |v| format!("{v:.2}"))
@@ -422,17 +613,52 @@ fn print_metrics(runs: &[&RunOutput]) {
     }
 }
 
-fn demo(seconds: f64, seed: u64, out: &std::path::Path) -> ExitCode {
+/// The potential the demo loads unless `--potential` is given: learned by
+/// `autoscope-hil learn --profile surgeon-a --seeds 1..8 --seconds 100` (docs/attractor.md).
+const DEMO_POTENTIAL: &str = include_str!("../profiles/surgeon-a.potential.toml");
+
+fn demo(
+    seconds: f64,
+    seed: u64,
+    out: &std::path::Path,
+    profile: &str,
+    potential: Option<&std::path::Path>,
+) -> ExitCode {
     if !(seconds > 0.0 && seconds <= 3600.0) {
         return fail(format!("--seconds {seconds}: must be within (0, 3600]"));
     }
     if let Err(e) = std::fs::create_dir_all(out) {
         return fail(format!("cannot create {}: {e}", out.display()));
     }
+    let mut base = ScenarioConfig::new(ScenarioKind::Procedure, seed);
+    base.seconds = seconds;
+    base.potential = Some(DEMO_POTENTIAL.to_string());
+    let base = match with_profile_and_potential(base, Some(profile), potential) {
+        Ok(c) => c,
+        Err(e) => return fail(e),
+    };
+    let wells: Vec<[f64; 2]> = base
+        .potential
+        .as_deref()
+        .and_then(|t| {
+            autoscope_firmware::attractor::toml_config::parse_potential_toml::<
+                { autoscope_firmware::attractor::MAX_WELLS },
+            >(t)
+            .ok()
+        })
+        .map(|w| {
+            w.iter()
+                .map(|w| [f64::from(w.center[0]), f64::from(w.center[1])])
+                .collect()
+        })
+        .unwrap_or_default();
     let mut results = Vec::new();
-    for kind in [ControllerKind::Attractor, ControllerKind::Fixed] {
-        let mut cfg = ScenarioConfig::new(ScenarioKind::Follow, seed);
-        cfg.seconds = seconds;
+    for kind in [
+        ControllerKind::Attractor,
+        ControllerKind::Teach,
+        ControllerKind::Fixed,
+    ] {
+        let mut cfg = base.clone();
         cfg.controller = kind;
         cfg.transport = Transport::Pty;
         let n = (seconds * cfg.frame_rate_hz) as u32;
@@ -469,15 +695,162 @@ fn demo(seconds: f64, seed: u64, out: &std::path::Path) -> ExitCode {
             }
         }
         let p = out.join(format!("{}-plot.png", kind.name()));
-        if let Err(e) = plot::write_time_plot(&p, &r.trace, cfg.camera.width, cfg.camera.height) {
+        let shown: &[[f64; 2]] = if kind == ControllerKind::Attractor {
+            &wells
+        } else {
+            &[]
+        };
+        if let Err(e) =
+            plot::write_time_plot(&p, &r.trace, cfg.camera.width, cfg.camera.height, shown)
+        {
             return fail(format!("{}: {e}", p.display()));
         }
         results.push(r);
     }
-    println!("scenario follow, seed {seed}, {seconds} s, links over pty serial ports");
+    println!(
+        "scenario procedure, profile {}, seed {seed}, {seconds} s, links over pty serial ports; \
+         the attractor runs the potential learned from the emulated assistant's sessions",
+        base.profile.as_ref().map_or("-", |p| p.name.as_str())
+    );
     let refs: Vec<&RunOutput> = results.iter().collect();
     print_metrics(&refs);
     println!("wrote snapshots and plots to {}", out.display());
+    ExitCode::SUCCESS
+}
+
+fn default_threads(threads: Option<usize>) -> Result<usize, String> {
+    match threads {
+        Some(0) | Some(65..) => Err("--threads must be within 1..=64".into()),
+        Some(n) => Ok(n),
+        None => Ok(std::thread::available_parallelism().map_or(1, |n| n.get())),
+    }
+}
+
+fn learn(
+    profile: &str,
+    seeds: &str,
+    seconds: f64,
+    out: &std::path::Path,
+    views_out: Option<&std::path::Path>,
+    threads: Option<usize>,
+    derivation: &Derivation,
+) -> ExitCode {
+    let prep = || -> Result<_, String> {
+        let profile = Profile::named_or_file(profile).map_err(|e| format!("--profile: {e}"))?;
+        let seeds = autoscope_hil::study::parse_seeds(seeds).map_err(|e| format!("--seeds {e}"))?;
+        if !(10.0..=3600.0).contains(&seconds) {
+            return Err(format!("--seconds {seconds}: must be within 10..=3600"));
+        }
+        Ok((profile, seeds, default_threads(threads)?))
+    };
+    let (profile, seeds, threads) = match prep() {
+        Ok(p) => p,
+        Err(e) => return fail(e),
+    };
+    let (text, summary, views) =
+        match autoscope_hil::study::learn(&profile, &seeds, seconds, threads, derivation) {
+            Ok(r) => r,
+            Err(e) => return fail(e),
+        };
+    if let Some(p) = views_out
+        && let Err(e) = autoscope_hil::study::write_views_csv(p, &views)
+    {
+        eprintln!("autoscope-hil: cannot write {}: {e}", p.display());
+        return ExitCode::from(3);
+    }
+    if let Err(e) = std::fs::write(out, text) {
+        eprintln!("autoscope-hil: cannot write {}: {e}", out.display());
+        return ExitCode::from(3);
+    }
+    match serde_json::to_string(&summary) {
+        Ok(s) => println!("{s}"),
+        Err(e) => return fail(e),
+    }
+    ExitCode::SUCCESS
+}
+
+#[allow(clippy::too_many_arguments)]
+fn compare_cmd(
+    scenario: &str,
+    profile: Option<&str>,
+    potential: Option<&std::path::Path>,
+    seeds: &str,
+    seconds: Option<f64>,
+    controllers: &str,
+    threads: Option<usize>,
+    json: bool,
+) -> ExitCode {
+    let prep = || -> Result<_, String> {
+        let base = config(scenario, 1, seconds, None, ControllerKind::Attractor)
+            .and_then(|c| with_profile_and_potential(c, profile, potential))?;
+        let seeds = autoscope_hil::study::parse_seeds(seeds).map_err(|e| format!("--seeds {e}"))?;
+        let kinds = controllers
+            .split(',')
+            .map(|n| {
+                ControllerKind::from_name(n.trim()).ok_or_else(|| {
+                    format!("--controllers: unknown `{n}` (attractor, teach, fixed, assistant)")
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok((base, seeds, kinds, default_threads(threads)?))
+    };
+    let (base, seeds, kinds, threads) = match prep() {
+        Ok(p) => p,
+        Err(e) => return fail(e),
+    };
+    let c = match autoscope_hil::study::compare(&base, &seeds, &kinds, threads) {
+        Ok(c) => c,
+        Err(e) => return fail(e),
+    };
+    if json {
+        match serde_json::to_string(&c) {
+            Ok(s) => println!("{s}"),
+            Err(e) => return fail(e),
+        }
+    } else {
+        println!(
+            "{} with {}, seeds {}..{}, {} s each{}",
+            c.scenario,
+            c.profile,
+            seeds.first().copied().unwrap_or(0),
+            seeds.last().copied().unwrap_or(0),
+            c.seconds,
+            if c.potential {
+                ", learned potential"
+            } else {
+                ""
+            }
+        );
+        println!(
+            "{:<10} {:>16} {:>16} {:>12} {:>14} {:>7} {:>7}",
+            "controller", "discomfort", "preferred %", "in view %", "adapt ms", "unsafe", "limits"
+        );
+        for (name, s) in &c.controllers {
+            println!(
+                "{name:<10} {:>8.4} ± {:<6.4} {:>7.2} ± {:<6.2} {:>12.2} {:>14.0} {:>7} {:>7}",
+                s.discomfort_mean.mean,
+                s.discomfort_mean.ci95,
+                s.preferred_view_pct.mean,
+                s.preferred_view_pct.ci95,
+                s.tip_in_view_pct.mean,
+                s.adapt_ms.mean,
+                s.unsafe_commands,
+                s.limit_violations
+            );
+        }
+        for (name, p) in &c.paired {
+            println!(
+                "{name}: discomfort difference {:+.4} ± {:.4}, lower on {}/{} seeds",
+                p.discomfort_diff_mean, p.ci95, p.wins, p.n
+            );
+        }
+        if let Some(g) = c.gap_closed {
+            println!(
+                "gap between teach and the assistant closed: {:.0} %",
+                100.0 * g
+            );
+        }
+    }
     ExitCode::SUCCESS
 }
 

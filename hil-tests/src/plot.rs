@@ -274,11 +274,13 @@ pub fn write_snapshot(path: &Path, s: &Snapshot) -> Result<(), String> {
     snapshot_canvas(s).write_png(path)
 }
 
-/// The time plot: x (top panel) and y (middle panel) of the ground-truth tip (white), the
-/// tracked tip (green) and the desired position (yellow) over time, and the command of every
-/// cycle as a coloured band (bottom) with a legend.
-pub fn time_plot(trace: &[TraceRow], img_w: usize, img_h: usize) -> Canvas {
-    let (w, h) = (1200usize, 640usize);
+/// The time plot: x (top panel) and y (second panel) of the ground-truth tip (white), the
+/// tracked tip (green) and the desired position (yellow) over time, with the attractor's well
+/// centres as grey lines; the activity (cyan) and, in the procedure scenario, the surgeon's
+/// hidden discomfort (red) and the phase changes (third panel); and the command of every cycle
+/// as a coloured band (bottom) with a legend.
+pub fn time_plot(trace: &[TraceRow], img_w: usize, img_h: usize, wells: &[[f64; 2]]) -> Canvas {
+    let (w, h) = (1200usize, 820usize);
     let mut c = Canvas::new(w, h, [16, 16, 24]);
     let (left, right) = (60.0, w as f64 - 20.0);
     let panels = [
@@ -313,6 +315,14 @@ pub fn time_plot(trace: &[TraceRow], img_w: usize, img_h: usize) -> Canvas {
             color::GREY,
         );
         c.text(4, bot as i64 - 8, "0", 1, color::GREY);
+        for well in wells {
+            let y = vy(well[pi]);
+            let mut x = left;
+            while x < right {
+                c.line(x, y, (x + 6.0).min(right), y, 1, [120, 120, 140]);
+                x += 12.0;
+            }
+        }
         type Series = (fn(&TraceRow) -> Option<[f64; 3]>, [u8; 3]);
         let series: [Series; 3] = [
             (|r| r.gt.filter(|_| r.in_view), color::WHITE),
@@ -335,8 +345,35 @@ pub fn time_plot(trace: &[TraceRow], img_w: usize, img_h: usize) -> Canvas {
             }
         }
     }
+    // Activity and discomfort, 0..1.
+    let (top, bot) = (510.0, 650.0);
+    c.rect(
+        left as i64,
+        top as i64,
+        (right - left) as i64,
+        (bot - top) as i64,
+        [28, 28, 40],
+    );
+    c.text(4, top as i64, "0..1", 1, color::WHITE);
+    let vy = |v: f64| bot - (bot - top) * v.clamp(0.0, 1.0);
+    for (i, r) in trace.iter().enumerate().skip(1) {
+        let p = &trace[i - 1];
+        if r.phase != p.phase {
+            c.line(tx(r.t_us), top, tx(r.t_us), bot, 1, [150, 150, 170]);
+        }
+        type Pick = fn(&TraceRow) -> Option<f64>;
+        let series: [(Pick, [u8; 3]); 2] = [
+            (|r| r.activity, [80, 220, 230]),
+            (|r| r.discomfort, [230, 70, 70]),
+        ];
+        for (get, col) in series {
+            if let (Some(a), Some(b)) = (get(p), get(r)) {
+                c.line(tx(p.t_us), vy(a), tx(r.t_us), vy(b), 2, col);
+            }
+        }
+    }
     // Command band.
-    let (band_top, band_h) = (500.0, 40.0);
+    let (band_top, band_h) = (680.0, 40.0);
     c.text(4, band_top as i64 + 14, "CMD", 1, color::WHITE);
     for (i, r) in trace.iter().enumerate() {
         let x0 = tx(r.t_us);
@@ -351,10 +388,10 @@ pub fn time_plot(trace: &[TraceRow], img_w: usize, img_h: usize) -> Canvas {
         );
     }
     // Legend and time axis.
-    c.text(left as i64, 548, "0 S", 1, color::GREY);
+    c.text(left as i64, 728, "0 S", 1, color::GREY);
     c.text(
         right as i64 - 60,
-        548,
+        728,
         &format!("{:.1} S", t_end / 1e6),
         1,
         color::GREY,
@@ -364,16 +401,19 @@ pub fn time_plot(trace: &[TraceRow], img_w: usize, img_h: usize) -> Canvas {
         (color::WHITE, "TRUE TIP"),
         (color::GREEN, "TRACKED TIP"),
         (color::YELLOW, "DESIRED"),
+        ([120, 120, 140], "WELLS"),
+        ([80, 220, 230], "ACTIVITY"),
+        ([230, 70, 70], "DISCOMFORT"),
     ] {
-        c.rect(x, 570, 14, 8, col);
-        c.text(x + 18, 570, name, 1, color::WHITE);
+        c.rect(x, 750, 14, 8, col);
+        c.text(x + 18, 750, name, 1, color::WHITE);
         x += 140;
     }
     let mut x = left as i64;
     for code in [0x10u8, 0x11, 0x12, 0x13, 0x14, 0x15, 0x16, 0x18] {
         let (col, name) = command_style(code);
-        c.rect(x, 600, 14, 8, col);
-        c.text(x + 18, 600, name, 1, color::WHITE);
+        c.rect(x, 780, 14, 8, col);
+        c.text(x + 18, 780, name, 1, color::WHITE);
         x += 130;
     }
     c
@@ -385,18 +425,20 @@ pub fn write_time_plot(
     trace: &[TraceRow],
     img_w: usize,
     img_h: usize,
+    wells: &[[f64; 2]],
 ) -> Result<(), String> {
-    time_plot(trace, img_w, img_h).write_png(path)
+    time_plot(trace, img_w, img_h, wells).write_png(path)
 }
 
 /// Writes the per-frame trace as CSV: time, truth, telemetry tip and desired position,
-/// command, speed, supervisor state code and robot pose.
+/// command, speed, supervisor state code, robot pose, whether the tip was visible, the
+/// reported activity, and (procedure scenario) the surgeon's discomfort and phase.
 pub fn write_trace_csv(path: &Path, trace: &[TraceRow]) -> std::io::Result<()> {
     use std::io::Write;
     let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
     writeln!(
         w,
-        "t_ms,gt_x,gt_y,gt_d,in_view,tip_x,tip_y,tip_d,des_x,des_y,des_d,command,speed,state,pan_deg,tilt_deg,insertion_mm,tip_visible"
+        "t_ms,gt_x,gt_y,gt_d,in_view,tip_x,tip_y,tip_d,des_x,des_y,des_d,command,speed,state,pan_deg,tilt_deg,insertion_mm,tip_visible,activity,discomfort,phase"
     )?;
     let v3 = |v: Option<[f64; 3]>| {
         v.map_or(",,".to_string(), |v| {
@@ -406,7 +448,7 @@ pub fn write_trace_csv(path: &Path, trace: &[TraceRow]) -> std::io::Result<()> {
     for r in trace {
         writeln!(
             w,
-            "{:.1},{},{},{},{},{},{},{},{:.3},{:.3},{:.2},{}",
+            "{:.1},{},{},{},{},{},{},{},{:.3},{:.3},{:.2},{},{},{},{}",
             r.t_us as f64 / 1e3,
             v3(r.gt),
             u8::from(r.in_view),
@@ -418,7 +460,10 @@ pub fn write_trace_csv(path: &Path, trace: &[TraceRow]) -> std::io::Result<()> {
             r.pose[0],
             r.pose[1],
             r.pose[2],
-            u8::from(r.tip_visible)
+            u8::from(r.tip_visible),
+            r.activity.map_or(String::new(), |a| format!("{a:.4}")),
+            r.discomfort.map_or(String::new(), |d| format!("{d:.4}")),
+            r.phase.map_or(String::new(), |p| p.to_string()),
         )?;
     }
     w.flush()

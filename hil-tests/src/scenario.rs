@@ -17,6 +17,7 @@ use autoscope_protocol::{CONTROL_LINK_ENCODED_LEN, FrameDecoder, MAX_WIRE_LEN, M
 use crate::camera::{CameraConfig, Instrument, InstrumentTruth, ScopePose, StereoRenderer, truth};
 use crate::faults::{ByteInjector, FaultSpec, FaultSpecError, RobotFaultKind};
 use crate::link::{Channel, LinkError, Transport};
+use crate::profile::{Profile, Schedule};
 use crate::rng::SplitMix64;
 use crate::robot::{RobotConfig, RobotEmulator};
 use crate::surgeon::{
@@ -74,19 +75,36 @@ pub trait ControllerUnderTest {
 /// Which controller a run uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
 pub enum ControllerKind {
-    /// The attractor controller (the product).
+    /// The attractor controller (the product): the learned potential, or one well at the
+    /// image centre without one.
     Attractor,
     /// The fixed-target baseline (always drives the tip to the image centre).
     Fixed,
+    /// Teach by showing, the prior art: the tip's position when armed, then held.
+    Teach,
+    /// An emulated human camera assistant who knows the surgeon's preference
+    /// ([`crate::controller::Assistant`]).
+    Assistant,
 }
 
 impl ControllerKind {
+    /// Every kind, in report order.
+    pub const ALL: [ControllerKind; 4] =
+        [Self::Attractor, Self::Teach, Self::Fixed, Self::Assistant];
+
     /// The command-line name.
     pub fn name(self) -> &'static str {
         match self {
             Self::Attractor => "attractor",
             Self::Fixed => "fixed",
+            Self::Teach => "teach",
+            Self::Assistant => "assistant",
         }
+    }
+
+    /// The kind with this name.
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.name() == name)
     }
 }
 
@@ -128,6 +146,13 @@ pub struct ScenarioConfig {
     pub transport: Transport,
     /// Frames whose left image, truth and telemetry are kept for snapshots.
     pub snapshot_frames: Vec<u32>,
+    /// The surgeon's hidden preferences (procedure scenario; `surgeon-a` by default).
+    pub profile: Option<Profile>,
+    /// The attractor's potential file (TOML text, see
+    /// `autoscope_firmware::attractor::toml_config`), checked by [`ScenarioConfig::check`].
+    pub potential: Option<String>,
+    /// Threads rendering each frame (0: one per core); runs in parallel use 1 each.
+    pub render_threads: usize,
 }
 
 impl ScenarioConfig {
@@ -155,7 +180,11 @@ impl ScenarioConfig {
             seconds: kind.default_seconds(),
             faults,
             controller: ControllerKind::Attractor,
-            camera: CameraConfig::test(),
+            camera: if kind == ScenarioKind::Procedure {
+                CameraConfig::statistics()
+            } else {
+                CameraConfig::test()
+            },
             robot: RobotConfig::default(),
             limits,
             frame_rate_hz: 30.0,
@@ -166,7 +195,39 @@ impl ScenarioConfig {
             faults_on_motion: false,
             transport: Transport::Memory,
             snapshot_frames: Vec::new(),
+            profile: (kind == ScenarioKind::Procedure)
+                .then(|| Profile::builtin("surgeon-a"))
+                .flatten(),
+            potential: None,
+            render_threads: 0,
         }
+    }
+
+    /// The procedure's phase schedule for this run (None for other scenarios).
+    pub fn schedule(&self) -> Option<Schedule> {
+        (self.kind == ScenarioKind::Procedure)
+            .then(|| {
+                self.profile
+                    .as_ref()
+                    .map(|p| Schedule::new(p, self.seconds, self.seed))
+            })
+            .flatten()
+    }
+
+    /// Refuses what cannot run: a procedure without a profile, or a potential the controller
+    /// would not load (out of bounds, unstable for its explorer).
+    pub fn check(&self) -> Result<(), RunError> {
+        if self.kind == ScenarioKind::Procedure && self.profile.is_none() {
+            return Err(RunError::Invalid(
+                "the procedure scenario needs a profile".into(),
+            ));
+        }
+        if let Some(text) = &self.potential {
+            let mut c = crate::controller::firmware_config_base(self);
+            autoscope_firmware::rt::config::apply_potential_file(&mut c, text)
+                .map_err(|e| RunError::Invalid(format!("potential: expected {e}")))?;
+        }
+        Ok(())
     }
 
     /// Sets the faults from a `--faults` string.
@@ -273,6 +334,21 @@ pub struct Metrics {
     /// Distance from the reported to the true tip (pixel rows; a column counts the pixel
     /// aspect), over the frames with a reported tip (null without one).
     pub tip_error_px: Option<ErrorStats>,
+    /// The surgeon profile (procedure scenario), else null.
+    pub profile: Option<String>,
+    /// Mean of the surgeon's hidden discomfort over every frame
+    /// ([`crate::surgeon::discomfort`]; null without a profile).
+    pub discomfort_mean: Option<f64>,
+    /// Of the frames with the tip of interest in view, the percentage whose view lies within
+    /// the phase's tolerance of its preferred position (null without a profile).
+    pub preferred_view_pct: Option<f64>,
+    /// Mean of the controller's reported activity over the frames with telemetry.
+    pub activity_mean: Option<f64>,
+    /// Phase changes during the run.
+    pub phase_changes: u32,
+    /// Mean time from a phase change until the view is preferred again, ms, over the changes
+    /// after which it was (null if after none).
+    pub adapt_ms: Option<f64>,
 }
 
 /// Median and 95th percentile of a distance.
@@ -329,6 +405,12 @@ pub struct TraceRow {
     pub pose: [f64; 3],
     /// Whether the left image showed the tip of interest (see [`Metrics::tip_visible_frames`]).
     pub tip_visible: bool,
+    /// The controller's activity, if telemetry arrived.
+    pub activity: Option<f64>,
+    /// The surgeon's hidden discomfort (procedure scenario).
+    pub discomfort: Option<f64>,
+    /// The phase in progress (procedure scenario).
+    pub phase: Option<usize>,
 }
 
 /// A kept frame.
@@ -383,6 +465,8 @@ pub enum RunError {
     Link(LinkError),
     /// The configuration is unusable.
     Config(&'static str),
+    /// The configuration is unusable (with details).
+    Invalid(String),
 }
 
 impl std::fmt::Display for RunError {
@@ -390,6 +474,7 @@ impl std::fmt::Display for RunError {
         match self {
             Self::Link(e) => write!(f, "link failure: {e}"),
             Self::Config(e) => write!(f, "bad scenario configuration: {e}"),
+            Self::Invalid(e) => write!(f, "bad scenario configuration: {e}"),
         }
     }
 }
@@ -516,6 +601,20 @@ pub fn check(kind: ScenarioKind, m: &Metrics, console_timeout_ms: f64) -> Vec<St
 
 fn round2(x: f64) -> f64 {
     (x * 100.0).round() / 100.0
+}
+
+fn round4(x: f64) -> f64 {
+    (x * 1e4).round() / 1e4
+}
+
+/// The activity a telemetry frame reports, in `[0, 1]`.
+fn tele_activity(t: &Telemetry) -> f64 {
+    f64::from(t.activity) / f64::from(autoscope_protocol::console::ACTIVITY_SCALE)
+}
+
+/// Frames of a trace with the tip of interest in view.
+fn in_view_frames_all(trace: &[TraceRow]) -> u32 {
+    trace.iter().filter(|r| r.in_view).count() as u32
 }
 
 fn encode_vec(msg: Message<'_>, seq: &mut u16) -> Vec<u8> {
@@ -669,8 +768,14 @@ pub fn run(
     let total_us = (cfg.seconds * 1e6).round() as u64;
     let period = cfg.frame_period_us();
     let cam = &cfg.camera;
-    let script = SurgeonScript::new(cfg.kind, cfg.seconds, cfg.seed);
+    cfg.check()?;
+    let schedule = cfg.schedule();
+    let script = match &schedule {
+        Some(s) => SurgeonScript::procedure(s.clone(), cfg.seconds, cfg.seed),
+        None => SurgeonScript::new(cfg.kind, cfg.seconds, cfg.seed),
+    };
     let mut renderer = StereoRenderer::new(cam.clone(), cfg.seed, TISSUE_Z);
+    renderer.threads = cfg.render_threads;
     let mut robot = RobotEmulator::new(cfg.robot.clone());
     let mut ergo = Ergonomics::new(cfg.seed);
     let mut robot_link = duplex(cfg, ("robot-down", "robot-up"), 0x100, true)?;
@@ -735,6 +840,15 @@ pub fn run(
         .step_time_s(cfg.seconds)
         .map(|s| (s * 1e6).round() as u64);
     let mut recenter_ms = None;
+    // The surgeon's preference: the phase in progress, its start, whether the view has been
+    // preferred since, and the sums behind the scores.
+    let mut phase_now: Option<(usize, f64)> = None;
+    let mut adapted_since_change = true;
+    let mut adapt_sum_ms = 0.0;
+    let mut adapt_count = 0u32;
+    let mut phase_changes = 0u32;
+    let (mut discomfort_sum, mut preferred_frames) = (0.0, 0u32);
+    let (mut activity_sum, mut activity_frames) = (0.0, 0u32);
 
     // Stop events: the faults that must stop the robot, registered when they begin; pending
     // ones wait for the robot to stand still. A fault shorter than what the controller needs
@@ -954,6 +1068,21 @@ pub fn run(
             };
             let t_s = t as f64 * 1e-6;
             let state = scene_at(t_s);
+            // The surgeon's phase: a change resets the adaptation clock.
+            let phase = schedule.as_ref().map(|s| s.at(t_s)).and_then(|(a, _, i)| {
+                let p = cfg.profile.as_ref()?.phases.get(i)?;
+                Some((i, a, p))
+            });
+            if let Some((i, a, p)) = phase
+                && phase_now.is_none_or(|(_, start)| start != a)
+            {
+                if phase_now.is_some() {
+                    phase_changes += 1;
+                    adapted_since_change = false;
+                }
+                phase_now = Some((i, a));
+                ergo.set_preference(Some(p));
+            }
             let pose = robot.pose();
             let spose = ScopePose::from_joints(pose[0], pose[1], pose[2]);
             let truths = truth(cam, &spose, &state.instruments);
@@ -987,6 +1116,18 @@ pub fn run(
                 last_frame = Some(fr);
             }
             let in_view = ioi.is_some_and(|g| g.in_view);
+            let discomfort =
+                phase.map(|(_, _, p)| crate::surgeon::discomfort(cam, ioi.as_ref(), p));
+            if let Some((_, a, p)) = phase {
+                discomfort_sum += discomfort.unwrap_or(1.0);
+                let pref = crate::surgeon::preferred(cam, ioi.as_ref(), p);
+                preferred_frames += u32::from(pref && in_view);
+                if pref && !adapted_since_change {
+                    adapted_since_change = true;
+                    adapt_sum_ms += (t_s - a).max(0.0) * 1e3;
+                    adapt_count += 1;
+                }
+            }
             let fresh_image = !frozen && !fresh_repeat;
             let tip_visible = fresh_image
                 && crate::camera::tip_shown(
@@ -1042,6 +1183,8 @@ pub fn run(
             if let Some(tm) = tele {
                 telemetry_frames += 1;
                 tele_state = Some(tm.state);
+                activity_sum += tele_activity(&tm);
+                activity_frames += 1;
             }
             // Classify what it sent to the robot.
             classify(&robot_tx, tele.map(|t| t.state), blind_frames);
@@ -1085,6 +1228,9 @@ pub fn run(
                 state: tele.map(|t| t.state.code()),
                 pose,
                 tip_visible,
+                activity: tele.as_ref().map(tele_activity),
+                discomfort,
+                phase: phase.map(|(i, _, _)| i),
             });
             if cfg.snapshot_frames.contains(&frames)
                 && let Some(fr) = last_frame.as_ref()
@@ -1176,6 +1322,21 @@ pub fn run(
         tip_precision_pct: (reported > 0)
             .then(|| round2(100.0 * f64::from(precise) / f64::from(reported))),
         tip_error_px: ErrorStats::of(&mut tip_errors),
+        profile: schedule
+            .as_ref()
+            .and_then(|_| cfg.profile.as_ref().map(|p| p.name.clone())),
+        discomfort_mean: schedule
+            .as_ref()
+            .map(|_| round4(discomfort_sum / f64::from(frames.max(1)))),
+        preferred_view_pct: schedule.as_ref().map(|_| {
+            round2(
+                100.0 * f64::from(preferred_frames) / f64::from(in_view_frames_all(&trace).max(1)),
+            )
+        }),
+        activity_mean: (activity_frames > 0)
+            .then(|| round4(activity_sum / f64::from(activity_frames))),
+        phase_changes,
+        adapt_ms: (adapt_count > 0).then(|| round2(adapt_sum_ms / f64::from(adapt_count))),
     };
     Ok(RunOutput {
         metrics,

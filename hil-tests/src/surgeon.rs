@@ -14,6 +14,7 @@ use autoscope_protocol::sensor::{ErgoSample, JOINTS};
 use autoscope_protocol::{CRC32C, MAX_WIRE_LEN, Message, MessageType, VERSION, cobs, encode};
 
 use crate::camera::{CameraConfig, Instrument, InstrumentTruth, MarkerClass, V3};
+use crate::profile::{Phase, Schedule};
 use crate::rng::SplitMix64;
 
 /// Mean depth of the tissue surface, world mm.
@@ -40,11 +41,14 @@ pub enum ScenarioKind {
     Limits,
     /// Follow with injected faults.
     Faults,
+    /// A procedure in phases: reach a site, work there, retract, move on; the surgeon wants
+    /// each phase's own view (a profile, see [`crate::profile`]).
+    Procedure,
 }
 
 impl ScenarioKind {
     /// Every scenario, in listing order.
-    pub const ALL: [ScenarioKind; 7] = [
+    pub const ALL: [ScenarioKind; 8] = [
         Self::Follow,
         Self::Step,
         Self::LeaveView,
@@ -52,6 +56,7 @@ impl ScenarioKind {
         Self::Depth,
         Self::Limits,
         Self::Faults,
+        Self::Procedure,
     ];
 
     /// The command-line name.
@@ -64,6 +69,7 @@ impl ScenarioKind {
             Self::Depth => "depth",
             Self::Limits => "limits",
             Self::Faults => "faults",
+            Self::Procedure => "procedure",
         }
     }
 
@@ -93,6 +99,10 @@ impl ScenarioKind {
                 "follow with corrupted and lost bytes, an outage, a freeze, sensor dropout and \
                  garbage, an e-stop and a final disconnect"
             }
+            Self::Procedure => {
+                "a procedure in phases (reach, work, retract, next site); the surgeon's profile \
+                 wants its own view in each phase (--profile)"
+            }
         }
     }
 
@@ -103,6 +113,7 @@ impl ScenarioKind {
             Self::Step => 7.0,
             Self::Depth | Self::Limits => 10.0,
             Self::Faults => 14.0,
+            Self::Procedure => 60.0,
         }
     }
 
@@ -177,7 +188,16 @@ pub struct SurgeonScript {
     /// Seeded variation of the sweep (phase and amplitude).
     phase: f64,
     amp: f64,
+    /// The procedure's phase schedule and one work site per phase occurrence.
+    procedure: Option<(Schedule, Vec<V3>)>,
 }
+
+/// Time to reach a new site, s.
+const REACH_S: f64 = 2.0;
+/// Time to retract at the end of a phase, s.
+const RETRACT_S: f64 = 1.0;
+/// How far the instrument retracts along its shaft between sites, mm.
+const RETRACT_MM: f64 = 12.0;
 
 impl SurgeonScript {
     /// The script of `kind` for a run of `seconds`, varied by `seed`.
@@ -188,6 +208,85 @@ impl SurgeonScript {
             seconds,
             phase: r.uniform() * 2.0 * PI,
             amp: 0.85 + 0.3 * r.uniform(),
+            procedure: None,
+        }
+    }
+
+    /// The procedure script for `schedule`: the first site near the view's centre, every
+    /// later one a seeded point of the working field (X within +-16 mm, Y within +-10 mm,
+    /// Z within -8..+4 mm of the working plane).
+    pub fn procedure(schedule: Schedule, seconds: f64, seed: u64) -> Self {
+        let mut s = Self::new(ScenarioKind::Procedure, seconds, seed);
+        let mut r = SplitMix64::derive(seed, 0x517E);
+        let sites = (0..schedule.spans.len())
+            .map(|k| {
+                let (u, v, w) = (r.uniform(), r.uniform(), r.uniform());
+                if k == 0 {
+                    [8.0 * u - 4.0, 6.0 * v - 3.0, WORK_Z]
+                } else {
+                    [32.0 * u - 16.0, 20.0 * v - 10.0, WORK_Z - 8.0 + 12.0 * w]
+                }
+            })
+            .collect();
+        s.procedure = Some((schedule, sites));
+        s
+    }
+
+    /// The phase schedule of a procedure script.
+    pub fn schedule(&self) -> Option<&Schedule> {
+        self.procedure.as_ref().map(|(s, _)| s)
+    }
+
+    /// Occurrence `k`'s working motion at `t`: a slow figure of a few mm around its site.
+    fn work_at(&self, k: usize, t: f64) -> V3 {
+        let Some((schedule, sites)) = &self.procedure else {
+            return self.follow_tip(t);
+        };
+        let a = schedule.spans.get(k).map_or(0.0, |s| s.0);
+        let site = sites.get(k).copied().unwrap_or([0.0, 0.0, WORK_Z]);
+        let phase = self.phase + k as f64 * 1.7;
+        let u = t - a;
+        [
+            site[0] + 3.5 * (2.0 * PI * u / 5.3 + phase).sin(),
+            site[1] + 2.5 * (2.0 * PI * u / 3.7).sin(),
+            site[2] + 1.5 * (2.0 * PI * u / 7.1 + phase).sin(),
+        ]
+    }
+
+    /// The procedure's tip at `t`: reach the phase's site (from the last one, retracted), work
+    /// around it, retract along the shaft at the end of the phase.
+    fn procedure_tip(&self, t: f64) -> V3 {
+        let Some((schedule, _)) = &self.procedure else {
+            return self.follow_tip(t);
+        };
+        // The retraction takes the last second of a phase (at most 15 % of it).
+        let retract_at = |(a, b, _): (f64, f64, usize)| b - RETRACT_S.min(0.15 * (b - a));
+        let k = schedule.occurrence(t);
+        let span = schedule
+            .spans
+            .get(k)
+            .copied()
+            .unwrap_or((0.0, self.seconds, 0));
+        let (a, b, _) = span;
+        let reach = if k == 0 {
+            0.0
+        } else {
+            REACH_S.min(0.25 * (b - a))
+        };
+        let retract_from = retract_at(span);
+        if k > 0 && t < a + reach {
+            let prev_end = self.work_at(k - 1, retract_at(schedule.spans[k - 1]));
+            let from = withdrawn(0, prev_end, RETRACT_MM);
+            lerp(from, self.work_at(k, a + reach), smooth((t - a) / reach))
+        } else if t < retract_from {
+            self.work_at(k, t)
+        } else {
+            let end = self.work_at(k, retract_from);
+            withdrawn(
+                0,
+                end,
+                RETRACT_MM * smooth((t - retract_from) / (b - retract_from)),
+            )
         }
     }
 
@@ -219,6 +318,7 @@ impl SurgeonScript {
         };
         match self.kind {
             ScenarioKind::Follow | ScenarioKind::Faults => one(self.follow_tip(t)),
+            ScenarioKind::Procedure => one(self.procedure_tip(t)),
             ScenarioKind::Step => {
                 let ts = self.kind.step_time_s(self.seconds).unwrap_or(2.0);
                 // Small suture-like oscillation on top of a rest point that jumps at ts.
@@ -319,6 +419,52 @@ pub struct Ergonomics {
     angles: [f64; JOINTS],
     rng: SplitMix64,
     last_side: f64,
+    /// The view this surgeon wants now (procedure scenario), if any.
+    preference: Option<Phase>,
+}
+
+/// The posture of a surgeon content with the view (procedure scenario), degrees: a little
+/// neck and trunk flexion, relaxed arms.
+pub const RELAXED_DEG: [f64; JOINTS] = [8.0, 0.0, 3.0, 15.0, 80.0, 4.0];
+
+/// How far the actual view is from a phase's preference: `(ex, ey, ez)` with `ex`, `ey` the
+/// tip's offset from the preferred position in fractions of the image height (x scaled by the
+/// pixel aspect, so both axes measure the same angle) and `ez = ln(depth / preferred depth)`.
+pub fn view_offset(cam: &CameraConfig, v: &InstrumentTruth, pref: &Phase) -> [f64; 3] {
+    let h = cam.height as f64;
+    [
+        (v.x - pref.view[0] * cam.width as f64) * cam.pixel_aspect / h,
+        (v.y - pref.view[1] * h) / h,
+        (v.depth_mm.max(1.0) / pref.depth_mm).ln(),
+    ]
+}
+
+/// A depth within this log-ratio of the preferred one counts as preferred (about 10 %).
+pub const DEPTH_TOLERANCE_LN: f64 = 0.1;
+
+/// The hidden ground-truth cost of a view for a phase, in `[0, 1]`: 0 while the tip is within
+/// the phase's tolerance of its preferred position and within [`DEPTH_TOLERANCE_LN`] of its
+/// preferred depth; beyond, it grows with the excess (a quarter of the image height beyond
+/// the tolerance, or a depth ratio of 1.5 beyond the depth tolerance, count fully); 1 while
+/// the tip is out of view.
+pub fn discomfort(cam: &CameraConfig, view: Option<&InstrumentTruth>, pref: &Phase) -> f64 {
+    match view.filter(|v| v.in_view) {
+        None => 1.0,
+        Some(v) => {
+            let [ex, ey, ez] = view_offset(cam, v, pref);
+            let over = (ex.hypot(ey) - pref.tolerance).max(0.0) / 0.25;
+            let over_z = (ez.abs() - DEPTH_TOLERANCE_LN).max(0.0) / 0.4;
+            over.hypot(over_z).min(1.0)
+        }
+    }
+}
+
+/// Whether the view lies within the phase's tolerance of its preferred position.
+pub fn preferred(cam: &CameraConfig, view: Option<&InstrumentTruth>, pref: &Phase) -> bool {
+    view.filter(|v| v.in_view).is_some_and(|v| {
+        let [ex, ey, _] = view_offset(cam, v, pref);
+        ex.hypot(ey) <= pref.tolerance
+    })
 }
 
 /// Neutral posture, degrees: neck flexion, neck rotation, trunk flexion, shoulder abduction,
@@ -332,12 +478,31 @@ impl Ergonomics {
             angles: NEUTRAL_DEG,
             rng: SplitMix64::derive(seed, 0xE560),
             last_side: 1.0,
+            preference: None,
         }
+    }
+
+    /// From now on the posture follows the distance of the view from `phase`'s preferred one
+    /// (see [`Ergonomics::target`]).
+    pub fn set_preference(&mut self, phase: Option<&Phase>) {
+        self.preference = phase.cloned();
     }
 
     /// The posture the view induces: off-centre tips rotate and flex the neck, tips too close
     /// (< 35 mm) or too far (> 80 mm) flex the trunk; a tip out of view is worst.
+    ///
+    /// With a preference (procedure scenario) the surgeon starts from [`RELAXED_DEG`] and
+    /// strains toward where the view should be, in units of the phase's tolerance
+    /// (`rx = ex / tol`, `ry = ey / tol`, `r = |(rx, ry)|`): the neck turns 25 deg per
+    /// tolerance of horizontal offset (at most 60), flexes 15 deg per tolerance down (extends
+    /// up, at most 40), the shoulder abducts 20 deg per tolerance, the wrist flexes 10; a tip too
+    /// near or too far bends the trunk 60 deg per unit of `|ln(depth / preferred)|` and moves
+    /// the elbow 40 deg per unit. A tip out of view turns the neck 50 deg and bends the trunk
+    /// 25. This mapping is the surgeon's own, not the activity estimator's.
     pub fn target(&mut self, cam: &CameraConfig, view: Option<&InstrumentTruth>) -> [f64; JOINTS] {
+        if let Some(pref) = self.preference.clone() {
+            return self.target_for(cam, view, &pref);
+        }
         let mut a = NEUTRAL_DEG;
         match view.filter(|v| v.in_view) {
             Some(v) => {
@@ -360,6 +525,38 @@ impl Ergonomics {
                 a[1] += 35.0 * self.last_side;
                 a[2] += 20.0;
                 a[3] += 15.0;
+            }
+        }
+        a
+    }
+
+    fn target_for(
+        &mut self,
+        cam: &CameraConfig,
+        view: Option<&InstrumentTruth>,
+        pref: &Phase,
+    ) -> [f64; JOINTS] {
+        let mut a = RELAXED_DEG;
+        match view.filter(|v| v.in_view) {
+            Some(v) => {
+                let [ex, ey, ez] = view_offset(cam, v, pref);
+                let (rx, ry) = (ex / pref.tolerance, ey / pref.tolerance);
+                if rx != 0.0 {
+                    self.last_side = rx.signum();
+                }
+                let r = rx.hypot(ry);
+                a[1] += (25.0 * rx).clamp(-60.0, 60.0);
+                a[0] += (15.0 * ry).clamp(-40.0, 40.0);
+                a[3] += (20.0 * r).min(80.0);
+                a[5] += (10.0 * r).min(30.0);
+                a[2] += (60.0 * ez.abs()).min(60.0);
+                a[4] += (40.0 * ez).clamp(-50.0, 50.0);
+            }
+            None => {
+                a[1] += 50.0 * self.last_side;
+                a[0] += 15.0;
+                a[2] += 25.0;
+                a[3] += 20.0;
             }
         }
         a
