@@ -152,7 +152,8 @@ pub fn for_scenario(cfg: &ScenarioConfig) -> Result<Box<dyn ControllerUnderTest>
 /// aims the holder there through the firmware controller's fixed target like a person would:
 /// after a phase change it reacts within 0.6 to 1.4 s, in one change out of six it misses the
 /// change for another 2 to 4 s (a lapse), and each aim is off by a seeded error (a standard
-/// deviation of a quarter of the tolerance in position, 4 % in depth). The firmware controller
+/// deviation of a quarter of the tolerance in position, 4 % in depth), never nearer the border
+/// than a tenth of the view. The firmware controller
 /// under it does the tracking, the commands and the safety, as it would for any target.
 pub struct Assistant {
     inner: FirmwareController,
@@ -222,9 +223,12 @@ impl Assistant {
         let x = p.view[0] * f64::from(w) + err * self.rng.gauss();
         let y = p.view[1] * f64::from(h) + err * self.rng.gauss();
         let depth = p.depth_mm * (1.0 + 0.04 * self.rng.gauss());
+        // Nobody aims the tip at the border of the view: a tenth of it stays free, as the
+        // attractor's explorer keeps it.
+        let m = autoscope_host::potential_model::VIEW_MARGIN;
         let target = [
-            (x as f32).clamp(0.0, w - 1.0),
-            (y as f32).clamp(0.0, h - 1.0),
+            (x as f32).clamp(m * w, (1.0 - m) * w),
+            (y as f32).clamp(m * h, (1.0 - m) * h),
             (fb / depth.max(1.0)) as f32,
         ];
         let ctl = &mut self.inner.node.controller;

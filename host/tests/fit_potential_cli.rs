@@ -59,9 +59,15 @@ fn fit_potential_contract() {
     let summary: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
     assert_eq!(summary["samples"], 800);
     let text = std::fs::read_to_string(&out).unwrap();
-    let wells =
-        autoscope_firmware::attractor::toml_config::parse_potential_toml::<8>(&text).unwrap();
+    let file =
+        autoscope_firmware::attractor::toml_config::parse_potential_file::<8>(&text).unwrap();
+    let wells = file.wells;
     assert_eq!(wells.len(), 2);
+    assert_eq!(
+        summary["bic"].as_array().map(Vec::len),
+        Some(1),
+        "--wells 2: one candidate"
+    );
     let mut centres: Vec<[f32; 3]> = wells.iter().map(|w| w.center).collect();
     centres.sort_by(|p, q| p[0].total_cmp(&q[0]));
     for (c, want) in centres
@@ -72,9 +78,19 @@ fn fit_potential_contract() {
             assert!((c[k] - want[k]).abs() < 0.5, "{c:?} vs {want:?}");
         }
     }
+    // The derived noise: the densest well's barrier 2 D / sigma^2 is the default 16, the
+    // other's (equal weight, twice the disparity spread: half the density) 16 - ln 2.
+    let explorer = file.explorer.expect("the [explorer] table");
+    let sigma2 = f64::from(explorer.sigma[0]).powi(2);
+    let mut barriers: Vec<f64> = wells
+        .iter()
+        .map(|w| 2.0 * f64::from(w.depth) / sigma2)
+        .collect();
+    barriers.sort_by(f64::total_cmp);
+    assert!((barriers[1] - 16.0).abs() < 0.01, "{barriers:?}");
     assert!(
-        wells.iter().all(|w| w.depth == 1.0),
-        "equal weights: {wells:?}"
+        (barriers[0] - (16.0 - 2f64.ln())).abs() < 0.1,
+        "{barriers:?}"
     );
     assert!(std::fs::metadata(&plot).unwrap().len() > 0);
 
