@@ -1029,15 +1029,13 @@ impl StereoRenderer {
                 *hit = self.shade_tissue(o, ray(i));
             }
         }
-        for (i, ((px, own), seen)) in out
+        for (i, ((px, own), &seen)) in out
             .chunks_exact_mut(3)
             .zip(owner.iter_mut())
-            .zip(tissue.iter_mut())
+            .zip(tissue.iter())
             .enumerate()
         {
-            let dx = (i as f64 - cx) / f;
-            let d = add(row, scale(pose.x, dx));
-            let seen = *seen;
+            let d = ray(i);
             let moving = sets.len() > 1 && sets.iter().flatten().any(|g| g.covers(e, i, j));
             let (rgb, marker_owner) = if moving {
                 let mut sum = [0.0; 3];

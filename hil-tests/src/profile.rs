@@ -233,9 +233,8 @@ impl Schedule {
 
     /// The span (start, end, phase) holding `t` s (the last one past the end).
     pub fn at(&self, t: f64) -> (f64, f64, usize) {
-        let k = self.spans.partition_point(|s| s.1 <= t);
         self.spans
-            .get(k.min(self.spans.len().saturating_sub(1)))
+            .get(self.occurrence(t))
             .copied()
             .unwrap_or((0.0, f64::INFINITY, 0))
     }

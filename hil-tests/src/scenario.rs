@@ -603,18 +603,14 @@ fn round2(x: f64) -> f64 {
     (x * 100.0).round() / 100.0
 }
 
-fn round4(x: f64) -> f64 {
+/// `x` rounded to 4 decimals (non-finite values kept).
+pub fn round4(x: f64) -> f64 {
     (x * 1e4).round() / 1e4
 }
 
 /// The activity a telemetry frame reports, in `[0, 1]`.
 fn tele_activity(t: &Telemetry) -> f64 {
     f64::from(t.activity) / f64::from(autoscope_protocol::console::ACTIVITY_SCALE)
-}
-
-/// Frames of a trace with the tip of interest in view.
-fn in_view_frames_all(trace: &[TraceRow]) -> u32 {
-    trace.iter().filter(|r| r.in_view).count() as u32
 }
 
 fn encode_vec(msg: Message<'_>, seq: &mut u16) -> Vec<u8> {
@@ -842,7 +838,7 @@ pub fn run(
     let mut recenter_ms = None;
     // The surgeon's preference: the phase in progress, its start, whether the view has been
     // preferred since, and the sums behind the scores.
-    let mut phase_now: Option<(usize, f64)> = None;
+    let mut phase_start: Option<f64> = None;
     let mut adapted_since_change = true;
     let mut adapt_sum_ms = 0.0;
     let mut adapt_count = 0u32;
@@ -1073,14 +1069,14 @@ pub fn run(
                 let p = cfg.profile.as_ref()?.phases.get(i)?;
                 Some((i, a, p))
             });
-            if let Some((i, a, p)) = phase
-                && phase_now.is_none_or(|(_, start)| start != a)
+            if let Some((_, a, p)) = phase
+                && phase_start != Some(a)
             {
-                if phase_now.is_some() {
+                if phase_start.is_some() {
                     phase_changes += 1;
                     adapted_since_change = false;
                 }
-                phase_now = Some((i, a));
+                phase_start = Some(a);
                 ergo.set_preference(Some(p));
             }
             let pose = robot.pose();
@@ -1283,6 +1279,8 @@ pub fn run(
         corrupted += c.fault_stats().corrupted;
         dropped += c.fault_stats().dropped;
     }
+    // Frames with the tip of interest in view, in or out of the workspace.
+    let frames_in_view = trace.iter().filter(|r| r.in_view).count();
     let metrics = Metrics {
         scenario: cfg.kind.name(),
         seed: cfg.seed,
@@ -1293,8 +1291,7 @@ pub fn run(
             100.0
         }),
         centering_rms_px: round2(if in_view_frames > 0 {
-            let n = trace.iter().filter(|r| r.in_view).count().max(1);
-            (centre_sq / n as f64).sqrt()
+            (centre_sq / frames_in_view.max(1) as f64).sqrt()
         } else {
             0.0
         }),
@@ -1328,11 +1325,9 @@ pub fn run(
         discomfort_mean: schedule
             .as_ref()
             .map(|_| round4(discomfort_sum / f64::from(frames.max(1)))),
-        preferred_view_pct: schedule.as_ref().map(|_| {
-            round2(
-                100.0 * f64::from(preferred_frames) / f64::from(in_view_frames_all(&trace).max(1)),
-            )
-        }),
+        preferred_view_pct: schedule
+            .as_ref()
+            .map(|_| round2(100.0 * preferred_frames as f64 / frames_in_view.max(1) as f64)),
         activity_mean: (activity_frames > 0)
             .then(|| round4(activity_sum / f64::from(activity_frames))),
         phase_changes,

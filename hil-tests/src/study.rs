@@ -11,7 +11,7 @@ use autoscope_host::potential_model::{self, BicRow, Derivation};
 use serde::Serialize;
 
 use crate::profile::Profile;
-use crate::scenario::{self, ControllerKind, RunOutput, ScenarioConfig, TraceRow};
+use crate::scenario::{self, ControllerKind, RunOutput, ScenarioConfig, TraceRow, round4};
 use crate::surgeon::ScenarioKind;
 
 /// Runs `cfgs` on `threads` threads (each run renders on one), in any order; results in the
@@ -136,9 +136,9 @@ pub struct LearnSummary {
     pub seeds: Vec<u64>,
     /// Length of each session, s.
     pub seconds: f64,
-    /// Views recorded, and those fitted (good views, every third frame).
+    /// Views recorded.
     pub views: usize,
-    /// Samples fitted.
+    /// Samples fitted (good views, every third frame).
     pub samples: usize,
     /// Every number of wells tried and its BIC.
     pub bic: Vec<BicRow>,
@@ -267,14 +267,6 @@ impl MeanCi {
             mean: round4(m),
             ci95: round4(ci),
         }
-    }
-}
-
-fn round4(x: f64) -> f64 {
-    if x.is_finite() {
-        (x * 1e4).round() / 1e4
-    } else {
-        x
     }
 }
 

@@ -500,8 +500,11 @@ impl Ergonomics {
     /// the elbow 40 deg per unit. A tip out of view turns the neck 50 deg and bends the trunk
     /// 25. This mapping is the surgeon's own, not the activity estimator's.
     pub fn target(&mut self, cam: &CameraConfig, view: Option<&InstrumentTruth>) -> [f64; JOINTS] {
-        if let Some(pref) = self.preference.clone() {
-            return self.target_for(cam, view, &pref);
+        // Taken out and put back: no copy of the phase per sensor sample.
+        if let Some(pref) = self.preference.take() {
+            let a = self.target_for(cam, view, &pref);
+            self.preference = Some(pref);
+            return a;
         }
         let mut a = NEUTRAL_DEG;
         match view.filter(|v| v.in_view) {
