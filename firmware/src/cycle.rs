@@ -198,6 +198,8 @@ pub enum ConfigError {
     Attractor(crate::attractor::AttractorError),
     /// The activity configuration.
     Activity(crate::activity::ActivityError),
+    /// The rectification tables or buffers do not fit the eye.
+    Rectify(crate::rectify::RemapError),
     /// The memory given does not fit the configuration.
     Memory {
         /// Which buffer.
@@ -217,6 +219,7 @@ impl core::fmt::Display for ConfigError {
             Self::Stereo(e) => write!(f, "stereo: {e}"),
             Self::Attractor(e) => write!(f, "attractor: {e}"),
             Self::Activity(e) => write!(f, "activity: {e}"),
+            Self::Rectify(e) => write!(f, "rectification: {e}"),
             Self::Memory {
                 buffer,
                 needed,
@@ -272,6 +275,9 @@ pub struct ControllerMemory<'m> {
     pub disparity: &'m mut [i16],
     /// Stereo scratch.
     pub stereo_scratch: &'m mut [u8],
+    /// The rectification of raw camera views (a calibrated rig), or `None` when the views
+    /// arrive rectified (the emulator's ideal camera, an external depth unit).
+    pub rectify: Option<crate::rectify::StereoRectifier<'m>>,
 }
 
 /// A depth image from an external reconstruction unit: disparities of the left view in
@@ -488,6 +494,10 @@ impl<'m, R: RngCore> Controller<'m, R> {
             mem.stereo_scratch.len(),
             sizes.stereo_scratch,
         )?;
+        if let Some(r) = &mem.rectify {
+            r.check(c.eye_width, c.eye_height)
+                .map_err(ConfigError::Rectify)?;
+        }
         let tracker = Tracker::new(c.track).map_err(ConfigError::Track)?;
         // No band computed yet: no depth anywhere (0 would be a valid disparity).
         mem.disparity.fill(stereo::INVALID_DISPARITY);
@@ -1151,37 +1161,69 @@ impl<'m, R: RngCore> Controller<'m, R> {
                     }
                 }
                 Ok(None) => {
-                    self.repeating = false;
-                    let left = match f.views {
-                        FrameViews::Stereo { left, .. } => left,
-                        FrameViews::LeftDepth { left, .. } => {
-                            external_depth = true;
-                            left
+                    // A calibrated rig's raw views are rectified before anything measures
+                    // them. The sizes were checked when the controller was built and by
+                    // `validate_frame`; a pair that still did not fit is rejected, never
+                    // measured raw.
+                    let mut rectifier = self.mem.rectify.take();
+                    let rectified = match (rectifier.as_mut(), f.views) {
+                        (Some(r), FrameViews::Stereo { left, right }) => {
+                            r.apply(&left, &right).map(|(left, right)| Frame {
+                                views: FrameViews::Stereo { left, right },
+                                ..f
+                            })
                         }
+                        _ => Ok(f),
                     };
-                    new_frame = true;
-                    self.frames = self.frames.saturating_add(1);
-                    self.band_done = false;
-                    self.last_frame_us = Some(f.timestamp_us);
-                    self.last_frame_id = Some(f.id);
-                    if let Ok(t) =
-                        self.tracker
-                            .process(&left, self.config.pixel_aspect, self.mem.track)
-                    {
-                        self.tip_searches.set(0);
-                        (tip, measured_fresh) = self
-                            .measure(&f, &t)
-                            .map_or((None, false), |(m, fresh)| (Some(m), fresh));
-                        if let FrameViews::Stereo { left, right } = f.views {
-                            self.pad_tip_work(&left, &right);
+                    match rectified {
+                        Err(_) => {
+                            frame_rejected = true;
+                            self.frames_rejected = self.frames_rejected.saturating_add(1);
+                            self.push_event(
+                                &mut events,
+                                Event {
+                                    time_us: now_us,
+                                    code: EventCode::FrameRejected,
+                                    value: f.id as i32,
+                                },
+                            );
                         }
-                        track_out = Some(t);
+                        Ok(f) => {
+                            self.repeating = false;
+                            let left = match f.views {
+                                FrameViews::Stereo { left, .. } => left,
+                                FrameViews::LeftDepth { left, .. } => {
+                                    external_depth = true;
+                                    left
+                                }
+                            };
+                            new_frame = true;
+                            self.frames = self.frames.saturating_add(1);
+                            self.band_done = false;
+                            self.last_frame_us = Some(f.timestamp_us);
+                            self.last_frame_id = Some(f.id);
+                            if let Ok(t) = self.tracker.process(
+                                &left,
+                                self.config.pixel_aspect,
+                                self.mem.track,
+                            ) {
+                                self.tip_searches.set(0);
+                                (tip, measured_fresh) = self
+                                    .measure(&f, &t)
+                                    .map_or((None, false), |(m, fresh)| (Some(m), fresh));
+                                if let FrameViews::Stereo { left, right } = f.views {
+                                    self.pad_tip_work(&left, &right);
+                                }
+                                track_out = Some(t);
+                            }
+                            // The frame's dense band, unless the tip claimed it: the stalest one.
+                            if let FrameViews::Stereo { left, right } = f.views {
+                                let band = self.stalest_band();
+                                self.dense_band(&left, &right, band);
+                            }
+                        }
                     }
-                    // The frame's dense band, unless the tip claimed it: the stalest one.
-                    if let FrameViews::Stereo { left, right } = f.views {
-                        let band = self.stalest_band();
-                        self.dense_band(&left, &right, band);
-                    }
+                    self.mem.rectify = rectifier;
                 }
             }
         }

@@ -21,5 +21,22 @@ pub fn leak_memory(config: &ControllerConfig) -> ControllerMemory<'static> {
         half_right: vec![0u8; s.half].leak(),
         disparity: vec![0i16; s.disparity].leak(),
         stereo_scratch: vec![0u8; s.stereo_scratch].leak(),
+        rectify: None,
+    }
+}
+
+/// Leaks a rectifier for `config`'s eye from the two eyes' remap tables (as
+/// `calib::StereoCalibration::remap_tables` makes them), for [`ControllerMemory::rectify`].
+pub fn leak_rectifier(
+    config: &ControllerConfig,
+    tables: [std::vec::Vec<crate::rectify::MapEntry>; 2],
+) -> crate::rectify::StereoRectifier<'static> {
+    let n = config.eye_width * config.eye_height * 3;
+    let [left, right] = tables;
+    crate::rectify::StereoRectifier {
+        left_table: left.leak(),
+        right_table: right.leak(),
+        left_out: vec![0u8; n].leak(),
+        right_out: vec![0u8; n].leak(),
     }
 }

@@ -9,6 +9,8 @@
 
 pub mod activity;
 pub mod attractor;
+#[cfg(feature = "std")]
+pub mod calib;
 pub mod control;
 pub mod cycle;
 #[cfg(feature = "std")]
@@ -17,6 +19,7 @@ pub mod image;
 pub mod node;
 #[cfg(feature = "std")]
 pub mod record;
+pub mod rectify;
 #[cfg(feature = "rt")]
 pub mod rt;
 pub mod safety;

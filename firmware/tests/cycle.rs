@@ -649,3 +649,84 @@ fn console_parameters_are_validated_and_answered() {
     );
     assert_eq!(r[0], ControllerMessage::ParamValue { param: 5, value: 0 });
 }
+
+/// The tips a controller measures over `n` frames of a still tool, each frame passed through
+/// `prepare` (left, right) before the controller sees it.
+fn tips_of(
+    mut ctl: Controller<'static, Pcg32>,
+    n: usize,
+    tool: &Tool,
+    prepare: impl Fn(Vec<u8>, Vec<u8>) -> (Vec<u8>, Vec<u8>),
+) -> Vec<Option<[f32; 3]>> {
+    (0..n)
+        .map(|i| {
+            let now = (i as u64 + 1) * PERIOD;
+            let (l, r) = render(Some(tool), i);
+            let (l, r) = prepare(l, r);
+            let left = Rgb8View::packed(&l, W, H).unwrap();
+            let right = Rgb8View::packed(&r, W, H).unwrap();
+            ctl.step(
+                now,
+                &Inputs {
+                    frame: Some(Frame {
+                        id: i as u32,
+                        timestamp_us: now - 5_000,
+                        views: FrameViews::Stereo { left, right },
+                    }),
+                    console: &[ConsoleCommand::Heartbeat],
+                    ..Inputs::default()
+                },
+            )
+            .tip
+        })
+        .collect()
+}
+
+#[test]
+fn a_calibrated_controller_rectifies_every_frame_before_it_measures() {
+    use autoscope_firmware::calib::StereoCalibration;
+    use autoscope_firmware::heap::leak_rectifier;
+    use autoscope_firmware::rectify::RemapTable;
+    // The shared rig (640 x 480, k1 = -0.27): a tool near a corner moves by pixels when
+    // rectified.
+    let cal = StereoCalibration::parse(
+        include_str!("../../data/calib-chessboard/stereo_calibration.yml"),
+        None,
+    )
+    .unwrap();
+    let rect = cal.rectify(-1.0);
+    let tool = Tool {
+        tip: [150.0, 390.0],
+        disp: 24.0,
+    };
+    let cfg = config(ViewMode::Attractor);
+    let build = |rectify: bool| {
+        let mut mem = leak_memory(&cfg);
+        if rectify {
+            mem.rectify = Some(leak_rectifier(&cfg, cal.remap_tables(&rect)));
+        }
+        Controller::new(cfg.clone(), mem, Pcg32::new(3, 0xda3e_39cb_94b9_5bdb)).unwrap()
+    };
+    let [tl, tr] = cal.remap_tables(&rect);
+    let by_hand = |l: Vec<u8>, r: Vec<u8>| {
+        let mut out = (vec![0u8; W * H * 3], vec![0u8; W * H * 3]);
+        for (raw, table, o) in [(&l, &tl, &mut out.0), (&r, &tr, &mut out.1)] {
+            let view = Rgb8View::packed(raw, W, H).unwrap();
+            RemapTable::new(table, W, H)
+                .unwrap()
+                .apply(&view, o)
+                .unwrap();
+        }
+        out
+    };
+    let inside = tips_of(build(true), 6, &tool, |l, r| (l, r));
+    let outside = tips_of(build(false), 6, &tool, by_hand);
+    let raw = tips_of(build(false), 6, &tool, |l, r| (l, r));
+    assert!(inside.iter().all(Option::is_some), "{inside:?}");
+    // Rectified inside the controller = rectified before it, bit for bit.
+    assert_eq!(inside, outside);
+    // And the rectification matters here: the raw views put the tip elsewhere.
+    let (a, b) = (inside[5].unwrap(), raw[5].unwrap());
+    let moved = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+    assert!(moved > 3.0, "rectified {a:?} vs raw {b:?}");
+}

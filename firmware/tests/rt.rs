@@ -591,3 +591,55 @@ fn a_frame_that_arrives_while_the_cycle_starts_is_used() {
         "the frame was refused as captured in the future: {events:?}"
     );
 }
+
+#[test]
+fn a_camera_calibration_sets_the_eye_and_the_disparities_and_typed_ones_are_refused() {
+    let base = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../data"));
+    let cam = "[ports]\nrobot = \"r\"\nconsole = \"c\"\n[view]\npixel_aspect = 1\n[camera]\n\
+               calibration = \"calib-chessboard/stereo_calibration.yml\"\nworking_distance_mm = 60\n\
+               nearest_mm = 20\n";
+    let cfg = parse_rt_config(cam, base).unwrap();
+    let rig = cfg.calibration.as_ref().expect("the rig");
+    // f * B / Z = 528.587 * 3.3263 / 60 and / 20 (the rig's T is in mm here).
+    assert!(
+        (rig.working_disp - 29.30).abs() < 0.01,
+        "{}",
+        rig.working_disp
+    );
+    assert!(
+        (rig.nearest_disp - 87.91).abs() < 0.01,
+        "{}",
+        rig.nearest_disp
+    );
+    let c = &cfg.controller;
+    assert_eq!((c.eye_width, c.eye_height), (640, 480));
+    assert_eq!(c.tip.max_disp, 96);
+    assert!((c.wells[0].center[2] - 29.30).abs() < 0.01);
+    let mem = autoscope_firmware::rt::config::controller_memory(&cfg);
+    assert!(mem.rectify.is_some());
+    Controller::new(cfg.controller.clone(), mem, rand_pcg::Pcg32::new(1, 1)).unwrap();
+
+    let typed = cam.replace("[view]\n", "[view]\nmax_disp = 64\n");
+    assert_eq!(
+        parse_rt_config(&typed, base).unwrap_err().key,
+        "view.max_disp"
+    );
+    let other_size = cam.replace("[view]\n", "[view]\neye_width = 960\neye_height = 1080\n");
+    let e = parse_rt_config(&other_size, base).unwrap_err();
+    assert_eq!(e.key, "camera.calibration", "{e}");
+    assert!(e.allowed.contains("640 x 480"), "{e}");
+    let missing = cam.replace("stereo_calibration.yml", "nope.yml");
+    assert_eq!(
+        parse_rt_config(&missing, base).unwrap_err().key,
+        "camera.calibration"
+    );
+    let near = cam.replace("nearest_mm = 20", "nearest_mm = 2");
+    let e = parse_rt_config(&near, base).unwrap_err();
+    assert_eq!(e.key, "camera.nearest_mm", "{e}");
+    assert!(e.allowed.contains("879"), "{e}");
+    let stray = "[ports]\nrobot = \"r\"\nconsole = \"c\"\n[camera]\nalpha = 0\n";
+    assert_eq!(
+        parse_rt_config(stray, base).unwrap_err().key,
+        "camera.alpha"
+    );
+}

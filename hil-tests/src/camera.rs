@@ -108,6 +108,12 @@ pub struct CameraConfig {
     /// Peak of the markers' specular highlight, 8-bit levels at gain 1, added to every channel
     /// (0: matte markers, as coloured tape is; [`GLOSSY_MARKER`]: a glossy one).
     pub marker_gloss: f64,
+    /// The principal point `(cx, cy)` of the ideal (rectified) camera; `None` is the image
+    /// centre.
+    pub principal: Option<[f64; 2]>,
+    /// A calibrated lens: raw views rendered through its distortion and misalignment (see
+    /// [`crate::lens`]); `None` renders the ideal rectified views.
+    pub lens: Option<std::sync::Arc<crate::lens::Lens>>,
 }
 
 impl CameraConfig {
@@ -125,6 +131,8 @@ impl CameraConfig {
             // shutter (a longer one, up to the frame period, is a parameter away).
             exposure_ms: 8.0,
             marker_gloss: 0.0,
+            principal: None,
+            lens: None,
         }
     }
 
@@ -160,12 +168,14 @@ impl CameraConfig {
 
     /// Principal point x.
     pub fn cx(&self) -> f64 {
-        (self.width as f64 - 1.0) / 2.0
+        self.principal
+            .map_or((self.width as f64 - 1.0) / 2.0, |p| p[0])
     }
 
     /// Principal point y.
     pub fn cy(&self) -> f64 {
-        (self.height as f64 - 1.0) / 2.0
+        self.principal
+            .map_or((self.height as f64 - 1.0) / 2.0, |p| p[1])
     }
 
     /// Left-image pixel, disparity and depth of a scope-frame point (None behind the camera).
@@ -637,11 +647,13 @@ impl InstrumentGeom {
             };
             let (x0, x1) = ext(lo[0], hi[0]);
             let (y0, y1) = ext(lo[1], hi[1]);
+            // A lens moves raw pixels off the ideal projection by up to its margin.
+            let m = 1.0 + cfg.lens.as_ref().map_or(0.0, |l| l.margin_px);
             let bx = [
-                (x0 * f + cfg.cx() - 1.0).max(-1.0),
-                (x1 * f + cfg.cx() + 1.0).min(w),
-                (y0 * fy + cfg.cy() - 1.0).max(-1.0),
-                (y1 * fy + cfg.cy() + 1.0).min(h),
+                (x0 * f + cfg.cx() - m).max(-1.0),
+                (x1 * f + cfg.cx() + m).min(w),
+                (y0 * fy + cfg.cy() - m).max(-1.0),
+                (y1 * fy + cfg.cy() + m).min(h),
             ];
             if bx.iter().all(|v| v.is_finite()) && bx[0] <= bx[1] && bx[2] <= bx[3] {
                 out.boxes[out.len] = bx;
@@ -1017,7 +1029,11 @@ impl StereoRenderer {
         let middle = sets.len() / 2;
         let still: &[InstrumentGeom] = sets.get(middle).map_or(&[], Vec::as_slice);
         let inv_n = 1.0 / sets.len().max(1) as f64;
-        let ray = |i: usize| add(row, scale(pose.x, (i as f64 - cx) / f));
+        let lens_row = self.cfg.lens.as_ref().map(|l| l.row(e, j, self.cfg.width));
+        let ray = |i: usize| match lens_row.and_then(|r| r.get(i)) {
+            Some(&[x, y]) => add(pose.z, add(scale(pose.x, x), scale(pose.y, y))),
+            None => add(row, scale(pose.x, (i as f64 - cx) / f)),
+        };
         if !tissue_known {
             const LANES: usize = 8;
             let done = tissue.len() - tissue.len() % LANES;

@@ -7,9 +7,9 @@
 //! sent with SET_LIMIT is the scenario's.
 
 use autoscope_firmware::cycle::{
-    ConfigError, Controller, ControllerConfig, Frame, FrameViews, ViewMode,
+    ConfigError, Controller, ControllerConfig, ControllerMemory, Frame, FrameViews, ViewMode,
 };
-use autoscope_firmware::heap::leak_memory;
+use autoscope_firmware::heap::{leak_memory, leak_rectifier};
 use autoscope_firmware::image::Rgb8View;
 use autoscope_firmware::node::{CONSOLE_TX_LEN, LinkBytes, Node, ROBOT_TX_LEN};
 use autoscope_firmware::track::{ColorClass, InterestRule, PixelAspect, Range8};
@@ -116,12 +116,28 @@ pub struct FirmwareController {
 impl FirmwareController {
     /// A controller for the scenario `cfg`, seeded from the scenario's seed.
     pub fn new(cfg: &ScenarioConfig) -> Result<Self, ConfigError> {
-        Self::with_config(firmware_config(cfg), cfg.seed)
+        let config = firmware_config(cfg);
+        let mut mem = leak_memory(&config);
+        // A lensed camera's raw views are rectified with its calibration, as on the real box.
+        if let Some(lens) = &cfg.camera.lens {
+            let tables = lens.calibration.remap_tables(&lens.rectification);
+            mem.rectify = Some(leak_rectifier(&config, tables));
+        }
+        Self::with_memory(config, mem, cfg.seed)
     }
 
     /// A controller with an explicit configuration.
     pub fn with_config(config: ControllerConfig, seed: u64) -> Result<Self, ConfigError> {
         let mem = leak_memory(&config);
+        Self::with_memory(config, mem, seed)
+    }
+
+    /// A controller with an explicit configuration and memory (a rectifier, say).
+    pub fn with_memory(
+        config: ControllerConfig,
+        mem: ControllerMemory<'static>,
+        seed: u64,
+    ) -> Result<Self, ConfigError> {
         let ctl = Controller::new(config, mem, Pcg32::new(seed, 0x0a02_bdbf_7bb3_c0a7))?;
         Ok(Self {
             node: Node::new(ctl),

@@ -6,6 +6,7 @@ pub mod camera;
 pub mod conformance;
 pub mod controller;
 pub mod faults;
+pub mod lens;
 pub mod link;
 pub mod plot;
 pub mod profile;

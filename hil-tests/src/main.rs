@@ -118,6 +118,11 @@ enum Cmd {
         /// a glossy marker whose streak can split it, docs/hil.md), 0..=255.
         #[arg(long, default_value_t = 0.0, value_parser = parse_gloss)]
         marker_gloss: f64,
+        /// Render raw views through an OpenCV stereo calibration's distortion and
+        /// misalignment (for the scenario's eye size, e.g. hil-tests/calib/test-distorted.yml);
+        /// the controller gets the same calibration and rectifies every frame.
+        #[arg(long, value_name = "CALIB.yml|xml")]
+        calibration: Option<PathBuf>,
         /// Print the scores as one JSON object.
         #[arg(long)]
         json: bool,
@@ -421,6 +426,7 @@ fn main() -> ExitCode {
             faults_on_motion,
             pty,
             marker_gloss,
+            calibration,
             json,
             trace,
         } => {
@@ -442,6 +448,18 @@ fn main() -> ExitCode {
             cfg.robot.watchdog = robot_watchdog == OnOff::On;
             cfg.faults_on_motion = faults_on_motion;
             cfg.camera.marker_gloss = marker_gloss;
+            if let Some(path) = &calibration {
+                let lensed = autoscope_firmware::calib::StereoCalibration::load(
+                    path,
+                    Some((cfg.camera.width, cfg.camera.height)),
+                )
+                .map_err(|e| format!("{}: {e}", path.display()))
+                .and_then(|cal| autoscope_hil::lens::calibrated(&cfg.camera, cal));
+                match lensed {
+                    Ok(c) => cfg.camera = c,
+                    Err(e) => return fail(e),
+                }
+            }
             let out = match run_one(&cfg, None) {
                 Ok(o) => o,
                 Err(e) => return fail(e),

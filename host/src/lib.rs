@@ -9,8 +9,10 @@ pub mod potential_model;
 pub use autoscope_firmware::record;
 pub mod record_cmd;
 pub mod replay;
+pub mod run_video;
 pub mod stream;
 pub mod tune;
+pub mod video;
 
 use std::fmt;
 use std::process::ExitCode;

@@ -5,9 +5,12 @@
 
 use std::process::ExitCode;
 
-use autoscope_host::{console, exit_with, fit_potential, record_cmd, replay, stream, tune};
+use autoscope_host::{
+    console, exit_with, fit_potential, record_cmd, replay, run_video, stream, tune,
+};
 use clap::{Parser, Subcommand};
 
+mod calib_cmd;
 mod stereo;
 mod track;
 
@@ -49,6 +52,14 @@ enum Command {
     /// Re-run the controller on an `autoscope-rt --record` recording; report whether its
     /// outputs match bit for bit.
     Replay(replay::ReplayArgs),
+    /// Rectify a raw stereo pair with an OpenCV stereo calibration (PNG out).
+    Rectify(calib_cmd::RectifyArgs),
+    /// A stereo calibration's rectified focal length, baseline, principal points and
+    /// working disparity.
+    CalibInfo(calib_cmd::CalibInfoArgs),
+    /// Run the controller over a recorded side-by-side stereo video against a virtual holder
+    /// that never moves: cycles.csv, an annotated video, a JSON summary.
+    RunVideo(run_video::RunVideoArgs),
 }
 
 fn main() -> ExitCode {
@@ -86,5 +97,22 @@ fn main() -> ExitCode {
         Command::Tune(args) => exit_with(tune::run(args)),
         Command::Record(args) => exit_with(record_cmd::run(args)),
         Command::Replay(args) => exit_with(replay::run(args)),
+        Command::Rectify(a) => exit_with(calib_cmd::rectify(&a)),
+        Command::CalibInfo(a) => exit_with(calib_cmd::calib_info(&a)),
+        Command::RunVideo(a) => exit_with(run_video::run(&a).map(|s| {
+            if a.json {
+                println!("{}", run_video::summary_json(&s));
+            } else {
+                println!(
+                    "{} frames, tip valid in {:.2} %, median cycle {:.2} ms; commands {:?}; \
+                     wrote {}",
+                    s.frames,
+                    s.tip_valid_pct,
+                    s.ms_median,
+                    s.commands,
+                    a.out.display()
+                );
+            }
+        })),
     }
 }

@@ -10,7 +10,6 @@
 use std::path::PathBuf;
 
 use autoscope_firmware::cycle::Controller;
-use autoscope_firmware::heap::leak_memory;
 use autoscope_firmware::node::{CONSOLE_TX_LEN, LinkBytes, Node, ROBOT_TX_LEN};
 use autoscope_firmware::rt::config::parse_rt_config;
 use autoscope_firmware::rt::{CONFIG_BASE_NOTE, CycleRecord, PollRecord, RNG_STREAM, frame_views};
@@ -176,9 +175,9 @@ pub fn replay(args: &ReplayArgs) -> Result<ReplayReport, Failure> {
             base.display()
         ))
     })?;
+    let mem = autoscope_firmware::rt::config::controller_memory(&cfg);
     let c = cfg.controller;
     let (w, h) = (c.eye_width, c.eye_height);
-    let mem = leak_memory(&c);
     let controller = Controller::new(c, mem, Pcg32::new(seed, RNG_STREAM))
         .map_err(|e| bad(format!("recorded configuration: {e}")))?;
     let mut node = Node::new(controller);

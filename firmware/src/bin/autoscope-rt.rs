@@ -18,7 +18,6 @@ use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
 use autoscope_firmware::cycle::Controller;
-use autoscope_firmware::heap::leak_memory;
 use autoscope_firmware::node::Node;
 use autoscope_firmware::record::{RecordWriter, Role};
 use autoscope_firmware::rt::config::parse_rt_config;
@@ -153,7 +152,7 @@ fn main() -> ExitCode {
             return ExitCode::from(3);
         }
     };
-    let mem = leak_memory(&cfg.controller);
+    let mem = autoscope_firmware::rt::config::controller_memory(&cfg);
     let controller = match Controller::new(
         cfg.controller.clone(),
         mem,

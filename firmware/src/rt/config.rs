@@ -195,6 +195,143 @@ struct View {
 
 #[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
+struct CameraFile {
+    calibration: Option<String>,
+    alpha: Option<f64>,
+    unit_mm: Option<f64>,
+    working_distance_mm: Option<f64>,
+    nearest_mm: Option<f64>,
+}
+
+/// A calibrated rig: the calibration file, its rectification, and the disparities the
+/// controller works with, derived from them.
+#[derive(Debug, Clone)]
+pub struct RigCalibration {
+    /// The calibration file (resolved).
+    pub path: PathBuf,
+    /// The calibration.
+    pub calibration: crate::calib::StereoCalibration,
+    /// Its rectification (`camera.alpha`).
+    pub rectification: crate::calib::Rectification,
+    /// Millimetres per calibration unit.
+    pub unit_mm: f64,
+    /// Disparity of the working distance, px.
+    pub working_disp: f32,
+    /// Disparity of the nearest distance, px (the stereo search range is this rounded up to
+    /// a multiple of 16).
+    pub nearest_disp: f32,
+}
+
+impl RigCalibration {
+    /// The remap tables of both eyes.
+    pub fn remap_tables(&self) -> [Vec<crate::rectify::MapEntry>; 2] {
+        self.calibration.remap_tables(&self.rectification)
+    }
+}
+
+/// The controller's memory for `cfg`, with the rig's rectifier when it is calibrated (the
+/// runtime and replay both build it here, so a replay rectifies as the run did).
+pub fn controller_memory(cfg: &RtConfig) -> crate::cycle::ControllerMemory<'static> {
+    let mut mem = crate::heap::leak_memory(&cfg.controller);
+    if let Some(rig) = &cfg.calibration {
+        mem.rectify = Some(crate::heap::leak_rectifier(
+            &cfg.controller,
+            rig.remap_tables(),
+        ));
+    }
+    mem
+}
+
+/// Reads `[camera]`: the calibration, and from it the eye size, working disparity and
+/// disparity range (which then may not be typed in `[view]`).
+fn camera_rig(
+    cam: CameraFile,
+    view: &View,
+    base: &Path,
+) -> Result<Option<RigCalibration>, RtConfigError> {
+    let Some(file) = cam.calibration else {
+        for (k, set) in [
+            ("camera.alpha", cam.alpha.is_some()),
+            ("camera.unit_mm", cam.unit_mm.is_some()),
+            (
+                "camera.working_distance_mm",
+                cam.working_distance_mm.is_some(),
+            ),
+            ("camera.nearest_mm", cam.nearest_mm.is_some()),
+        ] {
+            if set {
+                return Err(err(k, "set", "only with camera.calibration"));
+            }
+        }
+        return Ok(None);
+    };
+    for (k, set) in [
+        ("view.max_disp", view.max_disp.is_some()),
+        ("view.working_disp", view.working_disp.is_some()),
+    ] {
+        if set {
+            return Err(err(
+                k,
+                "set",
+                "not with camera.calibration: it comes from the calibration (f * baseline / Z, \
+                 with camera.working_distance_mm and camera.nearest_mm)",
+            ));
+        }
+    }
+    let path = base.join(&file);
+    let size = match (view.eye_width, view.eye_height) {
+        (Some(w), Some(h)) => Some((w, h)),
+        _ => None,
+    };
+    let calibration = crate::calib::StereoCalibration::load(&path, size)
+        .map_err(|e| err("camera.calibration", path.display(), e))?;
+    let alpha = cam.alpha.unwrap_or(-1.0);
+    if !(-1.0..=1.0).contains(&alpha) {
+        return Err(err("camera.alpha", alpha, "-1..=1"));
+    }
+    let unit_mm = cam.unit_mm.unwrap_or(1.0);
+    if !(unit_mm > 0.0 && unit_mm <= 1000.0) {
+        return Err(err("camera.unit_mm", unit_mm, "0 < unit_mm <= 1000"));
+    }
+    let working = cam.working_distance_mm.unwrap_or(60.0);
+    let nearest = cam.nearest_mm.unwrap_or(working / 2.5);
+    if !(5.0..=500.0).contains(&working) {
+        return Err(err("camera.working_distance_mm", working, "5..=500"));
+    }
+    if !(nearest >= 1.0 && nearest < working) {
+        return Err(err(
+            "camera.nearest_mm",
+            nearest,
+            format!("1 <= nearest_mm < working_distance_mm ({working})"),
+        ));
+    }
+    // A squeezed side-by-side eye keeps its 2:1 pixels through the rectification.
+    let aspect = f64::from(view.pixel_aspect.unwrap_or(2));
+    let rectification = calibration.rectify_with_aspect(alpha, aspect);
+    let disp = |z: f64| rectification.disparity_at(z / unit_mm) as f32;
+    let (working_disp, nearest_disp) = (disp(working), disp(nearest));
+    if !(nearest_disp <= 512.0 && working_disp >= 1.0) {
+        return Err(err(
+            "camera.nearest_mm",
+            nearest,
+            format!(
+                "a disparity range 1..=512 px (this rig: {working_disp:.1} px at {working} mm, \
+                 {nearest_disp:.1} px at {nearest} mm; check camera.unit_mm)"
+            ),
+        ));
+    }
+    Ok(Some(RigCalibration {
+        path,
+        calibration,
+        rectification,
+        unit_mm,
+        working_disp,
+        nearest_disp,
+    }))
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
 struct Control {
     dead_band_px: Option<f32>,
     dead_band_disp: Option<f32>,
@@ -243,6 +380,7 @@ struct AttractorRef {
 #[serde(deny_unknown_fields)]
 struct File {
     attractor: Option<AttractorRef>,
+    camera: Option<CameraFile>,
     ports: Option<Ports>,
     stream: Option<Stream>,
     cycle: Option<Cycle>,
@@ -281,6 +419,8 @@ pub struct RtConfig {
     pub priority: u8,
     /// The controller's configuration.
     pub controller: ControllerConfig,
+    /// The rig's calibration (`[camera] calibration`), if the views arrive raw.
+    pub calibration: Option<RigCalibration>,
 }
 
 /// Loads a potential file's wells and `[explorer]` parameters into `c`, then checks that the
@@ -364,16 +504,34 @@ pub fn parse_rt_config(text: &str, base: &Path) -> Result<RtConfig, RtConfigErro
     let priority = range("cycle.priority", cycle.priority.unwrap_or(80), 1, 99)?;
 
     let v = file.view.unwrap_or_default();
-    let eye_width = range("view.eye_width", v.eye_width.unwrap_or(960), 16, 1920)?;
-    let eye_height = range("view.eye_height", v.eye_height.unwrap_or(1080), 16, 1080)?;
-    let aspect = range("view.pixel_aspect", v.pixel_aspect.unwrap_or(2), 1, 4)?;
-    let max_disp = range("view.max_disp", v.max_disp.unwrap_or(64), 16, 512)?;
-    let working = range(
-        "view.working_disp",
-        v.working_disp.unwrap_or(32.0),
-        1.0,
-        f32::from(max_disp),
+    let rig = camera_rig(file.camera.unwrap_or_default(), &v, base)?;
+    let size = rig.as_ref().map(|r| r.calibration.size);
+    let eye_width = range(
+        "view.eye_width",
+        size.map_or(v.eye_width.unwrap_or(960), |s| s.0),
+        16,
+        1920,
     )?;
+    let eye_height = range(
+        "view.eye_height",
+        size.map_or(v.eye_height.unwrap_or(1080), |s| s.1),
+        16,
+        1080,
+    )?;
+    let aspect = range("view.pixel_aspect", v.pixel_aspect.unwrap_or(2), 1, 4)?;
+    let max_disp = match &rig {
+        Some(r) => (r.nearest_disp.ceil() as u16).div_ceil(16).clamp(1, 32) * 16,
+        None => range("view.max_disp", v.max_disp.unwrap_or(64), 16, 512)?,
+    };
+    let working = match &rig {
+        Some(r) => r.working_disp,
+        None => range(
+            "view.working_disp",
+            v.working_disp.unwrap_or(32.0),
+            1.0,
+            f32::from(max_disp),
+        )?,
+    };
     let pixel_aspect =
         PixelAspect::new(aspect).ok_or_else(|| err("view.pixel_aspect", aspect, "1..=4"))?;
     let mut c = ControllerConfig::for_eye(eye_width, eye_height, pixel_aspect, max_disp, working);
@@ -521,5 +679,6 @@ pub fn parse_rt_config(text: &str, base: &Path) -> Result<RtConfig, RtConfigErro
         realtime: cycle.realtime.unwrap_or(true),
         priority,
         controller: c,
+        calibration: rig,
     })
 }
