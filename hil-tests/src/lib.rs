@@ -14,5 +14,6 @@ pub mod rng;
 pub mod robot;
 pub mod scenario;
 pub mod serve;
+pub mod still_video;
 pub mod study;
 pub mod surgeon;

@@ -248,6 +248,53 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Film a scenario's instruments from a scope that never moves, as a side-by-side video
+    /// (FHD: the benchmark camera's 960 x 1080 eyes with 2:1 pixels) with the truth of every
+    /// tip in a CSV (`frame,t,instrument,of_interest,x,y,d,shown`): a recorded video with
+    /// ground truth, for `autoscope run-video`.
+    RenderVideo {
+        /// The scenario whose instruments move (see `list`).
+        #[arg(long, default_value = "follow")]
+        scenario: String,
+        /// Seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Length, s.
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// Frames per second.
+        #[arg(long, default_value_t = 30.0)]
+        fps: f64,
+        /// Render raw views through this calibration (for 960 x 1080 eyes, e.g.
+        /// hil-tests/calib/fhd-sbs-distorted.yml); the truth stays rectified.
+        #[arg(long)]
+        calibration: Option<PathBuf>,
+        /// Encode losslessly (FFV1 in Matroska) instead of H.264.
+        #[arg(long)]
+        lossless: bool,
+        /// H.264 constant rate factor (0..=51).
+        #[arg(long, default_value_t = 18)]
+        crf: u8,
+        /// The video out (e.g. sbs.mp4, or sbs.mkv with --lossless).
+        #[arg(long)]
+        out: PathBuf,
+        /// The truth CSV out.
+        #[arg(long)]
+        truth: PathBuf,
+    },
+    /// Score `autoscope run-video`'s cycles.csv against `render-video`'s truth: the frames
+    /// whose tip lies within the tolerance of a shown true tip, the error, the disparity error.
+    ScoreVideo {
+        /// render-video's truth CSV.
+        #[arg(long)]
+        truth: PathBuf,
+        /// run-video's cycles.csv.
+        #[arg(long)]
+        cycles: PathBuf,
+        /// Distance to a true tip that counts, view pixels.
+        #[arg(long, default_value_t = 3.0)]
+        tolerance_px: f64,
+    },
 }
 
 /// The controller under test: the firmware controller in the configuration's mode
@@ -540,6 +587,71 @@ fn main() -> ExitCode {
             baud,
             defect,
         } => robot(if pty { None } else { port.as_deref() }, baud, defect),
+        Cmd::RenderVideo {
+            scenario,
+            seed,
+            seconds,
+            fps,
+            calibration,
+            lossless,
+            crf,
+            out,
+            truth,
+        } => {
+            let encoding = if lossless {
+                autoscope_host::video::Encoding::Lossless
+            } else {
+                autoscope_host::video::Encoding::H264 { crf: crf.min(51) }
+            };
+            let made = config(
+                &scenario,
+                seed,
+                Some(seconds),
+                None,
+                ControllerKind::Attractor,
+            )
+            .and_then(|cfg| {
+                autoscope_hil::still_video::write_video(
+                    cfg,
+                    calibration.as_deref(),
+                    fps,
+                    &out,
+                    &truth,
+                    encoding,
+                )
+            });
+            match made {
+                Ok(n) => {
+                    println!(
+                        "wrote {n} frames to {} and {}",
+                        out.display(),
+                        truth.display()
+                    );
+                    ExitCode::SUCCESS
+                }
+                Err(e) => fail(e),
+            }
+        }
+        Cmd::ScoreVideo {
+            truth,
+            cycles,
+            tolerance_px,
+        } => {
+            let read = |p: &PathBuf| {
+                std::fs::read_to_string(p).map_err(|e| format!("{}: {e}", p.display()))
+            };
+            let score = read(&truth).and_then(|t| {
+                read(&cycles)
+                    .and_then(|c| autoscope_hil::still_video::score_video(&t, &c, tolerance_px))
+            });
+            match score.and_then(|s| serde_json::to_string(&s).map_err(|e| e.to_string())) {
+                Ok(s) => {
+                    println!("{s}");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => fail(e),
+            }
+        }
         Cmd::Conformance {
             robot_port,
             baud,

@@ -15,6 +15,7 @@ use autoscope_protocol::{MAX_WIRE_LEN, Message, encode};
 use clap::{Args, ValueEnum};
 
 use crate::image_io::load_png_rgb;
+use crate::video::VideoReader;
 use crate::{Failure, SplitMix64};
 
 /// Layout of the frames in a raw RGB video file.
@@ -39,11 +40,23 @@ pub struct StreamArgs {
     #[arg(long)]
     pub to: String,
     /// The frames: a folder of PNGs or a raw RGB file (see below).
-    #[arg(long, value_name = "SRC")]
-    pub frames: PathBuf,
-    /// Frames per second (0: as fast as the connection takes them).
-    #[arg(long, default_value_t = 30.0)]
-    pub fps: f64,
+    #[arg(long, value_name = "SRC", required_unless_present_any = ["video", "v4l2"], conflicts_with_all = ["video", "v4l2"])]
+    pub frames: Option<PathBuf>,
+    /// A side-by-side stereo video (left eye | right eye; any container ffmpeg reads), sent
+    /// frame by frame as side-by-side frames.
+    #[arg(long, value_name = "FILE", conflicts_with = "v4l2")]
+    pub video: Option<PathBuf>,
+    /// A V4L2 capture device delivering side-by-side frames (e.g. /dev/video0), read through
+    /// ffmpeg.
+    #[arg(long, value_name = "DEVICE")]
+    pub v4l2: Option<PathBuf>,
+    /// The pixel format asked of the capture device.
+    #[arg(long, value_enum, default_value = "yuyv")]
+    pub capture_format: crate::video::CaptureFormat,
+    /// Frames per second (0: as fast as the connection takes them). Default: 30 for PNG and
+    /// raw frames, the video's own rate for --video, the device's for --v4l2.
+    #[arg(long)]
+    pub fps: Option<f64>,
     /// Start again at the first frame after the last.
     #[arg(long = "loop")]
     pub repeat: bool,
@@ -493,11 +506,79 @@ fn progress_line(done: u64, total: Option<u64>, stats: &SendStats, elapsed: f64)
 }
 
 /// Runs `autoscope stream`.
+/// Where `run` takes its frames from.
+enum Input {
+    /// PNG pairs, side-by-side PNGs or a raw file: random access, `len` frames.
+    Files(Source),
+    /// A video file or a capture device, read in order.
+    Video {
+        reader: Box<VideoReader>,
+        /// The file, to start again with --loop (None: a device).
+        file: Option<PathBuf>,
+    },
+}
+
+impl Input {
+    /// Frame `k` of the stream, `None` at the end (without --loop).
+    fn frame(&mut self, k: u64, repeat: bool) -> Result<Option<SourceFrame>, Failure> {
+        match self {
+            Self::Files(source) => {
+                let n = source.len();
+                if !repeat && k >= n {
+                    return Ok(None);
+                }
+                source.load(k % n).map(Some)
+            }
+            Self::Video { reader, file } => {
+                let mut f = reader.next_frame()?;
+                if f.is_none()
+                    && repeat
+                    && let Some(path) = file
+                {
+                    **reader = VideoReader::open_file(path)?;
+                    f = reader.next_frame()?;
+                }
+                let Some(f) = f else {
+                    return Ok(None);
+                };
+                let what = file
+                    .as_deref()
+                    .map_or_else(|| Path::new("capture").to_path_buf(), Path::to_path_buf);
+                if f.width % 2 != 0 {
+                    return Err(Failure::BadInput(format!(
+                        "{}: a side-by-side frame needs an even width, it is {}",
+                        what.display(),
+                        f.width
+                    )));
+                }
+                Ok(Some(SourceFrame {
+                    width: dimension(f.width, "width", &what)?,
+                    height: dimension(f.height, "height", &what)?,
+                    layout: Layout::SideBySide,
+                    pixels: f.rgb,
+                }))
+            }
+        }
+    }
+}
+
+/// Streams frames to the controller (see [`StreamArgs`]).
 pub fn run(args: StreamArgs) -> Result<(), Failure> {
-    if !args.fps.is_finite() || args.fps < 0.0 {
+    let fps = match (args.fps, &args.v4l2, &args.video) {
+        (Some(f), ..) => f,
+        // A capture device paces itself.
+        (None, Some(_), _) => 0.0,
+        (None, None, Some(v)) => {
+            // The video's own rate, read by opening it once.
+            let mut probe = VideoReader::open_file(v)?;
+            probe.next_frame()?;
+            probe.fps().unwrap_or(30.0)
+        }
+        (None, None, None) => 30.0,
+    };
+    if !fps.is_finite() || fps < 0.0 {
         return Err(Failure::BadInput(format!(
-            "--fps must be 0 or positive, got {}",
-            args.fps
+            "--fps must be 0 or positive, got {fps}"
         )));
     }
     for (name, p) in [
@@ -510,12 +591,31 @@ pub fn run(args: StreamArgs) -> Result<(), Failure> {
             )));
         }
     }
-    let mut source = Source::open(&args.frames, args.size, args.layout)?;
-    let n = source.len();
-    let total = match (args.count, args.repeat) {
-        (Some(c), _) => Some(c),
-        (None, true) => None,
-        (None, false) => Some(n),
+    let mut input = match (&args.frames, &args.video, &args.v4l2) {
+        (_, Some(v), _) => Input::Video {
+            reader: Box::new(VideoReader::open_file(v)?),
+            file: Some(v.clone()),
+        },
+        (_, _, Some(dev)) => Input::Video {
+            reader: Box::new(VideoReader::open_v4l2(
+                dev,
+                args.capture_format,
+                None,
+                args.fps,
+            )?),
+            file: None,
+        },
+        (Some(f), None, None) => Input::Files(Source::open(f, args.size, args.layout)?),
+        (None, None, None) => {
+            return Err(Failure::BadInput(
+                "give the frames: --frames SRC, --video FILE or --v4l2 DEVICE".into(),
+            ));
+        }
+    };
+    let total = match (args.count, args.repeat, &input) {
+        (Some(c), ..) => Some(c),
+        (None, false, Input::Files(s)) => Some(s.len()),
+        _ => None,
     };
     let key = args
         .key_file
@@ -537,19 +637,29 @@ pub fn run(args: StreamArgs) -> Result<(), Failure> {
     let faults = (args.inject_drop > 0.0 || args.inject_corrupt > 0.0)
         .then(|| Faults::new(args.inject_drop, args.inject_corrupt, args.seed));
     let mut sender = FrameSender::new(BufWriter::with_capacity(1 << 16, stream), faults);
-    let period = (args.fps > 0.0).then(|| Duration::from_secs_f64(1.0 / args.fps));
+    let period = (fps > 0.0).then(|| Duration::from_secs_f64(1.0 / fps));
     let show = io::stderr().is_terminal();
     let start = Instant::now();
     let mut last_show = start;
     let mut k = 0u64;
     while total.is_none_or(|t| k < t) {
-        if !args.repeat && k >= n {
-            break;
-        }
         if let Some(p) = period {
             let due = start + p.mul_f64(k as f64);
             let now = Instant::now();
             if now > due + p {
+                // Late: a file's frame is skipped unread; a video's must be decoded to be
+                // passed (its stream runs in order).
+                if let Input::Video { .. } = input
+                    && input.frame(k, args.repeat)?.is_none()
+                {
+                    break;
+                }
+                if let Input::Files(s) = &input
+                    && !args.repeat
+                    && k >= s.len()
+                {
+                    break;
+                }
                 sender.stats.frames_late += 1;
                 k += 1;
                 continue;
@@ -558,7 +668,9 @@ pub fn run(args: StreamArgs) -> Result<(), Failure> {
                 std::thread::sleep(due - now);
             }
         }
-        let frame = source.load(k % n)?;
+        let Some(frame) = input.frame(k, args.repeat)? else {
+            break;
+        };
         let ts = start.elapsed().as_micros() as u64;
         sender.send(&frame, ts).map_err(|e| {
             Failure::Device(format!(

@@ -313,3 +313,57 @@ fn bad_inputs_exit_2_and_refused_connections_exit_3() {
     assert_eq!(code, 3, "{err}");
     assert!(err.contains("cannot connect") && err.contains(&to), "{err}");
 }
+
+#[test]
+fn a_side_by_side_video_arrives_frame_by_frame_and_a_missing_device_is_named() {
+    use autoscope_host::video::{Encoding, VideoWriter};
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("sbs.mkv");
+    // Lossless, so the frames that arrive are the ones written, byte for byte.
+    let frames: Vec<Vec<u8>> = (0..5)
+        .map(|i| [image(i), image(100 + i)])
+        .map(|[l, r]| {
+            (0..H)
+                .flat_map(|y| {
+                    let row = y * W * 3..(y + 1) * W * 3;
+                    [l.data[row.clone()].to_vec(), r.data[row].to_vec()].concat()
+                })
+                .collect()
+        })
+        .collect();
+    let mut w = VideoWriter::create(&path, 2 * W, H, 25.0, Encoding::Lossless).unwrap();
+    for f in &frames {
+        w.write(f).unwrap();
+    }
+    w.finish().unwrap();
+    let (addr, rx) = receiver();
+    let (code, out, err) = stream(&["--to", &addr, "--video", path.to_str().unwrap(), "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let stats: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(stats["frames_sent"], 5, "{stats}");
+    // At the video's own 25 fps: five frames take about 0.16 s or more.
+    assert!(stats["seconds"].as_f64().unwrap() >= 0.15, "{stats}");
+    let got = rx.join().unwrap();
+    assert_eq!(got.frames.len(), 5);
+    for (i, (h, px)) in got.frames.iter().enumerate() {
+        assert_eq!(
+            (h.width, h.height, h.layout),
+            ((2 * W) as u16, H as u16, Layout::SideBySide)
+        );
+        assert_eq!(px, &frames[i], "frame {i}");
+    }
+
+    let (code, _, err) = stream(&["--to", "127.0.0.1:9", "--v4l2", "/dev/video-none"]);
+    assert_eq!(code, 3, "{err}");
+    assert!(
+        err.contains("/dev/video-none") && err.contains("capture device"),
+        "{err}"
+    );
+    let (code, _, err) = stream(&["--to", "127.0.0.1:9", "--video", "/nonexistent.mp4"]);
+    assert_eq!(code, 2, "{err}");
+    let bad = dir.path().join("bad.mp4");
+    std::fs::write(&bad, b"not a video at all").unwrap();
+    let (code, _, err) = stream(&["--to", "127.0.0.1:9", "--video", bad.to_str().unwrap()]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("ffmpeg could not read it"), "{err}");
+}
