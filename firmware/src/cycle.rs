@@ -880,13 +880,16 @@ impl<'m, R: RngCore> Controller<'m, R> {
             y1,
         )
         .ok()?;
-        right
-            .to_gray_rows(
-                &mut Gray8Mut::packed(self.mem.gray_right, w, h).ok()?,
-                y0,
-                y1,
-            )
-            .ok()
+        let mut gray_right = Gray8Mut::packed(self.mem.gray_right, w, h).ok()?;
+        match self.mem.rectify.as_mut() {
+            // A calibrated rig: `right` is the raw view; its rows are rectified first.
+            Some(r) => r
+                .right_rows(right, y0, y1)
+                .ok()?
+                .to_gray_rows(&mut gray_right, y0, y1)
+                .ok(),
+            None => right.to_gray_rows(&mut gray_right, y0, y1).ok(),
+        }
     }
 
     /// Whether dense band `band` is no older than a frame may be (never computed: not fresh).
@@ -1165,10 +1168,13 @@ impl<'m, R: RngCore> Controller<'m, R> {
                     // them. The sizes were checked when the controller was built and by
                     // `validate_frame`; a pair that still did not fit is rejected, never
                     // measured raw.
-                    let mut rectifier = self.mem.rectify.take();
-                    let rectified = match (rectifier.as_mut(), f.views) {
+                    // The left view is rectified whole (the tracker reads all of it); the
+                    // right stays raw here and its rows are rectified as the stereo stages
+                    // ask for them (`gray_rows`): a cycle reads one band and the tip's rows.
+                    let mut left_half = self.mem.rectify.as_mut().map(|r| r.take_left());
+                    let rectified = match (left_half.as_mut(), f.views) {
                         (Some(r), FrameViews::Stereo { left, right }) => {
-                            r.apply(&left, &right).map(|(left, right)| Frame {
+                            r.apply(&left).map(|left| Frame {
                                 views: FrameViews::Stereo { left, right },
                                 ..f
                             })
@@ -1223,7 +1229,9 @@ impl<'m, R: RngCore> Controller<'m, R> {
                             }
                         }
                     }
-                    self.mem.rectify = rectifier;
+                    if let (Some(r), Some(l)) = (self.mem.rectify.as_mut(), left_half) {
+                        r.put_left(l);
+                    }
                 }
             }
         }

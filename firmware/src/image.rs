@@ -184,6 +184,11 @@ macro_rules! view_common {
                 self.stride
             }
 
+            /// The underlying bytes: row `y` starts at `y * stride()`.
+            pub fn bytes(&self) -> &'a [u8] {
+                self.data
+            }
+
             /// The bytes of row `y` (exactly `width * bytes per pixel`), or `None` past the
             /// last row.
             pub fn row(&self, y: usize) -> Option<&'a [u8]> {

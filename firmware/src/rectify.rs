@@ -27,6 +27,10 @@ const FRAC_ONE: i32 = 1 << MAP_FRAC_BITS;
 const FRAC_MASK: i32 = FRAC_ONE - 1;
 /// Weights sum to `FRAC_ONE^2`; half of it rounds.
 const WEIGHT_SHIFT: u32 = 2 * MAP_FRAC_BITS;
+/// Bits per channel lane of the packed sum.
+const LANE: u32 = 21;
+/// The rounding half added to each of the three lanes.
+const ROUND_LANES: u64 = (1 << (WEIGHT_SHIFT - 1)) * (1 | (1 << LANE) | (1 << (2 * LANE)));
 
 /// Where one rectified pixel samples the raw view.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -163,6 +167,19 @@ impl<'a> RemapTable<'a> {
         src: &Rgb8View<'_>,
         out: &'o mut [u8],
     ) -> Result<Rgb8View<'o>, RemapError> {
+        self.apply_rows(src, out, 0, self.height)?;
+        Rgb8View::packed(out, self.width, self.height).map_err(RemapError::Image)
+    }
+
+    /// Rectifies rows `y0..y1` (clipped to the view) of `src` into the same rows of `out`
+    /// (packed RGB of the whole view); the other rows of `out` are left as they are.
+    pub fn apply_rows(
+        &self,
+        src: &Rgb8View<'_>,
+        out: &mut [u8],
+        y0: usize,
+        y1: usize,
+    ) -> Result<(), RemapError> {
         let (w, h) = (self.width, self.height);
         if (src.width(), src.height()) != (w, h) {
             return Err(RemapError::SourceSize {
@@ -178,36 +195,49 @@ impl<'a> RemapTable<'a> {
             });
         }
         let (wi, hi) = (w as i32, h as i32);
-        for (row_out, row_map) in out
-            .chunks_exact_mut(w * 3)
-            .zip(self.entries.chunks_exact(w))
-        {
+        let (data, stride) = (src.bytes(), src.stride());
+        let (y0, y1) = (y0.min(h), y1.min(h).max(y0.min(h)));
+        let rows_out = out.chunks_exact_mut(w * 3).skip(y0).take(y1 - y0);
+        let rows_map = self.entries.chunks_exact(w).skip(y0);
+        for (row_out, row_map) in rows_out.zip(rows_map) {
             for (px, e) in row_out.chunks_exact_mut(3).zip(row_map) {
                 let (qx, qy) = (e.x.to_bits(), e.y.to_bits());
                 let (sx, sy) = (qx >> MAP_FRAC_BITS, qy >> MAP_FRAC_BITS);
                 let (fx, fy) = (qx & FRAC_MASK, qy & FRAC_MASK);
-                let wts = [
-                    (FRAC_ONE - fx) * (FRAC_ONE - fy),
-                    fx * (FRAC_ONE - fy),
-                    (FRAC_ONE - fx) * fy,
-                    fx * fy,
-                ];
                 if sx >= 0 && sy >= 0 && sx + 1 < wi && sy + 1 < hi {
-                    let (r0, r1) = (src.row(sy as usize), src.row(sy as usize + 1));
-                    if let (Some(r0), Some(r1)) = (r0, r1) {
-                        let c = sx as usize * 3;
-                        for k in 0..3 {
-                            let v = wts[0] * i32::from(r0[c + k])
-                                + wts[1] * i32::from(r0[c + 3 + k])
-                                + wts[2] * i32::from(r1[c + k])
-                                + wts[3] * i32::from(r1[c + 3 + k]);
-                            px[k] = round_weighted(v);
-                        }
+                    // Inside: the two rows' six bytes each, one bounds check per row. The three
+                    // channels are summed at once, in 21-bit lanes of one u64 (a lane's sum is
+                    // at most 1024 * 255 < 2^21, so no lane carries into the next).
+                    let at = sy as usize * stride + sx as usize * 3;
+                    if let (Some(r0), Some(r1)) =
+                        (data.get(at..at + 6), data.get(at + stride..at + stride + 6))
+                    {
+                        let lanes = |p: &[u8]| {
+                            u64::from(p[0])
+                                | (u64::from(p[1]) << LANE)
+                                | (u64::from(p[2]) << (2 * LANE))
+                        };
+                        let (gx, gy) = ((FRAC_ONE - fx) as u64, (FRAC_ONE - fy) as u64);
+                        let (fx, fy) = (fx as u64, fy as u64);
+                        let v = gx * gy * lanes(&r0[..3])
+                            + fx * gy * lanes(&r0[3..])
+                            + gx * fy * lanes(&r1[..3])
+                            + fx * fy * lanes(&r1[3..])
+                            + ROUND_LANES;
+                        px[0] = ((v >> WEIGHT_SHIFT) & 0xFF) as u8;
+                        px[1] = ((v >> (LANE + WEIGHT_SHIFT)) & 0xFF) as u8;
+                        px[2] = ((v >> (2 * LANE + WEIGHT_SHIFT)) & 0xFF) as u8;
                     }
                 } else if sx >= wi || sx + 1 < 0 || sy >= hi || sy + 1 < 0 {
                     px.fill(0);
                 } else {
                     // Partly outside: taps outside read the border value 0.
+                    let wts = [
+                        (FRAC_ONE - fx) * (FRAC_ONE - fy),
+                        fx * (FRAC_ONE - fy),
+                        (FRAC_ONE - fx) * fy,
+                        fx * fy,
+                    ];
                     let taps = [(sx, sy), (sx + 1, sy), (sx, sy + 1), (sx + 1, sy + 1)];
                     let mut acc = [0i32; 3];
                     for ((x, y), wt) in taps.into_iter().zip(wts) {
@@ -223,7 +253,7 @@ impl<'a> RemapTable<'a> {
                 }
             }
         }
-        Rgb8View::packed(out, w, h).map_err(RemapError::Image)
+        Ok(())
     }
 }
 
@@ -240,6 +270,37 @@ pub struct StereoRectifier<'m> {
     pub right_out: &'m mut [u8],
 }
 
+/// One eye's half of a [`StereoRectifier`], taken out while its view is borrowed.
+pub struct EyeRectifier<'m> {
+    table: &'m [MapEntry],
+    out: &'m mut [u8],
+}
+
+impl EyeRectifier<'_> {
+    /// Rectifies the raw view into this eye's buffer.
+    pub fn apply<'s>(&'s mut self, raw: &Rgb8View<'_>) -> Result<Rgb8View<'s>, RemapError> {
+        let (w, h) = (raw.width(), raw.height());
+        RemapTable::new(self.table, w, h)?.apply(raw, self.out)
+    }
+}
+
+impl<'m> StereoRectifier<'m> {
+    /// Takes the left eye's table and buffer out (the rectifier keeps empty ones until
+    /// [`put_left`](Self::put_left)).
+    pub fn take_left(&mut self) -> EyeRectifier<'m> {
+        EyeRectifier {
+            table: core::mem::take(&mut self.left_table),
+            out: core::mem::take(&mut self.left_out),
+        }
+    }
+
+    /// Puts back what [`take_left`](Self::take_left) took.
+    pub fn put_left(&mut self, eye: EyeRectifier<'m>) {
+        self.left_table = eye.table;
+        self.left_out = eye.out;
+    }
+}
+
 impl StereoRectifier<'_> {
     /// Checks every size against a `width x height` eye.
     pub fn check(&self, width: usize, height: usize) -> Result<(), RemapError> {
@@ -252,6 +313,20 @@ impl StereoRectifier<'_> {
             }
         }
         Ok(())
+    }
+
+    /// Rectifies rows `y0..y1` of the raw right view into the rectifier's right buffer and
+    /// returns the buffer's view (rows outside `y0..y1` hold older frames' pixels: the
+    /// controller reads only the rows it rectified).
+    pub fn right_rows<'s>(
+        &'s mut self,
+        right: &Rgb8View<'_>,
+        y0: usize,
+        y1: usize,
+    ) -> Result<Rgb8View<'s>, RemapError> {
+        let (w, h) = (right.width(), right.height());
+        RemapTable::new(self.right_table, w, h)?.apply_rows(right, self.right_out, y0, y1)?;
+        Rgb8View::packed(self.right_out, w, h).map_err(RemapError::Image)
     }
 
     /// Rectifies a raw pair into the rectifier's buffers and returns the rectified views.

@@ -114,3 +114,10 @@ pub fn calibrated(camera: &CameraConfig, cal: StereoCalibration) -> Result<Camer
     }));
     Ok(out)
 }
+
+/// `camera` through the calibration file at `path` (see [`calibrated`]).
+pub fn load_onto(camera: &CameraConfig, path: &std::path::Path) -> Result<CameraConfig, String> {
+    let cal = StereoCalibration::load(path, Some((camera.width, camera.height)))
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    calibrated(camera, cal)
+}

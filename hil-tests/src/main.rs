@@ -197,6 +197,10 @@ enum Cmd {
         /// Print one JSON object `{"frames","median_ms","p99_ms","max_ms",...}`.
         #[arg(long)]
         json: bool,
+        /// Render raw views through this calibration (960 x 1080 eyes, e.g.
+        /// hil-tests/calib/fhd-sbs-distorted.yml): the cycle then rectifies every frame.
+        #[arg(long)]
+        calibration: Option<PathBuf>,
     },
     /// The procedure with a surgeon's hidden preferences: the attractor on its learned
     /// potential, teach by showing and the fixed centre on the same seed; print all three,
@@ -496,13 +500,7 @@ fn main() -> ExitCode {
             cfg.faults_on_motion = faults_on_motion;
             cfg.camera.marker_gloss = marker_gloss;
             if let Some(path) = &calibration {
-                let lensed = autoscope_firmware::calib::StereoCalibration::load(
-                    path,
-                    Some((cfg.camera.width, cfg.camera.height)),
-                )
-                .map_err(|e| format!("{}: {e}", path.display()))
-                .and_then(|cal| autoscope_hil::lens::calibrated(&cfg.camera, cal));
-                match lensed {
+                match autoscope_hil::lens::load_onto(&cfg.camera, path) {
                     Ok(c) => cfg.camera = c,
                     Err(e) => return fail(e),
                 }
@@ -657,7 +655,12 @@ fn main() -> ExitCode {
             baud,
             json,
         } => conformance(&robot_port, baud, json),
-        Cmd::BenchCycle { frames, seed, json } => {
+        Cmd::BenchCycle {
+            frames,
+            seed,
+            json,
+            calibration,
+        } => {
             if !(1..=100_000).contains(&frames) {
                 return fail(format!("--frames {frames}: must be within 1..=100000"));
             }
@@ -665,7 +668,13 @@ fn main() -> ExitCode {
                 "rendering {} frames of 960x1080 per eye...",
                 autoscope_hil::bench::DISTINCT_FRAMES
             );
-            let cfg = autoscope_hil::bench::bench_config(seed);
+            let mut cfg = autoscope_hil::bench::bench_config(seed);
+            if let Some(path) = &calibration {
+                match autoscope_hil::lens::load_onto(&cfg.camera, path) {
+                    Ok(c) => cfg.camera = c,
+                    Err(e) => return fail(e),
+                }
+            }
             let (mut rendered, visible): (Vec<_>, Vec<_>) =
                 autoscope_hil::bench::render_frames(&cfg)
                     .into_iter()

@@ -282,12 +282,7 @@ pub fn write_video(
     }
     cfg.camera = crate::camera::CameraConfig::benchmark();
     if let Some(path) = calibration {
-        let cal = autoscope_firmware::calib::StereoCalibration::load(
-            path,
-            Some((cfg.camera.width, cfg.camera.height)),
-        )
-        .map_err(|e| format!("{}: {e}", path.display()))?;
-        cfg.camera = crate::lens::calibrated(&cfg.camera, cal)?;
+        cfg.camera = crate::lens::load_onto(&cfg.camera, path)?;
     }
     let mut video = StillVideo::new(&cfg, fps);
     let (w, h) = (2 * cfg.camera.width, cfg.camera.height);

@@ -295,19 +295,13 @@ pub fn measure(
         }
     };
     let [far, near] = supports(own.clone(), &s, af, &[v, (-v.0, -v.1)]);
-    let band = mean_beyond(own, &s, af, v, far - TIP_BAND)?;
-    // Across the direction: the band's mean, or the axis for a long component (a band's distal
-    // edge centre lies on the axis; a foreshortened pointed marker's apex need not, its
-    // principal axis leans toward the cylinder's end). Along it: the marker's edge, half a
-    // pixel beyond the centre of its outermost pixel (the mask's boundary lies between the
-    // last pixel in and the first out), not the band's mean inside it.
-    let across = if elongation >= PROJECTION_ELONGATION {
-        0.0
-    } else {
-        -(band.0 - s.cx) * af * v.1 + (band.1 - s.cy) * v.0
-    };
-    let along = far + 0.5 * (af * v.0.abs() + v.1.abs());
-    let tip = to_view(along * v.0 - across * v.1, along * v.1 + across * v.0);
+    let mut tip = mean_beyond(own, &s, af, v, far - TIP_BAND)?;
+    if elongation >= PROJECTION_ELONGATION {
+        // A band's distal edge centre lies on the axis (a foreshortened pointed marker's apex
+        // need not: its principal axis leans toward the cylinder's end).
+        let along = (tip.0 - s.cx) * af * v.0 + (tip.1 - s.cy) * v.1;
+        tip = to_view(along * v.0, along * v.1);
+    }
     let mut scores = [0u8; 2];
     for (&(dx, dy), &w) in dirs.iter().zip(&weights) {
         let side = usize::from(dx * v.0 + dy * v.1 < 0.0);
