@@ -37,15 +37,7 @@ fn main() {
         }
     };
     let (w, h) = cal.size;
-    let [mut left, _] = cal.remap_tables(&cal.rectify_with_aspect(-1.0, aspect));
-    if std::env::var_os("REMAP_IDENTITY").is_some() {
-        for (i, e) in left.iter_mut().enumerate() {
-            *e = autoscope_firmware::rectify::MapEntry::from_f64(
-                (i % w) as f64 + 0.3,
-                (i / w) as f64 + 0.3,
-            );
-        }
-    }
+    let [left, _] = cal.remap_tables(&cal.rectify_with_aspect(-1.0, aspect));
     let table = RemapTable::new(&left, w, h).expect("a table of the eye's size");
     // Texture: a hash per pixel, so no cache line is predictable.
     let raw: Vec<u8> = (0..w * h * 3)
