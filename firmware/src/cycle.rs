@@ -706,6 +706,24 @@ impl<'m, R: RngCore> Controller<'m, R> {
         Ok(())
     }
 
+    /// Counts a frame that could not be used and reports it.
+    fn reject_frame(
+        &mut self,
+        events: &mut heapless::Vec<Event, MAX_EVENTS>,
+        now_us: u64,
+        id: u32,
+    ) {
+        self.frames_rejected = self.frames_rejected.saturating_add(1);
+        self.push_event(
+            events,
+            Event {
+                time_us: now_us,
+                code: EventCode::FrameRejected,
+                value: id as i32,
+            },
+        );
+    }
+
     /// Measures the tip of interest: `((id, [x, y, d], confidence), depth of this frame)`.
     fn measure(&mut self, f: &Frame<'_>, track: &TrackOutput) -> Option<(TipMeasure, bool)> {
         let inst = track.interest.filter(|i| i.frames_since_seen == 0)?;
@@ -1138,15 +1156,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
                     // Data that could not be validated: no tip this cycle (the supervisor
                     // holds) and the frame counts towards nothing.
                     frame_rejected = true;
-                    self.frames_rejected = self.frames_rejected.saturating_add(1);
-                    self.push_event(
-                        &mut events,
-                        Event {
-                            time_us: now_us,
-                            code: EventCode::FrameRejected,
-                            value: f.id as i32,
-                        },
-                    );
+                    self.reject_frame(&mut events, now_us, f.id);
                 }
                 Ok(Some(reason)) => {
                     // Not a new frame: the last measurement stands until the frame-age
@@ -1184,15 +1194,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
                     match rectified {
                         Err(_) => {
                             frame_rejected = true;
-                            self.frames_rejected = self.frames_rejected.saturating_add(1);
-                            self.push_event(
-                                &mut events,
-                                Event {
-                                    time_us: now_us,
-                                    code: EventCode::FrameRejected,
-                                    value: f.id as i32,
-                                },
-                            );
+                            self.reject_frame(&mut events, now_us, f.id);
                         }
                         Ok(f) => {
                             self.repeating = false;

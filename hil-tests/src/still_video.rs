@@ -12,9 +12,8 @@ use autoscope_firmware::image::Rgb8View;
 use autoscope_firmware::node::{CONSOLE_TX_LEN, LinkBytes, Node, ROBOT_TX_LEN};
 use autoscope_firmware::rt::RNG_STREAM;
 use autoscope_firmware::rt::config::{RtConfig, controller_memory};
-use autoscope_host::run_video::{CycleRow, FRAME_LATENCY_US, cycle_time_us};
+use autoscope_host::run_video::{CycleRow, FRAME_LATENCY_US, cycle_time_us, still_holder_replies};
 use autoscope_protocol::console::ConsoleCommand;
-use autoscope_protocol::robot::{LimitFlags, Reply, RobotFaults, Status};
 use autoscope_protocol::{MAX_WIRE_LEN, Message, encode};
 use rand_pcg::Pcg32;
 
@@ -246,20 +245,7 @@ impl InProcessRun {
         );
         let sent = out.outputs.robot;
         let mut replies = Vec::new();
-        for r in [
-            Reply::Ack {
-                seq: sent.seq(),
-                acked: sent.command().msg_type(),
-            },
-            Reply::Status(Status {
-                pan_mdeg: 0,
-                tilt_mdeg: 0,
-                insertion_um: 80_000,
-                moving: false,
-                limits_reached: LimitFlags::empty(),
-                faults: RobotFaults::empty(),
-            }),
-        ] {
+        for r in still_holder_replies(&sent.command(), sent.seq()) {
             self.wire(&Message::RobotReply(r), &mut replies)?;
         }
         self.robot_rx = replies;
