@@ -639,6 +639,15 @@ pub fn run(args: StreamArgs) -> Result<(), Failure> {
     let mut sender = FrameSender::new(BufWriter::with_capacity(1 << 16, stream), faults);
     let period = (fps > 0.0).then(|| Duration::from_secs_f64(1.0 / fps));
     let show = io::stderr().is_terminal();
+    // A video's clock starts at its first decoded frame: ffmpeg's start-up is not lateness.
+    let first = match &mut input {
+        Input::Video { .. } => match input.frame(0, args.repeat)? {
+            Some(f) => Some(f),
+            None => return Err(Failure::BadInput("the video has no frames".into())),
+        },
+        Input::Files(_) => None,
+    };
+    let mut first = first;
     let start = Instant::now();
     let mut last_show = start;
     let mut k = 0u64;
@@ -650,6 +659,7 @@ pub fn run(args: StreamArgs) -> Result<(), Failure> {
                 // Late: a file's frame is skipped unread; a video's must be decoded to be
                 // passed (its stream runs in order).
                 if let Input::Video { .. } = input
+                    && first.take().is_none()
                     && input.frame(k, args.repeat)?.is_none()
                 {
                     break;
@@ -668,7 +678,11 @@ pub fn run(args: StreamArgs) -> Result<(), Failure> {
                 std::thread::sleep(due - now);
             }
         }
-        let Some(frame) = input.frame(k, args.repeat)? else {
+        let next = match first.take() {
+            Some(f) => Some(f),
+            None => input.frame(k, args.repeat)?,
+        };
+        let Some(frame) = next else {
             break;
         };
         let ts = start.elapsed().as_micros() as u64;

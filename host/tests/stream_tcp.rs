@@ -336,13 +336,33 @@ fn a_side_by_side_video_arrives_frame_by_frame_and_a_missing_device_is_named() {
         w.write(f).unwrap();
     }
     w.finish().unwrap();
+    // At the video's own 25 fps: five frames take 0.16 s or more (a frame late on a loaded
+    // machine is dropped, never sent late).
     let (addr, rx) = receiver();
     let (code, out, err) = stream(&["--to", &addr, "--video", path.to_str().unwrap(), "--json"]);
     assert_eq!(code, 0, "{err}");
     let stats: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
-    assert_eq!(stats["frames_sent"], 5, "{stats}");
-    // At the video's own 25 fps: five frames take about 0.16 s or more.
+    let (sent, late) = (
+        stats["frames_sent"].as_u64(),
+        stats["frames_late_dropped"].as_u64(),
+    );
+    assert_eq!(sent.zip(late).map(|(s, l)| s + l), Some(5), "{stats}");
     assert!(stats["seconds"].as_f64().unwrap() >= 0.15, "{stats}");
+    assert_eq!(rx.join().unwrap().frames.len() as u64, sent.unwrap());
+    // As fast as the connection takes them: every frame, byte for byte.
+    let (addr, rx) = receiver();
+    let (code, out, err) = stream(&[
+        "--to",
+        &addr,
+        "--video",
+        path.to_str().unwrap(),
+        "--fps",
+        "0",
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let stats: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(stats["frames_sent"], 5, "{stats}");
     let got = rx.join().unwrap();
     assert_eq!(got.frames.len(), 5);
     for (i, (h, px)) in got.frames.iter().enumerate() {
