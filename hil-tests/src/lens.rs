@@ -43,23 +43,6 @@ impl Lens {
     }
 }
 
-fn undistort_converged(cam: &autoscope_firmware::calib::Camera, u: f64, v: f64) -> (f64, f64) {
-    let m = &cam.matrix;
-    let k = &cam.distortion;
-    let (x0, y0) = ((u - m[(0, 2)]) / m[(0, 0)], (v - m[(1, 2)]) / m[(1, 1)]);
-    let (mut x, mut y) = (x0, y0);
-    for _ in 0..UNDISTORT_ITERATIONS {
-        let r2 = x * x + y * y;
-        let icdist = (1.0 + ((k[7] * r2 + k[6]) * r2 + k[5]) * r2)
-            / (1.0 + ((k[4] * r2 + k[1]) * r2 + k[0]) * r2);
-        let dx = 2.0 * k[2] * x * y + k[3] * (r2 + 2.0 * x * x) + k[8] * r2 + k[9] * r2 * r2;
-        let dy = k[2] * (r2 + 2.0 * y * y) + 2.0 * k[3] * x * y + k[10] * r2 + k[11] * r2 * r2;
-        x = (x0 - dx) * icdist;
-        y = (y0 - dy) * icdist;
-    }
-    (x, y)
-}
-
 /// `camera` seen through the calibration: the ideal (rectified) camera becomes the
 /// calibration's rectified one, and the raw views are rendered through its lenses. The
 /// calibration's translation is taken in mm.
@@ -83,7 +66,12 @@ pub fn calibrated(camera: &CameraConfig, cal: StereoCalibration) -> Result<Camer
         let r: Matrix3<f64> = *r;
         for j in 0..h {
             for i in 0..w {
-                let (x, y) = undistort_converged(cam, i as f64, j as f64);
+                let (x, y) = cam.undistort_iterated(
+                    i as f64,
+                    j as f64,
+                    &Matrix3::identity(),
+                    UNDISTORT_ITERATIONS,
+                );
                 let d = r * Vector3::new(x, y, 1.0);
                 let ray = if d[2] > 1e-6 {
                     [d[0] / d[2], d[1] / d[2]]

@@ -70,12 +70,24 @@ impl Camera {
     /// rectified camera matrix times the rectifying rotation; identity for normalised output):
     /// OpenCV's `undistortPoints` with its default five fixed-point iterations.
     pub fn undistort(&self, u: f64, v: f64, rr: &Matrix3<f64>) -> (f64, f64) {
+        self.undistort_iterated(u, v, rr, 5)
+    }
+
+    /// [`undistort`](Self::undistort) with `iterations` fixed-point steps (a table computed
+    /// once can afford to converge).
+    pub fn undistort_iterated(
+        &self,
+        u: f64,
+        v: f64,
+        rr: &Matrix3<f64>,
+        iterations: usize,
+    ) -> (f64, f64) {
         let m = &self.matrix;
         let k = &self.distortion;
         let (x0, y0) = ((u - m[(0, 2)]) / m[(0, 0)], (v - m[(1, 2)]) / m[(1, 1)]);
         let (mut x, mut y) = (x0, y0);
         if self.distortion_len > 0 {
-            for _ in 0..5 {
+            for _ in 0..iterations {
                 let r2 = x * x + y * y;
                 let icdist = (1.0 + ((k[7] * r2 + k[6]) * r2 + k[5]) * r2)
                     / (1.0 + ((k[4] * r2 + k[1]) * r2 + k[0]) * r2);
