@@ -337,6 +337,7 @@ pub fn run(a: &RunVideoArgs) -> Result<RunSummary, Failure> {
     let mut csv = String::from(CYCLES_HEADER);
     csv.push('\n');
     let mut writer: Option<VideoWriter> = None;
+    let mut left = Vec::new();
     let mut times = Vec::new();
     let mut commands = BTreeMap::new();
     let mut valid = 0u64;
@@ -353,11 +354,11 @@ pub fn run(a: &RunVideoArgs) -> Result<RunSummary, Failure> {
         let _ = writeln!(csv, "{}", row.csv());
         if !a.no_annotate {
             let (w, h) = (f.width / 2, f.height);
-            let mut left: Vec<u8> = f
-                .rgb
-                .chunks_exact(f.width * 3)
-                .flat_map(|r| r[..w * 3].iter().copied())
-                .collect();
+            // The left eye's rows, into one buffer reused frame after frame.
+            left.clear();
+            for r in f.rgb.chunks_exact(f.width * 3) {
+                left.extend_from_slice(&r[..w * 3]);
+            }
             annotate(&mut left, w, h, &row, aspect);
             if writer.is_none() {
                 let fps = reader.fps().unwrap_or(30.0);
