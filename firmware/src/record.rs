@@ -86,6 +86,10 @@ kinds! {
     /// A poll of the links between cycles: now_us: u64, horizon_us: u64; the bytes read
     /// follow as RX records, then one RobotTx record (empty unless the poll sent STOP).
     Poll = 0x0B, "poll";
+    /// An aim of the view from outside the links (a person or program calling
+    /// `Controller::set_fixed_target`, as the HIL's emulated camera assistant does): x, y, d as
+    /// three f32, little-endian. It was applied after the poll or cycle recorded before it.
+    Aim = 0x0C, "aim";
     /// Free text (UTF-8): what the recorder noticed, e.g. a reconnect.
     Note = 0x20, "note";
     /// A link went up or down: link: u8 (kind code of its RX records), up: u8, then UTF-8 text.

@@ -55,6 +55,95 @@ fn config_errors_name_key_value_and_range() {
 }
 
 #[test]
+fn activity_control_and_fixed_target_tables_are_read_and_checked() {
+    let base = std::path::Path::new(".");
+    let text = format!(
+        "{MINIMAL}mode = \"fixed\"\ntarget = [20.5, 30.0, 12.0]\n\
+         [control]\nfull_speed_at = 3.0\nhysteresis = 0.5\n\
+         [activity]\ndepth_band = [8.0, 20.0]\ncentral_zone = 0.9\nweights = [4.0, 0.5, 0.5]\n\
+         smoothing_tau_ms = 100\n"
+    );
+    let c = parse_rt_config(&text, base).unwrap().controller;
+    assert!(
+        matches!(c.mode, autoscope_firmware::cycle::ViewMode::Fixed(t) if t == [20.5, 30.0, 12.0])
+    );
+    assert_eq!(c.control.full_speed_at, 3.0);
+    assert_eq!(c.control.hysteresis, 0.5);
+    assert_eq!(c.activity.depth_band, [8.0, 20.0]);
+    assert_eq!(c.activity.weights, [4.0, 0.5, 0.5]);
+    assert_eq!(c.activity.smoothing_tau_us, 100_000);
+    let e = parse_rt_config(
+        &text.replace("central_zone = 0.9", "central_zone = 1.5"),
+        base,
+    )
+    .unwrap_err();
+    assert_eq!(
+        (e.key.as_str(), e.value.as_str()),
+        ("activity.central_zone", "1.5"),
+        "{e}"
+    );
+    let e = parse_rt_config(
+        &text.replace("smoothing_tau_ms = 100", "smoothing_tau_ms = 90000"),
+        base,
+    )
+    .unwrap_err();
+    assert_eq!(e.key, "activity.smoothing_tau_ms", "{e}");
+    assert_eq!(e.allowed, "0..=60000", "{e}");
+    // A target outside the view, or a target without the fixed mode, is refused.
+    let e = parse_rt_config(&text.replace("20.5, 30.0", "70.0, 30.0"), base).unwrap_err();
+    assert_eq!(e.key, "view.target[0]", "{e}");
+    let e =
+        parse_rt_config(&text.replace("mode = \"fixed\"", "mode = \"teach\""), base).unwrap_err();
+    assert_eq!(e.key, "view.target", "{e}");
+    let e = parse_rt_config(
+        &text.replace("full_speed_at = 3.0", "full_speed_at = 1.2"),
+        base,
+    )
+    .unwrap_err();
+    assert_eq!(e.key, "control.full_speed_at", "{e}");
+}
+
+#[test]
+fn a_controller_configuration_is_written_as_runtime_toml_that_reads_back_exactly() {
+    use autoscope_firmware::cycle::{ControllerConfig, ViewMode};
+    use autoscope_firmware::rt::config::render::{RenderInputs, rt_config_text};
+    use autoscope_firmware::track::PixelAspect;
+    let mut c = ControllerConfig::for_eye(320, 240, PixelAspect::SQUARE, 64, 21.7);
+    c.mode = ViewMode::Fixed([159.5, 119.5, 21.7]);
+    c.control.full_speed_at = 3.0;
+    c.activity.central_zone = 0.9;
+    c.track.n_classes = 2;
+    c.track.min_elongation = 1.1;
+    c.safety.limits.pan_mdeg = (-30_000, 25_000);
+    // The runtime caps the supervisor at the selector's top speed; so must the original.
+    c.safety.max_speed = c.control.max_speed;
+    let inputs = RenderInputs {
+        max_disp: 64,
+        working_disp: 21.7,
+        seed: i64::MAX as u64,
+        potential: None,
+    };
+    let text = rt_config_text(&c, inputs).unwrap();
+    let back = parse_rt_config(&text, std::path::Path::new(".")).unwrap();
+    assert_eq!(format!("{:?}", back.controller), format!("{c:?}"));
+    assert_eq!(back.seed, i64::MAX as u64);
+    let too_big = RenderInputs {
+        seed: u64::MAX,
+        ..inputs
+    };
+    let e = rt_config_text(&c, too_big).unwrap_err();
+    assert!(e.detail.contains("cycle.seed"), "{e}");
+    let mut fast = c.clone();
+    fast.safety.max_speed = 1000;
+    let e = rt_config_text(&fast, inputs).unwrap_err();
+    assert!(e.detail.starts_with("safety.max_speed = `1000`"), "{e}");
+    // What the runtime's TOML cannot say is refused, never written approximately.
+    c.max_tip_jump_px = 33.0;
+    let e = rt_config_text(&c, inputs).unwrap_err();
+    assert!(e.detail.contains("max_tip_jump_px"), "{e}");
+}
+
+#[test]
 fn a_potential_file_is_loaded_with_its_explorer_and_refused_when_unstable_or_outside() {
     let dir = std::env::temp_dir().join(format!("autoscope-rt-potential-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();

@@ -18,9 +18,11 @@ use rand_pcg::Pcg32;
 use autoscope_firmware::rt::config::apply_potential_file;
 
 use crate::profile::{Profile, Schedule};
+use crate::recording::HilRecording;
 use crate::rng::SplitMix64;
 use crate::scenario::{ControllerKind, ControllerUnderTest, ScenarioConfig, StereoFrame};
 use crate::surgeon::{ScenarioKind, WORK_Z};
+use autoscope_firmware::control::RangeError;
 
 /// Closest instrument distance the disparity range covers, mm.
 pub const NEAREST_Z_MM: f64 = 20.0;
@@ -50,10 +52,24 @@ pub fn firmware_config(cfg: &ScenarioConfig) -> ControllerConfig {
     c
 }
 
+/// The disparity range of a scenario's camera: the largest full-resolution disparity (an
+/// instrument [`NEAREST_Z_MM`] from the lens, in steps of 16) and the working disparity at the
+/// surgeon's working distance.
+pub fn disparity_range(cfg: &ScenarioConfig) -> (u16, f32) {
+    let camera = &cfg.camera;
+    let working_distance_mm = WORK_Z - cfg.robot.initial[2];
+    let fb = camera.focal_px * camera.baseline_mm;
+    let working = (fb / working_distance_mm.max(NEAREST_Z_MM)) as f32;
+    let max_disp = ((fb / NEAREST_Z_MM).ceil() as u16)
+        .div_ceil(16)
+        .clamp(1, 16)
+        * 16;
+    (max_disp, working)
+}
+
 /// [`firmware_config`] without the potential file.
 pub fn firmware_config_base(cfg: &ScenarioConfig) -> ControllerConfig {
     let camera = &cfg.camera;
-    let working_distance_mm = WORK_Z - cfg.robot.initial[2];
     let (w, h) = (camera.width, camera.height);
     let aspect = if camera.pixel_aspect >= 1.5 {
         PixelAspect::SIDE_BY_SIDE
@@ -61,11 +77,7 @@ pub fn firmware_config_base(cfg: &ScenarioConfig) -> ControllerConfig {
         PixelAspect::SQUARE
     };
     let fb = camera.focal_px * camera.baseline_mm;
-    let working = (fb / working_distance_mm.max(NEAREST_Z_MM)) as f32;
-    let max_disp = ((fb / NEAREST_Z_MM).ceil() as u16)
-        .div_ceil(16)
-        .clamp(1, 16)
-        * 16;
+    let (max_disp, working) = disparity_range(cfg);
     let mut c = ControllerConfig::for_eye(w, h, aspect, max_disp, working);
     c.track.classes[1] = BLUE_MARKER;
     c.track.n_classes = 2;
@@ -111,6 +123,7 @@ pub struct FirmwareController {
     node: Node<'static, Pcg32>,
     robot_buf: [u8; ROBOT_TX_LEN],
     console_buf: Box<[u8]>,
+    recording: Option<HilRecording>,
 }
 
 impl FirmwareController {
@@ -143,7 +156,23 @@ impl FirmwareController {
             node: Node::new(ctl),
             robot_buf: [0; ROBOT_TX_LEN],
             console_buf: vec![0u8; CONSOLE_TX_LEN].into_boxed_slice(),
+            recording: None,
         })
+    }
+
+    /// Records every poll, cycle and aim from now on (`autoscope-hil run --record`).
+    pub fn record_to(&mut self, recording: HilRecording) {
+        self.recording = Some(recording);
+    }
+
+    /// Aims the view at `target` from outside the links at `now_us` (the assistant's aim),
+    /// recorded when a recording is open. Refused, changing nothing, outside the view.
+    pub fn aim(&mut self, now_us: u64, target: [f32; 3]) -> Result<(), RangeError> {
+        self.node.controller.set_fixed_target(target)?;
+        if let Some(r) = &mut self.recording {
+            r.aim(now_us, target);
+        }
+        Ok(())
     }
 
     /// The wrapped node (statistics, the controller).
@@ -156,12 +185,29 @@ impl FirmwareController {
 /// assistant for [`ControllerKind::Assistant`].
 pub fn for_scenario(cfg: &ScenarioConfig) -> Result<Box<dyn ControllerUnderTest>, ConfigError> {
     let inner = FirmwareController::new(cfg)?;
-    Ok(match (cfg.controller, cfg.schedule(), &cfg.profile) {
+    Ok(wrap(cfg, inner))
+}
+
+/// [`for_scenario`], recording the run to `record` when given (see [`crate::recording`]).
+pub fn for_scenario_recorded(
+    cfg: &ScenarioConfig,
+    record: Option<&std::path::Path>,
+) -> Result<Box<dyn ControllerUnderTest>, String> {
+    let mut inner =
+        FirmwareController::new(cfg).map_err(|e| format!("controller configuration: {e}"))?;
+    if let Some(path) = record {
+        inner.record_to(HilRecording::create(path, cfg)?);
+    }
+    Ok(wrap(cfg, inner))
+}
+
+fn wrap(cfg: &ScenarioConfig, inner: FirmwareController) -> Box<dyn ControllerUnderTest> {
+    match (cfg.controller, cfg.schedule(), &cfg.profile) {
         (ControllerKind::Assistant, Some(schedule), Some(profile)) => {
             Box::new(Assistant::new(inner, cfg, profile.clone(), schedule))
         }
         _ => Box::new(inner),
-    })
+    }
 }
 
 /// An emulated human camera assistant: knows the surgeon's phase and its preferred view, and
@@ -247,10 +293,9 @@ impl Assistant {
             (y as f32).clamp(m * h, (1.0 - m) * h),
             (fb / depth.max(1.0)) as f32,
         ];
-        let ctl = &mut self.inner.node.controller;
-        let b = ctl.config().explorer.bounds;
+        let b = self.inner.node.controller.config().explorer.bounds;
         let target = [target[0], target[1], target[2].clamp(0.0, b.max_disp)];
-        if ctl.set_fixed_target(target).is_ok() {
+        if self.inner.aim(now_us, target).is_ok() {
             self.aimed = Some(k);
             self.aim_at_s = None;
         }
@@ -279,6 +324,10 @@ impl ControllerUnderTest for Assistant {
     ) {
         self.attend(now_us);
         self.inner.cycle(now_us, frame, robot_tx, console_tx);
+    }
+
+    fn finish(&mut self) -> Result<(), String> {
+        self.inner.finish()
     }
 }
 
@@ -315,6 +364,13 @@ impl ControllerUnderTest for FirmwareController {
             &mut self.robot_buf,
         );
         robot_tx.extend_from_slice(&self.robot_buf[..n]);
+        if let Some(r) = &mut self.recording {
+            r.poll(
+                now_us,
+                [robot_rx, sensor_rx, console_rx],
+                &self.robot_buf[..n],
+            );
+        }
     }
 
     fn cycle(
@@ -325,6 +381,7 @@ impl ControllerUnderTest for FirmwareController {
         console_tx: &mut Vec<u8>,
     ) {
         // A frame whose buffers do not match its size is not a frame (never half-used).
+        let given = frame.filter(|f| views(f).is_some());
         let frame = frame.and_then(views);
         let out = self.node.cycle(
             now_us,
@@ -336,5 +393,16 @@ impl ControllerUnderTest for FirmwareController {
         );
         robot_tx.extend_from_slice(&self.robot_buf[..out.robot_len]);
         console_tx.extend_from_slice(&self.console_buf[..out.console_len]);
+        if let Some(r) = &mut self.recording {
+            let (robot, console) = (
+                &self.robot_buf[..out.robot_len],
+                &self.console_buf[..out.console_len],
+            );
+            r.cycle(now_us, given, robot, console);
+        }
+    }
+
+    fn finish(&mut self) -> Result<(), String> {
+        self.recording.as_mut().map_or(Ok(()), HilRecording::finish)
     }
 }

@@ -10,6 +10,7 @@ pub mod lens;
 pub mod link;
 pub mod plot;
 pub mod profile;
+pub mod recording;
 pub mod rng;
 pub mod robot;
 pub mod scenario;

@@ -129,6 +129,12 @@ enum Cmd {
         /// Also write the per-frame trace (truth, telemetry, command, pose) as CSV.
         #[arg(long)]
         trace: Option<PathBuf>,
+        /// Record the run in `autoscope-rt --record`'s format (docs/recording.md): every
+        /// frame, every link's bytes and the controller's configuration, so that `autoscope
+        /// replay` re-runs it and `autoscope export-views` reads its views. About 2 x width x
+        /// height x 3 bytes per frame.
+        #[arg(long, value_name = "FILE.aslog")]
+        record: Option<PathBuf>,
     },
     /// Learn a potential: the emulated camera assistant's sessions with a surgeon profile,
     /// their good views fitted (wells by BIC) and derived into a potential file.
@@ -303,9 +309,11 @@ enum Cmd {
 
 /// The controller under test: the firmware controller in the configuration's mode
 /// (attractor, or the fixed-target baseline).
-fn make_controller(cfg: &ScenarioConfig) -> Result<Box<dyn scenario::ControllerUnderTest>, String> {
-    autoscope_hil::controller::for_scenario(cfg)
-        .map_err(|e| format!("controller configuration: {e}"))
+fn make_controller(
+    cfg: &ScenarioConfig,
+    record: Option<&std::path::Path>,
+) -> Result<Box<dyn scenario::ControllerUnderTest>, String> {
+    autoscope_hil::controller::for_scenario_recorded(cfg, record)
 }
 
 /// Sets the profile (a built-in name or a file) and the potential file of `cfg`, checked.
@@ -424,8 +432,9 @@ fn config(
 fn run_one(
     cfg: &ScenarioConfig,
     progress: Option<&mut dyn FnMut(&Progress)>,
+    record: Option<&std::path::Path>,
 ) -> Result<RunOutput, String> {
-    let mut c = make_controller(cfg)?;
+    let mut c = make_controller(cfg, record)?;
     scenario::run(cfg, c.as_mut(), progress).map_err(|e| e.to_string())
 }
 
@@ -480,6 +489,7 @@ fn main() -> ExitCode {
             calibration,
             json,
             trace,
+            record,
         } => {
             let cfg = config(
                 &scenario,
@@ -505,7 +515,7 @@ fn main() -> ExitCode {
                     Err(e) => return fail(e),
                 }
             }
-            let out = match run_one(&cfg, None) {
+            let out = match run_one(&cfg, None, record.as_deref()) {
                 Ok(o) => o,
                 Err(e) => return fail(e),
             };
@@ -822,7 +832,7 @@ fn demo(
             );
             let _ = std::io::stderr().flush();
         };
-        let r = match run_one(&cfg, Some(&mut bar)) {
+        let r = match run_one(&cfg, Some(&mut bar), None) {
             Ok(r) => r,
             Err(e) => return fail(e),
         };

@@ -70,6 +70,11 @@ pub trait ControllerUnderTest {
         robot_tx: &mut Vec<u8>,
         console_tx: &mut Vec<u8>,
     );
+
+    /// The run is over: close what it wrote (a recording), with the first error if any.
+    fn finish(&mut self) -> Result<(), String> {
+        Ok(())
+    }
 }
 
 /// Which controller a run uses.
@@ -467,6 +472,8 @@ pub enum RunError {
     Config(&'static str),
     /// The configuration is unusable (with details).
     Invalid(String),
+    /// The controller could not close what it wrote (its recording).
+    Finish(String),
 }
 
 impl std::fmt::Display for RunError {
@@ -475,6 +482,7 @@ impl std::fmt::Display for RunError {
             Self::Link(e) => write!(f, "link failure: {e}"),
             Self::Config(e) => write!(f, "bad scenario configuration: {e}"),
             Self::Invalid(e) => write!(f, "bad scenario configuration: {e}"),
+            Self::Finish(e) => write!(f, "{e}"),
         }
     }
 }
@@ -1333,6 +1341,7 @@ pub fn run(
         phase_changes,
         adapt_ms: (adapt_count > 0).then(|| round2(adapt_sum_ms / f64::from(adapt_count))),
     };
+    controller.finish().map_err(RunError::Finish)?;
     Ok(RunOutput {
         metrics,
         trace,

@@ -108,19 +108,7 @@ pub fn views_of(trace: &[TraceRow]) -> Vec<[f64; 5]> {
         .collect()
 }
 
-/// Writes views as the `t,x,y,d,activity` CSV.
-pub fn write_views_csv(path: &std::path::Path, views: &[[f64; 5]]) -> std::io::Result<()> {
-    let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
-    writeln!(w, "t,x,y,d,activity")?;
-    for v in views {
-        writeln!(
-            w,
-            "{:.4},{:.3},{:.3},{:.4},{:.4}",
-            v[0], v[1], v[2], v[3], v[4]
-        )?;
-    }
-    w.flush()
-}
+pub use autoscope_host::export_views::write_views_csv;
 
 /// Samples of at least this activity are the good views a potential is fitted to.
 pub const GOOD_VIEW_ACTIVITY: f64 = 0.6;

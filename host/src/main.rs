@@ -6,7 +6,7 @@
 use std::process::ExitCode;
 
 use autoscope_host::{
-    console, exit_with, fit_potential, record_cmd, replay, run_video, stream, tune,
+    console, exit_with, export_views, fit_potential, record_cmd, replay, run_video, stream, tune,
 };
 use clap::{Parser, Subcommand};
 
@@ -60,6 +60,8 @@ enum Command {
     /// Run the controller over a recorded side-by-side stereo video against a virtual holder
     /// that never moves: cycles.csv, an annotated video, a JSON summary.
     RunVideo(run_video::RunVideoArgs),
+    /// The views a controller measured in recordings (t,x,y,d,activity CSV for fit-potential).
+    ExportViews(export_views::ExportViewsArgs),
 }
 
 fn main() -> ExitCode {
@@ -97,6 +99,7 @@ fn main() -> ExitCode {
         Command::Tune(args) => exit_with(tune::run(args)),
         Command::Record(args) => exit_with(record_cmd::run(args)),
         Command::Replay(args) => exit_with(replay::run(args)),
+        Command::ExportViews(a) => exit_with(export_views::run(&a)),
         Command::Rectify(a) => exit_with(calib_cmd::rectify(&a)),
         Command::CalibInfo(a) => exit_with(calib_cmd::calib_info(&a)),
         Command::RunVideo(a) => exit_with(run_video::run(&a).map(|s| {

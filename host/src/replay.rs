@@ -92,6 +92,10 @@ struct CycleInputs {
     frame: Option<Vec<u8>>,
     robot_tx: Option<Vec<u8>>,
     console_tx: Option<Vec<u8>>,
+    /// Aims recorded after this poll or cycle (`Aim` records: the HIL's emulated assistant).
+    aims: Vec<[f32; 3]>,
+    /// The previous group's aims, applied before this group runs.
+    aims_before: Vec<[f32; 3]>,
 }
 
 fn bad(m: impl Into<String>) -> Failure {
@@ -196,6 +200,15 @@ pub fn replay(args: &ReplayArgs) -> Result<ReplayReport, Failure> {
         torn_tail: false,
     };
     let mut run_cycle = |inp: CycleInputs, report: &mut ReplayReport| -> Result<(), Failure> {
+        // Aims recorded after the previous poll or cycle take effect before this one.
+        for &target in &inp.aims_before {
+            node.controller.set_fixed_target(target).map_err(|e| {
+                bad(format!(
+                    "an aim before cycle {} is outside the view: {e}",
+                    report.cycles
+                ))
+            })?;
+        }
         if let (Some(pr), Some(rtx)) = (inp.poll, inp.robot_tx.as_ref()) {
             let n = node.poll(
                 pr.now_us,
@@ -282,14 +295,18 @@ pub fn replay(args: &ReplayArgs) -> Result<ReplayReport, Failure> {
                 let cr = CycleRecord::from_bytes(&r.payload).ok_or_else(|| {
                     bad(format!("cycle record at offset {} is malformed", r.offset))
                 })?;
-                run_cycle(std::mem::take(&mut cur), &mut report)?;
+                let mut done = std::mem::take(&mut cur);
+                cur.aims_before = std::mem::take(&mut done.aims);
+                run_cycle(done, &mut report)?;
                 cur.cycle = Some(cr);
             }
             Some(RecordKind::Poll) => {
                 let pr = PollRecord::from_bytes(&r.payload).ok_or_else(|| {
                     bad(format!("poll record at offset {} is malformed", r.offset))
                 })?;
-                run_cycle(std::mem::take(&mut cur), &mut report)?;
+                let mut done = std::mem::take(&mut cur);
+                cur.aims_before = std::mem::take(&mut done.aims);
+                run_cycle(done, &mut report)?;
                 cur.poll = Some(pr);
             }
             Some(RecordKind::RobotRx) => cur.robot_rx.extend_from_slice(&r.payload),
@@ -298,6 +315,17 @@ pub fn replay(args: &ReplayArgs) -> Result<ReplayReport, Failure> {
             Some(RecordKind::Frame) => cur.frame = Some(r.payload),
             Some(RecordKind::RobotTx) => cur.robot_tx = Some(r.payload),
             Some(RecordKind::ConsoleTx) => cur.console_tx = Some(r.payload),
+            Some(RecordKind::Aim) => {
+                let v: Vec<f32> = r
+                    .payload
+                    .chunks_exact(4)
+                    .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                    .collect();
+                let target: [f32; 3] = v
+                    .try_into()
+                    .map_err(|_| bad(format!("aim record at offset {} is malformed", r.offset)))?;
+                cur.aims.push(target);
+            }
             _ => {}
         }
         record = next(&mut reader)?;

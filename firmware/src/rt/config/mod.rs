@@ -11,102 +11,18 @@ use serde::Deserialize;
 
 use std::vec::Vec;
 
+mod activity;
+mod camera;
+pub mod render;
+mod track_file;
+
+use activity::{Activity, apply_activity};
+use camera::camera_rig;
+pub use track_file::{ClassFile, InterestFile, TrackFile, apply_track_file};
+
 use crate::cycle::{ControllerConfig, ViewMode};
 use crate::safety::ConsoleLossPolicy;
-use crate::track::{ColorClass, InterestRule, MAX_CLASSES, PixelAspect, Range8, TrackConfig};
-
-/// A TOML colour class: inclusive `[lo, hi]` per channel.
-#[derive(Deserialize, Debug)]
-#[serde(deny_unknown_fields)]
-#[allow(missing_docs)]
-pub struct ClassFile {
-    r: Option<[u8; 2]>,
-    g: Option<[u8; 2]>,
-    b: Option<[u8; 2]>,
-    s: Option<[u8; 2]>,
-}
-
-#[derive(Deserialize, Debug)]
-#[serde(untagged)]
-#[allow(missing_docs)]
-pub enum InterestFile {
-    Class(u8),
-    Rule(String),
-}
-
-/// The tracker's TOML (`autoscope track --config`, the `[track]` table of the runtime's
-/// configuration): every field optional, defaults from `TrackConfig::default()`.
-#[derive(Deserialize, Debug, Default)]
-#[serde(deny_unknown_fields)]
-#[allow(missing_docs)]
-pub struct TrackFile {
-    class: Option<Vec<ClassFile>>,
-    dilations: Option<u8>,
-    erosions: Option<u8>,
-    min_area_ppm: Option<u32>,
-    min_area_floor: Option<u32>,
-    max_area_ppm: Option<u32>,
-    min_elongation: Option<f32>,
-    gate_px: Option<f32>,
-    max_missed: Option<u16>,
-    confidence_gain: Option<f32>,
-    confidence_decay: Option<f32>,
-    move_threshold_px: Option<f32>,
-    interest: Option<InterestFile>,
-}
-
-fn range8(v: Option<[u8; 2]>, default: Range8) -> Range8 {
-    v.map_or(default, |[lo, hi]| Range8::new(lo, hi))
-}
-
-/// Applies `f` over `cfg` (the ranges are checked when the tracker is built).
-pub fn apply_track_file(cfg: &mut TrackConfig, f: TrackFile) -> Result<(), String> {
-    if let Some(classes) = f.class {
-        if classes.is_empty() || classes.len() > MAX_CLASSES {
-            return Err(format!(
-                "the config needs 1..={MAX_CLASSES} [[class]] tables, it has {}",
-                classes.len()
-            ));
-        }
-        let d = ColorClass::GREEN_MARKER;
-        for (slot, c) in cfg.classes.iter_mut().zip(&classes) {
-            *slot = ColorClass {
-                r: range8(c.r, d.r),
-                g: range8(c.g, d.g),
-                b: range8(c.b, d.b),
-                s: range8(c.s, d.s),
-            };
-        }
-        cfg.n_classes = classes.len() as u8;
-    }
-    macro_rules! set {
-        ($($f:ident),*) => { $( if let Some(v) = f.$f { cfg.$f = v; } )* };
-    }
-    set!(
-        dilations,
-        erosions,
-        min_area_ppm,
-        min_area_floor,
-        max_area_ppm,
-        min_elongation,
-        gate_px,
-        max_missed,
-        confidence_gain,
-        confidence_decay,
-        move_threshold_px
-    );
-    match f.interest {
-        None => {}
-        Some(InterestFile::Class(c)) => cfg.interest = InterestRule::Class(c),
-        Some(InterestFile::Rule(s)) if s == "last-moved" => cfg.interest = InterestRule::LastMoved,
-        Some(InterestFile::Rule(s)) => {
-            return Err(format!(
-                "interest = {s:?}: expected \"last-moved\" or a class index"
-            ));
-        }
-    }
-    Ok(())
-}
+use crate::track::PixelAspect;
 
 /// A configuration that could not be used.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -191,6 +107,7 @@ struct View {
     max_disp: Option<u16>,
     working_disp: Option<f32>,
     mode: Option<String>,
+    target: Option<[f32; 3]>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -242,94 +159,6 @@ pub fn controller_memory(cfg: &RtConfig) -> crate::cycle::ControllerMemory<'stat
     mem
 }
 
-/// Reads `[camera]`: the calibration, and from it the eye size, working disparity and
-/// disparity range (which then may not be typed in `[view]`).
-fn camera_rig(
-    cam: CameraFile,
-    view: &View,
-    base: &Path,
-) -> Result<Option<RigCalibration>, RtConfigError> {
-    let Some(file) = cam.calibration else {
-        for (k, set) in [
-            ("camera.alpha", cam.alpha.is_some()),
-            ("camera.unit_mm", cam.unit_mm.is_some()),
-            (
-                "camera.working_distance_mm",
-                cam.working_distance_mm.is_some(),
-            ),
-            ("camera.nearest_mm", cam.nearest_mm.is_some()),
-        ] {
-            if set {
-                return Err(err(k, "set", "only with camera.calibration"));
-            }
-        }
-        return Ok(None);
-    };
-    for (k, set) in [
-        ("view.max_disp", view.max_disp.is_some()),
-        ("view.working_disp", view.working_disp.is_some()),
-    ] {
-        if set {
-            return Err(err(
-                k,
-                "set",
-                "not with camera.calibration: it comes from the calibration (f * baseline / Z, \
-                 with camera.working_distance_mm and camera.nearest_mm)",
-            ));
-        }
-    }
-    let path = base.join(&file);
-    let size = match (view.eye_width, view.eye_height) {
-        (Some(w), Some(h)) => Some((w, h)),
-        _ => None,
-    };
-    let calibration = crate::calib::StereoCalibration::load(&path, size)
-        .map_err(|e| err("camera.calibration", path.display(), e))?;
-    let alpha = cam.alpha.unwrap_or(-1.0);
-    if !(-1.0..=1.0).contains(&alpha) {
-        return Err(err("camera.alpha", alpha, "-1..=1"));
-    }
-    let unit_mm = cam.unit_mm.unwrap_or(1.0);
-    if !(unit_mm > 0.0 && unit_mm <= 1000.0) {
-        return Err(err("camera.unit_mm", unit_mm, "0 < unit_mm <= 1000"));
-    }
-    let working = cam.working_distance_mm.unwrap_or(60.0);
-    let nearest = cam.nearest_mm.unwrap_or(working / 2.5);
-    if !(5.0..=500.0).contains(&working) {
-        return Err(err("camera.working_distance_mm", working, "5..=500"));
-    }
-    if !(nearest >= 1.0 && nearest < working) {
-        return Err(err(
-            "camera.nearest_mm",
-            nearest,
-            format!("1 <= nearest_mm < working_distance_mm ({working})"),
-        ));
-    }
-    // A squeezed side-by-side eye keeps its 2:1 pixels through the rectification.
-    let aspect = f64::from(view.pixel_aspect.unwrap_or(2));
-    let rectification = calibration.rectify_with_aspect(alpha, aspect);
-    let disp = |z: f64| rectification.disparity_at(z / unit_mm) as f32;
-    let (working_disp, nearest_disp) = (disp(working), disp(nearest));
-    if !(nearest_disp <= 512.0 && working_disp >= 1.0) {
-        return Err(err(
-            "camera.nearest_mm",
-            nearest,
-            format!(
-                "a disparity range 1..=512 px (this rig: {working_disp:.1} px at {working} mm, \
-                 {nearest_disp:.1} px at {nearest} mm; check camera.unit_mm)"
-            ),
-        ));
-    }
-    Ok(Some(RigCalibration {
-        path,
-        calibration,
-        rectification,
-        unit_mm,
-        working_disp,
-        nearest_disp,
-    }))
-}
-
 #[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct Control {
@@ -338,6 +167,10 @@ struct Control {
     min_speed: Option<u16>,
     max_speed: Option<u16>,
     min_reverse_dwell_ms: Option<u64>,
+    hysteresis: Option<f32>,
+    stop_fraction: Option<f32>,
+    switch_ratio: Option<f32>,
+    full_speed_at: Option<f32>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -374,12 +207,16 @@ struct PotentialRef {
 #[serde(deny_unknown_fields)]
 struct AttractorRef {
     potential: Option<String>,
+    /// The potential file's text itself (a recording carries its potential this way, so that
+    /// it replays without the file).
+    potential_toml: Option<String>,
 }
 
 #[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct File {
     attractor: Option<AttractorRef>,
+    activity: Option<Activity>,
     camera: Option<CameraFile>,
     ports: Option<Ports>,
     stream: Option<Stream>,
@@ -553,6 +390,29 @@ pub fn parse_rt_config(text: &str, base: &Path) -> Result<RtConfig, RtConfigErro
             ));
         }
     };
+    if let Some(target) = v.target {
+        if !matches!(c.mode, ViewMode::Fixed(_)) {
+            return Err(err(
+                "view.target",
+                format!("{target:?}"),
+                "only with view.mode = \"fixed\"",
+            ));
+        }
+        // The fixed target must lie in the view and the disparity range (the check
+        // `Controller::set_fixed_target` makes).
+        let upper = [
+            eye_width as f32 - 1.0,
+            eye_height as f32 - 1.0,
+            f32::from(max_disp),
+        ];
+        for (i, (&t, &hi)) in target.iter().zip(&upper).enumerate() {
+            range(&format!("view.target[{i}]"), t, 0.0, hi)?;
+        }
+        c.mode = ViewMode::Fixed(target);
+    }
+    if let Some(a) = file.activity {
+        apply_activity(&mut c.activity, a)?;
+    }
     if let Some(ctl) = file.control {
         if let Some(x) = ctl.dead_band_px {
             c.control.dead_band_px = range("control.dead_band_px", x, 1.0, 500.0)?;
@@ -570,6 +430,11 @@ pub fn parse_rt_config(text: &str, base: &Path) -> Result<RtConfig, RtConfigErro
             c.control.min_reverse_dwell_us =
                 range("control.min_reverse_dwell_ms", x, 0, 5_000)? * 1000;
         }
+        // Ranges checked with the rest by `ControlConfig::validate` below.
+        c.control.hysteresis = ctl.hysteresis.unwrap_or(c.control.hysteresis);
+        c.control.stop_fraction = ctl.stop_fraction.unwrap_or(c.control.stop_fraction);
+        c.control.switch_ratio = ctl.switch_ratio.unwrap_or(c.control.switch_ratio);
+        c.control.full_speed_at = ctl.full_speed_at.unwrap_or(c.control.full_speed_at);
     }
     c.safety.frame_period_us = period_us;
     if let Some(s) = file.safety {
@@ -643,9 +508,20 @@ pub fn parse_rt_config(text: &str, base: &Path) -> Result<RtConfig, RtConfigErro
             )?;
         }
     }
-    let potential_file = file
-        .attractor
-        .and_then(|a| a.potential)
+    let attractor = file.attractor.unwrap_or_default();
+    if let Some(text) = &attractor.potential_toml {
+        if attractor.potential.is_some() || file.potential.is_some() {
+            return Err(err(
+                "attractor.potential_toml",
+                "<text>",
+                "either a potential file or its text, not both",
+            ));
+        }
+        apply_potential_file(&mut c, text)
+            .map_err(|e| err("attractor.potential_toml", "<text>", e))?;
+    }
+    let potential_file = attractor
+        .potential
         .map(|f| ("attractor.potential", f))
         .or_else(|| {
             file.potential

@@ -1,0 +1,180 @@
+//! `autoscope export-views FILE.aslog [FILE.aslog ...] --out VIEWS.csv`: the views a
+//! controller measured in recorded sessions, as the `t,x,y,d,activity` CSV that
+//! `autoscope fit-potential` reads.
+//!
+//! A view is one cycle's telemetry with a valid tip: its controller time (s), the tip's image
+//! position and disparity (px, from the telemetry's 1/16 px), and the activity (0..1). The
+//! telemetry is read where each recorder sees it: the console bytes a controller wrote
+//! (`autoscope-rt --record`, `autoscope-hil run --record`) or the bytes a console read
+//! (`autoscope console --record`). A damaged region is skipped (the decoder resynchronises
+//! on the next frame) and counted in the summary; the views around it are kept.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use autoscope_protocol::console::{
+    ACTIVITY_SCALE, ControllerMessage, POSITION_SCALE, TelemetryFlags,
+};
+use autoscope_protocol::{FrameDecoder, MAX_ENCODED_LEN, Message};
+use clap::Args;
+
+use crate::Failure;
+use crate::record::{Damage, RecordKind, RecordReader, Role};
+
+/// Arguments of `autoscope export-views`.
+#[derive(Args, Debug)]
+#[command(
+    after_help = "Example:\n  autoscope-hil run --scenario procedure --profile surgeon-a \
+                        --controller assistant --record s1.aslog\n  \
+                        autoscope export-views s1.aslog s2.aslog --out views.csv\n  \
+                        autoscope fit-potential --input views.csv --out potential.toml\n\n\
+                        Exit codes: 0 written; 2 a file is not a recording or holds no \
+                        telemetry; 3 the output cannot be written."
+)]
+pub struct ExportViewsArgs {
+    /// Recordings written by `autoscope-rt --record`, `autoscope-hil run --record` or
+    /// `autoscope console --record`.
+    #[arg(required = true, value_name = "FILE.aslog")]
+    pub files: Vec<PathBuf>,
+    /// The CSV to write (`t,x,y,d,activity`).
+    #[arg(long, value_name = "VIEWS.csv")]
+    pub out: PathBuf,
+    /// Print the summary as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// One measured view: `[t s, x px, y px, d px, activity]`.
+pub type ViewRow = [f64; 5];
+
+/// What one recording gave.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct FileViews {
+    /// The recording.
+    pub file: String,
+    /// Telemetry messages read.
+    pub telemetry: u64,
+    /// Of which with a valid tip (the views written).
+    pub views: u64,
+    /// Bytes skipped as damaged (a corrupt region or a torn tail).
+    pub damaged_bytes: u64,
+}
+
+/// The views of one recording, in the order they were recorded, with its summary.
+pub fn views_of_recording(path: &Path) -> Result<(Vec<ViewRow>, FileViews), Failure> {
+    let name = path.display().to_string();
+    let bad = |m: String| Failure::BadInput(format!("{name}: {m}"));
+    let mut reader = RecordReader::open(path).map_err(|e| bad(e.to_string()))?;
+    // Telemetry travels controller -> console: the controller's TX, the console's RX.
+    let telemetry_kind = match reader.header().role {
+        Role::Controller => RecordKind::ConsoleTx,
+        Role::Console => RecordKind::ConsoleRx,
+        other => {
+            return Err(bad(format!(
+                "written by {other:?}: views come from a controller or console recording"
+            )));
+        }
+    };
+    let mut decoder = FrameDecoder::<MAX_ENCODED_LEN>::new();
+    let mut rows = Vec::new();
+    let mut summary = FileViews {
+        file: name.clone(),
+        telemetry: 0,
+        views: 0,
+        damaged_bytes: 0,
+    };
+    let mut damage_seen = 0;
+    while let Some(record) = reader.next_record().map_err(|e| bad(e.to_string()))? {
+        // Bytes on either side of a damaged region do not belong to one frame.
+        if reader.damage().len() > damage_seen {
+            damage_seen = reader.damage().len();
+            decoder = FrameDecoder::new();
+        }
+        if record.kind() != Some(telemetry_kind) {
+            continue;
+        }
+        decoder.for_each_frame(&record.payload, |frame| {
+            let Ok(frame) = frame else { return };
+            let Ok(Message::Controller(ControllerMessage::Telemetry(t))) = Message::parse(&frame)
+            else {
+                return;
+            };
+            summary.telemetry += 1;
+            if !t.flags.contains(TelemetryFlags::TIP_VALID) {
+                return;
+            }
+            let px = |v: i32| f64::from(v) / f64::from(POSITION_SCALE);
+            rows.push([
+                t.time_us as f64 / 1e6,
+                px(t.tip[0]),
+                px(t.tip[1]),
+                px(t.tip[2]),
+                f64::from(t.activity) / f64::from(ACTIVITY_SCALE),
+            ]);
+        });
+    }
+    summary.views = rows.len() as u64;
+    summary.damaged_bytes = reader
+        .damage()
+        .iter()
+        .map(|d| match d {
+            Damage::Corrupt { bytes, .. } => *bytes,
+            Damage::TornTail { bytes, .. } => *bytes,
+        })
+        .sum();
+    if summary.telemetry == 0 {
+        return Err(bad(
+            "holds no controller telemetry (was the console link recorded?)".into(),
+        ));
+    }
+    Ok((rows, summary))
+}
+
+/// Writes views as the `t,x,y,d,activity` CSV (`autoscope fit-potential`'s input).
+pub fn write_views_csv(path: &Path, views: &[ViewRow]) -> std::io::Result<()> {
+    let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
+    writeln!(w, "t,x,y,d,activity")?;
+    for v in views {
+        writeln!(
+            w,
+            "{:.4},{:.3},{:.3},{:.4},{:.4}",
+            v[0], v[1], v[2], v[3], v[4]
+        )?;
+    }
+    w.flush()
+}
+
+/// `autoscope export-views`.
+pub fn run(args: &ExportViewsArgs) -> Result<(), Failure> {
+    let mut all = Vec::new();
+    let mut files = Vec::new();
+    for f in &args.files {
+        let (rows, summary) = views_of_recording(f)?;
+        all.extend(rows);
+        files.push(summary);
+    }
+    write_views_csv(&args.out, &all)
+        .map_err(|e| Failure::Device(format!("{}: {e}", args.out.display())))?;
+    if args.json {
+        let j = serde_json::json!({
+            "out": args.out.display().to_string(),
+            "views": all.len(),
+            "files": files,
+        });
+        println!("{j}");
+    } else {
+        for s in &files {
+            let damaged = if s.damaged_bytes > 0 {
+                format!(" ({} damaged bytes skipped)", s.damaged_bytes)
+            } else {
+                String::new()
+            };
+            eprintln!(
+                "{}: {} views of {} telemetry messages{damaged}",
+                s.file, s.views, s.telemetry
+            );
+        }
+        println!("{} views written to {}", all.len(), args.out.display());
+    }
+    Ok(())
+}
