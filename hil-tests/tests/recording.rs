@@ -8,7 +8,7 @@ use autoscope_hil::controller::for_scenario_recorded;
 use autoscope_hil::scenario::{self, ControllerKind, RunOutput, ScenarioConfig};
 use autoscope_hil::study::views_of;
 use autoscope_hil::surgeon::ScenarioKind;
-use autoscope_host::export_views::views_of_recording;
+use autoscope_host::export_views::{self, ExportViewsArgs, views_of_recording};
 use autoscope_host::record::{RecordKind, RecordReader};
 use autoscope_host::replay::{ReplayArgs, replay};
 
@@ -60,6 +60,37 @@ fn an_assistant_session_replays_bit_for_bit_and_exports_the_views_it_measured() 
     assert_eq!(rows, traced);
     assert_eq!(summary.telemetry, u64::from(out.metrics.telemetry_frames));
     assert_eq!(summary.damaged_bytes, 0);
+
+    // The command writes the CSV fit-potential reads, every view with its activity.
+    let csv = dir.path().join("views.csv");
+    let args = ExportViewsArgs {
+        files: vec![path.clone(), path.clone()],
+        out: csv.clone(),
+        json: true,
+    };
+    export_views::run(&args).expect("export");
+    let text = std::fs::read_to_string(&csv).expect("csv");
+    assert!(text.starts_with("t,x,y,d,activity\n"));
+    let parsed = autoscope_host::fit_potential::parse_views(&text).expect("fit-potential reads it");
+    assert_eq!(parsed.len(), 2 * rows.len());
+    assert!(parsed.iter().all(|(_, a)| a.is_some()));
+
+    // Not a recording, or no telemetry in it: a clear error, nothing written.
+    let junk = dir.path().join("junk.aslog");
+    std::fs::write(&junk, b"not a recording").expect("write");
+    let err = views_of_recording(&junk).expect_err("refused");
+    assert_eq!(err.exit_code(), 2, "{err}");
+    let bad_out = ExportViewsArgs {
+        files: vec![path.clone()],
+        out: dir.path().join("no-such-dir/views.csv"),
+        json: false,
+    };
+    assert_eq!(
+        export_views::run(&bad_out)
+            .expect_err("refused")
+            .exit_code(),
+        3
+    );
 }
 
 #[test]
