@@ -188,15 +188,17 @@ pub fn for_scenario(cfg: &ScenarioConfig) -> Result<Box<dyn ControllerUnderTest>
     Ok(wrap(cfg, inner))
 }
 
-/// [`for_scenario`], recording the run to `record` when given (see [`crate::recording`]).
+/// [`for_scenario`], recording the run to `record` when given (see [`crate::recording`]);
+/// an existing file is overwritten only with `overwrite`.
 pub fn for_scenario_recorded(
     cfg: &ScenarioConfig,
     record: Option<&std::path::Path>,
+    overwrite: bool,
 ) -> Result<Box<dyn ControllerUnderTest>, String> {
     let mut inner =
         FirmwareController::new(cfg).map_err(|e| format!("controller configuration: {e}"))?;
     if let Some(path) = record {
-        inner.record_to(HilRecording::create(path, cfg)?);
+        inner.record_to(HilRecording::create(path, cfg, overwrite)?);
     }
     Ok(wrap(cfg, inner))
 }

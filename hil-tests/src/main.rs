@@ -135,6 +135,9 @@ enum Cmd {
         /// height x 3 bytes per frame.
         #[arg(long, value_name = "FILE.aslog")]
         record: Option<PathBuf>,
+        /// Overwrite an existing --record file.
+        #[arg(long, requires = "record")]
+        force: bool,
     },
     /// Learn a potential: the emulated camera assistant's sessions with a surgeon profile,
     /// their good views fitted (wells by BIC) and derived into a potential file.
@@ -163,6 +166,10 @@ enum Cmd {
         /// The heaviest well's stiffness per sub-step at activity 1 (0.001..=0.5).
         #[arg(long, default_value_t = Derivation::default().stiffness)]
         stiffness: f64,
+        /// Each well at least this fraction of the distance to the nearest other well wide
+        /// (0..=1; 0: the recorded spread only).
+        #[arg(long, default_value_t = Derivation::default().basin)]
+        basin: f64,
     },
     /// Score controllers on the same seeds: the surgeon's hidden discomfort, preferred views,
     /// adaptation after phase changes, safety; paired differences attractor minus the others.
@@ -311,9 +318,10 @@ enum Cmd {
 /// (attractor, or the fixed-target baseline).
 fn make_controller(
     cfg: &ScenarioConfig,
-    record: Option<&std::path::Path>,
+    record: Option<(&std::path::Path, bool)>,
 ) -> Result<Box<dyn scenario::ControllerUnderTest>, String> {
-    autoscope_hil::controller::for_scenario_recorded(cfg, record)
+    let (path, overwrite) = record.map_or((None, false), |(p, f)| (Some(p), f));
+    autoscope_hil::controller::for_scenario_recorded(cfg, path, overwrite)
 }
 
 /// Sets the profile (a built-in name or a file) and the potential file of `cfg`, checked.
@@ -432,7 +440,7 @@ fn config(
 fn run_one(
     cfg: &ScenarioConfig,
     progress: Option<&mut dyn FnMut(&Progress)>,
-    record: Option<&std::path::Path>,
+    record: Option<(&std::path::Path, bool)>,
 ) -> Result<RunOutput, String> {
     let mut c = make_controller(cfg, record)?;
     scenario::run(cfg, c.as_mut(), progress).map_err(|e| e.to_string())
@@ -490,6 +498,7 @@ fn main() -> ExitCode {
             json,
             trace,
             record,
+            force,
         } => {
             let cfg = config(
                 &scenario,
@@ -515,7 +524,7 @@ fn main() -> ExitCode {
                     Err(e) => return fail(e),
                 }
             }
-            let out = match run_one(&cfg, None, record.as_deref()) {
+            let out = match run_one(&cfg, None, record.as_deref().map(|p| (p, force))) {
                 Ok(o) => o,
                 Err(e) => return fail(e),
             };
@@ -554,10 +563,12 @@ fn main() -> ExitCode {
             threads,
             barrier,
             stiffness,
+            basin,
         } => {
             let d = Derivation {
                 barrier,
                 stiffness,
+                basin,
                 ..Derivation::default()
             };
             learn(

@@ -30,9 +30,16 @@ pub struct HilRecording {
 
 impl HilRecording {
     /// Creates `path` and writes the preamble for the run `cfg`. Refused (a sentence saying
-    /// why) when the run's controller cannot be rebuilt from a runtime configuration: a lensed
+    /// why) when `path` exists and `overwrite` is off (a recording is never lost silently), or
+    /// when the run's controller cannot be rebuilt from a runtime configuration: a lensed
     /// camera (the runtime would need the calibration file).
-    pub fn create(path: &Path, cfg: &ScenarioConfig) -> Result<Self, String> {
+    pub fn create(path: &Path, cfg: &ScenarioConfig, overwrite: bool) -> Result<Self, String> {
+        if !overwrite && path.exists() {
+            return Err(format!(
+                "--record {}: the file exists (--force overwrites it)",
+                path.display()
+            ));
+        }
         if cfg.camera.lens.is_some() {
             return Err(
                 "--record with --calibration: the recording cannot carry the calibration file \
@@ -68,15 +75,14 @@ impl HilRecording {
                 .as_ref()
                 .map_or(String::new(), |p| format!(" --profile {}", p.name)),
         );
-        writer
-            .write(RecordKind::Config, text.as_bytes())
-            .map_err(open)?;
-        writer
-            .write(RecordKind::Seed, &cfg.seed.to_le_bytes())
-            .map_err(open)?;
-        writer
-            .write(RecordKind::Note, note.as_bytes())
-            .map_err(open)?;
+        // Record times are the run's virtual time, from 0.
+        for (kind, payload) in [
+            (RecordKind::Config, text.as_bytes()),
+            (RecordKind::Seed, &cfg.seed.to_le_bytes()[..]),
+            (RecordKind::Note, note.as_bytes()),
+        ] {
+            writer.write_at(kind as u8, 0, payload).map_err(open)?;
+        }
         Ok(Self {
             writer,
             cycles: 0,

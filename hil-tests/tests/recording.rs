@@ -13,7 +13,7 @@ use autoscope_host::record::{RecordKind, RecordReader};
 use autoscope_host::replay::{ReplayArgs, replay};
 
 fn recorded_run(cfg: &ScenarioConfig, path: &Path) -> RunOutput {
-    let mut c = for_scenario_recorded(cfg, Some(path)).expect("controller and recording");
+    let mut c = for_scenario_recorded(cfg, Some(path), false).expect("controller and recording");
     scenario::run(cfg, c.as_mut(), None).expect("run")
 }
 
@@ -152,8 +152,21 @@ fn a_lensed_run_is_refused_with_a_reason() {
         .expect("calibration");
     cfg.camera = autoscope_hil::lens::calibrated(&cfg.camera, cal).expect("lens");
     let dir = tempfile::tempdir().expect("tempdir");
-    let err = for_scenario_recorded(&cfg, Some(&dir.path().join("x.aslog")))
+    let err = for_scenario_recorded(&cfg, Some(&dir.path().join("x.aslog")), false)
         .err()
         .expect("refused");
     assert!(err.contains("--calibration"), "{err}");
+    // An existing recording is never overwritten without being asked to.
+    let existing = dir.path().join("kept.aslog");
+    std::fs::write(&existing, b"an earlier session").expect("write");
+    let plain = ScenarioConfig::new(ScenarioKind::TwoTools, 1);
+    let err = for_scenario_recorded(&plain, Some(&existing), false)
+        .err()
+        .expect("refused");
+    assert!(err.contains("--force"), "{err}");
+    assert_eq!(
+        std::fs::read(&existing).expect("read"),
+        b"an earlier session"
+    );
+    assert!(for_scenario_recorded(&plain, Some(&existing), true).is_ok());
 }
