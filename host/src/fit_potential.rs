@@ -54,6 +54,10 @@ pub struct Args {
     /// The heaviest well's barrier at activity 1, in units of sigma^2/2 (1..=40).
     #[arg(long, default_value_t = crate::potential_model::Derivation::default().barrier)]
     pub barrier: f64,
+    /// Each well at least this fraction of the distance to the nearest other well wide, so
+    /// that the basins meet (0..=1; 0: the recorded spread only).
+    #[arg(long, default_value_t = crate::potential_model::Derivation::default().basin)]
+    pub basin: f64,
     /// The heaviest well's stiffness per sub-step at activity 1 (0.001..=0.5).
     #[arg(long, default_value_t = crate::potential_model::Derivation::default().stiffness)]
     pub stiffness: f64,
@@ -717,6 +721,7 @@ pub fn execute(args: &Args) -> Result<Summary, FitError> {
     let derivation = crate::potential_model::Derivation {
         barrier: args.barrier,
         stiffness: args.stiffness,
+        basin: args.basin,
         ..Default::default()
     };
     derivation
@@ -901,6 +906,7 @@ mod tests {
             min_activity: 0.6,
             barrier: 16.0,
             stiffness: 0.2,
+            basin: 0.0,
             seed: 4,
             out: dir.join("potential.toml"),
             plot: Some(dir.join("plot.png")),

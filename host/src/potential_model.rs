@@ -18,8 +18,13 @@
 //! * the heaviest well's stiffness `D / s^2` per sub-step is [`Derivation::stiffness`] in x
 //!   and y (`s` the geometric mean of its x and y widths): that fixes `D_max`, then
 //!   `sigma_xy^2 = 2 D_max / beta`;
-//! * widths are the components' standard deviations, x and y at least two thirds of `s`, and
-//!   the disparity width at least `sqrt(2 D_i)` (a stiffness of at most 1/2 there: the
+//! * widths are the components' standard deviations, x and y at least two thirds of the
+//!   heaviest's and at least [`Derivation::basin`] (a quarter) of the image-plane distance to
+//!   the nearest other well: the recorded spread of one phase's views is narrow (a tenth of
+//!   the distance between phases), and wells that narrow leave a flat plain between them on
+//!   which a view freed at low activity wanders for seconds and mostly falls back into the
+//!   well it left; basins that meet hand it to a neighbour (measured in docs/attractor.md
+//!   section 7). `s` is taken after this widening; and the disparity width at least `sqrt(2 D_i)` (a stiffness of at most 1/2 there: the
 //!   explicit Euler step must not overshoot); the disparity noise is `sigma_xy` scaled by the
 //!   heaviest component's disparity spread over `s` and by [`DEPTH_PACE`], so that the
 //!   desired depth explores at a quarter of the pace x and y do relative to what was recorded
@@ -51,6 +56,10 @@ pub struct Derivation {
     /// Components lighter than this fraction of the samples are dropped (views passed
     /// through, not held).
     pub min_weight: f64,
+    /// Each well is at least this fraction of the distance (x, y) to the nearest other well
+    /// wide, so that the basins meet and leave no flat plain between them on which a view
+    /// that left a well at low activity wanders back into it (0: the recorded spread only).
+    pub basin: f64,
 }
 
 impl Default for Derivation {
@@ -63,6 +72,7 @@ impl Default for Derivation {
             stiffness: 0.2,
             steps_per_frame: 64,
             min_weight: 0.02,
+            basin: 0.25,
         }
     }
 }
@@ -85,7 +95,8 @@ impl Derivation {
             1.0,
             1024.0,
         )?;
-        check("min_weight", self.min_weight, 0.0, 0.5)
+        check("min_weight", self.min_weight, 0.0, 0.5)?;
+        check("basin", self.basin, 0.0, 1.0)
     }
 }
 
@@ -202,9 +213,30 @@ pub fn derive(mixture: &Mixture, d: &Derivation) -> Result<(Vec<Well>, ExplorerP
         ));
     };
     let sd = |c: &crate::fit_potential::Component, k: usize| c.var[k].max(0.0).sqrt();
-    let s_bar =
+    let recorded_s_bar =
         (sd(first, 0).max(f64::from(MIN_WIDTH)) * sd(first, 1).max(f64::from(MIN_WIDTH))).sqrt();
-    let floor_xy = (s_bar / 1.5).max(f64::from(MIN_WIDTH));
+    let floor_xy = (recorded_s_bar / 1.5).max(f64::from(MIN_WIDTH));
+    // The basin floor: a fraction of the image-plane distance to the nearest other well.
+    let basin_floor = |c: &crate::fit_potential::Component| {
+        let nearest = comps
+            .iter()
+            .filter(|o| !std::ptr::eq(*o, c))
+            .map(|o| (o.mean[0] - c.mean[0]).hypot(o.mean[1] - c.mean[1]))
+            .fold(f64::INFINITY, f64::min);
+        if nearest.is_finite() {
+            d.basin * nearest
+        } else {
+            0.0
+        }
+    };
+    let width_xy = |c: &crate::fit_potential::Component, k: usize| {
+        sd(c, k)
+            .max(floor_xy)
+            .max(basin_floor(c))
+            .min(f64::from(MAX_WIDTH))
+    };
+    // The heaviest well's (widened) width sets the stiffness scale, the noise and the step.
+    let s_bar = (width_xy(first, 0) * width_xy(first, 1)).sqrt();
     let density = |c: &crate::fit_potential::Component| {
         let s: f64 = (0..3).map(|k| sd(c, k).max(f64::from(MIN_WIDTH))).product();
         c.weight / s
@@ -216,8 +248,7 @@ pub fn derive(mixture: &Mixture, d: &Derivation) -> Result<(Vec<Well>, ExplorerP
     for c in &comps {
         let beta = (d.barrier + (density(c) / p_max).ln()).clamp(d.barrier / 2.0, d.barrier);
         let depth = d_max * beta / d.barrier;
-        let sx = sd(c, 0).max(floor_xy);
-        let sy = sd(c, 1).max(floor_xy);
+        let (sx, sy) = (width_xy(c, 0), width_xy(c, 1));
         let s_d = sd(c, 2).max((2.0 * depth).sqrt());
         wells.push(Well {
             center: c.mean.map(|m| m as f32),
@@ -322,12 +353,52 @@ mod tests {
             iterations: 1,
             converged: true,
         };
-        let (wells, _) = derive(&m, &Derivation::default()).unwrap();
+        let recorded = Derivation {
+            basin: 0.0,
+            ..Derivation::default()
+        };
+        let (wells, _) = derive(&m, &recorded).unwrap();
         assert_eq!(wells.len(), 2, "{wells:?}");
         let left = wells.iter().find(|w| w.center[0] < 100.0).unwrap();
         assert!((left.center[0] - 54.8).abs() < 1e-3, "{left:?}");
         // 0.6 * (64 + 50^2) + 0.4 * (64 + 62^2) - 54.8^2 = 98.56: the spread of both.
         assert!((f64::from(left.width[0]) - 98.56f64.sqrt()).abs() < 1e-3);
+    }
+
+    #[test]
+    fn narrow_wells_are_widened_until_their_basins_meet() {
+        // Three phases' views, each spread 6 px, 80 to 120 px apart.
+        let comp = |x: f64, y: f64| Component {
+            weight: 1.0 / 3.0,
+            mean: [x, y, 20.0],
+            var: [36.0, 36.0, 1.0],
+        };
+        let m = Mixture {
+            components: vec![comp(100.0, 100.0), comp(180.0, 100.0), comp(180.0, 220.0)],
+            log_likelihood: 0.0,
+            iterations: 1,
+            converged: true,
+        };
+        let (wells, params) = derive(&m, &Derivation::default()).unwrap();
+        let (narrow, narrow_params) = derive(
+            &m,
+            &Derivation {
+                basin: 0.0,
+                ..Derivation::default()
+            },
+        )
+        .unwrap();
+        // A quarter of the distance to the nearest neighbour (80, 80 and 120 px), x and y.
+        for ((w, n), want) in wells.iter().zip(&narrow).zip([20.0, 20.0, 30.0]) {
+            assert!((f64::from(w.width[0]) - want).abs() < 1e-3, "{w:?}");
+            assert!((f64::from(w.width[1]) - want).abs() < 1e-3, "{w:?}");
+            assert!((f64::from(n.width[0]) - 6.0).abs() < 1e-3, "{n:?}");
+            assert_eq!(w.center, n.center);
+        }
+        // The same barrier and stiffness: the noise scales with the width.
+        let ratio = params.sigma[0] / narrow_params.sigma[0];
+        assert!((ratio - 20.0 / 6.0).abs() < 1e-3, "{ratio}");
+        assert!((params.sigma[2] - narrow_params.sigma[2]).abs() < 1e-6);
     }
 
     #[test]
