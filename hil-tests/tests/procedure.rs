@@ -104,7 +104,12 @@ fn a_potential_the_view_cannot_hold_is_refused() {
     let at = LEARNED.find("depth = ").expect("a depth");
     let end = at + LEARNED[at..].find('\n').expect("a line");
     let depth: f64 = LEARNED[at + 8..end].trim().parse().expect("a number");
-    let deep = format!("{}depth = {}{}", &LEARNED[..at], depth * 100.0, &LEARNED[end..]);
+    let deep = format!(
+        "{}depth = {}{}",
+        &LEARNED[..at],
+        depth * 100.0,
+        &LEARNED[end..]
+    );
     cfg.potential = Some(deep);
     let e = cfg.check().unwrap_err().to_string();
     assert!(e.contains("stably"), "{e}");
