@@ -96,6 +96,22 @@ kinds! {
     Link = 0x21, "link";
 }
 
+/// The payload of an [`RecordKind::Aim`] record: x, y, d as f32, little-endian.
+pub fn aim_payload(target: [f32; 3]) -> [u8; 12] {
+    let mut b = [0u8; 12];
+    for (chunk, v) in b.chunks_exact_mut(4).zip(target) {
+        chunk.copy_from_slice(&v.to_le_bytes());
+    }
+    b
+}
+
+/// Parses an [`RecordKind::Aim`] payload (`None` unless it is exactly 12 bytes).
+pub fn parse_aim(payload: &[u8]) -> Option<[f32; 3]> {
+    let b: &[u8; 12] = payload.try_into().ok()?;
+    let at = |i: usize| f32::from_le_bytes([b[i], b[i + 1], b[i + 2], b[i + 3]]);
+    Some([at(0), at(4), at(8)])
+}
+
 /// Which program wrote a recording (byte 10 of the header).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Role {

@@ -383,11 +383,11 @@ impl ControllerUnderTest for FirmwareController {
         console_tx: &mut Vec<u8>,
     ) {
         // A frame whose buffers do not match its size is not a frame (never half-used).
-        let given = frame.filter(|f| views(f).is_some());
-        let frame = frame.and_then(views);
+        let usable = frame.and_then(views);
+        let given = frame.filter(|_| usable.is_some());
         let out = self.node.cycle(
             now_us,
-            frame,
+            usable,
             LinkBytes::default(),
             HIL_HORIZON_US,
             &mut self.robot_buf,

@@ -12,7 +12,7 @@
 
 use std::path::Path;
 
-use autoscope_firmware::record::{RecordError, RecordKind, RecordWriter, Role};
+use autoscope_firmware::record::{RecordError, RecordKind, RecordWriter, Role, aim_payload};
 use autoscope_firmware::rt::config::render::{RenderInputs, rt_config_text};
 use autoscope_firmware::rt::{CycleRecord, PollRecord};
 use autoscope_protocol::stream::{FrameHeader, Layout, PixelFormat};
@@ -171,11 +171,7 @@ impl HilRecording {
 
     /// Records an aim applied at `now_us` (after the record before it).
     pub fn aim(&mut self, now_us: u64, target: [f32; 3]) {
-        let mut b = [0u8; 12];
-        for (chunk, v) in b.chunks_exact_mut(4).zip(target) {
-            chunk.copy_from_slice(&v.to_le_bytes());
-        }
-        self.put(RecordKind::Aim, now_us, &[&b]);
+        self.put(RecordKind::Aim, now_us, &[&aim_payload(target)]);
     }
 
     /// Syncs the file; the first write error of the run, if any.

@@ -98,6 +98,15 @@ struct CycleInputs {
     aims_before: Vec<[f32; 3]>,
 }
 
+impl CycleInputs {
+    /// Ends this group: returns it and starts the next, which applies its aims first.
+    fn close(&mut self) -> CycleInputs {
+        let mut done = std::mem::take(self);
+        self.aims_before = std::mem::take(&mut done.aims);
+        done
+    }
+}
+
 fn bad(m: impl Into<String>) -> Failure {
     Failure::BadInput(m.into())
 }
@@ -295,18 +304,14 @@ pub fn replay(args: &ReplayArgs) -> Result<ReplayReport, Failure> {
                 let cr = CycleRecord::from_bytes(&r.payload).ok_or_else(|| {
                     bad(format!("cycle record at offset {} is malformed", r.offset))
                 })?;
-                let mut done = std::mem::take(&mut cur);
-                cur.aims_before = std::mem::take(&mut done.aims);
-                run_cycle(done, &mut report)?;
+                run_cycle(cur.close(), &mut report)?;
                 cur.cycle = Some(cr);
             }
             Some(RecordKind::Poll) => {
                 let pr = PollRecord::from_bytes(&r.payload).ok_or_else(|| {
                     bad(format!("poll record at offset {} is malformed", r.offset))
                 })?;
-                let mut done = std::mem::take(&mut cur);
-                cur.aims_before = std::mem::take(&mut done.aims);
-                run_cycle(done, &mut report)?;
+                run_cycle(cur.close(), &mut report)?;
                 cur.poll = Some(pr);
             }
             Some(RecordKind::RobotRx) => cur.robot_rx.extend_from_slice(&r.payload),
@@ -316,14 +321,9 @@ pub fn replay(args: &ReplayArgs) -> Result<ReplayReport, Failure> {
             Some(RecordKind::RobotTx) => cur.robot_tx = Some(r.payload),
             Some(RecordKind::ConsoleTx) => cur.console_tx = Some(r.payload),
             Some(RecordKind::Aim) => {
-                let v: Vec<f32> = r
-                    .payload
-                    .chunks_exact(4)
-                    .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                    .collect();
-                let target: [f32; 3] = v
-                    .try_into()
-                    .map_err(|_| bad(format!("aim record at offset {} is malformed", r.offset)))?;
+                let target = crate::record::parse_aim(&r.payload).ok_or_else(|| {
+                    bad(format!("aim record at offset {} is malformed", r.offset))
+                })?;
                 cur.aims.push(target);
             }
             _ => {}
