@@ -14,7 +14,7 @@
 use autoscope_firmware::image::Rgb8View;
 use autoscope_firmware::track::{PixelAspect, TrackScratch, Tracker};
 use autoscope_hil::camera::{
-    Instrument, ScopePose, StereoRenderer, exposure_samples, marker_visibility, truth,
+    ScopePose, StereoRenderer, exposure_moments, marker_visibility, truth,
 };
 use autoscope_hil::controller::firmware_config;
 use autoscope_hil::scenario::{ScenarioConfig, TIP_PRECISE_PX};
@@ -56,15 +56,37 @@ fn main() {
     let text = std::fs::read_to_string(trace).expect("trace");
     let (mut vis, mut found, mut near, mut n_int, mut int_precise) = (0, 0, 0, 0, 0);
     let (mut l, mut r) = (Vec::new(), Vec::new());
-    for line in text.lines().skip(1) {
-        let f: Vec<&str> = line.split(',').collect();
-        let t_ms: f64 = f[0].parse().expect("t");
-        let pose: Vec<f64> = f[14..17].iter().map(|v| v.parse().expect("pose")).collect();
+    // (t ms, pan, tilt, insertion) of every frame.
+    let rows: Vec<(f64, [f64; 3])> = text
+        .lines()
+        .skip(1)
+        .map(|line| {
+            let f: Vec<&str> = line.split(',').collect();
+            let t_ms: f64 = f[0].parse().expect("t");
+            let pose: [f64; 3] = core::array::from_fn(|k| f[14 + k].parse().expect("pose"));
+            (t_ms, pose)
+        })
+        .collect();
+    for (k, &(t_ms, pose)) in rows.iter().enumerate() {
         let spose = ScopePose::from_joints(pose[0], pose[1], pose[2]);
         let st = script.at(t_ms * 1e-3);
-        let samples = exposure_samples(&cam, &spose, t_ms * 1e-3, |ts| script.at(ts).instruments);
-        let samples: Vec<&[Instrument]> = samples.iter().map(Vec::as_slice).collect();
-        renderer.render_exposure(&spose, &samples, &mut l, &mut r);
+        // The scope's joint velocities from the neighbouring frames (the trace has none).
+        let (a, b) = (rows[k.saturating_sub(1)], rows[(k + 1).min(rows.len() - 1)]);
+        let span_s = (b.0 - a.0) * 1e-3;
+        let vel: [f64; 3] = core::array::from_fn(|i| {
+            if span_s > 0.0 {
+                (b.1[i] - a.1[i]) / span_s
+            } else {
+                0.0
+            }
+        });
+        let pose_at = |ts: f64| {
+            let dt = ts - t_ms * 1e-3;
+            let p: [f64; 3] = core::array::from_fn(|i| pose[i] + vel[i] * dt);
+            ScopePose::from_joints(p[0], p[1], p[2])
+        };
+        let moments = exposure_moments(&cam, t_ms * 1e-3, pose_at, |ts| script.at(ts).instruments);
+        renderer.render_exposure(&moments, &mut l, &mut r);
         let g = truth(&cam, &spose, &st.instruments)[st.of_interest];
         let view = Rgb8View::packed(&l, cam.width, cam.height).expect("view");
         let out = tracker.process(&view, aspect, &mut scratch).expect("track");

@@ -103,7 +103,8 @@ pub struct CameraConfig {
     /// Distance at which the light gain is 1, mm.
     pub light_ref_mm: f64,
     /// Shutter time, ms: a moving instrument is smeared over the path it takes while the
-    /// shutter is open (see [`StereoRenderer::render_exposure`]).
+    /// shutter is open, and the whole view over the scope's own motion (see
+    /// [`StereoRenderer::render_exposure`]).
     pub exposure_ms: f64,
     /// Peak of the markers' specular highlight, 8-bit levels at gain 1, added to every channel
     /// (0: matte markers, as coloured tape is; [`GLOSSY_MARKER`]: a glossy one).
@@ -891,46 +892,50 @@ impl StereoRenderer {
         left: &mut Vec<u8>,
         right: &mut Vec<u8>,
     ) {
-        self.render_exposure(pose, &[instruments], left, right);
+        let moment = Moment {
+            pose: *pose,
+            instruments: instruments.to_vec(),
+        };
+        self.render_exposure(std::slice::from_ref(&moment), left, right);
     }
 
-    /// Renders one exposure: `samples` are the instruments at evenly spaced moments while the
-    /// shutter is open (see [`exposure_samples`]), and every pixel that any of them may cover is
-    /// the mean of its colour at each moment (the sensor integrates the light, then clips), so a
-    /// moving marker is smeared along its path and mixed with what lies behind it. The marker
-    /// owner map is that of the middle sample (the frame's own moment, where the truth is).
-    /// Other pixels are shaded once.
+    /// Renders one exposure: `moments` are the scope and the instruments at evenly spaced
+    /// moments while the shutter is open (see [`exposure_moments`]), and a pixel is the mean of
+    /// its colour at each moment (the sensor integrates the light, then clips), so a moving
+    /// marker is smeared along its path and mixed with what lies behind it, and a moving scope
+    /// smears the whole view. The marker owner map is that of the middle moment (the frame's
+    /// own, where the truth is). While the scope stands still, only pixels that an instrument
+    /// may cover are shaded more than once, and the tissue comes from the cache.
     ///
     /// Rows are shaded on up to [`RENDER_THREADS`] threads; each row's sensor noise comes from
     /// its own stream (frame, eye, row), so the pixels do not depend on the thread count.
-    pub fn render_exposure(
-        &mut self,
-        pose: &ScopePose,
-        samples: &[&[Instrument]],
-        left: &mut Vec<u8>,
-        right: &mut Vec<u8>,
-    ) {
+    pub fn render_exposure(&mut self, moments: &[Moment], left: &mut Vec<u8>, right: &mut Vec<u8>) {
         let (w, h) = (self.cfg.width, self.cfg.height);
         let half_b = self.cfg.baseline_mm / 2.0;
-        let mut sets: Vec<Vec<InstrumentGeom>> = samples
+        let Some(middle) = moments.get(moments.len() / 2) else {
+            return self.render(&ScopePose::from_joints(0.0, 0.0, 0.0), &[], left, right);
+        };
+        let pose = &middle.pose;
+        let poses: Vec<ScopePose> = moments.iter().map(|m| m.pose).collect();
+        let scope_moves = poses.iter().any(|p| p != pose);
+        let sets: Vec<Vec<InstrumentGeom>> = moments
             .iter()
-            .map(|instruments| {
-                instruments
+            .map(|m| {
+                let mut set: Vec<InstrumentGeom> = m
+                    .instruments
                     .iter()
                     .enumerate()
                     .filter_map(|(k, ins)| InstrumentGeom::new(k, ins))
-                    .collect()
+                    .collect();
+                for g in &mut set {
+                    g.boxes = [
+                        g.image_boxes(&self.cfg, &m.pose, -half_b),
+                        g.image_boxes(&self.cfg, &m.pose, half_b),
+                    ];
+                }
+                set
             })
             .collect();
-        if sets.is_empty() {
-            sets.push(Vec::new());
-        }
-        for g in sets.iter_mut().flatten() {
-            g.boxes = [
-                g.image_boxes(&self.cfg, pose, -half_b),
-                g.image_boxes(&self.cfg, pose, half_b),
-            ];
-        }
         let frame_seed = self.noise.next_raw();
         let threads = match self.threads {
             0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
@@ -945,7 +950,8 @@ impl StereoRenderer {
             o.resize(w * h, 0);
         }
         let [mut left_tissue, mut right_tissue] = std::mem::take(&mut self.tissue_cache);
-        let tissue_known = self.tissue_pose == Some(*pose)
+        let tissue_known = !scope_moves
+            && self.tissue_pose == Some(*pose)
             && left_tissue.len() == w * h
             && right_tissue.len() == w * h;
         if !tissue_known {
@@ -969,7 +975,7 @@ impl StereoRenderer {
                     .zip(tissue.chunks_mut(rows_per * w))
                     .enumerate()
                 {
-                    let sets = &sets;
+                    let (sets, poses) = (&sets, &poses);
                     sc.spawn(move || {
                         for (r, ((row, own_row), tissue_row)) in chunk
                             .chunks_mut(w * 3)
@@ -984,7 +990,11 @@ impl StereoRenderer {
                                 tissue: tissue_row,
                                 tissue_known,
                             };
-                            this.render_row(pose, sets, eye, j, frame_seed, rows);
+                            if scope_moves {
+                                this.render_row_moving(poses, sets, eye, j, frame_seed, rows);
+                            } else {
+                                this.render_row(pose, sets, eye, j, frame_seed, rows);
+                            }
                         }
                     });
                 }
@@ -992,7 +1002,8 @@ impl StereoRenderer {
         }
         self.marker_owner = [owner, right_owner];
         self.tissue_cache = [left_tissue, right_tissue];
-        self.tissue_pose = Some(*pose);
+        // After a moving scope the cache holds the last moment's tissue, of no pose to reuse.
+        self.tissue_pose = (!scope_moves).then_some(*pose);
     }
 
     /// The left image of the last [`render`](Self::render), one byte a pixel: the index + 1
@@ -1001,6 +1012,35 @@ impl StereoRenderer {
         &self.marker_owner[0]
     }
 
+    /// The rays of row `j` of `eye` (-1 left, 1 right) from `pose`.
+    fn row_rays<'s>(&'s self, pose: &ScopePose, eye: f64, j: usize) -> RowRays<'s> {
+        let e = usize::from(eye > 0.0);
+        let dy = (j as f64 - self.cfg.cy()) / self.cfg.focal_y_px();
+        RowRays {
+            origin: add(pose.origin, scale(pose.x, eye * self.cfg.baseline_mm / 2.0)),
+            pose: *pose,
+            row: add(pose.z, scale(pose.y, dy)),
+            f: self.cfg.focal_px,
+            cx: self.cfg.cx(),
+            lens_row: self.cfg.lens.as_ref().map(|l| l.row(e, j, self.cfg.width)),
+        }
+    }
+
+    /// The tissue that every ray of a row meets.
+    fn shade_tissue_row(&self, rays: &RowRays<'_>, tissue: &mut [TissueHit]) {
+        const LANES: usize = 8;
+        let done = tissue.len() - tissue.len() % LANES;
+        for (c, hits) in tissue[..done].chunks_exact_mut(LANES).enumerate() {
+            let ds: [V3; LANES] = core::array::from_fn(|k| rays.ray(c * LANES + k));
+            hits.copy_from_slice(&self.shade_tissue_lanes(rays.origin, &ds));
+        }
+        for (i, hit) in tissue.iter_mut().enumerate().skip(done) {
+            *hit = self.shade_tissue(rays.origin, rays.ray(i));
+        }
+    }
+
+    /// One row of a still scope: the tissue from the cache (or shaded into it), the
+    /// instruments at each moment where they may cover the pixel.
     fn render_row(
         &self,
         pose: &ScopePose,
@@ -1016,66 +1056,128 @@ impl StereoRenderer {
             tissue,
             tissue_known,
         } = rows;
-        let (f, cx, cy) = (self.cfg.focal_px, self.cfg.cx(), self.cfg.cy());
-        let half_b = self.cfg.baseline_mm / 2.0;
-        // Triangular noise from two bytes: std of (a + b - 255) is 255 / sqrt(6) = 104.1.
-        let nk = self.cfg.noise_sigma / 104.1;
-        let o = add(pose.origin, scale(pose.x, eye * half_b));
-        let dy = (j as f64 - cy) / self.cfg.focal_y_px();
-        let row = add(pose.z, scale(pose.y, dy));
-        let stream = ((j as u64) << 1) | u64::from(eye > 0.0);
-        let mut noise = SplitMix64::derive(frame_seed, stream);
         let e = usize::from(eye > 0.0);
         let middle = sets.len() / 2;
         let still: &[InstrumentGeom] = sets.get(middle).map_or(&[], Vec::as_slice);
         let inv_n = 1.0 / sets.len().max(1) as f64;
-        let lens_row = self.cfg.lens.as_ref().map(|l| l.row(e, j, self.cfg.width));
-        let ray = |i: usize| match lens_row.and_then(|r| r.get(i)) {
-            Some(&[x, y]) => add(pose.z, add(scale(pose.x, x), scale(pose.y, y))),
-            None => add(row, scale(pose.x, (i as f64 - cx) / f)),
-        };
+        let rays = self.row_rays(pose, eye, j);
         if !tissue_known {
-            const LANES: usize = 8;
-            let done = tissue.len() - tissue.len() % LANES;
-            for (c, hits) in tissue[..done].chunks_exact_mut(LANES).enumerate() {
-                let ds: [V3; LANES] = core::array::from_fn(|k| ray(c * LANES + k));
-                hits.copy_from_slice(&self.shade_tissue_lanes(o, &ds));
-            }
-            for (i, hit) in tissue.iter_mut().enumerate().skip(done) {
-                *hit = self.shade_tissue(o, ray(i));
-            }
+            self.shade_tissue_row(&rays, tissue);
         }
-        for (i, ((px, own), &seen)) in out
-            .chunks_exact_mut(3)
-            .zip(owner.iter_mut())
+        let o = rays.origin;
+        let colours = owner
+            .iter_mut()
             .zip(tissue.iter())
             .enumerate()
-        {
-            let d = ray(i);
-            let moving = sets.len() > 1 && sets.iter().flatten().any(|g| g.covers(e, i, j));
-            let (rgb, marker_owner) = if moving {
-                let mut sum = [0.0; 3];
-                let mut marker_owner = 0;
-                for (k, set) in sets.iter().enumerate() {
-                    let (c, m) = self.shade_ray(o, d, seen, set, (e, i, j));
-                    for (s, c) in sum.iter_mut().zip(c) {
-                        *s += c;
+            .map(|(i, (own, &seen))| {
+                let d = rays.ray(i);
+                let moving = sets.len() > 1 && sets.iter().flatten().any(|g| g.covers(e, i, j));
+                let (rgb, marker_owner) = if moving {
+                    let mut sum = [0.0; 3];
+                    let mut marker_owner = 0;
+                    for (k, set) in sets.iter().enumerate() {
+                        let (c, m) = self.shade_ray(o, d, seen, set, (e, i, j));
+                        for (s, c) in sum.iter_mut().zip(c) {
+                            *s += c;
+                        }
+                        if k == middle {
+                            marker_owner = m;
+                        }
                     }
-                    if k == middle {
-                        marker_owner = m;
-                    }
+                    (sum.map(|s| s * inv_n), marker_owner)
+                } else {
+                    self.shade_ray(o, d, seen, still, (e, i, j))
+                };
+                *own = marker_owner;
+                rgb
+            });
+        self.expose_row(out, colours, eye, j, frame_seed);
+    }
+
+    /// One row of a moving scope: every moment's rays from that moment's pose, through the
+    /// tissue and the instruments as they were then (the tissue row buffer is scratch here).
+    fn render_row_moving(
+        &self,
+        poses: &[ScopePose],
+        sets: &[Vec<InstrumentGeom>],
+        eye: f64,
+        j: usize,
+        frame_seed: u64,
+        rows: RowBuffers<'_>,
+    ) {
+        let RowBuffers {
+            out, owner, tissue, ..
+        } = rows;
+        let e = usize::from(eye > 0.0);
+        let middle = poses.len() / 2;
+        let inv_n = 1.0 / poses.len().max(1) as f64;
+        let mut sum = vec![[0.0f64; 3]; owner.len()];
+        for (k, (pose, set)) in poses.iter().zip(sets).enumerate() {
+            let rays = self.row_rays(pose, eye, j);
+            self.shade_tissue_row(&rays, tissue);
+            for (i, ((acc, own), &seen)) in sum
+                .iter_mut()
+                .zip(owner.iter_mut())
+                .zip(tissue.iter())
+                .enumerate()
+            {
+                let (c, m) = self.shade_ray(rays.origin, rays.ray(i), seen, set, (e, i, j));
+                for (s, c) in acc.iter_mut().zip(c) {
+                    *s += c;
                 }
-                (sum.map(|s| s * inv_n), marker_owner)
-            } else {
-                self.shade_ray(o, d, seen, still, (e, i, j))
-            };
-            *own = marker_owner;
+                if k == middle {
+                    *own = m;
+                }
+            }
+        }
+        let colours = sum.into_iter().map(|s| s.map(|s| s * inv_n));
+        self.expose_row(out, colours, eye, j, frame_seed);
+    }
+
+    /// The sensor's output of a row of mean colours: its noise (from the row's own stream,
+    /// frame, eye and row, so that no pixel depends on the thread count), rounded and clipped.
+    fn expose_row(
+        &self,
+        out: &mut [u8],
+        colours: impl Iterator<Item = [f64; 3]>,
+        eye: f64,
+        j: usize,
+        frame_seed: u64,
+    ) {
+        // Triangular noise from two bytes: std of (a + b - 255) is 255 / sqrt(6) = 104.1.
+        let nk = self.cfg.noise_sigma / 104.1;
+        let stream = ((j as u64) << 1) | u64::from(eye > 0.0);
+        let mut noise = SplitMix64::derive(frame_seed, stream);
+        for (px, rgb) in out.chunks_exact_mut(3).zip(colours) {
             let r = noise.next_raw().to_le_bytes();
             for k in 0..3 {
                 let n = (f64::from(r[2 * k]) + f64::from(r[2 * k + 1]) - 255.0) * nk;
                 // Round half up (as `round` on the non-negative values kept), without its call.
                 px[k] = (rgb[k] + n + 0.5).clamp(0.0, 255.0) as u8;
             }
+        }
+    }
+}
+
+/// The rays of one image row from one pose: the eye's centre and each pixel's direction
+/// (through the lens's ray table when the camera has one).
+struct RowRays<'a> {
+    origin: V3,
+    pose: ScopePose,
+    /// The direction of the row's pixel at `cx` on the ideal camera.
+    row: V3,
+    f: f64,
+    cx: f64,
+    lens_row: Option<&'a [[f64; 2]]>,
+}
+
+impl RowRays<'_> {
+    /// The direction of pixel `i`'s ray (not unit length).
+    fn ray(&self, i: usize) -> V3 {
+        let p = &self.pose;
+        match self.lens_row.and_then(|r| r.get(i)) {
+            Some(&[x, y]) => add(p.z, add(scale(p.x, x), scale(p.y, y))),
+            None => add(self.row, scale(p.x, (i as f64 - self.cx) / self.f)),
         }
     }
 }
@@ -1099,50 +1201,107 @@ struct RowBuffers<'a> {
 /// Sub-exposure samples: at most this many moments per exposure.
 pub const MAX_EXPOSURE_SAMPLES: usize = 9;
 /// A tip that would cross more than this many display pixels while the shutter is open has
-/// jumped (a scripted teleport, faster than any hand), not moved: the frame is rendered sharp.
+/// jumped (a scripted teleport, faster than any hand), not moved: the instruments are rendered
+/// sharp.
 pub const MAX_BLUR_PX: f64 = 48.0;
 
-/// The instruments at the moments of one exposure centred on `t_s` (seconds), for
-/// [`StereoRenderer::render_exposure`]: `scene_at(t)` gives the instruments at time `t`. As many
-/// moments (odd, so the middle one is `t_s` itself, at most [`MAX_EXPOSURE_SAMPLES`]) as keep
-/// each step of the fastest tip's image path within about a pixel; one (a sharp frame) when no
-/// tip moves by half a pixel, when a tip jumps by more than [`MAX_BLUR_PX`], or when the
-/// instruments change in number.
-pub fn exposure_samples(
+/// One moment of an exposure: where the scope and the instruments are.
+#[derive(Debug, Clone)]
+pub struct Moment {
+    /// The scope's camera frame.
+    pub pose: ScopePose,
+    /// The instruments.
+    pub instruments: Vec<Instrument>,
+}
+
+/// The depth in front of the lens, mm, of the points whose image path sizes a moving scope's
+/// blur (the instruments' tips size it as well): about the working distance.
+const SCOPE_BLUR_DEPTH_MM: f64 = 60.0;
+
+/// The moments of one exposure centred on `t_s` (seconds), for
+/// [`StereoRenderer::render_exposure`]: `pose_at(t)` is the scope at time `t` and `scene_at(t)`
+/// the instruments. As many moments (odd, so the middle one is `t_s` itself, at most
+/// [`MAX_EXPOSURE_SAMPLES`]) as keep each step of the fastest image path within about a pixel:
+/// the tips' paths, and the paths of points at [`SCOPE_BLUR_DEPTH_MM`] in the centre and the
+/// corners of the view while the scope moves. One moment (a sharp frame) when nothing moves by
+/// half a pixel. The instruments are held at `t_s` when a tip jumps by more than
+/// [`MAX_BLUR_PX`] against the scope or the instruments change in number (a scripted
+/// teleport, not a motion); the scope's own motion still blurs.
+pub fn exposure_moments(
     cam: &CameraConfig,
-    pose: &ScopePose,
     t_s: f64,
+    pose_at: impl Fn(f64) -> ScopePose,
     scene_at: impl Fn(f64) -> Vec<Instrument>,
-) -> Vec<Vec<Instrument>> {
+) -> Vec<Moment> {
     let half = cam.exposure_ms * 0.5e-3;
-    let now = scene_at(t_s);
+    let (pose, now) = (pose_at(t_s), scene_at(t_s));
+    let sharp = || {
+        vec![Moment {
+            pose,
+            instruments: now.clone(),
+        }]
+    };
     if half <= 0.0 || !half.is_finite() {
-        return vec![now];
+        return sharp();
     }
+    let (open_pose, close_pose) = (pose_at(t_s - half), pose_at(t_s + half));
     let (open, close) = (scene_at(t_s - half), scene_at(t_s + half));
-    if open.len() != now.len() || close.len() != now.len() {
-        return vec![now];
-    }
-    let image = |p: V3| {
+    let image = |pose: &ScopePose, p: V3| {
         cam.project(pose.to_camera(p))
             .map(|(x, y, _)| (x * cam.pixel_aspect, y))
     };
-    let mut path_px: f64 = 0.0;
-    for (a, b) in open.iter().zip(&close) {
-        if let (Some(p), Some(q)) = (image(a.tip), image(b.tip)) {
-            path_px = path_px.max((q.0 - p.0).hypot(q.1 - p.1));
+    let path = |p: Option<(f64, f64)>, q: Option<(f64, f64)>| match (p, q) {
+        (Some(p), Some(q)) => (q.0 - p.0).hypot(q.1 - p.1),
+        _ => 0.0,
+    };
+    // The instruments' own motion, seen from a still scope: what a jump is judged by.
+    let mut own_px: f64 = 0.0;
+    let mut tips_px: f64 = 0.0;
+    let same_count = open.len() == now.len() && close.len() == now.len();
+    if same_count {
+        for (a, b) in open.iter().zip(&close) {
+            own_px = own_px.max(path(image(&pose, a.tip), image(&pose, b.tip)));
+            tips_px = tips_px.max(path(image(&open_pose, a.tip), image(&close_pose, b.tip)));
         }
     }
-    if !(0.5..=MAX_BLUR_PX).contains(&path_px) {
-        return vec![now];
+    let instruments_move = same_count && own_px <= MAX_BLUR_PX;
+    let mut path_px = if instruments_move { tips_px } else { 0.0 };
+    if open_pose != close_pose {
+        let (w, h) = (cam.width as f64 - 1.0, cam.height as f64 - 1.0);
+        for (i, j) in [(0.5, 0.5), (0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)] {
+            let x = (i * w - cam.cx()) / cam.focal_px * SCOPE_BLUR_DEPTH_MM;
+            let y = (j * h - cam.cy()) / cam.focal_y_px() * SCOPE_BLUR_DEPTH_MM;
+            let c = &pose;
+            let p = add(
+                c.origin,
+                add(
+                    add(scale(c.x, x), scale(c.y, y)),
+                    scale(c.z, SCOPE_BLUR_DEPTH_MM),
+                ),
+            );
+            path_px = path_px.max(path(image(&open_pose, p), image(&close_pose, p)));
+        }
+    }
+    if !(0.5..).contains(&path_px) {
+        return sharp();
     }
     let n = (2 * (path_px / 2.0).ceil() as usize + 1).clamp(3, MAX_EXPOSURE_SAMPLES);
     (0..n)
         .map(|k| {
             if k == n / 2 {
-                now.clone()
-            } else {
-                scene_at(t_s + half * (2.0 * k as f64 / (n - 1) as f64 - 1.0))
+                return Moment {
+                    pose,
+                    instruments: now.clone(),
+                };
+            }
+            let ts = t_s + half * (2.0 * k as f64 / (n - 1) as f64 - 1.0);
+            Moment {
+                pose: pose_at(ts),
+                instruments: if instruments_move {
+                    scene_at(ts)
+                } else {
+                    now.clone()
+                },
             }
         })
         .collect()
@@ -1177,6 +1336,84 @@ mod tests {
             marker: MarkerClass::Green,
         };
         (cfg, pose, vec![ins])
+    }
+
+    /// Mean squared difference between neighbours `step` bytes apart (rows of `w` pixels).
+    fn gradient_energy(img: &[u8], w: usize, step: usize) -> f64 {
+        let g: Vec<f64> = img.chunks(3).map(|p| f64::from(p[1])).collect();
+        let pairs: Vec<f64> = (0..g.len() - step)
+            .filter(|&k| step != 1 || (k + 1) % w != 0)
+            .map(|k| (g[k + step] - g[k]).powi(2))
+            .collect();
+        pairs.iter().sum::<f64>() / pairs.len() as f64
+    }
+
+    #[test]
+    fn a_panning_scope_smears_the_view_across_and_a_still_one_renders_sharp() {
+        let (mut cfg, pose, ins) = scene();
+        // No sensor noise: the gradients are the scene's.
+        cfg.noise_sigma = 0.0;
+        let t = 1.0;
+        let still = exposure_moments(&cfg, t, |_| pose, |_| ins.clone());
+        assert_eq!(
+            still.len(),
+            1,
+            "a still scope and still instruments: one moment"
+        );
+        // Panning at 20 deg/s (the holder's top speed) about the trocar: a point 60 mm ahead
+        // crosses about 2.8 px of the view while the 8 ms shutter is open.
+        let pan = |ts: f64| ScopePose::from_joints(3.0 + 20.0 * (ts - t), -2.0, 70.0);
+        let moving = exposure_moments(&cfg, t, pan, |_| ins.clone());
+        assert!(
+            moving.len() >= 5 && moving.len() % 2 == 1,
+            "{}",
+            moving.len()
+        );
+        assert_eq!(
+            moving[moving.len() / 2].pose,
+            pose,
+            "the middle moment is the frame's"
+        );
+        assert!(moving.iter().any(|m| m.pose != pose));
+        let tilt = |ts: f64| ScopePose::from_joints(3.0, -2.0 + 20.0 * (ts - t), 70.0);
+        let tilting = exposure_moments(&cfg, t, tilt, |_| ins.clone());
+        let w = cfg.width;
+        let mut r = StereoRenderer::new(cfg, 5, 130.0);
+        let (mut l0, mut r0, mut l1, mut r1) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        r.render_exposure(&still, &mut l0, &mut r0);
+        let owner_sharp = r.left_marker_owner().to_vec();
+        // The gradient energy left along rows and along columns, against the sharp frame's.
+        let mut smear = |moments: &[Moment]| {
+            r.render_exposure(moments, &mut l1, &mut r1);
+            assert_eq!(
+                r.left_marker_owner(),
+                owner_sharp,
+                "the truth is the middle moment's"
+            );
+            [(&l0, &l1), (&r0, &r1)].map(|(sharp, smeared)| {
+                (
+                    gradient_energy(smeared, w, 1) / gradient_energy(sharp, w, 1),
+                    gradient_energy(smeared, w, w) / gradient_energy(sharp, w, w),
+                )
+            })
+        };
+        // A blur along one direction lowers the differences across it most (measured: 0.43
+        // along rows against 0.74 along columns for the pan).
+        for (rows, columns) in smear(&moving) {
+            assert!(
+                rows < 0.6 && rows < 0.8 * columns,
+                "pan: {rows:.3} {columns:.3}"
+            );
+        }
+        for (rows, columns) in smear(&tilting) {
+            assert!(
+                columns < 0.6 && columns < 0.8 * rows,
+                "tilt: {rows:.3} {columns:.3}"
+            );
+        }
+        // The scope standing still again: the cache gives what shading anew gives.
+        r.render_exposure(&still, &mut l1, &mut r1);
+        assert_eq!((&l1, &r1), (&l0, &r0));
     }
 
     #[test]

@@ -14,7 +14,7 @@ use autoscope_protocol::console::{ConsoleCommand, ControllerMessage, SupervisorS
 use autoscope_protocol::robot::{Command, LimitFlags, Limits, Reply, RobotFaults};
 use autoscope_protocol::{CONTROL_LINK_ENCODED_LEN, FrameDecoder, MAX_WIRE_LEN, Message, encode};
 
-use crate::camera::{CameraConfig, Instrument, InstrumentTruth, ScopePose, StereoRenderer, truth};
+use crate::camera::{CameraConfig, InstrumentTruth, ScopePose, StereoRenderer, truth};
 use crate::faults::{ByteInjector, FaultSpec, FaultSpecError, RobotFaultKind};
 use crate::link::{Channel, LinkError, Transport};
 use crate::profile::{Profile, Schedule};
@@ -1111,11 +1111,17 @@ pub fn run(
                     // The same pixels as the last frame, with a new id and timestamp.
                     frozen_frames += 1;
                 } else {
-                    let samples = crate::camera::exposure_samples(cam, &spose, t_s, |ts| {
+                    // The holder keeps its joint velocities while the shutter is open.
+                    let vel = robot.velocity();
+                    let pose_at = |ts: f64| {
+                        let dt = ts - t_s;
+                        let p: [f64; 3] = core::array::from_fn(|k| pose[k] + vel[k] * dt);
+                        ScopePose::from_joints(p[0], p[1], p[2])
+                    };
+                    let moments = crate::camera::exposure_moments(cam, t_s, pose_at, |ts| {
                         scene_at(ts).instruments
                     });
-                    let samples: Vec<&[Instrument]> = samples.iter().map(Vec::as_slice).collect();
-                    renderer.render_exposure(&spose, &samples, &mut fr.left, &mut fr.right);
+                    renderer.render_exposure(&moments, &mut fr.left, &mut fr.right);
                 }
                 last_frame = Some(fr);
             }

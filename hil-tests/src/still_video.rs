@@ -18,8 +18,7 @@ use autoscope_protocol::{MAX_WIRE_LEN, Message, encode};
 use rand_pcg::Pcg32;
 
 use crate::camera::{
-    Instrument, InstrumentTruth, ScopePose, StereoRenderer, exposure_samples, side_by_side,
-    tip_shown, truth,
+    InstrumentTruth, ScopePose, StereoRenderer, exposure_moments, side_by_side, tip_shown, truth,
 };
 use crate::robot::RobotEmulator;
 use crate::scenario::ScenarioConfig;
@@ -113,11 +112,11 @@ impl StillVideo {
         let cam = &self.cfg.camera;
         let state = self.script.at(t_s);
         let script = &self.script;
-        let samples = exposure_samples(cam, &self.pose, t_s, |ts| script.at(ts).instruments);
-        let samples: Vec<&[Instrument]> = samples.iter().map(Vec::as_slice).collect();
+        let pose = self.pose;
+        let moments = exposure_moments(cam, t_s, |_| pose, |ts| script.at(ts).instruments);
         let (mut left, mut right) = (Vec::new(), Vec::new());
         self.renderer
-            .render_exposure(&self.pose, &samples, &mut left, &mut right);
+            .render_exposure(&moments, &mut left, &mut right);
         let truths = truth(cam, &self.pose, &state.instruments);
         let tips = truths
             .iter()
