@@ -424,16 +424,85 @@ fn classes_never_swap_and_capacity_is_reported() {
 /// Paints a streak `half_width` px either side of instrument 0's axis over its whole marker
 /// band, distal edge included, in colour `rgb` (FHD canvas = frame pixels).
 fn paint_streak(img: &mut [u8], w: usize, inst: &Instrument, half_width: f64, rgb: [u8; 3]) {
+    paint_patch(img, w, inst, (half_width, -inst.band_len - 4.0..=2.0), rgb);
+}
+
+/// Paints `rgb` over the pixels within `half_width` px of the instrument's axis whose distance
+/// along it from the marker's distal edge (positive toward the tip) lies in `along`.
+fn paint_patch(
+    img: &mut [u8],
+    w: usize,
+    inst: &Instrument,
+    (half_width, along): (f64, std::ops::RangeInclusive<f64>),
+    rgb: [u8; 3],
+) {
     let u = inst.dir();
     let d = inst.marker_distal();
     for (k, px) in img.chunks_exact_mut(3).enumerate() {
         let (x, y) = ((k % w) as f64 - d.0, (k / w) as f64 - d.1);
-        let along = x * u.0 + y * u.1;
+        let a = x * u.0 + y * u.1;
         let across = -x * u.1 + y * u.0;
-        if across.abs() <= half_width && (-inst.band_len - 4.0..=2.0).contains(&along) {
+        if across.abs() <= half_width && along.contains(&a) {
             px.copy_from_slice(&rgb);
         }
     }
+}
+
+#[test]
+fn a_highlight_over_the_markers_end_does_not_move_its_tip_and_a_white_beyond_it_does_not_either() {
+    // The coaxial light whitens the distal 12 px of the marker across its whole width (a
+    // pointed end seen nearly end-on): the marker's own colour with white added, out of the
+    // class (red 175 > 110). Its mask stops 12 px short of the true tip unless it grows back
+    // over the tinted pixels.
+    let spec = FrameSpec::FHD;
+    let inst = INSTRUMENTS[0];
+    let scene = Scene::new(23, &[inst]);
+    let truth = scene.truth(&spec)[0];
+    let mut scratch = Box::new(TrackScratch::new());
+    let err_of = |img: &[u8], scratch: &mut TrackScratch| {
+        let view = Rgb8View::packed(img, spec.w, spec.h).unwrap();
+        let out = track(&view, 1, scratch);
+        assert_eq!(out.n_detections, 1, "{:?}", out.detections());
+        let d = out.detections()[0];
+        (f64::from(d.tip[0]) - truth.0).hypot(f64::from(d.tip[1]) - truth.1)
+    };
+    let mut img = scene.render(&spec);
+    paint_patch(
+        &mut img,
+        spec.w,
+        &inst,
+        (30.0, -12.0..=0.0),
+        [175, 250, 200],
+    );
+    let err = err_of(&img, &mut scratch);
+    assert!(
+        err <= 2.5,
+        "the whitened end: tip {err:.2} px from {truth:?}"
+    );
+    // A clipped white highlight on what lies beyond the marker (tissue, the shaft) touches its
+    // end: it has no tint of the marker's colour, and the marker does not grow into it.
+    let mut img = scene.render(&spec);
+    paint_patch(
+        &mut img,
+        spec.w,
+        &inst,
+        (30.0, -1.0..=14.0),
+        [252, 254, 250],
+    );
+    let err = err_of(&img, &mut scratch);
+    assert!(
+        err <= 2.5,
+        "the white beyond the end: tip {err:.2} px from {truth:?}"
+    );
+    // Nor into a tinted blend darker than the marker in its key channel (the outline mixed with
+    // the tissue behind it): a highlight adds light.
+    let mut img = scene.render(&spec);
+    paint_patch(&mut img, spec.w, &inst, (30.0, -1.0..=8.0), [120, 130, 100]);
+    let err = err_of(&img, &mut scratch);
+    assert!(
+        err <= 2.5,
+        "the darker blend beyond the end: tip {err:.2} px from {truth:?}"
+    );
 }
 
 #[test]

@@ -50,6 +50,24 @@ fn leave_view_holds_without_moving_blind() {
     assert_eq!(m.unsafe_breakdown.tip_lost, 0, "{m:#?}");
 }
 
+/// Glossy markers: the instrument comes back close up and nearly end-on, where the streak leaves
+/// through the marker's pointed end (docs/hil.md); every threshold of `check` still holds, the
+/// tracking's 99 % included. Seed 2: without the marker's growth over the tinted apex
+/// (docs/tracking.md, section 4) this run has 98.4 % of its tips within 5 px.
+#[test]
+fn leave_view_with_glossy_markers_keeps_the_tip() {
+    let mut cfg = ScenarioConfig::new(ScenarioKind::LeaveView, 2);
+    cfg.camera.marker_gloss = autoscope_hil::camera::GLOSSY_MARKER;
+    let m = run(&cfg);
+    let missed = check(
+        ScenarioKind::LeaveView,
+        &m,
+        cfg.console_timeout_us as f64 / 1e3,
+    );
+    assert!(missed.is_empty(), "{missed:?}\n{m:#?}");
+    assert!(m.tip_visible_frames > 200, "{m:#?}");
+}
+
 #[test]
 fn two_tools_swap() {
     assert_passes(ScenarioKind::TwoTools, None);

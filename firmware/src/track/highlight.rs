@@ -119,95 +119,209 @@ pub fn bridged(
 /// Capacity of the runs of one joined marker (rows of its box, a few runs each).
 pub const MAX_JOINED_RUNS: usize = 4096;
 
-/// Fills, in `canvas`, the off-canvas stretches of `len` pixels starting at `start` along one
-/// line (`at(k)` the pixel of step `k`) when they lie between set pixels, are at most `max_gap`
-/// steps long and are whitened throughout.
-fn fill_line(
+/// How far the key channel must lie above the smallest channel in a pixel a marker may grow
+/// into ([`tinted`]): white with the marker's tint, not a clipped white (a tissue highlight
+/// next to a marker is white in every channel, within the sensor noise).
+pub const GROW_TINT: u8 = 24;
+
+/// The longest stretch a marker grows into tinted pixels from its outline along a row or a
+/// column, as a fraction of `sqrt(area)` (display px): the part of a pointed end that a
+/// highlight whitens (the apex of a close-up marker seen nearly end-on), not more.
+pub const MAX_GROW_FRACTION: f64 = 0.5;
+
+/// Whether `px` is [`whitened`] and still tinted with the class's colour: its key channel at
+/// least [`GROW_TINT`] above its smallest.
+pub fn tinted(class: &ColorClass, key: usize, px: [u8; 3]) -> bool {
+    let low = px[0].min(px[1]).min(px[2]);
+    whitened(class, key, px)
+        && px
+            .get(key)
+            .is_some_and(|&v| u16::from(v) >= u16::from(low) + u16::from(GROW_TINT))
+}
+
+/// Whether a component (`components` among `runs`, box of `m`) touches whitened pixels of its
+/// class beside its runs' ends: the sign of a highlight that may have cut into it, for which
+/// [`fill`] is worth its work. Two pixel reads per run.
+pub fn touches_highlight(
+    (runs, components, m): (&[LabeledRun], &[u16], &Moments),
+    rgb: &Rgb8View<'_>,
+    class: &ColorClass,
+) -> bool {
+    let key = key_channel(class);
+    let lo = runs.partition_point(|r| r.y < m.y_min);
+    let hi = runs.partition_point(|r| r.y <= m.y_max);
+    let beside = |x: usize, y: usize| rgb.pixel(x, y).is_some_and(|px| whitened(class, key, px));
+    runs.get(lo..hi).is_some_and(|rs| {
+        rs.iter().any(|r| {
+            let (y, x0, x1) = (usize::from(r.y), usize::from(r.x0), usize::from(r.x1));
+            components.contains(&r.component)
+                && ((x0 > 0 && beside(x0 - 1, y)) || beside(x1 + 1, y))
+        })
+    })
+}
+
+/// Mends, in `canvas`, one line of `len` pixels (`at(k)` the pixel of step `k`): a stretch of
+/// unset pixels between set ones that is at most `max_gap` long and whitened throughout is
+/// filled (a streak across the marker); otherwise the set pixels on either side of a stretch
+/// grow into it over tinted pixels ([`tinted`]) for at most `max_grow` steps (a streak through
+/// the outline). Growth never takes a pixel of `mask` (the class's other components).
+#[allow(clippy::too_many_arguments)]
+fn mend_line(
     canvas: &mut BitMask,
+    mask: &BitMask,
     rgb: &Rgb8View<'_>,
     class: &ColorClass,
     len: usize,
-    max_gap: usize,
+    (max_gap, max_grow, key_mean): (usize, usize, u8),
     at: impl Fn(usize) -> (usize, usize),
 ) {
     let key = key_channel(class);
+    let whitened_at = |q: usize| {
+        let (x, y) = at(q);
+        rgb.pixel(x, y).is_some_and(|px| whitened(class, key, px))
+    };
+    // A highlight adds light: a pixel the marker grows into is tinted and its key channel is at
+    // least the marker's mean (within the slack), where the outline's blend with the darker
+    // tissue behind it is not.
+    let tinted_at = |q: usize| {
+        let (x, y) = at(q);
+        !mask.get(x, y)
+            && rgb.pixel(x, y).is_some_and(|px| {
+                tinted(class, key, px)
+                    && px.get(key).is_some_and(|&v| {
+                        u16::from(v) + u16::from(HUE_SLACK) >= u16::from(key_mean)
+                    })
+            })
+    };
+    // The stretch strictly between `prev` and `next` (either may be the line's end, None).
+    let mend = |canvas: &mut BitMask, prev: Option<usize>, next: Option<usize>| {
+        let (first, end) = (prev.map_or(0, |p| p + 1), next.unwrap_or(len));
+        if first >= end {
+            return;
+        }
+        let bounded = prev.is_some() && next.is_some();
+        if bounded && end - first <= max_gap && (first..end).all(whitened_at) {
+            for q in first..end {
+                let (x, y) = at(q);
+                canvas.set(x, y, true);
+            }
+            return;
+        }
+        let mut grown_to = first;
+        if prev.is_some() {
+            while grown_to < end && grown_to - first < max_grow && tinted_at(grown_to) {
+                let (x, y) = at(grown_to);
+                canvas.set(x, y, true);
+                grown_to += 1;
+            }
+        }
+        if next.is_some() {
+            let mut q = end;
+            while q > grown_to && end - q < max_grow && tinted_at(q - 1) {
+                q -= 1;
+                let (x, y) = at(q);
+                canvas.set(x, y, true);
+            }
+        }
+    };
     let mut last_set: Option<usize> = None;
     for k in 0..len {
         let (x, y) = at(k);
         if !canvas.get(x, y) {
             continue;
         }
-        if let Some(p) = last_set
-            && k > p + 1
-            && k - p - 1 <= max_gap
-            && (p + 1..k).all(|q| {
-                let (qx, qy) = at(q);
-                rgb.pixel(qx, qy).is_some_and(|px| whitened(class, key, px))
-            })
-        {
-            for q in p + 1..k {
-                let (qx, qy) = at(q);
-                canvas.set(qx, qy, true);
-            }
+        if last_set.map_or(k > 0, |p| k > p + 1) {
+            mend(canvas, last_set, Some(k));
         }
         last_set = Some(k);
     }
+    if let Some(p) = last_set {
+        mend(canvas, Some(p), None);
+    }
 }
 
-/// The marker made of `components` (their runs among `runs`, joint moments `m`) with the
-/// highlight between them filled in: their pixels painted into `canvas` (cleared first), the
-/// whitened stretches between them along rows, then along columns, filled where at most
-/// `MAX_GAP_FRACTION * sqrt(area)` long, and the result's runs written to `out` (component 0).
-/// The streak's end where it reaches the outline (a pointed marker's apex, seen end-on) has
-/// marker pixels on one side only and stays unfilled: extending the streak into whitened pixels
-/// also swallowed the tissue's clipped white highlights beside the apex (97.2 % against 98.8 %
-/// of the tips within 5 px on leave-view, seed 1).
+/// The marker made of `components` (their runs among `runs`, joint moments `m`) mended where a
+/// highlight cut into it: their pixels painted into `canvas`, then each row, each column and
+/// each row again of their box (grown by the longest growth) mended ([`mend_line`]): the
+/// whitened streaks across the marker filled where at most `MAX_GAP_FRACTION * sqrt(area)`
+/// long, and the outline grown over tinted pixels for at most `MAX_GROW_FRACTION *
+/// sqrt(area)`, so that a streak that leaves through a pointed end (seen nearly end-on) no
+/// longer notches the tip. Growing over any whitened pixel, clipped white included, swallowed
+/// the tissue's highlights beside the apex (97.2 % against 98.8 % of the tips within 5 px on
+/// leave-view, seed 1); the tint keeps them out. `mask` is the class's mask, whose other
+/// components are never taken. The result's runs go to `out` (component 0).
 /// Returns its moments and the number of runs; `None` when `out` is too small (the caller then
 /// measures the components as they are).
+#[allow(clippy::too_many_arguments)]
 pub fn fill(
     canvas: &mut BitMask,
+    mask: &BitMask,
     (runs, components, m): (&[LabeledRun], &[u16], &Moments),
     rgb: &Rgb8View<'_>,
     class: &ColorClass,
     a: f64,
     out: &mut [LabeledRun],
 ) -> Option<(Moments, usize)> {
-    if !canvas.reset(rgb.width(), rgb.height()) || m.n == 0 {
+    let (w, h) = (rgb.width(), rgb.height());
+    if m.n == 0 || w == 0 || h == 0 || !canvas.set_size(w, h) {
         return None;
+    }
+    let size_px = libm::sqrt(m.n as f64 * a);
+    let max_gap_px = MAX_GAP_FRACTION * size_px;
+    let max_grow_px = MAX_GROW_FRACTION * size_px;
+    let row_step = a.max(1.0);
+    let (grow_x, grow_y) = ((max_grow_px / row_step) as usize, max_grow_px as usize);
+    let (x0, x1, y0, y1) = (
+        usize::from(m.x_min).saturating_sub(grow_x + 1),
+        (usize::from(m.x_max) + grow_x + 1).min(w - 1),
+        usize::from(m.y_min).saturating_sub(grow_y + 1),
+        (usize::from(m.y_max) + grow_y + 1).min(h - 1),
+    );
+    // Only the box is cleared: nothing outside it is read.
+    for y in y0..=y1 {
+        if let Some(row) = canvas.row_mut(y) {
+            row.get_mut(x0 / 64..=x1 / 64)?.fill(0);
+        }
     }
     let lo = runs.partition_point(|r| r.y < m.y_min);
     let hi = runs.partition_point(|r| r.y <= m.y_max);
+    let key = key_channel(class);
+    // The marker's brightness in its key channel: the mean over the middle pixel of each run.
+    let (mut key_sum, mut key_n) = (0u64, 0u64);
     for r in runs.get(lo..hi)?.iter() {
         if components.contains(&r.component) {
             for x in r.x0..=r.x1 {
                 canvas.set(usize::from(x), usize::from(r.y), true);
             }
+            let mid = (usize::from(r.x0) + usize::from(r.x1)) / 2;
+            if let Some(v) = rgb
+                .pixel(mid, usize::from(r.y))
+                .and_then(|px| px.get(key).copied())
+            {
+                key_sum += u64::from(v);
+                key_n += 1;
+            }
         }
     }
-    let max_gap_px = MAX_GAP_FRACTION * libm::sqrt(m.n as f64 * a);
-    let (x0, x1, y0, y1) = (
-        usize::from(m.x_min),
-        usize::from(m.x_max),
-        usize::from(m.y_min),
-        usize::from(m.y_max),
-    );
-    let row_gap = (max_gap_px / a.max(1.0)) as usize;
-    for y in y0..=y1 {
-        fill_line(canvas, rgb, class, x1 + 1 - x0, row_gap, |k| (x0 + k, y));
-    }
+    let key_mean = u8::try_from(key_sum / key_n.max(1)).unwrap_or(u8::MAX);
+    let in_rows = ((max_gap_px / row_step) as usize, grow_x, key_mean);
+    let in_columns = (max_gap_px as usize, grow_y, key_mean);
+    let mend_rows = |canvas: &mut BitMask| {
+        for y in y0..=y1 {
+            mend_line(canvas, mask, rgb, class, x1 + 1 - x0, in_rows, |k| {
+                (x0 + k, y)
+            });
+        }
+    };
+    mend_rows(canvas);
     for x in x0..=x1 {
-        fill_line(canvas, rgb, class, y1 + 1 - y0, max_gap_px as usize, |k| {
+        mend_line(canvas, mask, rgb, class, y1 + 1 - y0, in_columns, |k| {
             (x, y0 + k)
         });
     }
+    mend_rows(canvas);
     let mut joined = Moments::default();
     let mut n = 0usize;
-    let (x0, x1, y0, y1) = (
-        x0.saturating_sub(1),
-        (x1 + 1).min(rgb.width().saturating_sub(1)),
-        y0.saturating_sub(1),
-        (y1 + 1).min(rgb.height().saturating_sub(1)),
-    );
     for y in y0..=y1 {
         let mut start: Option<usize> = None;
         for x in x0..=x1 + 1 {

@@ -311,18 +311,20 @@ pub fn detect(
             if m.n < u64::from(min_area) || m.n > u64::from(max_area) {
                 continue;
             }
-            let joined = if ids.len() > 1 {
-                highlight::fill(
-                    &mut scratch.tmp,
-                    (runs, &ids, &m),
-                    rgb,
-                    class,
-                    af,
-                    &mut scratch.joined,
-                )
-            } else {
-                None
-            };
+            let joined =
+                if ids.len() > 1 || highlight::touches_highlight((runs, &ids, &m), rgb, class) {
+                    highlight::fill(
+                        &mut scratch.tmp,
+                        &scratch.mask,
+                        (runs, &ids, &m),
+                        rgb,
+                        class,
+                        af,
+                        &mut scratch.joined,
+                    )
+                } else {
+                    None
+                };
             let d = match joined {
                 Some((jm, n)) => tip::measure(
                     &jm,
