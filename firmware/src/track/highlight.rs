@@ -139,66 +139,114 @@ pub fn tinted(class: &ColorClass, key: usize, px: [u8; 3]) -> bool {
             .is_some_and(|&v| u16::from(v) >= u16::from(low) + u16::from(GROW_TINT))
 }
 
-/// Whether a component (`components` among `runs`, box of `m`) touches whitened pixels of its
-/// class beside its runs' ends: the sign of a highlight that may have cut into it, for which
-/// [`fill`] is worth its work. Two pixel reads per run.
+/// Whether `px` is a pixel a marker of mean key brightness `key_mean` may grow into: [`tinted`],
+/// and its key channel at least `key_mean` less [`HUE_SLACK`] (a highlight adds light; the
+/// outline's blend with the darker tissue behind it does not).
+pub fn growable(class: &ColorClass, key: usize, key_mean: u8, px: [u8; 3]) -> bool {
+    tinted(class, key, px)
+        && px
+            .get(key)
+            .is_some_and(|&v| u16::from(v) + u16::from(HUE_SLACK) >= u16::from(key_mean))
+}
+
+/// The mean of the key channel over the middle pixel of each run of a component
+/// (`components` among `runs`, box of `m`): the marker's own brightness, one read per run.
+pub fn key_mean(
+    (runs, components, m): (&[LabeledRun], &[u16], &Moments),
+    rgb: &Rgb8View<'_>,
+    key: usize,
+) -> u8 {
+    let lo = runs.partition_point(|r| r.y < m.y_min);
+    let hi = runs.partition_point(|r| r.y <= m.y_max);
+    let (mut sum, mut n) = (0u64, 0u64);
+    for r in runs.get(lo..hi).unwrap_or(&[]) {
+        let mid = (usize::from(r.x0) + usize::from(r.x1)) / 2;
+        if components.contains(&r.component)
+            && let Some(v) = rgb
+                .pixel(mid, usize::from(r.y))
+                .and_then(|px| px.get(key).copied())
+        {
+            sum += u64::from(v);
+            n += 1;
+        }
+    }
+    u8::try_from(sum / n.max(1)).unwrap_or(u8::MAX)
+}
+
+/// Whether a component (`components` among `runs`, box of `m`) has a pixel it may grow into
+/// ([`growable`]) beside one of its runs (left of its start, right of its end, or above or below
+/// its start, middle or end: a streak along the rows borders the runs from above or below): the
+/// sign of a highlight that cut into it, for which [`fill`] is worth its work. A matte marker's
+/// outline borders darker or untinted pixels and is left as it is. Nine pixel reads per run.
 pub fn touches_highlight(
     (runs, components, m): (&[LabeledRun], &[u16], &Moments),
     rgb: &Rgb8View<'_>,
     class: &ColorClass,
 ) -> bool {
     let key = key_channel(class);
+    let mean = key_mean((runs, components, m), rgb, key);
     let lo = runs.partition_point(|r| r.y < m.y_min);
     let hi = runs.partition_point(|r| r.y <= m.y_max);
-    let beside = |x: usize, y: usize| rgb.pixel(x, y).is_some_and(|px| whitened(class, key, px));
+    let beside = |x: usize, y: usize| {
+        rgb.pixel(x, y)
+            .is_some_and(|px| growable(class, key, mean, px))
+    };
     runs.get(lo..hi).is_some_and(|rs| {
         rs.iter().any(|r| {
             let (y, x0, x1) = (usize::from(r.y), usize::from(r.x0), usize::from(r.x1));
+            let across = |y: usize| [x0, (x0 + x1) / 2, x1].iter().any(|&x| beside(x, y));
             components.contains(&r.component)
-                && ((x0 > 0 && beside(x0 - 1, y)) || beside(x1 + 1, y))
+                && ((x0 > 0 && beside(x0 - 1, y))
+                    || beside(x1 + 1, y)
+                    || (y > 0 && across(y - 1))
+                    || across(y + 1))
         })
     })
 }
 
-/// Mends, in `canvas`, one line of `len` pixels (`at(k)` the pixel of step `k`): a stretch of
-/// unset pixels between set ones that is at most `max_gap` long and whitened throughout is
-/// filled (a streak across the marker); otherwise the set pixels on either side of a stretch
-/// grow into it over tinted pixels ([`tinted`]) for at most `max_grow` steps (a streak through
-/// the outline). Growth never takes a pixel of `mask` (the class's other components).
-#[allow(clippy::too_many_arguments)]
-fn mend_line(
-    canvas: &mut BitMask,
-    mask: &BitMask,
-    rgb: &Rgb8View<'_>,
-    class: &ColorClass,
-    len: usize,
-    (max_gap, max_grow, key_mean): (usize, usize, u8),
-    at: impl Fn(usize) -> (usize, usize),
-) {
-    let key = key_channel(class);
-    let whitened_at = |q: usize| {
-        let (x, y) = at(q);
-        rgb.pixel(x, y).is_some_and(|px| whitened(class, key, px))
-    };
-    // A highlight adds light: a pixel the marker grows into is tinted and its key channel is at
-    // least the marker's mean (within the slack), where the outline's blend with the darker
-    // tissue behind it is not.
-    let tinted_at = |q: usize| {
-        let (x, y) = at(q);
-        !mask.get(x, y)
-            && rgb.pixel(x, y).is_some_and(|px| {
-                tinted(class, key, px)
-                    && px.get(key).is_some_and(|&v| {
-                        u16::from(v) + u16::from(HUE_SLACK) >= u16::from(key_mean)
-                    })
-            })
-    };
-    // The stretch strictly between `prev` and `next` (either may be the line's end, None).
-    let mend = |canvas: &mut BitMask, prev: Option<usize>, next: Option<usize>| {
+/// What mending a marker needs to know: the class's mask (whose other components growth never
+/// takes), the image, the class, its key channel and the marker's mean brightness in it.
+struct Mender<'a> {
+    mask: &'a BitMask,
+    rgb: &'a Rgb8View<'a>,
+    class: &'a ColorClass,
+    key: usize,
+    key_mean: u8,
+}
+
+impl Mender<'_> {
+    /// Mends, in `canvas`, the stretch of unset pixels strictly between the set pixels `prev`
+    /// and `next` of a line of `len` pixels (`at(k)` the pixel of step `k`; either end may be
+    /// the line's, `None`): filled when bounded on both sides, at most `max_gap` long and
+    /// whitened throughout (a streak across the marker); otherwise the set pixels on either side
+    /// grow into it over [`growable`] pixels for at most `max_grow` steps (a streak through the
+    /// outline).
+    fn stretch(
+        &self,
+        canvas: &mut BitMask,
+        (max_gap, max_grow): (usize, usize),
+        (len, at): (usize, &dyn Fn(usize) -> (usize, usize)),
+        prev: Option<usize>,
+        next: Option<usize>,
+    ) {
         let (first, end) = (prev.map_or(0, |p| p + 1), next.unwrap_or(len));
         if first >= end {
             return;
         }
+        let whitened_at = |q: usize| {
+            let (x, y) = at(q);
+            self.rgb
+                .pixel(x, y)
+                .is_some_and(|px| whitened(self.class, self.key, px))
+        };
+        let growable_at = |q: usize| {
+            let (x, y) = at(q);
+            !self.mask.get(x, y)
+                && self
+                    .rgb
+                    .pixel(x, y)
+                    .is_some_and(|px| growable(self.class, self.key, self.key_mean, px))
+        };
         let bounded = prev.is_some() && next.is_some();
         if bounded && end - first <= max_gap && (first..end).all(whitened_at) {
             for q in first..end {
@@ -209,7 +257,7 @@ fn mend_line(
         }
         let mut grown_to = first;
         if prev.is_some() {
-            while grown_to < end && grown_to - first < max_grow && tinted_at(grown_to) {
+            while grown_to < end && grown_to - first < max_grow && growable_at(grown_to) {
                 let (x, y) = at(grown_to);
                 canvas.set(x, y, true);
                 grown_to += 1;
@@ -217,32 +265,41 @@ fn mend_line(
         }
         if next.is_some() {
             let mut q = end;
-            while q > grown_to && end - q < max_grow && tinted_at(q - 1) {
+            while q > grown_to && end - q < max_grow && growable_at(q - 1) {
                 q -= 1;
                 let (x, y) = at(q);
                 canvas.set(x, y, true);
             }
         }
-    };
-    let mut last_set: Option<usize> = None;
-    for k in 0..len {
-        let (x, y) = at(k);
-        if !canvas.get(x, y) {
-            continue;
-        }
-        if last_set.map_or(k > 0, |p| k > p + 1) {
-            mend(canvas, last_set, Some(k));
-        }
-        last_set = Some(k);
     }
-    if let Some(p) = last_set {
-        mend(canvas, Some(p), None);
+}
+
+/// Calls `f(s, e)` for each run `s..=e` of set pixels in row `y` of `canvas` from `x0` to `x1`,
+/// in order, as the row was before the first call (`f` may set pixels: the row's words are read
+/// first). Word by word, so the work follows the runs, not the row's length.
+fn for_each_run(
+    canvas: &mut BitMask,
+    y: usize,
+    (x0, x1): (usize, usize),
+    mut f: impl FnMut(&mut BitMask, usize, usize),
+) {
+    let mut words = [0u64; super::mask::MAX_WORDS_PER_ROW];
+    let Some(row) = canvas.row(y) else {
+        return;
+    };
+    let n = row.len().min(words.len());
+    words[..n].copy_from_slice(&row[..n]);
+    let mut x = x0;
+    while let Some(s) = next_with(&words[..n], x, x1, true) {
+        let e = next_with(&words[..n], s, x1, false).map_or(x1, |e| e - 1);
+        f(canvas, s, e);
+        x = e + 1;
     }
 }
 
 /// The marker made of `components` (their runs among `runs`, joint moments `m`) mended where a
 /// highlight cut into it: their pixels painted into `canvas`, then each row, each column and
-/// each row again of their box (grown by the longest growth) mended ([`mend_line`]): the
+/// each row again of their box (grown by the longest growth) mended ([`Mender::stretch`]): the
 /// whitened streaks across the marker filled where at most `MAX_GAP_FRACTION * sqrt(area)`
 /// long, and the outline grown over tinted pixels for at most `MAX_GROW_FRACTION *
 /// sqrt(area)`, so that a streak that leaves through a pointed end (seen nearly end-on) no
@@ -286,64 +343,128 @@ pub fn fill(
     let lo = runs.partition_point(|r| r.y < m.y_min);
     let hi = runs.partition_point(|r| r.y <= m.y_max);
     let key = key_channel(class);
-    // The marker's brightness in its key channel: the mean over the middle pixel of each run.
-    let (mut key_sum, mut key_n) = (0u64, 0u64);
     for r in runs.get(lo..hi)?.iter() {
         if components.contains(&r.component) {
-            for x in r.x0..=r.x1 {
-                canvas.set(usize::from(x), usize::from(r.y), true);
-            }
-            let mid = (usize::from(r.x0) + usize::from(r.x1)) / 2;
-            if let Some(v) = rgb
-                .pixel(mid, usize::from(r.y))
-                .and_then(|px| px.get(key).copied())
-            {
-                key_sum += u64::from(v);
-                key_n += 1;
-            }
+            set_span(
+                canvas,
+                usize::from(r.y),
+                usize::from(r.x0),
+                usize::from(r.x1),
+            );
         }
     }
-    let key_mean = u8::try_from(key_sum / key_n.max(1)).unwrap_or(u8::MAX);
-    let in_rows = ((max_gap_px / row_step) as usize, grow_x, key_mean);
-    let in_columns = (max_gap_px as usize, grow_y, key_mean);
+    let mender = Mender {
+        mask,
+        rgb,
+        class,
+        key,
+        key_mean: key_mean((runs, components, m), rgb, key),
+    };
+    let in_rows = ((max_gap_px / row_step) as usize, grow_x);
+    let in_columns = (max_gap_px as usize, grow_y);
+    let row_len = x1 + 1 - x0;
     let mend_rows = |canvas: &mut BitMask| {
         for y in y0..=y1 {
-            mend_line(canvas, mask, rgb, class, x1 + 1 - x0, in_rows, |k| {
-                (x0 + k, y)
+            let at = move |k: usize| (x0 + k, y);
+            let line = (row_len, &at as &dyn Fn(usize) -> (usize, usize));
+            let mut last: Option<usize> = None;
+            for_each_run(canvas, y, (x0, x1), |canvas, s, e| {
+                let k = s - x0;
+                if last.map_or(k > 0, |p| k > p + 1) {
+                    mender.stretch(canvas, in_rows, line, last, Some(k));
+                }
+                last = Some(e - x0);
             });
+            if last.is_some() {
+                mender.stretch(canvas, in_rows, line, last, None);
+            }
         }
     };
     mend_rows(canvas);
-    for x in x0..=x1 {
-        mend_line(canvas, mask, rgb, class, y1 + 1 - y0, in_columns, |k| {
-            (x, y0 + k)
+    // The columns all at once, row by row: each column's mending reads and writes that column
+    // alone, above the row reached, so this is each column mended in turn, with the work
+    // following the set pixels. The last set row of each column (box-relative; NONE: none yet).
+    const NONE: u16 = u16::MAX;
+    let mut column_last = [NONE; super::MAX_WIDTH];
+    let col_len = y1 + 1 - y0;
+    for y in y0..=y1 {
+        let k = y - y0;
+        for_each_run(canvas, y, (x0, x1), |canvas, s, e| {
+            let Some(lasts) = column_last.get_mut(s - x0..=e - x0) else {
+                return;
+            };
+            for (x, last) in (s..=e).zip(lasts) {
+                let prev = (*last != NONE).then_some(usize::from(*last));
+                if prev.map_or(k > 0, |p| k > p + 1) {
+                    let at = move |k: usize| (x, y0 + k);
+                    let line = (col_len, &at as &dyn Fn(usize) -> (usize, usize));
+                    mender.stretch(canvas, in_columns, line, prev, Some(k));
+                }
+                *last = k as u16;
+            }
         });
+    }
+    for (c, &last) in column_last.iter().enumerate().take(row_len) {
+        if last != NONE {
+            let x = x0 + c;
+            let at = move |k: usize| (x, y0 + k);
+            let line = (col_len, &at as &dyn Fn(usize) -> (usize, usize));
+            mender.stretch(canvas, in_columns, line, Some(usize::from(last)), None);
+        }
     }
     mend_rows(canvas);
     let mut joined = Moments::default();
     let mut n = 0usize;
     for y in y0..=y1 {
-        let mut start: Option<usize> = None;
-        for x in x0..=x1 + 1 {
-            let on = x <= x1 && canvas.get(x, y);
-            match (on, start) {
-                (true, None) => start = Some(x),
-                (false, Some(s)) => {
-                    let slot = out.get_mut(n)?;
-                    let (yy, sx, ex) = (y as u16, s as u16, (x - 1) as u16);
-                    *slot = LabeledRun {
-                        y: yy,
-                        x0: sx,
-                        x1: ex,
-                        component: 0,
-                    };
-                    n += 1;
-                    joined.merge(&Moments::of_run(yy, sx, ex));
-                    start = None;
-                }
-                _ => {}
-            }
+        let row = canvas.row(y)?;
+        let mut x = x0;
+        while let Some(s) = next_with(row, x, x1, true) {
+            let e = next_with(row, s, x1, false).map_or(x1, |e| e - 1);
+            let slot = out.get_mut(n)?;
+            let (yy, sx, ex) = (y as u16, s as u16, e as u16);
+            *slot = LabeledRun {
+                y: yy,
+                x0: sx,
+                x1: ex,
+                component: 0,
+            };
+            n += 1;
+            joined.merge(&Moments::of_run(yy, sx, ex));
+            x = e + 1;
         }
     }
     Some((joined, n))
+}
+
+/// Sets pixels `x0..=x1` of row `y`, a word at a time.
+fn set_span(canvas: &mut BitMask, y: usize, x0: usize, x1: usize) {
+    let Some(row) = canvas.row_mut(y) else {
+        return;
+    };
+    for w in x0 / 64..=x1 / 64 {
+        let lo = if w == x0 / 64 { x0 % 64 } else { 0 };
+        let hi = if w == x1 / 64 { x1 % 64 } else { 63 };
+        let bits = (u64::MAX >> (63 - hi)) & (u64::MAX << lo);
+        if let Some(word) = row.get_mut(w) {
+            *word |= bits;
+        }
+    }
+}
+
+/// The first pixel from `from` to `to` of the mask row `row` (its words) whose bit is `value`,
+/// a word at a time.
+fn next_with(row: &[u64], from: usize, to: usize, value: bool) -> Option<usize> {
+    let mut w = from / 64;
+    let mut skip = from % 64;
+    while w * 64 <= to {
+        let word = row.get(w).map_or(0, |&b| if value { b } else { !b });
+        let bits = word & (u64::MAX << skip);
+        if bits != 0 {
+            let x = w * 64 + bits.trailing_zeros() as usize;
+            return (x <= to).then_some(x);
+        }
+        w += 1;
+        skip = 0;
+    }
+    None
 }
