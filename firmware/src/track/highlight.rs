@@ -301,11 +301,12 @@ fn for_each_run(
 /// highlight cut into it: their pixels painted into `canvas`, then each row, each column and
 /// each row again of their box (grown by the longest growth) mended ([`Mender::stretch`]): the
 /// whitened streaks across the marker filled where at most `MAX_GAP_FRACTION * sqrt(area)`
-/// long, and the outline grown over tinted pixels for at most `MAX_GROW_FRACTION *
+/// long, and the outline grown over [`growable`] pixels for at most `MAX_GROW_FRACTION *
 /// sqrt(area)`, so that a streak that leaves through a pointed end (seen nearly end-on) no
 /// longer notches the tip. Growing over any whitened pixel, clipped white included, swallowed
 /// the tissue's highlights beside the apex (97.2 % against 98.8 % of the tips within 5 px on
-/// leave-view, seed 1); the tint keeps them out. `mask` is the class's mask, whose other
+/// leave-view, seed 1); the tint keeps them out, and the brightness floor keeps out the
+/// outline's blend with darker tissue. `mask` is the class's mask, whose other
 /// components are never taken. The result's runs go to `out` (component 0).
 /// Returns its moments and the number of runs; `None` when `out` is too small (the caller then
 /// measures the components as they are).
