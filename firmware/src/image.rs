@@ -191,6 +191,7 @@ macro_rules! view_common {
 
             /// The bytes of row `y` (exactly `width * bytes per pixel`), or `None` past the
             /// last row.
+            #[inline]
             pub fn row(&self, y: usize) -> Option<&'a [u8]> {
                 if y >= self.height {
                     return None;
@@ -240,12 +241,14 @@ view_common!(Rgb8View, 3);
 
 impl Rgb8View<'_> {
     /// The `[r, g, b]` pixel at `(x, y)`, or `None` outside the image.
+    #[inline]
     pub fn pixel(&self, x: usize, y: usize) -> Option<[u8; 3]> {
         if x >= self.width {
             return None;
         }
         let row = self.row(y)?;
-        Some([row[3 * x], row[3 * x + 1], row[3 * x + 2]])
+        let px = row.get(3 * x..3 * x + 3)?;
+        Some([px[0], px[1], px[2]])
     }
 
     /// Converts to grey into `out` with the documented luma formula [`rgb_to_gray`].

@@ -188,6 +188,66 @@ proptest! {
         }
     }
 
+    /// Masks as a camera gives them: a few blobs on wide rows of empty words, so the passes
+    /// that skip the words no row of the window holds are checked where they skip.
+    #[test]
+    fn closing_of_sparse_wide_masks_equals_unpacked_reference(
+        w in 1usize..1921, h in 1usize..24, seed in any::<u64>(),
+        blobs in 0usize..6, d in 0u8..5, e in 0u8..5,
+    ) {
+        let mut rng = Rng::new(seed);
+        let mut a = vec![0u8; w * h];
+        for _ in 0..blobs {
+            let (bw, bh) = (1 + (rng.f() * 140.0) as usize, 1 + (rng.f() * 10.0) as usize);
+            // Half the blobs start or end within a few pixels of a word's edge, where a pass
+            // reaches into the neighbouring word.
+            let near_edge = 64.0 * (rng.f() * (w / 64 + 1) as f64).floor() + rng.range(-9.0, 9.0);
+            let x0 = if rng.f() < 0.25 {
+                near_edge
+            } else if rng.f() < 0.33 {
+                near_edge - bw as f64
+            } else {
+                rng.f() * w as f64
+            };
+            let (x0, y0) = (x0.clamp(0.0, (w - 1) as f64) as usize, (rng.f() * h as f64) as usize);
+            for y in y0..(y0 + bh).min(h) {
+                for x in x0..(x0 + bw).min(w) {
+                    // Mostly set, with holes for the closing to fill.
+                    a[y * w + x] = u8::from(rng.f() < 0.8);
+                }
+            }
+        }
+        let mut m = Box::new(BitMask::new());
+        let mut tmp = Box::new(BitMask::new());
+        // The scratch mask as a previous frame leaves it: full.
+        m.reset(w, h);
+        for i in 0..w * h {
+            m.set(i % w, i / w, true);
+        }
+        morph::close(&mut m, &mut tmp, 1, 0);
+        m.reset(w, h);
+        for (i, &v) in a.iter().enumerate() {
+            m.set(i % w, i / w, v == 1);
+        }
+        let mut b = vec![0u8; w * h];
+        for _ in 0..d {
+            reference_pass(&a, &mut b, w, h, true);
+            std::mem::swap(&mut a, &mut b);
+        }
+        for _ in 0..e {
+            reference_pass(&a, &mut b, w, h, false);
+            std::mem::swap(&mut a, &mut b);
+        }
+        morph::close(&mut m, &mut tmp, d, e);
+        for y in 0..h {
+            for x in 0..w {
+                prop_assert_eq!(m.get(x, y), a[y * w + x] == 1, "({}, {})", x, y);
+            }
+            let row = m.row(y).unwrap();
+            prop_assert_eq!(row[row.len() - 1] & !m.last_word_mask(), 0);
+        }
+    }
+
     #[test]
     fn labelling_equals_flood_fill(
         w in 1usize..150, h in 1usize..40, seed in any::<u64>(),

@@ -141,6 +141,18 @@ pub fn binarize_with(
     out: &mut BitMask,
     allow_simd: bool,
 ) -> bool {
+    binarize_observed(rgb, c, out, allow_simd, |_, _| {})
+}
+
+/// [`binarize_with`] that hands each row of `rgb` to `observe(y, row)` right after binarizing
+/// it, while the row is in cache (the tracker's camera-motion profiles read the frame so).
+pub(crate) fn binarize_observed(
+    rgb: &Rgb8View<'_>,
+    c: &ColorClass,
+    out: &mut BitMask,
+    allow_simd: bool,
+    mut observe: impl FnMut(usize, &[u8]),
+) -> bool {
     let (w, h) = (rgb.width(), rgb.height());
     if !out.set_size(w, h) {
         out.reset(w, h);
@@ -171,6 +183,7 @@ pub fn binarize_with(
                 *d = word;
             }
         }
+        observe(y, src);
     }
     true
 }
@@ -209,6 +222,54 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Groups of 32 pixels that fail at each channel in turn (all of them, or all but one
+    /// pixel), as a view of tissue with a few marker pixels gives them: the SIMD path's early
+    /// stops must give the scalar path's bits.
+    #[test]
+    fn groups_that_fail_a_channel_give_the_same_bits_on_both_paths() {
+        let c = ColorClass::GREEN_MARKER;
+        let (w, h) = (64 * 6 + 17, 12);
+        let mut buf = [0u8; (64 * 6 + 17) * 12 * 3];
+        let mut rng = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            (rng >> 24) as u8
+        };
+        let marker = [40u8, 190, 60];
+        for y in 0..h {
+            for x in 0..w {
+                let group = (x / 32 * 3 + y * 2) % 5;
+                let mut px = [next(), next(), next()];
+                match group {
+                    0 => px[0] = 111 + px[0] % 145,             // red fails
+                    1 => px = [px[0] % 111, px[1] % 80, px[2]], // green fails
+                    2 => px = [px[0] % 111, 80 + px[1] % 176, 161 + px[2] % 95], // blue fails
+                    3 => px = marker,
+                    _ => {}
+                }
+                // One marker pixel in some failing groups.
+                if group < 3 && x % 32 == (y * 7) % 32 && (x / 32 + y) % 2 == 0 {
+                    px = marker;
+                }
+                buf[(y * w + x) * 3..(y * w + x) * 3 + 3].copy_from_slice(&px);
+            }
+        }
+        let img = Rgb8View::packed(&buf, w, h).unwrap();
+        let (mut simd, mut scalar) = (BitMask::new(), BitMask::new());
+        assert!(binarize(&img, &c, &mut simd));
+        assert!(binarize_with(&img, &c, &mut scalar, false));
+        assert_eq!(simd.words(), scalar.words());
+        for y in 0..h {
+            for x in 0..w {
+                let [r, g, b] = img.pixel(x, y).unwrap();
+                assert_eq!(simd.get(x, y), pixel_in_class(&c, r, g, b), "({x},{y})");
+            }
+        }
+        assert!(simd.count_ones() > 0);
     }
 
     #[test]

@@ -165,7 +165,20 @@ impl TrackScratch {
         dilations: u8,
         erosions: u8,
     ) -> Result<&BitMask, TrackError> {
-        if !binarize(rgb, class, &mut self.mask) {
+        self.closed_mask_observed(rgb, class, dilations, erosions, |_, _| {})
+    }
+
+    /// [`closed_mask`](Self::closed_mask) that hands each row of `rgb` to `observe(y, row)` as
+    /// the binarization reads it.
+    fn closed_mask_observed(
+        &mut self,
+        rgb: &Rgb8View<'_>,
+        class: &ColorClass,
+        dilations: u8,
+        erosions: u8,
+        observe: impl FnMut(usize, &[u8]),
+    ) -> Result<&BitMask, TrackError> {
+        if !binarize::binarize_observed(rgb, class, &mut self.mask, true, observe) {
             return Err(TrackError::FrameTooLarge {
                 width: rgb.width(),
                 height: rgb.height(),
@@ -242,6 +255,19 @@ pub fn detect(
     scratch: &mut TrackScratch,
     out: &mut TrackOutput,
 ) -> Result<(), TrackError> {
+    detect_observed(cfg, rgb, aspect, scratch, out, |_, _| {})
+}
+
+/// [`detect`] that hands each row of `rgb` to `observe(y, row)` once, while the first class's
+/// binarization has it in cache.
+pub(crate) fn detect_observed(
+    cfg: &TrackConfig,
+    rgb: &Rgb8View<'_>,
+    aspect: PixelAspect,
+    scratch: &mut TrackScratch,
+    out: &mut TrackOutput,
+    mut observe: impl FnMut(usize, &[u8]),
+) -> Result<(), TrackError> {
     if rgb.width() > MAX_WIDTH || rgb.height() > MAX_HEIGHT {
         return Err(TrackError::FrameTooLarge {
             width: rgb.width(),
@@ -250,7 +276,11 @@ pub fn detect(
     }
     let (min_area, max_area) = cfg.area_bounds(rgb.width() * rgb.height());
     for (ci, class) in cfg.active_classes().iter().enumerate() {
-        scratch.closed_mask(rgb, class, cfg.dilations, cfg.erosions)?;
+        if ci == 0 {
+            scratch.closed_mask_observed(rgb, class, cfg.dilations, cfg.erosions, &mut observe)?;
+        } else {
+            scratch.closed_mask(rgb, class, cfg.dilations, cfg.erosions)?;
+        }
         scratch.labeler.label(&scratch.mask);
         let lc = scratch.labeler.conditions;
         out.conditions.labels_exhausted |= lc.labels_exhausted;

@@ -161,14 +161,25 @@ unsafe fn words_avx2(k: &Kernel, px: &[u8], out: &mut [u64]) {
                         )
                     };
                 }
-                let (r, g, bl) = (pick!(0), pick!(1), pick!(2));
+                // A marker colour is a small part of a surgical view, so most groups of 32
+                // pixels have no pixel in the red range, or none in all three: stop there (the
+                // bits are 0 then, as the full test gives). Two tests a group at worst.
+                let r = pick!(0);
+                let rgb = in_range!(r, rlo, rspan);
+                if _mm256_testz_si256(rgb, rgb) != 0 {
+                    continue;
+                }
+                let (g, bl) = (pick!(1), pick!(2));
+                let rgb = _mm256_and_si256(
+                    _mm256_and_si256(rgb, in_range!(g, glo, gspan)),
+                    in_range!(bl, blo, bspan),
+                );
+                if _mm256_testz_si256(rgb, rgb) != 0 {
+                    continue;
+                }
                 let mx = _mm256_max_epu8(_mm256_max_epu8(r, g), bl);
                 let mn = _mm256_min_epu8(_mm256_min_epu8(r, g), bl);
                 let d = _mm256_sub_epi8(mx, mn);
-                let rgb = _mm256_and_si256(
-                    _mm256_and_si256(in_range!(r, rlo, rspan), in_range!(g, glo, gspan)),
-                    in_range!(bl, blo, bspan),
-                );
                 let (mx_l, mx_h) = (
                     _mm256_unpacklo_epi8(mx, zero),
                     _mm256_unpackhi_epi8(mx, zero),

@@ -5,6 +5,7 @@ use super::egomotion::ShiftEstimator;
 use super::tip::Detection;
 use super::{
     MAX_DETECTIONS, MAX_INSTRUMENTS, PixelAspect, TrackError, TrackOutput, TrackScratch, detect,
+    detect_observed,
 };
 use crate::image::Rgb8View;
 
@@ -147,13 +148,25 @@ impl Tracker {
         scratch: &mut TrackScratch,
     ) -> Result<TrackOutput, TrackError> {
         let mut out = TrackOutput::default();
-        detect(&self.cfg, rgb, aspect, scratch, &mut out)?;
         let a = f32::from(aspect.get());
-        // Only the last-moved rule needs the camera's own motion.
-        if self.cfg.interest == InterestRule::LastMoved
-            && let Some((dx, dy)) = self.shift.update(rgb)
-        {
-            self.pending_shift = [dx * a, dy];
+        // Only the last-moved rule needs the camera's own motion; its profiles take the rows
+        // as the binarization reads them.
+        if self.cfg.interest == InterestRule::LastMoved {
+            let shift = &mut self.shift;
+            shift.begin(rgb.width(), rgb.height());
+            let detected = detect_observed(&self.cfg, rgb, aspect, scratch, &mut out, |y, row| {
+                shift.observe_row(y, row)
+            });
+            if detected.is_err() {
+                // A frame not tracked is not a previous frame to match the next one against.
+                self.shift.reset();
+            }
+            detected?;
+            if let Some((dx, dy)) = self.shift.finish(rgb) {
+                self.pending_shift = [dx * a, dy];
+            }
+        } else {
+            detect(&self.cfg, rgb, aspect, scratch, &mut out)?;
         }
         self.centre = [
             (rgb.width() as f32 - 1.0) * 0.5 * a,
