@@ -3,6 +3,7 @@
 //! tests drive the same code.
 
 pub mod console;
+pub mod depth_video;
 pub mod export_views;
 pub mod fit_potential;
 pub mod image_io;

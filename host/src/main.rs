@@ -37,7 +37,8 @@ enum Command {
     Track(track::TrackArgs),
     /// Run the stereo engine on a rectified pair, score it against ground truth, time it.
     EvalStereo(stereo::EvalArgs),
-    /// Side-by-side frame in, side-by-side frame out: left RGB | grey disparity.
+    /// Side-by-side frame or video in, side-by-side out: left RGB | grey disparity (the
+    /// research's depth unit; --json for its frame rate).
     Depth(stereo::DepthArgs),
     /// Fit attractor wells to recorded desired views (CSV t,x,y,d) and write the potential file.
     FitPotential(fit_potential::Args),
@@ -86,13 +87,7 @@ fn main() -> ExitCode {
                 ExitCode::from(2)
             }
         },
-        Command::Depth(a) => match stereo::depth(&a) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("depth: {e}");
-                ExitCode::from(2)
-            }
-        },
+        Command::Depth(a) => exit_with(stereo::depth(&a)),
         Command::FitPotential(args) => fit_potential::run(&args),
         Command::Console(args) => exit_with(console::run(args)),
         Command::Stream(args) => exit_with(stream::run(args)),

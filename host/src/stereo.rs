@@ -7,9 +7,10 @@ use std::time::Instant;
 
 use autoscope_firmware::image::{Gray8Mut, Gray8View, Rgb8View, rgb_to_gray};
 use autoscope_firmware::stereo::{
-    Backend, BandPolicy, DISP_STEP, INVALID_DISPARITY, StereoConfig, compute_disparity,
-    downsample2, scratch_len,
+    Backend, BandPolicy, DISP_STEP, StereoConfig, compute_disparity, downsample2, scratch_len,
 };
+use autoscope_host::video::Encoding;
+use autoscope_host::{Failure, depth_video};
 use clap::{Args, ValueEnum};
 use serde::Deserialize;
 
@@ -79,16 +80,32 @@ pub struct EvalArgs {
     after_help = "Example:\n  autoscope depth --sbs frame_sbs.png --out depth_sbs.png --max-disp 64\n\n\
                         Exit codes: 0 written; 2 bad arguments, image or configuration."
 )]
+#[command(group(clap::ArgGroup::new("input").required(true).args(["sbs", "video"])))]
 pub struct DepthArgs {
-    /// Side-by-side frame, left | right (PNG or JPEG).
+    /// Side-by-side frame, left | right (PNG or JPEG); the output is a PNG.
     #[arg(long)]
-    pub sbs: PathBuf,
-    /// Output PNG: left RGB | grey disparity (255 = max_disp, black = invalid).
+    pub sbs: Option<PathBuf>,
+    /// Side-by-side video, left eye | right eye (any container ffmpeg reads, e.g. FHD with two
+    /// 960 x 1080 eyes); the output is a video.
+    #[arg(long, conflicts_with = "sbs")]
+    pub video: Option<PathBuf>,
+    /// Output: left RGB | grey disparity (grey = round(255 d / max_disp), black = invalid);
+    /// a PNG for --sbs, a video (H.264, or FFV1 with --lossless) for --video.
     #[arg(long)]
     pub out: PathBuf,
-    /// Disparity range (rounded up to a multiple of 16).
+    /// Disparity range, eye pixels (rounded up to a multiple of 16).
     #[arg(long, default_value_t = 64)]
     pub max_disp: u16,
+    /// Frames computed at once (--video), one per thread; the maps do not depend on it.
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    /// Write the output video losslessly (FFV1 in Matroska) instead of H.264 (--video).
+    #[arg(long)]
+    pub lossless: bool,
+    /// Print `{"frames","fps","ms_median","ms_max","width","height","max_disp","threads"}`
+    /// (--video; width and height are one eye's, the map's).
+    #[arg(long)]
+    pub json: bool,
     /// JSON file overriding fields of the engine configuration.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -517,56 +534,55 @@ pub fn eval(a: &EvalArgs) -> Result<serde_json::Value, String> {
 }
 
 /// `autoscope depth`.
-pub fn depth(a: &DepthArgs) -> Result<(), String> {
-    let img = read_rgb(&a.sbs)?;
-    let view = Rgb8View::packed(&img.data, img.width, img.height).map_err(|e| e.to_string())?;
-    let (lv, rv) = view
-        .split_side_by_side()
-        .map_err(|e| format!("{}: {e}", a.sbs.display()))?;
+pub fn depth(a: &DepthArgs) -> Result<(), Failure> {
     if a.max_disp == 0 {
-        return Err("--max-disp must be at least 1".into());
+        return Err(Failure::BadInput("--max-disp must be at least 1".into()));
     }
-    let cfg = load_config(a.config.as_deref(), a.max_disp)?;
-    let (w, h) = (lv.width(), lv.height());
-    let mut lg = vec![0u8; w * h];
-    let mut rg = vec![0u8; w * h];
-    let mut lrgb = Vec::with_capacity(w * h * 3);
-    for y in 0..h {
-        let (Some(lr), Some(rr)) = (lv.row(y), rv.row(y)) else {
-            return Err("bad frame geometry".into());
+    let cfg = load_config(a.config.as_deref(), a.max_disp).map_err(Failure::BadInput)?;
+    if let Some(video) = &a.video {
+        let encoding = if a.lossless {
+            Encoding::Lossless
+        } else {
+            Encoding::H264 { crf: 18 }
         };
-        lrgb.extend_from_slice(lr);
-        for x in 0..w {
-            lg[y * w + x] = rgb_to_gray(lr[3 * x], lr[3 * x + 1], lr[3 * x + 2]);
-            rg[y * w + x] = rgb_to_gray(rr[3 * x], rr[3 * x + 1], rr[3 * x + 2]);
+        let s = depth_video::run(video, &a.out, &cfg, a.threads, encoding)?;
+        if a.json {
+            println!("{}", depth_video::summary_json(&s));
+        } else {
+            println!(
+                "{} frames of {} x {} with {} disparities: {:.2} fps, {:.1} ms per map \
+                 (median, max {:.1}) on {} thread(s); wrote {}",
+                s.frames,
+                s.width,
+                s.height,
+                s.max_disp,
+                s.fps,
+                s.ms_median,
+                s.ms_max,
+                s.threads,
+                a.out.display()
+            );
         }
+        return Ok(());
     }
-    let mut scratch = Vec::new();
-    let disp = run_engine(&lg, &rg, w, h, &cfg, &mut scratch)?;
-    let scale = 255.0 / (f64::from(cfg.max_disp) * 16.0);
-    let mut frame = Vec::with_capacity(w * h * 6);
-    for y in 0..h {
-        frame.extend_from_slice(&lrgb[y * w * 3..(y + 1) * w * 3]);
-        for &d in &disp[y * w..(y + 1) * w] {
-            let g = if d == INVALID_DISPARITY || d < 0 {
-                0
-            } else {
-                (f64::from(d) * scale).round().min(255.0) as u8
-            };
-            frame.extend_from_slice(&[g, g, g]);
-        }
-    }
-    let file = fs::File::create(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
+    let Some(sbs) = &a.sbs else {
+        return Err(Failure::BadInput("give --sbs FILE or --video FILE".into()));
+    };
+    let bad = |e: String| Failure::BadInput(format!("{}: {e}", sbs.display()));
+    let img = read_rgb(sbs).map_err(Failure::BadInput)?;
+    let view =
+        Rgb8View::packed(&img.data, img.width, img.height).map_err(|e| bad(e.to_string()))?;
+    let frame = depth_video::depth_frame(&view, &cfg, &mut Vec::new()).map_err(bad)?;
+    let (w, h) = (img.width / 2, img.height);
+    let out = |e: png::EncodingError| Failure::Device(format!("{}: {e}", a.out.display()));
+    let file = fs::File::create(&a.out)
+        .map_err(|e| Failure::Device(format!("{}: {e}", a.out.display())))?;
     let mut enc = png::Encoder::new(BufWriter::new(file), (2 * w) as u32, h as u32);
     enc.set_color(png::ColorType::Rgb);
     enc.set_depth(png::BitDepth::Eight);
-    let mut wr = enc
-        .write_header()
-        .map_err(|e| format!("{}: {e}", a.out.display()))?;
-    wr.write_image_data(&frame)
-        .map_err(|e| format!("{}: {e}", a.out.display()))?;
-    wr.finish()
-        .map_err(|e| format!("{}: {e}", a.out.display()))?;
+    let mut wr = enc.write_header().map_err(out)?;
+    wr.write_image_data(&frame).map_err(out)?;
+    wr.finish().map_err(out)?;
     Ok(())
 }
 
