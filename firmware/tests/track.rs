@@ -143,12 +143,17 @@ fn random_image(w: usize, h: usize, p_marker: f64, seed: u64) -> Vec<u8> {
 /// Plain unpacked closing: per-pixel rule, then single 3x3 passes.
 fn reference_closed(rgb: &Rgb8View<'_>, c: &ColorClass, d: u8, e: u8) -> Vec<u8> {
     let (w, h) = (rgb.width(), rgb.height());
-    let mut a: Vec<u8> = (0..w * h)
+    let a: Vec<u8> = (0..w * h)
         .map(|i| {
             let [r, g, b] = rgb.pixel(i % w, i / w).unwrap();
             u8::from(pixel_in_class(c, r, g, b))
         })
         .collect();
+    reference_close(a, w, h, d, e)
+}
+
+/// `d` then `e` single 3x3 passes of the plain reference over a one-byte-per-pixel mask.
+fn reference_close(mut a: Vec<u8>, w: usize, h: usize, d: u8, e: u8) -> Vec<u8> {
     let mut b = vec![0u8; w * h];
     for _ in 0..d {
         reference_pass(&a, &mut b, w, h, true);
@@ -229,15 +234,7 @@ proptest! {
         for (i, &v) in a.iter().enumerate() {
             m.set(i % w, i / w, v == 1);
         }
-        let mut b = vec![0u8; w * h];
-        for _ in 0..d {
-            reference_pass(&a, &mut b, w, h, true);
-            std::mem::swap(&mut a, &mut b);
-        }
-        for _ in 0..e {
-            reference_pass(&a, &mut b, w, h, false);
-            std::mem::swap(&mut a, &mut b);
-        }
+        let a = reference_close(a, w, h, d, e);
         morph::close(&mut m, &mut tmp, d, e);
         for y in 0..h {
             for x in 0..w {

@@ -2,22 +2,14 @@
 //! video (left RGB | grey disparity on the documented scale), the same maps whatever the thread
 //! count, and clear errors for videos that are not side-by-side stereo.
 
+mod common;
+
 use std::path::Path;
-use std::process::Command;
 
 use autoscope_host::video::{Encoding, VideoReader, VideoWriter};
 
 fn depth(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_autoscope"))
-        .arg("depth")
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
+    common::autoscope("depth", args)
 }
 
 const EYE_W: usize = 160;

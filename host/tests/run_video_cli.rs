@@ -2,21 +2,12 @@
 //! clear errors for a video that does not fit the configuration, a broken video, a missing
 //! configuration. (Tips against ground truth: hil-tests/tests/run_video.rs.)
 
-use std::process::Command;
+mod common;
 
 use autoscope_host::video::{Encoding, VideoWriter};
 
 fn run_video(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_autoscope"))
-        .arg("run-video")
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
+    common::autoscope("run-video", args)
 }
 
 #[test]

@@ -2,10 +2,11 @@
 //! frame arrives intact (checksums match the source pixels); with injected chunk drops and
 //! corruption, exactly the sabotaged frames are dropped and no corrupted frame is handed out.
 
+mod common;
+
 use std::io::Read;
 use std::net::TcpListener;
 use std::path::Path;
-use std::process::Command;
 use std::thread::JoinHandle;
 
 use autoscope_host::SplitMix64;
@@ -63,16 +64,7 @@ fn receiver() -> (String, JoinHandle<Received>) {
 }
 
 fn stream(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_autoscope"))
-        .arg("stream")
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
+    common::autoscope("stream", args)
 }
 
 fn write_pairs(dir: &Path, n: u64) -> Vec<Vec<u8>> {
