@@ -543,7 +543,7 @@ pub fn depth(a: &DepthArgs) -> Result<(), Failure> {
         let encoding = if a.lossless {
             Encoding::Lossless
         } else {
-            Encoding::H264 { crf: 18 }
+            Encoding::H264Fast { crf: 18 }
         };
         let s = depth_video::run(video, &a.out, &cfg, a.threads, encoding)?;
         if a.json {

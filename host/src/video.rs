@@ -193,6 +193,12 @@ pub enum Encoding {
         /// Constant rate factor, 0..=51 (0 lossless).
         crf: u8,
     },
+    /// H.264 at a constant quality with x264's `veryfast` preset: several times cheaper to
+    /// encode than the default preset, for output written at video rate beside other work.
+    H264Fast {
+        /// Constant rate factor, 0..=51 (0 lossless).
+        crf: u8,
+    },
     /// Lossless RGB (FFV1 in Matroska), for frames that must come back bit for bit.
     Lossless,
 }
@@ -229,6 +235,12 @@ impl VideoWriter {
         match encoding {
             Encoding::H264 { crf } => {
                 cmd.codec_video("libx264")
+                    .crf(u32::from(crf))
+                    .pix_fmt("yuv420p");
+            }
+            Encoding::H264Fast { crf } => {
+                cmd.codec_video("libx264")
+                    .args(["-preset", "veryfast"])
                     .crf(u32::from(crf))
                     .pix_fmt("yuv420p");
             }
