@@ -579,6 +579,22 @@ impl<'m, R: RngCore> Controller<'m, R> {
         self.supervisor.acks_unmatched()
     }
 
+    /// How many frames the dense half-resolution map spans now: the frames since its stalest
+    /// band was computed, this frame counting as 1 (1 when the whole map is of this frame;
+    /// `dense_bands` when the bands take turns, one a frame). `None` until every band has
+    /// been computed once.
+    pub fn dense_map_age_frames(&self) -> Option<u32> {
+        let bands = usize::from(self.config.dense_bands.clamp(1, 16));
+        let stamps = self.band_frame.get(..bands)?;
+        if stamps.contains(&0) {
+            return None;
+        }
+        stamps
+            .iter()
+            .map(|&b| self.frames.wrapping_sub(b).saturating_add(1))
+            .max()
+    }
+
     /// Events that did not fit a cycle's event list (the supervisor's and the cycle's).
     pub fn events_dropped(&self) -> u32 {
         self.events_dropped

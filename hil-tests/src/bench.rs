@@ -40,6 +40,11 @@ pub struct CycleBench {
     /// Cycles whose frame shows the tip (inside the image, its marker visible near it, as in
     /// a run's `tip_visible_frames`): what `tip_valid_cycles` is to be read against.
     pub tip_visible_cycles: u32,
+    /// Frames per complete dense map: the most frames the controller's dense half-resolution
+    /// map spanned after a cycle, once every band had been computed
+    /// ([`Controller::dense_map_age_frames`](autoscope_firmware::cycle::Controller::dense_map_age_frames));
+    /// 1 means a whole map every frame. 0 when no cycle completed the map.
+    pub dense_refresh_frames: u32,
 }
 
 /// The benchmark's scenario: follow, with the 960 x 1080 per-eye side-by-side camera.
@@ -112,6 +117,7 @@ pub fn run(
     let mut dec = FrameDecoder::<CONTROL_LINK_ENCODED_LEN>::new();
     let mut tip_valid_cycles = 0u32;
     let mut tip_visible_cycles = 0u32;
+    let mut dense_refresh_frames = 0u32;
     for i in 0..frames {
         tip_visible_cycles += u32::from(visible.get(i as usize % n_rendered) == Some(&true));
         let frame = &mut rendered[i as usize % n_rendered];
@@ -125,6 +131,9 @@ pub fn run(
         ctl.poll(now, &[], &[], console, &mut robot_tx);
         ctl.cycle(now, Some(&*frame), &mut robot_tx, &mut console_tx);
         times.push(t0.elapsed().as_secs_f64() * 1e3);
+        if let Some(age) = ctl.node().controller.dense_map_age_frames() {
+            dense_refresh_frames = dense_refresh_frames.max(age);
+        }
         dec.for_each_frame(&console_tx, |r| {
             if let Ok(frame) = r
                 && let Ok(Message::Controller(ControllerMessage::Telemetry(t))) =
@@ -145,5 +154,6 @@ pub fn run(
         eye_height: height,
         tip_valid_cycles,
         tip_visible_cycles,
+        dense_refresh_frames,
     })
 }

@@ -24,4 +24,12 @@ fn every_cycle_whose_frame_shows_the_tip_reports_one() {
         b.tip_valid_cycles, b.tip_visible_cycles,
         "cycles with a valid tip against cycles whose frame shows it: {b:?}"
     );
+    // One band a frame (the tip's band when it needs the map there, else the stalest): a
+    // whole map spans at least as many frames as it has bands, more when the tip's band is
+    // computed out of turn.
+    let bands = u32::from(autoscope_hil::controller::firmware_config(&cfg).dense_bands);
+    assert!(
+        b.dense_refresh_frames >= bands && b.dense_refresh_frames < 3 * bands,
+        "{bands} bands: {b:?}"
+    );
 }
