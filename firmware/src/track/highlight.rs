@@ -289,12 +289,21 @@ fn for_each_run(
     };
     let n = row.len().min(words.len());
     words[..n].copy_from_slice(&row[..n]);
-    let mut x = x0;
-    while let Some(s) = next_with(&words[..n], x, x1, true) {
-        let e = next_with(&words[..n], s, x1, false).map_or(x1, |e| e - 1);
+    for (s, e) in runs_in(&words[..n], x0, x1) {
         f(canvas, s, e);
-        x = e + 1;
     }
+}
+
+/// The runs `s..=e` of set pixels of the mask row `row` (its words) from `x0` to `x1`, in
+/// order, a word at a time.
+fn runs_in(row: &[u64], x0: usize, x1: usize) -> impl Iterator<Item = (usize, usize)> + '_ {
+    let mut x = x0;
+    core::iter::from_fn(move || {
+        let s = next_with(row, x, x1, true)?;
+        let e = next_with(row, s, x1, false).map_or(x1, |e| e - 1);
+        x = e + 1;
+        Some((s, e))
+    })
 }
 
 /// The marker made of `components` (their runs among `runs`, joint moments `m`) mended where a
@@ -417,10 +426,7 @@ pub fn fill(
     let mut joined = Moments::default();
     let mut n = 0usize;
     for y in y0..=y1 {
-        let row = canvas.row(y)?;
-        let mut x = x0;
-        while let Some(s) = next_with(row, x, x1, true) {
-            let e = next_with(row, s, x1, false).map_or(x1, |e| e - 1);
+        for (s, e) in runs_in(canvas.row(y)?, x0, x1) {
             let slot = out.get_mut(n)?;
             let (yy, sx, ex) = (y as u16, s as u16, e as u16);
             *slot = LabeledRun {
@@ -431,7 +437,6 @@ pub fn fill(
             };
             n += 1;
             joined.merge(&Moments::of_run(yy, sx, ex));
-            x = e + 1;
         }
     }
     Some((joined, n))
