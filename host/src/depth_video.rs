@@ -60,16 +60,33 @@ pub fn summary_json(s: &DepthVideoSummary) -> serde_json::Value {
     })
 }
 
+/// A worker's buffers, kept from frame to frame: the eyes in grey, the engine's scratch and
+/// its disparities (resized as a frame needs).
+#[derive(Default)]
+pub struct DepthBuffers {
+    left: Vec<u8>,
+    right: Vec<u8>,
+    scratch: Vec<u8>,
+    disparity: Vec<i16>,
+}
+
 /// The depth unit's output frame for one side-by-side frame: `2 w x h` RGB, the left eye's
-/// pixels then the grey disparity (module docs), row by row. `scratch` is resized as needed.
+/// pixels then the grey disparity (module docs), row by row.
 pub fn depth_frame(
     sbs: &Rgb8View<'_>,
     cfg: &StereoConfig,
-    scratch: &mut Vec<u8>,
+    buffers: &mut DepthBuffers,
 ) -> Result<Vec<u8>, String> {
     let (lv, rv) = sbs.split_side_by_side().map_err(|e| e.to_string())?;
     let (w, h) = (lv.width(), lv.height());
-    let (mut lg, mut rg) = (vec![0u8; w * h], vec![0u8; w * h]);
+    let DepthBuffers {
+        left: lg,
+        right: rg,
+        scratch,
+        disparity: disp,
+    } = buffers;
+    lg.resize(w * h, 0);
+    rg.resize(w * h, 0);
     for y in 0..h {
         let (Some(lr), Some(rr)) = (lv.row(y), rv.row(y)) else {
             return Err("bad frame geometry".into());
@@ -85,11 +102,11 @@ pub fn depth_frame(
             *gr = rgb_to_gray(pr[0], pr[1], pr[2]);
         }
     }
-    let lgv = Gray8View::packed(&lg, w, h).map_err(|e| e.to_string())?;
-    let rgv = Gray8View::packed(&rg, w, h).map_err(|e| e.to_string())?;
+    let lgv = Gray8View::packed(lg, w, h).map_err(|e| e.to_string())?;
+    let rgv = Gray8View::packed(rg, w, h).map_err(|e| e.to_string())?;
     scratch.resize(scratch_len(w, h, cfg.max_disp), 0);
-    let mut disp = vec![0i16; w * h];
-    compute_disparity(&lgv, &rgv, cfg, &mut disp, scratch).map_err(|e| e.to_string())?;
+    disp.resize(w * h, 0);
+    compute_disparity(&lgv, &rgv, cfg, disp, scratch).map_err(|e| e.to_string())?;
     let scale = 255.0 / (f64::from(cfg.max_disp) * 16.0);
     let mut frame = Vec::with_capacity(w * h * 6);
     for y in 0..h {
@@ -147,12 +164,16 @@ pub fn run(
         )));
     }
     let eye = w / 2;
-    // The engine's own checks (size, range) on the first frame, before any thread starts.
-    let probe = Rgb8View::packed(&first.rgb, w, h)
+    // The engine's checks that need no pixels, before any output is written: its
+    // configuration and the eye's size.
+    cfg.validate()
         .map_err(|e| Failure::BadInput(format!("{}: {e}", input.display())))?;
-    let first_out = depth_frame(&probe, cfg, &mut Vec::new())
-        .map_err(|e| Failure::BadInput(format!("{}: {e}", input.display())))?;
-    drop(first_out);
+    if scratch_len(eye, h, cfg.max_disp) == usize::MAX {
+        return Err(Failure::BadInput(format!(
+            "{}: {eye} x {h} eyes exceed the stereo engine's capacity",
+            input.display()
+        )));
+    }
     let mut writer = VideoWriter::create(output, w, h, fps_in, encoding)?;
 
     let (job_tx, job_rx) = mpsc::sync_channel::<Job>(2 * threads);
@@ -165,7 +186,7 @@ pub fn run(
         for _ in 0..threads {
             let (rx, tx) = (Arc::clone(&job_rx), done_tx.clone());
             s.spawn(move || {
-                let mut scratch = Vec::new();
+                let mut buffers = DepthBuffers::default();
                 loop {
                     // The lock is held only to take the next job.
                     let job = match rx.lock() {
@@ -176,7 +197,7 @@ pub fn run(
                     let t0 = Instant::now();
                     let out = Rgb8View::packed(&job.rgb, job.width, job.height)
                         .map_err(|e| e.to_string())
-                        .and_then(|v| depth_frame(&v, cfg, &mut scratch))
+                        .and_then(|v| depth_frame(&v, cfg, &mut buffers))
                         .map(|f| (f, t0.elapsed().as_secs_f64() * 1e3));
                     if tx.send((job.index, out)).is_err() {
                         return;

@@ -572,7 +572,7 @@ pub fn depth(a: &DepthArgs) -> Result<(), Failure> {
     let img = read_rgb(sbs).map_err(Failure::BadInput)?;
     let view =
         Rgb8View::packed(&img.data, img.width, img.height).map_err(|e| bad(e.to_string()))?;
-    let frame = depth_video::depth_frame(&view, &cfg, &mut Vec::new()).map_err(bad)?;
+    let frame = depth_video::depth_frame(&view, &cfg, &mut Default::default()).map_err(bad)?;
     let (w, h) = (img.width / 2, img.height);
     let out = |e: png::EncodingError| Failure::Device(format!("{}: {e}", a.out.display()));
     let file = fs::File::create(&a.out)
