@@ -23,7 +23,9 @@ use crate::activity::{
     ActivityConfig, ActivityEstimator, ActivityFlags, ActivityReport, PostureSample,
     TipObservation, ViewGeometry,
 };
-use crate::attractor::{Bounds, Explorer, ExplorerConfig, MAX_WELLS, Potential, Well};
+use crate::attractor::{
+    Bounds, Explorer, ExplorerConfig, Habituation, HabituationConfig, MAX_WELLS, Potential, Well,
+};
 use crate::control::{CommandSelector, ControlConfig, Decision, RangeError, ViewError};
 use crate::image::{Gray8Mut, Gray8View, ImageError, Rgb8View};
 use crate::safety::{
@@ -88,6 +90,8 @@ pub struct ControllerConfig {
     pub explorer: ExplorerConfig,
     /// The attractor wells (at most [`MAX_WELLS`]).
     pub wells: heapless::Vec<Well, MAX_WELLS>,
+    /// The wells' habituation (`None`: the research's explorer, without memory).
+    pub habituation: Option<HabituationConfig>,
     /// Activity estimation.
     pub activity: ActivityConfig,
     /// Command selection.
@@ -155,6 +159,7 @@ impl ControllerConfig {
             dense_bands: (height / 2).div_ceil(68).clamp(1, 16) as u8,
             explorer,
             wells,
+            habituation: None,
             activity: ActivityConfig {
                 depth_band: [working_disp - band, working_disp + band],
                 depth_falloff: band,
@@ -400,6 +405,9 @@ pub struct Controller<'m, R: RngCore> {
     tracker: Tracker,
     potential: Potential<MAX_WELLS>,
     explorer: Explorer,
+    habituation: Habituation<MAX_WELLS>,
+    /// When the explorer last advanced (the habituation's frame interval).
+    last_view_us: Option<u64>,
     activity: ActivityEstimator,
     selector: CommandSelector,
     supervisor: Supervisor,
@@ -507,6 +515,10 @@ impl<'m, R: RngCore> Controller<'m, R> {
             ViewMode::Attractor | ViewMode::Teach => c.centre_target(),
         };
         let explorer = Explorer::new(c.explorer, start).map_err(ConfigError::Attractor)?;
+        let habituation = match c.habituation {
+            Some(h) => Habituation::new(h).map_err(ConfigError::Attractor)?,
+            None => Habituation::off(),
+        };
         let activity = ActivityEstimator::new(c.activity).map_err(ConfigError::Activity)?;
         Ok(Self {
             tip_searches: core::cell::Cell::new(0),
@@ -518,6 +530,8 @@ impl<'m, R: RngCore> Controller<'m, R> {
             tracker,
             potential,
             explorer,
+            habituation,
+            last_view_us: None,
             activity,
             cycle: 0,
             frames: 0,
@@ -1319,8 +1333,19 @@ impl<'m, R: RngCore> Controller<'m, R> {
         let desired = match self.config.mode {
             ViewMode::Fixed(t) => t,
             ViewMode::Attractor if new_frame => {
-                self.explorer
-                    .step(&self.potential, activity.activity, &mut self.rng)
+                // The frame interval in seconds (0 on the first frame).
+                let dt_s = self
+                    .last_view_us
+                    .map_or(0.0, |t| now_us.saturating_sub(t) as f32 * 1e-6);
+                self.last_view_us = Some(now_us);
+                self.habituation
+                    .observe(&self.potential, tip_xyz, activity.activity, dt_s);
+                self.explorer.step_scaled(
+                    &self.potential,
+                    &self.habituation.scales(),
+                    activity.activity,
+                    &mut self.rng,
+                )
             }
             ViewMode::Attractor => self.explorer.state(),
             ViewMode::Teach => {

@@ -170,6 +170,17 @@ enum Cmd {
         /// (0..=1; 0: the recorded spread only).
         #[arg(long, default_value_t = Derivation::default().basin)]
         basin: f64,
+        /// Habituation: time constant of a shown, poor well's fatigue, s (0: none, the
+        /// research's explorer without memory; else 0.05..=3600).
+        #[arg(long, default_value_t = Derivation::default().fatigue_s, value_name = "S")]
+        fatigue: f64,
+        /// Habituation: time constant of a well's recovery, s (0.05..=3600).
+        #[arg(long, default_value_t = Derivation::default().recover_s, value_name = "S")]
+        recover: f64,
+        /// Depth scale of the wells least expected next after a good view, by the recorded
+        /// order of the wells (0..=1; 1: no expectation).
+        #[arg(long, default_value_t = Derivation::default().unexpected_depth, value_name = "U")]
+        unexpected_depth: f64,
     },
     /// Score controllers on the same seeds: the surgeon's hidden discomfort, preferred views,
     /// adaptation after phase changes, safety; paired differences attractor minus the others.
@@ -564,11 +575,17 @@ fn main() -> ExitCode {
             barrier,
             stiffness,
             basin,
+            fatigue,
+            recover,
+            unexpected_depth,
         } => {
             let d = Derivation {
                 barrier,
                 stiffness,
                 basin,
+                fatigue_s: fatigue,
+                recover_s: recover,
+                unexpected_depth,
                 ..Derivation::default()
             };
             learn(

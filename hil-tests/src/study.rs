@@ -192,7 +192,24 @@ pub fn learn(
         samples.len(),
         wells.len()
     );
-    text.push_str(&toml_config::write_potential_file(&wells, Some(&explorer)));
+    // The sessions' views in order (time restarts with each session) give the wells' order.
+    let mut sessions: Vec<Vec<([f64; 3], f64)>> = Vec::new();
+    let mut last_t = f64::INFINITY;
+    for v in &views {
+        if v[0] < last_t || sessions.is_empty() {
+            sessions.push(Vec::new());
+        }
+        last_t = v[0];
+        if let Some(s) = sessions.last_mut() {
+            s.push(([v[1], v[2], v[3]], v[4]));
+        }
+    }
+    let next = potential_model::transitions(&sessions, &wells, GOOD_VIEW_ACTIVITY);
+    text.push_str(&toml_config::write_potential_file(
+        &wells,
+        Some(&explorer),
+        derivation.habituation(GOOD_VIEW_ACTIVITY, next).as_ref(),
+    ));
     let summary = LearnSummary {
         profile: profile.name.clone(),
         seeds: seeds.to_vec(),

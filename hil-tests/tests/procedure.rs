@@ -92,16 +92,50 @@ fn the_learned_potential_adapts_where_teach_by_showing_cannot() {
 }
 
 #[test]
+fn the_learned_memory_knows_the_phases_order_it_was_never_told() {
+    use autoscope_firmware::attractor::{MAX_WELLS, toml_config::parse_potential_file};
+    use autoscope_hil::profile::Profile;
+    let file = parse_potential_file::<MAX_WELLS>(LEARNED).expect("the learned file");
+    let memory = file.habituation.expect("a [habituation] table");
+    let profile = Profile::builtin("surgeon-a").expect("built in");
+    // Each phase's well: the one nearest its preferred view (the procedure's 320 x 240 eye).
+    let well_of = |phase: usize| {
+        let v = profile.phases[phase].view;
+        let (x, y) = (v[0] * 320.0, v[1] * 240.0);
+        (0..file.wells.len())
+            .min_by(|&i, &j| {
+                let d = |k: usize| {
+                    let c = file.wells[k].center;
+                    (f64::from(c[0]) - x).hypot(f64::from(c[1]) - y)
+                };
+                d(i).total_cmp(&d(j))
+            })
+            .expect("wells")
+    };
+    let n = profile.phases.len();
+    assert_eq!(file.wells.len(), n);
+    for phase in 0..n {
+        let (from, to) = (well_of(phase), well_of((phase + 1) % n));
+        let row = &memory.next[from][..n];
+        let best = (0..n)
+            .max_by(|&i, &j| row[i].total_cmp(&row[j]))
+            .expect("a row");
+        assert_eq!(best, to, "phase {phase}: well {from} -> {to}, next {row:?}");
+        assert!(row[to] > 0.8, "{row:?}");
+    }
+}
+
+#[test]
 fn a_potential_the_view_cannot_hold_is_refused() {
     let mut cfg = ScenarioConfig::new(ScenarioKind::Procedure, 1);
-    cfg.potential = Some(LEARNED.replace("center = [113.676056", "center = [913.676056"));
+    cfg.potential = Some(LEARNED.replace("center = [113.67112", "center = [913.67112"));
     let e = cfg.check().unwrap_err().to_string();
     assert!(
         e.contains("well[0].center") && e.contains("inside the view"),
         "{e}"
     );
     // The first well 100 times deeper: too stiff for the explicit Euler step.
-    let at = LEARNED.find("depth = ").expect("a depth");
+    let at = LEARNED.find("\ndepth = ").expect("a depth") + 1;
     let end = at + LEARNED[at..].find('\n').expect("a line");
     let depth: f64 = LEARNED[at + 8..end].trim().parse().expect("a number");
     let deep = format!(

@@ -119,7 +119,7 @@ fn an_attractor_run_carries_its_potential_and_replays_without_the_file() {
         if r.kind() == Some(RecordKind::Config) {
             let text = String::from_utf8(payload).expect("utf-8");
             assert!(text.contains("potential_toml"), "the potential is inline");
-            let moved = text.replacen("113.676056", "150.0", 1);
+            let moved = text.replacen("113.67112", "150.0", 1);
             assert_ne!(moved, text);
             payload = moved.into_bytes();
         }

@@ -61,6 +61,17 @@ pub struct Args {
     /// The heaviest well's stiffness per sub-step at activity 1 (0.001..=0.5).
     #[arg(long, default_value_t = crate::potential_model::Derivation::default().stiffness)]
     pub stiffness: f64,
+    /// Habituation: time constant of a shown, poor well's fatigue, s (0: none, the research's
+    /// explorer without memory; else 0.05..=3600).
+    #[arg(long, default_value_t = crate::potential_model::DEFAULT_FATIGUE_S, value_name = "S")]
+    pub fatigue: f64,
+    /// Habituation: time constant of a well's recovery, s (0.05..=3600).
+    #[arg(long, default_value_t = crate::potential_model::DEFAULT_RECOVER_S, value_name = "S")]
+    pub recover: f64,
+    /// Depth scale of the wells least expected next after a good view, by the recorded order
+    /// of the wells (0..=1; 1: no expectation).
+    #[arg(long, default_value_t = crate::potential_model::DEFAULT_UNEXPECTED_DEPTH, value_name = "U")]
+    pub unexpected_depth: f64,
     /// Seed of the k-means++ start (the fit is deterministic for a seed).
     #[arg(long, default_value_t = 0, value_name = "N")]
     pub seed: u64,
@@ -684,6 +695,8 @@ pub fn execute(args: &Args) -> Result<Summary, FitError> {
         )));
     }
     let mut samples = Vec::new();
+    // Each file's good and poor views in order, for the order of the wells.
+    let mut sessions: Vec<Vec<([f64; 3], f64)>> = Vec::new();
     for path in &args.inputs {
         let text = std::fs::read_to_string(path).map_err(|error| FitError::Read {
             path: path.clone(),
@@ -693,6 +706,12 @@ pub fn execute(args: &Args) -> Result<Summary, FitError> {
             path: path.clone(),
             error,
         })?;
+        sessions.push(
+            views
+                .iter()
+                .filter_map(|(v, a)| a.map(|a| (*v, a)))
+                .collect(),
+        );
         samples.extend(
             views
                 .into_iter()
@@ -722,6 +741,9 @@ pub fn execute(args: &Args) -> Result<Summary, FitError> {
         barrier: args.barrier,
         stiffness: args.stiffness,
         basin: args.basin,
+        fatigue_s: args.fatigue,
+        recover_s: args.recover,
+        unexpected_depth: args.unexpected_depth,
         ..Default::default()
     };
     derivation
@@ -737,7 +759,17 @@ pub fn execute(args: &Args) -> Result<Summary, FitError> {
         wells.len(),
         args.seed
     );
-    text.push_str(&toml_config::write_potential_file(&wells, Some(&explorer)));
+    let next = crate::potential_model::transitions(&sessions, &wells, args.min_activity);
+    let habituation = derivation.habituation(args.min_activity, next);
+    if let Some(h) = &habituation {
+        h.validate()
+            .map_err(|e| FitError::BadArgs(format!("--fatigue/--recover: {e}")))?;
+    }
+    text.push_str(&toml_config::write_potential_file(
+        &wells,
+        Some(&explorer),
+        habituation.as_ref(),
+    ));
     std::fs::write(&args.out, text).map_err(|e| FitError::Write {
         path: args.out.clone(),
         error: e.to_string(),
@@ -907,6 +939,9 @@ mod tests {
             barrier: 16.0,
             stiffness: 0.2,
             basin: 0.0,
+            fatigue: 1.5,
+            recover: 8.0,
+            unexpected_depth: 0.3,
             seed: 4,
             out: dir.join("potential.toml"),
             plot: Some(dir.join("plot.png")),
@@ -921,6 +956,24 @@ mod tests {
             assert_eq!((w.center, w.depth, w.width), (j.center, j.depth, j.width));
         }
         assert!(back.explorer.is_some(), "the derived noise is written");
+        // The samples have no activity column: the memory is written without an order.
+        let memory = back.habituation.expect("the wells' memory is written");
+        assert_eq!(memory.fatigue_s, 1.5);
+        assert!(memory.next.iter().all(|r| r.iter().all(|&p| p == 0.0)));
+        let plain = execute(&Args {
+            fatigue: 0.0,
+            ..args.clone()
+        })
+        .unwrap();
+        assert_eq!(plain.wells.len(), 3);
+        let text0 = std::fs::read_to_string(&args.out).unwrap();
+        assert!(!text0.contains("[habituation]"), "--fatigue 0: no memory");
+        let e = execute(&Args {
+            recover: 0.0,
+            ..args.clone()
+        })
+        .unwrap_err();
+        assert!(e.to_string().contains("recover"), "{e}");
         toml_config::load_potential::<MAX_WELLS>(&text).unwrap();
         // `auto` picks the three components the samples were drawn from.
         let auto = execute(&Args {

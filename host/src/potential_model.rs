@@ -31,6 +31,7 @@
 //!   (a wandering depth drives the holder in and out, toward the tissue);
 //! * the explorer keeps the view [`VIEW_MARGIN`] of the image away from its edges.
 
+use autoscope_firmware::attractor::HabituationConfig;
 use autoscope_firmware::attractor::toml_config::ExplorerParams;
 use autoscope_firmware::attractor::{MAX_WELLS, MAX_WIDTH, MIN_DEPTH, MIN_WIDTH, Well};
 use serde::Serialize;
@@ -60,7 +61,18 @@ pub struct Derivation {
     /// wide, so that the basins meet and leave no flat plain between them on which a view
     /// that left a well at low activity wanders back into it (0: the recorded spread only).
     pub basin: f64,
+    /// Time constant of a shown, poor well's fatigue, seconds (0: no habituation, the
+    /// research's explorer; otherwise 0.05..=3600).
+    pub fatigue_s: f64,
+    /// Time constant of a well's recovery from fatigue, seconds (0.05..=3600).
+    pub recover_s: f64,
+    /// Depth scale of the wells least expected next after a good view (0..=1; 1: no
+    /// expectation).
+    pub unexpected_depth: f64,
 }
+
+/// Largest fatigue a derived potential allows: a well keeps a tenth of its depth.
+pub const DERIVED_MAX_FATIGUE: f32 = 0.9;
 
 impl Default for Derivation {
     /// Barrier 16, stiffness 0.2, 64 sub-steps a frame, components of at least 2 %: at
@@ -73,7 +85,106 @@ impl Default for Derivation {
             steps_per_frame: 64,
             min_weight: 0.02,
             basin: 0.25,
+            fatigue_s: DEFAULT_FATIGUE_S,
+            recover_s: DEFAULT_RECOVER_S,
+            unexpected_depth: DEFAULT_UNEXPECTED_DEPTH,
         }
+    }
+}
+
+/// Default [`Derivation::fatigue_s`].
+pub const DEFAULT_FATIGUE_S: f64 = 1.5;
+/// Default [`Derivation::recover_s`].
+pub const DEFAULT_RECOVER_S: f64 = 8.0;
+/// Default [`Derivation::unexpected_depth`].
+pub const DEFAULT_UNEXPECTED_DEPTH: f64 = 0.3;
+/// A run of good views in one well counts as a visit (for the order of the wells) when it
+/// holds at least this many views: a second of frames at 30 frames a second.
+pub const MIN_VISIT_VIEWS: usize = 30;
+
+/// `next[i][j]`: how often the good views of `sessions` (each a time-ordered sequence of
+/// `((x, y, d), activity)`) went from a visit of well `i` to a visit of well `j`. A visit is a
+/// run of at least [`MIN_VISIT_VIEWS`] good views (activity >= `good`) whose tip lies in well
+/// `i` (membership >= 0.5, the firmware's rule); other views in between do not break it.
+/// Rows are smoothed by half a count per other well and sum to 1; a row of a well never left
+/// is all zeros (no expectation).
+pub fn transitions(
+    sessions: &[Vec<([f64; 3], f64)>],
+    wells: &[Well],
+    good: f64,
+) -> [[f32; MAX_WELLS]; MAX_WELLS] {
+    use autoscope_firmware::attractor::{Potential, habituation::SHOWN_MEMBERSHIP};
+    let mut next = [[0.0f32; MAX_WELLS]; MAX_WELLS];
+    let Ok(potential) = Potential::<MAX_WELLS>::new(wells) else {
+        return next;
+    };
+    let k = wells.len().min(MAX_WELLS);
+    let mut counts = [[0.0f64; MAX_WELLS]; MAX_WELLS];
+    for session in sessions {
+        // (well, views) runs, then the visits among them.
+        let mut runs: Vec<(usize, usize)> = Vec::new();
+        for (v, a) in session {
+            if *a < good {
+                continue;
+            }
+            let x = v.map(|c| c as f32);
+            let Some((w, m)) = potential.strongest_well(x) else {
+                continue;
+            };
+            if m < SHOWN_MEMBERSHIP {
+                continue;
+            }
+            match runs.last_mut() {
+                Some((last, n)) if *last == w => *n += 1,
+                _ => runs.push((w, 1)),
+            }
+        }
+        let mut visits: Vec<usize> = Vec::new();
+        for (w, n) in runs {
+            if n >= MIN_VISIT_VIEWS && visits.last() != Some(&w) {
+                visits.push(w);
+            }
+        }
+        for pair in visits.windows(2) {
+            if let [i, j] = *pair
+                && let Some(c) = counts.get_mut(i).and_then(|r| r.get_mut(j))
+            {
+                *c += 1.0;
+            }
+        }
+    }
+    for (i, (row, out)) in counts.iter().zip(next.iter_mut()).enumerate().take(k) {
+        let total: f64 = row.iter().take(k).sum();
+        if total <= 0.0 || k < 2 {
+            continue;
+        }
+        let denom = total + 0.5 * (k - 1) as f64;
+        for (j, (c, o)) in row.iter().zip(out.iter_mut()).enumerate().take(k) {
+            if j != i {
+                *o = ((c + 0.5) / denom) as f32;
+            }
+        }
+    }
+    next
+}
+
+impl Derivation {
+    /// The habituation this derivation writes: `None` when `fatigue_s` is 0; a view at
+    /// `good_activity` or above (the activity the fitted views were selected by) builds no
+    /// fatigue.
+    pub fn habituation(
+        &self,
+        good_activity: f64,
+        next: [[f32; MAX_WELLS]; MAX_WELLS],
+    ) -> Option<HabituationConfig> {
+        (self.fatigue_s > 0.0).then(|| HabituationConfig {
+            unexpected_depth: self.unexpected_depth as f32,
+            next,
+            fatigue_s: self.fatigue_s as f32,
+            recover_s: self.recover_s as f32,
+            good_activity: (good_activity as f32).max(f32::MIN_POSITIVE),
+            max_fatigue: DERIVED_MAX_FATIGUE,
+        })
     }
 }
 
@@ -96,7 +207,12 @@ impl Derivation {
             1024.0,
         )?;
         check("min_weight", self.min_weight, 0.0, 0.5)?;
-        check("basin", self.basin, 0.0, 1.0)
+        check("basin", self.basin, 0.0, 1.0)?;
+        if self.fatigue_s != 0.0 {
+            check("fatigue", self.fatigue_s, 0.05, 3600.0)?;
+        }
+        check("recover", self.recover_s, 0.05, 3600.0)?;
+        check("unexpected-depth", self.unexpected_depth, 0.0, 1.0)
     }
 }
 
@@ -428,5 +544,50 @@ mod tests {
             ..m
         };
         assert!(derive(&none, &Derivation::default()).is_err());
+    }
+
+    #[test]
+    fn the_wells_order_is_counted_from_visits_of_good_views() {
+        let well = |x: f32| Well {
+            center: [x, 100.0, 20.0],
+            depth: 100.0,
+            width: [20.0, 20.0, 10.0],
+        };
+        let wells = [well(50.0), well(150.0), well(250.0)];
+        let at = |w: usize, n: usize, a: f64| vec![([50.0 + 100.0 * w as f64, 100.0, 20.0], a); n];
+        // Session one: 0 -> 1 -> 2 -> 0, with poor views and a pass-through of well 2 that is
+        // too short to be a visit (between 0 and 1) and poor views inside the visit of 1.
+        let mut one = Vec::new();
+        one.extend(at(0, 40, 0.8));
+        one.extend(at(2, 10, 0.8));
+        one.extend(at(1, 20, 0.8));
+        one.extend(at(1, 15, 0.2));
+        one.extend(at(1, 20, 0.8));
+        one.extend(at(2, 60, 0.3));
+        one.extend(at(2, 35, 0.9));
+        one.extend(at(0, 31, 0.7));
+        // Session two, 1 -> 2: its start is not linked to session one's end.
+        let mut two = at(1, 30, 0.8);
+        two.extend(at(2, 30, 0.8));
+        let next = transitions(&[one, two], &wells, 0.6);
+        // Counts: 0->1 once, 1->2 twice, 2->0 once; each row smoothed by 1/2 per other well.
+        let close = |a: f32, b: f64| (f64::from(a) - b).abs() < 1e-6;
+        assert!(
+            close(next[0][1], 1.5 / 2.0) && close(next[0][2], 0.5 / 2.0),
+            "{next:?}"
+        );
+        assert!(
+            close(next[1][2], 2.5 / 3.0) && close(next[1][0], 0.5 / 3.0),
+            "{next:?}"
+        );
+        assert!(
+            close(next[2][0], 1.5 / 2.0) && close(next[2][1], 0.5 / 2.0),
+            "{next:?}"
+        );
+        assert!((0..3).all(|i| next[i][i] == 0.0));
+        assert!(next.iter().skip(3).all(|r| r.iter().all(|&p| p == 0.0)));
+        // No activity above the threshold: nothing learned, no expectation.
+        let none = transitions(&[at(0, 100, 0.5)], &wells, 0.6);
+        assert!(none.iter().all(|r| r.iter().all(|&p| p == 0.0)));
     }
 }

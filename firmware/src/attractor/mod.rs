@@ -28,8 +28,11 @@ use core::fmt;
 use nalgebra::Vector3;
 use rand_core::RngCore;
 
+pub mod habituation;
 #[cfg(feature = "std")]
 pub mod toml_config;
+
+pub use habituation::{Habituation, HabituationConfig};
 
 /// Suggested well capacity for configurations (`Potential<MAX_WELLS>`); `fit-potential`
 /// accepts at most this many wells.
@@ -140,10 +143,18 @@ impl fmt::Display for AttractorError {
                 value,
                 min,
                 max,
-            } => write!(
-                f,
-                "explorer config: {field} = {value} is outside the allowed range [{min}, {max}]"
-            ),
+            } => {
+                // The habituation's fields carry their table's name.
+                let table = if field.starts_with("habituation.") {
+                    ""
+                } else {
+                    "explorer config: "
+                };
+                write!(
+                    f,
+                    "{table}{field} = {value} is outside the allowed range [{min}, {max}]"
+                )
+            }
             Self::TooStiff {
                 well,
                 axis,
@@ -327,15 +338,45 @@ impl<const K: usize> Potential<K> {
         [g.x, g.y, g.z]
     }
 
-    /// The gradient on nalgebra vectors; runs over all `K` slots (constant work).
-    fn gradient_v(&self, x: &Vector3<f32>) -> Vector3<f32> {
+    /// `exp(-q_i / 2)` of each well slot at `x`, in `[0, 1]` (1 at the centre; 0 for unused
+    /// slots): how much `x` lies in each well.
+    pub fn membership(&self, x: [f32; 3]) -> [f32; K] {
+        let mut m = [0.0; K];
+        for (out, s) in m.iter_mut().zip(&self.slots) {
+            if s.depth > 0.0 {
+                *out = s.eval(x).0;
+            }
+        }
+        m
+    }
+
+    /// The well `x` lies in most (largest [`membership`](Self::membership)) and that
+    /// membership, if any is positive.
+    pub fn strongest_well(&self, x: [f32; 3]) -> Option<(usize, f32)> {
+        let mut best: Option<(usize, f32)> = None;
+        for (i, v) in self.membership(x).into_iter().enumerate() {
+            if v > 0.0 && best.is_none_or(|(_, b)| v > b) {
+                best = Some((i, v));
+            }
+        }
+        best
+    }
+
+    /// The gradient on nalgebra vectors with each slot's depth multiplied by `scale`; runs
+    /// over all `K` slots (constant work). A scale of exactly 1 gives the unscaled gradient bit
+    /// for bit.
+    fn gradient_scaled(&self, x: &Vector3<f32>, scale: &[f32; K]) -> Vector3<f32> {
         let mut g = Vector3::zeros();
-        for s in &self.slots {
+        for (s, &k) in self.slots.iter().zip(scale) {
             let (e, dz) = s.eval([x.x, x.y, x.z]);
             // d/dx_k of -a exp(-q/2) = a exp(-q/2) (x_k - mu_k) / s_k^2.
-            g += dz * (s.depth * e);
+            g += dz * ((s.depth * k) * e);
         }
         g
+    }
+
+    fn gradient_v(&self, x: &Vector3<f32>) -> Vector3<f32> {
+        self.gradient_scaled(x, &[1.0; K])
     }
 }
 
@@ -591,6 +632,20 @@ impl Explorer {
         activity: f32,
         rng: &mut R,
     ) -> [f32; 3] {
+        self.step_scaled(potential, &[1.0; K], activity, rng)
+    }
+
+    /// [`step`](Self::step) with each well's depth multiplied by `depth_scale` (from
+    /// [`Habituation::scales`]; each in `[0, 1]`, a non-finite or out-of-range scale is
+    /// clamped, NaN counts as 1).
+    pub fn step_scaled<const K: usize, R: RngCore + ?Sized>(
+        &mut self,
+        potential: &Potential<K>,
+        depth_scale: &[f32; K],
+        activity: f32,
+        rng: &mut R,
+    ) -> [f32; 3] {
+        let scale = depth_scale.map(|k| if k.is_nan() { 1.0 } else { k.clamp(0.0, 1.0) });
         let mut flags = 0u8;
         let a = if activity.is_nan() {
             flags |= StepFlags::ACTIVITY_SANITISED;
@@ -604,7 +659,7 @@ impl Explorer {
         let gain = a * self.config.dt;
         let max_step = self.config.max_step;
         for _ in 0..self.config.steps_per_frame {
-            let mut drift = potential.gradient_v(&self.x) * (-gain);
+            let mut drift = potential.gradient_scaled(&self.x, &scale) * (-gain);
             if !all_finite(&drift) {
                 flags |= StepFlags::FORCE_NONFINITE;
                 drift = Vector3::zeros();

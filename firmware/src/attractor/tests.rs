@@ -440,3 +440,301 @@ proptest::proptest! {
         }
     }
 }
+
+const HABIT: HabituationConfig = HabituationConfig {
+    fatigue_s: 1.5,
+    recover_s: 8.0,
+    good_activity: 0.6,
+    max_fatigue: 0.9,
+    unexpected_depth: 1.0,
+    next: [[0.0; MAX_WELLS]; MAX_WELLS],
+};
+
+#[test]
+fn habituation_configs_out_of_range_are_refused_naming_the_field() {
+    assert!(Habituation::<4>::new(HABIT).is_ok());
+    for (bad, field) in [
+        (
+            HabituationConfig {
+                fatigue_s: 0.0,
+                ..HABIT
+            },
+            "habituation.fatigue_s",
+        ),
+        (
+            HabituationConfig {
+                recover_s: f32::NAN,
+                ..HABIT
+            },
+            "habituation.recover_s",
+        ),
+        (
+            HabituationConfig {
+                good_activity: 0.0,
+                ..HABIT
+            },
+            "habituation.good_activity",
+        ),
+        (
+            HabituationConfig {
+                max_fatigue: 1.0,
+                ..HABIT
+            },
+            "habituation.max_fatigue",
+        ),
+    ] {
+        match Habituation::<4>::new(bad) {
+            Err(AttractorError::ConfigOutOfRange { field: f, .. }) => assert_eq!(f, field),
+            other => panic!("{field}: {other:?}"),
+        }
+    }
+}
+
+#[test]
+fn a_shown_poor_well_tires_a_good_or_unseen_one_does_not_and_fatigue_recovers() {
+    let p = Potential::<4>::new(&[W1, W2]).unwrap();
+    let mut h = Habituation::<4>::new(HABIT).unwrap();
+    // A good view at W1's centre for 3 s: no fatigue anywhere.
+    for _ in 0..90 {
+        h.observe(&p, Some(W1.center), 0.8, 1.0 / 30.0);
+    }
+    assert_eq!(h.fatigue(), &[0.0; 4]);
+    // A poor view (activity 0.15) at W1's centre: W1 tires as the closed form says, W2 (far
+    // away: membership ~0) does not, nor do the unused slots.
+    for _ in 0..30 {
+        h.observe(&p, Some(W1.center), 0.15, 1.0 / 30.0);
+    }
+    let grow = (1.0 - 0.15 / 0.6) / 1.5;
+    let rate = grow + 1.0 / 8.0;
+    let expected = grow / rate * (1.0 - libm::expf(-rate));
+    let f = *h.fatigue();
+    assert!((f[0] - expected).abs() < 1e-3, "{f:?} vs {expected}");
+    assert!(f[1] < 1e-6 && f[2] == 0.0 && f[3] == 0.0, "{f:?}");
+    assert!((h.scales()[0] - (1.0 - f[0])).abs() < 1e-7);
+    // Long poor exposure settles where growth and recovery balance, g / (g + r)...
+    for _ in 0..3000 {
+        h.observe(&p, Some(W1.center), 0.0, 1.0 / 30.0);
+    }
+    let balance = (1.0 / 1.5) / (1.0 / 1.5 + 1.0 / 8.0);
+    let held = h.fatigue()[0];
+    assert!((held - balance).abs() < 1e-4, "{held} vs {balance}");
+    // ... and a faster fatigue is capped at max_fatigue.
+    let mut fast = Habituation::<4>::new(HabituationConfig {
+        fatigue_s: 0.1,
+        ..HABIT
+    })
+    .unwrap();
+    for _ in 0..300 {
+        fast.observe(&p, Some(W1.center), 0.0, 1.0 / 30.0);
+    }
+    assert_eq!(fast.fatigue()[0], 0.9);
+    // No tip: it only recovers, with recover_s.
+    for _ in 0..240 {
+        h.observe(&p, None, 0.0, 1.0 / 30.0);
+    }
+    let after = h.fatigue()[0];
+    assert!((after - held * libm::expf(-1.0)).abs() < 1e-3, "{after}");
+    // Garbage in: NaN time and activity, a non-finite view, a huge gap: bounded, finite.
+    h.observe(&p, Some([f32::NAN, 0.0, 0.0]), f32::NAN, f32::NAN);
+    h.observe(&p, Some(W1.center), -3.0, 1.0e9);
+    assert!(h.fatigue().iter().all(|v| (0.0..=0.9).contains(v)));
+    h.reset();
+    assert_eq!(h.fatigue(), &[0.0; 4]);
+}
+
+#[test]
+fn without_habituation_the_scaled_step_is_the_plain_step_bit_for_bit() {
+    let p = Potential::<4>::new(&[W1, W2]).unwrap();
+    let cfg = ExplorerConfig {
+        sigma: [3.0, 3.0, 0.5],
+        dt: 1.0,
+        steps_per_frame: 64,
+        max_step: 20.0,
+        ..ExplorerConfig::DEFAULT_EYE
+    };
+    let mut off = Habituation::<4>::off();
+    let mut good = Habituation::<4>::new(HABIT).unwrap();
+    let mut plain = Explorer::new(cfg, W1.center).unwrap();
+    let mut scaled = plain.clone();
+    let mut scaled_good = plain.clone();
+    let (mut r1, mut r2, mut r3) = (rng(5), rng(5), rng(5));
+    for i in 0..300 {
+        let a = 0.6 + 0.4 * (i % 7) as f32 / 7.0;
+        let x = plain.state();
+        off.observe(&p, Some(x), 0.0, 1.0 / 30.0);
+        // A good view never tires: the habituated explorer is the plain one too.
+        good.observe(&p, Some(x), a, 1.0 / 30.0);
+        let s1 = plain.step(&p, a, &mut r1);
+        let s2 = scaled.step_scaled(&p, &off.scales(), a, &mut r2);
+        let s3 = scaled_good.step_scaled(&p, &good.scales(), a, &mut r3);
+        assert_eq!(s1.map(f32::to_bits), s2.map(f32::to_bits), "frame {i}");
+        assert_eq!(s1.map(f32::to_bits), s3.map(f32::to_bits), "frame {i}");
+    }
+}
+
+/// Frames until the view, started in well A of two learned-like wells and shown by the camera
+/// wherever it is (the holder follows at once) at a poor activity, first lies within one
+/// width of B; at most `limit`.
+fn frames_to_other_well(habituate: bool, seed: u64, limit: u32) -> u32 {
+    let a = Well {
+        center: [100.0, 120.0, 20.0],
+        depth: 125.0,
+        width: [25.0, 25.0, 16.0],
+    };
+    let b = Well {
+        center: [220.0, 120.0, 20.0],
+        ..a
+    };
+    let p = Potential::<2>::new(&[a, b]).unwrap();
+    let cfg = ExplorerConfig {
+        dt: 1.0,
+        steps_per_frame: 64,
+        sigma: [3.95, 3.95, 0.1],
+        max_step: 25.0,
+        bounds: Bounds {
+            width: 320.0,
+            height: 240.0,
+            max_disp: 40.0,
+        },
+        margin: 0.1,
+    };
+    let mut e = Explorer::new(cfg, a.center).unwrap();
+    let mut h = if habituate {
+        Habituation::<2>::new(HabituationConfig {
+            fatigue_s: 0.5,
+            ..HABIT
+        })
+        .unwrap()
+    } else {
+        Habituation::<2>::off()
+    };
+    let mut r = rng(seed);
+    for frame in 0..limit {
+        let x = e.state();
+        if (x[0] - b.center[0]).hypot(x[1] - b.center[1]) < b.width[0] {
+            return frame;
+        }
+        h.observe(&p, Some(x), 0.3, 1.0 / 30.0);
+        e.step_scaled(&p, &h.scales(), 0.3, &mut r);
+    }
+    limit
+}
+
+#[test]
+fn a_habituated_poor_well_lets_the_view_go_to_another_sooner() {
+    let (mut plain, mut habit) = (0u32, 0u32);
+    for seed in 0..24 {
+        plain += frames_to_other_well(false, seed, 3000);
+        habit += frames_to_other_well(true, seed, 3000);
+    }
+    std::println!("mean frames to the other well: plain {plain} / 24, habituated {habit} / 24");
+    assert!(habit * 3 < plain * 2, "plain {plain}, habituated {habit}");
+}
+
+#[test]
+fn after_a_good_view_the_expected_next_well_keeps_its_depth_and_the_others_are_shallow() {
+    let w3 = Well {
+        center: [500.0, 800.0, 50.0],
+        ..W1
+    };
+    let p = Potential::<4>::new(&[W1, W2, w3]).unwrap();
+    let mut next = [[0.0; MAX_WELLS]; MAX_WELLS];
+    next[0][1] = 0.8;
+    next[0][2] = 0.2;
+    let cfg = HabituationConfig {
+        unexpected_depth: 0.25,
+        next,
+        ..HABIT
+    };
+    let mut h = Habituation::<4>::new(cfg).unwrap();
+    // Nothing good seen yet: no expectation.
+    h.observe(&p, Some(W1.center), 0.3, 1.0 / 30.0);
+    assert_eq!(h.last_good(), None);
+    let s = h.scales();
+    assert_eq!((s[1], s[2]), (1.0, 1.0));
+    // A good view in W1: W2 (usual successor) keeps its depth, w3 gets u + (1 - u) 0.2 / 0.8.
+    h.observe(&p, Some(W1.center), 0.9, 1.0 / 30.0);
+    assert_eq!(h.last_good(), Some(0));
+    let s = h.scales();
+    assert!(
+        (s[1] - 1.0).abs() < 1e-6 && (s[2] - (0.25 + 0.75 * 0.25)).abs() < 1e-6,
+        "{s:?}"
+    );
+    assert!((s[0] - (1.0 - h.fatigue()[0])).abs() < 1e-7);
+    // A good view far from every well changes nothing; one in w3 makes it the last good.
+    h.observe(&p, Some([5000.0, 5000.0, 0.0]), 0.9, 1.0 / 30.0);
+    assert_eq!(h.last_good(), Some(0));
+    h.observe(&p, Some(w3.center), 0.9, 1.0 / 30.0);
+    assert_eq!(h.last_good(), Some(2));
+    // Its row is empty: no expectation.
+    let s = h.scales();
+    assert_eq!((s[0] > 0.98, s[1]), (true, 1.0));
+}
+
+/// Frames that 24 views freed at a poor activity from well A (last good there), between B and
+/// C at the same distance, spend in B and in C over their first 10 s. The camera follows the
+/// view at once.
+fn frames_in_b_and_c(expect_b: bool) -> (u32, u32) {
+    let a = Well {
+        center: [160.0, 60.0, 20.0],
+        depth: 125.0,
+        width: [25.0, 25.0, 16.0],
+    };
+    let b = Well {
+        center: [100.0, 160.0, 20.0],
+        ..a
+    };
+    let c = Well {
+        center: [220.0, 160.0, 20.0],
+        ..a
+    };
+    let p = Potential::<3>::new(&[a, b, c]).unwrap();
+    let cfg = ExplorerConfig {
+        dt: 1.0,
+        steps_per_frame: 64,
+        sigma: [3.95, 3.95, 0.1],
+        max_step: 25.0,
+        bounds: Bounds {
+            width: 320.0,
+            height: 240.0,
+            max_disp: 40.0,
+        },
+        margin: 0.1,
+    };
+    let mut next = [[0.0; MAX_WELLS]; MAX_WELLS];
+    next[0][1] = 0.9;
+    next[0][2] = 0.1;
+    let hc = HabituationConfig {
+        unexpected_depth: if expect_b { 0.3 } else { 1.0 },
+        next,
+        ..HABIT
+    };
+    let (mut in_b, mut in_c) = (0, 0);
+    for seed in 0..24 {
+        let mut e = Explorer::new(cfg, a.center).unwrap();
+        let mut h = Habituation::<3>::new(hc).unwrap();
+        h.observe(&p, Some(a.center), 0.9, 1.0 / 30.0);
+        let mut r = rng(seed);
+        for _ in 0..300 {
+            let x = e.state();
+            match p.strongest_well(x) {
+                Some((1, m)) if m >= 0.5 => in_b += 1,
+                Some((2, m)) if m >= 0.5 => in_c += 1,
+                _ => {}
+            }
+            h.observe(&p, Some(x), 0.3, 1.0 / 30.0);
+            e.step_scaled(&p, &h.scales(), 0.3, &mut r);
+        }
+    }
+    (in_b, in_c)
+}
+
+#[test]
+fn a_freed_view_stays_longer_in_the_expected_next_well() {
+    let (pb, pc) = frames_in_b_and_c(false);
+    let (eb, ec) = frames_in_b_and_c(true);
+    std::println!("frames in B / C: no expectation {pb} / {pc}, expecting B {eb} / {ec}");
+    // Symmetric wells without expectation: within a third of each other.
+    assert!(pb * 3 < pc * 4 && pc * 3 < pb * 4, "{pb} / {pc}");
+    assert!(eb > 2 * ec, "{eb} / {ec}");
+}

@@ -24,6 +24,19 @@
 //! margin = 0.1              # optional: the view kept a tenth of each axis from its edges
 //! ```
 //!
+//! An optional `[habituation]` table (every key required) makes a well that was shown and
+//! found poor hold the view less for a while (`super::habituation`):
+//!
+//! ```toml
+//! [habituation]
+//! fatigue_s = 1.5       # growth of a shown, poor well's fatigue (time constant, s)
+//! recover_s = 8.0       # its recovery (time constant, s)
+//! good_activity = 0.6   # a view at this activity or above builds no fatigue
+//! max_fatigue = 0.9     # a well keeps at least a tenth of its depth
+//! unexpected_depth = 0.3                 # depth scale of the wells least expected next
+//! next = [[0.0, 0.9, 0.1], [0.1, 0.0, 0.9], [0.9, 0.1, 0.0]]   # one row per well
+//! ```
+//!
 //! No other top-level key.
 
 extern crate std;
@@ -33,7 +46,7 @@ use std::string::{String, ToString};
 
 use core::fmt;
 
-use super::{AttractorError, ExplorerConfig, Potential, Well};
+use super::{AttractorError, ExplorerConfig, HabituationConfig, MAX_WELLS, Potential, Well};
 
 /// The integration parameters a potential file may carry (its `[explorer]` table); the
 /// bounds come from the eye the controller runs.
@@ -74,6 +87,8 @@ pub struct PotentialFile<const K: usize> {
     pub wells: heapless::Vec<Well, K>,
     /// The `[explorer]` table.
     pub explorer: Option<ExplorerParams>,
+    /// The `[habituation]` table (`None`: the wells do not habituate).
+    pub habituation: Option<HabituationConfig>,
 }
 
 /// Why a potential file was rejected.
@@ -132,6 +147,11 @@ pub enum PotentialTomlError {
         /// What is wrong, naming the key.
         message: String,
     },
+    /// The `[habituation]` table is malformed.
+    Habituation {
+        /// What is wrong, naming the key.
+        message: String,
+    },
 }
 
 impl fmt::Display for PotentialTomlError {
@@ -143,8 +163,8 @@ impl fmt::Display for PotentialTomlError {
             Self::UnknownTopLevelKey { key } => {
                 write!(
                     f,
-                    "unknown top-level key `{key}` (only [[well]] tables and [explorer] are \
-                     allowed)"
+                    "unknown top-level key `{key}` (only [[well]] tables, [explorer] and \
+                     [habituation] are allowed)"
                 )
             }
             Self::MissingKey { well, key } => write!(f, "well[{well}]: missing key `{key}`"),
@@ -164,6 +184,7 @@ impl fmt::Display for PotentialTomlError {
             ),
             Self::Invalid(e) => write!(f, "{e}"),
             Self::Explorer { message } => write!(f, "explorer: {message}"),
+            Self::Habituation { message } => write!(f, "habituation: {message}"),
         }
     }
 }
@@ -224,6 +245,94 @@ pub fn parse_potential_toml<const K: usize>(
     text: &str,
 ) -> Result<heapless::Vec<Well, K>, PotentialTomlError> {
     parse_potential_file::<K>(text).map(|f| f.wells)
+}
+
+/// The `next` matrix: one row per well, each with one number per well.
+fn next_matrix(
+    v: Option<&toml::Value>,
+    wells: usize,
+) -> Result<[[f32; MAX_WELLS]; MAX_WELLS], String> {
+    let v = v.ok_or_else(|| "missing key `next`".to_string())?;
+    let shape = || {
+        std::format!(
+            "next: expected {wells} rows of {wells} numbers (one per well), found {}",
+            describe(v)
+        )
+    };
+    let toml::Value::Array(rows) = v else {
+        return Err(shape());
+    };
+    if rows.len() != wells || wells > MAX_WELLS {
+        return Err(shape());
+    }
+    let mut out = [[0.0f32; MAX_WELLS]; MAX_WELLS];
+    for (i, (row, dst)) in rows.iter().zip(out.iter_mut()).enumerate() {
+        let toml::Value::Array(cells) = row else {
+            return Err(shape());
+        };
+        if cells.len() != wells {
+            return Err(std::format!(
+                "next[{i}]: expected {wells} numbers, found {}",
+                describe(row)
+            ));
+        }
+        for (j, (cell, d)) in cells.iter().zip(dst.iter_mut()).enumerate() {
+            *d = number(cell).ok_or_else(|| {
+                std::format!(
+                    "next[{i}][{j}]: expected a number, found {}",
+                    describe(cell)
+                )
+            })?;
+        }
+    }
+    Ok(out)
+}
+
+fn habituation_params(
+    v: &toml::Value,
+    wells: usize,
+) -> Result<HabituationConfig, PotentialTomlError> {
+    let bad = |message: String| PotentialTomlError::Habituation { message };
+    let toml::Value::Table(t) = v else {
+        return Err(bad(std::format!("expected a table, found {}", describe(v))));
+    };
+    const KEYS: [&str; 6] = [
+        "fatigue_s",
+        "recover_s",
+        "good_activity",
+        "max_fatigue",
+        "unexpected_depth",
+        "next",
+    ];
+    let mut keys: std::vec::Vec<&String> = t.keys().collect();
+    keys.sort();
+    if let Some(key) = keys.into_iter().find(|k| !KEYS.contains(&k.as_str())) {
+        return Err(bad(std::format!(
+            "unknown key `{key}` (allowed: {})",
+            KEYS.join(", ")
+        )));
+    }
+    let num = |key: &'static str| {
+        let v = t
+            .get(key)
+            .ok_or_else(|| bad(std::format!("missing key `{key}`")))?;
+        number(v).ok_or_else(|| {
+            bad(std::format!(
+                "{key}: expected a number, found {}",
+                describe(v)
+            ))
+        })
+    };
+    let h = HabituationConfig {
+        fatigue_s: num("fatigue_s")?,
+        recover_s: num("recover_s")?,
+        good_activity: num("good_activity")?,
+        max_fatigue: num("max_fatigue")?,
+        unexpected_depth: num("unexpected_depth")?,
+        next: next_matrix(t.get("next"), wells).map_err(bad)?,
+    };
+    h.validate()?;
+    Ok(h)
 }
 
 fn explorer_params(v: &toml::Value) -> Result<ExplorerParams, PotentialTomlError> {
@@ -305,11 +414,19 @@ pub fn parse_potential_file<const K: usize>(
     keys.sort();
     if let Some(key) = keys
         .into_iter()
-        .find(|k| !matches!(k.as_str(), "well" | "explorer"))
+        .find(|k| !matches!(k.as_str(), "well" | "explorer" | "habituation"))
     {
         return Err(PotentialTomlError::UnknownTopLevelKey { key: key.clone() });
     }
     let explorer = table.get("explorer").map(explorer_params).transpose()?;
+    let well_count = match table.get("well") {
+        Some(toml::Value::Array(a)) => a.len(),
+        _ => 0,
+    };
+    let habituation = table
+        .get("habituation")
+        .map(|v| habituation_params(v, well_count))
+        .transpose()?;
     let wells = match table.get("well") {
         None => return Err(PotentialTomlError::NoWells),
         Some(toml::Value::Array(a)) => a,
@@ -368,6 +485,7 @@ pub fn parse_potential_file<const K: usize>(
     Ok(PotentialFile {
         wells: out,
         explorer,
+        habituation,
     })
 }
 
@@ -380,12 +498,36 @@ pub fn load_potential<const K: usize>(text: &str) -> Result<Potential<K>, Potent
 /// Writes `wells` in the potential-file format (each number with enough digits to read back
 /// the same `f32`).
 pub fn write_potential_toml(wells: &[Well]) -> String {
-    write_potential_file(wells, None)
+    write_potential_file(wells, None, None)
 }
 
-/// Writes `wells` and, if given, the `[explorer]` table.
-pub fn write_potential_file(wells: &[Well], explorer: Option<&ExplorerParams>) -> String {
+/// Writes `wells` and, if given, the `[explorer]` and `[habituation]` tables.
+pub fn write_potential_file(
+    wells: &[Well],
+    explorer: Option<&ExplorerParams>,
+    habituation: Option<&HabituationConfig>,
+) -> String {
     let mut s = String::new();
+    if let Some(h) = habituation {
+        let _ = writeln!(s, "[habituation]");
+        let _ = writeln!(s, "fatigue_s = {:?}", h.fatigue_s);
+        let _ = writeln!(s, "recover_s = {:?}", h.recover_s);
+        let _ = writeln!(s, "good_activity = {:?}", h.good_activity);
+        let _ = writeln!(s, "max_fatigue = {:?}", h.max_fatigue);
+        let _ = writeln!(s, "unexpected_depth = {:?}", h.unexpected_depth);
+        let n = wells.len().min(MAX_WELLS);
+        let rows: std::vec::Vec<String> = h
+            .next
+            .iter()
+            .take(n)
+            .map(|r| {
+                let cells: std::vec::Vec<String> =
+                    r.iter().take(n).map(|p| std::format!("{p:?}")).collect();
+                std::format!("[{}]", cells.join(", "))
+            })
+            .collect();
+        let _ = writeln!(s, "next = [{}]\n", rows.join(", "));
+    }
     if let Some(e) = explorer {
         let _ = writeln!(s, "[explorer]");
         let _ = writeln!(s, "dt = {:?}", e.dt);
@@ -461,10 +603,55 @@ mod tests {
             max_step: 24.0,
             margin: 0.1,
         };
-        let text = write_potential_file(&wells, Some(&e));
+        let text = write_potential_file(&wells, Some(&e), None);
         let back = parse_potential_file::<8>(&text).unwrap();
         assert_eq!(back.wells.as_slice(), &wells);
         assert_eq!(back.explorer, Some(e));
+        assert_eq!(back.habituation, None);
+        let h = HabituationConfig {
+            fatigue_s: 1.5,
+            recover_s: 8.25,
+            good_activity: 0.6,
+            max_fatigue: 0.9,
+            unexpected_depth: 0.25,
+            next: {
+                let mut n = [[0.0; MAX_WELLS]; MAX_WELLS];
+                n[0][1] = 1.0;
+                n[1][0] = 0.75;
+                n[1][1] = 0.125;
+                n
+            },
+        };
+        let text = write_potential_file(&wells, Some(&e), Some(&h));
+        let back = parse_potential_file::<8>(&text).unwrap();
+        assert_eq!(back.explorer, Some(e));
+        assert_eq!(back.habituation, Some(h));
+    }
+
+    #[test]
+    fn habituation_errors_name_the_key() {
+        let well = "[[well]]\ncenter = [1.0, 2.0, 3.0]\ndepth = 1.0\nwidth = [1.0, 1.0, 1.0]\n";
+        let ok = "fatigue_s = 1.5\nrecover_s = 8\ngood_activity = 0.6\nmax_fatigue = 0.9\n\
+                  unexpected_depth = 0.3\nnext = [[0]]";
+        let parse =
+            |body: &str| parse_potential_file::<2>(&std::format!("[habituation]\n{body}\n{well}"));
+        assert_eq!(parse(ok).unwrap().habituation.unwrap().recover_s, 8.0);
+        let ex = |body: &str| parse(body).unwrap_err().to_string();
+        assert!(ex(&ok.replace("recover_s = 8\n", "")).contains("missing key `recover_s`"));
+        assert!(ex(&std::format!("{ok}\nrate = 3")).contains("unknown key `rate`"));
+        assert!(
+            ex(&ok.replace("good_activity = 0.6", "good_activity = 0"))
+                .contains("habituation.good_activity = 0")
+        );
+        assert!(
+            ex(&ok.replace("max_fatigue = 0.9", "max_fatigue = 1.0"))
+                .contains("habituation.max_fatigue")
+        );
+        assert!(ex(&ok.replace("fatigue_s = 1.5", "fatigue_s = \"x\"")).contains("fatigue_s"));
+        assert!(ex(&ok.replace("[[0]]", "[[0], [1]]")).contains("expected 1 rows"));
+        assert!(ex(&ok.replace("[[0]]", "[[0, 1]]")).contains("next[0]: expected 1 numbers"));
+        assert!(ex(&ok.replace("[[0]]", "[[2]]")).contains("habituation.next = 2"));
+        assert!(ex(&ok.replace("\nnext = [[0]]", "")).contains("missing key `next`"));
     }
 
     #[test]

@@ -260,7 +260,8 @@ pub struct RtConfig {
     pub calibration: Option<RigCalibration>,
 }
 
-/// Loads a potential file's wells and `[explorer]` parameters into `c`, then checks that the
+/// Loads a potential file's wells, `[explorer]` parameters and `[habituation]` (none when the
+/// file has none) into `c`, then checks that the
 /// explorer integrates it stably ([`crate::attractor::ExplorerConfig::check_stability`]) and
 /// that every well's centre lies inside the eye and the disparity range. On error (a message
 /// saying why) `c` is unchanged.
@@ -291,6 +292,7 @@ pub fn apply_potential_file(c: &mut ControllerConfig, text: &str) -> Result<(), 
     }
     c.wells = file.wells;
     c.explorer = explorer;
+    c.habituation = file.habituation;
     Ok(())
 }
 
