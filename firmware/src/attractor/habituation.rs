@@ -25,7 +25,7 @@
 //! The scale of well `j` is `(1 - h_j) e_j`. With `Habituation::off` every scale is exactly 1
 //! and the explorer is the research's model bit for bit. See `docs/attractor.md` section 7.
 
-use super::{AttractorError, MAX_WELLS, Potential};
+use super::{AttractorError, MAX_WELLS, Potential, check_config, strongest};
 
 /// Smallest time constant, seconds.
 pub const MIN_TIME_CONSTANT_S: f32 = 0.05;
@@ -61,18 +61,7 @@ pub struct HabituationConfig {
 impl HabituationConfig {
     /// Checks every field against its range.
     pub fn validate(&self) -> Result<(), AttractorError> {
-        let check = |field: &'static str, value: f32, min: f32, max: f32| {
-            if value >= min && value <= max {
-                Ok(())
-            } else {
-                Err(AttractorError::ConfigOutOfRange {
-                    field,
-                    value,
-                    min,
-                    max,
-                })
-            }
-        };
+        let check = check_config;
         check(
             "habituation.fatigue_s",
             self.fatigue_s,
@@ -215,7 +204,7 @@ impl<const K: usize> Habituation<K> {
             _ => [0.0; K],
         };
         if a >= c.good_activity
-            && let Some((i, m)) = view.and_then(|x| potential.strongest_well(x))
+            && let Some((i, m)) = strongest(&membership)
             && m >= SHOWN_MEMBERSHIP
         {
             self.last_good = Some(i);

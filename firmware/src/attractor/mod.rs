@@ -176,6 +176,31 @@ fn in_range(value: f32, min: f32, max: f32) -> bool {
     value >= min && value <= max
 }
 
+/// [`AttractorError::ConfigOutOfRange`] naming `field` unless `min <= value <= max`.
+fn check_config(field: &'static str, value: f32, min: f32, max: f32) -> Result<(), AttractorError> {
+    if in_range(value, min, max) {
+        Ok(())
+    } else {
+        Err(AttractorError::ConfigOutOfRange {
+            field,
+            value,
+            min,
+            max,
+        })
+    }
+}
+
+/// The slot of the largest of `membership` and its value, if any is positive (NaN never wins).
+fn strongest<const K: usize>(membership: &[f32; K]) -> Option<(usize, f32)> {
+    let mut best: Option<(usize, f32)> = None;
+    for (i, &v) in membership.iter().enumerate() {
+        if v > 0.0 && best.is_none_or(|(_, b)| v > b) {
+            best = Some((i, v));
+        }
+    }
+    best
+}
+
 /// One Gaussian attractor well, in image units (pixels for x and y, disparity for d).
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "std", derive(serde::Serialize, serde::Deserialize))]
@@ -353,13 +378,7 @@ impl<const K: usize> Potential<K> {
     /// The well `x` lies in most (largest [`membership`](Self::membership)) and that
     /// membership, if any is positive.
     pub fn strongest_well(&self, x: [f32; 3]) -> Option<(usize, f32)> {
-        let mut best: Option<(usize, f32)> = None;
-        for (i, v) in self.membership(x).into_iter().enumerate() {
-            if v > 0.0 && best.is_none_or(|(_, b)| v > b) {
-                best = Some((i, v));
-            }
-        }
-        best
+        strongest(&self.membership(x))
     }
 
     /// The gradient on nalgebra vectors with each slot's depth multiplied by `scale`; runs
@@ -470,18 +489,7 @@ impl ExplorerConfig {
 
     /// Checks every field against its range.
     pub fn validate(&self) -> Result<(), AttractorError> {
-        let check = |field: &'static str, value: f32, min: f32, max: f32| {
-            if in_range(value, min, max) {
-                Ok(())
-            } else {
-                Err(AttractorError::ConfigOutOfRange {
-                    field,
-                    value,
-                    min,
-                    max,
-                })
-            }
-        };
+        let check = check_config;
         check("dt", self.dt, MIN_DT, MAX_DT)?;
         if self.steps_per_frame == 0 || self.steps_per_frame > MAX_STEPS_PER_FRAME {
             return Err(AttractorError::ConfigOutOfRange {
