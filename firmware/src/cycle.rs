@@ -762,6 +762,12 @@ impl<'m, R: RngCore> Controller<'m, R> {
             let db = (b.tip[0] - inst.x).abs() + (b.tip[1] - inst.y).abs();
             da.total_cmp(&db)
         })?;
+        // A marker whose distal end the image border cuts shows where the view ends, not where
+        // the tip is: no tip this frame (the supervisor holds), rather than a move toward a
+        // point that may lie tens of pixels short of the tip.
+        if det.tip_at_border {
+            return None;
+        }
         // Where to measure the disparity: the tip itself lies on a depth edge (tip against
         // tissue) and the marker's inside is uniform, so a few points along the axis just
         // inside the tip, where the window holds the marker's distal end and side edges; failing

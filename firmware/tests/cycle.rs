@@ -730,3 +730,27 @@ fn a_calibrated_controller_rectifies_every_frame_before_it_measures() {
     let moved = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
     assert!(moved > 3.0, "rectified {a:?} vs raw {b:?}");
 }
+
+#[test]
+fn a_tip_beyond_the_image_border_moves_nothing_while_its_marker_is_in_view() {
+    // The tip right of and below the centre (the robot follows), then down past the bottom
+    // border by 20 px: the marker's upper 40 px and the shaft stay in view, its distal end is
+    // cut. Where the view ends is not where the tip is: no tip, no motion.
+    let below = H as f32 + 20.0;
+    let outs = run(4, ViewMode::Attractor, 16, |i| {
+        tool_at(520.0, if i < 11 { 260.0 } else { below }, 32.0)
+    });
+    assert!(
+        outs[10].robot.command().is_motion(),
+        "{:?}",
+        outs[10].robot.command()
+    );
+    for (i, o) in outs.iter().enumerate().skip(11) {
+        assert!(o.tip.is_none(), "cycle {i}: tip {:?}", o.tip);
+        assert!(
+            !o.robot.command().is_motion(),
+            "cycle {i}: {:?}",
+            o.robot.command()
+        );
+    }
+}

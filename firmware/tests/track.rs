@@ -730,3 +730,48 @@ fn the_camera_panning_does_not_move_the_interest_to_a_resting_instrument() {
         "B took the interest at {switched_at:?}"
     );
 }
+
+/// The detection of the one marker of a frame of `spec` showing the anchor's first instrument.
+fn only_detection(spec: FrameSpec, scratch: &mut TrackScratch) -> Detection {
+    let scene = Scene::new(51, &INSTRUMENTS[..1]);
+    let rgb = scene.render(&spec);
+    let view = Rgb8View::packed(&rgb, spec.w, spec.h).unwrap();
+    let out = track(&view, spec.aspect(), scratch);
+    assert_eq!(out.detections().len(), 1, "{:?}", out.detections());
+    out.detections()[0]
+}
+
+#[test]
+fn a_marker_whose_distal_end_the_border_cuts_points_out_of_the_view_and_gives_no_tip() {
+    // The first instrument's band runs from about (463, 650) to its distal edge at (570, 576)
+    // on the canvas, the dark shaft behind it. The frame's right border at canvas x = 520 cuts
+    // the band across: the tip side lies beyond the border, the shaft is in sight.
+    let mut scratch = Box::new(TrackScratch::new());
+    let spec = FrameSpec {
+        w: 520,
+        h: 1080,
+        crop: (0.0, 0.0, 520.0, 1080.0),
+    };
+    let d = only_detection(spec, &mut scratch);
+    let u = INSTRUMENTS[0].dir();
+    let want = u.1.atan2(u.0).to_degrees();
+    let err = (f64::from(d.axis_deg) - want + 540.0) % 360.0 - 180.0;
+    // The image border on the tip side must not turn the tip toward the shaft.
+    assert!(err.abs() < 20.0, "axis {} vs {want}: {d:?}", d.axis_deg);
+    assert!(d.tip_at_border, "{d:?}");
+
+    // The left border at canvas x = 470 cutting the band's proximal end instead: the tip is in
+    // view and measured along the band's axis (the border side alone, across the border, put
+    // it at a corner of the distal edge, 29 px off; the cut shape's axis leans a few degrees,
+    // hence 5 px rather than the 2 px of uncut bands).
+    let spec = FrameSpec {
+        w: 900,
+        h: 1080,
+        crop: (470.0, 0.0, 900.0, 1080.0),
+    };
+    let d = only_detection(spec, &mut scratch);
+    let truth = spec.map(INSTRUMENTS[0].marker_distal());
+    let off = (f64::from(d.tip[0]) - truth.0).hypot(f64::from(d.tip[1]) - truth.1);
+    assert!(off <= 5.0, "tip {:?} is {off:.2} px from {truth:?}", d.tip);
+    assert!(!d.tip_at_border, "{d:?}");
+}

@@ -152,3 +152,19 @@ fn a_potential_the_view_cannot_hold_is_refused() {
     cfg.profile = None;
     assert!(cfg.check().is_err(), "a procedure without a profile");
 }
+
+/// Found on surgeon-b, seed 104, with the assistant: while closing (35 mm) the instrument comes
+/// within 20 mm of the lens and its tip leaves the view at the bottom with the marker still in
+/// it. The tracker had put the tip at the marker's entry end, 37 to 100 px off, and the holder
+/// followed that point for 8 frames with the tip out of view (5 unsafe commands); the tip's
+/// precision was 62 %.
+#[test]
+fn a_tip_that_leaves_the_view_close_to_the_lens_is_not_followed() {
+    let mut cfg = ScenarioConfig::new(ScenarioKind::Procedure, 104);
+    cfg.seconds = 60.0;
+    cfg.controller = ControllerKind::Assistant;
+    cfg.profile = Some(autoscope_hil::profile::Profile::builtin("surgeon-b").expect("built in"));
+    let mut c = for_scenario(&cfg).expect("controller configuration");
+    let m = scenario::run(&cfg, c.as_mut(), None).expect("run").metrics;
+    assert_safe(&m);
+}

@@ -45,6 +45,10 @@ pub struct Detection {
     pub elongation: f32,
     /// Ring-test scores: shaft-like (or outside) samples on the tip side and on the entry side.
     pub scores: [u8; 2],
+    /// The marker's distal extreme touches the image border: the instrument may go on beyond
+    /// the image, so `tip` is where the view ends, not where the tip is (the control cycle
+    /// measures no tip from it).
+    pub tip_at_border: bool,
 }
 
 /// Central second moments in display units and the centroid in view pixels.
@@ -76,17 +80,30 @@ fn shape(m: &Moments, a: f64) -> Option<Shape> {
     })
 }
 
-/// Is the pixel at view coordinates `(x, y)` entry-like (outside, or dark shaft)?
-fn entry_like(rgb: &Rgb8View<'_>, x: f64, y: f64) -> bool {
+/// What a ring sample at view coordinates `(x, y)` shows of the instrument's entry side.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum RingSample {
+    /// Neither shaft nor border.
+    Other,
+    /// A dark, unsaturated pixel: the shaft.
+    Shaft,
+    /// Outside the image.
+    Outside,
+}
+
+fn ring_sample(rgb: &Rgb8View<'_>, x: f64, y: f64) -> RingSample {
     let (xr, yr) = (libm::round(x), libm::round(y));
     if !(xr >= 0.0 && yr >= 0.0 && xr < rgb.width() as f64 && yr < rgb.height() as f64) {
-        return true;
+        return RingSample::Outside;
     }
     match rgb.pixel(xr as usize, yr as usize) {
-        None => true,
-        Some([r, g, b]) => {
-            r.max(g).max(b) < SHAFT_V_MAX && !saturation_at_least(r, g, b, SHAFT_S_MAX)
+        None => RingSample::Outside,
+        Some([r, g, b])
+            if r.max(g).max(b) < SHAFT_V_MAX && !saturation_at_least(r, g, b, SHAFT_S_MAX) =>
+        {
+            RingSample::Shaft
         }
+        Some(_) => RingSample::Other,
     }
 }
 
@@ -112,6 +129,9 @@ pub const MIN_SHAFT_EVIDENCE: f64 = 1.5;
 /// Elongation from which the principal axis, rather than the shaft side, gives the tip
 /// direction (the shaft side still gives its sign).
 pub const AXIS_ELONGATION: f64 = 1.4;
+/// Largest angle between a border-cut component's principal axis and its shaft side for the
+/// axis to give the tip direction, degrees.
+pub const CUT_AXIS_MAX_DEG: f64 = 45.0;
 /// Elongation from which the tip is projected onto the principal axis (long bands; below it the
 /// extreme point itself is the tip).
 pub const PROJECTION_ELONGATION: f64 = 2.0;
@@ -155,15 +175,19 @@ fn supports<'a, const N: usize>(
 }
 
 /// The mean position (view px) of the component's pixels whose projection onto `v` is at least
-/// `t` (display units relative to the centroid).
+/// `t` (display units relative to the centroid), and whether one of them lies on the border of
+/// an image `width` x `height`.
 fn mean_beyond<'a>(
     runs: impl Iterator<Item = &'a LabeledRun>,
     s: &Shape,
     a: f64,
     v: (f64, f64),
     t: f64,
-) -> Option<(f64, f64)> {
+    (width, height): (usize, usize),
+) -> Option<((f64, f64), bool)> {
     let (mut n, mut sx, mut sy) = (0.0f64, 0.0f64, 0.0f64);
+    let mut on_border = false;
+    let (last_x, last_y) = (width as f64 - 1.0, height as f64 - 1.0);
     let slope = a * v.0;
     for r in runs {
         let (x0, x1) = (f64::from(r.x0), f64::from(r.x1));
@@ -183,8 +207,10 @@ fn mean_beyond<'a>(
         n += k;
         sx += k * (lo + hi) * 0.5;
         sy += k * f64::from(r.y);
+        let y = f64::from(r.y);
+        on_border |= lo <= 0.0 || hi >= last_x || y <= 0.0 || y >= last_y;
     }
-    (n > 0.0).then(|| (sx / n, sy / n))
+    (n > 0.0).then(|| ((sx / n, sy / n), on_border))
 }
 
 /// Measures the marker made of `components` (one, or the parts a highlight split, see
@@ -229,6 +255,8 @@ pub fn measure(
     // The ring test: shaft evidence around the component.
     let to_view = |px: f64, py: f64| (s.cx + px / af, s.cy + py);
     let (mut shaft_x, mut shaft_y, mut samples) = (0.0, 0.0, 0u8);
+    // The same from the shaft's own pixels alone, without the image border.
+    let (mut seen_x, mut seen_y, mut outside) = (0.0, 0.0, false);
     // Directions of the ring, then the two ends of the principal axis (an elongated marker's
     // shaft lies there).
     let mut dirs = [(0.0f64, 0.0f64); RING_DIRECTIONS + 2];
@@ -246,41 +274,62 @@ pub fn measure(
     let side = RING_SPREAD * size;
     let mut weights = [0u8; RING_DIRECTIONS + 2];
     for (k, ((w, &(dx, dy)), &hk)) in weights.iter_mut().zip(&dirs).zip(&h).enumerate() {
+        let mut seen = 0u8;
         for off in RING_OFFSETS {
             let r = hk + 0.5 + off * size;
-            let hit = [0.0, side, -side].iter().any(|&q| {
+            let (mut hit, mut shaft) = (false, false);
+            for q in [0.0, side, -side] {
                 let (x, y) = to_view(r * dx - q * dy, r * dy + q * dx);
-                entry_like(rgb, x, y)
-            });
+                match ring_sample(rgb, x, y) {
+                    RingSample::Shaft => (hit, shaft) = (true, true),
+                    RingSample::Outside => {
+                        hit = true;
+                        outside = true;
+                    }
+                    RingSample::Other => {}
+                }
+            }
             *w += u8::from(hit);
+            seen += u8::from(shaft);
         }
         // The axis ends' samples weigh in only where there is an axis: a marker seen end-on
         // has an arbitrary principal axis, and its samples would pull the shaft side toward it.
         if k < RING_DIRECTIONS || elongation >= AXIS_ELONGATION {
             shaft_x += f64::from(*w) * dx;
             shaft_y += f64::from(*w) * dy;
+            seen_x += f64::from(seen) * dx;
+            seen_y += f64::from(seen) * dy;
         }
         samples = samples.saturating_add(*w);
     }
     if elongation < f64::from(min_elongation) && samples < MIN_SHAFT_SAMPLES {
         return None;
     }
+    // Where the ring reaches outside the image and the shaft is in sight, the shaft alone
+    // gives the side: the border lies behind the entry end when the instrument comes in across
+    // it, but ahead of the tip when the tip goes out across it (a close-up marker whose end the
+    // border cuts would otherwise have its tip put at its entry end, tens of pixels off).
+    let seen_evidence = libm::sqrt(seen_x * seen_x + seen_y * seen_y);
+    if outside && seen_evidence >= MIN_SHAFT_EVIDENCE {
+        (shaft_x, shaft_y) = (seen_x, seen_y);
+    }
     let evidence = libm::sqrt(shaft_x * shaft_x + shaft_y * shaft_y);
-    // A component cut by the image border has a principal axis of its cut shape, not of the
-    // instrument (a pointed end entering from the border is a triangle standing on the border):
-    // the shaft side alone gives its direction.
+    // A component cut by the image border has a principal axis of its cut shape, which need
+    // not be the instrument's (a pointed end entering from the border is a triangle standing
+    // on the border, its axis along the border): the axis gives the direction only within
+    // [`CUT_AXIS_MAX_DEG`] of the shaft side; else the shaft side alone does. (A band whose
+    // proximal end the border cuts keeps its axis, while the border side alone points across
+    // the border and puts the tip at a corner of the band's distal edge.)
     let cut = m.x_min == 0
         || m.y_min == 0
         || usize::from(m.x_max) + 1 >= rgb.width()
         || usize::from(m.y_max) + 1 >= rgb.height();
     let v = if evidence >= MIN_SHAFT_EVIDENCE {
         let v0 = (-shaft_x / evidence, -shaft_y / evidence);
-        if elongation >= AXIS_ELONGATION && !cut {
-            if ux * v0.0 + uy * v0.1 >= 0.0 {
-                (ux, uy)
-            } else {
-                (-ux, -uy)
-            }
+        let along = ux * v0.0 + uy * v0.1;
+        let axis_agrees = !cut || libm::fabs(along) >= libm::cos(CUT_AXIS_MAX_DEG.to_radians());
+        if elongation >= AXIS_ELONGATION && axis_agrees {
+            if along >= 0.0 { (ux, uy) } else { (-ux, -uy) }
         } else {
             v0
         }
@@ -295,7 +344,8 @@ pub fn measure(
         }
     };
     let [far, near] = supports(own.clone(), &s, af, &[v, (-v.0, -v.1)]);
-    let mut tip = mean_beyond(own, &s, af, v, far - TIP_BAND)?;
+    let (mut tip, tip_at_border) =
+        mean_beyond(own, &s, af, v, far - TIP_BAND, (rgb.width(), rgb.height()))?;
     if elongation >= PROJECTION_ELONGATION {
         // A band's distal edge centre lies on the axis (a foreshortened pointed marker's apex
         // need not: its principal axis leans toward the cylinder's end).
@@ -319,5 +369,6 @@ pub fn measure(
         length: (far + near + 1.0) as f32,
         elongation: elongation as f32,
         scores,
+        tip_at_border,
     })
 }
