@@ -31,8 +31,8 @@ use crate::image::{Gray8Mut, Gray8View, ImageError, Rgb8View};
 use crate::safety::{
     MAX_EVENTS, PollInputs, SafetyConfig, SupervisedCommand, Supervisor, SupervisorInputs,
 };
-use crate::stereo::{self, StereoConfig, TipConfig};
-use crate::track::{PixelAspect, TrackConfig, TrackOutput, TrackScratch, Tracker};
+use crate::stereo::{self, MarkerEdges, StereoConfig, TipConfig};
+use crate::track::{Detection, PixelAspect, TrackConfig, TrackOutput, TrackScratch, Tracker};
 
 /// Largest number of console replies one cycle produces.
 pub const MAX_CONSOLE_REPLIES: usize = 4;
@@ -62,6 +62,10 @@ pub enum ViewMode {
 
 /// Points along the tracked marker where the tip's disparity is measured.
 const TIP_SAMPLES: usize = 4;
+/// The census disparity stands when it lies within this many pixels (or a tenth) of the
+/// marker outline's; else the outline's does (the census can pass a wrong match on a uniform
+/// marker, while the outline's is whole pixels).
+const EDGE_AGREEMENT_PX: f32 = 2.0;
 
 /// Every parameter of the controller.
 #[derive(Debug, Clone)]
@@ -797,9 +801,25 @@ impl<'m, R: RngCore> Controller<'m, R> {
         }
         let proximal = pixel((2.0 * cx - tx, 2.0 * cy - ty));
         let (d, fresh) = match f.views {
-            FrameViews::Stereo { left, right } => self
-                .stereo_disparity(&left, &right, &near_tip)
-                .or_else(|| self.stereo_disparity(&left, &right, proximal.as_slice())),
+            // The census at the tip, checked against the marker's outline in both views (the
+            // census needs texture, and a uniform close-up marker gives it none); failing both,
+            // the dense map.
+            FrameViews::Stereo { left, right } => {
+                let census = self.tip_census(&left, &right, &near_tip);
+                match (self.marker_edges(&left, &right, det), census) {
+                    // Nearer than the disparity range covers: no depth to be had.
+                    (MarkerEdges::BeyondRange, _) => return None,
+                    (MarkerEdges::Measured { disparity: e, .. }, Some(c)) => {
+                        let agree = libm::fabsf(c - e) <= EDGE_AGREEMENT_PX.max(0.1 * e);
+                        Some((if agree { c } else { e }, true))
+                    }
+                    (MarkerEdges::Measured { disparity: e, .. }, None) => Some((e, true)),
+                    (MarkerEdges::Unknown, Some(c)) => Some((c, true)),
+                    (MarkerEdges::Unknown, None) => self
+                        .dense_at(&left, &right, &near_tip)
+                        .or_else(|| self.stereo_disparity(&left, &right, proximal.as_slice())),
+                }
+            }
             FrameViews::LeftDepth { depth, .. } => near_tip
                 .iter()
                 .chain(proximal.as_slice())
@@ -813,17 +833,61 @@ impl<'m, R: RngCore> Controller<'m, R> {
         Some(((inst.id, [inst.x, inst.y, d], inst.confidence), fresh))
     }
 
-    /// The tip fast path at full resolution: the median of the confident, left-right
-    /// consistent measurements at `pixels`; else the dense half-resolution map at the first of
-    /// them that has one. The flag says whether the depth is of this frame (or of a dense band
-    /// no older than a frame may be); an older band's depth places the tip but drives no
-    /// depth motion.
+    /// The disparity of the marker `det`'s tip from its outline in both views (the right view's
+    /// rows rectified first on a calibrated rig).
+    fn marker_edges(
+        &mut self,
+        left: &Rgb8View<'_>,
+        right: &Rgb8View<'_>,
+        det: &Detection,
+    ) -> MarkerEdges {
+        let Some(class) = self
+            .tracker
+            .config()
+            .classes
+            .get(usize::from(det.class))
+            .copied()
+        else {
+            return MarkerEdges::Unknown;
+        };
+        let max_disp = self.config.tip.max_disp;
+        let ty = det.tip[1].max(0.0) as usize;
+        let (y0, y1) = (
+            ty.saturating_sub(stereo::EDGE_ROWS),
+            ty + stereo::EDGE_ROWS + 1,
+        );
+        match self.mem.rectify.as_mut() {
+            Some(r) => match r.right_rows(right, y0, y1) {
+                Ok(right) => {
+                    stereo::marker_edge_disparity(left, &right, &class, det.bbox, det.tip, max_disp)
+                }
+                Err(_) => MarkerEdges::Unknown,
+            },
+            None => stereo::marker_edge_disparity(left, right, &class, det.bbox, det.tip, max_disp),
+        }
+    }
+
+    /// The tip fast path at full resolution, then the dense map: see [`Self::tip_census`] and
+    /// [`Self::dense_at`].
     fn stereo_disparity(
         &mut self,
         left_rgb: &Rgb8View<'_>,
         right_rgb: &Rgb8View<'_>,
         pixels: &[(usize, usize)],
     ) -> Option<(f32, bool)> {
+        self.tip_census(left_rgb, right_rgb, pixels)
+            .map(|d| (d, true))
+            .or_else(|| self.dense_at(left_rgb, right_rgb, pixels))
+    }
+
+    /// The tip fast path at full resolution: the median of the confident, left-right
+    /// consistent measurements at `pixels`.
+    fn tip_census(
+        &mut self,
+        left_rgb: &Rgb8View<'_>,
+        right_rgb: &Rgb8View<'_>,
+        pixels: &[(usize, usize)],
+    ) -> Option<f32> {
         let (w, h) = (self.config.eye_width, self.config.eye_height);
         if let (Some(y0), Some(y1)) = (
             pixels.iter().map(|p| p.1).min(),
@@ -853,8 +917,21 @@ impl<'m, R: RngCore> Controller<'m, R> {
             } else {
                 0.5 * (found[n / 2 - 1] + found[n / 2])
             };
-            return Some((mid, true));
+            return Some(mid);
         }
+        None
+    }
+
+    /// The dense half-resolution map at the first of `pixels` that has a disparity. The flag
+    /// says whether the depth is of this frame (or of a dense band no older than a frame may
+    /// be); an older band's depth places the tip but drives no depth motion.
+    fn dense_at(
+        &mut self,
+        left_rgb: &Rgb8View<'_>,
+        right_rgb: &Rgb8View<'_>,
+        pixels: &[(usize, usize)],
+    ) -> Option<(f32, bool)> {
+        let (w, h) = (self.config.eye_width, self.config.eye_height);
         let (hw, hh) = ((w / 2).max(1), (h / 2).max(1));
         let band_rows = hh
             .div_ceil(usize::from(self.config.dense_bands.max(1)))

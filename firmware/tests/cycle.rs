@@ -754,3 +754,26 @@ fn a_tip_beyond_the_image_border_moves_nothing_while_its_marker_is_in_view() {
         );
     }
 }
+
+#[test]
+fn a_marker_nearer_than_the_disparity_range_moves_nothing() {
+    // The tip right of the centre at disparity 32 (the robot follows), then at 90: nearer
+    // than the 64 disparities searched cover. No census match can be right there, and the
+    // dense map sees the tissue behind: no depth to be had, so no tip and no motion.
+    let outs = run(5, ViewMode::Attractor, 16, |i| {
+        tool_at(520.0, 260.0, if i < 11 { 32.0 } else { 90.0 })
+    });
+    assert!(
+        outs[10].robot.command().is_motion(),
+        "{:?}",
+        outs[10].robot.command()
+    );
+    for (i, o) in outs.iter().enumerate().skip(11) {
+        assert!(o.tip.is_none(), "cycle {i}: tip {:?}", o.tip);
+        assert!(
+            !o.robot.command().is_motion(),
+            "cycle {i}: {:?}",
+            o.robot.command()
+        );
+    }
+}

@@ -27,6 +27,7 @@
 
 mod census;
 mod kernels;
+mod marker_edges;
 mod simd;
 mod tip;
 
@@ -35,6 +36,7 @@ use core::fmt;
 use crate::image::{Gray8Mut, Gray8View};
 pub use census::{CENSUS_BITS, CENSUS_RX, CENSUS_RY};
 use kernels::{Kernels, LEAD, PAD, PAD8, Planes, SLOT_PAD};
+pub use marker_edges::{EDGE_ROWS, MIN_EDGE_ROWS, MarkerEdges, marker_edge_disparity};
 pub use tip::{TipConfig, TipDisparity, tip_disparity};
 
 /// Fractional bits of the disparities written by [`compute_disparity`] (1/16 px).

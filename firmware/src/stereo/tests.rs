@@ -377,3 +377,94 @@ fn downsample_by_two() {
         })
     );
 }
+
+/// A reddish textured background with a uniform green marker: a band `x0..x0 + len` wide,
+/// rows `y0..y1`, its tip at its left end, shifted by `d` in the right view; the background by
+/// `bg` (packed RGB views).
+fn marker_pair(
+    w: usize,
+    h: usize,
+    band: (usize, usize, usize, usize),
+    d: usize,
+    bg: usize,
+) -> (Vec<u8>, Vec<u8>) {
+    let (x0, len, y0, y1) = band;
+    let tex = Texture::new(9, w + bg, h);
+    let paint = |x: usize, y: usize, shift: usize, bg_shift: usize| -> [u8; 3] {
+        let on = (y0..y1).contains(&y) && (x + shift >= x0) && (x + shift < x0 + len);
+        if on {
+            [40, 190, 110]
+        } else {
+            let t = f64::from(tex.at((x + bg_shift) as f64, y));
+            [
+                (150.0 + 0.35 * t) as u8,
+                (60.0 + 0.2 * t) as u8,
+                (55.0 + 0.2 * t) as u8,
+            ]
+        }
+    };
+    let (mut l, mut r) = (vec![0u8; w * h * 3], vec![0u8; w * h * 3]);
+    for y in 0..h {
+        for x in 0..w {
+            l[3 * (y * w + x)..][..3].copy_from_slice(&paint(x, y, 0, bg));
+            r[3 * (y * w + x)..][..3].copy_from_slice(&paint(x, y, d, 0));
+        }
+    }
+    (l, r)
+}
+
+#[test]
+fn the_marker_outline_gives_the_tips_disparity_and_says_when_it_is_out_of_range() {
+    use crate::image::Rgb8View;
+    use crate::track::ColorClass;
+    let (w, h) = (320, 120);
+    let class = ColorClass::GREEN_MARKER;
+    // A wide uniform marker (80 px, wider than any census window) at disparity 37.
+    let (l, r) = marker_pair(w, h, (150, 80, 40, 80), 37, 12);
+    let (lv, rv) = (
+        Rgb8View::packed(&l, w, h).unwrap(),
+        Rgb8View::packed(&r, w, h).unwrap(),
+    );
+    let bbox = [150, 40, 229, 79];
+    match marker_edge_disparity(&lv, &rv, &class, bbox, [150.0, 60.0], 48) {
+        MarkerEdges::Measured { disparity, rows } => {
+            assert_eq!(disparity, 37.0);
+            assert_eq!(usize::from(rows), 2 * EDGE_ROWS + 1);
+        }
+        other => panic!("{other:?}"),
+    }
+    // The tip at the right end: the right ends give it.
+    match marker_edge_disparity(&lv, &rv, &class, bbox, [229.0, 60.0], 48) {
+        MarkerEdges::Measured { disparity, .. } => assert_eq!(disparity, 37.0),
+        other => panic!("{other:?}"),
+    }
+    // Nearer than the 48 disparities searched: the right outline runs off the search.
+    let (l, r) = marker_pair(w, h, (150, 80, 40, 80), 60, 12);
+    let (lv, rv) = (
+        Rgb8View::packed(&l, w, h).unwrap(),
+        Rgb8View::packed(&r, w, h).unwrap(),
+    );
+    assert_eq!(
+        marker_edge_disparity(&lv, &rv, &class, bbox, [150.0, 60.0], 48),
+        MarkerEdges::BeyondRange
+    );
+    // No marker in the right view, and a box without the marker: nothing to say.
+    let (l2, _) = marker_pair(w, h, (150, 80, 40, 80), 37, 12);
+    let (_, r2) = marker_pair(w, h, (150, 80, 200, 200), 37, 12);
+    let (lv, rv) = (
+        Rgb8View::packed(&l2, w, h).unwrap(),
+        Rgb8View::packed(&r2, w, h).unwrap(),
+    );
+    assert_eq!(
+        marker_edge_disparity(&lv, &rv, &class, bbox, [150.0, 60.0], 48),
+        MarkerEdges::Unknown
+    );
+    assert_eq!(
+        marker_edge_disparity(&lv, &lv, &class, [0, 0, 40, 20], [10.0, 10.0], 48),
+        MarkerEdges::Unknown
+    );
+    // Hostile arguments are no panic.
+    for tip in [[f32::NAN, 1.0], [1e9, -1e9]] {
+        let _ = marker_edge_disparity(&lv, &rv, &class, [u16::MAX; 4], tip, 0);
+    }
+}
