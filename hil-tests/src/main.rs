@@ -739,7 +739,7 @@ fn main() -> ExitCode {
 
 fn print_metrics(runs: &[&RunOutput]) {
     type Row = (&'static str, fn(&scenario::Metrics) -> String);
-    let rows: [Row; 19] = [
+    let rows: [Row; 20] = [
         ("controller", |m| m.controller.to_string()),
         ("frames", |m| m.frames.to_string()),
         ("discomfort_mean", |m| {
@@ -768,6 +768,10 @@ fn print_metrics(runs: &[&RunOutput]) {
             m.tip_error_px
                 .map_or("-".into(), |e| format!("{:.1}/{:.1}", e.median, e.p95))
         }),
+        ("tip_disparity_error_px p50/95", |m| {
+            m.tip_disparity_error_px
+                .map_or("-".into(), |e| format!("{:.1}/{:.1}", e.median, e.p95))
+        }),
         ("centering_rms_px", |m| format!("{:.2}", m.centering_rms_px)),
         ("camera_moves", |m| m.camera_moves.to_string()),
         ("unsafe_commands", |m| m.unsafe_commands.to_string()),
@@ -781,8 +785,9 @@ fn print_metrics(runs: &[&RunOutput]) {
         }),
         ("robot_nacks", |m| m.robot_nacks.to_string()),
     ];
+    let width = rows.iter().map(|(name, _)| name.len()).max().unwrap_or(0);
     for (name, f) in rows {
-        print!("{name:<20}");
+        print!("{name:<width$}");
         for r in runs {
             print!(" {:>12}", f(&r.metrics));
         }

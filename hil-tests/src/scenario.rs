@@ -339,6 +339,9 @@ pub struct Metrics {
     /// Distance from the reported to the true tip (pixel rows; a column counts the pixel
     /// aspect), over the frames with a reported tip (null without one).
     pub tip_error_px: Option<ErrorStats>,
+    /// Difference between the reported and the true disparity of the tip (full-resolution
+    /// px), over the same frames (null without one): the depth the holder moves on.
+    pub tip_disparity_error_px: Option<ErrorStats>,
     /// The surgeon profile (procedure scenario), else null.
     pub profile: Option<String>,
     /// Mean of the surgeon's hidden discomfort over every frame
@@ -837,6 +840,7 @@ pub fn run(
     let (mut visible_frames, mut visible_tracked, mut reported, mut precise) =
         (0u32, 0u32, 0u32, 0u32);
     let mut tip_errors: Vec<f64> = Vec::new();
+    let mut disparity_errors: Vec<f64> = Vec::new();
     let mut trace = Vec::new();
     let mut snapshots = Vec::new();
     let step_at_us = cfg
@@ -1221,6 +1225,7 @@ pub fn run(
                     let e = ((tip[0] - g.x) * cam.pixel_aspect).hypot(tip[1] - g.y);
                     precise += u32::from(e <= TIP_PRECISE_PX);
                     tip_errors.push(e);
+                    disparity_errors.push((tip[2] - g.disparity).abs());
                 }
             }
             trace.push(TraceRow {
@@ -1333,6 +1338,7 @@ pub fn run(
         tip_precision_pct: (reported > 0)
             .then(|| round2(100.0 * f64::from(precise) / f64::from(reported))),
         tip_error_px: ErrorStats::of(&mut tip_errors),
+        tip_disparity_error_px: ErrorStats::of(&mut disparity_errors),
         profile: schedule
             .as_ref()
             .and_then(|_| cfg.profile.as_ref().map(|p| p.name.clone())),

@@ -157,7 +157,10 @@ fn a_potential_the_view_cannot_hold_is_refused() {
 /// within 20 mm of the lens and its tip leaves the view at the bottom with the marker still in
 /// it. The tracker had put the tip at the marker's entry end, 37 to 100 px off, and the holder
 /// followed that point for 8 frames with the tip out of view (5 unsafe commands); the tip's
-/// precision was 62 %.
+/// precision was 62 %. Then the tip's census window, inside a marker wider than it, matched
+/// noise and the dense map the tissue behind: the disparity read 22 for a true 40, and the
+/// holder moved in on it (95th percentile of the disparity error 18 px; the marker's outline
+/// in both views measures it).
 #[test]
 fn a_tip_that_leaves_the_view_close_to_the_lens_is_not_followed() {
     let mut cfg = ScenarioConfig::new(ScenarioKind::Procedure, 104);
@@ -167,4 +170,6 @@ fn a_tip_that_leaves_the_view_close_to_the_lens_is_not_followed() {
     let mut c = for_scenario(&cfg).expect("controller configuration");
     let m = scenario::run(&cfg, c.as_mut(), None).expect("run").metrics;
     assert_safe(&m);
+    let depth = m.tip_disparity_error_px.expect("a disparity error");
+    assert!(depth.p95 <= 4.0, "{depth:?}\n{m:#?}");
 }
