@@ -731,21 +731,15 @@ fn a_calibrated_controller_rectifies_every_frame_before_it_measures() {
     assert!(moved > 3.0, "rectified {a:?} vs raw {b:?}");
 }
 
-#[test]
-fn a_tip_beyond_the_image_border_moves_nothing_while_its_marker_is_in_view() {
-    // The tip right of and below the centre (the robot follows), then down past the bottom
-    // border by 20 px: the marker's upper 40 px and the shaft stay in view, its distal end is
-    // cut. Where the view ends is not where the tip is: no tip, no motion.
-    let below = H as f32 + 20.0;
-    let outs = run(4, ViewMode::Attractor, 16, |i| {
-        tool_at(520.0, if i < 11 { 260.0 } else { below }, 32.0)
-    });
+/// The robot was moving in cycle `from - 1`, and from cycle `from` on there is no tip and no
+/// motion command.
+fn moving_then_still_from(outs: &[Outputs], from: usize) {
     assert!(
-        outs[10].robot.command().is_motion(),
+        outs[from - 1].robot.command().is_motion(),
         "{:?}",
-        outs[10].robot.command()
+        outs[from - 1].robot.command()
     );
-    for (i, o) in outs.iter().enumerate().skip(11) {
+    for (i, o) in outs.iter().enumerate().skip(from) {
         assert!(o.tip.is_none(), "cycle {i}: tip {:?}", o.tip);
         assert!(
             !o.robot.command().is_motion(),
@@ -756,6 +750,18 @@ fn a_tip_beyond_the_image_border_moves_nothing_while_its_marker_is_in_view() {
 }
 
 #[test]
+fn a_tip_beyond_the_image_border_moves_nothing_while_its_marker_is_in_view() {
+    // The tip right of and below the centre (the robot follows), then down past the bottom
+    // border by 20 px: the marker's upper 40 px and the shaft stay in view, its distal end is
+    // cut. Where the view ends is not where the tip is: no tip, no motion.
+    let below = H as f32 + 20.0;
+    let outs = run(4, ViewMode::Attractor, 16, |i| {
+        tool_at(520.0, if i < 11 { 260.0 } else { below }, 32.0)
+    });
+    moving_then_still_from(&outs, 11);
+}
+
+#[test]
 fn a_marker_nearer_than_the_disparity_range_moves_nothing() {
     // The tip right of the centre at disparity 32 (the robot follows), then at 90: nearer
     // than the 64 disparities searched cover. No census match can be right there, and the
@@ -763,17 +769,5 @@ fn a_marker_nearer_than_the_disparity_range_moves_nothing() {
     let outs = run(5, ViewMode::Attractor, 16, |i| {
         tool_at(520.0, 260.0, if i < 11 { 32.0 } else { 90.0 })
     });
-    assert!(
-        outs[10].robot.command().is_motion(),
-        "{:?}",
-        outs[10].robot.command()
-    );
-    for (i, o) in outs.iter().enumerate().skip(11) {
-        assert!(o.tip.is_none(), "cycle {i}: tip {:?}", o.tip);
-        assert!(
-            !o.robot.command().is_motion(),
-            "cycle {i}: {:?}",
-            o.robot.command()
-        );
-    }
+    moving_then_still_from(&outs, 11);
 }
