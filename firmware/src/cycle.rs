@@ -909,17 +909,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
                 let _ = found.push(t.disparity.to_num::<f32>());
             }
         }
-        if !found.is_empty() {
-            found.sort_unstable_by(f32::total_cmp);
-            let n = found.len();
-            let mid = if n % 2 == 1 {
-                found[n / 2]
-            } else {
-                0.5 * (found[n / 2 - 1] + found[n / 2])
-            };
-            return Some(mid);
-        }
-        None
+        stereo::median(&mut found)
     }
 
     /// The dense half-resolution map at the first of `pixels` that has a disparity. The flag

@@ -42,7 +42,9 @@ pub enum MarkerEdges {
     Unknown,
 }
 
-/// The first and last pixel of `class` on row `y` of `view` within columns `x0..=x1`.
+/// The first and last pixel of `class` on row `y` of `view` within columns `x0..=x1`. Both
+/// views get this same raw class test (not the tracker's closed mask, which the right view
+/// does not have), so the two outlines are measured alike.
 fn extent(
     view: &Rgb8View<'_>,
     class: &ColorClass,
@@ -130,12 +132,8 @@ pub fn marker_edge_disparity(
     if n < MIN_EDGE_ROWS {
         return MarkerEdges::Unknown;
     }
-    let rows = &mut found[..n];
-    rows.sort_unstable_by(f32::total_cmp);
-    let disparity = if n % 2 == 1 {
-        rows[n / 2]
-    } else {
-        0.5 * (rows[n / 2 - 1] + rows[n / 2])
+    let Some(disparity) = super::median(&mut found[..n]) else {
+        return MarkerEdges::Unknown;
     };
     MarkerEdges::Measured {
         disparity,

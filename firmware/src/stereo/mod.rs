@@ -43,6 +43,18 @@ pub use tip::{TipConfig, TipDisparity, tip_disparity};
 pub const DISP_FRAC_BITS: u32 = 4;
 /// Output value of a pixel without a valid disparity (any negative value means invalid).
 pub const INVALID_DISPARITY: i16 = -1;
+
+/// The median of `values` (the mean of the middle two for an even count; None when empty);
+/// sorts them.
+pub fn median(values: &mut [f32]) -> Option<f32> {
+    values.sort_unstable_by(f32::total_cmp);
+    let n = values.len();
+    match n {
+        0 => None,
+        _ if n % 2 == 1 => Some(values[n / 2]),
+        _ => Some(0.5 * (values[n / 2 - 1] + values[n / 2])),
+    }
+}
 /// Largest image width the engine accepts.
 pub const MAX_WIDTH: usize = 8192;
 /// Largest image height the engine accepts.
