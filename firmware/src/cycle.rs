@@ -1413,10 +1413,11 @@ impl<'m, R: RngCore> Controller<'m, R> {
                 self.last_view_us = Some(now_us);
                 self.habituation
                     .observe(&self.potential, tip_xyz, activity.activity, dt_s);
+                let drive = self.habituation.explorer_activity(activity.activity, dt_s);
                 self.explorer.step_scaled(
                     &self.potential,
                     &self.habituation.scales(),
-                    activity.activity,
+                    drive,
                     &mut self.rng,
                 )
             }

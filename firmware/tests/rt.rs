@@ -175,6 +175,18 @@ fn a_potential_file_is_loaded_with_its_explorer_and_refused_when_unstable_or_out
     let e = with(&stiff).unwrap_err();
     assert_eq!(e.key, "attractor.potential");
     assert!(e.allowed.contains("stably"), "{e}");
+    // Habituation deepens the expected well: stiffness 0.75 is stable alone, not doubled.
+    let habituation = |expected: f32| {
+        format!(
+            "[habituation]\nfatigue_s = 1.5\nrecover_s = 8\ngood_activity = 0.6\n\
+             max_fatigue = 0.9\nunexpected_depth = 0.3\nnext = [[0]]\n\
+             expected_depth = {expected:?}\n"
+        )
+    };
+    let firm = well("20.0, 30.0, 16.0", 3.0, "5.0, 5.0, 2.0");
+    assert!(with(&format!("{explorer}{}{firm}", habituation(1.3))).is_ok());
+    let e = with(&format!("{explorer}{}{firm}", habituation(2.0))).unwrap_err();
+    assert!(e.allowed.contains("expected_depth"), "{e}");
     let outside = format!(
         "{explorer}{}",
         well("200.0, 30.0, 16.0", 2.0, "5.0, 5.0, 2.0")

@@ -20,7 +20,15 @@
 //!   next[i][k]` (`u = unexpected_depth`): the usual successor keeps its full depth, the
 //!   others hold a view freed at low activity only briefly. A well where the view turns out
 //!   good becomes the new `i` at once, at full depth, so an unexpected order costs time, not
-//!   the view.
+//!   the view. The expectation moves on: while the camera shows a well `j` and the posture
+//!   finds it poor, the weight `w_j` (initially `next[i][j]`) flows to `j`'s own successors
+//!   at the rate `j`'s fatigue grows, so a phase that was expected and did not come is passed
+//!   over for the one after it; then `e_j = u + (E - u) w_j / max_k w_k` with `E =
+//!   expected_depth` (at most 2): the most expected well is deepened, so that it holds a
+//!   freed view while the camera moves there and the posture answers.
+//! * **Lead.** The posture answers a camera move a fraction of a second late, so the explorer
+//!   is driven by the activity plus its lead (`lead_s`, about `a + lead_s da/dt`): a view
+//!   that is getting better is held, one that got worse is freed at once.
 //!
 //! The scale of well `j` is `(1 - h_j) e_j`. With `Habituation::off` every scale is exactly 1
 //! and the explorer is the research's model bit for bit. See `docs/attractor.md` section 7.
@@ -56,7 +64,25 @@ pub struct HabituationConfig {
     pub next: [[f32; MAX_WELLS]; MAX_WELLS],
     /// Depth scale of the wells least expected next, `[0, 1]` (1: no expectation).
     pub unexpected_depth: f32,
+    /// Lead of the explorer's activity, seconds, `[0, MAX_LEAD_S]` (0: none): the explorer
+    /// is driven by `a + (a - a_slow)`, clamped to `[0, 1]`, where `a_slow` follows the
+    /// activity with this time constant, about `a + lead_s da/dt`. The activity says what the
+    /// surgeon's posture says about the view, which answers a camera move a fraction of a
+    /// second late; the lead cancels that lag, so a view that is getting better is held
+    /// and one that got worse is freed at once.
+    pub lead_s: f32,
+    /// Depth scale of the well most expected next, `[1, MAX_EXPECTED_DEPTH]` (1: its learned
+    /// depth): above 1 it holds a freed view while the camera moves there and the posture
+    /// answers, at an activity that would free it from any other well.
+    pub expected_depth: f32,
 }
+
+/// Largest [`HabituationConfig::expected_depth`]: twice the learned depth keeps a derived
+/// potential's stiffness (at most 0.5 a sub-step) within the explicit Euler step's bound.
+pub const MAX_EXPECTED_DEPTH: f32 = 2.0;
+
+/// Longest activity lead, seconds.
+pub const MAX_LEAD_S: f32 = 10.0;
 
 impl HabituationConfig {
     /// Checks every field against its range.
@@ -93,6 +119,13 @@ impl HabituationConfig {
             0.0,
             1.0,
         )?;
+        check("habituation.lead_s", self.lead_s, 0.0, MAX_LEAD_S)?;
+        check(
+            "habituation.expected_depth",
+            self.expected_depth,
+            1.0,
+            MAX_EXPECTED_DEPTH,
+        )?;
         for row in &self.next {
             for &p in row {
                 check("habituation.next", p, 0.0, 1.0)?;
@@ -109,6 +142,12 @@ pub struct Habituation<const K: usize> {
     fatigue: [f32; K],
     /// The well where the view was last good.
     last_good: Option<usize>,
+    /// Where the view is expected next, a weight per well (0 at `last_good`): the row
+    /// `next[last_good]` when the view was last good, then moved on along `next` from each
+    /// well the camera shows and the posture finds poor.
+    expected: [f32; K],
+    /// The activity low-passed over `lead_s` (`None` before the first frame).
+    slow_activity: Option<f32>,
 }
 
 impl<const K: usize> Habituation<K> {
@@ -118,6 +157,8 @@ impl<const K: usize> Habituation<K> {
             config: None,
             fatigue: [0.0; K],
             last_good: None,
+            expected: [0.0; K],
+            slow_activity: None,
         }
     }
 
@@ -139,6 +180,33 @@ impl<const K: usize> Habituation<K> {
     pub fn reset(&mut self) {
         self.fatigue = [0.0; K];
         self.last_good = None;
+        self.expected = [0.0; K];
+        self.slow_activity = None;
+    }
+
+    /// The activity that drives the explorer this frame, `dt_s` seconds after the previous
+    /// one: `activity` itself when off or without lead, else `activity` plus its lead
+    /// (`HabituationConfig::lead_s`), clamped to `[0, 1]`. NaN stays NaN (the explorer
+    /// treats it as 0) and does not enter the slow average.
+    pub fn explorer_activity(&mut self, activity: f32, dt_s: f32) -> f32 {
+        let Some(c) = self.config else {
+            return activity;
+        };
+        if c.lead_s <= 0.0 || !activity.is_finite() {
+            return activity;
+        }
+        let a = activity.clamp(0.0, 1.0);
+        let dt = if dt_s.is_nan() {
+            0.0
+        } else {
+            dt_s.clamp(0.0, MAX_UPDATE_S)
+        };
+        let slow = match self.slow_activity {
+            Some(s) => a + (s - a) * libm::expf(-dt / c.lead_s),
+            None => a,
+        };
+        self.slow_activity = Some(slow);
+        (a + (a - slow)).clamp(0.0, 1.0)
     }
 
     /// The well where the view was last good (`None` before any, and always when off).
@@ -157,18 +225,15 @@ impl<const K: usize> Habituation<K> {
         let (Some(c), Some(i)) = (self.config, self.last_good) else {
             return out;
         };
-        let Some(row) = c.next.get(i) else {
-            return out;
-        };
-        let top = row.iter().take(K).fold(0.0f32, |m, &p| m.max(p));
+        let row = &self.expected;
+        let top = row.iter().fold(0.0f32, |m, &p| m.max(p));
         if top <= 0.0 {
             return out;
         }
         let u = c.unexpected_depth;
         for (j, s) in out.iter_mut().enumerate() {
             if j != i {
-                let p = row.get(j).copied().unwrap_or(0.0);
-                *s *= u + (1.0 - u) * (p / top);
+                *s *= u + (c.expected_depth - u) * (row[j] / top);
             }
         }
         out
@@ -203,13 +268,19 @@ impl<const K: usize> Habituation<K> {
             Some(x) if x.iter().all(|v| v.is_finite()) => potential.membership(x),
             _ => [0.0; K],
         };
+        let badness = (1.0 - a / c.good_activity).max(0.0);
         if a >= c.good_activity
             && let Some((i, m)) = strongest(&membership)
             && m >= SHOWN_MEMBERSHIP
         {
             self.last_good = Some(i);
+            self.expected = core::array::from_fn(|j| {
+                let p = c.next.get(i).and_then(|r| r.get(j)).copied();
+                if j == i { 0.0 } else { p.unwrap_or(0.0) }
+            });
+        } else if let Some(i) = self.last_good {
+            self.move_expectation(&c, i, &membership, badness, dt);
         }
-        let badness = (1.0 - a / c.good_activity).max(0.0);
         let recover = 1.0 / c.recover_s;
         for (h, m) in self.fatigue.iter_mut().zip(membership) {
             // dh/dt = g (1 - h) - r h = (g + r) (target - h), target = g / (g + r): exact over dt.
@@ -222,6 +293,53 @@ impl<const K: usize> Habituation<K> {
             } else {
                 0.0
             };
+        }
+    }
+}
+
+impl<const K: usize> Habituation<K> {
+    /// Moves the expectation on from each well the camera shows and the posture finds poor,
+    /// at the rate its fatigue grows (`m_j * badness / fatigue_s`), to the wells the
+    /// recorded surgeries went to after it (`next[j][k]`, never back to `last_good`, whose
+    /// own fatigue frees it): a phase that was expected and did not come is passed over for
+    /// the one after it, instead of holding the search on the wrong well until a good view
+    /// happens. The weight moved is kept where `next[j]` names no successor. Constant work.
+    fn move_expectation(
+        &mut self,
+        c: &HabituationConfig,
+        last_good: usize,
+        membership: &[f32; K],
+        badness: f32,
+        dt: f32,
+    ) {
+        let mut moved = [0.0f32; K];
+        for (j, (w, &m)) in self.expected.iter().zip(membership).enumerate() {
+            let rate = m * badness / c.fatigue_s;
+            if j != last_good && rate > 0.0 {
+                moved[j] = w * (1.0 - libm::expf(-rate * dt));
+            }
+        }
+        let before = self.expected;
+        for (j, &out) in moved.iter().enumerate() {
+            if out <= 0.0 {
+                continue;
+            }
+            let Some(row) = c.next.get(j) else { continue };
+            let total: f32 = (0..K)
+                .filter(|&k| k != j && k != last_good)
+                .map(|k| row.get(k).copied().unwrap_or(0.0))
+                .sum();
+            if total <= 0.0 {
+                continue;
+            }
+            self.expected[j] -= out;
+            for k in (0..K).filter(|&k| k != j && k != last_good) {
+                self.expected[k] += out * row.get(k).copied().unwrap_or(0.0) / total;
+            }
+        }
+        // Sanity: finite and non-negative, or the expectation before this frame.
+        if self.expected.iter().any(|w| !w.is_finite() || *w < 0.0) {
+            self.expected = before;
         }
     }
 }

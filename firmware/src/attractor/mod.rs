@@ -517,9 +517,21 @@ impl ExplorerConfig {
         &self,
         potential: &Potential<K>,
     ) -> Result<(), AttractorError> {
+        self.check_stability_deepened(potential, 1.0)
+    }
+
+    /// [`check_stability`](Self::check_stability) with every well's depth multiplied by
+    /// `depth_scale`: the bound for a potential whose wells
+    /// [`Habituation`](habituation::Habituation) may deepen up to
+    /// [`HabituationConfig::expected_depth`](habituation::HabituationConfig::expected_depth).
+    pub fn check_stability_deepened<const K: usize>(
+        &self,
+        potential: &Potential<K>,
+        depth_scale: f32,
+    ) -> Result<(), AttractorError> {
         for (i, w) in potential.wells().iter().enumerate() {
             for (axis, &s) in w.width.iter().enumerate() {
-                let stiffness = self.dt * w.depth / (s * s);
+                let stiffness = self.dt * w.depth / (s * s) * depth_scale;
                 if !in_range(stiffness, 0.0, MAX_STIFFNESS) {
                     return Err(AttractorError::TooStiff {
                         well: i,
@@ -644,8 +656,8 @@ impl Explorer {
     }
 
     /// [`step`](Self::step) with each well's depth multiplied by `depth_scale` (from
-    /// [`Habituation::scales`]; each in `[0, 1]`, a non-finite or out-of-range scale is
-    /// clamped, NaN counts as 1).
+    /// [`Habituation::scales`]; each in `[0, habituation::MAX_EXPECTED_DEPTH]`, a
+    /// non-finite or out-of-range scale is clamped, NaN counts as 1).
     pub fn step_scaled<const K: usize, R: RngCore + ?Sized>(
         &mut self,
         potential: &Potential<K>,
@@ -653,7 +665,13 @@ impl Explorer {
         activity: f32,
         rng: &mut R,
     ) -> [f32; 3] {
-        let scale = depth_scale.map(|k| if k.is_nan() { 1.0 } else { k.clamp(0.0, 1.0) });
+        let scale = depth_scale.map(|k| {
+            if k.is_nan() {
+                1.0
+            } else {
+                k.clamp(0.0, habituation::MAX_EXPECTED_DEPTH)
+            }
+        });
         let mut flags = 0u8;
         let a = if activity.is_nan() {
             flags |= StepFlags::ACTIVITY_SANITISED;

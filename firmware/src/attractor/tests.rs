@@ -447,6 +447,8 @@ const HABIT: HabituationConfig = HabituationConfig {
     good_activity: 0.6,
     max_fatigue: 0.9,
     unexpected_depth: 1.0,
+    lead_s: 0.0,
+    expected_depth: 1.0,
     next: [[0.0; MAX_WELLS]; MAX_WELLS],
 };
 
@@ -482,12 +484,87 @@ fn habituation_configs_out_of_range_are_refused_naming_the_field() {
             },
             "habituation.max_fatigue",
         ),
+        (
+            HabituationConfig {
+                lead_s: -0.1,
+                ..HABIT
+            },
+            "habituation.lead_s",
+        ),
+        (
+            HabituationConfig {
+                lead_s: 11.0,
+                ..HABIT
+            },
+            "habituation.lead_s",
+        ),
+        (
+            HabituationConfig {
+                expected_depth: 0.9,
+                ..HABIT
+            },
+            "habituation.expected_depth",
+        ),
+        (
+            HabituationConfig {
+                expected_depth: 2.5,
+                ..HABIT
+            },
+            "habituation.expected_depth",
+        ),
     ] {
         match Habituation::<4>::new(bad) {
             Err(AttractorError::ConfigOutOfRange { field: f, .. }) => assert_eq!(f, field),
             other => panic!("{field}: {other:?}"),
         }
     }
+}
+
+#[test]
+fn the_explorers_activity_leads_a_changing_activity_and_equals_a_steady_one() {
+    // Without a lead (or without habituation) the explorer gets the activity bit for bit.
+    let mut off = Habituation::<4>::off();
+    let mut none = Habituation::<4>::new(HABIT).unwrap();
+    for a in [0.3, 0.9, f32::NAN, 1.5, -0.2] {
+        assert_eq!(off.explorer_activity(a, 1.0 / 30.0).to_bits(), a.to_bits());
+        assert_eq!(none.explorer_activity(a, 1.0 / 30.0).to_bits(), a.to_bits());
+    }
+    let mut h = Habituation::<4>::new(HabituationConfig {
+        lead_s: 0.5,
+        ..HABIT
+    })
+    .unwrap();
+    let dt = 1.0 / 30.0;
+    // A steady activity drives the explorer at that activity.
+    for _ in 0..90 {
+        assert!((h.explorer_activity(0.3, dt) - 0.3).abs() < 1e-6);
+    }
+    // Rising by 0.3 a second (a posture relaxing as the camera shows the view): the drive
+    // runs ahead by about lead_s * 0.3 = 0.15 once the slow average has caught the slope.
+    let mut a = 0.3;
+    let mut drive = 0.0;
+    for _ in 0..30 {
+        a += 0.3 * dt;
+        drive = h.explorer_activity(a, dt);
+    }
+    let ahead = drive - a;
+    let expected = 0.15 * (1.0 - libm::expf(-1.0 / 0.5));
+    assert!((ahead - expected).abs() < 0.01, "{ahead} vs {expected}");
+    // A drop (the phase ended, the posture worsens) drives it below the activity, to 0 at
+    // once for a drop larger than the activity itself.
+    let d = h.explorer_activity(0.2, dt);
+    assert_eq!(d, 0.0, "{d}");
+    // ... and it settles back on the activity within a few lead times.
+    for _ in 0..150 {
+        drive = h.explorer_activity(0.2, dt);
+    }
+    assert!((drive - 0.2).abs() < 1e-3, "{drive}");
+    // NaN passes through (the explorer counts it as 0) and does not poison the average.
+    assert!(h.explorer_activity(f32::NAN, dt).is_nan());
+    assert!((h.explorer_activity(0.2, dt) - 0.2).abs() < 1e-3);
+    // A reset forgets the average: the next activity is taken as steady.
+    h.reset();
+    assert_eq!(h.explorer_activity(0.8, dt), 0.8);
 }
 
 #[test]
@@ -643,6 +720,8 @@ fn after_a_good_view_the_expected_next_well_keeps_its_depth_and_the_others_are_s
     next[0][2] = 0.2;
     let cfg = HabituationConfig {
         unexpected_depth: 0.25,
+        lead_s: 0.0,
+        expected_depth: 1.0,
         next,
         ..HABIT
     };
@@ -669,6 +748,83 @@ fn after_a_good_view_the_expected_next_well_keeps_its_depth_and_the_others_are_s
     // Its row is empty: no expectation.
     let s = h.scales();
     assert_eq!((s[0] > 0.98, s[1]), (true, 1.0));
+    // With expected_depth 1.5 the usual successor is deepened to 1.5 and the scales between
+    // u and it keep their proportion: w3 gets u + (1.5 - u) 0.2 / 0.8.
+    let mut deep = Habituation::<4>::new(HabituationConfig {
+        expected_depth: 1.5,
+        ..cfg
+    })
+    .unwrap();
+    deep.observe(&p, Some(W1.center), 0.9, 1.0 / 30.0);
+    let s = deep.scales();
+    assert!(
+        (s[1] - 1.5).abs() < 1e-6 && (s[2] - (0.25 + 1.25 * 0.25)).abs() < 1e-6,
+        "{s:?}"
+    );
+}
+
+#[test]
+fn an_expected_well_shown_and_found_poor_passes_the_expectation_to_its_own_successor() {
+    let w3 = Well {
+        center: [500.0, 800.0, 50.0],
+        ..W1
+    };
+    let p = Potential::<4>::new(&[W1, W2, w3]).unwrap();
+    // The recorded order: W1 -> W2 -> w3 -> W1.
+    let mut next = [[0.0; MAX_WELLS]; MAX_WELLS];
+    next[0][1] = 0.9;
+    next[0][2] = 0.1;
+    next[1][2] = 0.9;
+    next[1][0] = 0.1;
+    next[2][0] = 1.0;
+    let cfg = HabituationConfig {
+        unexpected_depth: 0.25,
+        next,
+        ..HABIT
+    };
+    let mut h = Habituation::<4>::new(cfg).unwrap();
+    let dt = 1.0 / 30.0;
+    h.observe(&p, Some(W1.center), 0.9, dt);
+    let expected_w2 = h.scales();
+    assert!(
+        expected_w2[1] > 0.99 && expected_w2[2] < 0.35,
+        "{expected_w2:?}"
+    );
+    // The view is poor while the camera still shows W1 (the phase ended there): the
+    // expectation stays on W2.
+    for _ in 0..60 {
+        h.observe(&p, Some(W1.center), 0.2, dt);
+    }
+    let s = h.scales();
+    assert!((s[1] - (1.0 - h.fatigue()[1])).abs() < 1e-6, "{s:?}");
+    assert!((s[2] - expected_w2[2]).abs() < 1e-6, "{s:?}");
+    // The camera shows W2 and the posture finds it poor for 3 s: W2 was not the phase, so
+    // the expectation goes on to W2's successor w3, never back to W1 (whose own fatigue
+    // frees it).
+    for _ in 0..90 {
+        h.observe(&p, Some(W2.center), 0.2, dt);
+    }
+    let s = h.scales();
+    let e2 = s[1] / (1.0 - h.fatigue()[1]);
+    let e3 = s[2] / (1.0 - h.fatigue()[2]);
+    // W2's weight leaves at its fatigue's rate, (1 - 0.2 / 0.6) / 1.5 per second.
+    let left = 0.9 * libm::expf(-3.0 * (1.0 - 0.2 / 0.6) / 1.5);
+    let want = 0.25 + 0.75 * left / (0.1 + 0.9 - left);
+    assert!(
+        e3 > 0.99 && (e2 - want).abs() < 2e-3 && e2 < 0.5,
+        "expectation W2 {e2} (want {want}), w3 {e3}"
+    );
+    assert!((s[0] - (1.0 - h.fatigue()[0])).abs() < 1e-6, "{s:?}");
+    // A good view anywhere starts from that well's row again.
+    h.observe(&p, Some(W2.center), 0.9, dt);
+    assert_eq!(h.last_good(), Some(1));
+    let s = h.scales();
+    let e1 = s[0] / (1.0 - h.fatigue()[0]);
+    let e3 = s[2] / (1.0 - h.fatigue()[2]);
+    assert!(
+        e3 > 0.99 && (e1 - (0.25 + 0.75 * 0.1 / 0.9)).abs() < 1e-4,
+        "{e1} {e3}"
+    );
 }
 
 /// Frames that 24 views freed at a poor activity from well A (last good there), between B and
@@ -706,6 +862,8 @@ fn frames_in_b_and_c(expect_b: bool) -> (u32, u32) {
     next[0][2] = 0.1;
     let hc = HabituationConfig {
         unexpected_depth: if expect_b { 0.3 } else { 1.0 },
+        lead_s: 0.0,
+        expected_depth: 1.0,
         next,
         ..HABIT
     };

@@ -24,8 +24,9 @@
 //! margin = 0.1              # optional: the view kept a tenth of each axis from its edges
 //! ```
 //!
-//! An optional `[habituation]` table (every key required) makes a well that was shown and
-//! found poor hold the view less for a while (`super::habituation`):
+//! An optional `[habituation]` table (every key required but the last two, which files
+//! written before them lack) makes a well that was shown and found poor hold the view less
+//! for a while (`super::habituation`):
 //!
 //! ```toml
 //! [habituation]
@@ -35,6 +36,8 @@
 //! max_fatigue = 0.9     # a well keeps at least a tenth of its depth
 //! unexpected_depth = 0.3                 # depth scale of the wells least expected next
 //! next = [[0.0, 0.9, 0.1], [0.1, 0.0, 0.9], [0.9, 0.1, 0.0]]   # one row per well
+//! lead_s = 1.0          # optional (0): lead of the explorer's activity, s, 0..=10
+//! expected_depth = 2.0  # optional (1): depth scale of the well most expected next, 1..=2
 //! ```
 //!
 //! No other top-level key.
@@ -296,8 +299,10 @@ fn habituation_params(
     let toml::Value::Table(t) = v else {
         return Err(bad(std::format!("expected a table, found {}", describe(v))));
     };
-    const KEYS: [&str; 6] = [
+    const KEYS: [&str; 8] = [
+        "expected_depth",
         "fatigue_s",
+        "lead_s",
         "recover_s",
         "good_activity",
         "max_fatigue",
@@ -329,6 +334,17 @@ fn habituation_params(
         good_activity: num("good_activity")?,
         max_fatigue: num("max_fatigue")?,
         unexpected_depth: num("unexpected_depth")?,
+        // Optional: files written before the lead existed have none.
+        lead_s: if t.contains_key("lead_s") {
+            num("lead_s")?
+        } else {
+            0.0
+        },
+        expected_depth: if t.contains_key("expected_depth") {
+            num("expected_depth")?
+        } else {
+            1.0
+        },
         next: next_matrix(t.get("next"), wells).map_err(bad)?,
     };
     h.validate()?;
@@ -515,6 +531,12 @@ pub fn write_potential_file(
         let _ = writeln!(s, "good_activity = {:?}", h.good_activity);
         let _ = writeln!(s, "max_fatigue = {:?}", h.max_fatigue);
         let _ = writeln!(s, "unexpected_depth = {:?}", h.unexpected_depth);
+        if h.lead_s > 0.0 {
+            let _ = writeln!(s, "lead_s = {:?}", h.lead_s);
+        }
+        if h.expected_depth != 1.0 {
+            let _ = writeln!(s, "expected_depth = {:?}", h.expected_depth);
+        }
         let n = wells.len().min(MAX_WELLS);
         let rows: std::vec::Vec<String> = h
             .next
@@ -614,6 +636,8 @@ mod tests {
             good_activity: 0.6,
             max_fatigue: 0.9,
             unexpected_depth: 0.25,
+            lead_s: 0.75,
+            expected_depth: 1.0,
             next: {
                 let mut n = [[0.0; MAX_WELLS]; MAX_WELLS];
                 n[0][1] = 1.0;
@@ -637,6 +661,11 @@ mod tests {
             |body: &str| parse_potential_file::<2>(&std::format!("[habituation]\n{body}\n{well}"));
         assert_eq!(parse(ok).unwrap().habituation.unwrap().recover_s, 8.0);
         let ex = |body: &str| parse(body).unwrap_err().to_string();
+        // The lead is optional (files older than it have none) and range-checked.
+        assert_eq!(parse(ok).unwrap().habituation.unwrap().lead_s, 0.0);
+        let led = std::format!("{ok}\nlead_s = 0.5");
+        assert_eq!(parse(&led).unwrap().habituation.unwrap().lead_s, 0.5);
+        assert!(ex(&std::format!("{ok}\nlead_s = 20")).contains("habituation.lead_s"));
         assert!(ex(&ok.replace("recover_s = 8\n", "")).contains("missing key `recover_s`"));
         assert!(ex(&std::format!("{ok}\nrate = 3")).contains("unknown key `rate`"));
         assert!(

@@ -279,6 +279,19 @@ pub fn apply_potential_file(c: &mut ControllerConfig, text: &str) -> Result<(), 
     explorer
         .check_stability(&potential)
         .map_err(|e| format!("a potential the explorer integrates stably: {e}"))?;
+    // Habituation deepens the well expected next up to `expected_depth` times: it must still
+    // integrate stably then.
+    if let Some(h) = &file.habituation {
+        explorer
+            .check_stability_deepened(&potential, h.expected_depth)
+            .map_err(|e| {
+                format!(
+                    "a potential the explorer integrates stably with a well deepened {} times \
+                     (habituation.expected_depth): {e}",
+                    h.expected_depth
+                )
+            })?;
+    }
     let b = explorer.bounds;
     for (i, w) in file.wells.iter().enumerate() {
         let [x, y, d] = w.center;
