@@ -181,6 +181,14 @@ enum Cmd {
         /// order of the wells (0..=1; 1: no expectation).
         #[arg(long, default_value_t = Derivation::default().unexpected_depth, value_name = "U")]
         unexpected_depth: f64,
+        /// Lead of the explorer's activity over the measured one, s (0..=10; 0: none): the
+        /// surgeon's posture answers a camera move late, and the lead cancels that lag.
+        #[arg(long, default_value_t = Derivation::default().activity_lead_s, value_name = "S")]
+        activity_lead: f64,
+        /// Depth scale of the well most expected next (1..=2; 1: its learned depth): it
+        /// holds a freed view while the camera moves there and the posture answers.
+        #[arg(long, default_value_t = Derivation::default().expected_depth, value_name = "E")]
+        expected_depth: f64,
     },
     /// Score controllers on the same seeds: the surgeon's hidden discomfort, preferred views,
     /// adaptation after phase changes, safety; paired differences attractor minus the others.
@@ -578,6 +586,8 @@ fn main() -> ExitCode {
             fatigue,
             recover,
             unexpected_depth,
+            activity_lead,
+            expected_depth,
         } => {
             let d = Derivation {
                 barrier,
@@ -586,6 +596,8 @@ fn main() -> ExitCode {
                 fatigue_s: fatigue,
                 recover_s: recover,
                 unexpected_depth,
+                activity_lead_s: activity_lead,
+                expected_depth,
                 ..Derivation::default()
             };
             learn(
@@ -796,7 +808,7 @@ fn print_metrics(runs: &[&RunOutput]) {
 }
 
 /// The potential the demo loads unless `--potential` is given: learned by
-/// `autoscope-hil learn --profile surgeon-a --seeds 1..8 --seconds 100` (docs/attractor.md).
+/// `autoscope-hil learn --profile surgeon-a --seeds 1..10 --seconds 100` (docs/attractor.md).
 const DEMO_POTENTIAL: &str = include_str!("../profiles/surgeon-a.potential.toml");
 
 fn demo(

@@ -208,7 +208,9 @@ pub fn learn(
     text.push_str(&toml_config::write_potential_file(
         &wells,
         Some(&explorer),
-        derivation.habituation(GOOD_VIEW_ACTIVITY, next).as_ref(),
+        derivation
+            .habituation(GOOD_VIEW_ACTIVITY, next, &wells, explorer.dt)
+            .as_ref(),
     ));
     let summary = LearnSummary {
         profile: profile.name.clone(),

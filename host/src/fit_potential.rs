@@ -72,6 +72,14 @@ pub struct Args {
     /// of the wells (0..=1; 1: no expectation).
     #[arg(long, default_value_t = crate::potential_model::DEFAULT_UNEXPECTED_DEPTH, value_name = "U")]
     pub unexpected_depth: f64,
+    /// Lead of the explorer's activity over the measured one, s (0..=10; 0: none): the
+    /// surgeon's posture answers a camera move late, and the lead cancels that lag.
+    #[arg(long, default_value_t = crate::potential_model::DEFAULT_ACTIVITY_LEAD_S, value_name = "S")]
+    pub activity_lead: f64,
+    /// Depth scale of the well most expected next (1..=2; 1: its learned depth): it holds a
+    /// freed view while the camera moves there and the posture answers.
+    #[arg(long, default_value_t = crate::potential_model::DEFAULT_EXPECTED_DEPTH, value_name = "E")]
+    pub expected_depth: f64,
     /// Seed of the k-means++ start (the fit is deterministic for a seed).
     #[arg(long, default_value_t = 0, value_name = "N")]
     pub seed: u64,
@@ -744,6 +752,8 @@ pub fn execute(args: &Args) -> Result<Summary, FitError> {
         fatigue_s: args.fatigue,
         recover_s: args.recover,
         unexpected_depth: args.unexpected_depth,
+        activity_lead_s: args.activity_lead,
+        expected_depth: args.expected_depth,
         ..Default::default()
     };
     derivation
@@ -760,7 +770,7 @@ pub fn execute(args: &Args) -> Result<Summary, FitError> {
         args.seed
     );
     let next = crate::potential_model::transitions(&sessions, &wells, args.min_activity);
-    let habituation = derivation.habituation(args.min_activity, next);
+    let habituation = derivation.habituation(args.min_activity, next, &wells, explorer.dt);
     if let Some(h) = &habituation {
         h.validate()
             .map_err(|e| FitError::BadArgs(format!("--fatigue/--recover: {e}")))?;
@@ -942,6 +952,8 @@ mod tests {
             fatigue: 1.5,
             recover: 8.0,
             unexpected_depth: 0.3,
+            activity_lead: 1.0,
+            expected_depth: 2.0,
             seed: 4,
             out: dir.join("potential.toml"),
             plot: Some(dir.join("plot.png")),

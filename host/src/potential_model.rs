@@ -33,7 +33,9 @@
 
 use autoscope_firmware::attractor::HabituationConfig;
 use autoscope_firmware::attractor::toml_config::ExplorerParams;
-use autoscope_firmware::attractor::{MAX_WELLS, MAX_WIDTH, MIN_DEPTH, MIN_WIDTH, Well};
+use autoscope_firmware::attractor::{
+    MAX_STIFFNESS, MAX_WELLS, MAX_WIDTH, MIN_DEPTH, MIN_WIDTH, Well,
+};
 use serde::Serialize;
 
 use crate::fit_potential::{Mixture, fit_mixture};
@@ -69,6 +71,12 @@ pub struct Derivation {
     /// Depth scale of the wells least expected next after a good view (0..=1; 1: no
     /// expectation).
     pub unexpected_depth: f64,
+    /// Lead of the explorer's activity over the measured one, seconds (0..=10; 0: none): the
+    /// posture answers a camera move late, and the lead cancels that lag.
+    pub activity_lead_s: f64,
+    /// Depth scale of the well most expected next (1..=2; 1: its learned depth): it holds a
+    /// freed view while the camera moves there and the posture answers.
+    pub expected_depth: f64,
 }
 
 /// Largest fatigue a derived potential allows: a well keeps a tenth of its depth.
@@ -88,6 +96,8 @@ impl Default for Derivation {
             fatigue_s: DEFAULT_FATIGUE_S,
             recover_s: DEFAULT_RECOVER_S,
             unexpected_depth: DEFAULT_UNEXPECTED_DEPTH,
+            activity_lead_s: DEFAULT_ACTIVITY_LEAD_S,
+            expected_depth: DEFAULT_EXPECTED_DEPTH,
         }
     }
 }
@@ -98,6 +108,12 @@ pub const DEFAULT_FATIGUE_S: f64 = 1.5;
 pub const DEFAULT_RECOVER_S: f64 = 8.0;
 /// Default [`Derivation::unexpected_depth`].
 pub const DEFAULT_UNEXPECTED_DEPTH: f64 = 0.3;
+/// Default [`Derivation::activity_lead_s`] (chosen on surgeon-c's tuning seeds 201..206,
+/// docs/attractor.md).
+pub const DEFAULT_ACTIVITY_LEAD_S: f64 = 1.0;
+/// Default [`Derivation::expected_depth`] (chosen on surgeon-c's tuning seeds 201..206,
+/// docs/attractor.md): the largest the firmware allows.
+pub const DEFAULT_EXPECTED_DEPTH: f64 = 2.0;
 /// A run of good views in one well counts as a visit (for the order of the wells) when it
 /// holds at least this many views: a second of frames at 30 frames a second.
 pub const MIN_VISIT_VIEWS: usize = 30;
@@ -168,17 +184,46 @@ pub fn transitions(
     next
 }
 
+/// The largest depth scale, at most `requested` and at least 1, at which every well of
+/// `wells` still passes the firmware's stability check
+/// ([`ExplorerConfig::check_stability_deepened`](autoscope_firmware::attractor::ExplorerConfig::check_stability_deepened)):
+/// the fit caps `expected_depth` there instead of writing a potential the firmware refuses.
+/// A derived disparity width makes a stiffness of 1/2, so the default 2 sits on the bound.
+pub fn stable_expected_depth(wells: &[Well], dt: f32, requested: f32) -> f32 {
+    let stiffest = wells
+        .iter()
+        .flat_map(|w| w.width.map(|s| dt * w.depth / (s * s)))
+        .fold(0.0f32, f32::max);
+    let mut scale = requested.max(1.0);
+    if stiffest > 0.0 && stiffest * scale > MAX_STIFFNESS {
+        scale = (MAX_STIFFNESS / stiffest).clamp(1.0, scale);
+        // The quotient may round up by an ulp: step down until the product is within.
+        for _ in 0..8 {
+            if stiffest * scale <= MAX_STIFFNESS || scale <= 1.0 {
+                break;
+            }
+            scale = f32::from_bits(scale.to_bits() - 1);
+        }
+    }
+    scale.max(1.0)
+}
+
 impl Derivation {
-    /// The habituation this derivation writes: `None` when `fatigue_s` is 0; a view at
-    /// `good_activity` or above (the activity the fitted views were selected by) builds no
-    /// fatigue.
+    /// The habituation this derivation writes for `wells` integrated with `dt`: `None` when
+    /// `fatigue_s` is 0; a view at `good_activity` or above (the activity the fitted views
+    /// were selected by) builds no fatigue; `expected_depth` is capped by
+    /// [`stable_expected_depth`].
     pub fn habituation(
         &self,
         good_activity: f64,
         next: [[f32; MAX_WELLS]; MAX_WELLS],
+        wells: &[Well],
+        dt: f32,
     ) -> Option<HabituationConfig> {
         (self.fatigue_s > 0.0).then(|| HabituationConfig {
             unexpected_depth: self.unexpected_depth as f32,
+            lead_s: self.activity_lead_s as f32,
+            expected_depth: stable_expected_depth(wells, dt, self.expected_depth as f32),
             next,
             fatigue_s: self.fatigue_s as f32,
             recover_s: self.recover_s as f32,
@@ -212,7 +257,19 @@ impl Derivation {
             check("fatigue", self.fatigue_s, 0.05, 3600.0)?;
         }
         check("recover", self.recover_s, 0.05, 3600.0)?;
-        check("unexpected-depth", self.unexpected_depth, 0.0, 1.0)
+        check("unexpected-depth", self.unexpected_depth, 0.0, 1.0)?;
+        check(
+            "activity-lead",
+            self.activity_lead_s,
+            0.0,
+            f64::from(autoscope_firmware::attractor::habituation::MAX_LEAD_S),
+        )?;
+        check(
+            "expected-depth",
+            self.expected_depth,
+            1.0,
+            f64::from(autoscope_firmware::attractor::habituation::MAX_EXPECTED_DEPTH),
+        )
     }
 }
 
@@ -398,6 +455,43 @@ pub fn derive(mixture: &Mixture, d: &Derivation) -> Result<(Vec<Well>, ExplorerP
 mod tests {
     use super::*;
     use crate::fit_potential::Component;
+
+    #[test]
+    fn the_expected_depth_is_capped_where_the_firmware_would_refuse_it() {
+        use autoscope_firmware::attractor::{ExplorerConfig, Potential};
+        let well = |depth: f32, s_d: f32| Well {
+            center: [50.0, 50.0, 10.0],
+            depth,
+            width: [20.0, 20.0, s_d],
+        };
+        let firmware_accepts = |wells: &[Well], scale: f32| {
+            // dt 1, as derive writes it.
+            ExplorerConfig {
+                dt: 1.0,
+                ..ExplorerConfig::DEFAULT_EYE
+            }
+            .check_stability_deepened(&Potential::<MAX_WELLS>::new(wells).unwrap(), scale)
+            .is_ok()
+        };
+        // Soft wells keep what was asked.
+        let soft = [well(40.0, 20.0)];
+        assert_eq!(stable_expected_depth(&soft, 1.0, 2.0), 2.0);
+        // Stiffness 0.8: capped at 1.25, which the firmware accepts, and no lower than needed.
+        let stiff = [well(40.0, 20.0), well(80.0, 10.0)];
+        let e = stable_expected_depth(&stiff, 1.0, 2.0);
+        assert!((e - 1.25).abs() < 1e-5, "{e}");
+        assert!(firmware_accepts(&stiff, e));
+        assert!(!firmware_accepts(&stiff, 1.26));
+        // A derived disparity width (sqrt(2 D)) sits on the bound whatever the rounding.
+        for depth in [1.7f32, 33.3, 117.24911, 250.01] {
+            let mut w = [well(depth, (2.0 * f64::from(depth)).sqrt() as f32)];
+            w[0].width[..2].fill(40.0);
+            let e = stable_expected_depth(&w, 1.0, 2.0);
+            assert!(e > 1.999 && firmware_accepts(&w, e), "{depth}: {e}");
+        }
+        // Never below 1 (the unscaled check is derive's own).
+        assert_eq!(stable_expected_depth(&[well(80.0, 5.0)], 1.0, 2.0), 1.0);
+    }
 
     fn gauss_cloud(centres: &[([f64; 3], [f64; 3], usize)]) -> Vec<[f64; 3]> {
         // Box-Muller on a seeded SplitMix64.
