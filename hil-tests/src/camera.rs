@@ -367,6 +367,10 @@ pub struct Tissue {
     pub plane_z: f64,
     /// Per texel: r, g, b (0..255 albedo), height mm, dh/dx, dh/dy.
     tex: Vec<[f32; 6]>,
+    /// The height channel alone, the same values: the ray-surface iterations read nothing
+    /// else, and a sixth of the bytes stays in cache (a moving scope's frames spend most
+    /// of their time there).
+    height: Vec<f32>,
 }
 
 fn hash2(ix: i64, iy: i64, seed: u64) -> f64 {
@@ -438,7 +442,12 @@ impl Tissue {
                 tex[j * TEX + i][5] = gy;
             }
         }
-        Self { plane_z, tex }
+        let height = tex.iter().map(|t| t[3]).collect();
+        Self {
+            plane_z,
+            tex,
+            height,
+        }
     }
 
     /// The four texels around world (x, y) (top-left index) and the bilinear weights.
@@ -456,17 +465,9 @@ impl Tissue {
         )
     }
 
-    /// Channel `k` of the texture at world (x, y), bilinear.
-    fn channel(&self, i: usize, fu: f32, fv: f32, k: usize) -> f32 {
-        let at = |j: usize| self.tex[j][k];
-        let top = at(i) + (at(i + 1) - at(i)) * fu;
-        let bot = at(i + TEX) + (at(i + TEX + 1) - at(i + TEX)) * fu;
-        top + (bot - top) * fv
-    }
-
     fn sample(&self, x: f64, y: f64) -> [f32; 6] {
         let (i, fu, fv) = Self::texel(x, y);
-        // The four texels once, then every channel as `channel` blends it.
+        // The four texels once, then every channel blended as `sample_height` blends its own.
         let (a, b) = (self.tex[i], self.tex[i + 1]);
         let (c, d) = (self.tex[i + TEX], self.tex[i + TEX + 1]);
         core::array::from_fn(|k| {
@@ -479,7 +480,10 @@ impl Tissue {
     /// The height channel alone (the ray-surface iterations need nothing else).
     fn sample_height(&self, x: f64, y: f64) -> f32 {
         let (i, fu, fv) = Self::texel(x, y);
-        self.channel(i, fu, fv, 3)
+        let at = |j: usize| self.height[j];
+        let top = at(i) + (at(i + 1) - at(i)) * fu;
+        let bot = at(i + TEX) + (at(i + TEX + 1) - at(i + TEX)) * fu;
+        top + (bot - top) * fv
     }
 
     /// Height of the surface at world (x, y), mm (for scripts that keep tips above it).
