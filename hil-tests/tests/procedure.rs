@@ -7,7 +7,7 @@ use autoscope_hil::controller::for_scenario;
 use autoscope_hil::scenario::{self, ControllerKind, Metrics, RunOutput, ScenarioConfig, check};
 use autoscope_hil::surgeon::ScenarioKind;
 
-/// The potential `autoscope-hil learn --profile surgeon-a --seeds 1..8 --seconds 100` wrote.
+/// The potential `autoscope-hil learn --profile surgeon-a --seeds 1..10 --seconds 100` wrote.
 const LEARNED: &str = include_str!("../profiles/surgeon-a.potential.toml");
 
 fn run(kind: ControllerKind, seed: u64, seconds: f64, potential: Option<&str>) -> RunOutput {
@@ -128,7 +128,17 @@ fn the_learned_memory_knows_the_phases_order_it_was_never_told() {
 #[test]
 fn a_potential_the_view_cannot_hold_is_refused() {
     let mut cfg = ScenarioConfig::new(ScenarioKind::Procedure, 1);
-    cfg.potential = Some(LEARNED.replace("center = [113.67112", "center = [913.67112"));
+    // The first well's x 900 px further right (a 320 px wide eye), whatever the learned
+    // file says it is.
+    let at = LEARNED.find("center = [").expect("a well") + "center = [".len();
+    let end = at + LEARNED[at..].find(',').expect("a centre");
+    let x: f64 = LEARNED[at..end].trim().parse().expect("a number");
+    cfg.potential = Some(format!(
+        "{}{}{}",
+        &LEARNED[..at],
+        x + 900.0,
+        &LEARNED[end..]
+    ));
     let e = cfg.check().unwrap_err().to_string();
     assert!(
         e.contains("well[0].center") && e.contains("inside the view"),

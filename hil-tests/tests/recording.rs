@@ -119,7 +119,10 @@ fn an_attractor_run_carries_its_potential_and_replays_without_the_file() {
         if r.kind() == Some(RecordKind::Config) {
             let text = String::from_utf8(payload).expect("utf-8");
             assert!(text.contains("potential_toml"), "the potential is inline");
-            let moved = text.replacen("113.67112", "150.0", 1);
+            // The first well's x, whatever the learned file says it is.
+            let at = text.find("center = [").expect("a well") + "center = [".len();
+            let end = at + text[at..].find(',').expect("a centre");
+            let moved = format!("{}150.0{}", &text[..at], &text[end..]);
             assert_ne!(moved, text);
             payload = moved.into_bytes();
         }
