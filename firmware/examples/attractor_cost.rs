@@ -4,7 +4,9 @@
 //!
 //! Prints the median over 7 rounds of the time per call, in nanoseconds. The explorer's work
 //! does not depend on the number of wells in use (the gradient runs over all `K` slots), only
-//! on `K` and `steps_per_frame`.
+//! on `K` and `steps_per_frame`. The wells' memory (`Habituation`: observe, the activity's
+//! lead, the depth scales) is timed on its own, with the tip moving between the wells and the
+//! activity swinging between good and poor so that every branch runs.
 
 use std::hint::black_box;
 use std::time::Instant;
@@ -12,7 +14,9 @@ use std::time::Instant;
 use autoscope_firmware::activity::{
     ActivityConfig, ActivityEstimator, PostureSample, TipObservation, ViewGeometry,
 };
-use autoscope_firmware::attractor::{Explorer, ExplorerConfig, MAX_WELLS, Potential, Well};
+use autoscope_firmware::attractor::{
+    Explorer, ExplorerConfig, Habituation, HabituationConfig, MAX_WELLS, Potential, Well,
+};
 use rand_pcg::Pcg32;
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -79,4 +83,37 @@ fn main() {
         rounds.push(t.elapsed().as_nanos() as f64 / frames as f64);
     }
     println!("activity update: {:.0} ns per frame", median(rounds));
+
+    // Each well's successor is the next one, as a recorded order would make it.
+    let mut next = [[0.0; MAX_WELLS]; MAX_WELLS];
+    for (i, row) in next.iter_mut().enumerate() {
+        row[(i + 1) % MAX_WELLS] = 1.0;
+    }
+    let memory = HabituationConfig {
+        fatigue_s: 1.5,
+        recover_s: 8.0,
+        good_activity: 0.6,
+        max_fatigue: 0.9,
+        unexpected_depth: 0.3,
+        lead_s: 1.0,
+        expected_depth: 2.0,
+        next,
+    };
+    let mut rounds = Vec::new();
+    for _ in 0..7 {
+        let mut h = Habituation::<MAX_WELLS>::new(memory).expect("valid memory");
+        let t = Instant::now();
+        for i in 0..frames {
+            let w = &wells[(i / 90) % MAX_WELLS];
+            let activity = if (i / 45) % 2 == 0 { 0.85 } else { 0.3 };
+            h.observe(&p8, Some(w.center), black_box(activity), 1.0 / 30.0);
+            black_box(h.explorer_activity(activity, 1.0 / 30.0));
+            black_box(h.scales());
+        }
+        rounds.push(t.elapsed().as_nanos() as f64 / frames as f64);
+    }
+    println!(
+        "wells' memory (observe, lead, scales), K = 8: {:.0} ns per frame",
+        median(rounds)
+    );
 }
