@@ -114,7 +114,16 @@ fn robot_replies(cmd: Command, seq: u16) -> Vec<Reply> {
 
 /// Runs `n` cycles of a tip moving along a path (None: no instrument) and returns the outputs.
 fn run(seed: u64, mode: ViewMode, n: usize, path: impl Fn(usize) -> Option<Tool>) -> Vec<Outputs> {
-    let cfg = config(mode);
+    run_config(config(mode), seed, n, path)
+}
+
+/// [`run`] with a configuration of the caller's.
+fn run_config(
+    cfg: ControllerConfig,
+    seed: u64,
+    n: usize,
+    path: impl Fn(usize) -> Option<Tool>,
+) -> Vec<Outputs> {
     let mem = leak_memory(&cfg);
     let mut ctl = Controller::new(cfg, mem, Pcg32::new(seed, 0xda3e_39cb_94b9_5bdb)).unwrap();
     let mut replies: Vec<Reply> = Vec::new();
@@ -228,6 +237,38 @@ fn replay_with_the_same_seed_is_bit_identical() {
     // Another seed explores differently.
     let c = run(43, ViewMode::Attractor, 24, path);
     assert!(a.iter().zip(&c).any(|(x, y)| x.desired != y.desired));
+}
+
+#[test]
+fn the_activity_lead_of_the_wells_memory_reaches_the_explorer() {
+    use autoscope_firmware::attractor::{HabituationConfig, MAX_WELLS};
+    // A tip sweeping across the view: the activity changes from frame to frame.
+    let path = |i: usize| tool_at(150.0 + 12.0 * i as f32, 120.0 + 8.0 * i as f32, 30.0);
+    let with = |lead_s: f32| {
+        let mut c = config(ViewMode::Attractor);
+        c.habituation = Some(HabituationConfig {
+            fatigue_s: 1.5,
+            recover_s: 8.0,
+            good_activity: 0.6,
+            max_fatigue: 0.9,
+            unexpected_depth: 1.0,
+            lead_s,
+            expected_depth: 1.0,
+            next: [[0.0; MAX_WELLS]; MAX_WELLS],
+        });
+        run_config(c, 7, 30, path)
+    };
+    let activity = |outs: &[Outputs]| {
+        outs.iter()
+            .map(|o| o.telemetry.activity)
+            .collect::<Vec<_>>()
+    };
+    let (plain, led) = (with(0.0), with(1.0));
+    // The same measurements (the lead acts on the explorer alone) ...
+    assert_eq!(activity(&plain), activity(&led));
+    assert!(activity(&plain).windows(2).any(|w| w[0] != w[1]));
+    // ... but another desired view: the explorer is driven by the led activity.
+    assert!(plain.iter().zip(&led).any(|(a, b)| a.desired != b.desired));
 }
 
 #[test]

@@ -649,6 +649,38 @@ fn without_habituation_the_scaled_step_is_the_plain_step_bit_for_bit() {
     }
 }
 
+#[test]
+fn a_scale_above_one_deepens_the_well_up_to_the_largest_expected_depth() {
+    let deeper = Well {
+        depth: 2.0 * W1.depth,
+        ..W1
+    };
+    let cfg = ExplorerConfig {
+        sigma: [3.0, 3.0, 0.5],
+        dt: 1.0,
+        steps_per_frame: 64,
+        max_step: 20.0,
+        ..ExplorerConfig::DEFAULT_EYE
+    };
+    let p = Potential::<4>::new(&[W1]).unwrap();
+    let p_deeper = Potential::<4>::new(&[deeper]).unwrap();
+    let start = [W1.center[0] + 20.0, W1.center[1], W1.center[2]];
+    let mut doubled = Explorer::new(cfg, start).unwrap();
+    let mut by_scale = doubled.clone();
+    let mut beyond = doubled.clone();
+    let (mut r1, mut r2, mut r3) = (rng(9), rng(9), rng(9));
+    for i in 0..60 {
+        let a = doubled.step(&p_deeper, 0.4, &mut r1);
+        let b = by_scale.step_scaled(&p, &[2.0; 4], 0.4, &mut r2);
+        // Beyond MAX_EXPECTED_DEPTH a scale is clamped to it.
+        let c = beyond.step_scaled(&p, &[7.0; 4], 0.4, &mut r3);
+        for k in 0..3 {
+            assert!((a[k] - b[k]).abs() < 1e-3, "frame {i}: {a:?} vs {b:?}");
+        }
+        assert_eq!(b.map(f32::to_bits), c.map(f32::to_bits), "frame {i}");
+    }
+}
+
 /// Frames until the view, started in well A of two learned-like wells and shown by the camera
 /// wherever it is (the holder follows at once) at a poor activity, first lies within one
 /// width of B; at most `limit`.
@@ -720,8 +752,6 @@ fn after_a_good_view_the_expected_next_well_keeps_its_depth_and_the_others_are_s
     next[0][2] = 0.2;
     let cfg = HabituationConfig {
         unexpected_depth: 0.25,
-        lead_s: 0.0,
-        expected_depth: 1.0,
         next,
         ..HABIT
     };
@@ -862,8 +892,6 @@ fn frames_in_b_and_c(expect_b: bool) -> (u32, u32) {
     next[0][2] = 0.1;
     let hc = HabituationConfig {
         unexpected_depth: if expect_b { 0.3 } else { 1.0 },
-        lead_s: 0.0,
-        expected_depth: 1.0,
         next,
         ..HABIT
     };

@@ -55,6 +55,7 @@ pub fn median(values: &mut [f32]) -> Option<f32> {
         _ => Some(0.5 * (values[n / 2 - 1] + values[n / 2])),
     }
 }
+
 /// Largest image width the engine accepts.
 pub const MAX_WIDTH: usize = 8192;
 /// Largest image height the engine accepts.
