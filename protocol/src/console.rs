@@ -27,6 +27,7 @@ macro_rules! code_enum {
         }
     };
 }
+pub(crate) use code_enum;
 
 code_enum! {
     /// State of the controller's safety supervisor.
@@ -354,6 +355,8 @@ pub enum ControllerMessage {
     Status(StatusReport),
     /// One link's counters.
     LinkHealth(LinkHealth),
+    /// Why the cycle sent what it sent.
+    Decision(crate::decision::DecisionRecord),
 }
 
 impl ConsoleCommand {
@@ -427,6 +430,7 @@ impl ControllerMessage {
             Self::ParamRefused { .. } => MessageType::ParamRefused,
             Self::Status(_) => MessageType::ControllerStatus,
             Self::LinkHealth(_) => MessageType::LinkHealth,
+            Self::Decision(_) => MessageType::Decision,
         }
     }
 
@@ -438,6 +442,7 @@ impl ControllerMessage {
             Self::ParamRefused { .. } => 7,
             Self::Status(_) => StatusReport::LEN,
             Self::LinkHealth(_) => LinkHealth::LEN,
+            Self::Decision(_) => crate::decision::DecisionRecord::LEN,
         }
     }
 
@@ -449,6 +454,7 @@ impl ControllerMessage {
             Self::Telemetry(t) if t.command.is_some_and(|c| !c.is_robot_command()) => {
                 Err(("command", t.command.map_or(0, |c| i64::from(c as u8))))
             }
+            Self::Decision(d) => d.check(),
             _ => Ok(()),
         }
     }
@@ -511,6 +517,7 @@ impl ControllerMessage {
                     w.u32(v);
                 }
             }
+            Self::Decision(d) => d.emit(w),
         }
     }
 
@@ -632,6 +639,9 @@ impl ControllerMessage {
                     tx_dropped: v[6],
                     last_rx_age_ms: v[7],
                 })
+            }
+            MessageType::Decision => {
+                return crate::decision::DecisionRecord::parse(payload).map(Self::Decision);
             }
             _ => return Err(ParseError::WrongLink { msg_type }),
         };

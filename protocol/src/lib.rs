@@ -21,6 +21,7 @@
 pub mod bridge;
 pub mod cobs;
 pub mod console;
+pub mod decision;
 mod decoder;
 mod error;
 pub mod robot;
@@ -133,6 +134,8 @@ message_types! {
     ControllerStatus = 0x54,
     /// LINK_HEALTH (controller -> console): one link's counters.
     LinkHealth = 0x55,
+    /// DECISION (controller -> console): why the cycle sent what it sent.
+    Decision = 0x56,
     /// FRAME_HEADER (frame stream).
     FrameHeader = 0x60,
     /// FRAME_CHUNK (frame stream).
@@ -221,7 +224,7 @@ impl<'a> Message<'a> {
             0x20..=0x22 => Self::RobotReply(robot::Reply::parse(t, p)?),
             0x30 => Self::Sensor(sensor::ErgoSample::parse(t, p)?),
             0x40..=0x46 => Self::Console(console::ConsoleCommand::parse(t, p)?),
-            0x50..=0x55 => Self::Controller(console::ControllerMessage::parse(t, p)?),
+            0x50..=0x56 => Self::Controller(console::ControllerMessage::parse(t, p)?),
             _ => Self::Stream(stream::StreamMessage::parse(t, p)?),
         })
     }

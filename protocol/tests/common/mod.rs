@@ -3,6 +3,7 @@
 #![allow(dead_code)]
 
 use autoscope_protocol::console::*;
+use autoscope_protocol::decision::*;
 use autoscope_protocol::robot::*;
 use autoscope_protocol::sensor::ErgoSample;
 use autoscope_protocol::stream::*;
@@ -169,6 +170,30 @@ pub fn samples() -> Vec<(&'static str, Message<'static>, u16)> {
                 last_rx_age_ms: 12,
             })),
             1239,
+        ),
+        (
+            "DECISION",
+            Controller(ControllerMessage::Decision(DecisionRecord {
+                cycle: 1234,
+                time_us: 41_133_000,
+                state: SupervisorState::Tracking,
+                tip: [5120, 3856, 480],
+                tip_source: TipSource::TipSearch,
+                tip_flags: TipFlags::NEW_FRAME | TipFlags::CONSISTENT | TipFlags::DEPTH_FRESH,
+                desired: [4400, 3800, 512],
+                well: 1,
+                activity: 8125,
+                factors: [180, 200, 150],
+                activity_flags: 0,
+                error: [736, 56, -32],
+                choice: Some(MessageType::MoveRight),
+                reason: SelectReason::Start,
+                verdict: Verdict::Passed,
+                faults: ControllerFaults::empty(),
+                command: MessageType::MoveRight,
+                speed: 310,
+            })),
+            1240,
         ),
         (
             "FRAME_HEADER",
