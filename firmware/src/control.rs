@@ -17,6 +17,7 @@
 //! 5. A move opposite to the previous move may start only `min_reverse_dwell_us` after the
 //!    previous move ended: no chatter around the target.
 
+use autoscope_protocol::decision::SelectReason;
 use autoscope_protocol::robot::Direction;
 
 /// The error between the measured tip and the desired view.
@@ -190,6 +191,8 @@ pub struct CommandSelector {
     moving: Option<Direction>,
     last_move: Option<Direction>,
     last_move_end_us: u64,
+    /// The rule behind the last decision (the cycle's decision record).
+    reason: SelectReason,
 }
 
 impl CommandSelector {
@@ -200,6 +203,7 @@ impl CommandSelector {
             moving: None,
             last_move: None,
             last_move_end_us: 0,
+            reason: SelectReason::NoTip,
         }
     }
 
@@ -225,6 +229,11 @@ impl CommandSelector {
     /// The move in progress, if any.
     pub fn moving(&self) -> Option<Direction> {
         self.moving
+    }
+
+    /// The rule behind the last [`CommandSelector::decide`] (module rules 1 to 5).
+    pub fn reason(&self) -> SelectReason {
+        self.reason
     }
 
     fn direction(axis: Axis, e: f32) -> Direction {
@@ -254,6 +263,7 @@ impl CommandSelector {
         let c = self.config;
         if !err.is_finite() {
             self.halt(now_us);
+            self.reason = SelectReason::NotFinite;
             return Decision::Stop;
         }
         let norm = [
@@ -277,6 +287,7 @@ impl CommandSelector {
             }
         }
         // The moving axis keeps its turn unless clearly overtaken.
+        let mut kept = false;
         if let (Some(cur), Some((axis, _, n))) = (current, best)
             && axis != cur
             && let Some(&(_, ce, cn)) = norm.iter().find(|(a, _, _)| *a == cur)
@@ -284,9 +295,17 @@ impl CommandSelector {
             && n < cn * c.switch_ratio
         {
             best = Some((cur, ce, cn));
+            kept = true;
         }
 
         let Some((axis, e, n)) = best else {
+            self.reason = if current.is_some() {
+                SelectReason::Settled
+            } else if norm.iter().any(|&(_, _, n)| n > 1.0) {
+                SelectReason::Hysteresis
+            } else {
+                SelectReason::DeadBand
+            };
             self.halt(now_us);
             return Decision::Stop;
         };
@@ -297,13 +316,22 @@ impl CommandSelector {
             let since_end = now_us.saturating_sub(self.last_move_end_us);
             if reversing && (self.moving.is_some() || since_end < c.min_reverse_dwell_us) {
                 self.halt(now_us);
+                self.reason = SelectReason::ReverseDwell;
                 return Decision::Stop;
             }
+            self.reason = SelectReason::Start;
             if let Some(prev) = self.moving {
                 self.last_move = Some(prev);
                 self.last_move_end_us = now_us;
+                self.reason = SelectReason::AxisSwitch;
             }
             self.moving = Some(direction);
+        } else {
+            self.reason = if kept {
+                SelectReason::AxisKept
+            } else {
+                SelectReason::Continue
+            };
         }
         Decision::Move {
             direction,
@@ -399,6 +427,28 @@ mod tests {
             dir(s.decide(66_000, err(160.0, 0.0, 12.0))),
             Some(Direction::Right)
         );
+    }
+
+    #[test]
+    fn each_decision_names_its_rule() {
+        use SelectReason::*;
+        let mut s = CommandSelector::new(ControlConfig::default());
+        // Dead band 40 px and 6 disparities, start at 1.25 dead bands, stop below 0.35.
+        let script = [
+            (err(30.0, 0.0, 0.0), DeadBand),
+            (err(45.0, 0.0, 0.0), Hysteresis),
+            (err(60.0, 0.0, 12.0), Start),
+            (err(60.0, 0.0, 11.0), Continue),
+            (err(100.0, 0.0, 12.0), AxisKept),
+            (err(160.0, 0.0, 12.0), AxisSwitch),
+            (err(10.0, 0.0, 0.0), Settled),
+            (err(-80.0, 0.0, 0.0), ReverseDwell),
+            (err(f32::NAN, 0.0, 0.0), NotFinite),
+        ];
+        for (k, (e, want)) in script.into_iter().enumerate() {
+            s.decide(k as u64 * 33_000, e);
+            assert_eq!(s.reason(), want, "step {k}: {e:?}");
+        }
     }
 
     #[test]

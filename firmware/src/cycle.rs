@@ -15,6 +15,9 @@ use autoscope_protocol::console::{
     ACTIVITY_SCALE, ConsoleCommand, ControllerMessage, Event, EventCode, POSITION_SCALE,
     RefuseReason, StatusReport, SupervisorState, Telemetry, TelemetryFlags,
 };
+use autoscope_protocol::decision::{
+    DecisionRecord, NO_WELL, SCORE_SCALE, SelectReason, TipFlags, TipSource,
+};
 use autoscope_protocol::robot::{Command, Reply};
 use autoscope_protocol::sensor::{ErgoSample, JOINTS};
 use rand_core::RngCore;
@@ -365,6 +368,8 @@ pub struct Outputs {
     pub activity: ActivityReport,
     /// The tracker's output (all instruments) for this frame, if a frame was processed.
     pub track: Option<TrackOutput>,
+    /// Why this cycle sent what it sent (sent on the console after the telemetry).
+    pub decision: DecisionRecord,
 }
 
 /// Parameters settable from the console (SET_PARAM / GET_PARAM ids and units).
@@ -759,7 +764,11 @@ impl<'m, R: RngCore> Controller<'m, R> {
     }
 
     /// Measures the tip of interest: `((id, [x, y, d], confidence), depth of this frame)`.
-    fn measure(&mut self, f: &Frame<'_>, track: &TrackOutput) -> Option<(TipMeasure, bool)> {
+    fn measure(
+        &mut self,
+        f: &Frame<'_>,
+        track: &TrackOutput,
+    ) -> Option<(TipMeasure, bool, TipSource)> {
         let inst = track.interest.filter(|i| i.frames_since_seen == 0)?;
         let det = track.detections().iter().min_by(|a, b| {
             let da = (a.tip[0] - inst.x).abs() + (a.tip[1] - inst.y).abs();
@@ -800,7 +809,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
             }
         }
         let proximal = pixel((2.0 * cx - tx, 2.0 * cy - ty));
-        let (d, fresh) = match f.views {
+        let (d, fresh, source) = match f.views {
             // The census at the tip, checked against the marker's outline in both views (the
             // census needs texture, and a uniform close-up marker gives it none); failing both,
             // the dense map.
@@ -811,26 +820,40 @@ impl<'m, R: RngCore> Controller<'m, R> {
                     (MarkerEdges::BeyondRange, _) => return None,
                     (MarkerEdges::Measured { disparity: e, .. }, Some(c)) => {
                         let agree = libm::fabsf(c - e) <= EDGE_AGREEMENT_PX.max(0.1 * e);
-                        Some((if agree { c } else { e }, true))
+                        Some(if agree {
+                            (c, true, TipSource::TipSearch)
+                        } else {
+                            (e, true, TipSource::Outline)
+                        })
                     }
-                    (MarkerEdges::Measured { disparity: e, .. }, None) => Some((e, true)),
-                    (MarkerEdges::Unknown, Some(c)) => Some((c, true)),
-                    (MarkerEdges::Unknown, None) => self
-                        .dense_at(&left, &right, &near_tip)
-                        .or_else(|| self.stereo_disparity(&left, &right, proximal.as_slice())),
+                    (MarkerEdges::Measured { disparity: e, .. }, None) => {
+                        Some((e, true, TipSource::Outline))
+                    }
+                    (MarkerEdges::Unknown, Some(c)) => Some((c, true, TipSource::TipSearch)),
+                    (MarkerEdges::Unknown, None) => {
+                        let proximal = proximal.as_slice();
+                        let dense = |(d, fresh)| (d, fresh, TipSource::DenseMap);
+                        self.dense_at(&left, &right, &near_tip)
+                            .map(dense)
+                            .or_else(|| {
+                                self.tip_census(&left, &right, proximal)
+                                    .map(|d| (d, true, TipSource::ProximalEnd))
+                            })
+                            .or_else(|| self.dense_at(&left, &right, proximal).map(dense))
+                    }
                 }
             }
             FrameViews::LeftDepth { depth, .. } => near_tip
                 .iter()
                 .chain(proximal.as_slice())
                 .find_map(|&(px, py)| median_depth(&depth, px, py, 2))
-                .map(|d| (d, true)),
+                .map(|d| (d, true, TipSource::ExternalDepth)),
         }?;
         let max_d = f32::from(self.config.tip.max_disp);
         if !(d.is_finite() && (0.0..=max_d).contains(&d)) {
             return None;
         }
-        Some(((inst.id, [inst.x, inst.y, d], inst.confidence), fresh))
+        Some(((inst.id, [inst.x, inst.y, d], inst.confidence), fresh, source))
     }
 
     /// The disparity of the marker `det`'s tip from its outline in both views (the right view's
@@ -865,19 +888,6 @@ impl<'m, R: RngCore> Controller<'m, R> {
             },
             None => stereo::marker_edge_disparity(left, right, &class, det.bbox, det.tip, max_disp),
         }
-    }
-
-    /// The tip fast path at full resolution, then the dense map: see [`Self::tip_census`] and
-    /// [`Self::dense_at`].
-    fn stereo_disparity(
-        &mut self,
-        left_rgb: &Rgb8View<'_>,
-        right_rgb: &Rgb8View<'_>,
-        pixels: &[(usize, usize)],
-    ) -> Option<(f32, bool)> {
-        self.tip_census(left_rgb, right_rgb, pixels)
-            .map(|d| (d, true))
-            .or_else(|| self.dense_at(left_rgb, right_rgb, pixels))
     }
 
     /// The tip fast path at full resolution: the median of the confident, left-right
@@ -1250,6 +1260,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
         let mut frame_rejected = false;
         let mut tip: Option<TipMeasure> = None;
         let mut measured_fresh = false;
+        let mut tip_source = TipSource::None;
         let mut external_depth = false;
         let mut track_out = None;
         if let Some(f) = inputs.frame {
@@ -1319,9 +1330,11 @@ impl<'m, R: RngCore> Controller<'m, R> {
                                 self.mem.track,
                             ) {
                                 self.tip_searches.set(0);
-                                (tip, measured_fresh) = self
-                                    .measure(&f, &t)
-                                    .map_or((None, false), |(m, fresh)| (Some(m), fresh));
+                                (tip, measured_fresh, tip_source) =
+                                    self.measure(&f, &t).map_or(
+                                        (None, false, TipSource::None),
+                                        |(m, fresh, source)| (Some(m), fresh, source),
+                                    );
                                 if let FrameViews::Stereo { left, right } = f.views {
                                     self.pad_tip_work(&left, &right);
                                 }
@@ -1345,6 +1358,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
         }
 
         let frame_age_us = self.last_frame_us.map(|t| now_us.saturating_sub(t));
+        let mut depth_gated = false;
         if new_frame || frame_rejected {
             let consistent = match (tip, self.last_tip) {
                 (Some((id, p, _)), Some((pid, q, _))) => {
@@ -1360,6 +1374,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
                     let (d, fresh) = self.filter_depth(p[2], consistent);
                     p[2] = d;
                     self.depth_fresh = fresh;
+                    depth_gated = !fresh;
                 } else if consistent && let Some(a) = self.depth_accepted {
                     // An old dense band: the accepted depth stands.
                     p[2] = a;
@@ -1371,6 +1386,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
             // No new frame this cycle: the last measurement stands until the frame-age
             // watchdog declares it stale.
             tip = self.last_tip;
+            tip_source = TipSource::LastFrame;
         }
         let consistent = self.last_consistent;
         let tip_xyz = tip.map(|(_, p, _)| p);
@@ -1447,16 +1463,21 @@ impl<'m, R: RngCore> Controller<'m, R> {
         };
 
         // Command selection, then the supervisor.
-        let request = match tip_xyz {
+        let error = tip_xyz.map(|p| match p {
             // No trusted depth this frame: no motion in depth from it.
-            Some([x, y, _]) if !self.depth_fresh => self
-                .selector
-                .decide(now_us, ViewError::between([x, y, desired[2]], desired)),
-            Some(p) => self.selector.decide(now_us, ViewError::between(p, desired)),
+            [x, y, _] if !self.depth_fresh => ViewError::between([x, y, desired[2]], desired),
+            p => ViewError::between(p, desired),
+        });
+        let request = match error {
+            Some(e) => self.selector.decide(now_us, e),
             None => {
                 self.selector.halt(now_us);
                 Decision::Stop
             }
+        };
+        let reason = match error {
+            Some(_) => self.selector.reason(),
+            None => SelectReason::NoTip,
         };
         let sup = self.supervisor.step(&SupervisorInputs {
             poll: PollInputs {
@@ -1531,6 +1552,54 @@ impl<'m, R: RngCore> Controller<'m, R> {
             deadline_misses: 0,
             frames_dropped: self.frames_rejected,
         };
+        let mut tip_flags = TipFlags::empty();
+        tip_flags.set(TipFlags::NEW_FRAME, new_frame);
+        tip_flags.set(TipFlags::CONSISTENT, consistent);
+        tip_flags.set(TipFlags::DEPTH_FRESH, self.depth_fresh);
+        tip_flags.set(TipFlags::DEPTH_GATED, depth_gated);
+        tip_flags.set(TipFlags::FRAME_UNUSED, inputs.frame.is_some() && !new_frame);
+        let score = |v: f32| (v.clamp(0.0, 1.0) * f32::from(SCORE_SCALE) + 0.5) as u8;
+        // Saturated, and 0 for a NaN (`as` maps it so).
+        let error_fixed = |v: f32| (v * POSITION_SCALE as f32) as i16;
+        let decision = DecisionRecord {
+            cycle: self.cycle,
+            time_us: now_us,
+            state: sup.state,
+            tip: telemetry.tip,
+            tip_source: if tip.is_some() {
+                tip_source
+            } else {
+                TipSource::None
+            },
+            tip_flags,
+            desired: telemetry.desired,
+            well: match self.config.mode {
+                ViewMode::Attractor => self
+                    .potential
+                    .strongest_well(desired)
+                    .map_or(NO_WELL, |(i, _)| i as u8),
+                _ => NO_WELL,
+            },
+            activity: telemetry.activity,
+            factors: [
+                score(activity.posture_score),
+                score(activity.depth_score),
+                score(activity.tracking_score),
+            ],
+            activity_flags: (activity.flags.0 & 0xFF) as u8,
+            error: error.map_or([0; 3], |e| [e.dx, e.dy, e.dz].map(error_fixed)),
+            choice: match request {
+                Decision::Move { direction, speed } => {
+                    Some(Command::Move { direction, speed }.msg_type())
+                }
+                Decision::Stop => None,
+            },
+            reason,
+            verdict: sup.verdict,
+            faults: self.supervisor.faults(),
+            command: sent.msg_type(),
+            speed,
+        };
         Outputs {
             robot: sup.robot,
             telemetry,
@@ -1540,6 +1609,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
             desired,
             activity,
             track: if new_frame { track_out } else { None },
+            decision,
         }
     }
 }

@@ -24,10 +24,10 @@ pub const MAX_ROBOT_REPLIES: usize = 16;
 pub const MAX_CONSOLE_COMMANDS: usize = 8;
 /// Bytes of robot output one cycle can need.
 pub const ROBOT_TX_LEN: usize = wire_len_for_payload(24);
-/// Bytes of console output one cycle can need: telemetry, one link's health, events and
-/// replies.
+/// Bytes of console output one cycle can need: telemetry, the decision record, one link's
+/// health, events and replies.
 pub const CONSOLE_TX_LEN: usize =
-    (2 + MAX_EVENTS + crate::cycle::MAX_CONSOLE_REPLIES) * wire_len_for_payload(64);
+    (3 + MAX_EVENTS + crate::cycle::MAX_CONSOLE_REPLIES) * wire_len_for_payload(64);
 
 /// Counters of one link.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -354,6 +354,7 @@ impl<'m, R: RngCore> Node<'m, R> {
         let health = self.link_health(link, now_us);
         let mut console_len = 0;
         let msgs = core::iter::once(ControllerMessage::Telemetry(telemetry))
+            .chain(core::iter::once(ControllerMessage::Decision(outputs.decision)))
             .chain(core::iter::once(ControllerMessage::LinkHealth(health)))
             .chain(outputs.events.iter().map(|e| ControllerMessage::Event(*e)))
             .chain(outputs.console_replies.iter().copied());

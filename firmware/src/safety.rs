@@ -33,6 +33,7 @@ use autoscope_protocol::console::{ControllerFaults, Event, EventCode, Supervisor
 use autoscope_protocol::robot::{
     Command, Direction, LimitFlags, Limits, NackReason, Reply, RobotFaults, Status,
 };
+use autoscope_protocol::decision::Verdict;
 use autoscope_protocol::{EncodeError, Message, MessageType, console::ConsoleCommand, encode};
 
 use crate::control::{Decision, RangeError, check_range};
@@ -267,6 +268,8 @@ pub struct SupervisorOutput {
     pub frame_stale: bool,
     /// A limit is reported reached.
     pub limit_reached: bool,
+    /// The check that decided `robot` (the cycle's decision record).
+    pub verdict: Verdict,
 }
 
 /// Axis of the holder a direction moves: 0 pan, 1 tilt, 2 insertion.
@@ -867,6 +870,8 @@ impl Supervisor {
         if !console_ok {
             self.consistent = 0;
         }
+        // A hold that began this cycle, named by its cause.
+        let mut began_hold = None;
         match self.state {
             // Resuming also needs the robot to have confirmed the last stop.
             SupervisorState::ArmedIdle | SupervisorState::Holding
@@ -882,6 +887,7 @@ impl Supervisor {
                 self.event(now, EventCode::FrameStale, ms(age));
                 self.enter(SupervisorState::Holding, now);
                 halted = true;
+                began_hold = Some(Verdict::FrameStale);
             }
             SupervisorState::Tracking if !inp.tip_valid || !inp.tip_consistent => {
                 // value 0: lost; 1: inconsistent (another instrument, or a jump).
@@ -889,12 +895,37 @@ impl Supervisor {
                 self.event(now, EventCode::TrackLost, value);
                 self.enter(SupervisorState::Holding, now);
                 halted = true;
+                began_hold = Some(if inp.tip_valid {
+                    Verdict::TipInconsistent
+                } else {
+                    Verdict::TrackLost
+                });
             }
             _ => {}
         }
 
-        // The one robot frame of this cycle.
+        // The one robot frame of this cycle, and the check that decided it.
         let mut command = Command::Heartbeat;
+        let mut verdict = began_hold.unwrap_or(match self.state {
+            SupervisorState::Disarmed => Verdict::Disarmed,
+            SupervisorState::EmergencyStopped => Verdict::EmergencyStop,
+            SupervisorState::Fault => Verdict::Fault,
+            // SET_LIMIT waits for the last STOP's acknowledgement (STOP is sent instead).
+            SupervisorState::ArmedIdle if !self.limits_acked && self.stop_pending.is_some() => {
+                Verdict::AwaitingStopAck
+            }
+            SupervisorState::ArmedIdle if !self.limits_acked => Verdict::SettingLimits,
+            SupervisorState::ArmedIdle | SupervisorState::Holding if !console_ok => {
+                Verdict::ConsoleLost
+            }
+            SupervisorState::ArmedIdle | SupervisorState::Holding
+                if self.stop_pending.is_some() =>
+            {
+                Verdict::AwaitingStopAck
+            }
+            SupervisorState::ArmedIdle | SupervisorState::Holding => Verdict::Resuming,
+            SupervisorState::Tracking => Verdict::NoMoveAsked,
+        });
         if self.state == SupervisorState::Tracking {
             match inp.request {
                 Decision::Move { direction, speed } => {
@@ -905,16 +936,23 @@ impl Supervisor {
                         .is_some_and(|m| now.saturating_sub(m.since_us) > self.config.max_move_us);
                     if blocked_by_limit {
                         self.event(now, EventCode::LimitReached, direction as i32);
+                        verdict = Verdict::LimitReached;
                         halted = true;
                         if self.last_sent_motion {
                             self.begin_stop(now);
                         }
                     } else if too_long {
                         self.event(now, EventCode::MaxMoveTime, ms(self.config.max_move_us));
+                        verdict = Verdict::MaxMoveTime;
                         halted = true;
                         self.motion = None;
                         self.enter(SupervisorState::Holding, now);
                     } else if robot_stale || speed == 0 {
+                        verdict = if robot_stale {
+                            Verdict::RobotStale
+                        } else {
+                            Verdict::ZeroSpeed
+                        };
                         halted = true;
                         if self.last_sent_motion {
                             self.begin_stop(now);
@@ -931,6 +969,7 @@ impl Supervisor {
                         m.last_move_us = now;
                         self.axis_moved_us[axis(direction)] = Some(now);
                         command = Command::Move { direction, speed };
+                        verdict = Verdict::Passed;
                     }
                 }
                 Decision::Stop => {
@@ -961,6 +1000,7 @@ impl Supervisor {
             robot_stale,
             frame_stale,
             limit_reached: !self.reached_limits().is_empty(),
+            verdict,
         }
     }
 }

@@ -15,11 +15,10 @@ use std::path::{Path, PathBuf};
 use autoscope_protocol::console::{
     ACTIVITY_SCALE, ControllerMessage, POSITION_SCALE, TelemetryFlags,
 };
-use autoscope_protocol::{FrameDecoder, MAX_ENCODED_LEN, Message};
 use clap::Args;
 
 use crate::Failure;
-use crate::record::{Damage, RecordKind, RecordReader, Role};
+use crate::recording_messages::{self, Item};
 
 /// Arguments of `autoscope export-views`.
 #[derive(Args, Debug)]
@@ -63,70 +62,36 @@ pub struct FileViews {
 /// The views of one recording, in the order they were recorded, with its summary.
 pub fn views_of_recording(path: &Path) -> Result<(Vec<ViewRow>, FileViews), Failure> {
     let name = path.display().to_string();
-    let bad = |m: String| Failure::BadInput(format!("{name}: {m}"));
-    let mut reader = RecordReader::open(path).map_err(|e| bad(e.to_string()))?;
-    // Telemetry travels controller -> console: the controller's TX, the console's RX.
-    let telemetry_kind = match reader.header().role {
-        Role::Controller => RecordKind::ConsoleTx,
-        Role::Console => RecordKind::ConsoleRx,
-        other => {
-            return Err(bad(format!(
-                "written by {other:?}: views come from a controller or console recording"
-            )));
-        }
-    };
-    let mut decoder = FrameDecoder::<MAX_ENCODED_LEN>::new();
     let mut rows = Vec::new();
-    let mut summary = FileViews {
-        file: name.clone(),
-        telemetry: 0,
-        views: 0,
-        damaged_bytes: 0,
+    let mut telemetry = 0;
+    let read = recording_messages::read(path, |item| {
+        let Item::Controller(_, _, ControllerMessage::Telemetry(t)) = item else {
+            return;
+        };
+        telemetry += 1;
+        if !t.flags.contains(TelemetryFlags::TIP_VALID) {
+            return;
+        }
+        let px = |v: i32| f64::from(v) / f64::from(POSITION_SCALE);
+        rows.push([
+            t.time_us as f64 / 1e6,
+            px(t.tip[0]),
+            px(t.tip[1]),
+            px(t.tip[2]),
+            f64::from(t.activity) / f64::from(ACTIVITY_SCALE),
+        ]);
+    })?;
+    if telemetry == 0 {
+        return Err(Failure::BadInput(format!(
+            "{name}: holds no controller telemetry (was the console link recorded?)"
+        )));
+    }
+    let summary = FileViews {
+        file: name,
+        telemetry,
+        views: rows.len() as u64,
+        damaged_bytes: read.damaged_bytes,
     };
-    let mut damage_seen = 0;
-    while let Some(record) = reader.next_record().map_err(|e| bad(e.to_string()))? {
-        // Bytes on either side of a damaged region do not belong to one frame.
-        if reader.damage().len() > damage_seen {
-            damage_seen = reader.damage().len();
-            decoder = FrameDecoder::new();
-        }
-        if record.kind() != Some(telemetry_kind) {
-            continue;
-        }
-        decoder.for_each_frame(&record.payload, |frame| {
-            let Ok(frame) = frame else { return };
-            let Ok(Message::Controller(ControllerMessage::Telemetry(t))) = Message::parse(&frame)
-            else {
-                return;
-            };
-            summary.telemetry += 1;
-            if !t.flags.contains(TelemetryFlags::TIP_VALID) {
-                return;
-            }
-            let px = |v: i32| f64::from(v) / f64::from(POSITION_SCALE);
-            rows.push([
-                t.time_us as f64 / 1e6,
-                px(t.tip[0]),
-                px(t.tip[1]),
-                px(t.tip[2]),
-                f64::from(t.activity) / f64::from(ACTIVITY_SCALE),
-            ]);
-        });
-    }
-    summary.views = rows.len() as u64;
-    summary.damaged_bytes = reader
-        .damage()
-        .iter()
-        .map(|d| match d {
-            Damage::Corrupt { bytes, .. } => *bytes,
-            Damage::TornTail { bytes, .. } => *bytes,
-        })
-        .sum();
-    if summary.telemetry == 0 {
-        return Err(bad(
-            "holds no controller telemetry (was the console link recorded?)".into(),
-        ));
-    }
     Ok((rows, summary))
 }
 

@@ -3,13 +3,16 @@
 //! tests drive the same code.
 
 pub mod console;
+pub mod decision;
 pub mod depth_video;
+pub mod explain;
 pub mod export_views;
 pub mod fit_potential;
 pub mod image_io;
 pub mod potential_model;
 pub use autoscope_firmware::record;
 pub mod record_cmd;
+pub mod recording_messages;
 pub mod replay;
 pub mod run_video;
 pub mod stream;

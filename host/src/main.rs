@@ -6,7 +6,7 @@
 use std::process::ExitCode;
 
 use autoscope_host::{
-    console, exit_with, export_views, fit_potential, record_cmd, replay, run_video, stream, tune,
+    console, exit_with, explain, export_views, fit_potential, record_cmd, replay, run_video, stream, tune,
 };
 use clap::{Parser, Subcommand};
 
@@ -63,6 +63,9 @@ enum Command {
     RunVideo(run_video::RunVideoArgs),
     /// The views a controller measured in recordings (t,x,y,d,activity CSV for fit-potential).
     ExportViews(export_views::ExportViewsArgs),
+    /// Why a recorded run moved: one line per change of the command sent, with the check
+    /// behind it.
+    Explain(explain::ExplainArgs),
 }
 
 fn main() -> ExitCode {
@@ -95,6 +98,7 @@ fn main() -> ExitCode {
         Command::Record(args) => exit_with(record_cmd::run(args)),
         Command::Replay(args) => exit_with(replay::run(args)),
         Command::ExportViews(a) => exit_with(export_views::run(&a)),
+        Command::Explain(a) => exit_with(explain::run(&a)),
         Command::Rectify(a) => exit_with(calib_cmd::rectify(&a)),
         Command::CalibInfo(a) => exit_with(calib_cmd::calib_info(&a)),
         Command::RunVideo(a) => exit_with(run_video::run(&a).map(|s| {

@@ -94,8 +94,6 @@ code_enum! {
         AxisKept = 8,
         /// Another axis took over the move (larger by the switch ratio).
         AxisSwitch = 9,
-        /// The supervisor stopped the last move; the selector starts again from rest.
-        Halted = 10,
     }
 }
 
@@ -113,7 +111,6 @@ impl SelectReason {
             Self::Continue => "move goes on",
             Self::AxisKept => "moving axis keeps its turn",
             Self::AxisSwitch => "another axis took over",
-            Self::Halted => "the supervisor stopped the last move",
         }
     }
 }

@@ -6,6 +6,7 @@ use autoscope_protocol::console::{
     ACTIVITY_SCALE, ConsoleCommand, ControllerMessage, Event, EventCode, LinkHealth,
     POSITION_SCALE, RefuseReason, StatusReport, SupervisorState, Telemetry, TelemetryFlags,
 };
+use autoscope_protocol::decision::DecisionRecord;
 use autoscope_protocol::{MessageType, SeqEvent, SeqTracker};
 use serde_json::json;
 
@@ -66,8 +67,15 @@ pub struct ConsoleState {
     pub stats: LinkStats,
     /// The controller's own report on each of its links (robot, sensor, console).
     pub links: [Option<LinkHealth>; 3],
+    /// Recent decision records whose command differs from the one before, oldest first.
+    pub decisions: VecDeque<DecisionRecord>,
+    /// The newest decision record.
+    pub decision: Option<DecisionRecord>,
     capacity: usize,
 }
+
+/// Capacity of the decision log.
+pub const DECISION_LOG: usize = 200;
 
 /// Capacity of the event log.
 pub const EVENT_LOG: usize = 200;
@@ -84,6 +92,8 @@ impl ConsoleState {
             last_reply: None,
             stats: LinkStats::default(),
             links: [None; 3],
+            decisions: VecDeque::with_capacity(DECISION_LOG),
+            decision: None,
             capacity: history.max(1),
         }
     }
@@ -134,6 +144,18 @@ impl ConsoleState {
             ControllerMessage::Status(s) => self.status = Some(*s),
             ControllerMessage::LinkHealth(h) => {
                 self.links[usize::from(h.link.code()) % 3] = Some(*h);
+            }
+            ControllerMessage::Decision(d) => {
+                let changed = self
+                    .decision
+                    .is_none_or(|last| (last.command, last.verdict) != (d.command, d.verdict));
+                if changed {
+                    if self.decisions.len() == DECISION_LOG {
+                        self.decisions.pop_front();
+                    }
+                    self.decisions.push_back(*d);
+                }
+                self.decision = Some(*d);
             }
         }
         ev
@@ -294,6 +316,13 @@ pub fn message_line(seq: u16, msg: &ControllerMessage) -> String {
             s.deadline_misses
         ),
         ControllerMessage::LinkHealth(h) => format!("link {}", link_health_text(h)),
+        ControllerMessage::Decision(d) => format!(
+            "decision cycle={} t={}s {}: {}",
+            d.cycle,
+            seconds(d.time_us),
+            crate::decision::command_text(d),
+            crate::decision::why(d)
+        ),
     }
 }
 
@@ -383,6 +412,12 @@ pub fn message_json(seq: u16, msg: &ControllerMessage) -> serde_json::Value {
             "tx_dropped": h.tx_dropped,
             "last_rx_age_ms": h.last_frame_age_ms(),
         }),
+        ControllerMessage::Decision(d) => {
+            let mut j = crate::decision::decision_json(d);
+            j["type"] = json!("decision");
+            j["seq"] = json!(seq);
+            j
+        }
     }
 }
 
