@@ -853,7 +853,11 @@ impl<'m, R: RngCore> Controller<'m, R> {
         if !(d.is_finite() && (0.0..=max_d).contains(&d)) {
             return None;
         }
-        Some(((inst.id, [inst.x, inst.y, d], inst.confidence), fresh, source))
+        Some((
+            (inst.id, [inst.x, inst.y, d], inst.confidence),
+            fresh,
+            source,
+        ))
     }
 
     /// The disparity of the marker `det`'s tip from its outline in both views (the right view's
@@ -1330,11 +1334,10 @@ impl<'m, R: RngCore> Controller<'m, R> {
                                 self.mem.track,
                             ) {
                                 self.tip_searches.set(0);
-                                (tip, measured_fresh, tip_source) =
-                                    self.measure(&f, &t).map_or(
-                                        (None, false, TipSource::None),
-                                        |(m, fresh, source)| (Some(m), fresh, source),
-                                    );
+                                (tip, measured_fresh, tip_source) = self.measure(&f, &t).map_or(
+                                    (None, false, TipSource::None),
+                                    |(m, fresh, source)| (Some(m), fresh, source),
+                                );
                                 if let FrameViews::Stereo { left, right } = f.views {
                                     self.pad_tip_work(&left, &right);
                                 }

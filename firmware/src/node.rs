@@ -354,7 +354,9 @@ impl<'m, R: RngCore> Node<'m, R> {
         let health = self.link_health(link, now_us);
         let mut console_len = 0;
         let msgs = core::iter::once(ControllerMessage::Telemetry(telemetry))
-            .chain(core::iter::once(ControllerMessage::Decision(outputs.decision)))
+            .chain(core::iter::once(ControllerMessage::Decision(
+                outputs.decision,
+            )))
             .chain(core::iter::once(ControllerMessage::LinkHealth(health)))
             .chain(outputs.events.iter().map(|e| ControllerMessage::Event(*e)))
             .chain(outputs.console_replies.iter().copied());

@@ -30,10 +30,10 @@
 //! than the configured maximum speed, and not longer than the maximum continuous move time.
 
 use autoscope_protocol::console::{ControllerFaults, Event, EventCode, SupervisorState};
+use autoscope_protocol::decision::Verdict;
 use autoscope_protocol::robot::{
     Command, Direction, LimitFlags, Limits, NackReason, Reply, RobotFaults, Status,
 };
-use autoscope_protocol::decision::Verdict;
 use autoscope_protocol::{EncodeError, Message, MessageType, console::ConsoleCommand, encode};
 
 use crate::control::{Decision, RangeError, check_range};

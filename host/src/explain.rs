@@ -20,10 +20,12 @@ use crate::recording_messages::{self, Item};
 
 /// Arguments of `autoscope explain`.
 #[derive(Args, Debug)]
-#[command(after_help = "Example:\n  autoscope-hil run --scenario faults --record run.aslog\n  \
+#[command(
+    after_help = "Example:\n  autoscope-hil run --scenario faults --record run.aslog\n  \
                         autoscope explain run.aslog --from 2 --to 6\n\n\
                         Exit codes: 0 explained; 2 not a recording, or it holds no decision \
-                        records, or a bad time range.")]
+                        records, or a bad time range."
+)]
 pub struct ExplainArgs {
     /// A recording of `autoscope-rt --record`, `autoscope-hil run --record` or
     /// `autoscope console --record`.
@@ -52,7 +54,11 @@ pub struct Line {
 
 impl std::fmt::Display for Line {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{:>9.3} s  {:<16} {}", self.time_s, self.command, self.why)
+        write!(
+            f,
+            "{:>9.3} s  {:<16} {}",
+            self.time_s, self.command, self.why
+        )
     }
 }
 
@@ -119,7 +125,11 @@ fn poll_stop_why(t_us: u64, next: &DecisionRecord, events: &[Event]) -> String {
         _ => Some(verdict_text(next)),
     };
     let events = (!names.is_empty()).then(|| format!("events {}", names.join(", ")));
-    let mut why = [check, events].into_iter().flatten().collect::<Vec<_>>().join("; ");
+    let mut why = [check, events]
+        .into_iter()
+        .flatten()
+        .collect::<Vec<_>>()
+        .join("; ");
     if why.is_empty() {
         why = "stop between cycles".into();
     }

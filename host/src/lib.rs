@@ -6,6 +6,7 @@ pub mod console;
 pub mod decision;
 pub mod depth_video;
 pub mod explain;
+pub mod export_mcap;
 pub mod export_views;
 pub mod fit_potential;
 pub mod image_io;

@@ -6,7 +6,8 @@
 use std::process::ExitCode;
 
 use autoscope_host::{
-    console, exit_with, explain, export_views, fit_potential, record_cmd, replay, run_video, stream, tune,
+    console, exit_with, explain, export_mcap, export_views, fit_potential, record_cmd, replay,
+    run_video, stream, tune,
 };
 use clap::{Parser, Subcommand};
 
@@ -66,6 +67,9 @@ enum Command {
     /// Why a recorded run moved: one line per change of the command sent, with the check
     /// behind it.
     Explain(explain::ExplainArgs),
+    /// A recording as MCAP for Foxglove: the left image with the tip and desired view drawn on
+    /// it, decisions, telemetry, events, robot traffic and ergonomics, each on its own channel.
+    ExportMcap(export_mcap::ExportMcapArgs),
 }
 
 fn main() -> ExitCode {
@@ -99,6 +103,7 @@ fn main() -> ExitCode {
         Command::Replay(args) => exit_with(replay::run(args)),
         Command::ExportViews(a) => exit_with(export_views::run(&a)),
         Command::Explain(a) => exit_with(explain::run(&a)),
+        Command::ExportMcap(a) => exit_with(export_mcap::run(&a)),
         Command::Rectify(a) => exit_with(calib_cmd::rectify(&a)),
         Command::CalibInfo(a) => exit_with(calib_cmd::calib_info(&a)),
         Command::RunVideo(a) => exit_with(run_video::run(&a).map(|s| {

@@ -183,7 +183,10 @@ pub fn fault_names(faults: ControllerFaults) -> impl Iterator<Item = &'static st
         (ControllerFaults::ROBOT_TIMEOUT, "robot link silent"),
         (ControllerFaults::ROBOT_FAULT, "robot reported a fault"),
         (ControllerFaults::LIMIT_MISMATCH, "pose outside the limits"),
-        (ControllerFaults::LIMIT_NOT_ACKED, "SET_LIMIT not acknowledged"),
+        (
+            ControllerFaults::LIMIT_NOT_ACKED,
+            "SET_LIMIT not acknowledged",
+        ),
         (ControllerFaults::CONFIG, "configuration rejected"),
         (ControllerFaults::STOP_NOT_ACKED, "STOP not acknowledged"),
         (ControllerFaults::CLOCK, "clock stepped back"),
@@ -361,11 +364,12 @@ impl DecisionRecord {
             command,
             speed,
         };
-        d.check().map_err(|(field, value)| ParseError::InvalidField {
-            msg_type,
-            field,
-            value,
-        })?;
+        d.check()
+            .map_err(|(field, value)| ParseError::InvalidField {
+                msg_type,
+                field,
+                value,
+            })?;
         Ok(d)
     }
 }
@@ -408,8 +412,12 @@ mod tests {
     fn a_decision_record_round_trips_and_fits_the_control_links() {
         let d = sample();
         let mut buf = [0u8; crate::MAX_WIRE_LEN];
-        let n = encode(&Message::Controller(ControllerMessage::Decision(d)), 9, &mut buf)
-            .expect("encodes");
+        let n = encode(
+            &Message::Controller(ControllerMessage::Decision(d)),
+            9,
+            &mut buf,
+        )
+        .expect("encodes");
         // The console's decoder is sized for the control links.
         let mut dec = FrameDecoder::<{ crate::CONTROL_LINK_ENCODED_LEN }>::new();
         let mut got = None;
@@ -426,9 +434,19 @@ mod tests {
         let mut d = sample();
         d.choice = Some(MessageType::StopManipulation);
         let mut buf = [0u8; crate::MAX_WIRE_LEN];
-        let e = encode(&Message::Controller(ControllerMessage::Decision(d)), 0, &mut buf);
+        let e = encode(
+            &Message::Controller(ControllerMessage::Decision(d)),
+            0,
+            &mut buf,
+        );
         assert!(
-            matches!(e, Err(crate::EncodeError::InvalidField { field: "choice", .. })),
+            matches!(
+                e,
+                Err(crate::EncodeError::InvalidField {
+                    field: "choice",
+                    ..
+                })
+            ),
             "{e:?}"
         );
         let mut w = [0u8; DecisionRecord::LEN];
