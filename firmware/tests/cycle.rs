@@ -691,6 +691,75 @@ fn console_parameters_are_validated_and_answered() {
     assert_eq!(r[0], ControllerMessage::ParamValue { param: 5, value: 0 });
 }
 
+#[test]
+fn the_protocol_parameter_table_gives_exactly_the_ranges_the_controller_accepts() {
+    use autoscope_protocol::console::{ControllerMessage, RefuseReason};
+    use autoscope_protocol::params::PARAMS;
+    let set = |ctl: &mut Controller<'_, Pcg32>, now: &mut u64, param: u16, value: i32| {
+        *now += PERIOD;
+        let out = ctl.step(
+            *now,
+            &Inputs {
+                console: &[ConsoleCommand::SetParam { param, value }],
+                ..Inputs::default()
+            },
+        );
+        out.console_replies[0]
+    };
+    for p in PARAMS {
+        for (value, accepted) in [
+            (p.min - 1, false),
+            (p.min, true),
+            (p.max, true),
+            (p.max + 1, false),
+        ] {
+            // A fresh, disarmed controller whose speeds leave each other the whole range.
+            let cfg = config(ViewMode::Attractor);
+            let mem = leak_memory(&cfg);
+            let mut ctl = Controller::new(cfg, mem, Pcg32::new(1, 1)).unwrap();
+            let mut now = 0;
+            set(&mut ctl, &mut now, 4, 1000);
+            set(&mut ctl, &mut now, 3, 1);
+            let reply = set(&mut ctl, &mut now, p.id, value);
+            let want = if accepted {
+                ControllerMessage::ParamValue { param: p.id, value }
+            } else {
+                ControllerMessage::ParamRefused {
+                    param: p.id,
+                    value,
+                    reason: RefuseReason::OutOfRange,
+                }
+            };
+            assert_eq!(reply, want, "{} = {value}", p.name);
+        }
+        // And the ones marked so change only while disarmed.
+        let cfg = config(ViewMode::Attractor);
+        let mem = leak_memory(&cfg);
+        let mut ctl = Controller::new(cfg, mem, Pcg32::new(1, 1)).unwrap();
+        let mut now = PERIOD;
+        ctl.step(
+            now,
+            &Inputs {
+                console: &[ConsoleCommand::Arm],
+                ..Inputs::default()
+            },
+        );
+        let armed = set(&mut ctl, &mut now, p.id, p.min);
+        let refused = matches!(
+            armed,
+            ControllerMessage::ParamRefused {
+                reason: RefuseReason::NotWhileArmed,
+                ..
+            }
+        );
+        assert_eq!(
+            refused, p.disarmed_only,
+            "{} while armed: {armed:?}",
+            p.name
+        );
+    }
+}
+
 /// The tips a controller measures over `n` frames of a still tool, each frame passed through
 /// `prepare` (left, right) before the controller sees it.
 fn tips_of(
