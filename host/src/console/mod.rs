@@ -107,6 +107,9 @@ impl Link {
             .timeout(READ_TIMEOUT)
             .open()
             .map_err(|e| open_error_text(port, &e))?;
+        // Bytes that waited in the link before the console opened are history, not the
+        // controller's state now: drop them (the next telemetry is current).
+        let _ = p.clear(serialport::ClearBuffer::Input);
         Ok(Self {
             port: p,
             decoder: FrameDecoder::new(),
@@ -340,7 +343,8 @@ impl Session {
     pub fn send(&mut self, cmd: ConsoleCommand, out: &mut Vec<Update>) {
         let Some(link) = &mut self.link else {
             out.push(Update::Notice(format!(
-                "not connected to {}: {cmd:?} not sent",
+                "NOT SENT: {} (not connected to {})",
+                state::command_text(&cmd),
                 self.port
             )));
             return;
@@ -348,8 +352,17 @@ impl Session {
         match link.send(cmd) {
             Ok(wire) => {
                 self.state.stats.commands_tx += 1;
+                self.state.note_sent(cmd);
                 self.record(RecordKind::ConsoleTx, &wire);
-                out.push(Update::Notice(format!("sent {cmd:?}")));
+                let waiting = if cmd == ConsoleCommand::EmergencyStop {
+                    " (waiting for the controller to confirm)"
+                } else {
+                    ""
+                };
+                out.push(Update::Notice(format!(
+                    "sent {}{waiting}",
+                    state::command_text(&cmd)
+                )));
             }
             Err(e) => self.vanished(&format!("write failed: {e}"), out),
         }

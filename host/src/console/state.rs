@@ -1,12 +1,14 @@
 //! What the console knows about the controller, and how it prints it.
 
 use std::collections::{BTreeMap, VecDeque};
+use std::time::{Duration, Instant};
 
 use autoscope_protocol::console::{
     ACTIVITY_SCALE, ConsoleCommand, ControllerMessage, Event, EventCode, LinkHealth,
     POSITION_SCALE, RefuseReason, StatusReport, SupervisorState, Telemetry, TelemetryFlags,
 };
 use autoscope_protocol::decision::DecisionRecord;
+use autoscope_protocol::params;
 use autoscope_protocol::{MessageType, SeqEvent, SeqTracker};
 use serde_json::json;
 
@@ -21,6 +23,8 @@ pub struct Sample {
     pub desired_x: Option<f64>,
     /// Activity, 0..1.
     pub activity: f64,
+    /// The error dx, dy, dz the controller's selector saw, px (from its decision record).
+    pub error: Option<[f64; 3]>,
 }
 
 /// Counters of the console link.
@@ -71,8 +75,18 @@ pub struct ConsoleState {
     pub decisions: VecDeque<DecisionRecord>,
     /// The newest decision record.
     pub decision: Option<DecisionRecord>,
+    /// When the newest telemetry arrived (the console's clock).
+    pub telemetry_at: Option<Instant>,
+    /// An EMERGENCY_STOP this console sent that the controller has not yet confirmed (its
+    /// telemetry shows the state E-STOPPED), and when it was sent.
+    pub estop_unconfirmed: Option<Instant>,
     capacity: usize,
 }
+
+/// Telemetry older than this is shown as stale (the controller sends it every cycle).
+pub const TELEMETRY_STALE_AFTER: Duration = Duration::from_millis(500);
+/// An emergency stop unconfirmed for longer than this is flagged.
+pub const ESTOP_CONFIRM_WITHIN: Duration = Duration::from_millis(300);
 
 /// Capacity of the decision log.
 pub const DECISION_LOG: usize = 200;
@@ -94,6 +108,8 @@ impl ConsoleState {
             links: [None; 3],
             decisions: VecDeque::with_capacity(DECISION_LOG),
             decision: None,
+            telemetry_at: None,
+            estop_unconfirmed: None,
             capacity: history.max(1),
         }
     }
@@ -105,6 +121,10 @@ impl ConsoleState {
         match msg {
             ControllerMessage::Telemetry(t) => {
                 self.telemetry = Some(*t);
+                self.telemetry_at = Some(Instant::now());
+                if t.state == SupervisorState::EmergencyStopped {
+                    self.estop_unconfirmed = None;
+                }
                 if self.history.len() == self.capacity {
                     self.history.pop_front();
                 }
@@ -119,6 +139,7 @@ impl ConsoleState {
                         .contains(TelemetryFlags::DESIRED_VALID)
                         .then(|| px(t.desired[0])),
                     activity: f64::from(t.activity) / f64::from(ACTIVITY_SCALE),
+                    error: None,
                 });
             }
             ControllerMessage::Event(e) => {
@@ -129,17 +150,14 @@ impl ConsoleState {
             }
             ControllerMessage::ParamValue { param, value } => {
                 self.params.insert(*param, *value);
-                self.last_reply = Some(format!("parameter {param} = {value}"));
+                self.last_reply = Some(format!("{} = {value}", param_label(*param)));
             }
             ControllerMessage::ParamRefused {
                 param,
                 value,
                 reason,
             } => {
-                self.last_reply = Some(format!(
-                    "REFUSED: parameter {param} = {value}: {}",
-                    refuse_text(*reason)
-                ));
+                self.last_reply = Some(refusal_text(*param, *value, *reason));
             }
             ControllerMessage::Status(s) => self.status = Some(*s),
             ControllerMessage::LinkHealth(h) => {
@@ -156,6 +174,9 @@ impl ConsoleState {
                     self.decisions.push_back(*d);
                 }
                 self.decision = Some(*d);
+                if let Some(s) = self.history.back_mut().filter(|s| s.cycle == d.cycle) {
+                    s.error = Some(d.error.map(|v| f64::from(v) / 16.0));
+                }
             }
         }
         ev
@@ -249,6 +270,129 @@ pub fn flag_names(f: TelemetryFlags) -> String {
         .map(|(n, _)| n.to_ascii_lowercase())
         .collect::<Vec<_>>()
         .join("|")
+}
+
+impl ConsoleState {
+    /// How long the newest telemetry is overdue at `now`: `Some` once it is older than
+    /// [`TELEMETRY_STALE_AFTER`] (or never came on an open link).
+    pub fn telemetry_stale(&self, now: Instant) -> Option<Duration> {
+        let age = now.saturating_duration_since(self.telemetry_at?);
+        (age > TELEMETRY_STALE_AFTER).then_some(age)
+    }
+
+    /// How long an emergency stop has gone unconfirmed at `now`, once past
+    /// [`ESTOP_CONFIRM_WITHIN`].
+    pub fn estop_overdue(&self, now: Instant) -> Option<Duration> {
+        let age = now.saturating_duration_since(self.estop_unconfirmed?);
+        (age > ESTOP_CONFIRM_WITHIN).then_some(age)
+    }
+
+    /// Notes a command this console sent (an emergency stop waits for its confirmation).
+    pub fn note_sent(&mut self, cmd: ConsoleCommand) {
+        if cmd == ConsoleCommand::EmergencyStop && self.estop_unconfirmed.is_none() {
+            self.estop_unconfirmed = Some(Instant::now());
+        }
+    }
+}
+
+/// `name (id)` of a parameter, or `parameter id` for an unknown one.
+pub fn param_label(id: u16) -> String {
+    match params::by_id(id) {
+        Some(p) => format!("{} ({id})", p.name),
+        None => format!("parameter {id}"),
+    }
+}
+
+/// A refusal in words, with the range and unit when the value was out of it.
+pub fn refusal_text(param: u16, value: i32, reason: RefuseReason) -> String {
+    let label = param_label(param);
+    let why = match (reason, params::by_id(param)) {
+        (RefuseReason::OutOfRange, Some(p)) => {
+            format!(
+                "out of range {}..={} {} ({})",
+                p.min, p.max, p.unit, p.meaning
+            )
+        }
+        (RefuseReason::UnknownParam, _) => format!(
+            "unknown parameter (known: {})",
+            params::PARAMS
+                .iter()
+                .map(|p| p.name)
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+        (r, _) => refuse_text(r).to_string(),
+    };
+    format!("REFUSED: {label} = {value}: {why}")
+}
+
+/// What a command does, in the words an operator reads on the console.
+pub fn command_text(cmd: &ConsoleCommand) -> String {
+    match cmd {
+        ConsoleCommand::Arm => "ARM".into(),
+        ConsoleCommand::Disarm => "DISARM".into(),
+        ConsoleCommand::EmergencyStop => "EMERGENCY STOP".into(),
+        ConsoleCommand::SetParam { param, value } => {
+            format!("SET {} = {value}", param_label(*param))
+        }
+        ConsoleCommand::GetParam { param } => format!("GET {}", param_label(*param)),
+        ConsoleCommand::StatusRequest => "STATUS REQUEST".into(),
+        ConsoleCommand::Heartbeat => "HEARTBEAT".into(),
+    }
+}
+
+/// An event with its value explained.
+pub fn event_text(e: &Event) -> String {
+    let v = e.value;
+    let explained = match e.code {
+        EventCode::TrackLost if v == 1 => "tip jumped or changed instrument".to_string(),
+        EventCode::TrackLost => "instrument not seen".to_string(),
+        EventCode::RobotTimeout => format!("no robot reply for {v} ms"),
+        EventCode::FrameStale => format!("frame {v} ms old"),
+        EventCode::LimitReached => format!("direction {}", direction_name(v)),
+        EventCode::RobotFault if v == 0 => "SET_LIMIT not acknowledged in time".to_string(),
+        EventCode::RobotFault => format!("robot fault bits {v:#04x}"),
+        EventCode::ParamChanged => param_label(v.clamp(0, 0xFFFF) as u16),
+        EventCode::MaxMoveTime => format!("after {v} ms of motion"),
+        EventCode::RobotNack => format!("reason {v}"),
+        EventCode::FrameRejected => format!("frame id {v}"),
+        EventCode::UncommandedMotion => match v {
+            0 => "pan moved".to_string(),
+            1 => "tilt moved".to_string(),
+            2 => "insertion moved".to_string(),
+            _ => "motion reported with every joint held".to_string(),
+        },
+        EventCode::StopNotAcknowledged => format!("waited {v} ms"),
+        EventCode::ClockBackwards => format!("by {v} ms"),
+        EventCode::ConsoleLost => format!("silent for {v} ms"),
+        EventCode::FrameRepeated => match v {
+            1 => "frame id not increasing".to_string(),
+            2 => "capture time not increasing".to_string(),
+            _ => "same image content".to_string(),
+        },
+        _ => String::new(),
+    };
+    if explained.is_empty() {
+        event_name(e.code).to_string()
+    } else {
+        format!("{}: {explained}", event_name(e.code))
+    }
+}
+
+fn direction_name(v: i32) -> &'static str {
+    use autoscope_protocol::robot::Direction;
+    Direction::ALL
+        .into_iter()
+        .find(|d| *d as i32 == v)
+        .map_or("?", |d| {
+            command_name(
+                autoscope_protocol::robot::Command::Move {
+                    direction: d,
+                    speed: 1,
+                }
+                .msg_type(),
+            )
+        })
 }
 
 fn seconds(us: u64) -> String {
@@ -430,22 +574,38 @@ pub enum Input {
     Quit,
 }
 
-/// Parses `id=value` (or `id value`) into a parameter id and value.
+/// Parses `NAME=VALUE` or `ID=VALUE` (or with a space) into a parameter id and value.
 pub fn parse_assignment(s: &str) -> Result<(u16, i32), String> {
     let s = s.trim();
     let (id, value) = s
         .split_once('=')
         .or_else(|| s.split_once(char::is_whitespace))
-        .ok_or_else(|| format!("expected ID=VALUE, got {s:?}"))?;
-    let id = id
-        .trim()
-        .parse::<u16>()
-        .map_err(|_| format!("parameter id {:?} is not an integer 0..=65535", id.trim()))?;
+        .ok_or_else(|| format!("expected NAME=VALUE or ID=VALUE, got {s:?}"))?;
+    let id = parse_param(id)?;
     let value = value
         .trim()
         .parse::<i32>()
         .map_err(|_| format!("value {:?} is not a 32-bit integer", value.trim()))?;
     Ok((id, value))
+}
+
+/// A parameter's name or id; an unknown name lists the known ones, a number passes as it is
+/// (the controller answers for ids it does not know).
+pub fn parse_param(s: &str) -> Result<u16, String> {
+    let s = s.trim();
+    if let Some(p) = params::by_name(s) {
+        return Ok(p.id);
+    }
+    s.parse::<u16>().map_err(|_| {
+        format!(
+            "unknown parameter {s:?} (names: {}; or an id 0..=65535)",
+            params::PARAMS
+                .iter()
+                .map(|p| p.name)
+                .collect::<Vec<_>>()
+                .join(", ")
+        )
+    })
 }
 
 /// Parses one line-mode command: `arm`, `disarm`, `estop` (or `stop`, `e`), `set ID=VALUE`,
@@ -464,9 +624,7 @@ pub fn parse_line(line: &str) -> Result<Option<Input>, String> {
             ConsoleCommand::SetParam { param, value }
         }
         "get" | "g" => ConsoleCommand::GetParam {
-            param: rest.trim().parse().map_err(|_| {
-                format!("parameter id {:?} is not an integer 0..=65535", rest.trim())
-            })?,
+            param: parse_param(rest)?,
         },
         "quit" | "q" | "exit" => return Ok(Some(Input::Quit)),
         other => {
@@ -524,7 +682,10 @@ mod tests {
         assert_eq!(s.stats.seq.lost, 2);
         assert_eq!(
             s.last_reply.as_deref(),
-            Some("REFUSED: parameter 3 = 9: value out of range")
+            Some(
+                "REFUSED: min_speed (3) = 9: out of range 1..=1000 per mille (speed at the start \
+                 threshold (at most max_speed))"
+            )
         );
         s.apply(8, &ControllerMessage::ParamValue { param: 3, value: 4 });
         assert_eq!(s.params.get(&3), Some(&4));
@@ -587,6 +748,14 @@ mod tests {
         assert_eq!(parse_line("").unwrap(), None);
         assert_eq!(parse_line("quit").unwrap(), Some(Input::Quit));
         assert!(parse_line("set 70000=1").unwrap_err().contains("70000"));
+        assert_eq!(
+            parse_line("set dead_band_px=30").unwrap(),
+            Some(Input::Send(ConsoleCommand::SetParam {
+                param: 1,
+                value: 30
+            }))
+        );
+        assert!(parse_line("get speed").unwrap_err().contains("max_speed"));
         assert!(parse_line("set 1=x").unwrap_err().contains("\"x\""));
         assert!(
             parse_line("launch")

@@ -1,8 +1,11 @@
-//! The console's terminal UI (ratatui + crossterm).
+//! The console's terminal UI (ratatui + crossterm). It fits 80 x 24 and grows with the
+//! terminal: the state (loudly stale when telemetry stops), the error and activity plot, the
+//! last decisions with their reasons, a scrollable and filterable event log, the controller's
+//! link counters, parameters with their names, and a footer that says what was sent.
 
 use std::time::{Duration, Instant};
 
-use autoscope_protocol::console::{ACTIVITY_SCALE, ConsoleCommand, TelemetryFlags};
+use autoscope_protocol::console::{ConsoleCommand, SupervisorState, TelemetryFlags};
 use ratatui::Frame;
 use ratatui::crossterm::event::{self, Event as TermEvent, KeyCode, KeyEventKind, KeyModifiers};
 use ratatui::layout::{Constraint, Layout, Rect};
@@ -13,7 +16,10 @@ use ratatui::widgets::{
     Axis, Block, Chart, Dataset, GraphType, List, ListItem, Paragraph, Sparkline,
 };
 
-use super::state::{ConsoleState, command_name, event_name, parse_assignment, px, state_name};
+use super::state::{
+    ConsoleState, command_name, event_text, param_label, parse_assignment, parse_param, px,
+    state_name,
+};
 use super::{Session, Update};
 use crate::Failure;
 
@@ -22,10 +28,14 @@ use crate::Failure;
 pub enum Prompt {
     /// No prompt: keys are commands.
     None,
-    /// Typing `ID=VALUE` for SET_PARAM.
+    /// Typing `NAME=VALUE` (or `ID=VALUE`) for SET_PARAM.
     Set(String),
-    /// Typing `ID` for GET_PARAM.
+    /// Typing `NAME` (or `ID`) for GET_PARAM.
     Get(String),
+    /// Typing `arm` to re-arm after an emergency stop or a fault: a deliberate step.
+    ConfirmArm(String),
+    /// Typing a filter for the event log.
+    Filter(String),
 }
 
 /// Everything drawn besides the controller state.
@@ -37,6 +47,30 @@ pub struct View {
     pub prompt: Prompt,
     /// The latest notice (link changes, errors, sent commands).
     pub notice: String,
+    /// Events scrolled back from the newest.
+    pub event_scroll: usize,
+    /// Only events whose text contains this are shown (empty: all).
+    pub event_filter: String,
+    /// The state the controller was in when the keys were read (re-arming from E-STOPPED or
+    /// FAULT asks for confirmation).
+    pub state: Option<SupervisorState>,
+    /// The time to draw at (`None`: now); tests pin it.
+    pub now: Option<Instant>,
+}
+
+impl View {
+    /// A view of `port` with nothing typed.
+    pub fn new(port: String) -> Self {
+        Self {
+            port,
+            prompt: Prompt::None,
+            notice: String::new(),
+            event_scroll: 0,
+            event_filter: String::new(),
+            state: None,
+            now: None,
+        }
+    }
 }
 
 /// What a key press asks for.
@@ -50,6 +84,31 @@ pub enum KeyAction {
     Quit,
 }
 
+fn finish_prompt(view: &mut View) -> KeyAction {
+    let prompt = std::mem::replace(&mut view.prompt, Prompt::None);
+    let parsed = match prompt {
+        Prompt::Set(t) => {
+            parse_assignment(&t).map(|(param, value)| ConsoleCommand::SetParam { param, value })
+        }
+        Prompt::Get(t) => parse_param(&t).map(|param| ConsoleCommand::GetParam { param }),
+        Prompt::ConfirmArm(t) if t.trim().eq_ignore_ascii_case("arm") => Ok(ConsoleCommand::Arm),
+        Prompt::ConfirmArm(_) => Err("not re-armed: type arm to confirm".to_string()),
+        Prompt::Filter(t) => {
+            view.event_filter = t.trim().to_string();
+            view.event_scroll = 0;
+            return KeyAction::Nothing;
+        }
+        Prompt::None => return KeyAction::Nothing,
+    };
+    match parsed {
+        Ok(cmd) => KeyAction::Send(cmd),
+        Err(e) => {
+            view.notice = e;
+            KeyAction::Nothing
+        }
+    }
+}
+
 /// Applies one key to the view; returns what to do.
 pub fn on_key(view: &mut View, code: KeyCode, modifiers: KeyModifiers) -> KeyAction {
     if modifiers.contains(KeyModifiers::CONTROL) && code == KeyCode::Char('c') {
@@ -61,42 +120,35 @@ pub fn on_key(view: &mut View, code: KeyCode, modifiers: KeyModifiers) -> KeyAct
         return KeyAction::Send(ConsoleCommand::EmergencyStop);
     }
     match &mut view.prompt {
-        Prompt::Set(text) | Prompt::Get(text) => match code {
-            KeyCode::Esc => {
-                view.prompt = Prompt::None;
-                KeyAction::Nothing
-            }
-            KeyCode::Backspace => {
-                text.pop();
-                KeyAction::Nothing
-            }
-            KeyCode::Char(c) if text.len() < 32 => {
-                text.push(c);
-                KeyAction::Nothing
-            }
-            KeyCode::Enter => {
-                let prompt = std::mem::replace(&mut view.prompt, Prompt::None);
-                let parsed = match prompt {
-                    Prompt::Set(t) => parse_assignment(&t)
-                        .map(|(param, value)| ConsoleCommand::SetParam { param, value }),
-                    Prompt::Get(t) => t
-                        .trim()
-                        .parse::<u16>()
-                        .map(|param| ConsoleCommand::GetParam { param })
-                        .map_err(|_| format!("parameter id {:?} is not an integer", t.trim())),
-                    Prompt::None => return KeyAction::Nothing,
-                };
-                match parsed {
-                    Ok(cmd) => KeyAction::Send(cmd),
-                    Err(e) => {
-                        view.notice = e;
-                        KeyAction::Nothing
-                    }
+        Prompt::Set(text) | Prompt::Get(text) | Prompt::ConfirmArm(text) | Prompt::Filter(text) => {
+            match code {
+                KeyCode::Esc => {
+                    view.prompt = Prompt::None;
+                    KeyAction::Nothing
                 }
+                KeyCode::Backspace => {
+                    text.pop();
+                    KeyAction::Nothing
+                }
+                KeyCode::Char(c) if text.len() < 32 => {
+                    text.push(c);
+                    KeyAction::Nothing
+                }
+                KeyCode::Enter => finish_prompt(view),
+                _ => KeyAction::Nothing,
             }
-            _ => KeyAction::Nothing,
-        },
+        }
         Prompt::None => match code {
+            // After an emergency stop or a fault, re-arming is typed out, not one key.
+            KeyCode::Char('a')
+                if matches!(
+                    view.state,
+                    Some(SupervisorState::EmergencyStopped | SupervisorState::Fault)
+                ) =>
+            {
+                view.prompt = Prompt::ConfirmArm(String::new());
+                KeyAction::Nothing
+            }
             KeyCode::Char('a') => KeyAction::Send(ConsoleCommand::Arm),
             KeyCode::Char('d') => KeyAction::Send(ConsoleCommand::Disarm),
             KeyCode::Char('s') => KeyAction::Send(ConsoleCommand::StatusRequest),
@@ -106,6 +158,30 @@ pub fn on_key(view: &mut View, code: KeyCode, modifiers: KeyModifiers) -> KeyAct
             }
             KeyCode::Char('g') => {
                 view.prompt = Prompt::Get(String::new());
+                KeyAction::Nothing
+            }
+            KeyCode::Char('f') => {
+                view.prompt = Prompt::Filter(view.event_filter.clone());
+                KeyAction::Nothing
+            }
+            KeyCode::Up => {
+                view.event_scroll = view.event_scroll.saturating_add(1);
+                KeyAction::Nothing
+            }
+            KeyCode::Down => {
+                view.event_scroll = view.event_scroll.saturating_sub(1);
+                KeyAction::Nothing
+            }
+            KeyCode::PageUp => {
+                view.event_scroll = view.event_scroll.saturating_add(5);
+                KeyAction::Nothing
+            }
+            KeyCode::PageDown => {
+                view.event_scroll = view.event_scroll.saturating_sub(5);
+                KeyAction::Nothing
+            }
+            KeyCode::End => {
+                view.event_scroll = 0;
                 KeyAction::Nothing
             }
             KeyCode::Char('q') | KeyCode::Esc => KeyAction::Quit,
@@ -123,81 +199,114 @@ fn state_color(s: &str) -> Color {
     }
 }
 
-fn status_lines(state: &ConsoleState) -> Vec<Line<'static>> {
+fn loud(text: String) -> Line<'static> {
+    Line::styled(
+        text,
+        Style::default()
+            .fg(Color::White)
+            .bg(Color::Red)
+            .add_modifier(Modifier::BOLD),
+    )
+}
+
+fn status_lines(state: &ConsoleState, now: Instant, notice: &str) -> Vec<Line<'static>> {
     let st = &state.stats;
     let link = format!(
-        "link: {} | frames {} | decode errors {} | parse errors {} | lost {} dup {} late {} | \
-         commands sent {} | reconnects {}",
+        "link {} | rx {} | bad {}/{} | lost {} | sent {} | reconnects {}",
         if st.connected { "up" } else { "DOWN" },
         st.frames,
         st.decode_errors,
         st.parse_errors,
         st.seq.lost,
-        st.seq.duplicates,
-        st.seq.reordered,
         st.commands_tx,
         st.connects.saturating_sub(1),
     );
+    let mut lines = Vec::new();
+    // The loud lines first: an operator must not read old numbers as live.
+    if !st.connected {
+        lines.push(loud(
+            "CONSOLE LINK DOWN: nothing below is current; reconnecting".into(),
+        ));
+    } else if let Some(age) = state.telemetry_stale(now) {
+        lines.push(loud(format!(
+            "NO TELEMETRY FOR {:.1} s: controller silent, state below is OLD",
+            age.as_secs_f64()
+        )));
+    }
+    if let Some(age) = state.estop_overdue(now) {
+        lines.push(loud(format!(
+            "E-STOP SENT {:.1} s AGO, NOT CONFIRMED: use the hardware e-stop",
+            age.as_secs_f64()
+        )));
+    }
+    let notice_line = (!notice.is_empty()).then(|| {
+        Line::styled(
+            format!("> {notice}"),
+            Style::default().add_modifier(Modifier::BOLD),
+        )
+    });
     let Some(t) = state.telemetry else {
-        return vec![Line::from("state: (no telemetry yet)"), Line::from(link)];
+        lines.push(Line::from("state: (no telemetry yet)"));
+        lines.push(Line::from(link));
+        lines.extend(notice_line);
+        return lines;
     };
     let name = state_name(t.state);
+    let stale = state.telemetry_stale(now).is_some() || !st.connected;
+    let state_style = if stale {
+        Style::default().fg(Color::DarkGray)
+    } else {
+        Style::default()
+            .fg(state_color(name))
+            .add_modifier(Modifier::BOLD)
+    };
+    lines.push(Line::from(vec![
+        Span::raw("state "),
+        Span::styled(
+            if stale {
+                format!("{name} (old)")
+            } else {
+                name.into()
+            },
+            state_style,
+        ),
+        Span::raw(format!(
+            "  cycle {}  t {:.3} s  tools {}  misses {}  rejected {}",
+            t.cycle,
+            t.time_us as f64 / 1e6,
+            t.instruments,
+            t.deadline_misses,
+            t.frames_dropped
+        )),
+    ]));
     let tip = if t.flags.contains(TelemetryFlags::TIP_VALID) {
         format!(
-            "x* {:8.2}  y* {:8.2}  d* {:7.2}",
+            "{:.1} {:.1} {:.1}",
             px(t.tip[0]),
             px(t.tip[1]),
             px(t.tip[2])
         )
     } else {
-        "(no valid tip)".into()
-    };
-    let desired = if t.flags.contains(TelemetryFlags::DESIRED_VALID) {
-        format!(
-            "x  {:8.2}  y  {:8.2}  d  {:7.2}",
-            px(t.desired[0]),
-            px(t.desired[1]),
-            px(t.desired[2])
-        )
-    } else {
-        "(none)".into()
+        "none".into()
     };
     let cmd = match t.command {
-        Some(c) if (c as u8) <= 0x15 => format!("{} at {} per mille", command_name(c), t.speed),
+        Some(c) if (c as u8) <= 0x15 => format!("{} {}", command_name(c), t.speed),
         Some(c) => command_name(c).to_string(),
         None => "none".into(),
     };
-    vec![
-        Line::from(vec![
-            Span::raw("state: "),
-            Span::styled(
-                name,
-                Style::default()
-                    .fg(state_color(name))
-                    .add_modifier(Modifier::BOLD),
-            ),
-            Span::raw(format!(
-                "   cycle {}   t {:.3} s   instruments {}",
-                t.cycle,
-                t.time_us as f64 / 1e6,
-                t.instruments
-            )),
-        ]),
-        Line::from(format!("tip      {tip}")),
-        Line::from(format!("desired  {desired}")),
-        Line::from(format!(
-            "activity {:.3}   command {cmd}",
-            f64::from(t.activity) / f64::from(ACTIVITY_SCALE)
-        )),
-        Line::from(format!(
-            "cycle {} us   deadline misses {}   frames dropped {}   flags {}",
-            t.cycle_us,
-            t.deadline_misses,
-            t.frames_dropped,
-            super::state::flag_names(t.flags)
-        )),
-        Line::from(link),
-    ]
+    lines.push(Line::from(format!(
+        "tip {tip}  desired {:.1} {:.1} {:.1}  act {:.2}  {cmd}",
+        px(t.desired[0]),
+        px(t.desired[1]),
+        px(t.desired[2]),
+        f64::from(t.activity) / f64::from(autoscope_protocol::console::ACTIVITY_SCALE),
+    )));
+    if let Some(d) = &state.decision {
+        lines.push(Line::from(format!("why {}", crate::decision::why(d))));
+    }
+    lines.push(Line::from(link));
+    lines.extend(notice_line);
+    lines
 }
 
 /// One line per controller link: yellow when it threw frames away, red when it is silent.
@@ -209,84 +318,63 @@ fn link_lines(state: &ConsoleState) -> Vec<Line<'static>> {
             None => Line::from(format!("{:<7} (no report yet)", l.name())),
             Some(h) => {
                 let silent = h.last_rx_age_ms > 1000;
-                let errors = h.decode_errors
-                    + h.rejected
-                    + h.seq_gaps
-                    + h.overflow
-                    + h.unmatched
-                    + h.tx_dropped
-                    > 0;
+                let lost = h.decode_errors + h.rejected + h.seq_gaps + h.overflow;
                 let style = if silent {
                     Style::default().fg(Color::Red)
-                } else if errors {
+                } else if lost + h.unmatched + h.tx_dropped > 0 {
                     Style::default().fg(Color::Yellow)
                 } else {
                     Style::default()
                 };
-                Line::styled(super::state::link_health_text(&h), style)
+                let age = h
+                    .last_frame_age_ms()
+                    .map_or("never".into(), |ms| format!("{ms}ms"));
+                Line::styled(
+                    format!(
+                        "{:<7} rx {} bad {} unm {} {age}",
+                        h.link.name(),
+                        h.frames,
+                        lost,
+                        h.unmatched
+                    ),
+                    style,
+                )
             }
         })
         .collect()
 }
 
-/// Draws the whole console.
+/// Draws the whole console (fits 80 x 24).
 pub fn draw(f: &mut Frame<'_>, state: &ConsoleState, view: &View) {
-    let [top, plot, act, links, bottom, help] = Layout::vertical([
-        Constraint::Length(8),
-        Constraint::Min(6),
-        Constraint::Length(5),
-        Constraint::Length(5),
-        Constraint::Length(8),
+    let now = view.now.unwrap_or_else(Instant::now);
+    let status = status_lines(state, now, &view.notice);
+    // Long lines wrap rather than being cut, so the block is as tall as the wrapped text.
+    let inner = usize::from(f.area().width.saturating_sub(2)).max(1);
+    let status_rows: usize = status
+        .iter()
+        .map(|l| l.width().max(1).div_ceil(inner))
+        .sum();
+    let [top, middle, bottom, help] = Layout::vertical([
+        Constraint::Length(status_rows as u16 + 2),
+        Constraint::Min(7),
+        Constraint::Length(7),
         Constraint::Length(1),
     ])
     .areas(f.area());
     f.render_widget(
-        Paragraph::new(status_lines(state))
+        Paragraph::new(status)
+            .wrap(ratatui::widgets::Wrap { trim: false })
             .block(Block::bordered().title(format!(" Autoscope console - {} ", view.port))),
         top,
     );
+    let [decisions, plot] =
+        Layout::horizontal([Constraint::Percentage(58), Constraint::Percentage(42)]).areas(middle);
     draw_plot(f, state, plot);
-    let activity: Vec<u64> = state
-        .history
-        .iter()
-        .map(|s| (s.activity * 100.0).round() as u64)
-        .collect();
-    let width = act.width.saturating_sub(2) as usize;
-    let start = activity.len().saturating_sub(width);
-    f.render_widget(
-        Sparkline::default()
-            .block(Block::bordered().title(" activity (0..1) "))
-            .data(&activity[start..])
-            .max(100)
-            .style(Style::default().fg(Color::Cyan)),
-        act,
-    );
-    f.render_widget(
-        Paragraph::new(link_lines(state))
-            .block(Block::bordered().title(" controller's links (as the controller counts them) ")),
-        links,
-    );
-    let [events, replies] =
-        Layout::horizontal([Constraint::Percentage(60), Constraint::Percentage(40)]).areas(bottom);
-    let items: Vec<ListItem<'_>> = state
-        .events
-        .iter()
-        .rev()
-        .take(events.height.saturating_sub(2) as usize)
-        .map(|e| {
-            ListItem::new(format!(
-                "{:>10.3} s  {}  {}",
-                e.time_us as f64 / 1e6,
-                event_name(e.code),
-                e.value
-            ))
-        })
-        .collect();
-    f.render_widget(
-        List::new(items).block(Block::bordered().title(" events (newest first) ")),
-        events,
-    );
-    let mut lines = Vec::new();
+    draw_decisions(f, state, decisions);
+    let [events, side] =
+        Layout::horizontal([Constraint::Percentage(58), Constraint::Percentage(42)]).areas(bottom);
+    draw_events(f, state, view, events);
+    let mut lines = link_lines(state);
     if let Some(r) = &state.last_reply {
         let style = if r.starts_with("REFUSED") {
             Style::default().fg(Color::Red).add_modifier(Modifier::BOLD)
@@ -295,16 +383,13 @@ pub fn draw(f: &mut Frame<'_>, state: &ConsoleState, view: &View) {
         };
         lines.push(Line::styled(r.clone(), style));
     }
-    for (p, v) in &state.params {
-        lines.push(Line::from(format!("param {p} = {v}")));
-    }
-    if let Some(s) = &state.status {
-        lines.push(Line::from(format!(
-            "status {} faults {:#06x} frames {}",
-            state_name(s.state),
-            s.faults.bits(),
-            s.frames
-        )));
+    let params: Vec<String> = state
+        .params
+        .iter()
+        .map(|(p, v)| format!("{} {v}", param_label(*p)))
+        .collect();
+    if !params.is_empty() {
+        lines.push(Line::from(params.join("  ")));
     }
     if let Some(e) = &state.stats.last_error {
         lines.push(Line::styled(
@@ -313,79 +398,154 @@ pub fn draw(f: &mut Frame<'_>, state: &ConsoleState, view: &View) {
         ));
     }
     f.render_widget(
-        Paragraph::new(lines).block(Block::bordered().title(" parameters / replies ")),
-        replies,
+        Paragraph::new(lines)
+            .wrap(ratatui::widgets::Wrap { trim: true })
+            .block(Block::bordered().title(" links / parameters ")),
+        side,
     );
     let help_text = match &view.prompt {
-        Prompt::None => format!(
-            "a arm  d disarm  SPACE e-stop  p set param  g get param  s status  q quit | {}",
-            view.notice
-        ),
-        Prompt::Set(t) => format!("set parameter ID=VALUE: {t}_   (Enter send, Esc cancel)"),
-        Prompt::Get(t) => format!("get parameter ID: {t}_   (Enter send, Esc cancel)"),
+        Prompt::None => {
+            "a arm  d disarm  SPACE e-stop  p set  g get  s status  f filter  \u{2191}\u{2193} events  q quit"
+                .to_string()
+        }
+        Prompt::Set(t) => format!("set NAME=VALUE (e.g. dead_band_px=30): {t}_  Enter/Esc"),
+        Prompt::Get(t) => format!("get NAME (e.g. max_speed): {t}_  Enter/Esc"),
+        Prompt::ConfirmArm(t) => {
+            format!("RE-ARM after an e-stop or fault: type arm and Enter: {t}_  (Esc cancels)")
+        }
+        Prompt::Filter(t) => format!("show events containing: {t}_  (Enter apply, empty = all)"),
     };
     f.render_widget(Paragraph::new(help_text), help);
 }
 
+fn draw_events(f: &mut Frame<'_>, state: &ConsoleState, view: &View, area: Rect) {
+    let shown: Vec<String> = state
+        .events
+        .iter()
+        .rev()
+        .map(|e| format!("{:>7.3} {}", e.time_us as f64 / 1e6, event_text(e)))
+        .filter(|t| view.event_filter.is_empty() || t.contains(&view.event_filter))
+        .collect();
+    let rows = area.height.saturating_sub(2) as usize;
+    let scroll = view.event_scroll.min(shown.len().saturating_sub(rows));
+    // A long event wraps onto a second row instead of losing its value.
+    let lines: Vec<Line<'_>> = shown
+        .iter()
+        .skip(scroll)
+        .take(rows)
+        .map(|t| Line::from(t.as_str()))
+        .collect();
+    let filter = if view.event_filter.is_empty() {
+        String::new()
+    } else {
+        format!(" \"{}\"", view.event_filter)
+    };
+    let title = format!(
+        " events{filter} {}-{} of {} ",
+        (scroll + 1).min(shown.len()),
+        (scroll + rows).min(shown.len()),
+        shown.len()
+    );
+    f.render_widget(
+        Paragraph::new(lines)
+            .wrap(ratatui::widgets::Wrap { trim: false })
+            .block(Block::bordered().title(title)),
+        area,
+    );
+}
+
+fn draw_decisions(f: &mut Frame<'_>, state: &ConsoleState, area: Rect) {
+    let rows = area.height.saturating_sub(2) as usize;
+    let items: Vec<ListItem<'_>> = state
+        .decisions
+        .iter()
+        .rev()
+        .take(rows)
+        .map(|d| {
+            ListItem::new(format!(
+                "{:>8.3} {} {}",
+                d.time_us as f64 / 1e6,
+                crate::decision::command_text(d),
+                crate::decision::why(d)
+            ))
+        })
+        .collect();
+    f.render_widget(
+        List::new(items).block(Block::bordered().title(" decisions (newest first) ")),
+        area,
+    );
+}
+
 fn draw_plot(f: &mut Frame<'_>, state: &ConsoleState, area: Rect) {
-    let width = area.width.saturating_sub(10).max(10) as usize;
+    let [chart_area, activity_area] =
+        Layout::vertical([Constraint::Min(4), Constraint::Length(3)]).areas(area);
+    let width = chart_area.width.saturating_sub(8).max(10) as usize;
     let start = state.history.len().saturating_sub(width);
     let samples: Vec<_> = state.history.iter().skip(start).collect();
-    let tip: Vec<(f64, f64)> = samples
+    let axis = |k: usize| -> Vec<(f64, f64)> {
+        samples
+            .iter()
+            .enumerate()
+            .filter_map(|(i, s)| s.error.map(|e| (i as f64, e[k])))
+            .collect()
+    };
+    let (dx, dy, dz) = (axis(0), axis(1), axis(2));
+    let bound = dx
         .iter()
-        .enumerate()
-        .filter_map(|(i, s)| s.tip_x.map(|x| (i as f64, x)))
-        .collect();
-    let desired: Vec<(f64, f64)> = samples
-        .iter()
-        .enumerate()
-        .filter_map(|(i, s)| s.desired_x.map(|x| (i as f64, x)))
-        .collect();
-    let (mut lo, mut hi) = tip
-        .iter()
-        .chain(desired.iter())
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), p| {
-            (l.min(p.1), h.max(p.1))
-        });
-    if !lo.is_finite() {
-        (lo, hi) = (0.0, 1.0);
-    }
-    if hi - lo < 1.0 {
-        hi = lo + 1.0;
-    }
+        .chain(&dy)
+        .chain(&dz)
+        .fold(1.0f64, |m, p| m.max(p.1.abs()))
+        .ceil();
     let datasets = vec![
         Dataset::default()
-            .name("tip x*")
+            .name("dx")
             .marker(symbols::Marker::Braille)
             .graph_type(GraphType::Line)
             .style(Style::default().fg(Color::Yellow))
-            .data(&tip),
+            .data(&dx),
         Dataset::default()
-            .name("desired x")
+            .name("dy")
             .marker(symbols::Marker::Braille)
             .graph_type(GraphType::Line)
             .style(Style::default().fg(Color::Magenta))
-            .data(&desired),
+            .data(&dy),
+        Dataset::default()
+            .name("dz")
+            .marker(symbols::Marker::Braille)
+            .graph_type(GraphType::Line)
+            .style(Style::default().fg(Color::Cyan))
+            .data(&dz),
     ];
     let chart = Chart::new(datasets)
-        .block(Block::bordered().title(" tip x* vs desired x (px) "))
+        .block(Block::bordered().title(" error dx dy dz (px) "))
         .x_axis(Axis::default().bounds([0.0, width as f64]))
         .y_axis(
             Axis::default()
-                .bounds([lo, hi])
-                .labels([format!("{lo:.0}"), format!("{hi:.0}")]),
+                .bounds([-bound, bound])
+                .labels([format!("{:.0}", -bound), format!("{bound:.0}")]),
         );
-    f.render_widget(chart, area);
+    f.render_widget(chart, chart_area);
+    let activity: Vec<u64> = state
+        .history
+        .iter()
+        .map(|s| (s.activity * 100.0).round() as u64)
+        .collect();
+    let width = activity_area.width.saturating_sub(2) as usize;
+    let start = activity.len().saturating_sub(width);
+    f.render_widget(
+        Sparkline::default()
+            .block(Block::bordered().title(" activity 0..1 "))
+            .data(&activity[start..])
+            .max(100)
+            .style(Style::default().fg(Color::Green)),
+        activity_area,
+    );
 }
 
 /// Runs the TUI until the operator quits.
 pub fn run(mut session: Session, first: Vec<Update>) -> Result<(), Failure> {
     let mut terminal = ratatui::init();
-    let mut view = View {
-        port: session.port_label(),
-        prompt: Prompt::None,
-        notice: String::new(),
-    };
+    let mut view = View::new(session.port_label());
     let mut updates = first;
     let mut last_draw = Instant::now() - Duration::from_secs(1);
     let result = loop {
@@ -398,6 +558,7 @@ pub fn run(mut session: Session, first: Vec<Update>) -> Result<(), Failure> {
         while event::poll(Duration::ZERO).unwrap_or(false) {
             match event::read() {
                 Ok(TermEvent::Key(k)) if k.kind != KeyEventKind::Release => {
+                    view.state = session.state.telemetry.map(|t| t.state);
                     match on_key(&mut view, k.code, k.modifiers) {
                         KeyAction::Nothing => {}
                         KeyAction::Send(cmd) => session.send(cmd, &mut updates),
@@ -431,21 +592,22 @@ mod tests {
     use super::*;
     use autoscope_protocol::MessageType;
     use autoscope_protocol::console::{
-        ControllerMessage, Event, EventCode, RefuseReason, SupervisorState, Telemetry,
+        ControllerFaults, ControllerMessage, Event, EventCode, RefuseReason, Telemetry,
+    };
+    use autoscope_protocol::decision::{
+        DecisionRecord, SelectReason, TipFlags, TipSource, Verdict,
     };
     use ratatui::Terminal;
     use ratatui::backend::TestBackend;
 
     fn view() -> View {
-        View {
-            port: "/dev/ttyTEST @ 115200 baud".into(),
-            prompt: Prompt::None,
-            notice: "connected".into(),
-        }
+        let mut v = View::new("/dev/ttyTEST @ 115200 baud".into());
+        v.notice = "connected".into();
+        v
     }
 
-    fn screen(state: &ConsoleState, view: &View) -> String {
-        let mut term = Terminal::new(TestBackend::new(120, 40)).unwrap();
+    fn screen_of(state: &ConsoleState, view: &View, w: u16, h: u16) -> String {
+        let mut term = Terminal::new(TestBackend::new(w, h)).unwrap();
         term.draw(|f| draw(f, state, view)).unwrap();
         let buf = term.backend().buffer().clone();
         let mut s = String::new();
@@ -458,117 +620,279 @@ mod tests {
         s
     }
 
+    /// The smallest terminal the console is made for.
+    fn screen(state: &ConsoleState, view: &View) -> String {
+        screen_of(state, view, 80, 24)
+    }
+
+    fn telemetry(c: u32, state: SupervisorState) -> Telemetry {
+        Telemetry {
+            cycle: c,
+            time_us: u64::from(c) * 16_667,
+            state,
+            command: Some(MessageType::MoveRight),
+            speed: 250,
+            flags: TelemetryFlags::TIP_VALID | TelemetryFlags::DESIRED_VALID,
+            tip: [(100 + c as i32) * 16, 50 * 16, 10 * 16],
+            desired: [120 * 16, 50 * 16, 10 * 16],
+            activity: 7500,
+            instruments: 1,
+            cycle_us: 900,
+            deadline_misses: 2,
+            frames_dropped: 0,
+        }
+    }
+
+    fn decision(c: u32, command: MessageType, verdict: Verdict) -> DecisionRecord {
+        DecisionRecord {
+            cycle: c,
+            time_us: u64::from(c) * 16_667,
+            state: SupervisorState::Tracking,
+            tip: [(100 + c as i32) * 16, 50 * 16, 10 * 16],
+            tip_source: TipSource::TipSearch,
+            tip_flags: TipFlags::NEW_FRAME | TipFlags::CONSISTENT | TipFlags::DEPTH_FRESH,
+            desired: [120 * 16, 50 * 16, 10 * 16],
+            well: 0,
+            activity: 7500,
+            factors: [200, 200, 200],
+            activity_flags: 0,
+            error: [(c as i16 - 20) * 16, 0, 0],
+            choice: Some(MessageType::MoveRight),
+            reason: SelectReason::Start,
+            verdict,
+            faults: ControllerFaults::empty(),
+            command,
+            speed: 250,
+        }
+    }
+
+    /// Every row fits the width: nothing is cut at 80 columns.
+    fn fits(s: &str) {
+        for l in s.lines() {
+            assert!(l.chars().count() <= 80, "{l}");
+        }
+    }
+
     #[test]
     fn screen_shows_each_controller_link_with_its_losses_and_age() {
         use autoscope_protocol::console::{LinkHealth, LinkId};
         let mut st = ConsoleState::new(10);
         let s = screen(&st, &view());
         assert!(s.contains("robot   (no report yet)"), "{s}");
+        let health = |link, frames, last_rx_age_ms| LinkHealth {
+            link,
+            frames,
+            decode_errors: 3,
+            rejected: 1,
+            seq_gaps: 2,
+            overflow: 0,
+            unmatched: 4,
+            tx_dropped: 0,
+            last_rx_age_ms,
+        };
         st.apply(
             1,
-            &ControllerMessage::LinkHealth(LinkHealth {
-                link: LinkId::Robot,
-                frames: 1800,
-                decode_errors: 3,
-                rejected: 1,
-                seq_gaps: 2,
-                overflow: 0,
-                unmatched: 4,
-                tx_dropped: 0,
-                last_rx_age_ms: 12,
-            }),
+            &ControllerMessage::LinkHealth(health(LinkId::Robot, 1800, 12)),
         );
         st.apply(
             2,
-            &ControllerMessage::LinkHealth(LinkHealth {
-                link: LinkId::Sensor,
-                frames: 0,
-                decode_errors: 0,
-                rejected: 0,
-                seq_gaps: 0,
-                overflow: 0,
-                unmatched: 0,
-                tx_dropped: 0,
-                last_rx_age_ms: u32::MAX,
-            }),
+            &ControllerMessage::LinkHealth(health(LinkId::Sensor, 0, u32::MAX)),
         );
         let s = screen(&st, &view());
         let robot = s.lines().find(|l| l.contains("robot   rx")).expect(&s);
-        for part in [
-            "rx 1800",
-            "decode errors 3",
-            "rejected 1",
-            "gaps 2",
-            "unmatched 4",
-            "last 12 ms ago",
-        ] {
+        for part in ["rx 1800", "bad 6", "unm 4", "12ms"] {
             assert!(robot.contains(part), "{part}: {robot}");
         }
         let sensor = s.lines().find(|l| l.contains("sensor  rx")).expect(&s);
-        assert!(sensor.contains("last never"), "{sensor}");
+        assert!(sensor.contains("never"), "{sensor}");
         assert!(s.contains("console (no report yet)"), "{s}");
     }
 
     #[test]
-    fn screen_shows_state_tip_desired_events_and_refusals() {
+    fn screen_shows_state_tip_decisions_events_and_refusals_at_80_by_24() {
         let mut st = ConsoleState::new(100);
         for c in 0..50u32 {
             st.apply(
                 c as u16,
-                &ControllerMessage::Telemetry(Telemetry {
-                    cycle: c,
-                    time_us: u64::from(c) * 16_667,
-                    state: SupervisorState::Tracking,
-                    command: Some(MessageType::MoveRight),
-                    speed: 250,
-                    flags: TelemetryFlags::TIP_VALID | TelemetryFlags::DESIRED_VALID,
-                    tip: [(100 + c as i32) * 16, 50 * 16, 10 * 16],
-                    desired: [120 * 16, 50 * 16, 10 * 16],
-                    activity: 7500,
-                    instruments: 1,
-                    cycle_us: 900,
-                    deadline_misses: 2,
-                    frames_dropped: 0,
-                }),
+                &ControllerMessage::Telemetry(telemetry(c, SupervisorState::Tracking)),
+            );
+            let command = if c < 30 {
+                MessageType::Heartbeat
+            } else {
+                MessageType::MoveRight
+            };
+            st.apply(
+                c as u16,
+                &ControllerMessage::Decision(decision(c, command, Verdict::Passed)),
             );
         }
         st.apply(
             50,
             &ControllerMessage::Event(Event {
                 time_us: 900_000,
-                code: EventCode::TrackLost,
-                value: 0,
+                code: EventCode::RobotTimeout,
+                value: 120,
             }),
         );
         st.apply(
             52,
             &ControllerMessage::ParamRefused {
-                param: 7,
-                value: 99,
-                reason: RefuseReason::NotWhileArmed,
+                param: 1,
+                value: 900,
+                reason: RefuseReason::OutOfRange,
             },
         );
         st.stats.connected = true;
         let s = screen(&st, &view());
+        fits(&s);
         for want in [
             "TRACKING",
-            "x*   149.00",
-            "x    120.00",
-            "activity 0.750",
-            "MOVE_RIGHT at 250 per mille",
-            "deadline misses 2",
-            "lost 1",
-            "track_lost",
-            "REFUSED: parameter 7 = 99: only while disarmed",
-            "tip x* vs desired x",
+            "tip 149.0 50.0 10.0",
+            "desired 120.0 50.0 10.0",
+            "act 0.75",
+            "MOVE_RIGHT 250",
+            "misses 2",
+            "why started on the largest error",
+            "0.500 MOVE_RIGHT 250 started",
+            // Long rows wrap: the value is on the next row, not lost.
+            "robot_timeout: no robot reply for",
+            "120 ms",
+            "REFUSED: dead_band_px (1) = 900:",
+            "out of range 1..=500 px",
+            "error dx dy dz",
+            "activity 0..1",
             "SPACE e-stop",
+            "> connected",
         ] {
             assert!(s.contains(want), "missing {want:?} in\n{s}");
         }
+        assert_eq!(
+            st.history.back().and_then(|h| h.error),
+            Some([29.0, 0.0, 0.0])
+        );
     }
 
     #[test]
-    fn keys_arm_disarm_estop_and_set_parameters() {
+    fn silence_and_an_unconfirmed_e_stop_are_shown_loudly() {
+        let mut st = ConsoleState::new(10);
+        st.stats.connected = true;
+        st.apply(
+            1,
+            &ControllerMessage::Telemetry(telemetry(1, SupervisorState::Tracking)),
+        );
+        let mut v = view();
+        let arrived = st.telemetry_at.expect("stamped");
+        v.now = Some(arrived + Duration::from_millis(100));
+        let s = screen(&st, &v);
+        assert!(
+            !s.contains("NO TELEMETRY") && s.contains("TRACKING "),
+            "{s}"
+        );
+        // One second of silence: the state is old, and says so before anything else.
+        v.now = Some(arrived + Duration::from_millis(1000));
+        let s = screen(&st, &v);
+        assert!(s.contains("NO TELEMETRY FOR 1.0 s"), "{s}");
+        assert!(s.contains("TRACKING (old)"), "{s}");
+        // An e-stop nobody confirmed.
+        st.note_sent(ConsoleCommand::EmergencyStop);
+        let sent = st.estop_unconfirmed.expect("pending");
+        v.now = Some(sent + Duration::from_millis(800));
+        let s = screen(&st, &v);
+        assert!(s.contains("E-STOP SENT 0.8 s AGO, NOT CONFIRMED"), "{s}");
+        fits(&s);
+        // The controller's telemetry in E-STOPPED confirms it.
+        st.apply(
+            2,
+            &ControllerMessage::Telemetry(telemetry(2, SupervisorState::EmergencyStopped)),
+        );
+        assert!(st.estop_unconfirmed.is_none());
+        // A link that went down is never shown as live.
+        st.stats.connected = false;
+        let s = screen(&st, &v);
+        assert!(s.contains("CONSOLE LINK DOWN"), "{s}");
+    }
+
+    #[test]
+    fn re_arming_after_an_e_stop_takes_a_typed_confirmation() {
+        let none = KeyModifiers::NONE;
+        let mut v = view();
+        v.state = Some(SupervisorState::EmergencyStopped);
+        assert_eq!(on_key(&mut v, KeyCode::Char('a'), none), KeyAction::Nothing);
+        assert!(screen(&ConsoleState::new(1), &v).contains("RE-ARM after an e-stop"));
+        for c in "yes".chars() {
+            on_key(&mut v, KeyCode::Char(c), none);
+        }
+        assert_eq!(on_key(&mut v, KeyCode::Enter, none), KeyAction::Nothing);
+        assert!(v.notice.contains("not re-armed"), "{}", v.notice);
+        on_key(&mut v, KeyCode::Char('a'), none);
+        for c in "arm".chars() {
+            on_key(&mut v, KeyCode::Char(c), none);
+        }
+        assert_eq!(
+            on_key(&mut v, KeyCode::Enter, none),
+            KeyAction::Send(ConsoleCommand::Arm)
+        );
+        // Disarmed, one key arms.
+        v.state = Some(SupervisorState::Disarmed);
+        assert_eq!(
+            on_key(&mut v, KeyCode::Char('a'), none),
+            KeyAction::Send(ConsoleCommand::Arm)
+        );
+    }
+
+    #[test]
+    fn the_event_log_scrolls_and_filters() {
+        let mut st = ConsoleState::new(10);
+        for k in 0..40u64 {
+            let code = if k % 2 == 0 {
+                EventCode::TrackLost
+            } else {
+                EventCode::TrackRegained
+            };
+            st.apply(
+                k as u16,
+                &ControllerMessage::Event(Event {
+                    time_us: k * 100_000,
+                    code,
+                    value: 0,
+                }),
+            );
+        }
+        st.apply(
+            40,
+            &ControllerMessage::Event(Event {
+                time_us: 4_000_000,
+                code: EventCode::Armed,
+                value: 0,
+            }),
+        );
+        let mut v = view();
+        let s = screen(&st, &v);
+        assert!(s.contains("4.000 armed") && s.contains("of 41"), "{s}");
+        // Scrolled back, the oldest are reachable.
+        for _ in 0..10 {
+            on_key(&mut v, KeyCode::PageUp, KeyModifiers::NONE);
+        }
+        let s = screen(&st, &v);
+        assert!(
+            s.contains("0.000 track_lost") && !s.contains("4.000 armed"),
+            "{s}"
+        );
+        // Filtered.
+        on_key(&mut v, KeyCode::Char('f'), KeyModifiers::NONE);
+        for c in "armed".chars() {
+            on_key(&mut v, KeyCode::Char(c), KeyModifiers::NONE);
+        }
+        on_key(&mut v, KeyCode::Enter, KeyModifiers::NONE);
+        let s = screen(&st, &v);
+        assert!(
+            s.contains("\"armed\" 1-1 of 1") && s.contains("4.000 armed"),
+            "{s}"
+        );
+    }
+
+    #[test]
+    fn keys_arm_disarm_estop_and_set_parameters_by_name() {
         let mut v = view();
         let none = KeyModifiers::NONE;
         assert_eq!(
@@ -580,17 +904,20 @@ mod tests {
             KeyAction::Send(ConsoleCommand::Disarm)
         );
         assert_eq!(on_key(&mut v, KeyCode::Char('p'), none), KeyAction::Nothing);
-        for c in "12=40".chars() {
+        for c in "max_speed=400".chars() {
             on_key(&mut v, KeyCode::Char(c), none);
         }
-        assert_eq!(v.prompt, Prompt::Set("12=40".into()));
+        assert_eq!(v.prompt, Prompt::Set("max_speed=400".into()));
         let s = screen(&ConsoleState::new(10), &v);
-        assert!(s.contains("set parameter ID=VALUE: 12=40_"));
+        assert!(
+            s.contains("set NAME=VALUE (e.g. dead_band_px=30): max_speed=400_"),
+            "{s}"
+        );
         assert_eq!(
             on_key(&mut v, KeyCode::Enter, none),
             KeyAction::Send(ConsoleCommand::SetParam {
-                param: 12,
-                value: 40
+                param: 4,
+                value: 400
             })
         );
         // Space is an emergency stop even while typing.
@@ -605,7 +932,7 @@ mod tests {
         on_key(&mut v, KeyCode::Char('p'), none);
         on_key(&mut v, KeyCode::Char('x'), none);
         assert_eq!(on_key(&mut v, KeyCode::Enter, none), KeyAction::Nothing);
-        assert!(v.notice.contains("ID=VALUE"));
+        assert!(v.notice.contains("NAME=VALUE"), "{}", v.notice);
         assert_eq!(
             on_key(&mut v, KeyCode::Char('c'), KeyModifiers::CONTROL),
             KeyAction::Quit
