@@ -228,9 +228,14 @@ fn console_watches_and_commands_the_controller_driving_the_emulated_robot() {
     );
     drop(log_after);
 
-    writeln!(stdin, "quit").unwrap();
+    // `quit` right after `status` waits for the controller's status report.
+    write!(stdin, "status\nquit\n").unwrap();
     let status = child.wait().unwrap();
     assert!(status.success(), "console exited with {status}");
+    let report = wait_line(&lines, "the status report before quitting", |l| {
+        l.contains("\"type\":\"status\"")
+    });
+    assert!(report.contains("\"e-stopped\""), "{report}");
     stop.store(true, Ordering::Relaxed);
     assert!(
         controller.join().unwrap(),

@@ -356,3 +356,59 @@ fn missing_and_busy_ports_exit_3_with_a_reason() {
     assert_eq!(code, 3, "{err}");
     assert!(err.contains(&name) && err.contains("busy"), "{err}");
 }
+
+/// Runs a line-mode console with `input` on stdin (all of it at once, so `quit` is read
+/// before any reply can have arrived); returns its exit code, stdout and stderr.
+fn run_console_with_input(port: &str, extra: &[&str], input: &str) -> (i32, String, String) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_autoscope"))
+        .args(["console", "--port", port])
+        .args(extra)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(input.as_bytes())
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn quiet_line_mode_waits_for_the_replies_and_names_the_ones_that_never_came() {
+    let _serial = serial();
+    let (master, slave) = TTYPort::pair().unwrap();
+    let port = slave.name().unwrap();
+    let stop = Arc::new(AtomicBool::new(false));
+    let (peer, _cmds) = fake_controller(master, 0, stop.clone());
+
+    // The refusal arrives after `quit` was read: it is printed, and no telemetry is.
+    let (code, out, err) =
+        run_console_with_input(&port, &["--json", "--quiet"], "set max_speed=9999\nquit\n");
+    assert_eq!(code, 0, "{err}");
+    let lines: Vec<&str> = out.lines().collect();
+    assert_eq!(lines.len(), 1, "{out}");
+    let v: serde_json::Value = serde_json::from_str(lines[0]).unwrap();
+    assert_eq!(v["type"], "param_refused", "{out}");
+
+    // The fake controller never answers a status request: quit says so, and fails.
+    let (code, out, err) = run_console_with_input(&port, &["--quiet"], "status\nquit\n");
+    assert_ne!(code, 0, "{out}");
+    assert!(out.is_empty(), "quiet prints no telemetry: {out}");
+    assert!(
+        err.contains("no reply within 2.0 s to: STATUS REQUEST"),
+        "{err}"
+    );
+
+    stop.store(true, Ordering::Relaxed);
+    peer.join().unwrap();
+    drop(slave);
+}

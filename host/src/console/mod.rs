@@ -22,7 +22,7 @@ use serialport::SerialPort;
 
 use crate::Failure;
 use crate::record::{RecordKind, RecordWriter, Role};
-use state::{ConsoleState, Input, message_json, message_line, parse_line};
+use state::{ConsoleState, Input, answers, is_periodic, message_json, message_line, parse_line};
 
 /// Arguments of `autoscope console`.
 #[derive(Args, Debug, Clone)]
@@ -31,7 +31,9 @@ use state::{ConsoleState, Input, message_json, message_line, parse_line};
     autoscope console --port /dev/ttyUSB0 --json | tee telemetry.jsonl\n\n\
 TUI keys: a arm, d disarm, SPACE emergency stop, p set parameter (ID=VALUE), g get parameter,\n\
 s status request, q quit. Line mode (stdout not a terminal) reads the same commands from stdin,\n\
-one per line: arm, disarm, estop, set ID=VALUE, get ID, status, quit.")]
+one per line: arm, disarm, estop, set NAME=VALUE, get NAME, status, quit. `quit` waits up to
+2 s for the replies still due (status, parameter values, the state asked for) and exits with
+an error naming any that did not come.")]
 pub struct ConsoleArgs {
     /// Serial port of the controller's console link (e.g. /dev/ttyUSB0).
     #[arg(long)]
@@ -48,6 +50,10 @@ pub struct ConsoleArgs {
     /// Line mode even on a terminal.
     #[arg(long)]
     pub lines: bool,
+    /// In line mode, leave out the periodic stream (telemetry, decisions, link counters):
+    /// print only events and the replies to commands.
+    #[arg(long)]
+    pub quiet: bool,
     /// Keep running (and retrying) when the port cannot be opened at start.
     #[arg(long)]
     pub wait: bool,
@@ -340,14 +346,15 @@ impl Session {
     }
 
     /// Sends a command to the controller (recorded); a failed write drops the link.
-    pub fn send(&mut self, cmd: ConsoleCommand, out: &mut Vec<Update>) {
+    /// Returns whether it was written.
+    pub fn send(&mut self, cmd: ConsoleCommand, out: &mut Vec<Update>) -> bool {
         let Some(link) = &mut self.link else {
             out.push(Update::Notice(format!(
                 "NOT SENT: {} (not connected to {})",
                 state::command_text(&cmd),
                 self.port
             )));
-            return;
+            return false;
         };
         match link.send(cmd) {
             Ok(wire) => {
@@ -363,8 +370,12 @@ impl Session {
                     "sent {}{waiting}",
                     state::command_text(&cmd)
                 )));
+                true
             }
-            Err(e) => self.vanished(&format!("write failed: {e}"), out),
+            Err(e) => {
+                self.vanished(&format!("write failed: {e}"), out);
+                false
+            }
         }
     }
 }
@@ -376,11 +387,19 @@ pub fn run(args: ConsoleArgs) -> Result<(), Failure> {
     if interactive {
         tui::run(session, notices)
     } else {
-        run_lines(session, notices, args.json)
+        run_lines(session, notices, args.json, args.quiet)
     }
 }
 
-fn run_lines(mut session: Session, first: Vec<Update>, json: bool) -> Result<(), Failure> {
+/// How long `quit` in line mode waits for the replies still due.
+pub const REPLY_WAIT: Duration = Duration::from_secs(2);
+
+fn run_lines(
+    mut session: Session,
+    first: Vec<Update>,
+    json: bool,
+    quiet: bool,
+) -> Result<(), Failure> {
     let (tx, rx) = mpsc::channel::<String>();
     std::thread::spawn(move || {
         for line in io::stdin().lock().lines() {
@@ -392,13 +411,21 @@ fn run_lines(mut session: Session, first: Vec<Update>, json: bool) -> Result<(),
     });
     let stdout = io::stdout();
     let mut updates = first;
+    // Commands sent and not yet answered, and when `quit` was read.
+    let mut due: Vec<ConsoleCommand> = Vec::new();
+    let mut quitting: Option<Instant> = None;
     loop {
         {
             let mut out = stdout.lock();
             for u in updates.drain(..) {
                 let ok = match u {
                     Update::Message(seq, m) => {
-                        if json {
+                        if let Some(i) = due.iter().position(|c| answers(c, &m)) {
+                            due.remove(i);
+                        }
+                        if quiet && is_periodic(&m) {
+                            Ok(())
+                        } else if json {
                             writeln!(out, "{}", message_json(seq, &m))
                         } else {
                             writeln!(out, "{}", message_line(seq, &m))
@@ -414,11 +441,30 @@ fn run_lines(mut session: Session, first: Vec<Update>, json: bool) -> Result<(),
                 }
             }
         }
-        while let Ok(line) = rx.try_recv() {
+        if let Some(since) = quitting {
+            if due.is_empty() {
+                return Ok(());
+            }
+            if since.elapsed() >= REPLY_WAIT {
+                let missing: Vec<String> = due.iter().map(state::command_text).collect();
+                return Err(Failure::Device(format!(
+                    "no reply within {:.1} s to: {}",
+                    REPLY_WAIT.as_secs_f64(),
+                    missing.join(", ")
+                )));
+            }
+        }
+        while quitting.is_none()
+            && let Ok(line) = rx.try_recv()
+        {
             match parse_line(&line) {
                 Ok(None) => {}
-                Ok(Some(Input::Quit)) => return Ok(()),
-                Ok(Some(Input::Send(cmd))) => session.send(cmd, &mut updates),
+                Ok(Some(Input::Quit)) => quitting = Some(Instant::now()),
+                Ok(Some(Input::Send(cmd))) => {
+                    if session.send(cmd, &mut updates) && cmd != ConsoleCommand::Heartbeat {
+                        due.push(cmd);
+                    }
+                }
                 Err(e) => eprintln!("autoscope console: {e}"),
             }
         }

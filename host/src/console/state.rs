@@ -636,9 +636,82 @@ pub fn parse_line(line: &str) -> Result<Option<Input>, String> {
     Ok(Some(Input::Send(cmd)))
 }
 
+/// Whether `msg` is the controller's answer to `cmd`: what line mode waits for before it quits.
+/// ARM, DISARM and E-STOP are answered by telemetry in the state they ask for (DISARM has no
+/// effect on a latched e-stop, so E-STOPPED answers it too); the heartbeat needs no answer.
+pub fn answers(cmd: &ConsoleCommand, msg: &ControllerMessage) -> bool {
+    use SupervisorState as S;
+    match (cmd, msg) {
+        (ConsoleCommand::StatusRequest, ControllerMessage::Status(_)) => true,
+        (
+            ConsoleCommand::SetParam { param, .. } | ConsoleCommand::GetParam { param },
+            ControllerMessage::ParamValue { param: p, .. }
+            | ControllerMessage::ParamRefused { param: p, .. },
+        ) => param == p,
+        (ConsoleCommand::Arm, ControllerMessage::Telemetry(t)) => {
+            matches!(t.state, S::ArmedIdle | S::Tracking | S::Holding)
+        }
+        (ConsoleCommand::Disarm, ControllerMessage::Telemetry(t)) => {
+            matches!(t.state, S::Disarmed | S::EmergencyStopped)
+        }
+        (ConsoleCommand::EmergencyStop, ControllerMessage::Telemetry(t)) => {
+            t.state == S::EmergencyStopped
+        }
+        _ => false,
+    }
+}
+
+/// Whether line mode's `--quiet` leaves `msg` out: the per-cycle and periodic stream
+/// (telemetry, decisions, link counters); events and replies are always printed.
+pub fn is_periodic(msg: &ControllerMessage) -> bool {
+    matches!(
+        msg,
+        ControllerMessage::Telemetry(_)
+            | ControllerMessage::Decision(_)
+            | ControllerMessage::LinkHealth(_)
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn line_mode_knows_which_message_answers_which_command() {
+        let status = ControllerMessage::Status(StatusReport {
+            state: SupervisorState::Disarmed,
+            faults: autoscope_protocol::console::ControllerFaults::empty(),
+            uptime_us: 0,
+            frames: 0,
+            deadline_misses: 0,
+        });
+        assert!(answers(&ConsoleCommand::StatusRequest, &status));
+        assert!(!answers(&ConsoleCommand::GetParam { param: 1 }, &status));
+        let value = ControllerMessage::ParamValue { param: 4, value: 9 };
+        assert!(answers(&ConsoleCommand::GetParam { param: 4 }, &value));
+        assert!(answers(
+            &ConsoleCommand::SetParam { param: 4, value: 9 },
+            &value
+        ));
+        assert!(!answers(&ConsoleCommand::GetParam { param: 5 }, &value));
+        let mut t = telemetry(1);
+        t.state = SupervisorState::Disarmed;
+        let disarmed = ControllerMessage::Telemetry(t);
+        assert!(!answers(&ConsoleCommand::Arm, &disarmed));
+        assert!(answers(&ConsoleCommand::Disarm, &disarmed));
+        assert!(!answers(&ConsoleCommand::EmergencyStop, &disarmed));
+        t.state = SupervisorState::EmergencyStopped;
+        assert!(answers(
+            &ConsoleCommand::EmergencyStop,
+            &ControllerMessage::Telemetry(t)
+        ));
+        t.state = SupervisorState::ArmedIdle;
+        assert!(answers(
+            &ConsoleCommand::Arm,
+            &ControllerMessage::Telemetry(t)
+        ));
+        assert!(is_periodic(&disarmed) && !is_periodic(&status));
+    }
 
     pub(crate) fn telemetry(cycle: u32) -> Telemetry {
         Telemetry {

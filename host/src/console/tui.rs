@@ -561,7 +561,9 @@ pub fn run(mut session: Session, first: Vec<Update>) -> Result<(), Failure> {
                     view.state = session.state.telemetry.map(|t| t.state);
                     match on_key(&mut view, k.code, k.modifiers) {
                         KeyAction::Nothing => {}
-                        KeyAction::Send(cmd) => session.send(cmd, &mut updates),
+                        KeyAction::Send(cmd) => {
+                            session.send(cmd, &mut updates);
+                        }
                         KeyAction::Quit => quit = true,
                     }
                 }
