@@ -602,6 +602,31 @@ impl<'m, R: RngCore> Controller<'m, R> {
         self.supervisor.acks_unmatched()
     }
 
+    /// The robot's pose, faults and reply counters at `now_us`, for the console
+    /// (`camera_frames` is the caller's count of frames handed to the cycle).
+    pub fn robot_health(
+        &self,
+        now_us: u64,
+        camera_frames: u32,
+    ) -> autoscope_protocol::console::RobotHealth {
+        let r = self.supervisor.reply_counters();
+        let us32 = |us: u64| us.min(u64::from(u32::MAX - 1)) as u32;
+        autoscope_protocol::console::RobotHealth {
+            time_us: now_us,
+            status: self.supervisor.robot_status().copied(),
+            status_age_ms: self
+                .supervisor
+                .last_status_us()
+                .map_or(u32::MAX, |t| us32(now_us.saturating_sub(t) / 1000)),
+            acks: r.acks,
+            nacks: r.nacks,
+            timeouts: r.timeouts,
+            ack_latency_us: r.last_ack_latency_us.map_or(u32::MAX, us32),
+            ack_latency_max_us: us32(r.max_ack_latency_us),
+            camera_frames,
+        }
+    }
+
     /// How many frames the dense half-resolution map spans now: the frames since its stalest
     /// band was computed, this frame counting as 1 (1 when the whole map is of this frame;
     /// `dense_bands` when the bands take turns, one a frame). `None` until every band has

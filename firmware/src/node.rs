@@ -118,6 +118,8 @@ pub struct Node<'m, R: RngCore> {
     pending_sample: Option<(u64, ErgoSample)>,
     /// The link whose health the next cycle reports.
     next_health: usize,
+    /// Camera frames handed to a cycle since start.
+    camera_frames: u32,
     cycle_us: u32,
     deadline_misses: u32,
     frames_dropped: u32,
@@ -169,6 +171,7 @@ impl<'m, R: RngCore> Node<'m, R> {
             robot_tx_failed: 0,
             pending_sample: None,
             next_health: 0,
+            camera_frames: 0,
             cycle_us: 0,
             deadline_misses: 0,
             frames_dropped: 0,
@@ -333,6 +336,9 @@ impl<'m, R: RngCore> Node<'m, R> {
     ) -> NodeOutput {
         let d = self.decode(now_us, rx);
         self.keep_sample(now_us, d.sample);
+        if frame.is_some() {
+            self.camera_frames = self.camera_frames.wrapping_add(1);
+        }
         let outputs = self.controller.step(
             now_us,
             &Inputs {
@@ -349,15 +355,21 @@ impl<'m, R: RngCore> Node<'m, R> {
         telemetry.cycle_us = self.cycle_us;
         telemetry.deadline_misses = self.deadline_misses;
         telemetry.frames_dropped = telemetry.frames_dropped.saturating_add(self.frames_dropped);
-        let link = LinkId::ALL[self.next_health % LinkId::ALL.len()];
-        self.next_health = (self.next_health + 1) % LinkId::ALL.len();
-        let health = self.link_health(link, now_us);
+        // One report per cycle in turn: each link's counters, then the robot's.
+        let turns = LinkId::ALL.len() + 1;
+        let health = match LinkId::ALL.get(self.next_health % turns) {
+            Some(&link) => ControllerMessage::LinkHealth(self.link_health(link, now_us)),
+            None => ControllerMessage::RobotHealth(
+                self.controller.robot_health(now_us, self.camera_frames),
+            ),
+        };
+        self.next_health = (self.next_health + 1) % turns;
         let mut console_len = 0;
         let msgs = core::iter::once(ControllerMessage::Telemetry(telemetry))
             .chain(core::iter::once(ControllerMessage::Decision(
                 outputs.decision,
             )))
-            .chain(core::iter::once(ControllerMessage::LinkHealth(health)))
+            .chain(core::iter::once(health))
             .chain(outputs.events.iter().map(|e| ControllerMessage::Event(*e)))
             .chain(outputs.console_replies.iter().copied());
         for m in msgs {

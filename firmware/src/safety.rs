@@ -296,6 +296,22 @@ struct MotionEpisode {
     last_move_us: u64,
 }
 
+/// How the robot's replies came since start (reported on the console, never acted on: the
+/// stop conditions use the ages and the ACKs themselves).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ReplyCounters {
+    /// ACKs that matched a frame sent.
+    pub acks: u32,
+    /// NACKs.
+    pub nacks: u32,
+    /// Reply timeouts while armed.
+    pub timeouts: u32,
+    /// From issuing a frame to its ACK, us, for the last matched ACK.
+    pub last_ack_latency_us: Option<u64>,
+    /// The longest such time.
+    pub max_ack_latency_us: u64,
+}
+
 /// The supervisor.
 #[derive(Debug, Clone)]
 pub struct Supervisor {
@@ -316,6 +332,10 @@ pub struct Supervisor {
     /// The type of each of the last [`SENT_HISTORY`] robot frames, by `seq % SENT_HISTORY`: an
     /// ACK counts only if it names the sequence number and type of a frame that was sent.
     sent_types: [u8; SENT_HISTORY],
+    /// When each of those frames was issued, us: an ACK's latency is measured from it.
+    sent_us: [u64; SENT_HISTORY],
+    /// How the robot's replies came, for the console's robot panel.
+    replies: ReplyCounters,
     armed_at_us: u64,
     status: Option<Status>,
     nacked_limits: LimitFlags,
@@ -357,6 +377,8 @@ impl Supervisor {
             last_reply_us: None,
             last_status_us: None,
             sent_types: [0; SENT_HISTORY],
+            sent_us: [0; SENT_HISTORY],
+            replies: ReplyCounters::default(),
             armed_at_us: 0,
             status: None,
             nacked_limits: LimitFlags::empty(),
@@ -414,6 +436,16 @@ impl Supervisor {
     /// ACKs that named a frame never sent, or sent with another type (ignored as ACKs).
     pub fn acks_unmatched(&self) -> u32 {
         self.acks_unmatched
+    }
+
+    /// How the robot's replies came since start.
+    pub fn reply_counters(&self) -> ReplyCounters {
+        self.replies
+    }
+
+    /// When the robot's last STATUS arrived, us.
+    pub fn last_status_us(&self) -> Option<u64> {
+        self.last_status_us
     }
 
     fn is_armed(&self) -> bool {
@@ -539,52 +571,68 @@ impl Supervisor {
                 // Names a frame never sent (or of another type): an answer, but no ACK.
                 self.acks_unmatched = self.acks_unmatched.saturating_add(1);
             }
-            Reply::Ack { seq, acked } => match acked {
-                MessageType::StopManipulation => {
-                    // Any STOP of the episode: they all ask for the same thing.
-                    if let Some(first) = self.stop_pending
-                        && seq.wrapping_sub(first) < 0x8000
-                    {
-                        self.stop_pending = None;
-                        self.stop_since_us = None;
-                        self.event(now, EventCode::StopAcknowledged, 0);
-                    }
-                }
-                MessageType::SetLimit => {
-                    if let Some((sent, _)) = self.limit_pending
-                        && seq.wrapping_sub(sent) < 0x8000
-                    {
-                        self.limit_pending = None;
-                        self.limits_acked = true;
-                    }
-                }
-                _ => {}
-            },
+            Reply::Ack { seq, acked } => {
+                let latency = now.saturating_sub(self.sent_us[usize::from(seq) % SENT_HISTORY]);
+                let r = &mut self.replies;
+                r.acks = r.acks.saturating_add(1);
+                r.last_ack_latency_us = Some(latency);
+                r.max_ack_latency_us = r.max_ack_latency_us.max(latency);
+                self.handle_ack(now, seq, acked);
+            }
             Reply::Nack { acked, reason, .. } => {
-                self.event(now, EventCode::RobotNack, reason as i32);
-                if reason == NackReason::LimitReached
-                    && let Some(d) = Direction::ALL.into_iter().find(|d| {
-                        Command::Move {
-                            direction: *d,
-                            speed: 1,
-                        }
-                        .msg_type()
-                            == acked
-                    })
-                {
-                    self.nacked_limits |= d.limit_flag();
-                    // The STATUS that comes with this NACK does not clear it; a later one may.
-                    self.nack_just_received = true;
-                    self.event(now, EventCode::LimitReached, d as i32);
-                }
-                if self.motion.is_some() {
-                    self.begin_stop(now);
-                }
+                self.replies.nacks = self.replies.nacks.saturating_add(1);
+                self.handle_nack(now, acked, reason);
             }
             Reply::Status(s) => {
                 self.last_status_us = Some(now);
                 self.handle_status(now, s);
             }
+        }
+    }
+
+    fn handle_ack(&mut self, now: u64, seq: u16, acked: MessageType) {
+        match acked {
+            MessageType::StopManipulation => {
+                // Any STOP of the episode: they all ask for the same thing.
+                if let Some(first) = self.stop_pending
+                    && seq.wrapping_sub(first) < 0x8000
+                {
+                    self.stop_pending = None;
+                    self.stop_since_us = None;
+                    self.event(now, EventCode::StopAcknowledged, 0);
+                }
+            }
+            MessageType::SetLimit => {
+                if let Some((sent, _)) = self.limit_pending
+                    && seq.wrapping_sub(sent) < 0x8000
+                {
+                    self.limit_pending = None;
+                    self.limits_acked = true;
+                }
+            }
+            _ => {}
+        }
+    }
+
+    fn handle_nack(&mut self, now: u64, acked: MessageType, reason: NackReason) {
+        self.event(now, EventCode::RobotNack, reason as i32);
+        if reason == NackReason::LimitReached
+            && let Some(d) = Direction::ALL.into_iter().find(|d| {
+                Command::Move {
+                    direction: *d,
+                    speed: 1,
+                }
+                .msg_type()
+                    == acked
+            })
+        {
+            self.nacked_limits |= d.limit_flag();
+            // The STATUS that comes with this NACK does not clear it; a later one may.
+            self.nack_just_received = true;
+            self.event(now, EventCode::LimitReached, d as i32);
+        }
+        if self.motion.is_some() {
+            self.begin_stop(now);
         }
     }
 
@@ -697,10 +745,11 @@ impl Supervisor {
     }
 
     /// Numbers the robot frame about to go out and remembers its type.
-    fn issue(&mut self, command: Command) -> SupervisedCommand {
+    fn issue(&mut self, command: Command, now: u64) -> SupervisedCommand {
         let seq = self.next_seq;
         self.next_seq = self.next_seq.wrapping_add(1);
         self.sent_types[usize::from(seq) % SENT_HISTORY] = command.msg_type() as u8;
+        self.sent_us[usize::from(seq) % SENT_HISTORY] = now;
         SupervisedCommand { command, seq }
     }
 
@@ -716,6 +765,9 @@ impl Supervisor {
             let since_arm = now.saturating_sub(self.armed_at_us);
             let age = reply_age.min(since_arm);
             if age.saturating_add(horizon) > self.config.robot_reply_timeout_us {
+                if !self.faults.contains(ControllerFaults::ROBOT_TIMEOUT) {
+                    self.replies.timeouts = self.replies.timeouts.saturating_add(1);
+                }
                 self.fault(
                     ControllerFaults::ROBOT_TIMEOUT,
                     EventCode::RobotTimeout,
@@ -768,6 +820,7 @@ impl Supervisor {
     /// age is masked by a saturating subtraction while the clock catches up.
     fn shift_times(&mut self, back: u64) {
         let b = |t: &mut u64| *t = t.saturating_sub(back);
+        self.sent_us.iter_mut().for_each(b);
         for t in [
             &mut self.stop_since_us,
             &mut self.last_reply_us,
@@ -801,7 +854,7 @@ impl Supervisor {
         if self.stop_began {
             self.last_sent_motion = false;
             self.stop_began = false;
-            return Some(self.issue(Command::Stop));
+            return Some(self.issue(Command::Stop, inp.now_us));
         }
         None
     }
@@ -986,7 +1039,7 @@ impl Supervisor {
         }
         self.last_sent_motion = command.is_motion();
         self.stop_began = false;
-        let robot = self.issue(command);
+        let robot = self.issue(command, now);
         if let Command::SetLimit(_) = command
             && self.limit_pending.is_none()
         {
@@ -1522,6 +1575,35 @@ mod tests {
             let out = r.cycle(&[], true, mv(Up));
             assert!(moving(&out), "cycle {i}: {:?}", out.events);
         }
+    }
+
+    #[test]
+    fn reply_counters_give_ack_latency_nacks_and_each_timeout_once() {
+        let mut r = Rig::new();
+        assert_eq!(r.sup.reply_counters(), ReplyCounters::default());
+        r.armed_and_tracking();
+        let c = r.sup.reply_counters();
+        assert!(c.acks > 3, "{c:?}");
+        // The rig answers each frame at the next cycle: one period later.
+        assert_eq!(c.last_ack_latency_us, Some(PERIOD));
+        assert_eq!(c.max_ack_latency_us, PERIOD);
+        assert_eq!((c.nacks, c.timeouts), (0, 0));
+        let _ = r.replies.push(Reply::Nack {
+            seq: 0,
+            acked: MessageType::MoveLeft,
+            reason: NackReason::InvalidParameter,
+        });
+        r.cycle(&[], true, mv(Up));
+        assert_eq!(r.sup.reply_counters().nacks, 1);
+        r.robot_online = false;
+        r.cycle(&[], true, mv(Up)); // the last answers, sent before the robot went away
+        let acks = r.sup.reply_counters().acks;
+        for _ in 0..100 {
+            r.cycle(&[], true, mv(Up));
+        }
+        assert_eq!(r.sup.state(), SupervisorState::Fault);
+        assert_eq!(r.sup.reply_counters().timeouts, 1);
+        assert_eq!(r.sup.reply_counters().acks, acks);
     }
 
     #[test]

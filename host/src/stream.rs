@@ -722,7 +722,7 @@ pub fn run(args: StreamArgs) -> Result<(), Failure> {
         );
     } else {
         println!(
-            "sent {} frames ({:.1} MB) to {} in {secs:.2} s ({:.1} fps); dropped as late: {}; \
+            "sent {} frames ({:.1} MB) to {} in {secs:.2} s ({:.1} fps); dropped as late (never sent): {}; \
              fault-injected: {} frames ({} chunks dropped, {} corrupted)",
             s.frames_sent,
             s.bytes as f64 / 1e6,

@@ -279,6 +279,39 @@ pub struct LinkHealth {
     pub last_rx_age_ms: u32,
 }
 
+/// What the controller knows of the robot and the camera, for the console's robot panel: the
+/// robot's last reported pose and faults, how its replies come (counts, latency, timeouts),
+/// and how many camera frames the controller took. Sent in turn with the [`LinkHealth`]
+/// reports.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct RobotHealth {
+    /// Controller time of the report, us (rates are differences of two reports).
+    pub time_us: u64,
+    /// The robot's last STATUS, if one arrived.
+    pub status: Option<crate::robot::Status>,
+    /// Milliseconds since that STATUS, `u32::MAX` if none arrived yet.
+    pub status_age_ms: u32,
+    /// ACKs that matched a frame sent.
+    pub acks: u32,
+    /// NACKs.
+    pub nacks: u32,
+    /// Times the robot's replies stopped for longer than the reply timeout while armed.
+    pub timeouts: u32,
+    /// Time from sending a frame to its ACK, us, for the last ACK; `u32::MAX` if none yet.
+    pub ack_latency_us: u32,
+    /// The longest such time since start, us.
+    pub ack_latency_max_us: u32,
+    /// Camera frames the controller took (new frames handed to a cycle) since start.
+    pub camera_frames: u32,
+}
+
+impl RobotHealth {
+    /// Payload length.
+    pub const LEN: usize = 8 + 1 + 12 + 1 + 2 + 7 * 4;
+    const HAS_STATUS: u8 = 0x01;
+    const MOVING: u8 = 0x02;
+}
+
 impl LinkId {
     /// The link's name in logs and on the console.
     pub const fn name(self) -> &'static str {
@@ -357,6 +390,8 @@ pub enum ControllerMessage {
     LinkHealth(LinkHealth),
     /// Why the cycle sent what it sent.
     Decision(crate::decision::DecisionRecord),
+    /// The robot's pose, faults and reply counters; camera frames taken.
+    RobotHealth(RobotHealth),
 }
 
 impl ConsoleCommand {
@@ -431,6 +466,7 @@ impl ControllerMessage {
             Self::Status(_) => MessageType::ControllerStatus,
             Self::LinkHealth(_) => MessageType::LinkHealth,
             Self::Decision(_) => MessageType::Decision,
+            Self::RobotHealth(_) => MessageType::RobotHealth,
         }
     }
 
@@ -443,6 +479,7 @@ impl ControllerMessage {
             Self::Status(_) => StatusReport::LEN,
             Self::LinkHealth(_) => LinkHealth::LEN,
             Self::Decision(_) => crate::decision::DecisionRecord::LEN,
+            Self::RobotHealth(_) => RobotHealth::LEN,
         }
     }
 
@@ -518,6 +555,41 @@ impl ControllerMessage {
                 }
             }
             Self::Decision(d) => d.emit(w),
+            Self::RobotHealth(h) => {
+                w.u64(h.time_us);
+                let s = h.status.unwrap_or(crate::robot::Status {
+                    pan_mdeg: 0,
+                    tilt_mdeg: 0,
+                    insertion_um: 0,
+                    moving: false,
+                    limits_reached: crate::robot::LimitFlags::empty(),
+                    faults: crate::robot::RobotFaults::empty(),
+                });
+                let mut flags = 0;
+                if h.status.is_some() {
+                    flags |= RobotHealth::HAS_STATUS;
+                }
+                if s.moving {
+                    flags |= RobotHealth::MOVING;
+                }
+                w.u8(flags);
+                w.i32(s.pan_mdeg);
+                w.i32(s.tilt_mdeg);
+                w.i32(s.insertion_um);
+                w.u8(s.limits_reached.bits());
+                w.u16(s.faults.bits());
+                for v in [
+                    h.status_age_ms,
+                    h.acks,
+                    h.nacks,
+                    h.timeouts,
+                    h.ack_latency_us,
+                    h.ack_latency_max_us,
+                    h.camera_frames,
+                ] {
+                    w.u32(v);
+                }
+            }
         }
     }
 
@@ -642,6 +714,49 @@ impl ControllerMessage {
             }
             MessageType::Decision => {
                 return crate::decision::DecisionRecord::parse(payload).map(Self::Decision);
+            }
+            MessageType::RobotHealth => {
+                let short = || bad_len(msg_type, RobotHealth::LEN, payload);
+                let time_us = r.u64().ok_or_else(short)?;
+                let flags = r.u8().ok_or_else(short)?;
+                if flags & !(RobotHealth::HAS_STATUS | RobotHealth::MOVING) != 0 {
+                    return Err(invalid("flags", i64::from(flags)));
+                }
+                let (pan_mdeg, tilt_mdeg, insertion_um) = (
+                    r.i32().ok_or_else(short)?,
+                    r.i32().ok_or_else(short)?,
+                    r.i32().ok_or_else(short)?,
+                );
+                let l = r.u8().ok_or_else(short)?;
+                let limits_reached = crate::robot::LimitFlags::from_bits(l)
+                    .ok_or(invalid("limits_reached", i64::from(l)))?;
+                let f = r.u16().ok_or_else(short)?;
+                let faults = crate::robot::RobotFaults::from_bits(f)
+                    .ok_or(invalid("faults", i64::from(f)))?;
+                let mut v = [0u32; 7];
+                for x in v.iter_mut() {
+                    *x = r.u32().ok_or_else(short)?;
+                }
+                let status =
+                    (flags & RobotHealth::HAS_STATUS != 0).then_some(crate::robot::Status {
+                        pan_mdeg,
+                        tilt_mdeg,
+                        insertion_um,
+                        moving: flags & RobotHealth::MOVING != 0,
+                        limits_reached,
+                        faults,
+                    });
+                Self::RobotHealth(RobotHealth {
+                    time_us,
+                    status,
+                    status_age_ms: v[0],
+                    acks: v[1],
+                    nacks: v[2],
+                    timeouts: v[3],
+                    ack_latency_us: v[4],
+                    ack_latency_max_us: v[5],
+                    camera_frames: v[6],
+                })
             }
             _ => return Err(ParseError::WrongLink { msg_type }),
         };

@@ -137,6 +137,9 @@ message_types! {
     LinkHealth = 0x55,
     /// DECISION (controller -> console): why the cycle sent what it sent.
     Decision = 0x56,
+    /// ROBOT_HEALTH (controller -> console): the robot's pose, faults and reply counters, and
+    /// the camera frames taken.
+    RobotHealth = 0x57,
     /// FRAME_HEADER (frame stream).
     FrameHeader = 0x60,
     /// FRAME_CHUNK (frame stream).
@@ -225,7 +228,7 @@ impl<'a> Message<'a> {
             0x20..=0x22 => Self::RobotReply(robot::Reply::parse(t, p)?),
             0x30 => Self::Sensor(sensor::ErgoSample::parse(t, p)?),
             0x40..=0x46 => Self::Console(console::ConsoleCommand::parse(t, p)?),
-            0x50..=0x56 => Self::Controller(console::ControllerMessage::parse(t, p)?),
+            0x50..=0x57 => Self::Controller(console::ControllerMessage::parse(t, p)?),
             _ => Self::Stream(stream::StreamMessage::parse(t, p)?),
         })
     }

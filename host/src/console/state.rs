@@ -5,7 +5,8 @@ use std::time::{Duration, Instant};
 
 use autoscope_protocol::console::{
     ACTIVITY_SCALE, ConsoleCommand, ControllerMessage, Event, EventCode, LinkHealth,
-    POSITION_SCALE, RefuseReason, StatusReport, SupervisorState, Telemetry, TelemetryFlags,
+    POSITION_SCALE, RefuseReason, RobotHealth, StatusReport, SupervisorState, Telemetry,
+    TelemetryFlags,
 };
 use autoscope_protocol::decision::DecisionRecord;
 use autoscope_protocol::params;
@@ -71,6 +72,9 @@ pub struct ConsoleState {
     pub stats: LinkStats,
     /// The controller's own report on each of its links (robot, sensor, console).
     pub links: [Option<LinkHealth>; 3],
+    /// The controller's last reports on the robot and camera, oldest first (about one second:
+    /// rates are taken over them).
+    pub robot: VecDeque<RobotHealth>,
     /// Recent decision records whose command differs from the one before, oldest first.
     pub decisions: VecDeque<DecisionRecord>,
     /// The newest decision record.
@@ -94,6 +98,9 @@ pub const DECISION_LOG: usize = 200;
 /// Capacity of the event log.
 pub const EVENT_LOG: usize = 200;
 
+/// Robot reports kept for rates (the controller sends one every fourth cycle: about a second).
+pub const ROBOT_REPORTS: usize = 16;
+
 impl ConsoleState {
     /// Empty state keeping `history` plot samples.
     pub fn new(history: usize) -> Self {
@@ -106,6 +113,7 @@ impl ConsoleState {
             last_reply: None,
             stats: LinkStats::default(),
             links: [None; 3],
+            robot: VecDeque::with_capacity(ROBOT_REPORTS),
             decisions: VecDeque::with_capacity(DECISION_LOG),
             decision: None,
             telemetry_at: None,
@@ -162,6 +170,20 @@ impl ConsoleState {
             ControllerMessage::Status(s) => self.status = Some(*s),
             ControllerMessage::LinkHealth(h) => {
                 self.links[usize::from(h.link.code()) % 3] = Some(*h);
+            }
+            ControllerMessage::RobotHealth(h) => {
+                // A restarted controller starts its counters again: so do the rates.
+                if self
+                    .robot
+                    .back()
+                    .is_some_and(|last| h.time_us < last.time_us)
+                {
+                    self.robot.clear();
+                }
+                if self.robot.len() == ROBOT_REPORTS {
+                    self.robot.pop_front();
+                }
+                self.robot.push_back(*h);
             }
             ControllerMessage::Decision(d) => {
                 let changed = self
@@ -460,6 +482,19 @@ pub fn message_line(seq: u16, msg: &ControllerMessage) -> String {
             s.deadline_misses
         ),
         ControllerMessage::LinkHealth(h) => format!("link {}", link_health_text(h)),
+        ControllerMessage::RobotHealth(h) => format!(
+            "robot t={}s {} status_age_ms={} acks={} nacks={} timeouts={} \
+             ack_latency_us={} ack_latency_max_us={} camera_frames={}",
+            seconds(h.time_us),
+            pose_text(h),
+            h.status_age_ms,
+            h.acks,
+            h.nacks,
+            h.timeouts,
+            h.ack_latency_us,
+            h.ack_latency_max_us,
+            h.camera_frames
+        ),
         ControllerMessage::Decision(d) => format!(
             "decision cycle={} t={}s {}: {}",
             d.cycle,
@@ -556,6 +591,24 @@ pub fn message_json(seq: u16, msg: &ControllerMessage) -> serde_json::Value {
             "tx_dropped": h.tx_dropped,
             "last_rx_age_ms": h.last_frame_age_ms(),
         }),
+        ControllerMessage::RobotHealth(h) => json!({
+            "type": "robot_health",
+            "seq": seq,
+            "time_us": h.time_us,
+            "pan_deg": h.status.map(|s| f64::from(s.pan_mdeg) / 1000.0),
+            "tilt_deg": h.status.map(|s| f64::from(s.tilt_mdeg) / 1000.0),
+            "insertion_mm": h.status.map(|s| f64::from(s.insertion_um) / 1000.0),
+            "moving": h.status.map(|s| s.moving),
+            "limits_reached": h.status.map(|s| s.limits_reached.bits()),
+            "robot_faults": h.status.map(|s| s.faults.bits()),
+            "status_age_ms": (h.status_age_ms != u32::MAX).then_some(h.status_age_ms),
+            "acks": h.acks,
+            "nacks": h.nacks,
+            "timeouts": h.timeouts,
+            "ack_latency_us": (h.ack_latency_us != u32::MAX).then_some(h.ack_latency_us),
+            "ack_latency_max_us": h.ack_latency_max_us,
+            "camera_frames": h.camera_frames,
+        }),
         ControllerMessage::Decision(d) => {
             let mut j = crate::decision::decision_json(d);
             j["type"] = json!("decision");
@@ -634,6 +687,51 @@ pub fn parse_line(line: &str) -> Result<Option<Input>, String> {
         }
     };
     Ok(Some(Input::Send(cmd)))
+}
+
+/// The robot's pose in words: `pan -12.50 deg tilt 4.20 deg insertion 85.0 mm moving`.
+pub fn pose_text(h: &RobotHealth) -> String {
+    match h.status {
+        None => "pose unknown (no robot STATUS yet)".into(),
+        Some(s) => format!(
+            "pan {:.2} deg tilt {:.2} deg insertion {:.1} mm {}",
+            f64::from(s.pan_mdeg) / 1000.0,
+            f64::from(s.tilt_mdeg) / 1000.0,
+            f64::from(s.insertion_um) / 1000.0,
+            if s.moving { "moving" } else { "still" }
+        ),
+    }
+}
+
+/// The robot's faults in words (`none` when it reports none).
+pub fn robot_fault_text(f: autoscope_protocol::robot::RobotFaults) -> String {
+    use autoscope_protocol::robot::RobotFaults as F;
+    let names: Vec<&str> = [
+        (F::WATCHDOG, "watchdog"),
+        (F::DRIVE, "drive"),
+        (F::ESTOP, "e-stop"),
+        (F::JOINT_LIMIT, "joint limit"),
+        (F::LINK, "link"),
+        (F::NO_LIMITS, "no limits set"),
+    ]
+    .into_iter()
+    .filter(|(b, _)| f.contains(*b))
+    .map(|(_, n)| n)
+    .collect();
+    if names.is_empty() {
+        "none".into()
+    } else {
+        names.join(", ")
+    }
+}
+
+impl ConsoleState {
+    /// Camera frames per second the controller took, over the robot reports kept.
+    pub fn camera_fps(&self) -> Option<f64> {
+        let (a, b) = (self.robot.front()?, self.robot.back()?);
+        let dt = b.time_us.checked_sub(a.time_us)? as f64 / 1e6;
+        (dt > 0.2).then(|| f64::from(b.camera_frames.wrapping_sub(a.camera_frames)) / dt)
+    }
 }
 
 /// Whether `msg` is the controller's answer to `cmd`: what line mode waits for before it quits.

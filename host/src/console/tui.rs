@@ -5,7 +5,9 @@
 
 use std::time::{Duration, Instant};
 
-use autoscope_protocol::console::{ConsoleCommand, SupervisorState, TelemetryFlags};
+use autoscope_protocol::console::{
+    ConsoleCommand, ControllerMessage, SupervisorState, TelemetryFlags,
+};
 use ratatui::Frame;
 use ratatui::crossterm::event::{self, Event as TermEvent, KeyCode, KeyEventKind, KeyModifiers};
 use ratatui::layout::{Constraint, Layout, Rect};
@@ -17,8 +19,7 @@ use ratatui::widgets::{
 };
 
 use super::state::{
-    ConsoleState, command_name, event_text, param_label, parse_assignment, parse_param, px,
-    state_name,
+    ConsoleState, command_name, event_text, parse_assignment, parse_param, px, state_name,
 };
 use super::{Session, Update};
 use crate::Failure;
@@ -209,10 +210,11 @@ fn loud(text: String) -> Line<'static> {
     )
 }
 
-fn status_lines(state: &ConsoleState, now: Instant, notice: &str) -> Vec<Line<'static>> {
+/// The status block's lines, and the console link's own counters (drawn on its border).
+fn status_lines(state: &ConsoleState, now: Instant, notice: &str) -> (Vec<Line<'static>>, String) {
     let st = &state.stats;
     let link = format!(
-        "link {} | rx {} | bad {}/{} | lost {} | sent {} | reconnects {}",
+        " link {} | rx {} | bad {}/{} | lost {} | sent {} | reconnects {} ",
         if st.connected { "up" } else { "DOWN" },
         st.frames,
         st.decode_errors,
@@ -240,16 +242,17 @@ fn status_lines(state: &ConsoleState, now: Instant, notice: &str) -> Vec<Line<'s
         )));
     }
     let notice_line = (!notice.is_empty()).then(|| {
-        Line::styled(
-            format!("> {notice}"),
-            Style::default().add_modifier(Modifier::BOLD),
-        )
+        let style = if notice.starts_with("REFUSED") || notice.starts_with("NOT SENT") {
+            Style::default().fg(Color::Red).add_modifier(Modifier::BOLD)
+        } else {
+            Style::default().add_modifier(Modifier::BOLD)
+        };
+        Line::styled(format!("> {notice}"), style)
     });
     let Some(t) = state.telemetry else {
         lines.push(Line::from("state: (no telemetry yet)"));
-        lines.push(Line::from(link));
         lines.extend(notice_line);
-        return lines;
+        return (lines, link);
     };
     let name = state_name(t.state);
     let stale = state.telemetry_stale(now).is_some() || !st.connected;
@@ -304,8 +307,79 @@ fn status_lines(state: &ConsoleState, now: Instant, notice: &str) -> Vec<Line<'s
     if let Some(d) = &state.decision {
         lines.push(Line::from(format!("why {}", crate::decision::why(d))));
     }
-    lines.push(Line::from(link));
     lines.extend(notice_line);
+    (lines, link)
+}
+
+/// The robot as the controller last reported it: pose, faults, how its replies come, and the
+/// camera frames the controller takes. Red when its status is old or it reports a fault.
+fn robot_lines(state: &ConsoleState) -> Vec<Line<'static>> {
+    let Some(h) = state.robot.back() else {
+        return vec![Line::from("robot: (no report yet)")];
+    };
+    let red = Style::default().fg(Color::Red).add_modifier(Modifier::BOLD);
+    let mut lines = Vec::new();
+    let pose = match h.status {
+        None => "pose unknown (no STATUS yet)".to_string(),
+        // Degrees and millimetres, short enough for the 80-column layout.
+        Some(s) => format!(
+            "pan {:.1} tilt {:.1} ins {:.1}",
+            f64::from(s.pan_mdeg) / 1000.0,
+            f64::from(s.tilt_mdeg) / 1000.0,
+            f64::from(s.insertion_um) / 1000.0,
+        ),
+    };
+    let old = h.status_age_ms == u32::MAX || h.status_age_ms > 500;
+    lines.push(Line::styled(pose, if old { red } else { Style::default() }));
+    let faults = h
+        .status
+        .map_or("?".into(), |s| super::state::robot_fault_text(s.faults));
+    let age = if h.status_age_ms == u32::MAX {
+        "never".to_string()
+    } else {
+        format!("{}ms", h.status_age_ms)
+    };
+    lines.push(Line::styled(
+        format!(
+            "{} faults {faults} {age}",
+            match h.status {
+                Some(s) if s.moving => "moving",
+                Some(_) => "still",
+                None => "-",
+            }
+        ),
+        if faults == "none" && !old {
+            Style::default()
+        } else {
+            red
+        },
+    ));
+    let ack = if h.ack_latency_us == u32::MAX {
+        "-".to_string()
+    } else {
+        format!("{:.1}", f64::from(h.ack_latency_us) / 1000.0)
+    };
+    lines.push(Line::styled(
+        format!(
+            "ack {ack}/{:.1}ms nack {} t/o {}",
+            f64::from(h.ack_latency_max_us) / 1000.0,
+            h.nacks,
+            h.timeouts
+        ),
+        if h.timeouts > 0 || h.nacks > 0 {
+            Style::default().fg(Color::Yellow)
+        } else {
+            Style::default()
+        },
+    ));
+    let rejected = state.telemetry.map_or(0, |t| t.frames_dropped);
+    let fps = state
+        .camera_fps()
+        .map_or("-".to_string(), |f| format!("{f:.1}"));
+    lines.push(Line::from(format!(
+        "cam {fps} fps {} in {rejected} rej",
+        h.camera_frames
+    )));
     lines
 }
 
@@ -315,7 +389,7 @@ fn link_lines(state: &ConsoleState) -> Vec<Line<'static>> {
     LinkId::ALL
         .iter()
         .map(|&l| match state.links[usize::from(l.code()) % 3] {
-            None => Line::from(format!("{:<7} (no report yet)", l.name())),
+            None => Line::from(format!("{} (no report yet)", l.name())),
             Some(h) => {
                 let silent = h.last_rx_age_ms > 1000;
                 let lost = h.decode_errors + h.rejected + h.seq_gaps + h.overflow;
@@ -331,7 +405,7 @@ fn link_lines(state: &ConsoleState) -> Vec<Line<'static>> {
                     .map_or("never".into(), |ms| format!("{ms}ms"));
                 Line::styled(
                     format!(
-                        "{:<7} rx {} bad {} unm {} {age}",
+                        "{} rx {} bad {} unm {} {age}",
                         h.link.name(),
                         h.frames,
                         lost,
@@ -347,7 +421,7 @@ fn link_lines(state: &ConsoleState) -> Vec<Line<'static>> {
 /// Draws the whole console (fits 80 x 24).
 pub fn draw(f: &mut Frame<'_>, state: &ConsoleState, view: &View) {
     let now = view.now.unwrap_or_else(Instant::now);
-    let status = status_lines(state, now, &view.notice);
+    let (status, link) = status_lines(state, now, &view.notice);
     // Long lines wrap rather than being cut, so the block is as tall as the wrapped text.
     let inner = usize::from(f.area().width.saturating_sub(2)).max(1);
     let status_rows: usize = status
@@ -356,15 +430,19 @@ pub fn draw(f: &mut Frame<'_>, state: &ConsoleState, view: &View) {
         .sum();
     let [top, middle, bottom, help] = Layout::vertical([
         Constraint::Length(status_rows as u16 + 2),
-        Constraint::Min(7),
-        Constraint::Length(7),
+        Constraint::Min(5),
+        Constraint::Length(9),
         Constraint::Length(1),
     ])
     .areas(f.area());
     f.render_widget(
         Paragraph::new(status)
             .wrap(ratatui::widgets::Wrap { trim: false })
-            .block(Block::bordered().title(format!(" Autoscope console - {} ", view.port))),
+            .block(
+                Block::bordered()
+                    .title(format!(" Autoscope console - {} ", view.port))
+                    .title_bottom(link),
+            ),
         top,
     );
     let [decisions, plot] =
@@ -372,40 +450,19 @@ pub fn draw(f: &mut Frame<'_>, state: &ConsoleState, view: &View) {
     draw_plot(f, state, plot);
     draw_decisions(f, state, decisions);
     let [events, side] =
-        Layout::horizontal([Constraint::Percentage(58), Constraint::Percentage(42)]).areas(bottom);
+        Layout::horizontal([Constraint::Percentage(60), Constraint::Percentage(40)]).areas(bottom);
     draw_events(f, state, view, events);
-    let mut lines = link_lines(state);
-    if let Some(r) = &state.last_reply {
-        let style = if r.starts_with("REFUSED") {
-            Style::default().fg(Color::Red).add_modifier(Modifier::BOLD)
-        } else {
-            Style::default()
-        };
-        lines.push(Line::styled(r.clone(), style));
-    }
-    let params: Vec<String> = state
-        .params
-        .iter()
-        .map(|(p, v)| format!("{} {v}", param_label(*p)))
-        .collect();
-    if !params.is_empty() {
-        lines.push(Line::from(params.join("  ")));
-    }
-    if let Some(e) = &state.stats.last_error {
-        lines.push(Line::styled(
-            format!("last error: {e}"),
-            Style::default().fg(Color::Yellow),
-        ));
-    }
+    let mut lines = robot_lines(state);
+    lines.extend(link_lines(state));
     f.render_widget(
         Paragraph::new(lines)
             .wrap(ratatui::widgets::Wrap { trim: true })
-            .block(Block::bordered().title(" links / parameters ")),
+            .block(Block::bordered().title(" robot / camera / links ")),
         side,
     );
     let help_text = match &view.prompt {
         Prompt::None => {
-            "a arm  d disarm  SPACE e-stop  p set  g get  s status  f filter  \u{2191}\u{2193} events  q quit"
+            "a arm  d disarm  SPACE e-stop  p set  g get  s status  f filter  \u{2191}\u{2193} log  q quit"
                 .to_string()
         }
         Prompt::Set(t) => format!("set NAME=VALUE (e.g. dead_band_px=30): {t}_  Enter/Esc"),
@@ -427,12 +484,25 @@ fn draw_events(f: &mut Frame<'_>, state: &ConsoleState, view: &View, area: Rect)
         .filter(|t| view.event_filter.is_empty() || t.contains(&view.event_filter))
         .collect();
     let rows = area.height.saturating_sub(2) as usize;
-    let scroll = view.event_scroll.min(shown.len().saturating_sub(rows));
-    // A long event wraps onto a second row instead of losing its value.
+    // A long event wraps onto a second row instead of losing its value, so a page holds as
+    // many events as their wrapped rows allow.
+    let width = usize::from(area.width.saturating_sub(2)).max(1);
+    let rows_of = |t: &String| t.chars().count().max(1).div_ceil(width);
+    let fitting = |it: &mut dyn Iterator<Item = &String>| {
+        let mut used = 0;
+        it.take_while(|t| {
+            used += rows_of(t);
+            used <= rows
+        })
+        .count()
+    };
+    let last_page = fitting(&mut shown.iter().rev());
+    let scroll = view.event_scroll.min(shown.len().saturating_sub(last_page));
+    let on_page = fitting(&mut shown.iter().skip(scroll));
     let lines: Vec<Line<'_>> = shown
         .iter()
         .skip(scroll)
-        .take(rows)
+        .take(on_page)
         .map(|t| Line::from(t.as_str()))
         .collect();
     let filter = if view.event_filter.is_empty() {
@@ -443,7 +513,7 @@ fn draw_events(f: &mut Frame<'_>, state: &ConsoleState, view: &View, area: Rect)
     let title = format!(
         " events{filter} {}-{} of {} ",
         (scroll + 1).min(shown.len()),
-        (scroll + rows).min(shown.len()),
+        (scroll + on_page).min(shown.len()),
         shown.len()
     );
     f.render_widget(
@@ -477,9 +547,15 @@ fn draw_decisions(f: &mut Frame<'_>, state: &ConsoleState, area: Rect) {
 }
 
 fn draw_plot(f: &mut Frame<'_>, state: &ConsoleState, area: Rect) {
-    let [chart_area, activity_area] =
-        Layout::vertical([Constraint::Min(4), Constraint::Length(3)]).areas(area);
-    let width = chart_area.width.saturating_sub(8).max(10) as usize;
+    // One frame for both plots: at 80 x 24 every row counts.
+    let block = Block::bordered().title(" error dx dy dz (px) / activity ");
+    let inner = block.inner(area);
+    f.render_widget(block, area);
+    let [chart_area, activity_row] =
+        Layout::vertical([Constraint::Min(1), Constraint::Length(1)]).areas(inner);
+    let [activity_label, activity_area] =
+        Layout::horizontal([Constraint::Length(4), Constraint::Min(1)]).areas(activity_row);
+    let width = chart_area.width.saturating_sub(4).max(10) as usize;
     let start = state.history.len().saturating_sub(width);
     let samples: Vec<_> = state.history.iter().skip(start).collect();
     let axis = |k: usize| -> Vec<(f64, f64)> {
@@ -517,7 +593,6 @@ fn draw_plot(f: &mut Frame<'_>, state: &ConsoleState, area: Rect) {
             .data(&dz),
     ];
     let chart = Chart::new(datasets)
-        .block(Block::bordered().title(" error dx dy dz (px) "))
         .x_axis(Axis::default().bounds([0.0, width as f64]))
         .y_axis(
             Axis::default()
@@ -530,16 +605,35 @@ fn draw_plot(f: &mut Frame<'_>, state: &ConsoleState, area: Rect) {
         .iter()
         .map(|s| (s.activity * 100.0).round() as u64)
         .collect();
-    let width = activity_area.width.saturating_sub(2) as usize;
+    let width = activity_area.width as usize;
     let start = activity.len().saturating_sub(width);
+    f.render_widget(Paragraph::new("act"), activity_label);
     f.render_widget(
         Sparkline::default()
-            .block(Block::bordered().title(" activity 0..1 "))
             .data(&activity[start..])
             .max(100)
             .style(Style::default().fg(Color::Green)),
         activity_area,
     );
+}
+
+/// The notice a controller message gives the operator: the answer to a parameter request
+/// (with the range when refused) or to a status request; `None` for the periodic stream.
+pub fn reply_notice(state: &ConsoleState, msg: &ControllerMessage) -> Option<String> {
+    match msg {
+        ControllerMessage::ParamValue { .. } | ControllerMessage::ParamRefused { .. } => {
+            state.last_reply.clone()
+        }
+        ControllerMessage::Status(s) => Some(format!(
+            "status: {} faults {:#06x} up {:.1} s frames {} deadline misses {}",
+            state_name(s.state),
+            s.faults.bits(),
+            s.uptime_us as f64 / 1e6,
+            s.frames,
+            s.deadline_misses
+        )),
+        _ => None,
+    }
 }
 
 /// Runs the TUI until the operator quits.
@@ -550,8 +644,13 @@ pub fn run(mut session: Session, first: Vec<Update>) -> Result<(), Failure> {
     let mut last_draw = Instant::now() - Duration::from_secs(1);
     let result = loop {
         for u in updates.drain(..) {
-            if let Update::Notice(text) = u {
-                view.notice = text;
+            match u {
+                Update::Notice(text) => view.notice = text,
+                Update::Message(_, m) => {
+                    if let Some(text) = reply_notice(&session.state, &m) {
+                        view.notice = text;
+                    }
+                }
             }
         }
         let mut quit = false;
@@ -594,11 +693,12 @@ mod tests {
     use super::*;
     use autoscope_protocol::MessageType;
     use autoscope_protocol::console::{
-        ControllerFaults, ControllerMessage, Event, EventCode, RefuseReason, Telemetry,
+        ControllerFaults, Event, EventCode, RefuseReason, RobotHealth, Telemetry,
     };
     use autoscope_protocol::decision::{
         DecisionRecord, SelectReason, TipFlags, TipSource, Verdict,
     };
+    use autoscope_protocol::robot::{LimitFlags, RobotFaults, Status};
     use ratatui::Terminal;
     use ratatui::backend::TestBackend;
 
@@ -680,7 +780,7 @@ mod tests {
         use autoscope_protocol::console::{LinkHealth, LinkId};
         let mut st = ConsoleState::new(10);
         let s = screen(&st, &view());
-        assert!(s.contains("robot   (no report yet)"), "{s}");
+        assert!(s.contains("robot (no report yet)"), "{s}");
         let health = |link, frames, last_rx_age_ms| LinkHealth {
             link,
             frames,
@@ -701,11 +801,11 @@ mod tests {
             &ControllerMessage::LinkHealth(health(LinkId::Sensor, 0, u32::MAX)),
         );
         let s = screen(&st, &view());
-        let robot = s.lines().find(|l| l.contains("robot   rx")).expect(&s);
+        let robot = s.lines().find(|l| l.contains("robot rx")).expect(&s);
         for part in ["rx 1800", "bad 6", "unm 4", "12ms"] {
             assert!(robot.contains(part), "{part}: {robot}");
         }
-        let sensor = s.lines().find(|l| l.contains("sensor  rx")).expect(&s);
+        let sensor = s.lines().find(|l| l.contains("sensor rx")).expect(&s);
         assert!(sensor.contains("never"), "{sensor}");
         assert!(s.contains("console (no report yet)"), "{s}");
     }
@@ -736,16 +836,40 @@ mod tests {
                 value: 120,
             }),
         );
-        st.apply(
-            52,
-            &ControllerMessage::ParamRefused {
-                param: 1,
-                value: 900,
-                reason: RefuseReason::OutOfRange,
-            },
-        );
+        let refusal = ControllerMessage::ParamRefused {
+            param: 1,
+            value: 900,
+            reason: RefuseReason::OutOfRange,
+        };
+        st.apply(52, &refusal);
+        // Two robot reports 1 s apart: 30 camera frames came in between.
+        for (k, t) in [(0u32, 0u64), (1, 1_000_000)] {
+            st.apply(
+                53 + k as u16,
+                &ControllerMessage::RobotHealth(RobotHealth {
+                    time_us: t,
+                    status: Some(Status {
+                        pan_mdeg: -12_500,
+                        tilt_mdeg: 4_200,
+                        insertion_um: 85_000,
+                        moving: true,
+                        limits_reached: LimitFlags::empty(),
+                        faults: RobotFaults::empty(),
+                    }),
+                    status_age_ms: 18,
+                    acks: 2460,
+                    nacks: 3,
+                    timeouts: 1,
+                    ack_latency_us: 2_150,
+                    ack_latency_max_us: 9_800,
+                    camera_frames: 1204 + 30 * k,
+                }),
+            );
+        }
         st.stats.connected = true;
-        let s = screen(&st, &view());
+        let mut v = view();
+        v.notice = reply_notice(&st, &refusal).expect("a refusal is a notice");
+        let s = screen(&st, &v);
         fits(&s);
         for want in [
             "TRACKING",
@@ -757,14 +881,17 @@ mod tests {
             "why started on the largest error",
             "0.500 MOVE_RIGHT 250 started",
             // Long rows wrap: the value is on the next row, not lost.
-            "robot_timeout: no robot reply for",
-            "120 ms",
-            "REFUSED: dead_band_px (1) = 900:",
-            "out of range 1..=500 px",
+            "robot_timeout: no robot reply for 120",
+            "q quit",
+            "> REFUSED: dead_band_px (1) = 900: out of range 1..=500 px",
             "error dx dy dz",
-            "activity 0..1",
+            "/ activity",
+            "act ",
             "SPACE e-stop",
-            "> connected",
+            "pan -12.5 tilt 4.2 ins 85.0",
+            "moving faults none 18ms",
+            "ack 2.1/9.8ms nack 3 t/o 1",
+            "cam 30.0 fps 1234 in 0 rej",
         ] {
             assert!(s.contains(want), "missing {want:?} in\n{s}");
         }

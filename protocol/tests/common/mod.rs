@@ -196,6 +196,28 @@ pub fn samples() -> Vec<(&'static str, Message<'static>, u16)> {
             1240,
         ),
         (
+            "ROBOT_HEALTH",
+            Controller(ControllerMessage::RobotHealth(RobotHealth {
+                time_us: 41_150_000,
+                status: Some(Status {
+                    pan_mdeg: -12_500,
+                    tilt_mdeg: 4_200,
+                    insertion_um: 85_000,
+                    moving: true,
+                    limits_reached: LimitFlags::empty(),
+                    faults: RobotFaults::empty(),
+                }),
+                status_age_ms: 18,
+                acks: 2460,
+                nacks: 3,
+                timeouts: 0,
+                ack_latency_us: 2_150,
+                ack_latency_max_us: 9_800,
+                camera_frames: 1234,
+            })),
+            1241,
+        ),
+        (
             "FRAME_HEADER",
             Stream(StreamMessage::Header(FrameHeader {
                 frame_id: 17,
