@@ -255,6 +255,38 @@ enum Cmd {
         #[arg(long, default_value = "hil-demo")]
         out: PathBuf,
     },
+    /// The emulated world in real time as its own process, for the real three-process set-up
+    /// on one machine: the robot, the surgeon's ergonomic sensor and the console link as pty
+    /// devices (stable links in --ports-dir), and the stereo endoscope streaming what it sees
+    /// from the robot's pose to the controller's frame stream. It writes the controller's
+    /// configuration into --ports-dir and prints the two commands to run next (docs/hil.md).
+    Serve {
+        /// Scenario (see `list`): the surgeon's instruments and posture, the camera, the robot.
+        #[arg(long, default_value = "follow")]
+        scenario: String,
+        /// Seed of the surgeon and the rendering.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Where the pty links (robot, sensor, console, controller-console) and rt.toml go.
+        #[arg(long, default_value = "/tmp/autoscope-hil")]
+        ports_dir: PathBuf,
+        /// The controller's frame stream address (written into rt.toml's [stream] listen).
+        #[arg(long, default_value = "127.0.0.1:7700")]
+        stream_to: std::net::SocketAddr,
+        /// The controller configuration written: the attractor, teach by showing, or the fixed
+        /// image centre.
+        #[arg(long, value_enum, default_value = "attractor")]
+        controller: ControllerArg,
+        /// The surgeon profile of the procedure scenario (a built-in name or a TOML file).
+        #[arg(long, value_name = "NAME|FILE.toml")]
+        profile: Option<String>,
+        /// The attractor's potential file.
+        #[arg(long, value_name = "POTENTIAL.toml")]
+        potential: Option<PathBuf>,
+        /// Stop after this many seconds (default: until interrupted).
+        #[arg(long)]
+        seconds: Option<f64>,
+    },
     /// Serve the emulated robot on a serial port in real time (until killed).
     Robot {
         /// The serial port to serve on.
@@ -362,6 +394,84 @@ fn with_profile_and_potential(
         None => e.to_string(),
     })?;
     Ok(cfg)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn serve(
+    scenario: &str,
+    seed: u64,
+    ports_dir: PathBuf,
+    stream_to: std::net::SocketAddr,
+    controller: ControllerArg,
+    profile: Option<&str>,
+    potential: Option<&std::path::Path>,
+    seconds: Option<f64>,
+) -> ExitCode {
+    use autoscope_hil::serve::{CONSOLE_LINK, ServeOptions, serve_world};
+    if matches!(controller, ControllerArg::Assistant) {
+        return fail("serve --controller assistant: the emulated assistant is not a controller configuration autoscope-rt can run (attractor, teach or fixed)"
+            .to_string());
+    }
+    if let Some(s) = seconds
+        && !(s > 0.0 && s.is_finite())
+    {
+        return fail(format!("--seconds {s}: must be positive"));
+    }
+    let cfg = config(scenario, seed, None, None, controller.into())
+        .and_then(|c| with_profile_and_potential(c, profile, potential));
+    let cfg = match cfg {
+        Ok(c) => c,
+        Err(e) => return fail(e),
+    };
+    // An absolute directory: the configuration names the links by it.
+    let ports_dir = match std::path::absolute(&ports_dir) {
+        Ok(p) => p,
+        Err(e) => return fail(format!("--ports-dir {}: {e}", ports_dir.display())),
+    };
+    let opts = ServeOptions {
+        cfg,
+        ports_dir: ports_dir.clone(),
+        stream_to,
+        seconds,
+    };
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        if let Err(e) = signal_hook::flag::register(sig, stop.clone()) {
+            return fail(format!("cannot handle signal {sig}: {e}"));
+        }
+    }
+    let mut ready = |config: &std::path::Path| {
+        println!(
+            "autoscope-hil serve: {scenario} (seed {seed}) in real time; links in {}\n\
+             next, in two other terminals:\n  \
+             cargo run --release -p autoscope-firmware --features rt --bin autoscope-rt -- \
+             --config {}\n  \
+             cargo run --release -p autoscope-host -- console --port {}",
+            ports_dir.display(),
+            config.display(),
+            ports_dir.join(CONSOLE_LINK).display()
+        );
+        let _ = std::io::Write::flush(&mut std::io::stdout());
+    };
+    match serve_world(&opts, &stop, &mut ready) {
+        Ok(s) => {
+            eprintln!(
+                "autoscope-hil serve: {} frames sent ({} late), {} ergonomic samples, robot received {} bytes, console relayed {} / {} bytes, {} bytes nobody read",
+                s.frames_sent,
+                s.frames_late,
+                s.sensor_samples,
+                s.robot_rx_bytes,
+                s.console_relayed[0],
+                s.console_relayed[1],
+                s.dropped_bytes
+            );
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("autoscope-hil: {e}");
+            ExitCode::from(3)
+        }
+    }
 }
 
 fn robot(port: Option<&str>, baud: u32, defect: autoscope_hil::robot::RobotDefect) -> ExitCode {
@@ -635,6 +745,25 @@ fn main() -> ExitCode {
             baud,
             defect,
         } => robot(if pty { None } else { port.as_deref() }, baud, defect),
+        Cmd::Serve {
+            scenario,
+            seed,
+            ports_dir,
+            stream_to,
+            controller,
+            profile,
+            potential,
+            seconds,
+        } => serve(
+            &scenario,
+            seed,
+            ports_dir,
+            stream_to,
+            controller,
+            profile.as_deref(),
+            potential.as_deref(),
+            seconds,
+        ),
         Cmd::RenderVideo {
             scenario,
             seed,

@@ -29,11 +29,12 @@ use state::{ConsoleState, Input, answers, is_periodic, message_json, message_lin
 #[command(after_help = "Examples:\n  autoscope console --port /dev/ttyUSB0\n  \
     autoscope console --port /dev/ttyUSB0 --baud 921600 --record session.aslog\n  \
     autoscope console --port /dev/ttyUSB0 --json | tee telemetry.jsonl\n\n\
-TUI keys: a arm, d disarm, SPACE emergency stop, p set parameter (ID=VALUE), g get parameter,\n\
-s status request, q quit. Line mode (stdout not a terminal) reads the same commands from stdin,\n\
-one per line: arm, disarm, estop, set NAME=VALUE, get NAME, status, quit. `quit` waits up to
-2 s for the replies still due (status, parameter values, the state asked for) and exits with
-an error naming any that did not come.")]
+TUI keys: a arm (after an e-stop or fault: type arm), d disarm, SPACE emergency stop,\n\
+p set parameter (NAME=VALUE), g get parameter, s status request, f filter the event log,\n\
+arrows / PgUp / PgDn / End scroll it, q quit. Line mode (stdout not a terminal) reads the same commands from stdin,\n\
+one per line: arm, disarm, estop, set NAME=VALUE, get NAME, status, quit. `quit` waits up to\n\
+2 s for the replies still due (status, parameter values, the state asked for) and exits with\n\
+an error naming any that did not come. --quiet leaves out telemetry, decisions and link reports.")]
 pub struct ConsoleArgs {
     /// Serial port of the controller's console link (e.g. /dev/ttyUSB0).
     #[arg(long)]

@@ -712,7 +712,7 @@ pub fn robot_fault_text(f: autoscope_protocol::robot::RobotFaults) -> String {
         (F::ESTOP, "e-stop"),
         (F::JOINT_LIMIT, "joint limit"),
         (F::LINK, "link"),
-        (F::NO_LIMITS, "no limits set"),
+        (F::NO_LIMITS, "no limits"),
     ]
     .into_iter()
     .filter(|(b, _)| f.contains(*b))
