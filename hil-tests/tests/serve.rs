@@ -419,7 +419,7 @@ fn the_console_tui_under_tmux_shows_the_live_controller_and_says_when_it_is_gone
     let s = tmux.wait("the stale-telemetry banner", |s| {
         s.contains("NO TELEMETRY FOR")
     });
-    assert!(t0.elapsed() < Duration::from_millis(1500), "{s}");
+    assert!(t0.elapsed() < Duration::from_millis(1000), "{s}");
     assert!(s.contains("(old)"), "{s}");
     drop(tmux);
     let _ = w.serve.0.kill();

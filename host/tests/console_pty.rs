@@ -412,3 +412,35 @@ fn quiet_line_mode_waits_for_the_replies_and_names_the_ones_that_never_came() {
     peer.join().unwrap();
     drop(slave);
 }
+
+#[test]
+fn bytes_waiting_in_the_port_before_the_console_opens_are_not_shown_as_current() {
+    let _serial = serial();
+    let (mut master, slave) = TTYPort::pair().unwrap();
+    let port = slave.name().unwrap();
+    // A controller that died long ago left telemetry in the link: E-STOPPED, cycle 777.
+    for k in 0..3 {
+        let old = telemetry(777 + k, SupervisorState::EmergencyStopped);
+        master
+            .write_all(&wire(&ControllerMessage::Telemetry(old), k as u16))
+            .unwrap();
+    }
+    master.flush().unwrap();
+    std::thread::sleep(Duration::from_millis(100));
+    let (mut child, mut stdin, lines) = spawn_console(Path::new(&port), &["--json"]);
+    // Give the console time to open the port before the live controller starts.
+    std::thread::sleep(Duration::from_millis(700));
+    let stop = Arc::new(AtomicBool::new(false));
+    let (peer, _cmds) = fake_controller(master, 5000, stop.clone());
+    let first = wait_line(&lines, "telemetry", |l| l.contains("\"telemetry\""));
+    let v: serde_json::Value = serde_json::from_str(&first).unwrap();
+    assert!(
+        v["cycle"].as_u64().is_some_and(|c| c >= 5000),
+        "the first telemetry shown is the stale one: {first}"
+    );
+    writeln!(stdin, "quit").unwrap();
+    assert!(child.wait().unwrap().success());
+    stop.store(true, Ordering::Relaxed);
+    peer.join().unwrap();
+    drop(slave);
+}
