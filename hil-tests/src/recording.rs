@@ -28,6 +28,26 @@ pub struct HilRecording {
     error: Option<RecordError>,
 }
 
+/// The run's controller configuration as `autoscope-rt`'s TOML (ports named `hil:robot`,
+/// `hil:console`, `hil:sensor`), checked to read back exactly; the potential's text inline.
+pub fn runtime_config_text(cfg: &ScenarioConfig) -> Result<String, String> {
+    let (max_disp, working_disp) = disparity_range(cfg);
+    let potential = match cfg.controller {
+        ControllerKind::Attractor => cfg.potential.as_deref(),
+        _ => None,
+    };
+    rt_config_text(
+        &firmware_config(cfg),
+        RenderInputs {
+            max_disp,
+            working_disp,
+            seed: cfg.seed,
+            potential,
+        },
+    )
+    .map_err(|e| e.to_string())
+}
+
 impl HilRecording {
     /// Creates `path` and writes the preamble for the run `cfg`. Refused (a sentence saying
     /// why) when `path` exists and `overwrite` is off (a recording is never lost silently), or
@@ -47,22 +67,7 @@ impl HilRecording {
                     .into(),
             );
         }
-        let config = firmware_config(cfg);
-        let (max_disp, working_disp) = disparity_range(cfg);
-        let potential = match cfg.controller {
-            ControllerKind::Attractor => cfg.potential.as_deref(),
-            _ => None,
-        };
-        let text = rt_config_text(
-            &config,
-            RenderInputs {
-                max_disp,
-                working_disp,
-                seed: cfg.seed,
-                potential,
-            },
-        )
-        .map_err(|e| e.to_string())?;
+        let text = runtime_config_text(cfg)?;
         let open = |e: RecordError| format!("--record {}: {e}", path.display());
         let mut writer = RecordWriter::create(path, Role::Controller).map_err(open)?;
         let note = format!(

@@ -165,16 +165,7 @@ impl Pty {
         use std::io::Read;
         match self.near.read(buf) {
             Ok(n) => Ok(&buf[..n]),
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    io::ErrorKind::TimedOut
-                        | io::ErrorKind::WouldBlock
-                        | io::ErrorKind::Interrupted
-                ) =>
-            {
-                Ok(&buf[..0])
-            }
+            Err(e) if is_transient(&e) => Ok(&buf[..0]),
             Err(e) => Err(e),
         }
     }
@@ -187,21 +178,20 @@ impl Pty {
             match self.near.write(rest) {
                 Ok(0) => break,
                 Ok(n) => rest = &rest[n..],
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        io::ErrorKind::TimedOut
-                            | io::ErrorKind::WouldBlock
-                            | io::ErrorKind::Interrupted
-                    ) =>
-                {
-                    break;
-                }
+                Err(e) if is_transient(&e) => break,
                 Err(e) => return Err(e),
             }
         }
         Ok(rest.len() as u64)
     }
+}
+
+/// A read or write that found nothing to do now, not a broken link.
+fn is_transient(e: &io::Error) -> bool {
+    matches!(
+        e.kind(),
+        io::ErrorKind::TimedOut | io::ErrorKind::WouldBlock | io::ErrorKind::Interrupted
+    )
 }
 
 impl Drop for Pty {
@@ -214,28 +204,11 @@ impl Drop for Pty {
 /// runtime's TOML (as `autoscope-hil run --record` does), its ports the served links, its
 /// frame stream on `stream_to`.
 pub fn controller_config_text(opts: &ServeOptions) -> Result<String, String> {
-    use crate::controller::{disparity_range, firmware_config};
-    use crate::scenario::ControllerKind;
-    use autoscope_firmware::rt::config::render::{RenderInputs, rt_config_text};
     let cfg = &opts.cfg;
     if cfg.camera.lens.is_some() {
         return Err("serve renders an ideal (rectified) camera only".into());
     }
-    let (max_disp, working_disp) = disparity_range(cfg);
-    let potential = match cfg.controller {
-        ControllerKind::Attractor => cfg.potential.as_deref(),
-        _ => None,
-    };
-    let text = rt_config_text(
-        &firmware_config(cfg),
-        RenderInputs {
-            max_disp,
-            working_disp,
-            seed: cfg.seed,
-            potential,
-        },
-    )
-    .map_err(|e| e.to_string())?;
+    let text = crate::recording::runtime_config_text(cfg)?;
     let mut table: toml::Table = text.parse().map_err(|e| format!("{e}"))?;
     let path =
         |name: &str| toml::Value::String(opts.ports_dir.join(name).to_string_lossy().into_owned());
