@@ -120,6 +120,7 @@ fn an_exported_run_opens_in_the_reference_mcap_reader_with_every_channel() {
     for topic in [
         "/robot/status",
         "/robot/command",
+        "/robot/health",
         "/ergonomics",
         "/events",
         "/telemetry",

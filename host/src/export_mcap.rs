@@ -100,6 +100,7 @@ pub const CHANNELS: &[(&str, &str, &str)] = &[
         ROBOT_STATUS_SCHEMA,
     ),
     ("/robot/reply", "autoscope.RobotReply", OBJECT_SCHEMA),
+    ("/robot/health", "autoscope.RobotHealth", OBJECT_SCHEMA),
     ("/ergonomics", "autoscope.ErgoSample", ERGO_SCHEMA),
     ("/activity", "autoscope.Activity", ACTIVITY_SCHEMA),
 ];
@@ -404,6 +405,9 @@ fn export_to(path: &Path, out: &Path, images: Images) -> Result<ExportSummary, F
             }
             ControllerMessage::Telemetry(tel) => {
                 m.write("/telemetry", t, &telemetry_json(seq, &tel))
+            }
+            ControllerMessage::RobotHealth(_) => {
+                m.write("/robot/health", t, &message_json(seq, &msg))
             }
             ControllerMessage::Event(e) => m.write(
                 "/events",

@@ -24,6 +24,7 @@ EXPECTED = {
     "/robot/command": "autoscope.RobotCommand",
     "/robot/status": "autoscope.RobotStatus",
     "/robot/reply": "autoscope.RobotReply",
+    "/robot/health": "autoscope.RobotHealth",
     "/ergonomics": "autoscope.ErgoSample",
     "/activity": "autoscope.Activity",
 }
