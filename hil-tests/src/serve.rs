@@ -410,6 +410,8 @@ fn camera_loop(
             match std::net::TcpStream::connect_timeout(&to, Duration::from_millis(200)) {
                 Ok(s) => {
                     let _ = s.set_nodelay(true);
+                    // A controller that stops reading must not keep serve from ending.
+                    let _ = s.set_write_timeout(Some(Duration::from_secs(1)));
                     sender = Some(FrameSender::new(
                         io::BufWriter::with_capacity(1 << 16, s),
                         None,
