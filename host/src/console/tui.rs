@@ -428,10 +428,14 @@ pub fn draw(f: &mut Frame<'_>, state: &ConsoleState, view: &View) {
         .iter()
         .map(|l| l.width().max(1).div_ceil(inner))
         .sum();
+    // 9 rows for events and the robot panel at 80 x 24; on a taller terminal they share the
+    // extra rows with the decisions and the plot.
+    let rest = f.area().height.saturating_sub(status_rows as u16 + 3);
+    let bottom_rows = (rest / 2).max(9);
     let [top, middle, bottom, help] = Layout::vertical([
         Constraint::Length(status_rows as u16 + 2),
         Constraint::Min(5),
-        Constraint::Length(9),
+        Constraint::Length(bottom_rows),
         Constraint::Length(1),
     ])
     .areas(f.area());
@@ -898,6 +902,28 @@ mod tests {
         assert_eq!(
             st.history.back().and_then(|h| h.error),
             Some([29.0, 0.0, 0.0])
+        );
+    }
+
+    #[test]
+    fn a_larger_terminal_gives_the_event_log_more_rows() {
+        let mut st = ConsoleState::new(10);
+        for k in 0..40u64 {
+            st.apply(
+                k as u16,
+                &ControllerMessage::Event(Event {
+                    time_us: k * 100_000,
+                    code: EventCode::TrackRegained,
+                    value: 0,
+                }),
+            );
+        }
+        let rows = |s: &str| s.lines().filter(|l| l.contains("track_regained")).count();
+        let small = rows(&screen(&st, &view()));
+        let large = rows(&screen_of(&st, &view(), 120, 48));
+        assert!(
+            small >= 6 && large >= 2 * small,
+            "{small} rows at 24, {large} at 48"
         );
     }
 
