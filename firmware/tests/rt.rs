@@ -744,3 +744,72 @@ fn a_camera_calibration_sets_the_eye_and_the_disparities_and_typed_ones_are_refu
         "camera.alpha"
     );
 }
+
+#[test]
+fn a_port_opened_by_the_runtime_starts_empty_of_what_waited_in_it() {
+    use serialport::{SerialPort, TTYPort};
+    use std::io::{Read, Write};
+    let (mut master, slave) = TTYPort::pair().expect("pty pair");
+    let name = slave.name().expect("pty name");
+    // An operator's ARM, typed while no controller was running.
+    let arm = encode_vec(&Message::Console(ConsoleCommand::Arm), 0);
+    master.write_all(&arm).unwrap();
+    master.flush().unwrap();
+    std::thread::sleep(Duration::from_millis(50));
+    let mut port = autoscope_firmware::rt::open_serial(&name, 115_200).expect("open");
+    port.set_timeout(Duration::from_millis(100)).unwrap();
+    let mut buf = [0u8; 64];
+    let got = match port.read(&mut buf) {
+        Ok(n) => n,
+        Err(e) if e.kind() == std::io::ErrorKind::TimedOut => 0,
+        Err(e) => panic!("read: {e}"),
+    };
+    assert_eq!(
+        got,
+        0,
+        "the runtime read {:?} from before it opened",
+        &buf[..got]
+    );
+    // What comes after the open is read.
+    master.write_all(&arm).unwrap();
+    master.flush().unwrap();
+    let mut n = 0;
+    let t0 = std::time::Instant::now();
+    while n < arm.len() && t0.elapsed() < Duration::from_secs(5) {
+        n += port.read(&mut buf[n..]).unwrap_or(0);
+    }
+    assert_eq!(&buf[..n], &arm[..]);
+    drop(slave);
+}
+
+#[test]
+fn a_cycle_too_short_for_the_console_link_is_warned_of() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |period_us: u32| {
+        let cfg = dir.path().join(format!("rt{period_us}.toml"));
+        std::fs::write(
+            &cfg,
+            format!(
+                "[ports]\nrobot = \"/dev/autoscope-none-robot\"\nconsole = \
+                 \"/dev/autoscope-none-console\"\n[cycle]\nperiod_us = {period_us}\n"
+            ),
+        )
+        .unwrap();
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_autoscope-rt"))
+            .arg("--config")
+            .arg(&cfg)
+            .output()
+            .unwrap();
+        // The ports do not exist: it stops there, after the configuration's checks.
+        assert_eq!(out.status.code(), Some(3));
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    // 115 200 baud: about 384 bytes per 33 ms cycle, 115 per 10 ms; a cycle sends about 200.
+    let slow = run(33_333);
+    assert!(!slow.contains("warning: the console link"), "{slow}");
+    let fast = run(10_000);
+    assert!(
+        fast.contains("warning: the console link at 115200 baud"),
+        "{fast}"
+    );
+}

@@ -67,6 +67,27 @@ struct Args {
     force: bool,
 }
 
+/// A warning when the console link cannot carry what every cycle sends on it (TELEMETRY,
+/// DECISION and the longer of LINK_HEALTH / ROBOT_HEALTH, events aside): the runtime's write
+/// waits for the bytes to go out, so an overfull link stretches every cycle.
+fn console_bandwidth_warning(baud: u32, period_us: u64) -> Option<String> {
+    use autoscope_protocol::console::{RobotHealth, Telemetry};
+    use autoscope_protocol::decision::DecisionRecord;
+    use autoscope_protocol::wire_len_for_payload;
+    let per_cycle = wire_len_for_payload(Telemetry::LEN)
+        + wire_len_for_payload(DecisionRecord::LEN)
+        + wire_len_for_payload(RobotHealth::LEN);
+    // 8N1: ten bits a byte.
+    let capacity = f64::from(baud) / 10.0 * period_us as f64 / 1e6;
+    (per_cycle as f64 > 0.8 * capacity).then(|| {
+        format!(
+            "the console link at {baud} baud carries {capacity:.0} bytes per {period_us} us \
+             cycle, and each cycle sends about {per_cycle}: raise [ports] baud (both ends) or \
+             the period"
+        )
+    })
+}
+
 fn main() -> ExitCode {
     let args = Args::parse();
     if let Some(path) = &args.record
@@ -96,6 +117,9 @@ fn main() -> ExitCode {
     };
     if let Some(l) = args.listen {
         cfg.listen = l;
+    }
+    if let Some(w) = console_bandwidth_warning(cfg.baud, cfg.period_us) {
+        eprintln!("autoscope-rt: warning: {w}");
     }
     let Ok(listen) = cfg.listen.parse() else {
         eprintln!(

@@ -190,10 +190,14 @@ impl Port for Box<dyn serialport::SerialPort> {
 
 /// Opens a serial port with a clear error: missing, busy or not a serial device.
 pub fn open_serial(path: &str, baud: u32) -> Result<Box<dyn serialport::SerialPort>, String> {
-    serialport::new(path, baud)
+    let port = serialport::new(path, baud)
         .timeout(Duration::from_millis(1))
         .open()
-        .map_err(|e| std::format!("cannot open serial port {path}: {e}"))
+        .map_err(|e| std::format!("cannot open serial port {path}: {e}"))?;
+    // Bytes that waited in the line before the controller opened it are not for this session:
+    // an ARM typed while no controller ran must not arm the next one.
+    let _ = port.clear(serialport::ClearBuffer::All);
+    Ok(port)
 }
 
 /// Counters of the frame stream server.
