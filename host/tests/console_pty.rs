@@ -12,7 +12,8 @@ use std::time::Duration;
 
 use autoscope_host::record::{RecordKind, RecordReader};
 use autoscope_protocol::console::{
-    ConsoleCommand, ControllerMessage, RefuseReason, SupervisorState, Telemetry, TelemetryFlags,
+    ConsoleCommand, ControllerMessage, RefuseReason, RobotHealth, SupervisorState, Telemetry,
+    TelemetryFlags,
 };
 use autoscope_protocol::{
     FeedResult, FrameDecoder, MAX_ENCODED_LEN, MAX_WIRE_LEN, Message, encode,
@@ -76,6 +77,22 @@ fn fake_controller(
                 return;
             }
             seq = seq.wrapping_add(1);
+            // The robot report, every fourth cycle as the controller sends it.
+            if cycle.is_multiple_of(4) {
+                let h = ControllerMessage::RobotHealth(RobotHealth {
+                    time_us: u64::from(cycle) * 16_667,
+                    status: None,
+                    status_age_ms: u32::MAX,
+                    acks: cycle,
+                    nacks: 0,
+                    timeouts: 0,
+                    ack_latency_us: u32::MAX,
+                    ack_latency_max_us: 0,
+                    camera_frames: cycle,
+                });
+                let _ = master.write_all(&wire(&h, seq));
+                seq = seq.wrapping_add(1);
+            }
             cycle += 1;
             let n = match master.read(&mut buf) {
                 Ok(n) => n,

@@ -290,6 +290,7 @@ impl Session {
         self.link = Some(link);
         self.state.stats.connects += 1;
         self.state.stats.connected = true;
+        self.state.connected_at = Some(Instant::now());
         self.backoff = BACKOFF_MIN;
         let text = format!("connected to {}", self.port_label());
         self.note(Some(true), &text);

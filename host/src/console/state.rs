@@ -81,6 +81,9 @@ pub struct ConsoleState {
     pub decision: Option<DecisionRecord>,
     /// When the newest telemetry arrived (the console's clock).
     pub telemetry_at: Option<Instant>,
+    /// When the link was last opened (the console's clock): silence is measured from it until
+    /// the first telemetry.
+    pub connected_at: Option<Instant>,
     /// An EMERGENCY_STOP this console sent that the controller has not yet confirmed (its
     /// telemetry shows the state E-STOPPED), and when it was sent.
     pub estop_unconfirmed: Option<Instant>,
@@ -98,8 +101,9 @@ pub const DECISION_LOG: usize = 200;
 /// Capacity of the event log.
 pub const EVENT_LOG: usize = 200;
 
-/// Robot reports kept for rates (the controller sends one every fourth cycle: about a second).
-pub const ROBOT_REPORTS: usize = 16;
+/// Robot reports kept for rates (the controller sends one every fourth cycle: about a second
+/// at 30 Hz).
+pub const ROBOT_REPORTS: usize = 8;
 
 impl ConsoleState {
     /// Empty state keeping `history` plot samples.
@@ -117,6 +121,7 @@ impl ConsoleState {
             decisions: VecDeque::with_capacity(DECISION_LOG),
             decision: None,
             telemetry_at: None,
+            connected_at: None,
             estop_unconfirmed: None,
             capacity: history.max(1),
         }
@@ -296,10 +301,20 @@ pub fn flag_names(f: TelemetryFlags) -> String {
 
 impl ConsoleState {
     /// How long the newest telemetry is overdue at `now`: `Some` once it is older than
-    /// [`TELEMETRY_STALE_AFTER`] (or never came on an open link).
+    /// [`TELEMETRY_STALE_AFTER`], or once the link has been open that long without any.
     pub fn telemetry_stale(&self, now: Instant) -> Option<Duration> {
-        let age = now.saturating_duration_since(self.telemetry_at?);
+        let since = self.telemetry_at.or(self.connected_at)?;
+        let age = now.saturating_duration_since(since);
         (age > TELEMETRY_STALE_AFTER).then_some(age)
+    }
+
+    /// The state a key press acts on: an emergency stop sent and not yet confirmed counts as
+    /// E-STOPPED, so that `a` right after SPACE still asks for the typed `arm`.
+    pub fn key_state(&self) -> Option<SupervisorState> {
+        if self.estop_unconfirmed.is_some() {
+            return Some(SupervisorState::EmergencyStopped);
+        }
+        self.telemetry.map(|t| t.state)
     }
 
     /// How long an emergency stop has gone unconfirmed at `now`, once past
@@ -767,6 +782,7 @@ pub fn is_periodic(msg: &ControllerMessage) -> bool {
         ControllerMessage::Telemetry(_)
             | ControllerMessage::Decision(_)
             | ControllerMessage::LinkHealth(_)
+            | ControllerMessage::RobotHealth(_)
     )
 }
 

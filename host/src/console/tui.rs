@@ -50,6 +50,9 @@ pub struct View {
     pub notice: String,
     /// Events scrolled back from the newest.
     pub event_scroll: usize,
+    /// The farthest back the event log can scroll, as the last draw found it (scrolling
+    /// stops there instead of piling up an overshoot that Down must work off).
+    pub event_scroll_max: std::cell::Cell<usize>,
     /// Only events whose text contains this are shown (empty: all).
     pub event_filter: String,
     /// The state the controller was in when the keys were read (re-arming from E-STOPPED or
@@ -67,6 +70,7 @@ impl View {
             prompt: Prompt::None,
             notice: String::new(),
             event_scroll: 0,
+            event_scroll_max: std::cell::Cell::new(usize::MAX),
             event_filter: String::new(),
             state: None,
             now: None,
@@ -166,7 +170,10 @@ pub fn on_key(view: &mut View, code: KeyCode, modifiers: KeyModifiers) -> KeyAct
                 KeyAction::Nothing
             }
             KeyCode::Up => {
-                view.event_scroll = view.event_scroll.saturating_add(1);
+                view.event_scroll = view
+                    .event_scroll
+                    .saturating_add(1)
+                    .min(view.event_scroll_max.get());
                 KeyAction::Nothing
             }
             KeyCode::Down => {
@@ -174,7 +181,10 @@ pub fn on_key(view: &mut View, code: KeyCode, modifiers: KeyModifiers) -> KeyAct
                 KeyAction::Nothing
             }
             KeyCode::PageUp => {
-                view.event_scroll = view.event_scroll.saturating_add(5);
+                view.event_scroll = view
+                    .event_scroll
+                    .saturating_add(5)
+                    .min(view.event_scroll_max.get());
                 KeyAction::Nothing
             }
             KeyCode::PageDown => {
@@ -185,7 +195,9 @@ pub fn on_key(view: &mut View, code: KeyCode, modifiers: KeyModifiers) -> KeyAct
                 view.event_scroll = 0;
                 KeyAction::Nothing
             }
-            KeyCode::Char('q') | KeyCode::Esc => KeyAction::Quit,
+            // Esc only leaves a prompt: a second Esc must not drop the console (the controller
+            // would hold for console loss).
+            KeyCode::Char('q') => KeyAction::Quit,
             _ => KeyAction::Nothing,
         },
     }
@@ -230,10 +242,17 @@ fn status_lines(state: &ConsoleState, now: Instant, notice: &str) -> (Vec<Line<'
             "CONSOLE LINK DOWN: nothing below is current; reconnecting".into(),
         ));
     } else if let Some(age) = state.telemetry_stale(now) {
-        lines.push(loud(format!(
-            "NO TELEMETRY FOR {:.1} s: controller silent, state below is OLD",
-            age.as_secs_f64()
-        )));
+        lines.push(loud(if state.telemetry.is_some() {
+            format!(
+                "NO TELEMETRY FOR {:.1} s: controller silent, state below is OLD",
+                age.as_secs_f64()
+            )
+        } else {
+            format!(
+                "NO TELEMETRY IN {:.1} s: is the controller running, on this port and baud?",
+                age.as_secs_f64()
+            )
+        }));
     }
     if let Some(age) = state.estop_overdue(now) {
         lines.push(loud(format!(
@@ -501,7 +520,9 @@ fn draw_events(f: &mut Frame<'_>, state: &ConsoleState, view: &View, area: Rect)
         .count()
     };
     let last_page = fitting(&mut shown.iter().rev());
-    let scroll = view.event_scroll.min(shown.len().saturating_sub(last_page));
+    view.event_scroll_max
+        .set(shown.len().saturating_sub(last_page));
+    let scroll = view.event_scroll.min(view.event_scroll_max.get());
     let on_page = fitting(&mut shown.iter().skip(scroll));
     let lines: Vec<Line<'_>> = shown
         .iter()
@@ -661,7 +682,7 @@ pub fn run(mut session: Session, first: Vec<Update>) -> Result<(), Failure> {
         while event::poll(Duration::ZERO).unwrap_or(false) {
             match event::read() {
                 Ok(TermEvent::Key(k)) if k.kind != KeyEventKind::Release => {
-                    view.state = session.state.telemetry.map(|t| t.state);
+                    view.state = session.state.key_state();
                     match on_key(&mut view, k.code, k.modifiers) {
                         KeyAction::Nothing => {}
                         KeyAction::Send(cmd) => {
@@ -931,6 +952,22 @@ mod tests {
     fn silence_and_an_unconfirmed_e_stop_are_shown_loudly() {
         let mut st = ConsoleState::new(10);
         st.stats.connected = true;
+        // A link open for a second with no telemetry at all: wrong port, baud or no controller.
+        let opened = Instant::now();
+        st.connected_at = Some(opened);
+        let mut v = view();
+        v.now = Some(opened + Duration::from_millis(1000));
+        let s = screen(&st, &v);
+        assert!(s.contains("NO TELEMETRY IN 1.0 s"), "{s}");
+        // SPACE then `a` before the controller confirmed: still the typed re-arm.
+        st.note_sent(ConsoleCommand::EmergencyStop);
+        v.state = st.key_state();
+        assert_eq!(
+            on_key(&mut v, KeyCode::Char('a'), KeyModifiers::NONE),
+            KeyAction::Nothing
+        );
+        assert!(matches!(v.prompt, Prompt::ConfirmArm(_)));
+        st.estop_unconfirmed = None;
         st.apply(
             1,
             &ControllerMessage::Telemetry(telemetry(1, SupervisorState::Tracking)),
@@ -1033,6 +1070,11 @@ mod tests {
             s.contains("0.000 track_lost") && !s.contains("4.000 armed"),
             "{s}"
         );
+        // At the oldest, one Down shows newer events at once (no hidden overshoot).
+        let top = v.event_scroll;
+        on_key(&mut v, KeyCode::Down, KeyModifiers::NONE);
+        assert_eq!(v.event_scroll, top - 1);
+        assert!(!screen(&st, &v).contains("0.000 track_lost"));
         // Filtered.
         on_key(&mut v, KeyCode::Char('f'), KeyModifiers::NONE);
         for c in "armed".chars() {

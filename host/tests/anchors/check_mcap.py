@@ -5,7 +5,7 @@ schema name, one decision message per controller cycle, timestamps that never de
 channel, and images that decode to width x height pixels. Prints a JSON summary; exits 1 on the
 first broken promise.
 
-    python3 check_mcap.py FILE.mcap --cycles N [--images-every K]
+    python3 check_mcap.py FILE.mcap --cycles N
 """
 
 import argparse
