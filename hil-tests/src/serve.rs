@@ -120,6 +120,8 @@ pub const CONSOLE_LINK: &str = "console";
 pub const CONTROLLER_CONSOLE_LINK: &str = "controller-console";
 /// The controller configuration written into the ports directory.
 pub const CONFIG_FILE: &str = "rt.toml";
+/// How the configuration serve writes begins (a file that does not is not replaced).
+const CONFIG_HEADER: &str = "# Written by `autoscope-hil serve";
 
 /// A pseudo-terminal pair: this process keeps both ends (so a peer may close and reopen the
 /// far one), the far end's path is linked as `dir/name`.
@@ -127,6 +129,28 @@ struct Pty {
     near: TTYPort,
     _far: TTYPort,
     link: std::path::PathBuf,
+    target: String,
+}
+
+/// Puts `port`'s descriptor in non-blocking mode: a write then takes what fits and never
+/// waits for a reader (serialport's timeout bounds only its poll, not the write after it).
+fn set_nonblocking(port: &TTYPort) -> Result<(), String> {
+    use std::os::fd::AsRawFd;
+    let fd = port.as_raw_fd();
+    // SAFETY: `fd` is the open descriptor `port` owns for as long as this call; F_GETFL and
+    // F_SETFL only read and set its status flags.
+    let ok = unsafe {
+        let flags = libc::fcntl(fd, libc::F_GETFL);
+        flags >= 0 && libc::fcntl(fd, libc::F_SETFL, flags | libc::O_NONBLOCK) >= 0
+    };
+    if ok {
+        Ok(())
+    } else {
+        Err(format!(
+            "pty: cannot make it non-blocking: {}",
+            io::Error::last_os_error()
+        ))
+    }
 }
 
 impl Pty {
@@ -135,6 +159,7 @@ impl Pty {
             TTYPort::pair().map_err(|e| format!("cannot open a pseudo-terminal pair: {e}"))?;
         near.set_timeout(Duration::from_millis(0))
             .map_err(|e| format!("pty: {e}"))?;
+        set_nonblocking(&near)?;
         let target = far
             .name()
             .ok_or_else(|| "a pseudo-terminal without a name".to_string())?;
@@ -157,6 +182,7 @@ impl Pty {
             near,
             _far: far,
             link,
+            target,
         })
     }
 
@@ -196,7 +222,48 @@ fn is_transient(e: &io::Error) -> bool {
 
 impl Drop for Pty {
     fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.link);
+        // Only the link this process made (another serve may have replaced it since).
+        if std::fs::read_link(&self.link).is_ok_and(|t| t == std::path::Path::new(&self.target)) {
+            let _ = std::fs::remove_file(&self.link);
+        }
+    }
+}
+
+/// The ports directory, held by one serve at a time through `DIR/serve.pid`.
+struct DirLock {
+    path: std::path::PathBuf,
+}
+
+/// The process-id file of the serve using a ports directory.
+pub const PID_FILE: &str = "serve.pid";
+
+impl DirLock {
+    fn take(dir: &std::path::Path) -> Result<Self, String> {
+        let path = dir.join(PID_FILE);
+        if let Some(pid) = std::fs::read_to_string(&path)
+            .ok()
+            .and_then(|t| t.trim().parse::<i32>().ok())
+            && pid > 0
+            && pid != std::process::id() as i32
+            // SAFETY: signal 0 sends nothing; kill only checks that the process exists.
+            && (unsafe { libc::kill(pid, 0) } == 0
+                || io::Error::last_os_error().raw_os_error() == Some(libc::EPERM))
+        {
+            return Err(format!(
+                "another autoscope-hil serve (pid {pid}) uses {}: stop it or choose another \
+                 --ports-dir",
+                dir.display()
+            ));
+        }
+        std::fs::write(&path, format!("{}\n", std::process::id()))
+            .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+        Ok(Self { path })
+    }
+}
+
+impl Drop for DirLock {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
     }
 }
 
@@ -224,7 +291,7 @@ pub fn controller_config_text(opts: &ServeOptions) -> Result<String, String> {
     );
     table.insert("stream".into(), toml::Value::Table(stream));
     let note = format!(
-        "# Written by `autoscope-hil serve --scenario {} --seed {}`: the emulated robot, sensor\n\
+        "{CONFIG_HEADER} --scenario {} --seed {}`: the emulated robot, sensor\n\
          # and console links are pty links in {}; frames arrive on [stream] listen.\n",
         cfg.kind.name(),
         cfg.seed,
@@ -260,11 +327,21 @@ pub fn serve_world(
     std::fs::create_dir_all(&opts.ports_dir)
         .map_err(|e| format!("--ports-dir {}: {e}", opts.ports_dir.display()))?;
     let config_text = controller_config_text(opts)?;
+    let _lock = DirLock::take(&opts.ports_dir)?;
+    let config_path = opts.ports_dir.join(CONFIG_FILE);
+    // Never overwrite a configuration someone else wrote.
+    if let Ok(old) = std::fs::read_to_string(&config_path)
+        && !old.starts_with(CONFIG_HEADER)
+    {
+        return Err(format!(
+            "{} exists and was not written by serve: choose another --ports-dir",
+            config_path.display()
+        ));
+    }
     let mut robot_pty = Pty::open(&opts.ports_dir, ROBOT_LINK)?;
     let mut sensor_pty = Pty::open(&opts.ports_dir, SENSOR_LINK)?;
     let mut ctl_console = Pty::open(&opts.ports_dir, CONTROLLER_CONSOLE_LINK)?;
     let mut op_console = Pty::open(&opts.ports_dir, CONSOLE_LINK)?;
-    let config_path = opts.ports_dir.join(CONFIG_FILE);
     std::fs::write(&config_path, config_text)
         .map_err(|e| format!("cannot write {}: {e}", config_path.display()))?;
     ready(&config_path);
@@ -399,7 +476,7 @@ fn camera_loop(
     let mut next_connect = Instant::now();
     let (mut left, mut right) = (Vec::new(), Vec::new());
     let mut k = 0u64;
-    let start = Instant::now();
+    let mut start = Instant::now();
     while !stop.load(Ordering::Relaxed) {
         if sender.is_none() {
             if Instant::now() < next_connect {
@@ -409,6 +486,10 @@ fn camera_loop(
             next_connect = Instant::now() + Duration::from_millis(500);
             match std::net::TcpStream::connect_timeout(&to, Duration::from_millis(200)) {
                 Ok(s) => {
+                    // Frames are timed from the connection: the wait for a controller is
+                    // not lateness.
+                    k = 0;
+                    start = Instant::now();
                     let _ = s.set_nodelay(true);
                     // A controller that stops reading must not keep serve from ending.
                     let _ = s.set_write_timeout(Some(Duration::from_secs(1)));

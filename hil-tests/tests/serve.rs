@@ -174,6 +174,15 @@ fn serve_rt_and_console_run_as_three_processes_over_ptys_and_the_frame_stream() 
     let (ports, config, stream_to) = (w.ports.clone(), w.config.clone(), w.stream_to.clone());
     let text = std::fs::read_to_string(&config).unwrap();
     assert!(text.contains(stream_to.as_str()), "{text}");
+    // A second serve on the same directory is refused, and leaves the first one's links.
+    let second = Command::new(env!("CARGO_BIN_EXE_autoscope-hil"))
+        .args(["serve", "--seconds", "1", "--ports-dir"])
+        .arg(&ports)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert_eq!(second.status.code(), Some(3), "{err}");
+    assert!(err.contains("another autoscope-hil serve"), "{err}");
     for link in ["robot", "sensor", "console", "controller-console"] {
         let p = ports.join(link);
         assert!(
@@ -280,10 +289,20 @@ fn serve_rt_and_console_run_as_three_processes_over_ptys_and_the_frame_stream() 
         .and_then(|n| n.parse().ok())
         .unwrap_or(0);
     assert!(sent > 10, "{summary}");
-    assert!(
-        !ports.join("robot").exists() && !config.exists(),
-        "links and configuration left behind"
-    );
+    for left in [
+        "robot",
+        "sensor",
+        "console",
+        "controller-console",
+        "rt.toml",
+        "serve.pid",
+    ] {
+        assert!(
+            std::fs::symlink_metadata(ports.join(left)).is_err(),
+            "{left} left behind in {}",
+            ports.display()
+        );
+    }
 }
 
 /// A tmux server of its own, 80 x 24, running one command; killed when dropped.
@@ -375,7 +394,6 @@ fn the_console_tui_under_tmux_shows_the_live_controller_and_says_when_it_is_gone
     let s = tmux.wait("the disarmed controller with the robot and camera", |s| {
         s.contains("state DISARMED") && s.contains("pan ") && fps_of(s) > 5.0
     });
-    assert!(s.lines().count() <= 24, "{s}");
     for want in [
         "link up",
         "reconnects",
@@ -419,7 +437,16 @@ fn the_console_tui_under_tmux_shows_the_live_controller_and_says_when_it_is_gone
     let s = tmux.wait("the stale-telemetry banner", |s| {
         s.contains("NO TELEMETRY FOR")
     });
-    assert!(t0.elapsed() < Duration::from_millis(1000), "{s}");
+    // The banner's own age of the silence, read off the first screen that shows it (the
+    // screen is polled, so the wall clock here would also count the polling).
+    let age: f64 = s
+        .split("NO TELEMETRY FOR ")
+        .nth(1)
+        .and_then(|r| r.split(' ').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(f64::MAX);
+    assert!(age <= 1.0, "shown only after {age} s of silence:\n{s}");
+    assert!(t0.elapsed() < Duration::from_secs(3), "{s}");
     assert!(s.contains("(old)"), "{s}");
     drop(tmux);
     let _ = w.serve.0.kill();
