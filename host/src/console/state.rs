@@ -791,6 +791,20 @@ mod tests {
     use super::*;
 
     #[test]
+    fn only_an_emergency_stop_waits_for_its_confirmation() {
+        let mut st = ConsoleState::new(1);
+        st.note_sent(ConsoleCommand::Arm);
+        st.note_sent(ConsoleCommand::StatusRequest);
+        assert!(st.estop_unconfirmed.is_none());
+        st.note_sent(ConsoleCommand::EmergencyStop);
+        let first = st.estop_unconfirmed.expect("pending");
+        // A second SPACE does not restart the clock of the first.
+        std::thread::sleep(Duration::from_millis(2));
+        st.note_sent(ConsoleCommand::EmergencyStop);
+        assert_eq!(st.estop_unconfirmed, Some(first));
+    }
+
+    #[test]
     fn line_mode_knows_which_message_answers_which_command() {
         let status = ControllerMessage::Status(StatusReport {
             state: SupervisorState::Disarmed,

@@ -867,8 +867,8 @@ mod tests {
             reason: RefuseReason::OutOfRange,
         };
         st.apply(52, &refusal);
-        // Two robot reports 1 s apart: 30 camera frames came in between.
-        for (k, t) in [(0u32, 0u64), (1, 1_000_000)] {
+        // Two robot reports 0.5 s apart: 15 camera frames came in between.
+        for (k, t) in [(0u32, 0u64), (1, 500_000)] {
             st.apply(
                 53 + k as u16,
                 &ControllerMessage::RobotHealth(RobotHealth {
@@ -887,7 +887,7 @@ mod tests {
                     timeouts: 1,
                     ack_latency_us: 2_150,
                     ack_latency_max_us: 9_800,
-                    camera_frames: 1204 + 30 * k,
+                    camera_frames: 1204 + 15 * k,
                 }),
             );
         }
@@ -916,7 +916,7 @@ mod tests {
             "pan -12.5 tilt 4.2 ins 85.0",
             "moving faults none 18ms",
             "ack 2.1/9.8ms nack 3 t/o 1",
-            "cam 30.0 fps 1234 in 0 rej",
+            "cam 30.0 fps 1219 in 0 rej",
         ] {
             assert!(s.contains(want), "missing {want:?} in\n{s}");
         }
