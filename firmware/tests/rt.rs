@@ -398,20 +398,28 @@ fn robot_link_losses_reach_the_console_as_link_health() {
     ));
     bytes.extend(encode_vec(&Message::RobotReply(status), 7));
     robot.write_bytes(&bytes).unwrap();
-    for i in 0..3 {
+    for i in 0..4 {
         rt.cycle(i * 33_333).unwrap();
     }
     let mut buf = vec![0u8; 1 << 16];
     let n = console.read_available(&mut buf).unwrap();
     let mut dec = FrameDecoder::<128>::new();
     let mut reports: Vec<LinkHealth> = Vec::new();
-    dec.for_each_frame(&buf[..n], |f| {
-        if let Ok(f) = f
-            && let Ok(Message::Controller(ControllerMessage::LinkHealth(h))) = Message::parse(&f)
-        {
-            reports.push(h);
-        }
+    let mut robot_reports = Vec::new();
+    dec.for_each_frame(&buf[..n], |f| match f.map(|f| Message::parse(&f)) {
+        Ok(Ok(Message::Controller(ControllerMessage::LinkHealth(h)))) => reports.push(h),
+        Ok(Ok(Message::Controller(ControllerMessage::RobotHealth(h)))) => robot_reports.push(h),
+        _ => {}
     });
+    // The fourth cycle's turn is the robot's: the pose of its STATUS (the first, at 0 us; the
+    // last arrived with it), its age at the fourth cycle, no ACK matched, no camera frame.
+    assert_eq!(robot_reports.len(), 1, "{robot_reports:?}");
+    let h = robot_reports[0];
+    assert_eq!(h.time_us, 99_999);
+    assert_eq!(h.status.map(|s| s.insertion_um), Some(80_000), "{h:?}");
+    assert_eq!(h.status_age_ms, 99, "{h:?}");
+    assert_eq!((h.acks, h.nacks, h.timeouts, h.camera_frames), (0, 0, 0, 0));
+    assert_eq!(h.ack_latency_us, u32::MAX, "no ACK yet");
     let links: Vec<LinkId> = reports.iter().map(|h| h.link).collect();
     assert_eq!(links, [LinkId::Robot, LinkId::Sensor, LinkId::Console]);
     let r = reports[0];
