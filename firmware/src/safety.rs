@@ -617,14 +617,7 @@ impl Supervisor {
     fn handle_nack(&mut self, now: u64, acked: MessageType, reason: NackReason) {
         self.event(now, EventCode::RobotNack, reason as i32);
         if reason == NackReason::LimitReached
-            && let Some(d) = Direction::ALL.into_iter().find(|d| {
-                Command::Move {
-                    direction: *d,
-                    speed: 1,
-                }
-                .msg_type()
-                    == acked
-            })
+            && let Some(d) = Direction::of_move(acked)
         {
             self.nacked_limits |= d.limit_flag();
             // The STATUS that comes with this NACK does not clear it; a later one may.
@@ -765,9 +758,8 @@ impl Supervisor {
             let since_arm = now.saturating_sub(self.armed_at_us);
             let age = reply_age.min(since_arm);
             if age.saturating_add(horizon) > self.config.robot_reply_timeout_us {
-                if !self.faults.contains(ControllerFaults::ROBOT_TIMEOUT) {
-                    self.replies.timeouts = self.replies.timeouts.saturating_add(1);
-                }
+                // Once per trip: the fault leaves the armed states this check runs in.
+                self.replies.timeouts = self.replies.timeouts.saturating_add(1);
                 self.fault(
                     ControllerFaults::ROBOT_TIMEOUT,
                     EventCode::RobotTimeout,

@@ -1,7 +1,6 @@
 //! The controller's decision records (protocol DECISION) in words and in JSON: one place for
 //! `autoscope explain`, `autoscope export-mcap` and the console.
 
-use autoscope_protocol::MessageType;
 use autoscope_protocol::console::ACTIVITY_SCALE;
 use autoscope_protocol::decision::{
     DecisionRecord, NO_WELL, SCORE_SCALE, TipFlags, TipSource, Verdict, fault_names,
@@ -12,20 +11,21 @@ use crate::console::state::{command_name, px, state_name};
 
 /// The command sent, with its speed when it is a move (`MOVE_LEFT 420`).
 pub fn command_text(d: &DecisionRecord) -> String {
-    if is_move(d.command) {
+    if d.command.is_move() {
         format!("{} {}", command_name(d.command), d.speed)
     } else {
         command_name(d.command).to_string()
     }
 }
 
-fn is_move(t: MessageType) -> bool {
-    (MessageType::MoveLeft as u8..=MessageType::MoveBack as u8).contains(&(t as u8))
+/// The error dx, dy, dz the selector saw, in pixels.
+pub fn error_px(d: &DecisionRecord) -> [f64; 3] {
+    d.error.map(|v| px(i32::from(v)))
 }
 
 /// The error in pixels, `dx +46.0 dy -3.0 dz +0.5`.
 fn error_text(d: &DecisionRecord) -> String {
-    let e = d.error.map(|v| f64::from(v) / 16.0);
+    let e = error_px(d);
     format!("dx {:+.1} dy {:+.1} dz {:+.1} px", e[0], e[1], e[2])
 }
 
@@ -122,7 +122,7 @@ pub fn decision_json(d: &DecisionRecord) -> serde_json::Value {
         "depth_score": score(d.factors[1]),
         "tracking_score": score(d.factors[2]),
         "activity_flags": d.activity_flags,
-        "error_px": d.error.map(|v| f64::from(v) / 16.0),
+        "error_px": error_px(d),
         "choice": d.choice.map(command_name),
         "reason": d.reason.describe(),
         "reason_code": d.reason.code(),
@@ -138,6 +138,7 @@ pub fn decision_json(d: &DecisionRecord) -> serde_json::Value {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use autoscope_protocol::MessageType;
     use autoscope_protocol::console::{ControllerFaults, SupervisorState};
     use autoscope_protocol::decision::SelectReason;
 

@@ -14,7 +14,7 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
-use autoscope_protocol::console::{ControllerMessage, POSITION_SCALE, Telemetry, TelemetryFlags};
+use autoscope_protocol::console::ControllerMessage;
 use autoscope_protocol::decision::{DecisionRecord, TipSource};
 use autoscope_protocol::robot::{Command, Reply};
 use autoscope_protocol::sensor::ErgoSample;
@@ -24,7 +24,7 @@ use clap::Args;
 use serde_json::{Value, json};
 
 use crate::Failure;
-use crate::console::state::{command_name, event_name, message_json};
+use crate::console::state::{command_name, event_name, message_json, pose_deg_mm, px};
 use crate::decision::{command_text, decision_json};
 use crate::recording_messages::{self, Item};
 
@@ -225,8 +225,7 @@ fn color(r: f64, g: f64, b: f64, a: f64) -> Value {
 /// The tip (green) and the desired view (cyan) of `d` on the left image, with the command.
 fn annotations(d: &DecisionRecord) -> Value {
     let t = stamp(d.time_us);
-    let scale = f64::from(POSITION_SCALE);
-    let point = |v: [i32; 3]| json!({"x": f64::from(v[0]) / scale, "y": f64::from(v[1]) / scale});
+    let point = |v: [i32; 3]| json!({"x": px(v[0]), "y": px(v[1])});
     let circle = |v: [i32; 3], c: Value, diameter: f64| {
         json!({"timestamp": t, "position": point(v), "diameter": diameter, "thickness": 2.0,
                "fill_color": color(0.0, 0.0, 0.0, 0.0), "outline_color": c})
@@ -318,12 +317,6 @@ fn ergo_json(s: &ErgoSample) -> Value {
     })
 }
 
-fn telemetry_json(seq: u16, t: &Telemetry) -> Value {
-    let mut j = message_json(seq, &ControllerMessage::Telemetry(*t));
-    j["tip_valid"] = json!(t.flags.contains(TelemetryFlags::TIP_VALID));
-    j
-}
-
 /// Exports `path` to `out` (see the module doc). The file is written next to `out` and
 /// renamed when complete: a failed export leaves nothing behind.
 pub fn export(path: &Path, out: &Path, images: Images) -> Result<ExportSummary, Failure> {
@@ -389,9 +382,9 @@ fn export_to(path: &Path, out: &Path, images: Images) -> Result<ExportSummary, F
         }
         Item::Controller(t, seq, msg) => match msg {
             ControllerMessage::Decision(d) => {
-                m.write("/decision", t, &decision_json(&d));
-                m.write("/camera/left/annotations", t, &annotations(&d));
                 let j = decision_json(&d);
+                m.write("/decision", t, &j);
+                m.write("/camera/left/annotations", t, &annotations(&d));
                 m.write(
                     "/activity",
                     t,
@@ -403,9 +396,7 @@ fn export_to(path: &Path, out: &Path, images: Images) -> Result<ExportSummary, F
                     }),
                 );
             }
-            ControllerMessage::Telemetry(tel) => {
-                m.write("/telemetry", t, &telemetry_json(seq, &tel))
-            }
+            ControllerMessage::Telemetry(_) => m.write("/telemetry", t, &message_json(seq, &msg)),
             ControllerMessage::RobotHealth(_) => {
                 m.write("/robot/health", t, &message_json(seq, &msg))
             }
@@ -419,18 +410,21 @@ fn export_to(path: &Path, out: &Path, images: Images) -> Result<ExportSummary, F
         Item::RobotCommand(t, c, between) => {
             m.write("/robot/command", t, &command_json(&c, between))
         }
-        Item::RobotReply(t, Reply::Status(s)) => m.write(
-            "/robot/status",
-            t,
-            &json!({
-                "pan_deg": f64::from(s.pan_mdeg) / 1000.0,
-                "tilt_deg": f64::from(s.tilt_mdeg) / 1000.0,
-                "insertion_mm": f64::from(s.insertion_um) / 1000.0,
-                "moving": s.moving,
-                "limits_reached": s.limits_reached.bits(),
-                "faults": s.faults.bits(),
-            }),
-        ),
+        Item::RobotReply(t, Reply::Status(s)) => {
+            let [pan, tilt, insertion] = pose_deg_mm(&s);
+            m.write(
+                "/robot/status",
+                t,
+                &json!({
+                    "pan_deg": pan,
+                    "tilt_deg": tilt,
+                    "insertion_mm": insertion,
+                    "moving": s.moving,
+                    "limits_reached": s.limits_reached.bits(),
+                    "faults": s.faults.bits(),
+                }),
+            )
+        }
         Item::RobotReply(t, r) => {
             let j = match r {
                 Reply::Ack { seq, acked } => {

@@ -310,6 +310,16 @@ impl RobotHealth {
     pub const LEN: usize = 8 + 1 + 12 + 1 + 2 + 7 * 4;
     const HAS_STATUS: u8 = 0x01;
     const MOVING: u8 = 0x02;
+
+    /// Milliseconds since the robot's last STATUS, `None` if none arrived yet.
+    pub fn status_age(&self) -> Option<u32> {
+        (self.status_age_ms != u32::MAX).then_some(self.status_age_ms)
+    }
+
+    /// The last ACK's latency, us, `None` if no ACK matched yet.
+    pub fn ack_latency(&self) -> Option<u32> {
+        (self.ack_latency_us != u32::MAX).then_some(self.ack_latency_us)
+    }
 }
 
 impl LinkId {

@@ -249,7 +249,7 @@ impl DecisionRecord {
         if let Some(&f) = self.factors.iter().find(|&&f| f > SCORE_SCALE) {
             return Err(("factors", i64::from(f)));
         }
-        if self.choice.is_some_and(|c| !is_move(c)) {
+        if self.choice.is_some_and(|c| !c.is_move()) {
             return Err(("choice", self.choice.map_or(0, |c| i64::from(c as u8))));
         }
         if !self.command.is_robot_command() {
@@ -328,7 +328,7 @@ impl DecisionRecord {
             0 => None,
             c => Some(
                 MessageType::from_u8(c)
-                    .filter(|&t| is_move(t))
+                    .filter(|t| t.is_move())
                     .ok_or(invalid("choice", c.into()))?,
             ),
         };
@@ -372,11 +372,6 @@ impl DecisionRecord {
             })?;
         Ok(d)
     }
-}
-
-/// Whether `t` is one of the six moves.
-fn is_move(t: MessageType) -> bool {
-    (MessageType::MoveLeft as u8..=MessageType::MoveBack as u8).contains(&(t as u8))
 }
 
 #[cfg(test)]

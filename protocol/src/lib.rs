@@ -153,6 +153,11 @@ impl MessageType {
     pub const fn is_robot_command(self) -> bool {
         (self as u8) >= 0x10 && (self as u8) <= 0x19
     }
+
+    /// Whether this type is one of the six moves (MOVE_LEFT ..= MOVE_BACK).
+    pub const fn is_move(self) -> bool {
+        (self as u8) >= MessageType::MoveLeft as u8 && (self as u8) <= MessageType::MoveBack as u8
+    }
 }
 
 /// Any message of the protocol.

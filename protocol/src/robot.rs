@@ -67,7 +67,8 @@ impl Direction {
         }
     }
 
-    const fn msg_type(self) -> MessageType {
+    /// The MOVE_* type of a move in this direction.
+    pub const fn msg_type(self) -> MessageType {
         match self {
             Self::Left => MessageType::MoveLeft,
             Self::Right => MessageType::MoveRight,
@@ -76,6 +77,11 @@ impl Direction {
             Self::Forward => MessageType::MoveForward,
             Self::Back => MessageType::MoveBack,
         }
+    }
+
+    /// The direction a MOVE_* type moves in (`None` for any other type).
+    pub fn of_move(t: MessageType) -> Option<Self> {
+        Self::ALL.into_iter().find(|d| d.msg_type() == t)
     }
 }
 
@@ -198,10 +204,8 @@ impl Command {
             | MessageType::MoveDown
             | MessageType::MoveForward
             | MessageType::MoveBack => {
-                let direction = Direction::ALL
-                    .into_iter()
-                    .find(|d| d.msg_type() == msg_type)
-                    .ok_or(ParseError::WrongLink { msg_type })?;
+                let direction =
+                    Direction::of_move(msg_type).ok_or(ParseError::WrongLink { msg_type })?;
                 let speed = r.u16().ok_or_else(|| bad_len(msg_type, 2, payload))?;
                 Self::Move { direction, speed }
             }

@@ -10,6 +10,7 @@ use autoscope_protocol::console::{
 };
 use autoscope_protocol::decision::DecisionRecord;
 use autoscope_protocol::params;
+use autoscope_protocol::robot::Status;
 use autoscope_protocol::{MessageType, SeqEvent, SeqTracker};
 use serde_json::json;
 
@@ -202,7 +203,7 @@ impl ConsoleState {
                 }
                 self.decision = Some(*d);
                 if let Some(s) = self.history.back_mut().filter(|s| s.cycle == d.cycle) {
-                    s.error = Some(d.error.map(|v| f64::from(v) / 16.0));
+                    s.error = Some(crate::decision::error_px(d));
                 }
             }
         }
@@ -324,6 +325,13 @@ impl ConsoleState {
         (age > ESTOP_CONFIRM_WITHIN).then_some(age)
     }
 
+    /// Camera frames per second the controller took, over the robot reports kept.
+    pub fn camera_fps(&self) -> Option<f64> {
+        let (a, b) = (self.robot.front()?, self.robot.back()?);
+        let dt = b.time_us.checked_sub(a.time_us)? as f64 / 1e6;
+        (dt > 0.2).then(|| f64::from(b.camera_frames.wrapping_sub(a.camera_frames)) / dt)
+    }
+
     /// Notes a command this console sent (an emergency stop waits for its confirmation).
     pub fn note_sent(&mut self, cmd: ConsoleCommand) {
         if cmd == ConsoleCommand::EmergencyStop && self.estop_unconfirmed.is_none() {
@@ -350,14 +358,9 @@ pub fn refusal_text(param: u16, value: i32, reason: RefuseReason) -> String {
                 p.min, p.max, p.unit, p.meaning
             )
         }
-        (RefuseReason::UnknownParam, _) => format!(
-            "unknown parameter (known: {})",
-            params::PARAMS
-                .iter()
-                .map(|p| p.name)
-                .collect::<Vec<_>>()
-                .join(", ")
-        ),
+        (RefuseReason::UnknownParam, _) => {
+            format!("unknown parameter (known: {})", param_names())
+        }
         (r, _) => refuse_text(r).to_string(),
     };
     format!("REFUSED: {label} = {value}: {why}")
@@ -421,15 +424,7 @@ fn direction_name(v: i32) -> &'static str {
     Direction::ALL
         .into_iter()
         .find(|d| *d as i32 == v)
-        .map_or("?", |d| {
-            command_name(
-                autoscope_protocol::robot::Command::Move {
-                    direction: d,
-                    speed: 1,
-                }
-                .msg_type(),
-            )
-        })
+        .map_or("?", |d| command_name(d.msg_type()))
 }
 
 fn seconds(us: u64) -> String {
@@ -455,7 +450,7 @@ pub fn message_line(seq: u16, msg: &ControllerMessage) -> String {
                 "-".into()
             };
             let cmd = match t.command {
-                Some(c) if (c as u8) <= 0x15 => format!("{}@{}", command_name(c), t.speed),
+                Some(c) if c.is_move() => format!("{}@{}", command_name(c), t.speed),
                 Some(c) => command_name(c).to_string(),
                 None => "none".into(),
             };
@@ -610,17 +605,17 @@ pub fn message_json(seq: u16, msg: &ControllerMessage) -> serde_json::Value {
             "type": "robot_health",
             "seq": seq,
             "time_us": h.time_us,
-            "pan_deg": h.status.map(|s| f64::from(s.pan_mdeg) / 1000.0),
-            "tilt_deg": h.status.map(|s| f64::from(s.tilt_mdeg) / 1000.0),
-            "insertion_mm": h.status.map(|s| f64::from(s.insertion_um) / 1000.0),
+            "pan_deg": h.status.map(|s| pose_deg_mm(&s)[0]),
+            "tilt_deg": h.status.map(|s| pose_deg_mm(&s)[1]),
+            "insertion_mm": h.status.map(|s| pose_deg_mm(&s)[2]),
             "moving": h.status.map(|s| s.moving),
             "limits_reached": h.status.map(|s| s.limits_reached.bits()),
             "robot_faults": h.status.map(|s| s.faults.bits()),
-            "status_age_ms": (h.status_age_ms != u32::MAX).then_some(h.status_age_ms),
+            "status_age_ms": h.status_age(),
             "acks": h.acks,
             "nacks": h.nacks,
             "timeouts": h.timeouts,
-            "ack_latency_us": (h.ack_latency_us != u32::MAX).then_some(h.ack_latency_us),
+            "ack_latency_us": h.ack_latency(),
             "ack_latency_max_us": h.ack_latency_max_us,
             "camera_frames": h.camera_frames,
         }),
@@ -667,13 +662,18 @@ pub fn parse_param(s: &str) -> Result<u16, String> {
     s.parse::<u16>().map_err(|_| {
         format!(
             "unknown parameter {s:?} (names: {}; or an id 0..=65535)",
-            params::PARAMS
-                .iter()
-                .map(|p| p.name)
-                .collect::<Vec<_>>()
-                .join(", ")
+            param_names()
         )
     })
+}
+
+/// The protocol's parameter names, comma-separated.
+fn param_names() -> String {
+    params::PARAMS
+        .iter()
+        .map(|p| p.name)
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// Parses one line-mode command: `arm`, `disarm`, `estop` (or `stop`, `e`), `set ID=VALUE`,
@@ -704,17 +704,22 @@ pub fn parse_line(line: &str) -> Result<Option<Input>, String> {
     Ok(Some(Input::Send(cmd)))
 }
 
+/// A robot STATUS's pose in the units people read: pan and tilt in degrees, insertion in mm.
+pub fn pose_deg_mm(s: &Status) -> [f64; 3] {
+    [s.pan_mdeg, s.tilt_mdeg, s.insertion_um].map(|v| f64::from(v) / 1000.0)
+}
+
 /// The robot's pose in words: `pan -12.50 deg tilt 4.20 deg insertion 85.0 mm moving`.
 pub fn pose_text(h: &RobotHealth) -> String {
     match h.status {
         None => "pose unknown (no robot STATUS yet)".into(),
-        Some(s) => format!(
-            "pan {:.2} deg tilt {:.2} deg insertion {:.1} mm {}",
-            f64::from(s.pan_mdeg) / 1000.0,
-            f64::from(s.tilt_mdeg) / 1000.0,
-            f64::from(s.insertion_um) / 1000.0,
-            if s.moving { "moving" } else { "still" }
-        ),
+        Some(s) => {
+            let [pan, tilt, ins] = pose_deg_mm(&s);
+            format!(
+                "pan {pan:.2} deg tilt {tilt:.2} deg insertion {ins:.1} mm {}",
+                if s.moving { "moving" } else { "still" }
+            )
+        }
     }
 }
 
@@ -737,15 +742,6 @@ pub fn robot_fault_text(f: autoscope_protocol::robot::RobotFaults) -> String {
         "none".into()
     } else {
         names.join(", ")
-    }
-}
-
-impl ConsoleState {
-    /// Camera frames per second the controller took, over the robot reports kept.
-    pub fn camera_fps(&self) -> Option<f64> {
-        let (a, b) = (self.robot.front()?, self.robot.back()?);
-        let dt = b.time_us.checked_sub(a.time_us)? as f64 / 1e6;
-        (dt > 0.2).then(|| f64::from(b.camera_frames.wrapping_sub(a.camera_frames)) / dt)
     }
 }
 

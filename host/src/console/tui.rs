@@ -236,12 +236,13 @@ fn status_lines(state: &ConsoleState, now: Instant, notice: &str) -> (Vec<Line<'
         st.connects.saturating_sub(1),
     );
     let mut lines = Vec::new();
+    let silent_for = state.telemetry_stale(now);
     // The loud lines first: an operator must not read old numbers as live.
     if !st.connected {
         lines.push(loud(
             "CONSOLE LINK DOWN: nothing below is current; reconnecting".into(),
         ));
-    } else if let Some(age) = state.telemetry_stale(now) {
+    } else if let Some(age) = silent_for {
         lines.push(loud(if state.telemetry.is_some() {
             format!(
                 "NO TELEMETRY FOR {:.1} s: controller silent, state below is OLD",
@@ -274,7 +275,7 @@ fn status_lines(state: &ConsoleState, now: Instant, notice: &str) -> (Vec<Line<'
         return (lines, link);
     };
     let name = state_name(t.state);
-    let stale = state.telemetry_stale(now).is_some() || !st.connected;
+    let stale = silent_for.is_some() || !st.connected;
     let state_style = if stale {
         Style::default().fg(Color::DarkGray)
     } else {
@@ -312,7 +313,7 @@ fn status_lines(state: &ConsoleState, now: Instant, notice: &str) -> (Vec<Line<'
         "none".into()
     };
     let cmd = match t.command {
-        Some(c) if (c as u8) <= 0x15 => format!("{} {}", command_name(c), t.speed),
+        Some(c) if c.is_move() => format!("{} {}", command_name(c), t.speed),
         Some(c) => command_name(c).to_string(),
         None => "none".into(),
     };
@@ -341,23 +342,19 @@ fn robot_lines(state: &ConsoleState) -> Vec<Line<'static>> {
     let pose = match h.status {
         None => "pose unknown (no STATUS yet)".to_string(),
         // Degrees and millimetres, short enough for the 80-column layout.
-        Some(s) => format!(
-            "pan {:.1} tilt {:.1} ins {:.1}",
-            f64::from(s.pan_mdeg) / 1000.0,
-            f64::from(s.tilt_mdeg) / 1000.0,
-            f64::from(s.insertion_um) / 1000.0,
-        ),
+        Some(s) => {
+            let [pan, tilt, ins] = super::state::pose_deg_mm(&s);
+            format!("pan {pan:.1} tilt {tilt:.1} ins {ins:.1}")
+        }
     };
-    let old = h.status_age_ms == u32::MAX || h.status_age_ms > 500;
+    let old = h.status_age().is_none_or(|ms| ms > 500);
     lines.push(Line::styled(pose, if old { red } else { Style::default() }));
     let faults = h
         .status
         .map_or("?".into(), |s| super::state::robot_fault_text(s.faults));
-    let age = if h.status_age_ms == u32::MAX {
-        "never".to_string()
-    } else {
-        format!("{}ms", h.status_age_ms)
-    };
+    let age = h
+        .status_age()
+        .map_or("never".into(), |ms| format!("{ms}ms"));
     lines.push(Line::styled(
         format!(
             "{} faults {faults} {age}",
@@ -367,17 +364,15 @@ fn robot_lines(state: &ConsoleState) -> Vec<Line<'static>> {
                 None => "-",
             }
         ),
-        if faults == "none" && !old {
+        if h.status.is_some_and(|s| s.faults.is_empty()) && !old {
             Style::default()
         } else {
             red
         },
     ));
-    let ack = if h.ack_latency_us == u32::MAX {
-        "-".to_string()
-    } else {
-        format!("{:.1}", f64::from(h.ack_latency_us) / 1000.0)
-    };
+    let ack = h
+        .ack_latency()
+        .map_or("-".into(), |us| format!("{:.1}", f64::from(us) / 1000.0));
     lines.push(Line::styled(
         format!(
             "ack {ack}/{:.1}ms nack {} t/o {}",
