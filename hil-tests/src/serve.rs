@@ -51,9 +51,8 @@ pub const STEP_US: u64 = 1_000;
 /// millisecond it takes the received bytes, steps the physics in 1 ms steps up to the wall
 /// clock, and writes the replies that are due.
 pub fn serve_robot(port: &mut dyn Port, cfg: RobotConfig, stop: &AtomicBool) -> io::Result<()> {
-    let mut robot = RobotEmulator::new(cfg);
+    let mut robot = RealTimeRobot::new(cfg);
     let t0 = Instant::now();
-    let mut stepped_us = 0u64;
     let mut rx = vec![0u8; 4096];
     let mut tx = Vec::new();
     while !stop.load(Ordering::Relaxed) {
@@ -63,21 +62,43 @@ pub fn serve_robot(port: &mut dyn Port, cfg: RobotConfig, stop: &AtomicBool) -> 
             if n == 0 {
                 break;
             }
-            robot.receive(now_us, &rx[..n]);
+            robot.emulator.receive(now_us, &rx[..n]);
         }
-        while stepped_us + STEP_US <= now_us {
-            stepped_us += STEP_US;
-            robot.step(stepped_us, STEP_US);
-        }
-        tx.clear();
-        robot.poll_tx(now_us, &mut tx);
+        robot.advance(now_us, &mut tx);
         if !tx.is_empty() {
             port.write_bytes(&tx)?;
         }
-        let _ = robot.take_log();
         std::thread::sleep(Duration::from_micros(500));
     }
     Ok(())
+}
+
+/// The emulated robot on the wall clock, as `robot` and `serve` run it.
+struct RealTimeRobot {
+    emulator: RobotEmulator,
+    stepped_us: u64,
+}
+
+impl RealTimeRobot {
+    fn new(cfg: RobotConfig) -> Self {
+        Self {
+            emulator: RobotEmulator::new(cfg),
+            stepped_us: 0,
+        }
+    }
+
+    /// Steps the physics in [`STEP_US`] steps up to `now_us` and puts the replies due into
+    /// `tx` (cleared first).
+    fn advance(&mut self, now_us: u64, tx: &mut Vec<u8>) {
+        while self.stepped_us + STEP_US <= now_us {
+            self.stepped_us += STEP_US;
+            self.emulator.step(self.stepped_us, STEP_US);
+        }
+        tx.clear();
+        self.emulator.poll_tx(now_us, tx);
+        // Nobody reads the command log of a served robot.
+        let _ = self.emulator.take_log();
+    }
 }
 
 /// What `autoscope-hil serve` runs: the scenario's world, its links and where it puts them.
@@ -361,11 +382,10 @@ pub fn serve_world(
         std::thread::spawn(move || camera_loop(&cfg, to, &shared, &camera_stop, t0))
     };
 
-    let mut robot = RobotEmulator::new(cfg.robot.clone());
+    let mut robot = RealTimeRobot::new(cfg.robot.clone());
     let mut ergo = crate::surgeon::Ergonomics::new(cfg.seed);
     let schedule = cfg.schedule();
     let mut stats = ServeStats::default();
-    let mut stepped_us = 0u64;
     let mut next_sample_us = 0u64;
     let mut sensor_seq = 0u16;
     let mut last_robot_rx: Option<u64> = None;
@@ -382,19 +402,13 @@ pub fn serve_world(
             if !rx.is_empty() {
                 stats.robot_rx_bytes += rx.len() as u64;
                 last_robot_rx = Some(now_us);
-                robot.receive(now_us, rx);
+                robot.emulator.receive(now_us, rx);
             }
-            while stepped_us + STEP_US <= now_us {
-                stepped_us += STEP_US;
-                robot.step(stepped_us, STEP_US);
-            }
-            tx.clear();
-            robot.poll_tx(now_us, &mut tx);
+            robot.advance(now_us, &mut tx);
             stats.dropped_bytes += robot_pty.write(&tx)?;
-            let _ = robot.take_log();
             let truth = match shared.lock() {
                 Ok(mut s) => {
-                    s.pose = robot.pose();
+                    s.pose = robot.emulator.pose();
                     s.truth
                 }
                 Err(_) => None,
@@ -424,12 +438,10 @@ pub fn serve_world(
             // Console: relayed both ways.
             let up = ctl_console.read(&mut buf)?;
             stats.console_relayed[0] += up.len() as u64;
-            let up = up.to_vec();
-            stats.dropped_bytes += op_console.write(&up)?;
+            stats.dropped_bytes += op_console.write(up)?;
             let down = op_console.read(&mut buf)?;
             stats.console_relayed[1] += down.len() as u64;
-            let down = down.to_vec();
-            stats.dropped_bytes += ctl_console.write(&down)?;
+            stats.dropped_bytes += ctl_console.write(down)?;
             Ok(())
         })();
         if let Err(e) = step {
