@@ -775,3 +775,141 @@ fn a_marker_whose_distal_end_the_border_cuts_points_out_of_the_view_and_gives_no
     assert!(off <= 5.0, "tip {:?} is {off:.2} px from {truth:?}", d.tip);
     assert!(!d.tip_at_border, "{d:?}");
 }
+
+/// The end of a marker drawn by [`draw_marker_end`].
+#[derive(Clone, Copy, Debug)]
+enum MarkerEnd {
+    /// A cone of this length seen side-on: a corner at the tip.
+    Pointed(f64),
+    /// A hemisphere: a round end with no corner.
+    Rounded,
+}
+
+/// A green marker of radius `r` and length `len` ending at `apex` (display px) and pointing
+/// along `deg` (display coordinates, y down), a dark shaft behind it out to the border, on a
+/// pink background; supersampled 4 x 4, blurred twice with a 3 x 3 binomial kernel (the
+/// scope's blur rounds the corner), for pixels of aspect `a`.
+fn draw_marker_end(
+    (w, h, a): (usize, usize, usize),
+    apex: (f64, f64),
+    deg: f64,
+    r: f64,
+    end: MarkerEnd,
+) -> Vec<u8> {
+    const LEN: f64 = 90.0;
+    let (uy, ux) = deg.to_radians().sin_cos();
+    let inside = |x: f64, y: f64| -> u8 {
+        let (dx, dy) = (apex.0 - x, apex.1 - y);
+        let behind = dx * ux + dy * uy;
+        let off = (dx * uy - dy * ux).abs();
+        if behind < 0.0 || off > r {
+            return 0;
+        }
+        let half = match end {
+            MarkerEnd::Pointed(cone) => r * (behind / cone).min(1.0),
+            MarkerEnd::Rounded if behind < r => (r * r - (r - behind) * (r - behind)).sqrt(),
+            MarkerEnd::Rounded => r,
+        };
+        if behind <= LEN && off <= half {
+            1
+        } else if behind > LEN {
+            2
+        } else {
+            0
+        }
+    };
+    const COLOURS: [[f64; 3]; 3] = [
+        [205.0, 125.0, 115.0],
+        [40.0, 200.0, 90.0],
+        [45.0, 45.0, 50.0],
+    ];
+    let mut img = vec![0f64; w * h * 3];
+    for y in 0..h {
+        for x in 0..w {
+            let mut sum = [0.0; 3];
+            for sy in 0..4 {
+                for sx in 0..4 {
+                    // Pixel x spans display [(x - 0.5) a, (x + 0.5) a].
+                    let px = (x as f64 - 0.5 + (sx as f64 + 0.5) / 4.0) * a as f64;
+                    let py = y as f64 - 0.5 + (sy as f64 + 0.5) / 4.0;
+                    let c = COLOURS[usize::from(inside(px, py))];
+                    for k in 0..3 {
+                        sum[k] += c[k] / 16.0;
+                    }
+                }
+            }
+            img[3 * (y * w + x)..3 * (y * w + x) + 3].copy_from_slice(&sum);
+        }
+    }
+    for _ in 0..2 {
+        let src = img.clone();
+        for y in 0..h {
+            for x in 0..w {
+                for k in 0..3 {
+                    let mut acc = 0.0;
+                    for (j, wy) in [(-1i64, 1.0), (0, 2.0), (1, 1.0)] {
+                        for (i, wx) in [(-1i64, 1.0), (0, 2.0), (1, 1.0)] {
+                            let xx = (x as i64 + i).clamp(0, w as i64 - 1) as usize;
+                            let yy = (y as i64 + j).clamp(0, h as i64 - 1) as usize;
+                            acc += wx * wy * src[3 * (yy * w + xx) + k];
+                        }
+                    }
+                    img[3 * (y * w + x) + k] = acc / 16.0;
+                }
+            }
+        }
+    }
+    img.iter()
+        .map(|&v| v.round().clamp(0.0, 255.0) as u8)
+        .collect()
+}
+
+/// The tracked tip of the one marker, view px, and its distance from the true tip.
+fn marker_end_tip(
+    (w, h, a): (usize, usize, usize),
+    apex: (f64, f64),
+    deg: f64,
+    r: f64,
+    end: MarkerEnd,
+    scratch: &mut TrackScratch,
+) -> ((f32, f32), f64) {
+    let rgb = draw_marker_end((w, h, a), apex, deg, r, end);
+    let view = Rgb8View::packed(&rgb, w, h).unwrap();
+    let out = track(&view, a as u8, scratch);
+    assert_eq!(out.instruments().len(), 1, "{end:?} at {deg} deg: {out:?}");
+    let t = out.instruments()[0];
+    // The truth in view px: display x over the aspect.
+    let (tx, ty) = (apex.0 / a as f64, apex.1);
+    ((t.x, t.y), (f64::from(t.x) - tx).hypot(f64::from(t.y) - ty))
+}
+
+#[test]
+fn a_pointed_end_gives_its_apex_and_a_rounded_end_its_extreme() {
+    // The distal band's mean, the rule alone, lies 1.5 to 3 px inside a blurred apex and off
+    // it toward the steeper side; where the two sides meet is the apex. A rounded end has no
+    // corner: its tip stays at its extreme, never ahead of it.
+    let mut scratch = Box::new(TrackScratch::new());
+    for (size, a) in [((640, 480, 1), 1.0), ((480, 540, 2), 2.0)] {
+        let centre = (size.0 as f64 * a * 0.5 + 0.37, size.1 as f64 * 0.5 - 0.21);
+        for deg in [0.0, 33.0, 78.0, 141.0, 200.0, 256.0, 307.0] {
+            for r in [14.0, 24.0] {
+                let end = MarkerEnd::Pointed(1.4 * r);
+                let (tip, err) = marker_end_tip(size, centre, deg, r, end, &mut scratch);
+                assert!(
+                    err <= 1.3,
+                    "aspect {a}, {deg} deg, r {r}: pointed tip {tip:?} is {err:.2} px off"
+                );
+                let (tip, err) =
+                    marker_end_tip(size, centre, deg, r, MarkerEnd::Rounded, &mut scratch);
+                // Ahead of the extreme along the axis, display px (positive = beyond it).
+                let (uy, ux) = f64::to_radians(deg).sin_cos();
+                let ahead =
+                    (f64::from(tip.0) * a - centre.0) * ux + (f64::from(tip.1) - centre.1) * uy;
+                assert!(
+                    err <= 2.5 && ahead <= 0.5,
+                    "aspect {a}, {deg} deg, r {r}: rounded tip {tip:?} is {err:.2} px off, {ahead:.2} ahead"
+                );
+            }
+        }
+    }
+}

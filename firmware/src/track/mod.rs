@@ -22,6 +22,7 @@
 
 pub mod binarize;
 pub mod config;
+pub mod corner;
 pub mod egomotion;
 pub mod highlight;
 pub mod label;

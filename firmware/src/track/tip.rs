@@ -11,9 +11,12 @@
 //! # Tip rule
 //! See [`measure`]: the tip direction comes from where the dark shaft (or the image border) lies
 //! around the component, and the tip is the component's extreme in that direction, from its
-//! runs. `docs/tracking.md`, section 4, gives the rule and why it replaced the variance rule.
+//! runs; at a pointed end, the apex where lines fitted to its two sides meet (see [`corner::corner`]),
+//! which the blur's rounding of the corner does not move. `docs/tracking.md`, section 4, gives
+//! the rules and why they replaced the variance rule.
 
 use super::binarize::saturation_at_least;
+use super::corner;
 use super::label::{LabeledRun, Moments};
 use crate::image::Rgb8View;
 
@@ -225,9 +228,9 @@ fn mean_beyond<'a>(
 /// the direction and the shaft only its sign. Without shaft evidence the axis end farther from
 /// the image border is the tip. The tip is the mean of the pixels within [`TIP_BAND`] of the
 /// component's extreme in that direction: the centre of a band's distal edge, the apex of a
-/// pointed end, however foreshortened (a long component's tip, elongation >=
-/// [`PROJECTION_ELONGATION`], is then projected onto its axis, which removes the bias of a
-/// corner).
+/// pointed end, however foreshortened. Where the end is a corner, the apex is where its two
+/// sides meet ([`corner::corner`]); else a long component's tip, elongation >=
+/// [`PROJECTION_ELONGATION`], is projected onto its axis, which removes the bias of a corner.
 pub fn measure(
     m: &Moments,
     components: &[u16],
@@ -344,9 +347,36 @@ pub fn measure(
         }
     };
     let [far, near] = supports(own.clone(), &s, af, &[v, (-v.0, -v.1)]);
-    let (mut tip, tip_at_border) =
-        mean_beyond(own, &s, af, v, far - TIP_BAND, (rgb.width(), rgb.height()))?;
-    if elongation >= PROJECTION_ELONGATION {
+    let (mut tip, tip_at_border) = mean_beyond(
+        own.clone(),
+        &s,
+        af,
+        v,
+        far - TIP_BAND,
+        (rgb.width(), rgb.height()),
+    )?;
+    // A pointed end's apex: where its two sides meet, which the blur's rounding of the
+    // corner does not move (the distal band's mean lies inside it, and off it toward the
+    // steeper side).
+    let along = (tip.0 - s.cx) * af * v.0 + (tip.1 - s.cy) * v.1;
+    let across = (tip.1 - s.cy) * v.0 - (tip.0 - s.cx) * af * v.1;
+    let p = (-v.1, v.0);
+    let [left, right] = supports(own.clone(), &s, af, &[p, (-p.0, -p.1)]);
+    let apex = if tip_at_border {
+        None
+    } else {
+        corner::corner(
+            own,
+            (s.cx, s.cy),
+            af,
+            v,
+            (far, across, left + right, along),
+            (rgb.width(), rgb.height()),
+        )
+    };
+    if let Some((t, q)) = apex {
+        tip = to_view(t * v.0 + q * p.0, t * v.1 + q * p.1);
+    } else if elongation >= PROJECTION_ELONGATION {
         // A band's distal edge centre lies on the axis (a foreshortened pointed marker's apex
         // need not: its principal axis leans toward the cylinder's end).
         let along = (tip.0 - s.cx) * af * v.0 + (tip.1 - s.cy) * v.1;

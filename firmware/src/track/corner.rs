@@ -1,0 +1,329 @@
+//! The apex of a pointed marker end: where lines fitted to its two sides meet.
+//!
+//! The scope's blur, the codec and the colour threshold round a corner off, so the mask's
+//! extreme lies short of the apex and the distal band's mean is pulled toward the steeper
+//! side; the sides behind the rounded part still point at the apex. [`corner`] fits them and
+//! tells a corner from a round end by fitting twice: a corner's apex does not move with the
+//! depth fitted, a round end's moves ahead. `docs/tracking.md`, section 4, gives the rule.
+
+use super::label::LabeledRun;
+
+/// Fewest slices behind the skipped ones over which [`corner`] fits the sides.
+pub const CORNER_MIN_SLICES: usize = 4;
+/// Fewest outline points on each side of [`corner`]'s short fit.
+pub const CORNER_MIN_POINTS: f64 = 5.0;
+/// Slices nearest the extreme that [`corner`] leaves out: the image's blur rounds a corner
+/// there.
+pub const CORNER_SKIP_SLICES: usize = 2;
+/// Slices of [`corner`], each one pixel's footprint along the tip direction deep.
+pub const CORNER_SLICES: usize = 64;
+/// Depth, in units of the component's width across the tip direction, of [`corner`]'s short
+/// fit of the sides (at least [`CORNER_SKIP_SLICES`] + [`CORNER_MIN_SLICES`] slices).
+pub const CORNER_SHORT: f64 = 0.08;
+/// Largest distance along the tip direction between the apex of [`corner`]'s short fit and
+/// that of a fit two or three times as deep, as a share of the difference of their depths.
+/// Lines fitted to a circular end down to a depth `D` meet about `D / 2` ahead of it, so a
+/// rounded end's apex moves ahead by half the added depth; a corner's stays put.
+pub const CORNER_MAX_DRIFT: f64 = 0.2;
+/// Largest RMS distance of the outline points from their side's line, in units of the pixel
+/// aspect (a straight edge across pixels `a` wide leaves a staircase of about `a / sqrt(12)`;
+/// the rest is the codec's and the sensor's noise).
+pub const CORNER_MAX_RMS: f64 = 0.75;
+/// Farthest the apex may lie ahead of the component's extreme pixel centre, display px: the
+/// pixel's half footprint and the blur's rounding of the corner.
+pub const CORNER_MAX_AHEAD: f64 = 4.0;
+
+/// Least-squares sums of points `(t, s)` for a line `s = c + k t`.
+#[derive(Clone, Copy, Default)]
+struct LineSums {
+    n: f64,
+    t: f64,
+    s: f64,
+    tt: f64,
+    ts: f64,
+    ss: f64,
+}
+
+impl LineSums {
+    fn add(&mut self, t: f64, s: f64) {
+        self.n += 1.0;
+        self.t += t;
+        self.s += s;
+        self.tt += t * t;
+        self.ts += t * s;
+        self.ss += s * s;
+    }
+
+    fn merge(&mut self, o: &Self) {
+        self.n += o.n;
+        self.t += o.t;
+        self.s += o.s;
+        self.tt += o.tt;
+        self.ts += o.ts;
+        self.ss += o.ss;
+    }
+
+    /// The line `(c, k)` and the RMS distance of the points from it, normal to the line.
+    fn fit(&self) -> Option<(f64, f64, f64)> {
+        let det = self.n * self.tt - self.t * self.t;
+        // Also refuses a NaN.
+        if self.n < 3.0
+            || det.partial_cmp(&(1e-9 * self.n * self.n)) != Some(core::cmp::Ordering::Greater)
+        {
+            return None;
+        }
+        let k = (self.n * self.ts - self.t * self.s) / det;
+        let c = (self.s - k * self.t) / self.n;
+        // The sum of (s - c - k t)², expanded.
+        let rss = self.ss - 2.0 * c * self.s - 2.0 * k * self.ts
+            + c * c * self.n
+            + 2.0 * c * k * self.t
+            + k * k * self.tt;
+        let rms = libm::sqrt(rss.max(0.0) / self.n) / libm::sqrt(1.0 + k * k);
+        Some((c, k, rms))
+    }
+}
+
+/// One fit of [`corner`]: the apex `(t, s)`, the larger RMS residual of the two sides, and
+/// the depth fitted back to.
+#[derive(Clone, Copy, Debug)]
+struct CornerFit {
+    t: f64,
+    s: f64,
+    rms: f64,
+    depth: f64,
+}
+
+/// Runs of one row that [`corner`] compares with the next rows.
+pub const ROW_RUNS: usize = 8;
+
+/// One row of a component: its first [`ROW_RUNS`] runs and its outermost ends.
+struct Row {
+    y: u16,
+    runs: [(u16, u16); ROW_RUNS],
+    n: usize,
+    ends: (u16, u16),
+}
+
+impl Row {
+    fn new(y: u16) -> Self {
+        Self {
+            y,
+            runs: [(0, 0); ROW_RUNS],
+            n: 0,
+            ends: (u16::MAX, 0),
+        }
+    }
+
+    fn push(&mut self, x0: u16, x1: u16) {
+        if let Some(slot) = self.runs.get_mut(self.n) {
+            *slot = (x0, x1);
+            self.n += 1;
+        }
+        self.ends = (self.ends.0.min(x0), self.ends.1.max(x1));
+    }
+
+    fn runs(&self) -> &[(u16, u16)] {
+        self.runs.get(..self.n).unwrap_or(&[])
+    }
+
+    fn covers(&self, x: u16) -> bool {
+        self.runs().iter().any(|&(x0, x1)| x0 <= x && x <= x1)
+    }
+}
+
+/// The outline points of [`corner`], summed by slice and side.
+struct Outline {
+    sides: [[LineSums; 2]; CORNER_SLICES],
+    cx: f64,
+    cy: f64,
+    a: f64,
+    v: (f64, f64),
+    far: f64,
+    s_mid: f64,
+    slice: f64,
+    last_x: u16,
+    last_y: u16,
+}
+
+impl Outline {
+    /// An outline point at view coordinates `(x, y)`.
+    fn add(&mut self, x: f64, y: f64) {
+        let (dx, dy) = ((x - self.cx) * self.a, y - self.cy);
+        let t = dx * self.v.0 + dy * self.v.1;
+        let across = dy * self.v.0 - dx * self.v.1;
+        let k = (self.far - t) / self.slice;
+        if (0.0..CORNER_SLICES as f64).contains(&k) {
+            self.sides[k as usize][usize::from(across > self.s_mid)].add(t, across);
+        }
+    }
+
+    /// The edges of `row`'s pixels toward the row `dy` (-0.5 above, 0.5 below) that
+    /// `other`, that row, does not continue; none on the image border.
+    fn edges(&mut self, row: &Row, other: Option<&Row>, dy: f64) {
+        if (dy < 0.0 && row.y == 0) || (dy > 0.0 && row.y >= self.last_y) {
+            return;
+        }
+        let y = f64::from(row.y) + dy;
+        let t_min = self.far - CORNER_SLICES as f64 * self.slice;
+        let shape = (self.cx, self.cy);
+        for &(x0, x1) in row.runs() {
+            let Some((lo, hi)) = x_range_beyond(x0, x1, row.y, shape, self.a, self.v, t_min) else {
+                continue;
+            };
+            for x in lo..=hi {
+                if !other.is_some_and(|o| o.covers(x)) {
+                    self.add(f64::from(x), y);
+                }
+            }
+        }
+    }
+
+    /// A finished row: its outer ends, its top edges against `prev` and `prev`'s bottom
+    /// edges against it.
+    fn row(&mut self, row: &Row, prev: Option<&Row>) {
+        let above = prev.filter(|p| p.y.checked_add(1) == Some(row.y));
+        self.edges(row, above, -0.5);
+        if let Some(p) = prev {
+            self.edges(p, (p.y.checked_add(1) == Some(row.y)).then_some(row), 0.5);
+        }
+        let (x0, x1) = row.ends;
+        if row.y > 0 && row.y < self.last_y {
+            if x0 > 0 {
+                self.add(f64::from(x0) - 0.5, f64::from(row.y));
+            }
+            if x1 < self.last_x {
+                self.add(f64::from(x1) + 0.5, f64::from(row.y));
+            }
+        }
+    }
+}
+
+/// The pixels `x0..=x1` of row `y` whose projection onto `v` (display units relative to the
+/// centroid `c`) is at least `t_min`.
+fn x_range_beyond(
+    x0: u16,
+    x1: u16,
+    y: u16,
+    c: (f64, f64),
+    a: f64,
+    v: (f64, f64),
+    t_min: f64,
+) -> Option<(u16, u16)> {
+    let slope = a * v.0;
+    let base = (f64::from(y) - c.1) * v.1 - c.0 * slope;
+    let (x0f, x1f) = (f64::from(x0), f64::from(x1));
+    // proj(x) = base + slope x >= t_min.
+    let (lo, hi) = if libm::fabs(slope) < 1e-9 {
+        if base >= t_min {
+            (x0f, x1f)
+        } else {
+            return None;
+        }
+    } else if slope > 0.0 {
+        (x0f.max(libm::ceil((t_min - base) / slope - 1e-9)), x1f)
+    } else {
+        (x0f, x1f.min(libm::floor((t_min - base) / slope + 1e-9)))
+    };
+    (lo <= hi).then_some((lo as u16, hi as u16))
+}
+
+/// The apex of a pointed end, `(t, s)` along and across the tip direction `v` (display units
+/// relative to the centroid `(cx, cy)`, view px): where lines fitted to the component's two sides meet.
+///
+/// The outline points are each row's outermost pixel edges; those within [`CORNER_SLICES`]
+/// slices behind the extreme `far` (each slice one pixel's footprint along `v` deep) are split
+/// into the two sides by their position across `v` against `s_mid`. The sides are fitted
+/// behind the [`CORNER_SKIP_SLICES`] nearest the extreme, where the image's blur rounds the
+/// corner, down to [`CORNER_SHORT`] times the component's width `width`, and again two and
+/// three times as deep. It is a corner when a deeper fit puts the apex where the short one
+/// does (within [`CORNER_MAX_DRIFT`]) and its sides are straight (within
+/// [`CORNER_MAX_RMS`]); `None` for a rounded or flat end, or sides that do not converge.
+/// Points on the image border are left out. The work is one pass over the runs.
+pub(super) fn corner<'a>(
+    runs: impl Iterator<Item = &'a LabeledRun>,
+    (cx, cy): (f64, f64),
+    a: f64,
+    v: (f64, f64),
+    (far, s_mid, width, t_min): (f64, f64, f64, f64),
+    (image_w, image_h): (usize, usize),
+) -> Option<(f64, f64)> {
+    let slice = 0.5 * (a * libm::fabs(v.0) + libm::fabs(v.1));
+    let mut outline = Outline {
+        sides: [[LineSums::default(); 2]; CORNER_SLICES],
+        cx,
+        cy,
+        a,
+        v,
+        far,
+        s_mid,
+        slice,
+        last_x: image_w.saturating_sub(1) as u16,
+        last_y: image_h.saturating_sub(1) as u16,
+    };
+    // Runs come by row; each row is finished when the next one starts (its bottom edges
+    // need the row below).
+    let (mut prev, mut cur): (Option<Row>, Option<Row>) = (None, None);
+    for r in runs {
+        match cur.as_mut() {
+            Some(row) if row.y == r.y => row.push(r.x0, r.x1),
+            _ => {
+                if let Some(done) = cur.take() {
+                    outline.row(&done, prev.as_ref());
+                    prev = Some(done);
+                }
+                let mut row = Row::new(r.y);
+                row.push(r.x0, r.x1);
+                cur = Some(row);
+            }
+        }
+    }
+    if let Some(done) = cur {
+        outline.row(&done, prev.as_ref());
+        outline.edges(&done, None, 0.5);
+    }
+    let sides = outline.sides;
+    let fit_to = |depth: f64| -> Option<CornerFit> {
+        let first = CORNER_SKIP_SLICES;
+        let last = ((depth / slice) as usize).clamp(first + CORNER_MIN_SLICES, CORNER_SLICES);
+        let mut acc = [LineSums::default(); 2];
+        for pair in sides.get(first..last)? {
+            acc[0].merge(&pair[0]);
+            acc[1].merge(&pair[1]);
+        }
+        let (c_lo, k_lo, r_lo) = acc[0].fit()?;
+        let (c_hi, k_hi, r_hi) = acc[1].fit()?;
+        // The width, c_hi - c_lo + (k_hi - k_lo) t, must narrow toward the tip.
+        let dk = k_hi - k_lo;
+        if dk.partial_cmp(&-1e-6) != Some(core::cmp::Ordering::Less) {
+            return None;
+        }
+        let t = (c_lo - c_hi) / dk;
+        Some(CornerFit {
+            t,
+            s: c_lo + k_lo * t,
+            rms: r_lo.max(r_hi),
+            depth: last as f64 * slice,
+        })
+    };
+    // Deep enough for [`CORNER_MIN_POINTS`] on each side (a side along the axis crosses few
+    // rows).
+    let mut counts = [0.0f64; 2];
+    let enough = CORNER_SKIP_SLICES
+        + sides.iter().skip(CORNER_SKIP_SLICES).position(|pair| {
+            counts[0] += pair[0].n;
+            counts[1] += pair[1].n;
+            counts[0].min(counts[1]) >= CORNER_MIN_POINTS
+        })?;
+    let short = fit_to((CORNER_SHORT * width).max((enough + 1) as f64 * slice))?;
+    // The deeper fit first: it has more points.
+    [3.0, 2.0].into_iter().find_map(|m| {
+        let deep = fit_to(m * short.depth)?;
+        let agrees = deep.depth > short.depth
+            && deep.t >= t_min
+            && deep.t <= far + CORNER_MAX_AHEAD
+            && libm::fabs(deep.t - short.t) <= CORNER_MAX_DRIFT * (deep.depth - short.depth)
+            && deep.rms <= CORNER_MAX_RMS * a;
+        agrees.then_some((deep.t, deep.s))
+    })
+}
