@@ -12,10 +12,10 @@ use super::label::LabeledRun;
 pub const CORNER_MIN_SLICES: usize = 4;
 /// Fewest outline points on each side of [`corner`]'s short fit.
 pub const CORNER_MIN_POINTS: f64 = 5.0;
-/// Slices nearest the extreme that [`corner`] leaves out: the image's blur rounds a corner
-/// there.
+/// Slices nearest the extreme that [`corner`] leaves out (one pixel's footprint): the
+/// image's blur rounds a corner there.
 pub const CORNER_SKIP_SLICES: usize = 2;
-/// Slices of [`corner`], each one pixel's footprint along the tip direction deep.
+/// Slices of [`corner`], each half a pixel's footprint along the tip direction deep.
 pub const CORNER_SLICES: usize = 64;
 /// Depth, in units of the component's width across the tip direction, of [`corner`]'s short
 /// fit of the sides (at least [`CORNER_SKIP_SLICES`] + [`CORNER_MIN_SLICES`] slices).
@@ -201,7 +201,7 @@ impl Outline {
 
 /// The pixels `x0..=x1` of row `y` whose projection onto `v` (display units relative to the
 /// centroid `c`) is at least `t_min`.
-fn x_range_beyond(
+pub(super) fn x_range_beyond(
     x0: u16,
     x1: u16,
     y: u16,
@@ -229,17 +229,22 @@ fn x_range_beyond(
 }
 
 /// The apex of a pointed end, `(t, s)` along and across the tip direction `v` (display units
-/// relative to the centroid `(cx, cy)`, view px): where lines fitted to the component's two sides meet.
+/// relative to the centroid `(cx, cy)`, view px): where lines fitted to the component's two
+/// sides meet.
 ///
-/// The outline points are each row's outermost pixel edges; those within [`CORNER_SLICES`]
-/// slices behind the extreme `far` (each slice one pixel's footprint along `v` deep) are split
-/// into the two sides by their position across `v` against `s_mid`. The sides are fitted
-/// behind the [`CORNER_SKIP_SLICES`] nearest the extreme, where the image's blur rounds the
-/// corner, down to [`CORNER_SHORT`] times the component's width `width`, and again two and
-/// three times as deep. It is a corner when a deeper fit puts the apex where the short one
-/// does (within [`CORNER_MAX_DRIFT`]) and its sides are straight (within
-/// [`CORNER_MAX_RMS`]); `None` for a rounded or flat end, or sides that do not converge.
-/// Points on the image border are left out. The work is one pass over the runs.
+/// The outline points are the midpoints of the edges between the component's pixels and the
+/// others: each row's outer ends, and the runs' top and bottom edges where the next row does
+/// not continue them. Those within [`CORNER_SLICES`] slices behind the extreme `far` (each
+/// half a pixel's footprint along `v` deep) are split into the two sides by their position
+/// across `v` against `s_mid`. The sides are fitted behind the [`CORNER_SKIP_SLICES`]
+/// nearest the extreme, where the image's blur rounds the corner, down to [`CORNER_SHORT`]
+/// times the component's width `width` (deeper if a side has fewer than
+/// [`CORNER_MIN_POINTS`]), and again three or two times as deep. It is a corner when a deeper
+/// fit puts the apex where the short one does (within [`CORNER_MAX_DRIFT`]), its sides are
+/// straight (within [`CORNER_MAX_RMS`]), and the apex lies at or beyond `t_min` and at most
+/// [`CORNER_MAX_AHEAD`] beyond `far`; `None` for a rounded or flat end, or sides that do not
+/// converge. Points on the image border are left out. The work is one pass over the runs,
+/// with at most [`ROW_RUNS`] comparisons for each pixel within the slices.
 pub(super) fn corner<'a>(
     runs: impl Iterator<Item = &'a LabeledRun>,
     (cx, cy): (f64, f64),

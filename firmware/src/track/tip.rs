@@ -191,21 +191,11 @@ fn mean_beyond<'a>(
     let (mut n, mut sx, mut sy) = (0.0f64, 0.0f64, 0.0f64);
     let mut on_border = false;
     let (last_x, last_y) = (width as f64 - 1.0, height as f64 - 1.0);
-    let slope = a * v.0;
     for r in runs {
-        let (x0, x1) = (f64::from(r.x0), f64::from(r.x1));
-        let base = (f64::from(r.y) - s.cy) * v.1 - s.cx * slope;
-        // proj(x) = base + slope x >= t.
-        let (lo, hi) = if slope.abs() < 1e-9 {
-            if base >= t { (x0, x1) } else { continue }
-        } else if slope > 0.0 {
-            (x0.max(libm::ceil((t - base) / slope - 1e-9)), x1)
-        } else {
-            (x0, x1.min(libm::floor((t - base) / slope + 1e-9)))
-        };
-        if hi < lo {
+        let Some((lo, hi)) = corner::x_range_beyond(r.x0, r.x1, r.y, (s.cx, s.cy), a, v, t) else {
             continue;
-        }
+        };
+        let (lo, hi) = (f64::from(lo), f64::from(hi));
         let k = hi - lo + 1.0;
         n += k;
         sx += k * (lo + hi) * 0.5;
