@@ -336,7 +336,10 @@ pub fn measure(
             (-ux, -uy)
         }
     };
-    let [far, near] = supports(own.clone(), &s, af, &[v, (-v.0, -v.1)]);
+    // Along the tip direction and across it, in one pass (the corner fit needs the width).
+    let p = (-v.1, v.0);
+    let [far, near, left, right] =
+        supports(own.clone(), &s, af, &[v, (-v.0, -v.1), p, (-p.0, -p.1)]);
     let (mut tip, tip_at_border) = mean_beyond(
         own.clone(),
         &s,
@@ -350,8 +353,6 @@ pub fn measure(
     // steeper side).
     let along = (tip.0 - s.cx) * af * v.0 + (tip.1 - s.cy) * v.1;
     let across = (tip.1 - s.cy) * v.0 - (tip.0 - s.cx) * af * v.1;
-    let p = (-v.1, v.0);
-    let [left, right] = supports(own.clone(), &s, af, &[p, (-p.0, -p.1)]);
     let apex = if tip_at_border {
         None
     } else {
@@ -369,7 +370,6 @@ pub fn measure(
     } else if elongation >= PROJECTION_ELONGATION {
         // A band's distal edge centre lies on the axis (a foreshortened pointed marker's apex
         // need not: its principal axis leans toward the cylinder's end).
-        let along = (tip.0 - s.cx) * af * v.0 + (tip.1 - s.cy) * v.1;
         tip = to_view(along * v.0, along * v.1);
     }
     let mut scores = [0u8; 2];
