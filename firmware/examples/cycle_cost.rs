@@ -128,6 +128,7 @@ fn main() {
                 robot: &[],
                 console,
                 horizon_us: 0,
+                ..Inputs::default()
             },
         );
         times.push(t0.elapsed().as_secs_f64() * 1e3);

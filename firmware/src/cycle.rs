@@ -334,6 +334,18 @@ pub struct Frame<'a> {
     pub views: FrameViews<'a>,
 }
 
+/// What the runtime measured of the cycles before this one: an input of the cycle, so that the
+/// telemetry and the status report are built in one place, the controller.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CycleTiming {
+    /// Compute time of the previous cycle, us (0 where nothing measures it: the HIL, tests).
+    pub cycle_us: u32,
+    /// Cycles since start that ran over their period or started late, each counted once.
+    pub deadline_misses: u32,
+    /// Frames lost before they reached the controller (overwritten, malformed or unusable).
+    pub frames_dropped: u32,
+}
+
 /// Everything one cycle reads.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Inputs<'a> {
@@ -347,6 +359,8 @@ pub struct Inputs<'a> {
     pub console: &'a [ConsoleCommand],
     /// Longest time until the controller is polled again, us (see [`PollInputs::horizon_us`]).
     pub horizon_us: u64,
+    /// The runtime's timing of the cycles before this one.
+    pub timing: CycleTiming,
 }
 
 /// Everything one cycle produces.
@@ -1136,6 +1150,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
         replies: &mut heapless::Vec<ControllerMessage, MAX_CONSOLE_REPLIES>,
         events: &mut heapless::Vec<Event, MAX_EVENTS>,
         now: u64,
+        timing: CycleTiming,
     ) {
         let requests = core::mem::take(&mut self.pending_requests);
         for cmd in &requests {
@@ -1171,7 +1186,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
                     faults: self.supervisor.faults(),
                     uptime_us: now,
                     frames: self.frames,
-                    deadline_misses: 0,
+                    deadline_misses: timing.deadline_misses,
                 }),
                 _ => continue,
             };
@@ -1531,7 +1546,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
             }
         }
         let mut events = all_events;
-        self.handle_params(&mut replies, &mut events, now_us);
+        self.handle_params(&mut replies, &mut events, now_us, inputs.timing);
 
         let mut flags = TelemetryFlags::DESIRED_VALID;
         flags.set(TelemetryFlags::TIP_VALID, tip.is_some());
@@ -1576,9 +1591,11 @@ impl<'m, R: RngCore> Controller<'m, R> {
             desired: desired.map(fixed),
             activity: (activity.activity.clamp(0.0, 1.0) * f32::from(ACTIVITY_SCALE)) as u16,
             instruments: self.last_track.map_or(0, |t| t.n_instruments),
-            cycle_us: 0,
-            deadline_misses: 0,
-            frames_dropped: self.frames_rejected,
+            cycle_us: inputs.timing.cycle_us,
+            deadline_misses: inputs.timing.deadline_misses,
+            frames_dropped: self
+                .frames_rejected
+                .saturating_add(inputs.timing.frames_dropped),
         };
         let mut tip_flags = TipFlags::empty();
         tip_flags.set(TipFlags::NEW_FRAME, new_frame);

@@ -15,7 +15,7 @@ use autoscope_protocol::{
 };
 use rand_core::RngCore;
 
-use crate::cycle::{Controller, Frame, Inputs, Outputs};
+use crate::cycle::{Controller, CycleTiming, Frame, Inputs, Outputs};
 use crate::safety::{MAX_EVENTS, SupervisedCommand};
 
 /// Most robot replies taken per cycle (later ones wait for the next cycle's bytes).
@@ -120,9 +120,7 @@ pub struct Node<'m, R: RngCore> {
     next_health: usize,
     /// Camera frames handed to a cycle since start.
     camera_frames: u32,
-    cycle_us: u32,
-    deadline_misses: u32,
-    frames_dropped: u32,
+    timing: CycleTiming,
 }
 
 /// Feeds `bytes` through `dec`, calling `on` for every message that parses.
@@ -172,17 +170,13 @@ impl<'m, R: RngCore> Node<'m, R> {
             pending_sample: None,
             next_health: 0,
             camera_frames: 0,
-            cycle_us: 0,
-            deadline_misses: 0,
-            frames_dropped: 0,
+            timing: CycleTiming::default(),
         }
     }
 
-    /// Timing figures the runtime measured, reported in the next telemetry.
-    pub fn set_timing(&mut self, cycle_us: u32, deadline_misses: u32, frames_dropped: u32) {
-        self.cycle_us = cycle_us;
-        self.deadline_misses = deadline_misses;
-        self.frames_dropped = frames_dropped;
+    /// Timing figures the runtime measured, an input of the next cycle (which reports them).
+    pub fn set_timing(&mut self, timing: CycleTiming) {
+        self.timing = timing;
     }
 
     /// Forgets partial frames of a link that was closed and reopened.
@@ -347,14 +341,11 @@ impl<'m, R: RngCore> Node<'m, R> {
                 robot: &d.replies,
                 console: &d.console,
                 horizon_us,
+                timing: self.timing,
             },
         );
         let robot_len = self.encode_robot(outputs.robot, robot_tx);
 
-        let mut telemetry = outputs.telemetry;
-        telemetry.cycle_us = self.cycle_us;
-        telemetry.deadline_misses = self.deadline_misses;
-        telemetry.frames_dropped = telemetry.frames_dropped.saturating_add(self.frames_dropped);
         // One report per cycle in turn: each link's counters, then the robot's.
         let turns = LinkId::ALL.len() + 1;
         let health = match LinkId::ALL.get(self.next_health % turns) {
@@ -365,7 +356,7 @@ impl<'m, R: RngCore> Node<'m, R> {
         };
         self.next_health = (self.next_health + 1) % turns;
         let mut console_len = 0;
-        let msgs = core::iter::once(ControllerMessage::Telemetry(telemetry))
+        let msgs = core::iter::once(ControllerMessage::Telemetry(outputs.telemetry))
             .chain(core::iter::once(ControllerMessage::Decision(
                 outputs.decision,
             )))

@@ -151,6 +151,7 @@ fn run_config(
                 robot: &replies,
                 console,
                 horizon_us: 0,
+                ..Inputs::default()
             },
         );
         replies = robot_replies(out.robot.command(), out.robot.seq());
@@ -413,6 +414,7 @@ fn drive(n: usize, shot: impl Fn(usize) -> Shot) -> Vec<Outputs> {
                 robot: &replies,
                 console,
                 horizon_us: 0,
+                ..Inputs::default()
             },
         );
         replies = robot_replies(out.robot.command(), out.robot.seq());

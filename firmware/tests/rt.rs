@@ -297,6 +297,17 @@ fn runtime() -> (
     MemPort,
     Arc<FrameSlot>,
 ) {
+    runtime_with_period(33_333)
+}
+
+fn runtime_with_period(
+    period_us: u64,
+) -> (
+    Runtime<'static, rand_pcg::Pcg32>,
+    MemPort,
+    MemPort,
+    Arc<FrameSlot>,
+) {
     let cfg = parse_rt_config(MINIMAL, std::path::Path::new(".")).unwrap();
     let mem = leak_memory(&cfg.controller);
     let ctl = Controller::new(cfg.controller.clone(), mem, rand_pcg::Pcg32::new(1, 1)).unwrap();
@@ -309,9 +320,45 @@ fn runtime() -> (
         Box::new(console_ctl),
         None,
         slot.clone(),
-        33_333,
+        period_us,
     );
     (rt, robot_peer, console_peer, slot)
+}
+
+#[test]
+fn the_runtime_reports_its_deadline_misses_in_telemetry_and_status() {
+    use autoscope_protocol::console::{ControllerMessage, StatusReport, Telemetry};
+    // A period of 1 us: every cycle overruns it.
+    let (mut rt, _robot, mut console, _slot) = runtime_with_period(1);
+    for i in 0..3 {
+        rt.cycle(i * 33_333).unwrap();
+    }
+    let mut buf = vec![0u8; 1 << 16];
+    console.read_available(&mut buf).unwrap();
+    console
+        .write_bytes(&encode_vec(
+            &Message::Console(ConsoleCommand::StatusRequest),
+            0,
+        ))
+        .unwrap();
+    let before = rt.deadline_misses();
+    assert!(before >= 1, "a 1 us period is overrun");
+    rt.cycle(3 * 33_333).unwrap();
+    let n = console.read_available(&mut buf).unwrap();
+    let mut dec = FrameDecoder::<128>::new();
+    let mut telemetry: Vec<Telemetry> = Vec::new();
+    let mut status: Vec<StatusReport> = Vec::new();
+    dec.for_each_frame(&buf[..n], |f| match f.map(|f| Message::parse(&f)) {
+        Ok(Ok(Message::Controller(ControllerMessage::Telemetry(t)))) => telemetry.push(t),
+        Ok(Ok(Message::Controller(ControllerMessage::Status(s)))) => status.push(s),
+        _ => {}
+    });
+    // The cycle reports the misses counted before it, in its telemetry and its status answer.
+    assert_eq!(telemetry.len(), 1);
+    assert_eq!(telemetry[0].deadline_misses, before);
+    assert!(telemetry[0].cycle_us > 0, "the cycle before was timed");
+    assert_eq!(status.len(), 1, "the status request is answered");
+    assert_eq!(status[0].deadline_misses, before);
 }
 
 fn robot_frames(peer: &mut MemPort) -> Vec<(u16, Command)> {

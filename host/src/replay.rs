@@ -9,7 +9,7 @@
 
 use std::path::PathBuf;
 
-use autoscope_firmware::cycle::Controller;
+use autoscope_firmware::cycle::{Controller, CycleTiming};
 use autoscope_firmware::node::{CONSOLE_TX_LEN, LinkBytes, Node, ROBOT_TX_LEN};
 use autoscope_firmware::rt::config::parse_rt_config;
 use autoscope_firmware::rt::{CONFIG_BASE_NOTE, CycleRecord, PollRecord, RNG_STREAM, frame_views};
@@ -248,7 +248,11 @@ pub fn replay(args: &ReplayArgs) -> Result<ReplayReport, Failure> {
             // The writer stopped inside this cycle: nothing to compare.
             return Ok(());
         };
-        node.set_timing(cr.cycle_us, cr.deadline_misses, cr.frames_dropped);
+        node.set_timing(CycleTiming {
+            cycle_us: cr.cycle_us,
+            deadline_misses: cr.deadline_misses,
+            frames_dropped: cr.frames_dropped,
+        });
         let mut frame = None;
         let mut header = None;
         if let Some(f) = &inp.frame {

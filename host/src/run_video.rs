@@ -218,6 +218,7 @@ impl VideoRun {
                 robot: &self.replies,
                 console,
                 horizon_us: 0,
+                ..Inputs::default()
             },
         );
         let ms = started.elapsed().as_secs_f64() * 1e3;

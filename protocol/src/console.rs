@@ -191,7 +191,8 @@ pub struct Telemetry {
     pub activity: u16,
     /// Number of instruments tracked.
     pub instruments: u8,
-    /// Compute time of the cycle, microseconds (filled by the runtime; 0 if unknown).
+    /// Compute time of the cycle before, microseconds, as the runtime measured it (0 where
+    /// nothing measures it).
     pub cycle_us: u32,
     /// Deadline misses since start.
     pub deadline_misses: u32,

@@ -243,7 +243,7 @@ fn main() -> ExitCode {
             autoscope_firmware::rt::link_log::totals_line(&h)
         );
     }
-    let misses = rt.deadline_misses;
+    let misses = rt.deadline_misses();
     match result {
         Ok(()) if acked => {
             eprintln!(

@@ -12,10 +12,12 @@
 extern crate std;
 
 pub mod config;
+pub mod deadline;
 pub mod link_log;
 pub mod recorder;
 pub mod stream_auth;
 
+pub use deadline::DeadlineMeter;
 pub use stream_auth::StreamSecurity;
 
 use std::boxed::Box;
@@ -36,7 +38,7 @@ use autoscope_protocol::{
     FeedResult, FrameDecoder, MAX_ENCODED_LEN, MAX_WIRE_LEN, Message, MessageType, encode,
 };
 
-use crate::cycle::{DepthView, Frame, FrameViews};
+use crate::cycle::{CycleTiming, DepthView, Frame, FrameViews};
 use crate::image::Rgb8View;
 use crate::node::{CONSOLE_TX_LEN, LinkBytes, Node, ROBOT_TX_LEN};
 use crate::record::{RecordError, RecordKind, RecordWriter};
@@ -538,15 +540,15 @@ pub struct Runtime<'m, R: rand_core::RngCore> {
     start: Instant,
     period_us: u64,
     /// Cycles whose compute time exceeded the period, or that started late.
-    pub deadline_misses: u32,
+    deadline: DeadlineMeter,
     /// Frames that could not be used (unsupported layout or format).
     pub frames_unusable: u32,
     /// Robot replies seen by the runtime itself (shutdown).
     stop_decoder: Box<FrameDecoder<MAX_ENCODED_LEN>>,
     /// Cycles run.
     cycles: u32,
-    /// The timing last passed to the node (reported in the next telemetry).
-    timing: (u32, u32, u32),
+    /// The compute time of the cycle before, us.
+    last_compute_us: u32,
     /// The longest compute time seen, us (capped at the period): how long the links go
     /// unpolled while a cycle runs.
     worst_compute_us: u64,
@@ -584,11 +586,11 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
             tx_console: vec![0u8; CONSOLE_TX_LEN],
             start: Instant::now(),
             period_us,
-            deadline_misses: 0,
+            deadline: DeadlineMeter::new(period_us),
             frames_unusable: 0,
             stop_decoder: Box::new(FrameDecoder::new()),
             cycles: 0,
-            timing: (0, 0, 0),
+            last_compute_us: 0,
             worst_compute_us: 0,
             latency: LatencyWindow::new(128),
             recorder: None,
@@ -640,6 +642,11 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
             Some(mut q) => q.finish(),
             None => Ok(()),
         }
+    }
+
+    /// Cycles since start that overran the period or started late, each counted once.
+    pub fn deadline_misses(&self) -> u32 {
+        self.deadline.misses()
     }
 
     /// Microseconds since the runtime started.
@@ -744,7 +751,13 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
             + self.slot.stats.malformed.load(Ordering::Relaxed)
             + self.frames_unusable;
         let new_frame = frame.is_some();
-        let timing = self.timing;
+        // The timing of the cycles before this one is an input of this one.
+        let timing = CycleTiming {
+            cycle_us: self.last_compute_us,
+            deadline_misses: self.deadline.misses(),
+            frames_dropped: dropped,
+        };
+        self.node.set_timing(timing);
         let out = self.node.cycle(
             now_us,
             frame,
@@ -770,9 +783,9 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
             let rec = CycleRecord {
                 cycle: self.cycles,
                 now_us,
-                cycle_us: timing.0,
-                deadline_misses: timing.1,
-                frames_dropped: timing.2,
+                cycle_us: timing.cycle_us,
+                deadline_misses: timing.deadline_misses,
+                frames_dropped: timing.frames_dropped,
                 frame_us,
                 horizon_us,
             }
@@ -790,16 +803,12 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
         // Everything the loop did this cycle, the recording's copies included: the links went
         // unpolled that long.
         let compute_us = t0.elapsed().as_micros().min(u32::MAX as u128) as u32;
-        if u64::from(compute_us) > self.period_us {
-            self.deadline_misses = self.deadline_misses.saturating_add(1);
-        }
+        self.deadline.computed(u64::from(compute_us));
         self.worst_compute_us = self
             .worst_compute_us
             .max(u64::from(compute_us))
             .min(self.period_us);
-        self.timing = (compute_us, self.deadline_misses, dropped);
-        self.node
-            .set_timing(compute_us, self.deadline_misses, dropped);
+        self.last_compute_us = compute_us;
         self.cycles = self.cycles.wrapping_add(1);
         Ok(CycleReport {
             command: out.outputs.robot.command(),
@@ -837,8 +846,9 @@ impl<'m, R: rand_core::RngCore> Runtime<'m, R> {
             }
             let now = Instant::now();
             if now > next {
-                // Late: count it and re-anchor instead of bursting to catch up.
-                self.deadline_misses = self.deadline_misses.saturating_add(1);
+                // Late: count it (unless the cycle's overrun was) and re-anchor instead of
+                // bursting to catch up.
+                self.deadline.started_late();
                 next = now;
             }
             loop {
