@@ -24,6 +24,10 @@ pub(super) struct Choice {
 impl<'m, R: RngCore> Controller<'m, R> {
     /// The command the error asks for.
     pub(super) fn decide(&mut self, now_us: u64, seen: &Perception, view: &View) -> Choice {
+        // The gate's verdict of the cycle before: a move it refused or ended is over, as of then.
+        if let Some(t) = self.gate_halted_us.take() {
+            self.selector.halt(t);
+        }
         let tip_xyz = seen.tip.map(|(_, p, _)| p);
         let desired = view.desired;
         let error = tip_xyz.map(|p| match p {

@@ -105,6 +105,8 @@ pub struct Controller<'m, R: RngCore> {
     sensor_stale_reported: bool,
     last_flags: TelemetryFlags,
     last_track: Option<TrackOutput>,
+    /// When the gate last refused or ended a move: an input of the next cycle's decision.
+    gate_halted_us: Option<u64>,
 }
 
 impl<'m, R: RngCore> Controller<'m, R> {
@@ -208,6 +210,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
             sensor_stale_reported: false,
             last_flags: TelemetryFlags::empty(),
             last_track: None,
+            gate_halted_us: None,
         })
     }
 
@@ -357,7 +360,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
             request: choice.request,
         });
         if gate.halted || !gate.robot.command().is_motion() {
-            self.selector.halt(now_us);
+            self.gate_halted_us = Some(now_us);
         }
         // Safety events first; then this cycle's own, then the answers' parameter events.
         let mut all_events = core::mem::take(&mut gate.events);
