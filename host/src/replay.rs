@@ -9,10 +9,10 @@
 
 use std::path::PathBuf;
 
-use autoscope_firmware::cycle::{Controller, CycleTiming};
+use autoscope_firmware::cycle::{Controller, CycleTiming, frame_views};
 use autoscope_firmware::node::{CONSOLE_TX_LEN, LinkBytes, Node, ROBOT_TX_LEN};
 use autoscope_firmware::rt::config::parse_rt_config;
-use autoscope_firmware::rt::{CONFIG_BASE_NOTE, CycleRecord, PollRecord, RNG_STREAM, frame_views};
+use autoscope_firmware::rt::{CONFIG_BASE_NOTE, CycleRecord, PollRecord, RNG_STREAM};
 use autoscope_protocol::MAX_WIRE_LEN;
 use autoscope_protocol::stream::FrameHeader;
 use clap::Args;

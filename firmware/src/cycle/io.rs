@@ -4,6 +4,7 @@ use autoscope_protocol::console::{ConsoleCommand, ControllerMessage, Event, Tele
 use autoscope_protocol::decision::DecisionRecord;
 use autoscope_protocol::robot::Reply;
 use autoscope_protocol::sensor::ErgoSample;
+use autoscope_protocol::stream::{FrameHeader, Layout, PixelFormat};
 
 use crate::activity::ActivityReport;
 use crate::image::Rgb8View;
@@ -108,4 +109,59 @@ pub struct Outputs {
     pub track: Option<TrackOutput>,
     /// Why this cycle sent what it sent (sent on the console after the telemetry).
     pub decision: DecisionRecord,
+}
+
+/// Views of a streamed frame for the controller, or `None` if its layout or format is not
+/// usable (the controller then sees no frame, and its watchdog stops the robot).
+pub fn frame_views<'a>(
+    h: &FrameHeader,
+    buf: &'a [u8],
+    depth: &'a mut [u16],
+    eye_w: usize,
+    eye_h: usize,
+    timestamp_us: u64,
+) -> Option<Frame<'a>> {
+    if h.pixel_format != PixelFormat::Rgb8 || buf.len() != h.payload_len() {
+        return None;
+    }
+    let (w, hh) = (usize::from(h.width), usize::from(h.height));
+    let views = match h.layout {
+        Layout::SideBySide => {
+            let (l, r) = Rgb8View::packed(buf, w, hh)
+                .ok()?
+                .split_side_by_side()
+                .ok()?;
+            FrameViews::Stereo { left: l, right: r }
+        }
+        Layout::Separate => {
+            let n = w * hh * 3;
+            FrameViews::Stereo {
+                left: Rgb8View::packed(buf.get(..n)?, w, hh).ok()?,
+                right: Rgb8View::packed(buf.get(n..)?, w, hh).ok()?,
+            }
+        }
+        Layout::LeftPlusDepth => {
+            let n = w * hh * 3;
+            if (w, hh) != (eye_w, eye_h) {
+                return None;
+            }
+            let bytes = buf.get(n..)?;
+            for (d, b) in depth.iter_mut().zip(bytes.chunks_exact(2)) {
+                *d = u16::from_le_bytes([b[0], b[1]]);
+            }
+            FrameViews::LeftDepth {
+                left: Rgb8View::packed(buf.get(..n)?, w, hh).ok()?,
+                depth: DepthView {
+                    data: depth,
+                    width: w,
+                    height: hh,
+                },
+            }
+        }
+    };
+    Some(Frame {
+        id: h.frame_id,
+        timestamp_us,
+        views,
+    })
 }

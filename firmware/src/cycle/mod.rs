@@ -38,7 +38,7 @@ mod view;
 pub use config::{ConfigError, ControllerConfig, ControllerMemory, MemorySizes, ViewMode};
 pub use io::{
     CycleTiming, DepthView, Frame, FrameViews, Inputs, MAX_CONSOLE_REPLIES, MAX_PENDING_REQUESTS,
-    Outputs,
+    Outputs, frame_views,
 };
 pub use params::Param;
 

@@ -33,13 +33,12 @@ use std::vec::Vec;
 use triple_buffer::{Input, Output, TripleBuffer};
 
 use autoscope_protocol::robot::{Command, Reply};
-use autoscope_protocol::stream::{FrameAssembler, FrameHeader, Layout, PixelFormat};
+use autoscope_protocol::stream::{FrameAssembler, FrameHeader};
 use autoscope_protocol::{
     FeedResult, FrameDecoder, MAX_ENCODED_LEN, MAX_WIRE_LEN, Message, MessageType, encode,
 };
 
-use crate::cycle::{CycleTiming, DepthView, Frame, FrameViews};
-use crate::image::Rgb8View;
+use crate::cycle::{CycleTiming, frame_views};
 use crate::node::{CONSOLE_TX_LEN, LinkBytes, Node, ROBOT_TX_LEN};
 use crate::record::{RecordError, RecordKind, RecordWriter};
 
@@ -939,61 +938,6 @@ fn record(
         *queue = None;
         *error = Some(e);
     }
-}
-
-/// Views of a streamed frame for the controller, or `None` if its layout or format is not
-/// usable (the controller then sees no frame, and its watchdog stops the robot).
-pub fn frame_views<'a>(
-    h: &FrameHeader,
-    buf: &'a [u8],
-    depth: &'a mut [u16],
-    eye_w: usize,
-    eye_h: usize,
-    timestamp_us: u64,
-) -> Option<Frame<'a>> {
-    if h.pixel_format != PixelFormat::Rgb8 || buf.len() != h.payload_len() {
-        return None;
-    }
-    let (w, hh) = (usize::from(h.width), usize::from(h.height));
-    let views = match h.layout {
-        Layout::SideBySide => {
-            let (l, r) = Rgb8View::packed(buf, w, hh)
-                .ok()?
-                .split_side_by_side()
-                .ok()?;
-            FrameViews::Stereo { left: l, right: r }
-        }
-        Layout::Separate => {
-            let n = w * hh * 3;
-            FrameViews::Stereo {
-                left: Rgb8View::packed(buf.get(..n)?, w, hh).ok()?,
-                right: Rgb8View::packed(buf.get(n..)?, w, hh).ok()?,
-            }
-        }
-        Layout::LeftPlusDepth => {
-            let n = w * hh * 3;
-            if (w, hh) != (eye_w, eye_h) {
-                return None;
-            }
-            let bytes = buf.get(n..)?;
-            for (d, b) in depth.iter_mut().zip(bytes.chunks_exact(2)) {
-                *d = u16::from_le_bytes([b[0], b[1]]);
-            }
-            FrameViews::LeftDepth {
-                left: Rgb8View::packed(buf.get(..n)?, w, hh).ok()?,
-                depth: DepthView {
-                    data: depth,
-                    width: w,
-                    height: hh,
-                },
-            }
-        }
-    };
-    Some(Frame {
-        id: h.frame_id,
-        timestamp_us,
-        views,
-    })
 }
 
 /// Locks memory and raises the calling thread to SCHED_FIFO where permitted; returns a
