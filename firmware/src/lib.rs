@@ -17,11 +17,7 @@ pub mod cycle;
 pub mod heap;
 pub mod image;
 pub mod node;
-#[cfg(feature = "std")]
-pub mod record;
 pub mod rectify;
-#[cfg(feature = "rt")]
-pub mod rt;
 pub mod safety;
 pub mod stereo;
 pub mod track;

@@ -15,7 +15,7 @@ use autoscope_firmware::node::{CONSOLE_TX_LEN, LinkBytes, Node, ROBOT_TX_LEN};
 use autoscope_firmware::track::{ColorClass, InterestRule, PixelAspect, Range8};
 use rand_pcg::Pcg32;
 
-use autoscope_firmware::rt::config::apply_potential_file;
+use autoscope_rt::config::apply_potential_file;
 
 use crate::profile::{Profile, Schedule};
 use crate::recording::HilRecording;

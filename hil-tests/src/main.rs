@@ -444,7 +444,7 @@ fn serve(
         println!(
             "autoscope-hil serve: {scenario} (seed {seed}) in real time; links in {}\n\
              next, in two other terminals:\n  \
-             cargo run --release -p autoscope-firmware --features rt --bin autoscope-rt -- \
+             cargo run --release -p autoscope-rt -- \
              --config {}\n  \
              cargo run --release -p autoscope-host -- console --port {}",
             ports_dir.display(),
@@ -504,7 +504,7 @@ fn robot(port: Option<&str>, baud: u32, defect: autoscope_hil::robot::RobotDefec
 
 fn conformance(port: &str, baud: u32, json: bool) -> ExitCode {
     use autoscope_hil::conformance::{Budgets, run};
-    let mut link = match autoscope_firmware::rt::open_serial(port, baud) {
+    let mut link = match autoscope_rt::open_serial(port, baud) {
         Ok(p) => p,
         Err(e) => {
             eprintln!("autoscope-hil: {e}");

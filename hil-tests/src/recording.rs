@@ -12,10 +12,10 @@
 
 use std::path::Path;
 
-use autoscope_firmware::record::{RecordError, RecordKind, RecordWriter, Role, aim_payload};
-use autoscope_firmware::rt::config::render::{RenderInputs, rt_config_text};
-use autoscope_firmware::rt::{CycleRecord, PollRecord};
 use autoscope_protocol::stream::{FrameHeader, Layout, PixelFormat};
+use autoscope_rt::config::render::{RenderInputs, rt_config_text};
+use autoscope_rt::record::{RecordError, RecordKind, RecordWriter, Role, aim_payload};
+use autoscope_rt::{CycleRecord, PollRecord};
 
 use crate::controller::{HIL_HORIZON_US, disparity_range, firmware_config};
 use crate::scenario::{ControllerKind, ScenarioConfig, StereoFrame};

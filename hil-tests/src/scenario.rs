@@ -229,7 +229,7 @@ impl ScenarioConfig {
         }
         if let Some(text) = &self.potential {
             let mut c = crate::controller::firmware_config_base(self);
-            autoscope_firmware::rt::config::apply_potential_file(&mut c, text)
+            autoscope_rt::config::apply_potential_file(&mut c, text)
                 .map_err(|e| RunError::Invalid(format!("potential: expected {e}")))?;
         }
         Ok(())

@@ -5,7 +5,7 @@ use std::io::{self, Write};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use autoscope_firmware::rt::Port;
+use autoscope_rt::Port;
 use serialport::{SerialPort, TTYPort};
 
 use crate::robot::{RobotConfig, RobotEmulator};
@@ -37,7 +37,7 @@ impl ServedLink {
             });
         };
         Ok(Self {
-            port: autoscope_firmware::rt::open_serial(path, baud)?,
+            port: autoscope_rt::open_serial(path, baud)?,
             name: path.to_string(),
             _far_end: None,
         })

@@ -10,11 +10,11 @@
 use autoscope_firmware::cycle::{Controller, Frame, FrameViews};
 use autoscope_firmware::image::Rgb8View;
 use autoscope_firmware::node::{CONSOLE_TX_LEN, LinkBytes, Node, ROBOT_TX_LEN};
-use autoscope_firmware::rt::RNG_STREAM;
-use autoscope_firmware::rt::config::{RtConfig, controller_memory};
 use autoscope_host::run_video::{CycleRow, FRAME_LATENCY_US, cycle_time_us, still_holder_replies};
 use autoscope_protocol::console::ConsoleCommand;
 use autoscope_protocol::{MAX_WIRE_LEN, Message, encode};
+use autoscope_rt::RNG_STREAM;
+use autoscope_rt::config::{RtConfig, controller_memory};
 use rand_pcg::Pcg32;
 
 use crate::camera::{

@@ -152,7 +152,7 @@ fn the_robot_written_from_the_spec_alone_meets_every_obligation() {
     std::io::BufReader::new(robot.stdout.take().unwrap())
         .read_line(&mut line)
         .unwrap();
-    let mut port = autoscope_firmware::rt::open_serial(line.trim(), 115_200).expect("its pty");
+    let mut port = autoscope_rt::open_serial(line.trim(), 115_200).expect("its pty");
     let report = run(&mut port, Budgets::loaded_machine()).expect("the pty works");
     let _ = robot.kill();
     let _ = robot.wait();

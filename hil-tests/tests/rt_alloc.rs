@@ -8,11 +8,11 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use autoscope_firmware::cycle::{Controller, ControllerConfig};
 use autoscope_firmware::heap::leak_memory;
 use autoscope_firmware::node::Node;
-use autoscope_firmware::rt::{FrameSlot, MemPort, Port, Runtime};
 use autoscope_firmware::track::PixelAspect;
 use autoscope_protocol::robot::{LimitFlags, Reply, RobotFaults, Status};
 use autoscope_protocol::stream::{FrameHeader, Layout as FrameLayout, PixelFormat};
 use autoscope_protocol::{FeedResult, FrameDecoder, MAX_WIRE_LEN, Message, encode};
+use autoscope_rt::{FrameSlot, MemPort, Port, Runtime};
 
 struct Counting;
 

@@ -19,10 +19,10 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use autoscope_firmware::rt::Port;
 use autoscope_hil::robot::{RobotConfig, RobotEmulator};
 use autoscope_hil::serve::ServedLink;
 use autoscope_protocol::bridge::{BridgeConfig, RobotBackend, RobotBridge};
+use autoscope_rt::Port;
 use clap::Parser;
 
 /// A robot bridge serving the emulated holder.

@@ -11,7 +11,7 @@ pub mod export_views;
 pub mod fit_potential;
 pub mod image_io;
 pub mod potential_model;
-pub use autoscope_firmware::record;
+pub use autoscope_rt::record;
 pub mod record_cmd;
 pub mod recording_messages;
 pub mod replay;

@@ -11,10 +11,10 @@ use std::path::PathBuf;
 
 use autoscope_firmware::cycle::{Controller, CycleTiming, frame_views};
 use autoscope_firmware::node::{CONSOLE_TX_LEN, LinkBytes, Node, ROBOT_TX_LEN};
-use autoscope_firmware::rt::config::parse_rt_config;
-use autoscope_firmware::rt::{CONFIG_BASE_NOTE, CycleRecord, PollRecord, RNG_STREAM};
 use autoscope_protocol::MAX_WIRE_LEN;
 use autoscope_protocol::stream::FrameHeader;
+use autoscope_rt::config::parse_rt_config;
+use autoscope_rt::{CONFIG_BASE_NOTE, CycleRecord, PollRecord, RNG_STREAM};
 use clap::Args;
 use rand_pcg::Pcg32;
 
@@ -188,7 +188,7 @@ pub fn replay(args: &ReplayArgs) -> Result<ReplayReport, Failure> {
             base.display()
         ))
     })?;
-    let mem = autoscope_firmware::rt::config::controller_memory(&cfg);
+    let mem = autoscope_rt::config::controller_memory(&cfg);
     let c = cfg.controller;
     let (w, h) = (c.eye_width, c.eye_height);
     let controller = Controller::new(c, mem, Pcg32::new(seed, RNG_STREAM))

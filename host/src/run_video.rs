@@ -13,10 +13,10 @@ use std::time::Instant;
 
 use autoscope_firmware::cycle::{Controller, Frame, FrameViews, Inputs, Outputs};
 use autoscope_firmware::image::Rgb8View;
-use autoscope_firmware::rt::RNG_STREAM;
-use autoscope_firmware::rt::config::{RtConfig, controller_memory, parse_rt_config};
 use autoscope_protocol::console::ConsoleCommand;
 use autoscope_protocol::robot::{Command, Direction, LimitFlags, Reply, RobotFaults, Status};
+use autoscope_rt::RNG_STREAM;
+use autoscope_rt::config::{RtConfig, controller_memory, parse_rt_config};
 use clap::Args;
 use rand_pcg::Pcg32;
 

@@ -620,19 +620,15 @@ pub fn run(args: StreamArgs) -> Result<(), Failure> {
     let key = args
         .key_file
         .as_deref()
-        .map(autoscope_firmware::rt::stream_auth::read_key_file)
+        .map(autoscope_rt::stream_auth::read_key_file)
         .transpose()
         .map_err(Failure::BadInput)?;
     let mut stream = TcpStream::connect(&args.to)
         .map_err(|e| Failure::Device(format!("cannot connect to {}: {e}", args.to)))?;
     let _ = stream.set_nodelay(true);
     if let Some(key) = &key {
-        autoscope_firmware::rt::stream_auth::client_handshake(
-            &mut stream,
-            key,
-            Duration::from_secs(2),
-        )
-        .map_err(|e| Failure::Device(format!("{}: {e}", args.to)))?;
+        autoscope_rt::stream_auth::client_handshake(&mut stream, key, Duration::from_secs(2))
+            .map_err(|e| Failure::Device(format!("{}: {e}", args.to)))?;
     }
     let faults = (args.inject_drop > 0.0 || args.inject_corrupt > 0.0)
         .then(|| Faults::new(args.inject_drop, args.inject_corrupt, args.seed));

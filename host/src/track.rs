@@ -14,10 +14,10 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use autoscope_firmware::image::Rgb8View;
-use autoscope_firmware::rt::config::{TrackFile, apply_track_file};
 use autoscope_firmware::track::{
     ColorClass, MAX_CLASSES, PixelAspect, Range8, TrackConfig, TrackOutput, TrackScratch, Tracker,
 };
+use autoscope_rt::config::{TrackFile, apply_track_file};
 use clap::Args;
 
 /// Arguments of `autoscope track`.

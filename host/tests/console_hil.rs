@@ -14,13 +14,13 @@ use std::time::{Duration, Instant};
 use autoscope_firmware::cycle::Controller;
 use autoscope_firmware::heap::leak_memory;
 use autoscope_firmware::node::Node;
-use autoscope_firmware::rt::config::parse_rt_config;
-use autoscope_firmware::rt::{FrameSlot, MemPort, Port, RNG_STREAM, Runtime};
 use autoscope_hil::camera::{CameraConfig, ScopePose, StereoRenderer};
 use autoscope_hil::robot::{RobotConfig, RobotEmulator};
 use autoscope_hil::surgeon::{ScenarioKind, SurgeonScript, TISSUE_Z};
 use autoscope_protocol::robot::Command;
 use autoscope_protocol::stream::{FrameHeader, Layout, PixelFormat};
+use autoscope_rt::config::parse_rt_config;
+use autoscope_rt::{FrameSlot, MemPort, Port, RNG_STREAM, Runtime};
 use serialport::{SerialPort, TTYPort};
 
 const CONFIG: &str = r#"

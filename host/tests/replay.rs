@@ -9,14 +9,14 @@ use std::process::Command as Process;
 use autoscope_firmware::cycle::Controller;
 use autoscope_firmware::heap::leak_memory;
 use autoscope_firmware::node::Node;
-use autoscope_firmware::rt::config::parse_rt_config;
-use autoscope_firmware::rt::{FrameSlot, MemPort, Port, RNG_STREAM, Runtime};
 use autoscope_host::record::{RecordKind, RecordReader, RecordWriter, Role};
 use autoscope_host::replay::{ReplayArgs, replay};
 use autoscope_protocol::console::ConsoleCommand;
 use autoscope_protocol::robot::{Command, LimitFlags, Reply, RobotFaults, Status};
 use autoscope_protocol::stream::{FrameHeader, Layout, PixelFormat};
 use autoscope_protocol::{FeedResult, FrameDecoder, MAX_WIRE_LEN, Message, encode};
+use autoscope_rt::config::parse_rt_config;
+use autoscope_rt::{FrameSlot, MemPort, Port, RNG_STREAM, Runtime};
 
 const CONFIG: &str = r#"
 [cycle]

@@ -114,7 +114,7 @@ fn pairs_arrive_intact_with_matching_checksums() {
 /// controller takes is exactly the one sent.
 #[test]
 fn the_controller_stream_server_drops_sabotaged_frames_and_publishes_intact_ones() {
-    use autoscope_firmware::rt::{FrameSlot, StreamSecurity, spawn_stream_server};
+    use autoscope_rt::{FrameSlot, StreamSecurity, spawn_stream_server};
     use std::sync::atomic::Ordering;
     let dir = tempfile::tempdir().unwrap();
     let expected = write_pairs(dir.path(), 3);

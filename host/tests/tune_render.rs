@@ -274,7 +274,7 @@ fn tune_command_prints_thresholds_and_writes_the_overlay_and_mask() {
         "[ports]\nrobot = \"r\"\nconsole = \"c\"\n[view]\neye_width = 480\neye_height = 360\n\
          pixel_aspect = 1\n{snippet}\n"
     );
-    let cfg = autoscope_firmware::rt::config::parse_rt_config(&rt, std::path::Path::new("."))
+    let cfg = autoscope_rt::config::parse_rt_config(&rt, std::path::Path::new("."))
         .unwrap_or_else(|e| panic!("{e}\n{rt}"));
     assert_eq!(cfg.controller.track.n_classes, 1);
     let cli = text

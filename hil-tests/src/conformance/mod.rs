@@ -13,9 +13,9 @@ use std::fmt::Write as _;
 use std::io;
 use std::time::{Duration, Instant};
 
-use autoscope_firmware::rt::Port;
 use autoscope_protocol::robot::{Command, Direction, Limits, Reply, Status};
 use autoscope_protocol::{CONTROL_LINK_ENCODED_LEN, FrameDecoder, MAX_WIRE_LEN, Message, encode};
+use autoscope_rt::Port;
 use serde::Serialize;
 
 mod steps;

@@ -1,6 +1,8 @@
-//! The real-time box runtime (feature `rt`, std): serial ports, the frame stream server, the
-//! fixed-period loop and the safe shutdown. `src/bin/autoscope-rt.rs` is a thin `main` around
-//! it; the HIL tests drive the same [`Runtime`] over in-memory or pseudo-terminal ports.
+//! `autoscope-rt`, the real-time box runtime around the no_std core (`autoscope-firmware`):
+//! serial ports, the frame stream server, the fixed-period loop and the safe shutdown, the
+//! recordings ([`record`]) and the TOML configuration ([`config`]). `src/main.rs` is a thin
+//! `main` around it; the HIL tests drive the same [`Runtime`] over in-memory or pseudo-terminal
+//! ports.
 //!
 //! The loop thread allocates nothing per cycle and never waits for another thread: every
 //! buffer is made at start-up, and frames are handed over from the stream thread through a
@@ -8,12 +10,12 @@
 //! ever holds a lock the other needs). Between cycles the loop polls the serial links every
 //! [`POLL_US`], so replies are stamped on arrival and a stop condition (e-stop, robot silence,
 //! robot fault) is acted on within a poll, not at the next frame.
-
-extern crate std;
+#![warn(missing_docs)]
 
 pub mod config;
 pub mod deadline;
 pub mod link_log;
+pub mod record;
 pub mod recorder;
 pub mod stream_auth;
 
@@ -38,9 +40,9 @@ use autoscope_protocol::{
     FeedResult, FrameDecoder, MAX_ENCODED_LEN, MAX_WIRE_LEN, Message, MessageType, encode,
 };
 
-use crate::cycle::{CycleTiming, frame_views};
-use crate::node::{CONSOLE_TX_LEN, LinkBytes, Node, ROBOT_TX_LEN};
 use crate::record::{RecordError, RecordKind, RecordWriter};
+use autoscope_firmware::cycle::{CycleTiming, frame_views};
+use autoscope_firmware::node::{CONSOLE_TX_LEN, LinkBytes, Node, ROBOT_TX_LEN};
 
 /// Stream of the controller's PCG32 generator (its seed comes from the configuration).
 pub const RNG_STREAM: u64 = 0x0a02_bdbf_7bb3_c0a7;
@@ -938,41 +940,6 @@ fn record(
         *queue = None;
         *error = Some(e);
     }
-}
-
-/// Locks memory and raises the calling thread to SCHED_FIFO where permitted; returns a
-/// warning for each step that the OS refused.
-pub fn enter_realtime(priority: u8) -> Vec<String> {
-    let mut warnings = Vec::new();
-    #[cfg(target_os = "linux")]
-    {
-        use nix::sys::mman::{MlockAllFlags, mlockall};
-        if let Err(e) = mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE) {
-            warnings.push(std::format!(
-                "mlockall refused ({e}): memory may be paged out; run as root or raise RLIMIT_MEMLOCK"
-            ));
-        }
-    }
-    use thread_priority::{
-        RealtimeThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
-        set_thread_priority_and_policy, thread_native_id,
-    };
-    let prio = ThreadPriority::Crossplatform(
-        priority
-            .min(99)
-            .try_into()
-            .unwrap_or(thread_priority::ThreadPriorityValue::MAX),
-    );
-    if let Err(e) = set_thread_priority_and_policy(
-        thread_native_id(),
-        prio,
-        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
-    ) {
-        warnings.push(std::format!(
-            "SCHED_FIFO refused ({e:?}): the loop runs at normal priority and may miss deadlines"
-        ));
-    }
-    warnings
 }
 
 /// An in-memory byte pipe end, for tests and the HIL emulator.

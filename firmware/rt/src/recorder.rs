@@ -4,8 +4,6 @@
 //! falls so far behind that a pool is empty, the recording stops with
 //! [`RecordError::Backlog`] and the control goes on.
 
-extern crate std;
-
 use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;

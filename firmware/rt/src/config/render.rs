@@ -2,8 +2,6 @@
 //! as the runtime's TOML, so that a run made outside `autoscope-rt` (the HIL emulator) can be
 //! recorded with a configuration `autoscope replay` rebuilds bit for bit.
 
-extern crate std;
-
 use std::format;
 use std::path::Path;
 use std::string::{String, ToString};
@@ -11,9 +9,9 @@ use std::vec::Vec;
 
 use toml::{Table, Value};
 
-use crate::cycle::{ControllerConfig, ViewMode};
-use crate::safety::ConsoleLossPolicy;
-use crate::track::{ColorClass, InterestRule, Range8};
+use autoscope_firmware::cycle::{ControllerConfig, ViewMode};
+use autoscope_firmware::safety::ConsoleLossPolicy;
+use autoscope_firmware::track::{ColorClass, InterestRule, Range8};
 
 /// What [`rt_config_text`] needs besides the controller configuration: the values the
 /// runtime derives it from.

@@ -1,8 +1,6 @@
 //! The tracker's TOML: `autoscope track --config`, and the `[track]` table of the runtime's
 //! configuration.
 
-extern crate std;
-
 use std::format;
 use std::string::String;
 #[allow(unused_imports)]
@@ -10,7 +8,7 @@ use std::vec::Vec;
 
 use serde::Deserialize;
 
-use crate::track::{ColorClass, InterestRule, MAX_CLASSES, Range8, TrackConfig};
+use autoscope_firmware::track::{ColorClass, InterestRule, MAX_CLASSES, Range8, TrackConfig};
 
 /// A TOML colour class: inclusive `[lo, hi]` per channel.
 #[derive(Deserialize, Debug)]

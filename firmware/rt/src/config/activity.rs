@@ -1,7 +1,5 @@
 //! The `[activity]` table of the runtime's configuration.
 
-extern crate std;
-
 use std::format;
 use std::string::String;
 
@@ -25,7 +23,7 @@ pub(super) struct Activity {
 
 /// Applies the `[activity]` table, checked as a whole by `ActivityConfig::validate`.
 pub(super) fn apply_activity(
-    a: &mut crate::activity::ActivityConfig,
+    a: &mut autoscope_firmware::activity::ActivityConfig,
     f: Activity,
 ) -> Result<(), RtConfigError> {
     if let Some(ms) = f.stale_after_ms {
@@ -41,7 +39,7 @@ pub(super) fn apply_activity(
     a.fallback_posture_score = f.fallback_posture_score.unwrap_or(a.fallback_posture_score);
     a.fallback_activity = f.fallback_activity.unwrap_or(a.fallback_activity);
     a.validate().map_err(|e| {
-        let crate::activity::ActivityError::OutOfRange {
+        let autoscope_firmware::activity::ActivityError::OutOfRange {
             field,
             value,
             min,

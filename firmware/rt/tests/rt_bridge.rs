@@ -9,13 +9,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use autoscope_firmware::rt::Port;
 use autoscope_protocol::bridge::{BridgeConfig, HolderStatus, RobotBackend, RobotBridge};
 use autoscope_protocol::console::{
     ConsoleCommand, ControllerMessage, EventCode, LinkId, SupervisorState,
 };
 use autoscope_protocol::robot::{Direction, Limits, RobotFaults};
 use autoscope_protocol::{FrameDecoder, MAX_WIRE_LEN, Message, encode};
+use autoscope_rt::Port;
 use serialport::{SerialPort, TTYPort};
 
 /// A holder that integrates the commanded velocity (one mdeg or um per ms per 10 per mille).
@@ -266,7 +266,7 @@ fn a_bridge_robot_arms_and_stays_armed() {
 fn a_robot_written_from_the_spec_alone_arms_and_stays_armed() {
     let script = concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/../hil-tests/spec-robot/robot.py"
+        "/../../hil-tests/spec-robot/robot.py"
     );
     let mut robot = std::process::Command::new("python3")
         .args([script, "--pty"])

@@ -15,8 +15,6 @@
 //! every complete record, skips a corrupt region in the middle (resynchronising on the next
 //! record whose CRC matches) and reports a torn tail; [`recover`] truncates that tail in place.
 
-extern crate std;
-
 use std::fmt;
 use std::fs::{File, OpenOptions};
 use std::io::{self, BufReader, Read, Seek, SeekFrom, Write};

@@ -3,7 +3,7 @@
 //! robot written from docs/protocol.md alone (it answers every command frame with ACK and
 //! STATUS, then falls silent). Armed from a console thread that sends ARM and heartbeats.
 //!
-//! `cargo run --release -p autoscope-firmware --features rt --example link_loss [TRIALS]`
+//! `cargo run --release -p autoscope-rt --example link_loss [TRIALS]`
 //! prints the latency of each trial and the minimum, median and maximum.
 
 use std::sync::Arc;
@@ -13,11 +13,11 @@ use std::time::{Duration, Instant};
 use autoscope_firmware::cycle::Controller;
 use autoscope_firmware::heap::leak_memory;
 use autoscope_firmware::node::Node;
-use autoscope_firmware::rt::config::parse_rt_config;
-use autoscope_firmware::rt::{FrameSlot, MemPort, Port, Runtime};
 use autoscope_protocol::console::ConsoleCommand;
 use autoscope_protocol::robot::{Command, LimitFlags, Reply, RobotFaults, Status};
 use autoscope_protocol::{FrameDecoder, MAX_WIRE_LEN, Message, encode};
+use autoscope_rt::config::parse_rt_config;
+use autoscope_rt::{FrameSlot, MemPort, Port, Runtime};
 
 const CONFIG: &str = r#"
 [ports]

@@ -8,8 +8,6 @@
 //! and answers one byte, [`ACCEPTED`] or [`REFUSED`]. Only then do frames flow. Without a key
 //! (loopback only) the stream starts at once, as before.
 
-extern crate std;
-
 use std::io::{self, Read, Write};
 use std::net::{SocketAddr, TcpStream};
 use std::path::Path;

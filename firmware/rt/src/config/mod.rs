@@ -1,8 +1,6 @@
 //! The runtime's TOML configuration, validated with errors that name the key, the value and
 //! the allowed range.
 
-extern crate std;
-
 use std::format;
 use std::path::{Path, PathBuf};
 use std::string::{String, ToString};
@@ -20,9 +18,9 @@ use activity::{Activity, apply_activity};
 use camera::camera_rig;
 pub use track_file::{ClassFile, InterestFile, TrackFile, apply_track_file};
 
-use crate::cycle::{ControllerConfig, ViewMode};
-use crate::safety::ConsoleLossPolicy;
-use crate::track::PixelAspect;
+use autoscope_firmware::cycle::{ControllerConfig, ViewMode};
+use autoscope_firmware::safety::ConsoleLossPolicy;
+use autoscope_firmware::track::PixelAspect;
 
 /// A configuration that could not be used.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -127,9 +125,9 @@ pub struct RigCalibration {
     /// The calibration file (resolved).
     pub path: PathBuf,
     /// The calibration.
-    pub calibration: crate::calib::StereoCalibration,
+    pub calibration: autoscope_firmware::calib::StereoCalibration,
     /// Its rectification (`camera.alpha`).
-    pub rectification: crate::calib::Rectification,
+    pub rectification: autoscope_firmware::calib::Rectification,
     /// Millimetres per calibration unit.
     pub unit_mm: f64,
     /// Disparity of the working distance, px.
@@ -141,17 +139,17 @@ pub struct RigCalibration {
 
 impl RigCalibration {
     /// The remap tables of both eyes.
-    pub fn remap_tables(&self) -> [Vec<crate::rectify::MapEntry>; 2] {
+    pub fn remap_tables(&self) -> [Vec<autoscope_firmware::rectify::MapEntry>; 2] {
         self.calibration.remap_tables(&self.rectification)
     }
 }
 
 /// The controller's memory for `cfg`, with the rig's rectifier when it is calibrated (the
 /// runtime and replay both build it here, so a replay rectifies as the run did).
-pub fn controller_memory(cfg: &RtConfig) -> crate::cycle::ControllerMemory<'static> {
-    let mut mem = crate::heap::leak_memory(&cfg.controller);
+pub fn controller_memory(cfg: &RtConfig) -> autoscope_firmware::cycle::ControllerMemory<'static> {
+    let mut mem = autoscope_firmware::heap::leak_memory(&cfg.controller);
     if let Some(rig) = &cfg.calibration {
-        mem.rectify = Some(crate::heap::leak_rectifier(
+        mem.rectify = Some(autoscope_firmware::heap::leak_rectifier(
             &cfg.controller,
             rig.remap_tables(),
         ));
@@ -262,11 +260,11 @@ pub struct RtConfig {
 
 /// Loads a potential file's wells, `[explorer]` parameters and `[habituation]` (none when the
 /// file has none) into `c`, then checks that the
-/// explorer integrates it stably ([`crate::attractor::ExplorerConfig::check_stability`]) and
+/// explorer integrates it stably ([`autoscope_firmware::attractor::ExplorerConfig::check_stability`]) and
 /// that every well's centre lies inside the eye and the disparity range. On error (a message
 /// saying why) `c` is unchanged.
 pub fn apply_potential_file(c: &mut ControllerConfig, text: &str) -> Result<(), String> {
-    use crate::attractor::{MAX_WELLS, Potential, toml_config};
+    use autoscope_firmware::attractor::{MAX_WELLS, Potential, toml_config};
     let file = toml_config::parse_potential_file::<MAX_WELLS>(text)
         .map_err(|e| format!("a potential file: {e}"))?;
     let explorer = match &file.explorer {

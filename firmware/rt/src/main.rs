@@ -19,11 +19,11 @@ use std::time::Duration;
 
 use autoscope_firmware::cycle::Controller;
 use autoscope_firmware::node::Node;
-use autoscope_firmware::record::{RecordWriter, Role};
-use autoscope_firmware::rt::config::parse_rt_config;
-use autoscope_firmware::rt::{
-    FrameSlot, Port, RNG_STREAM, Runtime, StreamSecurity, enter_realtime, open_serial,
-    spawn_stream_server, stream_auth,
+use autoscope_rt::config::parse_rt_config;
+use autoscope_rt::record::{RecordWriter, Role};
+use autoscope_rt::{
+    FrameSlot, Port, RNG_STREAM, Runtime, StreamSecurity, open_serial, spawn_stream_server,
+    stream_auth,
 };
 use clap::Parser;
 use rand_pcg::Pcg32;
@@ -176,7 +176,7 @@ fn main() -> ExitCode {
             return ExitCode::from(3);
         }
     };
-    let mem = autoscope_firmware::rt::config::controller_memory(&cfg);
+    let mem = autoscope_rt::config::controller_memory(&cfg);
     let controller = match Controller::new(
         cfg.controller.clone(),
         mem,
@@ -238,10 +238,7 @@ fn main() -> ExitCode {
     let now_us = rt.now_us();
     for link in autoscope_protocol::console::LinkId::ALL {
         let h = rt.node.link_health(*link, now_us);
-        eprintln!(
-            "autoscope-rt: {}",
-            autoscope_firmware::rt::link_log::totals_line(&h)
-        );
+        eprintln!("autoscope-rt: {}", autoscope_rt::link_log::totals_line(&h));
     }
     let misses = rt.deadline_misses();
     match result {
@@ -269,4 +266,39 @@ fn main() -> ExitCode {
             ExitCode::from(1)
         }
     }
+}
+
+/// Locks memory and raises the calling thread to SCHED_FIFO where permitted; returns a
+/// warning for each step that the OS refused.
+fn enter_realtime(priority: u8) -> Vec<String> {
+    let mut warnings = Vec::new();
+    #[cfg(target_os = "linux")]
+    {
+        use nix::sys::mman::{MlockAllFlags, mlockall};
+        if let Err(e) = mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE) {
+            warnings.push(std::format!(
+                "mlockall refused ({e}): memory may be paged out; run as root or raise RLIMIT_MEMLOCK"
+            ));
+        }
+    }
+    use thread_priority::{
+        RealtimeThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
+        set_thread_priority_and_policy, thread_native_id,
+    };
+    let prio = ThreadPriority::Crossplatform(
+        priority
+            .min(99)
+            .try_into()
+            .unwrap_or(thread_priority::ThreadPriorityValue::MAX),
+    );
+    if let Err(e) = set_thread_priority_and_policy(
+        thread_native_id(),
+        prio,
+        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+    ) {
+        warnings.push(std::format!(
+            "SCHED_FIFO refused ({e:?}): the loop runs at normal priority and may miss deadlines"
+        ));
+    }
+    warnings
 }

@@ -6,8 +6,6 @@
 //! same totals); a thread of its own compares, formats and writes, so a stderr pipe that
 //! nobody reads can never stall the control loop.
 
-extern crate std;
-
 use std::format;
 use std::string::String;
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};

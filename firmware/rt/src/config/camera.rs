@@ -1,8 +1,6 @@
 //! The `[camera]` table of the runtime's configuration: a stereo calibration and the
 //! disparities derived from it.
 
-extern crate std;
-
 use std::format;
 use std::path::Path;
 
@@ -49,7 +47,7 @@ pub(super) fn camera_rig(
         (Some(w), Some(h)) => Some((w, h)),
         _ => None,
     };
-    let calibration = crate::calib::StereoCalibration::load(&path, size)
+    let calibration = autoscope_firmware::calib::StereoCalibration::load(&path, size)
         .map_err(|e| err("camera.calibration", path.display(), e))?;
     let alpha = cam.alpha.unwrap_or(-1.0);
     if !(-1.0..=1.0).contains(&alpha) {

@@ -7,12 +7,12 @@ use std::time::Duration;
 use autoscope_firmware::cycle::Controller;
 use autoscope_firmware::heap::leak_memory;
 use autoscope_firmware::node::Node;
-use autoscope_firmware::rt::config::parse_rt_config;
-use autoscope_firmware::rt::{FrameSlot, MemPort, Port, Runtime, serve_stream};
 use autoscope_protocol::console::ConsoleCommand;
 use autoscope_protocol::robot::{Command, LimitFlags, Reply, RobotFaults, Status};
 use autoscope_protocol::stream::*;
 use autoscope_protocol::{FrameDecoder, MAX_WIRE_LEN, Message, MessageType, encode};
+use autoscope_rt::config::parse_rt_config;
+use autoscope_rt::{FrameSlot, MemPort, Port, Runtime, serve_stream};
 
 const MINIMAL: &str = r#"
 [ports]
@@ -106,8 +106,8 @@ fn activity_control_and_fixed_target_tables_are_read_and_checked() {
 #[test]
 fn a_controller_configuration_is_written_as_runtime_toml_that_reads_back_exactly() {
     use autoscope_firmware::cycle::{ControllerConfig, ViewMode};
-    use autoscope_firmware::rt::config::render::{RenderInputs, rt_config_text};
     use autoscope_firmware::track::PixelAspect;
+    use autoscope_rt::config::render::{RenderInputs, rt_config_text};
     let mut c = ControllerConfig::for_eye(320, 240, PixelAspect::SQUARE, 64, 21.7);
     c.mode = ViewMode::Fixed([159.5, 119.5, 21.7]);
     c.control.full_speed_at = 3.0;
@@ -537,7 +537,7 @@ fn a_panic_in_the_loop_still_sends_stop() {
 
 mod stream_access {
     use super::*;
-    use autoscope_firmware::rt::{StreamSecurity, spawn_stream_server, stream_auth};
+    use autoscope_rt::{StreamSecurity, spawn_stream_server, stream_auth};
     use std::io::Write;
     use std::net::TcpStream;
     use std::sync::atomic::Ordering;
@@ -750,7 +750,7 @@ fn a_frame_that_arrives_while_the_cycle_starts_is_used() {
 
 #[test]
 fn a_camera_calibration_sets_the_eye_and_the_disparities_and_typed_ones_are_refused() {
-    let base = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../data"));
+    let base = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../data"));
     let cam = "[ports]\nrobot = \"r\"\nconsole = \"c\"\n[view]\npixel_aspect = 1\n[camera]\n\
                calibration = \"calib-chessboard/stereo_calibration.yml\"\nworking_distance_mm = 60\n\
                nearest_mm = 20\n";
@@ -771,7 +771,7 @@ fn a_camera_calibration_sets_the_eye_and_the_disparities_and_typed_ones_are_refu
     assert_eq!((c.eye_width, c.eye_height), (640, 480));
     assert_eq!(c.tip.max_disp, 96);
     assert!((c.wells[0].center[2] - 29.30).abs() < 0.01);
-    let mem = autoscope_firmware::rt::config::controller_memory(&cfg);
+    let mem = autoscope_rt::config::controller_memory(&cfg);
     assert!(mem.rectify.is_some());
     Controller::new(cfg.controller.clone(), mem, rand_pcg::Pcg32::new(1, 1)).unwrap();
 
@@ -811,7 +811,7 @@ fn a_port_opened_by_the_runtime_starts_empty_of_what_waited_in_it() {
     master.write_all(&arm).unwrap();
     master.flush().unwrap();
     std::thread::sleep(Duration::from_millis(50));
-    let mut port = autoscope_firmware::rt::open_serial(&name, 115_200).expect("open");
+    let mut port = autoscope_rt::open_serial(&name, 115_200).expect("open");
     port.set_timeout(Duration::from_millis(100)).unwrap();
     let mut buf = [0u8; 64];
     let got = match port.read(&mut buf) {
