@@ -7,11 +7,9 @@ use autoscope_firmware::calib::{Rectification, StereoCalibration};
 use autoscope_firmware::image::Rgb8View;
 use autoscope_firmware::rectify::RemapTable;
 use autoscope_host::Failure;
-use autoscope_host::image_io::{RgbImage, save_png_rgb};
+use autoscope_host::image_io::{RgbImage, load_rgb, save_png_rgb};
 use clap::Args;
 use serde_json::json;
-
-use crate::stereo::read_rgb;
 
 /// `autoscope rectify`.
 #[derive(Args, Debug)]
@@ -102,8 +100,8 @@ fn load(path: &Path, size: Option<(usize, usize)>) -> Result<StereoCalibration, 
 /// Rectifies a raw pair with the calibration, through the core's fixed-point remap.
 pub fn rectify(a: &RectifyArgs) -> Result<(), Failure> {
     check_alpha(a.alpha, a.pixel_aspect)?;
-    let left = read_rgb(&a.left).map_err(Failure::BadInput)?;
-    let right = read_rgb(&a.right).map_err(Failure::BadInput)?;
+    let left = load_rgb(&a.left)?;
+    let right = load_rgb(&a.right)?;
     if (left.width, left.height) != (right.width, right.height) {
         return Err(Failure::BadInput(format!(
             "the left image is {} x {}, the right {} x {}",

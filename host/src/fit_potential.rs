@@ -21,7 +21,7 @@
 //! reason), 3 the output could not be written.
 
 use std::fmt;
-use std::io::BufWriter;
+
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -651,19 +651,12 @@ pub fn render_plot(samples: &[[f64; 3]], wells: &[Well]) -> (u32, u32, Vec<u8>) 
 }
 
 fn write_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<(), FitError> {
-    let err = |e: String| FitError::Write {
-        path: path.to_path_buf(),
-        error: e,
-    };
-    let file = std::fs::File::create(path).map_err(|e| err(e.to_string()))?;
-    let mut enc = png::Encoder::new(BufWriter::new(file), width, height);
-    enc.set_color(png::ColorType::Rgb);
-    enc.set_depth(png::BitDepth::Eight);
-    let mut writer = enc.write_header().map_err(|e| err(e.to_string()))?;
-    writer
-        .write_image_data(rgb)
-        .map_err(|e| err(e.to_string()))?;
-    writer.finish().map_err(|e| err(e.to_string()))
+    crate::image_io::save_png_rgb_bytes(path, width as usize, height as usize, rgb).map_err(|e| {
+        FitError::Write {
+            path: e.path,
+            error: e.why,
+        }
+    })
 }
 
 /// The JSON summary printed on success.

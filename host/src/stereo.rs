@@ -1,14 +1,15 @@
 //! `autoscope eval-stereo` and `autoscope depth`: the firmware stereo engine on image files.
 
 use std::fs;
-use std::io::BufWriter;
+
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use autoscope_firmware::image::{Gray8Mut, Gray8View, Rgb8View, rgb_to_gray};
+use autoscope_firmware::image::{Gray8Mut, Gray8View, Rgb8View};
 use autoscope_firmware::stereo::{
     Backend, BandPolicy, DISP_STEP, StereoConfig, compute_disparity, downsample2, scratch_len,
 };
+use autoscope_host::image_io::{load_rgb, save_png_rgb_bytes};
 use autoscope_host::video::Encoding;
 use autoscope_host::{Failure, depth_video};
 use clap::{Args, ValueEnum};
@@ -148,95 +149,6 @@ struct ConfigFile {
     fill_holes: Option<bool>,
     /// "fill" or "invalid".
     band: Option<String>,
-}
-
-/// An RGB image read from a file.
-pub struct RgbImage {
-    /// Width.
-    pub width: usize,
-    /// Height.
-    pub height: usize,
-    /// Packed RGB.
-    pub data: Vec<u8>,
-}
-
-impl RgbImage {
-    /// Grey conversion (BT.601, as OpenCV).
-    pub fn gray(&self) -> Vec<u8> {
-        self.data
-            .chunks_exact(3)
-            .map(|p| rgb_to_gray(p[0], p[1], p[2]))
-            .collect()
-    }
-}
-
-fn is_jpeg(bytes: &[u8]) -> bool {
-    bytes.starts_with(&[0xFF, 0xD8])
-}
-
-/// Reads a PNG or JPEG file as RGB.
-pub fn read_rgb(path: &Path) -> Result<RgbImage, String> {
-    let bytes = fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    if is_jpeg(&bytes) {
-        let mut dec = jpeg_decoder::Decoder::new(&bytes[..]);
-        let px = dec
-            .decode()
-            .map_err(|e| format!("{}: JPEG: {e}", path.display()))?;
-        let info = dec
-            .info()
-            .ok_or_else(|| format!("{}: JPEG without header", path.display()))?;
-        let (w, h) = (usize::from(info.width), usize::from(info.height));
-        let data = match info.pixel_format {
-            jpeg_decoder::PixelFormat::RGB24 => px,
-            jpeg_decoder::PixelFormat::L8 => px.iter().flat_map(|&g| [g, g, g]).collect(),
-            f => return Err(format!("{}: unsupported JPEG format {f:?}", path.display())),
-        };
-        check_len(path, &data, w * h * 3)?;
-        return Ok(RgbImage {
-            width: w,
-            height: h,
-            data,
-        });
-    }
-    let mut dec = png::Decoder::new(std::io::Cursor::new(&bytes[..]));
-    dec.set_transformations(png::Transformations::normalize_to_color8());
-    let mut reader = dec
-        .read_info()
-        .map_err(|e| format!("{}: not a PNG or JPEG image: {e}", path.display()))?;
-    let size = reader
-        .output_buffer_size()
-        .ok_or_else(|| format!("{}: PNG too large", path.display()))?;
-    let mut buf = vec![0u8; size];
-    let info = reader
-        .next_frame(&mut buf)
-        .map_err(|e| format!("{}: PNG: {e}", path.display()))?;
-    let (w, h) = (info.width as usize, info.height as usize);
-    let buf = &buf[..info.buffer_size()];
-    let data: Vec<u8> = match info.color_type {
-        png::ColorType::Rgb => buf.to_vec(),
-        png::ColorType::Rgba => buf
-            .chunks_exact(4)
-            .flat_map(|p| [p[0], p[1], p[2]])
-            .collect(),
-        png::ColorType::Grayscale => buf.iter().flat_map(|&g| [g, g, g]).collect(),
-        png::ColorType::GrayscaleAlpha => buf.chunks_exact(2).flat_map(|p| [p[0]; 3]).collect(),
-        png::ColorType::Indexed => {
-            return Err(format!("{}: indexed PNG not expanded", path.display()));
-        }
-    };
-    check_len(path, &data, w * h * 3)?;
-    Ok(RgbImage {
-        width: w,
-        height: h,
-        data,
-    })
-}
-
-fn check_len(path: &Path, data: &[u8], n: usize) -> Result<(), String> {
-    if data.len() != n || n == 0 {
-        return Err(format!("{}: decoded size does not match", path.display()));
-    }
-    Ok(())
 }
 
 /// Ground truth in pixels, `NaN` = unknown.
@@ -459,8 +371,8 @@ fn half(g: &[u8], w: usize, h: usize) -> Result<Vec<u8>, String> {
 
 /// `autoscope eval-stereo`.
 pub fn eval(a: &EvalArgs) -> Result<serde_json::Value, String> {
-    let l = read_rgb(&a.left)?;
-    let r = read_rgb(&a.right)?;
+    let l = load_rgb(&a.left).map_err(|e| e.to_string())?;
+    let r = load_rgb(&a.right).map_err(|e| e.to_string())?;
     if (l.width, l.height) != (r.width, r.height) {
         return Err(format!(
             "left is {}x{}, right is {}x{}",
@@ -569,20 +481,12 @@ pub fn depth(a: &DepthArgs) -> Result<(), Failure> {
         return Err(Failure::BadInput("give --sbs FILE or --video FILE".into()));
     };
     let bad = |e: String| Failure::BadInput(format!("{}: {e}", sbs.display()));
-    let img = read_rgb(sbs).map_err(Failure::BadInput)?;
+    let img = load_rgb(sbs)?;
     let view =
         Rgb8View::packed(&img.data, img.width, img.height).map_err(|e| bad(e.to_string()))?;
     let frame = depth_video::depth_frame(&view, &cfg, &mut Default::default()).map_err(bad)?;
     let (w, h) = (img.width / 2, img.height);
-    let out = |e: png::EncodingError| Failure::Device(format!("{}: {e}", a.out.display()));
-    let file = fs::File::create(&a.out)
-        .map_err(|e| Failure::Device(format!("{}: {e}", a.out.display())))?;
-    let mut enc = png::Encoder::new(BufWriter::new(file), (2 * w) as u32, h as u32);
-    enc.set_color(png::ColorType::Rgb);
-    enc.set_depth(png::BitDepth::Eight);
-    let mut wr = enc.write_header().map_err(out)?;
-    wr.write_image_data(&frame).map_err(out)?;
-    wr.finish().map_err(out)?;
+    save_png_rgb_bytes(&a.out, 2 * w, h, &frame)?;
     Ok(())
 }
 
@@ -601,8 +505,8 @@ mod tests {
     /// invalid = bad; see docs/BENCHMARKS.md), with a small margin.
     #[test]
     fn aloe_accuracy_regression() {
-        let l = read_rgb(&data("aloeL.jpg")).unwrap();
-        let r = read_rgb(&data("aloeR.jpg")).unwrap();
+        let l = load_rgb(&data("aloeL.jpg")).unwrap();
+        let r = load_rgb(&data("aloeR.jpg")).unwrap();
         let (w, h, gt) = read_gt(&data("aloeGT.png"), 1.0).unwrap();
         assert_eq!((w, h), (l.width, l.height));
         let cfg = StereoConfig::with_max_disp(224);
@@ -632,11 +536,11 @@ mod tests {
     fn bad_files_are_errors() {
         let p = std::env::temp_dir().join(format!("autoscope-bad-{}.png", std::process::id()));
         fs::write(&p, b"not an image").unwrap();
-        assert!(read_rgb(&p).is_err());
+        assert!(load_rgb(&p).is_err());
         assert!(read_gt(&p, 1.0).is_err());
         fs::write(&p, b"Pf\n2 2\n-1\n").unwrap();
         assert!(read_gt(&p, 1.0).is_err());
         let _ = fs::remove_file(&p);
-        assert!(read_rgb(Path::new("/nonexistent/x.png")).is_err());
+        assert!(load_rgb(Path::new("/nonexistent/x.png")).is_err());
     }
 }

@@ -14,7 +14,7 @@ use autoscope_protocol::stream::{
 use autoscope_protocol::{MAX_WIRE_LEN, Message, encode};
 use clap::{Args, ValueEnum};
 
-use crate::image_io::load_png_rgb;
+use crate::image_io::load_rgb;
 use crate::video::VideoReader;
 use crate::{Failure, SplitMix64};
 
@@ -282,8 +282,8 @@ impl Source {
         match self {
             Self::Pairs(pairs) => {
                 let (lp, rp) = &pairs[i as usize];
-                let l = load_png_rgb(lp)?;
-                let r = load_png_rgb(rp)?;
+                let l = load_rgb(lp)?;
+                let r = load_rgb(rp)?;
                 if (l.width, l.height) != (r.width, r.height) {
                     return Err(Failure::BadInput(format!(
                         "{} is {}x{} but {} is {}x{}",
@@ -306,7 +306,7 @@ impl Source {
             }
             Self::SideBySide(paths) => {
                 let p = &paths[i as usize];
-                let img = load_png_rgb(p)?;
+                let img = load_rgb(p)?;
                 if img.width % 2 != 0 {
                     return Err(Failure::BadInput(format!(
                         "{}: a side-by-side image needs an even width, it is {}",

@@ -9,7 +9,7 @@
 //! Coordinates are pixels of the given image; `ms_median` is the median time of
 //! `Tracker::process` alone over `--repeat` runs on this thread.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -17,6 +17,7 @@ use autoscope_firmware::image::Rgb8View;
 use autoscope_firmware::track::{
     ColorClass, MAX_CLASSES, PixelAspect, Range8, TrackConfig, TrackOutput, TrackScratch, Tracker,
 };
+use autoscope_host::image_io::{load_rgb, save_png_rgb_bytes};
 use autoscope_rt::config::{TrackFile, apply_track_file};
 use clap::Args;
 
@@ -84,53 +85,6 @@ pub fn parse_thresholds(s: &str, base: ColorClass) -> Result<ColorClass, String>
         }
     }
     Ok(c)
-}
-
-/// Reads a PNG as packed 8-bit RGB.
-pub fn read_png_rgb(path: &Path) -> Result<(Vec<u8>, usize, usize), String> {
-    let file = std::fs::File::open(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let mut dec = png::Decoder::new(std::io::BufReader::new(file));
-    dec.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
-    let mut reader = dec
-        .read_info()
-        .map_err(|e| format!("{}: not a PNG ({e})", path.display()))?;
-    let size = reader
-        .output_buffer_size()
-        .ok_or_else(|| format!("{}: image too large", path.display()))?;
-    let mut buf = vec![0; size];
-    let info = reader
-        .next_frame(&mut buf)
-        .map_err(|e| format!("{}: {e}", path.display()))?;
-    buf.truncate(info.buffer_size());
-    let (w, h) = (info.width as usize, info.height as usize);
-    let rgb = match info.color_type {
-        png::ColorType::Rgb => buf,
-        png::ColorType::Rgba => buf
-            .chunks_exact(4)
-            .flat_map(|p| [p[0], p[1], p[2]])
-            .collect(),
-        png::ColorType::Grayscale => buf.iter().flat_map(|&v| [v, v, v]).collect(),
-        png::ColorType::GrayscaleAlpha => buf
-            .chunks_exact(2)
-            .flat_map(|p| [p[0], p[0], p[0]])
-            .collect(),
-        png::ColorType::Indexed => {
-            return Err(format!("{}: unexpanded palette image", path.display()));
-        }
-    };
-    Ok((rgb, w, h))
-}
-
-fn write_png_rgb(path: &Path, rgb: &[u8], w: usize, h: usize) -> Result<(), String> {
-    let file = std::fs::File::create(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w as u32, h as u32);
-    enc.set_color(png::ColorType::Rgb);
-    enc.set_depth(png::BitDepth::Eight);
-    let mut wr = enc
-        .write_header()
-        .map_err(|e| format!("{}: {e}", path.display()))?;
-    wr.write_image_data(rgb)
-        .map_err(|e| format!("{}: {e}", path.display()))
 }
 
 fn put(img: &mut [u8], w: usize, h: usize, x: i64, y: i64, c: [u8; 3]) {
@@ -239,7 +193,8 @@ fn run_inner(args: TrackArgs) -> Result<String, String> {
         }
     };
     let mut tracker = Tracker::new(cfg).map_err(|e| format!("configuration: {e}"))?;
-    let (mut rgb, w, h) = read_png_rgb(&args.image)?;
+    let img = load_rgb(&args.image).map_err(|e| e.to_string())?;
+    let (mut rgb, w, h) = (img.data, img.width, img.height);
     let full = Rgb8View::packed(&rgb, w, h).map_err(|e| e.to_string())?;
     let view = if args.sbs {
         full.split_side_by_side().map_err(|e| e.to_string())?.0
@@ -294,7 +249,7 @@ fn run_inner(args: TrackArgs) -> Result<String, String> {
             v
         };
         draw_overlay(&mut rgb, w, h, &v, tracker.config(), &out, &mut scratch)?;
-        write_png_rgb(path, &rgb, w, h)?;
+        save_png_rgb_bytes(path, w, h, &rgb).map_err(|e| e.to_string())?;
     }
     let json = serde_json::json!({
         "width": w,

@@ -31,7 +31,7 @@ use clap::Args;
 use autoscope_firmware::track::{ColorClass, Range8, pixel_in_class, saturation};
 
 use crate::Failure;
-use crate::image_io::{RgbImage, load_png_rgb, save_png_gray, save_png_rgb};
+use crate::image_io::{RgbImage, load_rgb, save_png_gray, save_png_rgb};
 
 /// How much more frequent (as a fraction of the pixels) a colour must be inside the boxes than
 /// outside to count as a marker colour.
@@ -531,7 +531,7 @@ pub fn tips_found(img: &RgbImage, t: &Thresholds, aspect: u8) -> Result<Vec<[f32
 
 /// Runs `autoscope tune`.
 pub fn run(args: TuneArgs) -> Result<(), Failure> {
-    let img = load_png_rgb(&args.image)?;
+    let img = load_rgb(&args.image)?;
     let p = propose(&img, &args.rois)?;
     let tips = tips_found(&img, &p.thresholds, args.pixel_aspect)?;
     let mask = threshold_mask(&img, &p.thresholds);

@@ -5,7 +5,7 @@
 use std::process::Command;
 
 use autoscope_host::SplitMix64;
-use autoscope_host::image_io::{RgbImage, load_png_rgb, save_png_rgb};
+use autoscope_host::image_io::{RgbImage, load_rgb, save_png_rgb};
 use autoscope_host::tune::{Roi, propose, threshold_mask};
 
 const TISSUE: [f64; 3] = [200.0, 92.0, 88.0];
@@ -282,9 +282,9 @@ fn tune_command_prints_thresholds_and_writes_the_overlay_and_mask() {
         .find_map(|l| l.strip_prefix("# autoscope track --thresholds "))
         .expect("the --thresholds line");
     assert!(cli.starts_with("R=") && cli.contains(",S="), "{cli}");
-    let overlay = load_png_rgb(&dir.path().join("frame.tune-overlay.png")).unwrap();
+    let overlay = load_rgb(&dir.path().join("frame.tune-overlay.png")).unwrap();
     assert_eq!((overlay.width, overlay.height), (w, h));
-    let mask = load_png_rgb(&mask_path).unwrap();
+    let mask = load_rgb(&mask_path).unwrap();
     let m: Vec<u8> = mask
         .data
         .chunks_exact(3)
