@@ -236,7 +236,7 @@ fn main() {
     }
     println!(
         "avx2 binarization: {}",
-        autoscope_firmware::track::simd::avx2_available()
+        autoscope_firmware::simd::avx2_available()
     );
     for round in 1..=rounds {
         println!(

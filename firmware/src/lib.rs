@@ -19,6 +19,7 @@ pub mod image;
 pub mod node;
 pub mod rectify;
 pub mod safety;
+pub mod simd;
 pub mod stereo;
 pub mod track;
 

@@ -1,5 +1,5 @@
 //! The inner loops of the engine, in a portable scalar version, and the dispatch to the SIMD
-//! versions in [`super::simd`]. Every kernel has exactly the same integer semantics on every
+//! versions in `crate::simd::stereo`. Every kernel has exactly the same integer semantics on every
 //! backend (tested bit for bit), so the choice of backend changes speed only.
 //!
 //! Memory layout shared by all kernels:
@@ -9,8 +9,8 @@
 //! - a *total row* has [`LEAD`] leading `PAD`s, then per pixel a slot of `S = D + 16` `u16`:
 //!   `D` totals followed by 16 `PAD`s.
 
-use super::simd;
 use super::{LK_RX, LK_RY};
+use crate::simd::stereo as simd;
 
 /// Filler for costs outside the disparity range. Larger than any real cost (all real costs are
 /// kept below it by the validation of the penalties) and still positive as `i16`.

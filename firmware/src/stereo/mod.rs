@@ -26,9 +26,9 @@
 //! results. See docs/stereo.md for the formats and measured accuracy.
 
 mod census;
-mod kernels;
+pub(crate) mod kernels;
 mod marker_edges;
-mod simd;
+use crate::simd::stereo as simd;
 mod tip;
 
 use core::fmt;

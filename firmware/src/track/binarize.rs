@@ -128,7 +128,7 @@ pub fn saturation(r: u8, g: u8, b: u8) -> u8 {
 
 /// Binarizes `rgb` with class `c` into `out` (resized to the image). Returns `false` when the
 /// image is larger than the mask capacity (the mask is then left 0x0). Uses the AVX2 path when
-/// the CPU has it ([`simd::avx2_available`](super::simd::avx2_available)), else the scalar path;
+/// the CPU has it ([`crate::simd::avx2_available`]), else the scalar path;
 /// both give the same bits.
 pub fn binarize(rgb: &Rgb8View<'_>, c: &ColorClass, out: &mut BitMask) -> bool {
     binarize_with(rgb, c, out, true)
@@ -166,7 +166,7 @@ pub(crate) fn binarize_observed(
             return false;
         };
         let done = if allow_simd {
-            super::simd::words(&k, src, dst.get_mut(..full).unwrap_or_default())
+            crate::simd::binarize::words(&k, src, dst.get_mut(..full).unwrap_or_default())
         } else {
             0
         };

@@ -28,8 +28,6 @@ pub mod highlight;
 pub mod label;
 pub mod mask;
 pub mod morph;
-#[allow(unsafe_code)]
-pub mod simd;
 pub mod tip;
 mod tracker;
 

@@ -1,17 +1,11 @@
-//! x86-64 SIMD versions of the kernels in [`super::kernels`] (AVX2 and AVX-512), the only
-//! `unsafe` code of the crate.
+//! x86-64 SIMD versions of the stereo kernels in `crate::stereo::kernels` (AVX2 and
+//! AVX-512), reached only through the tokens of [`super`].
 //!
-//! Soundness rests on two things:
-//! 1. A kernel can only be reached through a token ([`Avx2`], [`Avx512`]) whose only
-//!    constructor checks, with `cpuid` and `xgetbv`, that the CPU and the OS support the
-//!    instruction set; calling a `#[target_feature]` function is sound exactly then.
-//! 2. Each public (crate-visible) wrapper checks every slice length the raw-pointer loop relies
-//!    on, and returns the scalar result when a check fails (never reached from the engine,
-//!    whose buffers are laid out for these sizes).
-//!
-//! Semantics are those of the scalar kernels, integer for integer: same saturation-free
-//! arithmetic (all values stay below [`PAD`] + 255), same first-minimum tie breaking.
-#![allow(unsafe_code)]
+//! Each crate-visible wrapper checks every slice length the raw-pointer loop relies on, and
+//! returns the scalar result when a check fails (never reached from the engine, whose buffers
+//! are laid out for these sizes). Semantics are those of the scalar kernels, integer for
+//! integer: same saturation-free arithmetic (all values stay below `PAD` + 255), same
+//! first-minimum tie breaking.
 
 #[cfg(target_arch = "x86_64")]
 pub(crate) use x86::*;
@@ -19,105 +13,14 @@ pub(crate) use x86::*;
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use core::arch::x86_64::*;
-    use core::sync::atomic::{AtomicU8, Ordering};
 
-    use super::super::{LK_RX, LK_RY};
+    pub(crate) use crate::simd::{Avx2, Avx512};
+    use crate::stereo::{LK_RX, LK_RY};
 
-    use super::super::kernels::{
+    use crate::stereo::kernels::{
         LEAD, PAD, Planes, SLOT_PAD, lk_sums_scalar, path1_scalar, path4_scalar, right_min_scalar,
         second_min_scalar, wta_scalar,
     };
-
-    /// Proof that the CPU runs AVX2 (only built by [`Avx2::detect`]).
-    #[derive(Clone, Copy, Debug)]
-    pub(crate) struct Avx2(());
-
-    /// Proof that the CPU runs AVX-512 F/BW/VL/BITALG and AVX2 (only built by
-    /// [`Avx512::detect`]).
-    #[derive(Clone, Copy, Debug)]
-    pub(crate) struct Avx512(());
-
-    const UNKNOWN: u8 = 0;
-    const NO: u8 = 1;
-    const YES: u8 = 2;
-    static HAS_AVX2: AtomicU8 = AtomicU8::new(UNKNOWN);
-    static HAS_AVX512: AtomicU8 = AtomicU8::new(UNKNOWN);
-
-    /// (cpuid(1).ecx, cpuid(7,0).ebx, cpuid(7,0).ecx, xcr0 or 0 without OSXSAVE).
-    fn cpu_bits() -> (u32, u32, u32, u64) {
-        // `cpuid` exists on every x86-64 CPU; leaf 7 is only read when leaf 0 reports it.
-        let (max_leaf, l1) = (__cpuid(0).eax, __cpuid(1));
-        let l7 = if max_leaf >= 7 {
-            __cpuid_count(7, 0)
-        } else {
-            CpuidResult {
-                eax: 0,
-                ebx: 0,
-                ecx: 0,
-                edx: 0,
-            }
-        };
-        let osxsave = l1.ecx & (1 << 27) != 0;
-        let xcr0 = if osxsave {
-            // SAFETY: OSXSAVE set means the OS enabled XSAVE and `xgetbv` is available.
-            unsafe { xgetbv0() }
-        } else {
-            0
-        };
-        (l1.ecx, l7.ebx, l7.ecx, xcr0)
-    }
-
-    #[target_feature(enable = "xsave")]
-    unsafe fn xgetbv0() -> u64 {
-        // SAFETY: the caller checked OSXSAVE, so `xgetbv` is enabled.
-        unsafe { _xgetbv(0) }
-    }
-
-    fn cached(flag: &AtomicU8, probe: fn() -> bool) -> bool {
-        match flag.load(Ordering::Relaxed) {
-            YES => true,
-            NO => false,
-            _ => {
-                let v = probe();
-                flag.store(if v { YES } else { NO }, Ordering::Relaxed);
-                v
-            }
-        }
-    }
-
-    fn probe_avx2() -> bool {
-        let (ecx1, ebx7, _, xcr0) = cpu_bits();
-        let avx = ecx1 & (1 << 28) != 0;
-        avx && ebx7 & (1 << 5) != 0 && xcr0 & 0x6 == 0x6
-    }
-
-    fn probe_avx512() -> bool {
-        let (_, ebx7, ecx7, xcr0) = cpu_bits();
-        let f = ebx7 & (1 << 16) != 0;
-        let bw = ebx7 & (1 << 30) != 0;
-        let vl = ebx7 & (1 << 31) != 0;
-        let bitalg = ecx7 & (1 << 12) != 0;
-        probe_avx2() && f && bw && vl && bitalg && xcr0 & 0xE6 == 0xE6
-    }
-
-    impl Avx2 {
-        /// The token, if this CPU and OS support AVX2.
-        pub(crate) fn detect() -> Option<Self> {
-            cached(&HAS_AVX2, probe_avx2).then_some(Self(()))
-        }
-    }
-
-    impl Avx512 {
-        /// The token, if this CPU and OS support the AVX-512 subset used here.
-        pub(crate) fn detect() -> Option<Self> {
-            cached(&HAS_AVX512, probe_avx512).then_some(Self(()))
-        }
-
-        /// AVX-512 implies AVX2.
-        pub(crate) fn avx2(self) -> Avx2 {
-            Avx2(())
-        }
-    }
 
     // ----------------------------------------------------------------------------------------
     // Horizontal minimum helpers.

@@ -1,67 +1,15 @@
-//! AVX2 path of the binarization (x86-64 only), bit-identical to the scalar path.
-//!
-//! This is the only module of the firmware with `unsafe` code: the `core::arch` intrinsics.
-//! The AVX2 function is only called after a run-time check ([`avx2_available`], CPUID and the
-//! OS's XCR0 state), and reads memory only through unaligned loads from slices whose length is
-//! checked before each load (`#[allow(unsafe_code)]` is on its `mod` line). Everything else of the pipeline is plain (auto-vectorised) Rust.
+//! AVX2 path of the colour binarization (x86-64 only), bit-identical to the scalar path in
+//! `crate::track::binarize`. It runs only with the [`super::Avx2`] token, and reads memory
+//! only through unaligned loads from slices whose length is checked before each load.
 
-use super::binarize::Kernel;
-
-/// Whether the AVX2 path may run on this CPU (checked once, then cached).
-#[cfg(target_arch = "x86_64")]
-pub fn avx2_available() -> bool {
-    use core::sync::atomic::{AtomicU8, Ordering};
-    static STATE: AtomicU8 = AtomicU8::new(0); // 0 unknown, 1 no, 2 yes
-    match STATE.load(Ordering::Relaxed) {
-        1 => return false,
-        2 => return true,
-        _ => {}
-    }
-    let yes = detect_avx2();
-    STATE.store(if yes { 2 } else { 1 }, Ordering::Relaxed);
-    yes
-}
-
-/// Whether the AVX2 path may run on this CPU: never off x86-64.
-#[cfg(not(target_arch = "x86_64"))]
-pub fn avx2_available() -> bool {
-    false
-}
-
-#[cfg(target_arch = "x86_64")]
-fn detect_avx2() -> bool {
-    use core::arch::x86_64::{__cpuid, __cpuid_count};
-    let max_leaf = __cpuid(0).eax;
-    if max_leaf < 7 {
-        return false;
-    }
-    let l1 = __cpuid(1);
-    let osxsave = l1.ecx & (1 << 27) != 0;
-    let avx = l1.ecx & (1 << 28) != 0;
-    if !(osxsave && avx) {
-        return false;
-    }
-    // SAFETY: CPUID reported OSXSAVE, so XGETBV is available and enabled by the OS.
-    let xcr0 = unsafe { xgetbv0() };
-    if xcr0 & 0b110 != 0b110 {
-        return false; // the OS does not save the YMM state
-    }
-    __cpuid_count(7, 0).ebx & (1 << 5) != 0
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "xsave")]
-unsafe fn xgetbv0() -> u64 {
-    // SAFETY: the caller checked OSXSAVE; XCR0 (register 0) always exists then.
-    unsafe { core::arch::x86_64::_xgetbv(0) }
-}
+use crate::track::binarize::Kernel;
 
 /// Binarizes the first `out.len()` whole 64-pixel words of `px` (192 bytes each) with the AVX2
 /// path. Returns the number of words written (0 when AVX2 is not available).
 pub(crate) fn words(k: &Kernel, px: &[u8], out: &mut [u64]) -> usize {
     #[cfg(target_arch = "x86_64")]
     {
-        if avx2_available() {
+        if super::Avx2::detect().is_some() {
             let n = out.len().min(px.len() / 192);
             // SAFETY: AVX2 support was checked at run time just above; `words_avx2` reads
             // `px[..192 * n]` and writes `out[..n]`, both in bounds by the `min` above.
