@@ -1,5 +1,6 @@
 //! Console link: per-cycle telemetry and events to the console, operator commands back.
 
+use crate::InvalidField;
 use crate::MessageType;
 use crate::error::ParseError;
 use crate::robot::{bad_len, finish};
@@ -427,7 +428,7 @@ impl ConsoleCommand {
         }
     }
 
-    pub(crate) fn check(&self) -> Result<(), (&'static str, i64)> {
+    pub(crate) fn check(&self) -> Result<(), InvalidField> {
         Ok(())
     }
 
@@ -494,14 +495,14 @@ impl ControllerMessage {
         }
     }
 
-    pub(crate) fn check(&self) -> Result<(), (&'static str, i64)> {
+    pub(crate) fn check(&self) -> Result<(), InvalidField> {
         match self {
             Self::Telemetry(t) if t.activity > ACTIVITY_SCALE => {
-                Err(("activity", i64::from(t.activity)))
+                Err(InvalidField::new("activity", i64::from(t.activity)))
             }
-            Self::Telemetry(t) if t.command.is_some_and(|c| !c.is_robot_command()) => {
-                Err(("command", t.command.map_or(0, |c| i64::from(c as u8))))
-            }
+            Self::Telemetry(t) if t.command.is_some_and(|c| !c.is_robot_command()) => Err(
+                InvalidField::new("command", t.command.map_or(0, |c| i64::from(c as u8))),
+            ),
             Self::Decision(d) => d.check(),
             _ => Ok(()),
         }
@@ -773,7 +774,7 @@ impl ControllerMessage {
         };
         finish(msg_type, msg.payload_len(), payload, &r)?;
         msg.check()
-            .map_err(|(field, value)| invalid(field, value))?;
+            .map_err(|InvalidField { field, value }| invalid(field, value))?;
         Ok(msg)
     }
 }

@@ -7,6 +7,7 @@
 //! and replay compares it), and `autoscope explain` and `autoscope export-mcap` read it.
 //! Layout: docs/protocol.md, "DECISION".
 
+use crate::InvalidField;
 use crate::MessageType;
 use crate::console::{ControllerFaults, SupervisorState, code_enum};
 use crate::error::ParseError;
@@ -242,18 +243,21 @@ impl DecisionRecord {
     /// Payload length.
     pub const LEN: usize = 4 + 8 + 1 + 12 + 1 + 1 + 12 + 1 + 2 + 3 + 1 + 6 + 1 + 1 + 1 + 2 + 1 + 2;
 
-    pub(crate) fn check(&self) -> Result<(), (&'static str, i64)> {
+    pub(crate) fn check(&self) -> Result<(), InvalidField> {
         if self.activity > crate::console::ACTIVITY_SCALE {
-            return Err(("activity", i64::from(self.activity)));
+            return Err(InvalidField::new("activity", i64::from(self.activity)));
         }
         if let Some(&f) = self.factors.iter().find(|&&f| f > SCORE_SCALE) {
-            return Err(("factors", i64::from(f)));
+            return Err(InvalidField::new("factors", i64::from(f)));
         }
         if self.choice.is_some_and(|c| !c.is_move()) {
-            return Err(("choice", self.choice.map_or(0, |c| i64::from(c as u8))));
+            return Err(InvalidField::new(
+                "choice",
+                self.choice.map_or(0, |c| i64::from(c as u8)),
+            ));
         }
         if !self.command.is_robot_command() {
-            return Err(("command", i64::from(self.command as u8)));
+            return Err(InvalidField::new("command", i64::from(self.command as u8)));
         }
         Ok(())
     }
@@ -365,7 +369,7 @@ impl DecisionRecord {
             speed,
         };
         d.check()
-            .map_err(|(field, value)| ParseError::InvalidField {
+            .map_err(|InvalidField { field, value }| ParseError::InvalidField {
                 msg_type,
                 field,
                 value,

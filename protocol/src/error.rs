@@ -109,6 +109,23 @@ impl fmt::Display for ParseError {
     }
 }
 
+/// A field whose value its message does not allow: what a message's check reports, before it
+/// is encoded (an [`EncodeError`]) or after it is parsed (a [`ParseError`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct InvalidField {
+    /// The field's name as in docs/protocol.md.
+    pub field: &'static str,
+    /// The value it holds.
+    pub value: i64,
+}
+
+impl InvalidField {
+    /// `field` holds `value`, which it may not.
+    pub(crate) fn new(field: &'static str, value: i64) -> Self {
+        Self { field, value }
+    }
+}
+
 /// Why a message could not be encoded.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum EncodeError {

@@ -32,7 +32,7 @@ pub mod stream;
 mod wire;
 
 pub use decoder::{DecoderStats, FeedResult, FrameDecoder, RawFrame};
-pub use error::{EncodeError, FrameError, ParseError};
+pub use error::{EncodeError, FrameError, InvalidField, ParseError};
 pub use seq::{SeqEvent, SeqTracker};
 
 /// Protocol version carried in every frame. Any incompatible change of a layout increments it.
@@ -202,7 +202,7 @@ impl<'a> Message<'a> {
         }
     }
 
-    fn check(&self) -> Result<(), (&'static str, i64)> {
+    fn check(&self) -> Result<(), InvalidField> {
         match self {
             Self::RobotCommand(m) => m.check(),
             Self::RobotReply(m) => m.check(),
@@ -246,7 +246,7 @@ impl<'a> Message<'a> {
 /// always suffices.
 pub fn encode(msg: &Message<'_>, seq: u16, out: &mut [u8]) -> Result<usize, EncodeError> {
     msg.check()
-        .map_err(|(field, value)| EncodeError::InvalidField { field, value })?;
+        .map_err(|InvalidField { field, value }| EncodeError::InvalidField { field, value })?;
     let payload_len = msg.payload_len();
     if payload_len > MAX_PAYLOAD_LEN {
         return Err(EncodeError::PayloadTooLong { len: payload_len });

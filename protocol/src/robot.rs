@@ -4,6 +4,7 @@
 //! heartbeat and a status request. Poses are in the robot's joint space about the remote centre
 //! of motion: pan and tilt in millidegrees, insertion in micrometres.
 
+use crate::InvalidField;
 use crate::MessageType;
 use crate::error::ParseError;
 use crate::wire::{Reader, Writer};
@@ -100,14 +101,14 @@ impl Limits {
     /// Payload length of SET_LIMIT.
     pub const LEN: usize = 24;
 
-    fn check(&self) -> Result<(), (&'static str, i64)> {
+    fn check(&self) -> Result<(), InvalidField> {
         for (name, (lo, hi)) in [
             ("pan", self.pan_mdeg),
             ("tilt", self.tilt_mdeg),
             ("insertion", self.insertion_um),
         ] {
             if lo > hi {
-                return Err((name, i64::from(lo) - i64::from(hi)));
+                return Err(InvalidField::new(name, i64::from(lo) - i64::from(hi)));
             }
         }
         Ok(())
@@ -166,10 +167,10 @@ impl Command {
         }
     }
 
-    pub(crate) fn check(&self) -> Result<(), (&'static str, i64)> {
+    pub(crate) fn check(&self) -> Result<(), InvalidField> {
         match self {
             Self::Move { speed, .. } if *speed == 0 || *speed > MAX_SPEED => {
-                Err(("speed", i64::from(*speed)))
+                Err(InvalidField::new("speed", i64::from(*speed)))
             }
             Self::SetLimit(l) => l.check(),
             _ => Ok(()),
@@ -229,7 +230,7 @@ impl Command {
         };
         finish(msg_type, cmd.payload_len(), payload, &r)?;
         cmd.check()
-            .map_err(|(field, value)| ParseError::InvalidField {
+            .map_err(|InvalidField { field, value }| ParseError::InvalidField {
                 msg_type,
                 field,
                 value,
@@ -367,7 +368,7 @@ impl Reply {
         }
     }
 
-    pub(crate) fn check(&self) -> Result<(), (&'static str, i64)> {
+    pub(crate) fn check(&self) -> Result<(), InvalidField> {
         Ok(())
     }
 

@@ -1,5 +1,6 @@
 //! Sensor link: ergonomic joint-angle samples from the surgeon's wearable sensors.
 
+use crate::InvalidField;
 use crate::MessageType;
 use crate::error::ParseError;
 use crate::robot::{bad_len, finish};
@@ -51,13 +52,13 @@ impl ErgoSample {
         (self.valid_mask & (1 << i) != 0).then(|| f32::from(self.angles_cdeg[i]) / 100.0)
     }
 
-    pub(crate) fn check(&self) -> Result<(), (&'static str, i64)> {
+    pub(crate) fn check(&self) -> Result<(), InvalidField> {
         if self.valid_mask & !0x3F != 0 {
-            return Err(("valid_mask", i64::from(self.valid_mask)));
+            return Err(InvalidField::new("valid_mask", i64::from(self.valid_mask)));
         }
         for a in self.angles_cdeg {
             if a.unsigned_abs() > MAX_ANGLE_CDEG as u16 {
-                return Err(("angle", i64::from(a)));
+                return Err(InvalidField::new("angle", i64::from(a)));
             }
         }
         Ok(())
@@ -93,7 +94,7 @@ impl ErgoSample {
             angles_cdeg,
         };
         s.check()
-            .map_err(|(field, value)| ParseError::InvalidField {
+            .map_err(|InvalidField { field, value }| ParseError::InvalidField {
                 msg_type,
                 field,
                 value,

@@ -2,6 +2,7 @@
 //! CRC-32C of the whole frame; plus [`FrameAssembler`], which rebuilds frames into a caller
 //! buffer and hands out only complete, verified ones.
 
+use crate::InvalidField;
 use core::fmt;
 
 use crate::MessageType;
@@ -99,15 +100,15 @@ impl FrameHeader {
         }
     }
 
-    fn check(&self) -> Result<(), (&'static str, i64)> {
+    fn check(&self) -> Result<(), InvalidField> {
         if self.width == 0 || self.width > MAX_DIMENSION {
-            return Err(("width", i64::from(self.width)));
+            return Err(InvalidField::new("width", i64::from(self.width)));
         }
         if self.height == 0 || self.height > MAX_DIMENSION {
-            return Err(("height", i64::from(self.height)));
+            return Err(InvalidField::new("height", i64::from(self.height)));
         }
         if self.layout == Layout::SideBySide && !self.width.is_multiple_of(2) {
-            return Err(("width", i64::from(self.width)));
+            return Err(InvalidField::new("width", i64::from(self.width)));
         }
         Ok(())
     }
@@ -162,11 +163,11 @@ impl<'a> StreamMessage<'a> {
         }
     }
 
-    pub(crate) fn check(&self) -> Result<(), (&'static str, i64)> {
+    pub(crate) fn check(&self) -> Result<(), InvalidField> {
         match self {
             Self::Header(h) => h.check(),
             Self::Chunk(c) if c.data.is_empty() || c.data.len() > MAX_CHUNK_DATA => {
-                Err(("data", c.data.len() as i64))
+                Err(InvalidField::new("data", c.data.len() as i64))
             }
             _ => Ok(()),
         }
@@ -228,7 +229,8 @@ impl<'a> StreamMessage<'a> {
                     pixel_format,
                     timestamp_us: r.u64().ok_or_else(short)?,
                 };
-                h.check().map_err(|(f, v)| invalid(f, v))?;
+                h.check()
+                    .map_err(|InvalidField { field: f, value: v }| invalid(f, v))?;
                 if payload_len as usize != h.payload_len() {
                     return Err(invalid("payload_len", i64::from(payload_len)));
                 }
