@@ -7,7 +7,8 @@ use std::time::Instant;
 
 use autoscope_firmware::image::{Gray8Mut, Gray8View, Rgb8View};
 use autoscope_firmware::stereo::{
-    Backend, BandPolicy, DISP_STEP, StereoConfig, compute_disparity, downsample2, scratch_len,
+    Backend, BandPolicy, DISP_FRAC_BITS, DISP_STEP, StereoConfig, compute_disparity, disparity_px,
+    downsample2, scratch_len,
 };
 use autoscope_host::image_io::{load_rgb, save_png_rgb_bytes};
 use autoscope_host::video::Encoding;
@@ -251,11 +252,7 @@ pub fn write_pfm(path: &Path, w: usize, h: usize, disp: &[i16]) -> Result<(), St
     let mut out = format!("Pf\n{w} {h}\n-1\n").into_bytes();
     for y in (0..h).rev() {
         for &v in &disp[y * w..(y + 1) * w] {
-            let f = if v < 0 {
-                f32::INFINITY
-            } else {
-                f32::from(v) / 16.0
-            };
+            let f = disparity_px(v).unwrap_or(f32::INFINITY);
             out.extend_from_slice(&f.to_le_bytes());
         }
     }
@@ -322,7 +319,7 @@ pub fn accuracy(disp: &[i16], gt: &[f32], w: usize, band: usize) -> Accuracy {
             continue;
         }
         valid += 1;
-        let e = (f64::from(d) / 16.0 - f64::from(g)).abs();
+        let e = (f64::from(d) / f64::from(1u32 << DISP_FRAC_BITS) - f64::from(g)).abs();
         sum += e;
         b1 += u64::from(e > 1.0);
         b2 += u64::from(e > 2.0);

@@ -16,6 +16,8 @@ pub const MAX_DIMENSION: u16 = 4096;
 pub const MAX_CHUNK_DATA: usize = crate::MAX_PAYLOAD_LEN - 8;
 /// Invalid marker in a depth image.
 pub const DEPTH_INVALID: u16 = 0xFFFF;
+/// Fractional bits of a depth image's disparities (1/16 px), as the stereo engine's.
+pub const DEPTH_FRAC_BITS: u32 = 4;
 
 /// How the two views are laid out in a frame's payload.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

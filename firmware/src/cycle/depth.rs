@@ -207,8 +207,8 @@ impl<'m, R: RngCore> Controller<'m, R> {
         let map = self.mem.disparity.get(..hw * hh)?;
         let fresh = |y: usize| self.band_fresh(y / band_rows);
         let depth_like = |x: usize, y: usize| -> Option<f32> {
-            let v = *map.get(y * hw + x)?;
-            (v != stereo::INVALID_DISPARITY).then_some(f32::from(v) / 16.0 * 2.0)
+            // The half-resolution map's disparity, in full-resolution pixels.
+            stereo::disparity_px(*map.get(y * hw + x)?).map(|d| d * 2.0)
         };
         pixels.iter().find_map(|&(px, py)| {
             median_window(hw, hh, px / 2, py / 2, 2, depth_like).map(|d| (d, fresh(py / 2)))
@@ -398,8 +398,9 @@ fn median_window(
 }
 
 fn median_depth(depth: &DepthView<'_>, x: usize, y: usize, r: usize) -> Option<f32> {
+    use autoscope_protocol::stream::{DEPTH_FRAC_BITS, DEPTH_INVALID};
     median_window(depth.width, depth.height, x, y, r, |x, y| {
         let v = *depth.data.get(y * depth.width + x)?;
-        (v != autoscope_protocol::stream::DEPTH_INVALID).then_some(f32::from(v) / 16.0)
+        (v != DEPTH_INVALID).then(|| f32::from(v) / (1u32 << DEPTH_FRAC_BITS) as f32)
     })
 }

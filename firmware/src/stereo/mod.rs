@@ -44,6 +44,12 @@ pub const DISP_FRAC_BITS: u32 = 4;
 /// Output value of a pixel without a valid disparity (any negative value means invalid).
 pub const INVALID_DISPARITY: i16 = -1;
 
+/// A disparity of the dense map in pixels of the map's own resolution, or `None` where it has
+/// none: where the map's fixed point ends and the controller's `f32` begins.
+pub fn disparity_px(raw: i16) -> Option<f32> {
+    (raw >= 0).then(|| f32::from(raw) / (1u32 << DISP_FRAC_BITS) as f32)
+}
+
 /// The median of `values` (the mean of the middle two for an even count; None when empty);
 /// sorts them.
 pub fn median(values: &mut [f32]) -> Option<f32> {

@@ -468,3 +468,11 @@ fn the_marker_outline_gives_the_tips_disparity_and_says_when_it_is_out_of_range(
         let _ = marker_edge_disparity(&lv, &rv, &class, [u16::MAX; 4], tip, 0);
     }
 }
+
+#[test]
+fn a_dense_disparity_reads_in_pixels_and_a_negative_one_as_none() {
+    assert_eq!(disparity_px(INVALID_DISPARITY), None);
+    assert_eq!(disparity_px(-7), None);
+    assert_eq!(disparity_px(0), Some(0.0));
+    assert_eq!(disparity_px(40 << DISP_FRAC_BITS | 8), Some(40.5));
+}
