@@ -13,31 +13,37 @@
 #![warn(missing_docs)]
 
 pub mod config;
+mod cycle_record;
 pub mod deadline;
 pub mod link_log;
+mod ports;
 pub mod record;
 pub mod recorder;
+mod stream;
 pub mod stream_auth;
 
+pub use cycle_record::{
+    CONFIG_BASE_NOTE, CYCLE_RECORD_LEN, CYCLE_RECORD_LEN_V1, CycleRecord, POLL_RECORD_LEN,
+    PollRecord,
+};
 pub use deadline::DeadlineMeter;
+pub use ports::{MemPort, Port, open_serial};
+pub use stream::{FrameSlot, StreamStats, serve_stream, spawn_stream_server};
 pub use stream_auth::StreamSecurity;
 
 use std::boxed::Box;
-use std::io::{self, Read, Write};
-use std::net::{SocketAddr, TcpListener, TcpStream};
-use std::string::{String, ToString};
-use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
-use std::sync::{Arc, Mutex};
+use std::io;
+use std::string::String;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use std::time::{Duration, Instant};
 use std::vec;
 use std::vec::Vec;
-use triple_buffer::{Input, Output, TripleBuffer};
 
 use autoscope_protocol::robot::{Command, Reply};
-use autoscope_protocol::stream::{FrameAssembler, FrameHeader};
 use autoscope_protocol::{
-    FeedResult, FrameDecoder, MAX_ENCODED_LEN, MAX_WIRE_LEN, Message, MessageType, encode,
+    FrameDecoder, MAX_ENCODED_LEN, MAX_WIRE_LEN, Message, MessageType, encode,
 };
 
 use crate::record::{RecordError, RecordKind, RecordWriter};
@@ -54,400 +60,6 @@ pub const POLL_US: u64 = 1_000;
 /// stamping itself (a reply is stamped at the poll after it arrived, up to `POLL_US` late), so
 /// that STOP goes out within the reply timeout of the robot's last reply as the robot sent it.
 pub const POLL_HORIZON_US: u64 = 2 * POLL_US;
-
-/// Bytes of a `Cycle` record written by the runtime: cycle: u32, now_us: u64, then the timing
-/// the node reports in this cycle's telemetry (cycle_us: u32, deadline_misses: u32,
-/// frames_dropped: u32), then the capture time of this cycle's frame on the controller clock
-/// (frame_us: u64, `u64::MAX` when there is none), then the check horizon passed to the cycle
-/// (horizon_us: u64). All little-endian. Records of [`CYCLE_RECORD_LEN_V1`] bytes (no horizon)
-/// are read with a horizon of 0.
-pub const CYCLE_RECORD_LEN: usize = 4 + 8 + 4 + 4 + 4 + 8 + 8;
-/// Length of a `Cycle` record before the horizon was recorded.
-pub const CYCLE_RECORD_LEN_V1: usize = 4 + 8 + 4 + 4 + 4 + 8;
-/// Bytes of a `Poll` record: now_us: u64, horizon_us: u64, little-endian.
-pub const POLL_RECORD_LEN: usize = 16;
-
-/// A `Cycle` record's fields (see [`CYCLE_RECORD_LEN`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct CycleRecord {
-    /// Cycle number, from 0.
-    pub cycle: u32,
-    /// The time passed to the cycle.
-    pub now_us: u64,
-    /// Timing in force for this cycle's telemetry: compute time of the previous cycle, us.
-    pub cycle_us: u32,
-    /// Deadline misses so far.
-    pub deadline_misses: u32,
-    /// Frames dropped so far.
-    pub frames_dropped: u32,
-    /// Capture time of this cycle's frame (controller clock), if one was taken.
-    pub frame_us: Option<u64>,
-    /// The check horizon passed to the cycle, us.
-    pub horizon_us: u64,
-}
-
-impl CycleRecord {
-    /// The record payload.
-    pub fn to_bytes(&self) -> [u8; CYCLE_RECORD_LEN] {
-        let mut b = [0u8; CYCLE_RECORD_LEN];
-        b[0..4].copy_from_slice(&self.cycle.to_le_bytes());
-        b[4..12].copy_from_slice(&self.now_us.to_le_bytes());
-        b[12..16].copy_from_slice(&self.cycle_us.to_le_bytes());
-        b[16..20].copy_from_slice(&self.deadline_misses.to_le_bytes());
-        b[20..24].copy_from_slice(&self.frames_dropped.to_le_bytes());
-        b[24..32].copy_from_slice(&self.frame_us.unwrap_or(u64::MAX).to_le_bytes());
-        b[32..40].copy_from_slice(&self.horizon_us.to_le_bytes());
-        b
-    }
-
-    /// Parses a record payload (`None` if its length is wrong).
-    pub fn from_bytes(b: &[u8]) -> Option<Self> {
-        let mut full = [0u8; CYCLE_RECORD_LEN];
-        match b.len() {
-            CYCLE_RECORD_LEN | CYCLE_RECORD_LEN_V1 => full[..b.len()].copy_from_slice(b),
-            _ => return None,
-        }
-        let b = &full;
-        let u32_at = |i: usize| u32::from_le_bytes([b[i], b[i + 1], b[i + 2], b[i + 3]]);
-        let u64_at = |i: usize| {
-            let mut a = [0u8; 8];
-            a.copy_from_slice(&b[i..i + 8]);
-            u64::from_le_bytes(a)
-        };
-        let frame_us = u64_at(24);
-        Some(Self {
-            cycle: u32_at(0),
-            now_us: u64_at(4),
-            cycle_us: u32_at(12),
-            deadline_misses: u32_at(16),
-            frames_dropped: u32_at(20),
-            frame_us: (frame_us != u64::MAX).then_some(frame_us),
-            horizon_us: u64_at(32),
-        })
-    }
-}
-
-/// A `Poll` record's fields (see [`POLL_RECORD_LEN`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct PollRecord {
-    /// The time passed to the poll.
-    pub now_us: u64,
-    /// The check horizon passed to it.
-    pub horizon_us: u64,
-}
-
-impl PollRecord {
-    /// The record payload.
-    pub fn to_bytes(&self) -> [u8; POLL_RECORD_LEN] {
-        let mut b = [0u8; POLL_RECORD_LEN];
-        b[..8].copy_from_slice(&self.now_us.to_le_bytes());
-        b[8..].copy_from_slice(&self.horizon_us.to_le_bytes());
-        b
-    }
-
-    /// Parses a record payload (`None` if its length is wrong).
-    pub fn from_bytes(b: &[u8]) -> Option<Self> {
-        let b: &[u8; POLL_RECORD_LEN] = b.try_into().ok()?;
-        let mut a = [0u8; 8];
-        a.copy_from_slice(&b[..8]);
-        let now_us = u64::from_le_bytes(a);
-        a.copy_from_slice(&b[8..]);
-        Some(Self {
-            now_us,
-            horizon_us: u64::from_le_bytes(a),
-        })
-    }
-}
-
-/// The prefix of the `Note` record that names the directory the configuration's relative
-/// paths (the potential file) were resolved against.
-pub const CONFIG_BASE_NOTE: &str = "config-base=";
-
-/// A byte link to a peer (a serial port, a pseudo-terminal, an in-memory pipe).
-pub trait Port: Send {
-    /// Reads what is available now, without waiting; `Ok(0)` if nothing.
-    fn read_available(&mut self, buf: &mut [u8]) -> io::Result<usize>;
-    /// Writes all bytes.
-    fn write_bytes(&mut self, bytes: &[u8]) -> io::Result<()>;
-}
-
-impl Port for Box<dyn serialport::SerialPort> {
-    fn read_available(&mut self, buf: &mut [u8]) -> io::Result<usize> {
-        let n = self.bytes_to_read().map_err(io::Error::other)? as usize;
-        if n == 0 {
-            return Ok(0);
-        }
-        let n = n.min(buf.len());
-        match self.read(&mut buf[..n]) {
-            Ok(n) => Ok(n),
-            Err(e) if e.kind() == io::ErrorKind::TimedOut => Ok(0),
-            Err(e) => Err(e),
-        }
-    }
-
-    fn write_bytes(&mut self, bytes: &[u8]) -> io::Result<()> {
-        self.write_all(bytes)?;
-        self.flush()
-    }
-}
-
-/// Opens a serial port with a clear error: missing, busy or not a serial device.
-pub fn open_serial(path: &str, baud: u32) -> Result<Box<dyn serialport::SerialPort>, String> {
-    let port = serialport::new(path, baud)
-        .timeout(Duration::from_millis(1))
-        .open()
-        .map_err(|e| std::format!("cannot open serial port {path}: {e}"))?;
-    // Bytes that waited in the line before the controller opened it are not for this session:
-    // an ARM typed while no controller ran must not arm the next one.
-    let _ = port.clear(serialport::ClearBuffer::All);
-    Ok(port)
-}
-
-/// Counters of the frame stream server.
-#[derive(Debug, Default)]
-pub struct StreamStats {
-    /// Frames completed and verified.
-    pub frames: AtomicU32,
-    /// Frames dropped (incomplete, bad checksum, oversized, abandoned).
-    pub dropped: AtomicU32,
-    /// Wire frames rejected by the decoder or parser.
-    pub malformed: AtomicU32,
-}
-
-#[derive(Clone)]
-struct Slot {
-    header: Option<FrameHeader>,
-    arrived: Option<Instant>,
-    buf: Vec<u8>,
-    seq: u64,
-}
-
-/// The newest complete frame, handed from the stream thread to the loop through a triple
-/// buffer. The stream thread locks only the input end and the loop only the output end, so
-/// the loop never waits for a frame being copied (no priority inversion): it takes the newest
-/// published buffer by swapping it with its own.
-pub struct FrameSlot {
-    input: Mutex<Input<Slot>>,
-    output: Mutex<Output<Slot>>,
-    /// Stream counters.
-    pub stats: StreamStats,
-    max_bytes: usize,
-}
-
-impl FrameSlot {
-    /// A slot for frames up to `max_bytes` of payload (three buffers of that size).
-    pub fn new(max_bytes: usize) -> Arc<Self> {
-        let (input, output) = TripleBuffer::new(&Slot {
-            header: None,
-            arrived: None,
-            buf: Vec::with_capacity(max_bytes),
-            seq: 0,
-        })
-        .split();
-        Arc::new(Self {
-            input: Mutex::new(input),
-            output: Mutex::new(output),
-            stats: StreamStats::default(),
-            max_bytes,
-        })
-    }
-
-    /// Publishes a complete, verified frame (from one publishing thread at a time).
-    pub fn publish(&self, header: FrameHeader, payload: &[u8]) {
-        if let Ok(mut input) = self.input.lock() {
-            // Publication counter (one publisher): a reader compares counters.
-            let next = u64::from(self.stats.frames.load(Ordering::Relaxed)) + 1;
-            let s = input.input_buffer_mut();
-            s.buf.clear();
-            s.buf.extend_from_slice(payload);
-            s.header = Some(header);
-            s.arrived = Some(Instant::now());
-            s.seq = next;
-            input.publish();
-        }
-        self.stats.frames.fetch_add(1, Ordering::Relaxed);
-    }
-
-    /// Holds the publishing end as a publisher does while it copies a frame (for tests:
-    /// the loop must still take the frame published before, without waiting).
-    #[doc(hidden)]
-    pub fn hold_publisher(&self) -> impl Sized + '_ {
-        self.input.lock().ok()
-    }
-
-    /// If a frame newer than `seen` is there, swaps it into `buf` and returns it with its
-    /// arrival time (`seen` is the slot's publication counter; start from 0). Never waits: if
-    /// another reader holds the output end, it returns `None`.
-    pub fn take_newer(&self, seen: &mut u64, buf: &mut Vec<u8>) -> Option<(FrameHeader, Instant)> {
-        let mut out = self.output.try_lock().ok()?;
-        out.update();
-        let s = out.output_buffer_mut();
-        if s.seq == *seen || s.header.is_none() {
-            return None;
-        }
-        *seen = s.seq;
-        std::mem::swap(&mut s.buf, buf);
-        // The buffer given back is the reader's old one: a later take of the same
-        // publication would read it, so mark it taken.
-        s.header.take().zip(s.arrived)
-    }
-}
-
-/// Serves one frame-stream connection until it closes: only verified frames are published.
-pub fn serve_stream(mut conn: impl Read, slot: &FrameSlot) -> io::Result<()> {
-    let mut decoder = Box::new(FrameDecoder::<MAX_ENCODED_LEN>::new());
-    let mut assembly = vec![0u8; slot.max_bytes];
-    let mut asm = FrameAssembler::new(&mut assembly);
-    let mut buf = vec![0u8; 64 * 1024];
-    loop {
-        let n = conn.read(&mut buf)?;
-        if n == 0 {
-            return Ok(());
-        }
-        let mut rest = &buf[..n];
-        loop {
-            match decoder.feed(rest) {
-                FeedResult::Consumed => break,
-                FeedResult::Error { remaining, .. } => {
-                    slot.stats.malformed.fetch_add(1, Ordering::Relaxed);
-                    rest = remaining;
-                }
-                FeedResult::Frame { frame, remaining } => {
-                    rest = remaining;
-                    match Message::parse(&frame) {
-                        Ok(Message::Stream(m)) => {
-                            // Count frames, not errors: the chunks that follow a lost one
-                            // are refused too, but it is one frame that was dropped.
-                            let before = asm.frames_dropped;
-                            if let Ok(Some((h, payload))) = asm.push(&m) {
-                                slot.publish(h, payload);
-                            }
-                            let lost = asm.frames_dropped.saturating_sub(before);
-                            slot.stats.dropped.fetch_add(lost, Ordering::Relaxed);
-                        }
-                        _ => {
-                            slot.stats.malformed.fetch_add(1, Ordering::Relaxed);
-                        }
-                    }
-                }
-            }
-        }
-    }
-}
-
-/// Most connections in their handshake at once (a flood of connections cannot exhaust the
-/// box).
-const MAX_HANDSHAKES: usize = 4;
-
-/// Listens for frame streams on `addr` in a background thread, under `security`: loopback
-/// unless `allow_remote` with a key; with a key every connection must answer the challenge
-/// (see [`stream_auth`]). Each connection is handled in its own thread; the newest
-/// authenticated one replaces the one before (a silent or stale client cannot block the real
-/// streamer), and one that sends nothing for the idle timeout is closed. Every connection is
-/// logged to stderr.
-pub fn spawn_stream_server(
-    addr: SocketAddr,
-    slot: Arc<FrameSlot>,
-    security: StreamSecurity,
-) -> io::Result<(SocketAddr, std::thread::JoinHandle<()>)> {
-    security
-        .check_listen(&addr)
-        .map_err(|e| io::Error::new(io::ErrorKind::PermissionDenied, e))?;
-    let listener = TcpListener::bind(addr)?;
-    let local = listener.local_addr()?;
-    let security = Arc::new(security);
-    let current: Arc<Mutex<Option<TcpStream>>> = Arc::new(Mutex::new(None));
-    let handshakes = Arc::new(AtomicU32::new(0));
-    let handle = std::thread::Builder::new()
-        .name("autoscope-stream".into())
-        .spawn(move || {
-            for conn in listener.incoming() {
-                let Ok(conn): io::Result<TcpStream> = conn else {
-                    continue;
-                };
-                let peer = conn
-                    .peer_addr()
-                    .map_or_else(|_| String::from("?"), |a| a.to_string());
-                if handshakes.load(Ordering::Relaxed) as usize >= MAX_HANDSHAKES {
-                    std::eprintln!("autoscope-rt: stream: {peer} refused: too many connections");
-                    continue;
-                }
-                handshakes.fetch_add(1, Ordering::Relaxed);
-                let (slot, security, current, handshakes) = (
-                    slot.clone(),
-                    security.clone(),
-                    current.clone(),
-                    handshakes.clone(),
-                );
-                let spawned = std::thread::Builder::new()
-                    .name("autoscope-stream-conn".into())
-                    .spawn(move || {
-                        serve_connection(conn, &peer, &slot, &security, &current, &handshakes)
-                    });
-                if spawned.is_err() {
-                    std::eprintln!("autoscope-rt: stream: cannot serve a connection");
-                }
-            }
-        })?;
-    Ok((local, handle))
-}
-
-fn serve_connection(
-    mut conn: TcpStream,
-    peer: &str,
-    slot: &FrameSlot,
-    security: &StreamSecurity,
-    current: &Mutex<Option<TcpStream>>,
-    handshakes: &AtomicU32,
-) {
-    let _ = conn.set_nodelay(true);
-    let verdict = match &security.key {
-        Some(key) => stream_auth::server_handshake(&mut conn, key, security.handshake_timeout)
-            .map(|ok| if ok { "authenticated" } else { "" }),
-        None => Ok("no key: loopback only"),
-    };
-    handshakes.fetch_sub(1, Ordering::Relaxed);
-    let how = match verdict {
-        Ok("") => {
-            std::eprintln!("autoscope-rt: stream: {peer} refused: wrong key");
-            return;
-        }
-        Ok(how) => how,
-        Err(e) => {
-            std::eprintln!("autoscope-rt: stream: {peer} refused: handshake failed ({e})");
-            return;
-        }
-    };
-    std::eprintln!("autoscope-rt: stream: {peer} connected ({how})");
-    if conn.set_read_timeout(Some(security.idle_timeout)).is_err() {
-        return;
-    }
-    // The newest stream wins: close the one before.
-    if let (Ok(mut cur), Ok(mine)) = (current.lock(), conn.try_clone())
-        && let Some(prev) = cur.replace(mine)
-    {
-        let _ = prev.shutdown(std::net::Shutdown::Both);
-    }
-    // Closed explicitly at the end: the copy kept for "the newest wins" would keep it open.
-    let closer = conn.try_clone();
-    // A broken or silent connection drops its partial frame; the next one starts clean.
-    let why = match serve_stream(conn, slot) {
-        Ok(()) => String::from("closed by the sender"),
-        Err(e)
-            if matches!(
-                e.kind(),
-                io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
-            ) =>
-        {
-            std::format!("silent for {} ms", security.idle_timeout.as_millis())
-        }
-        Err(e) => e.to_string(),
-    };
-    if let Ok(c) = closer {
-        let _ = c.shutdown(std::net::Shutdown::Both);
-    }
-    std::eprintln!("autoscope-rt: stream: {peer} ended: {why}");
-}
 
 /// Why the loop stopped.
 #[derive(Debug)]
@@ -939,66 +551,6 @@ fn record(
     {
         *queue = None;
         *error = Some(e);
-    }
-}
-
-/// An in-memory byte pipe end, for tests and the HIL emulator.
-pub struct MemPort {
-    rx: Arc<Mutex<std::collections::VecDeque<u8>>>,
-    tx: Arc<Mutex<std::collections::VecDeque<u8>>>,
-    closed: Arc<AtomicBool>,
-}
-
-impl MemPort {
-    /// Two connected ends, each with `capacity` bytes preallocated per direction.
-    pub fn pair(capacity: usize) -> (MemPort, MemPort) {
-        let a = Arc::new(Mutex::new(std::collections::VecDeque::with_capacity(
-            capacity,
-        )));
-        let b = Arc::new(Mutex::new(std::collections::VecDeque::with_capacity(
-            capacity,
-        )));
-        let closed = Arc::new(AtomicBool::new(false));
-        (
-            MemPort {
-                rx: a.clone(),
-                tx: b.clone(),
-                closed: closed.clone(),
-            },
-            MemPort {
-                rx: b,
-                tx: a,
-                closed,
-            },
-        )
-    }
-
-    /// Closes both ends: later reads and writes fail as an unplugged port does.
-    pub fn close(&self) {
-        self.closed.store(true, Ordering::Relaxed);
-    }
-}
-
-impl Port for MemPort {
-    fn read_available(&mut self, buf: &mut [u8]) -> io::Result<usize> {
-        if self.closed.load(Ordering::Relaxed) {
-            return Err(io::Error::new(io::ErrorKind::BrokenPipe, "port closed"));
-        }
-        let mut q = self.rx.lock().map_err(|_| io::Error::other("poisoned"))?;
-        let n = q.len().min(buf.len());
-        for (d, s) in buf.iter_mut().zip(q.drain(..n)) {
-            *d = s;
-        }
-        Ok(n)
-    }
-
-    fn write_bytes(&mut self, bytes: &[u8]) -> io::Result<()> {
-        if self.closed.load(Ordering::Relaxed) {
-            return Err(io::Error::new(io::ErrorKind::BrokenPipe, "port closed"));
-        }
-        let mut q = self.tx.lock().map_err(|_| io::Error::other("poisoned"))?;
-        q.extend(bytes.iter().copied());
-        Ok(())
     }
 }
 

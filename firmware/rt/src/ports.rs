@@ -1,0 +1,109 @@
+//! The byte links to the peers: serial ports (the `serialport` crate), pseudo-terminals and
+//! in-memory pipes for tests and the HIL, behind one trait.
+
+use std::boxed::Box;
+use std::io::{self, Read, Write};
+use std::string::String;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+/// A byte link to a peer (a serial port, a pseudo-terminal, an in-memory pipe).
+pub trait Port: Send {
+    /// Reads what is available now, without waiting; `Ok(0)` if nothing.
+    fn read_available(&mut self, buf: &mut [u8]) -> io::Result<usize>;
+    /// Writes all bytes.
+    fn write_bytes(&mut self, bytes: &[u8]) -> io::Result<()>;
+}
+
+impl Port for Box<dyn serialport::SerialPort> {
+    fn read_available(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        let n = self.bytes_to_read().map_err(io::Error::other)? as usize;
+        if n == 0 {
+            return Ok(0);
+        }
+        let n = n.min(buf.len());
+        match self.read(&mut buf[..n]) {
+            Ok(n) => Ok(n),
+            Err(e) if e.kind() == io::ErrorKind::TimedOut => Ok(0),
+            Err(e) => Err(e),
+        }
+    }
+
+    fn write_bytes(&mut self, bytes: &[u8]) -> io::Result<()> {
+        self.write_all(bytes)?;
+        self.flush()
+    }
+}
+
+/// Opens a serial port with a clear error: missing, busy or not a serial device.
+pub fn open_serial(path: &str, baud: u32) -> Result<Box<dyn serialport::SerialPort>, String> {
+    let port = serialport::new(path, baud)
+        .timeout(Duration::from_millis(1))
+        .open()
+        .map_err(|e| std::format!("cannot open serial port {path}: {e}"))?;
+    // Bytes that waited in the line before the controller opened it are not for this session:
+    // an ARM typed while no controller ran must not arm the next one.
+    let _ = port.clear(serialport::ClearBuffer::All);
+    Ok(port)
+}
+
+/// An in-memory byte pipe end, for tests and the HIL emulator.
+pub struct MemPort {
+    rx: Arc<Mutex<std::collections::VecDeque<u8>>>,
+    tx: Arc<Mutex<std::collections::VecDeque<u8>>>,
+    closed: Arc<AtomicBool>,
+}
+
+impl MemPort {
+    /// Two connected ends, each with `capacity` bytes preallocated per direction.
+    pub fn pair(capacity: usize) -> (MemPort, MemPort) {
+        let a = Arc::new(Mutex::new(std::collections::VecDeque::with_capacity(
+            capacity,
+        )));
+        let b = Arc::new(Mutex::new(std::collections::VecDeque::with_capacity(
+            capacity,
+        )));
+        let closed = Arc::new(AtomicBool::new(false));
+        (
+            MemPort {
+                rx: a.clone(),
+                tx: b.clone(),
+                closed: closed.clone(),
+            },
+            MemPort {
+                rx: b,
+                tx: a,
+                closed,
+            },
+        )
+    }
+
+    /// Closes both ends: later reads and writes fail as an unplugged port does.
+    pub fn close(&self) {
+        self.closed.store(true, Ordering::Relaxed);
+    }
+}
+
+impl Port for MemPort {
+    fn read_available(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        if self.closed.load(Ordering::Relaxed) {
+            return Err(io::Error::new(io::ErrorKind::BrokenPipe, "port closed"));
+        }
+        let mut q = self.rx.lock().map_err(|_| io::Error::other("poisoned"))?;
+        let n = q.len().min(buf.len());
+        for (d, s) in buf.iter_mut().zip(q.drain(..n)) {
+            *d = s;
+        }
+        Ok(n)
+    }
+
+    fn write_bytes(&mut self, bytes: &[u8]) -> io::Result<()> {
+        if self.closed.load(Ordering::Relaxed) {
+            return Err(io::Error::new(io::ErrorKind::BrokenPipe, "port closed"));
+        }
+        let mut q = self.tx.lock().map_err(|_| io::Error::other("poisoned"))?;
+        q.extend(bytes.iter().copied());
+        Ok(())
+    }
+}
