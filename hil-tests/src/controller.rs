@@ -151,7 +151,11 @@ impl FirmwareController {
         mem: ControllerMemory<'static>,
         seed: u64,
     ) -> Result<Self, ConfigError> {
-        let ctl = Controller::new(config, mem, Pcg32::new(seed, 0x0a02_bdbf_7bb3_c0a7))?;
+        let ctl = Controller::new(
+            config,
+            mem,
+            Pcg32::new(seed, autoscope_firmware::cycle::RNG_STREAM),
+        )?;
         Ok(Self {
             node: Node::new(ctl),
             robot_buf: [0; ROBOT_TX_LEN],

@@ -50,8 +50,7 @@ use crate::record::{RecordError, RecordKind, RecordWriter};
 use autoscope_firmware::cycle::{CycleTiming, frame_views};
 use autoscope_firmware::node::{CONSOLE_TX_LEN, LinkBytes, Node, ROBOT_TX_LEN};
 
-/// Stream of the controller's PCG32 generator (its seed comes from the configuration).
-pub const RNG_STREAM: u64 = 0x0a02_bdbf_7bb3_c0a7;
+pub use autoscope_firmware::cycle::RNG_STREAM;
 
 /// The loop polls its serial links this often between cycles, us.
 pub const POLL_US: u64 = 1_000;

@@ -8,7 +8,7 @@ use rand_pcg::Pcg32;
 use std::string::ToString;
 
 fn rng(seed: u64) -> Pcg32 {
-    Pcg32::new(seed, 0x0a02_bdbf_7bb3_c0a7)
+    Pcg32::new(seed, crate::cycle::RNG_STREAM)
 }
 
 const W1: Well = Well {

@@ -55,6 +55,11 @@ use crate::track::{TrackOutput, Tracker};
 use config::check_len;
 use report::Stages;
 
+/// Stream of the controller's PCG32 generator (`rand_pcg::Pcg32::new(seed, RNG_STREAM)`; the
+/// seed comes from the configuration): every runner of the controller uses this one, so that a
+/// seed means the same noise everywhere.
+pub const RNG_STREAM: u64 = 0x0a02_bdbf_7bb3_c0a7;
+
 /// A measured tip: instrument id, `[x, y, d]`, confidence.
 type TipMeasure = (u32, [f32; 3], f32);
 
