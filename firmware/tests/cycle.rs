@@ -883,3 +883,48 @@ fn a_marker_nearer_than_the_disparity_range_moves_nothing() {
     });
     moving_then_still_from(&outs, 11);
 }
+
+#[test]
+fn the_status_report_counts_the_events_a_cycle_could_not_report() {
+    use autoscope_firmware::safety::MAX_EVENTS;
+    use autoscope_protocol::MessageType;
+    use autoscope_protocol::console::ControllerMessage;
+    use autoscope_protocol::robot::NackReason;
+    let cfg = config(ViewMode::Attractor);
+    let mem = leak_memory(&cfg);
+    let mut ctl = Controller::new(cfg, mem, Pcg32::new(1, 1)).unwrap();
+    let status = |out: &Outputs| {
+        out.console_replies.iter().find_map(|m| match m {
+            ControllerMessage::Status(s) => Some(*s),
+            _ => None,
+        })
+    };
+    let out = ctl.step(
+        PERIOD,
+        &Inputs {
+            console: &[ConsoleCommand::StatusRequest],
+            ..Inputs::default()
+        },
+    );
+    assert_eq!(status(&out).map(|s| s.events_dropped), Some(0));
+    // More NACKs (one event each) in one cycle than a cycle reports.
+    let nacks: Vec<Reply> = (0..(MAX_EVENTS as u16 + 3))
+        .map(|i| Reply::Nack {
+            seq: i,
+            acked: MessageType::Heartbeat,
+            reason: NackReason::InvalidParameter,
+        })
+        .collect();
+    let out = ctl.step(
+        2 * PERIOD,
+        &Inputs {
+            robot: &nacks,
+            console: &[ConsoleCommand::StatusRequest],
+            ..Inputs::default()
+        },
+    );
+    assert_eq!(out.events.len(), MAX_EVENTS);
+    let s = status(&out).expect("the status request is answered");
+    assert!(s.events_dropped >= 3, "{s:?}");
+    assert_eq!(s.events_dropped, ctl.events_dropped());
+}

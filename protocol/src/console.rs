@@ -235,11 +235,14 @@ pub struct StatusReport {
     pub frames: u32,
     /// Deadline misses.
     pub deadline_misses: u32,
+    /// Events since start that did not fit a cycle's event list (the supervisor's and the
+    /// controller's together; the supervisor's are kept first). Not 0: the event log has gaps.
+    pub events_dropped: u32,
 }
 
 impl StatusReport {
     /// Payload length.
-    pub const LEN: usize = 1 + 2 + 8 + 4 + 4;
+    pub const LEN: usize = 1 + 2 + 8 + 4 + 4 + 4;
 }
 
 code_enum! {
@@ -550,6 +553,7 @@ impl ControllerMessage {
                 w.u64(s.uptime_us);
                 w.u32(s.frames);
                 w.u32(s.deadline_misses);
+                w.u32(s.events_dropped);
             }
             Self::LinkHealth(h) => {
                 w.u8(h.link.code());
@@ -702,6 +706,7 @@ impl ControllerMessage {
                     uptime_us: r.u64().ok_or_else(short)?,
                     frames: r.u32().ok_or_else(short)?,
                     deadline_misses: r.u32().ok_or_else(short)?,
+                    events_dropped: r.u32().ok_or_else(short)?,
                 })
             }
             MessageType::LinkHealth => {

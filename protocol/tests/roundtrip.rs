@@ -173,17 +173,26 @@ fn controller_message() -> impl Strategy<Value = ControllerMessage> {
                 value,
                 reason
             }),
-        (state(), 0u16..32, any::<u64>(), any::<u32>(), any::<u32>()).prop_map(
-            |(state, f, uptime_us, frames, deadline_misses)| {
-                ControllerMessage::Status(StatusReport {
-                    state,
-                    faults: ControllerFaults::from_bits_truncate(f),
-                    uptime_us,
-                    frames,
-                    deadline_misses,
-                })
-            }
-        ),
+        (
+            state(),
+            0u16..32,
+            any::<u64>(),
+            any::<u32>(),
+            any::<u32>(),
+            any::<u32>()
+        )
+            .prop_map(
+                |(state, f, uptime_us, frames, deadline_misses, events_dropped)| {
+                    ControllerMessage::Status(StatusReport {
+                        state,
+                        faults: ControllerFaults::from_bits_truncate(f),
+                        uptime_us,
+                        frames,
+                        deadline_misses,
+                        events_dropped,
+                    })
+                }
+            ),
     ]
 }
 

@@ -99,6 +99,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
                     uptime_us: now,
                     frames: self.frames,
                     deadline_misses: timing.deadline_misses,
+                    events_dropped: self.events_dropped(),
                 }),
                 _ => continue,
             };

@@ -484,12 +484,14 @@ pub fn message_line(seq: u16, msg: &ControllerMessage) -> String {
             reason,
         } => format!("param {param} = {value} REFUSED: {}", refuse_text(*reason)),
         ControllerMessage::Status(s) => format!(
-            "status state={} faults={:#06x} uptime={}s frames={} deadline_misses={}",
+            "status state={} faults={:#06x} uptime={}s frames={} deadline_misses={} \
+             events_dropped={}",
             state_name(s.state),
             s.faults.bits(),
             seconds(s.uptime_us),
             s.frames,
-            s.deadline_misses
+            s.deadline_misses,
+            s.events_dropped
         ),
         ControllerMessage::LinkHealth(h) => format!("link {}", link_health_text(h)),
         ControllerMessage::RobotHealth(h) => format!(
@@ -587,6 +589,7 @@ pub fn message_json(seq: u16, msg: &ControllerMessage) -> serde_json::Value {
             "uptime_us": s.uptime_us,
             "frames": s.frames,
             "deadline_misses": s.deadline_misses,
+            "events_dropped": s.events_dropped,
         }),
         ControllerMessage::LinkHealth(h) => json!({
             "type": "link_health",
@@ -808,6 +811,7 @@ mod tests {
             uptime_us: 0,
             frames: 0,
             deadline_misses: 0,
+            events_dropped: 0,
         });
         assert!(answers(&ConsoleCommand::StatusRequest, &status));
         assert!(!answers(&ConsoleCommand::GetParam { param: 1 }, &status));

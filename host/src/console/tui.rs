@@ -645,12 +645,13 @@ pub fn reply_notice(state: &ConsoleState, msg: &ControllerMessage) -> Option<Str
             state.last_reply.clone()
         }
         ControllerMessage::Status(s) => Some(format!(
-            "status: {} faults {:#06x} up {:.1} s frames {} deadline misses {}",
+            "status: {} faults {:#06x} up {:.1} s frames {} deadline misses {} events dropped {}",
             state_name(s.state),
             s.faults.bits(),
             s.uptime_us as f64 / 1e6,
             s.frames,
-            s.deadline_misses
+            s.deadline_misses,
+            s.events_dropped
         )),
         _ => None,
     }

@@ -153,6 +153,7 @@ pub fn samples() -> Vec<(&'static str, Message<'static>, u16)> {
                 uptime_us: 60_000_000,
                 frames: 1800,
                 deadline_misses: 1,
+                events_dropped: 0,
             })),
             1238,
         ),
