@@ -236,7 +236,8 @@ pub struct StatusReport {
     /// Deadline misses.
     pub deadline_misses: u32,
     /// Events since start that did not fit a cycle's event list (the supervisor's and the
-    /// controller's together; the supervisor's are kept first). Not 0: the event log has gaps.
+    /// controller's together; the supervisor's are kept first), and console requests beyond
+    /// those a cycle holds for its answers (they go unanswered). Not 0: the log has gaps.
     pub events_dropped: u32,
 }
 

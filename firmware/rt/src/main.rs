@@ -276,7 +276,7 @@ fn enter_realtime(priority: u8) -> Vec<String> {
     {
         use nix::sys::mman::{MlockAllFlags, mlockall};
         if let Err(e) = mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE) {
-            warnings.push(std::format!(
+            warnings.push(format!(
                 "mlockall refused ({e}): memory may be paged out; run as root or raise RLIMIT_MEMLOCK"
             ));
         }
@@ -296,7 +296,7 @@ fn enter_realtime(priority: u8) -> Vec<String> {
         prio,
         ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
     ) {
-        warnings.push(std::format!(
+        warnings.push(format!(
             "SCHED_FIFO refused ({e:?}): the loop runs at normal priority and may miss deadlines"
         ));
     }

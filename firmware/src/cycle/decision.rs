@@ -28,7 +28,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
         if let Some(t) = self.gate_halted_us.take() {
             self.selector.halt(t);
         }
-        let tip_xyz = seen.tip.map(|(_, p, _)| p);
+        let tip_xyz = seen.tip_xyz();
         let desired = view.desired;
         let error = tip_xyz.map(|p| match p {
             // No trusted depth this frame: no motion in depth from it.

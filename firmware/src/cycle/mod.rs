@@ -294,7 +294,8 @@ impl<'m, R: RngCore> Controller<'m, R> {
             .max()
     }
 
-    /// Events that did not fit a cycle's event list (the supervisor's and the cycle's).
+    /// Events that did not fit a cycle's event list (the supervisor's and the cycle's), and
+    /// console requests beyond the [`MAX_PENDING_REQUESTS`] held for the next answers.
     pub fn events_dropped(&self) -> u32 {
         self.events_dropped
             .saturating_add(self.supervisor.events_dropped())
@@ -369,10 +370,8 @@ impl<'m, R: RngCore> Controller<'m, R> {
         }
         // Safety events first; then this cycle's own, then the answers' parameter events.
         let mut all_events = core::mem::take(&mut gate.events);
-        for e in events.iter() {
-            if all_events.push(*e).is_err() {
-                self.events_dropped = self.events_dropped.saturating_add(1);
-            }
+        for e in events {
+            self.push_event(&mut all_events, e);
         }
         let mut replies = heapless::Vec::new();
         self.handle_params(&mut replies, &mut all_events, now_us, inputs.timing);

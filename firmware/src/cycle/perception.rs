@@ -35,6 +35,13 @@ pub(super) struct Perception {
     pub frame_age_us: Option<u64>,
 }
 
+impl Perception {
+    /// The tip's `[x, y, d]`, without its instrument id and confidence.
+    pub fn tip_xyz(&self) -> Option<[f32; 3]> {
+        self.tip.map(|(_, p, _)| p)
+    }
+}
+
 impl<'m, R: RngCore> Controller<'m, R> {
     /// The frame stage, with `frame` the cycle's new frame if one came.
     pub(super) fn perceive(
@@ -182,7 +189,8 @@ impl<'m, R: RngCore> Controller<'m, R> {
             tip,
             tip_source,
             external_depth,
-            track: if new_frame { track_out } else { None },
+            // Only a new frame is tracked.
+            track: track_out,
             depth_gated,
             consistent,
             frame_age_us,

@@ -44,6 +44,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
             choice,
             gate: sup,
         } = stages;
+        let tip_xyz = seen.tip_xyz();
         let Perception {
             new_frame,
             consistent,
@@ -65,7 +66,6 @@ impl<'m, R: RngCore> Controller<'m, R> {
             request,
             reason,
         } = choice;
-        let tip_xyz = tip.map(|(_, p, _)| p);
         let mut flags = TelemetryFlags::DESIRED_VALID;
         flags.set(TelemetryFlags::TIP_VALID, tip.is_some());
         flags.set(

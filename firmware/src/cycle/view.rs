@@ -74,7 +74,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
         events: &mut Events,
     ) -> View {
         let (tip, new_frame, consistent) = (seen.tip, seen.new_frame, seen.consistent);
-        let tip_xyz = tip.map(|(_, p, _)| p);
+        let tip_xyz = seen.tip_xyz();
         let view = ViewGeometry {
             width: self.config.eye_width as f32,
             height: self.config.eye_height as f32,
