@@ -1,0 +1,359 @@
+//! The engine: the buffers of one run, the census costs, the path aggregation, the
+//! winner-take-all with sub-pixel fit and consistency check, the Lucas-Kanade refinement and
+//! the filling of invalid runs.
+
+use super::*;
+
+pub(crate) struct Buffers<'a> {
+    trow: &'a mut [u16],
+    mins: [&'a mut [u16]; 3],
+    dl: &'a mut [u16],
+    dr: &'a mut [u16],
+    ctmp: &'a mut [u8],
+    planes: &'a mut [u8],
+    paths: [&'a mut [u8]; 3],
+    l0: &'a mut [u8],
+    l4: &'a mut [u8],
+}
+
+impl<'a> Buffers<'a> {
+    pub(crate) fn split(h: &'a mut [u16], b: &'a mut [u8], l: &Layout) -> Self {
+        let (trow, h) = h.split_at_mut(l.trow);
+        let (m0, h) = h.split_at_mut(l.mins);
+        let (m1, h) = h.split_at_mut(l.mins);
+        let (m2, h) = h.split_at_mut(l.mins);
+        let (dl, h) = h.split_at_mut(l.small);
+        let (dr, _) = h.split_at_mut(l.small);
+        let (ctmp, b) = b.split_at_mut(l.ctmp);
+        let (planes, b) = b.split_at_mut(l.planes);
+        let (p0, b) = b.split_at_mut(l.path);
+        let (p1, b) = b.split_at_mut(l.path);
+        let (p2, b) = b.split_at_mut(l.path);
+        let (l0, b) = b.split_at_mut(l.single);
+        let (l4, _) = b.split_at_mut(l.single);
+        Self {
+            trow,
+            mins: [m0, m1, m2],
+            dl,
+            dr,
+            ctmp,
+            planes,
+            paths: [p0, p1, p2],
+            l0,
+            l4,
+        }
+    }
+}
+
+/// `P2` per absolute grey-level difference.
+pub(crate) fn p2_table(cfg: &StereoConfig) -> [u16; 256] {
+    let mut t = [cfg.p2; 256];
+    if cfg.p2_adapt > 0 {
+        let a = u32::from(cfg.p2_adapt);
+        for (g, v) in t.iter_mut().enumerate() {
+            let p = u32::from(cfg.p2) * a / (a + g as u32);
+            *v = p.max(u32::from(cfg.p1) + 1) as u16;
+        }
+    }
+    t
+}
+
+#[inline]
+pub(crate) fn zero_slot(arr: &mut [u8], slot: usize, s: usize, nd: usize) {
+    let start = LEAD + slot * s;
+    if let Some(v) = arr.get_mut(start..start + nd) {
+        v.fill(0);
+    }
+}
+
+/// Parabolic sub-pixel disparity in 1/16 px (OpenCV's formula, integer).
+#[inline]
+pub(crate) fn subpixel16(t: &[u16], d: usize) -> i32 {
+    let base = (d as i32) << DISP_FRAC_BITS;
+    if d == 0 || d + 1 >= t.len() {
+        return base;
+    }
+    let (cm, c0, cp) = (i32::from(t[d - 1]), i32::from(t[d]), i32::from(t[d + 1]));
+    let denom2 = (cm + cp - 2 * c0).max(1);
+    base + ((cm - cp) * 16 + denom2) / (denom2 * 2)
+}
+
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn run(
+    left: &Gray8View<'_>,
+    right: &Gray8View<'_>,
+    cfg: &StereoConfig,
+    k: Kernels,
+    out: &mut [i16],
+    cl: &mut [u64],
+    rrev: &mut [u64],
+    b: &mut Buffers<'_>,
+) -> StereoStats {
+    let (w, h) = (left.width(), left.height());
+    let nd = cfg.max_disp as usize;
+    let s = nd + SLOT_PAD;
+    let p1 = cfg.p1;
+    let p2t = p2_table(cfg);
+    let mut stats = StereoStats::default();
+
+    for p in b.paths.iter_mut() {
+        p.fill(PAD8);
+        for slot in 0..w {
+            zero_slot(p, slot, s, nd);
+        }
+    }
+    for m in b.mins.iter_mut() {
+        m.fill(0);
+    }
+    b.l0.fill(PAD8);
+    b.l4.fill(PAD8);
+    b.trow.fill(PAD);
+    rrev.fill(0);
+    let band_end = match cfg.band {
+        BandPolicy::Fill => 0,
+        BandPolicy::Invalid => nd.min(w),
+    };
+
+    for y in 0..h {
+        if !census::census_row(left, y, cl, b.ctmp) || !census::census_row(right, y, rrev, b.ctmp) {
+            break;
+        }
+        rrev[..w].reverse();
+        let pstride = w + nd + 64;
+        if k.uses_planes() {
+            for (b, plane) in b.planes.chunks_exact_mut(pstride).enumerate() {
+                let n = rrev.len().min(pstride);
+                let (head, tail) = plane.split_at_mut(n);
+                for (p, &r) in head.iter_mut().zip(&rrev[..n]) {
+                    *p = (r >> (8 * b)) as u8;
+                }
+                tail.fill(0);
+            }
+        }
+        let (Some(cur), Some(out_row)) = (left.row(y), out.get_mut(y * w..(y + 1) * w)) else {
+            break;
+        };
+        let up = left.row(y.saturating_sub(1)).unwrap_or(cur);
+        let grad = |a: u8, c: u8| p2t[usize::from(a.abs_diff(c))];
+
+        // Forward sweep: left-to-right, top-left, top, top-right.
+        let mut m0 = 0u16;
+        let ys = y % w;
+        for x in 0..w {
+            let Some(rr) = rrev.get(w - 1 - x..w - 1 - x + nd) else {
+                break;
+            };
+            let Some(tot) = b.trow.get_mut(LEAD + x * s..LEAD + x * s + nd) else {
+                break;
+            };
+            let c = cur[x];
+            if x == 0 {
+                zero_slot(b.l0, 0, s, nd);
+                m0 = 0;
+            }
+            // Slot index of each top path and the neighbour's column in the row above.
+            let wrap = |v: usize| if v >= w { v - w } else { v };
+            let slots = [wrap(x + w - ys), x, wrap(x + ys)];
+            let fresh = [x == 0 || y == 0, y == 0, x + 1 == w || y == 0];
+            let nbx = [x.saturating_sub(1), x, (x + 1).min(w - 1)];
+            let mut p2 = [cfg.p2; 4];
+            if x > 0 {
+                p2[0] = grad(c, cur[x - 1]);
+            }
+            let mut minprev = [m0, 0, 0, 0];
+            for i in 0..3 {
+                if fresh[i] {
+                    zero_slot(b.paths[i], slots[i], s, nd);
+                    b.mins[i][slots[i]] = 0;
+                }
+                minprev[i + 1] = b.mins[i][slots[i]];
+                if y > 0 {
+                    p2[i + 1] = grad(c, up[nbx[i]]);
+                }
+            }
+            let [pa, pb, pc] = &mut b.paths;
+            let st = |i: usize| LEAD + slots[i] * s;
+            let (Some(s0), Some(s1), Some(s2), Some(s3)) = (
+                b.l0.get_mut(LEAD - 1..LEAD + nd + 1),
+                pa.get_mut(st(0) - 1..st(0) + nd + 1),
+                pb.get_mut(st(1) - 1..st(1) + nd + 1),
+                pc.get_mut(st(2) - 1..st(2) + nd + 1),
+            ) else {
+                break;
+            };
+            let planes = Planes {
+                bytes: b.planes,
+                stride: pstride,
+                start: w - 1 - x,
+            };
+            let m = k.path4(
+                nd,
+                cl[x],
+                rr,
+                &planes,
+                [s0, s1, s2, s3],
+                minprev,
+                p1,
+                p2,
+                tot,
+            );
+            m0 = m[0];
+            for i in 0..3 {
+                b.mins[i][slots[i]] = m[i + 1];
+            }
+        }
+
+        // Backward sweep: right-to-left, then winner-take-all on the totals.
+        let mut m4 = 0u16;
+        for x in (0..w).rev() {
+            let Some(rr) = rrev.get(w - 1 - x..w - 1 - x + nd) else {
+                break;
+            };
+            let Some(tot) = b.trow.get_mut(LEAD + x * s..LEAD + x * s + nd) else {
+                break;
+            };
+            if x + 1 == w {
+                zero_slot(b.l4, 0, s, nd);
+                m4 = 0;
+            }
+            let p2 = if x + 1 < w {
+                grad(cur[x], cur[x + 1])
+            } else {
+                cfg.p2
+            };
+            if let Some(slot) = b.l4.get_mut(LEAD - 1..LEAD + nd + 1) {
+                let planes = Planes {
+                    bytes: b.planes,
+                    stride: pstride,
+                    start: w - 1 - x,
+                };
+                m4 = k.path1(nd, cl[x], rr, &planes, slot, m4, p1, p2, tot);
+            }
+            let tot = &*tot;
+            let (best, d) = k.wta(tot);
+            b.dl[x] = d as u16;
+            let mut v = if cfg.subpixel {
+                refine_lk(k, left, right, x, y, d)
+                    .unwrap_or_else(|| subpixel16(tot, d))
+                    .clamp(0, ((nd as i32) - 1) << DISP_FRAC_BITS)
+            } else {
+                (d as i32) << DISP_FRAC_BITS
+            } as i16;
+            if cfg.uniqueness > 0 {
+                let second = k.second_min(tot, d.saturating_sub(1), d + 1);
+                if u32::from(second) * (100 - u32::from(cfg.uniqueness)) < u32::from(best) * 100 {
+                    v = INVALID_DISPARITY;
+                    stats.rejected_unique += 1;
+                }
+            }
+            out_row[x] = v;
+        }
+
+        // Left-right consistency from the same totals.
+        if cfg.lr_max_diff != u8::MAX {
+            k.right_min(b.trow, w, nd, b.dr);
+            for (x, (o, &dl)) in out_row.iter_mut().zip(b.dl.iter()).enumerate() {
+                if *o < 0 {
+                    continue;
+                }
+                let d = usize::from(dl);
+                let ok = x
+                    .checked_sub(d)
+                    .and_then(|xr| b.dr.get(xr))
+                    .is_some_and(|&dr| dr.abs_diff(dl) <= u16::from(cfg.lr_max_diff));
+                if !ok {
+                    *o = INVALID_DISPARITY;
+                    stats.rejected_lr += 1;
+                }
+            }
+        }
+        for v in out_row[..band_end].iter_mut() {
+            *v = INVALID_DISPARITY;
+        }
+        if cfg.fill_holes {
+            stats.filled += fill_row(&mut out_row[band_end..]);
+        }
+        stats.valid += out_row.iter().filter(|&&v| v >= 0).count() as u32;
+    }
+    stats
+}
+
+/// Half-width and half-height of the window of [`refine_lk`].
+pub(crate) const LK_RX: usize = 3;
+pub(crate) const LK_RY: usize = 2;
+
+/// Gradient (Lucas-Kanade) sub-pixel refinement of an integer disparity `d` at `(x, y)`: one
+/// Gauss-Newton step of the grey-level SSD between the left window and the linearly
+/// interpolated right window (7 x 5), `delta = 2 sum((R - L) gx) / sum(gx^2)` with
+/// `gx = R(x' + 1) - R(x' - 1)`. Returns the disparity in 1/16 px, or `None` where the window
+/// leaves the image or has too little horizontal texture.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn refine_lk(
+    k: Kernels,
+    left: &Gray8View<'_>,
+    right: &Gray8View<'_>,
+    x: usize,
+    y: usize,
+    d: usize,
+) -> Option<i32> {
+    let w = left.width();
+    let xr = x.checked_sub(d)?;
+    if xr < LK_RX + 1
+        || x + LK_RX >= w
+        || xr + LK_RX + 1 >= w
+        || y < LK_RY
+        || y + LK_RY >= left.height()
+    {
+        return None;
+    }
+    let mut lrows: [&[u8]; 2 * LK_RY + 1] = [&[]; 2 * LK_RY + 1];
+    let mut rrows: [&[u8]; 2 * LK_RY + 1] = [&[]; 2 * LK_RY + 1];
+    for i in 0..=2 * LK_RY {
+        lrows[i] = left.row(y - LK_RY + i)?;
+        rrows[i] = right.row(y - LK_RY + i)?;
+    }
+    let (num, den) = k.lk_sums(&lrows, &rrows, x, xr);
+    // Too little texture (mean |gx| below 8 grey levels): the step would be noise; keep the
+    // parabola.
+    if den < 64 * ((2 * LK_RX + 1) * (2 * LK_RY + 1)) as i32 {
+        return None;
+    }
+    let num = i64::from(num) * 32;
+    let den = i64::from(den);
+    // Rounded to the nearest 1/16 (den > 0).
+    let delta = (2 * num + if num >= 0 { den } else { -den }) / (2 * den);
+    let delta = delta.clamp(-16, 16) as i32;
+    Some(((d as i32) << DISP_FRAC_BITS) + delta)
+}
+
+/// Fills each run of invalid pixels with the smaller (farther) of its valid neighbours; a run
+/// touching one end of the row takes its only neighbour. Returns the number of pixels filled.
+pub(crate) fn fill_row(row: &mut [i16]) -> u32 {
+    let n = row.len();
+    let mut filled = 0u32;
+    let mut x = 0;
+    let mut last_valid: Option<i16> = None;
+    while x < n {
+        if row[x] >= 0 {
+            last_valid = Some(row[x]);
+            x += 1;
+            continue;
+        }
+        let start = x;
+        while x < n && row[x] < 0 {
+            x += 1;
+        }
+        let next = row.get(x).copied();
+        let v = match (last_valid, next) {
+            (Some(a), Some(b)) => a.min(b),
+            (Some(a), None) => a,
+            (None, Some(b)) => b,
+            (None, None) => return filled,
+        };
+        for p in row[start..x].iter_mut() {
+            *p = v;
+        }
+        filled += (x - start) as u32;
+    }
+    filled
+}
