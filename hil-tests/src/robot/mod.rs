@@ -36,6 +36,10 @@ use autoscope_protocol::{
     ParseError, encode,
 };
 
+mod axes;
+mod backend;
+pub use axes::*;
+
 /// Joint indices.
 pub const PAN: usize = 0;
 /// Tilt joint index.
@@ -134,38 +138,6 @@ pub struct RobotEmulator {
     drift_until: Option<u64>,
     drift: Option<(usize, f64)>,
     drift_started_us: Option<u64>,
-}
-
-fn range_of(l: &Limits) -> [(f64, f64); 3] {
-    [
-        (f64::from(l.pan_mdeg.0) / 1e3, f64::from(l.pan_mdeg.1) / 1e3),
-        (
-            f64::from(l.tilt_mdeg.0) / 1e3,
-            f64::from(l.tilt_mdeg.1) / 1e3,
-        ),
-        (
-            f64::from(l.insertion_um.0) / 1e3,
-            f64::from(l.insertion_um.1) / 1e3,
-        ),
-    ]
-}
-
-fn intersect(a: (i32, i32), b: (i32, i32)) -> (i32, i32) {
-    let lo = a.0.max(b.0);
-    let hi = a.1.min(b.1);
-    if lo <= hi { (lo, hi) } else { (lo, lo) }
-}
-
-/// Axis and sign of a direction.
-pub fn axis_of(d: Direction) -> (usize, f64) {
-    match d {
-        Direction::Left => (PAN, -1.0),
-        Direction::Right => (PAN, 1.0),
-        Direction::Up => (TILT, 1.0),
-        Direction::Down => (TILT, -1.0),
-        Direction::Forward => (INSERTION, 1.0),
-        Direction::Back => (INSERTION, -1.0),
-    }
 }
 
 /// A joint must have stood this long before an injected drift picks it, us.
@@ -587,38 +559,6 @@ impl RobotEmulator {
             if let Some((_, b)) = self.outbox.pop_front() {
                 out.extend_from_slice(&b);
             }
-        }
-    }
-}
-
-/// The emulated holder behind a [`autoscope_protocol::bridge::RobotBridge`]: its physics, not
-/// its own protocol handling (turn its watchdog off, the bridge's applies).
-impl autoscope_protocol::bridge::RobotBackend for RobotEmulator {
-    fn drive(&mut self, direction: Direction, speed: u16) {
-        RobotEmulator::drive(self, direction, speed);
-    }
-
-    fn hold(&mut self) {
-        RobotEmulator::hold(self);
-    }
-
-    fn stop(&mut self) {
-        self.brake();
-    }
-
-    fn set_limits(&mut self, limits: Limits) {
-        self.set_range(limits);
-    }
-
-    fn status(&self) -> autoscope_protocol::bridge::HolderStatus {
-        // The bridge keeps only the holder's own fault bits of these.
-        let s = RobotEmulator::status(self);
-        autoscope_protocol::bridge::HolderStatus {
-            pan_mdeg: s.pan_mdeg,
-            tilt_mdeg: s.tilt_mdeg,
-            insertion_um: s.insertion_um,
-            moving: s.moving,
-            faults: s.faults,
         }
     }
 }
