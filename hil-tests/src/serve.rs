@@ -37,7 +37,7 @@ impl ServedLink {
             });
         };
         Ok(Self {
-            port: autoscope_rt::open_serial(path, baud)?,
+            port: autoscope_rt::open_serial(path, baud).map_err(|e| e.to_string())?,
             name: path.to_string(),
             _far_end: None,
         })

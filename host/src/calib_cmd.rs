@@ -1,6 +1,7 @@
 //! `autoscope rectify` and `autoscope calib-info`: an OpenCV stereo calibration applied to a
 //! pair, and the rig's numbers.
 
+use autoscope_host::ValueError;
 use std::path::{Path, PathBuf};
 
 use autoscope_firmware::calib::{Rectification, StereoCalibration};
@@ -66,14 +67,14 @@ pub struct CalibInfoArgs {
     pub json: bool,
 }
 
-fn parse_size(s: &str) -> Result<(usize, usize), String> {
+fn parse_size(s: &str) -> Result<(usize, usize), ValueError> {
     let (w, h) = s
         .split_once(['x', 'X'])
-        .ok_or_else(|| format!("{s:?}: expected WxH, e.g. 960x1080"))?;
+        .ok_or_else(|| ValueError::new("size", s, "WxH, e.g. 960x1080"))?;
     let p = |v: &str| {
         v.trim()
             .parse::<usize>()
-            .map_err(|_| format!("{s:?}: expected WxH"))
+            .map_err(|_| ValueError::new("size", s, format!("WxH of whole numbers, not {v:?}")))
     };
     Ok((p(w)?, p(h)?))
 }

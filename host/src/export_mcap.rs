@@ -9,6 +9,7 @@
 //! annotations carry the cycle's time so that Foxglove overlays them. The writer is the `mcap`
 //! crate (Foxglove's own), without chunk compression, so no C library enters the build.
 
+use crate::ValueError;
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
@@ -65,14 +66,16 @@ pub enum Images {
     None,
 }
 
-fn parse_images(s: &str) -> Result<Images, String> {
+fn parse_images(s: &str) -> Result<Images, ValueError> {
     match s {
         "every" => Ok(Images::Every(1)),
         "none" => Ok(Images::None),
         n => match n.parse::<u32>() {
             Ok(n) if n >= 1 => Ok(Images::Every(n)),
-            _ => Err(format!(
-                "{n:?}: expected `every`, `none` or a frame interval of at least 1"
+            _ => Err(ValueError::new(
+                "images",
+                n,
+                "`every`, `none` or a frame interval of at least 1",
             )),
         },
     }

@@ -56,6 +56,47 @@ impl fmt::Display for Failure {
 
 impl std::error::Error for Failure {}
 
+/// A value that does not parse (a flag's argument, a console line, a threshold): what it is
+/// for, the text given and what it must be.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ValueError {
+    /// What the value is for (`region`, `threshold`, `parameter`, ...).
+    pub what: &'static str,
+    /// The text given.
+    pub given: String,
+    /// What it must be.
+    pub expected: String,
+}
+
+impl ValueError {
+    /// `given` for `what` is not `expected`.
+    pub fn new(what: &'static str, given: &str, expected: impl Into<String>) -> Self {
+        Self {
+            what,
+            given: given.to_string(),
+            expected: expected.into(),
+        }
+    }
+}
+
+impl fmt::Display for ValueError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{} {:?}: expected {}",
+            self.what, self.given, self.expected
+        )
+    }
+}
+
+impl std::error::Error for ValueError {}
+
+impl From<ValueError> for Failure {
+    fn from(e: ValueError) -> Self {
+        Self::BadInput(e.to_string())
+    }
+}
+
 /// Prints the failure to stderr and turns a command's result into the process exit code.
 pub fn exit_with(result: Result<(), Failure>) -> ExitCode {
     match result {

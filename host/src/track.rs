@@ -9,6 +9,7 @@
 //! Coordinates are pixels of the given image; `ms_median` is the median time of
 //! `Tracker::process` alone over `--repeat` runs on this thread.
 
+use autoscope_host::ValueError;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -56,20 +57,23 @@ pub struct TrackArgs {
 }
 
 /// Parses `R=0..110,G=80..255,B=0..160,S=110..255` (any subset, any order) over `base`.
-pub fn parse_thresholds(s: &str, base: ColorClass) -> Result<ColorClass, String> {
+pub fn parse_thresholds(s: &str, base: ColorClass) -> Result<ColorClass, ValueError> {
     let mut c = base;
     for part in s.split(',').map(str::trim).filter(|p| !p.is_empty()) {
         let (name, r) = part
             .split_once('=')
-            .ok_or_else(|| format!("threshold {part:?}: expected CHANNEL=LO..HI"))?;
+            .ok_or_else(|| ValueError::new("threshold", part, "CHANNEL=LO..HI"))?;
         let (lo, hi) = r
             .split_once("..")
-            .ok_or_else(|| format!("threshold {part:?}: expected LO..HI"))?;
+            .ok_or_else(|| ValueError::new("threshold", part, "CHANNEL=LO..HI"))?;
         let num = |v: &str| {
-            v.trim()
-                .trim_start_matches('=')
-                .parse::<u8>()
-                .map_err(|_| format!("threshold {part:?}: {v:?} is not 0..=255"))
+            v.trim().trim_start_matches('=').parse::<u8>().map_err(|_| {
+                ValueError::new(
+                    "threshold",
+                    part,
+                    format!("LO..HI within 0..=255, not {v:?}"),
+                )
+            })
         };
         let range = Range8::new(num(lo)?, num(hi)?);
         match name.trim().to_ascii_uppercase().as_str() {
@@ -78,9 +82,7 @@ pub fn parse_thresholds(s: &str, base: ColorClass) -> Result<ColorClass, String>
             "B" => c.b = range,
             "S" => c.s = range,
             other => {
-                return Err(format!(
-                    "threshold channel {other:?}: expected R, G, B or S"
-                ));
+                return Err(ValueError::new("threshold channel", other, "R, G, B or S"));
             }
         }
     }
@@ -180,7 +182,7 @@ fn run_inner(args: TrackArgs) -> Result<String, String> {
         apply_track_file(&mut cfg, f).map_err(|e| format!("{}: {e}", path.display()))?;
     }
     if let Some(t) = &args.thresholds {
-        cfg.classes[0] = parse_thresholds(t, cfg.classes[0])?;
+        cfg.classes[0] = parse_thresholds(t, cfg.classes[0]).map_err(|e| e.to_string())?;
     }
     let aspect = match (args.sbs, args.pixel_aspect) {
         (true, _) => PixelAspect::SIDE_BY_SIDE,

@@ -128,7 +128,7 @@ fn main() -> ExitCode {
         );
         return ExitCode::from(2);
     };
-    let open = |path: &str| -> Result<Box<dyn Port>, String> {
+    let open = |path: &str| -> Result<Box<dyn Port>, autoscope_rt::OpenSerialError> {
         open_serial(path, cfg.baud).map(|p| Box::new(p) as Box<dyn Port>)
     };
     let (robot, console) = match (open(&cfg.robot_port), open(&cfg.console_port)) {

@@ -37,15 +37,43 @@ impl Port for Box<dyn serialport::SerialPort> {
 }
 
 /// Opens a serial port with a clear error: missing, busy or not a serial device.
-pub fn open_serial(path: &str, baud: u32) -> Result<Box<dyn serialport::SerialPort>, String> {
+pub fn open_serial(
+    path: &str,
+    baud: u32,
+) -> Result<Box<dyn serialport::SerialPort>, OpenSerialError> {
     let port = serialport::new(path, baud)
         .timeout(Duration::from_millis(1))
         .open()
-        .map_err(|e| std::format!("cannot open serial port {path}: {e}"))?;
+        .map_err(|source| OpenSerialError {
+            path: path.into(),
+            source,
+        })?;
     // Bytes that waited in the line before the controller opened it are not for this session:
     // an ARM typed while no controller ran must not arm the next one.
     let _ = port.clear(serialport::ClearBuffer::All);
     Ok(port)
+}
+
+/// A serial port that could not be opened: its path and the driver's reason (missing, busy,
+/// not a serial device).
+#[derive(Debug)]
+pub struct OpenSerialError {
+    /// The port's path.
+    pub path: String,
+    /// The driver's error.
+    pub source: serialport::Error,
+}
+
+impl std::fmt::Display for OpenSerialError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "cannot open serial port {}: {}", self.path, self.source)
+    }
+}
+
+impl std::error::Error for OpenSerialError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        Some(&self.source)
+    }
 }
 
 /// An in-memory byte pipe end, for tests and the HIL emulator.

@@ -11,7 +11,6 @@
 use std::io::{self, Read, Write};
 use std::net::{SocketAddr, TcpStream};
 use std::path::Path;
-use std::string::String;
 use std::time::Duration;
 use std::vec::Vec;
 
@@ -59,37 +58,101 @@ impl Default for StreamSecurity {
 
 impl StreamSecurity {
     /// Checks a listen address against the policy: loopback, or `allow_remote` with a key.
-    pub fn check_listen(&self, addr: &SocketAddr) -> Result<(), String> {
+    pub fn check_listen(&self, addr: &SocketAddr) -> Result<(), ListenRefused> {
         if addr.ip().is_loopback() {
             return Ok(());
         }
         if !self.allow_remote {
-            return Err(std::format!(
-                "the frame stream listens on loopback only; {addr} needs --allow-remote and a \
-                 pre-shared key (--stream-key-file)"
-            ));
+            return Err(ListenRefused::RemoteNotAllowed(*addr));
         }
         if self.key.is_none() {
-            return Err(std::format!(
-                "a non-loopback frame stream ({addr}) needs a pre-shared key (--stream-key-file)"
-            ));
+            return Err(ListenRefused::NoKey(*addr));
         }
         Ok(())
     }
 }
 
+/// Why the frame stream may not listen on an address.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ListenRefused {
+    /// Not a loopback address, and remote streams are not allowed.
+    RemoteNotAllowed(SocketAddr),
+    /// Remote streams are allowed, but no pre-shared key is configured.
+    NoKey(SocketAddr),
+}
+
+impl std::fmt::Display for ListenRefused {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::RemoteNotAllowed(addr) => write!(
+                f,
+                "the frame stream listens on loopback only; {addr} needs --allow-remote and a \
+                 pre-shared key (--stream-key-file)"
+            ),
+            Self::NoKey(addr) => write!(
+                f,
+                "a non-loopback frame stream ({addr}) needs a pre-shared key (--stream-key-file)"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for ListenRefused {}
+
+/// A pre-shared key file that cannot be used: its path and why.
+#[derive(Debug)]
+pub struct KeyFileError {
+    /// The file.
+    pub path: std::path::PathBuf,
+    /// Why.
+    pub problem: KeyFileProblem,
+}
+
+/// What is wrong with a key file.
+#[derive(Debug)]
+pub enum KeyFileProblem {
+    /// It could not be read.
+    Unreadable(io::Error),
+    /// It holds fewer than [`MIN_KEY_LEN`] bytes (after trimming white space).
+    TooShort {
+        /// The bytes it holds.
+        len: usize,
+    },
+}
+
+impl std::fmt::Display for KeyFileError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let path = self.path.display();
+        match &self.problem {
+            KeyFileProblem::Unreadable(e) => write!(f, "cannot read key file {path}: {e}"),
+            KeyFileProblem::TooShort { len } => write!(
+                f,
+                "key file {path} holds {len} bytes; a key has at least {MIN_KEY_LEN}"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for KeyFileError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match &self.problem {
+            KeyFileProblem::Unreadable(e) => Some(e),
+            KeyFileProblem::TooShort { .. } => None,
+        }
+    }
+}
+
 /// Reads a pre-shared key file: its bytes, surrounding white space removed; at least
 /// [`MIN_KEY_LEN`] bytes.
-pub fn read_key_file(path: &Path) -> Result<Vec<u8>, String> {
-    let bytes = std::fs::read(path)
-        .map_err(|e| std::format!("cannot read key file {}: {e}", path.display()))?;
+pub fn read_key_file(path: &Path) -> Result<Vec<u8>, KeyFileError> {
+    let fail = |problem| KeyFileError {
+        path: path.to_path_buf(),
+        problem,
+    };
+    let bytes = std::fs::read(path).map_err(|e| fail(KeyFileProblem::Unreadable(e)))?;
     let key = bytes.trim_ascii().to_vec();
     if key.len() < MIN_KEY_LEN {
-        return Err(std::format!(
-            "key file {} holds {} bytes; a key has at least {MIN_KEY_LEN}",
-            path.display(),
-            key.len()
-        ));
+        return Err(fail(KeyFileProblem::TooShort { len: key.len() }));
     }
     Ok(key)
 }

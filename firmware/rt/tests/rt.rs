@@ -173,7 +173,9 @@ fn a_potential_file_is_loaded_with_its_explorer_and_refused_when_unstable_or_out
         well("20.0, 30.0, 16.0", 50.0, "5.0, 5.0, 2.0")
     );
     let e = with(&stiff).unwrap_err();
-    assert_eq!(e.key, "attractor.potential");
+    // The error names the file's key and, within the file, the table at fault.
+    assert!(e.key.starts_with("attractor.potential ("), "{e}");
+    assert!(e.key.ends_with("p.toml): explorer"), "{e}");
     assert!(e.allowed.contains("stably"), "{e}");
     // Habituation deepens the expected well: stiffness 0.75 is stable alone, not doubled.
     let habituation = |expected: f32| {
@@ -186,19 +188,23 @@ fn a_potential_file_is_loaded_with_its_explorer_and_refused_when_unstable_or_out
     let firm = well("20.0, 30.0, 16.0", 3.0, "5.0, 5.0, 2.0");
     assert!(with(&format!("{explorer}{}{firm}", habituation(1.3))).is_ok());
     let e = with(&format!("{explorer}{}{firm}", habituation(2.0))).unwrap_err();
-    assert!(e.allowed.contains("expected_depth"), "{e}");
+    assert!(e.key.ends_with(": habituation.expected_depth"), "{e}");
+    assert_eq!(e.value, "2", "{e}");
+    assert!(e.allowed.contains("stably"), "{e}");
     let outside = format!(
         "{explorer}{}",
         well("200.0, 30.0, 16.0", 2.0, "5.0, 5.0, 2.0")
     );
-    assert!(
-        with(&outside)
-            .unwrap_err()
-            .allowed
-            .contains("inside the view")
-    );
+    let e = with(&outside).unwrap_err();
+    assert!(e.key.ends_with(": well[0].center"), "{e}");
+    assert_eq!(e.value, "[200, 30, 16]", "{e}");
+    assert!(e.allowed.contains("inside the view"), "{e}");
     let bad_key = good.replace("margin = 0.1", "margin = 0.1\nseed = 4");
-    assert!(with(&bad_key).unwrap_err().allowed.contains("seed"));
+    let e = with(&bad_key).unwrap_err();
+    assert!(
+        e.key.ends_with(": potential") && e.value.contains("seed"),
+        "{e}"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
 

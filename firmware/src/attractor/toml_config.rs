@@ -250,17 +250,19 @@ pub fn parse_potential_toml<const K: usize>(
     parse_potential_file::<K>(text).map(|f| f.wells)
 }
 
-/// The `next` matrix: one row per well, each with one number per well.
+/// The `next` matrix: one row per well, each with one number per well (an error is the
+/// habituation table's).
 fn next_matrix(
     v: Option<&toml::Value>,
     wells: usize,
-) -> Result<[[f32; MAX_WELLS]; MAX_WELLS], String> {
-    let v = v.ok_or_else(|| "missing key `next`".to_string())?;
+) -> Result<[[f32; MAX_WELLS]; MAX_WELLS], PotentialTomlError> {
+    let bad = |message: String| PotentialTomlError::Habituation { message };
+    let v = v.ok_or_else(|| bad("missing key `next`".into()))?;
     let shape = || {
-        std::format!(
+        bad(std::format!(
             "next: expected {wells} rows of {wells} numbers (one per well), found {}",
             describe(v)
-        )
+        ))
     };
     let toml::Value::Array(rows) = v else {
         return Err(shape());
@@ -274,17 +276,17 @@ fn next_matrix(
             return Err(shape());
         };
         if cells.len() != wells {
-            return Err(std::format!(
+            return Err(bad(std::format!(
                 "next[{i}]: expected {wells} numbers, found {}",
                 describe(row)
-            ));
+            )));
         }
         for (j, (cell, d)) in cells.iter().zip(dst.iter_mut()).enumerate() {
             *d = number(cell).ok_or_else(|| {
-                std::format!(
+                bad(std::format!(
                     "next[{i}][{j}]: expected a number, found {}",
                     describe(cell)
-                )
+                ))
             })?;
         }
     }
@@ -345,7 +347,7 @@ fn habituation_params(
         } else {
             1.0
         },
-        next: next_matrix(t.get("next"), wells).map_err(bad)?,
+        next: next_matrix(t.get("next"), wells)?,
     };
     h.validate()?;
     Ok(h)

@@ -241,8 +241,12 @@ impl ScenarioConfig {
         }
         if let Some(text) = &self.potential {
             let mut c = crate::controller::firmware_config_base(self);
-            autoscope_rt::config::apply_potential_file(&mut c, text)
-                .map_err(|e| RunError::Invalid(format!("potential: expected {e}")))?;
+            autoscope_rt::config::apply_potential_file(&mut c, text).map_err(|e| {
+                RunError::Invalid(format!(
+                    "potential: {} = {} is not allowed ({})",
+                    e.key, e.value, e.allowed
+                ))
+            })?;
         }
         Ok(())
     }

@@ -20,6 +20,7 @@
 //! Exit codes: 0 success, 2 bad arguments or input (the CSV error names the file, line and
 //! reason), 3 the output could not be written.
 
+use crate::ValueError;
 use std::fmt;
 
 use std::path::{Path, PathBuf};
@@ -108,14 +109,16 @@ pub enum WellCount {
 }
 
 /// `--wells`: `auto` or a count.
-pub fn parse_wells(s: &str) -> Result<WellCount, String> {
+pub fn parse_wells(s: &str) -> Result<WellCount, ValueError> {
     if s.eq_ignore_ascii_case("auto") {
         return Ok(WellCount::Auto);
     }
     match s.parse::<usize>() {
         Ok(k) if (1..=MAX_WELLS).contains(&k) => Ok(WellCount::Fixed(k)),
-        _ => Err(format!(
-            "`{s}`: expected auto or a count within 1..={MAX_WELLS}"
+        _ => Err(ValueError::new(
+            "wells",
+            s,
+            format!("auto or a count within 1..={MAX_WELLS}"),
         )),
     }
 }

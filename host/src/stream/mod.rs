@@ -1,6 +1,7 @@
 //! `autoscope stream`: sends stereo frames to the controller over the protocol's frame stream
 //! (FRAME_HEADER, FRAME_CHUNKs, FRAME_END) on a TCP connection, paced at a frame rate.
 
+use crate::ValueError;
 use std::fs::File;
 use std::io::{self, BufWriter, IsTerminal, Read, Seek, SeekFrom, Write};
 use std::net::TcpStream;
@@ -92,21 +93,26 @@ pub struct StreamArgs {
 }
 
 /// Parses `WxH` into a width and a height, each 1..=4096.
-pub fn parse_size(s: &str) -> Result<(u16, u16), String> {
+pub fn parse_size(s: &str) -> Result<(u16, u16), ValueError> {
     let (w, h) = s
         .split_once(['x', 'X'])
-        .ok_or_else(|| format!("expected WxH (e.g. 960x540), got {s:?}"))?;
+        .ok_or_else(|| ValueError::new("size", s, "WxH (e.g. 960x540)"))?;
     let dim = |v: &str| {
         v.trim()
             .parse::<u16>()
             .ok()
             .filter(|d| (1..=MAX_DIMENSION).contains(d))
-            .ok_or_else(|| format!("{v:?} is not a size 1..={MAX_DIMENSION}"))
+            .ok_or_else(|| {
+                ValueError::new(
+                    "size",
+                    s,
+                    format!("WxH, each within 1..={MAX_DIMENSION}, not {v:?}"),
+                )
+            })
     };
     Ok((dim(w)?, dim(h)?))
 }
 
-/// Runs `autoscope stream`.
 /// Where `run` takes its frames from.
 enum Input {
     /// PNG pairs, side-by-side PNGs or a raw file: random access, `len` frames.
@@ -223,7 +229,7 @@ pub fn run(args: StreamArgs) -> Result<(), Failure> {
         .as_deref()
         .map(autoscope_rt::stream_auth::read_key_file)
         .transpose()
-        .map_err(Failure::BadInput)?;
+        .map_err(|e| Failure::BadInput(e.to_string()))?;
     let mut stream = TcpStream::connect(&args.to)
         .map_err(|e| Failure::Device(format!("cannot connect to {}: {e}", args.to)))?;
     let _ = stream.set_nodelay(true);

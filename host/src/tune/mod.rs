@@ -24,6 +24,7 @@
 //! ([`autoscope_firmware::track::saturation`]), and the masks are the firmware's
 //! ([`pixel_in_class`]): the thresholds mean in the controller exactly what they meant here.
 
+use crate::ValueError;
 use std::path::{Path, PathBuf};
 
 use clap::Args;
@@ -61,14 +62,19 @@ pub struct Roi {
 }
 
 /// Parses `X,Y,W,H`.
-pub fn parse_roi(s: &str) -> Result<Roi, String> {
+pub fn parse_roi(s: &str) -> Result<Roi, ValueError> {
     let v: Vec<&str> = s.split(',').map(str::trim).collect();
     let [x, y, w, h] = v[..] else {
-        return Err(format!("expected X,Y,W,H (e.g. 410,220,60,40), got {s:?}"));
+        return Err(ValueError::new("region", s, "X,Y,W,H (e.g. 410,220,60,40)"));
     };
     let num = |t: &str| {
-        t.parse::<usize>()
-            .map_err(|_| format!("{t:?} in {s:?} is not a non-negative integer"))
+        t.parse::<usize>().map_err(|_| {
+            ValueError::new(
+                "region",
+                s,
+                format!("X,Y,W,H of non-negative integers, not {t:?}"),
+            )
+        })
     };
     let roi = Roi {
         x: num(x)?,
@@ -77,7 +83,11 @@ pub fn parse_roi(s: &str) -> Result<Roi, String> {
         h: num(h)?,
     };
     if roi.w == 0 || roi.h == 0 {
-        return Err(format!("region {s:?} is empty"));
+        return Err(ValueError::new(
+            "region",
+            s,
+            "a width and height above 0, not an empty one",
+        ));
     }
     Ok(roi)
 }
@@ -327,9 +337,10 @@ mod tests {
                 h: 4
             }
         );
-        assert!(parse_roi("1,2,3").unwrap_err().contains("X,Y,W,H"));
-        assert!(parse_roi("1,2,-3,4").unwrap_err().contains("\"-3\""));
-        assert!(parse_roi("1,2,0,4").unwrap_err().contains("empty"));
+        let err = |s| parse_roi(s).unwrap_err().to_string();
+        assert!(err("1,2,3").contains("X,Y,W,H"));
+        assert!(err("1,2,-3,4").contains("\"-3\""));
+        assert!(err("1,2,0,4").contains("empty"));
     }
 
     #[test]

@@ -45,6 +45,17 @@ impl std::fmt::Display for RtConfigError {
 
 impl std::error::Error for RtConfigError {}
 
+impl RtConfigError {
+    /// The same error seen from an enclosing key or file (`track`, `attractor.potential
+    /// (p.toml)`): its key is named after `outer`.
+    pub fn within(self, outer: &str) -> Self {
+        Self {
+            key: format!("{outer}: {}", self.key),
+            ..self
+        }
+    }
+}
+
 fn err(key: &str, value: impl ToString, allowed: impl ToString) -> RtConfigError {
     RtConfigError {
         key: key.to_string(),
@@ -263,30 +274,35 @@ pub struct RtConfig {
 /// explorer integrates it stably ([`autoscope_firmware::attractor::ExplorerConfig::check_stability`]) and
 /// that every well's centre lies inside the eye and the disparity range. On error (a message
 /// saying why) `c` is unchanged.
-pub fn apply_potential_file(c: &mut ControllerConfig, text: &str) -> Result<(), String> {
+pub fn apply_potential_file(c: &mut ControllerConfig, text: &str) -> Result<(), RtConfigError> {
     use autoscope_firmware::attractor::{MAX_WELLS, Potential, toml_config};
     let file = toml_config::parse_potential_file::<MAX_WELLS>(text)
-        .map_err(|e| format!("a potential file: {e}"))?;
+        .map_err(|e| err("potential", e, "a potential file (docs/attractor.md)"))?;
     let explorer = match &file.explorer {
         Some(p) => p
             .apply(&c.explorer)
-            .map_err(|e| format!("a valid [explorer]: {e}"))?,
+            .map_err(|e| err("explorer", e, "a valid [explorer] table"))?,
         None => c.explorer,
     };
-    let potential = Potential::<MAX_WELLS>::new(&file.wells).map_err(|e| e.to_string())?;
-    explorer
-        .check_stability(&potential)
-        .map_err(|e| format!("a potential the explorer integrates stably: {e}"))?;
+    let potential = Potential::<MAX_WELLS>::new(&file.wells)
+        .map_err(|e| err("well", e, "wells within their ranges"))?;
+    explorer.check_stability(&potential).map_err(|e| {
+        err(
+            "explorer",
+            e,
+            "parameters that integrate the potential stably",
+        )
+    })?;
     // Habituation deepens the well expected next up to `expected_depth` times: it must still
     // integrate stably then.
     if let Some(h) = &file.habituation {
         explorer
             .check_stability_deepened(&potential, h.expected_depth)
             .map_err(|e| {
-                format!(
-                    "a potential the explorer integrates stably with a well deepened {} times \
-                     (habituation.expected_depth): {e}",
-                    h.expected_depth
+                err(
+                    "habituation.expected_depth",
+                    h.expected_depth,
+                    format!("a depth whose deepened well the explorer integrates stably ({e})"),
                 )
             })?;
     }
@@ -294,10 +310,13 @@ pub fn apply_potential_file(c: &mut ControllerConfig, text: &str) -> Result<(), 
     for (i, w) in file.wells.iter().enumerate() {
         let [x, y, d] = w.center;
         if !(x >= 0.0 && x <= b.width && y >= 0.0 && y <= b.height && d >= 0.0 && d <= b.max_disp) {
-            return Err(format!(
-                "well[{i}].center = [{x}, {y}, {d}] inside the view ({} x {} px, disparities \
-                 0..={})",
-                b.width, b.height, b.max_disp
+            return Err(err(
+                &format!("well[{i}].center"),
+                format!("[{x}, {y}, {d}]"),
+                format!(
+                    "inside the view ({} x {} px, disparities 0..={})",
+                    b.width, b.height, b.max_disp
+                ),
             ));
         }
     }
@@ -386,7 +405,7 @@ pub fn parse_rt_config(text: &str, base: &Path) -> Result<RtConfig, RtConfigErro
         PixelAspect::new(aspect).ok_or_else(|| err("view.pixel_aspect", aspect, "1..=4"))?;
     let mut c = ControllerConfig::for_eye(eye_width, eye_height, pixel_aspect, max_disp, working);
     if let Some(t) = file.track {
-        apply_track_file(&mut c.track, t).map_err(|e| err("track", e, "see docs/tracking.md"))?;
+        apply_track_file(&mut c.track, t).map_err(|e| e.within("track"))?;
     }
     c.track
         .validate()
@@ -530,8 +549,7 @@ pub fn parse_rt_config(text: &str, base: &Path) -> Result<RtConfig, RtConfigErro
                 "either a potential file or its text, not both",
             ));
         }
-        apply_potential_file(&mut c, text)
-            .map_err(|e| err("attractor.potential_toml", "<text>", e))?;
+        apply_potential_file(&mut c, text).map_err(|e| e.within("attractor.potential_toml"))?;
     }
     let potential_file = attractor
         .potential
@@ -545,7 +563,8 @@ pub fn parse_rt_config(text: &str, base: &Path) -> Result<RtConfig, RtConfigErro
         let path: PathBuf = base.join(&file);
         let text = std::fs::read_to_string(&path)
             .map_err(|e| err(key, path.display(), format!("a readable file ({e})")))?;
-        apply_potential_file(&mut c, &text).map_err(|e| err(key, path.display(), e))?;
+        apply_potential_file(&mut c, &text)
+            .map_err(|e| e.within(&format!("{key} ({})", path.display())))?;
     }
     // The supervisor caps every move at the configured maximum speed.
     c.safety.max_speed = c.control.max_speed;

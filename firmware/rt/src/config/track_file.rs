@@ -8,6 +8,8 @@ use std::vec::Vec;
 
 use serde::Deserialize;
 
+use super::RtConfigError;
+
 use autoscope_firmware::track::{ColorClass, InterestRule, MAX_CLASSES, Range8, TrackConfig};
 
 /// A TOML colour class: inclusive `[lo, hi]` per channel.
@@ -55,13 +57,14 @@ fn range8(v: Option<[u8; 2]>, default: Range8) -> Range8 {
 }
 
 /// Applies `f` over `cfg` (the ranges are checked when the tracker is built).
-pub fn apply_track_file(cfg: &mut TrackConfig, f: TrackFile) -> Result<(), String> {
+pub fn apply_track_file(cfg: &mut TrackConfig, f: TrackFile) -> Result<(), RtConfigError> {
     if let Some(classes) = f.class {
         if classes.is_empty() || classes.len() > MAX_CLASSES {
-            return Err(format!(
-                "the config needs 1..={MAX_CLASSES} [[class]] tables, it has {}",
-                classes.len()
-            ));
+            return Err(RtConfigError {
+                key: "class".into(),
+                value: format!("{} tables", classes.len()),
+                allowed: format!("1..={MAX_CLASSES} [[class]] tables"),
+            });
         }
         let d = ColorClass::GREEN_MARKER;
         for (slot, c) in cfg.classes.iter_mut().zip(&classes) {
@@ -95,9 +98,11 @@ pub fn apply_track_file(cfg: &mut TrackConfig, f: TrackFile) -> Result<(), Strin
         Some(InterestFile::Class(c)) => cfg.interest = InterestRule::Class(c),
         Some(InterestFile::Rule(s)) if s == "last-moved" => cfg.interest = InterestRule::LastMoved,
         Some(InterestFile::Rule(s)) => {
-            return Err(format!(
-                "interest = {s:?}: expected \"last-moved\" or a class index"
-            ));
+            return Err(RtConfigError {
+                key: "interest".into(),
+                value: format!("{s:?}"),
+                allowed: "\"last-moved\" or a class index".into(),
+            });
         }
     }
     Ok(())

@@ -497,7 +497,12 @@ mod tests {
         );
         assert_eq!(parse_line("").unwrap(), None);
         assert_eq!(parse_line("quit").unwrap(), Some(Input::Quit));
-        assert!(parse_line("set 70000=1").unwrap_err().contains("70000"));
+        assert!(
+            parse_line("set 70000=1")
+                .unwrap_err()
+                .to_string()
+                .contains("70000")
+        );
         assert_eq!(
             parse_line("set dead_band_px=30").unwrap(),
             Some(Input::Send(ConsoleCommand::SetParam {
@@ -505,11 +510,22 @@ mod tests {
                 value: 30
             }))
         );
-        assert!(parse_line("get speed").unwrap_err().contains("max_speed"));
-        assert!(parse_line("set 1=x").unwrap_err().contains("\"x\""));
+        assert!(
+            parse_line("get speed")
+                .unwrap_err()
+                .to_string()
+                .contains("max_speed")
+        );
+        assert!(
+            parse_line("set 1=x")
+                .unwrap_err()
+                .to_string()
+                .contains("\"x\"")
+        );
         assert!(
             parse_line("launch")
                 .unwrap_err()
+                .to_string()
                 .contains("unknown command")
         );
     }

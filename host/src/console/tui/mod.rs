@@ -95,10 +95,12 @@ pub enum KeyAction {
 fn finish_prompt(view: &mut View) -> KeyAction {
     let prompt = std::mem::replace(&mut view.prompt, Prompt::None);
     let parsed = match prompt {
-        Prompt::Set(t) => {
-            parse_assignment(&t).map(|(param, value)| ConsoleCommand::SetParam { param, value })
-        }
-        Prompt::Get(t) => parse_param(&t).map(|param| ConsoleCommand::GetParam { param }),
+        Prompt::Set(t) => parse_assignment(&t)
+            .map(|(param, value)| ConsoleCommand::SetParam { param, value })
+            .map_err(|e| e.to_string()),
+        Prompt::Get(t) => parse_param(&t)
+            .map(|param| ConsoleCommand::GetParam { param })
+            .map_err(|e| e.to_string()),
         Prompt::ConfirmArm(t) if t.trim().eq_ignore_ascii_case("arm") => Ok(ConsoleCommand::Arm),
         Prompt::ConfirmArm(_) => Err("not re-armed: type arm to confirm".to_string()),
         Prompt::Filter(t) => {
