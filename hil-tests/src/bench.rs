@@ -101,17 +101,18 @@ pub fn run(
     rendered: &mut [StereoFrame],
     visible: &[bool],
     frames: u32,
-) -> Result<CycleBench, String> {
+) -> Result<CycleBench, crate::HilError> {
+    use crate::HilError;
     let n_rendered = rendered.len();
     let (width, height) = rendered
         .first()
         .map(|f| (f.width, f.height))
-        .ok_or("no frames")?;
+        .ok_or_else(|| HilError::invalid("frames", 0, "at least one rendered frame"))?;
     let period_us = cfg.frame_period_us().round() as u64;
-    let mut ctl = FirmwareController::new(cfg).map_err(|e| format!("configuration: {e}"))?;
+    let mut ctl = FirmwareController::new(cfg).map_err(|e| HilError::controller("configure", e))?;
     let mut arm = [0u8; MAX_WIRE_LEN];
     let n = encode(&Message::Console(ConsoleCommand::Arm), 0, &mut arm)
-        .map_err(|e| format!("encode: {e:?}"))?;
+        .map_err(|e| HilError::controller("encode ARM", format!("{e:?}")))?;
     let (mut robot_tx, mut console_tx) = (Vec::with_capacity(256), Vec::with_capacity(4096));
     let mut times = Vec::with_capacity(frames as usize);
     let mut dec = FrameDecoder::<CONTROL_LINK_ENCODED_LEN>::new();

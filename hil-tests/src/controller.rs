@@ -198,9 +198,9 @@ pub fn for_scenario_recorded(
     cfg: &ScenarioConfig,
     record: Option<&std::path::Path>,
     overwrite: bool,
-) -> Result<Box<dyn ControllerUnderTest>, String> {
+) -> Result<Box<dyn ControllerUnderTest>, crate::HilError> {
     let mut inner =
-        FirmwareController::new(cfg).map_err(|e| format!("controller configuration: {e}"))?;
+        FirmwareController::new(cfg).map_err(|e| crate::HilError::controller("configure", e))?;
     if let Some(path) = record {
         inner.record_to(HilRecording::create(path, cfg, overwrite)?);
     }
@@ -332,7 +332,7 @@ impl ControllerUnderTest for Assistant {
         self.inner.cycle(now_us, frame, robot_tx, console_tx);
     }
 
-    fn finish(&mut self) -> Result<(), String> {
+    fn finish(&mut self) -> Result<(), crate::HilError> {
         self.inner.finish()
     }
 }
@@ -408,7 +408,7 @@ impl ControllerUnderTest for FirmwareController {
         }
     }
 
-    fn finish(&mut self) -> Result<(), String> {
+    fn finish(&mut self) -> Result<(), crate::HilError> {
         self.recording.as_mut().map_or(Ok(()), HilRecording::finish)
     }
 }

@@ -14,6 +14,7 @@ use std::sync::Arc;
 use autoscope_firmware::calib::{Rectification, StereoCalibration};
 use nalgebra::{Matrix3, Vector3};
 
+use crate::HilError;
 use crate::camera::CameraConfig;
 
 /// Fixed-point iterations that invert the distortion for the ray table (OpenCV's
@@ -46,11 +47,12 @@ impl Lens {
 /// `camera` seen through the calibration: the ideal (rectified) camera becomes the
 /// calibration's rectified one, and the raw views are rendered through its lenses. The
 /// calibration's translation is taken in mm.
-pub fn calibrated(camera: &CameraConfig, cal: StereoCalibration) -> Result<CameraConfig, String> {
+pub fn calibrated(camera: &CameraConfig, cal: StereoCalibration) -> Result<CameraConfig, HilError> {
     if cal.size != (camera.width, camera.height) {
-        return Err(format!(
-            "the calibration is for {} x {} eyes, the camera's are {} x {}",
-            cal.size.0, cal.size.1, camera.width, camera.height
+        return Err(HilError::invalid(
+            "calibration image size",
+            format!("{} x {}", cal.size.0, cal.size.1),
+            format!("the camera's eyes, {} x {}", camera.width, camera.height),
         ));
     }
     let rect = cal.rectify_with_aspect(-1.0, camera.pixel_aspect);
@@ -104,8 +106,8 @@ pub fn calibrated(camera: &CameraConfig, cal: StereoCalibration) -> Result<Camer
 }
 
 /// `camera` through the calibration file at `path` (see [`calibrated`]).
-pub fn load_onto(camera: &CameraConfig, path: &std::path::Path) -> Result<CameraConfig, String> {
+pub fn load_onto(camera: &CameraConfig, path: &std::path::Path) -> Result<CameraConfig, HilError> {
     let cal = StereoCalibration::load(path, Some((camera.width, camera.height)))
-        .map_err(|e| format!("{}: {e}", path.display()))?;
+        .map_err(|e| HilError::file("read the calibration", path, e))?;
     calibrated(camera, cal)
 }

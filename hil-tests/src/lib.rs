@@ -5,6 +5,8 @@ pub mod bench;
 pub mod camera;
 pub mod conformance;
 pub mod controller;
+pub mod error;
+pub use error::HilError;
 pub mod faults;
 pub mod lens;
 pub mod link;

@@ -27,6 +27,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand, ValueEnum};
 
+use autoscope_hil::HilError;
 use autoscope_hil::link::Transport;
 use autoscope_hil::plot;
 use autoscope_hil::profile::Profile;
@@ -42,7 +43,7 @@ use cli::*;
 fn make_controller(
     cfg: &ScenarioConfig,
     record: Option<(&std::path::Path, bool)>,
-) -> Result<Box<dyn scenario::ControllerUnderTest>, String> {
+) -> Result<Box<dyn scenario::ControllerUnderTest>, HilError> {
     let (path, overwrite) = record.map_or((None, false), |(p, f)| (Some(p), f));
     autoscope_hil::controller::for_scenario_recorded(cfg, path, overwrite)
 }
@@ -52,18 +53,19 @@ fn with_profile_and_potential(
     mut cfg: ScenarioConfig,
     profile: Option<&str>,
     potential: Option<&std::path::Path>,
-) -> Result<ScenarioConfig, String> {
+) -> Result<ScenarioConfig, HilError> {
     if let Some(p) = profile {
-        cfg.profile = Some(Profile::named_or_file(p).map_err(|e| format!("--profile: {e}"))?);
+        let named = Profile::named_or_file(p)
+            .map_err(|e| HilError::invalid("--profile", p, format!("a profile ({e})")))?;
+        cfg.profile = Some(named);
     }
     if let Some(p) = potential {
-        let text =
-            std::fs::read_to_string(p).map_err(|e| format!("--potential {}: {e}", p.display()))?;
+        let text = std::fs::read_to_string(p).map_err(|e| HilError::file("read", p, e))?;
         cfg.potential = Some(text);
     }
     cfg.check().map_err(|e| match potential {
-        Some(p) => format!("--potential {}: {e}", p.display()),
-        None => e.to_string(),
+        Some(p) => HilError::invalid("--potential", p.display(), e.to_string()),
+        None => e.into(),
     })?;
     Ok(cfg)
 }
@@ -79,23 +81,26 @@ fn config(
     seconds: Option<f64>,
     faults: Option<&str>,
     controller: ControllerKind,
-) -> Result<ScenarioConfig, String> {
+) -> Result<ScenarioConfig, HilError> {
     let kind = ScenarioKind::from_name(scenario).ok_or_else(|| {
         let names: Vec<_> = ScenarioKind::ALL.iter().map(|k| k.name()).collect();
-        format!(
-            "unknown scenario `{scenario}` (known: {})",
-            names.join(", ")
+        HilError::invalid(
+            "--scenario",
+            scenario,
+            format!("a known scenario ({})", names.join(", ")),
         )
     })?;
     let mut cfg = ScenarioConfig::new(kind, seed);
     if let Some(s) = seconds {
         if !(s > 0.0 && s <= 3600.0) {
-            return Err(format!("--seconds {s}: must be within (0, 3600]"));
+            return Err(HilError::invalid("--seconds", s, "a time within (0, 3600]"));
         }
         cfg.seconds = s;
     }
     if let Some(f) = faults {
-        cfg = cfg.with_faults(f).map_err(|e| format!("--faults: {e}"))?;
+        cfg = cfg
+            .with_faults(f)
+            .map_err(|e| HilError::invalid("--faults", f, e.to_string()))?;
     }
     cfg.controller = controller;
     Ok(cfg)
@@ -105,9 +110,9 @@ fn run_one(
     cfg: &ScenarioConfig,
     progress: Option<&mut dyn FnMut(&Progress)>,
     record: Option<(&std::path::Path, bool)>,
-) -> Result<RunOutput, String> {
+) -> Result<RunOutput, HilError> {
     let mut c = make_controller(cfg, record)?;
-    scenario::run(cfg, c.as_mut(), progress).map_err(|e| e.to_string())
+    Ok(scenario::run(cfg, c.as_mut(), progress)?)
 }
 
 fn main() -> ExitCode {
@@ -349,14 +354,13 @@ fn main() -> ExitCode {
             cycles,
             tolerance_px,
         } => {
-            let read = |p: &PathBuf| {
-                std::fs::read_to_string(p).map_err(|e| format!("{}: {e}", p.display()))
-            };
+            let read =
+                |p: &PathBuf| std::fs::read_to_string(p).map_err(|e| HilError::file("read", p, e));
             let score = read(&truth).and_then(|t| {
                 read(&cycles)
                     .and_then(|c| autoscope_hil::still_video::score_video(&t, &c, tolerance_px))
             });
-            match score.and_then(|s| serde_json::to_string(&s).map_err(|e| e.to_string())) {
+            match score.map(|s| serde_json::json!(s).to_string()) {
                 Ok(s) => {
                     println!("{s}");
                     ExitCode::SUCCESS

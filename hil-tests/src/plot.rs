@@ -1,10 +1,9 @@
 //! Small self-written drawing code for the demo: an RGB canvas with lines, circles, arrows and
 //! a 5x7 bitmap font, PNG output (png crate), the annotated snapshot and the time plot.
 
-use std::fs::File;
-use std::io::BufWriter;
 use std::path::Path;
 
+use autoscope_host::image_io::{ImageIoError, save_png_rgb_bytes};
 use autoscope_protocol::MessageType;
 
 use crate::scenario::{Snapshot, TraceRow};
@@ -208,14 +207,9 @@ impl Canvas {
         }
     }
 
-    /// Writes the canvas as an 8-bit RGB PNG.
-    pub fn write_png(&self, path: &Path) -> Result<(), String> {
-        let f = File::create(path).map_err(|e| e.to_string())?;
-        let mut enc = png::Encoder::new(BufWriter::new(f), self.width as u32, self.height as u32);
-        enc.set_color(png::ColorType::Rgb);
-        enc.set_depth(png::BitDepth::Eight);
-        let mut w = enc.write_header().map_err(|e| e.to_string())?;
-        w.write_image_data(&self.rgb).map_err(|e| e.to_string())
+    /// Writes the canvas as an 8-bit RGB PNG (the host tools' one PNG writer).
+    pub fn write_png(&self, path: &Path) -> Result<(), ImageIoError> {
+        save_png_rgb_bytes(path, self.width, self.height, &self.rgb)
     }
 }
 
@@ -270,7 +264,7 @@ pub fn snapshot_canvas(s: &Snapshot) -> Canvas {
 }
 
 /// Writes [`snapshot_canvas`] as PNG.
-pub fn write_snapshot(path: &Path, s: &Snapshot) -> Result<(), String> {
+pub fn write_snapshot(path: &Path, s: &Snapshot) -> Result<(), ImageIoError> {
     snapshot_canvas(s).write_png(path)
 }
 
@@ -426,7 +420,7 @@ pub fn write_time_plot(
     img_w: usize,
     img_h: usize,
     wells: &[[f64; 2]],
-) -> Result<(), String> {
+) -> Result<(), ImageIoError> {
     time_plot(trace, img_w, img_h, wells).write_png(path)
 }
 
@@ -483,7 +477,7 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("t.png");
         c.write_png(&p).unwrap();
-        let dec = png::Decoder::new(std::io::BufReader::new(File::open(&p).unwrap()));
+        let dec = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&p).unwrap()));
         let mut r = dec.read_info().unwrap();
         let mut buf = vec![0; r.output_buffer_size().unwrap()];
         let info = r.next_frame(&mut buf).unwrap();

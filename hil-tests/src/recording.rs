@@ -17,6 +17,7 @@ use autoscope_rt::config::render::{RenderInputs, rt_config_text};
 use autoscope_rt::record::{RecordError, RecordKind, RecordWriter, Role, aim_payload};
 use autoscope_rt::{CycleRecord, PollRecord};
 
+use crate::HilError;
 use crate::controller::{HIL_HORIZON_US, disparity_range, firmware_config};
 use crate::scenario::{ControllerKind, ScenarioConfig, StereoFrame};
 
@@ -30,7 +31,7 @@ pub struct HilRecording {
 
 /// The run's controller configuration as `autoscope-rt`'s TOML (ports named `hil:robot`,
 /// `hil:console`, `hil:sensor`), checked to read back exactly; the potential's text inline.
-pub fn runtime_config_text(cfg: &ScenarioConfig) -> Result<String, String> {
+pub fn runtime_config_text(cfg: &ScenarioConfig) -> Result<String, HilError> {
     let (max_disp, working_disp) = disparity_range(cfg);
     let potential = match cfg.controller {
         ControllerKind::Attractor => cfg.potential.as_deref(),
@@ -45,7 +46,7 @@ pub fn runtime_config_text(cfg: &ScenarioConfig) -> Result<String, String> {
             potential,
         },
     )
-    .map_err(|e| e.to_string())
+    .map_err(|e| HilError::controller("render as a runtime configuration", e))
 }
 
 impl HilRecording {
@@ -53,22 +54,23 @@ impl HilRecording {
     /// why) when `path` exists and `overwrite` is off (a recording is never lost silently), or
     /// when the run's controller cannot be rebuilt from a runtime configuration: a lensed
     /// camera (the runtime would need the calibration file).
-    pub fn create(path: &Path, cfg: &ScenarioConfig, overwrite: bool) -> Result<Self, String> {
+    pub fn create(path: &Path, cfg: &ScenarioConfig, overwrite: bool) -> Result<Self, HilError> {
         if !overwrite && path.exists() {
-            return Err(format!(
-                "--record {}: the file exists (--force overwrites it)",
-                path.display()
+            return Err(HilError::invalid(
+                "--record",
+                path.display(),
+                "a file that does not exist yet (--force overwrites it)",
             ));
         }
         if cfg.camera.lens.is_some() {
-            return Err(
-                "--record with --calibration: the recording cannot carry the calibration file \
-                 yet; record an ideal-camera run"
-                    .into(),
-            );
+            return Err(HilError::invalid(
+                "--record with --calibration",
+                path.display(),
+                "an ideal-camera run: the recording cannot carry the calibration file yet",
+            ));
         }
         let text = runtime_config_text(cfg)?;
-        let open = |e: RecordError| format!("--record {}: {e}", path.display());
+        let open = |e: RecordError| HilError::file("write the recording", path, e);
         let mut writer = RecordWriter::create(path, Role::Controller).map_err(open)?;
         let note = format!(
             "autoscope-hil run --scenario {} --seed {} --seconds {} --controller {}{}",
@@ -180,12 +182,13 @@ impl HilRecording {
     }
 
     /// Syncs the file; the first write error of the run, if any.
-    pub fn finish(&mut self) -> Result<(), String> {
+    pub fn finish(&mut self) -> Result<(), HilError> {
+        let path = self.writer.path().to_path_buf();
         if let Some(e) = self.error.take() {
-            return Err(format!("the recording stopped: {e}"));
+            return Err(HilError::file("write the recording (it stopped)", path, e));
         }
         self.writer
             .sync()
-            .map_err(|e| format!("the recording could not be synced: {e}"))
+            .map_err(|e| HilError::file("sync the recording", path, e))
     }
 }

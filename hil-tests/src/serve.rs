@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 use autoscope_rt::Port;
 use serialport::{SerialPort, TTYPort};
 
+use crate::HilError;
 use crate::robot::{RobotConfig, RobotEmulator};
 
 /// A serial link to serve a robot on: an existing port, or a new pseudo-terminal pair whose
@@ -23,10 +24,10 @@ pub struct ServedLink {
 
 impl ServedLink {
     /// Opens `path` at `baud`, or with `None` a new pseudo-terminal pair (printing its path).
-    pub fn open(path: Option<&str>, baud: u32) -> Result<Self, String> {
+    pub fn open(path: Option<&str>, baud: u32) -> Result<Self, HilError> {
         let Some(path) = path else {
             let (near, far) =
-                TTYPort::pair().map_err(|e| format!("cannot open a pseudo-terminal pair: {e}"))?;
+                TTYPort::pair().map_err(|e| HilError::port("open", "a pseudo-terminal pair", e))?;
             let name = far.name().unwrap_or_default();
             println!("{name}");
             let _ = io::stdout().flush();
@@ -37,7 +38,8 @@ impl ServedLink {
             });
         };
         Ok(Self {
-            port: autoscope_rt::open_serial(path, baud).map_err(|e| e.to_string())?,
+            port: autoscope_rt::open_serial(path, baud)
+                .map_err(|e| HilError::port("open", path, e.source))?,
             name: path.to_string(),
             _far_end: None,
         })
@@ -155,7 +157,7 @@ struct Pty {
 
 /// Puts `port`'s descriptor in non-blocking mode: a write then takes what fits and never
 /// waits for a reader (serialport's timeout bounds only its poll, not the write after it).
-fn set_nonblocking(port: &TTYPort) -> Result<(), String> {
+fn set_nonblocking(port: &TTYPort) -> Result<(), HilError> {
     use std::os::fd::AsRawFd;
     let fd = port.as_raw_fd();
     // SAFETY: `fd` is the open descriptor `port` owns for as long as this call; F_GETFL and
@@ -167,38 +169,41 @@ fn set_nonblocking(port: &TTYPort) -> Result<(), String> {
     if ok {
         Ok(())
     } else {
-        Err(format!(
-            "pty: cannot make it non-blocking: {}",
-            io::Error::last_os_error()
+        Err(HilError::port(
+            "make non-blocking",
+            port.name().unwrap_or_default(),
+            io::Error::last_os_error(),
         ))
     }
 }
 
 impl Pty {
-    fn open(dir: &std::path::Path, name: &str) -> Result<Self, String> {
+    fn open(dir: &std::path::Path, name: &str) -> Result<Self, HilError> {
         let (mut near, far) =
-            TTYPort::pair().map_err(|e| format!("cannot open a pseudo-terminal pair: {e}"))?;
+            TTYPort::pair().map_err(|e| HilError::port("open", "a pseudo-terminal pair", e))?;
         near.set_timeout(Duration::from_millis(0))
-            .map_err(|e| format!("pty: {e}"))?;
+            .map_err(|e| HilError::port("set the timeout of", name, e))?;
         set_nonblocking(&near)?;
-        let target = far
-            .name()
-            .ok_or_else(|| "a pseudo-terminal without a name".to_string())?;
+        let target = far.name().ok_or_else(|| {
+            HilError::port("name", name, "the pseudo-terminal has no device path")
+        })?;
         let link = dir.join(name);
         // Only a link this command made before is replaced, never a file.
         match std::fs::symlink_metadata(&link) {
-            Ok(m) if m.file_type().is_symlink() => std::fs::remove_file(&link)
-                .map_err(|e| format!("cannot replace {}: {e}", link.display()))?,
+            Ok(m) if m.file_type().is_symlink() => {
+                std::fs::remove_file(&link).map_err(|e| HilError::file("replace", &link, e))?
+            }
             Ok(_) => {
-                return Err(format!(
-                    "{} exists and is not a link: choose another --ports-dir",
-                    link.display()
+                return Err(HilError::invalid(
+                    "--ports-dir",
+                    dir.display(),
+                    format!("a directory where {name} is not a file (choose another)"),
                 ));
             }
             Err(_) => {}
         }
         std::os::unix::fs::symlink(&target, &link)
-            .map_err(|e| format!("cannot link {} to {target}: {e}", link.display()))?;
+            .map_err(|e| HilError::file("link", &link, format!("to {target}: {e}")))?;
         Ok(Self {
             near,
             _far: far,
@@ -259,7 +264,7 @@ struct DirLock {
 pub const PID_FILE: &str = "serve.pid";
 
 impl DirLock {
-    fn take(dir: &std::path::Path) -> Result<Self, String> {
+    fn take(dir: &std::path::Path) -> Result<Self, HilError> {
         let path = dir.join(PID_FILE);
         if let Some(pid) = std::fs::read_to_string(&path)
             .ok()
@@ -270,14 +275,17 @@ impl DirLock {
             && (unsafe { libc::kill(pid, 0) } == 0
                 || io::Error::last_os_error().raw_os_error() == Some(libc::EPERM))
         {
-            return Err(format!(
-                "another autoscope-hil serve (pid {pid}) uses {}: stop it or choose another \
-                 --ports-dir",
-                dir.display()
+            return Err(HilError::invalid(
+                "--ports-dir",
+                dir.display(),
+                format!(
+                    "a directory no other serve uses (another autoscope-hil serve, pid {pid}, \
+                     uses it: stop it or choose another)"
+                ),
             ));
         }
         std::fs::write(&path, format!("{}\n", std::process::id()))
-            .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+            .map_err(|e| HilError::file("write", &path, e))?;
         Ok(Self { path })
     }
 }
@@ -291,13 +299,19 @@ impl Drop for DirLock {
 /// The controller configuration for `opts`: the scenario's controller written as the
 /// runtime's TOML (as `autoscope-hil run --record` does), its ports the served links, its
 /// frame stream on `stream_to`.
-pub fn controller_config_text(opts: &ServeOptions) -> Result<String, String> {
+pub fn controller_config_text(opts: &ServeOptions) -> Result<String, HilError> {
     let cfg = &opts.cfg;
     if cfg.camera.lens.is_some() {
-        return Err("serve renders an ideal (rectified) camera only".into());
+        return Err(HilError::invalid(
+            "--calibration",
+            "a lensed camera",
+            "none: serve renders an ideal (rectified) camera only",
+        ));
     }
     let text = crate::recording::runtime_config_text(cfg)?;
-    let mut table: toml::Table = text.parse().map_err(|e| format!("{e}"))?;
+    let mut table: toml::Table = text
+        .parse()
+        .map_err(|e| HilError::controller("read back its runtime configuration", e))?;
     let path =
         |name: &str| toml::Value::String(opts.ports_dir.join(name).to_string_lossy().into_owned());
     let mut ports = toml::Table::new();
@@ -318,7 +332,9 @@ pub fn controller_config_text(opts: &ServeOptions) -> Result<String, String> {
         cfg.seed,
         opts.ports_dir.display()
     );
-    Ok(note + &toml::to_string(&table).map_err(|e| e.to_string())?)
+    let body = toml::to_string(&table)
+        .map_err(|e| HilError::controller("write its runtime configuration", e))?;
+    Ok(note + &body)
 }
 
 /// What the camera thread shares with the world loop.
@@ -341,12 +357,12 @@ pub fn serve_world(
     opts: &ServeOptions,
     stop: &AtomicBool,
     ready: &mut dyn FnMut(&std::path::Path),
-) -> Result<ServeStats, String> {
+) -> Result<ServeStats, HilError> {
     use std::sync::{Arc, Mutex};
     let cfg = &opts.cfg;
-    cfg.check().map_err(|e| e.to_string())?;
+    cfg.check()?;
     std::fs::create_dir_all(&opts.ports_dir)
-        .map_err(|e| format!("--ports-dir {}: {e}", opts.ports_dir.display()))?;
+        .map_err(|e| HilError::file("create the ports directory", &opts.ports_dir, e))?;
     let config_text = controller_config_text(opts)?;
     let _lock = DirLock::take(&opts.ports_dir)?;
     let config_path = opts.ports_dir.join(CONFIG_FILE);
@@ -354,9 +370,10 @@ pub fn serve_world(
     if let Ok(old) = std::fs::read_to_string(&config_path)
         && !old.starts_with(CONFIG_HEADER)
     {
-        return Err(format!(
-            "{} exists and was not written by serve: choose another --ports-dir",
-            config_path.display()
+        return Err(HilError::invalid(
+            "--ports-dir",
+            opts.ports_dir.display(),
+            format!("a directory whose {CONFIG_FILE} serve wrote, or none (choose another)"),
         ));
     }
     let mut robot_pty = Pty::open(&opts.ports_dir, ROBOT_LINK)?;
@@ -364,7 +381,7 @@ pub fn serve_world(
     let mut ctl_console = Pty::open(&opts.ports_dir, CONTROLLER_CONSOLE_LINK)?;
     let mut op_console = Pty::open(&opts.ports_dir, CONSOLE_LINK)?;
     std::fs::write(&config_path, config_text)
-        .map_err(|e| format!("cannot write {}: {e}", config_path.display()))?;
+        .map_err(|e| HilError::file("write", &config_path, e))?;
     ready(&config_path);
 
     let shared = Arc::new(Mutex::new(Shared {
@@ -445,7 +462,7 @@ pub fn serve_world(
             Ok(())
         })();
         if let Err(e) = step {
-            break Err(format!("a served link failed: {e}"));
+            break Err(HilError::port("serve", "a served link", e));
         }
         std::thread::sleep(Duration::from_micros(500));
     };

@@ -17,6 +17,7 @@ use autoscope_rt::RNG_STREAM;
 use autoscope_rt::config::{RtConfig, controller_memory};
 use rand_pcg::Pcg32;
 
+use crate::HilError;
 use crate::camera::{
     InstrumentTruth, ScopePose, StereoRenderer, exposure_moments, side_by_side, tip_shown, truth,
 };
@@ -185,14 +186,14 @@ pub struct InProcessRun {
 
 impl InProcessRun {
     /// The controller for `cfg` (its seed, its rectifier when calibrated).
-    pub fn new(cfg: &RtConfig) -> Result<Self, String> {
+    pub fn new(cfg: &RtConfig) -> Result<Self, HilError> {
         let c = &cfg.controller;
         let ctl = Controller::new(
             c.clone(),
             controller_memory(cfg),
             Pcg32::new(cfg.seed, RNG_STREAM),
         )
-        .map_err(|e| e.to_string())?;
+        .map_err(|e| HilError::controller("configure", e))?;
         Ok(Self {
             node: Node::new(ctl),
             robot_rx: Vec::new(),
@@ -203,20 +204,27 @@ impl InProcessRun {
         })
     }
 
-    fn wire(&mut self, msg: &Message<'_>, out: &mut Vec<u8>) -> Result<(), String> {
+    fn wire(&mut self, msg: &Message<'_>, out: &mut Vec<u8>) -> Result<(), HilError> {
         let mut buf = [0u8; MAX_WIRE_LEN];
         self.seq = self.seq.wrapping_add(1);
-        let n = encode(msg, self.seq, &mut buf).map_err(|e| format!("{e:?}"))?;
+        let n = encode(msg, self.seq, &mut buf)
+            .map_err(|e| HilError::controller("encode a message", format!("{e:?}")))?;
         out.extend_from_slice(&buf[..n]);
         Ok(())
     }
 
     /// One cycle on frame `index` at `t_s`.
-    pub fn step(&mut self, index: u64, t_s: f64, sbs: &[u8]) -> Result<CycleRow, String> {
+    pub fn step(&mut self, index: u64, t_s: f64, sbs: &[u8]) -> Result<CycleRow, HilError> {
         let (w, h) = self.eye;
         let (left, right) = Rgb8View::packed(sbs, 2 * w, h)
             .and_then(|v| v.split_side_by_side())
-            .map_err(|e| e.to_string())?;
+            .map_err(|e| {
+                HilError::invalid(
+                    format!("frame {index}"),
+                    format!("{} bytes", sbs.len()),
+                    format!("a {} x {h} side-by-side RGB image ({e})", 2 * w),
+                )
+            })?;
         let mut console = Vec::new();
         let cmd = if index == 0 {
             ConsoleCommand::Arm
@@ -261,9 +269,9 @@ pub fn write_video(
     out: &std::path::Path,
     truth: &std::path::Path,
     encoding: autoscope_host::video::Encoding,
-) -> Result<u64, String> {
+) -> Result<u64, HilError> {
     if !(fps.is_finite() && (1.0..=240.0).contains(&fps)) {
-        return Err(format!("--fps {fps}: allowed 1..=240"));
+        return Err(HilError::invalid("--fps", fps, "1..=240"));
     }
     cfg.camera = crate::camera::CameraConfig::benchmark();
     if let Some(path) = calibration {
@@ -272,17 +280,21 @@ pub fn write_video(
     let mut video = StillVideo::new(&cfg, fps);
     let (w, h) = (2 * cfg.camera.width, cfg.camera.height);
     let mut writer = autoscope_host::video::VideoWriter::create(out, w, h, fps, encoding)
-        .map_err(|e| e.to_string())?;
+        .map_err(|e| HilError::file("create the video", out, e))?;
     let mut csv = String::from(TRUTH_HEADER);
     csv.push('\n');
     let mut n = 0;
     while let Some(f) = video.next_frame() {
-        writer.write(&f.sbs).map_err(|e| e.to_string())?;
+        writer
+            .write(&f.sbs)
+            .map_err(|e| HilError::file("write the video", out, e))?;
         csv.push_str(&truth_lines(&f));
         n += 1;
     }
-    writer.finish().map_err(|e| e.to_string())?;
-    std::fs::write(truth, csv).map_err(|e| format!("{}: {e}", truth.display()))?;
+    writer
+        .finish()
+        .map_err(|e| HilError::file("finish the video", out, e))?;
+    std::fs::write(truth, csv).map_err(|e| HilError::file("write", truth, e))?;
     Ok(n)
 }
 
@@ -306,9 +318,11 @@ pub struct VideoScore {
     pub disparity_error_median_px: f64,
 }
 
-fn csv_rows(text: &str, what: &str) -> Result<Vec<Vec<String>>, String> {
+fn csv_rows(text: &str, what: &'static str) -> Result<Vec<Vec<String>>, HilError> {
     let mut lines = text.lines();
-    lines.next().ok_or_else(|| format!("{what}: empty"))?;
+    lines
+        .next()
+        .ok_or_else(|| HilError::invalid(what, "an empty file", "a header and one row a frame"))?;
     Ok(lines
         .filter(|l| !l.trim().is_empty())
         .map(|l| l.split(',').map(str::to_string).collect())
@@ -320,18 +334,19 @@ pub fn score_video(
     truth_csv: &str,
     cycles_csv: &str,
     tolerance_px: f64,
-) -> Result<VideoScore, String> {
+) -> Result<VideoScore, HilError> {
     let num = |v: &str, what: &str| {
         v.trim()
             .parse::<f64>()
-            .map_err(|_| format!("{what}: {v:?} is not a number"))
+            .map_err(|_| HilError::invalid(what, format!("{v:?}"), "a number"))
     };
     let mut truth: std::collections::BTreeMap<u64, Vec<[f64; 3]>> = Default::default();
     for r in csv_rows(truth_csv, "truth")? {
         if r.len() != 8 {
-            return Err(format!(
-                "truth: a row of {} fields, expected 8 ({TRUTH_HEADER})",
-                r.len()
+            return Err(HilError::invalid(
+                "truth row",
+                format!("{} fields", r.len()),
+                format!("8 ({TRUTH_HEADER})"),
             ));
         }
         if r[7].trim() == "1" {
@@ -346,7 +361,11 @@ pub fn score_video(
     let (mut errors, mut disp) = (Vec::new(), Vec::new());
     for r in &rows {
         if r.len() != 11 {
-            return Err(format!("cycles: a row of {} fields, expected 11", r.len()));
+            return Err(HilError::invalid(
+                "cycles row",
+                format!("{} fields", r.len()),
+                "11 (cycles.csv's columns)",
+            ));
         }
         let frame = num(&r[0], "frame")? as u64;
         let Some(tips) = truth.get(&frame) else {
@@ -365,7 +384,7 @@ pub fn score_video(
             .iter()
             .map(|t| ((x - t[0]).hypot(y - t[1]), t))
             .min_by(|a, b| a.0.total_cmp(&b.0))
-            .ok_or("no tip")?;
+            .ok_or_else(|| HilError::invalid("truth frame", frame, "at least one tip"))?;
         within += u64::from(e <= tolerance_px);
         errors.push(e);
         disp.push(d - t[2]);

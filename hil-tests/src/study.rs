@@ -10,6 +10,7 @@ use autoscope_firmware::attractor::toml_config;
 use autoscope_host::potential_model::{self, BicRow, Derivation};
 use serde::Serialize;
 
+use crate::HilError;
 use crate::profile::Profile;
 use crate::scenario::{self, ControllerKind, RunOutput, ScenarioConfig, TraceRow, round4};
 use crate::surgeon::ScenarioKind;
@@ -20,10 +21,10 @@ pub fn run_many(
     cfgs: &[ScenarioConfig],
     threads: usize,
     progress: &(dyn Fn(usize, usize, &ScenarioConfig) + Sync),
-) -> Vec<Result<RunOutput, String>> {
+) -> Vec<Result<RunOutput, HilError>> {
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
-    let results: Mutex<Vec<Option<Result<RunOutput, String>>>> =
+    let results: Mutex<Vec<Option<Result<RunOutput, HilError>>>> =
         Mutex::new((0..cfgs.len()).map(|_| None).collect());
     std::thread::scope(|s| {
         for _ in 0..threads.clamp(1, cfgs.len().max(1)) {
@@ -34,9 +35,12 @@ pub fn run_many(
                     let mut cfg = cfg.clone();
                     cfg.render_threads = 1;
                     let r = crate::controller::for_scenario(&cfg)
-                        .map_err(|e| format!("controller configuration: {e}"))
-                        .and_then(|mut c| {
-                            scenario::run(&cfg, c.as_mut(), None).map_err(|e| e.to_string())
+                        .map_err(|e| HilError::controller("configure", e))
+                        .and_then(|mut c| Ok(scenario::run(&cfg, c.as_mut(), None)?))
+                        .map_err(|e| HilError::StudyRun {
+                            controller: cfg.controller.name(),
+                            seed: cfg.seed,
+                            error: Box::new(e),
                         });
                     if let Ok(mut slots) = results.lock()
                         && let Some(slot) = slots.get_mut(i)
@@ -53,7 +57,16 @@ pub fn run_many(
         .into_inner()
         .unwrap_or_default()
         .into_iter()
-        .map(|r| r.unwrap_or_else(|| Err("the run did not finish".into())))
+        .zip(cfgs)
+        .map(|(r, cfg)| {
+            r.unwrap_or_else(|| {
+                Err(HilError::StudyRun {
+                    controller: cfg.controller.name(),
+                    seed: cfg.seed,
+                    error: Box::new(HilError::controller("run", "its thread ended early")),
+                })
+            })
+        })
         .collect()
 }
 
@@ -77,8 +90,8 @@ pub fn progress_bar(label: &str) -> impl Fn(usize, usize, &ScenarioConfig) + Syn
 }
 
 /// Seeds `A..B` (inclusive), e.g. `1..10`, or one seed.
-pub fn parse_seeds(s: &str) -> Result<Vec<u64>, String> {
-    let bad = || format!("`{s}`: expected seeds as A..B (inclusive) or N");
+pub fn parse_seeds(s: &str) -> Result<Vec<u64>, HilError> {
+    let bad = || HilError::invalid("--seeds", s, "seeds as A..B (inclusive) or N");
     let (a, b) = match s.split_once("..") {
         Some((a, b)) => (
             a.trim().parse::<u64>().map_err(|_| bad())?,
@@ -90,7 +103,11 @@ pub fn parse_seeds(s: &str) -> Result<Vec<u64>, String> {
         }
     };
     if b < a || b - a >= 1000 {
-        return Err(format!("`{s}`: expected A <= B and at most 1000 seeds"));
+        return Err(HilError::invalid(
+            "--seeds",
+            s,
+            "A <= B and at most 1000 seeds",
+        ));
     }
     Ok((a..=b).collect())
 }
@@ -146,8 +163,10 @@ pub fn learn(
     seconds: f64,
     threads: usize,
     derivation: &Derivation,
-) -> Result<(String, LearnSummary, Vec<[f64; 5]>), String> {
-    derivation.validate()?;
+) -> Result<(String, LearnSummary, Vec<[f64; 5]>), HilError> {
+    derivation
+        .validate()
+        .map_err(|e| HilError::invalid("derivation", &e, "constants within their ranges"))?;
     let cfgs: Vec<ScenarioConfig> = seeds
         .iter()
         .map(|&seed| {
@@ -174,14 +193,16 @@ pub fn learn(
         .map(|v| [v[1], v[2], v[3]])
         .collect();
     if samples.len() < 50 {
-        return Err(format!(
-            "only {} good views were recorded: too few to fit",
-            samples.len()
+        return Err(HilError::invalid(
+            "good views recorded",
+            samples.len(),
+            "at least 50 to fit a potential",
         ));
     }
     let (mixture, bic) =
         potential_model::select_mixture(&samples, autoscope_firmware::attractor::MAX_WELLS, 1);
-    let (wells, explorer) = potential_model::derive(&mixture, derivation)?;
+    let (wells, explorer) = potential_model::derive(&mixture, derivation)
+        .map_err(|e| HilError::controller("derive the potential", e))?;
     let mut text = format!(
         "# Attractor potential learned by `autoscope-hil learn` for profile {} from {} \
          assistant sessions\n# of {seconds} s (seeds {}..{}): {} good views, {} wells by BIC.\n",
@@ -342,7 +363,7 @@ pub fn compare(
     seeds: &[u64],
     controllers: &[ControllerKind],
     threads: usize,
-) -> Result<Comparison, String> {
+) -> Result<Comparison, HilError> {
     let mut cfgs = Vec::new();
     for &k in controllers {
         for &seed in seeds {
@@ -357,7 +378,7 @@ pub fn compare(
     let mut by_kind: std::collections::BTreeMap<&'static str, Vec<scenario::Metrics>> =
         Default::default();
     for (c, r) in cfgs.iter().zip(runs) {
-        let r = r.map_err(|e| format!("{} seed {}: {e}", c.controller.name(), c.seed))?;
+        let r = r?;
         by_kind
             .entry(c.controller.name())
             .or_default()

@@ -158,7 +158,10 @@ fn a_lensed_run_is_refused_with_a_reason() {
     let err = for_scenario_recorded(&cfg, Some(&dir.path().join("x.aslog")), false)
         .err()
         .expect("refused");
-    assert!(err.contains("--calibration"), "{err}");
+    assert!(
+        matches!(&err, autoscope_hil::HilError::Invalid { key, .. } if key.contains("--calibration")),
+        "{err}"
+    );
     // An existing recording is never overwritten without being asked to.
     let existing = dir.path().join("kept.aslog");
     std::fs::write(&existing, b"an earlier session").expect("write");
@@ -166,7 +169,11 @@ fn a_lensed_run_is_refused_with_a_reason() {
     let err = for_scenario_recorded(&plain, Some(&existing), false)
         .err()
         .expect("refused");
-    assert!(err.contains("--force"), "{err}");
+    assert!(
+        matches!(&err, autoscope_hil::HilError::Invalid { key, expected, .. }
+            if key == "--record" && expected.contains("--force")),
+        "{err}"
+    );
     assert_eq!(
         std::fs::read(&existing).expect("read"),
         b"an earlier session"

@@ -1,14 +1,13 @@
 //! `autoscope rectify` and `autoscope calib-info`: an OpenCV stereo calibration applied to a
 //! pair, and the rig's numbers.
 
-use autoscope_host::ValueError;
 use std::path::{Path, PathBuf};
 
 use autoscope_firmware::calib::{Rectification, StereoCalibration};
 use autoscope_firmware::image::Rgb8View;
 use autoscope_firmware::rectify::RemapTable;
-use autoscope_host::Failure;
 use autoscope_host::image_io::{RgbImage, load_rgb, save_png_rgb};
+use autoscope_host::{Failure, ValueError};
 use clap::Args;
 use serde_json::json;
 

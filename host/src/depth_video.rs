@@ -70,14 +70,37 @@ pub struct DepthBuffers {
     disparity: Vec<i16>,
 }
 
+/// Why a side-by-side frame has no depth frame.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum DepthFrameError {
+    /// The frame's geometry: not two eyes side by side, or an eye the image views refuse.
+    Image(autoscope_firmware::image::ImageError),
+    /// The stereo engine refused the eyes (size, disparity range).
+    Stereo(autoscope_firmware::stereo::StereoError),
+    /// An eye's view has no row `y` inside its height (a view inconsistent with its size).
+    MissingRow(usize),
+}
+
+impl std::fmt::Display for DepthFrameError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Image(e) => write!(f, "frame geometry: {e}"),
+            Self::Stereo(e) => write!(f, "stereo: {e}"),
+            Self::MissingRow(y) => write!(f, "frame geometry: an eye has no row {y}"),
+        }
+    }
+}
+
+impl std::error::Error for DepthFrameError {}
+
 /// The depth unit's output frame for one side-by-side frame: `2 w x h` RGB, the left eye's
 /// pixels then the grey disparity (module docs), row by row.
 pub fn depth_frame(
     sbs: &Rgb8View<'_>,
     cfg: &StereoConfig,
     buffers: &mut DepthBuffers,
-) -> Result<Vec<u8>, String> {
-    let (lv, rv) = sbs.split_side_by_side().map_err(|e| e.to_string())?;
+) -> Result<Vec<u8>, DepthFrameError> {
+    let (lv, rv) = sbs.split_side_by_side().map_err(DepthFrameError::Image)?;
     let (w, h) = (lv.width(), lv.height());
     let DepthBuffers {
         left: lg,
@@ -89,7 +112,7 @@ pub fn depth_frame(
     rg.resize(w * h, 0);
     for y in 0..h {
         let (Some(lr), Some(rr)) = (lv.row(y), rv.row(y)) else {
-            return Err("bad frame geometry".into());
+            return Err(DepthFrameError::MissingRow(y));
         };
         let (lpx, _) = lr.as_chunks::<3>();
         let (rpx, _) = rr.as_chunks::<3>();
@@ -102,11 +125,11 @@ pub fn depth_frame(
             *gr = rgb_to_gray(pr[0], pr[1], pr[2]);
         }
     }
-    let lgv = Gray8View::packed(lg, w, h).map_err(|e| e.to_string())?;
-    let rgv = Gray8View::packed(rg, w, h).map_err(|e| e.to_string())?;
+    let lgv = Gray8View::packed(lg, w, h).map_err(DepthFrameError::Image)?;
+    let rgv = Gray8View::packed(rg, w, h).map_err(DepthFrameError::Image)?;
     scratch.resize(scratch_len(w, h, cfg.max_disp), 0);
     disp.resize(w * h, 0);
-    compute_disparity(&lgv, &rgv, cfg, disp, scratch).map_err(|e| e.to_string())?;
+    compute_disparity(&lgv, &rgv, cfg, disp, scratch).map_err(DepthFrameError::Stereo)?;
     let scale = 255.0 / (f64::from(cfg.max_disp) * 16.0);
     let mut frame = Vec::with_capacity(w * h * 6);
     for y in 0..h {
@@ -132,7 +155,7 @@ struct Job {
 }
 
 /// A worker's result: the output frame and its time, or why the frame has none.
-type Done = (u64, Result<(Vec<u8>, f64), String>);
+type Done = (u64, Result<(Vec<u8>, f64), DepthFrameError>);
 
 /// Runs the depth unit over `input` into `output` (overwritten) with `threads` workers.
 pub fn run(
@@ -196,7 +219,7 @@ pub fn run(
                     let Ok(job) = job else { return };
                     let t0 = Instant::now();
                     let out = Rgb8View::packed(&job.rgb, job.width, job.height)
-                        .map_err(|e| e.to_string())
+                        .map_err(DepthFrameError::Image)
                         .and_then(|v| depth_frame(&v, cfg, &mut buffers))
                         .map(|f| (f, t0.elapsed().as_secs_f64() * 1e3));
                     if tx.send((job.index, out)).is_err() {

@@ -9,7 +9,6 @@
 //! annotations carry the cycle's time so that Foxglove overlays them. The writer is the `mcap`
 //! crate (Foxglove's own), without chunk compression, so no C library enters the build.
 
-use crate::ValueError;
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
@@ -25,6 +24,7 @@ use clap::Args;
 use serde_json::{Value, json};
 
 use crate::Failure;
+use crate::ValueError;
 use crate::console::state::{command_name, event_name, message_json, pose_deg_mm, px};
 use crate::decision::{command_text, decision_json};
 use crate::recording_messages::{self, Item};

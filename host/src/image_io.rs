@@ -94,9 +94,9 @@ pub fn load_rgb(path: &Path) -> Result<RgbImage, ImageIoError> {
     let bad = |why: String| error(ImageOp::Read, path, why);
     let bytes = std::fs::read(path).map_err(|e| bad(e.to_string()))?;
     let (width, height, data) = if bytes.starts_with(&[0xFF, 0xD8]) {
-        decode_jpeg(&bytes).map_err(bad)?
+        decode_jpeg(path, &bytes)?
     } else {
-        decode_png(&bytes).map_err(bad)?
+        decode_png(path, &bytes)?
     };
     if data.len() != width * height * 3 || data.is_empty() {
         return Err(bad("decoded size does not match".into()));
@@ -108,34 +108,40 @@ pub fn load_rgb(path: &Path) -> Result<RgbImage, ImageIoError> {
     })
 }
 
-fn decode_jpeg(bytes: &[u8]) -> Result<(usize, usize, Vec<u8>), String> {
+fn decode_jpeg(path: &Path, bytes: &[u8]) -> Result<(usize, usize, Vec<u8>), ImageIoError> {
+    let bad = |why: String| error(ImageOp::Read, path, why);
     let mut dec = jpeg_decoder::Decoder::new(bytes);
-    let px = dec.decode().map_err(|e| format!("JPEG: {e}"))?;
-    let info = dec.info().ok_or("JPEG without header")?;
+    let px = dec.decode().map_err(|e| bad(format!("JPEG: {e}")))?;
+    let info = dec
+        .info()
+        .ok_or_else(|| bad("JPEG without header".into()))?;
     let (w, h) = (usize::from(info.width), usize::from(info.height));
     let data = match info.pixel_format {
         jpeg_decoder::PixelFormat::RGB24 => px,
         jpeg_decoder::PixelFormat::L8 => px.iter().flat_map(|&g| [g, g, g]).collect(),
-        f => return Err(format!("unsupported JPEG format {f:?}")),
+        f => return Err(bad(format!("unsupported JPEG format {f:?}"))),
     };
     Ok((w, h, data))
 }
 
-fn decode_png(bytes: &[u8]) -> Result<(usize, usize, Vec<u8>), String> {
+fn decode_png(path: &Path, bytes: &[u8]) -> Result<(usize, usize, Vec<u8>), ImageIoError> {
+    let bad = |why: String| error(ImageOp::Read, path, why);
     let mut dec = png::Decoder::new(std::io::Cursor::new(bytes));
     dec.set_transformations(png::Transformations::normalize_to_color8());
     let mut reader = dec
         .read_info()
-        .map_err(|e| format!("not a PNG or JPEG image: {e}"))?;
-    let size = reader.output_buffer_size().ok_or("image too large")?;
+        .map_err(|e| bad(format!("not a PNG or JPEG image: {e}")))?;
+    let size = reader
+        .output_buffer_size()
+        .ok_or_else(|| bad("image too large".into()))?;
     let mut buf = vec![0u8; size];
     let info = reader
         .next_frame(&mut buf)
-        .map_err(|e| format!("not a readable PNG: {e}"))?;
+        .map_err(|e| bad(format!("not a readable PNG: {e}")))?;
     let (w, h) = (info.width as usize, info.height as usize);
     let buf = buf
         .get(..info.buffer_size())
-        .ok_or("PNG shorter than its size")?;
+        .ok_or_else(|| bad("PNG shorter than its size".into()))?;
     let data = match info.color_type {
         png::ColorType::Rgb => buf.to_vec(),
         png::ColorType::Rgba => buf
@@ -144,7 +150,7 @@ fn decode_png(bytes: &[u8]) -> Result<(usize, usize, Vec<u8>), String> {
             .collect(),
         png::ColorType::Grayscale => buf.iter().flat_map(|&g| [g, g, g]).collect(),
         png::ColorType::GrayscaleAlpha => buf.chunks_exact(2).flat_map(|p| [p[0]; 3]).collect(),
-        png::ColorType::Indexed => return Err("palette PNG could not be expanded".into()),
+        png::ColorType::Indexed => return Err(bad("palette PNG could not be expanded".into())),
     };
     Ok((w, h, data))
 }

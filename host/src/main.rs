@@ -91,7 +91,7 @@ fn main() -> ExitCode {
             }
             Err(e) => {
                 eprintln!("eval-stereo: {e}");
-                ExitCode::from(2)
+                ExitCode::from(e.exit_code())
             }
         },
         Command::Depth(a) => exit_with(stereo::depth(&a)),

@@ -233,14 +233,66 @@ impl Derivation {
     }
 }
 
+/// Why a potential could not be derived from a mixture.
+#[derive(Debug, Clone, PartialEq)]
+pub enum DeriveError {
+    /// A derivation constant outside its range.
+    OutOfRange {
+        /// The constant (as its command-line flag is named, without the dashes).
+        name: &'static str,
+        /// Its value.
+        value: f64,
+        /// The lowest allowed.
+        lo: f64,
+        /// The highest allowed.
+        hi: f64,
+    },
+    /// No mixture component holds `min_weight` of the samples.
+    NoHeavyComponent {
+        /// The weight a component must hold.
+        min_weight: f64,
+    },
+    /// The derived wells or explorer fall outside the firmware's ranges, or the explorer
+    /// would not integrate them stably.
+    Firmware(autoscope_firmware::attractor::AttractorError),
+}
+
+impl std::fmt::Display for DeriveError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::OutOfRange {
+                name,
+                value,
+                lo,
+                hi,
+            } => {
+                write!(f, "{name} = {value} is outside {lo}..={hi}")
+            }
+            Self::NoHeavyComponent { min_weight } => write!(
+                f,
+                "no mixture component holds {:.0} % of the samples",
+                100.0 * min_weight
+            ),
+            Self::Firmware(e) => e.fmt(f),
+        }
+    }
+}
+
+impl std::error::Error for DeriveError {}
+
 impl Derivation {
     /// Checks the constants' ranges.
-    pub fn validate(&self) -> Result<(), String> {
-        let check = |name: &str, v: f64, lo: f64, hi: f64| {
+    pub fn validate(&self) -> Result<(), DeriveError> {
+        let check = |name: &'static str, v: f64, lo: f64, hi: f64| {
             if v.is_finite() && (lo..=hi).contains(&v) {
                 Ok(())
             } else {
-                Err(format!("{name} = {v} is outside {lo}..={hi}"))
+                Err(DeriveError::OutOfRange {
+                    name,
+                    value: v,
+                    lo,
+                    hi,
+                })
             }
         };
         check("barrier", self.barrier, 1.0, 40.0)?;
@@ -368,7 +420,10 @@ fn merge_overlapping(comps: &mut Vec<crate::fit_potential::Component>) {
 
 /// The wells and explorer parameters of `mixture` (see the module docs). Errors when no
 /// component is heavy enough or a value falls outside the firmware's ranges.
-pub fn derive(mixture: &Mixture, d: &Derivation) -> Result<(Vec<Well>, ExplorerParams), String> {
+pub fn derive(
+    mixture: &Mixture,
+    d: &Derivation,
+) -> Result<(Vec<Well>, ExplorerParams), DeriveError> {
     d.validate()?;
     let mut comps: Vec<_> = mixture
         .components
@@ -380,10 +435,9 @@ pub fn derive(mixture: &Mixture, d: &Derivation) -> Result<(Vec<Well>, ExplorerP
     comps.sort_by(|a, b| b.weight.total_cmp(&a.weight));
     comps.truncate(MAX_WELLS);
     let Some(first) = comps.first() else {
-        return Err(format!(
-            "no mixture component holds {:.0} % of the samples",
-            100.0 * d.min_weight
-        ));
+        return Err(DeriveError::NoHeavyComponent {
+            min_weight: d.min_weight,
+        });
     };
     let sd = |c: &crate::fit_potential::Component, k: usize| c.var[k].max(0.0).sqrt();
     let recorded_s_bar =
@@ -442,12 +496,12 @@ pub fn derive(mixture: &Mixture, d: &Derivation) -> Result<(Vec<Well>, ExplorerP
     };
     let check = params
         .apply(&autoscope_firmware::attractor::ExplorerConfig::DEFAULT_EYE)
-        .map_err(|e| e.to_string())?;
+        .map_err(DeriveError::Firmware)?;
     let potential = autoscope_firmware::attractor::Potential::<MAX_WELLS>::new(&wells)
-        .map_err(|e| e.to_string())?;
+        .map_err(DeriveError::Firmware)?;
     check
         .check_stability(&potential)
-        .map_err(|e| e.to_string())?;
+        .map_err(DeriveError::Firmware)?;
     Ok((wells, params))
 }
 

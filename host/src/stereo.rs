@@ -153,33 +153,39 @@ struct ConfigFile {
 }
 
 /// Ground truth in pixels, `NaN` = unknown.
-pub fn read_gt(path: &Path, scale: f64) -> Result<(usize, usize, Vec<f32>), String> {
-    let bytes = fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+pub fn read_gt(path: &Path, scale: f64) -> Result<(usize, usize, Vec<f32>), Failure> {
+    let bytes =
+        fs::read(path).map_err(|e| Failure::BadInput(format!("{}: {e}", path.display())))?;
     if bytes.starts_with(b"Pf") || bytes.starts_with(b"PF") {
         return read_pfm(path, &bytes);
     }
     if !(scale.is_finite() && scale > 0.0) {
-        return Err(format!("--gt-scale {scale} must be positive"));
+        return Err(Failure::BadInput(format!(
+            "--gt-scale {scale} must be positive"
+        )));
     }
     let mut dec = png::Decoder::new(std::io::Cursor::new(&bytes[..]));
     dec.set_transformations(png::Transformations::EXPAND);
     let mut reader = dec
         .read_info()
-        .map_err(|e| format!("{}: not a PNG or PFM: {e}", path.display()))?;
+        .map_err(|e| Failure::BadInput(format!("{}: not a PNG or PFM: {e}", path.display())))?;
     let size = reader
         .output_buffer_size()
-        .ok_or_else(|| format!("{}: PNG too large", path.display()))?;
+        .ok_or_else(|| Failure::BadInput(format!("{}: PNG too large", path.display())))?;
     let mut buf = vec![0u8; size];
     let info = reader
         .next_frame(&mut buf)
-        .map_err(|e| format!("{}: PNG: {e}", path.display()))?;
+        .map_err(|e| Failure::BadInput(format!("{}: PNG: {e}", path.display())))?;
     let (w, h) = (info.width as usize, info.height as usize);
     let channels = info.color_type.samples();
     let sixteen = info.bit_depth == png::BitDepth::Sixteen;
     let bps = if sixteen { 2 } else { 1 };
     let buf = &buf[..info.buffer_size()];
     if buf.len() != w * h * channels * bps {
-        return Err(format!("{}: unexpected PNG layout", path.display()));
+        return Err(Failure::BadInput(format!(
+            "{}: unexpected PNG layout",
+            path.display()
+        )));
     }
     let gt = (0..w * h)
         .map(|i| {
@@ -199,8 +205,8 @@ pub fn read_gt(path: &Path, scale: f64) -> Result<(usize, usize, Vec<f32>), Stri
     Ok((w, h, gt))
 }
 
-fn read_pfm(path: &Path, bytes: &[u8]) -> Result<(usize, usize, Vec<f32>), String> {
-    let bad = |m: &str| format!("{}: PFM: {m}", path.display());
+fn read_pfm(path: &Path, bytes: &[u8]) -> Result<(usize, usize, Vec<f32>), Failure> {
+    let bad = |m: &str| Failure::BadInput(format!("{}: PFM: {m}", path.display()));
     // Header: "Pf\n<w> <h>\n<scale>\n", whitespace separated.
     let mut fields = Vec::new();
     let mut pos = 0;
@@ -248,7 +254,7 @@ fn read_pfm(path: &Path, bytes: &[u8]) -> Result<(usize, usize, Vec<f32>), Strin
 }
 
 /// Writes a disparity map (1/16 px, negative = invalid) as Middlebury PFM.
-pub fn write_pfm(path: &Path, w: usize, h: usize, disp: &[i16]) -> Result<(), String> {
+pub fn write_pfm(path: &Path, w: usize, h: usize, disp: &[i16]) -> Result<(), Failure> {
     let mut out = format!("Pf\n{w} {h}\n-1\n").into_bytes();
     for y in (0..h).rev() {
         for &v in &disp[y * w..(y + 1) * w] {
@@ -256,16 +262,18 @@ pub fn write_pfm(path: &Path, w: usize, h: usize, disp: &[i16]) -> Result<(), St
             out.extend_from_slice(&f.to_le_bytes());
         }
     }
-    fs::write(path, out).map_err(|e| format!("{}: {e}", path.display()))
+    fs::write(path, out)
+        .map_err(|e| Failure::Device(format!("cannot write {}: {e}", path.display())))
 }
 
-fn load_config(path: Option<&Path>, max_disp: u16) -> Result<StereoConfig, String> {
+fn load_config(path: Option<&Path>, max_disp: u16) -> Result<StereoConfig, Failure> {
     let nd = max_disp.div_ceil(DISP_STEP).saturating_mul(DISP_STEP);
     let mut cfg = StereoConfig::with_max_disp(nd);
     if let Some(p) = path {
-        let text = fs::read_to_string(p).map_err(|e| format!("{}: {e}", p.display()))?;
-        let f: ConfigFile =
-            serde_json::from_str(&text).map_err(|e| format!("{}: {e}", p.display()))?;
+        let text = fs::read_to_string(p)
+            .map_err(|e| Failure::BadInput(format!("{}: {e}", p.display())))?;
+        let f: ConfigFile = serde_json::from_str(&text)
+            .map_err(|e| Failure::BadInput(format!("{}: {e}", p.display())))?;
         cfg.p1 = f.p1.unwrap_or(cfg.p1);
         cfg.p2 = f.p2.unwrap_or(cfg.p2);
         cfg.p2_adapt = f.p2_adapt.unwrap_or(cfg.p2_adapt);
@@ -278,14 +286,15 @@ fn load_config(path: Option<&Path>, max_disp: u16) -> Result<StereoConfig, Strin
             Some("fill") => BandPolicy::Fill,
             Some("invalid") => BandPolicy::Invalid,
             Some(o) => {
-                return Err(format!(
+                return Err(Failure::BadInput(format!(
                     "{}: band = {o:?}, expected \"fill\" or \"invalid\"",
                     p.display()
-                ));
+                )));
             }
         };
     }
-    cfg.validate().map_err(|e| e.to_string())?;
+    cfg.validate()
+        .map_err(|e| Failure::BadInput(e.to_string()))?;
     Ok(cfg)
 }
 
@@ -349,43 +358,45 @@ pub fn run_engine(
     h: usize,
     cfg: &StereoConfig,
     scratch: &mut Vec<u8>,
-) -> Result<Vec<i16>, String> {
-    let lv = Gray8View::packed(l, w, h).map_err(|e| e.to_string())?;
-    let rv = Gray8View::packed(r, w, h).map_err(|e| e.to_string())?;
+) -> Result<Vec<i16>, Failure> {
+    let lv = Gray8View::packed(l, w, h).map_err(|e| Failure::BadInput(e.to_string()))?;
+    let rv = Gray8View::packed(r, w, h).map_err(|e| Failure::BadInput(e.to_string()))?;
     scratch.resize(scratch_len(w, h, cfg.max_disp), 0);
     let mut out = vec![0i16; w * h];
-    compute_disparity(&lv, &rv, cfg, &mut out, scratch).map_err(|e| e.to_string())?;
+    compute_disparity(&lv, &rv, cfg, &mut out, scratch)
+        .map_err(|e| Failure::BadInput(e.to_string()))?;
     Ok(out)
 }
 
-fn half(g: &[u8], w: usize, h: usize) -> Result<Vec<u8>, String> {
-    let src = Gray8View::packed(g, w, h).map_err(|e| e.to_string())?;
+fn half(g: &[u8], w: usize, h: usize) -> Result<Vec<u8>, Failure> {
+    let src = Gray8View::packed(g, w, h).map_err(|e| Failure::BadInput(e.to_string()))?;
     let mut out = vec![0u8; (w / 2) * (h / 2)];
-    let mut dst = Gray8Mut::packed(&mut out, w / 2, h / 2).map_err(|e| e.to_string())?;
-    downsample2(&src, &mut dst).map_err(|e| e.to_string())?;
+    let mut dst =
+        Gray8Mut::packed(&mut out, w / 2, h / 2).map_err(|e| Failure::BadInput(e.to_string()))?;
+    downsample2(&src, &mut dst).map_err(|e| Failure::BadInput(e.to_string()))?;
     Ok(out)
 }
 
 /// `autoscope eval-stereo`.
-pub fn eval(a: &EvalArgs) -> Result<serde_json::Value, String> {
-    let l = load_rgb(&a.left).map_err(|e| e.to_string())?;
-    let r = load_rgb(&a.right).map_err(|e| e.to_string())?;
+pub fn eval(a: &EvalArgs) -> Result<serde_json::Value, Failure> {
+    let l = load_rgb(&a.left)?;
+    let r = load_rgb(&a.right)?;
     if (l.width, l.height) != (r.width, r.height) {
-        return Err(format!(
+        return Err(Failure::BadInput(format!(
             "left is {}x{}, right is {}x{}",
             l.width, l.height, r.width, r.height
-        ));
+        )));
     }
     if a.max_disp == 0 {
-        return Err("--max-disp must be at least 1".into());
+        return Err(Failure::BadInput("--max-disp must be at least 1".into()));
     }
     let mut cfg = load_config(a.config.as_deref(), a.max_disp)?;
     cfg.backend = a.backend.into();
     if !cfg.backend.is_supported() {
-        return Err(format!(
+        return Err(Failure::BadInput(format!(
             "backend {:?} is not supported by this CPU",
             a.backend
-        ));
+        )));
     }
     let (mut w, mut h) = (l.width, l.height);
     let (mut lg, mut rg) = (l.gray(), r.gray());
@@ -397,14 +408,15 @@ pub fn eval(a: &EvalArgs) -> Result<serde_json::Value, String> {
     let mut scratch = Vec::new();
     let disp = run_engine(&lg, &rg, w, h, &cfg, &mut scratch)?;
     let mut out = vec![0i16; w * h];
-    let lv = Gray8View::packed(&lg, w, h).map_err(|e| e.to_string())?;
-    let rv = Gray8View::packed(&rg, w, h).map_err(|e| e.to_string())?;
+    let lv = Gray8View::packed(&lg, w, h).map_err(|e| Failure::BadInput(e.to_string()))?;
+    let rv = Gray8View::packed(&rg, w, h).map_err(|e| Failure::BadInput(e.to_string()))?;
     let mut times = Vec::new();
     let mut cpu = Vec::new();
     for _ in 0..a.repeat.max(1) {
         let c0 = thread_cpu_ms();
         let t0 = Instant::now();
-        compute_disparity(&lv, &rv, &cfg, &mut out, &mut scratch).map_err(|e| e.to_string())?;
+        compute_disparity(&lv, &rv, &cfg, &mut out, &mut scratch)
+            .map_err(|e| Failure::BadInput(e.to_string()))?;
         times.push(t0.elapsed().as_secs_f64() * 1e3);
         cpu.push(thread_cpu_ms() - c0);
     }
@@ -427,7 +439,9 @@ pub fn eval(a: &EvalArgs) -> Result<serde_json::Value, String> {
     if let Some(gtp) = &a.gt {
         let (gw, gh, gt) = read_gt(gtp, a.gt_scale)?;
         if (gw, gh) != (w, h) {
-            return Err(format!("ground truth is {gw}x{gh}, images are {w}x{h}"));
+            return Err(Failure::BadInput(format!(
+                "ground truth is {gw}x{gh}, images are {w}x{h}"
+            )));
         }
         let acc = accuracy(&disp, &gt, w, band);
         j["bad1"] = acc.bad1.into();
@@ -447,7 +461,7 @@ pub fn depth(a: &DepthArgs) -> Result<(), Failure> {
     if a.max_disp == 0 {
         return Err(Failure::BadInput("--max-disp must be at least 1".into()));
     }
-    let cfg = load_config(a.config.as_deref(), a.max_disp).map_err(Failure::BadInput)?;
+    let cfg = load_config(a.config.as_deref(), a.max_disp)?;
     if let Some(video) = &a.video {
         let encoding = if a.lossless {
             Encoding::Lossless
@@ -481,7 +495,8 @@ pub fn depth(a: &DepthArgs) -> Result<(), Failure> {
     let img = load_rgb(sbs)?;
     let view =
         Rgb8View::packed(&img.data, img.width, img.height).map_err(|e| bad(e.to_string()))?;
-    let frame = depth_video::depth_frame(&view, &cfg, &mut Default::default()).map_err(bad)?;
+    let frame = depth_video::depth_frame(&view, &cfg, &mut Default::default())
+        .map_err(|e| bad(e.to_string()))?;
     let (w, h) = (img.width / 2, img.height);
     save_png_rgb_bytes(&a.out, 2 * w, h, &frame)?;
     Ok(())

@@ -9,7 +9,6 @@
 //! Coordinates are pixels of the given image; `ms_median` is the median time of
 //! `Tracker::process` alone over `--repeat` runs on this thread.
 
-use autoscope_host::ValueError;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -19,6 +18,7 @@ use autoscope_firmware::track::{
     ColorClass, MAX_CLASSES, PixelAspect, Range8, TrackConfig, TrackOutput, TrackScratch, Tracker,
 };
 use autoscope_host::image_io::{load_rgb, save_png_rgb_bytes};
+use autoscope_host::{Failure, ValueError};
 use autoscope_rt::config::{TrackFile, apply_track_file};
 use clap::Args;
 
@@ -116,13 +116,13 @@ fn draw_overlay(
     cfg: &TrackConfig,
     out: &TrackOutput,
     scratch: &mut TrackScratch,
-) -> Result<(), String> {
+) -> Result<(), Failure> {
     const TINT: [[u8; 3]; MAX_CLASSES] =
         [[255, 0, 255], [0, 255, 255], [255, 255, 0], [255, 128, 0]];
     for (ci, class) in cfg.active_classes().iter().enumerate() {
         let mask = scratch
             .closed_mask(view, class, cfg.dilations, cfg.erosions)
-            .map_err(|e| e.to_string())?;
+            .map_err(|e| Failure::BadInput(e.to_string()))?;
         for y in 0..mask.height() {
             for x in 0..mask.width() {
                 if mask.get(x, y) {
@@ -154,52 +154,60 @@ fn draw_overlay(
     Ok(())
 }
 
-fn fail(msg: String) -> ExitCode {
-    eprintln!("autoscope track: {msg}");
-    ExitCode::from(2)
-}
-
-/// Runs the command; exit code 0, or 2 on bad arguments or files.
+/// Runs the command; exit code 0, 2 on bad arguments or files, 3 when the overlay cannot be
+/// written.
 pub fn run(args: TrackArgs) -> ExitCode {
     match run_inner(args) {
         Ok(json) => {
             println!("{json}");
             ExitCode::SUCCESS
         }
-        Err(e) => fail(e),
+        Err(e) => {
+            eprintln!("autoscope track: {e}");
+            ExitCode::from(e.exit_code())
+        }
     }
 }
 
-fn run_inner(args: TrackArgs) -> Result<String, String> {
+fn run_inner(args: TrackArgs) -> Result<String, Failure> {
     let _ = args.json;
     if args.repeat == 0 {
-        return Err("--repeat must be at least 1".into());
+        return Err(Failure::BadInput("--repeat must be at least 1".into()));
     }
     let mut cfg = TrackConfig::default();
     if let Some(path) = &args.config {
-        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        let f: TrackFile = toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
-        apply_track_file(&mut cfg, f).map_err(|e| format!("{}: {e}", path.display()))?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| Failure::BadInput(format!("{}: {e}", path.display())))?;
+        let f: TrackFile = toml::from_str(&text)
+            .map_err(|e| Failure::BadInput(format!("{}: {e}", path.display())))?;
+        apply_track_file(&mut cfg, f)
+            .map_err(|e| Failure::BadInput(format!("{}: {e}", path.display())))?;
     }
     if let Some(t) = &args.thresholds {
-        cfg.classes[0] = parse_thresholds(t, cfg.classes[0]).map_err(|e| e.to_string())?;
+        cfg.classes[0] = parse_thresholds(t, cfg.classes[0])?;
     }
     let aspect = match (args.sbs, args.pixel_aspect) {
         (true, _) => PixelAspect::SIDE_BY_SIDE,
         (false, None) => PixelAspect::SQUARE,
         (false, Some(a)) => {
             if a.fract() != 0.0 || !(1.0..=4.0).contains(&a) {
-                return Err(format!("--pixel-aspect {a}: expected an integer 1..=4"));
+                return Err(Failure::BadInput(format!(
+                    "--pixel-aspect {a}: expected an integer 1..=4"
+                )));
             }
-            PixelAspect::new(a as u8).ok_or_else(|| format!("--pixel-aspect {a}"))?
+            PixelAspect::new(a as u8)
+                .ok_or_else(|| Failure::BadInput(format!("--pixel-aspect {a}")))?
         }
     };
-    let mut tracker = Tracker::new(cfg).map_err(|e| format!("configuration: {e}"))?;
-    let img = load_rgb(&args.image).map_err(|e| e.to_string())?;
+    let mut tracker =
+        Tracker::new(cfg).map_err(|e| Failure::BadInput(format!("configuration: {e}")))?;
+    let img = load_rgb(&args.image)?;
     let (mut rgb, w, h) = (img.data, img.width, img.height);
-    let full = Rgb8View::packed(&rgb, w, h).map_err(|e| e.to_string())?;
+    let full = Rgb8View::packed(&rgb, w, h).map_err(|e| Failure::BadInput(e.to_string()))?;
     let view = if args.sbs {
-        full.split_side_by_side().map_err(|e| e.to_string())?.0
+        full.split_side_by_side()
+            .map_err(|e| Failure::BadInput(e.to_string()))?
+            .0
     } else {
         full
     };
@@ -210,7 +218,7 @@ fn run_inner(args: TrackArgs) -> Result<String, String> {
         let t = Instant::now();
         out = tracker
             .process(&view, aspect, &mut scratch)
-            .map_err(|e| e.to_string())?;
+            .map_err(|e| Failure::BadInput(e.to_string()))?;
         times.push(t.elapsed().as_secs_f64() * 1e3);
     }
     times.sort_by(f64::total_cmp);
@@ -244,14 +252,16 @@ fn run_inner(args: TrackArgs) -> Result<String, String> {
         let view_w = view.width();
         let _ = view_w;
         let src = rgb.clone();
-        let v = Rgb8View::packed(&src, w, h).map_err(|e| e.to_string())?;
+        let v = Rgb8View::packed(&src, w, h).map_err(|e| Failure::BadInput(e.to_string()))?;
         let v = if args.sbs {
-            v.split_side_by_side().map_err(|e| e.to_string())?.0
+            v.split_side_by_side()
+                .map_err(|e| Failure::BadInput(e.to_string()))?
+                .0
         } else {
             v
         };
         draw_overlay(&mut rgb, w, h, &v, tracker.config(), &out, &mut scratch)?;
-        save_png_rgb_bytes(path, w, h, &rgb).map_err(|e| e.to_string())?;
+        save_png_rgb_bytes(path, w, h, &rgb)?;
     }
     let json = serde_json::json!({
         "width": w,

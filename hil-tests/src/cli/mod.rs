@@ -343,13 +343,9 @@ pub(crate) enum Cmd {
 }
 
 /// `--marker-gloss`: a level in 0..=255.
-pub(crate) fn parse_gloss(s: &str) -> Result<f64, String> {
-    let v: f64 = s
-        .parse()
-        .map_err(|_| format!("`{s}` is not a number (0..=255)"))?;
-    if (0.0..=255.0).contains(&v) {
-        Ok(v)
-    } else {
-        Err(format!("{v} is outside 0..=255"))
+pub(crate) fn parse_gloss(s: &str) -> Result<f64, HilError> {
+    match s.parse::<f64>() {
+        Ok(v) if (0.0..=255.0).contains(&v) => Ok(v),
+        _ => Err(HilError::invalid("--marker-gloss", s, "a level within 0..=255")),
     }
 }

@@ -3,9 +3,9 @@
 
 use super::*;
 
-pub(crate) fn default_threads(threads: Option<usize>) -> Result<usize, String> {
+pub(crate) fn default_threads(threads: Option<usize>) -> Result<usize, HilError> {
     match threads {
-        Some(0) | Some(65..) => Err("--threads must be within 1..=64".into()),
+        Some(n @ (0 | 65..)) => Err(HilError::invalid("--threads", n, "1..=64")),
         Some(n) => Ok(n),
         None => Ok(std::thread::available_parallelism().map_or(1, |n| n.get())),
     }
@@ -20,11 +20,12 @@ pub(crate) fn learn(
     threads: Option<usize>,
     derivation: &Derivation,
 ) -> ExitCode {
-    let prep = || -> Result<_, String> {
-        let profile = Profile::named_or_file(profile).map_err(|e| format!("--profile: {e}"))?;
-        let seeds = autoscope_hil::study::parse_seeds(seeds).map_err(|e| format!("--seeds {e}"))?;
+    let prep = || -> Result<_, HilError> {
+        let profile = Profile::named_or_file(profile)
+            .map_err(|e| HilError::invalid("--profile", profile, format!("a profile ({e})")))?;
+        let seeds = autoscope_hil::study::parse_seeds(seeds)?;
         if !(10.0..=3600.0).contains(&seconds) {
-            return Err(format!("--seconds {seconds}: must be within 10..=3600"));
+            return Err(HilError::invalid("--seconds", seconds, "10..=3600"));
         }
         Ok((profile, seeds, default_threads(threads)?))
     };
@@ -65,15 +66,15 @@ pub(crate) fn compare_cmd(
     threads: Option<usize>,
     json: bool,
 ) -> ExitCode {
-    let prep = || -> Result<_, String> {
+    let prep = || -> Result<_, HilError> {
         let base = config(scenario, 1, seconds, None, ControllerKind::Attractor)
             .and_then(|c| with_profile_and_potential(c, profile, potential))?;
-        let seeds = autoscope_hil::study::parse_seeds(seeds).map_err(|e| format!("--seeds {e}"))?;
+        let seeds = autoscope_hil::study::parse_seeds(seeds)?;
         let kinds = controllers
             .split(',')
             .map(|n| {
                 ControllerKind::from_name(n.trim()).ok_or_else(|| {
-                    format!("--controllers: unknown `{n}` (attractor, teach, fixed, assistant)")
+                    HilError::invalid("--controllers", n, "attractor, teach, fixed or assistant")
                 })
             })
             .collect::<Result<Vec<_>, _>>()?;

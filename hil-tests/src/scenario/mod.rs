@@ -84,7 +84,7 @@ pub trait ControllerUnderTest {
     );
 
     /// The run is over: close what it wrote (a recording), with the first error if any.
-    fn finish(&mut self) -> Result<(), String> {
+    fn finish(&mut self) -> Result<(), crate::HilError> {
         Ok(())
     }
 }
@@ -492,7 +492,7 @@ pub enum RunError {
     /// The configuration is unusable (with details).
     Invalid(String),
     /// The controller could not close what it wrote (its recording).
-    Finish(String),
+    Finish(Box<crate::HilError>),
 }
 
 impl std::fmt::Display for RunError {

@@ -75,7 +75,9 @@ impl Run<'_> {
             adapt_ms: (tally.adapt_count > 0)
                 .then(|| round2(tally.adapt_sum_ms / f64::from(tally.adapt_count))),
         };
-        controller.finish().map_err(RunError::Finish)?;
+        controller
+            .finish()
+            .map_err(|e| RunError::Finish(Box::new(e)))?;
         Ok(RunOutput {
             metrics,
             trace: self.trace,

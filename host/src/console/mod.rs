@@ -8,6 +8,7 @@
 pub mod state;
 pub mod tui;
 
+use autoscope_rt::OpenSerialError;
 use std::io::{self, BufRead, IsTerminal, Write};
 use std::path::PathBuf;
 use std::sync::mpsc;
@@ -69,27 +70,6 @@ const READ_TIMEOUT: Duration = Duration::from_millis(20);
 const BACKOFF_MIN: Duration = Duration::from_millis(100);
 const BACKOFF_MAX: Duration = Duration::from_secs(2);
 
-/// Why a port could not be opened, in words a user can act on.
-pub fn open_error_text(port: &str, e: &serialport::Error) -> String {
-    let why = match e.kind() {
-        serialport::ErrorKind::Io(io::ErrorKind::NotFound) => "no such device".to_string(),
-        serialport::ErrorKind::Io(io::ErrorKind::PermissionDenied) => {
-            "permission denied (is the user in the dialout group?)".to_string()
-        }
-        serialport::ErrorKind::NoDevice => {
-            format!(
-                "busy or unavailable ({}): another program may hold it",
-                e.description
-            )
-        }
-        _ if e.description.contains("lock") => {
-            format!("busy ({}): another program holds it", e.description)
-        }
-        _ => e.description.clone(),
-    };
-    format!("cannot open serial port {port}: {why}")
-}
-
 /// The open console port: a frame decoder and the sequence numbers of what we send.
 pub struct Link {
     port: Box<dyn SerialPort>,
@@ -109,11 +89,14 @@ pub enum Update {
 
 impl Link {
     /// Opens `port` at `baud`.
-    pub fn open(port: &str, baud: u32) -> Result<Self, String> {
+    pub fn open(port: &str, baud: u32) -> Result<Self, OpenSerialError> {
         let p = serialport::new(port, baud)
             .timeout(READ_TIMEOUT)
             .open()
-            .map_err(|e| open_error_text(port, &e))?;
+            .map_err(|source| OpenSerialError {
+                path: port.into(),
+                source,
+            })?;
         // Bytes that waited in the link before the console opened are history, not the
         // controller's state now: drop them (the next telemetry is current).
         let _ = p.clear(serialport::ClearBuffer::Input);
@@ -250,7 +233,7 @@ impl Session {
                 out.push(Update::Notice(format!("{e}; waiting for it")));
                 s.next_attempt = Instant::now() + s.backoff;
             }
-            Err(e) => return Err(Failure::Device(e)),
+            Err(e) => return Err(Failure::Device(e.to_string())),
         }
         Ok((s, out))
     }

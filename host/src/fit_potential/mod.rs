@@ -20,7 +20,6 @@
 //! Exit codes: 0 success, 2 bad arguments or input (the CSV error names the file, line and
 //! reason), 3 the output could not be written.
 
-use crate::ValueError;
 use std::fmt;
 
 use std::path::{Path, PathBuf};
@@ -32,6 +31,8 @@ use autoscope_firmware::attractor::{
 use rand_core::{RngCore, SeedableRng};
 use rand_pcg::Pcg64;
 use serde::Serialize;
+
+use crate::ValueError;
 
 mod input;
 mod mixture;
@@ -296,8 +297,8 @@ pub fn execute(args: &Args) -> Result<Summary, FitError> {
     derivation
         .validate()
         .map_err(|e| FitError::BadArgs(format!("--{e}")))?;
-    let (wells, explorer) =
-        crate::potential_model::derive(&mixture, &derivation).map_err(FitError::Invalid)?;
+    let (wells, explorer) = crate::potential_model::derive(&mixture, &derivation)
+        .map_err(|e| FitError::Invalid(e.to_string()))?;
     Potential::<MAX_WELLS>::new(&wells).map_err(|e| FitError::Invalid(e.to_string()))?;
     let mut text = format!(
         "# Attractor potential written by `autoscope fit-potential` from {} samples\n\

@@ -1,7 +1,6 @@
 //! `autoscope stream`: sends stereo frames to the controller over the protocol's frame stream
 //! (FRAME_HEADER, FRAME_CHUNKs, FRAME_END) on a TCP connection, paced at a frame rate.
 
-use crate::ValueError;
 use std::fs::File;
 use std::io::{self, BufWriter, IsTerminal, Read, Seek, SeekFrom, Write};
 use std::net::TcpStream;
@@ -15,6 +14,7 @@ use autoscope_protocol::stream::{
 use autoscope_protocol::{MAX_WIRE_LEN, Message, encode};
 use clap::{Args, ValueEnum};
 
+use crate::ValueError;
 use crate::image_io::load_rgb;
 use crate::video::VideoReader;
 use crate::{Failure, SplitMix64};

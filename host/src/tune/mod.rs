@@ -24,7 +24,6 @@
 //! ([`autoscope_firmware::track::saturation`]), and the masks are the firmware's
 //! ([`pixel_in_class`]): the thresholds mean in the controller exactly what they meant here.
 
-use crate::ValueError;
 use std::path::{Path, PathBuf};
 
 use clap::Args;
@@ -32,6 +31,7 @@ use clap::Args;
 use autoscope_firmware::track::{ColorClass, Range8, pixel_in_class, saturation};
 
 use crate::Failure;
+use crate::ValueError;
 use crate::image_io::{RgbImage, load_rgb, save_png_gray, save_png_rgb};
 
 mod propose;

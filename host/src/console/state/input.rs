@@ -1,6 +1,7 @@
 //! The operator's typed input: a command line or a parameter assignment, parsed.
 
 use super::*;
+
 use crate::ValueError;
 
 /// An operator command typed in line mode or the TUI prompt.
