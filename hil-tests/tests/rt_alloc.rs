@@ -5,14 +5,14 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use autoscope_firmware::cycle::{Controller, ControllerConfig};
-use autoscope_firmware::heap::leak_memory;
-use autoscope_firmware::node::Node;
+use autoscope_firmware::cycle::ControllerConfig;
 use autoscope_firmware::track::PixelAspect;
-use autoscope_protocol::robot::{LimitFlags, Reply, RobotFaults, Status};
+use autoscope_protocol::Message;
+use autoscope_protocol::robot::Status;
 use autoscope_protocol::stream::{FrameHeader, Layout as FrameLayout, PixelFormat};
-use autoscope_protocol::{FeedResult, FrameDecoder, MAX_WIRE_LEN, Message, encode};
-use autoscope_rt::{FrameSlot, MemPort, Port, Runtime};
+use autoscope_rt::Port;
+use autoscope_testkit::scene::{MarkerBox, marker_side_by_side};
+use autoscope_testkit::{AckRobot, MemRig, STILL, wire};
 
 struct Counting;
 
@@ -50,42 +50,28 @@ static GLOBAL: Counting = Counting;
 const W: usize = 160;
 const H: usize = 120;
 
-/// A textured side-by-side frame with a green marker.
+/// A textured side-by-side frame with a green marker off the centre (so that the controller
+/// moves toward it).
 fn frame() -> Vec<u8> {
-    let mut f = vec![0u8; 2 * W * H * 3];
-    for y in 0..H {
-        for x in 0..2 * W {
-            let i = 3 * (y * 2 * W + x);
-            let ex = x % W;
-            let marker = (70..78).contains(&ex) && (40..75).contains(&y);
-            let t = ((x * 7919 + y * 104_729) % 61) as u8;
-            f[i..i + 3].copy_from_slice(&if marker {
-                [40, 190, 110]
-            } else {
-                [150 + t, 70 + t / 2, 60]
-            });
-        }
-    }
-    f
+    let marker = MarkerBox {
+        x0: 70,
+        x1: 78,
+        y0: 40,
+        y1: 75,
+    };
+    marker_side_by_side(W, H, 6, marker)
 }
 
 #[test]
 fn the_rt_loop_allocates_nothing_per_cycle() {
     let mut cfg = ControllerConfig::for_eye(W, H, PixelAspect::SQUARE, 32, 12.0);
     cfg.safety.resume_frames = 2;
-    let mem = leak_memory(&cfg);
-    let ctl = Controller::new(cfg, mem, rand_pcg::Pcg32::new(3, 3)).unwrap();
-    let (robot_ctl, mut robot) = MemPort::pair(1 << 20);
-    let (console_ctl, mut console) = MemPort::pair(1 << 20);
-    let slot = FrameSlot::new(2 * W * H * 3);
-    let mut rt = Runtime::new(
-        Node::new(ctl),
-        Box::new(robot_ctl),
-        Box::new(console_ctl),
-        None,
-        slot.clone(),
-        33_333,
-    );
+    let MemRig {
+        runtime: mut rt,
+        mut robot,
+        mut console,
+        slot,
+    } = MemRig::new(&cfg, rand_pcg::Pcg32::new(3, 3), 33_333);
     let mut pixels = frame();
     let header = FrameHeader {
         frame_id: 0,
@@ -95,20 +81,12 @@ fn the_rt_loop_allocates_nothing_per_cycle() {
         pixel_format: PixelFormat::Rgb8,
         timestamp_us: 0,
     };
-    let arm = {
-        let mut b = vec![0u8; 64];
-        let n = encode(
-            &Message::Console(autoscope_protocol::console::ConsoleCommand::Arm),
-            0,
-            &mut b,
-        )
-        .unwrap();
-        b.truncate(n);
-        b
-    };
+    let arm = wire(
+        &Message::Console(autoscope_protocol::console::ConsoleCommand::Arm),
+        0,
+    );
     let mut rx = vec![0u8; 1 << 16];
-    let mut dec = FrameDecoder::<128>::new();
-    let mut reply = vec![0u8; MAX_WIRE_LEN];
+    let mut peer = AckRobot::new();
     let mut per_cycle = Vec::new();
     let mut moved = false;
     for i in 0..40u64 {
@@ -129,31 +107,11 @@ fn the_rt_loop_allocates_nothing_per_cycle() {
         if i == 2 {
             console.write_bytes(&arm).unwrap();
         }
-        let n = robot.read_available(&mut rx).unwrap();
-        let mut rest = &rx[..n];
-        while let FeedResult::Frame { frame, remaining } = dec.feed(rest) {
-            rest = remaining;
-            if let Ok(Message::RobotCommand(c)) = Message::parse(&frame) {
-                moved |= c.is_motion();
-                for r in [
-                    Reply::Ack {
-                        seq: frame.seq,
-                        acked: c.msg_type(),
-                    },
-                    Reply::Status(Status {
-                        pan_mdeg: 0,
-                        tilt_mdeg: 0,
-                        insertion_um: 80_000,
-                        moving: c.is_motion(),
-                        limits_reached: LimitFlags::empty(),
-                        faults: RobotFaults::empty(),
-                    }),
-                ] {
-                    let k = encode(&Message::RobotReply(r), 0, &mut reply).unwrap();
-                    robot.write_bytes(&reply[..k]).unwrap();
-                }
-            }
-        }
+        let answered = peer.answer(&mut robot, |c| Status {
+            moving: c.is_motion(),
+            ..STILL
+        });
+        moved |= answered.iter().any(|(_, c)| c.is_motion());
         let _ = console.read_available(&mut rx).unwrap();
 
         ALLOCATIONS.store(0, Ordering::Relaxed);

@@ -108,32 +108,17 @@ pub fn exit_with(result: Result<(), Failure>) -> ExitCode {
     }
 }
 
-/// A small deterministic PRNG (SplitMix64) for seeded fault injection and test data.
-#[derive(Debug, Clone)]
-pub struct SplitMix64(u64);
+/// The host tools' seeded generator (stream fault injection, torture payloads): the
+/// controller's own PCG-32, on a stream of the tools' own.
+pub fn seeded_rng(seed: u64) -> rand_pcg::Pcg32 {
+    rand_pcg::Pcg32::new(seed, HOST_RNG_STREAM)
+}
 
-impl SplitMix64 {
-    /// A generator with this seed.
-    pub fn new(seed: u64) -> Self {
-        Self(seed)
-    }
+/// The PCG stream of the host tools' generators (the controller's is
+/// `autoscope_firmware::cycle::RNG_STREAM`).
+pub const HOST_RNG_STREAM: u64 = 0x4057_7001;
 
-    /// The next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// A uniform number in `[0, 1)`.
-    pub fn next_f64(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-
-    /// A uniform integer in `0..n` (`n > 0`).
-    pub fn below(&mut self, n: u64) -> u64 {
-        self.next_u64() % n.max(1)
-    }
+/// A uniform number in `[0, 1)` from `rng`'s next 53 bits.
+pub fn unit(rng: &mut impl rand_core::RngCore) -> f64 {
+    (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64
 }

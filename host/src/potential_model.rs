@@ -548,17 +548,11 @@ mod tests {
     }
 
     fn gauss_cloud(centres: &[([f64; 3], [f64; 3], usize)]) -> Vec<[f64; 3]> {
-        // Box-Muller on a seeded SplitMix64.
-        let mut state = 0x9E37_79B9_7F4A_7C15u64;
-        let mut uniform = || {
-            state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = state;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-        };
+        // Box-Muller on the test kit's seeded generator.
+        use autoscope_testkit::Draw;
+        let mut rng = autoscope_testkit::seeded(0x9E37_79B9, 1);
         let mut normal = || {
-            let (u1, u2) = (1.0 - uniform(), uniform());
+            let (u1, u2) = (1.0 - rng.unit(), rng.unit());
             (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
         };
         let mut out = Vec::new();

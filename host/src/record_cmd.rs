@@ -73,10 +73,11 @@ fn record_failure(path: &Path, e: RecordError) -> Failure {
 /// The deterministic payload of record `index` in a torture run: the index (u64 LE) then
 /// pseudo-random bytes (0..3000 of them).
 pub fn torture_payload(seed: u64, index: u64) -> Vec<u8> {
-    let mut rng = crate::SplitMix64::new(seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15));
-    let len = rng.below(3000) as usize;
+    use rand_core::RngCore;
+    let mut rng = crate::seeded_rng(seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    let len = rng.next_u64() % 3000;
     let mut out = index.to_le_bytes().to_vec();
-    out.extend((0..len).map(|_| rng.next_u64() as u8));
+    out.extend((0..len).map(|_| rng.next_u32() as u8));
     out
 }
 

@@ -6,15 +6,15 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use autoscope_host::SplitMix64;
 use autoscope_host::record::{Damage, RecordReader, recover};
 use autoscope_host::record_cmd::torture_payload;
+use autoscope_testkit::{Draw, Pcg32, seeded};
 
 const SEED: u64 = 0xA5C0_DE00;
 
 /// Starts a torture writer, lets it write at least `min_records` more records plus a random
 /// pause, kills it with SIGKILL and returns the highest index it reported as written.
-fn run_and_kill(file: &Path, split: usize, min_records: u64, rng: &mut SplitMix64) -> Option<u64> {
+fn run_and_kill(file: &Path, split: usize, min_records: u64, rng: &mut Pcg32) -> Option<u64> {
     let mut child = Command::new(env!("CARGO_BIN_EXE_autoscope"))
         .args(["record", "torture"])
         .arg(file)
@@ -75,7 +75,7 @@ fn check_file(file: &Path, acknowledged: Option<u64>) -> u64 {
 fn killed_writer_loses_at_most_the_record_being_written() {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("torture.aslog");
-    let mut rng = SplitMix64::new(SEED);
+    let mut rng = seeded(SEED, 1);
     let mut total = 0;
     let mut torn = 0;
     for round in 0..8 {

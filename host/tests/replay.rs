@@ -6,17 +6,16 @@
 use std::path::{Path, PathBuf};
 use std::process::Command as Process;
 
-use autoscope_firmware::cycle::Controller;
-use autoscope_firmware::heap::leak_memory;
-use autoscope_firmware::node::Node;
 use autoscope_host::record::{RecordKind, RecordReader, RecordWriter, Role};
 use autoscope_host::replay::{ReplayArgs, replay};
+use autoscope_protocol::Message;
 use autoscope_protocol::console::ConsoleCommand;
-use autoscope_protocol::robot::{Command, LimitFlags, Reply, RobotFaults, Status};
+use autoscope_protocol::robot::{Command, Status};
 use autoscope_protocol::stream::{FrameHeader, Layout, PixelFormat};
-use autoscope_protocol::{FeedResult, FrameDecoder, MAX_WIRE_LEN, Message, encode};
 use autoscope_rt::config::parse_rt_config;
-use autoscope_rt::{FrameSlot, MemPort, Port, RNG_STREAM, Runtime};
+use autoscope_rt::{Port, RNG_STREAM};
+use autoscope_testkit::scene::{MarkerBox, marker_pair};
+use autoscope_testkit::{AckRobot, MemRig, STILL, wire};
 
 const CONFIG: &str = r#"
 [cycle]
@@ -36,65 +35,34 @@ const W: usize = 64;
 const H: usize = 48;
 const CYCLES: u32 = 40;
 
-fn wire(m: &Message<'_>, seq: u16) -> Vec<u8> {
-    let mut b = vec![0u8; MAX_WIRE_LEN];
-    let n = encode(m, seq, &mut b).unwrap();
-    b.truncate(n);
-    b
-}
-
 /// A textured left/right pair (disparity 8) with a green marker whose tip moves with `i`.
 fn frame(i: u32) -> Vec<u8> {
-    let tex = |x: i64, y: i64| {
-        let h = ((x * 73 + y * 151) ^ (x * y * 31)) as u32;
-        let v = (h.wrapping_mul(2_654_435_761) >> 24) as u8;
-        [150 + v / 4, 60 + v / 5, 55 + v / 6]
+    let tip_y = 20 + (i % 10) as usize;
+    let marker = MarkerBox {
+        x0: 28,
+        x1: 34,
+        y0: tip_y - 14,
+        y1: tip_y,
     };
-    let tip_y = 20 + (i % 10) as i64;
-    let marker = |x: i64, y: i64| (28..34).contains(&x) && (tip_y - 14..tip_y).contains(&y);
-    let mut out = Vec::with_capacity(W * H * 6);
-    for eye in 0..2 {
-        for y in 0..H as i64 {
-            for x in 0..W as i64 {
-                let xs = if eye == 0 { x } else { x + 8 };
-                let px = if marker(xs, y) {
-                    [40, 190, 110]
-                } else {
-                    tex(xs, y)
-                };
-                out.extend_from_slice(&px);
-            }
-        }
-    }
-    out
+    marker_pair(W, H, 8, marker)
 }
 
 /// Runs the runtime for `CYCLES` cycles with a recording into `path`.
 fn record_session(path: &Path) {
     let cfg = parse_rt_config(CONFIG, Path::new(".")).unwrap();
-    let mem = leak_memory(&cfg.controller);
-    let ctl = Controller::new(
-        cfg.controller.clone(),
-        mem,
+    let MemRig {
+        runtime: mut rt,
+        mut robot,
+        mut console,
+        slot,
+    } = MemRig::new(
+        &cfg.controller,
         rand_pcg::Pcg32::new(cfg.seed, RNG_STREAM),
-    )
-    .unwrap();
-    let (robot_ctl, mut robot) = MemPort::pair(1 << 16);
-    let (console_ctl, mut console) = MemPort::pair(1 << 16);
-    let slot = FrameSlot::new(W * H * 6);
-    let mut rt = Runtime::new(
-        Node::new(ctl),
-        Box::new(robot_ctl),
-        Box::new(console_ctl),
-        None,
-        slot.clone(),
         33_333,
     );
     let writer = RecordWriter::create(path, Role::Controller).unwrap();
     rt.record_to(writer, CONFIG, ".", cfg.seed).unwrap();
-    let mut dec = FrameDecoder::<256>::new();
-    let mut buf = vec![0u8; 1 << 16];
-    let mut robot_seq = 0u16;
+    let mut peer = AckRobot::new();
     for i in 0..CYCLES {
         if i == 2 {
             console
@@ -114,37 +82,11 @@ fn record_session(path: &Path) {
         }
         rt.cycle(u64::from(i) * 33_333).unwrap();
         // The robot acknowledges every command and reports its status.
-        let n = robot.read_available(&mut buf).unwrap();
-        let mut rest = &buf[..n];
-        loop {
-            match dec.feed(rest) {
-                FeedResult::Consumed => break,
-                FeedResult::Error { remaining, .. } => rest = remaining,
-                FeedResult::Frame { frame, remaining } => {
-                    rest = remaining;
-                    if let Ok(Message::RobotCommand(c)) = Message::parse(&frame) {
-                        let ack = Reply::Ack {
-                            seq: frame.seq,
-                            acked: c.msg_type(),
-                        };
-                        let status = Reply::Status(Status {
-                            pan_mdeg: 0,
-                            tilt_mdeg: 0,
-                            insertion_um: 70_000,
-                            moving: matches!(c, Command::Move { .. }),
-                            limits_reached: LimitFlags::empty(),
-                            faults: RobotFaults::empty(),
-                        });
-                        for r in [ack, status] {
-                            robot
-                                .write_bytes(&wire(&Message::RobotReply(r), robot_seq))
-                                .unwrap();
-                            robot_seq = robot_seq.wrapping_add(1);
-                        }
-                    }
-                }
-            }
-        }
+        peer.answer(&mut robot, |c| Status {
+            insertion_um: 70_000,
+            moving: matches!(c, Command::Move { .. }),
+            ..STILL
+        });
     }
     assert!(rt.recording_error().is_none(), "{:?}", rt.recording_error());
 }

@@ -9,16 +9,16 @@ use std::net::TcpListener;
 use std::path::Path;
 use std::thread::JoinHandle;
 
-use autoscope_host::SplitMix64;
 use autoscope_host::image_io::{RgbImage, save_png_rgb};
 use autoscope_protocol::stream::{FrameAssembler, FrameHeader, Layout, frame_checksum};
 use autoscope_protocol::{FrameDecoder, MAX_ENCODED_LEN, Message};
+use autoscope_testkit::{RngCore as _, seeded};
 
 const W: usize = 40;
 const H: usize = 30;
 
 fn image(seed: u64) -> RgbImage {
-    let mut rng = SplitMix64::new(seed);
+    let mut rng = seeded(seed, 1);
     RgbImage {
         width: W,
         height: H,

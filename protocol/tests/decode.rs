@@ -5,7 +5,8 @@ mod common;
 use autoscope_protocol::robot::{Command, Direction};
 use autoscope_protocol::stream::*;
 use autoscope_protocol::*;
-use common::{Rng, encode_vec, samples};
+use autoscope_testkit::{Draw, seeded};
+use common::{encode_vec, samples};
 
 /// Every outcome of feeding `stream` in chunks of `chunk` bytes.
 #[derive(Debug, PartialEq)]
@@ -69,7 +70,7 @@ fn recorded_stream_decodes_at_every_chunk_size() {
 #[test]
 fn garbage_in_front_of_a_frame_is_skipped_byte_by_byte() {
     let (stream, want) = recorded_stream();
-    let mut rng = Rng(7);
+    let mut rng = seeded(7, 1);
     for garbage_len in [1usize, 2, 5, 17, 64, 300] {
         let mut s: Vec<u8> = (0..garbage_len).map(|_| rng.byte() | 1).collect();
         s.extend_from_slice(&stream);
@@ -81,7 +82,7 @@ fn garbage_in_front_of_a_frame_is_skipped_byte_by_byte() {
 
 #[test]
 fn random_streams_never_panic_nor_yield_bad_frames() {
-    let mut rng = Rng(0x5EED);
+    let mut rng = seeded(0x5EED, 1);
     let mut frames = 0;
     for case in 0..60_000 {
         let len = rng.below(200) as usize;
@@ -109,7 +110,7 @@ fn random_streams_never_panic_nor_yield_bad_frames() {
 fn mutated_streams_only_yield_original_frames() {
     let (stream, want) = recorded_stream();
     let originals: Vec<_> = want.iter().collect();
-    let mut rng = Rng(0xC0FFEE);
+    let mut rng = seeded(0xC0FFEE, 1);
     for case in 0..50_000 {
         let mut s = stream.clone();
         let edits = 1 + rng.below(4);

@@ -10,57 +10,28 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use autoscope_firmware::cycle::Controller;
-use autoscope_firmware::heap::leak_memory;
-use autoscope_firmware::node::Node;
+use autoscope_protocol::Message;
 use autoscope_protocol::console::ConsoleCommand;
-use autoscope_protocol::robot::{Command, LimitFlags, Reply, RobotFaults, Status};
-use autoscope_protocol::{FrameDecoder, MAX_WIRE_LEN, Message, encode};
+use autoscope_protocol::robot::Command;
+use autoscope_rt::Port;
 use autoscope_rt::config::parse_rt_config;
-use autoscope_rt::{FrameSlot, MemPort, Port, Runtime};
-
-const CONFIG: &str = r#"
-[ports]
-robot = "mem"
-console = "mem"
-[view]
-eye_width = 64
-eye_height = 48
-pixel_aspect = 1
-max_disp = 32
-working_disp = 16
-[cycle]
-realtime = false
-"#;
-
-fn wire(m: &Message<'_>, seq: u16) -> Vec<u8> {
-    let mut b = vec![0u8; MAX_WIRE_LEN];
-    let n = encode(m, seq, &mut b).expect("encodable");
-    b.truncate(n);
-    b
-}
+use autoscope_testkit::rig::MEM_CONFIG;
+use autoscope_testkit::{AckRobot, MemRig, STILL, wire};
 
 /// One trial: the robot answers for `answer_for`, then stops; returns the time from its last
 /// reply to the first STOP it receives after that.
 fn trial(answer_for: Duration) -> Option<Duration> {
-    let cfg = parse_rt_config(CONFIG, std::path::Path::new(".")).ok()?;
-    let mem = leak_memory(&cfg.controller);
-    let ctl = Controller::new(cfg.controller.clone(), mem, rand_pcg::Pcg32::new(1, 1)).ok()?;
-    let (robot_ctl, mut robot) = MemPort::pair(1 << 16);
-    let (console_ctl, mut console) = MemPort::pair(1 << 16);
+    let cfg = parse_rt_config(MEM_CONFIG, std::path::Path::new(".")).ok()?;
+    let MemRig {
+        mut runtime,
+        mut robot,
+        mut console,
+        ..
+    } = MemRig::new(&cfg.controller, rand_pcg::Pcg32::new(1, 1), cfg.period_us);
     let stop = Arc::new(AtomicBool::new(false));
     let rt_stop = stop.clone();
-    let period = cfg.period_us;
     let loop_thread = std::thread::spawn(move || {
-        let mut rt = Runtime::new(
-            Node::new(ctl),
-            Box::new(robot_ctl),
-            Box::new(console_ctl),
-            None,
-            FrameSlot::new(64 * 48 * 6),
-            period,
-        );
-        let _ = rt.run(&rt_stop);
+        let _ = runtime.run(&rt_stop);
     });
     let console_stop = stop.clone();
     let console_thread = std::thread::spawn(move || {
@@ -74,48 +45,20 @@ fn trial(answer_for: Duration) -> Option<Duration> {
             seq = seq.wrapping_add(1);
         }
     });
-    // The robot.
-    let status = Status {
-        pan_mdeg: 0,
-        tilt_mdeg: 0,
-        insertion_um: 80_000,
-        moving: false,
-        limits_reached: LimitFlags::empty(),
-        faults: RobotFaults::empty(),
-    };
-    let mut dec = FrameDecoder::<128>::new();
-    let mut rx = vec![0u8; 1 << 16];
+    // The robot: it answers every command standing still, then falls silent.
+    let mut peer = AckRobot::new();
     let t0 = Instant::now();
     let mut last_reply: Option<Instant> = None;
     let mut answering = true;
     let mut result = None;
-    let mut tx_seq = 0u16;
     while t0.elapsed() < answer_for + Duration::from_secs(1) {
         std::thread::sleep(Duration::from_micros(200));
         if answering && t0.elapsed() >= answer_for {
             answering = false;
         }
-        let n = robot.read_available(&mut rx).unwrap_or(0);
-        let mut commands = Vec::new();
-        dec.for_each_frame(&rx[..n], |r| {
-            if let Ok(frame) = r
-                && let Ok(Message::RobotCommand(c)) = Message::parse(&frame)
-            {
-                commands.push((frame.seq, c));
-            }
-        });
-        for (seq, c) in commands {
+        for (seq, c) in peer.commands(&mut robot) {
             if answering {
-                for r in [
-                    Reply::Ack {
-                        seq,
-                        acked: c.msg_type(),
-                    },
-                    Reply::Status(status),
-                ] {
-                    let _ = robot.write_bytes(&wire(&Message::RobotReply(r), tx_seq));
-                    tx_seq = tx_seq.wrapping_add(1);
-                }
+                peer.reply(&mut robot, seq, &c, STILL);
                 last_reply = Some(Instant::now());
             } else if c == Command::Stop
                 && let Some(l) = last_reply

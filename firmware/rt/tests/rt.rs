@@ -8,11 +8,12 @@ use autoscope_firmware::cycle::Controller;
 use autoscope_firmware::heap::leak_memory;
 use autoscope_firmware::node::Node;
 use autoscope_protocol::console::ConsoleCommand;
-use autoscope_protocol::robot::{Command, LimitFlags, Reply, RobotFaults, Status};
+use autoscope_protocol::robot::{Command, Reply};
 use autoscope_protocol::stream::*;
-use autoscope_protocol::{FrameDecoder, MAX_WIRE_LEN, Message, MessageType, encode};
+use autoscope_protocol::{FrameDecoder, Message, MessageType};
 use autoscope_rt::config::parse_rt_config;
 use autoscope_rt::{FrameSlot, MemPort, Port, Runtime, serve_stream};
+use autoscope_testkit::{AckRobot, MemRig, STILL, wire};
 
 const MINIMAL: &str = r#"
 [ports]
@@ -240,13 +241,6 @@ fn the_track_table_sets_marker_classes_and_filters() {
     assert_eq!(parse_rt_config(&bad, base).unwrap_err().key, "<syntax>");
 }
 
-fn encode_vec(m: &Message<'_>, seq: u16) -> Vec<u8> {
-    let mut b = vec![0u8; MAX_WIRE_LEN];
-    let n = encode(m, seq, &mut b).unwrap();
-    b.truncate(n);
-    b
-}
-
 fn stream_bytes(id: u32, w: u16, h: u16, payload: &[u8]) -> Vec<u8> {
     let hdr = FrameHeader {
         frame_id: id,
@@ -256,9 +250,9 @@ fn stream_bytes(id: u32, w: u16, h: u16, payload: &[u8]) -> Vec<u8> {
         pixel_format: PixelFormat::Rgb8,
         timestamp_us: 0,
     };
-    let mut out = encode_vec(&Message::Stream(StreamMessage::Header(hdr)), 0);
+    let mut out = wire(&Message::Stream(StreamMessage::Header(hdr)), 0);
     for (i, c) in payload.chunks(MAX_CHUNK_DATA).enumerate() {
-        out.extend(encode_vec(
+        out.extend(wire(
             &Message::Stream(StreamMessage::Chunk(FrameChunk {
                 frame_id: id,
                 offset: (i * MAX_CHUNK_DATA) as u32,
@@ -267,7 +261,7 @@ fn stream_bytes(id: u32, w: u16, h: u16, payload: &[u8]) -> Vec<u8> {
             0,
         ));
     }
-    out.extend(encode_vec(
+    out.extend(wire(
         &Message::Stream(StreamMessage::End(FrameEnd {
             frame_id: id,
             checksum: frame_checksum(payload),
@@ -315,20 +309,8 @@ fn runtime_with_period(
     Arc<FrameSlot>,
 ) {
     let cfg = parse_rt_config(MINIMAL, std::path::Path::new(".")).unwrap();
-    let mem = leak_memory(&cfg.controller);
-    let ctl = Controller::new(cfg.controller.clone(), mem, rand_pcg::Pcg32::new(1, 1)).unwrap();
-    let (robot_ctl, robot_peer) = MemPort::pair(1 << 16);
-    let (console_ctl, console_peer) = MemPort::pair(1 << 16);
-    let slot = FrameSlot::new(64 * 48 * 3 * 2);
-    let rt = Runtime::new(
-        Node::new(ctl),
-        Box::new(robot_ctl),
-        Box::new(console_ctl),
-        None,
-        slot.clone(),
-        period_us,
-    );
-    (rt, robot_peer, console_peer, slot)
+    let rig = MemRig::new(&cfg.controller, rand_pcg::Pcg32::new(1, 1), period_us);
+    (rig.runtime, rig.robot, rig.console, rig.slot)
 }
 
 #[test]
@@ -342,10 +324,7 @@ fn the_runtime_reports_its_deadline_misses_in_telemetry_and_status() {
     let mut buf = vec![0u8; 1 << 16];
     console.read_available(&mut buf).unwrap();
     console
-        .write_bytes(&encode_vec(
-            &Message::Console(ConsoleCommand::StatusRequest),
-            0,
-        ))
+        .write_bytes(&wire(&Message::Console(ConsoleCommand::StatusRequest), 0))
         .unwrap();
     let before = rt.deadline_misses();
     assert!(before >= 1, "a 1 us period is overrun");
@@ -368,18 +347,7 @@ fn the_runtime_reports_its_deadline_misses_in_telemetry_and_status() {
 }
 
 fn robot_frames(peer: &mut MemPort) -> Vec<(u16, Command)> {
-    let mut buf = vec![0u8; 1 << 16];
-    let n = peer.read_available(&mut buf).unwrap();
-    let mut dec = FrameDecoder::<128>::new();
-    let mut out = Vec::new();
-    dec.for_each_frame(&buf[..n], |f| {
-        if let Ok(f) = f
-            && let Ok(Message::RobotCommand(c)) = Message::parse(&f)
-        {
-            out.push((f.seq, c));
-        }
-    });
-    out
+    AckRobot::new().commands(peer)
 }
 
 #[test]
@@ -404,7 +372,7 @@ fn cycles_over_in_memory_ports_and_stops_safely() {
             std::thread::sleep(Duration::from_millis(5));
             for (seq, c) in robot_frames(&mut robot) {
                 if c == Command::Stop {
-                    let ack = encode_vec(
+                    let ack = wire(
                         &Message::RobotReply(Reply::Ack {
                             seq,
                             acked: MessageType::StopManipulation,
@@ -428,28 +396,21 @@ fn robot_link_losses_reach_the_console_as_link_health() {
     let (mut rt, mut robot, mut console, _slot) = runtime();
     // A good STATUS, garbage, a frame whose CRC is broken, a console frame on the robot link,
     // an ACK naming a frame never sent, then a jump of the sequence number from 3 to 7.
-    let status = Reply::Status(Status {
-        pan_mdeg: 0,
-        tilt_mdeg: 0,
-        insertion_um: 80_000,
-        moving: false,
-        limits_reached: LimitFlags::empty(),
-        faults: RobotFaults::empty(),
-    });
-    let mut bytes = encode_vec(&Message::RobotReply(status), 0);
+    let status = Reply::Status(STILL);
+    let mut bytes = wire(&Message::RobotReply(status), 0);
     bytes.extend_from_slice(&[0x37, 0x13, 0x00]);
-    let mut bad = encode_vec(&Message::RobotReply(status), 1);
+    let mut bad = wire(&Message::RobotReply(status), 1);
     bad[4] ^= 0x10;
     bytes.extend_from_slice(&bad);
-    bytes.extend(encode_vec(&Message::Console(ConsoleCommand::Arm), 2));
-    bytes.extend(encode_vec(
+    bytes.extend(wire(&Message::Console(ConsoleCommand::Arm), 2));
+    bytes.extend(wire(
         &Message::RobotReply(Reply::Ack {
             seq: 0x7000,
             acked: MessageType::StopManipulation,
         }),
         3,
     ));
-    bytes.extend(encode_vec(&Message::RobotReply(status), 7));
+    bytes.extend(wire(&Message::RobotReply(status), 7));
     robot.write_bytes(&bytes).unwrap();
     for i in 0..4 {
         rt.cycle(i * 33_333).unwrap();
@@ -813,7 +774,7 @@ fn a_port_opened_by_the_runtime_starts_empty_of_what_waited_in_it() {
     let (mut master, slave) = TTYPort::pair().expect("pty pair");
     let name = slave.name().expect("pty name");
     // An operator's ARM, typed while no controller was running.
-    let arm = encode_vec(&Message::Console(ConsoleCommand::Arm), 0);
+    let arm = wire(&Message::Console(ConsoleCommand::Arm), 0);
     master.write_all(&arm).unwrap();
     master.flush().unwrap();
     std::thread::sleep(Duration::from_millis(50));

@@ -346,6 +346,10 @@ pub(crate) enum Cmd {
 pub(crate) fn parse_gloss(s: &str) -> Result<f64, HilError> {
     match s.parse::<f64>() {
         Ok(v) if (0.0..=255.0).contains(&v) => Ok(v),
-        _ => Err(HilError::invalid("--marker-gloss", s, "a level within 0..=255")),
+        _ => Err(HilError::invalid(
+            "--marker-gloss",
+            s,
+            "a level within 0..=255",
+        )),
     }
 }

@@ -14,10 +14,10 @@ use autoscope_protocol::stream::{
 use autoscope_protocol::{MAX_WIRE_LEN, Message, encode};
 use clap::{Args, ValueEnum};
 
+use crate::Failure;
 use crate::ValueError;
 use crate::image_io::load_rgb;
 use crate::video::VideoReader;
-use crate::{Failure, SplitMix64};
 
 mod sender;
 mod source;

@@ -10,7 +10,7 @@ pub struct Faults {
     pub drop_chunk: f64,
     /// A chunk has one byte flipped on the wire.
     pub corrupt_chunk: f64,
-    rng: SplitMix64,
+    rng: rand_pcg::Pcg32,
 }
 
 impl Faults {
@@ -19,7 +19,7 @@ impl Faults {
         Self {
             drop_chunk,
             corrupt_chunk,
-            rng: SplitMix64::new(seed),
+            rng: crate::seeded_rng(seed),
         }
     }
 }
@@ -116,15 +116,15 @@ impl<W: Write> FrameSender<W> {
             });
             let mut corrupt = None;
             if let Some(f) = &mut self.faults {
-                if f.rng.next_f64() < f.drop_chunk {
+                if crate::unit(&mut f.rng) < f.drop_chunk {
                     self.stats.chunks_dropped += 1;
                     faulted = true;
                     continue;
                 }
-                if f.rng.next_f64() < f.corrupt_chunk {
+                if crate::unit(&mut f.rng) < f.corrupt_chunk {
                     self.stats.chunks_corrupted += 1;
                     faulted = true;
-                    corrupt = Some(f.rng.next_u64());
+                    corrupt = Some(rand_core::RngCore::next_u64(&mut f.rng));
                 }
             }
             self.put(&chunk, corrupt)?;

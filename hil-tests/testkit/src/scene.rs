@@ -1,0 +1,101 @@
+//! A synthetic stereo pair for the runtime's tests: textured tissue with a green marker
+//! (the tracker's default class), the right eye shifted by a known disparity.
+
+/// The marker's colour, inside the default green class.
+pub const MARKER_RGB: [u8; 3] = [40, 190, 110];
+
+/// Where the marker lies in the left eye: columns `x0..x1`, rows `y0..y1`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MarkerBox {
+    /// First column.
+    pub x0: usize,
+    /// One past the last column.
+    pub x1: usize,
+    /// First row.
+    pub y0: usize,
+    /// One past the last row.
+    pub y1: usize,
+}
+
+/// The left and the right eye (each `w x h` RGB8, rows top to bottom) one after the other
+/// (the stream's `Separate` layout): tissue texture everywhere, the marker in `marker` of the
+/// left eye, everything `disparity` columns further left in the right eye.
+pub fn marker_pair(w: usize, h: usize, disparity: usize, marker: MarkerBox) -> Vec<u8> {
+    let mut out = Vec::with_capacity(w * h * 6);
+    for eye in 0..2 {
+        out.extend(eye_rows(w, h, if eye == 0 { 0 } else { disparity }, marker));
+    }
+    out
+}
+
+/// The same eyes side by side in each row (the stream's `SideBySide` layout).
+pub fn marker_side_by_side(w: usize, h: usize, disparity: usize, marker: MarkerBox) -> Vec<u8> {
+    let (l, r) = (eye_rows(w, h, 0, marker), eye_rows(w, h, disparity, marker));
+    let mut out = Vec::with_capacity(w * h * 6);
+    for y in 0..h {
+        out.extend_from_slice(&l[3 * w * y..3 * w * (y + 1)]);
+        out.extend_from_slice(&r[3 * w * y..3 * w * (y + 1)]);
+    }
+    out
+}
+
+/// One eye whose scene point `x + shift` appears at column `x`.
+fn eye_rows(w: usize, h: usize, shift: usize, m: MarkerBox) -> Vec<u8> {
+    let mut out = Vec::with_capacity(w * h * 3);
+    for y in 0..h {
+        for x in 0..w {
+            let xs = x + shift;
+            let px = if (m.x0..m.x1).contains(&xs) && (m.y0..m.y1).contains(&y) {
+                MARKER_RGB
+            } else {
+                tissue(xs, y)
+            };
+            out.extend_from_slice(&px);
+        }
+    }
+    out
+}
+
+/// A reddish tissue texture with enough structure for the stereo census.
+fn tissue(x: usize, y: usize) -> [u8; 3] {
+    let (x, y) = (x as i64, y as i64);
+    let h = ((x * 73 + y * 151) ^ (x * y * 31)) as u32;
+    let v = (h.wrapping_mul(2_654_435_761) >> 24) as u8;
+    [150 + v / 4, 60 + v / 5, 55 + v / 6]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_right_eye_is_the_left_shifted_by_the_disparity() {
+        let m = MarkerBox {
+            x0: 28,
+            x1: 34,
+            y0: 10,
+            y1: 20,
+        };
+        let (w, h, d) = (64, 48, 8);
+        let pair = marker_pair(w, h, d, m);
+        let (l, r) = pair.split_at(w * h * 3);
+        let px = |img: &[u8], x: usize, y: usize| {
+            [
+                img[3 * (y * w + x)],
+                img[3 * (y * w + x) + 1],
+                img[3 * (y * w + x) + 2],
+            ]
+        };
+        assert_eq!(px(l, 30, 15), MARKER_RGB);
+        assert_eq!(px(r, 30 - d, 15), MARKER_RGB);
+        assert_ne!(px(r, 30, 15), MARKER_RGB);
+        for y in 0..h {
+            for x in 0..w - d {
+                assert_eq!(px(l, x + d, y), px(r, x, y));
+            }
+        }
+        let sbs = marker_side_by_side(w, h, d, m);
+        assert_eq!(&sbs[..3 * w], &l[..3 * w]);
+        assert_eq!(&sbs[3 * w..6 * w], &r[..3 * w]);
+    }
+}
