@@ -21,7 +21,6 @@
 //! failed; 2 bad arguments or configuration, or a run that could not complete; 3 a serial port
 //! could not be opened or failed.
 
-use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 

@@ -2,7 +2,6 @@
 //! potential (`learn`), and every controller is scored on the same seeds against the surgeon's
 //! hidden discomfort (`compare`), with paired statistics over the seeds.
 
-use std::io::Write as _;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -70,22 +69,22 @@ pub fn run_many(
         .collect()
 }
 
-/// A progress bar on stderr.
-pub fn progress_bar(label: &str) -> impl Fn(usize, usize, &ScenarioConfig) + Sync + '_ {
+/// A progress bar on stderr for `total` runs (`indicatif`: drawn only on a terminal).
+pub fn progress_bar(label: &str, total: usize) -> impl Fn(usize, usize, &ScenarioConfig) + Sync {
+    let style = indicatif::ProgressStyle::with_template(
+        "{prefix} [{bar:30}] {pos}/{len} runs ({msg}) {elapsed}",
+    )
+    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+    .progress_chars("#>.");
+    let bar = indicatif::ProgressBar::new(total as u64)
+        .with_style(style)
+        .with_prefix(label.to_string());
     move |done, total, cfg| {
-        let w = 30;
-        let filled = (done * w).checked_div(total).unwrap_or(w).min(w);
-        eprint!(
-            "\r{label} [{}{}] {done}/{total} runs (last: {} seed {})   ",
-            "#".repeat(filled),
-            ".".repeat(w - filled),
-            cfg.controller.name(),
-            cfg.seed
-        );
+        bar.set_position(done as u64);
+        bar.set_message(format!("last: {} seed {}", cfg.controller.name(), cfg.seed));
         if done == total {
-            eprintln!();
+            bar.finish();
         }
-        let _ = std::io::stderr().flush();
     }
 }
 
@@ -177,7 +176,7 @@ pub fn learn(
             c
         })
         .collect();
-    let bar = progress_bar("learn");
+    let bar = progress_bar("learn", cfgs.len());
     let runs = run_many(&cfgs, threads, &bar);
     let mut views = Vec::new();
     let mut discomfort = Vec::new();
@@ -373,7 +372,7 @@ pub fn compare(
             cfgs.push(c);
         }
     }
-    let bar = progress_bar("compare");
+    let bar = progress_bar("compare", cfgs.len());
     let runs = run_many(&cfgs, threads, &bar);
     let mut by_kind: std::collections::BTreeMap<&'static str, Vec<scenario::Metrics>> =
         Default::default();

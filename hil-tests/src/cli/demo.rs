@@ -111,31 +111,33 @@ pub(crate) fn demo(
         cfg.transport = Transport::Pty;
         let n = (seconds * cfg.frame_rate_hz) as u32;
         cfg.snapshot_frames = vec![n / 4, n / 2, 3 * n / 4];
+        let style =
+            indicatif::ProgressStyle::with_template("{prefix:<9} [{bar:30}] {msg} {elapsed}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+                .progress_chars("#>.");
+        let progress = indicatif::ProgressBar::new((seconds * 1e6) as u64)
+            .with_style(style)
+            .with_prefix(kind.name());
         let mut bar = |p: &Progress| {
             if !p.frames.is_multiple_of(3) {
                 return;
             }
-            let frac = p.t_us as f64 / p.total_us.max(1) as f64;
-            let w = 30;
-            let done = ((frac * w as f64) as usize).min(w);
-            eprint!(
-                "\r{:<9} [{}{}] {:5.1}s frame {:4} state {:<16} tip {} unsafe {}",
-                kind.name(),
-                "#".repeat(done),
-                ".".repeat(w - done),
+            progress.set_length(p.total_us);
+            progress.set_position(p.t_us);
+            progress.set_message(format!(
+                "{:5.1}s frame {:4} state {:<16} tip {} unsafe {}",
                 p.t_us as f64 / 1e6,
                 p.frames,
                 p.state.map_or("-".to_string(), |s| format!("{s:?}")),
                 if p.in_view { "in view " } else { "LOST    " },
                 p.unsafe_commands
-            );
-            let _ = std::io::stderr().flush();
+            ));
         };
         let r = match run_one(&cfg, Some(&mut bar), None) {
             Ok(r) => r,
             Err(e) => return fail(e),
         };
-        eprintln!();
+        progress.finish();
         for s in &r.snapshots {
             let p = out.join(format!("{}-frame{:04}.png", kind.name(), s.frame_id));
             if let Err(e) = plot::write_snapshot(&p, s) {

@@ -2,7 +2,7 @@
 //! (FRAME_HEADER, FRAME_CHUNKs, FRAME_END) on a TCP connection, paced at a frame rate.
 
 use std::fs::File;
-use std::io::{self, BufWriter, IsTerminal, Read, Seek, SeekFrom, Write};
+use std::io::{self, BufWriter, Read, Seek, SeekFrom, Write};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -241,7 +241,15 @@ pub fn run(args: StreamArgs) -> Result<(), Failure> {
         .then(|| Faults::new(args.inject_drop, args.inject_corrupt, args.seed));
     let mut sender = FrameSender::new(BufWriter::with_capacity(1 << 16, stream), faults);
     let period = (fps > 0.0).then(|| Duration::from_secs_f64(1.0 / fps));
-    let show = io::stderr().is_terminal();
+    // The progress bar (indicatif draws it only on a terminal, at most 10 times a second).
+    let progress = match total {
+        Some(t) => indicatif::ProgressBar::new(t),
+        None => indicatif::ProgressBar::new_spinner(),
+    };
+    progress.set_style(
+        indicatif::ProgressStyle::with_template("frame {pos}/{len} | {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
     // A video's clock starts at its first decoded frame: ffmpeg's start-up is not lateness.
     let first = match &mut input {
         Input::Video { .. } => match input.frame(0, args.repeat)? {
@@ -252,7 +260,6 @@ pub fn run(args: StreamArgs) -> Result<(), Failure> {
     };
     let mut first = first;
     let start = Instant::now();
-    let mut last_show = start;
     let mut k = 0u64;
     while total.is_none_or(|t| k < t) {
         if let Some(p) = period {
@@ -296,17 +303,10 @@ pub fn run(args: StreamArgs) -> Result<(), Failure> {
             ))
         })?;
         k += 1;
-        if show && last_show.elapsed() >= Duration::from_millis(100) {
-            eprint!(
-                "\r{}\x1b[K",
-                progress_line(k, total, &sender.stats, start.elapsed().as_secs_f64())
-            );
-            last_show = Instant::now();
-        }
+        progress.set_position(k);
+        progress.set_message(progress_line(&sender.stats, start.elapsed().as_secs_f64()));
     }
-    if show {
-        eprintln!();
-    }
+    progress.finish();
     let s = sender.stats;
     let secs = start.elapsed().as_secs_f64();
     if args.json {

@@ -144,15 +144,10 @@ impl<W: Write> FrameSender<W> {
     }
 }
 
-pub(crate) fn progress_line(
-    done: u64,
-    total: Option<u64>,
-    stats: &SendStats,
-    elapsed: f64,
-) -> String {
-    let total = total.map_or_else(|| "?".to_string(), |t| t.to_string());
+/// The progress bar's message: rate, frames sent, dropped late and faulted, bytes.
+pub(crate) fn progress_line(stats: &SendStats, elapsed: f64) -> String {
     format!(
-        "frame {done}/{total} | {:.1} fps | sent {} | late-dropped {} | fault-injected {} | {:.1} MB",
+        "{:.1} fps | sent {} | late-dropped {} | fault-injected {} | {:.1} MB",
         stats.frames_sent as f64 / elapsed.max(1e-9),
         stats.frames_sent,
         stats.frames_late,
