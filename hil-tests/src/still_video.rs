@@ -152,24 +152,20 @@ impl StillVideo {
 /// Header of the truth CSV `render-video` writes.
 pub const TRUTH_HEADER: &str = "frame,t,instrument,of_interest,x,y,d,shown";
 
-/// The truth CSV lines of a frame (no header).
-pub fn truth_lines(f: &StillFrame) -> String {
-    f.tips
-        .iter()
-        .map(|t| {
-            format!(
-                "{},{:.6},{},{},{:.3},{:.3},{:.3},{}\n",
-                f.index,
-                f.t_s,
-                t.instrument,
-                u8::from(t.of_interest),
-                t.truth.x,
-                t.truth.y,
-                t.truth.disparity,
-                u8::from(t.shown)
-            )
-        })
-        .collect()
+/// The truth CSV records of a frame, one per instrument, in [`TRUTH_HEADER`]'s order.
+pub fn truth_records(f: &StillFrame) -> impl Iterator<Item = [String; 8]> + '_ {
+    f.tips.iter().map(|t| {
+        [
+            f.index.to_string(),
+            format!("{:.6}", f.t_s),
+            t.instrument.to_string(),
+            u8::from(t.of_interest).to_string(),
+            format!("{:.3}", t.truth.x),
+            format!("{:.3}", t.truth.y),
+            format!("{:.3}", t.truth.disparity),
+            u8::from(t.shown).to_string(),
+        ]
+    })
 }
 
 /// The controller over side-by-side frames in process: a [`Node`] fed wire bytes (the console
@@ -281,20 +277,24 @@ pub fn write_video(
     let (w, h) = (2 * cfg.camera.width, cfg.camera.height);
     let mut writer = autoscope_host::video::VideoWriter::create(out, w, h, fps, encoding)
         .map_err(|e| HilError::file("create the video", out, e))?;
-    let mut csv = String::from(TRUTH_HEADER);
-    csv.push('\n');
+    let mut csv = csv::Writer::from_path(truth).map_err(|e| HilError::file("create", truth, e))?;
+    let csv_error = |e: csv::Error| HilError::file("write", truth, e);
+    csv.write_record(TRUTH_HEADER.split(','))
+        .map_err(csv_error)?;
     let mut n = 0;
     while let Some(f) = video.next_frame() {
         writer
             .write(&f.sbs)
             .map_err(|e| HilError::file("write the video", out, e))?;
-        csv.push_str(&truth_lines(&f));
+        for r in truth_records(&f) {
+            csv.write_record(r).map_err(csv_error)?;
+        }
         n += 1;
     }
     writer
         .finish()
         .map_err(|e| HilError::file("finish the video", out, e))?;
-    std::fs::write(truth, csv).map_err(|e| HilError::file("write", truth, e))?;
+    csv.flush().map_err(|e| HilError::file("write", truth, e))?;
     Ok(n)
 }
 
@@ -318,15 +318,25 @@ pub struct VideoScore {
     pub disparity_error_median_px: f64,
 }
 
+/// The rows of a CSV text after its header (the `csv` crate; a row of another length is
+/// kept for the caller to refuse with its line).
 fn csv_rows(text: &str, what: &'static str) -> Result<Vec<Vec<String>>, HilError> {
-    let mut lines = text.lines();
-    lines
-        .next()
-        .ok_or_else(|| HilError::invalid(what, "an empty file", "a header and one row a frame"))?;
-    Ok(lines
-        .filter(|l| !l.trim().is_empty())
-        .map(|l| l.split(',').map(str::to_string).collect())
-        .collect())
+    if text.trim().is_empty() {
+        return Err(HilError::invalid(
+            what,
+            "an empty file",
+            "a header and one row a frame",
+        ));
+    }
+    csv::ReaderBuilder::new()
+        .flexible(true)
+        .from_reader(text.as_bytes())
+        .records()
+        .map(|r| {
+            let r = r.map_err(|e| HilError::invalid(what, e, "a CSV file"))?;
+            Ok(r.iter().map(str::to_string).collect())
+        })
+        .collect()
 }
 
 /// Scores run-video's `cycles.csv` against render-video's truth CSV.

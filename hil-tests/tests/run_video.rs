@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use autoscope_hil::scenario::{ControllerKind, ScenarioConfig};
 use autoscope_hil::still_video::{InProcessRun, StillVideo, score_video, write_video};
 use autoscope_hil::surgeon::ScenarioKind;
-use autoscope_host::run_video::{CYCLES_HEADER, RunVideoArgs, load_config, run};
+use autoscope_host::run_video::{CYCLES_HEADER, CyclesCsv, RunVideoArgs, load_config, run};
 use autoscope_host::video::Encoding;
 
 fn scenario(kind: ScenarioKind, seed: u64, seconds: f64) -> ScenarioConfig {
@@ -112,12 +112,13 @@ fn run_video_cycles_equal_the_same_frames_run_in_process_through_a_lens() {
     camera_cfg.camera = autoscope_hil::lens::calibrated(&camera_cfg.camera, cal).unwrap();
     let mut frames = StillVideo::new(&camera_cfg, 30.0);
     let mut node = InProcessRun::new(&rt).unwrap();
-    let mut expected = String::from(CYCLES_HEADER);
-    expected.push('\n');
+    let mut expected = CyclesCsv::new(Vec::new()).unwrap();
     while let Some(f) = frames.next_frame() {
-        expected.push_str(&node.step(f.index, f.t_s, &f.sbs).unwrap().csv());
-        expected.push('\n');
+        expected
+            .push(&node.step(f.index, f.t_s, &f.sbs).unwrap())
+            .unwrap();
     }
+    let expected = String::from_utf8(expected.finish().unwrap()).unwrap();
     assert_eq!(cycles.lines().count(), 46);
     assert_eq!(cycles, expected);
     // And the lensed frames were rectified: the tips are where the truth has them.

@@ -7,14 +7,13 @@
 //! `{"frames","tip_valid_pct","commands":{...},"ms_median"}`.
 
 use std::collections::BTreeMap;
-use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use autoscope_firmware::cycle::{Controller, Frame, FrameViews, Inputs, Outputs};
 use autoscope_firmware::image::Rgb8View;
 use autoscope_protocol::console::ConsoleCommand;
-use autoscope_protocol::robot::{Command, Direction, LimitFlags, Reply, RobotFaults, Status};
+use autoscope_protocol::robot::{Command, Direction, Reply, Status};
 use autoscope_rt::RNG_STREAM;
 use autoscope_rt::config::{RtConfig, controller_memory, parse_rt_config};
 use clap::Args;
@@ -75,14 +74,7 @@ pub fn still_holder_replies(cmd: &Command, seq: u16) -> [Reply; 2] {
             seq,
             acked: cmd.msg_type(),
         },
-        Reply::Status(Status {
-            pan_mdeg: 0,
-            tilt_mdeg: 0,
-            insertion_um: 80_000,
-            moving: false,
-            limits_reached: LimitFlags::empty(),
-            faults: RobotFaults::empty(),
-        }),
+        Reply::Status(Status::standing(80_000)),
     ]
 }
 
@@ -94,6 +86,30 @@ pub fn cycle_time_us(t_s: f64) -> u64 {
 
 /// Capture-to-cycle latency of a recorded frame, us.
 pub const FRAME_LATENCY_US: u64 = 1_000;
+
+/// `cycles.csv` as it is written: the header, then one row a frame (the `csv` crate).
+pub struct CyclesCsv<W: std::io::Write> {
+    out: csv::Writer<W>,
+}
+
+impl<W: std::io::Write> CyclesCsv<W> {
+    /// A file with its header written to `out`.
+    pub fn new(out: W) -> csv::Result<Self> {
+        let mut out = csv::Writer::from_writer(out);
+        out.write_record(CYCLES_HEADER.split(','))?;
+        Ok(Self { out })
+    }
+
+    /// Appends `row`.
+    pub fn push(&mut self, row: &CycleRow) -> csv::Result<()> {
+        self.out.write_record(row.fields())
+    }
+
+    /// Flushes and returns the writer.
+    pub fn finish(self) -> std::io::Result<W> {
+        self.out.into_inner().map_err(|e| e.into_error())
+    }
+}
 
 /// One row of `cycles.csv`.
 #[derive(Debug, Clone, PartialEq)]
@@ -128,16 +144,23 @@ impl CycleRow {
         }
     }
 
-    /// The CSV line (no newline); an invalid tip leaves its three fields empty.
-    pub fn csv(&self) -> String {
-        let tip = self.tip.map_or(",,".to_string(), |t| {
-            format!("{:.3},{:.3},{:.3}", t[0], t[1], t[2])
-        });
+    /// The row's fields in [`CYCLES_HEADER`]'s order; an invalid tip leaves its three empty.
+    pub fn fields(&self) -> [String; 11] {
+        let tip = |k: usize| self.tip.map_or(String::new(), |t| format!("{:.3}", t[k]));
         let d = self.desired;
-        format!(
-            "{},{:.6},{tip},{:.3},{:.3},{:.3},{:.4},{},{}",
-            self.frame, self.t, d[0], d[1], d[2], self.activity, self.command, self.state
-        )
+        [
+            self.frame.to_string(),
+            format!("{:.6}", self.t),
+            tip(0),
+            tip(1),
+            tip(2),
+            format!("{:.3}", d[0]),
+            format!("{:.3}", d[1]),
+            format!("{:.3}", d[2]),
+            format!("{:.4}", self.activity),
+            self.command.to_string(),
+            self.state.clone(),
+        ]
     }
 }
 
@@ -335,8 +358,10 @@ pub fn run(a: &RunVideoArgs) -> Result<RunSummary, Failure> {
     std::fs::create_dir_all(&a.out)
         .map_err(|e| Failure::Device(format!("{}: {e}", a.out.display())))?;
     let mut run = VideoRun::new(&cfg)?;
-    let mut csv = String::from(CYCLES_HEADER);
-    csv.push('\n');
+    let path = a.out.join("cycles.csv");
+    let csv_error = |e: &dyn std::fmt::Display| Failure::Device(format!("{}: {e}", path.display()));
+    let file = std::fs::File::create(&path).map_err(|e| csv_error(&e))?;
+    let mut csv = CyclesCsv::new(std::io::BufWriter::new(file)).map_err(|e| csv_error(&e))?;
     let mut writer: Option<VideoWriter> = None;
     let mut left = Vec::new();
     let mut times = Vec::new();
@@ -352,7 +377,7 @@ pub fn run(a: &RunVideoArgs) -> Result<RunSummary, Failure> {
         times.push(ms);
         valid += u64::from(row.tip.is_some());
         *commands.entry(row.command).or_insert(0) += 1;
-        let _ = writeln!(csv, "{}", row.csv());
+        csv.push(&row).map_err(|e| csv_error(&e))?;
         if !a.no_annotate {
             let (w, h) = (f.width / 2, f.height);
             // The left eye's rows, into one buffer reused frame after frame.
@@ -380,8 +405,7 @@ pub fn run(a: &RunVideoArgs) -> Result<RunSummary, Failure> {
     if let Some(wr) = writer {
         wr.finish()?;
     }
-    let path = a.out.join("cycles.csv");
-    std::fs::write(&path, csv).map_err(|e| Failure::Device(format!("{}: {e}", path.display())))?;
+    csv.finish().map_err(|e| csv_error(&e))?;
     times.sort_by(f64::total_cmp);
     let ms_median = times.get(times.len() / 2).copied().unwrap_or(0.0);
     Ok(RunSummary {

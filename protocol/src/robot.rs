@@ -325,6 +325,19 @@ pub struct Status {
 impl Status {
     /// Payload length of STATUS.
     pub const LEN: usize = 16;
+
+    /// A robot standing still at pan 0 and tilt 0, inserted `insertion_um`, no limit reached
+    /// and no fault.
+    pub const fn standing(insertion_um: i32) -> Self {
+        Self {
+            pan_mdeg: 0,
+            tilt_mdeg: 0,
+            insertion_um,
+            moving: false,
+            limits_reached: LimitFlags::empty(),
+            faults: RobotFaults::empty(),
+        }
+    }
 }
 
 /// A reply from the robot.

@@ -15,17 +15,8 @@ use autoscope_rt::config::parse_rt_config;
 use autoscope_rt::{FrameSlot, MemPort, Port, Runtime, serve_stream};
 use autoscope_testkit::{AckRobot, MemRig, STILL, wire};
 
-const MINIMAL: &str = r#"
-[ports]
-robot = "/dev/null-robot"
-console = "/dev/null-console"
-[view]
-eye_width = 64
-eye_height = 48
-pixel_aspect = 1
-max_disp = 32
-working_disp = 16
-"#;
+/// The test kit's smallest configuration (64 x 48 eyes, 32 disparities).
+const MINIMAL: &str = autoscope_testkit::rig::MEM_CONFIG;
 
 #[test]
 fn config_errors_name_key_value_and_range() {

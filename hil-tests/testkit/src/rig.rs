@@ -6,7 +6,7 @@ use std::sync::Arc;
 use autoscope_firmware::cycle::{Controller, ControllerConfig};
 use autoscope_firmware::heap::leak_memory;
 use autoscope_firmware::node::Node;
-use autoscope_protocol::robot::{Command, LimitFlags, Reply, RobotFaults, Status};
+use autoscope_protocol::robot::{Command, Reply, Status};
 use autoscope_protocol::{FrameDecoder, Message};
 use autoscope_rt::{FrameSlot, MemPort, Port, Runtime};
 use rand_pcg::Pcg32;
@@ -14,14 +14,7 @@ use rand_pcg::Pcg32;
 use crate::wire::wire;
 
 /// A robot standing at its home pose (80 mm inserted), no limit reached, no fault.
-pub const STILL: Status = Status {
-    pan_mdeg: 0,
-    tilt_mdeg: 0,
-    insertion_um: 80_000,
-    moving: false,
-    limits_reached: LimitFlags::empty(),
-    faults: RobotFaults::empty(),
-};
+pub const STILL: Status = Status::standing(80_000);
 
 /// The smallest runtime configuration the tests use: 64 x 48 eyes, 32 disparities, ports the
 /// tests replace with in-memory ones.
@@ -35,8 +28,6 @@ eye_height = 48
 pixel_aspect = 1
 max_disp = 32
 working_disp = 16
-[cycle]
-realtime = false
 "#;
 
 /// The runtime of one controller over in-memory ports: the runtime holds the controller's ends,

@@ -17,13 +17,46 @@ pub fn parse_views(text: &str) -> Result<Vec<View>, CsvError> {
     let mut columns: Option<(usize, [usize; 3])> = None;
     let mut activity_col: Option<usize> = None;
     let mut out = Vec::new();
-    for (i, raw) in text.lines().enumerate() {
-        let line_no = i + 1;
-        let line = raw.trim();
-        if line.is_empty() || line.starts_with('#') {
+    // The csv crate reads the records (quoting, CRLF); the header is found here, after any
+    // comment lines, so that its columns may come in any order and any case.
+    let mut reader = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .flexible(true)
+        .comment(Some(b'#'))
+        .trim(csv::Trim::All)
+        .from_reader(text.as_bytes());
+    // The line a record starts on: the reader's position is where it began reading, before
+    // the blank and comment lines it skipped (and its own line count does not count them).
+    let line_at = |p: Option<&csv::Position>| {
+        p.map_or(0, |p| {
+            let bytes = text.as_bytes();
+            let mut at = (p.byte() as usize).min(bytes.len());
+            loop {
+                match bytes.get(at) {
+                    Some(b'\n' | b'\r') => at += 1,
+                    Some(b'#') => {
+                        at += bytes[at..].iter().position(|&b| b == b'\n').unwrap_or(0) + 1;
+                    }
+                    _ => break,
+                }
+            }
+            1 + bytes[..at.min(bytes.len())]
+                .iter()
+                .filter(|&&b| b == b'\n')
+                .count()
+        })
+    };
+    for record in reader.records() {
+        let record = record.map_err(|e| CsvError {
+            line: line_at(e.position()),
+            reason: e.to_string(),
+        })?;
+        let line_no = line_at(record.position());
+        let fields: Vec<&str> = record.iter().collect();
+        if fields.iter().all(|f| f.is_empty()) || fields[0].starts_with('#') {
             continue;
         }
-        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+        let line = fields.join(",");
         let Some((count, [cx, cy, cd])) = columns else {
             let find = |name: &str| {
                 let hits: Vec<usize> = fields
