@@ -427,40 +427,39 @@ pub fn write_time_plot(
 /// Writes the per-frame trace as CSV: time, truth, telemetry tip and desired position,
 /// command, speed, supervisor state code, robot pose, whether the tip was visible, the
 /// reported activity, and (procedure scenario) the surgeon's discomfort and phase.
-pub fn write_trace_csv(path: &Path, trace: &[TraceRow]) -> std::io::Result<()> {
-    use std::io::Write;
-    let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
-    writeln!(
-        w,
-        "t_ms,gt_x,gt_y,gt_d,in_view,tip_x,tip_y,tip_d,des_x,des_y,des_d,command,speed,state,pan_deg,tilt_deg,insertion_mm,tip_visible,activity,discomfort,phase"
+pub fn write_trace_csv(path: &Path, trace: &[TraceRow]) -> csv::Result<()> {
+    let mut w = csv::Writer::from_path(path)?;
+    w.write_record(
+        "t_ms,gt_x,gt_y,gt_d,in_view,tip_x,tip_y,tip_d,des_x,des_y,des_d,command,speed,state,\
+         pan_deg,tilt_deg,insertion_mm,tip_visible,activity,discomfort,phase"
+            .split(','),
     )?;
-    let v3 = |v: Option<[f64; 3]>| {
-        v.map_or(",,".to_string(), |v| {
-            format!("{:.2},{:.2},{:.2}", v[0], v[1], v[2])
-        })
+    let v3 = |v: Option<[f64; 3]>| match v {
+        Some(v) => v.map(|c| format!("{c:.2}")),
+        None => [String::new(), String::new(), String::new()],
     };
+    let opt = |v: Option<String>| v.unwrap_or_default();
     for r in trace {
-        writeln!(
-            w,
-            "{:.1},{},{},{},{},{},{},{},{:.3},{:.3},{:.2},{},{},{},{}",
-            r.t_us as f64 / 1e3,
-            v3(r.gt),
-            u8::from(r.in_view),
-            v3(r.tip),
-            v3(r.desired),
-            r.command,
-            r.speed,
-            r.state.map_or(String::new(), |s| s.to_string()),
-            r.pose[0],
-            r.pose[1],
-            r.pose[2],
-            u8::from(r.tip_visible),
-            r.activity.map_or(String::new(), |a| format!("{a:.4}")),
-            r.discomfort.map_or(String::new(), |d| format!("{d:.4}")),
-            r.phase.map_or(String::new(), |p| p.to_string()),
-        )?;
+        let mut row = vec![format!("{:.1}", r.t_us as f64 / 1e3)];
+        row.extend(v3(r.gt));
+        row.push(u8::from(r.in_view).to_string());
+        row.extend(v3(r.tip));
+        row.extend(v3(r.desired));
+        row.extend([
+            r.command.to_string(),
+            r.speed.to_string(),
+            opt(r.state.map(|s| s.to_string())),
+            format!("{:.3}", r.pose[0]),
+            format!("{:.3}", r.pose[1]),
+            format!("{:.2}", r.pose[2]),
+            u8::from(r.tip_visible).to_string(),
+            opt(r.activity.map(|a| format!("{a:.4}"))),
+            opt(r.discomfort.map(|d| format!("{d:.4}"))),
+            opt(r.phase.map(|p| p.to_string())),
+        ]);
+        w.write_record(&row)?;
     }
-    w.flush()
+    Ok(w.flush()?)
 }
 
 #[cfg(test)]

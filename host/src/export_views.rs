@@ -9,7 +9,6 @@
 //! (`autoscope console --record`). A damaged region is skipped (the decoder resynchronises
 //! on the next frame) and counted in the summary; the views around it are kept.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use autoscope_protocol::console::{
@@ -96,17 +95,19 @@ pub fn views_of_recording(path: &Path) -> Result<(Vec<ViewRow>, FileViews), Fail
 }
 
 /// Writes views as the `t,x,y,d,activity` CSV (`autoscope fit-potential`'s input).
-pub fn write_views_csv(path: &Path, views: &[ViewRow]) -> std::io::Result<()> {
-    let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
-    writeln!(w, "t,x,y,d,activity")?;
+pub fn write_views_csv(path: &Path, views: &[ViewRow]) -> csv::Result<()> {
+    let mut w = csv::Writer::from_path(path)?;
+    w.write_record(["t", "x", "y", "d", "activity"])?;
     for v in views {
-        writeln!(
-            w,
-            "{:.4},{:.3},{:.3},{:.4},{:.4}",
-            v[0], v[1], v[2], v[3], v[4]
-        )?;
+        w.write_record([
+            format!("{:.4}", v[0]),
+            format!("{:.3}", v[1]),
+            format!("{:.3}", v[2]),
+            format!("{:.4}", v[3]),
+            format!("{:.4}", v[4]),
+        ])?;
     }
-    w.flush()
+    Ok(w.flush()?)
 }
 
 /// `autoscope export-views`.
