@@ -1,14 +1,18 @@
-//! Small self-written drawing code for the demo: an RGB canvas with lines, circles, arrows and
-//! a 5x7 bitmap font, PNG output (png crate), the annotated snapshot and the time plot.
+//! The demo's pictures, drawn with plotters on an RGB buffer: the annotated snapshot and the
+//! time plot; and the per-frame trace as CSV. Text is set in DejaVu Sans Mono, vendored in
+//! `hil-tests/assets` with its licence, so the pictures look the same on every machine.
 
 use std::path::Path;
+use std::sync::Once;
 
 use autoscope_host::image_io::{ImageIoError, save_png_rgb_bytes};
 use autoscope_protocol::MessageType;
+use plotters::prelude::*;
+use plotters::style::{FontStyle, register_font};
 
 use crate::scenario::{Snapshot, TraceRow};
 
-/// An RGB8 canvas.
+/// An RGB8 picture.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Canvas {
     /// Width.
@@ -19,50 +23,30 @@ pub struct Canvas {
     pub rgb: Vec<u8>,
 }
 
-const GLYPHS: &[(char, [u8; 7])] = &[
-    ('A', [0x0E, 0x11, 0x11, 0x1F, 0x11, 0x11, 0x11]),
-    ('B', [0x1E, 0x11, 0x11, 0x1E, 0x11, 0x11, 0x1E]),
-    ('C', [0x0E, 0x11, 0x10, 0x10, 0x10, 0x11, 0x0E]),
-    ('D', [0x1E, 0x11, 0x11, 0x11, 0x11, 0x11, 0x1E]),
-    ('E', [0x1F, 0x10, 0x10, 0x1E, 0x10, 0x10, 0x1F]),
-    ('F', [0x1F, 0x10, 0x10, 0x1E, 0x10, 0x10, 0x10]),
-    ('G', [0x0E, 0x11, 0x10, 0x17, 0x11, 0x11, 0x0F]),
-    ('H', [0x11, 0x11, 0x11, 0x1F, 0x11, 0x11, 0x11]),
-    ('I', [0x0E, 0x04, 0x04, 0x04, 0x04, 0x04, 0x0E]),
-    ('J', [0x07, 0x02, 0x02, 0x02, 0x02, 0x12, 0x0C]),
-    ('K', [0x11, 0x12, 0x14, 0x18, 0x14, 0x12, 0x11]),
-    ('L', [0x10, 0x10, 0x10, 0x10, 0x10, 0x10, 0x1F]),
-    ('M', [0x11, 0x1B, 0x15, 0x15, 0x11, 0x11, 0x11]),
-    ('N', [0x11, 0x11, 0x19, 0x15, 0x13, 0x11, 0x11]),
-    ('O', [0x0E, 0x11, 0x11, 0x11, 0x11, 0x11, 0x0E]),
-    ('P', [0x1E, 0x11, 0x11, 0x1E, 0x10, 0x10, 0x10]),
-    ('Q', [0x0E, 0x11, 0x11, 0x11, 0x15, 0x12, 0x0D]),
-    ('R', [0x1E, 0x11, 0x11, 0x1E, 0x14, 0x12, 0x11]),
-    ('S', [0x0F, 0x10, 0x10, 0x0E, 0x01, 0x01, 0x1E]),
-    ('T', [0x1F, 0x04, 0x04, 0x04, 0x04, 0x04, 0x04]),
-    ('U', [0x11, 0x11, 0x11, 0x11, 0x11, 0x11, 0x0E]),
-    ('V', [0x11, 0x11, 0x11, 0x11, 0x11, 0x0A, 0x04]),
-    ('W', [0x11, 0x11, 0x11, 0x15, 0x15, 0x15, 0x0A]),
-    ('X', [0x11, 0x11, 0x0A, 0x04, 0x0A, 0x11, 0x11]),
-    ('Y', [0x11, 0x11, 0x11, 0x0A, 0x04, 0x04, 0x04]),
-    ('Z', [0x1F, 0x01, 0x02, 0x04, 0x08, 0x10, 0x1F]),
-    ('0', [0x0E, 0x11, 0x13, 0x15, 0x19, 0x11, 0x0E]),
-    ('1', [0x04, 0x0C, 0x04, 0x04, 0x04, 0x04, 0x0E]),
-    ('2', [0x0E, 0x11, 0x01, 0x02, 0x04, 0x08, 0x1F]),
-    ('3', [0x1F, 0x02, 0x04, 0x02, 0x01, 0x11, 0x0E]),
-    ('4', [0x02, 0x06, 0x0A, 0x12, 0x1F, 0x02, 0x02]),
-    ('5', [0x1F, 0x10, 0x1E, 0x01, 0x01, 0x11, 0x0E]),
-    ('6', [0x06, 0x08, 0x10, 0x1E, 0x11, 0x11, 0x0E]),
-    ('7', [0x1F, 0x01, 0x02, 0x04, 0x08, 0x08, 0x08]),
-    ('8', [0x0E, 0x11, 0x11, 0x0E, 0x11, 0x11, 0x0E]),
-    ('9', [0x0E, 0x11, 0x11, 0x0F, 0x01, 0x02, 0x0C]),
-    ('.', [0x00, 0x00, 0x00, 0x00, 0x00, 0x0C, 0x0C]),
-    (':', [0x00, 0x0C, 0x0C, 0x00, 0x0C, 0x0C, 0x00]),
-    ('-', [0x00, 0x00, 0x00, 0x1F, 0x00, 0x00, 0x00]),
-    ('_', [0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x1F]),
-    ('/', [0x00, 0x01, 0x02, 0x04, 0x08, 0x10, 0x00]),
-    ('=', [0x00, 0x00, 0x1F, 0x00, 0x1F, 0x00, 0x00]),
-];
+impl Canvas {
+    /// Writes the picture as an 8-bit RGB PNG (the host tools' one PNG writer).
+    pub fn write_png(&self, path: &Path) -> Result<(), ImageIoError> {
+        save_png_rgb_bytes(path, self.width, self.height, &self.rgb)
+    }
+}
+
+/// The font family the pictures' text is set in.
+const FONT: &str = "dejavu-mono";
+
+/// Registers the vendored font with plotters once.
+fn font() -> &'static str {
+    static REGISTER: Once = Once::new();
+    REGISTER.call_once(|| {
+        // The font is compiled in; a failure here would be a corrupt asset, and plotters then
+        // reports every text it cannot set as a drawing error.
+        let _ = register_font(
+            FONT,
+            FontStyle::Normal,
+            include_bytes!("../assets/DejaVuSansMono.ttf"),
+        );
+    });
+    FONT
+}
 
 /// Colours used by the plots.
 pub mod color {
@@ -84,6 +68,16 @@ pub mod color {
     pub const ORANGE: [u8; 3] = [255, 140, 0];
     /// Grey.
     pub const GREY: [u8; 3] = [120, 120, 120];
+    /// The wells' dashes.
+    pub const WELL: [u8; 3] = [120, 120, 140];
+    /// Activity.
+    pub const ACTIVITY: [u8; 3] = [80, 220, 230];
+    /// The surgeon's discomfort.
+    pub const DISCOMFORT: [u8; 3] = [230, 70, 70];
+}
+
+fn rgb(c: [u8; 3]) -> RGBColor {
+    RGBColor(c[0], c[1], c[2])
 }
 
 /// The colour and label of a robot command byte (telemetry's `command`).
@@ -102,165 +96,112 @@ pub fn command_style(code: u8) -> ([u8; 3], &'static str) {
     }
 }
 
-impl Canvas {
-    /// A canvas filled with `bg`.
-    pub fn new(width: usize, height: usize, bg: [u8; 3]) -> Self {
-        let mut rgb = Vec::with_capacity(width * height * 3);
-        for _ in 0..width * height {
-            rgb.extend_from_slice(&bg);
-        }
-        Self { width, height, rgb }
+/// The direction an arrow shows for a motion command (image axes; forward up-right).
+fn command_direction(code: u8) -> Option<(f64, f64)> {
+    match MessageType::from_u8(code) {
+        Some(MessageType::MoveLeft) => Some((-1.0, 0.0)),
+        Some(MessageType::MoveRight) => Some((1.0, 0.0)),
+        Some(MessageType::MoveUp) => Some((0.0, -1.0)),
+        Some(MessageType::MoveDown) => Some((0.0, 1.0)),
+        Some(MessageType::MoveForward) => Some((0.7, -0.7)),
+        Some(MessageType::MoveBack) => Some((-0.7, 0.7)),
+        _ => None,
     }
+}
 
-    /// A canvas holding a copy of an RGB8 image (black if `rgb` has the wrong size).
-    pub fn from_rgb(width: usize, height: usize, rgb: &[u8]) -> Self {
-        if rgb.len() == width * height * 3 {
-            Self {
-                width,
-                height,
-                rgb: rgb.to_vec(),
-            }
-        } else {
-            Self::new(width, height, [0, 0, 0])
-        }
-    }
+type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
+type DrawResult =
+    Result<(), DrawingAreaErrorKind<<BitMapBackend<'static> as DrawingBackend>::ErrorType>>;
 
-    /// Sets one pixel (ignored outside).
-    pub fn put(&mut self, x: i64, y: i64, c: [u8; 3]) {
-        if x >= 0 && y >= 0 && (x as usize) < self.width && (y as usize) < self.height {
-            let i = (y as usize * self.width + x as usize) * 3;
-            self.rgb[i..i + 3].copy_from_slice(&c);
-        }
-    }
+/// A cross of half-size `r` at `(x, y)`.
+fn cross(area: &Area<'_>, x: f64, y: f64, r: f64, c: [u8; 3]) -> DrawResult {
+    let style = rgb(c).stroke_width(2);
+    let p = |dx: f64, dy: f64| ((x + dx).round() as i32, (y + dy).round() as i32);
+    area.draw(&PathElement::new(vec![p(-r, 0.0), p(r, 0.0)], style))?;
+    area.draw(&PathElement::new(vec![p(0.0, -r), p(0.0, r)], style))
+}
 
-    /// A filled rectangle.
-    pub fn rect(&mut self, x: i64, y: i64, w: i64, h: i64, c: [u8; 3]) {
-        for yy in y..y + h {
-            for xx in x..x + w {
-                self.put(xx, yy, c);
-            }
-        }
+/// An arrow from `from` to `to` with a 12 px head.
+fn arrow(area: &Area<'_>, from: (f64, f64), to: (f64, f64), c: [u8; 3]) -> DrawResult {
+    let style = rgb(c).stroke_width(3);
+    let p = |x: f64, y: f64| (x.round() as i32, y.round() as i32);
+    area.draw(&PathElement::new(
+        vec![p(from.0, from.1), p(to.0, to.1)],
+        style,
+    ))?;
+    let (dx, dy) = (to.0 - from.0, to.1 - from.1);
+    let l = dx.hypot(dy).max(1e-9);
+    let (ux, uy) = (dx / l, dy / l);
+    let h = 12.0;
+    for s in [-1.0, 1.0] {
+        let (px, py) = (-uy * s, ux * s);
+        let tip = p(to.0 - h * ux + 0.6 * h * px, to.1 - h * uy + 0.6 * h * py);
+        area.draw(&PathElement::new(vec![p(to.0, to.1), tip], style))?;
     }
-
-    /// A line `thick` pixels wide.
-    pub fn line(&mut self, x0: f64, y0: f64, x1: f64, y1: f64, thick: i64, c: [u8; 3]) {
-        let n = ((x1 - x0).abs().max((y1 - y0).abs()).ceil() as i64).clamp(1, 100_000);
-        for k in 0..=n {
-            let s = k as f64 / n as f64;
-            let (x, y) = (x0 + (x1 - x0) * s, y0 + (y1 - y0) * s);
-            let r = thick / 2;
-            self.rect(x.round() as i64 - r, y.round() as i64 - r, thick, thick, c);
-        }
-    }
-
-    /// A circle outline.
-    pub fn circle(&mut self, cx: f64, cy: f64, r: f64, c: [u8; 3]) {
-        let n = (r * 8.0).clamp(16.0, 2000.0) as i64;
-        for k in 0..n {
-            let a = k as f64 / n as f64 * std::f64::consts::TAU;
-            let (x, y) = (cx + r * a.cos(), cy + r * a.sin());
-            self.rect(x.round() as i64, y.round() as i64, 2, 2, c);
-        }
-    }
-
-    /// A cross.
-    pub fn cross(&mut self, x: f64, y: f64, r: f64, c: [u8; 3]) {
-        self.line(x - r, y, x + r, y, 2, c);
-        self.line(x, y - r, x, y + r, 2, c);
-    }
-
-    /// An arrow from (x0, y0) to (x1, y1).
-    pub fn arrow(&mut self, x0: f64, y0: f64, x1: f64, y1: f64, c: [u8; 3]) {
-        self.line(x0, y0, x1, y1, 3, c);
-        let (dx, dy) = (x1 - x0, y1 - y0);
-        let l = (dx * dx + dy * dy).sqrt().max(1e-9);
-        let (ux, uy) = (dx / l, dy / l);
-        let h = 12.0;
-        for s in [-1.0, 1.0] {
-            let (px, py) = (-uy * s, ux * s);
-            self.line(
-                x1,
-                y1,
-                x1 - h * ux + 0.6 * h * px,
-                y1 - h * uy + 0.6 * h * py,
-                3,
-                c,
-            );
-        }
-    }
-
-    /// Text in the 5x7 font (upper case, digits, `. : - _ / =`), `scale` pixels per dot.
-    pub fn text(&mut self, x: i64, y: i64, s: &str, scale: i64, c: [u8; 3]) {
-        let mut cx = x;
-        for ch in s.chars() {
-            let ch = ch.to_ascii_uppercase();
-            if let Some((_, rows)) = GLYPHS.iter().find(|(g, _)| *g == ch) {
-                for (j, row) in rows.iter().enumerate() {
-                    for i in 0..5 {
-                        if row & (0x10 >> i) != 0 {
-                            self.rect(cx + i * scale, y + j as i64 * scale, scale, scale, c);
-                        }
-                    }
-                }
-            }
-            cx += 6 * scale;
-        }
-    }
-
-    /// Writes the canvas as an 8-bit RGB PNG (the host tools' one PNG writer).
-    pub fn write_png(&self, path: &Path) -> Result<(), ImageIoError> {
-        save_png_rgb_bytes(path, self.width, self.height, &self.rgb)
-    }
+    Ok(())
 }
 
 /// The annotated left view of a snapshot: ground-truth tip (white circle), tracked tip (green
 /// cross), desired position (yellow circle), the command as an arrow from the image centre
 /// (colour and label per [`command_style`], length by speed) and the frame number.
 pub fn snapshot_canvas(s: &Snapshot) -> Canvas {
-    let mut c = Canvas::from_rgb(s.width, s.height, &s.left);
-    let (cx, cy) = ((s.width as f64 - 1.0) / 2.0, (s.height as f64 - 1.0) / 2.0);
-    c.cross(cx, cy, 6.0, color::GREY);
-    if let Some(g) = s.gt {
-        c.circle(g.x, g.y, 14.0, color::WHITE);
+    let (w, h) = (s.width, s.height);
+    let mut buf = if s.left.len() == w * h * 3 {
+        s.left.clone()
+    } else {
+        vec![0; w * h * 3]
+    };
+    // A drawing error leaves what was drawn before it: the picture is a by-product.
+    let _ = draw_snapshot(&mut buf, s);
+    Canvas {
+        width: w,
+        height: h,
+        rgb: buf,
     }
-    let mut label = format!("FRAME {}", s.frame_id);
+}
+
+fn draw_snapshot(buf: &mut [u8], s: &Snapshot) -> DrawResult {
+    let area =
+        BitMapBackend::with_buffer(buf, (s.width as u32, s.height as u32)).into_drawing_area();
+    let (cx, cy) = ((s.width as f64 - 1.0) / 2.0, (s.height as f64 - 1.0) / 2.0);
+    let at = |x: f64, y: f64| (x.round() as i32, y.round() as i32);
+    cross(&area, cx, cy, 6.0, color::GREY)?;
+    if let Some(g) = s.gt {
+        area.draw(&Circle::new(
+            at(g.x, g.y),
+            14,
+            rgb(color::WHITE).stroke_width(2),
+        ))?;
+    }
+    let mut label = format!("frame {}", s.frame_id);
     if let Some(t) = s.telemetry {
         use autoscope_protocol::console::TelemetryFlags as F;
+        let px = |v: i32| f64::from(v) / 16.0;
         if t.flags.contains(F::TIP_VALID) {
-            c.cross(
-                f64::from(t.tip[0]) / 16.0,
-                f64::from(t.tip[1]) / 16.0,
-                10.0,
-                color::GREEN,
-            );
+            cross(&area, px(t.tip[0]), px(t.tip[1]), 10.0, color::GREEN)?;
         }
         if t.flags.contains(F::DESIRED_VALID) {
-            let (dx, dy) = (
-                f64::from(t.desired[0]) / 16.0,
-                f64::from(t.desired[1]) / 16.0,
-            );
-            c.circle(dx, dy, 9.0, color::YELLOW);
+            let d = at(px(t.desired[0]), px(t.desired[1]));
+            area.draw(&Circle::new(d, 9, rgb(color::YELLOW).stroke_width(2)))?;
         }
         let code = t.command.map_or(0, |m| m as u8);
         let (col, name) = command_style(code);
-        let len = 30.0 + 90.0 * f64::from(t.speed) / 1000.0;
-        let dir = match MessageType::from_u8(code) {
-            Some(MessageType::MoveLeft) => Some((-1.0, 0.0)),
-            Some(MessageType::MoveRight) => Some((1.0, 0.0)),
-            Some(MessageType::MoveUp) => Some((0.0, -1.0)),
-            Some(MessageType::MoveDown) => Some((0.0, 1.0)),
-            Some(MessageType::MoveForward) => Some((0.7, -0.7)),
-            Some(MessageType::MoveBack) => Some((-0.7, 0.7)),
-            _ => None,
-        };
-        if let Some((ux, uy)) = dir {
-            c.arrow(cx, cy, cx + ux * len, cy + uy * len, col);
+        if let Some((ux, uy)) = command_direction(code) {
+            let len = 30.0 + 90.0 * f64::from(t.speed) / 1000.0;
+            arrow(&area, (cx, cy), (cx + ux * len, cy + uy * len), col)?;
         }
-        label = format!("{label} CMD {name} {}", t.speed);
+        label = format!("{label}  command {name} {}", t.speed);
     }
-    c.rect(0, 0, s.width as i64, 22, [0, 0, 0]);
-    c.text(6, 4, &label, 2, color::WHITE);
-    c
+    area.draw(&Rectangle::new(
+        [(0, 0), (s.width as i32, 22)],
+        BLACK.filled(),
+    ))?;
+    area.draw(&Text::new(
+        label,
+        (6, 3),
+        (font(), 16).into_font().color(&WHITE),
+    ))?;
+    area.present()
 }
 
 /// Writes [`snapshot_canvas`] as PNG.
@@ -268,149 +209,212 @@ pub fn write_snapshot(path: &Path, s: &Snapshot) -> Result<(), ImageIoError> {
     snapshot_canvas(s).write_png(path)
 }
 
+/// The runs of `trace` where `get` has a value, as (t s, value) points: a gap ends a run.
+fn runs(trace: &[TraceRow], get: impl Fn(&TraceRow) -> Option<f64>) -> Vec<Vec<(f64, f64)>> {
+    let mut out: Vec<Vec<(f64, f64)>> = Vec::new();
+    let mut open = false;
+    for r in trace {
+        match get(r) {
+            Some(v) => {
+                if !open {
+                    out.push(Vec::new());
+                    open = true;
+                }
+                if let Some(run) = out.last_mut() {
+                    run.push((r.t_us as f64 / 1e6, v));
+                }
+            }
+            None => open = false,
+        }
+    }
+    out
+}
+
 /// The time plot: x (top panel) and y (second panel) of the ground-truth tip (white), the
 /// tracked tip (green) and the desired position (yellow) over time, with the attractor's well
-/// centres as grey lines; the activity (cyan) and, in the procedure scenario, the surgeon's
+/// centres as grey dashes; the activity (cyan) and, in the procedure scenario, the surgeon's
 /// hidden discomfort (red) and the phase changes (third panel); and the command of every cycle
 /// as a coloured band (bottom) with a legend.
 pub fn time_plot(trace: &[TraceRow], img_w: usize, img_h: usize, wells: &[[f64; 2]]) -> Canvas {
     let (w, h) = (1200usize, 820usize);
-    let mut c = Canvas::new(w, h, [16, 16, 24]);
-    let (left, right) = (60.0, w as f64 - 20.0);
-    let panels = [
-        (30.0, 230.0, img_w as f64, "X PX"),
-        (270.0, 470.0, img_h as f64, "Y PX"),
-    ];
-    let t_end = trace.last().map_or(1.0, |r| r.t_us as f64).max(1.0);
-    let tx = |t: u64| left + (right - left) * t as f64 / t_end;
-    for (pi, &(top, bot, range, name)) in panels.iter().enumerate() {
-        c.rect(
-            left as i64,
-            top as i64,
-            (right - left) as i64,
-            (bot - top) as i64,
-            [28, 28, 40],
-        );
-        let vy = |v: f64| bot - (bot - top) * (v / range).clamp(-0.05, 1.05);
-        c.line(
-            left,
-            vy(range / 2.0),
-            right,
-            vy(range / 2.0),
-            1,
-            [70, 70, 90],
-        );
-        c.text(4, top as i64, name, 1, color::WHITE);
-        c.text(
-            4,
-            top as i64 + 12,
-            &format!("{}", range as i64),
-            1,
-            color::GREY,
-        );
-        c.text(4, bot as i64 - 8, "0", 1, color::GREY);
+    let mut buf = vec![0u8; w * h * 3];
+    // A drawing error leaves what was drawn before it: the plot is a by-product.
+    let _ = draw_time_plot(&mut buf, (w, h), trace, (img_w, img_h), wells);
+    Canvas {
+        width: w,
+        height: h,
+        rgb: buf,
+    }
+}
+
+fn draw_time_plot(
+    buf: &mut [u8],
+    (w, h): (usize, usize),
+    trace: &[TraceRow],
+    (img_w, img_h): (usize, usize),
+    wells: &[[f64; 2]],
+) -> DrawResult {
+    let root = BitMapBackend::with_buffer(buf, (w as u32, h as u32)).into_drawing_area();
+    root.fill(&RGBColor(16, 16, 24))?;
+    let t_end = trace.last().map_or(1.0, |r| r.t_us as f64 / 1e6).max(1e-3);
+    let text = |size: u32| (font(), size).into_font().color(&WHITE);
+    let panel_bg = RGBColor(28, 28, 40);
+    let mesh_line = RGBColor(50, 50, 66);
+    // Panels at fixed heights: x, y, activity, command band, then the legends.
+    let (upper, rest) = root.split_vertically(250);
+    let (middle, rest) = rest.split_vertically(240);
+    let (lower, rest) = rest.split_vertically(180);
+    let (band, legend) = rest.split_vertically(90);
+    for (pi, (area, range, name)) in [(&upper, img_w, "x (px)"), (&middle, img_h, "y (px)")]
+        .into_iter()
+        .enumerate()
+    {
+        let mut chart = ChartBuilder::on(area)
+            .margin(10)
+            .margin_right(20)
+            .y_label_area_size(60)
+            .x_label_area_size(24)
+            .build_cartesian_2d(0.0..t_end, 0.0..range as f64)?;
+        chart.plotting_area().fill(&panel_bg)?;
+        chart
+            .configure_mesh()
+            .light_line_style(mesh_line)
+            .bold_line_style(mesh_line)
+            .axis_style(WHITE.mix(0.6))
+            .label_style(text(13))
+            .y_desc(name)
+            .x_labels(10)
+            .draw()?;
         for well in wells {
-            let y = vy(well[pi]);
-            let mut x = left;
-            while x < right {
-                c.line(x, y, (x + 6.0).min(right), y, 1, [120, 120, 140]);
-                x += 12.0;
-            }
+            chart.draw_series(DashedLineSeries::new(
+                [(0.0, well[pi]), (t_end, well[pi])],
+                6,
+                6,
+                rgb(color::WELL).into(),
+            ))?;
         }
-        type Series = (fn(&TraceRow) -> Option<[f64; 3]>, [u8; 3]);
-        let series: [Series; 3] = [
-            (|r| r.gt.filter(|_| r.in_view), color::WHITE),
-            (|r| r.tip, color::GREEN),
-            (|r| r.desired, color::YELLOW),
+        type Pick = fn(&TraceRow) -> Option<[f64; 3]>;
+        let series: [(Pick, [u8; 3], &str); 3] = [
+            (|r| r.gt.filter(|_| r.in_view), color::WHITE, "true tip"),
+            (|r| r.tip, color::GREEN, "tracked tip"),
+            (|r| r.desired, color::YELLOW, "desired"),
         ];
-        for (get, col) in series {
-            let mut prev: Option<(f64, f64)> = None;
-            for r in trace {
-                match get(r) {
-                    Some(v) => {
-                        let p = (tx(r.t_us), vy(v[pi]));
-                        if let Some(q) = prev {
-                            c.line(q.0, q.1, p.0, p.1, 2, col);
-                        }
-                        prev = Some(p);
-                    }
-                    None => prev = None,
+        for (get, col, label) in series {
+            for (k, run) in runs(trace, |r| get(r).map(|v| v[pi]))
+                .into_iter()
+                .enumerate()
+            {
+                let drawn = chart.draw_series(LineSeries::new(run, rgb(col).stroke_width(2)))?;
+                if pi == 0 && k == 0 {
+                    drawn.label(label).legend(move |(x, y)| {
+                        Rectangle::new([(x, y - 4), (x + 14, y + 4)], rgb(col).filled())
+                    });
                 }
             }
         }
-    }
-    // Activity and discomfort, 0..1.
-    let (top, bot) = (510.0, 650.0);
-    c.rect(
-        left as i64,
-        top as i64,
-        (right - left) as i64,
-        (bot - top) as i64,
-        [28, 28, 40],
-    );
-    c.text(4, top as i64, "0..1", 1, color::WHITE);
-    let vy = |v: f64| bot - (bot - top) * v.clamp(0.0, 1.0);
-    for (i, r) in trace.iter().enumerate().skip(1) {
-        let p = &trace[i - 1];
-        if r.phase != p.phase {
-            c.line(tx(r.t_us), top, tx(r.t_us), bot, 1, [150, 150, 170]);
-        }
-        type Pick = fn(&TraceRow) -> Option<f64>;
-        let series: [(Pick, [u8; 3]); 2] = [
-            (|r| r.activity, [80, 220, 230]),
-            (|r| r.discomfort, [230, 70, 70]),
-        ];
-        for (get, col) in series {
-            if let (Some(a), Some(b)) = (get(p), get(r)) {
-                c.line(tx(p.t_us), vy(a), tx(r.t_us), vy(b), 2, col);
-            }
+        if pi == 0 {
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperRight)
+                .background_style(panel_bg.mix(0.8))
+                .border_style(WHITE.mix(0.3))
+                .label_font(text(13))
+                .draw()?;
         }
     }
-    // Command band.
-    let (band_top, band_h) = (680.0, 40.0);
-    c.text(4, band_top as i64 + 14, "CMD", 1, color::WHITE);
-    for (i, r) in trace.iter().enumerate() {
-        let x0 = tx(r.t_us);
-        let x1 = trace.get(i + 1).map_or(right, |n| tx(n.t_us));
-        let (col, _) = command_style(r.command);
-        c.rect(
-            x0 as i64,
-            band_top as i64,
-            (x1 - x0).ceil().max(1.0) as i64,
-            band_h as i64,
-            col,
-        );
+    // Activity and discomfort, 0..1, with the phase changes.
+    let mut chart = ChartBuilder::on(&lower)
+        .margin(10)
+        .margin_right(20)
+        .y_label_area_size(60)
+        .x_label_area_size(24)
+        .build_cartesian_2d(0.0..t_end, 0.0..1.0)?;
+    chart.plotting_area().fill(&panel_bg)?;
+    chart
+        .configure_mesh()
+        .light_line_style(mesh_line)
+        .bold_line_style(mesh_line)
+        .axis_style(WHITE.mix(0.6))
+        .label_style(text(13))
+        .y_desc("0..1")
+        .x_labels(10)
+        .draw()?;
+    for pair in trace.windows(2) {
+        if pair[1].phase != pair[0].phase {
+            let t = pair[1].t_us as f64 / 1e6;
+            chart.draw_series(LineSeries::new(
+                [(t, 0.0), (t, 1.0)],
+                RGBColor(150, 150, 170),
+            ))?;
+        }
     }
-    // Legend and time axis.
-    c.text(left as i64, 728, "0 S", 1, color::GREY);
-    c.text(
-        right as i64 - 60,
-        728,
-        &format!("{:.1} S", t_end / 1e6),
-        1,
-        color::GREY,
-    );
-    let mut x = left as i64;
-    for (col, name) in [
-        (color::WHITE, "TRUE TIP"),
-        (color::GREEN, "TRACKED TIP"),
-        (color::YELLOW, "DESIRED"),
-        ([120, 120, 140], "WELLS"),
-        ([80, 220, 230], "ACTIVITY"),
-        ([230, 70, 70], "DISCOMFORT"),
-    ] {
-        c.rect(x, 750, 14, 8, col);
-        c.text(x + 18, 750, name, 1, color::WHITE);
-        x += 140;
+    type PickOne = fn(&TraceRow) -> Option<f64>;
+    let series: [(PickOne, [u8; 3]); 2] = [
+        (|r| r.activity, color::ACTIVITY),
+        (|r| r.discomfort, color::DISCOMFORT),
+    ];
+    for (get, col) in series {
+        for run in runs(trace, |r| get(r).map(|v| v.clamp(0.0, 1.0))) {
+            chart.draw_series(LineSeries::new(run, rgb(col).stroke_width(2)))?;
+        }
     }
-    let mut x = left as i64;
-    for code in [0x10u8, 0x11, 0x12, 0x13, 0x14, 0x15, 0x16, 0x18] {
-        let (col, name) = command_style(code);
-        c.rect(x, 780, 14, 8, col);
-        c.text(x + 18, 780, name, 1, color::WHITE);
-        x += 130;
+    // The command band: one rectangle per run of the same command.
+    let mut chart = ChartBuilder::on(&band)
+        .margin(10)
+        .margin_right(20)
+        .y_label_area_size(60)
+        .x_label_area_size(30)
+        .build_cartesian_2d(0.0..t_end, 0.0..1.0)?;
+    chart
+        .configure_mesh()
+        .disable_y_mesh()
+        .disable_x_mesh()
+        .y_labels(0)
+        .axis_style(WHITE.mix(0.6))
+        .label_style(text(13))
+        .x_desc("t (s)")
+        .y_desc("cmd")
+        .draw()?;
+    let mut i = 0;
+    while i < trace.len() {
+        let code = trace[i].command;
+        let mut j = i + 1;
+        while j < trace.len() && trace[j].command == code {
+            j += 1;
+        }
+        let t0 = trace[i].t_us as f64 / 1e6;
+        let t1 = trace.get(j).map_or(t_end, |r| r.t_us as f64 / 1e6);
+        let (col, _) = command_style(code);
+        chart.draw_series(std::iter::once(Rectangle::new(
+            [(t0, 0.0), (t1, 1.0)],
+            rgb(col).filled(),
+        )))?;
+        i = j;
     }
-    c
+    // The legends: the activity panel's lines, then the commands.
+    let rows: [Vec<([u8; 3], &str)>; 2] = [
+        vec![
+            (color::WELL, "wells"),
+            (color::ACTIVITY, "activity"),
+            (color::DISCOMFORT, "discomfort"),
+        ],
+        [0x10u8, 0x11, 0x12, 0x13, 0x14, 0x15, 0x16, 0x18]
+            .iter()
+            .map(|&c| command_style(c))
+            .collect(),
+    ];
+    for (row, items) in rows.iter().enumerate() {
+        let y = 12 + 26 * row as i32;
+        for (k, (col, name)) in items.iter().enumerate() {
+            let x = 70 + 135 * k as i32;
+            legend.draw(&Rectangle::new(
+                [(x, y), (x + 14, y + 10)],
+                rgb(*col).filled(),
+            ))?;
+            legend.draw(&Text::new(name.to_string(), (x + 20, y - 2), text(13)))?;
+        }
+    }
+    root.present()
 }
 
 /// Writes [`time_plot`] as PNG.
@@ -465,23 +469,104 @@ pub fn write_trace_csv(path: &Path, trace: &[TraceRow]) -> csv::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::camera::InstrumentTruth;
+
+    fn count(c: &Canvas, col: [u8; 3]) -> usize {
+        c.rgb.chunks_exact(3).filter(|p| *p == col).count()
+    }
+
+    fn row(t_us: u64, x: f64, command: u8) -> TraceRow {
+        TraceRow {
+            t_us,
+            gt: Some([x, 240.0, 20.0]),
+            in_view: true,
+            tip: Some([x + 1.0, 241.0, 20.0]),
+            desired: Some([320.0, 240.0, 20.0]),
+            command,
+            speed: 300,
+            state: Some(2),
+            pose: [0.0; 3],
+            tip_visible: true,
+            activity: Some(0.5),
+            discomfort: None,
+            phase: None,
+        }
+    }
 
     #[test]
-    fn text_and_png_round_trip() {
-        let mut c = Canvas::new(80, 20, [0, 0, 0]);
-        c.text(1, 1, "TIP 12", 1, color::WHITE);
-        let lit = c.rgb.chunks(3).filter(|p| p[0] == 255).count();
-        assert!(lit > 30, "{lit}");
-        let dir = std::env::temp_dir().join(format!("hil-plot-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let p = dir.join("t.png");
+    fn the_time_plot_draws_every_series_and_the_command_band() {
+        let trace: Vec<TraceRow> = (0..90)
+            .map(|i| {
+                row(
+                    i * 33_333,
+                    100.0 + 4.0 * i as f64,
+                    if i < 45 { 0x11 } else { 0x16 },
+                )
+            })
+            .collect();
+        let c = time_plot(&trace, 640, 480, &[[320.0, 240.0]]);
+        assert_eq!(
+            (c.width, c.height, c.rgb.len()),
+            (1200, 820, 1200 * 820 * 3)
+        );
+        // The tracked tip, the desired view, the activity and both commands' band colours.
+        for col in [
+            color::GREEN,
+            color::YELLOW,
+            color::ACTIVITY,
+            color::RED,
+            color::WHITE,
+        ] {
+            assert!(count(&c, col) > 100, "{col:?}: {}", count(&c, col));
+        }
+        // Text is set: the legend's labels put white on the background.
+        let empty = time_plot(&[], 640, 480, &[]);
+        assert!(count(&empty, color::WHITE) > 50, "labels");
+    }
+
+    #[test]
+    fn a_snapshot_marks_the_truth_the_tip_and_the_command() {
+        use autoscope_protocol::console::{SupervisorState, Telemetry, TelemetryFlags};
+        let (w, h) = (320, 240);
+        let s = Snapshot {
+            frame_id: 7,
+            width: w,
+            height: h,
+            left: vec![40; w * h * 3],
+            gt: Some(InstrumentTruth {
+                x: 100.0,
+                y: 120.0,
+                disparity: 20.0,
+                depth_mm: 90.0,
+                in_view: true,
+            }),
+            telemetry: Some(Telemetry {
+                tip: [100 * 16, 120 * 16, 20 * 16],
+                desired: [160 * 16, 120 * 16, 20 * 16],
+                flags: TelemetryFlags::TIP_VALID | TelemetryFlags::DESIRED_VALID,
+                command: Some(MessageType::MoveRight),
+                speed: 500,
+                state: SupervisorState::Tracking,
+                cycle: 7,
+                time_us: 0,
+                activity: 5_000,
+                instruments: 1,
+                cycle_us: 0,
+                deadline_misses: 0,
+                frames_dropped: 0,
+            }),
+        };
+        let c = snapshot_canvas(&s);
+        assert_eq!(c.rgb.len(), w * h * 3);
+        for col in [color::GREEN, color::YELLOW, color::WHITE] {
+            assert!(count(&c, col) > 20, "{col:?}: {}", count(&c, col));
+        }
+        // The image under the marks is kept.
+        assert!(count(&c, [40, 40, 40]) > w * h / 2);
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("s.png");
         c.write_png(&p).unwrap();
-        let dec = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&p).unwrap()));
-        let mut r = dec.read_info().unwrap();
-        let mut buf = vec![0; r.output_buffer_size().unwrap()];
-        let info = r.next_frame(&mut buf).unwrap();
-        assert_eq!((info.width, info.height), (80, 20));
-        assert_eq!(&buf[..info.buffer_size()], &c.rgb[..]);
-        std::fs::remove_dir_all(&dir).unwrap();
+        let back = autoscope_host::image_io::load_rgb(&p).unwrap();
+        assert_eq!(back.data, c.rgb);
     }
 }
