@@ -13,7 +13,7 @@ use std::time::Instant;
 use autoscope_firmware::cycle::{Controller, Frame, FrameViews, Inputs, Outputs};
 use autoscope_firmware::image::Rgb8View;
 use autoscope_protocol::console::ConsoleCommand;
-use autoscope_protocol::robot::{Command, Direction, Reply, Status};
+use autoscope_protocol::robot::{Command, Reply, Status};
 use autoscope_rt::RNG_STREAM;
 use autoscope_rt::config::{RtConfig, controller_memory, parse_rt_config};
 use clap::Args;
@@ -51,20 +51,7 @@ pub const CYCLES_HEADER: &str =
 
 /// The wire name of a command.
 pub fn command_name(c: &Command) -> &'static str {
-    match c {
-        Command::Move { direction, .. } => match direction {
-            Direction::Left => "MOVE_LEFT",
-            Direction::Right => "MOVE_RIGHT",
-            Direction::Up => "MOVE_UP",
-            Direction::Down => "MOVE_DOWN",
-            Direction::Forward => "MOVE_FORWARD",
-            Direction::Back => "MOVE_BACK",
-        },
-        Command::Stop => "STOP_MANIPULATION",
-        Command::SetLimit(_) => "SET_LIMIT",
-        Command::Heartbeat => "HEARTBEAT",
-        Command::StatusRequest => "STATUS_REQUEST",
-    }
+    c.msg_type().name()
 }
 
 /// What a holder that acknowledges everything and never moves answers to `cmd`.

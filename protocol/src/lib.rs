@@ -65,7 +65,7 @@ pub const fn wire_len_for_payload(payload_len: usize) -> usize {
 }
 
 macro_rules! message_types {
-    ($($(#[$m:meta])* $name:ident = $code:expr,)*) => {
+    ($($(#[$m:meta])* $name:ident = $code:expr => $wire:literal,)*) => {
         /// The type byte of a frame.
         #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
         pub enum MessageType { $($(#[$m])* $name = $code,)* }
@@ -76,76 +76,80 @@ macro_rules! message_types {
             pub const fn from_u8(code: u8) -> Option<Self> {
                 match code { $($code => Some(Self::$name),)* _ => None }
             }
+            /// The type's name in docs/protocol.md (`MOVE_LEFT`, `STOP_MANIPULATION`, ...).
+            pub const fn name(self) -> &'static str {
+                match self { $(Self::$name => $wire,)* }
+            }
         }
     };
 }
 
 message_types! {
     /// MOVE_LEFT (robot link).
-    MoveLeft = 0x10,
+    MoveLeft = 0x10 => "MOVE_LEFT",
     /// MOVE_RIGHT (robot link).
-    MoveRight = 0x11,
+    MoveRight = 0x11 => "MOVE_RIGHT",
     /// MOVE_UP (robot link).
-    MoveUp = 0x12,
+    MoveUp = 0x12 => "MOVE_UP",
     /// MOVE_DOWN (robot link).
-    MoveDown = 0x13,
+    MoveDown = 0x13 => "MOVE_DOWN",
     /// MOVE_FORWARD (robot link).
-    MoveForward = 0x14,
+    MoveForward = 0x14 => "MOVE_FORWARD",
     /// MOVE_BACK (robot link).
-    MoveBack = 0x15,
+    MoveBack = 0x15 => "MOVE_BACK",
     /// STOP_MANIPULATION (robot link).
-    StopManipulation = 0x16,
+    StopManipulation = 0x16 => "STOP_MANIPULATION",
     /// SET_LIMIT (robot link).
-    SetLimit = 0x17,
+    SetLimit = 0x17 => "SET_LIMIT",
     /// HEARTBEAT (robot link).
-    Heartbeat = 0x18,
+    Heartbeat = 0x18 => "HEARTBEAT",
     /// STATUS_REQUEST to the robot.
-    RobotStatusRequest = 0x19,
+    RobotStatusRequest = 0x19 => "STATUS_REQUEST",
     /// ACK from the robot.
-    Ack = 0x20,
+    Ack = 0x20 => "ACK",
     /// NACK from the robot.
-    Nack = 0x21,
+    Nack = 0x21 => "NACK",
     /// STATUS from the robot.
-    RobotStatus = 0x22,
+    RobotStatus = 0x22 => "STATUS",
     /// ERGO_SAMPLE (sensor link).
-    ErgoSample = 0x30,
+    ErgoSample = 0x30 => "ERGO_SAMPLE",
     /// ARM (console -> controller).
-    Arm = 0x40,
+    Arm = 0x40 => "ARM",
     /// DISARM (console -> controller).
-    Disarm = 0x41,
+    Disarm = 0x41 => "DISARM",
     /// EMERGENCY_STOP (console -> controller).
-    EmergencyStop = 0x42,
+    EmergencyStop = 0x42 => "EMERGENCY_STOP",
     /// SET_PARAM (console -> controller).
-    SetParam = 0x43,
+    SetParam = 0x43 => "SET_PARAM",
     /// GET_PARAM (console -> controller).
-    GetParam = 0x44,
+    GetParam = 0x44 => "GET_PARAM",
     /// STATUS_REQUEST to the controller.
-    ConsoleStatusRequest = 0x45,
+    ConsoleStatusRequest = 0x45 => "STATUS_REQUEST",
     /// CONSOLE_HEARTBEAT (console -> controller): the console is alive.
-    ConsoleHeartbeat = 0x46,
+    ConsoleHeartbeat = 0x46 => "CONSOLE_HEARTBEAT",
     /// TELEMETRY (controller -> console).
-    Telemetry = 0x50,
+    Telemetry = 0x50 => "TELEMETRY",
     /// EVENT (controller -> console).
-    Event = 0x51,
+    Event = 0x51 => "EVENT",
     /// PARAM_VALUE (controller -> console).
-    ParamValue = 0x52,
+    ParamValue = 0x52 => "PARAM_VALUE",
     /// PARAM_REFUSED (controller -> console).
-    ParamRefused = 0x53,
+    ParamRefused = 0x53 => "PARAM_REFUSED",
     /// STATUS from the controller.
-    ControllerStatus = 0x54,
+    ControllerStatus = 0x54 => "STATUS",
     /// LINK_HEALTH (controller -> console): one link's counters.
-    LinkHealth = 0x55,
+    LinkHealth = 0x55 => "LINK_HEALTH",
     /// DECISION (controller -> console): why the cycle sent what it sent.
-    Decision = 0x56,
+    Decision = 0x56 => "DECISION",
     /// ROBOT_HEALTH (controller -> console): the robot's pose, faults and reply counters, and
     /// the camera frames taken.
-    RobotHealth = 0x57,
+    RobotHealth = 0x57 => "ROBOT_HEALTH",
     /// FRAME_HEADER (frame stream).
-    FrameHeader = 0x60,
+    FrameHeader = 0x60 => "FRAME_HEADER",
     /// FRAME_CHUNK (frame stream).
-    FrameChunk = 0x61,
+    FrameChunk = 0x61 => "FRAME_CHUNK",
     /// FRAME_END (frame stream).
-    FrameEnd = 0x62,
+    FrameEnd = 0x62 => "FRAME_END",
 }
 
 impl MessageType {

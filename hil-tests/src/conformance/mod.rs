@@ -155,14 +155,7 @@ fn axis(d: Direction) -> (usize, i32) {
 }
 
 fn dir_name(d: Direction) -> &'static str {
-    match d {
-        Direction::Left => "MOVE_LEFT",
-        Direction::Right => "MOVE_RIGHT",
-        Direction::Up => "MOVE_UP",
-        Direction::Down => "MOVE_DOWN",
-        Direction::Forward => "MOVE_FORWARD",
-        Direction::Back => "MOVE_BACK",
-    }
+    d.msg_type().name()
 }
 
 const AXES: [&str; 3] = ["pan", "tilt", "insertion"];

@@ -20,19 +20,11 @@ pub fn state_name(s: SupervisorState) -> &'static str {
     }
 }
 
-/// The protocol name of a robot command.
+/// The protocol name of a robot command (STOP_MANIPULATION shortened to STOP on the console).
 pub fn command_name(c: MessageType) -> &'static str {
     match c {
-        MessageType::MoveLeft => "MOVE_LEFT",
-        MessageType::MoveRight => "MOVE_RIGHT",
-        MessageType::MoveUp => "MOVE_UP",
-        MessageType::MoveDown => "MOVE_DOWN",
-        MessageType::MoveForward => "MOVE_FORWARD",
-        MessageType::MoveBack => "MOVE_BACK",
         MessageType::StopManipulation => "STOP",
-        MessageType::SetLimit => "SET_LIMIT",
-        MessageType::Heartbeat => "HEARTBEAT",
-        MessageType::RobotStatusRequest => "STATUS_REQUEST",
+        c if c.is_robot_command() => c.name(),
         _ => "?",
     }
 }
