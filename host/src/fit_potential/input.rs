@@ -27,6 +27,7 @@ pub fn parse_views(text: &str) -> Result<Vec<View>, CsvError> {
         .from_reader(text.as_bytes());
     // The line a record starts on: the reader's position is where it began reading, before
     // the blank and comment lines it skipped (and its own line count does not count them).
+    // It counts from the start of the text, so it runs only for a record that is refused.
     let line_at = |p: Option<&csv::Position>| {
         p.map_or(0, |p| {
             let bytes = text.as_bytes();
@@ -51,13 +52,13 @@ pub fn parse_views(text: &str) -> Result<Vec<View>, CsvError> {
             line: line_at(e.position()),
             reason: e.to_string(),
         })?;
-        let line_no = line_at(record.position());
+        let line_no = || line_at(record.position());
         let fields: Vec<&str> = record.iter().collect();
         if fields.iter().all(|f| f.is_empty()) || fields[0].starts_with('#') {
             continue;
         }
-        let line = fields.join(",");
         let Some((count, [cx, cy, cd])) = columns else {
+            let line = fields.join(",");
             let find = |name: &str| {
                 let hits: Vec<usize> = fields
                     .iter()
@@ -68,13 +69,13 @@ pub fn parse_views(text: &str) -> Result<Vec<View>, CsvError> {
                 match hits.as_slice() {
                     [k] => Ok(*k),
                     [] => Err(CsvError {
-                        line: line_no,
+                        line: line_no(),
                         reason: format!(
                             "header `{line}` lacks the column `{name}` (expected t,x,y,d)"
                         ),
                     }),
                     _ => Err(CsvError {
-                        line: line_no,
+                        line: line_no(),
                         reason: format!("header `{line}` names the column `{name}` twice"),
                     }),
                 }
@@ -88,7 +89,7 @@ pub fn parse_views(text: &str) -> Result<Vec<View>, CsvError> {
         };
         if fields.len() != count {
             return Err(CsvError {
-                line: line_no,
+                line: line_no(),
                 reason: format!("expected {count} fields, found {}", fields.len()),
             });
         }
@@ -99,13 +100,13 @@ pub fn parse_views(text: &str) -> Result<Vec<View>, CsvError> {
                 Ok(n) if n.is_finite() => n,
                 Ok(_) => {
                     return Err(CsvError {
-                        line: line_no,
+                        line: line_no(),
                         reason: format!("{name} = `{field}` is not finite"),
                     });
                 }
                 Err(_) => {
                     return Err(CsvError {
-                        line: line_no,
+                        line: line_no(),
                         reason: format!("{name} = `{field}` is not a number"),
                     });
                 }
@@ -119,7 +120,7 @@ pub fn parse_views(text: &str) -> Result<Vec<View>, CsvError> {
                     Ok(a) if (0.0..=1.0).contains(&a) => Some(a),
                     _ => {
                         return Err(CsvError {
-                            line: line_no,
+                            line: line_no(),
                             reason: format!("activity = `{field}` is not a number in 0..=1"),
                         });
                     }
