@@ -112,7 +112,7 @@ impl<'a> Run<'a> {
                 blind_frames: 0,
                 last_truth: None,
             },
-            tally: Tally::new(),
+            tally: Tally::default(),
             min_marker_px: crate::controller::firmware_config(cfg)
                 .track
                 .area_bounds(cam.width * cam.height)
@@ -416,7 +416,7 @@ impl<'a> Run<'a> {
         {
             if self.tally.phase_start.is_some() {
                 self.tally.phase_changes += 1;
-                self.tally.adapted_since_change = false;
+                self.tally.adapting = true;
             }
             self.tally.phase_start = Some(a);
             self.ergo.set_preference(Some(p));
@@ -464,7 +464,6 @@ impl<'a> Run<'a> {
         }
         FrameTruth {
             t_us: t,
-            t_s,
             pose,
             of_interest: state.of_interest,
             in_workspace: state.in_workspace,
@@ -513,7 +512,6 @@ impl<'a> Run<'a> {
             tally.telemetry_frames += 1;
             tally.tele_state = Some(tm.state);
             tally.activity_sum += tele_activity(&tm);
-            tally.activity_frames += 1;
         }
         self.audit.classify(
             &links.robot_tx,

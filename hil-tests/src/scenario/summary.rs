@@ -69,8 +69,8 @@ impl Run<'_> {
             preferred_view_pct: schedule.map(|_| {
                 round2(100.0 * tally.preferred_frames as f64 / frames_in_view.max(1) as f64)
             }),
-            activity_mean: (tally.activity_frames > 0)
-                .then(|| round4(tally.activity_sum / f64::from(tally.activity_frames))),
+            activity_mean: (tally.telemetry_frames > 0)
+                .then(|| round4(tally.activity_sum / f64::from(tally.telemetry_frames))),
             phase_changes: tally.phase_changes,
             adapt_ms: (tally.adapt_count > 0)
                 .then(|| round2(tally.adapt_sum_ms / f64::from(tally.adapt_count))),

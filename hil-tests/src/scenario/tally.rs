@@ -6,7 +6,6 @@ use super::*;
 /// The scene of one frame as the camera saw it, and what the runner knows of it.
 pub(crate) struct FrameTruth<'p> {
     pub(crate) t_us: u64,
-    pub(crate) t_s: f64,
     pub(crate) pose: [f64; 3],
     pub(crate) of_interest: usize,
     pub(crate) in_workspace: bool,
@@ -18,7 +17,15 @@ pub(crate) struct FrameTruth<'p> {
     pub(crate) fresh_image: bool,
 }
 
+impl FrameTruth<'_> {
+    /// The frame's time, s.
+    pub(crate) fn t_s(&self) -> f64 {
+        self.t_us as f64 * 1e-6
+    }
+}
+
 /// The counts and sums behind [`Metrics`].
+#[derive(Default)]
 pub(crate) struct Tally {
     pub(crate) telemetry_frames: u32,
     pub(crate) tele_state: Option<SupervisorState>,
@@ -42,49 +49,18 @@ pub(crate) struct Tally {
     // The surgeon's preference: the phase in progress, its start, whether the view has been
     // preferred since, and the sums behind the scores.
     pub(crate) phase_start: Option<f64>,
-    pub(crate) adapted_since_change: bool,
+    /// The phase changed and the view has not been preferred since.
+    pub(crate) adapting: bool,
     pub(crate) adapt_sum_ms: f64,
     pub(crate) adapt_count: u32,
     pub(crate) phase_changes: u32,
     pub(crate) discomfort_sum: f64,
     pub(crate) preferred_frames: u32,
+    /// The reported activity summed over the `telemetry_frames`.
     pub(crate) activity_sum: f64,
-    pub(crate) activity_frames: u32,
 }
 
 impl Tally {
-    pub(crate) fn new() -> Self {
-        Self {
-            telemetry_frames: 0,
-            tele_state: None,
-            ws_frames: 0,
-            in_view_frames: 0,
-            centre_sq: 0.0,
-            recenter_ms: None,
-            camera_moves: 0,
-            last_motion_cmd: None,
-            robot_nacks: 0,
-            outside: false,
-            limit_violations: 0,
-            deadline_misses: 0,
-            visible_frames: 0,
-            visible_tracked: 0,
-            reported: 0,
-            precise: 0,
-            tip_errors: Vec::new(),
-            disparity_errors: Vec::new(),
-            phase_start: None,
-            adapted_since_change: true,
-            adapt_sum_ms: 0.0,
-            adapt_count: 0,
-            phase_changes: 0,
-            discomfort_sum: 0.0,
-            preferred_frames: 0,
-            activity_sum: 0.0,
-            activity_frames: 0,
-        }
-    }
-
     /// The surgeon's discomfort with the view and whether it is the preferred one; returns
     /// the discomfort (with a profile).
     pub(crate) fn score_preference(
@@ -99,9 +75,9 @@ impl Tally {
         tally.discomfort_sum += discomfort;
         let pref = crate::surgeon::preferred(cam, seen.ioi.as_ref(), p);
         tally.preferred_frames += u32::from(pref && in_view);
-        if pref && !tally.adapted_since_change {
-            tally.adapted_since_change = true;
-            tally.adapt_sum_ms += (seen.t_s - a).max(0.0) * 1e3;
+        if pref && tally.adapting {
+            tally.adapting = false;
+            tally.adapt_sum_ms += (seen.t_s() - a).max(0.0) * 1e3;
             tally.adapt_count += 1;
         }
         Some(discomfort)
