@@ -7,6 +7,7 @@ use std::sync::Once;
 
 use autoscope_host::image_io::{ImageIoError, save_png_rgb_bytes};
 use autoscope_protocol::MessageType;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::{FontStyle, register_font};
 
@@ -110,8 +111,46 @@ fn command_direction(code: u8) -> Option<(f64, f64)> {
 }
 
 type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
-type DrawResult =
-    Result<(), DrawingAreaErrorKind<<BitMapBackend<'static> as DrawingBackend>::ErrorType>>;
+type DrawError = DrawingAreaErrorKind<<BitMapBackend<'static> as DrawingBackend>::ErrorType>;
+type DrawResult = Result<(), DrawError>;
+type Panel<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// Background of the time plot's panels.
+const PANEL_BG: RGBColor = RGBColor(28, 28, 40);
+
+/// Text in the vendored font, white.
+fn label(size: u32) -> TextStyle<'static> {
+    (font(), size).into_font().color(&WHITE)
+}
+
+/// One panel of the time plot on `area`: `0..t_end` s across, `0..y_max` up, its background,
+/// mesh and labels drawn.
+fn panel<'a, 'b>(
+    area: &'a Area<'b>,
+    t_end: f64,
+    y_max: f64,
+    y_desc: &str,
+) -> Result<Panel<'a, 'b>, DrawError> {
+    let mesh_line = RGBColor(50, 50, 66);
+    let mut chart = ChartBuilder::on(area)
+        .margin(10)
+        .margin_right(20)
+        .y_label_area_size(60)
+        .x_label_area_size(24)
+        .build_cartesian_2d(0.0..t_end, 0.0..y_max)?;
+    chart.plotting_area().fill(&PANEL_BG)?;
+    chart
+        .configure_mesh()
+        .light_line_style(mesh_line)
+        .bold_line_style(mesh_line)
+        .axis_style(WHITE.mix(0.6))
+        .label_style(label(13))
+        .y_desc(y_desc)
+        .x_labels(10)
+        .draw()?;
+    Ok(chart)
+}
 
 /// A cross of half-size `r` at `(x, y)`.
 fn cross(area: &Area<'_>, x: f64, y: f64, r: f64, c: [u8; 3]) -> DrawResult {
@@ -173,7 +212,7 @@ fn draw_snapshot(buf: &mut [u8], s: &Snapshot) -> DrawResult {
             rgb(color::WHITE).stroke_width(2),
         ))?;
     }
-    let mut label = format!("frame {}", s.frame_id);
+    let mut caption = format!("frame {}", s.frame_id);
     if let Some(t) = s.telemetry {
         use autoscope_protocol::console::TelemetryFlags as F;
         let px = |v: i32| f64::from(v) / 16.0;
@@ -190,17 +229,13 @@ fn draw_snapshot(buf: &mut [u8], s: &Snapshot) -> DrawResult {
             let len = 30.0 + 90.0 * f64::from(t.speed) / 1000.0;
             arrow(&area, (cx, cy), (cx + ux * len, cy + uy * len), col)?;
         }
-        label = format!("{label}  command {name} {}", t.speed);
+        caption = format!("{caption}  command {name} {}", t.speed);
     }
     area.draw(&Rectangle::new(
         [(0, 0), (s.width as i32, 22)],
         BLACK.filled(),
     ))?;
-    area.draw(&Text::new(
-        label,
-        (6, 3),
-        (font(), 16).into_font().color(&WHITE),
-    ))?;
+    area.draw(&Text::new(caption, (6, 3), label(16)))?;
     area.present()
 }
 
@@ -257,9 +292,6 @@ fn draw_time_plot(
     let root = BitMapBackend::with_buffer(buf, (w as u32, h as u32)).into_drawing_area();
     root.fill(&RGBColor(16, 16, 24))?;
     let t_end = trace.last().map_or(1.0, |r| r.t_us as f64 / 1e6).max(1e-3);
-    let text = |size: u32| (font(), size).into_font().color(&WHITE);
-    let panel_bg = RGBColor(28, 28, 40);
-    let mesh_line = RGBColor(50, 50, 66);
     // Panels at fixed heights: x, y, activity, command band, then the legends.
     let (upper, rest) = root.split_vertically(250);
     let (middle, rest) = rest.split_vertically(240);
@@ -269,22 +301,7 @@ fn draw_time_plot(
         .into_iter()
         .enumerate()
     {
-        let mut chart = ChartBuilder::on(area)
-            .margin(10)
-            .margin_right(20)
-            .y_label_area_size(60)
-            .x_label_area_size(24)
-            .build_cartesian_2d(0.0..t_end, 0.0..range as f64)?;
-        chart.plotting_area().fill(&panel_bg)?;
-        chart
-            .configure_mesh()
-            .light_line_style(mesh_line)
-            .bold_line_style(mesh_line)
-            .axis_style(WHITE.mix(0.6))
-            .label_style(text(13))
-            .y_desc(name)
-            .x_labels(10)
-            .draw()?;
+        let mut chart = panel(area, t_end, range as f64, name)?;
         for well in wells {
             chart.draw_series(DashedLineSeries::new(
                 [(0.0, well[pi]), (t_end, well[pi])],
@@ -316,29 +333,14 @@ fn draw_time_plot(
             chart
                 .configure_series_labels()
                 .position(SeriesLabelPosition::UpperRight)
-                .background_style(panel_bg.mix(0.8))
+                .background_style(PANEL_BG.mix(0.8))
                 .border_style(WHITE.mix(0.3))
-                .label_font(text(13))
+                .label_font(label(13))
                 .draw()?;
         }
     }
     // Activity and discomfort, 0..1, with the phase changes.
-    let mut chart = ChartBuilder::on(&lower)
-        .margin(10)
-        .margin_right(20)
-        .y_label_area_size(60)
-        .x_label_area_size(24)
-        .build_cartesian_2d(0.0..t_end, 0.0..1.0)?;
-    chart.plotting_area().fill(&panel_bg)?;
-    chart
-        .configure_mesh()
-        .light_line_style(mesh_line)
-        .bold_line_style(mesh_line)
-        .axis_style(WHITE.mix(0.6))
-        .label_style(text(13))
-        .y_desc("0..1")
-        .x_labels(10)
-        .draw()?;
+    let mut chart = panel(&lower, t_end, 1.0, "0..1")?;
     for pair in trace.windows(2) {
         if pair[1].phase != pair[0].phase {
             let t = pair[1].t_us as f64 / 1e6;
@@ -371,7 +373,7 @@ fn draw_time_plot(
         .disable_x_mesh()
         .y_labels(0)
         .axis_style(WHITE.mix(0.6))
-        .label_style(text(13))
+        .label_style(label(13))
         .x_desc("t (s)")
         .y_desc("cmd")
         .draw()?;
@@ -411,7 +413,7 @@ fn draw_time_plot(
                 [(x, y), (x + 14, y + 10)],
                 rgb(*col).filled(),
             ))?;
-            legend.draw(&Text::new(name.to_string(), (x + 20, y - 2), text(13)))?;
+            legend.draw(&Text::new(name.to_string(), (x + 20, y - 2), label(13)))?;
         }
     }
     root.present()
@@ -496,11 +498,12 @@ mod tests {
     #[test]
     fn the_time_plot_draws_every_series_and_the_command_band() {
         let trace: Vec<TraceRow> = (0..90)
+            // LEFT (red) then DOWN (cyan): no series is drawn in these colours.
             .map(|i| {
                 row(
                     i * 33_333,
                     100.0 + 4.0 * i as f64,
-                    if i < 45 { 0x11 } else { 0x16 },
+                    if i < 45 { 0x10 } else { 0x13 },
                 )
             })
             .collect();
@@ -515,9 +518,9 @@ mod tests {
             color::YELLOW,
             color::ACTIVITY,
             color::RED,
-            color::WHITE,
+            color::CYAN,
         ] {
-            assert!(count(&c, col) > 100, "{col:?}: {}", count(&c, col));
+            assert!(count(&c, col) > 500, "{col:?}: {}", count(&c, col));
         }
         // Text is set: the legend's labels put white on the background.
         let empty = time_plot(&[], 640, 480, &[]);
@@ -544,7 +547,7 @@ mod tests {
                 tip: [100 * 16, 120 * 16, 20 * 16],
                 desired: [160 * 16, 120 * 16, 20 * 16],
                 flags: TelemetryFlags::TIP_VALID | TelemetryFlags::DESIRED_VALID,
-                command: Some(MessageType::MoveRight),
+                command: Some(MessageType::MoveLeft),
                 speed: 500,
                 state: SupervisorState::Tracking,
                 cycle: 7,
@@ -558,7 +561,9 @@ mod tests {
         };
         let c = snapshot_canvas(&s);
         assert_eq!(c.rgb.len(), w * h * 3);
-        for col in [color::GREEN, color::YELLOW, color::WHITE] {
+        // The tip's cross (green), the desired view (yellow), the truth's circle and the caption
+        // (white), the LEFT arrow (red).
+        for col in [color::GREEN, color::YELLOW, color::WHITE, color::RED] {
             assert!(count(&c, col) > 20, "{col:?}: {}", count(&c, col));
         }
         // The image under the marks is kept.
