@@ -39,7 +39,7 @@ impl ServedLink {
         };
         Ok(Self {
             port: autoscope_rt::open_serial(path, baud)
-                .map_err(|e| HilError::port("open", path, e.source))?,
+                .map_err(|e| HilError::port("open", path, e.reason()))?,
             name: path.to_string(),
             _far_end: None,
         })

@@ -64,33 +64,35 @@ pub struct OpenSerialError {
     pub source: serialport::Error,
 }
 
-impl std::fmt::Display for OpenSerialError {
-    /// Why, in words a user can act on.
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+impl OpenSerialError {
+    /// Why the port could not be opened, in words a user can act on.
+    pub fn reason(&self) -> String {
         let e = &self.source;
-        let path = &self.path;
         match e.kind() {
-            serialport::ErrorKind::Io(io::ErrorKind::NotFound) => {
-                write!(f, "cannot open serial port {path}: no such device")
+            serialport::ErrorKind::Io(io::ErrorKind::NotFound) => "no such device".into(),
+            serialport::ErrorKind::Io(io::ErrorKind::PermissionDenied) => {
+                "permission denied (is the user in the dialout group?)".into()
             }
-            serialport::ErrorKind::Io(io::ErrorKind::PermissionDenied) => write!(
-                f,
-                "cannot open serial port {path}: permission denied (is the user in the dialout \
-                 group?)"
-            ),
-            serialport::ErrorKind::NoDevice => write!(
-                f,
-                "cannot open serial port {path}: busy or unavailable ({}): another program may \
-                 hold it",
+            serialport::ErrorKind::NoDevice => std::format!(
+                "busy or unavailable ({}): another program may hold it",
                 e.description
             ),
-            _ if e.description.contains("lock") => write!(
-                f,
-                "cannot open serial port {path}: busy ({}): another program holds it",
-                e.description
-            ),
-            _ => write!(f, "cannot open serial port {path}: {}", e.description),
+            _ if e.description.contains("lock") => {
+                std::format!("busy ({}): another program holds it", e.description)
+            }
+            _ => e.description.clone(),
         }
+    }
+}
+
+impl std::fmt::Display for OpenSerialError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "cannot open serial port {}: {}",
+            self.path,
+            self.reason()
+        )
     }
 }
 
