@@ -260,6 +260,7 @@ pub fn run(args: StreamArgs) -> Result<(), Failure> {
     };
     let mut first = first;
     let start = Instant::now();
+    let mut last_shown = start;
     let mut k = 0u64;
     while total.is_none_or(|t| k < t) {
         if let Some(p) = period {
@@ -303,9 +304,15 @@ pub fn run(args: StreamArgs) -> Result<(), Failure> {
             ))
         })?;
         k += 1;
-        progress.set_position(k);
-        progress.set_message(progress_line(&sender.stats, start.elapsed().as_secs_f64()));
+        // The bar is redrawn 10 times a second: the message is formatted no more often.
+        if last_shown.elapsed() >= Duration::from_millis(100) {
+            progress.set_position(k);
+            progress.set_message(progress_line(&sender.stats, start.elapsed().as_secs_f64()));
+            last_shown = Instant::now();
+        }
     }
+    progress.set_position(k);
+    progress.set_message(progress_line(&sender.stats, start.elapsed().as_secs_f64()));
     progress.finish();
     let s = sender.stats;
     let secs = start.elapsed().as_secs_f64();
