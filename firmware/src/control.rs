@@ -109,6 +109,56 @@ impl core::fmt::Display for RangeError {
     }
 }
 
+/// A configuration value that range checks read as `f64` (exactly, for every value a
+/// configuration holds).
+pub trait RangeValue: Copy {
+    /// The value as `f64`.
+    fn range_value(self) -> f64;
+}
+
+macro_rules! range_value_from {
+    ($($t:ty),*) => {$(
+        impl RangeValue for $t {
+            fn range_value(self) -> f64 {
+                f64::from(self)
+            }
+        }
+    )*};
+}
+range_value_from!(f32, f64, u8, u16, u32, i32);
+
+impl RangeValue for u64 {
+    fn range_value(self) -> f64 {
+        // Configured durations and counts are far below 2^53, where the conversion is exact.
+        self as f64
+    }
+}
+
+/// Range checks of a configuration's fields, in order, each keyed by `prefix` and the
+/// field's name: `check_fields!("control.", self, { dead_band_px: 1.0 => 500.0, ... })`.
+/// The first value outside its inclusive range (or not a number) is the [`RangeError`].
+#[macro_export]
+macro_rules! check_fields {
+    ($prefix:literal, $cfg:expr, { $($field:ident: $min:expr => $max:expr),* $(,)? }) => {
+        $crate::control::check_ranges(&[$((
+            concat!($prefix, stringify!($field)),
+            $crate::control::RangeValue::range_value($cfg.$field),
+            $min,
+            $max,
+        )),*])
+    };
+}
+
+/// One range check: the key, the value, and the inclusive bounds.
+pub type RangeCheck = (&'static str, f64, f64, f64);
+
+/// Runs `checks` in order; the first value outside its range (or not a number) is the error.
+pub fn check_ranges(checks: &[RangeCheck]) -> Result<(), RangeError> {
+    checks
+        .iter()
+        .try_for_each(|&(key, value, min, max)| check_range(key, value, min, max))
+}
+
 /// Checks `min <= value <= max` (and that `value` is a number).
 pub fn check_range(key: &'static str, value: f64, min: f64, max: f64) -> Result<(), RangeError> {
     if value >= min && value <= max {
@@ -126,40 +176,17 @@ pub fn check_range(key: &'static str, value: f64, min: f64, max: f64) -> Result<
 impl ControlConfig {
     /// Checks every field against its documented range.
     pub fn validate(&self) -> Result<(), RangeError> {
-        check_range("control.dead_band_px", self.dead_band_px.into(), 1.0, 500.0)?;
-        check_range(
-            "control.dead_band_disp",
-            self.dead_band_disp.into(),
-            0.5,
-            100.0,
-        )?;
-        check_range("control.hysteresis", self.hysteresis.into(), 0.0, 2.0)?;
-        check_range(
-            "control.stop_fraction",
-            self.stop_fraction.into(),
-            0.05,
-            1.0,
-        )?;
-        check_range("control.switch_ratio", self.switch_ratio.into(), 1.0, 4.0)?;
-        check_range("control.min_speed", self.min_speed.into(), 1.0, 1000.0)?;
-        check_range(
-            "control.max_speed",
-            self.max_speed.into(),
-            self.min_speed.into(),
-            1000.0,
-        )?;
-        check_range(
-            "control.full_speed_at",
-            self.full_speed_at.into(),
-            f64::from(1.0 + self.hysteresis) + 1e-3,
-            100.0,
-        )?;
-        check_range(
-            "control.min_reverse_dwell_us",
-            self.min_reverse_dwell_us as f64,
-            0.0,
-            5e6,
-        )
+        crate::check_fields!("control.", self, {
+            dead_band_px: 1.0 => 500.0,
+            dead_band_disp: 0.5 => 100.0,
+            hysteresis: 0.0 => 2.0,
+            stop_fraction: 0.05 => 1.0,
+            switch_ratio: 1.0 => 4.0,
+            min_speed: 1.0 => 1000.0,
+            max_speed: f64::from(self.min_speed) => 1000.0,
+            full_speed_at: f64::from(1.0 + self.hysteresis) + 1e-3 => 100.0,
+            min_reverse_dwell_us: 0.0 => 5e6,
+        })
     }
 }
 

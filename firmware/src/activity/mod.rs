@@ -163,52 +163,59 @@ impl ActivityConfig {
 
     /// Checks every field against its range.
     pub fn validate(&self) -> Result<(), ActivityError> {
-        let check = |field: &'static str, value: f64, min: f64, max: f64| {
-            if value >= min && value <= max {
-                Ok(())
-            } else {
-                Err(ActivityError::OutOfRange {
-                    field,
-                    value,
-                    min,
-                    max,
-                })
-            }
-        };
-        check(
-            "stale_after_us",
-            self.stale_after_us as f64,
-            1_000.0,
-            10_000_000.0,
-        )?;
-        check("depth_band[0]", self.depth_band[0].into(), 0.0, 4096.0)?;
-        check(
-            "depth_band[1]",
-            self.depth_band[1].into(),
-            self.depth_band[0].into(),
-            4096.0,
-        )?;
-        check("depth_falloff", self.depth_falloff.into(), 0.1, 1000.0)?;
-        check("central_zone", self.central_zone.into(), 0.0, 0.95)?;
-        check(
-            "smoothing_tau_us",
-            self.smoothing_tau_us as f64,
-            0.0,
-            60_000_000.0,
-        )?;
-        const W: [&str; 3] = ["weights[0]", "weights[1]", "weights[2]"];
-        for (name, &w) in W.iter().zip(self.weights.iter()) {
-            check(name, w.into(), 0.0, 10.0)?;
-        }
-        let sum: f32 = self.weights.iter().sum();
-        check("weights (sum)", sum.into(), 1e-3, 30.0)?;
-        check(
-            "fallback_posture_score",
-            self.fallback_posture_score.into(),
-            0.0,
-            1.0,
-        )?;
-        check("fallback_activity", self.fallback_activity.into(), 0.0, 1.0)?;
+        let (band, w) = (self.depth_band, self.weights);
+        let sum: f32 = w.iter().sum();
+        use crate::control::RangeValue as _;
+        crate::control::check_ranges(&[
+            (
+                "stale_after_us",
+                self.stale_after_us.range_value(),
+                1e3,
+                1e7,
+            ),
+            ("depth_band[0]", band[0].range_value(), 0.0, 4096.0),
+            (
+                "depth_band[1]",
+                band[1].range_value(),
+                band[0].range_value(),
+                4096.0,
+            ),
+            (
+                "depth_falloff",
+                self.depth_falloff.range_value(),
+                0.1,
+                1000.0,
+            ),
+            ("central_zone", self.central_zone.range_value(), 0.0, 0.95),
+            (
+                "smoothing_tau_us",
+                self.smoothing_tau_us.range_value(),
+                0.0,
+                6e7,
+            ),
+            ("weights[0]", w[0].range_value(), 0.0, 10.0),
+            ("weights[1]", w[1].range_value(), 0.0, 10.0),
+            ("weights[2]", w[2].range_value(), 0.0, 10.0),
+            ("weights (sum)", sum.range_value(), 1e-3, 30.0),
+            (
+                "fallback_posture_score",
+                self.fallback_posture_score.range_value(),
+                0.0,
+                1.0,
+            ),
+            (
+                "fallback_activity",
+                self.fallback_activity.range_value(),
+                0.0,
+                1.0,
+            ),
+        ])
+        .map_err(|e| ActivityError::OutOfRange {
+            field: e.key,
+            value: e.value,
+            min: e.min,
+            max: e.max,
+        })?;
         Ok(())
     }
 }

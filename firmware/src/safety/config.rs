@@ -2,7 +2,7 @@
 
 use autoscope_protocol::robot::Limits;
 
-use crate::control::{RangeError, check_range};
+use crate::control::RangeError;
 
 /// What the supervisor does when the console falls silent while armed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -84,55 +84,21 @@ impl Default for SafetyConfig {
 impl SafetyConfig {
     /// Checks every field against its documented range.
     pub fn validate(&self) -> Result<(), RangeError> {
-        let us = |key, v: u64, lo, hi| check_range(key, v as f64, lo, hi);
-        us("safety.frame_period_us", self.frame_period_us, 5e3, 2e5)?;
-        check_range(
-            "safety.max_frame_age_periods",
-            self.max_frame_age_periods.into(),
-            1.0,
-            10.0,
-        )?;
-        us(
-            "safety.robot_reply_timeout_us",
-            self.robot_reply_timeout_us,
-            1e4,
-            1e6,
-        )?;
-        check_range("safety.resume_frames", self.resume_frames.into(), 1.0, 60.0)?;
-        us("safety.max_move_us", self.max_move_us, 1e5, 3e7)?;
-        us("safety.move_rest_us", self.move_rest_us, 1e5, 1e7)?;
-        us(
-            "safety.limit_ack_timeout_us",
-            self.limit_ack_timeout_us,
-            1e4,
-            5e6,
-        )?;
-        us(
-            "safety.stop_ack_timeout_us",
-            self.stop_ack_timeout_us,
-            1e4,
-            5e6,
-        )?;
-        check_range(
-            "safety.limit_tolerance",
-            self.limit_tolerance.into(),
-            0.0,
-            1e4,
-        )?;
-        check_range("safety.max_speed", self.max_speed.into(), 1.0, 1000.0)?;
-        us(
-            "safety.console_timeout_us",
-            self.console_timeout_us,
-            1e5,
-            6e7,
-        )?;
-        us("safety.settle_us", self.settle_us, 5e4, 5e6)?;
-        check_range(
-            "safety.drift_tolerance",
-            self.drift_tolerance.into(),
-            10.0,
-            1e4,
-        )?;
+        crate::check_fields!("safety.", self, {
+            frame_period_us: 5e3 => 2e5,
+            max_frame_age_periods: 1.0 => 10.0,
+            robot_reply_timeout_us: 1e4 => 1e6,
+            resume_frames: 1.0 => 60.0,
+            max_move_us: 1e5 => 3e7,
+            move_rest_us: 1e5 => 1e7,
+            limit_ack_timeout_us: 1e4 => 5e6,
+            stop_ack_timeout_us: 1e4 => 5e6,
+            limit_tolerance: 0.0 => 1e4,
+            max_speed: 1.0 => 1000.0,
+            console_timeout_us: 1e5 => 6e7,
+            settle_us: 5e4 => 5e6,
+            drift_tolerance: 10.0 => 1e4,
+        })?;
         let l = &self.limits;
         for (key, (lo, hi)) in [
             ("safety.limits.pan_mdeg", l.pan_mdeg),

@@ -32,6 +32,23 @@ impl Rig {
         Self::with(SafetyConfig::default())
     }
 
+    /// A rig with the default configuration, armed and tracking.
+    fn tracking() -> Self {
+        let mut r = Self::new();
+        r.armed_and_tracking();
+        r
+    }
+
+    /// Asserts that `cycles` cycles asking to move toward `direction` (with the tip valid or
+    /// not) move nothing.
+    #[track_caller]
+    fn stays_still(&mut self, cycles: usize, tip_valid: bool, direction: Direction) {
+        for i in 0..cycles {
+            let out = self.cycle(&[], tip_valid, mv(direction));
+            assert!(!moving(&out), "moved at cycle {i}: {:?}", cmd(&out));
+        }
+    }
+
     fn with(config: SafetyConfig) -> Self {
         Self {
             now: 0,
@@ -123,6 +140,21 @@ impl Rig {
         }
         assert_eq!(self.sup.state(), SupervisorState::Tracking);
     }
+
+    /// The robot's next answer is a NACK of `acked` for `reason` (queued replies dropped).
+    fn nack_next(&mut self, acked: MessageType, reason: NackReason) {
+        self.replies.clear();
+        let _ = self.replies.push(Reply::Nack {
+            seq: 0,
+            acked,
+            reason,
+        });
+    }
+
+    /// Whether a move toward `direction` gets through within three cycles of asking for it.
+    fn moves_within_three(&mut self, direction: Direction) -> bool {
+        (0..3).any(|_| moves_toward(&self.cycle(&[], true, mv(direction)), direction))
+    }
 }
 
 fn mv(direction: Direction) -> Decision {
@@ -138,6 +170,11 @@ fn has(out: &SupervisorOutput, code: EventCode) -> bool {
 
 fn cmd(out: &SupervisorOutput) -> Command {
     out.robot.command()
+}
+
+/// Whether the supervisor let a move in `direction` through.
+fn moves_toward(out: &SupervisorOutput, direction: Direction) -> bool {
+    matches!(cmd(out), Command::Move { direction: d, .. } if d == direction)
 }
 
 fn moving(out: &SupervisorOutput) -> bool {
@@ -198,8 +235,7 @@ fn set_limit_not_acked_is_a_fault() {
 
 #[test]
 fn track_loss_stops_holds_and_resumes_after_n_consistent_frames() {
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     r.cycle(&[], true, mv(Right));
     let out = r.cycle(&[], false, mv(Right));
     assert!(has(&out, EventCode::TrackLost));
@@ -221,8 +257,7 @@ fn track_loss_stops_holds_and_resumes_after_n_consistent_frames() {
 
 #[test]
 fn an_inconsistent_tip_holds_until_n_consistent_frames() {
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     r.cycle(&[], true, mv(Left));
     let out = r.cycle_full(&[], true, false, mv(Left), Some(5_000));
     assert_eq!(out.state, SupervisorState::Holding);
@@ -251,8 +286,7 @@ fn an_inconsistent_tip_holds_until_n_consistent_frames() {
 
 #[test]
 fn stop_is_repeated_until_acknowledged() {
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     r.cycle(&[], true, mv(Right));
     r.robot_online = false;
     r.cycle(&[], true, Decision::Stop);
@@ -268,8 +302,7 @@ fn stop_is_repeated_until_acknowledged() {
 
 #[test]
 fn stale_frame_stops() {
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     r.cycle(&[], true, mv(Down));
     // Two periods old is still fine, three is not.
     let out = r.cycle_with_age(&[], true, mv(Down), Some(2 * PERIOD));
@@ -284,8 +317,7 @@ fn stale_frame_stops() {
 
 #[test]
 fn robot_silence_stops_and_faults_within_the_timeout() {
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     r.cycle(&[], true, mv(Down));
     // The replies to this cycle's move are the last ones the robot sends.
     let out = r.cycle(&[], true, mv(Down));
@@ -310,16 +342,13 @@ fn robot_silence_stops_and_faults_within_the_timeout() {
     assert!(r.sup.faults().contains(ControllerFaults::ROBOT_TIMEOUT));
     // Latched: the robot coming back does not resume motion.
     r.robot_online = true;
-    for _ in 0..10 {
-        assert!(!moving(&r.cycle(&[], true, mv(Down))));
-    }
+    r.stays_still(10, true, Down);
     assert_eq!(r.sup.state(), SupervisorState::Fault);
 }
 
 #[test]
 fn a_poll_sends_stop_at_once_when_motion_must_end() {
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     assert!(moving(&r.cycle(&[], true, mv(Left))));
     // Nothing new: no STOP.
     let poll = |sup: &mut Supervisor, now, console: &[ConsoleCommand]| {
@@ -341,8 +370,7 @@ fn a_poll_sends_stop_at_once_when_motion_must_end() {
     assert!(has(&out, EventCode::EmergencyStop));
 
     // Robot silence found by a poll between cycles.
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     assert!(moving(&r.cycle(&[], true, mv(Left))));
     let t0 = r.now;
     r.replies.clear();
@@ -361,8 +389,7 @@ fn a_poll_sends_stop_at_once_when_motion_must_end() {
 
 #[test]
 fn emergency_stop_latches_until_rearmed() {
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     r.cycle(&[], true, mv(Left));
     let out = r.cycle(&[ConsoleCommand::EmergencyStop], true, mv(Left));
     assert_eq!(out.state, SupervisorState::EmergencyStopped);
@@ -391,22 +418,18 @@ fn an_arm_with_an_emergency_stop_in_the_same_batch_does_not_cancel_it() {
         [ConsoleCommand::EmergencyStop, ConsoleCommand::Arm],
         [ConsoleCommand::Arm, ConsoleCommand::EmergencyStop],
     ] {
-        let mut r = Rig::new();
-        r.armed_and_tracking();
+        let mut r = Rig::tracking();
         r.cycle(&[], true, mv(Left));
         let out = r.cycle(&batch, true, mv(Left));
         assert_eq!(out.state, SupervisorState::EmergencyStopped, "{batch:?}");
         assert_eq!(cmd(&out), Command::Stop);
-        for _ in 0..10 {
-            assert!(!moving(&r.cycle(&[], true, mv(Left))));
-        }
+        r.stays_still(10, true, Left);
     }
 }
 
 #[test]
 fn a_stop_never_acknowledged_is_a_fault() {
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     r.cycle(&[], true, mv(Left));
     r.acks_stop = false;
     let out = r.cycle(&[], false, mv(Left));
@@ -439,23 +462,19 @@ fn a_stop_never_acknowledged_is_a_fault() {
 
 #[test]
 fn stale_frames_never_count_towards_resuming() {
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     r.cycle(&[], false, mv(Left));
     for _ in 0..10 {
         let out = r.cycle_with_age(&[], true, mv(Left), Some(3 * PERIOD));
         assert!(!moving(&out));
     }
-    for _ in 0..4 {
-        assert!(!moving(&r.cycle(&[], true, mv(Left))));
-    }
+    r.stays_still(4, true, Left);
     assert!(moving(&r.cycle(&[], true, mv(Left))));
 }
 
 #[test]
 fn maximum_continuous_move_time_is_a_latched_hold() {
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     // Changing direction every cycle does not restart the clock.
     let mut stopped_at = None;
     for i in 0..200u64 {
@@ -478,8 +497,7 @@ fn maximum_continuous_move_time_is_a_latched_hold() {
     let out = r.cycle(&[], true, mv(Up));
     assert!(moving(&out));
     // A pause shorter than the rest time does not restart the clock either.
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     let mut moved_us = 0;
     for i in 0..300u64 {
         let req = if i % 6 == 5 { Decision::Stop } else { mv(Up) };
@@ -497,8 +515,7 @@ fn maximum_continuous_move_time_is_a_latched_hold() {
 
 #[test]
 fn a_rest_ends_the_motion_episode() {
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     // 3 s of motion, a rest longer than move_rest_us, 3 s again: no forced stop.
     for _ in 0..90 {
         assert!(moving(&r.cycle(&[], true, mv(Up))));
@@ -567,43 +584,24 @@ fn the_supervisor_caps_the_speed() {
 
 #[test]
 fn never_moves_toward_a_reached_limit() {
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     r.status.limits_reached = LimitFlags::PAN_MIN;
     r.cycle(&[], true, mv(Right));
     for _ in 0..5 {
         let out = r.cycle(&[], true, mv(Left));
-        assert!(!matches!(
-            cmd(&out),
-            Command::Move {
-                direction: Left,
-                ..
-            }
-        ));
+        assert!(!moves_toward(&out, Left));
         assert!(out.limit_reached);
     }
     // The other way is allowed.
     let out = r.cycle(&[], true, mv(Right));
-    assert!(matches!(
-        cmd(&out),
-        Command::Move {
-            direction: Right,
-            ..
-        }
-    ));
+    assert!(moves_toward(&out, Right));
 }
 
 #[test]
 fn nack_limit_reached_blocks_that_direction() {
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     r.cycle(&[], true, mv(Forward));
-    r.replies.clear();
-    let _ = r.replies.push(Reply::Nack {
-        seq: 0,
-        acked: MessageType::MoveForward,
-        reason: NackReason::LimitReached,
-    });
+    r.nack_next(MessageType::MoveForward, NackReason::LimitReached);
     r.status.limits_reached = LimitFlags::INSERTION_MAX;
     let _ = r.replies.push(Reply::Status(r.status));
     let out = r.cycle(&[], true, mv(Forward));
@@ -620,8 +618,7 @@ fn robot_fault_and_pose_outside_limits_are_faults() {
         RobotFaults::WATCHDOG,
         RobotFaults::LINK,
     ] {
-        let mut r = Rig::new();
-        r.armed_and_tracking();
+        let mut r = Rig::tracking();
         r.status.faults = fault;
         r.cycle(&[], true, mv(Up));
         let out = r.cycle(&[], true, mv(Up));
@@ -637,8 +634,7 @@ fn robot_fault_and_pose_outside_limits_are_faults() {
         }
     }
 
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     r.status.pan_mdeg = 41_000;
     r.cycle(&[], true, mv(Up));
     let out = r.cycle(&[], true, mv(Up));
@@ -649,8 +645,7 @@ fn robot_fault_and_pose_outside_limits_are_faults() {
 #[test]
 fn uncommanded_motion_is_a_fault() {
     // The robot reports motion while every joint should stand.
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     for _ in 0..20 {
         assert_eq!(
             r.cycle(&[], true, Decision::Stop).state,
@@ -671,99 +666,81 @@ fn uncommanded_motion_is_a_fault() {
     assert_eq!(out.state, SupervisorState::Fault);
     assert!(!moving(&out));
 
-    // A joint that should stand drifts while another one is moved.
-    let mut r = Rig::new();
-    r.armed_and_tracking();
-    for i in 0..30 {
-        // Moving pan: the robot reports motion, tilt must hold still.
-        r.status.moving = true;
-        r.status.pan_mdeg += 300;
-        if i >= 20 {
-            r.status.tilt_mdeg += 100;
-        }
-        let out = r.cycle(&[], true, mv(Left));
-        if i < 21 {
-            assert!(moving(&out), "cycle {i}");
-        }
-        if has(&out, EventCode::UncommandedMotion) {
-            // 200 mdeg tolerance: the third drifted status trips it.
-            assert_eq!(i, 23);
-            assert_eq!(
-                out.events
-                    .iter()
-                    .find(|e| e.code == EventCode::UncommandedMotion)
-                    .map(|e| e.value),
-                Some(1)
-            );
-            assert!(!moving(&out));
-            return;
-        }
-    }
-    panic!("the drift was not found");
+    // A joint that should stand drifts while another one is moved: pan is moved, tilt drifts
+    // from cycle 20; with 200 mdeg tolerance the third drifted status trips it.
+    let found = drift_found(
+        Left,
+        |s| s.pan_mdeg += 300,
+        |s| s.tilt_mdeg += 100,
+        |i, out| {
+            if i < 21 {
+                assert!(moving(out), "cycle {i}");
+            }
+        },
+    );
+    assert_eq!(found, Some((23, 1)));
 }
 
-#[test]
-fn each_direction_is_watched_on_its_own_joint() {
-    // Tilt is moved; pan, which should stand, drifts: found (axis 0).
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+/// Drives a tracking rig toward `direction` for 30 cycles while the robot reports motion
+/// (`moved` advances the commanded joint) and, from cycle 20 on, `drift` moves a joint that
+/// should stand; `check` sees every cycle's output. The cycle and the axis (the event's value)
+/// of the first UNCOMMANDED_MOTION, which must also stop the robot.
+fn drift_found(
+    direction: Direction,
+    moved: fn(&mut Status),
+    drift: fn(&mut Status),
+    mut check: impl FnMut(usize, &SupervisorOutput),
+) -> Option<(usize, i32)> {
+    let mut r = Rig::tracking();
     for i in 0..30 {
         r.status.moving = true;
-        r.status.tilt_mdeg += 300;
+        moved(&mut r.status);
         if i >= 20 {
-            r.status.pan_mdeg += 100;
+            drift(&mut r.status);
         }
-        let out = r.cycle(&[], true, mv(Up));
+        let out = r.cycle(&[], true, mv(direction));
+        check(i, &out);
         if let Some(e) = out
             .events
             .iter()
             .find(|e| e.code == EventCode::UncommandedMotion)
         {
-            assert_eq!(e.value, 0);
             assert!(!moving(&out));
-            // Insertion moved, tilt drifts: found (axis 1).
-            let mut r = Rig::new();
-            r.armed_and_tracking();
-            for j in 0..30 {
-                r.status.moving = true;
-                r.status.insertion_um += 300;
-                if j >= 20 {
-                    r.status.tilt_mdeg -= 100;
-                }
-                let out = r.cycle(&[], true, mv(Forward));
-                if let Some(e) = out
-                    .events
-                    .iter()
-                    .find(|e| e.code == EventCode::UncommandedMotion)
-                {
-                    assert_eq!(e.value, 1);
-                    return;
-                }
-            }
-            panic!("the tilt drift was not found");
+            return Some((i, e.value));
         }
     }
-    panic!("the pan drift was not found");
+    None
+}
+
+#[test]
+fn each_direction_is_watched_on_its_own_joint() {
+    // Tilt is moved; pan, which should stand, drifts: found (axis 0).
+    let pan = drift_found(Up, |s| s.tilt_mdeg += 300, |s| s.pan_mdeg += 100, |_, _| ());
+    assert_eq!(pan.map(|(_, axis)| axis), Some(0), "the pan drift");
+    // Insertion is moved, tilt drifts: found (axis 1).
+    let tilt = drift_found(
+        Forward,
+        |s| s.insertion_um += 300,
+        |s| s.tilt_mdeg -= 100,
+        |_, _| (),
+    );
+    assert_eq!(tilt.map(|(_, axis)| axis), Some(1), "the tilt drift");
 }
 
 #[test]
 fn disarm_stops_and_never_moves_again() {
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     assert!(moving(&r.cycle(&[], true, mv(Left))));
     let out = r.cycle(&[ConsoleCommand::Disarm], true, mv(Left));
     assert_eq!(out.state, SupervisorState::Disarmed);
     assert!(has(&out, EventCode::Disarmed));
     assert_eq!(cmd(&out), Command::Stop);
-    for _ in 0..20 {
-        assert!(!moving(&r.cycle(&[], true, mv(Left))));
-    }
+    r.stays_still(20, true, Left);
 }
 
 #[test]
 fn event_values_are_milliseconds() {
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     let mut value = None;
     for _ in 0..200 {
         let out = r.cycle(&[], true, mv(Up));
@@ -792,16 +769,10 @@ fn event_values_are_milliseconds() {
 
 #[test]
 fn a_nack_limit_reached_is_remembered_until_the_robot_reports_it_cleared() {
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     r.cycle(&[], true, mv(Back));
     // The robot refuses MOVE_BACK as "limit reached" without setting its limit flag.
-    r.replies.clear();
-    let _ = r.replies.push(Reply::Nack {
-        seq: 0,
-        acked: MessageType::MoveBack,
-        reason: NackReason::LimitReached,
-    });
+    r.nack_next(MessageType::MoveBack, NackReason::LimitReached);
     let _ = r.replies.push(Reply::Status(r.status));
     // From its next reply on, the robot reports the limit reached.
     r.status.limits_reached = LimitFlags::INSERTION_MIN;
@@ -815,59 +786,21 @@ fn a_nack_limit_reached_is_remembered_until_the_robot_reports_it_cleared() {
     // Blocked while the robot still reports that limit reached...
     for _ in 0..3 {
         let out = r.cycle(&[], true, mv(Back));
-        assert!(!matches!(
-            cmd(&out),
-            Command::Move {
-                direction: Back,
-                ..
-            }
-        ));
+        assert!(!moves_toward(&out, Back));
     }
     // ...other directions are not...
-    assert!(matches!(
-        cmd(&r.cycle(&[], true, mv(Forward))),
-        Command::Move {
-            direction: Forward,
-            ..
-        }
-    ));
+    assert!(moves_toward(&r.cycle(&[], true, mv(Forward)), Forward));
     // ...and it is released once the robot reports it cleared.
     r.status.limits_reached = LimitFlags::empty();
     r.cycle(&[], true, Decision::Stop);
-    let mut released = false;
-    for _ in 0..3 {
-        released |= matches!(
-            cmd(&r.cycle(&[], true, mv(Back))),
-            Command::Move {
-                direction: Back,
-                ..
-            }
-        );
-    }
-    assert!(released);
+    assert!(r.moves_within_three(Back));
     // A NACK for another reason blocks nothing.
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     r.cycle(&[], true, mv(Back));
-    r.replies.clear();
-    let _ = r.replies.push(Reply::Nack {
-        seq: 0,
-        acked: MessageType::MoveBack,
-        reason: NackReason::InvalidParameter,
-    });
+    r.nack_next(MessageType::MoveBack, NackReason::InvalidParameter);
     let _ = r.replies.push(Reply::Status(r.status));
     r.cycle(&[], true, Decision::Stop);
-    let mut moved = false;
-    for _ in 0..3 {
-        moved |= matches!(
-            cmd(&r.cycle(&[], true, mv(Back))),
-            Command::Move {
-                direction: Back,
-                ..
-            }
-        );
-    }
-    assert!(moved);
+    assert!(r.moves_within_three(Back));
 }
 
 #[test]
@@ -927,8 +860,7 @@ fn after_the_clock_steps_back_a_standing_joint_is_still_watched() {
 
 #[test]
 fn a_poll_and_a_cycle_at_the_same_instant_are_not_a_clock_step() {
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     for _ in 0..10 {
         // The HIL polls and then cycles within one tick: the same controller time.
         let _ = r.sup.poll(&PollInputs {
@@ -945,8 +877,7 @@ fn a_poll_and_a_cycle_at_the_same_instant_are_not_a_clock_step() {
 
 #[test]
 fn cycles_without_a_new_frame_neither_count_nor_reset() {
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     r.cycle(&[], false, mv(Left));
     // Two fresh consistent frames, then cycles without a new frame (the last tip stands),
     // then three more frames: N = 5 reached only by the frames.
@@ -969,22 +900,17 @@ fn cycles_without_a_new_frame_neither_count_nor_reset() {
         r.answer(out.robot);
         out
     };
-    for _ in 0..2 {
-        assert!(!moving(&r.cycle(&[], true, mv(Left))));
-    }
+    r.stays_still(2, true, Left);
     for _ in 0..3 {
         assert!(!moving(&no_frame(&mut r)));
     }
-    for _ in 0..2 {
-        assert!(!moving(&r.cycle(&[], true, mv(Left))));
-    }
+    r.stays_still(2, true, Left);
     assert!(moving(&r.cycle(&[], true, mv(Left))));
 }
 
 #[test]
 fn a_joint_braking_after_its_move_is_not_uncommanded_motion() {
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     for _ in 0..10 {
         r.status.moving = true;
         r.status.pan_mdeg -= 300;
@@ -1004,8 +930,7 @@ fn a_joint_braking_after_its_move_is_not_uncommanded_motion() {
 
 #[test]
 fn the_clock_stepping_back_is_a_fault() {
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     assert!(moving(&r.cycle(&[], true, mv(Left))));
     r.now -= 250_000;
     let out = r.cycle(&[], true, mv(Left));
@@ -1038,8 +963,7 @@ fn the_clock_stepping_back_is_a_fault() {
 
 #[test]
 fn a_silent_console_holds_then_resumes_when_heard_again() {
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     r.console_online = false;
     let start = r.now;
     let mut held_at = None;
@@ -1060,9 +984,7 @@ fn a_silent_console_holds_then_resumes_when_heard_again() {
     let out = r.cycle(&[], true, mv(Left));
     assert!(has(&out, EventCode::ConsoleRestored));
     assert!(!moving(&out));
-    for _ in 0..3 {
-        assert!(!moving(&r.cycle(&[], true, mv(Left))));
-    }
+    r.stays_still(3, true, Left);
     assert!(moving(&r.cycle(&[], true, mv(Left))));
 
     // The policy can be turned off.
@@ -1079,8 +1001,7 @@ fn a_silent_console_holds_then_resumes_when_heard_again() {
 
 #[test]
 fn robot_losing_its_limits_is_re_sent_set_limit() {
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     r.status.faults = RobotFaults::NO_LIMITS;
     r.cycle(&[], true, mv(Up));
     let out = r.cycle(&[], true, mv(Up));
@@ -1144,8 +1065,7 @@ fn the_configuration_changes_only_while_disarmed() {
 
 #[test]
 fn events_beyond_a_cycles_capacity_are_counted() {
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     // More NACKs (one event each) between two cycles than a cycle can report.
     let nacks: heapless::Vec<Reply, 32> = (0..(MAX_EVENTS as u16 + 3))
         .map(|i| Reply::Nack {
@@ -1229,8 +1149,7 @@ fn a_robot_that_never_reports_its_pose_never_gets_a_move() {
 
 #[test]
 fn a_silent_robot_is_flagged_stale() {
-    let mut r = Rig::new();
-    r.armed_and_tracking();
+    let mut r = Rig::tracking();
     assert!(!r.cycle(&[], true, mv(Left)).robot_stale);
     r.robot_online = false;
     let mut stale = false;
