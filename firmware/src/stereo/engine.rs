@@ -3,6 +3,7 @@
 //! the filling of invalid runs.
 
 use super::*;
+use crate::stereo::kernels::{PathStep, SumMode};
 
 pub(crate) struct Buffers<'a> {
     trow: &'a mut [u16],
@@ -186,17 +187,14 @@ pub(crate) fn run(
                 stride: pstride,
                 start: w - 1 - x,
             };
-            let m = k.path4(
-                nd,
-                cl[x],
-                rr,
-                &planes,
-                [s0, s1, s2, s3],
-                minprev,
+            let step = PathStep {
+                n: nd,
+                cl: cl[x],
+                rrev: rr,
+                planes,
                 p1,
-                p2,
-                tot,
-            );
+            };
+            let m = k.paths(step, [s0, s1, s2, s3], minprev, p2, tot, SumMode::Store);
             m0 = m[0];
             for i in 0..3 {
                 b.mins[i][slots[i]] = m[i + 1];
@@ -227,7 +225,14 @@ pub(crate) fn run(
                     stride: pstride,
                     start: w - 1 - x,
                 };
-                m4 = k.path1(nd, cl[x], rr, &planes, slot, m4, p1, p2, tot);
+                let step = PathStep {
+                    n: nd,
+                    cl: cl[x],
+                    rrev: rr,
+                    planes,
+                    p1,
+                };
+                m4 = k.paths(step, [slot], [m4], [p2], tot, SumMode::Add)[0];
             }
             let tot = &*tot;
             let (best, d) = k.wta(tot);

@@ -32,6 +32,27 @@ pub(crate) struct Planes<'a> {
     pub start: usize,
 }
 
+/// What one step of the path recurrences shares across its paths: `n` disparities of the
+/// left pixel's census `cl` against the reversed right censuses `rrev` (and the same
+/// descriptors as byte `planes`), with the small-jump penalty `p1`.
+#[derive(Clone, Copy)]
+pub(crate) struct PathStep<'a> {
+    pub n: usize,
+    pub cl: u64,
+    pub rrev: &'a [u64],
+    pub planes: Planes<'a>,
+    pub p1: u16,
+}
+
+/// Whether a path step stores its paths' sum in the total row or adds it to what is there.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub(crate) enum SumMode {
+    /// The first paths of a pixel: the total is their sum.
+    Store,
+    /// Later paths: added to the total.
+    Add,
+}
+
 /// Which implementation of the kernels runs. Built only from a verified [`super::Backend`].
 #[derive(Clone, Copy, Debug)]
 pub(crate) enum Kernels {
@@ -43,60 +64,29 @@ pub(crate) enum Kernels {
 }
 
 impl Kernels {
-    /// One step of four path recurrences (left-to-right, top-left, top, top-right), each in
-    /// place on its `u8` slot (`D + 2` long); stores the sum of the four new path costs in
-    /// `sum`. Returns the minimum of each new path.
+    /// One step of `N` path recurrences over the same costs, each in place on its `u8` slot
+    /// (`D + 2` long); `sum` receives the sum of the new path costs as `mode` says. Returns
+    /// the minimum of each new path. The forward sweep steps four paths at once
+    /// (left-to-right, top-left, top, top-right), the backward sweep one.
     ///
     /// `L(d) = C(d) + min(L'(d), L'(d-1) + p1, L'(d+1) + p1, min L' + p2) - min L'`, where
     /// every `L` stays <= 62 + p2 <= 255 by the validation of `p2`.
-    #[allow(clippy::too_many_arguments)]
     #[inline]
-    pub(crate) fn path4(
+    pub(crate) fn paths<const N: usize>(
         self,
-        n: usize,
-        cl: u64,
-        rrev: &[u64],
-        planes: &Planes<'_>,
-        slots: [&mut [u8]; 4],
-        minprev: [u16; 4],
-        p1: u16,
-        p2: [u16; 4],
+        step: PathStep<'_>,
+        slots: [&mut [u8]; N],
+        minprev: [u16; N],
+        p2: [u16; N],
         sum: &mut [u16],
-    ) -> [u16; 4] {
+        mode: SumMode,
+    ) -> [u16; N] {
         match self {
-            Self::Scalar => path4_scalar(n, cl, rrev, slots, minprev, p1, p2, sum),
+            Self::Scalar => paths_scalar(step, slots, minprev, p2, sum, mode),
             #[cfg(target_arch = "x86_64")]
-            Self::Avx2(t) => simd::path4_avx2(t, n, cl, rrev, slots, minprev, p1, p2, sum),
+            Self::Avx2(t) => simd::paths_avx2(t, step, slots, minprev, p2, sum, mode),
             #[cfg(target_arch = "x86_64")]
-            Self::Avx512(t) => {
-                simd::path4_avx512(t, n, cl, rrev, planes, slots, minprev, p1, p2, sum)
-            }
-        }
-    }
-
-    /// One step of one path recurrence in place on `slot`; adds the new path costs to `sum`.
-    #[allow(clippy::too_many_arguments)]
-    #[inline]
-    pub(crate) fn path1(
-        self,
-        n: usize,
-        cl: u64,
-        rrev: &[u64],
-        planes: &Planes<'_>,
-        slot: &mut [u8],
-        minprev: u16,
-        p1: u16,
-        p2: u16,
-        sum: &mut [u16],
-    ) -> u16 {
-        match self {
-            Self::Scalar => path1_scalar(n, cl, rrev, slot, minprev, p1, p2, sum),
-            #[cfg(target_arch = "x86_64")]
-            Self::Avx2(t) => simd::path1_avx2(t, n, cl, rrev, slot, minprev, p1, p2, sum),
-            #[cfg(target_arch = "x86_64")]
-            Self::Avx512(t) => {
-                simd::path1_avx512(t, n, cl, rrev, planes, slot, minprev, p1, p2, sum)
-            }
+            Self::Avx512(t) => simd::paths_avx512(t, step, slots, minprev, p2, sum, mode),
         }
     }
 
@@ -169,17 +159,16 @@ impl Kernels {
 }
 
 /// Scalar path step; the costs `popcount(cl ^ rrev[d])` are computed on the fly.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn path1_scalar(
-    n: usize,
-    cl: u64,
-    rrev: &[u64],
+pub(crate) fn path_scalar(
+    step: PathStep<'_>,
     slot: &mut [u8],
     minprev: u16,
-    p1: u16,
     p2: u16,
     sum: &mut [u16],
 ) -> u16 {
+    let PathStep {
+        n, cl, rrev, p1, ..
+    } = step;
     if slot.len() < n + 2 || sum.len() < n || rrev.len() < n {
         return PAD;
     }
@@ -204,23 +193,23 @@ pub(crate) fn path1_scalar(
     lmin
 }
 
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn path4_scalar(
-    n: usize,
-    cl: u64,
-    rrev: &[u64],
-    slots: [&mut [u8]; 4],
-    minprev: [u16; 4],
-    p1: u16,
-    p2: [u16; 4],
+/// `N` scalar path steps over the same costs.
+pub(crate) fn paths_scalar<const N: usize>(
+    step: PathStep<'_>,
+    slots: [&mut [u8]; N],
+    minprev: [u16; N],
+    p2: [u16; N],
     sum: &mut [u16],
-) -> [u16; 4] {
-    for v in sum.iter_mut().take(n) {
-        *v = 0;
+    mode: SumMode,
+) -> [u16; N] {
+    if mode == SumMode::Store {
+        for v in sum.iter_mut().take(step.n) {
+            *v = 0;
+        }
     }
-    let mut out = [PAD; 4];
+    let mut out = [PAD; N];
     for (i, slot) in slots.into_iter().enumerate() {
-        out[i] = path1_scalar(n, cl, rrev, slot, minprev[i], p1, p2[i], sum);
+        out[i] = path_scalar(step, slot, minprev[i], p2[i], sum);
     }
     out
 }

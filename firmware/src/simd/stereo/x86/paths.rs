@@ -9,60 +9,28 @@ use super::*;
 // next chunk (read there as d - 1), so each chunk's store waits until the next chunk has
 // been loaded (`pending`).
 
-fn path_ok(n: usize, rrev: &[u64], slot: &[u8], sum: &[u16]) -> bool {
-    n > 0 && n.is_multiple_of(16) && rrev.len() >= n && slot.len() >= n + 2 && sum.len() >= n
+fn path_ok(step: PathStep<'_>, slot: &[u8], sum: &[u16]) -> bool {
+    let n = step.n;
+    n > 0 && n.is_multiple_of(16) && step.rrev.len() >= n && slot.len() >= n + 2 && sum.len() >= n
 }
 
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn path1_avx2(
+/// `N` path steps in AVX2 (the scalar steps where the lengths do not fit the kernel).
+pub(crate) fn paths_avx2<const N: usize>(
     _t: Avx2,
-    n: usize,
-    cl: u64,
-    rrev: &[u64],
-    slot: &mut [u8],
-    minprev: u16,
-    p1: u16,
-    p2: u16,
+    step: PathStep<'_>,
+    slots: [&mut [u8]; N],
+    minprev: [u16; N],
+    p2: [u16; N],
     sum: &mut [u16],
-) -> u16 {
-    if !path_ok(n, rrev, slot, sum) {
-        return path1_scalar(n, cl, rrev, slot, minprev, p1, p2, sum);
-    }
-    // SAFETY: the token proves AVX2; lengths checked above.
-    unsafe {
-        path_n_avx2::<1>(
-            n,
-            cl,
-            rrev,
-            [slot.as_mut_ptr()],
-            [minprev],
-            p1,
-            [p2],
-            sum,
-            false,
-        )[0]
-    }
-}
-
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn path4_avx2(
-    _t: Avx2,
-    n: usize,
-    cl: u64,
-    rrev: &[u64],
-    slots: [&mut [u8]; 4],
-    minprev: [u16; 4],
-    p1: u16,
-    p2: [u16; 4],
-    sum: &mut [u16],
-) -> [u16; 4] {
-    if !slots.iter().all(|s| path_ok(n, rrev, s, sum)) {
-        return path4_scalar(n, cl, rrev, slots, minprev, p1, p2, sum);
+    mode: SumMode,
+) -> [u16; N] {
+    if !slots.iter().all(|s| path_ok(step, s, sum)) {
+        return paths_scalar(step, slots, minprev, p2, sum, mode);
     }
     let ptrs = slots.map(|s| s.as_mut_ptr());
-    // SAFETY: the token proves AVX2; lengths of all four slots checked above, and the
-    // slots are distinct `&mut` borrows, so the pointers do not alias.
-    unsafe { path_n_avx2::<4>(n, cl, rrev, ptrs, minprev, p1, p2, sum, true) }
+    // SAFETY: the token proves AVX2; lengths of every slot checked above, and the slots are
+    // distinct `&mut` borrows, so the pointers do not alias each other or `sum`.
+    unsafe { path_n_avx2::<N>(step, ptrs, minprev, p2, sum, mode == SumMode::Store) }
 }
 
 /// `N` paths over the same costs; `store` = store the sum (else add to it).
@@ -71,18 +39,17 @@ pub(crate) fn path4_avx2(
 /// AVX2 available; `n` a multiple of 16, `rrev.len() >= n`, `sum.len() >= n`, each pointer
 /// valid for reads and writes of `n + 2` bytes, not aliasing each other or `sum`/`cost`.
 #[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
 unsafe fn path_n_avx2<const N: usize>(
-    n: usize,
-    cl: u64,
-    rrev: &[u64],
+    step: PathStep<'_>,
     bp: [*mut u8; N],
     minprev: [u16; N],
-    p1: u16,
     p2: [u16; N],
     sum: &mut [u16],
     store: bool,
 ) -> [u16; N] {
+    let PathStep {
+        n, cl, rrev, p1, ..
+    } = step;
     let ck = CostAvx2::new(cl);
     let rp = rrev.as_ptr();
     let p1v = _mm256_set1_epi16(p1 as i16);
@@ -152,58 +119,23 @@ fn planes_ok(n: usize, p: &Planes<'_>) -> bool {
     })
 }
 
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn path1_avx512(
+/// `N` path steps in AVX-512 (the scalar steps where the lengths do not fit the kernel).
+pub(crate) fn paths_avx512<const N: usize>(
     _t: Avx512,
-    n: usize,
-    cl: u64,
-    rrev: &[u64],
-    planes: &Planes<'_>,
-    slot: &mut [u8],
-    minprev: u16,
-    p1: u16,
-    p2: u16,
+    step: PathStep<'_>,
+    slots: [&mut [u8]; N],
+    minprev: [u16; N],
+    p2: [u16; N],
     sum: &mut [u16],
-) -> u16 {
-    if !path_ok(n, rrev, slot, sum) || !planes_ok(n, planes) {
-        return path1_scalar(n, cl, rrev, slot, minprev, p1, p2, sum);
-    }
-    // SAFETY: the token proves AVX-512 F/BW/VL/BITALG; lengths checked above.
-    unsafe {
-        path_n_avx512::<1>(
-            n,
-            cl,
-            planes,
-            [slot.as_mut_ptr()],
-            [minprev],
-            p1,
-            [p2],
-            sum,
-            false,
-        )[0]
-    }
-}
-
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn path4_avx512(
-    _t: Avx512,
-    n: usize,
-    cl: u64,
-    rrev: &[u64],
-    planes: &Planes<'_>,
-    slots: [&mut [u8]; 4],
-    minprev: [u16; 4],
-    p1: u16,
-    p2: [u16; 4],
-    sum: &mut [u16],
-) -> [u16; 4] {
-    if !slots.iter().all(|s| path_ok(n, rrev, s, sum)) || !planes_ok(n, planes) {
-        return path4_scalar(n, cl, rrev, slots, minprev, p1, p2, sum);
+    mode: SumMode,
+) -> [u16; N] {
+    if !slots.iter().all(|s| path_ok(step, s, sum)) || !planes_ok(step.n, &step.planes) {
+        return paths_scalar(step, slots, minprev, p2, sum, mode);
     }
     let ptrs = slots.map(|s| s.as_mut_ptr());
-    // SAFETY: the token proves AVX-512 F/BW/VL/BITALG; lengths of all four slots checked
-    // above, distinct `&mut` borrows do not alias.
-    unsafe { path_n_avx512::<4>(n, cl, planes, ptrs, minprev, p1, p2, sum, true) }
+    // SAFETY: the token proves AVX-512 F/BW/VL/BITALG; lengths of every slot and the planes
+    // checked above, distinct `&mut` borrows do not alias.
+    unsafe { path_n_avx512::<N>(step, ptrs, minprev, p2, sum, mode == SumMode::Store) }
 }
 
 /// `N` paths, 64 disparities per step in `u8` lanes (saturating adds; equal to the scalar
@@ -214,18 +146,17 @@ pub(crate) fn path4_avx512(
 /// AVX-512 F/BW/VL/BITALG available; `n` a multiple of 16, `planes_ok(n, planes)`,
 /// `sum.len() >= n`, each pointer valid for reads and writes of `n + 2` bytes, no aliasing.
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512bitalg,avx2")]
-#[allow(clippy::too_many_arguments)]
 unsafe fn path_n_avx512<const N: usize>(
-    n: usize,
-    cl: u64,
-    planes: &Planes<'_>,
+    step: PathStep<'_>,
     bp: [*mut u8; N],
     minprev: [u16; N],
-    p1: u16,
     p2: [u16; N],
     sum: &mut [u16],
     store: bool,
 ) -> [u16; N] {
+    let PathStep {
+        n, cl, planes, p1, ..
+    } = step;
     let cb: [__m512i; 8] = core::array::from_fn(|b| _mm512_set1_epi8((cl >> (8 * b)) as i8));
     let pp = planes.bytes.as_ptr();
     let p1v = _mm512_set1_epi8(p1.min(255) as i8);
