@@ -695,18 +695,7 @@ fn frames_to_other_well(habituate: bool, seed: u64, limit: u32) -> u32 {
         ..a
     };
     let p = Potential::<2>::new(&[a, b]).unwrap();
-    let cfg = ExplorerConfig {
-        dt: 1.0,
-        steps_per_frame: 64,
-        sigma: [3.95, 3.95, 0.1],
-        max_step: 25.0,
-        bounds: Bounds {
-            width: 320.0,
-            height: 240.0,
-            max_disp: 40.0,
-        },
-        margin: 0.1,
-    };
+    let cfg = qvga_scene();
     let mut e = Explorer::new(cfg, a.center).unwrap();
     let mut h = if habituate {
         Habituation::<2>::new(HabituationConfig {
@@ -875,18 +864,7 @@ fn frames_in_b_and_c(expect_b: bool) -> (u32, u32) {
         ..a
     };
     let p = Potential::<3>::new(&[a, b, c]).unwrap();
-    let cfg = ExplorerConfig {
-        dt: 1.0,
-        steps_per_frame: 64,
-        sigma: [3.95, 3.95, 0.1],
-        max_step: 25.0,
-        bounds: Bounds {
-            width: 320.0,
-            height: 240.0,
-            max_disp: 40.0,
-        },
-        margin: 0.1,
-    };
+    let cfg = qvga_scene();
     let mut next = [[0.0; MAX_WELLS]; MAX_WELLS];
     next[0][1] = 0.9;
     next[0][2] = 0.1;
@@ -923,4 +901,21 @@ fn a_freed_view_stays_longer_in_the_expected_next_well() {
     // Symmetric wells without expectation: within a third of each other.
     assert!(pb * 3 < pc * 4 && pc * 3 < pb * 4, "{pb} / {pc}");
     assert!(eb > 2 * ec, "{eb} / {ec}");
+}
+
+/// The explorer of the habituation and transition tests: a 320 x 240 image, noise strong
+/// enough to leave a 125-deep well within a few hundred frames at low activity.
+fn qvga_scene() -> ExplorerConfig {
+    ExplorerConfig {
+        dt: 1.0,
+        steps_per_frame: 64,
+        sigma: [3.95, 3.95, 0.1],
+        max_step: 25.0,
+        bounds: Bounds {
+            width: 320.0,
+            height: 240.0,
+            max_disp: 40.0,
+        },
+        margin: 0.1,
+    }
 }
