@@ -83,7 +83,7 @@ fn rgb(c: [u8; 3]) -> RGBColor {
 
 /// The colour and label of a robot command byte (telemetry's `command`).
 pub fn command_style(code: u8) -> ([u8; 3], &'static str) {
-    match MessageType::from_u8(code) {
+    match MessageType::from_code(code) {
         Some(MessageType::MoveLeft) => (color::RED, "LEFT"),
         Some(MessageType::MoveRight) => (color::GREEN, "RIGHT"),
         Some(MessageType::MoveUp) => (color::BLUE, "UP"),
@@ -99,7 +99,7 @@ pub fn command_style(code: u8) -> ([u8; 3], &'static str) {
 
 /// The direction an arrow shows for a motion command (image axes; forward up-right).
 fn command_direction(code: u8) -> Option<(f64, f64)> {
-    match MessageType::from_u8(code) {
+    match MessageType::from_code(code) {
         Some(MessageType::MoveLeft) => Some((-1.0, 0.0)),
         Some(MessageType::MoveRight) => Some((1.0, 0.0)),
         Some(MessageType::MoveUp) => Some((0.0, -1.0)),

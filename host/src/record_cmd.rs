@@ -182,10 +182,8 @@ fn dump(file: &Path, json: bool) -> Result<(), Failure> {
 }
 
 fn label(r: &Record) -> String {
-    r.kind().map_or_else(
-        || format!("kind-{:#04x}", r.kind),
-        |k| k.label().to_string(),
-    )
+    r.kind()
+        .map_or_else(|| format!("kind-{:#04x}", r.kind), |k| k.name().to_string())
 }
 
 fn record_text(r: &Record, frames: &[String]) -> String {

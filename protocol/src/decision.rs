@@ -9,7 +9,8 @@
 
 use crate::InvalidField;
 use crate::MessageType;
-use crate::console::{ControllerFaults, SupervisorState, code_enum};
+use crate::code_enum;
+use crate::console::{ControllerFaults, SupervisorState};
 use crate::error::ParseError;
 use crate::robot::{bad_len, finish};
 use crate::wire::{Reader, Writer};
@@ -331,7 +332,7 @@ impl DecisionRecord {
         let choice = match c {
             0 => None,
             c => Some(
-                MessageType::from_u8(c)
+                MessageType::from_code(c)
                     .filter(|t| t.is_move())
                     .ok_or(invalid("choice", c.into()))?,
             ),
@@ -343,7 +344,7 @@ impl DecisionRecord {
         let f = r.u16().ok_or_else(short)?;
         let faults = ControllerFaults::from_bits(f).ok_or(invalid("faults", f))?;
         let c = r.u8().ok_or_else(short)?;
-        let command = MessageType::from_u8(c)
+        let command = MessageType::from_code(c)
             .filter(|t| t.is_robot_command())
             .ok_or(invalid("command", c.into()))?;
         let speed = r.u16().ok_or_else(short)?;

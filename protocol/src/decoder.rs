@@ -247,7 +247,7 @@ fn frame_from(bytes: &[u8]) -> Result<RawFrame<'_>, FrameError> {
         return Err(FrameError::BadVersion { version: head[0] });
     }
     let msg_type =
-        MessageType::from_u8(head[1]).ok_or(FrameError::UnknownType { msg_type: head[1] })?;
+        MessageType::from_code(head[1]).ok_or(FrameError::UnknownType { msg_type: head[1] })?;
     Ok(RawFrame {
         msg_type,
         seq: u16::from_le_bytes([head[2], head[3]]),

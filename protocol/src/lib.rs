@@ -64,92 +64,124 @@ pub const fn wire_len_for_payload(payload_len: usize) -> usize {
     cobs::max_encoded_len(HEADER_LEN + payload_len + CRC_LEN) + 1
 }
 
-macro_rules! message_types {
-    ($($(#[$m:meta])* $name:ident = $code:expr => $wire:literal,)*) => {
-        /// The type byte of a frame.
-        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
-        pub enum MessageType { $($(#[$m])* $name = $code,)* }
-        impl MessageType {
-            /// Every message type, in code order.
-            pub const ALL: &'static [MessageType] = &[$(MessageType::$name,)*];
-            /// The type with this code.
-            pub const fn from_u8(code: u8) -> Option<Self> {
-                match code { $($code => Some(Self::$name),)* _ => None }
-            }
-            /// The type's name in docs/protocol.md (`MOVE_LEFT`, `STOP_MANIPULATION`, ...).
+/// A fieldless enum with one wire code per variant, and what every such enum needs: `ALL` (in
+/// code order), `from_code` (unknown codes are `None`), `code`, and with `=> "NAME"` labels
+/// on every variant, `name`. The enum derives `Debug, Clone, Copy, PartialEq, Eq, Hash`; more
+/// derives and docs go in the attributes before its name.
+///
+/// ```
+/// autoscope_protocol::code_enum! {
+///     /// A colour.
+///     Colour: u8 {
+///         /// Red.
+///         Red = 1 => "RED",
+///         /// Green.
+///         Green = 2 => "GREEN",
+///     }
+/// }
+/// assert_eq!(Colour::from_code(2), Some(Colour::Green));
+/// assert_eq!((Colour::Red.code(), Colour::Red.name()), (1, "RED"));
+/// ```
+#[macro_export]
+macro_rules! code_enum {
+    ($(#[$m:meta])* $name:ident : $repr:ty {
+        $($(#[$vm:meta])* $var:ident = $val:literal => $label:literal,)*
+    }) => {
+        $crate::code_enum! { $(#[$m])* $name: $repr { $($(#[$vm])* $var = $val,)* } }
+        impl $name {
+            /// The name of the value in the docs.
             pub const fn name(self) -> &'static str {
-                match self { $(Self::$name => $wire,)* }
+                match self { $(Self::$var => $label,)* }
             }
+        }
+    };
+    ($(#[$m:meta])* $name:ident : $repr:ty { $($(#[$vm:meta])* $var:ident = $val:literal,)* }) => {
+        $(#[$m])*
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+        pub enum $name { $($(#[$vm])* $var = $val,)* }
+        impl $name {
+            /// Every value, in code order.
+            pub const ALL: &'static [$name] = &[$($name::$var,)*];
+            /// The value with this wire code.
+            pub const fn from_code(code: $repr) -> Option<Self> {
+                match code { $($val => Some(Self::$var),)* _ => None }
+            }
+            /// The wire code.
+            pub const fn code(self) -> $repr { self as $repr }
         }
     };
 }
 
-message_types! {
-    /// MOVE_LEFT (robot link).
-    MoveLeft = 0x10 => "MOVE_LEFT",
-    /// MOVE_RIGHT (robot link).
-    MoveRight = 0x11 => "MOVE_RIGHT",
-    /// MOVE_UP (robot link).
-    MoveUp = 0x12 => "MOVE_UP",
-    /// MOVE_DOWN (robot link).
-    MoveDown = 0x13 => "MOVE_DOWN",
-    /// MOVE_FORWARD (robot link).
-    MoveForward = 0x14 => "MOVE_FORWARD",
-    /// MOVE_BACK (robot link).
-    MoveBack = 0x15 => "MOVE_BACK",
-    /// STOP_MANIPULATION (robot link).
-    StopManipulation = 0x16 => "STOP_MANIPULATION",
-    /// SET_LIMIT (robot link).
-    SetLimit = 0x17 => "SET_LIMIT",
-    /// HEARTBEAT (robot link).
-    Heartbeat = 0x18 => "HEARTBEAT",
-    /// STATUS_REQUEST to the robot.
-    RobotStatusRequest = 0x19 => "STATUS_REQUEST",
-    /// ACK from the robot.
-    Ack = 0x20 => "ACK",
-    /// NACK from the robot.
-    Nack = 0x21 => "NACK",
-    /// STATUS from the robot.
-    RobotStatus = 0x22 => "STATUS",
-    /// ERGO_SAMPLE (sensor link).
-    ErgoSample = 0x30 => "ERGO_SAMPLE",
-    /// ARM (console -> controller).
-    Arm = 0x40 => "ARM",
-    /// DISARM (console -> controller).
-    Disarm = 0x41 => "DISARM",
-    /// EMERGENCY_STOP (console -> controller).
-    EmergencyStop = 0x42 => "EMERGENCY_STOP",
-    /// SET_PARAM (console -> controller).
-    SetParam = 0x43 => "SET_PARAM",
-    /// GET_PARAM (console -> controller).
-    GetParam = 0x44 => "GET_PARAM",
-    /// STATUS_REQUEST to the controller.
-    ConsoleStatusRequest = 0x45 => "STATUS_REQUEST",
-    /// CONSOLE_HEARTBEAT (console -> controller): the console is alive.
-    ConsoleHeartbeat = 0x46 => "CONSOLE_HEARTBEAT",
-    /// TELEMETRY (controller -> console).
-    Telemetry = 0x50 => "TELEMETRY",
-    /// EVENT (controller -> console).
-    Event = 0x51 => "EVENT",
-    /// PARAM_VALUE (controller -> console).
-    ParamValue = 0x52 => "PARAM_VALUE",
-    /// PARAM_REFUSED (controller -> console).
-    ParamRefused = 0x53 => "PARAM_REFUSED",
-    /// STATUS from the controller.
-    ControllerStatus = 0x54 => "STATUS",
-    /// LINK_HEALTH (controller -> console): one link's counters.
-    LinkHealth = 0x55 => "LINK_HEALTH",
-    /// DECISION (controller -> console): why the cycle sent what it sent.
-    Decision = 0x56 => "DECISION",
-    /// ROBOT_HEALTH (controller -> console): the robot's pose, faults and reply counters, and
-    /// the camera frames taken.
-    RobotHealth = 0x57 => "ROBOT_HEALTH",
-    /// FRAME_HEADER (frame stream).
-    FrameHeader = 0x60 => "FRAME_HEADER",
-    /// FRAME_CHUNK (frame stream).
-    FrameChunk = 0x61 => "FRAME_CHUNK",
-    /// FRAME_END (frame stream).
-    FrameEnd = 0x62 => "FRAME_END",
+code_enum! {
+    /// The type byte of a frame.
+    #[derive(PartialOrd, Ord)]
+    MessageType: u8 {
+        /// MOVE_LEFT (robot link).
+        MoveLeft = 0x10 => "MOVE_LEFT",
+        /// MOVE_RIGHT (robot link).
+        MoveRight = 0x11 => "MOVE_RIGHT",
+        /// MOVE_UP (robot link).
+        MoveUp = 0x12 => "MOVE_UP",
+        /// MOVE_DOWN (robot link).
+        MoveDown = 0x13 => "MOVE_DOWN",
+        /// MOVE_FORWARD (robot link).
+        MoveForward = 0x14 => "MOVE_FORWARD",
+        /// MOVE_BACK (robot link).
+        MoveBack = 0x15 => "MOVE_BACK",
+        /// STOP_MANIPULATION (robot link).
+        StopManipulation = 0x16 => "STOP_MANIPULATION",
+        /// SET_LIMIT (robot link).
+        SetLimit = 0x17 => "SET_LIMIT",
+        /// HEARTBEAT (robot link).
+        Heartbeat = 0x18 => "HEARTBEAT",
+        /// STATUS_REQUEST to the robot.
+        RobotStatusRequest = 0x19 => "STATUS_REQUEST",
+        /// ACK from the robot.
+        Ack = 0x20 => "ACK",
+        /// NACK from the robot.
+        Nack = 0x21 => "NACK",
+        /// STATUS from the robot.
+        RobotStatus = 0x22 => "STATUS",
+        /// ERGO_SAMPLE (sensor link).
+        ErgoSample = 0x30 => "ERGO_SAMPLE",
+        /// ARM (console -> controller).
+        Arm = 0x40 => "ARM",
+        /// DISARM (console -> controller).
+        Disarm = 0x41 => "DISARM",
+        /// EMERGENCY_STOP (console -> controller).
+        EmergencyStop = 0x42 => "EMERGENCY_STOP",
+        /// SET_PARAM (console -> controller).
+        SetParam = 0x43 => "SET_PARAM",
+        /// GET_PARAM (console -> controller).
+        GetParam = 0x44 => "GET_PARAM",
+        /// STATUS_REQUEST to the controller.
+        ConsoleStatusRequest = 0x45 => "STATUS_REQUEST",
+        /// CONSOLE_HEARTBEAT (console -> controller): the console is alive.
+        ConsoleHeartbeat = 0x46 => "CONSOLE_HEARTBEAT",
+        /// TELEMETRY (controller -> console).
+        Telemetry = 0x50 => "TELEMETRY",
+        /// EVENT (controller -> console).
+        Event = 0x51 => "EVENT",
+        /// PARAM_VALUE (controller -> console).
+        ParamValue = 0x52 => "PARAM_VALUE",
+        /// PARAM_REFUSED (controller -> console).
+        ParamRefused = 0x53 => "PARAM_REFUSED",
+        /// STATUS from the controller.
+        ControllerStatus = 0x54 => "STATUS",
+        /// LINK_HEALTH (controller -> console): one link's counters.
+        LinkHealth = 0x55 => "LINK_HEALTH",
+        /// DECISION (controller -> console): why the cycle sent what it sent.
+        Decision = 0x56 => "DECISION",
+        /// ROBOT_HEALTH (controller -> console): the robot's pose, faults and reply counters, and
+        /// the camera frames taken.
+        RobotHealth = 0x57 => "ROBOT_HEALTH",
+        /// FRAME_HEADER (frame stream).
+        FrameHeader = 0x60 => "FRAME_HEADER",
+        /// FRAME_CHUNK (frame stream).
+        FrameChunk = 0x61 => "FRAME_CHUNK",
+        /// FRAME_END (frame stream).
+        FrameEnd = 0x62 => "FRAME_END",
+    }
 }
 
 impl MessageType {

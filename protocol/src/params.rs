@@ -2,6 +2,27 @@
 //! so that a console can name them and say why a value was refused. The controller checks
 //! every value itself; `firmware/src/cycle.rs` tests that it accepts exactly these ranges.
 
+crate::code_enum! {
+    /// The parameters settable from the console, by wire id: the controller's view of
+    /// [`PARAMS`].
+    Param: u16 {
+        /// 1: control dead band in x/y, whole pixels (1..=500).
+        DeadBandPx = 1,
+        /// 2: control dead band in disparity, 1/16 px (8..=1600).
+        DeadBandDisp = 2,
+        /// 3: minimum move speed, per mille (1..=max speed).
+        MinSpeed = 3,
+        /// 4: maximum move speed, per mille (min speed..=1000).
+        MaxSpeed = 4,
+        /// 5: view mode, 0 attractor, 1 fixed target, 2 teach by showing (only while disarmed).
+        Mode = 5,
+        /// 6: consecutive consistent frames to resume tracking (1..=60, only while disarmed).
+        ResumeFrames = 6,
+        /// 7: maximum continuous move time, ms (100..=30000, only while disarmed).
+        MaxMoveMs = 7,
+    }
+}
+
 /// One settable parameter.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ParamInfo {
@@ -100,4 +121,19 @@ pub fn by_name(name: &str) -> Option<&'static ParamInfo> {
         .iter()
         .find(|p| p.name == name)
         .or_else(|| name.parse::<u16>().ok().and_then(by_id))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_table_describes_exactly_the_ids_the_controller_knows() {
+        assert_eq!(PARAMS.len(), Param::ALL.len());
+        for (info, param) in PARAMS.iter().zip(Param::ALL) {
+            assert_eq!(info.id, param.code(), "{}", info.name);
+        }
+        assert_eq!(Param::from_code(0), None);
+        assert_eq!(Param::from_code(8), None);
+    }
 }

@@ -277,31 +277,19 @@ bitflags::bitflags! {
     }
 }
 
-/// Why the robot refused a command.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum NackReason {
-    /// A field was out of range.
-    InvalidParameter = 1,
-    /// The move runs into a reached limit.
-    LimitReached = 2,
-    /// The robot is in a fault state.
-    Fault = 3,
-    /// No SET_LIMIT yet.
-    NoLimits = 4,
-    /// The command is not supported by this robot.
-    Unsupported = 5,
-}
-
-impl NackReason {
-    fn from_u8(v: u8) -> Option<Self> {
-        Some(match v {
-            1 => Self::InvalidParameter,
-            2 => Self::LimitReached,
-            3 => Self::Fault,
-            4 => Self::NoLimits,
-            5 => Self::Unsupported,
-            _ => return None,
-        })
+crate::code_enum! {
+    /// Why the robot refused a command.
+    NackReason: u8 {
+        /// A field was out of range.
+        InvalidParameter = 1,
+        /// The move runs into a reached limit.
+        LimitReached = 2,
+        /// The robot is in a fault state.
+        Fault = 3,
+        /// No SET_LIMIT yet.
+        NoLimits = 4,
+        /// The command is not supported by this robot.
+        Unsupported = 5,
     }
 }
 
@@ -419,13 +407,13 @@ impl Reply {
                 let want = if msg_type == MessageType::Ack { 3 } else { 4 };
                 let seq = r.u16().ok_or_else(|| bad_len(msg_type, want, payload))?;
                 let t = r.u8().ok_or_else(|| bad_len(msg_type, want, payload))?;
-                let acked = MessageType::from_u8(t).ok_or(invalid("acked_type", i64::from(t)))?;
+                let acked = MessageType::from_code(t).ok_or(invalid("acked_type", i64::from(t)))?;
                 if msg_type == MessageType::Ack {
                     Self::Ack { seq, acked }
                 } else {
                     let code = r.u8().ok_or_else(|| bad_len(msg_type, want, payload))?;
                     let reason =
-                        NackReason::from_u8(code).ok_or(invalid("reason", i64::from(code)))?;
+                        NackReason::from_code(code).ok_or(invalid("reason", i64::from(code)))?;
                     Self::Nack { seq, acked, reason }
                 }
             }

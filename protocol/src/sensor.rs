@@ -9,21 +9,22 @@ use crate::wire::{Reader, Writer};
 /// Number of joints in a sample.
 pub const JOINTS: usize = 6;
 
-/// Joint order of [`ErgoSample::angles_cdeg`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Joint {
-    /// Neck flexion (+) / extension (-).
-    NeckFlexion = 0,
-    /// Neck rotation, either side.
-    NeckRotation = 1,
-    /// Trunk flexion (+) / extension (-).
-    TrunkFlexion = 2,
-    /// Shoulder (upper arm) abduction.
-    ShoulderAbduction = 3,
-    /// Elbow flexion.
-    ElbowFlexion = 4,
-    /// Wrist flexion (+) / extension (-).
-    WristFlexion = 5,
+crate::code_enum! {
+    /// Joint order of [`ErgoSample::angles_cdeg`].
+    Joint: u8 {
+        /// Neck flexion (+) / extension (-).
+        NeckFlexion = 0,
+        /// Neck rotation, either side.
+        NeckRotation = 1,
+        /// Trunk flexion (+) / extension (-).
+        TrunkFlexion = 2,
+        /// Shoulder (upper arm) abduction.
+        ShoulderAbduction = 3,
+        /// Elbow flexion.
+        ElbowFlexion = 4,
+        /// Wrist flexion (+) / extension (-).
+        WristFlexion = 5,
+    }
 }
 
 /// Largest magnitude of a valid angle, centidegrees (180 degrees).

@@ -19,25 +19,27 @@ pub const DEPTH_INVALID: u16 = 0xFFFF;
 /// Fractional bits of a depth image's disparities (1/16 px), as the stereo engine's.
 pub const DEPTH_FRAC_BITS: u32 = 4;
 
-/// How the two views are laid out in a frame's payload.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Layout {
-    /// One image `width` wide: left half is the left view, right half the right view.
-    SideBySide = 0,
-    /// Two images `width` x `height`: the left view, then the right view.
-    Separate = 1,
-    /// The left view, then a depth image `width` x `height` of u16 little-endian disparities
-    /// in 1/16 px ([`DEPTH_INVALID`] = unknown), from an external reconstruction unit.
-    LeftPlusDepth = 2,
+crate::code_enum! {
+    /// How the two views are laid out in a frame's payload.
+    Layout: u8 {
+        /// One image `width` wide: left half is the left view, right half the right view.
+        SideBySide = 0,
+        /// Two images `width` x `height`: the left view, then the right view.
+        Separate = 1,
+        /// The left view, then a depth image `width` x `height` of u16 little-endian disparities
+        /// in 1/16 px ([`DEPTH_INVALID`] = unknown), from an external reconstruction unit.
+        LeftPlusDepth = 2,
+    }
 }
 
-/// Pixel format of the colour views.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum PixelFormat {
-    /// 8-bit RGB, 3 bytes a pixel.
-    Rgb8 = 0,
-    /// 8-bit grey, 1 byte a pixel.
-    Gray8 = 1,
+crate::code_enum! {
+    /// Pixel format of the colour views.
+    PixelFormat: u8 {
+        /// 8-bit RGB, 3 bytes a pixel.
+        Rgb8 = 0,
+        /// 8-bit grey, 1 byte a pixel.
+        Gray8 = 1,
+    }
 }
 
 impl PixelFormat {
@@ -211,17 +213,11 @@ impl<'a> StreamMessage<'a> {
                 let frame_id = r.u32().ok_or_else(short)?;
                 let width = r.u16().ok_or_else(short)?;
                 let height = r.u16().ok_or_else(short)?;
-                let layout = match r.u8().ok_or_else(short)? {
-                    0 => Layout::SideBySide,
-                    1 => Layout::Separate,
-                    2 => Layout::LeftPlusDepth,
-                    v => return Err(invalid("layout", i64::from(v))),
-                };
-                let pixel_format = match r.u8().ok_or_else(short)? {
-                    0 => PixelFormat::Rgb8,
-                    1 => PixelFormat::Gray8,
-                    v => return Err(invalid("pixel_format", i64::from(v))),
-                };
+                let v = r.u8().ok_or_else(short)?;
+                let layout = Layout::from_code(v).ok_or(invalid("layout", i64::from(v)))?;
+                let v = r.u8().ok_or_else(short)?;
+                let pixel_format =
+                    PixelFormat::from_code(v).ok_or(invalid("pixel_format", i64::from(v)))?;
                 let payload_len = r.u32().ok_or_else(short)?;
                 let h = FrameHeader {
                     frame_id,

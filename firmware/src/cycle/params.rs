@@ -4,43 +4,10 @@ use autoscope_protocol::console::{
     ConsoleCommand, ControllerMessage, Event, EventCode, RefuseReason, StatusReport,
     SupervisorState,
 };
+pub use autoscope_protocol::params::Param;
 use rand_core::RngCore;
 
 use super::{Controller, CycleTiming, Events, MAX_CONSOLE_REPLIES, ViewMode};
-
-/// Parameters settable from the console (SET_PARAM / GET_PARAM ids and units).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Param {
-    /// 1: control dead band in x/y, whole pixels (1..=500).
-    DeadBandPx = 1,
-    /// 2: control dead band in disparity, 1/16 px (8..=1600).
-    DeadBandDisp = 2,
-    /// 3: minimum move speed, per mille (1..=max speed).
-    MinSpeed = 3,
-    /// 4: maximum move speed, per mille (min speed..=1000).
-    MaxSpeed = 4,
-    /// 5: view mode, 0 attractor, 1 fixed target, 2 teach by showing (only while disarmed).
-    Mode = 5,
-    /// 6: consecutive consistent frames to resume tracking (1..=60, only while disarmed).
-    ResumeFrames = 6,
-    /// 7: maximum continuous move time, ms (100..=30000, only while disarmed).
-    MaxMoveMs = 7,
-}
-
-impl Param {
-    fn from_id(id: u16) -> Option<Self> {
-        Some(match id {
-            1 => Self::DeadBandPx,
-            2 => Self::DeadBandDisp,
-            3 => Self::MinSpeed,
-            4 => Self::MaxSpeed,
-            5 => Self::Mode,
-            6 => Self::ResumeFrames,
-            7 => Self::MaxMoveMs,
-            _ => return None,
-        })
-    }
-}
 
 impl<'m, R: RngCore> Controller<'m, R> {
     pub(super) fn hold_requests(&mut self, console: &[ConsoleCommand]) {
@@ -109,7 +76,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
 
     fn get_param(&self, id: u16) -> Option<i32> {
         let c = &self.config;
-        Some(match Param::from_id(id)? {
+        Some(match Param::from_code(id)? {
             Param::DeadBandPx => c.control.dead_band_px as i32,
             Param::DeadBandDisp => (c.control.dead_band_disp * 16.0) as i32,
             Param::MinSpeed => c.control.min_speed.into(),
@@ -125,7 +92,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
     }
 
     fn set_param(&mut self, id: u16, value: i32) -> Result<(), RefuseReason> {
-        let param = Param::from_id(id).ok_or(RefuseReason::UnknownParam)?;
+        let param = Param::from_code(id).ok_or(RefuseReason::UnknownParam)?;
         let disarmed = self.supervisor.state() == SupervisorState::Disarmed;
         let mut control = self.config.control;
         let mut safety = self.config.safety;

@@ -285,7 +285,7 @@ impl ControllerMessage {
                 let command = match c {
                     0 => None,
                     c => Some(
-                        MessageType::from_u8(c)
+                        MessageType::from_code(c)
                             .filter(|t| t.is_robot_command())
                             .ok_or(invalid("command", i64::from(c)))?,
                     ),

@@ -14,24 +14,7 @@ pub const POSITION_SCALE: i32 = 16;
 /// Scale of `activity` in telemetry: 10 000 = 1.0.
 pub const ACTIVITY_SCALE: u16 = 10_000;
 
-macro_rules! code_enum {
-    ($(#[$m:meta])* $name:ident : $repr:ty { $($(#[$vm:meta])* $var:ident = $val:expr,)* }) => {
-        $(#[$m])*
-        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-        pub enum $name { $($(#[$vm])* $var = $val,)* }
-        impl $name {
-            /// Every value, in code order.
-            pub const ALL: &'static [$name] = &[$($name::$var,)*];
-            /// The value with this wire code.
-            pub fn from_code(code: $repr) -> Option<Self> {
-                match code { $($val => Some(Self::$var),)* _ => None }
-            }
-            /// The wire code.
-            pub const fn code(self) -> $repr { self as $repr }
-        }
-    };
-}
-pub(crate) use code_enum;
+use crate::code_enum;
 
 code_enum! {
     /// State of the controller's safety supervisor.

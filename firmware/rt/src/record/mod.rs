@@ -43,59 +43,43 @@ pub const RECORD_OVERHEAD: usize = 4 + 1 + 8 + 4;
 pub const MAX_RECORD_PAYLOAD: usize = 1 << 27;
 const RECORD_PREFIX: usize = 4 + 1 + 8;
 
-macro_rules! kinds {
-    ($($(#[$m:meta])* $name:ident = $code:expr, $label:expr;)*) => {
-        /// What a record holds. RX/TX are seen from the process that wrote the recording.
-        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-        pub enum RecordKind { $($(#[$m])* $name = $code,)* }
-        impl RecordKind {
-            /// Every kind, in code order.
-            pub const ALL: &'static [RecordKind] = &[$(RecordKind::$name,)*];
-            /// The kind with this code.
-            pub const fn from_code(code: u8) -> Option<Self> {
-                match code { $($code => Some(Self::$name),)* _ => None }
-            }
-            /// The short name used by `autoscope record dump`.
-            pub const fn label(self) -> &'static str {
-                match self { $(Self::$name => $label,)* }
-            }
-        }
-    };
-}
-
-kinds! {
-    /// Bytes read from the console link, exactly as read (concatenated in order they are the
-    /// link's byte stream; decode them with `FrameDecoder`).
-    ConsoleRx = 0x01, "console-rx";
-    /// One wire frame written to the console link (delimiter included).
-    ConsoleTx = 0x02, "console-tx";
-    /// Bytes read from the robot link, as read.
-    RobotRx = 0x03, "robot-rx";
-    /// One wire frame written to the robot link.
-    RobotTx = 0x04, "robot-tx";
-    /// Bytes read from the ergonomic sensor link, as read.
-    SensorRx = 0x05, "sensor-rx";
-    /// One frame-stream wire frame (FRAME_HEADER or FRAME_END; chunks are carried by `Frame`).
-    StreamRx = 0x06, "stream-rx";
-    /// A complete, verified stereo frame: the 22-byte FRAME_HEADER payload, then the pixels.
-    Frame = 0x07, "frame";
-    /// Start of a controller cycle: cycle: u32, now_us: u64 (the time passed to `step`).
-    Cycle = 0x08, "cycle";
-    /// The controller configuration in force (UTF-8 TOML).
-    Config = 0x09, "config";
-    /// The seed of the controller's random number generator: u64.
-    Seed = 0x0A, "seed";
-    /// A poll of the links between cycles: now_us: u64, horizon_us: u64; the bytes read
-    /// follow as RX records, then one RobotTx record (empty unless the poll sent STOP).
-    Poll = 0x0B, "poll";
-    /// An aim of the view from outside the links (a person or program calling
-    /// `Controller::set_fixed_target`, as the HIL's emulated camera assistant does): x, y, d as
-    /// three f32, little-endian. It was applied after the poll or cycle recorded before it.
-    Aim = 0x0C, "aim";
-    /// Free text (UTF-8): what the recorder noticed, e.g. a reconnect.
-    Note = 0x20, "note";
-    /// A link went up or down: link: u8 (kind code of its RX records), up: u8, then UTF-8 text.
-    Link = 0x21, "link";
+autoscope_protocol::code_enum! {
+    /// What a record holds. RX/TX are seen from the process that wrote the recording; a
+    /// kind's name is what `autoscope record dump` prints.
+    RecordKind: u8 {
+        /// Bytes read from the console link, exactly as read (concatenated in order they are the
+        /// link's byte stream; decode them with `FrameDecoder`).
+        ConsoleRx = 0x01 => "console-rx",
+        /// One wire frame written to the console link (delimiter included).
+        ConsoleTx = 0x02 => "console-tx",
+        /// Bytes read from the robot link, as read.
+        RobotRx = 0x03 => "robot-rx",
+        /// One wire frame written to the robot link.
+        RobotTx = 0x04 => "robot-tx",
+        /// Bytes read from the ergonomic sensor link, as read.
+        SensorRx = 0x05 => "sensor-rx",
+        /// One frame-stream wire frame (FRAME_HEADER or FRAME_END; chunks are carried by `Frame`).
+        StreamRx = 0x06 => "stream-rx",
+        /// A complete, verified stereo frame: the 22-byte FRAME_HEADER payload, then the pixels.
+        Frame = 0x07 => "frame",
+        /// Start of a controller cycle: cycle: u32, now_us: u64 (the time passed to `step`).
+        Cycle = 0x08 => "cycle",
+        /// The controller configuration in force (UTF-8 TOML).
+        Config = 0x09 => "config",
+        /// The seed of the controller's random number generator: u64.
+        Seed = 0x0A => "seed",
+        /// A poll of the links between cycles: now_us: u64, horizon_us: u64; the bytes read
+        /// follow as RX records, then one RobotTx record (empty unless the poll sent STOP).
+        Poll = 0x0B => "poll",
+        /// An aim of the view from outside the links (a person or program calling
+        /// `Controller::set_fixed_target`, as the HIL's emulated camera assistant does): x, y, d as
+        /// three f32, little-endian. It was applied after the poll or cycle recorded before it.
+        Aim = 0x0C => "aim",
+        /// Free text (UTF-8): what the recorder noticed, e.g. a reconnect.
+        Note = 0x20 => "note",
+        /// A link went up or down: link: u8 (kind code of its RX records), up: u8, then UTF-8 text.
+        Link = 0x21 => "link",
+    }
 }
 
 /// The payload of an [`RecordKind::Aim`] record: x, y, d as f32, little-endian.
@@ -114,31 +98,19 @@ pub fn parse_aim(payload: &[u8]) -> Option<[f32; 3]> {
     Some([at(0), at(4), at(8)])
 }
 
-/// Which program wrote a recording (byte 10 of the header).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Role {
-    /// Unknown or another tool.
-    Other = 0,
-    /// `autoscope console` on the host.
-    Console = 1,
-    /// The controller runtime `autoscope-rt`.
-    Controller = 2,
-    /// `autoscope stream`.
-    Stream = 3,
-    /// A test.
-    Test = 4,
-}
-
-impl Role {
-    /// The role with this code (unknown codes read as `Other`).
-    pub fn from_code(code: u8) -> Self {
-        match code {
-            1 => Self::Console,
-            2 => Self::Controller,
-            3 => Self::Stream,
-            4 => Self::Test,
-            _ => Self::Other,
-        }
+autoscope_protocol::code_enum! {
+    /// Which program wrote a recording (byte 10 of the header).
+    Role: u8 {
+        /// Unknown or another tool.
+        Other = 0,
+        /// `autoscope console` on the host.
+        Console = 1,
+        /// The controller runtime `autoscope-rt`.
+        Controller = 2,
+        /// `autoscope stream`.
+        Stream = 3,
+        /// A test.
+        Test = 4,
     }
 }
 
@@ -187,7 +159,7 @@ impl FileHeader {
         t.copy_from_slice(&b[12..20]);
         Ok(Self {
             version,
-            role: Role::from_code(b[10]),
+            role: Role::from_code(b[10]).unwrap_or(Role::Other),
             created_unix_us: u64::from_le_bytes(t),
         })
     }
