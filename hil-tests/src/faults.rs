@@ -23,6 +23,8 @@
 use std::fmt;
 use std::str::FromStr;
 
+pub use autoscope_rt::faults::{ByteFaultStats, ByteFaults};
+
 use crate::rng::SplitMix64;
 
 /// A time window in virtual time.
@@ -523,60 +525,9 @@ impl FaultSpec {
     }
 }
 
-/// Counters of one injector.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
-pub struct ByteFaultStats {
-    /// Bytes that passed through.
-    pub bytes: u64,
-    /// Bytes with a flipped bit.
-    pub corrupted: u64,
-    /// Bytes lost.
-    pub dropped: u64,
-}
-
-/// Flips and drops bytes with fixed probabilities, from a seeded generator.
-#[derive(Debug, Clone)]
-pub struct ByteInjector {
-    corrupt: f64,
-    drop: f64,
-    rng: SplitMix64,
-    /// Counters.
-    pub stats: ByteFaultStats,
-}
-
-impl ByteInjector {
-    /// An injector with these probabilities, seeded.
-    pub fn new(corrupt: f64, drop: f64, rng: SplitMix64) -> Self {
-        Self {
-            corrupt,
-            drop,
-            rng,
-            stats: ByteFaultStats::default(),
-        }
-    }
-
-    /// An injector that passes everything.
-    pub fn clean() -> Self {
-        Self::new(0.0, 0.0, SplitMix64::new(0))
-    }
-
-    /// Appends `bytes` to `out` after faults.
-    pub fn apply(&mut self, bytes: &[u8], out: &mut Vec<u8>) {
-        for &b in bytes {
-            self.stats.bytes += 1;
-            if self.rng.chance(self.drop) {
-                self.stats.dropped += 1;
-                continue;
-            }
-            if self.rng.chance(self.corrupt) {
-                self.stats.corrupted += 1;
-                out.push(b ^ (1u8 << (self.rng.next_raw() % 8)));
-            } else {
-                out.push(b);
-            }
-        }
-    }
-}
+/// The byte injector of the emulator's links: the runtime's [`ByteFaults`] on the emulator's
+/// generator.
+pub type ByteInjector = ByteFaults<SplitMix64>;
 
 #[cfg(test)]
 mod tests {

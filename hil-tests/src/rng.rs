@@ -2,7 +2,8 @@
 //! comes from one of these, seeded from the run's seed, so a run is replayable bit for bit.
 
 /// SplitMix64 (Steele, Lea, Flood 2014): 64-bit state, passes BigCrush, trivially seedable.
-#[derive(Debug, Clone)]
+/// The default is seed 0.
+#[derive(Debug, Clone, Default)]
 pub struct SplitMix64 {
     state: u64,
 }

@@ -15,6 +15,7 @@
 pub mod config;
 mod cycle_record;
 pub mod deadline;
+pub mod faults;
 pub mod link_log;
 mod ports;
 pub mod record;

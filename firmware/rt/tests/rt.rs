@@ -443,6 +443,53 @@ fn robot_link_losses_reach_the_console_as_link_health() {
 }
 
 #[test]
+fn a_noisy_robot_link_is_counted_and_a_cable_pulled_mid_frame_ends_the_loop() {
+    use autoscope_protocol::console::{ControllerMessage, LinkId};
+    use autoscope_rt::faults::{ByteFaults, FaultyPort};
+    let cfg = parse_rt_config(MINIMAL, std::path::Path::new(".")).unwrap();
+    let faults = |corrupt, drop, stream| {
+        ByteFaults::new(corrupt, drop, autoscope_testkit::seeded(9, stream))
+    };
+    let mut rig =
+        MemRig::with_robot_port(&cfg.controller, rand_pcg::Pcg32::new(1, 1), 33_333, |p| {
+            let (tx, rx) = (faults(0.01, 0.0, 1), faults(0.02, 0.01, 2));
+            Box::new(FaultyPort::new(p, tx, rx).unplug_after(4_001))
+        });
+    let mut robot = AckRobot::new();
+    let (mut cycles, mut failure) = (0u64, None);
+    let mut console = Vec::new();
+    let mut buf = vec![0u8; 1 << 16];
+    while failure.is_none() && cycles < 5_000 {
+        robot.answer(&mut rig.robot, |_| STILL);
+        match rig.runtime.cycle(cycles * 33_333) {
+            Ok(_) => cycles += 1,
+            Err(e) => failure = Some(e),
+        }
+        let n = rig.console.read_available(&mut buf).unwrap();
+        console.extend_from_slice(&buf[..n]);
+    }
+    // The damaged replies were seen and counted as the robot link's decode errors, and the
+    // loop ran on through them until the cable came out.
+    let mut dec = FrameDecoder::<128>::new();
+    let mut decode_errors = 0;
+    dec.for_each_frame(&console, |f| {
+        if let Ok(Ok(Message::Controller(ControllerMessage::LinkHealth(h)))) =
+            f.map(|f| Message::parse(&f))
+            && h.link == LinkId::Robot
+        {
+            decode_errors = decode_errors.max(h.decode_errors);
+        }
+    });
+    assert!(decode_errors > 0, "no damaged robot reply was counted");
+    assert!(cycles > 20, "the loop stopped after {cycles} cycles");
+    let failure = failure.expect("the pulled cable ends the loop");
+    assert!(
+        failure.to_string().contains("robot port failed"),
+        "{failure}"
+    );
+}
+
+#[test]
 fn a_closed_port_ends_the_loop_with_an_error() {
     let (mut rt, robot, _console, _slot) = runtime();
     rt.cycle(0).unwrap();

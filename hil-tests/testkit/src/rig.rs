@@ -50,6 +50,20 @@ impl MemRig {
     /// # Panics
     /// If `cfg` is refused: a test's own configuration is then wrong.
     pub fn new(cfg: &ControllerConfig, rng: Pcg32, period_us: u64) -> Self {
+        Self::with_robot_port(cfg, rng, period_us, |port| Box::new(port))
+    }
+
+    /// As [`new`](Self::new), with the controller's end of the robot link wrapped by `wrap`
+    /// (a [`FaultyPort`](autoscope_rt::faults::FaultyPort), say).
+    ///
+    /// # Panics
+    /// If `cfg` is refused: a test's own configuration is then wrong.
+    pub fn with_robot_port(
+        cfg: &ControllerConfig,
+        rng: Pcg32,
+        period_us: u64,
+        wrap: impl FnOnce(MemPort) -> Box<dyn Port>,
+    ) -> Self {
         let mem = leak_memory(cfg);
         let ctl = Controller::new(cfg.clone(), mem, rng).expect("the test's configuration");
         let (robot_ctl, robot) = MemPort::pair(1 << 20);
@@ -57,7 +71,7 @@ impl MemRig {
         let slot = FrameSlot::new(cfg.eye_width * cfg.eye_height * 6);
         let runtime = Runtime::new(
             Node::new(ctl),
-            Box::new(robot_ctl),
+            wrap(robot_ctl),
             Box::new(console_ctl),
             None,
             slot.clone(),
