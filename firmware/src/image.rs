@@ -113,6 +113,21 @@ impl Rect {
 }
 
 /// Checks geometry and returns the number of bytes the buffer needs.
+/// Checks that a buffer of `len` bytes holds the image.
+fn check_len(
+    len: usize,
+    width: usize,
+    height: usize,
+    stride: usize,
+    bytes_per_pixel: usize,
+) -> Result<(), ImageError> {
+    let needed = required_len(width, height, stride, bytes_per_pixel)?;
+    if len < needed {
+        return Err(ImageError::BufferTooSmall { needed, got: len });
+    }
+    Ok(())
+}
+
 fn required_len(
     width: usize,
     height: usize,
@@ -148,13 +163,7 @@ macro_rules! view_common {
                 height: usize,
                 stride: usize,
             ) -> Result<Self, ImageError> {
-                let needed = required_len(width, height, stride, $bpp)?;
-                if data.len() < needed {
-                    return Err(ImageError::BufferTooSmall {
-                        needed,
-                        got: data.len(),
-                    });
-                }
+                check_len(data.len(), width, height, stride, $bpp)?;
                 Ok(Self {
                     data,
                     width,
@@ -317,13 +326,7 @@ impl<'a> Gray8Mut<'a> {
         height: usize,
         stride: usize,
     ) -> Result<Self, ImageError> {
-        let needed = required_len(width, height, stride, 1)?;
-        if data.len() < needed {
-            return Err(ImageError::BufferTooSmall {
-                needed,
-                got: data.len(),
-            });
-        }
+        check_len(data.len(), width, height, stride, 1)?;
         Ok(Self {
             data,
             width,

@@ -13,7 +13,7 @@ use autoscope_protocol::{CONTROL_LINK_ENCODED_LEN, FrameDecoder, MAX_WIRE_LEN, M
 
 use crate::camera::{CameraConfig, ScopePose, StereoRenderer};
 use crate::controller::FirmwareController;
-use crate::scenario::{ControllerUnderTest, ScenarioConfig, StereoFrame};
+use crate::scenario::{ControllerUnderTest, LinkBytes, ScenarioConfig, StereoFrame};
 use crate::surgeon::{ScenarioKind, SurgeonScript, TISSUE_Z};
 
 /// Distinct rendered frames the benchmark cycles through.
@@ -129,7 +129,11 @@ pub fn run(
         console_tx.clear();
         let console: &[u8] = if i == 0 { &arm[..n] } else { &[] };
         let t0 = Instant::now();
-        ctl.poll(now, &[], &[], console, &mut robot_tx);
+        let rx = LinkBytes {
+            console,
+            ..LinkBytes::default()
+        };
+        ctl.poll(now, rx, &mut robot_tx);
         ctl.cycle(now, Some(&*frame), &mut robot_tx, &mut console_tx);
         times.push(t0.elapsed().as_secs_f64() * 1e3);
         if let Some(age) = ctl.node().controller.dense_map_age_frames() {

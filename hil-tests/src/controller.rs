@@ -309,16 +309,8 @@ impl Assistant {
 }
 
 impl ControllerUnderTest for Assistant {
-    fn poll(
-        &mut self,
-        now_us: u64,
-        robot_rx: &[u8],
-        sensor_rx: &[u8],
-        console_rx: &[u8],
-        robot_tx: &mut Vec<u8>,
-    ) {
-        self.inner
-            .poll(now_us, robot_rx, sensor_rx, console_rx, robot_tx);
+    fn poll(&mut self, now_us: u64, rx: LinkBytes<'_>, robot_tx: &mut Vec<u8>) {
+        self.inner.poll(now_us, rx, robot_tx);
     }
 
     fn cycle(
@@ -351,29 +343,15 @@ fn views(f: &StereoFrame) -> Option<Frame<'_>> {
 pub const HIL_HORIZON_US: u64 = 1_000;
 
 impl ControllerUnderTest for FirmwareController {
-    fn poll(
-        &mut self,
-        now_us: u64,
-        robot_rx: &[u8],
-        sensor_rx: &[u8],
-        console_rx: &[u8],
-        robot_tx: &mut Vec<u8>,
-    ) {
-        let n = self.node.poll(
-            now_us,
-            LinkBytes {
-                robot: robot_rx,
-                sensor: sensor_rx,
-                console: console_rx,
-            },
-            HIL_HORIZON_US,
-            &mut self.robot_buf,
-        );
+    fn poll(&mut self, now_us: u64, rx: LinkBytes<'_>, robot_tx: &mut Vec<u8>) {
+        let n = self
+            .node
+            .poll(now_us, rx, HIL_HORIZON_US, &mut self.robot_buf);
         robot_tx.extend_from_slice(&self.robot_buf[..n]);
         if let Some(r) = &mut self.recording {
             r.poll(
                 now_us,
-                [robot_rx, sensor_rx, console_rx],
+                [rx.robot, rx.sensor, rx.console],
                 &self.robot_buf[..n],
             );
         }

@@ -131,6 +131,21 @@ pub(crate) fn run(
                 tail.fill(0);
             }
         }
+        let (census_l, census_r, plane_bytes): (&[u64], &[u64], &[u8]) = (cl, rrev, b.planes);
+        // The path step of pixel x: its census against the right censuses of its range.
+        let step_at = |x: usize| {
+            Some(PathStep {
+                n: nd,
+                cl: *census_l.get(x)?,
+                rrev: census_r.get(w - 1 - x..w - 1 - x + nd)?,
+                planes: Planes {
+                    bytes: plane_bytes,
+                    stride: pstride,
+                    start: w - 1 - x,
+                },
+                p1,
+            })
+        };
         let (Some(cur), Some(out_row)) = (left.row(y), out.get_mut(y * w..(y + 1) * w)) else {
             break;
         };
@@ -141,7 +156,7 @@ pub(crate) fn run(
         let mut m0 = 0u16;
         let ys = y % w;
         for x in 0..w {
-            let Some(rr) = rrev.get(w - 1 - x..w - 1 - x + nd) else {
+            let Some(step) = step_at(x) else {
                 break;
             };
             let Some(tot) = b.trow.get_mut(LEAD + x * s..LEAD + x * s + nd) else {
@@ -182,18 +197,6 @@ pub(crate) fn run(
             ) else {
                 break;
             };
-            let planes = Planes {
-                bytes: b.planes,
-                stride: pstride,
-                start: w - 1 - x,
-            };
-            let step = PathStep {
-                n: nd,
-                cl: cl[x],
-                rrev: rr,
-                planes,
-                p1,
-            };
             let m = k.paths(step, [s0, s1, s2, s3], minprev, p2, tot, SumMode::Store);
             m0 = m[0];
             for i in 0..3 {
@@ -204,7 +207,7 @@ pub(crate) fn run(
         // Backward sweep: right-to-left, then winner-take-all on the totals.
         let mut m4 = 0u16;
         for x in (0..w).rev() {
-            let Some(rr) = rrev.get(w - 1 - x..w - 1 - x + nd) else {
+            let Some(step) = step_at(x) else {
                 break;
             };
             let Some(tot) = b.trow.get_mut(LEAD + x * s..LEAD + x * s + nd) else {
@@ -220,18 +223,6 @@ pub(crate) fn run(
                 cfg.p2
             };
             if let Some(slot) = b.l4.get_mut(LEAD - 1..LEAD + nd + 1) {
-                let planes = Planes {
-                    bytes: b.planes,
-                    stride: pstride,
-                    start: w - 1 - x,
-                };
-                let step = PathStep {
-                    n: nd,
-                    cl: cl[x],
-                    rrev: rr,
-                    planes,
-                    p1,
-                };
                 m4 = k.paths(step, [slot], [m4], [p2], tot, SumMode::Add)[0];
             }
             let tot = &*tot;

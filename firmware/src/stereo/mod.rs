@@ -424,6 +424,22 @@ pub const fn scratch_len(width: usize, height: usize, max_disp: u16) -> usize {
     l.total_words() * 8 + 8
 }
 
+/// The size of a stereo pair whose two views are the same size.
+pub(crate) fn same_size(
+    left: &Gray8View<'_>,
+    right: &Gray8View<'_>,
+) -> Result<(usize, usize), StereoError> {
+    let (w, h) = (left.width(), left.height());
+    if (w, h) == (right.width(), right.height()) {
+        Ok((w, h))
+    } else {
+        Err(StereoError::SizeMismatch {
+            left: (w, h),
+            right: (right.width(), right.height()),
+        })
+    }
+}
+
 /// Dense disparity map of the left image.
 ///
 /// `out` has `width * height` entries, row-major: disparity in 1/16 px or
@@ -437,13 +453,7 @@ pub fn compute_disparity(
     scratch: &mut [u8],
 ) -> Result<StereoStats, StereoError> {
     cfg.validate()?;
-    let (w, h) = (left.width(), left.height());
-    if (w, h) != (right.width(), right.height()) {
-        return Err(StereoError::SizeMismatch {
-            left: (w, h),
-            right: (right.width(), right.height()),
-        });
-    }
+    let (w, h) = same_size(left, right)?;
     if w > MAX_WIDTH || h > MAX_HEIGHT {
         return Err(StereoError::ImageTooLarge {
             width: w,

@@ -150,13 +150,7 @@ pub fn tip_disparity(
     cfg: &TipConfig,
 ) -> Result<TipDisparity, StereoError> {
     cfg.validate()?;
-    let (w, h) = (left.width(), left.height());
-    if (w, h) != (right.width(), right.height()) {
-        return Err(StereoError::SizeMismatch {
-            left: (w, h),
-            right: (right.width(), right.height()),
-        });
-    }
+    let (w, h) = super::same_size(left, right)?;
     let (xu, yu) = (x as usize, y as usize);
     if xu >= w || yu >= h {
         return Err(StereoError::PointOutOfBounds {

@@ -10,6 +10,7 @@
 
 use std::time::Instant;
 
+pub use autoscope_firmware::node::LinkBytes;
 use autoscope_protocol::console::{ConsoleCommand, ControllerMessage, SupervisorState, Telemetry};
 use autoscope_protocol::robot::{Command, LimitFlags, Limits, Reply, RobotFaults};
 use autoscope_protocol::{CONTROL_LINK_ENCODED_LEN, FrameDecoder, MAX_WIRE_LEN, Message, encode};
@@ -64,14 +65,7 @@ pub struct StereoFrame {
 pub trait ControllerUnderTest {
     /// A poll at `now_us` (every tick): consume the bytes received on each link since the last
     /// poll, append bytes to send to the robot now (a STOP, if the controller decides one).
-    fn poll(
-        &mut self,
-        now_us: u64,
-        robot_rx: &[u8],
-        sensor_rx: &[u8],
-        console_rx: &[u8],
-        robot_tx: &mut Vec<u8>,
-    );
+    fn poll(&mut self, now_us: u64, rx: LinkBytes<'_>, robot_tx: &mut Vec<u8>);
 
     /// One control cycle at `now_us` with the newest frame (None if the camera produced none):
     /// append bytes to send to the robot and to the console.

@@ -317,13 +317,12 @@ impl<'a> Run<'a> {
             _ => {}
         });
         links.robot_tx.clear();
-        controller.poll(
-            ctl_t,
-            &links.robot_rx,
-            &links.sensor_rx,
-            &links.console_rx,
-            &mut links.robot_tx,
-        );
+        let rx = LinkBytes {
+            robot: &links.robot_rx,
+            sensor: &links.sensor_rx,
+            console: &links.console_rx,
+        };
+        controller.poll(ctl_t, rx, &mut links.robot_tx);
         audit.classify(
             &links.robot_tx,
             self.tally.tele_state,
