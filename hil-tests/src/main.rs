@@ -278,12 +278,7 @@ fn main() -> ExitCode {
             threads,
             json,
         ),
-        Cmd::Robot {
-            port,
-            pty,
-            baud,
-            defect,
-        } => robot(if pty { None } else { port.as_deref() }, baud, defect),
+        Cmd::Robot { link, defect } => robot(&link, defect),
         Cmd::Serve {
             scenario,
             seed,

@@ -46,6 +46,29 @@ impl ServedLink {
     }
 }
 
+/// Where to serve a robot, as `autoscope-hil robot` and the robot bridge example take it:
+/// `--port PATH [--baud N]`, or `--pty`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ServeArgs {
+    /// The serial port to serve on.
+    #[arg(long, conflicts_with = "pty", required_unless_present = "pty")]
+    pub port: Option<String>,
+    /// Open a pseudo-terminal pair instead and print the path to connect to on stdout.
+    #[arg(long)]
+    pub pty: bool,
+    /// Baud rate of --port.
+    #[arg(long, default_value_t = 115_200)]
+    pub baud: u32,
+}
+
+impl ServeArgs {
+    /// Opens the link the arguments name.
+    pub fn open(&self) -> Result<ServedLink, HilError> {
+        let path = if self.pty { None } else { self.port.as_deref() };
+        ServedLink::open(path, self.baud)
+    }
+}
+
 /// Physics step, us (as in the closed-loop scenarios).
 pub const STEP_US: u64 = 1_000;
 

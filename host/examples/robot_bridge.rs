@@ -20,7 +20,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use autoscope_hil::robot::{RobotConfig, RobotEmulator};
-use autoscope_hil::serve::ServedLink;
+use autoscope_hil::serve::ServeArgs;
 use autoscope_protocol::bridge::{BridgeConfig, RobotBackend, RobotBridge};
 use autoscope_rt::Port;
 use clap::Parser;
@@ -29,15 +29,8 @@ use clap::Parser;
 #[derive(Parser)]
 #[command(name = "robot_bridge")]
 struct Args {
-    /// The serial port the controller is wired to.
-    #[arg(long, conflicts_with = "pty", required_unless_present = "pty")]
-    port: Option<String>,
-    /// Open a pseudo-terminal pair and print the path to connect to on stdout.
-    #[arg(long)]
-    pty: bool,
-    /// Baud rate of --port.
-    #[arg(long, default_value_t = 115_200)]
-    baud: u32,
+    #[command(flatten)]
+    link: ServeArgs,
 }
 
 /// The emulated holder as the backend: the bridge, not the emulator, runs the protocol and the
@@ -100,8 +93,7 @@ fn main() -> ExitCode {
             };
         }
     };
-    let path = if args.pty { None } else { args.port.as_deref() };
-    let mut link = match ServedLink::open(path, args.baud) {
+    let mut link = match args.link.open() {
         Ok(l) => l,
         Err(e) => {
             eprintln!("robot_bridge: {e}");

@@ -266,15 +266,8 @@ pub(crate) enum Cmd {
     },
     /// Serve the emulated robot on a serial port in real time (until killed).
     Robot {
-        /// The serial port to serve on.
-        #[arg(long, conflicts_with = "pty", required_unless_present = "pty")]
-        port: Option<String>,
-        /// Open a pseudo-terminal pair instead and print the path to connect to on stdout.
-        #[arg(long)]
-        pty: bool,
-        /// Baud rate of --port.
-        #[arg(long, default_value_t = 115_200)]
-        baud: u32,
+        #[command(flatten)]
+        link: autoscope_hil::serve::ServeArgs,
         /// Break one obligation on purpose.
         #[arg(long, value_enum, default_value = "none")]
         defect: autoscope_hil::robot::RobotDefect,

@@ -82,13 +82,12 @@ pub(crate) fn serve(
 }
 
 pub(crate) fn robot(
-    port: Option<&str>,
-    baud: u32,
+    link: &autoscope_hil::serve::ServeArgs,
     defect: autoscope_hil::robot::RobotDefect,
 ) -> ExitCode {
     use autoscope_hil::robot::RobotConfig;
-    use autoscope_hil::serve::{ServedLink, serve_robot};
-    let mut link = match ServedLink::open(port, baud) {
+    use autoscope_hil::serve::serve_robot;
+    let mut link = match link.open() {
         Ok(l) => l,
         Err(e) => {
             eprintln!("autoscope-hil: {e}");
