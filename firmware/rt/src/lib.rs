@@ -28,7 +28,7 @@ pub use cycle_record::{
     PollRecord,
 };
 pub use deadline::DeadlineMeter;
-pub use ports::{MemPort, OpenSerialError, Port, open_serial};
+pub use ports::{MemPort, OpenSerialError, Port, open_serial, open_serial_with};
 pub use stream::{FrameSlot, StreamStats, serve_stream, spawn_stream_server};
 pub use stream_auth::StreamSecurity;
 

@@ -36,21 +36,38 @@ impl Port for Box<dyn serialport::SerialPort> {
     }
 }
 
-/// Opens a serial port with a clear error: missing, busy or not a serial device.
+/// Opens a serial port for the controller with a clear error: missing, busy or not a serial
+/// device. Bytes that waited in the line before the controller opened it are not for this
+/// session (an ARM typed while no controller ran must not arm the next one): both directions
+/// start empty.
 pub fn open_serial(
     path: &str,
     baud: u32,
 ) -> Result<Box<dyn serialport::SerialPort>, OpenSerialError> {
+    open_serial_with(
+        path,
+        baud,
+        Duration::from_millis(1),
+        serialport::ClearBuffer::All,
+    )
+}
+
+/// Opens a serial port with reads that wait up to `timeout`, discarding what waited in the
+/// buffers `discard` names.
+pub fn open_serial_with(
+    path: &str,
+    baud: u32,
+    timeout: Duration,
+    discard: serialport::ClearBuffer,
+) -> Result<Box<dyn serialport::SerialPort>, OpenSerialError> {
     let port = serialport::new(path, baud)
-        .timeout(Duration::from_millis(1))
+        .timeout(timeout)
         .open()
         .map_err(|source| OpenSerialError {
             path: path.into(),
             source,
         })?;
-    // Bytes that waited in the line before the controller opened it are not for this session:
-    // an ARM typed while no controller ran must not arm the next one.
-    let _ = port.clear(serialport::ClearBuffer::All);
+    let _ = port.clear(discard);
     Ok(port)
 }
 

@@ -90,16 +90,14 @@ pub enum Update {
 impl Link {
     /// Opens `port` at `baud`.
     pub fn open(port: &str, baud: u32) -> Result<Self, OpenSerialError> {
-        let p = serialport::new(port, baud)
-            .timeout(READ_TIMEOUT)
-            .open()
-            .map_err(|source| OpenSerialError {
-                path: port.into(),
-                source,
-            })?;
         // Bytes that waited in the link before the console opened are history, not the
         // controller's state now: drop them (the next telemetry is current).
-        let _ = p.clear(serialport::ClearBuffer::Input);
+        let p = autoscope_rt::open_serial_with(
+            port,
+            baud,
+            READ_TIMEOUT,
+            serialport::ClearBuffer::Input,
+        )?;
         Ok(Self {
             port: p,
             decoder: FrameDecoder::new(),
