@@ -67,6 +67,13 @@ fn stream(args: &[&str]) -> (i32, String, String) {
     common::autoscope("stream", args)
 }
 
+/// `autoscope stream --to ADDR --frames DIR --fps 0` (no pacing) with `extra` arguments.
+fn stream_as_fast_as_possible(addr: &str, dir: &Path, extra: &[&str]) -> (i32, String, String) {
+    let frames = dir.to_str().unwrap();
+    let args = [&["--to", addr, "--frames", frames, "--fps", "0"], extra].concat();
+    stream(&args)
+}
+
 fn write_pairs(dir: &Path, n: u64) -> Vec<Vec<u8>> {
     (0..n)
         .map(|i| {
@@ -83,15 +90,7 @@ fn pairs_arrive_intact_with_matching_checksums() {
     let dir = tempfile::tempdir().unwrap();
     let expected = write_pairs(dir.path(), 4);
     let (addr, rx) = receiver();
-    let (code, out, err) = stream(&[
-        "--to",
-        &addr,
-        "--frames",
-        dir.path().to_str().unwrap(),
-        "--fps",
-        "0",
-        "--json",
-    ]);
+    let (code, out, err) = stream_as_fast_as_possible(&addr, dir.path(), &["--json"]);
     assert_eq!(code, 0, "{err}");
     let stats: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     assert_eq!(stats["frames_sent"], 4);
@@ -125,24 +124,22 @@ fn the_controller_stream_server_drops_sabotaged_frames_and_publishes_intact_ones
         StreamSecurity::default(),
     )
     .unwrap();
-    let (code, out, err) = stream(&[
-        "--to",
+    let (code, out, err) = stream_as_fast_as_possible(
         &addr.to_string(),
-        "--frames",
-        dir.path().to_str().unwrap(),
-        "--fps",
-        "0",
-        "--loop",
-        "--count",
-        "40",
-        "--inject-drop",
-        "0.05",
-        "--inject-corrupt",
-        "0.05",
-        "--seed",
-        "11",
-        "--json",
-    ]);
+        dir.path(),
+        &[
+            "--loop",
+            "--count",
+            "40",
+            "--inject-drop",
+            "0.05",
+            "--inject-corrupt",
+            "0.05",
+            "--seed",
+            "11",
+            "--json",
+        ],
+    );
     assert_eq!(code, 0, "{err}");
     let stats: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     let faulted = stats["frames_fault_injected"].as_u64().unwrap();
@@ -193,24 +190,22 @@ fn injected_drops_lose_exactly_the_sabotaged_frames_and_nothing_corrupt_gets_thr
         expected.push([l.data, r.data].concat());
     }
     let (addr, rx) = receiver();
-    let (code, out, err) = stream(&[
-        "--to",
+    let (code, out, err) = stream_as_fast_as_possible(
         &addr,
-        "--frames",
-        dir.path().to_str().unwrap(),
-        "--fps",
-        "0",
-        "--loop",
-        "--count",
-        "60",
-        "--inject-drop",
-        "0.05",
-        "--inject-corrupt",
-        "0.05",
-        "--seed",
-        "7",
-        "--json",
-    ]);
+        dir.path(),
+        &[
+            "--loop",
+            "--count",
+            "60",
+            "--inject-drop",
+            "0.05",
+            "--inject-corrupt",
+            "0.05",
+            "--seed",
+            "7",
+            "--json",
+        ],
+    );
     assert_eq!(code, 0, "{err}");
     let stats: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     assert_eq!(stats["frames_sent"], 60);
