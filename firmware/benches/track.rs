@@ -1,15 +1,14 @@
 //! Benchmark of the tracking core: `cargo bench -p autoscope-firmware --bench track`.
 //!
 //! Frames: the PNGs in `$TRACK_FRAMES` (the frames `track_anchor.py` writes, so that OpenCV and
-//! this core run on the same pixels; without it, frames rendered by `tests/common`), then the
-//! adversarial images of `tests/common` at 1920x1080. For each, the median and the minimum
+//! this core run on the same pixels; without it, frames rendered by the test kit's
+//! `scene::laparoscope`), then the adversarial images of the same module at 1920x1080. For each, the median and the minimum
 //! wall-clock ms per frame of `Tracker::process` on this thread over `$TRACK_REPS` runs
 //! (default 60), the median CPU time of the thread (`CLOCK_THREAD_CPUTIME_ID`,
 //! not counting the time other processes held the core), and the wall-clock medians of its stages. Rounds (`$TRACK_ROUNDS`, default 3) repeat
 //! the whole set so that slow phases of a shared machine show up as round-to-round spread.
 
-#[path = "../tests/common/mod.rs"]
-mod common;
+use autoscope_testkit::scene::laparoscope as common;
 
 use std::time::Instant;
 

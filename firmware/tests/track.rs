@@ -1,7 +1,7 @@
 //! Behaviour of the tracking core on rendered frames with ground truth, against plain reference
 //! implementations, on adversarial images, and over time.
 
-mod common;
+use autoscope_testkit::scene::laparoscope as common;
 
 use autoscope_firmware::image::Rgb8View;
 use autoscope_firmware::track::binarize::pixel_in_class;

@@ -1,7 +1,6 @@
 //! `autoscope track` as other tools call it: JSON contract, side-by-side input, config, errors.
 
-#[path = "../../firmware/tests/common/mod.rs"]
-mod common;
+use autoscope_testkit::scene::laparoscope as common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

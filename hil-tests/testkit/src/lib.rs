@@ -1,7 +1,7 @@
 //! Autoscope's test kit, a dev-dependency of every crate's tests and examples: one seeded
 //! generator ([`rng`]), frames for the wire ([`wire`]), the runtime over in-memory ports with
-//! a robot that acknowledges every command ([`rig`]), and a synthetic stereo pair with a
-//! marker ([`scene`]). Before, each of these was written again in the test files that needed
+//! a robot that acknowledges every command ([`rig`]), and the test scenes: a synthetic stereo
+//! pair with a marker and laparoscope frames with instruments and their truth ([`scene`]). Before, each of these was written again in the test files that needed
 //! it.
 
 pub mod rig;

@@ -1,5 +1,8 @@
-//! A synthetic stereo pair for the runtime's tests: textured tissue with a green marker
-//! (the tracker's default class), the right eye shifted by a known disparity.
+//! The test scenes: a synthetic stereo pair for the runtime's tests (textured tissue with a
+//! green marker, the tracker's default class, the right eye shifted by a known disparity), and
+//! laparoscope frames with instruments and their ground truth for the tracker ([`laparoscope`]).
+
+pub mod laparoscope;
 
 /// The marker's colour, inside the default green class.
 pub const MARKER_RGB: [u8; 3] = [40, 190, 110];

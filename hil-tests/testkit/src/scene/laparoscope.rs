@@ -1,5 +1,5 @@
 //! Deterministic synthetic laparoscope frames with ground truth, for the tracking tests and the
-//! benchmark.
+//! tracking benchmark (before, `firmware/tests/common`).
 //!
 //! Scene conventions follow `track_anchor.py`: a 1920x1080 reference canvas with pinkish-red
 //! textured tissue, fat patches, vignetting and white specular glints; instruments are shaded
@@ -9,9 +9,11 @@
 //! band's distal edge. Frames are rendered at their own size from a crop of the canvas: the
 //! instruments are supersampled (anti-aliased), the background is sampled at pixel centres,
 //! and sensor noise is added from a seeded generator.
-#![allow(dead_code)]
+#![allow(missing_docs)]
 
-/// A small seeded generator (xorshift64*).
+/// A small seeded generator (xorshift64*). It stays beside the kit's PCG generator because
+/// `track_anchor.py` renders these frames for OpenCV with the same xorshift64* draws: the two
+/// must agree pixel for pixel.
 #[derive(Clone)]
 pub struct Rng(u64);
 
