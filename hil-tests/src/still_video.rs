@@ -409,11 +409,7 @@ pub fn score_video(
     Ok(VideoScore {
         frames,
         frames_showing_a_tip: showing,
-        tip_within_pct: if frames == 0 {
-            0.0
-        } else {
-            100.0 * within as f64 / frames as f64
-        },
+        tip_within_pct: autoscope_host::percent(within, frames),
         tolerance_px,
         error_median_px: q(&mut errors, 0.5),
         error_p95_px: q(&mut errors, 0.95),

@@ -97,6 +97,15 @@ impl From<ValueError> for Failure {
     }
 }
 
+/// `part` as a percentage of `whole` (0 when `whole` is 0: nothing counted, nothing scored).
+pub fn percent(part: u64, whole: u64) -> f64 {
+    if whole == 0 {
+        0.0
+    } else {
+        100.0 * part as f64 / whole as f64
+    }
+}
+
 /// Prints the failure to stderr and turns a command's result into the process exit code.
 pub fn exit_with(result: Result<(), Failure>) -> ExitCode {
     match result {

@@ -397,11 +397,7 @@ pub fn run(a: &RunVideoArgs) -> Result<RunSummary, Failure> {
     let ms_median = times.get(times.len() / 2).copied().unwrap_or(0.0);
     Ok(RunSummary {
         frames: n,
-        tip_valid_pct: if n == 0 {
-            0.0
-        } else {
-            100.0 * valid as f64 / n as f64
-        },
+        tip_valid_pct: crate::percent(valid, n),
         commands,
         ms_median,
     })

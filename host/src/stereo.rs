@@ -334,13 +334,7 @@ pub fn accuracy(disp: &[i16], gt: &[f32], w: usize, band: usize) -> Accuracy {
         b2 += u64::from(e > 2.0);
         b4 += u64::from(e > 4.0);
     }
-    let pct = |v: u64| {
-        if n > 0 {
-            100.0 * v as f64 / n as f64
-        } else {
-            0.0
-        }
-    };
+    let pct = |v: u64| autoscope_host::percent(v, n);
     Accuracy {
         bad1: pct(b1),
         bad2: pct(b2),
