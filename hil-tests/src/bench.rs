@@ -13,7 +13,7 @@ use autoscope_protocol::{CONTROL_LINK_ENCODED_LEN, FrameDecoder, MAX_WIRE_LEN, M
 
 use crate::camera::{CameraConfig, ScopePose, StereoRenderer};
 use crate::controller::FirmwareController;
-use crate::scenario::{ControllerUnderTest, LinkBytes, ScenarioConfig, StereoFrame};
+use crate::scenario::{ControllerUnderTest, LinkBytes, Outgoing, ScenarioConfig, StereoFrame};
 use crate::surgeon::{ScenarioKind, SurgeonScript, TISSUE_Z};
 
 /// Distinct rendered frames the benchmark cycles through.
@@ -134,7 +134,11 @@ pub fn run(
             ..LinkBytes::default()
         };
         ctl.poll(now, rx, &mut robot_tx);
-        ctl.cycle(now, Some(&*frame), &mut robot_tx, &mut console_tx);
+        let out = Outgoing {
+            robot: &mut robot_tx,
+            console: &mut console_tx,
+        };
+        ctl.cycle(now, Some(&*frame), out);
         times.push(t0.elapsed().as_secs_f64() * 1e3);
         if let Some(age) = ctl.node().controller.dense_map_age_frames() {
             dense_refresh_frames = dense_refresh_frames.max(age);

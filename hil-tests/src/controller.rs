@@ -20,7 +20,7 @@ use autoscope_rt::config::apply_potential_file;
 use crate::profile::{Profile, Schedule};
 use crate::recording::HilRecording;
 use crate::rng::SplitMix64;
-use crate::scenario::{ControllerKind, ControllerUnderTest, ScenarioConfig, StereoFrame};
+use crate::scenario::{ControllerKind, ControllerUnderTest, Outgoing, ScenarioConfig, StereoFrame};
 use crate::surgeon::{ScenarioKind, WORK_Z};
 use autoscope_firmware::control::RangeError;
 
@@ -313,15 +313,9 @@ impl ControllerUnderTest for Assistant {
         self.inner.poll(now_us, rx, robot_tx);
     }
 
-    fn cycle(
-        &mut self,
-        now_us: u64,
-        frame: Option<&StereoFrame>,
-        robot_tx: &mut Vec<u8>,
-        console_tx: &mut Vec<u8>,
-    ) {
+    fn cycle(&mut self, now_us: u64, frame: Option<&StereoFrame>, out: Outgoing<'_>) {
         self.attend(now_us);
-        self.inner.cycle(now_us, frame, robot_tx, console_tx);
+        self.inner.cycle(now_us, frame, out);
     }
 
     fn finish(&mut self) -> Result<(), crate::HilError> {
@@ -357,13 +351,7 @@ impl ControllerUnderTest for FirmwareController {
         }
     }
 
-    fn cycle(
-        &mut self,
-        now_us: u64,
-        frame: Option<&StereoFrame>,
-        robot_tx: &mut Vec<u8>,
-        console_tx: &mut Vec<u8>,
-    ) {
+    fn cycle(&mut self, now_us: u64, frame: Option<&StereoFrame>, sent: Outgoing<'_>) {
         // A frame whose buffers do not match its size is not a frame (never half-used).
         let usable = frame.and_then(views);
         let given = frame.filter(|_| usable.is_some());
@@ -375,8 +363,10 @@ impl ControllerUnderTest for FirmwareController {
             &mut self.robot_buf,
             &mut self.console_buf,
         );
-        robot_tx.extend_from_slice(&self.robot_buf[..out.robot_len]);
-        console_tx.extend_from_slice(&self.console_buf[..out.console_len]);
+        sent.robot
+            .extend_from_slice(&self.robot_buf[..out.robot_len]);
+        sent.console
+            .extend_from_slice(&self.console_buf[..out.console_len]);
         if let Some(r) = &mut self.recording {
             let (robot, console) = (
                 &self.robot_buf[..out.robot_len],

@@ -61,6 +61,14 @@ pub struct StereoFrame {
     pub right: Vec<u8>,
 }
 
+/// Where a controller's cycle appends what it sends: the robot's and the console's bytes.
+pub struct Outgoing<'a> {
+    /// Bytes for the robot.
+    pub robot: &'a mut Vec<u8>,
+    /// Bytes for the console.
+    pub console: &'a mut Vec<u8>,
+}
+
 /// The controller under test.
 pub trait ControllerUnderTest {
     /// A poll at `now_us` (every tick): consume the bytes received on each link since the last
@@ -69,13 +77,7 @@ pub trait ControllerUnderTest {
 
     /// One control cycle at `now_us` with the newest frame (None if the camera produced none):
     /// append bytes to send to the robot and to the console.
-    fn cycle(
-        &mut self,
-        now_us: u64,
-        frame: Option<&StereoFrame>,
-        robot_tx: &mut Vec<u8>,
-        console_tx: &mut Vec<u8>,
-    );
+    fn cycle(&mut self, now_us: u64, frame: Option<&StereoFrame>, out: Outgoing<'_>);
 
     /// The run is over: close what it wrote (a recording), with the first error if any.
     fn finish(&mut self) -> Result<(), crate::HilError> {

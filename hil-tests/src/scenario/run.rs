@@ -486,12 +486,11 @@ impl<'a> Run<'a> {
         links.robot_tx.clear();
         links.console_tx.clear();
         let started = Instant::now();
-        controller.cycle(
-            ctl_t,
-            self.camera.last_frame.as_ref(),
-            &mut links.robot_tx,
-            &mut links.console_tx,
-        );
+        let out = Outgoing {
+            robot: &mut links.robot_tx,
+            console: &mut links.console_tx,
+        };
+        controller.cycle(ctl_t, self.camera.last_frame.as_ref(), out);
         if started.elapsed().as_secs_f64() * 1e6 > self.period_us {
             tally.deadline_misses += 1;
         }
