@@ -155,9 +155,7 @@ fn main() -> ExitCode {
             seed,
             seconds,
             faults,
-            controller,
-            profile,
-            potential,
+            view,
             robot_watchdog,
             faults_on_motion,
             pty,
@@ -173,9 +171,11 @@ fn main() -> ExitCode {
                 seed,
                 seconds,
                 faults.as_deref(),
-                controller.into(),
+                view.controller.into(),
             )
-            .and_then(|c| with_profile_and_potential(c, profile.as_deref(), potential.as_deref()));
+            .and_then(|c| {
+                with_profile_and_potential(c, view.profile.as_deref(), view.potential.as_deref())
+            });
             let mut cfg = match cfg {
                 Ok(c) => c,
                 Err(e) => return fail(e),
@@ -284,20 +284,9 @@ fn main() -> ExitCode {
             seed,
             ports_dir,
             stream_to,
-            controller,
-            profile,
-            potential,
+            view,
             seconds,
-        } => serve(
-            &scenario,
-            seed,
-            ports_dir,
-            stream_to,
-            controller,
-            profile.as_deref(),
-            potential.as_deref(),
-            seconds,
-        ),
+        } => serve(&scenario, seed, ports_dir, stream_to, &view, seconds),
         Cmd::RenderVideo {
             scenario,
             seed,

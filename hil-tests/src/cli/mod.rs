@@ -50,6 +50,23 @@ impl From<ControllerArg> for ControllerKind {
     }
 }
 
+/// How the desired view is chosen, as `run` and `serve` take it.
+#[derive(clap::Args)]
+pub(crate) struct ViewArgs {
+    /// Controller under test: the attractor (the learned potential with --potential, else one
+    /// well at the image centre), teach by showing, the fixed image centre, or the emulated
+    /// camera assistant (procedure scenario; `run` only: autoscope-rt cannot run it).
+    #[arg(long, value_enum, default_value = "attractor")]
+    pub(crate) controller: ControllerArg,
+    /// The surgeon profile of the procedure scenario: a built-in name (see `list`) or a TOML
+    /// file.
+    #[arg(long, value_name = "NAME|FILE.toml")]
+    pub(crate) profile: Option<String>,
+    /// The attractor's potential file (as written by `learn` or `autoscope fit-potential`).
+    #[arg(long, value_name = "POTENTIAL.toml")]
+    pub(crate) potential: Option<PathBuf>,
+}
+
 #[derive(Subcommand)]
 pub(crate) enum Cmd {
     /// List the scenarios, one line each.
@@ -68,18 +85,8 @@ pub(crate) enum Cmd {
         /// Faults, e.g. `corrupt=0.001,outage=300@3,estop@9` (default: the scenario's).
         #[arg(long)]
         faults: Option<String>,
-        /// Controller under test: the attractor (the learned potential with --potential, else
-        /// one well at the image centre), teach by showing, the fixed image centre, or the
-        /// emulated camera assistant (procedure scenario).
-        #[arg(long, value_enum, default_value = "attractor")]
-        controller: ControllerArg,
-        /// The surgeon profile of the procedure scenario: a built-in name (see `list`) or a
-        /// TOML file.
-        #[arg(long, value_name = "NAME|FILE.toml")]
-        profile: Option<String>,
-        /// The attractor's potential file (as written by `learn` or `autoscope fit-potential`).
-        #[arg(long, value_name = "POTENTIAL.toml")]
-        potential: Option<PathBuf>,
+        #[command(flatten)]
+        view: ViewArgs,
         /// The emulated robot's own watchdog (off: the controller's reactions alone stop the
         /// robot, and that is what the stop latencies measure).
         #[arg(long, value_enum, default_value = "on")]
@@ -250,16 +257,8 @@ pub(crate) enum Cmd {
         /// The controller's frame stream address (written into rt.toml's [stream] listen).
         #[arg(long, default_value = "127.0.0.1:7700")]
         stream_to: std::net::SocketAddr,
-        /// The controller configuration written: the attractor, teach by showing, or the fixed
-        /// image centre.
-        #[arg(long, value_enum, default_value = "attractor")]
-        controller: ControllerArg,
-        /// The surgeon profile of the procedure scenario (a built-in name or a TOML file).
-        #[arg(long, value_name = "NAME|FILE.toml")]
-        profile: Option<String>,
-        /// The attractor's potential file.
-        #[arg(long, value_name = "POTENTIAL.toml")]
-        potential: Option<PathBuf>,
+        #[command(flatten)]
+        view: ViewArgs,
         /// Stop after this many seconds (default: until interrupted).
         #[arg(long)]
         seconds: Option<f64>,

@@ -3,18 +3,20 @@
 
 use super::*;
 
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn serve(
     scenario: &str,
     seed: u64,
     ports_dir: PathBuf,
     stream_to: std::net::SocketAddr,
-    controller: ControllerArg,
-    profile: Option<&str>,
-    potential: Option<&std::path::Path>,
+    view: &ViewArgs,
     seconds: Option<f64>,
 ) -> ExitCode {
     use autoscope_hil::serve::{CONSOLE_LINK, ServeOptions, serve_world};
+    let (controller, profile, potential) = (
+        view.controller,
+        view.profile.as_deref(),
+        view.potential.as_deref(),
+    );
     if matches!(controller, ControllerArg::Assistant) {
         return fail("serve --controller assistant: the emulated assistant is not a controller configuration autoscope-rt can run (attractor, teach or fixed)"
             .to_string());
