@@ -58,6 +58,22 @@ fn wire(msg: &ControllerMessage, seq: u16) -> Vec<u8> {
 
 /// A fake controller: telemetry every few ms, applies ARM / DISARM / E-STOP to its state,
 /// refuses every SET_PARAM, reports each command it received.
+/// A fake controller on a new pty pair, from cycle 0: the pair's far end (keep it open), the
+/// path the console opens, the stop flag, the controller's thread and its commands.
+fn controller_on_pty() -> (
+    TTYPort,
+    String,
+    Arc<AtomicBool>,
+    JoinHandle<()>,
+    mpsc::Receiver<ConsoleCommand>,
+) {
+    let (master, slave) = TTYPort::pair().unwrap();
+    let port = slave.name().unwrap();
+    let stop = Arc::new(AtomicBool::new(false));
+    let (peer, cmds) = fake_controller(master, 0, stop.clone());
+    (slave, port, stop, peer, cmds)
+}
+
 fn fake_controller(
     mut master: TTYPort,
     first_cycle: u32,
@@ -221,10 +237,7 @@ fn recorded_commands(path: &Path) -> (Vec<ConsoleCommand>, usize) {
 #[test]
 fn console_shows_telemetry_and_arm_estop_set_param_reach_the_controller() {
     let _serial = serial();
-    let (master, slave) = TTYPort::pair().unwrap();
-    let port = slave.name().unwrap();
-    let stop = Arc::new(AtomicBool::new(false));
-    let (peer, cmds) = fake_controller(master, 0, stop.clone());
+    let (slave, port, stop, peer, cmds) = controller_on_pty();
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("console.aslog");
     let (mut child, mut stdin, lines) = spawn_console(
@@ -402,10 +415,7 @@ fn run_console_with_input(port: &str, extra: &[&str], input: &str) -> (i32, Stri
 #[test]
 fn quiet_line_mode_waits_for_the_replies_and_names_the_ones_that_never_came() {
     let _serial = serial();
-    let (master, slave) = TTYPort::pair().unwrap();
-    let port = slave.name().unwrap();
-    let stop = Arc::new(AtomicBool::new(false));
-    let (peer, _cmds) = fake_controller(master, 0, stop.clone());
+    let (slave, port, stop, peer, _cmds) = controller_on_pty();
 
     // The refusal arrives after `quit` was read: it is printed, and no telemetry is.
     let (code, out, err) =

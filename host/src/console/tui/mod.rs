@@ -79,6 +79,15 @@ impl View {
             now: None,
         }
     }
+
+    /// Scrolls the events `lines` back in time (forward if negative), within what there is.
+    fn scroll_events(&mut self, lines: isize) -> KeyAction {
+        self.event_scroll = self
+            .event_scroll
+            .saturating_add_signed(lines)
+            .min(self.event_scroll_max.get());
+        KeyAction::Nothing
+    }
 }
 
 /// What a key press asks for.
@@ -174,28 +183,10 @@ pub fn on_key(view: &mut View, code: KeyCode, modifiers: KeyModifiers) -> KeyAct
                 view.prompt = Prompt::Filter(view.event_filter.clone());
                 KeyAction::Nothing
             }
-            KeyCode::Up => {
-                view.event_scroll = view
-                    .event_scroll
-                    .saturating_add(1)
-                    .min(view.event_scroll_max.get());
-                KeyAction::Nothing
-            }
-            KeyCode::Down => {
-                view.event_scroll = view.event_scroll.saturating_sub(1);
-                KeyAction::Nothing
-            }
-            KeyCode::PageUp => {
-                view.event_scroll = view
-                    .event_scroll
-                    .saturating_add(5)
-                    .min(view.event_scroll_max.get());
-                KeyAction::Nothing
-            }
-            KeyCode::PageDown => {
-                view.event_scroll = view.event_scroll.saturating_sub(5);
-                KeyAction::Nothing
-            }
+            KeyCode::Up => view.scroll_events(1),
+            KeyCode::Down => view.scroll_events(-1),
+            KeyCode::PageUp => view.scroll_events(5),
+            KeyCode::PageDown => view.scroll_events(-5),
             KeyCode::End => {
                 view.event_scroll = 0;
                 KeyAction::Nothing
