@@ -44,6 +44,22 @@ fn config_errors_name_key_value_and_range() {
     )
     .unwrap_err();
     assert_eq!(e.key, "stream.listen");
+    // A name outside a fixed set is refused with the names it could have been.
+    let e = parse_rt_config(&MINIMAL.replace("[view]", "[view]\nmode = \"zoom\""), base);
+    let e = e.unwrap_err();
+    assert_eq!((e.key.as_str(), e.value.as_str()), ("view.mode", "zoom"));
+    assert_eq!(e.allowed, "\"attractor\", \"fixed\" or \"teach\"");
+    let e = parse_rt_config(
+        &format!("{MINIMAL}\n[safety]\nconsole_loss = \"x\"\n"),
+        base,
+    );
+    assert_eq!(e.unwrap_err().allowed, "\"hold\" or \"continue\"");
+    let fixed = MINIMAL.replace("[view]", "[view]\nmode = \"fixed\"");
+    let c = parse_rt_config(&fixed, base).unwrap();
+    assert!(matches!(
+        c.controller.mode,
+        autoscope_firmware::cycle::ViewMode::Fixed(_)
+    ));
 }
 
 #[test]

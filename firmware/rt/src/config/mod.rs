@@ -64,6 +64,21 @@ fn err(key: &str, value: impl ToString, allowed: impl ToString) -> RtConfigError
     }
 }
 
+/// The value named `given` among `choices` (its name in the file, its value); an unknown
+/// name is an error that lists the known ones (`"hold" or "continue"`).
+fn choice<T: Copy>(key: &str, given: &str, choices: &[(&str, T)]) -> Result<T, RtConfigError> {
+    if let Some(&(_, value)) = choices.iter().find(|(name, _)| *name == given) {
+        return Ok(value);
+    }
+    let quoted: Vec<String> = choices.iter().map(|(n, _)| format!("{n:?}")).collect();
+    let allowed = match quoted.split_last() {
+        Some((last, [])) => last.clone(),
+        Some((last, rest)) => format!("{} or {last}", rest.join(", ")),
+        None => String::new(),
+    };
+    Err(err(key, given, allowed))
+}
+
 fn range<T: PartialOrd + ToString + Copy>(
     key: &str,
     v: T,
@@ -410,18 +425,15 @@ pub fn parse_rt_config(text: &str, base: &Path) -> Result<RtConfig, RtConfigErro
     c.track
         .validate()
         .map_err(|e| err("track", e, "see docs/tracking.md"))?;
-    c.mode = match v.mode.as_deref().unwrap_or("attractor") {
-        "attractor" => ViewMode::Attractor,
-        "fixed" => ViewMode::Fixed(c.centre_target()),
-        "teach" => ViewMode::Teach,
-        other => {
-            return Err(err(
-                "view.mode",
-                other,
-                "\"attractor\", \"fixed\" or \"teach\"",
-            ));
-        }
-    };
+    c.mode = choice(
+        "view.mode",
+        v.mode.as_deref().unwrap_or("attractor"),
+        &[
+            ("attractor", ViewMode::Attractor),
+            ("fixed", ViewMode::Fixed(c.centre_target())),
+            ("teach", ViewMode::Teach),
+        ],
+    )?;
     if let Some(target) = v.target {
         if !matches!(c.mode, ViewMode::Fixed(_)) {
             return Err(err(
@@ -495,17 +507,14 @@ pub fn parse_rt_config(text: &str, base: &Path) -> Result<RtConfig, RtConfigErro
                 range("safety.console_timeout_ms", x, 100, 60_000)? * 1000;
         }
         if let Some(p) = s.console_loss.as_deref() {
-            c.safety.console_loss = match p {
-                "hold" => ConsoleLossPolicy::Hold,
-                "continue" => ConsoleLossPolicy::Continue,
-                other => {
-                    return Err(err(
-                        "safety.console_loss",
-                        other,
-                        "\"hold\" or \"continue\"",
-                    ));
-                }
-            };
+            c.safety.console_loss = choice(
+                "safety.console_loss",
+                p,
+                &[
+                    ("hold", ConsoleLossPolicy::Hold),
+                    ("continue", ConsoleLossPolicy::Continue),
+                ],
+            )?;
         }
         if let Some(x) = s.settle_ms {
             c.safety.settle_us = range("safety.settle_ms", x, 50, 5_000)? * 1000;
