@@ -9,34 +9,13 @@ use autoscope_firmware::image::Rgb8View;
 use autoscope_firmware::track::PixelAspect;
 use autoscope_protocol::console::{ConsoleCommand, EventCode, SupervisorState, TelemetryFlags};
 use autoscope_protocol::robot::{Command, LimitFlags, Reply, RobotFaults, Status};
+use autoscope_testkit::scene::{hash, tissue_at as tissue};
 use rand_pcg::Pcg32;
 
 const W: usize = 640;
 const H: usize = 480;
 const BG_DISP: f32 = 20.0;
 const PERIOD: u64 = 33_333;
-
-fn hash(x: i32, y: i32) -> u32 {
-    let mut h = (x as u32).wrapping_mul(0x9E37_79B1) ^ (y as u32).wrapping_mul(0x85EB_CA77);
-    h ^= h >> 15;
-    h = h.wrapping_mul(0x2C1B_3C6D);
-    h ^ (h >> 12)
-}
-
-/// Tissue-like texture: smooth value noise, pinkish red (never passes the marker thresholds).
-fn tissue(x: f32, y: f32) -> [u8; 3] {
-    let (xi, yi) = ((x / 3.0).floor() as i32, (y / 3.0).floor() as i32);
-    let (fx, fy) = (x / 3.0 - xi as f32, y / 3.0 - yi as f32);
-    let v = |a, b| (hash(a, b) & 0xFF) as f32;
-    let top = v(xi, yi) * (1.0 - fx) + v(xi + 1, yi) * fx;
-    let bot = v(xi, yi + 1) * (1.0 - fx) + v(xi + 1, yi + 1) * fx;
-    let t = top * (1.0 - fy) + bot * fy;
-    [
-        (150.0 + t * 0.35) as u8,
-        (60.0 + t * 0.25) as u8,
-        (55.0 + t * 0.2) as u8,
-    ]
-}
 
 /// The instrument: a dark shaft from the top edge down to a green marker ending at the tip.
 struct Tool {

@@ -59,12 +59,32 @@ fn eye_rows(w: usize, h: usize, shift: usize, m: MarkerBox) -> Vec<u8> {
     out
 }
 
-/// A reddish tissue texture with enough structure for the stereo census.
 fn tissue(x: usize, y: usize) -> [u8; 3] {
-    let (x, y) = (x as i64, y as i64);
-    let h = ((x * 73 + y * 151) ^ (x * y * 31)) as u32;
-    let v = (h.wrapping_mul(2_654_435_761) >> 24) as u8;
-    [150 + v / 4, 60 + v / 5, 55 + v / 6]
+    tissue_at(x as f32 + 0.5, y as f32 + 0.5)
+}
+
+/// A hash of a lattice point: the random values the tissue texture interpolates.
+pub fn hash(x: i32, y: i32) -> u32 {
+    let mut h = (x as u32).wrapping_mul(0x9E37_79B1) ^ (y as u32).wrapping_mul(0x85EB_CA77);
+    h ^= h >> 15;
+    h = h.wrapping_mul(0x2C1B_3C6D);
+    h ^ (h >> 12)
+}
+
+/// The tests' tissue at scene point `(x, y)`: smooth value noise on a 3 px lattice, pinkish
+/// red, never inside the tracker's marker classes, with enough structure for the census.
+pub fn tissue_at(x: f32, y: f32) -> [u8; 3] {
+    let (xi, yi) = ((x / 3.0).floor() as i32, (y / 3.0).floor() as i32);
+    let (fx, fy) = (x / 3.0 - xi as f32, y / 3.0 - yi as f32);
+    let v = |a, b| (hash(a, b) & 0xFF) as f32;
+    let top = v(xi, yi) * (1.0 - fx) + v(xi + 1, yi) * fx;
+    let bot = v(xi, yi + 1) * (1.0 - fx) + v(xi + 1, yi + 1) * fx;
+    let t = top * (1.0 - fy) + bot * fy;
+    [
+        (150.0 + t * 0.35) as u8,
+        (60.0 + t * 0.25) as u8,
+        (55.0 + t * 0.2) as u8,
+    ]
 }
 
 #[cfg(test)]
