@@ -26,6 +26,8 @@ const W: usize = 960;
 const H: usize = 1080;
 const DISP: usize = 24;
 
+// This example keeps its own texture rather than the test kit's: the figures of
+// docs/BENCHMARKS.md (timings and callgrind counts) were measured on exactly these pixels.
 fn hash(x: i64, y: i64) -> u32 {
     let mut h = (x as u32).wrapping_mul(0x9E37_79B1) ^ (y as u32).wrapping_mul(0x85EB_CA77);
     h ^= h >> 15;

@@ -133,14 +133,10 @@ fn main() {
             );
             if let Some(dir) = std::env::var_os("DUMP_DIR") {
                 let path = std::path::Path::new(&dir).join(format!("miss-{t_ms:.0}.png"));
-                if let Ok(f) = std::fs::File::create(&path) {
-                    let mut e = png::Encoder::new(
-                        std::io::BufWriter::new(f),
-                        cam.width as u32,
-                        cam.height as u32,
-                    );
-                    e.set_color(png::ColorType::Rgb);
-                    let _ = e.write_header().map(|mut w| w.write_image_data(&l));
+                if let Err(e) =
+                    autoscope_host::image_io::save_png_rgb_bytes(&path, cam.width, cam.height, &l)
+                {
+                    eprintln!("{e}");
                 }
             }
             if let Some((e, d)) = best {

@@ -14,11 +14,7 @@ fn tmp(name: &str) -> PathBuf {
 }
 
 fn write_png(path: &Path, rgb: &[u8], w: usize, h: usize) {
-    let f = std::fs::File::create(path).unwrap();
-    let mut e = png::Encoder::new(std::io::BufWriter::new(f), w as u32, h as u32);
-    e.set_color(png::ColorType::Rgb);
-    e.set_depth(png::BitDepth::Eight);
-    e.write_header().unwrap().write_image_data(rgb).unwrap();
+    autoscope_host::image_io::save_png_rgb_bytes(path, w, h, rgb).unwrap();
 }
 
 fn track(args: &[&str]) -> (i32, serde_json::Value, String) {

@@ -533,14 +533,13 @@ mod tests {
         .unwrap();
         assert_eq!(auto.wells.len(), 3, "{:?}", auto.bic);
         // The plot decodes, with the wells' colours on it.
-        let decoder = png::Decoder::new(std::io::BufReader::new(
-            std::fs::File::open(args.plot.as_ref().unwrap()).unwrap(),
-        ));
-        let mut reader = decoder.read_info().unwrap();
-        let mut buf = vec![0; reader.output_buffer_size().unwrap()];
-        let info = reader.next_frame(&mut buf).unwrap();
-        assert!(info.width >= 16 && info.height >= 16);
-        let red = buf.chunks_exact(3).filter(|p| p == &[220, 40, 40]).count();
+        let plot = crate::image_io::load_rgb(args.plot.as_ref().unwrap()).unwrap();
+        assert!(plot.width >= 16 && plot.height >= 16);
+        let red = plot
+            .data
+            .chunks_exact(3)
+            .filter(|p| p == &[220, 40, 40])
+            .count();
         assert!(red > 100, "{red} pixels of the first well's colour");
         // Bad input: exit code 2 with the file and line; unwritable output: 3.
         std::fs::write(&a, "t,x,y,d\n0,1,2,3\n1,2,3\n").unwrap();
