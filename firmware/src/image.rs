@@ -151,7 +151,16 @@ fn required_len(
 }
 
 macro_rules! view_common {
-    ($name:ident, $bpp:expr) => {
+    ($(#[$doc:meta])* $name:ident, $bpp:expr) => {
+        $(#[$doc])*
+        #[derive(Debug, Clone, Copy)]
+        pub struct $name<'a> {
+            data: &'a [u8],
+            width: usize,
+            height: usize,
+            stride: usize,
+        }
+
         impl<'a> $name<'a> {
             /// Bytes per pixel of this view.
             pub const BYTES_PER_PIXEL: usize = $bpp;
@@ -237,16 +246,11 @@ macro_rules! view_common {
     };
 }
 
-/// A read-only view of an 8-bit RGB image (3 bytes per pixel, R first).
-#[derive(Debug, Clone, Copy)]
-pub struct Rgb8View<'a> {
-    data: &'a [u8],
-    width: usize,
-    height: usize,
-    stride: usize,
-}
-
-view_common!(Rgb8View, 3);
+view_common!(
+    /// A read-only view of an 8-bit RGB image (3 bytes per pixel, R first).
+    Rgb8View,
+    3
+);
 
 impl Rgb8View<'_> {
     /// The `[r, g, b]` pixel at `(x, y)`, or `None` outside the image.
@@ -288,16 +292,11 @@ impl Rgb8View<'_> {
     }
 }
 
-/// A read-only view of an 8-bit grey image.
-#[derive(Debug, Clone, Copy)]
-pub struct Gray8View<'a> {
-    data: &'a [u8],
-    width: usize,
-    height: usize,
-    stride: usize,
-}
-
-view_common!(Gray8View, 1);
+view_common!(
+    /// A read-only view of an 8-bit grey image.
+    Gray8View,
+    1
+);
 
 impl Gray8View<'_> {
     /// The value at `(x, y)`, or `None` outside the image.

@@ -598,78 +598,46 @@ fn console_parameters_are_validated_and_answered() {
         )
         .console_replies
     };
-    let r = step(
-        &mut ctl,
-        &[ConsoleCommand::SetParam {
-            param: 1,
-            value: 25,
-        }],
-        PERIOD,
-    );
-    assert_eq!(
-        r[0],
-        ControllerMessage::ParamValue {
-            param: 1,
-            value: 25
-        }
-    );
-    let r = step(
-        &mut ctl,
-        &[ConsoleCommand::GetParam { param: 1 }],
-        2 * PERIOD,
-    );
-    assert_eq!(
-        r[0],
-        ControllerMessage::ParamValue {
-            param: 1,
-            value: 25
-        }
-    );
-    let r = step(
-        &mut ctl,
-        &[ConsoleCommand::SetParam { param: 1, value: 0 }],
-        3 * PERIOD,
-    );
-    assert!(matches!(
-        r[0],
-        ControllerMessage::ParamRefused {
-            reason: RefuseReason::OutOfRange,
-            ..
-        }
-    ));
-    let r = step(
-        &mut ctl,
-        &[ConsoleCommand::GetParam { param: 99 }],
-        4 * PERIOD,
-    );
-    assert!(matches!(
-        r[0],
-        ControllerMessage::ParamRefused {
-            reason: RefuseReason::UnknownParam,
-            ..
-        }
-    ));
-    // Mode changes only while disarmed.
-    step(&mut ctl, &[ConsoleCommand::Arm], 5 * PERIOD);
-    let r = step(
-        &mut ctl,
-        &[ConsoleCommand::SetParam { param: 5, value: 1 }],
-        6 * PERIOD,
-    );
-    assert!(matches!(
-        r[0],
-        ControllerMessage::ParamRefused {
-            reason: RefuseReason::NotWhileArmed,
-            ..
-        }
-    ));
-    // The refused value changed nothing.
-    let r = step(
-        &mut ctl,
-        &[ConsoleCommand::GetParam { param: 5 }],
-        7 * PERIOD,
-    );
-    assert_eq!(r[0], ControllerMessage::ParamValue { param: 5, value: 0 });
+    use ConsoleCommand::{Arm, GetParam, SetParam};
+    let value = |param, value| Some(ControllerMessage::ParamValue { param, value });
+    let refused = |param, value, reason| {
+        Some(ControllerMessage::ParamRefused {
+            param,
+            value,
+            reason,
+        })
+    };
+    // Each request and the controller's answer, one cycle each.
+    let exchange = [
+        (
+            SetParam {
+                param: 1,
+                value: 25,
+            },
+            value(1, 25),
+        ),
+        (GetParam { param: 1 }, value(1, 25)),
+        (
+            SetParam { param: 1, value: 0 },
+            refused(1, 0, RefuseReason::OutOfRange),
+        ),
+        (
+            GetParam { param: 99 },
+            refused(99, 0, RefuseReason::UnknownParam),
+        ),
+        // Mode changes only while disarmed...
+        (Arm, None),
+        (
+            SetParam { param: 5, value: 1 },
+            refused(5, 1, RefuseReason::NotWhileArmed),
+        ),
+        // ...and the refused value changed nothing.
+        (GetParam { param: 5 }, value(5, 0)),
+    ];
+    for (k, (request, answer)) in exchange.into_iter().enumerate() {
+        let r = step(&mut ctl, &[request], (k as u64 + 1) * PERIOD);
+        assert_eq!(r.first().cloned(), answer, "{request:?}");
+    }
 }
 
 #[test]

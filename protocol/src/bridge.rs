@@ -340,72 +340,94 @@ impl<B: RobotBackend> RobotBridge<B> {
     }
 }
 
+/// A holder that integrates the commanded velocity: every [`step`](Self::step) moves each
+/// axis by its velocity, one mdeg (pan, tilt) or um (insertion) for every 10 per mille of
+/// speed. A backend for trying a bridge, a tester or a controller without hardware, and the
+/// smallest shape a lab's own backend takes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct VelocityHolder {
+    /// Pan (mdeg), tilt (mdeg) and insertion (um).
+    pub pose: [i32; 3],
+    /// What one step adds to each axis.
+    pub velocity: [i32; 3],
+    /// The range of the last SET_LIMIT.
+    pub limits: Option<Limits>,
+    /// STOPs received.
+    pub stops: u32,
+    /// The faults it reports.
+    pub faults: RobotFaults,
+}
+
+impl VelocityHolder {
+    /// A holder standing at `pose`, without limits or faults.
+    pub const fn at(pose: [i32; 3]) -> Self {
+        Self {
+            pose,
+            velocity: [0; 3],
+            limits: None,
+            stops: 0,
+            faults: RobotFaults::empty(),
+        }
+    }
+
+    /// Moves every axis by its velocity.
+    pub fn step(&mut self) {
+        for (p, v) in self.pose.iter_mut().zip(self.velocity) {
+            *p = p.saturating_add(v);
+        }
+    }
+}
+
+impl RobotBackend for VelocityHolder {
+    fn drive(&mut self, direction: Direction, speed: u16) {
+        let s = i32::from(speed) / 10;
+        self.velocity = match direction {
+            Direction::Left => [-s, 0, 0],
+            Direction::Right => [s, 0, 0],
+            Direction::Up => [0, s, 0],
+            Direction::Down => [0, -s, 0],
+            Direction::Forward => [0, 0, s],
+            Direction::Back => [0, 0, -s],
+        };
+    }
+
+    fn hold(&mut self) {
+        self.velocity = [0; 3];
+    }
+
+    fn stop(&mut self) {
+        self.velocity = [0; 3];
+        self.stops = self.stops.saturating_add(1);
+    }
+
+    fn set_limits(&mut self, limits: Limits) {
+        self.limits = Some(limits);
+    }
+
+    fn status(&self) -> HolderStatus {
+        HolderStatus {
+            pan_mdeg: self.pose[0],
+            tilt_mdeg: self.pose[1],
+            insertion_um: self.pose[2],
+            moving: self.velocity != [0; 3],
+            faults: self.faults,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::robot::Direction::*;
 
-    /// A holder that moves one unit per tick per 10 speed, and records calls.
-    struct Toy {
-        pose: [i32; 3],
-        vel: [i32; 3],
-        limits: Option<Limits>,
-        stops: u32,
-        faults: RobotFaults,
-    }
-
-    impl RobotBackend for Toy {
-        fn drive(&mut self, d: Direction, speed: u16) {
-            let s = i32::from(speed) / 10;
-            self.vel = match d {
-                Left => [-s, 0, 0],
-                Right => [s, 0, 0],
-                Up => [0, s, 0],
-                Down => [0, -s, 0],
-                Forward => [0, 0, s],
-                Back => [0, 0, -s],
-            };
-        }
-        fn hold(&mut self) {
-            self.vel = [0; 3];
-        }
-        fn stop(&mut self) {
-            self.vel = [0; 3];
-            self.stops += 1;
-        }
-        fn set_limits(&mut self, l: Limits) {
-            self.limits = Some(l);
-        }
-        fn status(&self) -> HolderStatus {
-            HolderStatus {
-                pan_mdeg: self.pose[0],
-                tilt_mdeg: self.pose[1],
-                insertion_um: self.pose[2],
-                moving: self.vel != [0; 3],
-                faults: self.faults,
-            }
-        }
-    }
+    type Toy = VelocityHolder;
 
     fn bridge() -> RobotBridge<Toy> {
-        RobotBridge::new(
-            Toy {
-                pose: [0, 0, 50_000],
-                vel: [0; 3],
-                limits: None,
-                stops: 0,
-                faults: RobotFaults::empty(),
-            },
-            BridgeConfig::default(),
-        )
+        RobotBridge::new(VelocityHolder::at([0, 0, 50_000]), BridgeConfig::default())
     }
 
     fn step(b: &mut RobotBridge<Toy>) {
-        let t = b.backend_mut();
-        let v = t.vel;
-        for (p, v) in t.pose.iter_mut().zip(v) {
-            *p += v;
-        }
+        b.backend_mut().step();
     }
 
     fn send(b: &mut RobotBridge<Toy>, now: u64, cmd: Command, seq: u16) -> [Option<Reply>; 2] {
@@ -526,11 +548,11 @@ mod tests {
         {
             let seq = 10 + 2 * i as u16;
             b.backend_mut().pose = pose;
-            b.backend_mut().vel = [0; 3];
+            b.backend_mut().velocity = [0; 3];
             // Driving the opposite way first: the refusal must bring it to rest.
             let [a, _] = send(&mut b, 2, mv(d.opposite()), seq);
             assert!(matches!(a, Some(Reply::Ack { .. })), "{d:?}: {a:?}");
-            assert_ne!(b.backend().vel, [0; 3]);
+            assert_ne!(b.backend().velocity, [0; 3]);
             let [a, s] = send(&mut b, 2, mv(d), seq + 1);
             assert!(
                 matches!(
@@ -542,7 +564,7 @@ mod tests {
                 ),
                 "{d:?}: {a:?}"
             );
-            assert_eq!(b.backend().vel, [0; 3], "{d:?}: a refused move holds");
+            assert_eq!(b.backend().velocity, [0; 3], "{d:?}: a refused move holds");
             let Some(Reply::Status(s)) = s else { panic!() };
             assert_eq!(s.limits_reached, flag, "{d:?}");
         }
@@ -571,7 +593,7 @@ mod tests {
         send(&mut b, 0, Command::SetLimit(range()), 1);
         send(&mut b, 0, Command::Heartbeat, 2);
         // Not commanded, but moving (still braking, or drifting).
-        b.backend_mut().vel = [0, 5, 0];
+        b.backend_mut().velocity = [0, 5, 0];
         b.tick(79_000);
         assert_eq!(b.backend().stops, 0);
         b.tick(80_000);

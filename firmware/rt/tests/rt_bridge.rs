@@ -9,62 +9,19 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use autoscope_protocol::bridge::{BridgeConfig, HolderStatus, RobotBackend, RobotBridge};
+use autoscope_protocol::bridge::{BridgeConfig, RobotBridge, VelocityHolder};
 use autoscope_protocol::console::{
     ConsoleCommand, ControllerMessage, EventCode, LinkId, SupervisorState,
 };
-use autoscope_protocol::robot::{Direction, Limits, RobotFaults};
 use autoscope_protocol::{FrameDecoder, MAX_WIRE_LEN, Message, encode};
 use autoscope_rt::Port;
 use serialport::{SerialPort, TTYPort};
 
-/// A holder that integrates the commanded velocity (one mdeg or um per ms per 10 per mille).
-#[derive(Default)]
-struct Toy {
-    pose: [i32; 3],
-    vel: [i32; 3],
-}
-
-impl RobotBackend for Toy {
-    fn drive(&mut self, d: Direction, speed: u16) {
-        let s = i32::from(speed) / 10;
-        self.vel = match d {
-            Direction::Left => [-s, 0, 0],
-            Direction::Right => [s, 0, 0],
-            Direction::Up => [0, s, 0],
-            Direction::Down => [0, -s, 0],
-            Direction::Forward => [0, 0, s],
-            Direction::Back => [0, 0, -s],
-        };
-    }
-    fn hold(&mut self) {
-        self.vel = [0; 3];
-    }
-    fn stop(&mut self) {
-        self.vel = [0; 3];
-    }
-    fn set_limits(&mut self, _: Limits) {}
-    fn status(&self) -> HolderStatus {
-        HolderStatus {
-            pan_mdeg: self.pose[0],
-            tilt_mdeg: self.pose[1],
-            insertion_um: self.pose[2],
-            moving: self.vel != [0; 3],
-            faults: RobotFaults::empty(),
-        }
-    }
-}
-
 /// Serves the bridge every millisecond while `serving`; silent (but the port open) otherwise.
 fn robot_thread(master: TTYPort, serving: Arc<AtomicBool>, done: Arc<AtomicBool>) {
     let mut port: Box<dyn SerialPort> = Box::new(master);
-    let mut bridge = RobotBridge::new(
-        Toy {
-            pose: [0, 0, 80_000],
-            vel: [0; 3],
-        },
-        BridgeConfig::default(),
-    );
+    // One step a millisecond: one mdeg or um per ms for every 10 per mille.
+    let mut bridge = RobotBridge::new(VelocityHolder::at([0, 0, 80_000]), BridgeConfig::default());
     let t0 = Instant::now();
     let mut rx = [0u8; 1024];
     while !done.load(Ordering::Relaxed) {
@@ -76,10 +33,7 @@ fn robot_thread(master: TTYPort, serving: Arc<AtomicBool>, done: Arc<AtomicBool>
             });
         }
         bridge.tick(now);
-        let t = bridge.backend_mut();
-        for (p, v) in t.pose.iter_mut().zip(t.vel) {
-            *p += v;
-        }
+        bridge.backend_mut().step();
         std::thread::sleep(Duration::from_millis(1));
     }
 }

@@ -252,17 +252,17 @@ impl<'m, R: RngCore> Controller<'m, R> {
         y1: usize,
     ) -> Option<()> {
         let m = usize::from(self.config.tip.radius) + stereo::CENSUS_RY;
-        self.gray_rows(left, right, y0.saturating_sub(m), y1.saturating_add(m + 1))
+        self.gray_rows(left, right, y0.saturating_sub(m)..y1.saturating_add(m + 1))
     }
 
-    /// Converts rows `y0..y1` (clipped) of both views to grey.
+    /// Converts `rows` (clipped) of both views to grey.
     fn gray_rows(
         &mut self,
         left: &Rgb8View<'_>,
         right: &Rgb8View<'_>,
-        y0: usize,
-        y1: usize,
+        rows: core::ops::Range<usize>,
     ) -> Option<()> {
+        let (y0, y1) = (rows.start, rows.end);
         let (w, h) = (self.config.eye_width, self.config.eye_height);
         left.to_gray_rows(
             &mut Gray8Mut::packed(self.mem.gray_left, w, h).ok()?,
@@ -330,7 +330,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
             let (y0, y1) = ((band * band_rows).min(hh), ((band + 1) * band_rows).min(hh));
             if y0 < y1 {
                 let (fy0, fy1) = (2 * y0, 2 * y1);
-                self.gray_rows(left, right, fy0, fy1)?;
+                self.gray_rows(left, right, fy0..fy1)?;
                 let full = fy0 * w..fy1 * w;
                 let half = y0 * hw..y1 * hw;
                 for (g, hbuf) in [
