@@ -67,6 +67,24 @@ fn render(tool: Option<&Tool>, frame: usize) -> (Vec<u8>, Vec<u8>) {
     (left, right)
 }
 
+/// The operator's console input at cycle `i`: ARM at the third cycle, heartbeats otherwise.
+fn operator(i: usize) -> &'static [ConsoleCommand] {
+    if i == 2 {
+        &[ConsoleCommand::Arm]
+    } else {
+        &[ConsoleCommand::Heartbeat]
+    }
+}
+
+/// Frame `id` of a stereo pair, taken 5 ms before `now`.
+fn stereo_frame<'a>(id: u32, now: u64, left: Rgb8View<'a>, right: Rgb8View<'a>) -> Frame<'a> {
+    Frame {
+        id,
+        timestamp_us: now - 5_000,
+        views: FrameViews::Stereo { left, right },
+    }
+}
+
 fn config(mode: ViewMode) -> ControllerConfig {
     let mut c = ControllerConfig::for_eye(W, H, PixelAspect::SQUARE, 64, 32.0);
     c.mode = mode;
@@ -113,19 +131,11 @@ fn run_config(
         let (l, r) = render(tool.as_ref(), i);
         let left = Rgb8View::packed(&l, W, H).unwrap();
         let right = Rgb8View::packed(&r, W, H).unwrap();
-        let console: &[ConsoleCommand] = if i == 2 {
-            &[ConsoleCommand::Arm]
-        } else {
-            &[ConsoleCommand::Heartbeat]
-        };
+        let console = operator(i);
         let out = ctl.step(
             now,
             &Inputs {
-                frame: Some(Frame {
-                    id: i as u32,
-                    timestamp_us: now - 5_000,
-                    views: FrameViews::Stereo { left, right },
-                }),
+                frame: Some(stereo_frame(i as u32, now, left, right)),
                 sensor: None,
                 robot: &replies,
                 console,
@@ -376,19 +386,11 @@ fn drive(n: usize, shot: impl Fn(usize) -> Shot) -> Vec<Outputs> {
         };
         let left = Rgb8View::packed(&l, w, h).unwrap();
         let right = Rgb8View::packed(&r, w, h).unwrap();
-        let console: &[ConsoleCommand] = if i == 2 {
-            &[ConsoleCommand::Arm]
-        } else {
-            &[ConsoleCommand::Heartbeat]
-        };
+        let console = operator(i);
         let out = ctl.step(
             now,
             &Inputs {
-                frame: Some(Frame {
-                    id: frame_id,
-                    timestamp_us: now - 5_000,
-                    views: FrameViews::Stereo { left, right },
-                }),
+                frame: Some(stereo_frame(frame_id, now, left, right)),
                 sensor: None,
                 robot: &replies,
                 console,
@@ -727,11 +729,7 @@ fn tips_of(
             ctl.step(
                 now,
                 &Inputs {
-                    frame: Some(Frame {
-                        id: i as u32,
-                        timestamp_us: now - 5_000,
-                        views: FrameViews::Stereo { left, right },
-                    }),
+                    frame: Some(stereo_frame(i as u32, now, left, right)),
                     console: &[ConsoleCommand::Heartbeat],
                     ..Inputs::default()
                 },

@@ -149,8 +149,9 @@ fn fake_controller(
     (h, rx)
 }
 
-fn spawn_console(port: &Path, extra: &[&str]) -> (Child, ChildStdin, mpsc::Receiver<String>) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_autoscope"))
+/// `autoscope console --port PORT EXTRA...` with its standard streams piped.
+fn console_child(port: impl AsRef<std::ffi::OsStr>, extra: &[&str]) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_autoscope"))
         .arg("console")
         .arg("--port")
         .arg(port)
@@ -159,7 +160,11 @@ fn spawn_console(port: &Path, extra: &[&str]) -> (Child, ChildStdin, mpsc::Recei
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
-        .unwrap();
+        .unwrap()
+}
+
+fn spawn_console(port: &Path, extra: &[&str]) -> (Child, ChildStdin, mpsc::Receiver<String>) {
+    let mut child = console_child(port, extra);
     let stdin = child.stdin.take().unwrap();
     let (tx, rx) = mpsc::channel();
     let out = child.stdout.take().unwrap();
@@ -390,14 +395,7 @@ fn missing_and_busy_ports_exit_3_with_a_reason() {
 /// Runs a line-mode console with `input` on stdin (all of it at once, so `quit` is read
 /// before any reply can have arrived); returns its exit code, stdout and stderr.
 fn run_console_with_input(port: &str, extra: &[&str], input: &str) -> (i32, String, String) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_autoscope"))
-        .args(["console", "--port", port])
-        .args(extra)
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child = console_child(port, extra);
     child
         .stdin
         .take()
