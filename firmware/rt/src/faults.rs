@@ -246,6 +246,7 @@ mod tests {
         let mut port =
             FaultyPort::new(a, faults(0.0, 0.0, 1), faults(0.0, 0.0, 2)).unplug_after(10);
         port.write_bytes(b"0123456").unwrap();
+        assert!(!port.is_unplugged(), "7 of 10 bytes written");
         let err = port.write_bytes(b"789abc").unwrap_err();
         assert_eq!(err.kind(), io::ErrorKind::BrokenPipe);
         assert!(port.is_unplugged());
