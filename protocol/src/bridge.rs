@@ -430,6 +430,37 @@ mod tests {
         b.backend_mut().step();
     }
 
+    #[test]
+    fn the_velocity_holder_moves_each_axis_its_way_and_records_limits_and_stops() {
+        let mut h = VelocityHolder::at([0, 0, 50_000]);
+        for (d, delta) in [
+            (Left, [-30, 0, 0]),
+            (Right, [30, 0, 0]),
+            (Up, [0, 30, 0]),
+            (Down, [0, -30, 0]),
+            (Forward, [0, 0, 30]),
+            (Back, [0, 0, -30]),
+        ] {
+            let before = h.pose;
+            h.drive(d, 300);
+            assert!(h.status().moving);
+            h.step();
+            let moved: [i32; 3] = core::array::from_fn(|i| h.pose[i] - before[i]);
+            assert_eq!(moved, delta, "{d:?}");
+        }
+        h.hold();
+        assert!(!h.status().moving);
+        h.stop();
+        assert_eq!(h.stops, 1);
+        let l = Limits {
+            pan_mdeg: (-1, 1),
+            tilt_mdeg: (-2, 2),
+            insertion_um: (3, 4),
+        };
+        h.set_limits(l);
+        assert_eq!(h.limits, Some(l));
+    }
+
     fn send(b: &mut RobotBridge<Toy>, now: u64, cmd: Command, seq: u16) -> [Option<Reply>; 2] {
         let mut wire = [0u8; 64];
         let n = encode(&Message::RobotCommand(cmd), seq, &mut wire).unwrap();
