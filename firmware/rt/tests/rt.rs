@@ -461,7 +461,7 @@ fn robot_link_losses_reach_the_console_as_link_health() {
 #[test]
 fn a_noisy_robot_link_is_counted_and_a_cable_pulled_mid_frame_ends_the_loop() {
     use autoscope_protocol::console::{ControllerMessage, LinkId};
-    use autoscope_rt::faults::{ByteFaults, FaultyPort};
+    use autoscope_testkit::{ByteFaults, FaultyPort};
     let cfg = parse_rt_config(MINIMAL, std::path::Path::new(".")).unwrap();
     let faults = |corrupt, drop, stream| {
         ByteFaults::new(corrupt, drop, autoscope_testkit::seeded(9, stream))
