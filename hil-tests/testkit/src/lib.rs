@@ -1,5 +1,5 @@
 //! Autoscope's test kit, a dev-dependency of every crate's tests and examples: one seeded
-//! generator ([`rng`]), frames for the wire ([`wire`]), the runtime over in-memory ports with
+//! generator ([`rng`]), frames for the wire ([`wire`](mod@wire)), the runtime over in-memory ports with
 //! a robot that acknowledges every command ([`rig`]), and the test scenes: a synthetic stereo
 //! pair with a marker and laparoscope frames with instruments and their truth ([`scene`]).
 //! Byte faults on any port are the runtime's own injector, re-exported here ([`FaultyPort`],
