@@ -9,9 +9,9 @@
 
 use std::collections::VecDeque;
 use std::fmt;
-use std::time::{Duration, Instant};
+use std::io::{Read, Write};
+use std::time::Duration;
 
-use autoscope_rt::Port;
 use serialport::{SerialPort, TTYPort};
 
 use crate::faults::ByteInjector;
@@ -68,22 +68,11 @@ impl fmt::Display for LinkError {
 
 impl std::error::Error for LinkError {}
 
-/// The two ends of a pty pair as one loop-back byte link: what is written to one end is read
-/// from the other, through the kernel's terminal layer. It is a runtime [`Port`], so the bytes
-/// cross it exactly as they cross the controller's serial ports.
-struct PtyLoopback {
-    writer: Box<dyn SerialPort>,
-    reader: Box<dyn SerialPort>,
-}
-
-impl Port for PtyLoopback {
-    fn read_available(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        self.reader.read_available(buf)
-    }
-
-    fn write_bytes(&mut self, bytes: &[u8]) -> std::io::Result<()> {
-        self.writer.write_bytes(bytes)
-    }
+/// The two ends of a pty pair as one loop-back: what is written to one end is read back,
+/// blocking up to [`PTY_TIMEOUT`], from the other, through the kernel's terminal layer.
+struct PtyEnds {
+    writer: TTYPort,
+    reader: TTYPort,
 }
 
 /// Counters of a channel.
@@ -103,7 +92,7 @@ pub struct Channel {
     latency_us: u64,
     queue: VecDeque<(u64, Vec<u8>)>,
     injector: ByteInjector,
-    pty: Option<PtyLoopback>,
+    pty: Option<PtyEnds>,
     closed: bool,
     scratch: Vec<u8>,
     /// Counters.
@@ -142,15 +131,22 @@ impl Channel {
         };
         let (m2, s2) = (clone(&master)?, clone(&slave)?);
         let mut a = Self::memory(names.0, latency_us, injectors.0);
-        a.pty = Some(PtyLoopback {
-            writer: Box::new(master),
-            reader: Box::new(slave),
+        a.pty = Some(PtyEnds {
+            writer: master,
+            reader: slave,
         });
         let mut b = Self::memory(names.1, latency_us, injectors.1);
-        b.pty = Some(PtyLoopback {
-            writer: Box::new(s2),
-            reader: Box::new(m2),
+        b.pty = Some(PtyEnds {
+            writer: s2,
+            reader: m2,
         });
+        for c in [&mut a, &mut b] {
+            if let Some(p) = c.pty.as_mut() {
+                p.reader
+                    .set_timeout(PTY_TIMEOUT)
+                    .map_err(|e| LinkError::Open(e.to_string()))?;
+            }
+        }
         Ok((a, b))
     }
 
@@ -201,17 +197,18 @@ impl Channel {
                 error,
             };
             for chunk in faulty.chunks(PTY_CHUNK) {
-                p.write_bytes(chunk).map_err(io)?;
+                p.writer.write_all(chunk).map_err(io)?;
+                p.writer.flush().map_err(io)?;
                 self.scratch.resize(chunk.len(), 0);
-                // Read back exactly what was written; the wall-clock deadline only bounds a
-                // broken pty, the bytes themselves never depend on timing.
-                let deadline = Instant::now() + PTY_TIMEOUT;
+                // Read back exactly what was written, blocking (the reader's timeout only
+                // bounds a broken pty; the bytes never depend on timing).
                 let mut got = 0;
-                while got < chunk.len() && Instant::now() < deadline {
-                    match p.read_available(&mut self.scratch[got..]) {
-                        Ok(0) => std::thread::yield_now(),
+                while got < chunk.len() {
+                    match p.reader.read(&mut self.scratch[got..]) {
+                        Ok(0) => break,
                         Ok(n) => got += n,
                         Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                        Err(e) if e.kind() == std::io::ErrorKind::TimedOut => break,
                         Err(error) => return Err(io(error)),
                     }
                 }
