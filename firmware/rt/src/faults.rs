@@ -153,7 +153,8 @@ impl<P: Port, R: RngCore + Send> Port for FaultyPort<P, R> {
         let room = self
             .unplug_after
             .map_or(u64::MAX, |limit| limit.saturating_sub(self.written));
-        let pulled = bytes.len() as u64 >= room && self.unplug_after.is_some();
+        // Without a mark the room is u64::MAX, which no write reaches.
+        let pulled = bytes.len() as u64 >= room;
         let sent = if pulled {
             &bytes[..room as usize]
         } else {
