@@ -111,7 +111,7 @@ impl core::fmt::Display for RangeError {
 
 /// A configuration value that range checks read as `f64` (exactly, for every value a
 /// configuration holds).
-pub trait RangeValue: Copy {
+pub(crate) trait RangeValue: Copy {
     /// The value as `f64`.
     fn range_value(self) -> f64;
 }
@@ -137,7 +137,6 @@ impl RangeValue for u64 {
 /// Range checks of a configuration's fields, in order, each keyed by `prefix` and the
 /// field's name: `check_fields!("control.", self, { dead_band_px: 1.0 => 500.0, ... })`.
 /// The first value outside its inclusive range (or not a number) is the [`RangeError`].
-#[macro_export]
 macro_rules! check_fields {
     ($prefix:literal, $cfg:expr, { $($field:ident: $min:expr => $max:expr),* $(,)? }) => {
         $crate::control::check_ranges(&[$((
@@ -149,11 +148,13 @@ macro_rules! check_fields {
     };
 }
 
+pub(crate) use check_fields;
+
 /// One range check: the key, the value, and the inclusive bounds.
-pub type RangeCheck = (&'static str, f64, f64, f64);
+pub(crate) type RangeCheck = (&'static str, f64, f64, f64);
 
 /// Runs `checks` in order; the first value outside its range (or not a number) is the error.
-pub fn check_ranges(checks: &[RangeCheck]) -> Result<(), RangeError> {
+pub(crate) fn check_ranges(checks: &[RangeCheck]) -> Result<(), RangeError> {
     checks
         .iter()
         .try_for_each(|&(key, value, min, max)| check_range(key, value, min, max))
@@ -176,7 +177,7 @@ pub fn check_range(key: &'static str, value: f64, min: f64, max: f64) -> Result<
 impl ControlConfig {
     /// Checks every field against its documented range.
     pub fn validate(&self) -> Result<(), RangeError> {
-        crate::check_fields!("control.", self, {
+        check_fields!("control.", self, {
             dead_band_px: 1.0 => 500.0,
             dead_band_disp: 0.5 => 100.0,
             hysteresis: 0.0 => 2.0,

@@ -84,7 +84,7 @@ impl Default for SafetyConfig {
 impl SafetyConfig {
     /// Checks every field against its documented range.
     pub fn validate(&self) -> Result<(), RangeError> {
-        crate::check_fields!("safety.", self, {
+        crate::control::check_fields!("safety.", self, {
             frame_period_us: 5e3 => 2e5,
             max_frame_age_periods: 1.0 => 10.0,
             robot_reply_timeout_us: 1e4 => 1e6,
