@@ -12,7 +12,7 @@ use std::time::Instant;
 
 use autoscope_firmware::cycle::{Controller, Frame, FrameViews, Inputs, Outputs};
 use autoscope_firmware::image::Rgb8View;
-use autoscope_protocol::console::ConsoleCommand;
+use autoscope_protocol::console::{ConsoleCommand, SupervisorState};
 use autoscope_protocol::robot::{Command, Reply, Status};
 use autoscope_rt::RNG_STREAM;
 use autoscope_rt::config::{RtConfig, controller_memory, parse_rt_config};
@@ -77,6 +77,8 @@ pub const FRAME_LATENCY_US: u64 = 1_000;
 /// `cycles.csv` as it is written: the header, then one row a frame (the `csv` crate).
 pub struct CyclesCsv<W: std::io::Write> {
     out: csv::Writer<W>,
+    /// One field's text, reused for every field of every row.
+    field: String,
 }
 
 impl<W: std::io::Write> CyclesCsv<W> {
@@ -84,12 +86,38 @@ impl<W: std::io::Write> CyclesCsv<W> {
     pub fn new(out: W) -> csv::Result<Self> {
         let mut out = csv::Writer::from_writer(out);
         out.write_record(CYCLES_HEADER.split(','))?;
-        Ok(Self { out })
+        Ok(Self {
+            out,
+            field: String::new(),
+        })
     }
 
-    /// Appends `row`.
+    /// Appends `row`: its fields in [`CYCLES_HEADER`]'s order; an invalid tip leaves its three
+    /// empty.
     pub fn push(&mut self, row: &CycleRow) -> csv::Result<()> {
-        self.out.write_record(row.fields())
+        self.field(format_args!("{}", row.frame))?;
+        self.field(format_args!("{:.6}", row.t))?;
+        for k in 0..3 {
+            match row.tip {
+                Some(t) => self.field(format_args!("{:.3}", t[k]))?,
+                None => self.out.write_field("")?,
+            }
+        }
+        for v in row.desired {
+            self.field(format_args!("{v:.3}"))?;
+        }
+        self.field(format_args!("{:.4}", row.activity))?;
+        self.out.write_field(row.command)?;
+        self.field(format_args!("{:?}", row.state))?;
+        self.out.write_record(None::<&[u8]>)
+    }
+
+    fn field(&mut self, text: std::fmt::Arguments<'_>) -> csv::Result<()> {
+        use std::fmt::Write as _;
+        self.field.clear();
+        // Writing to a String cannot fail.
+        let _ = self.field.write_fmt(text);
+        self.out.write_field(&self.field)
     }
 
     /// Flushes and returns the writer.
@@ -114,7 +142,7 @@ pub struct CycleRow {
     /// The command sent this cycle.
     pub command: &'static str,
     /// The supervisor's state after the cycle.
-    pub state: String,
+    pub state: SupervisorState,
 }
 
 impl CycleRow {
@@ -127,27 +155,8 @@ impl CycleRow {
             desired: out.desired,
             activity: out.activity.activity,
             command: command_name(&out.robot.command()),
-            state: format!("{:?}", out.telemetry.state),
+            state: out.telemetry.state,
         }
-    }
-
-    /// The row's fields in [`CYCLES_HEADER`]'s order; an invalid tip leaves its three empty.
-    pub fn fields(&self) -> [String; 11] {
-        let tip = |k: usize| self.tip.map_or(String::new(), |t| format!("{:.3}", t[k]));
-        let d = self.desired;
-        [
-            self.frame.to_string(),
-            format!("{:.6}", self.t),
-            tip(0),
-            tip(1),
-            tip(2),
-            format!("{:.3}", d[0]),
-            format!("{:.3}", d[1]),
-            format!("{:.3}", d[2]),
-            format!("{:.4}", self.activity),
-            self.command.to_string(),
-            self.state.clone(),
-        ]
     }
 }
 
