@@ -3,7 +3,7 @@
 //! the filling of invalid runs.
 
 use super::*;
-use crate::stereo::kernels::{PathStep, SumMode};
+use crate::stereo::kernels::{CostCache, PathStep, SumMode};
 
 pub(crate) struct Buffers<'a> {
     trow: &'a mut [u16],
@@ -15,6 +15,8 @@ pub(crate) struct Buffers<'a> {
     paths: [&'a mut [u8]; 3],
     l0: &'a mut [u8],
     l4: &'a mut [u8],
+    /// The census costs of the current row, pixel after pixel (`D` each).
+    costs: &'a mut [u8],
 }
 
 impl<'a> Buffers<'a> {
@@ -31,7 +33,8 @@ impl<'a> Buffers<'a> {
         let (p1, b) = b.split_at_mut(l.path);
         let (p2, b) = b.split_at_mut(l.path);
         let (l0, b) = b.split_at_mut(l.single);
-        let (l4, _) = b.split_at_mut(l.single);
+        let (l4, b) = b.split_at_mut(l.single);
+        let (costs, _) = b.split_at_mut(l.costs);
         Self {
             trow,
             mins: [m0, m1, m2],
@@ -42,6 +45,7 @@ impl<'a> Buffers<'a> {
             paths: [p0, p1, p2],
             l0,
             l4,
+            costs,
         }
     }
 }
@@ -197,7 +201,11 @@ pub(crate) fn run(
             ) else {
                 break;
             };
-            let m = k.paths(step, [s0, s1, s2, s3], minprev, p2, tot, SumMode::Store);
+            let Some(cache) = b.costs.get_mut(x * nd..(x + 1) * nd) else {
+                break;
+            };
+            let cache = CostCache::Fill(cache);
+            let m = k.paths(step, [s0, s1, s2, s3], minprev, p2, tot, SumMode::Store, cache);
             m0 = m[0];
             for i in 0..3 {
                 b.mins[i][slots[i]] = m[i + 1];
@@ -222,8 +230,12 @@ pub(crate) fn run(
             } else {
                 cfg.p2
             };
-            if let Some(slot) = b.l4.get_mut(LEAD - 1..LEAD + nd + 1) {
-                m4 = k.paths(step, [slot], [m4], [p2], tot, SumMode::Add)[0];
+            if let (Some(slot), Some(cache)) = (
+                b.l4.get_mut(LEAD - 1..LEAD + nd + 1),
+                b.costs.get(x * nd..(x + 1) * nd),
+            ) {
+                let cache = CostCache::Read(cache);
+                m4 = k.paths(step, [slot], [m4], [p2], tot, SumMode::Add, cache)[0];
             }
             let tot = &*tot;
             let (best, d) = k.wta(tot);

@@ -44,6 +44,17 @@ pub(crate) struct PathStep<'a> {
     pub p1: u16,
 }
 
+/// The census costs of one pixel's `n` disparities, kept between the sweeps of a row: the
+/// first sweep computes them and fills the pixel's cache, the second reads them back, so each
+/// cost is computed once per row. A backend may also compute them again instead of reading
+/// (the AVX-512 kernel does: its costs are cheap), the values are the same.
+pub(crate) enum CostCache<'a> {
+    /// Compute the costs and store them here (`n` bytes).
+    Fill(&'a mut [u8]),
+    /// Read the costs stored by an earlier `Fill` of the same pixel and row.
+    Read(&'a [u8]),
+}
+
 /// Whether a path step stores its paths' sum in the total row or adds it to what is there.
 #[derive(Clone, Copy, PartialEq, Eq)]
 pub(crate) enum SumMode {
@@ -70,8 +81,10 @@ impl Kernels {
     /// (left-to-right, top-left, top, top-right), the backward sweep one.
     ///
     /// `L(d) = C(d) + min(L'(d), L'(d-1) + p1, L'(d+1) + p1, min L' + p2) - min L'`, where
-    /// every `L` stays <= 62 + p2 <= 255 by the validation of `p2`.
+    /// every `L` stays <= 62 + p2 <= 255 by the validation of `p2`. The costs `C` come from
+    /// `cache` as [`CostCache`] says.
     #[inline]
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn paths<const N: usize>(
         self,
         step: PathStep<'_>,
@@ -80,13 +93,14 @@ impl Kernels {
         p2: [u16; N],
         sum: &mut [u16],
         mode: SumMode,
+        cache: CostCache<'_>,
     ) -> [u16; N] {
         match self {
-            Self::Scalar => paths_scalar(step, slots, minprev, p2, sum, mode),
+            Self::Scalar => paths_scalar(step, slots, minprev, p2, sum, mode, cache),
             #[cfg(target_arch = "x86_64")]
-            Self::Avx2(t) => simd::paths_avx2(t, step, slots, minprev, p2, sum, mode),
+            Self::Avx2(t) => simd::paths_avx2(t, step, slots, minprev, p2, sum, mode, cache),
             #[cfg(target_arch = "x86_64")]
-            Self::Avx512(t) => simd::paths_avx512(t, step, slots, minprev, p2, sum, mode),
+            Self::Avx512(t) => simd::paths_avx512(t, step, slots, minprev, p2, sum, mode, cache),
         }
     }
 
@@ -158,18 +172,17 @@ impl Kernels {
     }
 }
 
-/// Scalar path step; the costs `popcount(cl ^ rrev[d])` are computed on the fly.
+/// Scalar path step over the costs `costs[d]` (`popcount(cl ^ rrev[d])`).
 pub(crate) fn path_scalar(
     step: PathStep<'_>,
+    costs: &[u8],
     slot: &mut [u8],
     minprev: u16,
     p2: u16,
     sum: &mut [u16],
 ) -> u16 {
-    let PathStep {
-        n, cl, rrev, p1, ..
-    } = step;
-    if slot.len() < n + 2 || sum.len() < n || rrev.len() < n {
+    let PathStep { n, p1, .. } = step;
+    if slot.len() < n + 2 || sum.len() < n || costs.len() < n {
         return PAD;
     }
     let cap = minprev.wrapping_add(p2);
@@ -182,7 +195,7 @@ pub(crate) fn path_scalar(
             .min(prev_m1.wrapping_add(p1))
             .min(next.wrapping_add(p1))
             .min(cap);
-        let cost = (cl ^ rrev[d]).count_ones() as u16;
+        let cost = u16::from(costs[d]);
         let v = cost.wrapping_add(t.wrapping_sub(minprev));
         prev_m1 = old;
         // Truncation, as the SIMD narrowing stores; v <= 255 by construction.
@@ -201,15 +214,28 @@ pub(crate) fn paths_scalar<const N: usize>(
     p2: [u16; N],
     sum: &mut [u16],
     mode: SumMode,
+    cache: CostCache<'_>,
 ) -> [u16; N] {
     if mode == SumMode::Store {
         for v in sum.iter_mut().take(step.n) {
             *v = 0;
         }
     }
+    let costs: &[u8] = match cache {
+        CostCache::Fill(c) => {
+            if step.rrev.len() < step.n {
+                return [PAD; N];
+            }
+            for (c, &r) in c.iter_mut().zip(step.rrev).take(step.n) {
+                *c = (step.cl ^ r).count_ones() as u8;
+            }
+            c
+        }
+        CostCache::Read(c) => c,
+    };
     let mut out = [PAD; N];
     for (i, slot) in slots.into_iter().enumerate() {
-        out[i] = path_scalar(step, slot, minprev[i], p2[i], sum);
+        out[i] = path_scalar(step, costs, slot, minprev[i], p2[i], sum);
     }
     out
 }

@@ -374,6 +374,7 @@ pub(crate) struct Layout {
     planes: usize,
     path: usize,
     single: usize,
+    costs: usize,
 }
 
 impl Layout {
@@ -389,6 +390,7 @@ impl Layout {
             planes: 8 * (width + nd + 64),
             path: LEAD + width * s + SLOT_PAD,
             single: LEAD + s + SLOT_PAD,
+            costs: width * nd,
         }
     }
 
@@ -403,7 +405,7 @@ impl Layout {
 
     /// u8 entries.
     const fn u8_len(&self) -> usize {
-        self.ctmp + self.planes + 3 * self.path + 2 * self.single
+        self.ctmp + self.planes + 3 * self.path + 2 * self.single + self.costs
     }
 
     const fn total_words(&self) -> usize {

@@ -143,6 +143,7 @@ fn backends_are_bit_identical_on_random_images() {
         (130, 29, 48),
         (97, 20, 64),
         (40, 12, 32),
+        (260, 10, 112),
     ];
     for (case, &(w, h, nd)) in sizes.iter().enumerate() {
         for variant in 0..3 {

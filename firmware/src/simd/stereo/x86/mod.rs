@@ -8,7 +8,7 @@ pub(crate) use crate::simd::{Avx2, Avx512};
 use crate::stereo::{LK_RX, LK_RY};
 
 use crate::stereo::kernels::{
-    LEAD, PAD, PathStep, Planes, SLOT_PAD, SumMode, lk_sums_scalar, paths_scalar, right_min_scalar,
+    CostCache, LEAD, PAD, PathStep, Planes, SLOT_PAD, SumMode, lk_sums_scalar, paths_scalar, right_min_scalar,
     second_min_scalar, wta_scalar,
 };
 

@@ -15,6 +15,7 @@ fn path_ok(step: PathStep<'_>, slot: &[u8], sum: &[u16]) -> bool {
 }
 
 /// `N` path steps in AVX2 (the scalar steps where the lengths do not fit the kernel).
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn paths_avx2<const N: usize>(
     _t: Avx2,
     step: PathStep<'_>,
@@ -23,21 +24,51 @@ pub(crate) fn paths_avx2<const N: usize>(
     p2: [u16; N],
     sum: &mut [u16],
     mode: SumMode,
+    cache: CostCache<'_>,
 ) -> [u16; N] {
-    if !slots.iter().all(|s| path_ok(step, s, sum)) {
-        return paths_scalar(step, slots, minprev, p2, sum, mode);
+    let cache_ok = match &cache {
+        CostCache::Fill(c) => c.len() >= step.n,
+        CostCache::Read(c) => c.len() >= step.n,
+    };
+    if !cache_ok || !slots.iter().all(|s| path_ok(step, s, sum)) {
+        return paths_scalar(step, slots, minprev, p2, sum, mode, cache);
     }
     let ptrs = slots.map(|s| s.as_mut_ptr());
-    // SAFETY: the token proves AVX2; lengths of every slot checked above, and the slots are
-    // distinct `&mut` borrows, so the pointers do not alias each other or `sum`.
-    unsafe { path_n_avx2::<N>(step, ptrs, minprev, p2, sum, mode == SumMode::Store) }
+    let (cp, fill) = match cache {
+        CostCache::Fill(c) => (c.as_mut_ptr(), true),
+        CostCache::Read(c) => (c.as_ptr() as *mut u8, false),
+    };
+    // SAFETY: the token proves AVX2; lengths of every slot and of the cache checked above, and
+    // the slots are distinct `&mut` borrows, so the pointers do not alias each other, `sum` or
+    // the cache (which is written only when it came as `&mut`).
+    unsafe { path_n_avx2::<N>(step, ptrs, minprev, p2, sum, mode == SumMode::Store, cp, fill) }
 }
 
-/// `N` paths over the same costs; `store` = store the sum (else add to it).
+/// One chunk of the recurrence of one path on `u8` lanes, 32 (`_mm256`) or 16 (`_mm`)
+/// disparities at `off`; the new values become `$pending` and are stored by the caller only
+/// after the next chunk has been loaded (they overlap its element `d - 1`).
+macro_rules! path_chunk {
+    ($b:expr, $off:expr, $c:expr, $p1:expr, $cap:expr, $mp:expr,
+     $load:ident, $Vec:ty, $adds:ident, $min:ident, $sub:ident, $add:ident) => {{
+        let m1 = $load($b.add($off) as *const $Vec);
+        let cur = $load($b.add($off + 1) as *const $Vec);
+        let pl = $load($b.add($off + 2) as *const $Vec);
+        let t = $min(cur, $min($adds(m1, $p1), $adds(pl, $p1)));
+        $add($c, $sub($min(t, $cap), $mp))
+    }};
+}
+
+/// `N` paths over the same costs on `u8` lanes, 32 disparities per step and 16 in a last step
+/// when `n` is an odd multiple of 16. Saturating adds equal the scalar `u16` arithmetic because
+/// every path cost stays <= 255 and the cap is clamped to 255, which never binds below a slot
+/// value (the argument of the AVX-512 kernel). `store` = store the sum (else add to it);
+/// `fill` = compute the costs and write them to `cp` (else read them from `cp`).
 ///
 /// # Safety
-/// AVX2 available; `n` a multiple of 16, `rrev.len() >= n`, `sum.len() >= n`, each pointer
-/// valid for reads and writes of `n + 2` bytes, not aliasing each other or `sum`/`cost`.
+/// AVX2 available; `n` a multiple of 16, `rrev.len() >= n`, `sum.len() >= n`, each pointer of
+/// `bp` valid for reads and writes of `n + 2` bytes, `cp` valid for reads of `n` bytes and for
+/// writes when `fill`, no two of them (or `sum`) aliasing.
+#[allow(clippy::too_many_arguments)]
 #[target_feature(enable = "avx2")]
 unsafe fn path_n_avx2<const N: usize>(
     step: PathStep<'_>,
@@ -46,26 +77,92 @@ unsafe fn path_n_avx2<const N: usize>(
     p2: [u16; N],
     sum: &mut [u16],
     store: bool,
+    cp: *mut u8,
+    fill: bool,
 ) -> [u16; N] {
     let PathStep {
         n, cl, rrev, p1, ..
     } = step;
     let ck = CostAvx2::new(cl);
     let rp = rrev.as_ptr();
-    let p1v = _mm256_set1_epi16(p1 as i16);
-    let capv = core::array::from_fn::<_, N, _>(|i| {
-        _mm256_set1_epi16(minprev[i].wrapping_add(p2[i]) as i16)
-    });
-    let mpv = minprev.map(|m| _mm256_set1_epi16(m as i16));
-    let mut acc = [_mm256_set1_epi16(PAD as i16); N];
+    let p1b = p1.min(255) as u8 as i8;
+    let capb: [i8; N] =
+        core::array::from_fn(|i| minprev[i].saturating_add(p2[i]).min(255) as u8 as i8);
+    let mpb = minprev.map(|m| m.min(255) as u8 as i8);
+    let (p1v, capv, mpv) = (
+        _mm256_set1_epi8(p1b),
+        capb.map(|v| _mm256_set1_epi8(v)),
+        mpb.map(|v| _mm256_set1_epi8(v)),
+    );
+    let mut acc = [_mm256_set1_epi8(-1); N];
     let mut pending = [_mm256_setzero_si256(); N];
     let sp = sum.as_mut_ptr();
     let mut off = 0;
-    while off < n {
-        // SAFETY: off + 16 <= n: slot bytes off..off + 18 <= n + 2, rrev and sum elements
-        // off..off + 16 <= n; pending stores cover slot bytes off - 15..=off <= n.
+    while off + 32 <= n {
+        // SAFETY: off + 32 <= n: slot bytes off..off + 34 <= n + 2, rrev, cache and sum
+        // elements off..off + 32 <= n; the pending stores cover slot bytes off - 31..=off.
         unsafe {
-            let c = ck.cost16(rp.add(off));
+            let c = if fill {
+                let a = ck.cost16(rp.add(off));
+                let b = ck.cost16(rp.add(off + 16));
+                let c = _mm256_permute4x64_epi64::<0b11_01_10_00>(_mm256_packus_epi16(a, b));
+                _mm256_storeu_si256(cp.add(off) as *mut __m256i, c);
+                c
+            } else {
+                _mm256_loadu_si256(cp.add(off) as *const __m256i)
+            };
+            let (mut slo, mut shi) = if store {
+                (_mm256_setzero_si256(), _mm256_setzero_si256())
+            } else {
+                (
+                    _mm256_loadu_si256(sp.add(off) as *const __m256i),
+                    _mm256_loadu_si256(sp.add(off + 16) as *const __m256i),
+                )
+            };
+            for i in 0..N {
+                let b = bp[i];
+                let v = path_chunk!(
+                    b,
+                    off,
+                    c,
+                    p1v,
+                    capv[i],
+                    mpv[i],
+                    _mm256_loadu_si256,
+                    __m256i,
+                    _mm256_adds_epu8,
+                    _mm256_min_epu8,
+                    _mm256_sub_epi8,
+                    _mm256_add_epi8
+                );
+                if off > 0 {
+                    _mm256_storeu_si256(b.add(off - 31) as *mut __m256i, pending[i]);
+                }
+                pending[i] = v;
+                acc[i] = _mm256_min_epu8(acc[i], v);
+                slo = _mm256_add_epi16(slo, _mm256_cvtepu8_epi16(_mm256_castsi256_si128(v)));
+                shi = _mm256_add_epi16(shi, _mm256_cvtepu8_epi16(_mm256_extracti128_si256::<1>(v)));
+            }
+            _mm256_storeu_si256(sp.add(off) as *mut __m256i, slo);
+            _mm256_storeu_si256(sp.add(off + 16) as *mut __m256i, shi);
+        }
+        off += 32;
+    }
+    let mut acc16 = [_mm_set1_epi8(-1); N];
+    if off < n {
+        // The last 16 (n = off + 16).
+        // SAFETY: off + 16 == n: slot bytes off..off + 18 <= n + 2, rrev, cache and sum
+        // elements below n; the pending 32-lane stores (off >= 32) cover slot bytes
+        // off - 31..=off, this chunk's stores bytes off + 1..=n.
+        unsafe {
+            let c = if fill {
+                let a = ck.cost16(rp.add(off));
+                let c = _mm_packus_epi16(_mm256_castsi256_si128(a), _mm256_extracti128_si256::<1>(a));
+                _mm_storeu_si128(cp.add(off) as *mut __m128i, c);
+                c
+            } else {
+                _mm_loadu_si128(cp.add(off) as *const __m128i)
+            };
             let mut s = if store {
                 _mm256_setzero_si256()
             } else {
@@ -73,43 +170,40 @@ unsafe fn path_n_avx2<const N: usize>(
             };
             for i in 0..N {
                 let b = bp[i];
-                let m1 = _mm256_cvtepu8_epi16(_mm_loadu_si128(b.add(off) as *const __m128i));
-                let cur = _mm256_cvtepu8_epi16(_mm_loadu_si128(b.add(off + 1) as *const __m128i));
-                let pl = _mm256_cvtepu8_epi16(_mm_loadu_si128(b.add(off + 2) as *const __m128i));
-                let t = _mm256_min_epu16(
-                    cur,
-                    _mm256_min_epu16(_mm256_add_epi16(m1, p1v), _mm256_add_epi16(pl, p1v)),
+                let v = path_chunk!(
+                    b,
+                    off,
+                    c,
+                    _mm256_castsi256_si128(p1v),
+                    _mm256_castsi256_si128(capv[i]),
+                    _mm256_castsi256_si128(mpv[i]),
+                    _mm_loadu_si128,
+                    __m128i,
+                    _mm_adds_epu8,
+                    _mm_min_epu8,
+                    _mm_sub_epi8,
+                    _mm_add_epi8
                 );
-                let t = _mm256_min_epu16(t, capv[i]);
-                let v = _mm256_add_epi16(c, _mm256_sub_epi16(t, mpv[i]));
                 if off > 0 {
-                    store8_avx2(b.add(off - 15), pending[i]);
+                    _mm256_storeu_si256(b.add(off - 31) as *mut __m256i, pending[i]);
                 }
-                pending[i] = v;
-                acc[i] = _mm256_min_epu16(acc[i], v);
-                s = _mm256_add_epi16(s, v);
+                _mm_storeu_si128(b.add(off + 1) as *mut __m128i, v);
+                acc16[i] = v;
+                s = _mm256_add_epi16(s, _mm256_cvtepu8_epi16(v));
             }
             _mm256_storeu_si256(sp.add(off) as *mut __m256i, s);
         }
-        off += 16;
+    } else {
+        for i in 0..N {
+            // SAFETY: n >= 32 here; the last chunk's slot bytes n - 31..=n.
+            unsafe { _mm256_storeu_si256(bp[i].add(n - 31) as *mut __m256i, pending[i]) };
+        }
     }
-    for i in 0..N {
-        // SAFETY: n >= 16; slot bytes n - 15..=n.
-        unsafe { store8_avx2(bp[i].add(n - 15), pending[i]) };
-    }
-    acc.map(|a| hmin256(a))
-}
-
-/// Stores the low bytes of 16 u16 lanes (all <= 255) to `p..p + 16`.
-///
-/// # Safety
-/// AVX2 available, `p` valid for 16 bytes of writes.
-#[inline]
-#[target_feature(enable = "avx2")]
-unsafe fn store8_avx2(p: *mut u8, v: __m256i) {
-    let packed = _mm256_permute4x64_epi64::<0b1000>(_mm256_packus_epi16(v, v));
-    // SAFETY: by the contract of the function.
-    unsafe { _mm_storeu_si128(p as *mut __m128i, _mm256_castsi256_si128(packed)) };
+    core::array::from_fn(|i| {
+        let a = acc[i];
+        let m = _mm_min_epu8(_mm256_castsi256_si128(a), _mm256_extracti128_si256::<1>(a));
+        hmin256(_mm256_cvtepu8_epi16(_mm_min_epu8(m, acc16[i])))
+    })
 }
 
 /// The AVX-512 kernel reads the right descriptors as 8 byte planes (see [`Planes`]).
@@ -119,7 +213,12 @@ fn planes_ok(n: usize, p: &Planes<'_>) -> bool {
     })
 }
 
-/// `N` path steps in AVX-512 (the scalar steps where the lengths do not fit the kernel).
+/// `N` path steps in AVX-512 (the scalar steps where the lengths do not fit the kernel). The
+/// kernel computes its costs from the byte planes in both sweeps and leaves `cache` alone: the
+/// fallback is taken for both sweeps of a pixel or for neither (its condition depends only on
+/// `n`, the slot, sum and plane lengths, the same in both), so a `Read` never meets a cache
+/// this kernel did not fill.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn paths_avx512<const N: usize>(
     _t: Avx512,
     step: PathStep<'_>,
@@ -128,9 +227,10 @@ pub(crate) fn paths_avx512<const N: usize>(
     p2: [u16; N],
     sum: &mut [u16],
     mode: SumMode,
+    cache: CostCache<'_>,
 ) -> [u16; N] {
     if !slots.iter().all(|s| path_ok(step, s, sum)) || !planes_ok(step.n, &step.planes) {
-        return paths_scalar(step, slots, minprev, p2, sum, mode);
+        return paths_scalar(step, slots, minprev, p2, sum, mode, cache);
     }
     let ptrs = slots.map(|s| s.as_mut_ptr());
     // SAFETY: the token proves AVX-512 F/BW/VL/BITALG; lengths of every slot and the planes
