@@ -83,8 +83,34 @@ pub(crate) fn subpixel16(t: &[u16], d: usize) -> i32 {
     base + ((cm - cp) * 16 + denom2) / (denom2 * 2)
 }
 
+/// The whole engine on one pair with the kernels `k`. The SIMD backends run it inside a
+/// function compiled for their instruction set ([`run_with`] is inlined there), so that their
+/// kernels inline into the sweeps and the loop-invariant set-up of each kernel call leaves the
+/// pixel loop.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn run(
+    left: &Gray8View<'_>,
+    right: &Gray8View<'_>,
+    cfg: &StereoConfig,
+    k: Kernels,
+    out: &mut [i16],
+    cl: &mut [u64],
+    rrev: &mut [u64],
+    b: &mut Buffers<'_>,
+) -> StereoStats {
+    match k {
+        Kernels::Scalar => run_with(left, right, cfg, k, out, cl, rrev, b),
+        #[cfg(target_arch = "x86_64")]
+        Kernels::Avx2(t) => simd::run_avx2(t, left, right, cfg, out, cl, rrev, b),
+        #[cfg(target_arch = "x86_64")]
+        Kernels::Avx512(t) => simd::run_avx512(t, left, right, cfg, out, cl, rrev, b),
+    }
+}
+
+/// The body of [`run`].
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub(crate) fn run_with(
     left: &Gray8View<'_>,
     right: &Gray8View<'_>,
     cfg: &StereoConfig,
@@ -214,6 +240,7 @@ pub(crate) fn run(
 
         // Backward sweep: right-to-left, then winner-take-all on the totals.
         let mut m4 = 0u16;
+        let lk = lk_rows(left, right, y);
         for x in (0..w).rev() {
             let Some(step) = step_at(x) else {
                 break;
@@ -241,7 +268,7 @@ pub(crate) fn run(
             let (best, d) = k.wta(tot);
             b.dl[x] = d as u16;
             let mut v = if cfg.subpixel {
-                refine_lk(k, left, right, x, y, d)
+                refine_lk(k, lk.as_ref(), w, x, d)
                     .unwrap_or_else(|| subpixel16(tot, d))
                     .clamp(0, ((nd as i32) - 1) << DISP_FRAC_BITS)
             } else {
@@ -290,37 +317,46 @@ pub(crate) fn run(
 pub(crate) const LK_RX: usize = 3;
 pub(crate) const LK_RY: usize = 2;
 
-/// Gradient (Lucas-Kanade) sub-pixel refinement of an integer disparity `d` at `(x, y)`: one
-/// Gauss-Newton step of the grey-level SSD between the left window and the linearly
-/// interpolated right window (7 x 5), `delta = 2 sum((R - L) gx) / sum(gx^2)` with
-/// `gx = R(x' + 1) - R(x' - 1)`. Returns the disparity in 1/16 px, or `None` where the window
-/// leaves the image or has too little horizontal texture.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn refine_lk(
-    k: Kernels,
-    left: &Gray8View<'_>,
-    right: &Gray8View<'_>,
-    x: usize,
+/// The rows of the left and right images around row `y` that [`refine_lk`] reads, or `None`
+/// where its window leaves the image.
+pub(crate) type LkRows<'a> = ([&'a [u8]; 2 * LK_RY + 1], [&'a [u8]; 2 * LK_RY + 1]);
+
+/// The [`LkRows`] of row `y` (gathered once a row, not once a pixel).
+pub(crate) fn lk_rows<'a>(
+    left: &Gray8View<'a>,
+    right: &Gray8View<'a>,
     y: usize,
-    d: usize,
-) -> Option<i32> {
-    let w = left.width();
-    let xr = x.checked_sub(d)?;
-    if xr < LK_RX + 1
-        || x + LK_RX >= w
-        || xr + LK_RX + 1 >= w
-        || y < LK_RY
-        || y + LK_RY >= left.height()
-    {
+) -> Option<LkRows<'a>> {
+    if y < LK_RY || y + LK_RY >= left.height() {
         return None;
     }
-    let mut lrows: [&[u8]; 2 * LK_RY + 1] = [&[]; 2 * LK_RY + 1];
-    let mut rrows: [&[u8]; 2 * LK_RY + 1] = [&[]; 2 * LK_RY + 1];
+    let mut rows: LkRows<'a> = ([&[]; 2 * LK_RY + 1], [&[]; 2 * LK_RY + 1]);
     for i in 0..=2 * LK_RY {
-        lrows[i] = left.row(y - LK_RY + i)?;
-        rrows[i] = right.row(y - LK_RY + i)?;
+        rows.0[i] = left.row(y - LK_RY + i)?;
+        rows.1[i] = right.row(y - LK_RY + i)?;
     }
-    let (num, den) = k.lk_sums(&lrows, &rrows, x, xr);
+    Some(rows)
+}
+
+/// Gradient (Lucas-Kanade) sub-pixel refinement of an integer disparity `d` at `x` of the row
+/// whose [`LkRows`] are `rows`: one Gauss-Newton step of the grey-level SSD between the left
+/// window and the linearly interpolated right window (7 x 5),
+/// `delta = 2 sum((R - L) gx) / sum(gx^2)` with `gx = R(x' + 1) - R(x' - 1)`. Returns the
+/// disparity in 1/16 px, or `None` where the window leaves the image or has too little
+/// horizontal texture.
+pub(crate) fn refine_lk(
+    k: Kernels,
+    rows: Option<&LkRows<'_>>,
+    w: usize,
+    x: usize,
+    d: usize,
+) -> Option<i32> {
+    let (lrows, rrows) = rows?;
+    let xr = x.checked_sub(d)?;
+    if xr < LK_RX + 1 || x + LK_RX >= w || xr + LK_RX + 1 >= w {
+        return None;
+    }
+    let (num, den) = k.lk_sums(lrows, rrows, x, xr);
     // Too little texture (mean |gx| below 8 grey levels): the step would be noise; keep the
     // parabola.
     if den < 64 * ((2 * LK_RX + 1) * (2 * LK_RY + 1)) as i32 {

@@ -5,7 +5,10 @@
 use core::arch::x86_64::*;
 
 pub(crate) use crate::simd::{Avx2, Avx512};
-use crate::stereo::{LK_RX, LK_RY};
+use crate::image::Gray8View;
+use crate::stereo::{Buffers, run_with};
+use crate::stereo::kernels::Kernels;
+use crate::stereo::{LK_RX, LK_RY, StereoConfig, StereoStats};
 
 use crate::stereo::kernels::{
     CostCache, LEAD, PAD, PathStep, Planes, SLOT_PAD, SumMode, lk_sums_scalar, paths_scalar, right_min_scalar,
@@ -14,6 +17,71 @@ use crate::stereo::kernels::{
 
 mod paths;
 pub(crate) use paths::*;
+
+// ----------------------------------------------------------------------------------------
+// The engine compiled for each instruction set.
+
+/// The engine ([`crate::stereo::engine::run_with`]) compiled for AVX2, its kernels inlined.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn run_avx2(
+    t: Avx2,
+    left: &Gray8View<'_>,
+    right: &Gray8View<'_>,
+    cfg: &StereoConfig,
+    out: &mut [i16],
+    cl: &mut [u64],
+    rrev: &mut [u64],
+    b: &mut Buffers<'_>,
+) -> StereoStats {
+    // SAFETY: the token proves AVX2; the function has no other precondition.
+    unsafe { run_avx2_inner(t, left, right, cfg, out, cl, rrev, b) }
+}
+
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx2")]
+unsafe fn run_avx2_inner(
+    t: Avx2,
+    left: &Gray8View<'_>,
+    right: &Gray8View<'_>,
+    cfg: &StereoConfig,
+    out: &mut [i16],
+    cl: &mut [u64],
+    rrev: &mut [u64],
+    b: &mut Buffers<'_>,
+) -> StereoStats {
+    run_with(left, right, cfg, Kernels::Avx2(t), out, cl, rrev, b)
+}
+
+/// The engine compiled for AVX-512 (F, BW, VL, BITALG), its kernels inlined.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn run_avx512(
+    t: Avx512,
+    left: &Gray8View<'_>,
+    right: &Gray8View<'_>,
+    cfg: &StereoConfig,
+    out: &mut [i16],
+    cl: &mut [u64],
+    rrev: &mut [u64],
+    b: &mut Buffers<'_>,
+) -> StereoStats {
+    // SAFETY: the token proves AVX-512 F/BW/VL/BITALG; no other precondition.
+    unsafe { run_avx512_inner(t, left, right, cfg, out, cl, rrev, b) }
+}
+
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512bitalg,avx2")]
+unsafe fn run_avx512_inner(
+    t: Avx512,
+    left: &Gray8View<'_>,
+    right: &Gray8View<'_>,
+    cfg: &StereoConfig,
+    out: &mut [i16],
+    cl: &mut [u64],
+    rrev: &mut [u64],
+    b: &mut Buffers<'_>,
+) -> StereoStats {
+    run_with(left, right, cfg, Kernels::Avx512(t), out, cl, rrev, b)
+}
 
 // ----------------------------------------------------------------------------------------
 // Horizontal minimum helpers.

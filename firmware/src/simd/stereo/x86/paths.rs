@@ -48,8 +48,16 @@ pub(crate) fn paths_avx2<const N: usize>(
 /// disparities at `off`; the new values become `$pending` and are stored by the caller only
 /// after the next chunk has been loaded (they overlap its element `d - 1`).
 macro_rules! path_chunk {
-    ($b:expr, $off:expr, $c:expr, $p1:expr, $cap:expr, $mp:expr,
-     $load:ident, $Vec:ty, $adds:ident, $min:ident, $sub:ident, $add:ident) => {{
+    (256, $($a:expr),*) => {
+        path_chunk!(@ _mm256_loadu_si256, __m256i, _mm256_adds_epu8, _mm256_min_epu8,
+            _mm256_sub_epi8, _mm256_add_epi8, $($a),*)
+    };
+    (128, $($a:expr),*) => {
+        path_chunk!(@ _mm_loadu_si128, __m128i, _mm_adds_epu8, _mm_min_epu8, _mm_sub_epi8,
+            _mm_add_epi8, $($a),*)
+    };
+    (@ $load:ident, $Vec:ty, $adds:ident, $min:ident, $sub:ident, $add:ident,
+     $b:expr, $off:expr, $c:expr, $p1:expr, $cap:expr, $mp:expr) => {{
         let m1 = $load($b.add($off) as *const $Vec);
         let cur = $load($b.add($off + 1) as *const $Vec);
         let pl = $load($b.add($off + 2) as *const $Vec);
@@ -121,20 +129,7 @@ unsafe fn path_n_avx2<const N: usize>(
             };
             for i in 0..N {
                 let b = bp[i];
-                let v = path_chunk!(
-                    b,
-                    off,
-                    c,
-                    p1v,
-                    capv[i],
-                    mpv[i],
-                    _mm256_loadu_si256,
-                    __m256i,
-                    _mm256_adds_epu8,
-                    _mm256_min_epu8,
-                    _mm256_sub_epi8,
-                    _mm256_add_epi8
-                );
+                let v = path_chunk!(256, b, off, c, p1v, capv[i], mpv[i]);
                 if off > 0 {
                     _mm256_storeu_si256(b.add(off - 31) as *mut __m256i, pending[i]);
                 }
@@ -170,20 +165,9 @@ unsafe fn path_n_avx2<const N: usize>(
             };
             for i in 0..N {
                 let b = bp[i];
-                let v = path_chunk!(
-                    b,
-                    off,
-                    c,
-                    _mm256_castsi256_si128(p1v),
-                    _mm256_castsi256_si128(capv[i]),
-                    _mm256_castsi256_si128(mpv[i]),
-                    _mm_loadu_si128,
-                    __m128i,
-                    _mm_adds_epu8,
-                    _mm_min_epu8,
-                    _mm_sub_epi8,
-                    _mm_add_epi8
-                );
+                let cap = _mm256_castsi256_si128(capv[i]);
+                let mp = _mm256_castsi256_si128(mpv[i]);
+                let v = path_chunk!(128, b, off, c, _mm256_castsi256_si128(p1v), cap, mp);
                 if off > 0 {
                     _mm256_storeu_si256(b.add(off - 31) as *mut __m256i, pending[i]);
                 }
