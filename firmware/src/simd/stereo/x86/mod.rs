@@ -177,6 +177,7 @@ impl CostAvx2 {
 // ----------------------------------------------------------------------------------------
 // Winner-take-all and uniqueness.
 
+#[inline]
 pub(crate) fn wta_avx2(_t: Avx2, t: &[u16]) -> (u16, usize) {
     if t.is_empty() || !t.len().is_multiple_of(16) {
         return wta_scalar(t);
@@ -185,6 +186,7 @@ pub(crate) fn wta_avx2(_t: Avx2, t: &[u16]) -> (u16, usize) {
     unsafe { wta_avx2_inner(t) }
 }
 
+#[inline]
 #[target_feature(enable = "avx2")]
 unsafe fn wta_avx2_inner(t: &[u16]) -> (u16, usize) {
     let n = t.len();
@@ -215,6 +217,7 @@ unsafe fn wta_avx2_inner(t: &[u16]) -> (u16, usize) {
     wta_scalar(t)
 }
 
+#[inline]
 pub(crate) fn wta_avx512(_t: Avx512, t: &[u16]) -> (u16, usize) {
     if t.is_empty() || !t.len().is_multiple_of(16) {
         return wta_scalar(t);
@@ -223,6 +226,7 @@ pub(crate) fn wta_avx512(_t: Avx512, t: &[u16]) -> (u16, usize) {
     unsafe { wta_avx512_inner(t) }
 }
 
+#[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2")]
 unsafe fn wta_avx512_inner(t: &[u16]) -> (u16, usize) {
     let n = t.len();
@@ -255,6 +259,7 @@ unsafe fn wta_avx512_inner(t: &[u16]) -> (u16, usize) {
     wta_scalar(t)
 }
 
+#[inline]
 pub(crate) fn second_min_avx2(_t: Avx2, t: &[u16], lo: usize, hi: usize) -> u16 {
     if !t.len().is_multiple_of(16) || t.len() > i16::MAX as usize / 2 || hi > t.len() {
         return second_min_scalar(t, lo, hi);
@@ -263,6 +268,7 @@ pub(crate) fn second_min_avx2(_t: Avx2, t: &[u16], lo: usize, hi: usize) -> u16 
     unsafe { second_min_avx2_inner(t, lo, hi) }
 }
 
+#[inline]
 #[target_feature(enable = "avx2")]
 unsafe fn second_min_avx2_inner(t: &[u16], lo: usize, hi: usize) -> u16 {
     let n = t.len();
@@ -284,6 +290,7 @@ unsafe fn second_min_avx2_inner(t: &[u16], lo: usize, hi: usize) -> u16 {
     hmin256(acc)
 }
 
+#[inline]
 pub(crate) fn second_min_avx512(_t: Avx512, t: &[u16], lo: usize, hi: usize) -> u16 {
     if !t.len().is_multiple_of(16) || t.len() > i16::MAX as usize / 2 || hi > t.len() {
         return second_min_scalar(t, lo, hi);
@@ -302,6 +309,7 @@ static IOTA32: [u16; 32] = {
     a
 };
 
+#[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2")]
 unsafe fn second_min_avx512_inner(t: &[u16], lo: usize, hi: usize) -> u16 {
     let n = t.len();
@@ -329,6 +337,7 @@ unsafe fn second_min_avx512_inner(t: &[u16], lo: usize, hi: usize) -> u16 {
 // ----------------------------------------------------------------------------------------
 // Gradient sub-pixel sums (window 7 x 5).
 
+#[inline]
 pub(crate) fn lk_sums_avx2(
     _t: Avx2,
     lrows: &[&[u8]; 2 * LK_RY + 1],
@@ -349,6 +358,7 @@ pub(crate) fn lk_sums_avx2(
     unsafe { lk_sums_avx2_inner(lrows, rrows, x, xr) }
 }
 
+#[inline]
 #[target_feature(enable = "avx2")]
 unsafe fn lk_sums_avx2_inner(
     lrows: &[&[u8]; 2 * LK_RY + 1],

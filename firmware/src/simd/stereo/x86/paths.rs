@@ -15,6 +15,7 @@ fn path_ok(step: PathStep<'_>, slot: &[u8], sum: &[u16]) -> bool {
 }
 
 /// `N` path steps in AVX2 (the scalar steps where the lengths do not fit the kernel).
+#[inline]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn paths_avx2<const N: usize>(
     _t: Avx2,
@@ -76,6 +77,7 @@ macro_rules! path_chunk {
 /// AVX2 available; `n` a multiple of 16, `rrev.len() >= n`, `sum.len() >= n`, each pointer of
 /// `bp` valid for reads and writes of `n + 2` bytes, `cp` valid for reads of `n` bytes and for
 /// writes when `fill`, no two of them (or `sum`) aliasing.
+#[inline]
 #[allow(clippy::too_many_arguments)]
 #[target_feature(enable = "avx2")]
 unsafe fn path_n_avx2<const N: usize>(
@@ -202,6 +204,7 @@ fn planes_ok(n: usize, p: &Planes<'_>) -> bool {
 /// fallback is taken for both sweeps of a pixel or for neither (its condition depends only on
 /// `n`, the slot, sum and plane lengths, the same in both), so a `Read` never meets a cache
 /// this kernel did not fill.
+#[inline]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn paths_avx512<const N: usize>(
     _t: Avx512,
@@ -229,6 +232,7 @@ pub(crate) fn paths_avx512<const N: usize>(
 /// # Safety
 /// AVX-512 F/BW/VL/BITALG available; `n` a multiple of 16, `planes_ok(n, planes)`,
 /// `sum.len() >= n`, each pointer valid for reads and writes of `n + 2` bytes, no aliasing.
+#[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512bitalg,avx2")]
 unsafe fn path_n_avx512<const N: usize>(
     step: PathStep<'_>,
