@@ -344,6 +344,7 @@ pub(crate) fn lk_rows<'a>(
 /// `delta = 2 sum((R - L) gx) / sum(gx^2)` with `gx = R(x' + 1) - R(x' - 1)`. Returns the
 /// disparity in 1/16 px, or `None` where the window leaves the image or has too little
 /// horizontal texture.
+#[inline(always)]
 pub(crate) fn refine_lk(
     k: Kernels,
     rows: Option<&LkRows<'_>>,

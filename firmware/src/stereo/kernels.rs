@@ -108,7 +108,7 @@ impl Kernels {
     /// `(sum((R - L) gx), sum(gx^2))` with `gx = R(x' + 1) - R(x' - 1)`, the left window centred
     /// at `x`, the right one at `xr`. The caller checks that both windows (and one more column on
     /// each side of the right one) lie inside the rows.
-    #[inline]
+    #[inline(always)]
     pub(crate) fn lk_sums(
         self,
         lrows: &[&[u8]; 2 * LK_RY + 1],
@@ -135,7 +135,7 @@ impl Kernels {
     }
 
     /// Minimum of `t` and its first index.
-    #[inline]
+    #[inline(always)]
     pub(crate) fn wta(self, t: &[u16]) -> (u16, usize) {
         match self {
             Self::Scalar => wta_scalar(t),
@@ -147,7 +147,7 @@ impl Kernels {
     }
 
     /// Minimum of `t[d]` over `d` outside `lo..=hi` ([`PAD`] if there is none).
-    #[inline]
+    #[inline(always)]
     pub(crate) fn second_min(self, t: &[u16], lo: usize, hi: usize) -> u16 {
         match self {
             Self::Scalar => second_min_scalar(t, lo, hi),
@@ -160,7 +160,7 @@ impl Kernels {
 
     /// Disparities of the right image from a total row (layout in the module docs):
     /// `out[xr] = argmin_d total(xr + d, d)` over `d < D`, `xr + d < width`, first minimum.
-    #[inline]
+    #[inline(always)]
     pub(crate) fn right_min(self, trow: &[u16], width: usize, d: usize, out: &mut [u16]) {
         match self {
             Self::Scalar => right_min_scalar(trow, width, d, out),
