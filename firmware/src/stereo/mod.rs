@@ -8,10 +8,14 @@
 //! 1. census transform 9 x 7 (62 bits in a `u64`) of the left and the right row
 //!    ([`census`]);
 //! 2. matching cost `C(x, d) = Hamming(census_L(x), census_R(x - d))`, 0..=62 (a right pixel left
-//!    of the image counts as a flat patch, descriptor 0);
+//!    of the image counts as a flat patch, descriptor 0), computed once a row: the forward sweep
+//!    computes a pixel's costs and keeps them (one row, `width x disparities` bytes) for the
+//!    backward sweep;
 //! 3. semi-global aggregation along 5 paths: left-to-right, top-left, top and top-right in the
 //!    forward sweep of the row, right-to-left in a backward sweep of the same row. The three
-//!    paths from the row above live in line buffers updated in place, so no cost volume is kept.
+//!    paths from the row above live in line buffers updated in place, so no cost volume is kept;
+//!    path costs are `u8` (they stay <= 255), which the SIMD kernels process 32 (AVX2) or 64
+//!    (AVX-512) disparities at a time;
 //!    Penalty `P1` for a 1 px disparity step, `P2` for larger steps, lowered where the grey level
 //!    changes along the path (`P2_eff = max(P1 + 1, P2 * a / (a + |dI|))` with
 //!    `a = p2_adapt`, off when `p2_adapt = 0`);
@@ -207,7 +211,7 @@ pub enum Backend {
     Auto,
     /// Portable scalar code.
     Scalar,
-    /// x86-64 AVX2 (16 disparities per instruction).
+    /// x86-64 AVX2 (32 disparities per instruction in the path recurrences).
     Avx2,
     /// x86-64 AVX-512 BW + BITALG (64 disparities per instruction).
     Avx512,
