@@ -263,7 +263,7 @@ pub enum BandPolicy {
     Invalid,
 }
 
-/// Parameters of [`compute_disparity`]. `Default` gives the tuned defaults (see docs/stereo.md).
+/// Parameters of [`compute_disparity`]. `Default` gives the defaults of docs/stereo.md, section 2.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct StereoConfig {
     /// Number of disparities searched, `0..max_disp`; a multiple of 16 in `16..=512`.
