@@ -11,7 +11,7 @@ each round, and the median of those ratios).
 
   python3 firmware/benches/stereo_vs_opencv.py --autoscope target/release/autoscope \\
       --left data/aloe/aloeL.jpg --right data/aloe/aloeR.jpg --gt data/aloe/aloeGT.png \\
-      [--scale 0.25] [--rounds 5] [--reps 3] [--backend auto] [--json]
+      [--scale 0.25] [--rounds 5] [--reps 3] [--backend auto] [--config F.json] [--json]
 
 `--scale s` first shrinks the pair (cv2.INTER_AREA) and its GT (nearest, times s): a quarter
 of Aloe has disparities 11..53, the small-range kind of pair (64 disparities).
@@ -81,6 +81,8 @@ def main():
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--reps", type=int, default=3, help="timed runs per engine per round")
     ap.add_argument("--backend", default="auto")
+    ap.add_argument("--config", help="engine configuration JSON for eval-stereo "
+                    "(e.g. {\"search_window\": 32} for the coarse-to-fine search)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
 
@@ -101,7 +103,7 @@ def main():
         speckleRange=32, mode=cv2.STEREO_SGBM_MODE_SGBM)
     ours_cmd = [args.autoscope, "eval-stereo", "--left", lp, "--right", rp, "--gt", gp,
                 "--max-disp", str(nd), "--repeat", str(args.reps), "--backend", args.backend,
-                "--json"]
+                "--json"] + (["--config", args.config] if args.config else [])
 
     cv_ms, our_ms, ratios = [], [], []
     disp = None

@@ -18,7 +18,9 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use autoscope_firmware::image::{Gray8View, Rgb8View, rgb_to_gray};
-use autoscope_firmware::stereo::{INVALID_DISPARITY, StereoConfig, compute_disparity, scratch_len};
+use autoscope_firmware::stereo::{
+    INVALID_DISPARITY, StereoConfig, compute_disparity, scratch_len_for,
+};
 
 use crate::Failure;
 use crate::video::{Encoding, VideoReader, VideoWriter};
@@ -127,7 +129,7 @@ pub fn depth_frame(
     }
     let lgv = Gray8View::packed(lg, w, h).map_err(DepthFrameError::Image)?;
     let rgv = Gray8View::packed(rg, w, h).map_err(DepthFrameError::Image)?;
-    scratch.resize(scratch_len(w, h, cfg.max_disp), 0);
+    scratch.resize(scratch_len_for(w, h, cfg), 0);
     disp.resize(w * h, 0);
     compute_disparity(&lgv, &rgv, cfg, disp, scratch).map_err(DepthFrameError::Stereo)?;
     let scale = 255.0 / (f64::from(cfg.max_disp) * 16.0);
@@ -191,7 +193,7 @@ pub fn run(
     // configuration and the eye's size.
     cfg.validate()
         .map_err(|e| Failure::BadInput(format!("{}: {e}", input.display())))?;
-    if scratch_len(eye, h, cfg.max_disp) == usize::MAX {
+    if scratch_len_for(eye, h, cfg) == usize::MAX {
         return Err(Failure::BadInput(format!(
             "{}: {eye} x {h} eyes exceed the stereo engine's capacity",
             input.display()

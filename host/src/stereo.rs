@@ -8,7 +8,7 @@ use std::time::Instant;
 use autoscope_firmware::image::{Gray8Mut, Gray8View, Rgb8View};
 use autoscope_firmware::stereo::{
     Backend, BandPolicy, DISP_FRAC_BITS, DISP_STEP, StereoConfig, compute_disparity, disparity_px,
-    downsample2, scratch_len,
+    downsample2, scratch_len_for,
 };
 use autoscope_host::image_io::{load_rgb, save_png_rgb_bytes};
 use autoscope_host::video::Encoding;
@@ -150,6 +150,8 @@ struct ConfigFile {
     fill_holes: Option<bool>,
     /// "fill" or "invalid".
     band: Option<String>,
+    /// 0 (full search) or the coarse-to-fine window.
+    search_window: Option<u16>,
 }
 
 /// Ground truth in pixels, `NaN` = unknown.
@@ -281,6 +283,7 @@ fn load_config(path: Option<&Path>, max_disp: u16) -> Result<StereoConfig, Failu
         cfg.lr_max_diff = f.lr_max_diff.unwrap_or(cfg.lr_max_diff);
         cfg.subpixel = f.subpixel.unwrap_or(cfg.subpixel);
         cfg.fill_holes = f.fill_holes.unwrap_or(cfg.fill_holes);
+        cfg.search_window = f.search_window.unwrap_or(cfg.search_window);
         cfg.band = match f.band.as_deref() {
             None => cfg.band,
             Some("fill") => BandPolicy::Fill,
@@ -355,7 +358,7 @@ pub fn run_engine(
 ) -> Result<Vec<i16>, Failure> {
     let lv = Gray8View::packed(l, w, h).map_err(|e| Failure::BadInput(e.to_string()))?;
     let rv = Gray8View::packed(r, w, h).map_err(|e| Failure::BadInput(e.to_string()))?;
-    scratch.resize(scratch_len(w, h, cfg.max_disp), 0);
+    scratch.resize(scratch_len_for(w, h, cfg), 0);
     let mut out = vec![0i16; w * h];
     compute_disparity(&lv, &rv, cfg, &mut out, scratch)
         .map_err(|e| Failure::BadInput(e.to_string()))?;

@@ -17,6 +17,124 @@ pub(crate) struct Buffers<'a> {
     l4: &'a mut [u8],
     /// The census costs of the current row, pixel after pixel (`D` each).
     costs: &'a mut [u8],
+    /// Each pixel's first searched disparity in the current row (all 0 in a full search).
+    offs: &'a mut [u16],
+    /// The first disparity of what each top path slot holds.
+    slot_offs: [&'a mut [u16]; 3],
+    /// The right image's best totals in the windowed left-right check.
+    rbest: &'a mut [u16],
+    /// The coarse map that places the windows (the fine pass of a coarse-to-fine search).
+    pub(crate) coarse: Option<Coarse<'a>>,
+}
+
+/// The coarse half of a coarse-to-fine search: the disparity map of the halved pair
+/// (`width x height`, 1/16 px of the halved images) and the number of disparities each
+/// full-resolution pixel searches.
+#[derive(Clone, Copy)]
+pub(crate) struct Coarse<'a> {
+    pub map: &'a [i16],
+    pub width: usize,
+    pub height: usize,
+    pub window: usize,
+}
+
+impl Coarse<'_> {
+    /// The first searched disparity of each pixel of full-resolution row `y`: the window of
+    /// `window` disparities centred on twice the coarse disparity below it, inside `0..range`.
+    fn row_offsets(&self, y: usize, range: usize, out: &mut [u16]) {
+        let (cw, ch) = (self.width, self.height);
+        let cy = (y / 2).min(ch.saturating_sub(1));
+        let last = range.saturating_sub(self.window) as i32;
+        let half = (self.window / 2) as i32;
+        // 2 v / 16 full-resolution pixels, rounded; an unknown coarse value counts as 0.
+        let px = |cx: usize, cy: usize| {
+            let v = self.map.get(cy * cw + cx).copied().unwrap_or(-1);
+            if v >= 0 { (i32::from(v) + 4) >> 3 } else { 0 }
+        };
+        for (x, o) in out.iter_mut().enumerate() {
+            let cx = (x / 2).min(cw.saturating_sub(1));
+            let own = px(cx, cy);
+            // The 3 x 3 coarse neighbours: a window that holds all of them (an edge between
+            // two depths) is centred between them, else on the pixel's own value.
+            let (mut lo, mut hi) = (own, own);
+            for ny in cy.saturating_sub(1)..=(cy + 1).min(ch.saturating_sub(1)) {
+                for nx in cx.saturating_sub(1)..=(cx + 1).min(cw.saturating_sub(1)) {
+                    let v = px(nx, ny);
+                    lo = lo.min(v);
+                    hi = hi.max(v);
+                }
+            }
+            let centre = if hi - lo + 4 <= 2 * half {
+                (lo + hi + 1) / 2
+            } else {
+                own
+            };
+            *o = (centre - half).clamp(0, last) as u16;
+        }
+    }
+}
+
+/// Moves a path slot (`n + 2` bytes, [`PAD8`] at both ends) from the window starting at
+/// disparity `from` to the one starting at `to`: every disparity keeps its value, those new to
+/// the window get [`PAD8`] (unknown, so at least the `min + P2` of the recurrence).
+#[inline]
+fn realign(slot: &mut [u8], n: usize, from: u16, to: u16) {
+    let Some(inner) = slot.get_mut(1..=n) else {
+        return;
+    };
+    let sh = usize::from(from.abs_diff(to));
+    if sh == 0 {
+        return;
+    }
+    if sh >= n {
+        inner.fill(PAD8);
+    } else if to > from {
+        inner.copy_within(sh.., 0);
+        inner[n - sh..].fill(PAD8);
+    } else {
+        inner.copy_within(..n - sh, sh);
+        inner[..sh].fill(PAD8);
+    }
+}
+
+/// Right disparities from a windowed total row: `out[xr] = argmin_d total(xr + d, d)` over the
+/// `d` inside each left pixel's window, first minimum (the semantics of `Kernels::right_min`);
+/// `best` holds the running minima.
+#[inline(always)]
+fn right_min_windowed(
+    k: Kernels,
+    trow: &[u16],
+    w: usize,
+    n: usize,
+    offs: &[u16],
+    out: &mut [u16],
+    best: &mut [u16],
+) {
+    let s = n + SLOT_PAD;
+    let (Some(out), Some(best)) = (out.get_mut(..w), best.get_mut(..w)) else {
+        return;
+    };
+    out.fill(0);
+    best.fill(PAD);
+    // For one right pixel, the left pixels x' = xr + d come in the order of d, so a strict
+    // comparison keeps the first minimum. Pixel x's window reaches the right pixels
+    // x - o - n + 1..=x - o, window index j at x - o - j.
+    for (x, &o) in offs.iter().enumerate().take(w) {
+        let o = usize::from(o);
+        let Some(tot) = trow.get(LEAD + x * s..LEAD + x * s + n) else {
+            return;
+        };
+        let Some(top) = x.checked_sub(o) else {
+            continue;
+        };
+        // The part of the window whose right pixel is inside the image: j <= top.
+        let m = n.min(top + 1);
+        let base = top + 1 - m;
+        let (Some(bs), Some(os)) = (best.get_mut(base..=top), out.get_mut(base..=top)) else {
+            return;
+        };
+        k.right_min_window(&tot[..m], (o + m - 1) as u16, bs, os);
+    }
 }
 
 impl<'a> Buffers<'a> {
@@ -26,7 +144,12 @@ impl<'a> Buffers<'a> {
         let (m1, h) = h.split_at_mut(l.mins);
         let (m2, h) = h.split_at_mut(l.mins);
         let (dl, h) = h.split_at_mut(l.small);
-        let (dr, _) = h.split_at_mut(l.small);
+        let (dr, h) = h.split_at_mut(l.small);
+        let (offs, h) = h.split_at_mut(l.offs);
+        let (so0, h) = h.split_at_mut(l.offs);
+        let (so1, h) = h.split_at_mut(l.offs);
+        let (so2, h) = h.split_at_mut(l.offs);
+        let (rbest, _) = h.split_at_mut(l.offs);
         let (ctmp, b) = b.split_at_mut(l.ctmp);
         let (planes, b) = b.split_at_mut(l.planes);
         let (p0, b) = b.split_at_mut(l.path);
@@ -46,6 +169,10 @@ impl<'a> Buffers<'a> {
             l0,
             l4,
             costs,
+            offs,
+            slot_offs: [so0, so1, so2],
+            rbest,
+            coarse: None,
         }
     }
 }
@@ -121,7 +248,10 @@ pub(crate) fn run_with(
     b: &mut Buffers<'_>,
 ) -> StereoStats {
     let (w, h) = (left.width(), left.height());
-    let nd = cfg.max_disp as usize;
+    let range = cfg.max_disp as usize;
+    let coarse = b.coarse;
+    // Disparities searched a pixel: the whole range, or the coarse-to-fine window.
+    let nd = coarse.map_or(range, |c| c.window);
     let s = nd + SLOT_PAD;
     let p1 = cfg.p1;
     let p2t = p2_table(cfg);
@@ -140,9 +270,14 @@ pub(crate) fn run_with(
     b.l4.fill(PAD8);
     b.trow.fill(PAD);
     rrev.fill(0);
+    b.offs.fill(0);
+    for so in b.slot_offs.iter_mut() {
+        so.fill(0);
+    }
+    let (mut l0_off, mut l4_off) = (0u16, 0u16);
     let band_end = match cfg.band {
         BandPolicy::Fill => 0,
-        BandPolicy::Invalid => nd.min(w),
+        BandPolicy::Invalid => range.min(w),
     };
 
     for y in 0..h {
@@ -150,7 +285,11 @@ pub(crate) fn run_with(
             break;
         }
         rrev[..w].reverse();
-        let pstride = w + nd + 64;
+        if let Some(c) = coarse {
+            c.row_offsets(y, range, b.offs);
+        }
+        let offs: &[u16] = b.offs;
+        let pstride = w + range + 64;
         if k.uses_planes() {
             for (b, plane) in b.planes.chunks_exact_mut(pstride).enumerate() {
                 let n = rrev.len().min(pstride);
@@ -164,14 +303,15 @@ pub(crate) fn run_with(
         let (census_l, census_r, plane_bytes): (&[u64], &[u64], &[u8]) = (cl, rrev, b.planes);
         // The path step of pixel x: its census against the right censuses of its range.
         let step_at = |x: usize| {
+            let start = w - 1 - x + usize::from(*offs.get(x)?);
             Some(PathStep {
                 n: nd,
                 cl: *census_l.get(x)?,
-                rrev: census_r.get(w - 1 - x..w - 1 - x + nd)?,
+                rrev: census_r.get(start..start + nd)?,
                 planes: Planes {
                     bytes: plane_bytes,
                     stride: pstride,
-                    start: w - 1 - x,
+                    start,
                 },
                 p1,
             })
@@ -193,9 +333,11 @@ pub(crate) fn run_with(
                 break;
             };
             let c = cur[x];
+            let o = offs[x];
             if x == 0 {
                 zero_slot(b.l0, 0, s, nd);
                 m0 = 0;
+                l0_off = o;
             }
             // Slot index of each top path and the neighbour's column in the row above.
             let wrap = |v: usize| if v >= w { v - w } else { v };
@@ -211,6 +353,7 @@ pub(crate) fn run_with(
                 if fresh[i] {
                     zero_slot(b.paths[i], slots[i], s, nd);
                     b.mins[i][slots[i]] = 0;
+                    b.slot_offs[i][slots[i]] = o;
                 }
                 minprev[i + 1] = b.mins[i][slots[i]];
                 if y > 0 {
@@ -227,11 +370,28 @@ pub(crate) fn run_with(
             ) else {
                 break;
             };
+            if coarse.is_some() {
+                realign(s0, nd, l0_off, o);
+                l0_off = o;
+                for (i, slot) in [&mut *s1, &mut *s2, &mut *s3].into_iter().enumerate() {
+                    let so = &mut b.slot_offs[i][slots[i]];
+                    realign(slot, nd, *so, o);
+                    *so = o;
+                }
+            }
             let Some(cache) = b.costs.get_mut(x * nd..(x + 1) * nd) else {
                 break;
             };
             let cache = CostCache::Fill(cache);
-            let m = k.paths(step, [s0, s1, s2, s3], minprev, p2, tot, SumMode::Store, cache);
+            let m = k.paths(
+                step,
+                [s0, s1, s2, s3],
+                minprev,
+                p2,
+                tot,
+                SumMode::Store,
+                cache,
+            );
             m0 = m[0];
             for i in 0..3 {
                 b.mins[i][slots[i]] = m[i + 1];
@@ -248,9 +408,11 @@ pub(crate) fn run_with(
             let Some(tot) = b.trow.get_mut(LEAD + x * s..LEAD + x * s + nd) else {
                 break;
             };
+            let o = offs[x];
             if x + 1 == w {
                 zero_slot(b.l4, 0, s, nd);
                 m4 = 0;
+                l4_off = o;
             }
             let p2 = if x + 1 < w {
                 grad(cur[x], cur[x + 1])
@@ -261,21 +423,27 @@ pub(crate) fn run_with(
                 b.l4.get_mut(LEAD - 1..LEAD + nd + 1),
                 b.costs.get(x * nd..(x + 1) * nd),
             ) {
+                if coarse.is_some() {
+                    realign(slot, nd, l4_off, o);
+                    l4_off = o;
+                }
                 let cache = CostCache::Read(cache);
                 m4 = k.paths(step, [slot], [m4], [p2], tot, SumMode::Add, cache)[0];
             }
             let tot = &*tot;
-            let (best, d) = k.wta(tot);
+            // `j` in the window, `d` in the range.
+            let (best, j) = k.wta(tot);
+            let d = usize::from(o) + j;
             b.dl[x] = d as u16;
             let mut v = if cfg.subpixel {
                 refine_lk(k, lk.as_ref(), w, x, d)
-                    .unwrap_or_else(|| subpixel16(tot, d))
-                    .clamp(0, ((nd as i32) - 1) << DISP_FRAC_BITS)
+                    .unwrap_or_else(|| subpixel16(tot, j) + (i32::from(o) << DISP_FRAC_BITS))
+                    .clamp(0, ((range as i32) - 1) << DISP_FRAC_BITS)
             } else {
                 (d as i32) << DISP_FRAC_BITS
             } as i16;
             if cfg.uniqueness > 0 {
-                let second = k.second_min(tot, d.saturating_sub(1), d + 1);
+                let second = k.second_min(tot, j.saturating_sub(1), j + 1);
                 if u32::from(second) * (100 - u32::from(cfg.uniqueness)) < u32::from(best) * 100 {
                     v = INVALID_DISPARITY;
                     stats.rejected_unique += 1;
@@ -286,7 +454,11 @@ pub(crate) fn run_with(
 
         // Left-right consistency from the same totals.
         if cfg.lr_max_diff != u8::MAX {
-            k.right_min(b.trow, w, nd, b.dr);
+            if coarse.is_some() {
+                right_min_windowed(k, b.trow, w, nd, offs, b.dr, b.rbest);
+            } else {
+                k.right_min(b.trow, w, nd, b.dr);
+            }
             for (x, (o, &dl)) in out_row.iter_mut().zip(b.dl.iter()).enumerate() {
                 if *o < 0 {
                     continue;

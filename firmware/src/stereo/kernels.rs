@@ -83,7 +83,7 @@ impl Kernels {
     /// `L(d) = C(d) + min(L'(d), L'(d-1) + p1, L'(d+1) + p1, min L' + p2) - min L'`, where
     /// every `L` stays <= 62 + p2 <= 255 by the validation of `p2`. The costs `C` come from
     /// `cache` as [`CostCache`] says.
-    #[inline]
+    #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn paths<const N: usize>(
         self,
@@ -122,6 +122,26 @@ impl Kernels {
             Self::Avx2(t) => simd::lk_sums_avx2(t, lrows, rrows, x, xr),
             #[cfg(target_arch = "x86_64")]
             Self::Avx512(t) => simd::lk_sums_avx2(t.avx2(), lrows, rrows, x, xr),
+        }
+    }
+
+    /// One left pixel's share of the right disparities of a coarse-to-fine search: right pixel
+    /// `i` of `best` and `out` (as long as `tot`) takes the total `tot[len - 1 - i]`, at
+    /// disparity `top_d - i`, where it is below `best[i]`.
+    #[inline(always)]
+    pub(crate) fn right_min_window(
+        self,
+        tot: &[u16],
+        top_d: u16,
+        best: &mut [u16],
+        out: &mut [u16],
+    ) {
+        match self {
+            Self::Scalar => right_min_window_scalar(tot, top_d, best, out),
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx2(k) => simd::right_min_window_avx2(k, tot, top_d, best, out),
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx512(k) => simd::right_min_window_avx2(k.avx2(), tot, top_d, best, out),
         }
     }
 
@@ -284,6 +304,17 @@ pub(crate) fn second_min_scalar(t: &[u16], lo: usize, hi: usize) -> u16 {
         }
     }
     best
+}
+
+pub(crate) fn right_min_window_scalar(tot: &[u16], top_d: u16, best: &mut [u16], out: &mut [u16]) {
+    let m = tot.len();
+    for (i, (b, o)) in best.iter_mut().zip(out.iter_mut()).take(m).enumerate() {
+        let v = tot[m - 1 - i];
+        if v < *b {
+            *b = v;
+            *o = top_d.wrapping_sub(i as u16);
+        }
+    }
 }
 
 pub(crate) fn right_min_scalar(trow: &[u16], width: usize, nd: usize, out: &mut [u16]) {

@@ -285,6 +285,11 @@ pub struct StereoConfig {
     pub fill_holes: bool,
     /// Left-band policy.
     pub band: BandPolicy,
+    /// Coarse-to-fine search: 0 searches the whole range at every pixel; `n` (a multiple of 16
+    /// below `max_disp`) first matches the halved pair over half the range, then searches only
+    /// `n` disparities a pixel at full resolution, a window placed on the pixel's coarse
+    /// disparity (docs/stereo.md, section 7).
+    pub search_window: u16,
     /// Implementation of the inner loops.
     pub backend: Backend,
 }
@@ -301,6 +306,7 @@ impl Default for StereoConfig {
             subpixel: true,
             fill_holes: true,
             band: BandPolicy::Fill,
+            search_window: 0,
             backend: Backend::Auto,
         }
     }
@@ -343,6 +349,23 @@ impl StereoConfig {
         range("p1", self.p1.into(), 1, 255)?;
         range("p2", self.p2.into(), u32::from(self.p1) + 1, MAX_P2.into())?;
         range("p2_adapt", self.p2_adapt.into(), 0, 255)?;
+        if self.search_window != 0 {
+            let max = u32::from(self.max_disp).saturating_sub(u32::from(DISP_STEP));
+            range(
+                "search_window",
+                self.search_window.into(),
+                DISP_STEP.into(),
+                max,
+            )?;
+            if !self.search_window.is_multiple_of(DISP_STEP) {
+                return Err(StereoError::InvalidConfig {
+                    field: "search_window",
+                    value: self.search_window.into(),
+                    min: DISP_STEP.into(),
+                    max,
+                });
+            }
+        }
         range("uniqueness", self.uniqueness.into(), 0, 99)?;
         Ok(())
     }
@@ -379,22 +402,26 @@ pub(crate) struct Layout {
     path: usize,
     single: usize,
     costs: usize,
+    offs: usize,
 }
 
 impl Layout {
-    const fn new(width: usize, nd: usize) -> Self {
+    /// `nd` disparities searched a pixel, out of a range of `range` (`nd < range` in the fine
+    /// pass of the coarse-to-fine search).
+    const fn new(width: usize, nd: usize, range: usize) -> Self {
         let s = nd + SLOT_PAD;
         Self {
             cl: width,
-            rrev: width + nd + 8,
+            rrev: width + range + 8,
             trow: LEAD + width * s + SLOT_PAD,
             mins: width,
             small: width + 32,
             ctmp: census::census_tmp_len(width),
-            planes: 8 * (width + nd + 64),
+            planes: 8 * (width + range + 64),
             path: LEAD + width * s + SLOT_PAD,
             single: LEAD + s + SLOT_PAD,
             costs: width * nd,
+            offs: width,
         }
     }
 
@@ -404,7 +431,7 @@ impl Layout {
 
     /// u16 entries.
     const fn u16_len(&self) -> usize {
-        self.trow + 3 * self.mins + 2 * self.small
+        self.trow + 3 * self.mins + 2 * self.small + 5 * self.offs
     }
 
     /// u8 entries.
@@ -425,9 +452,44 @@ pub const fn scratch_len(width: usize, height: usize, max_disp: u16) -> usize {
         return usize::MAX;
     }
     let nd = round_up(max_disp as usize, DISP_STEP as usize);
-    let l = Layout::new(width, nd);
+    let l = Layout::new(width, nd, nd);
     // + 8 bytes so that the u64 words can be aligned inside any byte buffer.
     l.total_words() * 8 + 8
+}
+
+/// The disparity range of the coarse pass of a coarse-to-fine search over `range`.
+const fn coarse_range(range: usize) -> usize {
+    let half = round_up(range / 2, DISP_STEP as usize);
+    if half < DISP_STEP as usize {
+        DISP_STEP as usize
+    } else {
+        half
+    }
+}
+
+/// Whether `cfg` runs the coarse-to-fine search on a `width x height` pair (a pair too small
+/// to halve is searched in full).
+const fn coarse_to_fine(width: usize, height: usize, cfg: &StereoConfig) -> bool {
+    cfg.search_window != 0 && width >= 2 && height >= 2
+}
+
+/// Bytes of scratch memory [`compute_disparity`] needs for `cfg` on this geometry: with
+/// `search_window` 0 that is [`scratch_len`]; the coarse-to-fine search needs the halved pair,
+/// its map, the coarse pass's scratch and the fine pass's line buffers (smaller than a full
+/// search's for a window below the range).
+pub const fn scratch_len_for(width: usize, height: usize, cfg: &StereoConfig) -> usize {
+    if !coarse_to_fine(width, height, cfg) {
+        return scratch_len(width, height, cfg.max_disp);
+    }
+    if width > MAX_WIDTH || height > MAX_HEIGHT {
+        return usize::MAX;
+    }
+    let range = round_up(cfg.max_disp as usize, DISP_STEP as usize);
+    let (cw, ch) = (width / 2, height / 2);
+    let coarse = scratch_len(cw, ch, coarse_range(range) as u16);
+    let fine = Layout::new(width, cfg.search_window as usize, range).total_words() * 8 + 8;
+    // Two halved images, the coarse map (+ 2 bytes to align it), the two passes.
+    4 * cw * ch + 2 + coarse + fine
 }
 
 /// The size of a stereo pair whose two views are the same size.
@@ -449,8 +511,9 @@ pub(crate) fn same_size(
 /// Dense disparity map of the left image.
 ///
 /// `out` has `width * height` entries, row-major: disparity in 1/16 px or
-/// [`INVALID_DISPARITY`]. `scratch` has at least [`scratch_len`] bytes. Work is bounded by
-/// `width * height * max_disp`.
+/// [`INVALID_DISPARITY`]. `scratch` has at least [`scratch_len_for`] bytes ([`scratch_len`]
+/// for a full search). Work is bounded by `width * height * max_disp`, and by about
+/// `width * height * (max_disp / 8 + search_window)` in a coarse-to-fine search.
 pub fn compute_disparity(
     left: &Gray8View<'_>,
     right: &Gray8View<'_>,
@@ -472,7 +535,7 @@ pub fn compute_disparity(
             got: out.len(),
         });
     }
-    let needed = scratch_len(w, h, cfg.max_disp);
+    let needed = scratch_len_for(w, h, cfg);
     if scratch.len() < needed {
         return Err(StereoError::ScratchTooSmall {
             needed,
@@ -485,13 +548,66 @@ pub fn compute_disparity(
         .ok_or(StereoError::BackendUnsupported {
             backend: cfg.backend,
         })?;
-    let nd = cfg.max_disp as usize;
-    let layout = Layout::new(w, nd);
+    if !coarse_to_fine(w, h, cfg) {
+        return engine_on(left, right, cfg, kernels, out, scratch, None);
+    }
+    // The coarse pass: the halved pair over half the range, every pixel given a value.
+    let range = cfg.max_disp as usize;
+    let (cw, ch) = (w / 2, h / 2);
+    let ccfg = StereoConfig {
+        max_disp: coarse_range(range) as u16,
+        search_window: 0,
+        fill_holes: true,
+        band: BandPolicy::Fill,
+        ..*cfg
+    };
+    let too_small = StereoError::ScratchTooSmall {
+        needed,
+        got: scratch.len(),
+    };
+    let (images, rest) = scratch.split_at_mut(2 * cw * ch);
+    let (map_bytes, rest) = rest.split_at_mut(2 * cw * ch + 2);
+    let (cscratch, fscratch) = rest.split_at_mut(scratch_len(cw, ch, ccfg.max_disp));
+    let (_, cmap, _) = bytemuck::pod_align_to_mut::<u8, i16>(map_bytes);
+    let cmap = cmap.get_mut(..cw * ch).ok_or(too_small)?;
+    let (lbytes, rbytes) = images.split_at_mut(cw * ch);
+    // The halves are exactly cw * ch bytes: `packed` cannot refuse them.
+    let mut lhalf = Gray8Mut::packed(lbytes, cw, ch).map_err(|_| too_small)?;
+    let mut rhalf = Gray8Mut::packed(rbytes, cw, ch).map_err(|_| too_small)?;
+    downsample2(left, &mut lhalf)?;
+    downsample2(right, &mut rhalf)?;
+    let (lv, rv) = (lhalf.as_view(), rhalf.as_view());
+    engine_on(&lv, &rv, &ccfg, kernels, cmap, cscratch, None)?;
+    let coarse = Coarse {
+        map: cmap,
+        width: cw,
+        height: ch,
+        window: cfg.search_window as usize,
+    };
+    engine_on(left, right, cfg, kernels, out, fscratch, Some(coarse))
+}
+
+/// One run of the engine on a pair already checked, its line buffers carved from `scratch`;
+/// `coarse` places the windows of the fine pass of a coarse-to-fine search.
+fn engine_on(
+    left: &Gray8View<'_>,
+    right: &Gray8View<'_>,
+    cfg: &StereoConfig,
+    kernels: Kernels,
+    out: &mut [i16],
+    scratch: &mut [u8],
+    coarse: Option<Coarse<'_>>,
+) -> Result<StereoStats, StereoError> {
+    let w = left.width();
+    let range = cfg.max_disp as usize;
+    let nd = coarse.map_or(range, |c| c.window);
+    let layout = Layout::new(w, nd, range);
+    let got = scratch.len();
     let (_, words, _) = bytemuck::pod_align_to_mut::<u8, u64>(scratch);
     let Some(words) = words.get_mut(..layout.total_words()) else {
         return Err(StereoError::ScratchTooSmall {
-            needed,
-            got: scratch.len(),
+            needed: layout.total_words() * 8 + 8,
+            got,
         });
     };
     let (w64, rest) = words.split_at_mut(layout.u64_words());
@@ -502,6 +618,7 @@ pub fn compute_disparity(
         bytemuck::cast_slice_mut(w8),
         &layout,
     );
+    bufs.coarse = coarse;
     Ok(run(left, right, cfg, kernels, out, cl, rrev, &mut bufs))
 }
 

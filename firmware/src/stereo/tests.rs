@@ -71,7 +71,7 @@ fn run_cfg(l: &[u8], r: &[u8], w: usize, h: usize, cfg: &StereoConfig) -> (Vec<i
     let lv = Gray8View::packed(l, w, h).unwrap();
     let rv = Gray8View::packed(r, w, h).unwrap();
     let mut out = vec![0i16; w * h];
-    let mut scratch = vec![0u8; scratch_len(w, h, cfg.max_disp)];
+    let mut scratch = vec![0u8; scratch_len_for(w, h, cfg)];
     let st = compute_disparity(&lv, &rv, cfg, &mut out, &mut scratch).unwrap();
     (out, st)
 }
@@ -105,6 +105,103 @@ fn shifted_textures_recovered_within_quarter_pixel() {
         assert!(within >= 0.95, "d {d}: only {within} within 0.25 px");
         assert!(median <= 0.15, "d {d}: median error {median}");
     }
+}
+
+#[test]
+fn the_coarse_to_fine_search_finds_disparities_far_beyond_its_window() {
+    // A range of 96 searched 32 at a time: the coarse pass must place each window.
+    let (w, h) = (256, 48);
+    for (i, &d) in [9.5, 41.25, 70.75].iter().enumerate() {
+        let (l, r) = render(w, h, 21 + i as u64, |xr| xr + d);
+        let cfg = StereoConfig {
+            search_window: 32,
+            ..StereoConfig::with_max_disp(96)
+        };
+        let (out, _) = run_cfg(&l, &r, w, h, &cfg);
+        let (within, median) = score(&out, w, h, 104, |_| d);
+        let full = run_cfg(&l, &r, w, h, &StereoConfig::with_max_disp(96)).0;
+        let (within_full, _) = score(&full, w, h, 104, |_| d);
+        assert!(within >= 0.93, "d {d}: only {within} within 0.25 px");
+        assert!(
+            within >= within_full - 0.01,
+            "d {d}: {within}, full search {within_full}"
+        );
+        assert!(median <= 0.15, "d {d}: median error {median}");
+    }
+}
+
+#[test]
+fn the_coarse_to_fine_windows_slide_along_a_steep_slant() {
+    // d(x) = a + b x from 8 to about 60: the windows move every few pixels, and the paths
+    // carry their costs from one window to the next.
+    let (w, h) = (256, 40);
+    let (a, b) = (8.0, 0.2);
+    let (l, r) = render(w, h, 17, |xr| (xr + a) / (1.0 - b));
+    let cfg = StereoConfig {
+        search_window: 32,
+        ..StereoConfig::with_max_disp(96)
+    };
+    let gt = |x: usize| a + b * x as f64;
+    let out = run_cfg(&l, &r, w, h, &cfg).0;
+    let full = run_cfg(&l, &r, w, h, &StereoConfig::with_max_disp(96)).0;
+    // Where every disparity the full search weighs near the answer is inside the window, the
+    // windowed paths reach the same totals: the maps agree bit for bit almost everywhere.
+    let same = (0..w * h)
+        .filter(|&i| i % w >= 100 && out[i] == full[i])
+        .count() as f64
+        / ((w - 100) * h) as f64;
+    std::println!("slant: {same} of the pixels equal to the full search");
+    assert!(
+        same >= 0.99,
+        "only {same} of the pixels equal to the full search"
+    );
+    let (within, median) = score(&out, w, h, 100, gt);
+    let (within_full, _) = score(&full, w, h, 100, gt);
+    assert!(
+        within >= within_full - 0.01,
+        "{within} within 0.25 px, full search {within_full}"
+    );
+    assert!(median <= 0.15, "median error {median}");
+}
+
+#[test]
+fn the_coarse_to_fine_search_follows_a_step_between_two_depths() {
+    // Left half at disparity 12, right half at 60: windows of 32 cannot hold both, the ones
+    // along the edge must pick a side.
+    let (w, h) = (256, 40);
+    let edge = 150.0;
+    let dl = |x: f64| if x < edge { 12.0 } else { 60.0 };
+    let (l, _) = render(w, h, 3, |xr| xr);
+    let t = Texture::new(3, w, h);
+    let mut r = vec![0u8; w * h];
+    // The right image seen from x - d(x) for every left x; the background shows where nothing
+    // lands (occlusion).
+    for y in 0..h {
+        for xr in 0..w {
+            r[y * w + xr] = t.at(xr as f64 + 12.0, y);
+        }
+        for x in (edge as usize)..w {
+            let xr = x as f64 - 60.0;
+            if xr >= 0.0 {
+                r[y * w + xr as usize] = l[y * w + x];
+            }
+        }
+    }
+    let cfg = StereoConfig {
+        search_window: 32,
+        ..StereoConfig::with_max_disp(96)
+    };
+    let (out, _) = run_cfg(&l, &r, w, h, &cfg);
+    let full = run_cfg(&l, &r, w, h, &StereoConfig::with_max_disp(96)).0;
+    let (within, _) = score(&out, w, h, 100, |x| dl(x as f64));
+    let (within_full, _) = score(&full, w, h, 100, |x| dl(x as f64));
+    // Left pixels 102..150 are hidden in the right image (a third of those scored): the full
+    // search gets about 0.65 within 0.25 px, and the windows must lose nothing of it.
+    assert!(
+        within >= within_full - 0.01,
+        "{within} within 0.25 px, full search {within_full}"
+    );
+    assert!(within >= 0.6, "only {within} within 0.25 px");
 }
 
 #[test]
@@ -159,17 +256,23 @@ fn backends_are_bit_identical_on_random_images() {
             } else {
                 BandPolicy::Fill
             };
-            cfg.backend = Backend::Scalar;
-            let reference = run_cfg(&l, &r, w, h, &cfg);
-            for b in backends {
-                if !b.is_supported() {
-                    std::println!("backend {b:?} not supported here, skipped");
-                    continue;
+            // The full search, and the coarse-to-fine one where the range allows a window.
+            let windows = [0, [16, 32, 16][variant].min(nd - 16)];
+            for window in windows.into_iter().filter(|&s| s == 0 || s >= 16) {
+                cfg.search_window = window;
+                cfg.backend = Backend::Scalar;
+                let reference = run_cfg(&l, &r, w, h, &cfg);
+                for b in backends {
+                    if !b.is_supported() {
+                        std::println!("backend {b:?} not supported here, skipped");
+                        continue;
+                    }
+                    cfg.backend = b;
+                    let got = run_cfg(&l, &r, w, h, &cfg);
+                    let at = std::format!("case {case} variant {variant} window {window} {b:?}");
+                    assert_eq!(got.0, reference.0, "{at}");
+                    assert_eq!(got.1, reference.1, "{at}");
                 }
-                cfg.backend = b;
-                let got = run_cfg(&l, &r, w, h, &cfg);
-                assert_eq!(got.0, reference.0, "case {case} variant {variant} {b:?}");
-                assert_eq!(got.1, reference.1, "case {case} variant {variant} {b:?}");
             }
         }
     }
@@ -267,6 +370,21 @@ fn errors_not_panics() {
             },
             "uniqueness",
         ),
+        // A window must be a multiple of 16 and leave part of the range out.
+        (
+            StereoConfig {
+                search_window: 16,
+                ..cfg
+            },
+            "search_window",
+        ),
+        (
+            StereoConfig {
+                search_window: 24,
+                ..StereoConfig::with_max_disp(64)
+            },
+            "search_window",
+        ),
     ] {
         match compute_disparity(&l, &l, &bad, &mut out, &mut scratch) {
             Err(StereoError::InvalidConfig { field: f, .. }) => assert_eq!(f, field),
@@ -277,6 +395,22 @@ fn errors_not_panics() {
         StereoConfig::with_max_disp(24).validate(),
         Err(StereoError::MaxDispNotMultiple { max_disp: 24 })
     );
+    // The coarse-to-fine search sizes its own scratch, and a pair too small to halve is
+    // searched in full.
+    let c2f = StereoConfig {
+        search_window: 32,
+        ..StereoConfig::with_max_disp(64)
+    };
+    let need = scratch_len_for(64, 8, &c2f);
+    assert!(matches!(
+        compute_disparity(&l, &l, &c2f, &mut out, &mut vec![0u8; need - 1]),
+        Err(StereoError::ScratchTooSmall { .. })
+    ));
+    assert!(compute_disparity(&l, &l, &c2f, &mut out, &mut vec![0u8; need]).is_ok());
+    let one = Gray8View::packed(&img[..64], 64, 1).unwrap();
+    assert_eq!(scratch_len_for(64, 1, &c2f), scratch_len(64, 1, 64));
+    let mut s1 = vec![0u8; scratch_len_for(64, 1, &c2f)];
+    assert!(compute_disparity(&one, &one, &c2f, &mut out[..64], &mut s1).is_ok());
     assert_eq!(scratch_len(0, 8, 16), usize::MAX);
     assert_eq!(scratch_len(MAX_WIDTH + 1, 8, 16), usize::MAX);
     // Disparity range wider than the image: works, everything is in the band.

@@ -4,15 +4,15 @@
 
 use core::arch::x86_64::*;
 
-pub(crate) use crate::simd::{Avx2, Avx512};
 use crate::image::Gray8View;
-use crate::stereo::{Buffers, run_with};
+pub(crate) use crate::simd::{Avx2, Avx512};
 use crate::stereo::kernels::Kernels;
+use crate::stereo::{Buffers, run_with};
 use crate::stereo::{LK_RX, LK_RY, StereoConfig, StereoStats};
 
 use crate::stereo::kernels::{
-    CostCache, LEAD, PAD, PathStep, Planes, SLOT_PAD, SumMode, lk_sums_scalar, paths_scalar, right_min_scalar,
-    second_min_scalar, wta_scalar,
+    CostCache, LEAD, PAD, PathStep, Planes, SLOT_PAD, SumMode, lk_sums_scalar, paths_scalar,
+    right_min_scalar, right_min_window_scalar, second_min_scalar, wta_scalar,
 };
 
 mod paths;
@@ -398,6 +398,55 @@ unsafe fn lk_sums_avx2_inner(
 
 // ----------------------------------------------------------------------------------------
 // Right disparities from the total row.
+
+#[inline]
+pub(crate) fn right_min_window_avx2(
+    _t: Avx2,
+    tot: &[u16],
+    top_d: u16,
+    best: &mut [u16],
+    out: &mut [u16],
+) {
+    let m = tot.len();
+    if best.len() != m || out.len() != m || !m.is_multiple_of(16) || usize::from(top_d) + 1 < m {
+        return right_min_window_scalar(tot, top_d, best, out);
+    }
+    // SAFETY: the token proves AVX2; the three lengths are equal multiples of 16.
+    unsafe { right_min_window_avx2_inner(tot, top_d, best, out) }
+}
+
+/// # Safety
+/// AVX2 available; `tot`, `best` and `out` of the same length, a multiple of 16, and
+/// `top_d + 1 >= tot.len()`.
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn right_min_window_avx2_inner(tot: &[u16], top_d: u16, best: &mut [u16], out: &mut [u16]) {
+    let m = tot.len();
+    // Reverses the 8 u16 of each 128-bit half; the halves are then swapped.
+    let rev = _mm256_setr_epi8(
+        14, 15, 12, 13, 10, 11, 8, 9, 6, 7, 4, 5, 2, 3, 0, 1, 14, 15, 12, 13, 10, 11, 8, 9, 6, 7,
+        4, 5, 2, 3, 0, 1,
+    );
+    let iota = _mm256_setr_epi16(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    let (tp, bp, op) = (tot.as_ptr(), best.as_mut_ptr(), out.as_mut_ptr());
+    let mut i = 0;
+    while i < m {
+        // Lanes i..i + 16 take tot[m - 1 - i - q], q = 0..16: tot[m - 16 - i..m - i] reversed.
+        // SAFETY: i + 16 <= m, so m - 16 - i..m - i and i..i + 16 lie inside the slices.
+        unsafe {
+            let t = _mm256_loadu_si256(tp.add(m - 16 - i) as *const __m256i);
+            let t = _mm256_permute4x64_epi64::<0b01_00_11_10>(_mm256_shuffle_epi8(t, rev));
+            let b = _mm256_loadu_si256(bp.add(i) as *const __m256i);
+            let o = _mm256_loadu_si256(op.add(i) as *const __m256i);
+            // Totals and PAD are below 0x8000: the signed compare is the unsigned one.
+            let lt = _mm256_cmpgt_epi16(b, t);
+            _mm256_storeu_si256(bp.add(i) as *mut __m256i, _mm256_min_epi16(b, t));
+            let d = _mm256_sub_epi16(_mm256_set1_epi16((top_d as usize - i) as i16), iota);
+            _mm256_storeu_si256(op.add(i) as *mut __m256i, _mm256_blendv_epi8(o, d, lt));
+        }
+        i += 16;
+    }
+}
 
 pub(crate) fn right_min_avx2(_t: Avx2, trow: &[u16], width: usize, nd: usize, out: &mut [u16]) {
     let s = nd + SLOT_PAD;

@@ -42,7 +42,18 @@ pub(crate) fn paths_avx2<const N: usize>(
     // SAFETY: the token proves AVX2; lengths of every slot and of the cache checked above, and
     // the slots are distinct `&mut` borrows, so the pointers do not alias each other, `sum` or
     // the cache (which is written only when it came as `&mut`).
-    unsafe { path_n_avx2::<N>(step, ptrs, minprev, p2, sum, mode == SumMode::Store, cp, fill) }
+    unsafe {
+        path_n_avx2::<N>(
+            step,
+            ptrs,
+            minprev,
+            p2,
+            sum,
+            mode == SumMode::Store,
+            cp,
+            fill,
+        )
+    }
 }
 
 /// One chunk of the recurrence of one path on `u8` lanes, 32 (`_mm256`) or 16 (`_mm`)
@@ -154,7 +165,8 @@ unsafe fn path_n_avx2<const N: usize>(
         unsafe {
             let c = if fill {
                 let a = ck.cost16(rp.add(off));
-                let c = _mm_packus_epi16(_mm256_castsi256_si128(a), _mm256_extracti128_si256::<1>(a));
+                let c =
+                    _mm_packus_epi16(_mm256_castsi256_si128(a), _mm256_extracti128_si256::<1>(a));
                 _mm_storeu_si128(cp.add(off) as *mut __m128i, c);
                 c
             } else {
