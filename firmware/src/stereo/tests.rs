@@ -107,20 +107,34 @@ fn shifted_textures_recovered_within_quarter_pixel() {
     }
 }
 
+/// The coarse-to-fine map (windows of 32 over a range of 96) and the full search's, and the
+/// fraction of each within 0.25 px of `gt` right of `x0`.
+fn windowed_and_full(
+    l: &[u8],
+    r: &[u8],
+    w: usize,
+    h: usize,
+    x0: usize,
+    gt: impl Fn(usize) -> f64 + Copy,
+) -> (Vec<i16>, Vec<i16>, (f64, f64), f64) {
+    let cfg = StereoConfig {
+        search_window: 32,
+        ..StereoConfig::with_max_disp(96)
+    };
+    let out = run_cfg(l, r, w, h, &cfg).0;
+    let full = run_cfg(l, r, w, h, &StereoConfig::with_max_disp(96)).0;
+    let scored = score(&out, w, h, x0, gt);
+    let within_full = score(&full, w, h, x0, gt).0;
+    (out, full, scored, within_full)
+}
+
 #[test]
 fn the_coarse_to_fine_search_finds_disparities_far_beyond_its_window() {
     // A range of 96 searched 32 at a time: the coarse pass must place each window.
     let (w, h) = (256, 48);
     for (i, &d) in [9.5, 41.25, 70.75].iter().enumerate() {
         let (l, r) = render(w, h, 21 + i as u64, |xr| xr + d);
-        let cfg = StereoConfig {
-            search_window: 32,
-            ..StereoConfig::with_max_disp(96)
-        };
-        let (out, _) = run_cfg(&l, &r, w, h, &cfg);
-        let (within, median) = score(&out, w, h, 104, |_| d);
-        let full = run_cfg(&l, &r, w, h, &StereoConfig::with_max_disp(96)).0;
-        let (within_full, _) = score(&full, w, h, 104, |_| d);
+        let (_, _, (within, median), within_full) = windowed_and_full(&l, &r, w, h, 104, |_| d);
         assert!(within >= 0.93, "d {d}: only {within} within 0.25 px");
         assert!(
             within >= within_full - 0.01,
@@ -137,13 +151,8 @@ fn the_coarse_to_fine_windows_slide_along_a_steep_slant() {
     let (w, h) = (256, 40);
     let (a, b) = (8.0, 0.2);
     let (l, r) = render(w, h, 17, |xr| (xr + a) / (1.0 - b));
-    let cfg = StereoConfig {
-        search_window: 32,
-        ..StereoConfig::with_max_disp(96)
-    };
     let gt = |x: usize| a + b * x as f64;
-    let out = run_cfg(&l, &r, w, h, &cfg).0;
-    let full = run_cfg(&l, &r, w, h, &StereoConfig::with_max_disp(96)).0;
+    let (out, full, (within, median), within_full) = windowed_and_full(&l, &r, w, h, 100, gt);
     // Where every disparity the full search weighs near the answer is inside the window, the
     // windowed paths reach the same totals: the maps agree bit for bit almost everywhere.
     let same = (0..w * h)
@@ -155,8 +164,6 @@ fn the_coarse_to_fine_windows_slide_along_a_steep_slant() {
         same >= 0.99,
         "only {same} of the pixels equal to the full search"
     );
-    let (within, median) = score(&out, w, h, 100, gt);
-    let (within_full, _) = score(&full, w, h, 100, gt);
     assert!(
         within >= within_full - 0.01,
         "{within} within 0.25 px, full search {within_full}"
@@ -187,14 +194,7 @@ fn the_coarse_to_fine_search_follows_a_step_between_two_depths() {
             }
         }
     }
-    let cfg = StereoConfig {
-        search_window: 32,
-        ..StereoConfig::with_max_disp(96)
-    };
-    let (out, _) = run_cfg(&l, &r, w, h, &cfg);
-    let full = run_cfg(&l, &r, w, h, &StereoConfig::with_max_disp(96)).0;
-    let (within, _) = score(&out, w, h, 100, |x| dl(x as f64));
-    let (within_full, _) = score(&full, w, h, 100, |x| dl(x as f64));
+    let (_, _, (within, _), within_full) = windowed_and_full(&l, &r, w, h, 100, |x| dl(x as f64));
     // Left pixels 102..150 are hidden in the right image (a third of those scored): the full
     // search gets about 0.65 within 0.25 px, and the windows must lose nothing of it.
     assert!(
