@@ -526,6 +526,25 @@ mod tests {
         assert!(acc.density > 0.999);
     }
 
+    /// The coarse-to-fine search from a `--config` file, on the same pair: windows of 32 of the
+    /// 224 disparities keep bad-1 and bad-2 below OpenCV SGBM's 18.67 % and 14.93 % (measured
+    /// 17.97 % and 11.00 %; docs/stereo.md, section 7).
+    #[test]
+    fn aloe_accuracy_of_the_coarse_to_fine_search() {
+        let p = std::env::temp_dir().join(format!("autoscope-c2f-{}.json", std::process::id()));
+        fs::write(&p, br#"{"search_window": 32}"#).unwrap();
+        let cfg = load_config(Some(&p), 224).unwrap();
+        let _ = fs::remove_file(&p);
+        assert_eq!(cfg.search_window, 32);
+        let l = load_rgb(&data("aloeL.jpg")).unwrap();
+        let r = load_rgb(&data("aloeR.jpg")).unwrap();
+        let (w, h, gt) = read_gt(&data("aloeGT.png"), 1.0).unwrap();
+        let disp = run_engine(&l.gray(), &r.gray(), w, h, &cfg, &mut Vec::new()).unwrap();
+        let acc = accuracy(&disp, &gt, w, 224);
+        assert!(acc.bad2 <= 11.3, "bad-2 rose to {:.2} %", acc.bad2);
+        assert!(acc.bad1 <= 18.3, "bad-1 rose to {:.2} %", acc.bad1);
+    }
+
     #[test]
     fn pfm_round_trip() {
         let p = std::env::temp_dir().join(format!("autoscope-pfm-{}.pfm", std::process::id()));

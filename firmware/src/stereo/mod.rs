@@ -99,6 +99,11 @@ pub enum StereoError {
         /// Value given.
         max_disp: u16,
     },
+    /// `search_window` is not a multiple of [`DISP_STEP`].
+    WindowNotMultiple {
+        /// The value given.
+        search_window: u16,
+    },
     /// Left and right images differ in size.
     SizeMismatch {
         /// Left width and height.
@@ -163,6 +168,10 @@ impl fmt::Display for StereoError {
             } => write!(
                 f,
                 "stereo config: {field} = {value} is outside {min}..={max}"
+            ),
+            Self::WindowNotMultiple { search_window } => write!(
+                f,
+                "stereo config: search_window = {search_window} is not a multiple of {DISP_STEP}"
             ),
             Self::MaxDispNotMultiple { max_disp } => {
                 write!(
@@ -358,11 +367,8 @@ impl StereoConfig {
                 max,
             )?;
             if !self.search_window.is_multiple_of(DISP_STEP) {
-                return Err(StereoError::InvalidConfig {
-                    field: "search_window",
-                    value: self.search_window.into(),
-                    min: DISP_STEP.into(),
-                    max,
+                return Err(StereoError::WindowNotMultiple {
+                    search_window: self.search_window,
                 });
             }
         }

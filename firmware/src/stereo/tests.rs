@@ -378,13 +378,6 @@ fn errors_not_panics() {
             },
             "search_window",
         ),
-        (
-            StereoConfig {
-                search_window: 24,
-                ..StereoConfig::with_max_disp(64)
-            },
-            "search_window",
-        ),
     ] {
         match compute_disparity(&l, &l, &bad, &mut out, &mut scratch) {
             Err(StereoError::InvalidConfig { field: f, .. }) => assert_eq!(f, field),
@@ -394,6 +387,14 @@ fn errors_not_panics() {
     assert_eq!(
         StereoConfig::with_max_disp(24).validate(),
         Err(StereoError::MaxDispNotMultiple { max_disp: 24 })
+    );
+    let odd_window = StereoConfig {
+        search_window: 24,
+        ..StereoConfig::with_max_disp(64)
+    };
+    assert_eq!(
+        odd_window.validate(),
+        Err(StereoError::WindowNotMultiple { search_window: 24 })
     );
     // The coarse-to-fine search sizes its own scratch, and a pair too small to halve is
     // searched in full.
