@@ -43,33 +43,50 @@ impl Coarse<'_> {
     /// `window` disparities centred on twice the coarse disparity below it, inside `0..range`.
     fn row_offsets(&self, y: usize, range: usize, out: &mut [u16]) {
         let (cw, ch) = (self.width, self.height);
-        let cy = (y / 2).min(ch.saturating_sub(1));
+        let (Some(last_col), Some(last_row)) = (cw.checked_sub(1), ch.checked_sub(1)) else {
+            out.fill(0);
+            return;
+        };
+        let cy = (y / 2).min(last_row);
         let last = range.saturating_sub(self.window) as i32;
         let half = (self.window / 2) as i32;
-        // 2 v / 16 full-resolution pixels, rounded; an unknown coarse value counts as 0.
-        let px = |cx: usize, cy: usize| {
-            let v = self.map.get(cy * cw + cx).copied().unwrap_or(-1);
-            if v >= 0 { (i32::from(v) + 4) >> 3 } else { 0 }
-        };
-        for (x, o) in out.iter_mut().enumerate() {
-            let cx = (x / 2).min(cw.saturating_sub(1));
-            let own = px(cx, cy);
+        let row = |r: usize| self.map.get(r * cw..(r + 1) * cw).unwrap_or(&[]);
+        let rows = [
+            row(cy.saturating_sub(1)),
+            row(cy),
+            row((cy + 1).min(last_row)),
+        ];
+        // 2 v / 16 full-resolution pixels, rounded; an unknown coarse value (< 0) counts as 0.
+        // Monotonic in v, so the minima and maxima are taken on the raw values.
+        let px = |v: i16| if v >= 0 { (i32::from(v) + 4) >> 3 } else { 0 };
+        for cx in 0..=last_col.min(out.len().div_ceil(2).saturating_sub(1)) {
+            let (x0, x1) = (cx.saturating_sub(1), (cx + 1).min(last_col));
+            let own = rows[1].get(cx).copied().unwrap_or(-1);
             // The 3 x 3 coarse neighbours: a window that holds all of them (an edge between
             // two depths) is centred between them, else on the pixel's own value.
             let (mut lo, mut hi) = (own, own);
-            for ny in cy.saturating_sub(1)..=(cy + 1).min(ch.saturating_sub(1)) {
-                for nx in cx.saturating_sub(1)..=(cx + 1).min(cw.saturating_sub(1)) {
-                    let v = px(nx, ny);
+            for r in rows {
+                for &v in r.get(x0..=x1).unwrap_or(&[]) {
                     lo = lo.min(v);
                     hi = hi.max(v);
                 }
             }
+            let (own, lo, hi) = (px(own), px(lo), px(hi));
             let centre = if hi - lo + 4 <= 2 * half {
                 (lo + hi + 1) / 2
             } else {
                 own
             };
-            *o = (centre - half).clamp(0, last) as u16;
+            let o = (centre - half).clamp(0, last) as u16;
+            for v in out.iter_mut().skip(2 * cx).take(2) {
+                *v = o;
+            }
+        }
+        // Full-resolution pixels right of twice the coarse width take its last column.
+        if let Some(&o) = out.get((2 * cw).saturating_sub(1)) {
+            for v in out.iter_mut().skip(2 * cw) {
+                *v = o;
+            }
         }
     }
 }
