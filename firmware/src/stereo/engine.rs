@@ -51,27 +51,33 @@ impl Coarse<'_> {
         let last = range.saturating_sub(self.window) as i32;
         let half = (self.window / 2) as i32;
         let row = |r: usize| self.map.get(r * cw..(r + 1) * cw).unwrap_or(&[]);
-        let rows = [
+        let (r0, r1, r2) = (
             row(cy.saturating_sub(1)),
             row(cy),
             row((cy + 1).min(last_row)),
-        ];
+        );
+        if r0.len() != cw || r1.len() != cw || r2.len() != cw {
+            out.fill(0);
+            return;
+        }
+        // The minimum and maximum of coarse column c over the three rows.
+        let column = |c: usize| {
+            let (a, b, d) = (r0[c], r1[c], r2[c]);
+            (a.min(b).min(d), a.max(b).max(d))
+        };
         // 2 v / 16 full-resolution pixels, rounded; an unknown coarse value (< 0) counts as 0.
         // Monotonic in v, so the minima and maxima are taken on the raw values.
         let px = |v: i16| if v >= 0 { (i32::from(v) + 4) >> 3 } else { 0 };
+        // Columns cx - 1, cx and cx + 1 (clamped to the map), slid along the row.
+        let (mut left, mut mid) = (column(0), column(0));
         for cx in 0..=last_col.min(out.len().div_ceil(2).saturating_sub(1)) {
-            let (x0, x1) = (cx.saturating_sub(1), (cx + 1).min(last_col));
-            let own = rows[1].get(cx).copied().unwrap_or(-1);
+            let right = column((cx + 1).min(last_col));
             // The 3 x 3 coarse neighbours: a window that holds all of them (an edge between
             // two depths) is centred between them, else on the pixel's own value.
-            let (mut lo, mut hi) = (own, own);
-            for r in rows {
-                for &v in r.get(x0..=x1).unwrap_or(&[]) {
-                    lo = lo.min(v);
-                    hi = hi.max(v);
-                }
-            }
-            let (own, lo, hi) = (px(own), px(lo), px(hi));
+            let lo = left.0.min(mid.0).min(right.0);
+            let hi = left.1.max(mid.1).max(right.1);
+            (left, mid) = (mid, right);
+            let (own, lo, hi) = (px(r1[cx]), px(lo), px(hi));
             let centre = if hi - lo + 4 <= 2 * half {
                 (lo + hi + 1) / 2
             } else {
