@@ -441,14 +441,25 @@ fn tiny_images_work() {
         search_window: 16,
         ..StereoConfig::with_max_disp(64)
     };
-    for (w, h) in [(1usize, 1usize), (2, 1), (1, 5), (17, 3), (2, 2), (3, 3), (5, 2)] {
+    for (w, h) in [
+        (1usize, 1usize),
+        (2, 1),
+        (1, 5),
+        (17, 3),
+        (2, 2),
+        (3, 3),
+        (5, 2),
+    ] {
         let img: Vec<u8> = (0..w * h).map(|i| (i * 37) as u8).collect();
         let (out, _) = run_cfg(&img, &img, w, h, &StereoConfig::with_max_disp(16));
         assert_eq!(out.len(), w * h);
         // The coarse-to-fine search on pairs that halve to a pixel or two, or not at all.
         let (out, _) = run_cfg(&img, &img, w, h, &c2f);
         assert_eq!(out.len(), w * h);
-        assert!(out.iter().all(|&d| d == INVALID_DISPARITY || (0..64 * 16).contains(&d)));
+        assert!(
+            out.iter()
+                .all(|&d| d == INVALID_DISPARITY || (0..64 * 16).contains(&d))
+        );
     }
 }
 
