@@ -70,23 +70,21 @@ impl Coarse<'_> {
         let px = |v: i16| if v >= 0 { (i32::from(v) + 4) >> 3 } else { 0 };
         // Columns cx - 1, cx and cx + 1 (clamped to the map), slid along the row.
         let (mut left, mut mid) = (column(0), column(0));
-        for cx in 0..=last_col.min(out.len().div_ceil(2).saturating_sub(1)) {
+        // Coarse pixel cx places full-resolution pixels 2 cx and 2 cx + 1.
+        for ((cx, &own), pair) in r1.iter().enumerate().zip(out.chunks_mut(2)) {
             let right = column((cx + 1).min(last_col));
             // The 3 x 3 coarse neighbours: a window that holds all of them (an edge between
             // two depths) is centred between them, else on the pixel's own value.
             let lo = left.0.min(mid.0).min(right.0);
             let hi = left.1.max(mid.1).max(right.1);
             (left, mid) = (mid, right);
-            let (own, lo, hi) = (px(r1[cx]), px(lo), px(hi));
+            let (own, lo, hi) = (px(own), px(lo), px(hi));
             let centre = if hi - lo + 4 <= 2 * half {
                 (lo + hi + 1) / 2
             } else {
                 own
             };
-            let o = (centre - half).clamp(0, last) as u16;
-            for v in out.iter_mut().skip(2 * cx).take(2) {
-                *v = o;
-            }
+            pair.fill((centre - half).clamp(0, last) as u16);
         }
         // Full-resolution pixels right of twice the coarse width take its last column.
         if let Some(&o) = out.get((2 * cw).saturating_sub(1)) {
