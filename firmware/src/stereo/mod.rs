@@ -30,6 +30,7 @@
 //! results. See docs/stereo.md for the formats and measured accuracy.
 
 mod census;
+mod coarse;
 pub(crate) mod kernels;
 mod marker_edges;
 use crate::simd::stereo as simd;
@@ -44,6 +45,8 @@ pub use marker_edges::{EDGE_ROWS, MIN_EDGE_ROWS, MarkerEdges, marker_edge_dispar
 pub use tip::{TipConfig, TipDisparity, tip_disparity};
 
 mod engine;
+pub use coarse::scratch_len_for;
+use coarse::{Coarse, coarse_to_fine};
 pub(crate) use engine::*;
 
 /// Fractional bits of the disparities written by [`compute_disparity`] (1/16 px).
@@ -463,41 +466,6 @@ pub const fn scratch_len(width: usize, height: usize, max_disp: u16) -> usize {
     l.total_words() * 8 + 8
 }
 
-/// The disparity range of the coarse pass of a coarse-to-fine search over `range`.
-const fn coarse_range(range: usize) -> usize {
-    let half = round_up(range / 2, DISP_STEP as usize);
-    if half < DISP_STEP as usize {
-        DISP_STEP as usize
-    } else {
-        half
-    }
-}
-
-/// Whether `cfg` runs the coarse-to-fine search on a `width x height` pair (a pair too small
-/// to halve is searched in full).
-const fn coarse_to_fine(width: usize, height: usize, cfg: &StereoConfig) -> bool {
-    cfg.search_window != 0 && width >= 2 && height >= 2
-}
-
-/// Bytes of scratch memory [`compute_disparity`] needs for `cfg` on this geometry: with
-/// `search_window` 0 that is [`scratch_len`]; the coarse-to-fine search needs the halved pair,
-/// its map, the coarse pass's scratch and the fine pass's line buffers (smaller than a full
-/// search's for a window below the range).
-pub const fn scratch_len_for(width: usize, height: usize, cfg: &StereoConfig) -> usize {
-    if !coarse_to_fine(width, height, cfg) {
-        return scratch_len(width, height, cfg.max_disp);
-    }
-    if width > MAX_WIDTH || height > MAX_HEIGHT {
-        return usize::MAX;
-    }
-    let range = round_up(cfg.max_disp as usize, DISP_STEP as usize);
-    let (cw, ch) = (width / 2, height / 2);
-    let coarse = scratch_len(cw, ch, coarse_range(range) as u16);
-    let fine = Layout::new(width, cfg.search_window as usize, range).total_words() * 8 + 8;
-    // Two halved images, the coarse map (+ 2 bytes to align it), the two passes.
-    4 * cw * ch + 2 + coarse + fine
-}
-
 /// The size of a stereo pair whose two views are the same size.
 pub(crate) fn same_size(
     left: &Gray8View<'_>,
@@ -557,45 +525,12 @@ pub fn compute_disparity(
     if !coarse_to_fine(w, h, cfg) {
         return engine_on(left, right, cfg, kernels, out, scratch, None);
     }
-    // The coarse pass: the halved pair over half the range, every pixel given a value.
-    let range = cfg.max_disp as usize;
-    let (cw, ch) = (w / 2, h / 2);
-    let ccfg = StereoConfig {
-        max_disp: coarse_range(range) as u16,
-        search_window: 0,
-        fill_holes: true,
-        band: BandPolicy::Fill,
-        ..*cfg
-    };
-    let too_small = StereoError::ScratchTooSmall {
-        needed,
-        got: scratch.len(),
-    };
-    let (images, rest) = scratch.split_at_mut(2 * cw * ch);
-    let (map_bytes, rest) = rest.split_at_mut(2 * cw * ch + 2);
-    let (cscratch, fscratch) = rest.split_at_mut(scratch_len(cw, ch, ccfg.max_disp));
-    let (_, cmap, _) = bytemuck::pod_align_to_mut::<u8, i16>(map_bytes);
-    let cmap = cmap.get_mut(..cw * ch).ok_or(too_small)?;
-    let (lbytes, rbytes) = images.split_at_mut(cw * ch);
-    // The halves are exactly cw * ch bytes: `packed` cannot refuse them.
-    let mut lhalf = Gray8Mut::packed(lbytes, cw, ch).map_err(|_| too_small)?;
-    let mut rhalf = Gray8Mut::packed(rbytes, cw, ch).map_err(|_| too_small)?;
-    downsample2(left, &mut lhalf)?;
-    downsample2(right, &mut rhalf)?;
-    let (lv, rv) = (lhalf.as_view(), rhalf.as_view());
-    engine_on(&lv, &rv, &ccfg, kernels, cmap, cscratch, None)?;
-    let coarse = Coarse {
-        map: cmap,
-        width: cw,
-        height: ch,
-        window: cfg.search_window as usize,
-    };
-    engine_on(left, right, cfg, kernels, out, fscratch, Some(coarse))
+    coarse::compute(left, right, cfg, kernels, out, scratch, needed)
 }
 
 /// One run of the engine on a pair already checked, its line buffers carved from `scratch`;
 /// `coarse` places the windows of the fine pass of a coarse-to-fine search.
-fn engine_on(
+pub(crate) fn engine_on(
     left: &Gray8View<'_>,
     right: &Gray8View<'_>,
     cfg: &StereoConfig,
