@@ -24,8 +24,19 @@ pub(crate) struct Buffers<'a> {
     slot_offs: [&'a mut [u16]; 3],
     /// The right image's best totals in the windowed left-right check.
     rbest: &'a mut [u16],
-    /// The coarse map that places the windows (the fine pass of a coarse-to-fine search).
-    pub(crate) coarse: Option<Coarse<'a>>,
+}
+
+/// One run of the engine: the pair, the configuration, the output and the working memory, and
+/// in the fine pass of a coarse-to-fine search the coarse map that places the windows.
+pub(crate) struct Job<'a> {
+    pub left: &'a Gray8View<'a>,
+    pub right: &'a Gray8View<'a>,
+    pub cfg: &'a StereoConfig,
+    pub out: &'a mut [i16],
+    pub cl: &'a mut [u64],
+    pub rrev: &'a mut [u64],
+    pub bufs: Buffers<'a>,
+    pub coarse: Option<Coarse<'a>>,
 }
 
 impl<'a> Buffers<'a> {
@@ -63,7 +74,6 @@ impl<'a> Buffers<'a> {
             offs,
             slot_offs: [so0, so1, so2],
             rbest,
-            coarse: None,
         }
     }
 }
@@ -105,42 +115,43 @@ pub(crate) fn subpixel16(t: &[u16], d: usize) -> i32 {
 /// function compiled for their instruction set ([`run_with`] is inlined there), so that their
 /// kernels inline into the sweeps and the loop-invariant set-up of each kernel call leaves the
 /// pixel loop.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn run(
-    left: &Gray8View<'_>,
-    right: &Gray8View<'_>,
-    cfg: &StereoConfig,
-    k: Kernels,
-    out: &mut [i16],
-    cl: &mut [u64],
-    rrev: &mut [u64],
-    b: &mut Buffers<'_>,
-) -> StereoStats {
+pub(crate) fn run(k: Kernels, job: Job<'_>) -> StereoStats {
     match k {
-        Kernels::Scalar => run_with(left, right, cfg, k, out, cl, rrev, b),
+        Kernels::Scalar => run_with(k, job),
         #[cfg(target_arch = "x86_64")]
-        Kernels::Avx2(t) => simd::run_avx2(t, left, right, cfg, out, cl, rrev, b),
+        Kernels::Avx2(t) => simd::run_avx2(t, job),
         #[cfg(target_arch = "x86_64")]
-        Kernels::Avx512(t) => simd::run_avx512(t, left, right, cfg, out, cl, rrev, b),
+        Kernels::Avx512(t) => simd::run_avx512(t, job),
     }
 }
 
-/// The body of [`run`].
-#[allow(clippy::too_many_arguments)]
+/// The body of [`run`], compiled once for the full search and once for the windows, so that
+/// the full search does not carry the windows' offsets and slot moves.
 #[inline(always)]
-pub(crate) fn run_with(
-    left: &Gray8View<'_>,
-    right: &Gray8View<'_>,
-    cfg: &StereoConfig,
-    k: Kernels,
-    out: &mut [i16],
-    cl: &mut [u64],
-    rrev: &mut [u64],
-    b: &mut Buffers<'_>,
-) -> StereoStats {
+pub(crate) fn run_with(k: Kernels, job: Job<'_>) -> StereoStats {
+    if job.coarse.is_some() {
+        sweeps::<true>(k, job)
+    } else {
+        sweeps::<false>(k, job)
+    }
+}
+
+/// [`run_with`] for a search with (`WINDOWED`, `job.coarse` given) or without windows.
+#[inline(always)]
+fn sweeps<const WINDOWED: bool>(k: Kernels, job: Job<'_>) -> StereoStats {
+    let Job {
+        left,
+        right,
+        cfg,
+        out,
+        cl,
+        rrev,
+        mut bufs,
+        coarse,
+    } = job;
+    let b = &mut bufs;
     let (w, h) = (left.width(), left.height());
     let range = cfg.max_disp as usize;
-    let coarse = b.coarse;
     // Disparities searched a pixel: the whole range, or the coarse-to-fine window.
     let nd = coarse.map_or(range, |c| c.window);
     let s = nd + SLOT_PAD;
@@ -194,7 +205,8 @@ pub(crate) fn run_with(
         let (census_l, census_r, plane_bytes): (&[u64], &[u64], &[u8]) = (cl, rrev, b.planes);
         // The path step of pixel x: its census against the right censuses of its range.
         let step_at = |x: usize| {
-            let start = w - 1 - x + usize::from(*offs.get(x)?);
+            let o = if WINDOWED { *offs.get(x)? } else { 0 };
+            let start = w - 1 - x + usize::from(o);
             Some(PathStep {
                 n: nd,
                 cl: *census_l.get(x)?,
@@ -224,7 +236,7 @@ pub(crate) fn run_with(
                 break;
             };
             let c = cur[x];
-            let o = offs[x];
+            let o = if WINDOWED { offs[x] } else { 0 };
             if x == 0 {
                 zero_slot(b.l0, 0, s, nd);
                 m0 = 0;
@@ -261,7 +273,7 @@ pub(crate) fn run_with(
             ) else {
                 break;
             };
-            if coarse.is_some() {
+            if WINDOWED {
                 realign(s0, nd, l0_off, o);
                 l0_off = o;
                 for (i, slot) in [&mut *s1, &mut *s2, &mut *s3].into_iter().enumerate() {
@@ -299,7 +311,7 @@ pub(crate) fn run_with(
             let Some(tot) = b.trow.get_mut(LEAD + x * s..LEAD + x * s + nd) else {
                 break;
             };
-            let o = offs[x];
+            let o = if WINDOWED { offs[x] } else { 0 };
             if x + 1 == w {
                 zero_slot(b.l4, 0, s, nd);
                 m4 = 0;
@@ -314,7 +326,7 @@ pub(crate) fn run_with(
                 b.l4.get_mut(LEAD - 1..LEAD + nd + 1),
                 b.costs.get(x * nd..(x + 1) * nd),
             ) {
-                if coarse.is_some() {
+                if WINDOWED {
                     realign(slot, nd, l4_off, o);
                     l4_off = o;
                 }
@@ -345,7 +357,7 @@ pub(crate) fn run_with(
 
         // Left-right consistency from the same totals.
         if cfg.lr_max_diff != u8::MAX {
-            if coarse.is_some() {
+            if WINDOWED {
                 right_min_windowed(k, b.trow, w, nd, offs, b.dr, b.rbest);
             } else {
                 k.right_min(b.trow, w, nd, b.dr);

@@ -554,13 +554,22 @@ pub(crate) fn engine_on(
     let (w64, rest) = words.split_at_mut(layout.u64_words());
     let (w16, w8) = rest.split_at_mut(layout.u16_len().div_ceil(4));
     let (cl, rrev) = w64.split_at_mut(layout.cl);
-    let mut bufs = Buffers::split(
+    let bufs = Buffers::split(
         bytemuck::cast_slice_mut(w16),
         bytemuck::cast_slice_mut(w8),
         &layout,
     );
-    bufs.coarse = coarse;
-    Ok(run(left, right, cfg, kernels, out, cl, rrev, &mut bufs))
+    let job = Job {
+        left,
+        right,
+        cfg,
+        out,
+        cl,
+        rrev,
+        bufs,
+        coarse,
+    };
+    Ok(run(kernels, job))
 }
 
 /// Halves a grey image with a 2 x 2 box filter (rounded). `dst` must be

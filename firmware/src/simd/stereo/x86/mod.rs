@@ -4,11 +4,9 @@
 
 use core::arch::x86_64::*;
 
-use crate::image::Gray8View;
 pub(crate) use crate::simd::{Avx2, Avx512};
 use crate::stereo::kernels::Kernels;
-use crate::stereo::{Buffers, run_with};
-use crate::stereo::{LK_RX, LK_RY, StereoConfig, StereoStats};
+use crate::stereo::{Job, LK_RX, LK_RY, StereoStats, run_with};
 
 use crate::stereo::kernels::{
     CostCache, LEAD, PAD, PathStep, Planes, SLOT_PAD, SumMode, lk_sums_scalar, paths_scalar,
@@ -22,65 +20,25 @@ pub(crate) use paths::*;
 // The engine compiled for each instruction set.
 
 /// The engine ([`crate::stereo::engine::run_with`]) compiled for AVX2, its kernels inlined.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn run_avx2(
-    t: Avx2,
-    left: &Gray8View<'_>,
-    right: &Gray8View<'_>,
-    cfg: &StereoConfig,
-    out: &mut [i16],
-    cl: &mut [u64],
-    rrev: &mut [u64],
-    b: &mut Buffers<'_>,
-) -> StereoStats {
+pub(crate) fn run_avx2(t: Avx2, job: Job<'_>) -> StereoStats {
     // SAFETY: the token proves AVX2; the function has no other precondition.
-    unsafe { run_avx2_inner(t, left, right, cfg, out, cl, rrev, b) }
+    unsafe { run_avx2_inner(t, job) }
 }
 
-#[allow(clippy::too_many_arguments)]
 #[target_feature(enable = "avx2")]
-unsafe fn run_avx2_inner(
-    t: Avx2,
-    left: &Gray8View<'_>,
-    right: &Gray8View<'_>,
-    cfg: &StereoConfig,
-    out: &mut [i16],
-    cl: &mut [u64],
-    rrev: &mut [u64],
-    b: &mut Buffers<'_>,
-) -> StereoStats {
-    run_with(left, right, cfg, Kernels::Avx2(t), out, cl, rrev, b)
+unsafe fn run_avx2_inner(t: Avx2, job: Job<'_>) -> StereoStats {
+    run_with(Kernels::Avx2(t), job)
 }
 
 /// The engine compiled for AVX-512 (F, BW, VL, BITALG), its kernels inlined.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn run_avx512(
-    t: Avx512,
-    left: &Gray8View<'_>,
-    right: &Gray8View<'_>,
-    cfg: &StereoConfig,
-    out: &mut [i16],
-    cl: &mut [u64],
-    rrev: &mut [u64],
-    b: &mut Buffers<'_>,
-) -> StereoStats {
+pub(crate) fn run_avx512(t: Avx512, job: Job<'_>) -> StereoStats {
     // SAFETY: the token proves AVX-512 F/BW/VL/BITALG; no other precondition.
-    unsafe { run_avx512_inner(t, left, right, cfg, out, cl, rrev, b) }
+    unsafe { run_avx512_inner(t, job) }
 }
 
-#[allow(clippy::too_many_arguments)]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512bitalg,avx2")]
-unsafe fn run_avx512_inner(
-    t: Avx512,
-    left: &Gray8View<'_>,
-    right: &Gray8View<'_>,
-    cfg: &StereoConfig,
-    out: &mut [i16],
-    cl: &mut [u64],
-    rrev: &mut [u64],
-    b: &mut Buffers<'_>,
-) -> StereoStats {
-    run_with(left, right, cfg, Kernels::Avx512(t), out, cl, rrev, b)
+unsafe fn run_avx512_inner(t: Avx512, job: Job<'_>) -> StereoStats {
+    run_with(Kernels::Avx512(t), job)
 }
 
 // ----------------------------------------------------------------------------------------
