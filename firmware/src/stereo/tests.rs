@@ -257,8 +257,9 @@ fn backends_are_bit_identical_on_random_images() {
                 BandPolicy::Fill
             };
             // The full search, and the coarse-to-fine one where the range allows a window.
-            let windows = [0, [16, 32, 16][variant].min(nd - 16)];
-            for window in windows.into_iter().filter(|&s| s == 0 || s >= 16) {
+            let window = [16, 32, 16][variant].min(nd - 16);
+            let windowed = (window >= 16).then_some(window);
+            for window in core::iter::once(0).chain(windowed) {
                 cfg.search_window = window;
                 cfg.backend = Backend::Scalar;
                 let reference = run_cfg(&l, &r, w, h, &cfg);
