@@ -145,6 +145,39 @@ fn the_coarse_to_fine_search_finds_disparities_far_beyond_its_window() {
 }
 
 #[test]
+fn a_window_along_an_edge_holds_both_depths_when_it_can() {
+    // Coarse disparities (1/16 px of the halved pair) of two depths side by side: columns
+    // 0..4 at 20 coarse px (40 full), 4..8 at `far`; windows of 32 over a range of 128.
+    let offsets = |far: i16| {
+        let map: Vec<i16> = (0..3 * 8)
+            .map(|i| if i % 8 < 4 { 20 * 16 } else { far * 16 })
+            .collect();
+        let c = Coarse {
+            map: &map,
+            width: 8,
+            height: 3,
+            window: 32,
+        };
+        let mut out = [0u16; 16];
+        c.row_offsets(2, 128, &mut out);
+        out
+    };
+    // 40 and 56 full px fit one window (with 2 px to spare): along the edge (coarse columns 3
+    // and 4, full pixels 6..10) the window is centred on 48; elsewhere on the pixel's own.
+    let near = offsets(28);
+    assert_eq!(near[..6], [24; 6]);
+    assert_eq!(near[6..10], [32; 4]);
+    assert_eq!(near[10..], [40; 6]);
+    // 40 and 70 would fill a window to its edges, 40 and 90 do not fit: every window is then
+    // centred on its own pixel's depth.
+    for (far, o) in [(35, 54), (45, 74)] {
+        let apart = offsets(far);
+        assert_eq!(apart[..8], [24; 8], "{far}");
+        assert_eq!(apart[8..], [o; 8], "{far}");
+    }
+}
+
+#[test]
 fn the_coarse_to_fine_windows_slide_along_a_steep_slant() {
     // d(x) = a + b x from 8 to about 60: the windows move every few pixels, and the paths
     // carry their costs from one window to the next.
