@@ -18,9 +18,11 @@ of Aloe has disparities 11..53, the small-range kind of pair (64 disparities).
 """
 
 import argparse
+import atexit
 import json
 import math
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -90,6 +92,7 @@ def main():
     h, w = lg.shape
     nd = int(16 * math.ceil((math.ceil(np.nanmax(gt)) + 1) / 16.0))
     tmp = tempfile.mkdtemp(prefix="stereo-vs-opencv-")
+    atexit.register(shutil.rmtree, tmp, True)
     lp, rp, gp = (os.path.join(tmp, n) for n in ("left.png", "right.png", "gt.pfm"))
     cv2.imwrite(lp, lg)
     cv2.imwrite(rp, rg)
