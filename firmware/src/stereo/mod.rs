@@ -300,7 +300,7 @@ pub struct StereoConfig {
     /// Coarse-to-fine search: 0 searches the whole range at every pixel; `n` (a multiple of 16
     /// below `max_disp`) first matches the halved pair over half the range, then searches only
     /// `n` disparities a pixel at full resolution, a window placed on the pixel's coarse
-    /// disparity (docs/stereo.md, section 7).
+    /// disparity (docs/stereo.md, section 6).
     pub search_window: u16,
     /// Implementation of the inner loops.
     pub backend: Backend,
