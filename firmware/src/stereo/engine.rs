@@ -4,7 +4,7 @@
 
 use super::*;
 use crate::stereo::coarse::{Coarse, realign, right_min_windowed};
-use crate::stereo::kernels::{CostCache, PathStep, SumMode};
+use crate::stereo::kernels::{BackwardRow, CostCache, ForwardRow, PathStep, SumMode};
 
 pub(crate) struct Buffers<'a> {
     trow: &'a mut [u16],
@@ -225,10 +225,29 @@ fn sweeps<const WINDOWED: bool>(k: Kernels, job: Job<'_>) -> StereoStats {
         let up = left.row(y.saturating_sub(1)).unwrap_or(cur);
         let grad = |a: u8, c: u8| p2t[usize::from(a.abs_diff(c))];
 
-        // Forward sweep: left-to-right, top-left, top, top-right.
+        // Forward sweep: left-to-right, top-left, top, top-right; in one call where the
+        // backend has a whole-row kernel for the full search.
+        let whole_row = !WINDOWED
+            && k.forward_row(ForwardRow {
+                width: w,
+                nd,
+                y,
+                p1,
+                p2: cfg.p2,
+                p2t: &p2t,
+                cl: census_l,
+                rrev: census_r,
+                cur,
+                up,
+                trow: b.trow,
+                l0: b.l0,
+                paths: &mut b.paths,
+                mins: &mut b.mins,
+                costs: b.costs,
+            });
         let mut m0 = 0u16;
         let ys = y % w;
-        for x in 0..w {
+        for x in 0..if whole_row { 0 } else { w } {
             let Some(step) = step_at(x) else {
                 break;
             };
@@ -301,10 +320,34 @@ fn sweeps<const WINDOWED: bool>(k: Kernels, job: Job<'_>) -> StereoStats {
             }
         }
 
-        // Backward sweep: right-to-left, then winner-take-all on the totals.
-        let mut m4 = 0u16;
+        // Backward sweep: right-to-left, then winner-take-all on the totals of each pixel
+        // (`finish`); in one call where the backend has a whole-row kernel for the full
+        // search.
         let lk = lk_rows(left, right, y);
-        for x in (0..w).rev() {
+        let mut finish = Finish {
+            k,
+            cfg,
+            lk: lk.as_ref(),
+            width: w,
+            dl: b.dl,
+            out: out_row,
+            rejected_unique: &mut stats.rejected_unique,
+        };
+        let whole_row = !WINDOWED
+            && k.backward_row(BackwardRow {
+                width: w,
+                nd,
+                p1,
+                p2: cfg.p2,
+                p2t: &p2t,
+                cur,
+                trow: b.trow,
+                l4: b.l4,
+                costs: b.costs,
+                finish: &mut finish,
+            });
+        let mut m4 = 0u16;
+        for x in (0..if whole_row { 0 } else { w }).rev() {
             let Some(step) = step_at(x) else {
                 break;
             };
@@ -333,26 +376,7 @@ fn sweeps<const WINDOWED: bool>(k: Kernels, job: Job<'_>) -> StereoStats {
                 let cache = CostCache::Read(cache);
                 m4 = k.paths(step, [slot], [m4], [p2], tot, SumMode::Add, cache)[0];
             }
-            let tot = &*tot;
-            // `j` in the window, `d` in the range.
-            let (best, j) = k.wta(tot);
-            let d = usize::from(o) + j;
-            b.dl[x] = d as u16;
-            let mut v = if cfg.subpixel {
-                refine_lk(k, lk.as_ref(), w, x, d)
-                    .unwrap_or_else(|| subpixel16(tot, j) + (i32::from(o) << DISP_FRAC_BITS))
-                    .clamp(0, ((range as i32) - 1) << DISP_FRAC_BITS)
-            } else {
-                (d as i32) << DISP_FRAC_BITS
-            } as i16;
-            if cfg.uniqueness > 0 {
-                let second = k.second_min(tot, j.saturating_sub(1), j + 1);
-                if u32::from(second) * (100 - u32::from(cfg.uniqueness)) < u32::from(best) * 100 {
-                    v = INVALID_DISPARITY;
-                    stats.rejected_unique += 1;
-                }
-            }
-            out_row[x] = v;
+            finish.pixel(x, tot, o);
         }
 
         // Left-right consistency from the same totals.
@@ -386,6 +410,51 @@ fn sweeps<const WINDOWED: bool>(k: Kernels, job: Job<'_>) -> StereoStats {
         stats.valid += out_row.iter().filter(|&&v| v >= 0).count() as u32;
     }
     stats
+}
+
+/// What the backward sweep does with each pixel's complete totals: the winner-take-all, the
+/// sub-pixel step and the uniqueness test, into the row's integer disparities `dl` and its
+/// output `out`.
+pub(crate) struct Finish<'r> {
+    pub k: Kernels,
+    pub cfg: &'r StereoConfig,
+    pub lk: Option<&'r LkRows<'r>>,
+    pub width: usize,
+    pub dl: &'r mut [u16],
+    pub out: &'r mut [i16],
+    pub rejected_unique: &'r mut u32,
+}
+
+impl Finish<'_> {
+    /// Pixel `x` of the row, its totals `tot` over the disparities `o..o + tot.len()`.
+    #[inline(always)]
+    pub(crate) fn pixel(&mut self, x: usize, tot: &[u16], o: u16) {
+        let (k, cfg) = (self.k, self.cfg);
+        let range = cfg.max_disp as usize;
+        // `j` in the window, `d` in the range.
+        let (best, j) = k.wta(tot);
+        let d = usize::from(o) + j;
+        if let Some(dl) = self.dl.get_mut(x) {
+            *dl = d as u16;
+        }
+        let mut v = if cfg.subpixel {
+            refine_lk(k, self.lk, self.width, x, d)
+                .unwrap_or_else(|| subpixel16(tot, j) + (i32::from(o) << DISP_FRAC_BITS))
+                .clamp(0, ((range as i32) - 1) << DISP_FRAC_BITS)
+        } else {
+            (d as i32) << DISP_FRAC_BITS
+        } as i16;
+        if cfg.uniqueness > 0 {
+            let second = k.second_min(tot, j.saturating_sub(1), j + 1);
+            if u32::from(second) * (100 - u32::from(cfg.uniqueness)) < u32::from(best) * 100 {
+                v = INVALID_DISPARITY;
+                *self.rejected_unique += 1;
+            }
+        }
+        if let Some(o) = self.out.get_mut(x) {
+            *o = v;
+        }
+    }
 }
 
 /// Half-width and half-height of the window of [`refine_lk`].

@@ -64,6 +64,44 @@ pub(crate) enum SumMode {
     Add,
 }
 
+/// One row's forward sweep of a full search, for a backend's whole-row kernel
+/// ([`Kernels::forward_row`]): the left descriptors `cl` and reversed right ones `rrev` of
+/// the row, its grey levels `cur` and those of the row above `up` (for the penalties), and the
+/// buffers the engine's generic sweep works in.
+pub(crate) struct ForwardRow<'r, 'a> {
+    pub width: usize,
+    pub nd: usize,
+    pub y: usize,
+    pub p1: u16,
+    pub p2: u16,
+    pub p2t: &'r [u16; 256],
+    pub cl: &'r [u64],
+    pub rrev: &'r [u64],
+    pub cur: &'r [u8],
+    pub up: &'r [u8],
+    pub trow: &'r mut [u16],
+    pub l0: &'r mut [u8],
+    pub paths: &'r mut [&'a mut [u8]; 3],
+    pub mins: &'r mut [&'a mut [u16]; 3],
+    pub costs: &'r mut [u8],
+}
+
+/// One row's backward sweep of a full search, for a backend's whole-row kernel
+/// ([`Kernels::backward_row`]): the row's grey levels `cur` (for the penalties), its totals
+/// and costs from the forward sweep, and the right-to-left path's slot.
+pub(crate) struct BackwardRow<'r, 'f> {
+    pub width: usize,
+    pub nd: usize,
+    pub p1: u16,
+    pub p2: u16,
+    pub p2t: &'r [u16; 256],
+    pub cur: &'r [u8],
+    pub trow: &'r mut [u16],
+    pub l4: &'r mut [u8],
+    pub costs: &'r [u8],
+    pub finish: &'r mut crate::stereo::engine::Finish<'f>,
+}
+
 /// Which implementation of the kernels runs. Built only from a verified [`super::Backend`].
 #[derive(Clone, Copy, Debug)]
 pub(crate) enum Kernels {
@@ -101,6 +139,37 @@ impl Kernels {
             Self::Avx2(t) => simd::paths_avx2(t, step, slots, minprev, p2, sum, mode, cache),
             #[cfg(target_arch = "x86_64")]
             Self::Avx512(t) => simd::paths_avx512(t, step, slots, minprev, p2, sum, mode, cache),
+        }
+    }
+
+    /// The forward sweep of a full-search row in one call, where the backend has such a
+    /// kernel (AVX2): the same values as the engine's generic per-pixel loop. `false` (nothing
+    /// done) tells the engine to run that loop.
+    #[inline(always)]
+    pub(crate) fn forward_row(self, row: ForwardRow<'_, '_>) -> bool {
+        match self {
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx2(t) => simd::forward_row_avx2(t, row),
+            _ => {
+                let _ = row;
+                false
+            }
+        }
+    }
+
+    /// The backward sweep of a full-search row in one call, where the backend has such a
+    /// kernel (AVX2): the same path values as the engine's generic loop, and
+    /// `row.finish.pixel` with each pixel's complete totals, right to left. `false` (nothing
+    /// done) tells the engine to run that loop.
+    #[inline(always)]
+    pub(crate) fn backward_row(self, row: BackwardRow<'_, '_>) -> bool {
+        match self {
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx2(t) => simd::backward_row_avx2(t, row),
+            _ => {
+                let _ = row;
+                false
+            }
         }
     }
 

@@ -9,12 +9,15 @@ use crate::stereo::kernels::Kernels;
 use crate::stereo::{Job, LK_RX, LK_RY, StereoStats, run_with};
 
 use crate::stereo::kernels::{
-    CostCache, LEAD, PAD, PathStep, Planes, SLOT_PAD, SumMode, lk_sums_scalar, paths_scalar,
-    right_min_scalar, right_min_window_scalar, second_min_scalar, wta_scalar,
+    BackwardRow, CostCache, ForwardRow, LEAD, PAD, PathStep, Planes, SLOT_PAD, SumMode,
+    lk_sums_scalar, paths_scalar, right_min_scalar, right_min_window_scalar, second_min_scalar,
+    wta_scalar,
 };
 
 mod paths;
+mod rows;
 pub(crate) use paths::*;
+pub(crate) use rows::*;
 
 // ----------------------------------------------------------------------------------------
 // The engine compiled for each instruction set.
@@ -70,7 +73,7 @@ fn chunk_mask(off: usize, n: usize) -> u32 {
 /// Constants of the AVX2 census cost: popcount by nibble lookup, then a reorder of the four
 /// 64-bit sums of each of four vectors into 16 consecutive u16.
 #[derive(Clone, Copy)]
-struct CostAvx2 {
+pub(crate) struct CostAvx2 {
     lut: __m256i,
     low: __m256i,
     c: __m256i,
@@ -81,7 +84,7 @@ struct CostAvx2 {
 impl CostAvx2 {
     #[inline]
     #[target_feature(enable = "avx2")]
-    fn new(cl: u64) -> Self {
+    pub(crate) fn new(cl: u64) -> Self {
         // Vector k of a group of 16 disparities holds d = 4k..4k+3, lanes 0,1 in the low
         // half and 2,3 in the high half; move the two sums of each half to dword k.
         let m = |k: usize| {
@@ -112,7 +115,7 @@ impl CostAvx2 {
     /// AVX2 available, `p` valid for reading 16 `u64`.
     #[inline]
     #[target_feature(enable = "avx2")]
-    unsafe fn cost16(&self, p: *const u64) -> __m256i {
+    pub(crate) unsafe fn cost16(&self, p: *const u64) -> __m256i {
         let zero = _mm256_setzero_si256();
         let mut acc = zero;
         for (k, mask) in self.masks.iter().enumerate() {

@@ -39,21 +39,37 @@ pub(crate) fn paths_avx2<const N: usize>(
         CostCache::Fill(c) => (c.as_mut_ptr(), true),
         CostCache::Read(c) => (c.as_ptr() as *mut u8, false),
     };
-    // SAFETY: the token proves AVX2; lengths of every slot and of the cache checked above, and
-    // the slots are distinct `&mut` borrows, so the pointers do not alias each other, `sum` or
-    // the cache (which is written only when it came as `&mut`).
+    let costs = PathCosts {
+        cl: step.cl,
+        rrev: step.rrev.as_ptr(),
+        cache: cp,
+        fill,
+    };
+    // SAFETY: the token proves AVX2; lengths of every slot, of `rrev`, `sum` and the cache
+    // checked above, and the slots are distinct `&mut` borrows, so the pointers do not alias
+    // each other, `sum` or the cache (which is written only when it came as `&mut`).
     unsafe {
         path_n_avx2::<N>(
-            step,
+            step.n,
+            step.p1,
+            costs,
             ptrs,
             minprev,
             p2,
-            sum,
+            sum.as_mut_ptr(),
             mode == SumMode::Store,
-            cp,
-            fill,
         )
     }
+}
+
+/// Where a path step's census costs come from: the left descriptor `cl` against the reversed
+/// right descriptors at `rrev`, computed and written to `cache` (`fill`) or read from it.
+#[derive(Clone, Copy)]
+pub(crate) struct PathCosts {
+    pub cl: u64,
+    pub rrev: *const u64,
+    pub cache: *mut u8,
+    pub fill: bool,
 }
 
 /// One chunk of the recurrence of one path on `u8` lanes, 32 (`_mm256`) or 16 (`_mm`)
@@ -81,31 +97,34 @@ macro_rules! path_chunk {
 /// `N` paths over the same costs on `u8` lanes, 32 disparities per step and 16 in a last step
 /// when `n` is an odd multiple of 16. Saturating adds equal the scalar `u16` arithmetic because
 /// every path cost stays <= 255 and the cap is clamped to 255, which never binds below a slot
-/// value (the argument of the AVX-512 kernel). `store` = store the sum (else add to it);
-/// `fill` = compute the costs and write them to `cp` (else read them from `cp`).
+/// value (the argument of the AVX-512 kernel). `store` = store the sum at `sp` (else add to
+/// it); the costs come as `costs` says.
 ///
 /// # Safety
-/// AVX2 available; `n` a multiple of 16, `rrev.len() >= n`, `sum.len() >= n`, each pointer of
-/// `bp` valid for reads and writes of `n + 2` bytes, `cp` valid for reads of `n` bytes and for
-/// writes when `fill`, no two of them (or `sum`) aliasing.
+/// AVX2 available; `n` a multiple of 16, `costs.rrev` valid for reads of `n` descriptors, `sp`
+/// for reads and writes of `n` u16, each pointer of `bp` for reads and writes of `n + 2` bytes,
+/// `costs.cache` for reads of `n` bytes and for writes when `costs.fill`; no two of them
+/// aliasing.
 #[inline]
 #[allow(clippy::too_many_arguments)]
 #[target_feature(enable = "avx2")]
-unsafe fn path_n_avx2<const N: usize>(
-    step: PathStep<'_>,
+pub(crate) unsafe fn path_n_avx2<const N: usize>(
+    n: usize,
+    p1: u16,
+    costs: PathCosts,
     bp: [*mut u8; N],
     minprev: [u16; N],
     p2: [u16; N],
-    sum: &mut [u16],
+    sp: *mut u16,
     store: bool,
-    cp: *mut u8,
-    fill: bool,
 ) -> [u16; N] {
-    let PathStep {
-        n, cl, rrev, p1, ..
-    } = step;
+    let PathCosts {
+        cl,
+        rrev: rp,
+        cache: cp,
+        fill,
+    } = costs;
     let ck = CostAvx2::new(cl);
-    let rp = rrev.as_ptr();
     let p1b = p1.min(255) as u8 as i8;
     let capb: [i8; N] =
         core::array::from_fn(|i| minprev[i].saturating_add(p2[i]).min(255) as u8 as i8);
@@ -117,7 +136,6 @@ unsafe fn path_n_avx2<const N: usize>(
     );
     let mut acc = [_mm256_set1_epi8(-1); N];
     let mut pending = [_mm256_setzero_si256(); N];
-    let sp = sum.as_mut_ptr();
     let mut off = 0;
     while off + 32 <= n {
         // SAFETY: off + 32 <= n: slot bytes off..off + 34 <= n + 2, rrev, cache and sum

@@ -1,0 +1,203 @@
+//! Whole-row sweeps of the full search in AVX2: the per-pixel bookkeeping of the engine's
+//! generic sweep (slot indices, fresh slots, penalties, bounds) on raw pointers checked once a
+//! row, and the path kernel inlined into the pixel loop.
+
+use super::*;
+
+/// The forward sweep of one row of a full search, as the engine's generic loop computes it
+/// (the same values, bit for bit). Returns `false`, having done nothing, when a buffer is
+/// shorter than the row needs (the engine then runs its generic loop).
+pub(crate) fn forward_row_avx2(_t: Avx2, r: ForwardRow<'_, '_>) -> bool {
+    let (w, nd) = (r.width, r.nd);
+    let s = nd + SLOT_PAD;
+    let ok = w > 0
+        && nd > 0
+        && nd.is_multiple_of(16)
+        && r.cl.len() >= w
+        && r.rrev.len() >= w - 1 + nd
+        && r.cur.len() >= w
+        && r.up.len() >= w
+        && r.trow.len() >= LEAD + (w - 1) * s + nd
+        && r.l0.len() > LEAD + nd
+        && r.paths
+            .iter()
+            .all(|p| p.len() > LEAD + (w - 1) * s + nd)
+        && r.mins.iter().all(|m| m.len() >= w)
+        && r.costs.len() >= w * nd;
+    if !ok {
+        return false;
+    }
+    // SAFETY: the token proves AVX2; the lengths the inner loop relies on are checked above.
+    unsafe { forward_row_avx2_inner(r) };
+    true
+}
+
+/// # Safety
+/// AVX2 available and the lengths checked by [`forward_row_avx2`].
+#[target_feature(enable = "avx2")]
+unsafe fn forward_row_avx2_inner(r: ForwardRow<'_, '_>) {
+    let (w, nd, y) = (r.width, r.nd, r.y);
+    let s = nd + SLOT_PAD;
+    let ys = y % w;
+    let (cur, up, cl, p2t) = (r.cur, r.up, r.cl, r.p2t);
+    let grad = |a: u8, b: u8| p2t[usize::from(a.abs_diff(b))];
+    // SAFETY (all pointer arithmetic below): slot `k < w` of a path array spans bytes
+    // `LEAD - 1 + k * s ..= LEAD + k * s + nd`, inside its length checked by the caller; the
+    // single slot `l0` bytes `LEAD - 1 ..= LEAD + nd`; pixel `x < w` reads descriptors
+    // `w - 1 - x .. w - 1 - x + nd` of `rrev`, writes totals `LEAD + x * s ..` (`nd`) and
+    // costs `x * nd ..` (`nd`). The three top paths live in three arrays and the left path in
+    // a fourth, so the slots of one step never alias.
+    let l0 = unsafe { r.l0.as_mut_ptr().add(LEAD - 1) };
+    let pp = r
+        .paths
+        .each_mut()
+        .map(|p| unsafe { p.as_mut_ptr().add(LEAD - 1) });
+    let mp = r.mins.each_mut().map(|m| m.as_mut_ptr());
+    let (tp, cp, rp) = unsafe {
+        (
+            r.trow.as_mut_ptr().add(LEAD),
+            r.costs.as_mut_ptr(),
+            r.rrev.as_ptr(),
+        )
+    };
+    let wrap = |v: usize| if v >= w { v - w } else { v };
+    let mut m0 = 0u16;
+    for x in 0..w {
+        let c = cur[x];
+        if x == 0 {
+            unsafe { core::ptr::write_bytes(l0.add(1), 0, nd) };
+            m0 = 0;
+        }
+        // Slot index of each top path and the neighbour's column in the row above, as in
+        // the generic sweep.
+        let slots = [wrap(x + w - ys), x, wrap(x + ys)];
+        let fresh = [x == 0 || y == 0, y == 0, x + 1 == w || y == 0];
+        let nbx = [x.saturating_sub(1), x, (x + 1).min(w - 1)];
+        let mut p2 = [r.p2; 4];
+        if x > 0 {
+            p2[0] = grad(c, cur[x - 1]);
+        }
+        let mut minprev = [m0, 0, 0, 0];
+        let mut bp = [l0; 4];
+        for i in 0..3 {
+            unsafe {
+                let slot = pp[i].add(slots[i] * s);
+                let min = mp[i].add(slots[i]);
+                if fresh[i] {
+                    core::ptr::write_bytes(slot.add(1), 0, nd);
+                    *min = 0;
+                }
+                minprev[i + 1] = *min;
+                bp[i + 1] = slot;
+            }
+            if y > 0 {
+                p2[i + 1] = grad(c, up[nbx[i]]);
+            }
+        }
+        let m = unsafe {
+            let cache = cp.add(x * nd);
+            fill_costs_avx2(cl[x], rp.add(w - 1 - x), cache, nd);
+            let costs = PathCosts {
+                cl: cl[x],
+                rrev: rp.add(w - 1 - x),
+                cache,
+                fill: false,
+            };
+            path_n_avx2::<4>(nd, r.p1, costs, bp, minprev, p2, tp.add(x * s), true)
+        };
+        m0 = m[0];
+        for i in 0..3 {
+            unsafe { *mp[i].add(slots[i]) = m[i + 1] };
+        }
+    }
+}
+
+/// The backward sweep of one row of a full search, as the engine's generic loop computes it,
+/// calling `r.finish.pixel` for each pixel right to left once its totals are complete.
+/// Returns `false`, having done nothing, when a buffer is shorter than the row needs.
+pub(crate) fn backward_row_avx2(_t: Avx2, r: BackwardRow<'_, '_>) -> bool {
+    let (w, nd) = (r.width, r.nd);
+    let s = nd + SLOT_PAD;
+    let ok = w > 0
+        && nd > 0
+        && nd.is_multiple_of(16)
+        && r.cur.len() >= w
+        && r.trow.len() >= LEAD + (w - 1) * s + nd
+        && r.l4.len() > LEAD + nd
+        && r.costs.len() >= w * nd;
+    if !ok {
+        return false;
+    }
+    // SAFETY: the token proves AVX2; the lengths the inner loop relies on are checked above.
+    unsafe { backward_row_avx2_inner(r) };
+    true
+}
+
+/// # Safety
+/// AVX2 available and the lengths checked by [`backward_row_avx2`].
+#[target_feature(enable = "avx2")]
+unsafe fn backward_row_avx2_inner(r: BackwardRow<'_, '_>) {
+    let (w, nd) = (r.width, r.nd);
+    let s = nd + SLOT_PAD;
+    let (cur, p2t) = (r.cur, r.p2t);
+    // SAFETY (pointer arithmetic): the slot `l4` spans bytes `LEAD - 1 ..= LEAD + nd`; pixel
+    // `x < w` adds to totals `LEAD + x * s ..` (`nd`) and reads costs `x * nd ..` (`nd`), all
+    // inside the lengths checked by the caller. The costs are only read, so the pointer made
+    // from a shared slice is never written (`fill` false).
+    let l4 = unsafe { r.l4.as_mut_ptr().add(LEAD - 1) };
+    let (tp, cp) = (r.trow.as_mut_ptr(), r.costs.as_ptr());
+    let mut m4 = 0u16;
+    for x in (0..w).rev() {
+        if x + 1 == w {
+            unsafe { core::ptr::write_bytes(l4.add(1), 0, nd) };
+            m4 = 0;
+        }
+        let p2 = if x + 1 < w {
+            p2t[usize::from(cur[x].abs_diff(cur[x + 1]))]
+        } else {
+            r.p2
+        };
+        let tot = unsafe {
+            let sum = tp.add(LEAD + x * s);
+            let costs = PathCosts {
+                cl: 0,
+                rrev: core::ptr::null(),
+                cache: cp.add(x * nd) as *mut u8,
+                fill: false,
+            };
+            m4 = path_n_avx2::<1>(nd, r.p1, costs, [l4], [m4], [p2], sum, false)[0];
+            core::slice::from_raw_parts(sum, nd)
+        };
+        r.finish.pixel(x, tot, 0);
+    }
+}
+
+/// The census costs of `n` disparities (a multiple of 16) of the left descriptor `cl` against
+/// the reversed right descriptors at `rp`, written to `out`.
+///
+/// # Safety
+/// AVX2 available; `rp` valid for reads of `n` descriptors, `out` for writes of `n` bytes.
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn fill_costs_avx2(cl: u64, rp: *const u64, out: *mut u8, n: usize) {
+    let ck = CostAvx2::new(cl);
+    let mut off = 0;
+    while off + 32 <= n {
+        // SAFETY: descriptors and bytes off..off + 32 <= n.
+        unsafe {
+            let a = ck.cost16(rp.add(off));
+            let b = ck.cost16(rp.add(off + 16));
+            let c = _mm256_permute4x64_epi64::<0b11_01_10_00>(_mm256_packus_epi16(a, b));
+            _mm256_storeu_si256(out.add(off) as *mut __m256i, c);
+        }
+        off += 32;
+    }
+    if off < n {
+        // SAFETY: off + 16 == n.
+        unsafe {
+            let a = ck.cost16(rp.add(off));
+            let c = _mm_packus_epi16(_mm256_castsi256_si128(a), _mm256_extracti128_si256::<1>(a));
+            _mm_storeu_si128(out.add(off) as *mut __m128i, c);
+        }
+    }
+}
