@@ -226,25 +226,26 @@ fn sweeps<const WINDOWED: bool>(k: Kernels, job: Job<'_>) -> StereoStats {
         let grad = |a: u8, c: u8| p2t[usize::from(a.abs_diff(c))];
 
         // Forward sweep: left-to-right, top-left, top, top-right; in one call where the
-        // backend has a whole-row kernel for the full search.
-        let whole_row = !WINDOWED
-            && k.forward_row(ForwardRow {
-                width: w,
-                nd,
-                y,
-                p1,
-                p2: cfg.p2,
-                p2t: &p2t,
-                cl: census_l,
-                rrev: census_r,
-                cur,
-                up,
-                trow: b.trow,
-                l0: b.l0,
-                paths: &mut b.paths,
-                mins: &mut b.mins,
-                costs: b.costs,
-            });
+        // backend has a whole-row kernel.
+        let whole_row = k.forward_row(ForwardRow {
+            width: w,
+            nd,
+            y,
+            p1,
+            p2: cfg.p2,
+            p2t: &p2t,
+            cl: census_l,
+            rrev: census_r,
+            cur,
+            up,
+            trow: b.trow,
+            l0: b.l0,
+            paths: &mut b.paths,
+            mins: &mut b.mins,
+            costs: b.costs,
+            offs: WINDOWED.then_some(offs),
+            slot_offs: &mut b.slot_offs,
+        });
         let mut m0 = 0u16;
         let ys = y % w;
         for x in 0..if whole_row { 0 } else { w } {
@@ -321,8 +322,7 @@ fn sweeps<const WINDOWED: bool>(k: Kernels, job: Job<'_>) -> StereoStats {
         }
 
         // Backward sweep: right-to-left, then winner-take-all on the totals of each pixel
-        // (`finish`); in one call where the backend has a whole-row kernel for the full
-        // search.
+        // (`finish`); in one call where the backend has a whole-row kernel.
         let lk = lk_rows(left, right, y);
         let mut finish = Finish {
             k,
@@ -333,19 +333,21 @@ fn sweeps<const WINDOWED: bool>(k: Kernels, job: Job<'_>) -> StereoStats {
             out: out_row,
             rejected_unique: &mut stats.rejected_unique,
         };
-        let whole_row = !WINDOWED
-            && k.backward_row(BackwardRow {
-                width: w,
-                nd,
-                p1,
-                p2: cfg.p2,
-                p2t: &p2t,
-                cur,
-                trow: b.trow,
-                l4: b.l4,
-                costs: b.costs,
-                finish: &mut finish,
-            });
+        let whole_row = k.backward_row(BackwardRow {
+            width: w,
+            nd,
+            p1,
+            p2: cfg.p2,
+            p2t: &p2t,
+            cur,
+            trow: b.trow,
+            l4: b.l4,
+            costs: b.costs,
+            offs: WINDOWED.then_some(offs),
+            cl: census_l,
+            rrev: census_r,
+            finish: &mut finish,
+        });
         let mut m4 = 0u16;
         for x in (0..if whole_row { 0 } else { w }).rev() {
             let Some(step) = step_at(x) else {

@@ -64,7 +64,7 @@ pub(crate) enum SumMode {
     Add,
 }
 
-/// One row's forward sweep of a full search, for a backend's whole-row kernel
+/// One row's forward sweep, for a backend's whole-row kernel
 /// ([`Kernels::forward_row`]): the left descriptors `cl` and reversed right ones `rrev` of
 /// the row, its grey levels `cur` and those of the row above `up` (for the penalties), and the
 /// buffers the engine's generic sweep works in.
@@ -84,9 +84,14 @@ pub(crate) struct ForwardRow<'r, 'a> {
     pub paths: &'r mut [&'a mut [u8]; 3],
     pub mins: &'r mut [&'a mut [u16]; 3],
     pub costs: &'r mut [u8],
+    /// Each pixel's first searched disparity, in a coarse-to-fine search (`None`: the full
+    /// search, all 0).
+    pub offs: Option<&'r [u16]>,
+    /// The first disparity of what each top path slot holds (used with `offs`).
+    pub slot_offs: &'r mut [&'a mut [u16]; 3],
 }
 
-/// One row's backward sweep of a full search, for a backend's whole-row kernel
+/// One row's backward sweep, for a backend's whole-row kernel
 /// ([`Kernels::backward_row`]): the row's grey levels `cur` (for the penalties), its totals
 /// and costs from the forward sweep, and the right-to-left path's slot.
 pub(crate) struct BackwardRow<'r, 'f> {
@@ -99,6 +104,11 @@ pub(crate) struct BackwardRow<'r, 'f> {
     pub trow: &'r mut [u16],
     pub l4: &'r mut [u8],
     pub costs: &'r [u8],
+    /// As in [`ForwardRow`].
+    pub offs: Option<&'r [u16]>,
+    /// The row's descriptors, for the same bounds as the generic sweep's.
+    pub cl: &'r [u64],
+    pub rrev: &'r [u64],
     pub finish: &'r mut crate::stereo::engine::Finish<'f>,
 }
 
@@ -142,7 +152,7 @@ impl Kernels {
         }
     }
 
-    /// The forward sweep of a full-search row in one call, where the backend has such a
+    /// The forward sweep of a row in one call, where the backend has such a
     /// kernel (AVX2): the same values as the engine's generic per-pixel loop. `false` (nothing
     /// done) tells the engine to run that loop.
     #[inline(always)]
@@ -157,7 +167,7 @@ impl Kernels {
         }
     }
 
-    /// The backward sweep of a full-search row in one call, where the backend has such a
+    /// The backward sweep of a row in one call, where the backend has such a
     /// kernel (AVX2): the same path values as the engine's generic loop, and
     /// `row.finish.pixel` with each pixel's complete totals, right to left. `false` (nothing
     /// done) tells the engine to run that loop.

@@ -46,7 +46,7 @@ pub use tip::{TipConfig, TipDisparity, tip_disparity};
 
 mod engine;
 pub use coarse::scratch_len_for;
-use coarse::{Coarse, coarse_to_fine};
+pub(crate) use coarse::{Coarse, coarse_to_fine, realign};
 pub(crate) use engine::*;
 
 /// Fractional bits of the disparities written by [`compute_disparity`] (1/16 px).

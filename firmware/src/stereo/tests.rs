@@ -313,6 +313,41 @@ fn backends_are_bit_identical_on_random_images() {
 }
 
 #[test]
+fn backends_are_bit_identical_where_the_windows_move() {
+    // Random pairs give a coarse map whose windows hardly move; on a steep slant and on a
+    // step between two depths they move every few pixels, and each backend must move the
+    // path slots between them exactly as the scalar engine does.
+    let (w, h) = (200, 24);
+    let scenes: [fn(f64) -> f64; 2] = [
+        |xr| (xr + 8.0) / 0.8,
+        |xr| {
+            if xr < 90.0 { xr + 12.0 } else { xr + 50.0 }
+        },
+    ];
+    for (scene, disparity) in scenes.into_iter().enumerate() {
+        let (l, r) = render(w, h, 5 + scene as u64, disparity);
+        for (window, uniqueness, lr) in [(32, 0, u8::MAX), (16, 15, 1), (48, 30, 0)] {
+            let mut cfg = StereoConfig::with_max_disp(96);
+            cfg.search_window = window;
+            cfg.uniqueness = uniqueness;
+            cfg.lr_max_diff = lr;
+            cfg.backend = Backend::Scalar;
+            let reference = run_cfg(&l, &r, w, h, &cfg);
+            for b in [Backend::Avx2, Backend::Avx512] {
+                if !b.is_supported() {
+                    continue;
+                }
+                cfg.backend = b;
+                let got = run_cfg(&l, &r, w, h, &cfg);
+                let at = std::format!("scene {scene} window {window} {b:?}");
+                assert_eq!(got.0, reference.0, "{at}");
+                assert_eq!(got.1, reference.1, "{at}");
+            }
+        }
+    }
+}
+
+#[test]
 fn band_policy_and_hole_filling() {
     let (w, h) = (120, 24);
     let (l, r) = render(w, h, 3, |xr| xr + 7.0);

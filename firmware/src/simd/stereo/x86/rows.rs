@@ -1,12 +1,29 @@
-//! Whole-row sweeps of the full search in AVX2: the per-pixel bookkeeping of the engine's
-//! generic sweep (slot indices, fresh slots, penalties, bounds) on raw pointers checked once a
-//! row, and the path kernel inlined into the pixel loop.
+//! Whole-row sweeps in AVX2: the per-pixel bookkeeping of the engine's generic sweep (slot
+//! indices, fresh slots, penalties, the windows' slot moves, bounds) on raw pointers checked
+//! once a row, and the path kernel inlined into the pixel loop.
 
 use super::*;
+use crate::stereo::realign;
 
-/// The forward sweep of one row of a full search, as the engine's generic loop computes it
-/// (the same values, bit for bit). Returns `false`, having done nothing, when a buffer is
-/// shorter than the row needs (the engine then runs its generic loop).
+/// Whether every pixel's window (`offs`, or 0 in a full search) keeps its `nd` right
+/// descriptors inside `rrev`, as the generic sweep requires of each pixel it steps.
+fn windows_fit(offs: Option<&[u16]>, w: usize, nd: usize, rrev: usize) -> bool {
+    match offs {
+        None => rrev >= w - 1 + nd,
+        Some(o) => {
+            o.len() >= w
+                && o[..w]
+                    .iter()
+                    .enumerate()
+                    .all(|(x, &o)| w - 1 - x + usize::from(o) + nd <= rrev)
+        }
+    }
+}
+
+/// The forward sweep of one row, as the engine's generic loop computes it (the same values,
+/// bit for bit), over each pixel's window when `r.offs` is given. Returns `false`, having done
+/// nothing, when a buffer is shorter than the row needs (the engine then runs its generic
+/// loop).
 pub(crate) fn forward_row_avx2(_t: Avx2, r: ForwardRow<'_, '_>) -> bool {
     let (w, nd) = (r.width, r.nd);
     let s = nd + SLOT_PAD;
@@ -14,28 +31,34 @@ pub(crate) fn forward_row_avx2(_t: Avx2, r: ForwardRow<'_, '_>) -> bool {
         && nd > 0
         && nd.is_multiple_of(16)
         && r.cl.len() >= w
-        && r.rrev.len() >= w - 1 + nd
+        && windows_fit(r.offs, w, nd, r.rrev.len())
+        && r.slot_offs.iter().all(|so| so.len() >= w)
         && r.cur.len() >= w
         && r.up.len() >= w
         && r.trow.len() >= LEAD + (w - 1) * s + nd
         && r.l0.len() > LEAD + nd
-        && r.paths
-            .iter()
-            .all(|p| p.len() > LEAD + (w - 1) * s + nd)
+        && r.paths.iter().all(|p| p.len() > LEAD + (w - 1) * s + nd)
         && r.mins.iter().all(|m| m.len() >= w)
         && r.costs.len() >= w * nd;
     if !ok {
         return false;
     }
     // SAFETY: the token proves AVX2; the lengths the inner loop relies on are checked above.
-    unsafe { forward_row_avx2_inner(r) };
+    unsafe {
+        if r.offs.is_some() {
+            forward_row_avx2_inner::<true>(r)
+        } else {
+            forward_row_avx2_inner::<false>(r)
+        }
+    };
     true
 }
 
 /// # Safety
-/// AVX2 available and the lengths checked by [`forward_row_avx2`].
+/// AVX2 available and the lengths checked by [`forward_row_avx2`]; `r.offs` given exactly
+/// when `WINDOWED`.
 #[target_feature(enable = "avx2")]
-unsafe fn forward_row_avx2_inner(r: ForwardRow<'_, '_>) {
+unsafe fn forward_row_avx2_inner<const WINDOWED: bool>(r: ForwardRow<'_, '_>) {
     let (w, nd, y) = (r.width, r.nd, r.y);
     let s = nd + SLOT_PAD;
     let ys = y % w;
@@ -43,10 +66,12 @@ unsafe fn forward_row_avx2_inner(r: ForwardRow<'_, '_>) {
     let grad = |a: u8, b: u8| p2t[usize::from(a.abs_diff(b))];
     // SAFETY (all pointer arithmetic below): slot `k < w` of a path array spans bytes
     // `LEAD - 1 + k * s ..= LEAD + k * s + nd`, inside its length checked by the caller; the
-    // single slot `l0` bytes `LEAD - 1 ..= LEAD + nd`; pixel `x < w` reads descriptors
-    // `w - 1 - x .. w - 1 - x + nd` of `rrev`, writes totals `LEAD + x * s ..` (`nd`) and
-    // costs `x * nd ..` (`nd`). The three top paths live in three arrays and the left path in
-    // a fourth, so the slots of one step never alias.
+    // single slot `l0` bytes `LEAD - 1 ..= LEAD + nd`; pixel `x < w` with window `o` (0 in a
+    // full search) reads descriptors `w - 1 - x + o ..` (`nd`) of `rrev` (checked by
+    // `windows_fit`), writes totals `LEAD + x * s ..` (`nd`) and costs `x * nd ..` (`nd`).
+    // The three top paths live in three arrays and the left path in a fourth, so the slots of
+    // one step never alias, and a slot slice made for a window move is the only live access
+    // to those bytes.
     let l0 = unsafe { r.l0.as_mut_ptr().add(LEAD - 1) };
     let pp = r
         .paths
@@ -60,13 +85,20 @@ unsafe fn forward_row_avx2_inner(r: ForwardRow<'_, '_>) {
             r.rrev.as_ptr(),
         )
     };
+    let offs = r.offs.unwrap_or(&[]);
+    let so = r.slot_offs;
+    // A slot as the window moves see it: its `nd + 2` bytes.
+    let slot_bytes = |p: *mut u8| unsafe { core::slice::from_raw_parts_mut(p, nd + 2) };
     let wrap = |v: usize| if v >= w { v - w } else { v };
     let mut m0 = 0u16;
+    let mut l0_off = 0u16;
     for x in 0..w {
         let c = cur[x];
+        let o = if WINDOWED { offs[x] } else { 0 };
         if x == 0 {
             unsafe { core::ptr::write_bytes(l0.add(1), 0, nd) };
             m0 = 0;
+            l0_off = o;
         }
         // Slot index of each top path and the neighbour's column in the row above, as in
         // the generic sweep.
@@ -86,6 +118,9 @@ unsafe fn forward_row_avx2_inner(r: ForwardRow<'_, '_>) {
                 if fresh[i] {
                     core::ptr::write_bytes(slot.add(1), 0, nd);
                     *min = 0;
+                    if WINDOWED {
+                        so[i][slots[i]] = o;
+                    }
                 }
                 minprev[i + 1] = *min;
                 bp[i + 1] = slot;
@@ -94,16 +129,27 @@ unsafe fn forward_row_avx2_inner(r: ForwardRow<'_, '_>) {
                 p2[i + 1] = grad(c, up[nbx[i]]);
             }
         }
+        if WINDOWED {
+            // Each slot moved to this pixel's window, as the generic sweep does.
+            realign(slot_bytes(l0), nd, l0_off, o);
+            l0_off = o;
+            for i in 0..3 {
+                let from = &mut so[i][slots[i]];
+                realign(slot_bytes(bp[i + 1]), nd, *from, o);
+                *from = o;
+            }
+        }
         let m = unsafe {
             let cache = cp.add(x * nd);
-            fill_costs_avx2(cl[x], rp.add(w - 1 - x), cache, nd);
+            let rx = rp.add(w - 1 - x + usize::from(o));
+            fill_costs_avx2(cl[x], rx, cache, nd);
             let costs = PathCosts {
                 cl: cl[x],
-                rrev: rp.add(w - 1 - x),
+                rrev: rx,
                 cache,
                 fill: false,
             };
-            path_n_avx2::<4>(nd, r.p1, costs, bp, minprev, p2, tp.add(x * s), true)
+            path_n_avx2::<4, true, WINDOWED>(nd, r.p1, costs, bp, minprev, p2, tp.add(x * s), true)
         };
         m0 = m[0];
         for i in 0..3 {
@@ -121,6 +167,8 @@ pub(crate) fn backward_row_avx2(_t: Avx2, r: BackwardRow<'_, '_>) -> bool {
     let ok = w > 0
         && nd > 0
         && nd.is_multiple_of(16)
+        && r.cl.len() >= w
+        && windows_fit(r.offs, w, nd, r.rrev.len())
         && r.cur.len() >= w
         && r.trow.len() >= LEAD + (w - 1) * s + nd
         && r.l4.len() > LEAD + nd
@@ -129,14 +177,21 @@ pub(crate) fn backward_row_avx2(_t: Avx2, r: BackwardRow<'_, '_>) -> bool {
         return false;
     }
     // SAFETY: the token proves AVX2; the lengths the inner loop relies on are checked above.
-    unsafe { backward_row_avx2_inner(r) };
+    unsafe {
+        if r.offs.is_some() {
+            backward_row_avx2_inner::<true>(r)
+        } else {
+            backward_row_avx2_inner::<false>(r)
+        }
+    };
     true
 }
 
 /// # Safety
-/// AVX2 available and the lengths checked by [`backward_row_avx2`].
+/// AVX2 available and the lengths checked by [`backward_row_avx2`]; `r.offs` given exactly
+/// when `WINDOWED`.
 #[target_feature(enable = "avx2")]
-unsafe fn backward_row_avx2_inner(r: BackwardRow<'_, '_>) {
+unsafe fn backward_row_avx2_inner<const WINDOWED: bool>(r: BackwardRow<'_, '_>) {
     let (w, nd) = (r.width, r.nd);
     let s = nd + SLOT_PAD;
     let (cur, p2t) = (r.cur, r.p2t);
@@ -146,11 +201,25 @@ unsafe fn backward_row_avx2_inner(r: BackwardRow<'_, '_>) {
     // from a shared slice is never written (`fill` false).
     let l4 = unsafe { r.l4.as_mut_ptr().add(LEAD - 1) };
     let (tp, cp) = (r.trow.as_mut_ptr(), r.costs.as_ptr());
+    let offs = r.offs.unwrap_or(&[]);
     let mut m4 = 0u16;
+    let mut l4_off = 0u16;
     for x in (0..w).rev() {
+        let o = if WINDOWED { offs[x] } else { 0 };
         if x + 1 == w {
             unsafe { core::ptr::write_bytes(l4.add(1), 0, nd) };
             m4 = 0;
+            l4_off = o;
+        }
+        if WINDOWED {
+            // The slot moved to this pixel's window (its only live access).
+            realign(
+                unsafe { core::slice::from_raw_parts_mut(l4, nd + 2) },
+                nd,
+                l4_off,
+                o,
+            );
+            l4_off = o;
         }
         let p2 = if x + 1 < w {
             p2t[usize::from(cur[x].abs_diff(cur[x + 1]))]
@@ -165,10 +234,10 @@ unsafe fn backward_row_avx2_inner(r: BackwardRow<'_, '_>) {
                 cache: cp.add(x * nd) as *mut u8,
                 fill: false,
             };
-            m4 = path_n_avx2::<1>(nd, r.p1, costs, [l4], [m4], [p2], sum, false)[0];
+            m4 = path_n_avx2::<1, true, WINDOWED>(nd, r.p1, costs, [l4], [m4], [p2], sum, false)[0];
             core::slice::from_raw_parts(sum, nd)
         };
-        r.finish.pixel(x, tot, 0);
+        r.finish.pixel(x, tot, o);
     }
 }
 
