@@ -113,8 +113,10 @@ impl ControllerConfig {
             },
             tip_min_confidence: 0.05,
             dense: StereoConfig::with_max_disp(half_disp),
-            // About 68 half-resolution rows per band: 8 bands at FHD side-by-side, 4 at VGA.
-            dense_bands: (height / 2).div_ceil(68).clamp(1, 16) as u8,
+            // About 136 half-resolution rows per band: 4 bands at FHD side-by-side, 2 at VGA
+            // (with the whole-row stereo sweeps a band of 136 rows keeps the FHD cycle's
+            // median near 13 ms on one core; docs/BENCHMARKS.md, issue 14).
+            dense_bands: (height / 2).div_ceil(136).clamp(1, 16) as u8,
             explorer,
             wells,
             habituation: None,
