@@ -4,7 +4,7 @@
 
 use super::*;
 use crate::stereo::coarse::{Coarse, realign, right_min_windowed};
-use crate::stereo::kernels::{BackwardRow, CostCache, ForwardRow, PathStep, SumMode};
+use crate::stereo::kernels::{BackwardRow, CostCache, ForwardRow, PathStep, RowInputs, SumMode};
 
 pub(crate) struct Buffers<'a> {
     trow: &'a mut [u16],
@@ -227,23 +227,26 @@ fn sweeps<const WINDOWED: bool>(k: Kernels, job: Job<'_>) -> StereoStats {
 
         // Forward sweep: left-to-right, top-left, top, top-right; in one call where the
         // backend has a whole-row kernel.
-        let whole_row = k.forward_row(ForwardRow {
+        let row = RowInputs {
             width: w,
             nd,
-            y,
             p1,
             p2: cfg.p2,
             p2t: &p2t,
             cl: census_l,
             rrev: census_r,
             cur,
+            offs: WINDOWED.then_some(offs),
+        };
+        let whole_row = k.forward_row(ForwardRow {
+            row,
+            y,
             up,
             trow: b.trow,
             l0: b.l0,
             paths: &mut b.paths,
             mins: &mut b.mins,
             costs: b.costs,
-            offs: WINDOWED.then_some(offs),
             slot_offs: &mut b.slot_offs,
         });
         let mut m0 = 0u16;
@@ -334,18 +337,10 @@ fn sweeps<const WINDOWED: bool>(k: Kernels, job: Job<'_>) -> StereoStats {
             rejected_unique: &mut stats.rejected_unique,
         };
         let whole_row = k.backward_row(BackwardRow {
-            width: w,
-            nd,
-            p1,
-            p2: cfg.p2,
-            p2t: &p2t,
-            cur,
+            row,
             trow: b.trow,
             l4: b.l4,
             costs: b.costs,
-            offs: WINDOWED.then_some(offs),
-            cl: census_l,
-            rrev: census_r,
             finish: &mut finish,
         });
         let mut m4 = 0u16;

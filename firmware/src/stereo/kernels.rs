@@ -64,51 +64,46 @@ pub(crate) enum SumMode {
     Add,
 }
 
-/// One row's forward sweep, for a backend's whole-row kernel
-/// ([`Kernels::forward_row`]): the left descriptors `cl` and reversed right ones `rrev` of
-/// the row, its grey levels `cur` and those of the row above `up` (for the penalties), and the
-/// buffers the engine's generic sweep works in.
-pub(crate) struct ForwardRow<'r, 'a> {
+/// What both sweeps of a row read, for a backend's whole-row kernels: the row's `width`, the
+/// `nd` disparities searched a pixel, the penalties (`p2t` by grey-level step), the left
+/// descriptors `cl` and reversed right ones `rrev`, the row's grey levels `cur`, and in a
+/// coarse-to-fine search each pixel's first searched disparity `offs` (`None`: the full
+/// search, all 0).
+#[derive(Clone, Copy)]
+pub(crate) struct RowInputs<'r> {
     pub width: usize,
     pub nd: usize,
-    pub y: usize,
     pub p1: u16,
     pub p2: u16,
     pub p2t: &'r [u16; 256],
     pub cl: &'r [u64],
     pub rrev: &'r [u64],
     pub cur: &'r [u8],
+    pub offs: Option<&'r [u16]>,
+}
+
+/// One row's forward sweep ([`Kernels::forward_row`]): its inputs, the grey levels of the row
+/// above `up` (for the penalties), and the buffers the engine's generic sweep works in.
+pub(crate) struct ForwardRow<'r, 'a> {
+    pub row: RowInputs<'r>,
+    pub y: usize,
     pub up: &'r [u8],
     pub trow: &'r mut [u16],
     pub l0: &'r mut [u8],
     pub paths: &'r mut [&'a mut [u8]; 3],
     pub mins: &'r mut [&'a mut [u16]; 3],
     pub costs: &'r mut [u8],
-    /// Each pixel's first searched disparity, in a coarse-to-fine search (`None`: the full
-    /// search, all 0).
-    pub offs: Option<&'r [u16]>,
-    /// The first disparity of what each top path slot holds (used with `offs`).
+    /// The first disparity of what each top path slot holds (used with `row.offs`).
     pub slot_offs: &'r mut [&'a mut [u16]; 3],
 }
 
-/// One row's backward sweep, for a backend's whole-row kernel
-/// ([`Kernels::backward_row`]): the row's grey levels `cur` (for the penalties), its totals
-/// and costs from the forward sweep, and the right-to-left path's slot.
+/// One row's backward sweep ([`Kernels::backward_row`]): its inputs, its totals and costs from
+/// the forward sweep, the right-to-left path's slot, and what to do with each pixel's totals.
 pub(crate) struct BackwardRow<'r, 'f> {
-    pub width: usize,
-    pub nd: usize,
-    pub p1: u16,
-    pub p2: u16,
-    pub p2t: &'r [u16; 256],
-    pub cur: &'r [u8],
+    pub row: RowInputs<'r>,
     pub trow: &'r mut [u16],
     pub l4: &'r mut [u8],
     pub costs: &'r [u8],
-    /// As in [`ForwardRow`].
-    pub offs: Option<&'r [u16]>,
-    /// The row's descriptors, for the same bounds as the generic sweep's.
-    pub cl: &'r [u64],
-    pub rrev: &'r [u64],
     pub finish: &'r mut crate::stereo::engine::Finish<'f>,
 }
 

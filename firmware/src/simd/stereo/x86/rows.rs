@@ -20,32 +20,40 @@ fn windows_fit(offs: Option<&[u16]>, w: usize, nd: usize, rrev: usize) -> bool {
     }
 }
 
-/// The forward sweep of one row, as the engine's generic loop computes it (the same values,
-/// bit for bit), over each pixel's window when `r.offs` is given. Returns `false`, having done
-/// nothing, when a buffer is shorter than the row needs (the engine then runs its generic
-/// loop).
-pub(crate) fn forward_row_avx2(_t: Avx2, r: ForwardRow<'_, '_>) -> bool {
+/// Whether the buffers both sweeps use fit the row: its inputs, a total row of `trow`
+/// entries, a single path slot of `single` bytes and a cost row of `costs` bytes.
+fn row_fits(r: &RowInputs<'_>, trow: usize, single: usize, costs: usize) -> bool {
     let (w, nd) = (r.width, r.nd);
-    let s = nd + SLOT_PAD;
-    let ok = w > 0
+    w > 0
         && nd > 0
         && nd.is_multiple_of(16)
         && r.cl.len() >= w
         && windows_fit(r.offs, w, nd, r.rrev.len())
-        && r.slot_offs.iter().all(|so| so.len() >= w)
         && r.cur.len() >= w
+        && trow >= LEAD + (w - 1) * (nd + SLOT_PAD) + nd
+        && single > LEAD + nd
+        && costs >= w * nd
+}
+
+/// The forward sweep of one row, as the engine's generic loop computes it (the same values,
+/// bit for bit), over each pixel's window when `r.row.offs` is given. Returns `false`, having
+/// done nothing, when a buffer is shorter than the row needs (the engine then runs its generic
+/// loop).
+pub(crate) fn forward_row_avx2(_t: Avx2, r: ForwardRow<'_, '_>) -> bool {
+    let (w, nd) = (r.row.width, r.row.nd);
+    let ok = row_fits(&r.row, r.trow.len(), r.l0.len(), r.costs.len())
+        && r.slot_offs.iter().all(|so| so.len() >= w)
         && r.up.len() >= w
-        && r.trow.len() >= LEAD + (w - 1) * s + nd
-        && r.l0.len() > LEAD + nd
-        && r.paths.iter().all(|p| p.len() > LEAD + (w - 1) * s + nd)
-        && r.mins.iter().all(|m| m.len() >= w)
-        && r.costs.len() >= w * nd;
+        && r.paths
+            .iter()
+            .all(|p| p.len() > LEAD + (w - 1) * (nd + SLOT_PAD) + nd)
+        && r.mins.iter().all(|m| m.len() >= w);
     if !ok {
         return false;
     }
     // SAFETY: the token proves AVX2; the lengths the inner loop relies on are checked above.
     unsafe {
-        if r.offs.is_some() {
+        if r.row.offs.is_some() {
             forward_row_avx2_inner::<true>(r)
         } else {
             forward_row_avx2_inner::<false>(r)
@@ -55,14 +63,14 @@ pub(crate) fn forward_row_avx2(_t: Avx2, r: ForwardRow<'_, '_>) -> bool {
 }
 
 /// # Safety
-/// AVX2 available and the lengths checked by [`forward_row_avx2`]; `r.offs` given exactly
+/// AVX2 available and the lengths checked by [`forward_row_avx2`]; `r.row.offs` given exactly
 /// when `WINDOWED`.
 #[target_feature(enable = "avx2")]
 unsafe fn forward_row_avx2_inner<const WINDOWED: bool>(r: ForwardRow<'_, '_>) {
-    let (w, nd, y) = (r.width, r.nd, r.y);
+    let (w, nd, y) = (r.row.width, r.row.nd, r.y);
     let s = nd + SLOT_PAD;
     let ys = y % w;
-    let (cur, up, cl, p2t) = (r.cur, r.up, r.cl, r.p2t);
+    let (cur, up, cl, p2t) = (r.row.cur, r.up, r.row.cl, r.row.p2t);
     let grad = |a: u8, b: u8| p2t[usize::from(a.abs_diff(b))];
     // SAFETY (all pointer arithmetic below): slot `k < w` of a path array spans bytes
     // `LEAD - 1 + k * s ..= LEAD + k * s + nd`, inside its length checked by the caller; the
@@ -82,10 +90,10 @@ unsafe fn forward_row_avx2_inner<const WINDOWED: bool>(r: ForwardRow<'_, '_>) {
         (
             r.trow.as_mut_ptr().add(LEAD),
             r.costs.as_mut_ptr(),
-            r.rrev.as_ptr(),
+            r.row.rrev.as_ptr(),
         )
     };
-    let offs = r.offs.unwrap_or(&[]);
+    let offs = r.row.offs.unwrap_or(&[]);
     let so = r.slot_offs;
     // A slot as the window moves see it: its `nd + 2` bytes.
     let slot_bytes = |p: *mut u8| unsafe { core::slice::from_raw_parts_mut(p, nd + 2) };
@@ -105,7 +113,7 @@ unsafe fn forward_row_avx2_inner<const WINDOWED: bool>(r: ForwardRow<'_, '_>) {
         let slots = [wrap(x + w - ys), x, wrap(x + ys)];
         let fresh = [x == 0 || y == 0, y == 0, x + 1 == w || y == 0];
         let nbx = [x.saturating_sub(1), x, (x + 1).min(w - 1)];
-        let mut p2 = [r.p2; 4];
+        let mut p2 = [r.row.p2; 4];
         if x > 0 {
             p2[0] = grad(c, cur[x - 1]);
         }
@@ -149,7 +157,16 @@ unsafe fn forward_row_avx2_inner<const WINDOWED: bool>(r: ForwardRow<'_, '_>) {
                 cache,
                 fill: false,
             };
-            path_n_avx2::<4, true, WINDOWED>(nd, r.p1, costs, bp, minprev, p2, tp.add(x * s), true)
+            path_n_avx2::<4, true, WINDOWED>(
+                nd,
+                r.row.p1,
+                costs,
+                bp,
+                minprev,
+                p2,
+                tp.add(x * s),
+                true,
+            )
         };
         m0 = m[0];
         for i in 0..3 {
@@ -158,27 +175,16 @@ unsafe fn forward_row_avx2_inner<const WINDOWED: bool>(r: ForwardRow<'_, '_>) {
     }
 }
 
-/// The backward sweep of one row of a full search, as the engine's generic loop computes it,
-/// calling `r.finish.pixel` for each pixel right to left once its totals are complete.
-/// Returns `false`, having done nothing, when a buffer is shorter than the row needs.
+/// The backward sweep of one row, as the engine's generic loop computes it, calling
+/// `r.finish.pixel` for each pixel right to left once its totals are complete. Returns
+/// `false`, having done nothing, when a buffer is shorter than the row needs.
 pub(crate) fn backward_row_avx2(_t: Avx2, r: BackwardRow<'_, '_>) -> bool {
-    let (w, nd) = (r.width, r.nd);
-    let s = nd + SLOT_PAD;
-    let ok = w > 0
-        && nd > 0
-        && nd.is_multiple_of(16)
-        && r.cl.len() >= w
-        && windows_fit(r.offs, w, nd, r.rrev.len())
-        && r.cur.len() >= w
-        && r.trow.len() >= LEAD + (w - 1) * s + nd
-        && r.l4.len() > LEAD + nd
-        && r.costs.len() >= w * nd;
-    if !ok {
+    if !row_fits(&r.row, r.trow.len(), r.l4.len(), r.costs.len()) {
         return false;
     }
     // SAFETY: the token proves AVX2; the lengths the inner loop relies on are checked above.
     unsafe {
-        if r.offs.is_some() {
+        if r.row.offs.is_some() {
             backward_row_avx2_inner::<true>(r)
         } else {
             backward_row_avx2_inner::<false>(r)
@@ -188,20 +194,20 @@ pub(crate) fn backward_row_avx2(_t: Avx2, r: BackwardRow<'_, '_>) -> bool {
 }
 
 /// # Safety
-/// AVX2 available and the lengths checked by [`backward_row_avx2`]; `r.offs` given exactly
-/// when `WINDOWED`.
+/// AVX2 available and the lengths checked by [`backward_row_avx2`]; `r.row.offs` given
+/// exactly when `WINDOWED`.
 #[target_feature(enable = "avx2")]
 unsafe fn backward_row_avx2_inner<const WINDOWED: bool>(r: BackwardRow<'_, '_>) {
-    let (w, nd) = (r.width, r.nd);
+    let (w, nd) = (r.row.width, r.row.nd);
     let s = nd + SLOT_PAD;
-    let (cur, p2t) = (r.cur, r.p2t);
+    let (cur, p2t) = (r.row.cur, r.row.p2t);
     // SAFETY (pointer arithmetic): the slot `l4` spans bytes `LEAD - 1 ..= LEAD + nd`; pixel
     // `x < w` adds to totals `LEAD + x * s ..` (`nd`) and reads costs `x * nd ..` (`nd`), all
     // inside the lengths checked by the caller. The costs are only read, so the pointer made
     // from a shared slice is never written (`fill` false).
     let l4 = unsafe { r.l4.as_mut_ptr().add(LEAD - 1) };
     let (tp, cp) = (r.trow.as_mut_ptr(), r.costs.as_ptr());
-    let offs = r.offs.unwrap_or(&[]);
+    let offs = r.row.offs.unwrap_or(&[]);
     let mut m4 = 0u16;
     let mut l4_off = 0u16;
     for x in (0..w).rev() {
@@ -224,7 +230,7 @@ unsafe fn backward_row_avx2_inner<const WINDOWED: bool>(r: BackwardRow<'_, '_>) 
         let p2 = if x + 1 < w {
             p2t[usize::from(cur[x].abs_diff(cur[x + 1]))]
         } else {
-            r.p2
+            r.row.p2
         };
         let tot = unsafe {
             let sum = tp.add(LEAD + x * s);
@@ -234,7 +240,9 @@ unsafe fn backward_row_avx2_inner<const WINDOWED: bool>(r: BackwardRow<'_, '_>) 
                 cache: cp.add(x * nd) as *mut u8,
                 fill: false,
             };
-            m4 = path_n_avx2::<1, true, WINDOWED>(nd, r.p1, costs, [l4], [m4], [p2], sum, false)[0];
+            m4 =
+                path_n_avx2::<1, true, WINDOWED>(nd, r.row.p1, costs, [l4], [m4], [p2], sum, false)
+                    [0];
             core::slice::from_raw_parts(sum, nd)
         };
         r.finish.pixel(x, tot, o);
