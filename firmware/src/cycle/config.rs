@@ -113,10 +113,12 @@ impl ControllerConfig {
             },
             tip_min_confidence: 0.05,
             dense: StereoConfig::with_max_disp(half_disp),
-            // About 136 half-resolution rows per band: 4 bands at FHD side-by-side, 2 at VGA
-            // (with the whole-row stereo sweeps a band of 136 rows keeps the FHD cycle's
-            // median near 13 ms on one core; docs/BENCHMARKS.md, issue 14).
-            dense_bands: (height / 2).div_ceil(136).clamp(1, 16) as u8,
+            // At most about 136 half-resolution rows per band and at least 4 bands: 4 at FHD
+            // side-by-side (with the whole-row stereo sweeps such a band keeps the FHD cycle's
+            // median near 13 ms on one core; docs/BENCHMARKS.md, issue 14), and 4 at VGA as
+            // before (2 larger bands there made the runtime's cycle long enough, under the
+            // 2-core test load, to latch a robot-timeout fault in the tmux console test).
+            dense_bands: (height / 2).div_ceil(136).clamp(4, 16) as u8,
             explorer,
             wells,
             habituation: None,
