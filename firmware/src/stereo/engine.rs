@@ -4,7 +4,9 @@
 
 use super::*;
 use crate::stereo::coarse::{Coarse, realign, right_min_windowed};
-use crate::stereo::kernels::{BackwardRow, CostCache, ForwardRow, PathStep, RowInputs, SumMode};
+use crate::stereo::kernels::{
+    BackwardRow, CostCache, ForwardRow, PathCall, PathStep, RowInputs, SumMode,
+};
 
 pub(crate) struct Buffers<'a> {
     trow: &'a mut [u16],
@@ -311,12 +313,14 @@ fn sweeps<const WINDOWED: bool>(k: Kernels, job: Job<'_>) -> StereoStats {
             let cache = CostCache::Fill(cache);
             let m = k.paths(
                 step,
-                [s0, s1, s2, s3],
-                minprev,
-                p2,
-                tot,
-                SumMode::Store,
-                cache,
+                PathCall {
+                    slots: [s0, s1, s2, s3],
+                    minprev,
+                    p2,
+                    sum: tot,
+                    mode: SumMode::Store,
+                    cache,
+                },
             );
             m0 = m[0];
             for i in 0..3 {
@@ -371,7 +375,15 @@ fn sweeps<const WINDOWED: bool>(k: Kernels, job: Job<'_>) -> StereoStats {
                     l4_off = o;
                 }
                 let cache = CostCache::Read(cache);
-                m4 = k.paths(step, [slot], [m4], [p2], tot, SumMode::Add, cache)[0];
+                let call = PathCall {
+                    slots: [slot],
+                    minprev: [m4],
+                    p2: [p2],
+                    sum: tot,
+                    mode: SumMode::Add,
+                    cache,
+                };
+                m4 = k.paths(step, call)[0];
             }
             finish.pixel(x, tot, o);
         }

@@ -107,6 +107,19 @@ pub(crate) struct BackwardRow<'r, 'f> {
     pub finish: &'r mut crate::stereo::engine::Finish<'f>,
 }
 
+/// One step of `N` path recurrences ([`Kernels::paths`]) over one [`PathStep`]: each path's
+/// `u8` slot (`D + 2` long), its previous minimum `minprev` and its large-jump penalty `p2`;
+/// `sum` receives the sum of the new path costs as `mode` says, from the costs `cache` holds
+/// or is to hold.
+pub(crate) struct PathCall<'s, const N: usize> {
+    pub slots: [&'s mut [u8]; N],
+    pub minprev: [u16; N],
+    pub p2: [u16; N],
+    pub sum: &'s mut [u16],
+    pub mode: SumMode,
+    pub cache: CostCache<'s>,
+}
+
 /// Which implementation of the kernels runs. Built only from a verified [`super::Backend`].
 #[derive(Clone, Copy, Debug)]
 pub(crate) enum Kernels {
@@ -127,23 +140,17 @@ impl Kernels {
     /// every `L` stays <= 62 + p2 <= 255 by the validation of `p2`. The costs `C` come from
     /// `cache` as [`CostCache`] says.
     #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
     pub(crate) fn paths<const N: usize>(
         self,
         step: PathStep<'_>,
-        slots: [&mut [u8]; N],
-        minprev: [u16; N],
-        p2: [u16; N],
-        sum: &mut [u16],
-        mode: SumMode,
-        cache: CostCache<'_>,
+        call: PathCall<'_, N>,
     ) -> [u16; N] {
         match self {
-            Self::Scalar => paths_scalar(step, slots, minprev, p2, sum, mode, cache),
+            Self::Scalar => paths_scalar(step, call),
             #[cfg(target_arch = "x86_64")]
-            Self::Avx2(t) => simd::paths_avx2(t, step, slots, minprev, p2, sum, mode, cache),
+            Self::Avx2(t) => simd::paths_avx2(t, step, call),
             #[cfg(target_arch = "x86_64")]
-            Self::Avx512(t) => simd::paths_avx512(t, step, slots, minprev, p2, sum, mode, cache),
+            Self::Avx512(t) => simd::paths_avx512(t, step, call),
         }
     }
 
@@ -301,15 +308,15 @@ pub(crate) fn path_scalar(
 }
 
 /// `N` scalar path steps over the same costs.
-pub(crate) fn paths_scalar<const N: usize>(
-    step: PathStep<'_>,
-    slots: [&mut [u8]; N],
-    minprev: [u16; N],
-    p2: [u16; N],
-    sum: &mut [u16],
-    mode: SumMode,
-    cache: CostCache<'_>,
-) -> [u16; N] {
+pub(crate) fn paths_scalar<const N: usize>(step: PathStep<'_>, call: PathCall<'_, N>) -> [u16; N] {
+    let PathCall {
+        slots,
+        minprev,
+        p2,
+        sum,
+        mode,
+        cache,
+    } = call;
     if mode == SumMode::Store {
         for v in sum.iter_mut().take(step.n) {
             *v = 0;

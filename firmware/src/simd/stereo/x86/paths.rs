@@ -16,24 +16,26 @@ fn path_ok(step: PathStep<'_>, slot: &[u8], sum: &[u16]) -> bool {
 
 /// `N` path steps in AVX2 (the scalar steps where the lengths do not fit the kernel).
 #[inline]
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn paths_avx2<const N: usize>(
     _t: Avx2,
     step: PathStep<'_>,
-    slots: [&mut [u8]; N],
-    minprev: [u16; N],
-    p2: [u16; N],
-    sum: &mut [u16],
-    mode: SumMode,
-    cache: CostCache<'_>,
+    call: PathCall<'_, N>,
 ) -> [u16; N] {
-    let cache_ok = match &cache {
+    let cache_ok = match &call.cache {
         CostCache::Fill(c) => c.len() >= step.n,
         CostCache::Read(c) => c.len() >= step.n,
     };
-    if !cache_ok || !slots.iter().all(|s| path_ok(step, s, sum)) {
-        return paths_scalar(step, slots, minprev, p2, sum, mode, cache);
+    if !cache_ok || !call.slots.iter().all(|s| path_ok(step, s, call.sum)) {
+        return paths_scalar(step, call);
     }
+    let PathCall {
+        slots,
+        minprev,
+        p2,
+        sum,
+        mode,
+        cache,
+    } = call;
     let ptrs = slots.map(|s| s.as_mut_ptr());
     let (cp, fill) = match cache {
         CostCache::Fill(c) => (c.as_mut_ptr(), true),
@@ -237,20 +239,22 @@ fn planes_ok(n: usize, p: &Planes<'_>) -> bool {
 /// `n`, the slot, sum and plane lengths, the same in both), so a `Read` never meets a cache
 /// this kernel did not fill.
 #[inline]
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn paths_avx512<const N: usize>(
     _t: Avx512,
     step: PathStep<'_>,
-    slots: [&mut [u8]; N],
-    minprev: [u16; N],
-    p2: [u16; N],
-    sum: &mut [u16],
-    mode: SumMode,
-    cache: CostCache<'_>,
+    call: PathCall<'_, N>,
 ) -> [u16; N] {
-    if !slots.iter().all(|s| path_ok(step, s, sum)) || !planes_ok(step.n, &step.planes) {
-        return paths_scalar(step, slots, minprev, p2, sum, mode, cache);
+    if !call.slots.iter().all(|s| path_ok(step, s, call.sum)) || !planes_ok(step.n, &step.planes) {
+        return paths_scalar(step, call);
     }
+    let PathCall {
+        slots,
+        minprev,
+        p2,
+        sum,
+        mode,
+        ..
+    } = call;
     let ptrs = slots.map(|s| s.as_mut_ptr());
     // SAFETY: the token proves AVX-512 F/BW/VL/BITALG; lengths of every slot and the planes
     // checked above, distinct `&mut` borrows do not alias.
