@@ -133,6 +133,33 @@ impl CostAvx2 {
         }
         _mm256_permutevar8x32_epi32(acc, self.perm)
     }
+
+    /// Costs of 32 consecutive disparities as bytes (every cost is at most 64).
+    ///
+    /// # Safety
+    /// AVX2 available, `p` valid for reading 32 `u64`.
+    #[inline(always)]
+    pub(crate) unsafe fn cost32_u8(&self, p: *const u64) -> __m256i {
+        // SAFETY: AVX2 and descriptors 0..32 of `p`, by the contract (inlined, so into the
+        // AVX2 caller's code).
+        unsafe {
+            let (a, b) = (self.cost16(p), self.cost16(p.add(16)));
+            _mm256_permute4x64_epi64::<0b11_01_10_00>(_mm256_packus_epi16(a, b))
+        }
+    }
+
+    /// Costs of 16 consecutive disparities as bytes.
+    ///
+    /// # Safety
+    /// AVX2 available, `p` valid for reading 16 `u64`.
+    #[inline(always)]
+    pub(crate) unsafe fn cost16_u8(&self, p: *const u64) -> __m128i {
+        // SAFETY: AVX2 and descriptors 0..16 of `p`, by the contract (inlined, as above).
+        unsafe {
+            let a = self.cost16(p);
+            _mm_packus_epi16(_mm256_castsi256_si128(a), _mm256_extracti128_si256::<1>(a))
+        }
+    }
 }
 
 // ----------------------------------------------------------------------------------------

@@ -146,9 +146,7 @@ pub(crate) unsafe fn path_n_avx2<const N: usize, const ROW: bool, const WINDOW: 
         // elements off..off + 32 <= n; the pending stores cover slot bytes off - 31..=off.
         unsafe {
             let c = if fill {
-                let a = ck.cost16(rp.add(off));
-                let b = ck.cost16(rp.add(off + 16));
-                let c = _mm256_permute4x64_epi64::<0b11_01_10_00>(_mm256_packus_epi16(a, b));
+                let c = ck.cost32_u8(rp.add(off));
                 _mm256_storeu_si256(cp.add(off) as *mut __m256i, c);
                 c
             } else {
@@ -186,9 +184,7 @@ pub(crate) unsafe fn path_n_avx2<const N: usize, const ROW: bool, const WINDOW: 
         // off - 31..=off, this chunk's stores bytes off + 1..=n.
         unsafe {
             let c = if fill {
-                let a = ck.cost16(rp.add(off));
-                let c =
-                    _mm_packus_epi16(_mm256_castsi256_si128(a), _mm256_extracti128_si256::<1>(a));
+                let c = ck.cost16_u8(rp.add(off));
                 _mm_storeu_si128(cp.add(off) as *mut __m128i, c);
                 c
             } else {

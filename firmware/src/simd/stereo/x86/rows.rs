@@ -262,19 +262,14 @@ unsafe fn fill_costs_avx2(cl: u64, rp: *const u64, out: *mut u8, n: usize) {
     while off + 32 <= n {
         // SAFETY: descriptors and bytes off..off + 32 <= n.
         unsafe {
-            let a = ck.cost16(rp.add(off));
-            let b = ck.cost16(rp.add(off + 16));
-            let c = _mm256_permute4x64_epi64::<0b11_01_10_00>(_mm256_packus_epi16(a, b));
-            _mm256_storeu_si256(out.add(off) as *mut __m256i, c);
+            _mm256_storeu_si256(out.add(off) as *mut __m256i, ck.cost32_u8(rp.add(off)));
         }
         off += 32;
     }
     if off < n {
         // SAFETY: off + 16 == n.
         unsafe {
-            let a = ck.cost16(rp.add(off));
-            let c = _mm_packus_epi16(_mm256_castsi256_si128(a), _mm256_extracti128_si256::<1>(a));
-            _mm_storeu_si128(out.add(off) as *mut __m128i, c);
+            _mm_storeu_si128(out.add(off) as *mut __m128i, ck.cost16_u8(rp.add(off)));
         }
     }
 }
