@@ -309,20 +309,13 @@ pub(crate) fn path_scalar(
 
 /// `N` scalar path steps over the same costs.
 pub(crate) fn paths_scalar<const N: usize>(step: PathStep<'_>, call: PathCall<'_, N>) -> [u16; N] {
-    let PathCall {
-        slots,
-        minprev,
-        p2,
-        sum,
-        mode,
-        cache,
-    } = call;
-    if mode == SumMode::Store {
+    let sum = call.sum;
+    if call.mode == SumMode::Store {
         for v in sum.iter_mut().take(step.n) {
             *v = 0;
         }
     }
-    let costs: &[u8] = match cache {
+    let costs: &[u8] = match call.cache {
         CostCache::Fill(c) => {
             if step.rrev.len() < step.n {
                 return [PAD; N];
@@ -335,8 +328,8 @@ pub(crate) fn paths_scalar<const N: usize>(step: PathStep<'_>, call: PathCall<'_
         CostCache::Read(c) => c,
     };
     let mut out = [PAD; N];
-    for (i, slot) in slots.into_iter().enumerate() {
-        out[i] = path_scalar(step, costs, slot, minprev[i], p2[i], sum);
+    for (i, slot) in call.slots.into_iter().enumerate() {
+        out[i] = path_scalar(step, costs, slot, call.minprev[i], call.p2[i], sum);
     }
     out
 }

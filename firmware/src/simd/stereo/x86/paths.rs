@@ -28,16 +28,8 @@ pub(crate) fn paths_avx2<const N: usize>(
     if !cache_ok || !call.slots.iter().all(|s| path_ok(step, s, call.sum)) {
         return paths_scalar(step, call);
     }
-    let PathCall {
-        slots,
-        minprev,
-        p2,
-        sum,
-        mode,
-        cache,
-    } = call;
-    let ptrs = slots.map(|s| s.as_mut_ptr());
-    let (cp, fill) = match cache {
+    let ptrs = call.slots.map(|s| s.as_mut_ptr());
+    let (cp, fill) = match call.cache {
         CostCache::Fill(c) => (c.as_mut_ptr(), true),
         CostCache::Read(c) => (c.as_ptr() as *mut u8, false),
     };
@@ -56,10 +48,10 @@ pub(crate) fn paths_avx2<const N: usize>(
             step.p1,
             costs,
             ptrs,
-            minprev,
-            p2,
-            sum.as_mut_ptr(),
-            mode == SumMode::Store,
+            call.minprev,
+            call.p2,
+            call.sum.as_mut_ptr(),
+            call.mode == SumMode::Store,
         )
     }
 }
@@ -243,18 +235,11 @@ pub(crate) fn paths_avx512<const N: usize>(
     if !call.slots.iter().all(|s| path_ok(step, s, call.sum)) || !planes_ok(step.n, &step.planes) {
         return paths_scalar(step, call);
     }
-    let PathCall {
-        slots,
-        minprev,
-        p2,
-        sum,
-        mode,
-        ..
-    } = call;
-    let ptrs = slots.map(|s| s.as_mut_ptr());
+    let ptrs = call.slots.map(|s| s.as_mut_ptr());
+    let store = call.mode == SumMode::Store;
     // SAFETY: the token proves AVX-512 F/BW/VL/BITALG; lengths of every slot and the planes
     // checked above, distinct `&mut` borrows do not alias.
-    unsafe { path_n_avx512::<N>(step, ptrs, minprev, p2, sum, mode == SumMode::Store) }
+    unsafe { path_n_avx512::<N>(step, ptrs, call.minprev, call.p2, call.sum, store) }
 }
 
 /// `N` paths, 64 disparities per step in `u8` lanes (saturating adds; equal to the scalar
