@@ -65,11 +65,7 @@ const P001: f64 = 3.090; // standard-normal quantile of p = 0.001
 
 #[test]
 fn converges_to_the_nearest_attractor_and_stays() {
-    let a = Well {
-        center: [300.0, 500.0, 40.0],
-        depth: 1.0,
-        width: [80.0, 80.0, 10.0],
-    };
+    let a = Well::new([300.0, 500.0, 40.0], 1.0, [80.0, 80.0, 10.0]);
     let b = Well {
         center: [700.0, 500.0, 70.0],
         ..a
@@ -128,16 +124,8 @@ fn converges_to_the_nearest_attractor_and_stays() {
 fn activity_zero_diffuses_with_variance_sigma2_t() {
     // The wells are there, but activity 0 flattens the landscape.
     let p = Potential::<2>::new(&[
-        Well {
-            center: [8192.0, 8192.0, 2048.0],
-            depth: 5.0,
-            width: [40.0, 40.0, 5.0],
-        },
-        Well {
-            center: [8100.0, 8250.0, 2040.0],
-            depth: 5.0,
-            width: [30.0, 30.0, 5.0],
-        },
+        Well::new([8192.0, 8192.0, 2048.0], 5.0, [40.0, 40.0, 5.0]),
+        Well::new([8100.0, 8250.0, 2040.0], 5.0, [30.0, 30.0, 5.0]),
     ])
     .unwrap();
     let sigma = [2.0f32, 1.5, 0.5];
@@ -146,11 +134,7 @@ fn activity_zero_diffuses_with_variance_sigma2_t() {
         steps_per_frame: 8,
         sigma,
         max_step: 10.0,
-        bounds: Bounds {
-            width: 16384.0,
-            height: 16384.0,
-            max_disp: 4096.0,
-        },
+        bounds: Bounds::new(16384.0, 16384.0, 4096.0),
         margin: 0.0,
     };
     let x0 = [8192.0f32, 8192.0, 2048.0];
@@ -224,16 +208,8 @@ fn long_run<const K: usize>(
 /// for each of `factors` (`1` is the Boltzmann density).
 fn boltzmann_1d<const F: usize>(activity: f32, seed: u64, factors: [f64; F]) -> [(f64, usize); F] {
     let wells = [
-        Well {
-            center: [200.0, 50.0, 32.0],
-            depth: 1.0,
-            width: [70.0, 50.0, 10.0],
-        },
-        Well {
-            center: [400.0, 50.0, 32.0],
-            depth: 1.5,
-            width: [60.0, 50.0, 10.0],
-        },
+        Well::new([200.0, 50.0, 32.0], 1.0, [70.0, 50.0, 10.0]),
+        Well::new([400.0, 50.0, 32.0], 1.5, [60.0, 50.0, 10.0]),
     ];
     let p = Potential::<2>::new(&wells).unwrap();
     let sigma = 0.8f32;
@@ -243,11 +219,7 @@ fn boltzmann_1d<const F: usize>(activity: f32, seed: u64, factors: [f64; F]) -> 
         steps_per_frame: 1024,
         sigma: [sigma, 0.0, 0.0],
         max_step: 50.0,
-        bounds: Bounds {
-            width: 600.0,
-            height: 100.0,
-            max_disp: 64.0,
-        },
+        bounds: Bounds::new(600.0, 100.0, 64.0),
         margin: 0.0,
     };
     // Decorrelated samples: 1024 sub-steps (about 20 relaxation times of the deeper well at
@@ -310,16 +282,8 @@ fn long_run_matches_boltzmann_density_1d() {
 #[test]
 fn long_run_matches_boltzmann_density_2d() {
     let wells = [
-        Well {
-            center: [200.0, 250.0, 32.0],
-            depth: 1.0,
-            width: [70.0, 60.0, 10.0],
-        },
-        Well {
-            center: [400.0, 380.0, 32.0],
-            depth: 1.3,
-            width: [60.0, 80.0, 10.0],
-        },
+        Well::new([200.0, 250.0, 32.0], 1.0, [70.0, 60.0, 10.0]),
+        Well::new([400.0, 380.0, 32.0], 1.3, [60.0, 80.0, 10.0]),
     ];
     let p = Potential::<2>::new(&wells).unwrap();
     let (sigma, activity) = (0.8f32, 1.0f32);
@@ -328,11 +292,7 @@ fn long_run_matches_boltzmann_density_2d() {
         steps_per_frame: 1024,
         sigma: [sigma, sigma, 0.0],
         max_step: 50.0,
-        bounds: Bounds {
-            width: 600.0,
-            height: 600.0,
-            max_disp: 64.0,
-        },
+        bounds: Bounds::new(600.0, 600.0, 64.0),
         margin: 0.0,
     };
     let n = 4000;
@@ -371,16 +331,8 @@ fn long_run_matches_boltzmann_density_2d() {
 fn lower_activity_switches_wells_more_often_as_kramers_predicts() {
     // Two equal wells; 1-D dynamics in x.
     let wells = [
-        Well {
-            center: [200.0, 50.0, 32.0],
-            depth: 1.0,
-            width: [60.0, 50.0, 10.0],
-        },
-        Well {
-            center: [400.0, 50.0, 32.0],
-            depth: 1.0,
-            width: [60.0, 50.0, 10.0],
-        },
+        Well::new([200.0, 50.0, 32.0], 1.0, [60.0, 50.0, 10.0]),
+        Well::new([400.0, 50.0, 32.0], 1.0, [60.0, 50.0, 10.0]),
     ];
     let p = Potential::<2>::new(&wells).unwrap();
     let sigma = 0.5f32;
@@ -389,11 +341,7 @@ fn lower_activity_switches_wells_more_often_as_kramers_predicts() {
         steps_per_frame: 4,
         sigma: [sigma, 0.0, 0.0],
         max_step: 50.0,
-        bounds: Bounds {
-            width: 600.0,
-            height: 100.0,
-            max_disp: 64.0,
-        },
+        bounds: Bounds::new(600.0, 100.0, 64.0),
         margin: 0.0,
     };
     // Barrier height and curvatures of U (f64, on a fine grid).
@@ -566,11 +514,7 @@ fn activity_feedback_selects_the_phase_well_and_a_blind_activity_does_not() {
         steps_per_frame: 64,
         sigma: [sigma, sigma, 0.05],
         max_step: 12.0,
-        bounds: Bounds {
-            width: 320.0,
-            height: 240.0,
-            max_disp: 48.0,
-        },
+        bounds: Bounds::new(320.0, 240.0, 48.0),
         margin: 0.1,
     };
     cfg.check_stability(&potential).unwrap();

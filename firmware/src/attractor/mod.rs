@@ -218,6 +218,16 @@ pub struct Well {
 }
 
 impl Well {
+    /// A well at `center`, `depth` deep, with the Gaussian widths `width` (not validated:
+    /// [`Potential::new`] checks its wells).
+    pub const fn new(center: [f32; 3], depth: f32, width: [f32; 3]) -> Self {
+        Self {
+            center,
+            depth,
+            width,
+        }
+    }
+
     /// The default well for a 960x1080 eye: centred in the image at a comfortable working
     /// disparity of 48, a quarter of the image wide and 24 disparities deep.
     pub const DEFAULT_VIEW: Well = Well {
@@ -437,6 +447,15 @@ pub struct Bounds {
 }
 
 impl Bounds {
+    /// The box `[0, width] x [0, height] x [0, max_disp]`.
+    pub const fn new(width: f32, height: f32, max_disp: f32) -> Self {
+        Self {
+            width,
+            height,
+            max_disp,
+        }
+    }
+
     /// One eye of the default 1920x1080 side-by-side frame, disparities 0..128.
     pub const DEFAULT_EYE: Bounds = Bounds {
         width: 960.0,

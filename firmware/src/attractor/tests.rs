@@ -11,16 +11,8 @@ fn rng(seed: u64) -> Pcg32 {
     Pcg32::new(seed, crate::cycle::RNG_STREAM)
 }
 
-const W1: Well = Well {
-    center: [300.0, 400.0, 40.0],
-    depth: 1.0,
-    width: [80.0, 60.0, 10.0],
-};
-const W2: Well = Well {
-    center: [700.0, 500.0, 60.0],
-    depth: 2.0,
-    width: [50.0, 90.0, 8.0],
-};
+const W1: Well = Well::new([300.0, 400.0, 40.0], 1.0, [80.0, 60.0, 10.0]);
+const W2: Well = Well::new([700.0, 500.0, 60.0], 2.0, [50.0, 90.0, 8.0]);
 
 #[test]
 fn gradient_matches_finite_differences() {
@@ -297,17 +289,13 @@ fn adversarial_inputs_stay_in_bounds() {
         margin: 0.0,
     };
     // Huge gradients: the deepest, narrowest wells allowed, right inside the image.
-    let spike = Well {
-        center: [480.3, 540.7, 64.1],
-        depth: MAX_DEPTH,
-        width: [MIN_WIDTH; 3],
-    };
+    let spike = Well::new([480.3, 540.7, 64.1], MAX_DEPTH, [MIN_WIDTH; 3]);
     // Wells far outside the image and the disparity range.
-    let outside = Well {
-        center: [-MAX_CENTER_ABS, MAX_CENTER_ABS, -MAX_CENTER_ABS],
-        depth: MAX_DEPTH,
-        width: [MAX_WIDTH; 3],
-    };
+    let outside = Well::new(
+        [-MAX_CENTER_ABS, MAX_CENTER_ABS, -MAX_CENTER_ABS],
+        MAX_DEPTH,
+        [MAX_WIDTH; 3],
+    );
     let p = Potential::<2>::new(&[spike, outside]).unwrap();
     let mut r = rng(3);
     let mut e = Explorer::new(cfg, [480.0, 540.0, 64.0]).unwrap();
@@ -341,11 +329,7 @@ fn adversarial_inputs_stay_in_bounds() {
 
 #[test]
 fn drift_cap_limits_each_substep() {
-    let spike = Well {
-        center: [480.0, 540.0, 64.0],
-        depth: MAX_DEPTH,
-        width: [100.0, 100.0, 100.0],
-    };
+    let spike = Well::new([480.0, 540.0, 64.0], MAX_DEPTH, [100.0, 100.0, 100.0]);
     let p = Potential::<1>::new(&[spike]).unwrap();
     let cfg = ExplorerConfig {
         dt: 1.0,
@@ -685,11 +669,7 @@ fn a_scale_above_one_deepens_the_well_up_to_the_largest_expected_depth() {
 /// wherever it is (the holder follows at once) at a poor activity, first lies within one
 /// width of B; at most `limit`.
 fn frames_to_other_well(habituate: bool, seed: u64, limit: u32) -> u32 {
-    let a = Well {
-        center: [100.0, 120.0, 20.0],
-        depth: 125.0,
-        width: [25.0, 25.0, 16.0],
-    };
+    let a = Well::new([100.0, 120.0, 20.0], 125.0, [25.0, 25.0, 16.0]);
     let b = Well {
         center: [220.0, 120.0, 20.0],
         ..a
@@ -729,21 +709,31 @@ fn a_habituated_poor_well_lets_the_view_go_to_another_sooner() {
     assert!(habit * 3 < plain * 2, "plain {plain}, habituated {habit}");
 }
 
-#[test]
-fn after_a_good_view_the_expected_next_well_keeps_its_depth_and_the_others_are_shallow() {
+/// W1, W2 and a third well `w3` like W1 elsewhere, and their potential.
+fn three_wells() -> (Potential<4>, Well) {
     let w3 = Well {
         center: [500.0, 800.0, 50.0],
         ..W1
     };
-    let p = Potential::<4>::new(&[W1, W2, w3]).unwrap();
-    let mut next = [[0.0; MAX_WELLS]; MAX_WELLS];
-    next[0][1] = 0.8;
-    next[0][2] = 0.2;
-    let cfg = HabituationConfig {
+    (Potential::<4>::new(&[W1, W2, w3]).unwrap(), w3)
+}
+
+/// [`HABIT`] with the successor table `next` and unexpected wells a quarter as deep.
+fn expecting(next: [[f32; MAX_WELLS]; MAX_WELLS]) -> HabituationConfig {
+    HabituationConfig {
         unexpected_depth: 0.25,
         next,
         ..HABIT
-    };
+    }
+}
+
+#[test]
+fn after_a_good_view_the_expected_next_well_keeps_its_depth_and_the_others_are_shallow() {
+    let (p, w3) = three_wells();
+    let mut next = [[0.0; MAX_WELLS]; MAX_WELLS];
+    next[0][1] = 0.8;
+    next[0][2] = 0.2;
+    let cfg = expecting(next);
     let mut h = Habituation::<4>::new(cfg).unwrap();
     // Nothing good seen yet: no expectation.
     h.observe(&p, Some(W1.center), 0.3, 1.0 / 30.0);
@@ -784,11 +774,7 @@ fn after_a_good_view_the_expected_next_well_keeps_its_depth_and_the_others_are_s
 
 #[test]
 fn an_expected_well_shown_and_found_poor_passes_the_expectation_to_its_own_successor() {
-    let w3 = Well {
-        center: [500.0, 800.0, 50.0],
-        ..W1
-    };
-    let p = Potential::<4>::new(&[W1, W2, w3]).unwrap();
+    let (p, _) = three_wells();
     // The recorded order: W1 -> W2 -> w3 -> W1.
     let mut next = [[0.0; MAX_WELLS]; MAX_WELLS];
     next[0][1] = 0.9;
@@ -796,11 +782,7 @@ fn an_expected_well_shown_and_found_poor_passes_the_expectation_to_its_own_succe
     next[1][2] = 0.9;
     next[1][0] = 0.1;
     next[2][0] = 1.0;
-    let cfg = HabituationConfig {
-        unexpected_depth: 0.25,
-        next,
-        ..HABIT
-    };
+    let cfg = expecting(next);
     let mut h = Habituation::<4>::new(cfg).unwrap();
     let dt = 1.0 / 30.0;
     h.observe(&p, Some(W1.center), 0.9, dt);
@@ -850,11 +832,7 @@ fn an_expected_well_shown_and_found_poor_passes_the_expectation_to_its_own_succe
 /// C at the same distance, spend in B and in C over their first 10 s. The camera follows the
 /// view at once.
 fn frames_in_b_and_c(expect_b: bool) -> (u32, u32) {
-    let a = Well {
-        center: [160.0, 60.0, 20.0],
-        depth: 125.0,
-        width: [25.0, 25.0, 16.0],
-    };
+    let a = Well::new([160.0, 60.0, 20.0], 125.0, [25.0, 25.0, 16.0]);
     let b = Well {
         center: [100.0, 160.0, 20.0],
         ..a
@@ -911,11 +889,7 @@ fn qvga_scene() -> ExplorerConfig {
         steps_per_frame: 64,
         sigma: [3.95, 3.95, 0.1],
         max_step: 25.0,
-        bounds: Bounds {
-            width: 320.0,
-            height: 240.0,
-            max_disp: 40.0,
-        },
+        bounds: Bounds::new(320.0, 240.0, 40.0),
         margin: 0.1,
     }
 }
