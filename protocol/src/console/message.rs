@@ -212,16 +212,7 @@ impl ControllerMessage {
             }
             Self::LinkHealth(h) => {
                 w.u8(h.link.code());
-                for v in [
-                    h.frames,
-                    h.decode_errors,
-                    h.rejected,
-                    h.seq_gaps,
-                    h.overflow,
-                    h.unmatched,
-                    h.tx_dropped,
-                    h.last_rx_age_ms,
-                ] {
+                for v in h.counters() {
                     w.u32(v);
                 }
             }
@@ -372,17 +363,7 @@ impl ControllerMessage {
                 for x in v.iter_mut() {
                     *x = r.u32().ok_or_else(short)?;
                 }
-                Self::LinkHealth(LinkHealth {
-                    link,
-                    frames: v[0],
-                    decode_errors: v[1],
-                    rejected: v[2],
-                    seq_gaps: v[3],
-                    overflow: v[4],
-                    unmatched: v[5],
-                    tx_dropped: v[6],
-                    last_rx_age_ms: v[7],
-                })
+                Self::LinkHealth(LinkHealth::from_counters(link, v))
             }
             MessageType::Decision => {
                 return crate::decision::DecisionRecord::parse(payload).map(Self::Decision);

@@ -333,4 +333,44 @@ impl LinkHealth {
     pub fn last_frame_age_ms(&self) -> Option<u32> {
         (self.last_rx_age_ms != u32::MAX).then_some(self.last_rx_age_ms)
     }
+
+    /// The counters in their wire order: `frames`, `decode_errors`, `rejected`, `seq_gaps`,
+    /// `overflow`, `unmatched`, `tx_dropped`, `last_rx_age_ms`.
+    pub const fn counters(&self) -> [u32; 8] {
+        [
+            self.frames,
+            self.decode_errors,
+            self.rejected,
+            self.seq_gaps,
+            self.overflow,
+            self.unmatched,
+            self.tx_dropped,
+            self.last_rx_age_ms,
+        ]
+    }
+
+    /// The report of `link` with counters `c` in [`counters`](Self::counters)' order.
+    pub const fn from_counters(link: LinkId, c: [u32; 8]) -> Self {
+        let [
+            frames,
+            decode_errors,
+            rejected,
+            seq_gaps,
+            overflow,
+            unmatched,
+            tx_dropped,
+            last_rx_age_ms,
+        ] = c;
+        Self {
+            link,
+            frames,
+            decode_errors,
+            rejected,
+            seq_gaps,
+            overflow,
+            unmatched,
+            tx_dropped,
+            last_rx_age_ms,
+        }
+    }
 }
