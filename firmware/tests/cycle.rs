@@ -6,6 +6,7 @@ use autoscope_firmware::cycle::{
 };
 use autoscope_firmware::heap::leak_memory;
 use autoscope_firmware::image::Rgb8View;
+use autoscope_firmware::stereo::Backend;
 use autoscope_firmware::track::PixelAspect;
 use autoscope_protocol::console::{ConsoleCommand, EventCode, SupervisorState, TelemetryFlags};
 use autoscope_protocol::robot::{Command, LimitFlags, Reply, RobotFaults, Status};
@@ -308,6 +309,29 @@ fn teach_by_showing_holds_the_view_shown_when_armed() {
         "{:?}",
         outs.iter().map(|o| o.robot.command()).collect::<Vec<_>>()
     );
+}
+
+#[test]
+fn the_dense_maps_backend_is_self_tested_at_start_up() {
+    // Auto becomes the backend that reproduced the scalar engine (the fastest, on a healthy
+    // machine); a backend the CPU lacks is refused before any frame.
+    let cfg = config(ViewMode::Attractor);
+    assert_eq!(cfg.dense.backend, Backend::Auto);
+    let ctl = Controller::new(cfg.clone(), leak_memory(&cfg), Pcg32::new(1, 2)).unwrap();
+    assert_eq!(ctl.config().dense.backend, Backend::best());
+    let mut scalar = cfg.clone();
+    scalar.dense.backend = Backend::Scalar;
+    let ctl = Controller::new(scalar.clone(), leak_memory(&scalar), Pcg32::new(1, 2)).unwrap();
+    assert_eq!(ctl.config().dense.backend, Backend::Scalar);
+    for b in [Backend::Avx2, Backend::Avx512] {
+        let mut named = cfg.clone();
+        named.dense.backend = b;
+        let r = Controller::new(named.clone(), leak_memory(&named), Pcg32::new(1, 2));
+        match r {
+            Ok(c) => assert!(b.is_supported() && c.config().dense.backend == b),
+            Err(e) => assert!(!b.is_supported(), "{b:?}: {e}"),
+        }
+    }
 }
 
 #[test]

@@ -8,7 +8,7 @@ use std::time::Instant;
 use autoscope_firmware::image::{Gray8Mut, Gray8View, Rgb8View};
 use autoscope_firmware::stereo::{
     Backend, BandPolicy, DISP_FRAC_BITS, DISP_STEP, StereoConfig, compute_disparity, disparity_px,
-    downsample2, scratch_len_for,
+    downsample2, scratch_len_for, self_test_scratch_len, verified_backend,
 };
 use autoscope_host::image_io::{load_rgb, save_png_rgb_bytes};
 use autoscope_host::video::Encoding;
@@ -268,6 +268,24 @@ pub fn write_pfm(path: &Path, w: usize, h: usize, disp: &[i16]) -> Result<(), Fa
         .map_err(|e| Failure::Device(format!("cannot write {}: {e}", path.display())))
 }
 
+/// `cfg` with its backend replaced by the one that passed the start-up self-test against the
+/// scalar engine (`stereo::verified_backend`: `Auto` falls back to the next backend, with a
+/// warning; a named backend that fails is an error), so no map comes from an unchecked one.
+fn self_tested(mut cfg: StereoConfig) -> Result<StereoConfig, Failure> {
+    let mut scratch = vec![0u8; self_test_scratch_len()];
+    let requested = cfg.backend;
+    cfg.backend =
+        verified_backend(requested, &mut scratch).map_err(|e| Failure::Device(e.to_string()))?;
+    if requested == Backend::Auto && cfg.backend != Backend::best() {
+        eprintln!(
+            "warning: the {:?} stereo backend failed its self-test on this machine; using {:?}",
+            Backend::best(),
+            cfg.backend
+        );
+    }
+    Ok(cfg)
+}
+
 fn load_config(path: Option<&Path>, max_disp: u16) -> Result<StereoConfig, Failure> {
     let nd = max_disp.div_ceil(DISP_STEP).saturating_mul(DISP_STEP);
     let mut cfg = StereoConfig::with_max_disp(nd);
@@ -395,6 +413,7 @@ pub fn eval(a: &EvalArgs) -> Result<serde_json::Value, Failure> {
             a.backend
         )));
     }
+    let cfg = self_tested(cfg)?;
     let (mut w, mut h) = (l.width, l.height);
     let (mut lg, mut rg) = (l.gray(), r.gray());
     if a.half {
@@ -458,7 +477,7 @@ pub fn depth(a: &DepthArgs) -> Result<(), Failure> {
     if a.max_disp == 0 {
         return Err(Failure::BadInput("--max-disp must be at least 1".into()));
     }
-    let cfg = load_config(a.config.as_deref(), a.max_disp)?;
+    let cfg = self_tested(load_config(a.config.as_deref(), a.max_disp)?)?;
     if let Some(video) = &a.video {
         let encoding = if a.lossless {
             Encoding::Lossless

@@ -19,6 +19,7 @@ use std::time::Duration;
 
 use autoscope_firmware::cycle::Controller;
 use autoscope_firmware::node::Node;
+use autoscope_firmware::stereo::Backend;
 use autoscope_rt::config::parse_rt_config;
 use autoscope_rt::record::{RecordWriter, Role};
 use autoscope_rt::{
@@ -188,6 +189,14 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    let stereo = controller.config().dense.backend;
+    if cfg.controller.dense.backend == Backend::Auto && stereo != Backend::best() {
+        eprintln!(
+            "autoscope-rt: warning: the {:?} stereo backend failed its self-test on this \
+             machine (its maps differ from the scalar engine's); the dense map runs on {stereo:?}",
+            Backend::best()
+        );
+    }
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         if let Err(e) = signal_hook::flag::register(sig, stop.clone()) {
@@ -201,7 +210,8 @@ fn main() -> ExitCode {
         }
     }
     eprintln!(
-        "autoscope-rt: robot {}, console {}, sensor {}, frames on {addr}, period {} us",
+        "autoscope-rt: robot {}, console {}, sensor {}, frames on {addr}, period {} us, \
+         stereo {stereo:?} (self-tested)",
         cfg.robot_port,
         cfg.console_port,
         cfg.sensor_port.as_deref().unwrap_or("none"),

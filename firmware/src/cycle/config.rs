@@ -221,7 +221,9 @@ impl MemorySizes {
             gray: w * h,
             half: hw * hh,
             disparity: hw * hh,
-            stereo_scratch: stereo::scratch_len(hw, hh, config.dense.max_disp),
+            // Also the stereo backend's start-up self-test runs in it.
+            stereo_scratch: stereo::scratch_len(hw, hh, config.dense.max_disp)
+                .max(stereo::self_test_scratch_len()),
         }
     }
 }

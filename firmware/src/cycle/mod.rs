@@ -117,7 +117,7 @@ pub struct Controller<'m, R: RngCore> {
 impl<'m, R: RngCore> Controller<'m, R> {
     /// Validates `config` and `mem` and builds a disarmed controller drawing noise from `rng`.
     pub fn new(
-        config: ControllerConfig,
+        mut config: ControllerConfig,
         mem: ControllerMemory<'m>,
         rng: R,
     ) -> Result<Self, ConfigError> {
@@ -165,6 +165,10 @@ impl<'m, R: RngCore> Controller<'m, R> {
             r.check(c.eye_width, c.eye_height)
                 .map_err(ConfigError::Rectify)?;
         }
+        // The dense map's backend must reproduce the scalar engine on this machine before any
+        // of its depths can drive the holder (`Auto`: the fastest that does).
+        let backend = stereo::verified_backend(c.dense.backend, mem.stereo_scratch)
+            .map_err(ConfigError::Stereo)?;
         let tracker = Tracker::new(c.track).map_err(ConfigError::Track)?;
         // No band computed yet: no depth anywhere (0 would be a valid disparity).
         mem.disparity.fill(stereo::INVALID_DISPARITY);
@@ -179,10 +183,12 @@ impl<'m, R: RngCore> Controller<'m, R> {
             None => Habituation::off(),
         };
         let activity = ActivityEstimator::new(c.activity).map_err(ConfigError::Activity)?;
+        let (selector, supervisor) = (CommandSelector::new(c.control), Supervisor::new(c.safety));
+        config.dense.backend = backend;
         Ok(Self {
             tip_searches: core::cell::Cell::new(0),
-            selector: CommandSelector::new(c.control),
-            supervisor: Supervisor::new(c.safety),
+            selector,
+            supervisor,
             config,
             mem,
             rng,

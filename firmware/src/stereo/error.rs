@@ -72,6 +72,14 @@ pub enum StereoError {
         /// Image height.
         height: usize,
     },
+    /// A backend's maps of the start-up self-test pair differ from the scalar engine's
+    /// ([`super::self_test`]): its disparities cannot be trusted on this machine.
+    SelfTestFailed {
+        /// The backend tested.
+        backend: Backend,
+        /// Which of the self-test's configurations differed first (0..3).
+        case: u8,
+    },
     /// A destination view has the wrong size.
     DestinationSize {
         /// Width and height needed.
@@ -131,6 +139,11 @@ impl fmt::Display for StereoError {
                 f,
                 "destination is {}x{}, {}x{} needed",
                 got.0, got.1, needed.0, needed.1
+            ),
+            Self::SelfTestFailed { backend, case } => write!(
+                f,
+                "the {backend:?} stereo backend failed its self-test (case {case}): its maps differ \
+                 from the scalar engine's on this machine; use backend = \"scalar\""
             ),
         }
     }

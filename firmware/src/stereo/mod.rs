@@ -44,10 +44,12 @@ pub use tip::{TipConfig, TipDisparity, tip_disparity};
 
 mod engine;
 mod error;
+mod self_test;
 pub use coarse::scratch_len_for;
 pub(crate) use coarse::{Coarse, coarse_to_fine, realign};
 pub(crate) use engine::*;
 pub use error::StereoError;
+pub use self_test::{self_test, self_test_scratch_len, verified_backend};
 
 /// Fractional bits of the disparities written by [`compute_disparity`] (1/16 px).
 pub const DISP_FRAC_BITS: u32 = 4;
