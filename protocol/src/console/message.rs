@@ -363,7 +363,17 @@ impl ControllerMessage {
                 for x in v.iter_mut() {
                     *x = r.u32().ok_or_else(short)?;
                 }
-                Self::LinkHealth(LinkHealth::from_counters(link, v))
+                Self::LinkHealth(LinkHealth {
+                    link,
+                    frames: v[0],
+                    decode_errors: v[1],
+                    rejected: v[2],
+                    seq_gaps: v[3],
+                    overflow: v[4],
+                    unmatched: v[5],
+                    tx_dropped: v[6],
+                    last_rx_age_ms: v[7],
+                })
             }
             MessageType::Decision => {
                 return crate::decision::DecisionRecord::parse(payload).map(Self::Decision);

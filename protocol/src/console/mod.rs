@@ -348,29 +348,4 @@ impl LinkHealth {
             self.last_rx_age_ms,
         ]
     }
-
-    /// The report of `link` with counters `c` in [`counters`](Self::counters)' order.
-    pub const fn from_counters(link: LinkId, c: [u32; 8]) -> Self {
-        let [
-            frames,
-            decode_errors,
-            rejected,
-            seq_gaps,
-            overflow,
-            unmatched,
-            tx_dropped,
-            last_rx_age_ms,
-        ] = c;
-        Self {
-            link,
-            frames,
-            decode_errors,
-            rejected,
-            seq_gaps,
-            overflow,
-            unmatched,
-            tx_dropped,
-            last_rx_age_ms,
-        }
-    }
 }
