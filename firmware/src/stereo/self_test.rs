@@ -169,12 +169,21 @@ pub fn self_test(backend: Backend, scratch: &mut [u8]) -> Result<(), StereoError
 /// otherwise); for `Auto` the fastest backend of this CPU that passes, down to the scalar
 /// engine, which is the reference. Compare with [`Backend::best`] to see whether one failed.
 pub fn verified_backend(requested: Backend, scratch: &mut [u8]) -> Result<Backend, StereoError> {
+    first_passing(requested, |b| self_test(b, scratch))
+}
+
+/// [`verified_backend`] with the test `test` (the scalar engine is never tested: it is the
+/// reference).
+fn first_passing(
+    requested: Backend,
+    mut test: impl FnMut(Backend) -> Result<(), StereoError>,
+) -> Result<Backend, StereoError> {
     if requested != Backend::Auto {
-        return self_test(requested, scratch).map(|()| requested);
+        return test(requested).map(|()| requested);
     }
     for b in [Backend::Avx512, Backend::Avx2] {
         if b.is_supported() {
-            match self_test(b, scratch) {
+            match test(b) {
                 Ok(()) => return Ok(b),
                 Err(StereoError::SelfTestFailed { .. }) => {}
                 Err(e) => return Err(e),
@@ -216,6 +225,49 @@ mod tests {
         assert_eq!(
             verified_backend(Backend::Scalar, &mut scratch),
             Ok(Backend::Scalar)
+        );
+    }
+
+    #[test]
+    fn auto_falls_back_past_a_failing_backend_and_a_named_one_is_refused() {
+        let fails = |bad: Backend| {
+            move |b: Backend| {
+                if b == bad {
+                    Err(StereoError::SelfTestFailed {
+                        backend: b,
+                        case: 1,
+                    })
+                } else {
+                    Ok(())
+                }
+            }
+        };
+        let best = Backend::best();
+        // The fastest backend failing: Auto takes the next one this CPU has, down to scalar.
+        let next = match best {
+            Backend::Avx512 if Backend::Avx2.is_supported() => Backend::Avx2,
+            _ => Backend::Scalar,
+        };
+        assert_eq!(first_passing(Backend::Auto, fails(best)), Ok(next));
+        assert_eq!(
+            first_passing(Backend::Auto, fails(Backend::Scalar)),
+            Ok(best)
+        );
+        // Every SIMD backend failing: the scalar engine.
+        let none = |b: Backend| {
+            Err(StereoError::SelfTestFailed {
+                backend: b,
+                case: 0,
+            })
+        };
+        assert_eq!(first_passing(Backend::Auto, none), Ok(Backend::Scalar));
+        // A named backend that fails is an error, not a quiet substitute.
+        assert_eq!(
+            first_passing(Backend::Avx2, fails(Backend::Avx2)),
+            Err(StereoError::SelfTestFailed {
+                backend: Backend::Avx2,
+                case: 1
+            })
         );
     }
 
