@@ -308,6 +308,10 @@ pub struct VideoScore {
     /// Frames whose reported tip lies within the tolerance of a shown true tip, percent of all
     /// frames.
     pub tip_within_pct: f64,
+    /// The same frames, percent of the frames showing a tip: what the tracker got right of
+    /// what it could see (a frame whose tips are all out of view counts in `tip_within_pct`
+    /// as a miss and not here).
+    pub tip_within_shown_pct: f64,
     /// The tolerance, px (view pixels).
     pub tolerance_px: f64,
     /// Median and 95th percentile of the distance to the nearest shown true tip, px.
@@ -410,9 +414,34 @@ pub fn score_video(
         frames,
         frames_showing_a_tip: showing,
         tip_within_pct: autoscope_host::percent(within, frames),
+        tip_within_shown_pct: autoscope_host::percent(within, showing),
         tolerance_px,
         error_median_px: q(&mut errors, 0.5),
         error_p95_px: q(&mut errors, 0.95),
         disparity_error_median_px: q(&mut disp, 0.5),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_score_counts_misses_over_all_frames_and_over_the_frames_showing_a_tip() {
+        // Four frames: within, 10 px off, no tip shown (and none reported), within.
+        let truth = format!(
+            "{TRUTH_HEADER}\n0,0,0,1,100,100,40,1\n1,0.03,0,1,200,100,40,1\n\
+             2,0.07,0,1,900,100,40,0\n3,0.1,0,1,300,100,40,1\n"
+        );
+        let head = "frame,t,tip_x,tip_y,tip_d,desired_x,desired_y,desired_d,activity,command,state";
+        let cycles = format!(
+            "{head}\n0,0,101,100,41,0,0,0,1,STOP,Tracking\n1,0.03,210,100,40,0,0,0,1,STOP,Tracking\n\
+             2,0.07,,,,0,0,0,1,STOP,Holding\n3,0.1,300,102,39,0,0,0,1,STOP,Tracking\n"
+        );
+        let s = score_video(&truth, &cycles, 3.0).unwrap();
+        assert_eq!((s.frames, s.frames_showing_a_tip), (4, 3));
+        assert_eq!(s.tip_within_pct, 50.0);
+        assert!((s.tip_within_shown_pct - 200.0 / 3.0).abs() < 1e-9, "{s:?}");
+        assert_eq!((s.error_median_px, s.disparity_error_median_px), (2.0, 0.0));
+    }
 }
