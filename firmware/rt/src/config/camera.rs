@@ -2,9 +2,35 @@
 //! disparities derived from it.
 
 use std::format;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-use super::{CameraFile, RigCalibration, RtConfigError, View, err};
+use super::{CameraFile, RtConfigError, View, err};
+
+/// A calibrated rig: the calibration file, its rectification, and the disparities the
+/// controller works with, derived from them.
+#[derive(Debug, Clone)]
+pub struct RigCalibration {
+    /// The calibration file (resolved).
+    pub path: PathBuf,
+    /// The calibration.
+    pub calibration: autoscope_firmware::calib::StereoCalibration,
+    /// Its rectification (`camera.alpha`).
+    pub rectification: autoscope_firmware::calib::Rectification,
+    /// Millimetres per calibration unit.
+    pub unit_mm: f64,
+    /// Disparity of the working distance, px.
+    pub working_disp: f32,
+    /// Disparity of the nearest distance, px (the stereo search range is this rounded up to
+    /// a multiple of 16).
+    pub nearest_disp: f32,
+}
+
+impl RigCalibration {
+    /// The remap tables of both eyes.
+    pub fn remap_tables(&self) -> [Vec<autoscope_firmware::rectify::MapEntry>; 2] {
+        self.calibration.remap_tables(&self.rectification)
+    }
+}
 
 /// Reads `[camera]`: the calibration, and from it the eye size, working disparity and
 /// disparity range (which then may not be typed in `[view]`).

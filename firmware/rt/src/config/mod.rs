@@ -11,6 +11,7 @@ use std::vec::Vec;
 
 mod activity;
 mod camera;
+pub use camera::RigCalibration;
 pub mod render;
 mod track_file;
 
@@ -142,32 +143,6 @@ struct CameraFile {
     unit_mm: Option<f64>,
     working_distance_mm: Option<f64>,
     nearest_mm: Option<f64>,
-}
-
-/// A calibrated rig: the calibration file, its rectification, and the disparities the
-/// controller works with, derived from them.
-#[derive(Debug, Clone)]
-pub struct RigCalibration {
-    /// The calibration file (resolved).
-    pub path: PathBuf,
-    /// The calibration.
-    pub calibration: autoscope_firmware::calib::StereoCalibration,
-    /// Its rectification (`camera.alpha`).
-    pub rectification: autoscope_firmware::calib::Rectification,
-    /// Millimetres per calibration unit.
-    pub unit_mm: f64,
-    /// Disparity of the working distance, px.
-    pub working_disp: f32,
-    /// Disparity of the nearest distance, px (the stereo search range is this rounded up to
-    /// a multiple of 16).
-    pub nearest_disp: f32,
-}
-
-impl RigCalibration {
-    /// The remap tables of both eyes.
-    pub fn remap_tables(&self) -> [Vec<autoscope_firmware::rectify::MapEntry>; 2] {
-        self.calibration.remap_tables(&self.rectification)
-    }
 }
 
 /// The controller's memory for `cfg`, with the rig's rectifier when it is calibrated (the
