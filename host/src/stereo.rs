@@ -450,7 +450,8 @@ pub fn eval(a: &EvalArgs) -> Result<serde_json::Value, Failure> {
         "mde_per_s": (w * h) as f64 * f64::from(cfg.max_disp) / (ms / 1e3) / 1e6,
         "density": dens_all,
         "cpu_ms_median": cpu_ms,
-        "backend": format!("{:?}", if cfg.backend == Backend::Auto { Backend::best() } else { cfg.backend }),
+        // The backend that passed the self-test (never `Auto` here).
+        "backend": format!("{:?}", cfg.backend),
     });
     if let Some(gtp) = &a.gt {
         let (gw, gh, gt) = read_gt(gtp, a.gt_scale)?;

@@ -105,18 +105,16 @@ impl Backend {
         self.kernels().is_some()
     }
 
+    /// The concrete backends, fastest first: `Auto` takes the first this CPU supports (and the
+    /// self-test the first that also passes).
+    pub const FASTEST_FIRST: [Backend; 3] = [Backend::Avx512, Backend::Avx2, Backend::Scalar];
+
     /// The backend `Auto` resolves to on this CPU.
     pub fn best() -> Backend {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if simd::Avx512::detect().is_some() {
-                return Backend::Avx512;
-            }
-            if simd::Avx2::detect().is_some() {
-                return Backend::Avx2;
-            }
-        }
-        Backend::Scalar
+        Self::FASTEST_FIRST
+            .into_iter()
+            .find(|b| b.is_supported())
+            .unwrap_or(Backend::Scalar)
     }
 
     fn kernels(self) -> Option<Kernels> {

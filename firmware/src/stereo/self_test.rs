@@ -181,7 +181,10 @@ fn first_passing(
     if requested != Backend::Auto {
         return test(requested).map(|()| requested);
     }
-    for b in [Backend::Avx512, Backend::Avx2] {
+    for b in Backend::FASTEST_FIRST {
+        if b == Backend::Scalar {
+            break;
+        }
         if b.is_supported() {
             match test(b) {
                 Ok(()) => return Ok(b),
@@ -313,7 +316,7 @@ mod tests {
     }
 
     #[test]
-    fn the_pair_has_the_moving_windows_and_the_step_it_is_built_for() {
+    fn the_pair_is_textured_and_its_scalar_map_follows_the_stairs_and_the_step() {
         let (mut l, mut r) = (vec![0u8; PIXELS], vec![0u8; PIXELS]);
         render(&mut l, &mut r);
         // Textured (no flat run of 8 equal grey levels), the left view a shifted right view.
