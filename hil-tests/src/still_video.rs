@@ -320,6 +320,8 @@ pub struct VideoScore {
     pub error_p95_px: f64,
     /// Median of the reported minus the true disparity of that tip, px.
     pub disparity_error_median_px: f64,
+    /// 95th percentile of the absolute disparity error, px.
+    pub disparity_error_abs_p95_px: f64,
 }
 
 /// The rows of a CSV text after its header (the `csv` crate; a row of another length is
@@ -419,6 +421,7 @@ pub fn score_video(
         error_median_px: q(&mut errors, 0.5),
         error_p95_px: q(&mut errors, 0.95),
         disparity_error_median_px: q(&mut disp, 0.5),
+        disparity_error_abs_p95_px: q(&mut disp.iter().map(|d| d.abs()).collect(), 0.95),
     })
 }
 
@@ -436,12 +439,14 @@ mod tests {
         let head = "frame,t,tip_x,tip_y,tip_d,desired_x,desired_y,desired_d,activity,command,state";
         let cycles = format!(
             "{head}\n0,0,101,100,41,0,0,0,1,STOP,Tracking\n1,0.03,210,100,40,0,0,0,1,STOP,Tracking\n\
-             2,0.07,,,,0,0,0,1,STOP,Holding\n3,0.1,300,102,39,0,0,0,1,STOP,Tracking\n"
+             2,0.07,,,,0,0,0,1,STOP,Holding\n3,0.1,300,102,37,0,0,0,1,STOP,Tracking\n"
         );
         let s = score_video(&truth, &cycles, 3.0).unwrap();
         assert_eq!((s.frames, s.frames_showing_a_tip), (4, 3));
         assert_eq!(s.tip_within_pct, 50.0);
         assert!((s.tip_within_shown_pct - 200.0 / 3.0).abs() < 1e-9, "{s:?}");
         assert_eq!((s.error_median_px, s.disparity_error_median_px), (2.0, 0.0));
+        // Disparity errors +1, 0, -3: the absolute 95th percentile is 3 (the signed one, 1).
+        assert_eq!(s.disparity_error_abs_p95_px, 3.0);
     }
 }
