@@ -381,6 +381,7 @@ fn det(class: u8, x: f32, y: f32, area: u32) -> Detection {
         class,
         area,
         tip: [x, y],
+        depth_at: [x, y],
         centroid: [x, y],
         ..Detection::default()
     }

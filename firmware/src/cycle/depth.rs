@@ -41,7 +41,7 @@ impl<'m, R: RngCore> Controller<'m, R> {
         // inside the tip, where the window holds the marker's distal end and side edges; failing
         // those, the marker's proximal end (its edge against the dark shaft; nearer or farther
         // than the tip by the marker's depth extent, better than no depth at all).
-        let (tx, ty) = (det.tip[0], det.tip[1]);
+        let (tx, ty) = (det.depth_at[0], det.depth_at[1]);
         let (cx, cy) = (det.centroid[0], det.centroid[1]);
         let (ux, uy) = (cx - tx, cy - ty);
         let len = libm::sqrtf(ux * ux + uy * uy);
@@ -133,19 +133,26 @@ impl<'m, R: RngCore> Controller<'m, R> {
             return MarkerEdges::Unknown;
         };
         let max_disp = self.config.tip.max_disp;
-        let ty = det.tip[1].max(0.0) as usize;
+        let ty = det.depth_at[1].max(0.0) as usize;
         let (y0, y1) = (
             ty.saturating_sub(stereo::EDGE_ROWS),
             ty + stereo::EDGE_ROWS + 1,
         );
         match self.mem.rectify.as_mut() {
             Some(r) => match r.right_rows(right, y0, y1) {
-                Ok(right) => {
-                    stereo::marker_edge_disparity(left, &right, &class, det.bbox, det.tip, max_disp)
-                }
+                Ok(right) => stereo::marker_edge_disparity(
+                    left,
+                    &right,
+                    &class,
+                    det.bbox,
+                    det.depth_at,
+                    max_disp,
+                ),
                 Err(_) => MarkerEdges::Unknown,
             },
-            None => stereo::marker_edge_disparity(left, right, &class, det.bbox, det.tip, max_disp),
+            None => {
+                stereo::marker_edge_disparity(left, right, &class, det.bbox, det.depth_at, max_disp)
+            }
         }
     }
 

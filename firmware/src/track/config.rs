@@ -2,6 +2,7 @@
 
 use core::fmt;
 
+use super::end_on::EndOnModel;
 use super::{MAX_CLASSES, MAX_MORPH};
 
 /// An inclusive range of 8-bit values, `lo..=hi`.
@@ -98,6 +99,10 @@ pub struct TrackConfig {
     pub move_threshold_px: f32,
     /// Which instrument is of interest.
     pub interest: InterestRule,
+    /// The marker's shape and the camera's intrinsics, from which the apex of a pointed end
+    /// seen nearly end-on (inside its outline) is placed ([`super::end_on`]); `None`: the
+    /// outline's extreme is the tip there.
+    pub end_on: Option<EndOnModel>,
 }
 
 impl Default for TrackConfig {
@@ -117,6 +122,7 @@ impl Default for TrackConfig {
             confidence_decay: 0.7,
             move_threshold_px: 4.0,
             interest: InterestRule::LastMoved,
+            end_on: None,
         }
     }
 }
@@ -242,6 +248,14 @@ impl TrackConfig {
         real("move_threshold_px", self.move_threshold_px, 0.0, 10_000.0)?;
         if let InterestRule::Class(c) = self.interest {
             int("interest.class", c.into(), 0, i64::from(self.n_classes) - 1)?;
+        }
+        if let Some(m) = &self.end_on {
+            real("end_on.focal[0]", m.focal[0], 1.0, 1.0e6)?;
+            real("end_on.focal[1]", m.focal[1], 1.0, 1.0e6)?;
+            real("end_on.principal[0]", m.principal[0], -1.0e5, 1.0e5)?;
+            real("end_on.principal[1]", m.principal[1], -1.0e5, 1.0e5)?;
+            real("end_on.radius_mm", m.radius_mm, 0.01, 1000.0)?;
+            real("end_on.cone_mm", m.cone_mm, 0.01, 1000.0)?;
         }
         Ok(())
     }

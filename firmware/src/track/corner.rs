@@ -35,8 +35,8 @@ pub const CORNER_MAX_AHEAD: f64 = 4.0;
 
 /// Least-squares sums of points `(t, s)` for a line `s = c + k t`.
 #[derive(Clone, Copy, Default)]
-struct LineSums {
-    n: f64,
+pub(super) struct LineSums {
+    pub(super) n: f64,
     t: f64,
     s: f64,
     tt: f64,
@@ -45,7 +45,7 @@ struct LineSums {
 }
 
 impl LineSums {
-    fn add(&mut self, t: f64, s: f64) {
+    pub(super) fn add(&mut self, t: f64, s: f64) {
         self.n += 1.0;
         self.t += t;
         self.s += s;
@@ -63,8 +63,16 @@ impl LineSums {
         self.ss += o.ss;
     }
 
+    /// The standard deviation of the points' `t` (`None` without points).
+    pub(super) fn t_spread(&self) -> Option<f64> {
+        (self.n > 0.0).then(|| {
+            let mean = self.t / self.n;
+            libm::sqrt((self.tt / self.n - mean * mean).max(0.0))
+        })
+    }
+
     /// The line `(c, k)` and the RMS distance of the points from it, normal to the line.
-    fn fit(&self) -> Option<(f64, f64, f64)> {
+    pub(super) fn fit(&self) -> Option<(f64, f64, f64)> {
         let det = self.n * self.tt - self.t * self.t;
         // Also refuses a NaN.
         if self.n < 3.0
@@ -132,6 +140,90 @@ impl Row {
     }
 }
 
+/// What receives a component's outline points from [`walk_outline`].
+pub(super) trait OutlineSink {
+    /// The pixels of the run `x0..=x1` of row `y` whose top and bottom edges are wanted.
+    fn range(&self, x0: u16, x1: u16, y: u16) -> Option<(u16, u16)>;
+    /// An outline point at view coordinates `(x, y)`.
+    fn add(&mut self, x: f64, y: f64);
+}
+
+/// The edges of `row`'s pixels toward the row `dy` (-0.5 above, 0.5 below) that `other`,
+/// that row, does not continue; none on the image border (`last_y` its last row).
+fn edges<S: OutlineSink>(sink: &mut S, row: &Row, other: Option<&Row>, dy: f64, last_y: u16) {
+    if (dy < 0.0 && row.y == 0) || (dy > 0.0 && row.y >= last_y) {
+        return;
+    }
+    let y = f64::from(row.y) + dy;
+    for &(x0, x1) in row.runs() {
+        let Some((lo, hi)) = sink.range(x0, x1, row.y) else {
+            continue;
+        };
+        for x in lo..=hi {
+            if !other.is_some_and(|o| o.covers(x)) {
+                sink.add(f64::from(x), y);
+            }
+        }
+    }
+}
+
+/// A finished row: its outer ends, its top edges against `prev` and `prev`'s bottom edges
+/// against it.
+fn outline_row<S: OutlineSink>(sink: &mut S, row: &Row, prev: Option<&Row>, last: (u16, u16)) {
+    let above = prev.filter(|p| p.y.checked_add(1) == Some(row.y));
+    edges(sink, row, above, -0.5, last.1);
+    if let Some(p) = prev {
+        let below = (p.y.checked_add(1) == Some(row.y)).then_some(row);
+        edges(sink, p, below, 0.5, last.1);
+    }
+    let (x0, x1) = row.ends;
+    if row.y > 0 && row.y < last.1 {
+        if x0 > 0 {
+            sink.add(f64::from(x0) - 0.5, f64::from(row.y));
+        }
+        if x1 < last.0 {
+            sink.add(f64::from(x1) + 0.5, f64::from(row.y));
+        }
+    }
+}
+
+/// Gives `sink` the outline points of the component whose runs (sorted by row) are `runs`:
+/// the midpoints of the edges between its pixels and the others, each row's outer ends and
+/// the runs' top and bottom edges where the next row does not continue them, none on the
+/// border of an image `width` x `height`. One pass over the runs, with at most
+/// [`ROW_RUNS`] comparisons for each pixel of the ranges the sink asks for.
+pub(super) fn walk_outline<'a, S: OutlineSink>(
+    runs: impl Iterator<Item = &'a LabeledRun>,
+    (width, height): (usize, usize),
+    sink: &mut S,
+) {
+    let last = (
+        width.saturating_sub(1) as u16,
+        height.saturating_sub(1) as u16,
+    );
+    // Runs come by row; each row is finished when the next one starts (its bottom edges
+    // need the row below).
+    let (mut prev, mut cur): (Option<Row>, Option<Row>) = (None, None);
+    for r in runs {
+        match cur.as_mut() {
+            Some(row) if row.y == r.y => row.push(r.x0, r.x1),
+            _ => {
+                if let Some(done) = cur.take() {
+                    outline_row(sink, &done, prev.as_ref(), last);
+                    prev = Some(done);
+                }
+                let mut row = Row::new(r.y);
+                row.push(r.x0, r.x1);
+                cur = Some(row);
+            }
+        }
+    }
+    if let Some(done) = cur {
+        outline_row(sink, &done, prev.as_ref(), last);
+        edges(sink, &done, None, 0.5, last.1);
+    }
+}
+
 /// The outline points of [`corner`], summed by slice and side.
 struct Outline {
     sides: [[LineSums; 2]; CORNER_SLICES],
@@ -142,12 +234,14 @@ struct Outline {
     far: f64,
     s_mid: f64,
     slice: f64,
-    last_x: u16,
-    last_y: u16,
 }
 
-impl Outline {
-    /// An outline point at view coordinates `(x, y)`.
+impl OutlineSink for Outline {
+    fn range(&self, x0: u16, x1: u16, y: u16) -> Option<(u16, u16)> {
+        let t_min = self.far - CORNER_SLICES as f64 * self.slice;
+        x_range_beyond(x0, x1, y, (self.cx, self.cy), self.a, self.v, t_min)
+    }
+
     fn add(&mut self, x: f64, y: f64) {
         let (dx, dy) = ((x - self.cx) * self.a, y - self.cy);
         let t = dx * self.v.0 + dy * self.v.1;
@@ -155,46 +249,6 @@ impl Outline {
         let k = (self.far - t) / self.slice;
         if (0.0..CORNER_SLICES as f64).contains(&k) {
             self.sides[k as usize][usize::from(across > self.s_mid)].add(t, across);
-        }
-    }
-
-    /// The edges of `row`'s pixels toward the row `dy` (-0.5 above, 0.5 below) that
-    /// `other`, that row, does not continue; none on the image border.
-    fn edges(&mut self, row: &Row, other: Option<&Row>, dy: f64) {
-        if (dy < 0.0 && row.y == 0) || (dy > 0.0 && row.y >= self.last_y) {
-            return;
-        }
-        let y = f64::from(row.y) + dy;
-        let t_min = self.far - CORNER_SLICES as f64 * self.slice;
-        let shape = (self.cx, self.cy);
-        for &(x0, x1) in row.runs() {
-            let Some((lo, hi)) = x_range_beyond(x0, x1, row.y, shape, self.a, self.v, t_min) else {
-                continue;
-            };
-            for x in lo..=hi {
-                if !other.is_some_and(|o| o.covers(x)) {
-                    self.add(f64::from(x), y);
-                }
-            }
-        }
-    }
-
-    /// A finished row: its outer ends, its top edges against `prev` and `prev`'s bottom
-    /// edges against it.
-    fn row(&mut self, row: &Row, prev: Option<&Row>) {
-        let above = prev.filter(|p| p.y.checked_add(1) == Some(row.y));
-        self.edges(row, above, -0.5);
-        if let Some(p) = prev {
-            self.edges(p, (p.y.checked_add(1) == Some(row.y)).then_some(row), 0.5);
-        }
-        let (x0, x1) = row.ends;
-        if row.y > 0 && row.y < self.last_y {
-            if x0 > 0 {
-                self.add(f64::from(x0) - 0.5, f64::from(row.y));
-            }
-            if x1 < self.last_x {
-                self.add(f64::from(x1) + 0.5, f64::from(row.y));
-            }
         }
     }
 }
@@ -263,30 +317,8 @@ pub(super) fn corner<'a>(
         far,
         s_mid,
         slice,
-        last_x: image_w.saturating_sub(1) as u16,
-        last_y: image_h.saturating_sub(1) as u16,
     };
-    // Runs come by row; each row is finished when the next one starts (its bottom edges
-    // need the row below).
-    let (mut prev, mut cur): (Option<Row>, Option<Row>) = (None, None);
-    for r in runs {
-        match cur.as_mut() {
-            Some(row) if row.y == r.y => row.push(r.x0, r.x1),
-            _ => {
-                if let Some(done) = cur.take() {
-                    outline.row(&done, prev.as_ref());
-                    prev = Some(done);
-                }
-                let mut row = Row::new(r.y);
-                row.push(r.x0, r.x1);
-                cur = Some(row);
-            }
-        }
-    }
-    if let Some(done) = cur {
-        outline.row(&done, prev.as_ref());
-        outline.edges(&done, None, 0.5);
-    }
+    walk_outline(runs, (image_w, image_h), &mut outline);
     let sides = outline.sides;
     let fit_to = |depth: f64| -> Option<CornerFit> {
         let first = CORNER_SKIP_SLICES;

@@ -24,6 +24,7 @@ pub mod binarize;
 pub mod config;
 pub mod corner;
 pub mod egomotion;
+pub mod end_on;
 pub mod highlight;
 pub mod label;
 pub mod mask;
@@ -361,7 +362,7 @@ pub(crate) fn detect_observed(
                     scratch.joined.get(..n).unwrap_or(&[]),
                     ci as u8,
                     aspect.get(),
-                    cfg.min_elongation,
+                    (cfg.min_elongation, cfg.end_on.as_ref()),
                     rgb,
                 ),
                 None => tip::measure(
@@ -370,7 +371,7 @@ pub(crate) fn detect_observed(
                     runs,
                     ci as u8,
                     aspect.get(),
-                    cfg.min_elongation,
+                    (cfg.min_elongation, cfg.end_on.as_ref()),
                     rgb,
                 ),
             };

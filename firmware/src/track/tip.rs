@@ -17,6 +17,7 @@
 
 use super::binarize::saturation_at_least;
 use super::corner;
+use super::end_on::{self, EndOnModel};
 use super::label::{LabeledRun, Moments};
 use crate::image::Rgb8View;
 
@@ -38,6 +39,11 @@ pub struct Detection {
     pub centroid: [f32; 2],
     /// Tip (centre of the marker's distal edge), view pixels.
     pub tip: [f32; 2],
+    /// Where the tip's depth is measured, view pixels: the tip, except where the tip is an
+    /// apex placed inside the outline ([`super::end_on`]), which the marker's own surface
+    /// hides; then the outline's distal extreme, the nearest point of the marker's end that
+    /// shows.
+    pub depth_at: [f32; 2],
     /// Direction from the entry end to the tip, degrees, display coordinates (x right, y down).
     pub axis_deg: f32,
     /// Central second moments `[Cxx, Cyy, Cxy]` of the pixel centres, display pixels².
@@ -227,7 +233,7 @@ pub fn measure(
     runs: &[LabeledRun],
     class: u8,
     a: u8,
-    min_elongation: f32,
+    (min_elongation, end_on): (f32, Option<&EndOnModel>),
     rgb: &Rgb8View<'_>,
 ) -> Option<Detection> {
     let af = f64::from(a.max(1));
@@ -357,7 +363,7 @@ pub fn measure(
         None
     } else {
         corner::corner(
-            own,
+            own.clone(),
             (s.cx, s.cy),
             af,
             v,
@@ -365,13 +371,31 @@ pub fn measure(
             (rgb.width(), rgb.height()),
         )
     };
+    // No corner: the apex may be inside the outline, the marker seen nearly end-on.
+    let hidden = match (apex, end_on) {
+        (None, Some(model)) if !tip_at_border => end_on::hidden_apex(
+            own,
+            (s.cx, s.cy),
+            af,
+            v,
+            (far, [m.x_min, m.y_min, m.x_max, m.y_max]),
+            model,
+            (rgb.width(), rgb.height()),
+        ),
+        _ => None,
+    };
+    let mut depth_at = None;
     if let Some((t, q)) = apex {
         tip = to_view(t * v.0 + q * p.0, t * v.1 + q * p.1);
+    } else if let Some(at) = hidden {
+        depth_at = Some(tip);
+        tip = at;
     } else if elongation >= PROJECTION_ELONGATION {
         // A band's distal edge centre lies on the axis (a foreshortened pointed marker's apex
         // need not: its principal axis leans toward the cylinder's end).
         tip = to_view(along * v.0, along * v.1);
     }
+    let depth_at = depth_at.unwrap_or(tip);
     let mut scores = [0u8; 2];
     for (&(dx, dy), &w) in dirs.iter().zip(&weights) {
         let side = usize::from(dx * v.0 + dy * v.1 < 0.0);
@@ -384,6 +408,7 @@ pub fn measure(
         bbox: [m.x_min, m.y_min, m.x_max, m.y_max],
         centroid: [s.cx as f32, s.cy as f32],
         tip: [tip.0 as f32, tip.1 as f32],
+        depth_at: [depth_at.0 as f32, depth_at.1 as f32],
         axis_deg: axis_deg as f32,
         moments: [s.cxx as f32, s.cyy as f32, s.cxy as f32],
         length: (far + near + 1.0) as f32,
