@@ -12,16 +12,18 @@ use autoscope_firmware::cycle::{
 use autoscope_firmware::heap::{leak_memory, leak_rectifier};
 use autoscope_firmware::image::Rgb8View;
 use autoscope_firmware::node::{CONSOLE_TX_LEN, LinkBytes, Node, ROBOT_TX_LEN};
+use autoscope_firmware::track::end_on::EndOnModel;
 use autoscope_firmware::track::{ColorClass, InterestRule, PixelAspect, Range8};
 use rand_pcg::Pcg32;
 
 use autoscope_rt::config::apply_potential_file;
 
+use crate::camera::TIP_CONE_MM;
 use crate::profile::{Profile, Schedule};
 use crate::recording::HilRecording;
 use crate::rng::SplitMix64;
 use crate::scenario::{ControllerKind, ControllerUnderTest, Outgoing, ScenarioConfig, StereoFrame};
-use crate::surgeon::{ScenarioKind, WORK_Z};
+use crate::surgeon::{INSTRUMENT_RADIUS_MM, ScenarioKind, WORK_Z};
 use autoscope_firmware::control::RangeError;
 
 /// Closest instrument distance the disparity range covers, mm.
@@ -80,6 +82,14 @@ pub fn firmware_config_base(cfg: &ScenarioConfig) -> ControllerConfig {
     let (max_disp, working) = disparity_range(cfg);
     let mut c = ControllerConfig::for_eye(w, h, aspect, max_disp, working);
     c.track.classes[1] = BLUE_MARKER;
+    // The scripted instruments' shape and the camera's intrinsics: a pointed end seen
+    // nearly end-on gets its apex placed inside its outline.
+    c.track.end_on = Some(EndOnModel {
+        focal: [camera.focal_px as f32, camera.focal_y_px() as f32],
+        principal: [camera.cx() as f32, camera.cy() as f32],
+        radius_mm: INSTRUMENT_RADIUS_MM as f32,
+        cone_mm: TIP_CONE_MM as f32,
+    });
     c.track.n_classes = 2;
     c.track.interest = InterestRule::LastMoved;
     // A 10 mm marker on a 5 mm shaft seen at an angle is only about 1.2 times longer than

@@ -14,6 +14,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use autoscope_firmware::image::Rgb8View;
+use autoscope_firmware::track::end_on::EndOnModel;
 use autoscope_firmware::track::{
     ColorClass, MAX_CLASSES, PixelAspect, Range8, TrackConfig, TrackOutput, TrackScratch, Tracker,
 };
@@ -45,6 +46,12 @@ pub struct TrackArgs {
     /// A TOML tracking configuration (see docs/tracking.md).
     #[arg(long)]
     config: Option<PathBuf>,
+    /// The camera's horizontal field of view, degrees (principal point at the centre): places
+    /// the apex of a pointed marker seen nearly end-on from the marker's shape (`[track]
+    /// marker_radius_mm`, `tip_cone_mm` of `--config`; docs/tracking.md, section 4), as the
+    /// controller does.
+    #[arg(long)]
+    hfov_deg: Option<f32>,
     /// Write the frame with the mask, the components and the tips drawn.
     #[arg(long)]
     overlay: Option<PathBuf>,
@@ -175,14 +182,17 @@ fn run_inner(args: TrackArgs) -> Result<String, Failure> {
         return Err(Failure::BadInput("--repeat must be at least 1".into()));
     }
     let mut cfg = TrackConfig::default();
+    let mut marker = TrackFile::marker_shape(None);
     if let Some(path) = &args.config {
         let text = std::fs::read_to_string(path)
             .map_err(|e| Failure::BadInput(format!("{}: {e}", path.display())))?;
         let f: TrackFile = toml::from_str(&text)
             .map_err(|e| Failure::BadInput(format!("{}: {e}", path.display())))?;
+        marker = TrackFile::marker_shape(Some(&f));
         apply_track_file(&mut cfg, f)
             .map_err(|e| Failure::BadInput(format!("{}: {e}", path.display())))?;
     }
+    let marker = marker.map_err(|e| Failure::BadInput(format!("configuration: {e}")))?;
     if let Some(t) = &args.thresholds {
         cfg.classes[0] = parse_thresholds(t, cfg.classes[0])?;
     }
@@ -199,8 +209,6 @@ fn run_inner(args: TrackArgs) -> Result<String, Failure> {
                 .ok_or_else(|| Failure::BadInput(format!("--pixel-aspect {a}")))?
         }
     };
-    let mut tracker =
-        Tracker::new(cfg).map_err(|e| Failure::BadInput(format!("configuration: {e}")))?;
     let img = load_rgb(&args.image)?;
     let (mut rgb, w, h) = (img.data, img.width, img.height);
     let full = Rgb8View::packed(&rgb, w, h).map_err(|e| Failure::BadInput(e.to_string()))?;
@@ -211,6 +219,23 @@ fn run_inner(args: TrackArgs) -> Result<String, Failure> {
     } else {
         full
     };
+    if let Some(hfov) = args.hfov_deg {
+        if !(10.0..=170.0).contains(&hfov) {
+            return Err(Failure::BadInput(format!(
+                "--hfov-deg {hfov}: expected 10..=170 degrees"
+            )));
+        }
+        cfg.end_on = marker.map(|shape| {
+            EndOnModel::for_view(
+                (view.width(), view.height()),
+                f32::from(aspect.get()),
+                hfov,
+                shape,
+            )
+        });
+    }
+    let mut tracker =
+        Tracker::new(cfg).map_err(|e| Failure::BadInput(format!("configuration: {e}")))?;
     let mut scratch = Box::new(TrackScratch::new());
     let mut times = Vec::with_capacity(args.repeat as usize);
     let mut out = TrackOutput::default();

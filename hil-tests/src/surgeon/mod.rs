@@ -24,6 +24,8 @@ pub use ergonomics::*;
 pub const TISSUE_Z: f64 = 130.0;
 /// Depth of the working plane of the tips, world mm.
 pub const WORK_Z: f64 = 118.0;
+/// Radius of the scripted instruments, mm (5 mm instruments).
+pub const INSTRUMENT_RADIUS_MM: f64 = 2.5;
 /// Trocars of instruments 0 and 1.
 pub const TROCARS: [V3; 2] = [[100.0, -20.0, 5.0], [-100.0, -15.0, 5.0]];
 
@@ -166,7 +168,7 @@ fn instrument(i: usize, tip: V3) -> Instrument {
     Instrument {
         trocar: TROCARS[i],
         tip,
-        radius_mm: 2.5,
+        radius_mm: INSTRUMENT_RADIUS_MM,
         marker: if i == 0 {
             MarkerClass::Green
         } else {

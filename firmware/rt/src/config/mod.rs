@@ -17,11 +17,15 @@ mod track_file;
 
 use activity::{Activity, apply_activity};
 use camera::camera_rig;
-pub use track_file::{ClassFile, InterestFile, TrackFile, apply_track_file};
+pub use track_file::{
+    ClassFile, DEFAULT_MARKER_RADIUS_MM, DEFAULT_TIP_CONE_MM, InterestFile, TrackFile,
+    apply_track_file,
+};
 
 use autoscope_firmware::cycle::{ControllerConfig, ViewMode};
 use autoscope_firmware::safety::ConsoleLossPolicy;
 use autoscope_firmware::track::PixelAspect;
+use autoscope_firmware::track::end_on::EndOnModel;
 
 /// A configuration that could not be used.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -131,6 +135,9 @@ struct View {
     pixel_aspect: Option<u8>,
     max_disp: Option<u16>,
     working_disp: Option<f32>,
+    hfov_deg: Option<f32>,
+    focal_px: Option<[f32; 2]>,
+    principal_px: Option<[f32; 2]>,
     mode: Option<String>,
     target: Option<[f32; 3]>,
 }
@@ -394,6 +401,47 @@ pub fn parse_rt_config(text: &str, base: &Path) -> Result<RtConfig, RtConfigErro
     let pixel_aspect =
         PixelAspect::new(aspect).ok_or_else(|| err("view.pixel_aspect", aspect, "1..=4"))?;
     let mut c = ControllerConfig::for_eye(eye_width, eye_height, pixel_aspect, max_disp, working);
+    let marker = TrackFile::marker_shape(file.track.as_ref()).map_err(|e| e.within("track"))?;
+    if (rig.is_some() || v.focal_px.is_some()) && v.hfov_deg.is_some() {
+        return Err(err(
+            "view.hfov_deg",
+            "set",
+            "not with camera.calibration or view.focal_px: they give the focal length",
+        ));
+    }
+    if v.principal_px.is_some() && v.focal_px.is_none() {
+        return Err(err("view.principal_px", "set", "only with view.focal_px"));
+    }
+    let hfov = range("view.hfov_deg", v.hfov_deg.unwrap_or(70.0), 10.0, 170.0)?;
+    let centre = [
+        (eye_width as f32 - 1.0) * 0.5,
+        (eye_height as f32 - 1.0) * 0.5,
+    ];
+    c.track.end_on = marker.map(|shape| {
+        // The exact intrinsics (a recording writes them), the calibration's, or the field
+        // of view's.
+        let (focal, principal) = match (v.focal_px, &rig) {
+            (Some(f), _) => (f, v.principal_px.unwrap_or(centre)),
+            (None, Some(r)) => {
+                let p1 = &r.rectification.p1;
+                (
+                    [p1[(0, 0)] as f32, p1[(1, 1)] as f32],
+                    [p1[(0, 2)] as f32, p1[(1, 2)] as f32],
+                )
+            }
+            (None, None) => {
+                let m =
+                    EndOnModel::for_view((eye_width, eye_height), f32::from(aspect), hfov, shape);
+                (m.focal, m.principal)
+            }
+        };
+        EndOnModel {
+            focal,
+            principal,
+            radius_mm: shape.0,
+            cone_mm: shape.1,
+        }
+    });
     if let Some(t) = file.track {
         apply_track_file(&mut c.track, t).map_err(|e| e.within("track"))?;
     }

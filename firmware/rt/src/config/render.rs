@@ -13,6 +13,8 @@ use autoscope_firmware::cycle::{ControllerConfig, ViewMode};
 use autoscope_firmware::safety::ConsoleLossPolicy;
 use autoscope_firmware::track::{ColorClass, InterestRule, Range8};
 
+use super::DEFAULT_MARKER_RADIUS_MM;
+
 /// What [`rt_config_text`] needs besides the controller configuration: the values the
 /// runtime derives it from.
 #[derive(Debug, Clone, Copy)]
@@ -108,6 +110,15 @@ pub fn rt_config_text(
     if let ViewMode::Fixed(target) = c.mode {
         view.push(("target", floats(&target)));
     }
+    // The end-on rule's intrinsics exactly, and the marker's shape (a zero cone: off).
+    let (marker_radius, tip_cone) = match &t.end_on {
+        Some(m) => {
+            view.push(("focal_px", floats(&m.focal)));
+            view.push(("principal_px", floats(&m.principal)));
+            (m.radius_mm, m.cone_mm)
+        }
+        None => (DEFAULT_MARKER_RADIUS_MM, 0.0),
+    };
     let interest = match t.interest {
         InterestRule::LastMoved => Value::String("last-moved".into()),
         InterestRule::Class(k) => int(k),
@@ -130,6 +141,8 @@ pub fn rt_config_text(
         ("confidence_decay", float(t.confidence_decay)),
         ("move_threshold_px", float(t.move_threshold_px)),
         ("interest", interest),
+        ("marker_radius_mm", float(marker_radius)),
+        ("tip_cone_mm", float(tip_cone)),
     ]);
     let k = &c.control;
     let control = table(std::vec![

@@ -50,6 +50,40 @@ pub struct TrackFile {
     confidence_decay: Option<f32>,
     move_threshold_px: Option<f32>,
     interest: Option<InterestFile>,
+    marker_radius_mm: Option<f32>,
+    tip_cone_mm: Option<f32>,
+}
+
+/// The marked instrument's radius, mm, when `[track]` does not say: a 5 mm instrument, the
+/// common laparoscopic size (and the emulator's).
+pub const DEFAULT_MARKER_RADIUS_MM: f32 = 2.5;
+/// The length of its pointed end, mm, when `[track]` does not say (the emulator's).
+pub const DEFAULT_TIP_CONE_MM: f32 = 3.5;
+
+impl TrackFile {
+    /// `(marker_radius_mm, tip_cone_mm)`, checked; `None` when `tip_cone_mm = 0` turns the
+    /// end-on model off (a round or flat end).
+    pub fn marker_shape(file: Option<&Self>) -> Result<Option<(f32, f32)>, RtConfigError> {
+        let radius = file
+            .and_then(|f| f.marker_radius_mm)
+            .unwrap_or(DEFAULT_MARKER_RADIUS_MM);
+        let cone = file
+            .and_then(|f| f.tip_cone_mm)
+            .unwrap_or(DEFAULT_TIP_CONE_MM);
+        for (key, v, lo) in [
+            ("marker_radius_mm", radius, 0.1),
+            ("tip_cone_mm", cone, 0.0),
+        ] {
+            if !(v >= lo && v <= 100.0) {
+                return Err(RtConfigError {
+                    key: key.into(),
+                    value: v.to_string(),
+                    allowed: format!("{lo}..=100 (mm)"),
+                });
+            }
+        }
+        Ok((cone > 0.0).then_some((radius, cone)))
+    }
 }
 
 fn range8(v: Option<[u8; 2]>, default: Range8) -> Range8 {
