@@ -681,51 +681,54 @@ mod tests {
     /// ray-cast as the emulator does (the first surface a pixel's ray meets, shaft or marker).
     const MARKER_MM: f64 = 10.0;
 
-    fn render(m: &EndOnModel, apex: Vector3<f64>, toward_shaft: Vector3<f64>) -> Vec<LabeledRun> {
+    /// How far along the instrument from the apex the ray through view pixel `(x, y)` first
+    /// meets it (`None`: it misses).
+    fn surface(m: &EndOnModel, apex: Vector3<f64>, u: Vector3<f64>, x: u16, y: u16) -> Option<f64> {
         let (r, cone) = (f64::from(m.radius_mm), f64::from(m.cone_mm));
-        let u = toward_shaft.normalize();
         let k = (cone / libm::sqrt(cone * cone + r * r)).powi(2);
+        let d = Vector3::new(
+            (f64::from(x) - f64::from(m.principal[0])) / f64::from(m.focal[0]),
+            (f64::from(y) - f64::from(m.principal[1])) / f64::from(m.focal[1]),
+            1.0,
+        );
+        let mut best: Option<(f64, f64)> = None; // (t, s along u from the apex)
+        // The cylinder beyond the cone: |(p - apex) x u| = r, s >= cone.
+        let w = -apex;
+        let (du, wu) = (d.dot(&u), w.dot(&u));
+        let qa = d.dot(&d) - du * du;
+        let qb = d.dot(&w) - du * wu;
+        let qc = w.dot(&w) - wu * wu - r * r;
+        let disc = qb * qb - qa * qc;
+        if qa > 1e-12 && disc >= 0.0 {
+            let t = (-qb - libm::sqrt(disc)) / qa;
+            let s = wu + t * du;
+            if t > 0.0 && s >= cone {
+                best = Some((t, s));
+            }
+        }
+        // The cone: apex at `apex`, opening along u.
+        let qa = du * du - k * d.dot(&d);
+        let qb = du * wu - k * d.dot(&w);
+        let qc = wu * wu - k * w.dot(&w);
+        let disc = qb * qb - qa * qc;
+        if libm::fabs(qa) > 1e-12 && disc >= 0.0 {
+            for t in [(-qb - libm::sqrt(disc)) / qa, (-qb + libm::sqrt(disc)) / qa] {
+                let s = wu + t * du;
+                if t > 0.0 && (0.0..=cone).contains(&s) && best.is_none_or(|b| t < b.0) {
+                    best = Some((t, s));
+                }
+            }
+        }
+        best.map(|(_, s)| s)
+    }
+
+    fn render(m: &EndOnModel, apex: Vector3<f64>, toward_shaft: Vector3<f64>) -> Vec<LabeledRun> {
+        let u = toward_shaft.normalize();
         let mut runs = Vec::new();
         for y in 0..1080u16 {
             let mut open: Option<u16> = None;
             for x in 0..=960u16 {
-                let hit = x < 960 && {
-                    let d = Vector3::new(
-                        (f64::from(x) - f64::from(m.principal[0])) / f64::from(m.focal[0]),
-                        (f64::from(y) - f64::from(m.principal[1])) / f64::from(m.focal[1]),
-                        1.0,
-                    );
-                    let mut best: Option<(f64, f64)> = None; // (t, s along u from the apex)
-                    // The cylinder beyond the cone: |(p - apex) x u| = r, s >= cone.
-                    let w = -apex;
-                    let (du, wu) = (d.dot(&u), w.dot(&u));
-                    let qa = d.dot(&d) - du * du;
-                    let qb = d.dot(&w) - du * wu;
-                    let qc = w.dot(&w) - wu * wu - r * r;
-                    let disc = qb * qb - qa * qc;
-                    if qa > 1e-12 && disc >= 0.0 {
-                        let t = (-qb - libm::sqrt(disc)) / qa;
-                        let s = wu + t * du;
-                        if t > 0.0 && s >= cone {
-                            best = Some((t, s));
-                        }
-                    }
-                    // The cone: apex at `apex`, opening along u.
-                    let qa = du * du - k * d.dot(&d);
-                    let qb = du * wu - k * d.dot(&w);
-                    let qc = wu * wu - k * w.dot(&w);
-                    let disc = qb * qb - qa * qc;
-                    if libm::fabs(qa) > 1e-12 && disc >= 0.0 {
-                        for t in [(-qb - libm::sqrt(disc)) / qa, (-qb + libm::sqrt(disc)) / qa] {
-                            let s = wu + t * du;
-                            if t > 0.0 && (0.0..=cone).contains(&s) && best.is_none_or(|b| t < b.0)
-                            {
-                                best = Some((t, s));
-                            }
-                        }
-                    }
-                    best.is_some_and(|(_, s)| s <= MARKER_MM)
-                };
+                let hit = x < 960 && surface(m, apex, u, x, y).is_some_and(|s| s <= MARKER_MM);
                 match (hit, open) {
                     (true, None) => open = Some(x),
                     (false, Some(x0)) => {
@@ -742,6 +745,61 @@ mod tests {
             }
         }
         runs
+    }
+
+    /// The view as RGB: a green marker on 30 mm of dark shaft over reddish tissue, edges
+    /// sharp.
+    fn render_rgb(m: &EndOnModel, apex: Vector3<f64>, toward_shaft: Vector3<f64>) -> Vec<u8> {
+        let u = toward_shaft.normalize();
+        let mut rgb = Vec::with_capacity(960 * 1080 * 3);
+        for y in 0..1080u16 {
+            for x in 0..960u16 {
+                rgb.extend_from_slice(match surface(m, apex, u, x, y) {
+                    Some(s) if s <= MARKER_MM => &[40, 200, 90],
+                    // 30 mm of shaft: an endless one would fill the view near the lens.
+                    Some(s) if s <= MARKER_MM + 30.0 => &[60, 60, 65],
+                    _ => &[190, 90, 80],
+                });
+            }
+        }
+        rgb
+    }
+
+    #[test]
+    fn the_tracker_puts_the_tip_on_the_hidden_apex_and_measures_depth_at_the_outline() {
+        use crate::image::Rgb8View;
+        use crate::track::{PixelAspect, TrackConfig, TrackScratch, Tracker};
+        let m = fhd_eye();
+        let apex = Vector3::new(-14.0, -8.0, 48.0);
+        // 28 degrees off the line of sight, pointing away: the apex 9 px inside the outline.
+        let toward_shaft = shaft(apex, 28.0, Vector3::new(0.8, -0.6, 0.0), true);
+        let rgb = render_rgb(&m, apex, toward_shaft);
+        let view = Rgb8View::packed(&rgb, 960, 1080).expect("view");
+        let want = truth(&m, apex);
+        let mut scratch = std::boxed::Box::new(TrackScratch::new());
+        let mut track = |end_on: Option<EndOnModel>| {
+            let cfg = TrackConfig {
+                end_on,
+                ..TrackConfig::default()
+            };
+            let mut tracker = Tracker::new(cfg).expect("tracker");
+            let out = tracker
+                .process(&view, PixelAspect::SIDE_BY_SIDE, &mut scratch)
+                .expect("tracked");
+            *out.detections().first().expect("a detection")
+        };
+        let (with, without) = (track(Some(m)), track(None));
+        let off = |p: [f32; 2]| libm::hypot(f64::from(p[0]) - want.0, f64::from(p[1]) - want.1);
+        assert!(off(with.tip) < 2.0, "tip {:?}, apex {want:?}", with.tip);
+        // Without the model the tip is the outline's extreme, well off the apex.
+        assert!(
+            off(without.tip) > 5.0,
+            "tip {:?}, apex {want:?}",
+            without.tip
+        );
+        assert_eq!(without.depth_at, without.tip);
+        // The depth is measured where the marker's end shows, not at the hidden apex.
+        assert_eq!(with.depth_at, without.tip);
     }
 
     /// The model's apex for a rendered marker, the tip direction from the projected axis.
@@ -844,6 +902,41 @@ mod tests {
                 .unwrap_or_else(|| panic!("no apex for {apex:?} at {deg} deg"));
             assert!(err < 2.0, "apex {apex:?} at {deg} deg: {err} px off");
         }
+    }
+
+    #[test]
+    fn a_ragged_outline_still_gives_the_apex() {
+        // The codec's chroma leaves a marker's edges ragged: every run's ends moved by a
+        // pixel in or out, at random; the rim fitted to the whole distal arc averages that
+        // out where its extreme alone does not.
+        let m = fhd_eye();
+        let mut worst: f64 = 0.0;
+        for (apex, deg) in [
+            (Vector3::new(-14.0, -8.0, 48.0), 25.0),
+            (Vector3::new(6.0, 10.0, 60.0), 30.0),
+            (Vector3::new(-10.0, 4.0, 50.0), 22.0),
+        ] {
+            let toward_shaft = shaft(apex, deg, Vector3::new(0.8, -0.6, 0.0), true);
+            let mut state = 0x853c_49e6_748f_ea9b_u64;
+            let mut step = || {
+                state = state
+                    .wrapping_mul(6_364_136_223_846_793_005)
+                    .wrapping_add(1);
+                ((state >> 33) % 3) as i32 - 1
+            };
+            let runs: Vec<LabeledRun> = render(&m, apex, toward_shaft)
+                .into_iter()
+                .map(|r| {
+                    let x0 = (i32::from(r.x0) + step()).clamp(0, 959) as u16;
+                    let x1 = (i32::from(r.x1) + step()).clamp(i32::from(x0), 959) as u16;
+                    LabeledRun { x0, x1, ..r }
+                })
+                .collect();
+            let got = hidden_apex_for(&runs, &m, apex, toward_shaft, &m).expect("an apex");
+            let want = truth(&m, apex);
+            worst = worst.max(libm::hypot(got.0 - want.0, got.1 - want.1));
+        }
+        assert!(worst < 2.0, "{worst} px off");
     }
 
     #[test]
