@@ -11,12 +11,13 @@
 //!    along the planes' intersection at the radius from both: the axis in 3-D, perspective
 //!    included.
 //! 2. The rim, the circle where the cone meets the cylinder, lies on that axis where its
-//!    projection reaches as far along the axis's image as the outline does.
+//!    projection reaches as far along the axis's image as the outline does; it is then fitted
+//!    to the whole distal arc of the outline.
 //! 3. The apex lies the cone's length beyond the rim, and is projected.
 //!
-//! The sides are the convex hull's edges that the most outline points lie along (the hull's
-//! edges along a straight side all carry its points; those of an arc only their own), refitted
-//! by least squares. `docs/tracking.md`, section 4, gives when the tracker uses it.
+//! The sides are chords over runs of the convex hull's edges (a blurred side's hull is many
+//! short edges), those that the most outline points lie along, refitted by least squares.
+//! `docs/tracking.md`, section 4, gives when the tracker uses it.
 
 use nalgebra::{Matrix3, Vector3};
 
@@ -70,6 +71,8 @@ impl EndOnModel {
 
 /// Most vertices of each of the hull's two chains (left and right ends of the rows).
 pub const HULL_CAP: usize = 192;
+/// Most candidate sides; a hull with more gives no apex.
+pub const CANDIDATE_CAP: usize = 64;
 /// Outline points within this distance of a line support it, display px.
 pub const SIDE_TOLERANCE: f64 = 1.5;
 /// Shortest chord that is a candidate side, display px.
@@ -102,7 +105,8 @@ pub const MIN_SIDES_COS: f64 = 0.7;
 pub const HALF_ANGLE_MARGIN_DEG: f64 = 10.0;
 /// Samples of the rim circle.
 pub const RIM_SAMPLES: usize = 64;
-/// Most outline points of the distal arc kept for the rim's fit.
+/// Most outline points of the distal arc kept for the rim's fit (a longer arc is thinned
+/// evenly).
 pub const ARC_CAP: usize = 512;
 /// The distal arc: the outline points beyond the rim centre's image by at least this share
 /// of the way to the outline's extreme.
@@ -177,6 +181,10 @@ struct Arc {
     dir: (f64, f64),
     from: f64,
     pts: heapless::Vec<(f64, f64), ARC_CAP>,
+    /// Every `stride`-th arc point is kept; it doubles, and every other kept point goes,
+    /// whenever the buffer fills.
+    stride: usize,
+    seen: usize,
 }
 
 impl OutlineSink for Arc {
@@ -186,10 +194,26 @@ impl OutlineSink for Arc {
 
     fn add(&mut self, x: f64, y: f64) {
         let p = (x * self.a, y);
-        if p.0 * self.dir.0 + p.1 * self.dir.1 >= self.from {
-            // Past the cap the arc is sampled by its first points.
-            let _ = self.pts.push(p);
+        if p.0 * self.dir.0 + p.1 * self.dir.1 < self.from {
+            return;
         }
+        let index = self.seen;
+        self.seen += 1;
+        if !index.is_multiple_of(self.stride) {
+            return;
+        }
+        if self.pts.is_full() {
+            let mut i = 0;
+            self.pts.retain(|_| {
+                i += 1;
+                i % 2 == 1
+            });
+            self.stride *= 2;
+            if !index.is_multiple_of(self.stride) {
+                return;
+            }
+        }
+        let _ = self.pts.push(p);
     }
 }
 
@@ -313,10 +337,8 @@ fn sides<'a>(
         return None;
     }
     // The hull's edges along the tip direction are the candidates.
-    let mut candidates = heapless::Vec::<Candidate, { 2 * HULL_CAP }>::new();
+    let mut candidates = heapless::Vec::<Candidate, CANDIDATE_CAP>::new();
     for chain in [&left, &right] {
-        // Both chains run down the rows; the right one's lines are turned so that every
-        // line's normal points out of the hull.
         // A side blurred and coded is wavy: its hull is short edges at slightly different
         // angles, so a candidate is the chord over the edges that follow one within
         // [`MERGE_DEG`] of its direction.
@@ -353,14 +375,18 @@ fn sides<'a>(
             if len < MIN_CHORD {
                 continue;
             }
+            // Both chains run down the rows; the right one's lines are turned so that every
+            // line's normal points out of the hull.
             let d = (dx / len * -chain.outer, dy / len * -chain.outer);
             if libm::fabs(d.0 * v.0 + d.1 * v.1) < MIN_SIDE_ALONG {
                 continue;
             }
-            let _ = candidates.push(Candidate {
-                line: Line { p, d },
-                sums: LineSums::default(),
-            });
+            candidates
+                .push(Candidate {
+                    line: Line { p, d },
+                    sums: LineSums::default(),
+                })
+                .ok()?;
         }
     }
     let mut support = Support {
@@ -383,8 +409,8 @@ fn sides<'a>(
             n1.0 * n2.0 + n1.1 * n2.1 < -MIN_SIDES_COS && libm::fabs(d) >= MIN_SIDES_COS
         })
         .max_by(|x, y| count(x).total_cmp(&count(y)))?;
-    let mut lines = [refit(&first)?, refit(&second)?];
-    for _ in 0..REFITS {
+    // The points near each line, summed in its frame.
+    let near = |lines: [Line; 2]| {
         let mut pair = lines.map(|line| Candidate {
             line,
             sums: LineSums::default(),
@@ -395,6 +421,11 @@ fn sides<'a>(
             tol: REFIT_TOLERANCE,
         };
         walk_outline(runs.clone(), dims, &mut support);
+        pair
+    };
+    let mut lines = [refit(&first)?, refit(&second)?];
+    for _ in 0..REFITS {
+        let pair = near(lines);
         for (line, c) in lines.iter_mut().zip(&pair) {
             if c.sums.n < MIN_SIDE_POINTS {
                 return None;
@@ -403,16 +434,7 @@ fn sides<'a>(
         }
     }
     // The last fit's own residual.
-    let mut pair = lines.map(|line| Candidate {
-        line,
-        sums: LineSums::default(),
-    });
-    let mut support = Support {
-        candidates: &mut pair,
-        a,
-        tol: REFIT_TOLERANCE,
-    };
-    walk_outline(runs, dims, &mut support);
+    let pair = near(lines);
     // The sides' width apart, across the first side, at the second's points.
     let (_, gap) = lines[0].local(lines[1].p.0, lines[1].p.1);
     if libm::fabs(gap) < MIN_WIDTH {
@@ -469,6 +491,28 @@ fn signed_distances(poly: &[(f64, f64)], pts: &[(f64, f64)]) -> Option<(f64, f64
     (m > 0.0 && !lines.is_empty()).then(|| (sum / m, libm::sqrt(sq / m)))
 }
 
+/// The root of `f` between `lo` and `hi` by `steps` bisections: `Some(None)` when `f` has
+/// the same sign at both ends, `None` where `f` gives nothing.
+fn bisect(
+    (mut lo, mut hi): (f64, f64),
+    steps: usize,
+    f: impl Fn(f64) -> Option<f64>,
+) -> Option<Option<f64>> {
+    let f_lo = f(lo)?;
+    if f_lo.signum() == f(hi)?.signum() {
+        return Some(None);
+    }
+    for _ in 0..steps {
+        let mid = 0.5 * (lo + hi);
+        if f(mid)?.signum() == f_lo.signum() {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    Some(Some(0.5 * (lo + hi)))
+}
+
 /// The least-squares line through a candidate's points, in display coordinates.
 fn refit(c: &Candidate) -> Option<Line> {
     let (s0, k, _) = c.sums.fit()?;
@@ -520,9 +564,9 @@ pub(super) fn hidden_apex<'a>(
     let m = Matrix3::from_rows(&[n1.transpose(), n2.transpose(), u.transpose()]);
     let p0 = m.try_inverse()? * Vector3::new(s1 * r, s2 * r, 0.0);
     // The axis's point nearest the centroid's line of sight.
-    let w = p0;
-    let (b, d, e) = (u.dot(&ray), u.dot(&w), ray.dot(&w));
-    let (rr, denom) = (ray.dot(&ray), ray.dot(&ray) - b * b);
+    let (b, d, e) = (u.dot(&ray), u.dot(&p0), ray.dot(&p0));
+    let rr = ray.dot(&ray);
+    let denom = rr - b * b;
     if denom <= 1e-12 {
         return None;
     }
@@ -560,56 +604,45 @@ pub(super) fn hidden_apex<'a>(
         .try_normalize(1e-9)
         .or_else(|| u.cross(&Vector3::x()).try_normalize(1e-9))?;
     let e2 = u.cross(&e1);
-    let rim_reach = |t: f64| -> Option<f64> {
+    // The rim's points relative to its centre, once.
+    let mut circle = [Vector3::zeros(); RIM_SAMPLES];
+    for (i, p) in circle.iter_mut().enumerate() {
+        let phi = 2.0 * core::f64::consts::PI * i as f64 / RIM_SAMPLES as f64;
+        let (sn, cs) = libm::sincos(phi);
+        *p = (e1 * cs + e2 * sn) * r;
+    }
+    // The rim's image at `t` along the axis from `p_ref` (`None` where a point of it comes
+    // nearer the camera than the radius).
+    let rim_image = |t: f64| -> Option<heapless::Vec<(f64, f64), RIM_SAMPLES>> {
         let centre = p_ref + u * t;
-        let mut best = f64::NEG_INFINITY;
-        for i in 0..RIM_SAMPLES {
-            let phi = 2.0 * core::f64::consts::PI * i as f64 / RIM_SAMPLES as f64;
-            let (sn, cs) = libm::sincos(phi);
-            let p = centre + (e1 * cs + e2 * sn) * r;
+        let mut pts = heapless::Vec::new();
+        for off in &circle {
+            let p = centre + off;
             if p.z < NEAREST_RADII * r {
                 return None;
             }
-            let q = project(&k, &p)?;
-            best = best.max(q.0 * adir.0 + q.1 * adir.1);
+            pts.push(project(&k, &p)?).ok()?;
         }
+        Some(pts)
+    };
+    let rim_reach = |t: f64| -> Option<f64> {
+        let best = rim_image(t)?
+            .iter()
+            .map(|q| q.0 * adir.0 + q.1 * adir.1)
+            .fold(f64::NEG_INFINITY, f64::max);
         Some(best - extreme.max)
     };
     // The range of `t` over which the rim stays in front of the camera and within reach.
     let (z_lo, z_hi) = (2.0 * NEAREST_RADII * r, FARTHEST_RADII * r);
-    let (mut lo, mut hi) = if libm::fabs(u.z) < 1e-9 {
+    let (lo, hi) = if libm::fabs(u.z) < 1e-9 {
         (-FARTHEST_RADII * r, FARTHEST_RADII * r)
     } else {
         let (ta, tb) = ((z_lo - p_ref.z) / u.z, (z_hi - p_ref.z) / u.z);
         (ta.min(tb), ta.max(tb))
     };
-    let (f_lo, f_hi) = (rim_reach(lo)?, rim_reach(hi)?);
-    if f_lo.signum() == f_hi.signum() {
-        return None;
-    }
-    for _ in 0..RIM_STEPS {
-        let mid = 0.5 * (lo + hi);
-        let f = rim_reach(mid)?;
-        if f.signum() == f_lo.signum() {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
-    }
-    let t_reach = 0.5 * (lo + hi);
+    let t_reach = bisect((lo, hi), RIM_STEPS, rim_reach)??;
     // The rim's image fitted to the whole distal arc: the mean signed distance of the arc's
     // points from the rim's image is zero (the extreme alone is one noisy point).
-    let rim_image = |t: f64| -> Option<heapless::Vec<(f64, f64), RIM_SAMPLES>> {
-        let centre = p_ref + u * t;
-        let mut pts = heapless::Vec::new();
-        for i in 0..RIM_SAMPLES {
-            let phi = 2.0 * core::f64::consts::PI * i as f64 / RIM_SAMPLES as f64;
-            let (sn, cs) = libm::sincos(phi);
-            let q = project(&k, &(centre + (e1 * cs + e2 * sn) * r))?;
-            pts.push(q).ok()?;
-        }
-        Some(pts)
-    };
     let centre = project(&k, &(p_ref + u * t_reach))?;
     let t_centre = centre.0 * adir.0 + centre.1 * adir.1;
     let mut arc = Arc {
@@ -617,6 +650,8 @@ pub(super) fn hidden_apex<'a>(
         dir: adir,
         from: t_centre + ARC_FROM * (extreme.max - t_centre),
         pts: heapless::Vec::new(),
+        stride: 1,
+        seen: 0,
     };
     walk_outline(runs, dims, &mut arc);
     if (arc.pts.len() as f64) < MIN_SIDE_POINTS {
@@ -628,21 +663,9 @@ pub(super) fn hidden_apex<'a>(
         Some((mean, rms))
     };
     let step = 0.5 * r;
-    let (mut lo, mut hi) = (t_reach - step, t_reach + step);
-    let (g_lo, g_hi) = (arc_fit(lo)?.0, arc_fit(hi)?.0);
-    let t_rim = if g_lo.signum() != g_hi.signum() {
-        for _ in 0..ARC_STEPS {
-            let mid = 0.5 * (lo + hi);
-            if arc_fit(mid)?.0.signum() == g_lo.signum() {
-                lo = mid;
-            } else {
-                hi = mid;
-            }
-        }
-        0.5 * (lo + hi)
-    } else {
-        t_reach
-    };
+    let bracket = (t_reach - step, t_reach + step);
+    // No change of sign within half a radius: the extreme's place stands.
+    let t_rim = bisect(bracket, ARC_STEPS, |t| Some(arc_fit(t)?.0))?.unwrap_or(t_reach);
     if arc_fit(t_rim)?.1 > MAX_ARC_RMS * a {
         return None;
     }
@@ -772,7 +795,7 @@ mod tests {
         let m = fhd_eye();
         let apex = Vector3::new(-14.0, -8.0, 48.0);
         // 28 degrees off the line of sight, pointing away: the apex 9 px inside the outline.
-        let toward_shaft = shaft(apex, 28.0, Vector3::new(0.8, -0.6, 0.0), true);
+        let toward_shaft = away(apex, 28.0);
         let rgb = render_rgb(&m, apex, toward_shaft);
         let view = Rgb8View::packed(&rgb, 960, 1080).expect("view");
         let want = truth(&m, apex);
@@ -875,6 +898,11 @@ mod tests {
         (along * libm::cos(deg.to_radians()) + side * libm::sin(deg.to_radians())).normalize()
     }
 
+    /// [`shaft`] leaning right and up, away from the lens.
+    fn away(apex: Vector3<f64>, deg: f64) -> Vector3<f64> {
+        shaft(apex, deg, Vector3::new(0.8, -0.6, 0.0), true)
+    }
+
     fn error(m: &EndOnModel, apex: Vector3<f64>, toward_shaft: Vector3<f64>) -> Option<f64> {
         let got = placed(m, apex, toward_shaft)?;
         let want = truth(m, apex);
@@ -905,6 +933,29 @@ mod tests {
     }
 
     #[test]
+    fn a_long_arc_is_thinned_evenly() {
+        let mut arc = Arc {
+            a: 1.0,
+            dir: (1.0, 0.0),
+            from: 0.0,
+            pts: heapless::Vec::new(),
+            stride: 1,
+            seen: 0,
+        };
+        for i in 0..2000 {
+            arc.add(f64::from(i), 0.0);
+        }
+        // Every fourth point: the whole arc, not its first 512.
+        assert_eq!(arc.pts.len(), 500);
+        assert!(
+            arc.pts
+                .iter()
+                .enumerate()
+                .all(|(k, p)| p.0 == (4 * k) as f64)
+        );
+    }
+
+    #[test]
     fn a_ragged_outline_still_gives_the_apex() {
         // The codec's chroma leaves a marker's edges ragged: every run's ends moved by a
         // pixel in or out, at random; the rim fitted to the whole distal arc averages that
@@ -916,7 +967,7 @@ mod tests {
             (Vector3::new(6.0, 10.0, 60.0), 30.0),
             (Vector3::new(-10.0, 4.0, 50.0), 22.0),
         ] {
-            let toward_shaft = shaft(apex, deg, Vector3::new(0.8, -0.6, 0.0), true);
+            let toward_shaft = away(apex, deg);
             let mut state = 0x853c_49e6_748f_ea9b_u64;
             let mut step = || {
                 state = state
@@ -944,7 +995,7 @@ mod tests {
         // 60 degrees off the line of sight the apex shows beyond the rim: not hidden.
         let m = fhd_eye();
         let apex = Vector3::new(-10.0, 4.0, 50.0);
-        let toward_shaft = shaft(apex, 60.0, Vector3::new(0.8, -0.6, 0.0), true);
+        let toward_shaft = away(apex, 60.0);
         assert_eq!(placed(&m, apex, toward_shaft), None);
     }
 
@@ -952,7 +1003,7 @@ mod tests {
     fn a_wrong_focal_length_moves_the_apex_and_an_invalid_model_gives_none() {
         let m = fhd_eye();
         let apex = Vector3::new(-14.0, -8.0, 48.0);
-        let toward_shaft = shaft(apex, 25.0, Vector3::new(0.8, -0.6, 0.0), true);
+        let toward_shaft = away(apex, 25.0);
         let runs = render(&m, apex, toward_shaft);
         let base = placed(&m, apex, toward_shaft).expect("an apex");
         // The same outline read with a focal length 15 % long: the apex moves.
@@ -966,6 +1017,18 @@ mod tests {
             moved.is_none_or(|p| libm::hypot(p.0 - c.0, p.1 - c.1) > 1.0),
             "{moved:?} against {c:?}"
         );
+        // 10 % either way moves it by more than 2 px (docs/tracking.md quotes this).
+        for f in [0.9, 1.1] {
+            let off = EndOnModel {
+                focal: [m.focal[0] * f, m.focal[1] * f],
+                ..m
+            };
+            let moved = hidden_apex_for(&runs, &off, apex, toward_shaft, &m);
+            assert!(
+                moved.is_some_and(|p| libm::hypot(p.0 - c.0, p.1 - c.1) > 2.0),
+                "focal x {f}: {moved:?} against {c:?}"
+            );
+        }
         let bad = EndOnModel {
             radius_mm: f32::NAN,
             ..m

@@ -420,26 +420,26 @@ pub fn parse_rt_config(text: &str, base: &Path) -> Result<RtConfig, RtConfigErro
     c.track.end_on = marker.map(|shape| {
         // The exact intrinsics (a recording writes them), the calibration's, or the field
         // of view's.
-        let (focal, principal) = match (v.focal_px, &rig) {
-            (Some(f), _) => (f, v.principal_px.unwrap_or(centre)),
+        let (radius_mm, cone_mm) = shape;
+        match (v.focal_px, &rig) {
+            (Some(focal), _) => EndOnModel {
+                focal,
+                principal: v.principal_px.unwrap_or(centre),
+                radius_mm,
+                cone_mm,
+            },
             (None, Some(r)) => {
                 let p1 = &r.rectification.p1;
-                (
-                    [p1[(0, 0)] as f32, p1[(1, 1)] as f32],
-                    [p1[(0, 2)] as f32, p1[(1, 2)] as f32],
-                )
+                EndOnModel {
+                    focal: [p1[(0, 0)] as f32, p1[(1, 1)] as f32],
+                    principal: [p1[(0, 2)] as f32, p1[(1, 2)] as f32],
+                    radius_mm,
+                    cone_mm,
+                }
             }
             (None, None) => {
-                let m =
-                    EndOnModel::for_view((eye_width, eye_height), f32::from(aspect), hfov, shape);
-                (m.focal, m.principal)
+                EndOnModel::for_view((eye_width, eye_height), f32::from(aspect), hfov, shape)
             }
-        };
-        EndOnModel {
-            focal,
-            principal,
-            radius_mm: shape.0,
-            cone_mm: shape.1,
         }
     });
     if let Some(t) = file.track {
