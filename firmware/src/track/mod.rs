@@ -23,6 +23,7 @@
 pub mod binarize;
 pub mod config;
 pub mod corner;
+pub mod edge;
 pub mod egomotion;
 pub mod end_on;
 pub mod highlight;

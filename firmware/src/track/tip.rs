@@ -380,7 +380,7 @@ pub fn measure(
             v,
             (far, [m.x_min, m.y_min, m.x_max, m.y_max]),
             model,
-            (rgb.width(), rgb.height()),
+            ((rgb.width(), rgb.height()), Some(rgb)),
         ),
         _ => None,
     };
