@@ -1091,37 +1091,6 @@ mod tests {
         }
     }
 
-    /// The chroma of a 4:2:0 codec: each 2 x 2 block's colour differences averaged
-    /// (BT.601), each pixel keeping its own luma.
-    fn chroma_420(rgb: &mut [u8], w: usize, h: usize) {
-        let split = |p: &[u8]| {
-            let (r, g, b) = (f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
-            let y = 0.299 * r + 0.587 * g + 0.114 * b;
-            (y, b - y, r - y)
-        };
-        for by in (0..h).step_by(2) {
-            for bx in (0..w).step_by(2) {
-                let block = [(bx, by), (bx + 1, by), (bx, by + 1), (bx + 1, by + 1)];
-                let (mut cb, mut cr) = (0.0, 0.0);
-                for &(x, y) in &block {
-                    let i = 3 * (y * w + x);
-                    let (_, u, v) = split(&rgb[i..i + 3]);
-                    cb += u / 4.0;
-                    cr += v / 4.0;
-                }
-                for &(x, y) in &block {
-                    let i = 3 * (y * w + x);
-                    let (l, _, _) = split(&rgb[i..i + 3]);
-                    let (r, b) = (l + cr, l + cb);
-                    let g = (l - 0.299 * r - 0.114 * b) / 0.587;
-                    for (k, c) in [r, g, b].into_iter().enumerate() {
-                        rgb[i + k] = c.round().clamp(0.0, 255.0) as u8;
-                    }
-                }
-            }
-        }
-    }
-
     /// The runs of the pixels of `rgb` (960 x 1080) that the default green class takes.
     fn green_runs(rgb: &[u8]) -> Vec<LabeledRun> {
         let class = crate::track::ColorClass::GREEN_MARKER;
@@ -1163,7 +1132,7 @@ mod tests {
         ] {
             let toward_shaft = away(apex, deg);
             let mut rgb = render_rgb_soft(&m, apex, toward_shaft);
-            chroma_420(&mut rgb, 960, 1080);
+            autoscope_testkit::scene::chroma_420(&mut rgb, 960, 1080);
             let runs = green_runs(&rgb);
             let view = Rgb8View::packed(&rgb, 960, 1080).expect("view");
             let want = truth(&m, apex);

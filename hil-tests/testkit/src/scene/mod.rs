@@ -87,6 +87,42 @@ pub fn tissue_at(x: f32, y: f32) -> [u8; 3] {
     ]
 }
 
+/// The chroma of a 4:2:0 codec over an RGB8 image `w x h` (rows top to bottom, packed): each
+/// 2 x 2 block's colour differences averaged (BT.601), each pixel keeping its own luma, the
+/// block's chroma repeated over it as a nearest-neighbour decoder does. A colour mask's edges
+/// then move by up to a block; the luma's stay.
+pub fn chroma_420(rgb: &mut [u8], w: usize, h: usize) {
+    let split = |p: &[u8]| {
+        let (r, g, b) = (f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+        let y = 0.299 * r + 0.587 * g + 0.114 * b;
+        (y, b - y, r - y)
+    };
+    for by in (0..h).step_by(2) {
+        for bx in (0..w).step_by(2) {
+            let block: Vec<usize> = [(bx, by), (bx + 1, by), (bx, by + 1), (bx + 1, by + 1)]
+                .into_iter()
+                .filter(|&(x, y)| x < w && y < h)
+                .map(|(x, y)| 3 * (y * w + x))
+                .collect();
+            let n = block.len() as f64;
+            let (mut cb, mut cr) = (0.0, 0.0);
+            for &i in &block {
+                let (_, u, v) = split(&rgb[i..i + 3]);
+                cb += u / n;
+                cr += v / n;
+            }
+            for &i in &block {
+                let (l, _, _) = split(&rgb[i..i + 3]);
+                let (r, b) = (l + cr, l + cb);
+                let g = (l - 0.299 * r - 0.114 * b) / 0.587;
+                for (k, c) in [r, g, b].into_iter().enumerate() {
+                    rgb[i + k] = c.round().clamp(0.0, 255.0) as u8;
+                }
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
