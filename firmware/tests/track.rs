@@ -914,3 +914,35 @@ fn a_pointed_end_gives_its_apex_and_a_rounded_end_its_extreme() {
         }
     }
 }
+
+#[test]
+fn a_pointed_end_under_a_codecs_chroma_keeps_its_apex() {
+    // A 4:2:0 codec's chroma moves the colour mask's edges by up to a 2 x 2 block, which
+    // tilts the sides fitted to it and shortens a thin apex; the corner rule moves each
+    // outline point onto the image's colour edge first. Measured over these 28 poses: 0.04 to
+    // 0.77 px off with that step but one (2.93 px, 141 degrees, r 14, 2:1 pixels: no corner
+    // found, the band's mean), mean 0.47 px; without it (`corner::Outline::add_edge` left to
+    // the mask's points) 0.14 to 5.14 px, mean 1.62 px.
+    let mut scratch = Box::new(TrackScratch::new());
+    let mut errors = Vec::new();
+    for (size, a) in [((640, 480, 1), 1.0), ((480, 540, 2), 2.0)] {
+        let centre = (size.0 as f64 * a * 0.5 + 0.37, size.1 as f64 * 0.5 - 0.21);
+        for deg in [0.0, 33.0, 78.0, 141.0, 200.0, 256.0, 307.0] {
+            for r in [14.0, 24.0] {
+                let mut rgb = draw_marker_end(size, centre, deg, r, MarkerEnd::Pointed(1.4 * r));
+                autoscope_testkit::scene::chroma_420(&mut rgb, size.0, size.1);
+                let view = Rgb8View::packed(&rgb, size.0, size.1).unwrap();
+                let out = track(&view, a as u8, &mut scratch);
+                assert_eq!(out.instruments().len(), 1, "{deg} deg: {out:?}");
+                let t = out.instruments()[0];
+                errors.push((f64::from(t.x) - centre.0 / a).hypot(f64::from(t.y) - centre.1));
+            }
+        }
+    }
+    let mean = errors.iter().sum::<f64>() / errors.len() as f64;
+    let over = errors.iter().filter(|&&e| e > 1.0).count();
+    assert!(
+        mean <= 0.6 && over <= 1,
+        "mean {mean:.2} px, {over} over 1 px: {errors:.2?}"
+    );
+}

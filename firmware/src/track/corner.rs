@@ -6,7 +6,9 @@
 //! tells a corner from a round end by fitting twice: a corner's apex does not move with the
 //! depth fitted, a round end's moves ahead. `docs/tracking.md`, section 4, gives the rule.
 
+use super::edge::{EDGE_SEARCH, edge_offset};
 use super::label::LabeledRun;
+use crate::image::Rgb8View;
 
 /// Fewest slices behind the skipped ones over which [`corner`] fits the sides.
 pub const CORNER_MIN_SLICES: usize = 4;
@@ -135,6 +137,18 @@ impl Row {
         self.runs.get(..self.n).unwrap_or(&[])
     }
 
+    /// The widths (px) of the runs at the row's left and right ends: of the runs kept, the
+    /// one holding each end (one pixel where it was not kept).
+    fn end_runs(&self) -> (f64, f64) {
+        let width = |end: u16| {
+            self.runs()
+                .iter()
+                .find(|&&(x0, x1)| x0 <= end && end <= x1)
+                .map_or(1.0, |&(x0, x1)| f64::from(x1 - x0) + 1.0)
+        };
+        (width(self.ends.0), width(self.ends.1))
+    }
+
     fn covers(&self, x: u16) -> bool {
         self.runs().iter().any(|&(x0, x1)| x0 <= x && x <= x1)
     }
@@ -146,6 +160,12 @@ pub(super) trait OutlineSink {
     fn range(&self, x0: u16, x1: u16, y: u16) -> Option<(u16, u16)>;
     /// An outline point at view coordinates `(x, y)`.
     fn add(&mut self, x: f64, y: f64);
+    /// An outline point at view coordinates `(x, y)` on a pixel edge that `out` (a unit
+    /// vector along a view axis) crosses out of the component, which extends `depth` view px
+    /// behind it along `-out` (infinite where the walk does not know).
+    fn add_edge(&mut self, x: f64, y: f64, _out: (f64, f64), _depth: f64) {
+        self.add(x, y);
+    }
 }
 
 /// The edges of `row`'s pixels toward the row `dy` (-0.5 above, 0.5 below) that `other`,
@@ -161,7 +181,7 @@ fn edges<S: OutlineSink>(sink: &mut S, row: &Row, other: Option<&Row>, dy: f64, 
         };
         for x in lo..=hi {
             if !other.is_some_and(|o| o.covers(x)) {
-                sink.add(f64::from(x), y);
+                sink.add_edge(f64::from(x), y, (0.0, dy.signum()), f64::INFINITY);
             }
         }
     }
@@ -178,11 +198,13 @@ fn outline_row<S: OutlineSink>(sink: &mut S, row: &Row, prev: Option<&Row>, last
     }
     let (x0, x1) = row.ends;
     if row.y > 0 && row.y < last.1 {
+        // The row's first run from its left end, its last from its right end.
+        let (left, right) = row.end_runs();
         if x0 > 0 {
-            sink.add(f64::from(x0) - 0.5, f64::from(row.y));
+            sink.add_edge(f64::from(x0) - 0.5, f64::from(row.y), (-1.0, 0.0), left);
         }
         if x1 < last.0 {
-            sink.add(f64::from(x1) + 0.5, f64::from(row.y));
+            sink.add_edge(f64::from(x1) + 0.5, f64::from(row.y), (1.0, 0.0), right);
         }
     }
 }
@@ -225,7 +247,10 @@ pub(super) fn walk_outline<'a, S: OutlineSink>(
 }
 
 /// The outline points of [`corner`], summed by slice and side.
-struct Outline {
+struct Outline<'r, I> {
+    image: Option<&'r Rgb8View<'r>>,
+    /// The component's runs, for its depth behind a top or bottom edge.
+    runs: I,
     sides: [[LineSums; 2]; CORNER_SLICES],
     cx: f64,
     cy: f64,
@@ -234,9 +259,42 @@ struct Outline {
     far: f64,
     s_mid: f64,
     slice: f64,
+    /// The farthest outline point along `v` as added (moved onto the colour edge where the
+    /// image shows it).
+    reach: f64,
 }
 
-impl OutlineSink for Outline {
+/// Rows [`Outline::column_depth`] looks through.
+const DEPTH_ROWS: u16 = 8;
+
+impl<'a, I: Iterator<Item = &'a LabeledRun> + Clone> Outline<'_, I> {
+    /// How many rows from row `y` on, going down (`down`) or up, the component covers
+    /// column `x` without a gap, up to [`DEPTH_ROWS`]: one pass over its runs up to those
+    /// rows.
+    fn column_depth(&self, x: u16, y: u16, down: bool) -> f64 {
+        let mut covered = 0u16;
+        for r in self.runs.clone() {
+            // The runs come by row: none after these rows count.
+            if r.y > y.saturating_add(if down { DEPTH_ROWS } else { 0 }) {
+                break;
+            }
+            let d = if down {
+                r.y.checked_sub(y)
+            } else {
+                y.checked_sub(r.y)
+            };
+            if let Some(d) = d.filter(|&d| d < DEPTH_ROWS)
+                && r.x0 <= x
+                && x <= r.x1
+            {
+                covered |= 1 << d;
+            }
+        }
+        f64::from(covered.trailing_ones())
+    }
+}
+
+impl<'a, I: Iterator<Item = &'a LabeledRun> + Clone> OutlineSink for Outline<'_, I> {
     fn range(&self, x0: u16, x1: u16, y: u16) -> Option<(u16, u16)> {
         let t_min = self.far - CORNER_SLICES as f64 * self.slice;
         x_range_beyond(x0, x1, y, (self.cx, self.cy), self.a, self.v, t_min)
@@ -246,9 +304,38 @@ impl OutlineSink for Outline {
         let (dx, dy) = ((x - self.cx) * self.a, y - self.cy);
         let t = dx * self.v.0 + dy * self.v.1;
         let across = dy * self.v.0 - dx * self.v.1;
+        self.reach = self.reach.max(t);
         let k = (self.far - t) / self.slice;
         if (0.0..CORNER_SLICES as f64).contains(&k) {
             self.sides[k as usize][usize::from(across > self.s_mid)].add(t, across);
+        }
+    }
+
+    fn add_edge(&mut self, x: f64, y: f64, out: (f64, f64), depth: f64) {
+        let Some(rgb) = self.image else {
+            return self.add(x, y);
+        };
+        // Only the points the fit may use: the slices, and a search's reach beyond them.
+        let t = (x - self.cx) * self.a * self.v.0 + (y - self.cy) * self.v.1;
+        let k = (self.far - t) / self.slice;
+        let reach = EDGE_SEARCH / self.slice;
+        if !(-reach..CORNER_SLICES as f64 + reach).contains(&k) {
+            return self.add(x, y);
+        }
+        // The component's extent behind the point: a row end's run, else the column below
+        // or above the edge.
+        let depth = if out.1 == 0.0 {
+            depth
+        } else {
+            self.column_depth(x as u16, (y - 0.5 * out.1) as u16, out.1 < 0.0)
+        };
+        // Display px inward: half that extent, so that the marker's colour is read inside
+        // it, not beyond its other side.
+        let inward = 0.5 * depth * (self.a * libm::fabs(out.0) + libm::fabs(out.1));
+        let moved = edge_offset(rgb, self.a, (x * self.a, y), out, inward);
+        match moved {
+            Some(s) => self.add(x + s * out.0 / self.a, y + s * out.1),
+            None => self.add(x, y),
         }
     }
 }
@@ -296,19 +383,27 @@ pub(super) fn x_range_beyond(
 /// [`CORNER_MIN_POINTS`]), and again three or two times as deep. It is a corner when a deeper
 /// fit puts the apex where the short one does (within [`CORNER_MAX_DRIFT`]), its sides are
 /// straight (within [`CORNER_MAX_RMS`]), and the apex lies at or beyond `t_min` and at most
-/// [`CORNER_MAX_AHEAD`] beyond `far`; `None` for a rounded or flat end, or sides that do not
-/// converge. Points on the image border are left out. The work is one pass over the runs,
-/// with at most [`ROW_RUNS`] comparisons for each pixel within the slices.
+/// [`CORNER_MAX_AHEAD`] beyond `far` (or the farthest point moved onto the colour edge);
+/// `None` for a rounded or flat end, or sides that do not converge. With the `image`, each
+/// outline point within the slices is first moved along its pixel edge's normal onto the
+/// image's colour edge ([`edge_offset`], the marker's colour read at most half the
+/// component's extent behind the point): a codec's 4:2:0 chroma leaves the mask's sides wavy
+/// and a thin apex short. Points on the image border are left out. The work is one pass over
+/// the runs, with at most [`ROW_RUNS`] comparisons for each pixel within the slices, and for
+/// each top or bottom edge point within them one more pass and 19 colour samples.
 pub(super) fn corner<'a>(
-    runs: impl Iterator<Item = &'a LabeledRun>,
+    runs: impl Iterator<Item = &'a LabeledRun> + Clone,
     (cx, cy): (f64, f64),
     a: f64,
     v: (f64, f64),
     (far, s_mid, width, t_min): (f64, f64, f64, f64),
     (image_w, image_h): (usize, usize),
+    image: Option<&Rgb8View<'_>>,
 ) -> Option<(f64, f64)> {
     let slice = 0.5 * (a * libm::fabs(v.0) + libm::fabs(v.1));
     let mut outline = Outline {
+        image,
+        runs: runs.clone(),
         sides: [[LineSums::default(); 2]; CORNER_SLICES],
         cx,
         cy,
@@ -317,9 +412,13 @@ pub(super) fn corner<'a>(
         far,
         s_mid,
         slice,
+        reach: f64::NEG_INFINITY,
     };
     walk_outline(runs, (image_w, image_h), &mut outline);
     let sides = outline.sides;
+    // Beyond the mask's extreme where the colour edges reach farther (a codec's chroma
+    // shortens a thin apex's mask).
+    let far = far.max(outline.reach);
     let fit_to = |depth: f64| -> Option<CornerFit> {
         let first = CORNER_SKIP_SLICES;
         let last = ((depth / slice) as usize).clamp(first + CORNER_MIN_SLICES, CORNER_SLICES);

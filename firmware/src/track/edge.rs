@@ -20,6 +20,9 @@ pub const EDGE_SEARCH: f64 = 4.0;
 pub const EDGE_STEP: f64 = 0.5;
 /// Display px from the point at which the inside and outside colours are read.
 pub const EDGE_LEVELS_AT: f64 = 6.0;
+/// Least depth of the marker behind the point at which its colour is read, display px:
+/// where it is thinner the two colours are not both there.
+pub const EDGE_MIN_INWARD: f64 = 1.5;
 /// Least distance between the inside and outside colours (RGB, 8-bit levels): below it the
 /// image does not show the edge.
 pub const EDGE_MIN_CONTRAST: f64 = 16.0;
@@ -57,9 +60,19 @@ pub(super) fn colour(rgb: &Rgb8View<'_>, x: f64, y: f64) -> Option<[f64; 3]> {
 /// two colours lie less than [`EDGE_MIN_CONTRAST`] apart, no crossing lies within the
 /// search or a sample falls outside the image. `a` is the pixel aspect (display px a view
 /// px across). At most `2 EDGE_SEARCH / EDGE_STEP + 3` samples.
-pub(super) fn edge_offset(rgb: &Rgb8View<'_>, a: f64, p: (f64, f64), n: (f64, f64)) -> Option<f64> {
+pub(super) fn edge_offset(
+    rgb: &Rgb8View<'_>,
+    a: f64,
+    p: (f64, f64),
+    n: (f64, f64),
+    inward: f64,
+) -> Option<f64> {
     let at = |s: f64| colour(rgb, (p.0 + s * n.0) / a, p.1 + s * n.1);
-    let (inside, outside) = (at(-EDGE_LEVELS_AT)?, at(EDGE_LEVELS_AT)?);
+    let deep = EDGE_LEVELS_AT.min(inward);
+    if deep.is_nan() || deep < EDGE_MIN_INWARD {
+        return None;
+    }
+    let (inside, outside) = (at(-deep)?, at(EDGE_LEVELS_AT)?);
     let diff = [0, 1, 2].map(|i| outside[i] - inside[i]);
     let norm2 = diff.iter().map(|d| d * d).sum::<f64>();
     if norm2.is_nan() || norm2 < EDGE_MIN_CONTRAST * EDGE_MIN_CONTRAST {
@@ -76,12 +89,13 @@ pub(super) fn edge_offset(rgb: &Rgb8View<'_>, a: f64, p: (f64, f64), n: (f64, f6
             .sum();
         Some(along / norm2 - 0.5)
     };
-    let steps = (2.0 * EDGE_SEARCH / EDGE_STEP) as usize;
-    let mut s_prev = -EDGE_SEARCH;
+    let from = EDGE_SEARCH.min(deep);
+    let steps = ((from + EDGE_SEARCH) / EDGE_STEP) as usize;
+    let mut s_prev = -from;
     let mut g_prev = g(s_prev)?;
     let mut best: Option<f64> = None;
     for k in 1..=steps {
-        let s = -EDGE_SEARCH + k as f64 * EDGE_STEP;
+        let s = -from + k as f64 * EDGE_STEP;
         let gs = g(s)?;
         if g_prev <= 0.0 && gs > 0.0 {
             let cross = s_prev + EDGE_STEP * (-g_prev) / (gs - g_prev);
@@ -147,7 +161,7 @@ mod tests {
             for (t, start) in [(10.0, -2.5), (20.0, 1.5), (30.0, 3.0)] {
                 // A point `start` display px off the edge along the normal.
                 let p = (60.0 + t * sn + start * n.0, t * cs + start * n.1);
-                let s = edge_offset(&rgb, 2.0, p, n).expect("an edge");
+                let s = edge_offset(&rgb, 2.0, p, n, f64::INFINITY).expect("an edge");
                 let q = (p.0 + s * n.0, p.1 + s * n.1);
                 assert!(
                     libm::fabs(side(q.0, q.1)) < 0.25,
@@ -162,17 +176,26 @@ mod tests {
     fn no_edge_without_contrast_or_outside_the_image() {
         let flat = std::vec![120u8; 3 * 32 * 32];
         let rgb = Rgb8View::new(&flat, 32, 32, 96).unwrap();
-        assert_eq!(edge_offset(&rgb, 2.0, (30.0, 16.0), (1.0, 0.0)), None);
+        assert_eq!(
+            edge_offset(&rgb, 2.0, (30.0, 16.0), (1.0, 0.0), f64::INFINITY),
+            None
+        );
         let px = image(32, 32, GREEN, TISSUE, |x, _| x < 30.0);
         let rgb = Rgb8View::new(&px, 32, 32, 96).unwrap();
-        assert!(edge_offset(&rgb, 2.0, (30.0, 16.0), (1.0, 0.0)).is_some());
+        assert!(edge_offset(&rgb, 2.0, (30.0, 16.0), (1.0, 0.0), f64::INFINITY).is_some());
         // Too far from the edge for the search.
-        assert_eq!(edge_offset(&rgb, 2.0, (22.0, 16.0), (1.0, 0.0)), None);
+        assert_eq!(
+            edge_offset(&rgb, 2.0, (22.0, 16.0), (1.0, 0.0), f64::INFINITY),
+            None
+        );
         // Pointing inward, the two colours swap and the edge is still found.
-        let s = edge_offset(&rgb, 2.0, (31.0, 16.0), (-1.0, 0.0)).expect("an edge");
+        let s = edge_offset(&rgb, 2.0, (31.0, 16.0), (-1.0, 0.0), f64::INFINITY).expect("an edge");
         assert!(libm::fabs(31.0 - s - 30.0) < 0.1, "{s}");
         // The outside colour would be read past the image's edge.
-        assert_eq!(edge_offset(&rgb, 2.0, (60.0, 16.0), (1.0, 0.0)), None);
+        assert_eq!(
+            edge_offset(&rgb, 2.0, (60.0, 16.0), (1.0, 0.0), f64::INFINITY),
+            None
+        );
         assert_eq!(colour(&rgb, f64::NAN, 3.0), None);
     }
 }

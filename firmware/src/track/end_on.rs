@@ -482,7 +482,7 @@ impl OutlineSink for EdgeSupport<'_> {
             if libm::fabs(s) >= REFIT_TOLERANCE {
                 continue;
             }
-            let Some(off) = edge_offset(self.rgb, self.a, p, line.normal()) else {
+            let Some(off) = edge_offset(self.rgb, self.a, p, line.normal(), f64::INFINITY) else {
                 continue;
             };
             let s = s + off;

@@ -369,6 +369,7 @@ pub fn measure(
             v,
             (far, across, left + right, along),
             (rgb.width(), rgb.height()),
+            Some(rgb),
         )
     };
     // No corner: the apex may be inside the outline, the marker seen nearly end-on.
