@@ -189,6 +189,8 @@ fn assert_reacts(fault: &str, cause: &str, watchdog: bool) {
 fn the_controller_alone_stops_the_robot_on_robot_side_faults() {
     assert_reacts("robot-fault=drive@0.5", "robot-fault", false);
     assert_reacts("robot-estop@0.5", "robot-estop", false);
+    // On follow seed 1 the drift falls on pan in the cycle the controller starts moving pan
+    // the other way: only the check against the command finds it.
     assert_reacts("uncommanded=1500@0.5", "uncommanded", false);
 }
 

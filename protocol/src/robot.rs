@@ -68,6 +68,15 @@ impl Direction {
         }
     }
 
+    /// The sign of a move in this direction along its joint's coordinate (pan, tilt,
+    /// insertion): 1 toward the range's maximum, as [`Direction::limit_flag`] says, else -1.
+    pub const fn joint_sign(self) -> i8 {
+        match self {
+            Self::Right | Self::Up | Self::Forward => 1,
+            Self::Left | Self::Down | Self::Back => -1,
+        }
+    }
+
     /// The MOVE_* type of a move in this direction.
     pub const fn msg_type(self) -> MessageType {
         match self {

@@ -234,7 +234,7 @@ impl Supervisor {
                         last_move_us: now,
                     });
                     m.last_move_us = now;
-                    self.axis_moved_us[axis(direction)] = Some(now);
+                    self.commanded(axis(direction), direction.joint_sign(), now);
                     command = Command::Move { direction, speed };
                     verdict = Some(Verdict::Passed);
                 }

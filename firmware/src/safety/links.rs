@@ -199,8 +199,30 @@ impl Supervisor {
         }
     }
 
+    /// Records a move commanded on `axis` with `sign` along its coordinate: a move from
+    /// standing, or a reversal, starts the check against the command anew.
+    pub(super) fn commanded(&mut self, axis: usize, sign: i8, now: u64) {
+        let Some(moved) = self.axis_moved_us.get_mut(axis) else {
+            return;
+        };
+        let recent = moved.is_some_and(|t| now.saturating_sub(t) <= self.config.settle_us);
+        if !recent || self.axis_sign[axis] != sign {
+            self.axis_reach[axis] = None;
+            self.axis_against_from_us[axis] = if recent && self.axis_sign[axis] != 0 {
+                now.saturating_add(self.config.settle_us)
+            } else {
+                now
+            };
+        }
+        *moved = Some(now);
+        self.axis_sign[axis] = sign;
+    }
+
     /// Uncommanded motion: a joint not commanded for `settle_us` must hold its pose within
-    /// `drift_tolerance`, and a robot none of whose joints may move must not report motion.
+    /// `drift_tolerance`; a joint commanded to move must not come back against its command
+    /// by more than `drift_tolerance` from the farthest it has come (after a reversal, once
+    /// it has had `settle_us` to brake), since a drift on a commanded joint hides from the
+    /// first check; and a robot none of whose joints may move must not report motion.
     fn check_standing(&mut self, now: u64, s: &Status) {
         let start = *self.started_us.get_or_insert(now);
         let pose = [s.pan_mdeg, s.tilt_mdeg, s.insertion_um];
@@ -211,6 +233,15 @@ impl Supervisor {
             if now.saturating_sub(last) <= self.config.settle_us {
                 self.axis_hold_pose[ax] = None;
                 all_held = false;
+                let sign = self.axis_sign[ax];
+                if sign != 0 && now >= self.axis_against_from_us[ax] {
+                    let along = i64::from(p) * i64::from(sign);
+                    let reach = self.axis_reach[ax].map_or(along, |r| r.max(along));
+                    self.axis_reach[ax] = Some(reach);
+                    if reach - along > i64::from(self.config.drift_tolerance) {
+                        drifted = Some(ax as i32);
+                    }
+                }
                 continue;
             }
             match self.axis_hold_pose[ax] {

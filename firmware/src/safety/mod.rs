@@ -210,6 +210,14 @@ pub struct Supervisor {
     last_sent_motion: bool,
     /// When each axis was last commanded to move.
     axis_moved_us: [Option<u64>; 3],
+    /// The sign along each axis's coordinate of its last commanded move (0: never moved).
+    axis_sign: [i8; 3],
+    /// From when each axis, while commanded, must not move against its command: at once
+    /// after a move from standing or on in the same direction, `settle_us` after a reversal
+    /// (the joint may first brake from the move the other way).
+    axis_against_from_us: [u64; 3],
+    /// The farthest each commanded axis has come along its command since the check began.
+    axis_reach: [Option<i64>; 3],
     /// The pose of each axis once it had to stand (cleared when it is commanded).
     axis_hold_pose: [Option<i32>; 3],
     started_us: Option<u64>,
@@ -251,6 +259,9 @@ impl Supervisor {
             motion: None,
             last_sent_motion: false,
             axis_moved_us: [None; 3],
+            axis_sign: [0; 3],
+            axis_against_from_us: [0; 3],
+            axis_reach: [None; 3],
             axis_hold_pose: [None; 3],
             started_us: None,
             last_now_us: None,

@@ -670,7 +670,7 @@ fn uncommanded_motion_is_a_fault() {
     // from cycle 20; with 200 mdeg tolerance the third drifted status trips it.
     let found = drift_found(
         Left,
-        |s| s.pan_mdeg += 300,
+        |s| s.pan_mdeg -= 300,
         |s| s.tilt_mdeg += 100,
         |i, out| {
             if i < 21 {
@@ -710,6 +710,72 @@ fn drift_found(
         }
     }
     None
+}
+
+#[test]
+fn a_commanded_joint_coming_back_against_its_command_is_uncommanded_motion() {
+    // Pan is moved left (300 mdeg a cycle) and from cycle 20 drifts right by 400 more: it
+    // comes back 100 mdeg a cycle while commanded left; the third such status, seen at
+    // cycle 23 as in `uncommanded_motion_is_a_fault`, is 300 mdeg short of the farthest it
+    // came (tolerance 200).
+    let found = drift_found(
+        Left,
+        |s| s.pan_mdeg -= 300,
+        |s| s.pan_mdeg += 400,
+        |_, _| (),
+    );
+    assert_eq!(found, Some((23, 0)));
+    // The same on insertion, commanded back.
+    let found = drift_found(
+        Back,
+        |s| s.insertion_um -= 300,
+        |s| s.insertion_um += 400,
+        |_, _| (),
+    );
+    assert_eq!(found, Some((23, 2)));
+    // A joint that moves the commanded way, slower or faster, is not uncommanded motion.
+    for drift in [
+        |s: &mut Status| s.tilt_mdeg -= 250,
+        |s: &mut Status| s.tilt_mdeg += 250,
+    ] {
+        assert_eq!(
+            drift_found(Up, |s| s.tilt_mdeg += 300, drift, |_, _| ()),
+            None
+        );
+    }
+}
+
+#[test]
+fn a_reversed_joint_may_brake_before_it_turns() {
+    let mut r = Rig::tracking();
+    for _ in 0..10 {
+        r.status.moving = true;
+        r.status.pan_mdeg -= 300;
+        r.cycle(&[], true, mv(Left));
+    }
+    // Commanded right: the joint goes on left for 300 ms (900 mdeg, braking), then turns.
+    for i in 0..30 {
+        r.status.moving = true;
+        r.status.pan_mdeg += if i < 9 { -100 } else { 300 };
+        let out = r.cycle(&[], true, mv(Right));
+        assert!(!has(&out, EventCode::UncommandedMotion), "cycle {i}");
+        assert!(moving(&out), "cycle {i}");
+    }
+    // Commanded left again, and the joint never turns: once it has had `settle_us` to brake,
+    // coming back 200 mdeg more from the farthest it came is a fault.
+    let mut found = None;
+    for i in 0..30 {
+        r.status.pan_mdeg += 100;
+        let out = r.cycle(&[], true, mv(Left));
+        if has(&out, EventCode::UncommandedMotion) {
+            assert!(!moving(&out));
+            found = Some(i);
+            break;
+        }
+    }
+    // settle_us (400 ms) is 12 cycles of 33.3 ms: the check begins at cycle 13, whose pose
+    // is the farthest, and trips at the third status after it, 300 mdeg back.
+    assert_eq!(found, Some(16));
 }
 
 #[test]

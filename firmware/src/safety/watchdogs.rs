@@ -123,6 +123,7 @@ impl Supervisor {
         for t in self.axis_moved_us.iter_mut().flatten() {
             b(t);
         }
+        self.axis_against_from_us.iter_mut().for_each(b);
         if let Some((_, t)) = self.limit_pending.as_mut() {
             b(t);
         }
