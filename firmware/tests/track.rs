@@ -921,7 +921,7 @@ fn a_pointed_end_under_a_codecs_chroma_keeps_its_apex() {
     // tilts the sides fitted to it and shortens a thin apex; the corner rule moves each
     // outline point onto the image's colour edge first. Measured over these 28 poses: 0.04 to
     // 0.77 px off with that step but one (2.93 px, 141 degrees, r 14, 2:1 pixels: no corner
-    // found, the band's mean), mean 0.47 px; without it (`corner::Outline::add_edge` left to
+    // found, the band's mean), mean 0.43 px; without it (`corner::Outline::add_edge` left to
     // the mask's points) 0.14 to 5.14 px, mean 1.62 px.
     let mut scratch = Box::new(TrackScratch::new());
     let mut errors = Vec::new();

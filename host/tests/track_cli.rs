@@ -53,6 +53,27 @@ fn check(json: &serde_json::Value, truth: &[(f64, f64)], w: u64, h: u64) {
 }
 
 #[test]
+fn a_coded_thin_apex_behind_the_masks_extreme_is_found() {
+    // A real H.264 frame of the HIL's camera (data/README.md, codec/): the chroma bleeds the
+    // colour mask about 2 display px past the apex, so the sides' colour edges meet behind
+    // the distal band's mean. Measured: 1.02 px off; 3.55 px (the band's mean) when the
+    // corner rule may not place the apex behind it.
+    let path =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/codec/follow52-frame95-left-crop.png");
+    let image = path.to_str().unwrap();
+    let (code, json, err) = track(&["--image", image, "--pixel-aspect", "2", "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let tips = json["tips"].as_array().unwrap();
+    assert_eq!(tips.len(), 1, "{json}");
+    let (x, y) = (
+        tips[0]["x"].as_f64().unwrap(),
+        tips[0]["y"].as_f64().unwrap(),
+    );
+    let e = (x - 259.270).hypot(y - 179.819);
+    assert!(e <= 1.5, "{e:.2} px off: {json}");
+}
+
+#[test]
 fn vga_frame_json_overlay_and_repeat() {
     let spec = FrameSpec::VGA;
     let scene = Scene::new(5, &INSTRUMENTS[..2]);

@@ -34,6 +34,10 @@ pub const CORNER_MAX_RMS: f64 = 0.75;
 /// Farthest the apex may lie ahead of the component's extreme pixel centre, display px: the
 /// pixel's half footprint and the blur's rounding of the corner.
 pub const CORNER_MAX_AHEAD: f64 = 4.0;
+/// Farthest the apex may lie behind the distal band's mean where the outline points were
+/// moved onto the image's colour edges, display px: a codec's chroma bleeds the mask past a
+/// thin apex (a 2 x 2 block), so the colour edges can meet behind the mask's extreme.
+pub const CORNER_MAX_BEHIND: f64 = 2.0;
 
 /// Least-squares sums of points `(t, s)` for a line `s = c + k t`.
 #[derive(Clone, Copy, Default)]
@@ -382,8 +386,9 @@ pub(super) fn x_range_beyond(
 /// times the component's width `width` (deeper if a side has fewer than
 /// [`CORNER_MIN_POINTS`]), and again three or two times as deep. It is a corner when a deeper
 /// fit puts the apex where the short one does (within [`CORNER_MAX_DRIFT`]), its sides are
-/// straight (within [`CORNER_MAX_RMS`]), and the apex lies at or beyond `t_min` and at most
-/// [`CORNER_MAX_AHEAD`] beyond `far` (or the farthest point moved onto the colour edge);
+/// straight (within [`CORNER_MAX_RMS`]), and the apex lies at or beyond `t_min` (less
+/// [`CORNER_MAX_BEHIND`] with the `image`) and at most [`CORNER_MAX_AHEAD`] beyond `far` (or
+/// the farthest point moved onto the colour edge);
 /// `None` for a rounded or flat end, or sides that do not converge. With the `image`, each
 /// outline point within the slices is first moved along its pixel edge's normal onto the
 /// image's colour edge ([`edge_offset`], the marker's colour read at most half the
@@ -419,6 +424,11 @@ pub(super) fn corner<'a>(
     // Beyond the mask's extreme where the colour edges reach farther (a codec's chroma
     // shortens a thin apex's mask).
     let far = far.max(outline.reach);
+    let behind = if outline.image.is_some() {
+        CORNER_MAX_BEHIND
+    } else {
+        0.0
+    };
     let fit_to = |depth: f64| -> Option<CornerFit> {
         let first = CORNER_SKIP_SLICES;
         let last = ((depth / slice) as usize).clamp(first + CORNER_MIN_SLICES, CORNER_SLICES);
@@ -456,7 +466,7 @@ pub(super) fn corner<'a>(
     [3.0, 2.0].into_iter().find_map(|m| {
         let deep = fit_to(m * short.depth)?;
         let agrees = deep.depth > short.depth
-            && deep.t >= t_min
+            && deep.t >= t_min - behind
             && deep.t <= far + CORNER_MAX_AHEAD
             && libm::fabs(deep.t - short.t) <= CORNER_MAX_DRIFT * (deep.depth - short.depth)
             && deep.rms <= CORNER_MAX_RMS * a;
