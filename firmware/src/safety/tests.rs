@@ -718,21 +718,21 @@ fn a_commanded_joint_coming_back_against_its_command_is_uncommanded_motion() {
     // comes back 100 mdeg a cycle while commanded left; the third such status, seen at
     // cycle 23 as in `uncommanded_motion_is_a_fault`, is 300 mdeg short of the farthest it
     // came (tolerance 200).
-    let found = drift_found(
-        Left,
-        |s| s.pan_mdeg -= 300,
-        |s| s.pan_mdeg += 400,
-        |_, _| (),
-    );
-    assert_eq!(found, Some((23, 0)));
     // The same on insertion, commanded back.
-    let found = drift_found(
-        Back,
-        |s| s.insertion_um -= 300,
-        |s| s.insertion_um += 400,
-        |_, _| (),
-    );
-    assert_eq!(found, Some((23, 2)));
+    type Move = fn(&mut Status);
+    let cases: [(Direction, Move, Move, i32); 2] = [
+        (Left, |s| s.pan_mdeg -= 300, |s| s.pan_mdeg += 400, 0),
+        (
+            Back,
+            |s| s.insertion_um -= 300,
+            |s| s.insertion_um += 400,
+            2,
+        ),
+    ];
+    for (direction, moved, drift, axis) in cases {
+        let found = drift_found(direction, moved, drift, |_, _| ());
+        assert_eq!(found, Some((23, axis)), "{direction:?}");
+    }
     // A joint that moves the commanded way, slower or faster, is not uncommanded motion.
     for drift in [
         |s: &mut Status| s.tilt_mdeg -= 250,
@@ -747,12 +747,7 @@ fn a_commanded_joint_coming_back_against_its_command_is_uncommanded_motion() {
 
 #[test]
 fn a_reversed_joint_may_brake_before_it_turns() {
-    let mut r = Rig::tracking();
-    for _ in 0..10 {
-        r.status.moving = true;
-        r.status.pan_mdeg -= 300;
-        r.cycle(&[], true, mv(Left));
-    }
+    let mut r = moved_left();
     // Commanded right: the joint goes on left for 300 ms (900 mdeg, braking), then turns.
     for i in 0..30 {
         r.status.moving = true;
@@ -974,14 +969,20 @@ fn cycles_without_a_new_frame_neither_count_nor_reset() {
     assert!(moving(&r.cycle(&[], true, mv(Left))));
 }
 
-#[test]
-fn a_joint_braking_after_its_move_is_not_uncommanded_motion() {
+/// A tracking rig whose pan was moved left for 10 cycles, 300 mdeg a cycle.
+fn moved_left() -> Rig {
     let mut r = Rig::tracking();
     for _ in 0..10 {
         r.status.moving = true;
         r.status.pan_mdeg -= 300;
         r.cycle(&[], true, mv(Left));
     }
+    r
+}
+
+#[test]
+fn a_joint_braking_after_its_move_is_not_uncommanded_motion() {
+    let mut r = moved_left();
     // The move ends; the joint brakes for 300 ms (within settle_us), then stands.
     for i in 0..30 {
         r.status.moving = i < 9;

@@ -843,13 +843,18 @@ mod tests {
 
     fn render(m: &EndOnModel, apex: Vector3<f64>, toward_shaft: Vector3<f64>) -> Vec<LabeledRun> {
         let u = toward_shaft.normalize();
+        runs_where(|x, y| {
+            surface(m, apex, u, f64::from(x), f64::from(y)).is_some_and(|s| s <= MARKER_MM)
+        })
+    }
+
+    /// The runs, one component, of the pixels of a 960 x 1080 eye where `hit` holds.
+    fn runs_where(hit: impl Fn(u16, u16) -> bool) -> Vec<LabeledRun> {
         let mut runs = Vec::new();
         for y in 0..1080u16 {
             let mut open: Option<u16> = None;
             for x in 0..=960u16 {
-                let hit = x < 960
-                    && surface(m, apex, u, f64::from(x), f64::from(y))
-                        .is_some_and(|s| s <= MARKER_MM);
+                let hit = x < 960 && hit(x, y);
                 match (hit, open) {
                     (true, None) => open = Some(x),
                     (false, Some(x0)) => {
@@ -1094,29 +1099,10 @@ mod tests {
     /// The runs of the pixels of `rgb` (960 x 1080) that the default green class takes.
     fn green_runs(rgb: &[u8]) -> Vec<LabeledRun> {
         let class = crate::track::ColorClass::GREEN_MARKER;
-        let mut runs = Vec::new();
-        for y in 0..1080u16 {
-            let mut open: Option<u16> = None;
-            for x in 0..=960u16 {
-                let i = 3 * (usize::from(y) * 960 + usize::from(x));
-                let hit =
-                    x < 960 && crate::track::pixel_in_class(&class, rgb[i], rgb[i + 1], rgb[i + 2]);
-                match (hit, open) {
-                    (true, None) => open = Some(x),
-                    (false, Some(x0)) => {
-                        runs.push(LabeledRun {
-                            y,
-                            x0,
-                            x1: x - 1,
-                            component: 1,
-                        });
-                        open = None;
-                    }
-                    _ => {}
-                }
-            }
-        }
-        runs
+        runs_where(|x, y| {
+            let i = 3 * (usize::from(y) * 960 + usize::from(x));
+            crate::track::pixel_in_class(&class, rgb[i], rgb[i + 1], rgb[i + 2])
+        })
     }
 
     #[test]
