@@ -8,6 +8,7 @@
 
 use super::edge::{EDGE_SEARCH, edge_offset};
 use super::label::LabeledRun;
+use super::tip::ComponentRuns;
 use crate::image::Rgb8View;
 
 /// Fewest slices behind the skipped ones over which [`corner`] fits the sides.
@@ -251,10 +252,10 @@ pub(super) fn walk_outline<'a, S: OutlineSink>(
 }
 
 /// The outline points of [`corner`], summed by slice and side.
-struct Outline<'r, I> {
+struct Outline<'r> {
     image: Option<&'r Rgb8View<'r>>,
     /// The component's runs, for its depth behind a top or bottom edge.
-    runs: I,
+    runs: ComponentRuns<'r>,
     sides: [[LineSums; 2]; CORNER_SLICES],
     cx: f64,
     cy: f64,
@@ -271,17 +272,17 @@ struct Outline<'r, I> {
 /// Rows [`Outline::column_depth`] looks through.
 const DEPTH_ROWS: u16 = 8;
 
-impl<'a, I: Iterator<Item = &'a LabeledRun> + Clone> Outline<'_, I> {
+impl Outline<'_> {
     /// How many rows from row `y` on, going down (`down`) or up, the component covers
-    /// column `x` without a gap, up to [`DEPTH_ROWS`]: one pass over its runs up to those
-    /// rows.
+    /// column `x` without a gap, up to [`DEPTH_ROWS`]: the runs of those rows alone.
     fn column_depth(&self, x: u16, y: u16, down: bool) -> f64 {
+        let rows = if down {
+            (y, y.saturating_add(DEPTH_ROWS - 1))
+        } else {
+            (y.saturating_sub(DEPTH_ROWS - 1), y)
+        };
         let mut covered = 0u16;
-        for r in self.runs.clone() {
-            // The runs come by row: none after these rows count.
-            if r.y > y.saturating_add(if down { DEPTH_ROWS } else { 0 }) {
-                break;
-            }
+        for r in self.runs.in_rows(rows).iter() {
             let d = if down {
                 r.y.checked_sub(y)
             } else {
@@ -298,7 +299,7 @@ impl<'a, I: Iterator<Item = &'a LabeledRun> + Clone> Outline<'_, I> {
     }
 }
 
-impl<'a, I: Iterator<Item = &'a LabeledRun> + Clone> OutlineSink for Outline<'_, I> {
+impl OutlineSink for Outline<'_> {
     fn range(&self, x0: u16, x1: u16, y: u16) -> Option<(u16, u16)> {
         let t_min = self.far - CORNER_SLICES as f64 * self.slice;
         x_range_beyond(x0, x1, y, (self.cx, self.cy), self.a, self.v, t_min)
@@ -395,9 +396,10 @@ pub(super) fn x_range_beyond(
 /// component's extent behind the point): a codec's 4:2:0 chroma leaves the mask's sides wavy
 /// and a thin apex short. Points on the image border are left out. The work is one pass over
 /// the runs, with at most [`ROW_RUNS`] comparisons for each pixel within the slices, and for
-/// each top or bottom edge point within them one more pass and 19 colour samples.
+/// each top or bottom edge point within them the runs of 8 rows (found by bisection) and 19
+/// colour samples.
 pub(super) fn corner<'a>(
-    runs: impl Iterator<Item = &'a LabeledRun> + Clone,
+    runs: ComponentRuns<'a>,
     (cx, cy): (f64, f64),
     a: f64,
     v: (f64, f64),
@@ -408,7 +410,7 @@ pub(super) fn corner<'a>(
     let slice = 0.5 * (a * libm::fabs(v.0) + libm::fabs(v.1));
     let mut outline = Outline {
         image,
-        runs: runs.clone(),
+        runs,
         sides: [[LineSums::default(); 2]; CORNER_SLICES],
         cx,
         cy,
@@ -419,7 +421,7 @@ pub(super) fn corner<'a>(
         slice,
         reach: f64::NEG_INFINITY,
     };
-    walk_outline(runs, (image_w, image_h), &mut outline);
+    walk_outline(runs.iter(), (image_w, image_h), &mut outline);
     let sides = outline.sides;
     // Beyond the mask's extreme where the colour edges reach farther (a codec's chroma
     // shortens a thin apex's mask).

@@ -155,13 +155,39 @@ fn component_runs<'a>(
     runs: &'a [LabeledRun],
     components: &'a [u16],
     m: &Moments,
-) -> impl Iterator<Item = &'a LabeledRun> + Clone + 'a {
-    let lo = runs.partition_point(|r| r.y < m.y_min);
-    let hi = runs.partition_point(|r| r.y <= m.y_max);
-    runs.get(lo..hi)
-        .unwrap_or(&[])
-        .iter()
-        .filter(move |r| components.contains(&r.component))
+) -> ComponentRuns<'a> {
+    ComponentRuns {
+        rows: runs,
+        labels: components,
+    }
+    .in_rows((m.y_min, m.y_max))
+}
+
+/// A component's runs: those of a run list sorted by row whose label is one of its labels.
+#[derive(Clone, Copy)]
+pub(super) struct ComponentRuns<'a> {
+    rows: &'a [LabeledRun],
+    labels: &'a [u16],
+}
+
+impl<'a> ComponentRuns<'a> {
+    /// Its runs, by row.
+    pub(super) fn iter(self) -> impl Iterator<Item = &'a LabeledRun> + Clone + 'a {
+        let labels = self.labels;
+        self.rows
+            .iter()
+            .filter(move |r| labels.contains(&r.component))
+    }
+
+    /// Its runs in rows `y0..=y1` alone, found by bisection.
+    pub(super) fn in_rows(self, (y0, y1): (u16, u16)) -> Self {
+        let lo = self.rows.partition_point(|r| r.y < y0);
+        let hi = self.rows.partition_point(|r| r.y <= y1);
+        Self {
+            rows: self.rows.get(lo..hi).unwrap_or(&[]),
+            labels: self.labels,
+        }
+    }
 }
 
 /// The largest projections of the component's pixel centres onto each of `dirs` (display
@@ -266,7 +292,7 @@ pub fn measure(
     }
     dirs[RING_DIRECTIONS] = (ux, uy);
     dirs[RING_DIRECTIONS + 1] = (-ux, -uy);
-    let h = supports(own.clone(), &s, af, &dirs);
+    let h = supports(own.iter(), &s, af, &dirs);
     let size = libm::sqrt(m.n as f64 * af);
     // The point and two beside it across each direction: a highlight streak along the shaft's
     // middle must not hide the shaft.
@@ -345,9 +371,9 @@ pub fn measure(
     // Along the tip direction and across it, in one pass (the corner fit needs the width).
     let p = (-v.1, v.0);
     let [far, near, left, right] =
-        supports(own.clone(), &s, af, &[v, (-v.0, -v.1), p, (-p.0, -p.1)]);
+        supports(own.iter(), &s, af, &[v, (-v.0, -v.1), p, (-p.0, -p.1)]);
     let (mut tip, tip_at_border) = mean_beyond(
-        own.clone(),
+        own.iter(),
         &s,
         af,
         v,
@@ -363,7 +389,7 @@ pub fn measure(
         None
     } else {
         corner::corner(
-            own.clone(),
+            own,
             (s.cx, s.cy),
             af,
             v,
@@ -375,7 +401,7 @@ pub fn measure(
     // No corner: the apex may be inside the outline, the marker seen nearly end-on.
     let hidden = match (apex, end_on) {
         (None, Some(model)) if !tip_at_border => end_on::hidden_apex(
-            own,
+            own.iter(),
             (s.cx, s.cy),
             af,
             v,
