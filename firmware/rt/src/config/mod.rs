@@ -11,19 +11,20 @@ use std::vec::Vec;
 
 mod activity;
 mod camera;
+mod motion;
 pub use camera::RigCalibration;
 pub mod render;
 mod track_file;
 
 use activity::{Activity, apply_activity};
 use camera::camera_rig;
+use motion::{Control, Safety, apply_control, apply_safety};
 pub use track_file::{
     ClassFile, DEFAULT_MARKER_RADIUS_MM, DEFAULT_TIP_CONE_MM, InterestFile, TrackFile,
     apply_track_file,
 };
 
 use autoscope_firmware::cycle::{ControllerConfig, ViewMode};
-use autoscope_firmware::safety::ConsoleLossPolicy;
 use autoscope_firmware::track::PixelAspect;
 use autoscope_firmware::track::end_on::EndOnModel;
 
@@ -163,44 +164,6 @@ pub fn controller_memory(cfg: &RtConfig) -> autoscope_firmware::cycle::Controlle
         ));
     }
     mem
-}
-
-#[derive(Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct Control {
-    dead_band_px: Option<f32>,
-    dead_band_disp: Option<f32>,
-    min_speed: Option<u16>,
-    max_speed: Option<u16>,
-    min_reverse_dwell_ms: Option<u64>,
-    hysteresis: Option<f32>,
-    stop_fraction: Option<f32>,
-    switch_ratio: Option<f32>,
-    full_speed_at: Option<f32>,
-}
-
-#[derive(Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct Limits {
-    pan_mdeg: Option<[i32; 2]>,
-    tilt_mdeg: Option<[i32; 2]>,
-    insertion_um: Option<[i32; 2]>,
-}
-
-#[derive(Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct Safety {
-    robot_reply_timeout_ms: Option<u64>,
-    max_frame_age_periods: Option<u32>,
-    resume_frames: Option<u32>,
-    max_move_ms: Option<u64>,
-    move_rest_ms: Option<u64>,
-    stop_ack_timeout_ms: Option<u64>,
-    console_timeout_ms: Option<u64>,
-    console_loss: Option<String>,
-    settle_ms: Option<u64>,
-    drift_tolerance: Option<i32>,
-    limits: Option<Limits>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -481,96 +444,11 @@ pub fn parse_rt_config(text: &str, base: &Path) -> Result<RtConfig, RtConfigErro
         apply_activity(&mut c.activity, a)?;
     }
     if let Some(ctl) = file.control {
-        if let Some(x) = ctl.dead_band_px {
-            c.control.dead_band_px = range("control.dead_band_px", x, 1.0, 500.0)?;
-        }
-        if let Some(x) = ctl.dead_band_disp {
-            c.control.dead_band_disp = range("control.dead_band_disp", x, 0.5, 100.0)?;
-        }
-        if let Some(x) = ctl.min_speed {
-            c.control.min_speed = range("control.min_speed", x, 1, 1000)?;
-        }
-        if let Some(x) = ctl.max_speed {
-            c.control.max_speed = range("control.max_speed", x, c.control.min_speed, 1000)?;
-        }
-        if let Some(x) = ctl.min_reverse_dwell_ms {
-            c.control.min_reverse_dwell_us =
-                range("control.min_reverse_dwell_ms", x, 0, 5_000)? * 1000;
-        }
-        // Ranges checked with the rest by `ControlConfig::validate` below.
-        c.control.hysteresis = ctl.hysteresis.unwrap_or(c.control.hysteresis);
-        c.control.stop_fraction = ctl.stop_fraction.unwrap_or(c.control.stop_fraction);
-        c.control.switch_ratio = ctl.switch_ratio.unwrap_or(c.control.switch_ratio);
-        c.control.full_speed_at = ctl.full_speed_at.unwrap_or(c.control.full_speed_at);
+        apply_control(&mut c.control, ctl)?;
     }
     c.safety.frame_period_us = period_us;
     if let Some(s) = file.safety {
-        if let Some(x) = s.robot_reply_timeout_ms {
-            c.safety.robot_reply_timeout_us =
-                range("safety.robot_reply_timeout_ms", x, 10, 1000)? * 1000;
-        }
-        if let Some(x) = s.max_frame_age_periods {
-            c.safety.max_frame_age_periods = range("safety.max_frame_age_periods", x, 1, 10)?;
-        }
-        if let Some(x) = s.resume_frames {
-            c.safety.resume_frames = range("safety.resume_frames", x, 1, 60)?;
-        }
-        if let Some(x) = s.max_move_ms {
-            c.safety.max_move_us = range("safety.max_move_ms", x, 100, 30_000)? * 1000;
-        }
-        if let Some(x) = s.move_rest_ms {
-            c.safety.move_rest_us = range("safety.move_rest_ms", x, 100, 10_000)? * 1000;
-        }
-        if let Some(x) = s.stop_ack_timeout_ms {
-            c.safety.stop_ack_timeout_us =
-                range("safety.stop_ack_timeout_ms", x, 10, 5_000)? * 1000;
-        }
-        if let Some(x) = s.console_timeout_ms {
-            c.safety.console_timeout_us =
-                range("safety.console_timeout_ms", x, 100, 60_000)? * 1000;
-        }
-        if let Some(p) = s.console_loss.as_deref() {
-            c.safety.console_loss = choice(
-                "safety.console_loss",
-                p,
-                &[
-                    ("hold", ConsoleLossPolicy::Hold),
-                    ("continue", ConsoleLossPolicy::Continue),
-                ],
-            )?;
-        }
-        if let Some(x) = s.settle_ms {
-            c.safety.settle_us = range("safety.settle_ms", x, 50, 5_000)? * 1000;
-        }
-        if let Some(x) = s.drift_tolerance {
-            c.safety.drift_tolerance = range("safety.drift_tolerance", x, 10, 10_000)?;
-        }
-        if let Some(l) = s.limits {
-            let pair = |key: &str, v: Option<[i32; 2]>, cur: (i32, i32)| match v {
-                None => Ok(cur),
-                Some([lo, hi]) if lo <= hi => Ok((lo, hi)),
-                Some([lo, hi]) => Err(err(
-                    key,
-                    format!("[{lo}, {hi}]"),
-                    "[min, max] with min <= max",
-                )),
-            };
-            c.safety.limits.pan_mdeg = pair(
-                "safety.limits.pan_mdeg",
-                l.pan_mdeg,
-                c.safety.limits.pan_mdeg,
-            )?;
-            c.safety.limits.tilt_mdeg = pair(
-                "safety.limits.tilt_mdeg",
-                l.tilt_mdeg,
-                c.safety.limits.tilt_mdeg,
-            )?;
-            c.safety.limits.insertion_um = pair(
-                "safety.limits.insertion_um",
-                l.insertion_um,
-                c.safety.limits.insertion_um,
-            )?;
-        }
+        apply_safety(&mut c.safety, s)?;
     }
     let attractor = file.attractor.unwrap_or_default();
     if let Some(text) = &attractor.potential_toml {
