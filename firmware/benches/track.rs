@@ -17,16 +17,21 @@ use autoscope_firmware::track::{
     BitMask, PixelAspect, TrackConfig, TrackScratch, Tracker, binarize, morph,
 };
 
-fn load_png(path: &str) -> Option<(Vec<u8>, usize, usize)> {
+/// An 8-bit PNG of the colour type `color`: its samples, width and height.
+fn load_png8(path: &str, color: png::ColorType) -> Option<(Vec<u8>, usize, usize)> {
     let dec = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).ok()?));
     let mut r = dec.read_info().ok()?;
     let mut buf = vec![0; r.output_buffer_size()?];
     let info = r.next_frame(&mut buf).ok()?;
-    if info.color_type != png::ColorType::Rgb || info.bit_depth != png::BitDepth::Eight {
+    if info.color_type != color || info.bit_depth != png::BitDepth::Eight {
         return None;
     }
     buf.truncate(info.buffer_size());
     Some((buf, info.width as usize, info.height as usize))
+}
+
+fn load_png(path: &str) -> Option<(Vec<u8>, usize, usize)> {
+    load_png8(path, png::ColorType::Rgb)
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -61,15 +66,7 @@ fn ms(t: Instant) -> f64 {
 }
 
 fn conditions(c: &autoscope_firmware::track::TrackConditions) -> String {
-    let names: Vec<&str> = [
-        (c.labels_exhausted, "labels_exhausted"),
-        (c.runs_exhausted, "runs_exhausted"),
-        (c.detections_truncated, "detections_truncated"),
-        (c.tracks_full, "tracks_full"),
-    ]
-    .into_iter()
-    .filter_map(|(on, n)| on.then_some(n))
-    .collect();
+    let names: Vec<&str> = c.names().collect();
     if names.is_empty() {
         "-".into()
     } else {
@@ -126,19 +123,8 @@ fn run(case: &Case, reps: usize, scratch: &mut TrackScratch, tmp: &mut BitMask) 
 
 /// Reads a grey PNG (0 / 255) as booleans.
 fn load_mask(path: &str) -> Option<(Vec<bool>, usize, usize)> {
-    let dec = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).ok()?));
-    let mut r = dec.read_info().ok()?;
-    let mut buf = vec![0; r.output_buffer_size()?];
-    let info = r.next_frame(&mut buf).ok()?;
-    if info.color_type != png::ColorType::Grayscale || info.bit_depth != png::BitDepth::Eight {
-        return None;
-    }
-    buf.truncate(info.buffer_size());
-    Some((
-        buf.iter().map(|&v| v != 0).collect(),
-        info.width as usize,
-        info.height as usize,
-    ))
+    let (grey, w, h) = load_png8(path, png::ColorType::Grayscale)?;
+    Some((grey.iter().map(|&v| v != 0).collect(), w, h))
 }
 
 /// Compares our threshold and closed masks with the anchor's `reference/<W>x<H>_mask_*.png`.

@@ -137,10 +137,8 @@ fn run_config(
             now,
             &Inputs {
                 frame: Some(stereo_frame(i as u32, now, left, right)),
-                sensor: None,
                 robot: &replies,
                 console,
-                horizon_us: 0,
                 ..Inputs::default()
             },
         );
@@ -415,10 +413,8 @@ fn drive(n: usize, shot: impl Fn(usize) -> Shot) -> Vec<Outputs> {
             now,
             &Inputs {
                 frame: Some(stereo_frame(frame_id, now, left, right)),
-                sensor: None,
                 robot: &replies,
                 console,
-                horizon_us: 0,
                 ..Inputs::default()
             },
         );

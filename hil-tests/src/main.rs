@@ -74,6 +74,13 @@ fn fail(msg: impl std::fmt::Display) -> ExitCode {
     ExitCode::from(2)
 }
 
+/// Prints `value` as one line of JSON; the exit code of a failure when it cannot be.
+fn print_json(value: &impl serde::Serialize) -> Result<(), ExitCode> {
+    let line = serde_json::to_string(value).map_err(fail)?;
+    println!("{line}");
+    Ok(())
+}
+
 fn config(
     scenario: &str,
     seed: u64,
@@ -202,9 +209,8 @@ fn main() -> ExitCode {
                 return fail(format!("{}: {e}", p.display()));
             }
             if json {
-                match serde_json::to_string(&out.metrics) {
-                    Ok(s) => println!("{s}"),
-                    Err(e) => return fail(e),
+                if let Err(code) = print_json(&out.metrics) {
+                    return code;
                 }
             } else {
                 print_metrics(&[&out]);
@@ -385,9 +391,8 @@ fn main() -> ExitCode {
                 Err(e) => return fail(e),
             };
             if json {
-                match serde_json::to_string(&r) {
-                    Ok(s) => println!("{s}"),
-                    Err(e) => return fail(e),
+                if let Err(code) = print_json(&r) {
+                    return code;
                 }
             } else {
                 println!(

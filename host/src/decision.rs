@@ -140,28 +140,15 @@ mod tests {
     use super::*;
     use autoscope_protocol::MessageType;
     use autoscope_protocol::console::{ControllerFaults, SupervisorState};
-    use autoscope_protocol::decision::SelectReason;
 
     fn record() -> DecisionRecord {
         DecisionRecord {
-            cycle: 5,
-            time_us: 1_000_000,
-            state: SupervisorState::Tracking,
             tip: [3200, 1600, 200],
             tip_source: TipSource::Outline,
-            tip_flags: TipFlags::NEW_FRAME | TipFlags::CONSISTENT | TipFlags::DEPTH_FRESH,
-            desired: [2400, 1600, 200],
-            well: 1,
-            activity: 5000,
             factors: [200, 100, 0],
-            activity_flags: 0,
             error: [800, 0, 0],
-            choice: Some(MessageType::MoveRight),
-            reason: SelectReason::Start,
-            verdict: Verdict::Passed,
-            faults: ControllerFaults::empty(),
-            command: MessageType::MoveRight,
             speed: 300,
+            ..autoscope_protocol::examples::decision()
         }
     }
 

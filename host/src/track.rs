@@ -263,19 +263,8 @@ fn run_inner(args: TrackArgs) -> Result<String, Failure> {
             })
         })
         .collect();
-    let c = out.conditions;
-    let conditions: Vec<&str> = [
-        (c.labels_exhausted, "labels_exhausted"),
-        (c.runs_exhausted, "runs_exhausted"),
-        (c.detections_truncated, "detections_truncated"),
-        (c.tracks_full, "tracks_full"),
-    ]
-    .into_iter()
-    .filter_map(|(on, name)| on.then_some(name))
-    .collect();
+    let conditions: Vec<&str> = out.conditions.names().collect();
     if let Some(path) = &args.overlay {
-        let view_w = view.width();
-        let _ = view_w;
         let src = rgb.clone();
         let v = Rgb8View::packed(&src, w, h).map_err(|e| Failure::BadInput(e.to_string()))?;
         let v = if args.sbs {

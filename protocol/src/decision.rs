@@ -385,32 +385,9 @@ mod tests {
     use crate::console::ControllerMessage;
     use crate::{FrameDecoder, Message, encode};
 
-    fn sample() -> DecisionRecord {
-        DecisionRecord {
-            cycle: 77,
-            time_us: 2_566_000,
-            state: SupervisorState::Tracking,
-            tip: [3200, -16, 640],
-            tip_source: TipSource::Outline,
-            tip_flags: TipFlags::NEW_FRAME | TipFlags::CONSISTENT | TipFlags::DEPTH_FRESH,
-            desired: [2560, 1920, 600],
-            well: 2,
-            activity: 4321,
-            factors: [200, 17, 0],
-            activity_flags: 0x3,
-            error: [620, -1936, 40],
-            choice: Some(MessageType::MoveRight),
-            reason: SelectReason::AxisKept,
-            verdict: Verdict::Passed,
-            faults: ControllerFaults::empty(),
-            command: MessageType::MoveRight,
-            speed: 512,
-        }
-    }
-
     #[test]
     fn a_decision_record_round_trips_and_fits_the_control_links() {
-        let d = sample();
+        let d = crate::examples::decision();
         let mut buf = [0u8; crate::MAX_WIRE_LEN];
         let n = encode(
             &Message::Controller(ControllerMessage::Decision(d)),
@@ -431,7 +408,7 @@ mod tests {
 
     #[test]
     fn invalid_fields_are_refused_by_name() {
-        let mut d = sample();
+        let mut d = crate::examples::decision();
         d.choice = Some(MessageType::StopManipulation);
         let mut buf = [0u8; crate::MAX_WIRE_LEN];
         let e = encode(
@@ -450,7 +427,7 @@ mod tests {
             "{e:?}"
         );
         let mut w = [0u8; DecisionRecord::LEN];
-        let mut d = sample();
+        let mut d = crate::examples::decision();
         d.verdict = Verdict::ZeroSpeed;
         d.emit(&mut Writer::new(&mut w));
         // Byte 54 is the verdict: an unknown code is named.

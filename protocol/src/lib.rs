@@ -24,6 +24,7 @@ pub mod console;
 pub mod decision;
 mod decoder;
 mod error;
+pub mod examples;
 pub mod params;
 pub mod robot;
 pub mod sensor;

@@ -193,9 +193,21 @@ fn config_validation_names_field_value_and_range() {
     );
 }
 
+/// W1 and W2 together, the potential most tests explore.
+fn two_wells() -> Potential<2> {
+    Potential::<2>::new(&[W1, W2]).unwrap()
+}
+
+/// A step of 10 frames' time with noise on every axis: the trajectory tests' explorer.
+const NOISY: ExplorerConfig = ExplorerConfig {
+    dt: 10.0,
+    sigma: [0.5, 0.5, 0.1],
+    ..ExplorerConfig::DEFAULT_EYE
+};
+
 #[test]
 fn stability_check() {
-    let p = Potential::<2>::new(&[W1, W2]).unwrap();
+    let p = two_wells();
     let ok = ExplorerConfig {
         dt: 10.0,
         ..ExplorerConfig::DEFAULT_EYE
@@ -215,12 +227,8 @@ fn stability_check() {
 
 #[test]
 fn same_seed_same_trajectory_bit_for_bit() {
-    let p = Potential::<2>::new(&[W1, W2]).unwrap();
-    let cfg = ExplorerConfig {
-        dt: 10.0,
-        sigma: [0.5, 0.5, 0.1],
-        ..ExplorerConfig::DEFAULT_EYE
-    };
+    let p = two_wells();
+    let cfg = NOISY;
     let run = |seed: u64| {
         let mut e = Explorer::new(cfg, [500.0, 500.0, 50.0]).unwrap();
         let mut r = rng(seed);
@@ -240,12 +248,8 @@ fn same_seed_same_trajectory_bit_for_bit() {
 fn golden_trajectory() {
     // Regression guard for the numerics (libm is software, so this holds on every platform):
     // the state after 100 frames from a fixed seed.
-    let p = Potential::<2>::new(&[W1, W2]).unwrap();
-    let cfg = ExplorerConfig {
-        dt: 10.0,
-        sigma: [0.5, 0.5, 0.1],
-        ..ExplorerConfig::DEFAULT_EYE
-    };
+    let p = two_wells();
+    let cfg = NOISY;
     let mut e = Explorer::new(cfg, [500.0, 500.0, 50.0]).unwrap();
     let mut r = rng(42);
     for _ in 0..100 {
@@ -260,7 +264,7 @@ const GOLDEN: [u32; 3] = [1136540838, 1138502131, 1109384248];
 #[test]
 fn consumes_four_words_per_substep_whatever_the_input() {
     // Constant work: the generator advances by the same amount for any activity and state.
-    let p = Potential::<2>::new(&[W1, W2]).unwrap();
+    let p = two_wells();
     let cfg = ExplorerConfig {
         steps_per_frame: 5,
         sigma: [0.0, 0.3, 0.0],
@@ -603,16 +607,19 @@ fn a_shown_poor_well_tires_a_good_or_unseen_one_does_not_and_fatigue_recovers() 
     assert_eq!(h.fatigue(), &[0.0; 4]);
 }
 
+/// 64 small steps a frame with noise: the habituation tests' explorer, near-continuous.
+const FINE_STEPS: ExplorerConfig = ExplorerConfig {
+    sigma: [3.0, 3.0, 0.5],
+    dt: 1.0,
+    steps_per_frame: 64,
+    max_step: 20.0,
+    ..ExplorerConfig::DEFAULT_EYE
+};
+
 #[test]
 fn without_habituation_the_scaled_step_is_the_plain_step_bit_for_bit() {
     let p = Potential::<4>::new(&[W1, W2]).unwrap();
-    let cfg = ExplorerConfig {
-        sigma: [3.0, 3.0, 0.5],
-        dt: 1.0,
-        steps_per_frame: 64,
-        max_step: 20.0,
-        ..ExplorerConfig::DEFAULT_EYE
-    };
+    let cfg = FINE_STEPS;
     let mut off = Habituation::<4>::off();
     let mut good = Habituation::<4>::new(HABIT).unwrap();
     let mut plain = Explorer::new(cfg, W1.center).unwrap();
@@ -639,13 +646,7 @@ fn a_scale_above_one_deepens_the_well_up_to_the_largest_expected_depth() {
         depth: 2.0 * W1.depth,
         ..W1
     };
-    let cfg = ExplorerConfig {
-        sigma: [3.0, 3.0, 0.5],
-        dt: 1.0,
-        steps_per_frame: 64,
-        max_step: 20.0,
-        ..ExplorerConfig::DEFAULT_EYE
-    };
+    let cfg = FINE_STEPS;
     let p = Potential::<4>::new(&[W1]).unwrap();
     let p_deeper = Potential::<4>::new(&[deeper]).unwrap();
     let start = [W1.center[0] + 20.0, W1.center[1], W1.center[2]];

@@ -99,6 +99,20 @@ pub struct TrackConditions {
     pub tracks_full: bool,
 }
 
+impl TrackConditions {
+    /// The names of the conditions met, in the fields' order (as the JSON outputs name them).
+    pub fn names(&self) -> impl Iterator<Item = &'static str> {
+        [
+            (self.labels_exhausted, "labels_exhausted"),
+            (self.runs_exhausted, "runs_exhausted"),
+            (self.detections_truncated, "detections_truncated"),
+            (self.tracks_full, "tracks_full"),
+        ]
+        .into_iter()
+        .filter_map(|(on, name)| on.then_some(name))
+    }
+}
+
 /// Why a frame could not be processed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum TrackError {

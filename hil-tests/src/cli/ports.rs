@@ -131,9 +131,8 @@ pub(crate) fn conformance(port: &str, baud: u32, json: bool) -> ExitCode {
         }
     };
     if json {
-        match serde_json::to_string(&report) {
-            Ok(s) => println!("{s}"),
-            Err(e) => return fail(e),
+        if let Err(code) = print_json(&report) {
+            return code;
         }
     } else {
         print!("{}", report.text());

@@ -48,9 +48,8 @@ pub(crate) fn learn(
         eprintln!("autoscope-hil: cannot write {}: {e}", out.display());
         return ExitCode::from(3);
     }
-    match serde_json::to_string(&summary) {
-        Ok(s) => println!("{s}"),
-        Err(e) => return fail(e),
+    if let Err(code) = print_json(&summary) {
+        return code;
     }
     ExitCode::SUCCESS
 }
@@ -89,9 +88,8 @@ pub(crate) fn compare_cmd(
         Err(e) => return fail(e),
     };
     if json {
-        match serde_json::to_string(&c) {
-            Ok(s) => println!("{s}"),
-            Err(e) => return fail(e),
+        if let Err(code) = print_json(&c) {
+            return code;
         }
     } else {
         println!(

@@ -334,19 +334,13 @@ pub fn parse_rt_config(text: &str, base: &Path) -> Result<RtConfig, RtConfigErro
 
     let v = file.view.unwrap_or_default();
     let rig = camera_rig(file.camera.unwrap_or_default(), &v, base)?;
-    let size = rig.as_ref().map(|r| r.calibration.size);
-    let eye_width = range(
-        "view.eye_width",
-        size.map_or(v.eye_width.unwrap_or(960), |s| s.0),
-        16,
-        1920,
-    )?;
-    let eye_height = range(
-        "view.eye_height",
-        size.map_or(v.eye_height.unwrap_or(1080), |s| s.1),
-        16,
-        1080,
-    )?;
+    // A calibration fixes the eye's size; without one the view gives it.
+    let (eye_width, eye_height) = match rig.as_ref().map(|r| r.calibration.size) {
+        Some(size) => size,
+        None => (v.eye_width.unwrap_or(960), v.eye_height.unwrap_or(1080)),
+    };
+    let eye_width = range("view.eye_width", eye_width, 16, 1920)?;
+    let eye_height = range("view.eye_height", eye_height, 16, 1080)?;
     let aspect = range("view.pixel_aspect", v.pixel_aspect.unwrap_or(2), 1, 4)?;
     let max_disp = match &rig {
         Some(r) => (r.nearest_disp.ceil() as u16).div_ceil(16).clamp(1, 32) * 16,

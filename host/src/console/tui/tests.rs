@@ -6,7 +6,6 @@ use autoscope_protocol::console::{
     ControllerFaults, Event, EventCode, RefuseReason, RobotHealth, Telemetry,
 };
 use autoscope_protocol::decision::{DecisionRecord, SelectReason, TipFlags, TipSource, Verdict};
-use autoscope_protocol::robot::{LimitFlags, RobotFaults, Status};
 use ratatui::Terminal;
 use ratatui::backend::TestBackend;
 
@@ -92,13 +91,8 @@ fn screen_shows_each_controller_link_with_its_losses_and_age() {
     let health = |link, frames, last_rx_age_ms| LinkHealth {
         link,
         frames,
-        decode_errors: 3,
-        rejected: 1,
-        seq_gaps: 2,
-        overflow: 0,
-        unmatched: 4,
-        tx_dropped: 0,
         last_rx_age_ms,
+        ..autoscope_protocol::examples::link_health()
     };
     st.apply(
         1,
@@ -156,21 +150,9 @@ fn screen_shows_state_tip_decisions_events_and_refusals_at_80_by_24() {
             53 + k as u16,
             &ControllerMessage::RobotHealth(RobotHealth {
                 time_us: t,
-                status: Some(Status {
-                    pan_mdeg: -12_500,
-                    tilt_mdeg: 4_200,
-                    insertion_um: 85_000,
-                    moving: true,
-                    limits_reached: LimitFlags::empty(),
-                    faults: RobotFaults::empty(),
-                }),
-                status_age_ms: 18,
-                acks: 2460,
-                nacks: 3,
                 timeouts: 1,
-                ack_latency_us: 2_150,
-                ack_latency_max_us: 9_800,
                 camera_frames: 1204 + 15 * k,
+                ..autoscope_protocol::examples::robot_health()
             }),
         );
     }
