@@ -47,19 +47,7 @@ struct Case {
     aspect: u8,
 }
 
-/// CPU time of this thread in ms (`clock_gettime(CLOCK_THREAD_CPUTIME_ID)`), or NaN.
-fn cpu_ms() -> f64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; the call only writes it.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    if rc != 0 {
-        return f64::NAN;
-    }
-    ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 / 1e6
-}
+use autoscope_rt::clock::thread_cpu_ms as cpu_ms;
 
 fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3

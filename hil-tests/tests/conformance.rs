@@ -4,13 +4,11 @@
 
 use std::io::BufRead;
 use std::process::{Command, Stdio};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Mutex, MutexGuard};
 
-use autoscope_hil::conformance::{Budgets, Report, run};
+use autoscope_hil::conformance::{Budgets, Report, run, run_on_pty};
 use autoscope_hil::robot::{RobotConfig, RobotDefect};
 use autoscope_hil::serve::serve_robot;
-use serialport::{SerialPort, TTYPort};
 
 /// One real-time run at a time: the runs judge timing, and the test machine has two cores.
 static SERIAL: Mutex<()> = Mutex::new(());
@@ -22,24 +20,14 @@ fn one_at_a_time() -> MutexGuard<'static, ()> {
 /// Runs the tester against the emulated robot with `defect`, served on a pty in a thread.
 fn check(defect: RobotDefect) -> Report {
     let _serial = one_at_a_time();
-    let (master, slave) = TTYPort::pair().expect("pty pair");
-    let stop = Arc::new(AtomicBool::new(false));
-    let robot = {
-        let stop = stop.clone();
-        std::thread::spawn(move || {
-            let mut port: Box<dyn SerialPort> = Box::new(master);
-            let cfg = RobotConfig {
-                defect,
-                ..RobotConfig::default()
-            };
-            serve_robot(&mut port, cfg, &stop)
-        })
+    let cfg = RobotConfig {
+        defect,
+        ..RobotConfig::default()
     };
-    let mut port: Box<dyn SerialPort> = Box::new(slave);
-    let report = run(&mut port, Budgets::loaded_machine()).expect("the pty works");
-    stop.store(true, Ordering::Relaxed);
-    robot.join().unwrap().expect("the robot's pty works");
-    report
+    run_on_pty(Budgets::loaded_machine(), move |port, stop| {
+        serve_robot(port, cfg, stop)
+    })
+    .expect("the pty works")
 }
 
 fn failed(r: &Report) -> Vec<&'static str> {

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use autoscope_firmware::calib::{Rectification, StereoCalibration};
 use autoscope_firmware::image::Rgb8View;
 use autoscope_firmware::rectify::RemapTable;
-use autoscope_host::image_io::{RgbImage, load_rgb, save_png_rgb};
+use autoscope_host::image_io::{RgbImage, load_rgb_pair, save_png_rgb};
 use autoscope_host::{Failure, ValueError};
 use clap::Args;
 use serde_json::json;
@@ -66,16 +66,9 @@ pub struct CalibInfoArgs {
     pub json: bool,
 }
 
+/// `WxH` as the frame stream's sizes are given (each 1..=4096).
 fn parse_size(s: &str) -> Result<(usize, usize), ValueError> {
-    let (w, h) = s
-        .split_once(['x', 'X'])
-        .ok_or_else(|| ValueError::new("size", s, "WxH, e.g. 960x1080"))?;
-    let p = |v: &str| {
-        v.trim()
-            .parse::<usize>()
-            .map_err(|_| ValueError::new("size", s, format!("WxH of whole numbers, not {v:?}")))
-    };
-    Ok((p(w)?, p(h)?))
+    autoscope_host::stream::parse_size(s).map(|(w, h)| (usize::from(w), usize::from(h)))
 }
 
 fn check_alpha(alpha: f64, aspect: f64) -> Result<(), Failure> {
@@ -100,14 +93,7 @@ fn load(path: &Path, size: Option<(usize, usize)>) -> Result<StereoCalibration, 
 /// Rectifies a raw pair with the calibration, through the core's fixed-point remap.
 pub fn rectify(a: &RectifyArgs) -> Result<(), Failure> {
     check_alpha(a.alpha, a.pixel_aspect)?;
-    let left = load_rgb(&a.left)?;
-    let right = load_rgb(&a.right)?;
-    if (left.width, left.height) != (right.width, right.height) {
-        return Err(Failure::BadInput(format!(
-            "the left image is {} x {}, the right {} x {}",
-            left.width, left.height, right.width, right.height
-        )));
-    }
+    let (left, right) = load_rgb_pair(&a.left, &a.right)?;
     let cal = load(&a.calib, Some((left.width, left.height)))?;
     let rect = cal.rectify_with_aspect(a.alpha, a.pixel_aspect);
     let tables = cal.remap_tables(&rect);

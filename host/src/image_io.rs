@@ -108,6 +108,18 @@ pub fn load_rgb(path: &Path) -> Result<RgbImage, ImageIoError> {
     })
 }
 
+/// Reads a stereo pair ([`load_rgb`] each): the two images must be of one size.
+pub fn load_rgb_pair(left: &Path, right: &Path) -> Result<(RgbImage, RgbImage), Failure> {
+    let (l, r) = (load_rgb(left)?, load_rgb(right)?);
+    if (l.width, l.height) != (r.width, r.height) {
+        return Err(Failure::BadInput(format!(
+            "the left image is {} x {}, the right {} x {}",
+            l.width, l.height, r.width, r.height
+        )));
+    }
+    Ok((l, r))
+}
+
 fn decode_jpeg(path: &Path, bytes: &[u8]) -> Result<(usize, usize, Vec<u8>), ImageIoError> {
     let bad = |why: String| error(ImageOp::Read, path, why);
     let mut dec = jpeg_decoder::Decoder::new(bytes);

@@ -10,26 +10,13 @@ use autoscope_firmware::stereo::{
     Backend, BandPolicy, DISP_FRAC_BITS, DISP_STEP, StereoConfig, compute_disparity, disparity_px,
     downsample2, scratch_len_for, self_test_scratch_len, verified_backend,
 };
-use autoscope_host::image_io::{load_rgb, save_png_rgb_bytes};
+use autoscope_host::image_io::{load_rgb, load_rgb_pair, save_png_rgb_bytes};
 use autoscope_host::video::Encoding;
 use autoscope_host::{Failure, depth_video};
 use clap::{Args, ValueEnum};
 use serde::Deserialize;
 
-/// CPU time of the calling thread in ms (excludes time the thread waited for a core, which
-/// matters on a shared machine).
-fn thread_cpu_ms() -> f64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_THREAD_CPUTIME_ID is supported on Linux.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    if rc != 0 {
-        return 0.0;
-    }
-    ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 / 1e6
-}
+use autoscope_rt::clock::thread_cpu_ms;
 
 /// Arguments of `autoscope eval-stereo`.
 #[derive(Args, Debug)]
@@ -394,14 +381,7 @@ fn half(g: &[u8], w: usize, h: usize) -> Result<Vec<u8>, Failure> {
 
 /// `autoscope eval-stereo`.
 pub fn eval(a: &EvalArgs) -> Result<serde_json::Value, Failure> {
-    let l = load_rgb(&a.left)?;
-    let r = load_rgb(&a.right)?;
-    if (l.width, l.height) != (r.width, r.height) {
-        return Err(Failure::BadInput(format!(
-            "left is {}x{}, right is {}x{}",
-            l.width, l.height, r.width, r.height
-        )));
-    }
+    let (l, r) = load_rgb_pair(&a.left, &a.right)?;
     if a.max_disp == 0 {
         return Err(Failure::BadInput("--max-disp must be at least 1".into()));
     }

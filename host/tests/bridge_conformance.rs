@@ -6,14 +6,12 @@
 #[allow(dead_code)]
 mod robot_bridge;
 
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Mutex;
 
-use autoscope_hil::conformance::{Budgets, Report, run};
+use autoscope_hil::conformance::{Budgets, Report, run_on_pty};
 use autoscope_hil::robot::RobotEmulator;
 use autoscope_protocol::bridge::{BridgeConfig, HolderStatus, RobotBackend, RobotBridge};
 use autoscope_protocol::robot::{Direction, Limits};
-use serialport::{SerialPort, TTYPort};
 
 /// The emulated holder, optionally with a stop that does nothing (a backend bug).
 struct Holder {
@@ -48,27 +46,17 @@ static SERIAL: Mutex<()> = Mutex::new(());
 
 fn check(stop_works: bool) -> Report {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let (master, slave) = TTYPort::pair().expect("pty pair");
-    let stop = Arc::new(AtomicBool::new(false));
-    let bridge = {
-        let stop = stop.clone();
-        std::thread::spawn(move || {
-            let mut port: Box<dyn SerialPort> = Box::new(master);
-            let holder = Holder {
-                emu: robot_bridge::emulated_holder(),
-                stop_works,
-            };
-            let mut bridge = RobotBridge::new(holder, BridgeConfig::default());
-            robot_bridge::serve(&mut port, &mut bridge, &stop, |h, now_us| {
-                h.emu.step(now_us, 1_000)
-            })
+    run_on_pty(Budgets::loaded_machine(), move |port, stop| {
+        let holder = Holder {
+            emu: robot_bridge::emulated_holder(),
+            stop_works,
+        };
+        let mut bridge = RobotBridge::new(holder, BridgeConfig::default());
+        robot_bridge::serve(port, &mut bridge, stop, |h, now_us| {
+            h.emu.step(now_us, 1_000)
         })
-    };
-    let mut port: Box<dyn SerialPort> = Box::new(slave);
-    let report = run(&mut port, Budgets::loaded_machine()).expect("the pty works");
-    stop.store(true, Ordering::Relaxed);
-    bridge.join().unwrap().expect("the bridge's pty works");
-    report
+    })
+    .expect("the pty and the bridge work")
 }
 
 #[test]

@@ -12,6 +12,7 @@
 //! robot fault) is acted on within a poll, not at the next frame.
 #![warn(missing_docs)]
 
+pub mod clock;
 pub mod config;
 mod cycle_record;
 pub mod deadline;

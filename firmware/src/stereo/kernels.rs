@@ -359,7 +359,12 @@ pub(crate) fn lk_sums_scalar(
 }
 
 pub(crate) fn wta_scalar(t: &[u16]) -> (u16, usize) {
-    let mut best = PAD;
+    first_min(t, PAD)
+}
+
+/// The smallest value below `ceiling` and its first index; `(ceiling, 0)` when there is none.
+pub(crate) fn first_min<T: Copy + PartialOrd>(t: &[T], ceiling: T) -> (T, usize) {
+    let mut best = ceiling;
     let mut idx = 0;
     for (d, &v) in t.iter().enumerate() {
         if v < best {

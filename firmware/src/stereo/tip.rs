@@ -129,15 +129,7 @@ fn window_costs(
 }
 
 fn best_of(costs: &[u32]) -> (u32, usize) {
-    let mut b = u32::MAX;
-    let mut bi = 0;
-    for (i, &c) in costs.iter().enumerate() {
-        if c < b {
-            b = c;
-            bi = i;
-        }
-    }
-    (b, bi)
+    super::kernels::first_min(costs, u32::MAX)
 }
 
 /// Disparity of the left pixel `(x, y)` with a confidence. Bounded work (see the module docs),

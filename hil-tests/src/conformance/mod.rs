@@ -11,6 +11,8 @@
 use std::collections::VecDeque;
 use std::fmt::Write as _;
 use std::io;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use autoscope_protocol::robot::{Command, Direction, Limits, Reply, Status};
@@ -373,6 +375,33 @@ fn range_around(p: [i32; 3]) -> Limits {
         ),
         insertion_um: (p[2].saturating_sub(RANGE_UM), p[2].saturating_add(RANGE_UM)),
     }
+}
+
+/// Runs the tester over a pseudo-terminal pair against a robot (or bridge) that `serve` runs
+/// on the pair's far end, in a thread, until the flag it is given is set: a robot's check
+/// without a serial cable. The first error is the tester's, then the server's.
+pub fn run_on_pty<S>(budgets: Budgets, serve: S) -> io::Result<Report>
+where
+    S: FnOnce(&mut dyn Port, &AtomicBool) -> io::Result<()> + Send + 'static,
+{
+    let (far, near) = serialport::TTYPort::pair().map_err(io::Error::other)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let server = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            let mut far: Box<dyn serialport::SerialPort> = Box::new(far);
+            serve(&mut far, &stop)
+        })
+    };
+    let mut near: Box<dyn serialport::SerialPort> = Box::new(near);
+    let report = run(&mut near, budgets);
+    stop.store(true, Ordering::Relaxed);
+    let served = server
+        .join()
+        .unwrap_or_else(|_| Err(io::Error::other("the robot's thread panicked")));
+    let report = report?;
+    served?;
+    Ok(report)
 }
 
 /// Runs every step against the robot on `port` and reports each obligation. An I/O error
