@@ -155,13 +155,15 @@ impl Kernels {
     }
 
     /// The forward sweep of a row in one call, where the backend has such a
-    /// kernel (AVX2): the same values as the engine's generic per-pixel loop. `false` (nothing
+    /// kernel (AVX2; AVX-512, its census costs by VPOPCNTB): the same values as the engine's generic per-pixel loop. `false` (nothing
     /// done) tells the engine to run that loop.
     #[inline(always)]
     pub(crate) fn forward_row(self, row: ForwardRow<'_, '_>) -> bool {
         match self {
             #[cfg(target_arch = "x86_64")]
             Self::Avx2(t) => simd::forward_row_avx2(t, row),
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx512(t) => simd::forward_row_avx512(t, row),
             _ => {
                 let _ = row;
                 false
@@ -170,7 +172,7 @@ impl Kernels {
     }
 
     /// The backward sweep of a row in one call, where the backend has such a
-    /// kernel (AVX2): the same path values as the engine's generic loop, and
+    /// kernel (AVX2, for the AVX-512 backend too): the same path values as the engine's generic loop, and
     /// `row.finish.pixel` with each pixel's complete totals, right to left. `false` (nothing
     /// done) tells the engine to run that loop.
     #[inline(always)]
@@ -178,6 +180,8 @@ impl Kernels {
         match self {
             #[cfg(target_arch = "x86_64")]
             Self::Avx2(t) => simd::backward_row_avx2(t, row),
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx512(t) => simd::backward_row_avx2(t.avx2(), row),
             _ => {
                 let _ = row;
                 false

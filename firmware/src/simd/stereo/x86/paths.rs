@@ -43,7 +43,7 @@ pub(crate) fn paths_avx2<const N: usize>(
     // checked above, and the slots are distinct `&mut` borrows, so the pointers do not alias
     // each other, `sum` or the cache (which is written only when it came as `&mut`).
     unsafe {
-        path_n_avx2::<N, false, false>(
+        path_n_avx2::<N, false, false, false>(
             step.n,
             step.p1,
             costs,
@@ -98,13 +98,19 @@ macro_rules! path_chunk {
 /// AVX2 available; `n` a multiple of 16, `costs.rrev` valid for reads of `n` descriptors, `sp`
 /// for reads and writes of `n` u16, each pointer of `bp` for reads and writes of `n + 2` bytes,
 /// `costs.cache` for reads of `n` bytes and for writes when `costs.fill`; no two of them
-/// aliasing. `ROW` and `WINDOW` only tell the call sites apart (the generic sweep, the
-/// whole-row sweeps of each search): each gets its own instance, which LLVM then inlines into
-/// its only caller (it did not inline one shared by several).
+/// aliasing. `ROW`, `WINDOW` and `SWEEP512` only tell the call sites apart (the generic
+/// sweep, the whole-row sweeps of each search, the AVX-512 backend's forward sweep): each gets
+/// its own instance, which LLVM then inlines into its only caller (it did not inline one
+/// shared by several: the AVX2 forward sweep cost 5 % more instructions so).
 #[inline]
 #[allow(clippy::too_many_arguments)]
 #[target_feature(enable = "avx2")]
-pub(crate) unsafe fn path_n_avx2<const N: usize, const ROW: bool, const WINDOW: bool>(
+pub(crate) unsafe fn path_n_avx2<
+    const N: usize,
+    const ROW: bool,
+    const WINDOW: bool,
+    const SWEEP512: bool,
+>(
     n: usize,
     p1: u16,
     costs: PathCosts,

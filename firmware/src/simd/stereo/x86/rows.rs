@@ -1,6 +1,9 @@
 //! Whole-row sweeps in AVX2: the per-pixel bookkeeping of the engine's generic sweep (slot
 //! indices, fresh slots, penalties, the windows' slot moves, bounds) on raw pointers checked
-//! once a row, and the path kernel inlined into the pixel loop.
+//! once a row, and the path kernel inlined into the pixel loop. The AVX-512 backend runs the
+//! same sweeps, the forward one computing its census costs with VPOPCNTB, 8 disparities a
+//! step instead of the nibble table's 4: on the one AVX-512 machine measured (AMD Zen 4) these
+//! sweeps beat the 64-lane generic loop (docs/stereo.md, section 3).
 
 use super::*;
 use crate::stereo::realign;
@@ -35,20 +38,24 @@ fn row_fits(r: &RowInputs<'_>, trow: usize, single: usize, costs: usize) -> bool
         && costs >= w * nd
 }
 
-/// The forward sweep of one row, as the engine's generic loop computes it (the same values,
-/// bit for bit), over each pixel's window when `r.row.offs` is given. Returns `false`, having
-/// done nothing, when a buffer is shorter than the row needs (the engine then runs its generic
-/// loop).
-pub(crate) fn forward_row_avx2(_t: Avx2, r: ForwardRow<'_, '_>) -> bool {
+/// Whether the buffers of the forward sweep fit the row ([`row_fits`] and the top paths').
+fn forward_fits(r: &ForwardRow<'_, '_>) -> bool {
     let (w, nd) = (r.row.width, r.row.nd);
-    let ok = row_fits(&r.row, r.trow.len(), r.l0.len(), r.costs.len())
+    row_fits(&r.row, r.trow.len(), r.l0.len(), r.costs.len())
         && r.slot_offs.iter().all(|so| so.len() >= w)
         && r.up.len() >= w
         && r.paths
             .iter()
             .all(|p| p.len() > LEAD + (w - 1) * (nd + SLOT_PAD) + nd)
-        && r.mins.iter().all(|m| m.len() >= w);
-    if !ok {
+        && r.mins.iter().all(|m| m.len() >= w)
+}
+
+/// The forward sweep of one row, as the engine's generic loop computes it (the same values,
+/// bit for bit), over each pixel's window when `r.row.offs` is given. Returns `false`, having
+/// done nothing, when a buffer is shorter than the row needs (the engine then runs its generic
+/// loop).
+pub(crate) fn forward_row_avx2(_t: Avx2, r: ForwardRow<'_, '_>) -> bool {
+    if !forward_fits(&r) {
         return false;
     }
     // SAFETY: the token proves AVX2; the lengths the inner loop relies on are checked above.
@@ -62,11 +69,49 @@ pub(crate) fn forward_row_avx2(_t: Avx2, r: ForwardRow<'_, '_>) -> bool {
     true
 }
 
+/// [`forward_row_avx2`] with the census costs from VPOPCNTB (the same costs).
+pub(crate) fn forward_row_avx512(_t: Avx512, r: ForwardRow<'_, '_>) -> bool {
+    if !forward_fits(&r) {
+        return false;
+    }
+    // SAFETY: the token proves AVX-512 F/BW/VL/BITALG (and so AVX2); the lengths the inner
+    // loop relies on are checked above.
+    unsafe {
+        if r.row.offs.is_some() {
+            forward_row_avx512_inner::<true>(r)
+        } else {
+            forward_row_avx512_inner::<false>(r)
+        }
+    };
+    true
+}
+
 /// # Safety
 /// AVX2 available and the lengths checked by [`forward_row_avx2`]; `r.row.offs` given exactly
 /// when `WINDOWED`.
 #[target_feature(enable = "avx2")]
 unsafe fn forward_row_avx2_inner<const WINDOWED: bool>(r: ForwardRow<'_, '_>) {
+    // SAFETY: the caller's contract, passed on; AVX2 filling.
+    unsafe { forward_row_body::<WINDOWED, false>(r) }
+}
+
+/// # Safety
+/// AVX-512 F/BW/VL/BITALG available and the lengths checked by [`forward_row_avx512`];
+/// `r.row.offs` given exactly when `WINDOWED`.
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512bitalg,avx2")]
+unsafe fn forward_row_avx512_inner<const WINDOWED: bool>(r: ForwardRow<'_, '_>) {
+    // SAFETY: the caller's contract, passed on; VPOPCNTB filling.
+    unsafe { forward_row_body::<WINDOWED, true>(r) }
+}
+
+/// The forward sweep's body, inlined into each instruction set's function above (so that
+/// its kernels inline too); `VPOPCNT` fills the costs with [`fill_costs_avx512`].
+///
+/// # Safety
+/// The lengths checked by [`forward_fits`]; AVX2 available, and AVX-512 F/BW/VL/BITALG too
+/// when `VPOPCNT`; `r.row.offs` given exactly when `WINDOWED`.
+#[inline(always)]
+unsafe fn forward_row_body<const WINDOWED: bool, const VPOPCNT: bool>(r: ForwardRow<'_, '_>) {
     let (w, nd, y) = (r.row.width, r.row.nd, r.y);
     let s = nd + SLOT_PAD;
     let ys = y % w;
@@ -150,14 +195,18 @@ unsafe fn forward_row_avx2_inner<const WINDOWED: bool>(r: ForwardRow<'_, '_>) {
         let m = unsafe {
             let cache = cp.add(x * nd);
             let rx = rp.add(w - 1 - x + usize::from(o));
-            fill_costs_avx2(cl[x], rx, cache, nd);
+            if VPOPCNT {
+                fill_costs_avx512(cl[x], rx, cache, nd);
+            } else {
+                fill_costs_avx2(cl[x], rx, cache, nd);
+            }
             let costs = PathCosts {
                 cl: cl[x],
                 rrev: rx,
                 cache,
                 fill: false,
             };
-            path_n_avx2::<4, true, WINDOWED>(
+            path_n_avx2::<4, true, WINDOWED, VPOPCNT>(
                 nd,
                 r.row.p1,
                 costs,
@@ -240,12 +289,42 @@ unsafe fn backward_row_avx2_inner<const WINDOWED: bool>(r: BackwardRow<'_, '_>) 
                 cache: cp.add(x * nd) as *mut u8,
                 fill: false,
             };
-            m4 =
-                path_n_avx2::<1, true, WINDOWED>(nd, r.row.p1, costs, [l4], [m4], [p2], sum, false)
-                    [0];
+            m4 = path_n_avx2::<1, true, WINDOWED, false>(
+                nd,
+                r.row.p1,
+                costs,
+                [l4],
+                [m4],
+                [p2],
+                sum,
+                false,
+            )[0];
             core::slice::from_raw_parts(sum, nd)
         };
         r.finish.pixel(x, tot, o);
+    }
+}
+
+/// [`fill_costs_avx2`] with VPOPCNTB: the eight bytes of each XOR counted, summed by VPSADBW
+/// and narrowed to a byte (every cost is at most 64), eight disparities a step.
+///
+/// # Safety
+/// AVX-512 F/BW/BITALG available; `rp` valid for reads of `n` descriptors (`n` a multiple
+/// of 8), `out` for writes of `n` bytes.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512bitalg")]
+unsafe fn fill_costs_avx512(cl: u64, rp: *const u64, out: *mut u8, n: usize) {
+    let c = _mm512_set1_epi64(cl as i64);
+    let zero = _mm512_setzero_si512();
+    let mut off = 0;
+    while off + 8 <= n {
+        // SAFETY: descriptors and bytes off..off + 8 <= n.
+        unsafe {
+            let v = _mm512_loadu_si512(rp.add(off) as *const __m512i);
+            let sums = _mm512_sad_epu8(_mm512_popcnt_epi8(_mm512_xor_si512(v, c)), zero);
+            _mm_storel_epi64(out.add(off) as *mut __m128i, _mm512_cvtepi64_epi8(sums));
+        }
+        off += 8;
     }
 }
 
