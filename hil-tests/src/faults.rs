@@ -216,6 +216,35 @@ fn probability(item: &str, v: &str) -> Result<f64, FaultSpecError> {
     }
 }
 
+/// Every fault kind and its form (the grammar above), as a malformed item's error names it.
+const FORMS: [(&str, &str); 17] = [
+    ("corrupt", "corrupt=P"),
+    ("drop", "drop=P"),
+    ("outage", "outage=MS@S"),
+    ("freeze", "freeze=MS@S"),
+    ("sensor-dropout", "sensor-dropout=MS@S"),
+    ("freeze-fresh", "freeze-fresh=MS@S"),
+    ("tx-loss", "tx-loss=MS@S"),
+    ("rx-loss", "rx-loss=MS@S"),
+    ("uncommanded", "uncommanded=MS@S"),
+    ("console-loss", "console-loss=MS@S"),
+    ("clock-back", "clock-back=MS@S"),
+    ("robot-fault", "robot-fault=drive|joint|link|watchdog@S"),
+    ("disconnect", "disconnect@S"),
+    ("estop", "estop@S"),
+    ("nan", "nan@S"),
+    ("robot-estop", "robot-estop@S"),
+    ("jump", "jump@S"),
+];
+
+/// The form of the fault kind `kind`, `None` for an unknown kind.
+fn form_of(kind: &str) -> Option<&'static str> {
+    FORMS
+        .iter()
+        .find(|(k, _)| *k == kind)
+        .map(|&(_, form)| form)
+}
+
 impl FromStr for FaultSpec {
     type Err = FaultSpecError;
 
@@ -239,7 +268,15 @@ impl FromStr for FaultSpec {
                 item: item.to_string(),
                 expected,
             };
+            // A known kind in another form, or an unknown one.
+            let misformed = |k: &str| match form_of(k) {
+                Some(expected) => form(expected),
+                None => FaultSpecError::UnknownKind {
+                    item: item.to_string(),
+                },
+            };
             if let Some((k, v)) = item.split_once('=') {
+                let expected = form_of(k).unwrap_or_default();
                 match k {
                     "corrupt" => {
                         if std::mem::replace(&mut seen_c, true) {
@@ -253,39 +290,21 @@ impl FromStr for FaultSpec {
                         }
                         out.drop = probability(item, v)?;
                     }
-                    "outage" => out.outages.push(window(item, v, "outage=MS@S")?),
-                    "freeze" => out.freezes.push(window(item, v, "freeze=MS@S")?),
-                    "sensor-dropout" => {
-                        out.sensor_dropouts
-                            .push(window(item, v, "sensor-dropout=MS@S")?)
-                    }
-                    "freeze-fresh" => out
-                        .freezes_fresh
-                        .push(window(item, v, "freeze-fresh=MS@S")?),
-                    "tx-loss" => out.tx_losses.push(window(item, v, "tx-loss=MS@S")?),
-                    "rx-loss" => out.rx_losses.push(window(item, v, "rx-loss=MS@S")?),
-                    "uncommanded" => out.uncommanded.push(window(item, v, "uncommanded=MS@S")?),
-                    "console-loss" => {
-                        out.console_losses
-                            .push(window(item, v, "console-loss=MS@S")?)
-                    }
-                    "clock-back" => out.clock_backs.push(window(item, v, "clock-back=MS@S")?),
+                    "outage" => out.outages.push(window(item, v, expected)?),
+                    "freeze" => out.freezes.push(window(item, v, expected)?),
+                    "sensor-dropout" => out.sensor_dropouts.push(window(item, v, expected)?),
+                    "freeze-fresh" => out.freezes_fresh.push(window(item, v, expected)?),
+                    "tx-loss" => out.tx_losses.push(window(item, v, expected)?),
+                    "rx-loss" => out.rx_losses.push(window(item, v, expected)?),
+                    "uncommanded" => out.uncommanded.push(window(item, v, expected)?),
+                    "console-loss" => out.console_losses.push(window(item, v, expected)?),
+                    "clock-back" => out.clock_backs.push(window(item, v, expected)?),
                     "robot-fault" => {
-                        let expected = "robot-fault=drive|joint|link|watchdog@S";
                         let (kind, at) = v.split_once('@').ok_or(form(expected))?;
                         let kind = RobotFaultKind::from_name(kind).ok_or(form(expected))?;
                         out.robot_faults.push((kind, seconds_us(item, at)?));
                     }
-                    "disconnect" => return Err(form("disconnect@S")),
-                    "estop" => return Err(form("estop@S")),
-                    "nan" => return Err(form("nan@S")),
-                    "robot-estop" => return Err(form("robot-estop@S")),
-                    "jump" => return Err(form("jump@S")),
-                    _ => {
-                        return Err(FaultSpecError::UnknownKind {
-                            item: item.to_string(),
-                        });
-                    }
+                    _ => return Err(misformed(k)),
                 }
             } else if let Some((k, at)) = item.split_once('@') {
                 match k {
@@ -301,47 +320,10 @@ impl FromStr for FaultSpec {
                         .robot_faults
                         .push((RobotFaultKind::Estop, seconds_us(item, at)?)),
                     "jump" => out.jumps_us.push(seconds_us(item, at)?),
-                    "corrupt" => return Err(form("corrupt=P")),
-                    "drop" => return Err(form("drop=P")),
-                    "outage" => return Err(form("outage=MS@S")),
-                    "freeze" => return Err(form("freeze=MS@S")),
-                    "sensor-dropout" => return Err(form("sensor-dropout=MS@S")),
-                    "freeze-fresh" => return Err(form("freeze-fresh=MS@S")),
-                    "tx-loss" => return Err(form("tx-loss=MS@S")),
-                    "rx-loss" => return Err(form("rx-loss=MS@S")),
-                    "uncommanded" => return Err(form("uncommanded=MS@S")),
-                    "console-loss" => return Err(form("console-loss=MS@S")),
-                    "clock-back" => return Err(form("clock-back=MS@S")),
-                    "robot-fault" => return Err(form("robot-fault=drive|joint|link|watchdog@S")),
-                    _ => {
-                        return Err(FaultSpecError::UnknownKind {
-                            item: item.to_string(),
-                        });
-                    }
+                    _ => return Err(misformed(k)),
                 }
             } else {
-                return Err(match item {
-                    "corrupt" => form("corrupt=P"),
-                    "drop" => form("drop=P"),
-                    "outage" => form("outage=MS@S"),
-                    "freeze" => form("freeze=MS@S"),
-                    "sensor-dropout" => form("sensor-dropout=MS@S"),
-                    "disconnect" => form("disconnect@S"),
-                    "estop" => form("estop@S"),
-                    "nan" => form("nan@S"),
-                    "freeze-fresh" => form("freeze-fresh=MS@S"),
-                    "tx-loss" => form("tx-loss=MS@S"),
-                    "rx-loss" => form("rx-loss=MS@S"),
-                    "uncommanded" => form("uncommanded=MS@S"),
-                    "console-loss" => form("console-loss=MS@S"),
-                    "clock-back" => form("clock-back=MS@S"),
-                    "robot-fault" => form("robot-fault=drive|joint|link|watchdog@S"),
-                    "robot-estop" => form("robot-estop@S"),
-                    "jump" => form("jump@S"),
-                    _ => FaultSpecError::UnknownKind {
-                        item: item.to_string(),
-                    },
-                });
+                return Err(misformed(item));
             }
         }
         Ok(out)

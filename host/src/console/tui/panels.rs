@@ -335,26 +335,21 @@ pub(crate) fn draw_plot(f: &mut Frame<'_>, state: &ConsoleState, area: Rect) {
         .chain(&dz)
         .fold(1.0f64, |m, p| m.max(p.1.abs()))
         .ceil();
-    let datasets = vec![
+    let datasets = [
+        ("dx", &dx, Color::Yellow),
+        ("dy", &dy, Color::Magenta),
+        ("dz", &dz, Color::Cyan),
+    ]
+    .into_iter()
+    .map(|(name, points, colour)| {
         Dataset::default()
-            .name("dx")
+            .name(name)
             .marker(symbols::Marker::Braille)
             .graph_type(GraphType::Line)
-            .style(Style::default().fg(Color::Yellow))
-            .data(&dx),
-        Dataset::default()
-            .name("dy")
-            .marker(symbols::Marker::Braille)
-            .graph_type(GraphType::Line)
-            .style(Style::default().fg(Color::Magenta))
-            .data(&dy),
-        Dataset::default()
-            .name("dz")
-            .marker(symbols::Marker::Braille)
-            .graph_type(GraphType::Line)
-            .style(Style::default().fg(Color::Cyan))
-            .data(&dz),
-    ];
+            .style(Style::default().fg(colour))
+            .data(points)
+    })
+    .collect::<Vec<_>>();
     let chart = Chart::new(datasets)
         .x_axis(Axis::default().bounds([0.0, width as f64]))
         .y_axis(
