@@ -91,19 +91,28 @@ fn bic_finds_three_separated_clusters() {
     }
 }
 
-#[test]
-fn components_of_one_mode_become_one_well() {
-    let comp = |weight: f64, x: f64| Component {
+/// A component of weight `weight` at `x` on one row, 8 px wide.
+fn on_x(weight: f64, x: f64) -> Component {
+    Component {
         weight,
         mean: [x, 100.0, 20.0],
         var: [64.0, 64.0, 1.0],
-    };
-    let m = Mixture {
-        components: vec![comp(0.3, 50.0), comp(0.2, 62.0), comp(0.5, 150.0)],
+    }
+}
+
+/// A converged mixture of `components`.
+fn fitted(components: Vec<Component>) -> Mixture {
+    Mixture {
+        components,
         log_likelihood: 0.0,
         iterations: 1,
         converged: true,
-    };
+    }
+}
+
+#[test]
+fn components_of_one_mode_become_one_well() {
+    let m = fitted(vec![on_x(0.3, 50.0), on_x(0.2, 62.0), on_x(0.5, 150.0)]);
     let recorded = Derivation {
         basin: 0.0,
         ..Derivation::default()
@@ -124,12 +133,11 @@ fn narrow_wells_are_widened_until_their_basins_meet() {
         mean: [x, y, 20.0],
         var: [36.0, 36.0, 1.0],
     };
-    let m = Mixture {
-        components: vec![comp(100.0, 100.0), comp(180.0, 100.0), comp(180.0, 220.0)],
-        log_likelihood: 0.0,
-        iterations: 1,
-        converged: true,
-    };
+    let m = fitted(vec![
+        comp(100.0, 100.0),
+        comp(180.0, 100.0),
+        comp(180.0, 220.0),
+    ]);
     let (wells, params) = derive(&m, &Derivation::default()).unwrap();
     let (narrow, narrow_params) = derive(
         &m,
@@ -154,17 +162,7 @@ fn narrow_wells_are_widened_until_their_basins_meet() {
 
 #[test]
 fn a_rarer_view_is_a_shallower_well_and_a_stray_one_none() {
-    let comp = |weight: f64, x: f64| Component {
-        weight,
-        mean: [x, 100.0, 20.0],
-        var: [64.0, 64.0, 1.0],
-    };
-    let m = Mixture {
-        components: vec![comp(0.7, 50.0), comp(0.29, 150.0), comp(0.01, 250.0)],
-        log_likelihood: 0.0,
-        iterations: 1,
-        converged: true,
-    };
+    let m = fitted(vec![on_x(0.7, 50.0), on_x(0.29, 150.0), on_x(0.01, 250.0)]);
     let (wells, _) = derive(&m, &Derivation::default()).unwrap();
     assert_eq!(wells.len(), 2, "the 1 % component is dropped");
     assert!(wells[1].depth < wells[0].depth);
@@ -174,10 +172,7 @@ fn a_rarer_view_is_a_shallower_well_and_a_stray_one_none() {
         (beta1 - (16.0 + (0.29f64 / 0.7).ln())).abs() < 1e-3,
         "{beta1}"
     );
-    let none = Mixture {
-        components: vec![comp(0.01, 50.0)],
-        ..m
-    };
+    let none = fitted(vec![on_x(0.01, 50.0)]);
     assert!(derive(&none, &Derivation::default()).is_err());
 }
 
