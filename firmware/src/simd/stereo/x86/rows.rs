@@ -55,34 +55,34 @@ fn forward_fits(r: &ForwardRow<'_, '_>) -> bool {
 /// done nothing, when a buffer is shorter than the row needs (the engine then runs its generic
 /// loop).
 pub(crate) fn forward_row_avx2(_t: Avx2, r: ForwardRow<'_, '_>) -> bool {
-    if !forward_fits(&r) {
-        return false;
-    }
-    // SAFETY: the token proves AVX2; the lengths the inner loop relies on are checked above.
-    unsafe {
-        if r.row.offs.is_some() {
-            forward_row_avx2_inner::<true>(r)
-        } else {
-            forward_row_avx2_inner::<false>(r)
-        }
-    };
-    true
+    // SAFETY: the token proves AVX2.
+    unsafe { forward_row_checked::<false>(r) }
 }
 
 /// [`forward_row_avx2`] with the census costs from VPOPCNTB (the same costs).
 pub(crate) fn forward_row_avx512(_t: Avx512, r: ForwardRow<'_, '_>) -> bool {
+    // SAFETY: the token proves AVX-512 F/BW/VL/BITALG (and so AVX2).
+    unsafe { forward_row_checked::<true>(r) }
+}
+
+/// Checks the lengths the sweep relies on, then runs the sweep compiled for its instruction
+/// set (AVX-512 when `VPOPCNT`).
+///
+/// # Safety
+/// AVX2 available, and AVX-512 F/BW/VL/BITALG too when `VPOPCNT`.
+unsafe fn forward_row_checked<const VPOPCNT: bool>(r: ForwardRow<'_, '_>) -> bool {
     if !forward_fits(&r) {
         return false;
     }
-    // SAFETY: the token proves AVX-512 F/BW/VL/BITALG (and so AVX2); the lengths the inner
-    // loop relies on are checked above.
+    // SAFETY: the instruction sets by the caller's contract; the lengths checked above.
     unsafe {
-        if r.row.offs.is_some() {
-            forward_row_avx512_inner::<true>(r)
-        } else {
-            forward_row_avx512_inner::<false>(r)
+        match (VPOPCNT, r.row.offs.is_some()) {
+            (false, true) => forward_row_avx2_inner::<true>(r),
+            (false, false) => forward_row_avx2_inner::<false>(r),
+            (true, true) => forward_row_avx512_inner::<true>(r),
+            (true, false) => forward_row_avx512_inner::<false>(r),
         }
-    };
+    }
     true
 }
 
