@@ -14,7 +14,6 @@ pub(crate) struct Buffers<'a> {
     dl: &'a mut [u16],
     dr: &'a mut [u16],
     ctmp: &'a mut [u8],
-    planes: &'a mut [u8],
     paths: [&'a mut [u8]; 3],
     l0: &'a mut [u8],
     l4: &'a mut [u8],
@@ -55,7 +54,6 @@ impl<'a> Buffers<'a> {
         let (so2, h) = h.split_at_mut(l.offs);
         let (rbest, _) = h.split_at_mut(l.offs);
         let (ctmp, b) = b.split_at_mut(l.ctmp);
-        let (planes, b) = b.split_at_mut(l.planes);
         let (p0, b) = b.split_at_mut(l.path);
         let (p1, b) = b.split_at_mut(l.path);
         let (p2, b) = b.split_at_mut(l.path);
@@ -68,7 +66,6 @@ impl<'a> Buffers<'a> {
             dl,
             dr,
             ctmp,
-            planes,
             paths: [p0, p1, p2],
             l0,
             l4,
@@ -193,18 +190,7 @@ fn sweeps<const WINDOWED: bool>(k: Kernels, job: Job<'_>) -> StereoStats {
             c.row_offsets(y, range, b.offs);
         }
         let offs: &[u16] = b.offs;
-        let pstride = w + range + 64;
-        if k.uses_planes() {
-            for (b, plane) in b.planes.chunks_exact_mut(pstride).enumerate() {
-                let n = rrev.len().min(pstride);
-                let (head, tail) = plane.split_at_mut(n);
-                for (p, &r) in head.iter_mut().zip(&rrev[..n]) {
-                    *p = (r >> (8 * b)) as u8;
-                }
-                tail.fill(0);
-            }
-        }
-        let (census_l, census_r, plane_bytes): (&[u64], &[u64], &[u8]) = (cl, rrev, b.planes);
+        let (census_l, census_r): (&[u64], &[u64]) = (cl, rrev);
         // The path step of pixel x: its census against the right censuses of its range.
         let step_at = |x: usize| {
             let o = if WINDOWED { *offs.get(x)? } else { 0 };
@@ -213,11 +199,6 @@ fn sweeps<const WINDOWED: bool>(k: Kernels, job: Job<'_>) -> StereoStats {
                 n: nd,
                 cl: *census_l.get(x)?,
                 rrev: census_r.get(start..start + nd)?,
-                planes: Planes {
-                    bytes: plane_bytes,
-                    stride: pstride,
-                    start,
-                },
                 p1,
             })
         };

@@ -22,32 +22,20 @@ pub(crate) const LEAD: usize = 16;
 /// Padding of each pixel slot after its `D` entries, in `u16`.
 pub(crate) const SLOT_PAD: usize = 16;
 
-/// The right descriptors of a row as 8 byte planes (plane `b` = byte `b` of each descriptor,
-/// reversed like `rrev`, zero-padded), for kernels that match bytes; `start` is the index of
-/// disparity 0 of the current pixel in every plane.
-#[derive(Clone, Copy)]
-pub(crate) struct Planes<'a> {
-    pub bytes: &'a [u8],
-    pub stride: usize,
-    pub start: usize,
-}
-
 /// What one step of the path recurrences shares across its paths: `n` disparities of the
-/// left pixel's census `cl` against the reversed right censuses `rrev` (and the same
-/// descriptors as byte `planes`), with the small-jump penalty `p1`.
+/// left pixel's census `cl` against the reversed right censuses `rrev`, with the small-jump
+/// penalty `p1`.
 #[derive(Clone, Copy)]
 pub(crate) struct PathStep<'a> {
     pub n: usize,
     pub cl: u64,
     pub rrev: &'a [u64],
-    pub planes: Planes<'a>,
     pub p1: u16,
 }
 
 /// The census costs of one pixel's `n` disparities, kept between the sweeps of a row: the
 /// first sweep computes them and fills the pixel's cache, the second reads them back, so each
-/// cost is computed once per row. A backend may also compute them again instead of reading
-/// (the AVX-512 kernel does: its costs are cheap), the values are the same.
+/// cost is computed once per row.
 pub(crate) enum CostCache<'a> {
     /// Compute the costs and store them here (`n` bytes).
     Fill(&'a mut [u8]),
@@ -150,7 +138,7 @@ impl Kernels {
             #[cfg(target_arch = "x86_64")]
             Self::Avx2(t) => simd::paths_avx2(t, step, call),
             #[cfg(target_arch = "x86_64")]
-            Self::Avx512(t) => simd::paths_avx512(t, step, call),
+            Self::Avx512(t) => simd::paths_avx2(t.avx2(), step, call),
         }
     }
 
@@ -228,15 +216,6 @@ impl Kernels {
             #[cfg(target_arch = "x86_64")]
             Self::Avx512(k) => simd::right_min_window_avx2(k.avx2(), tot, top_d, best, out),
         }
-    }
-
-    /// Whether the kernels read the byte planes ([`Planes`]).
-    pub(crate) fn uses_planes(self) -> bool {
-        #[cfg(target_arch = "x86_64")]
-        if let Self::Avx512(_) = self {
-            return true;
-        }
-        false
     }
 
     /// Minimum of `t` and its first index.

@@ -38,7 +38,7 @@ mod tip;
 
 use crate::image::{Gray8Mut, Gray8View};
 pub use census::{CENSUS_BITS, CENSUS_RX, CENSUS_RY};
-use kernels::{Kernels, LEAD, PAD, PAD8, Planes, SLOT_PAD};
+use kernels::{Kernels, LEAD, PAD, PAD8, SLOT_PAD};
 pub use marker_edges::{EDGE_ROWS, MIN_EDGE_ROWS, MarkerEdges, marker_edge_disparity};
 pub use tip::{TipConfig, TipDisparity, tip_disparity};
 
@@ -275,7 +275,6 @@ pub(crate) struct Layout {
     mins: usize,
     small: usize,
     ctmp: usize,
-    planes: usize,
     path: usize,
     single: usize,
     costs: usize,
@@ -294,7 +293,6 @@ impl Layout {
             mins: width,
             small: width + 32,
             ctmp: census::census_tmp_len(width),
-            planes: 8 * (width + range + 64),
             path: LEAD + width * s + SLOT_PAD,
             single: LEAD + s + SLOT_PAD,
             costs: width * nd,
@@ -313,7 +311,7 @@ impl Layout {
 
     /// u8 entries.
     const fn u8_len(&self) -> usize {
-        self.ctmp + self.planes + 3 * self.path + 2 * self.single + self.costs
+        self.ctmp + 3 * self.path + 2 * self.single + self.costs
     }
 
     const fn total_words(&self) -> usize {

@@ -9,7 +9,7 @@ use crate::stereo::kernels::Kernels;
 use crate::stereo::{Job, LK_RX, LK_RY, StereoStats, run_with};
 
 use crate::stereo::kernels::{
-    BackwardRow, CostCache, ForwardRow, LEAD, PAD, PathCall, PathStep, Planes, RowInputs, SLOT_PAD,
+    BackwardRow, CostCache, ForwardRow, LEAD, PAD, PathCall, PathStep, RowInputs, SLOT_PAD,
     SumMode, lk_sums_scalar, paths_scalar, right_min_scalar, right_min_window_scalar,
     second_min_scalar, wta_scalar,
 };

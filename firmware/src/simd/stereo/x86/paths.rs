@@ -1,4 +1,4 @@
-//! The path recurrences on u8 slots, AVX2 and AVX-512.
+//! The path recurrences on u8 slots in AVX2 (the AVX-512 backend runs them too).
 
 use super::*;
 
@@ -90,8 +90,8 @@ macro_rules! path_chunk {
 
 /// `N` paths over the same costs on `u8` lanes, 32 disparities per step and 16 in a last step
 /// when `n` is an odd multiple of 16. Saturating adds equal the scalar `u16` arithmetic because
-/// every path cost stays <= 255 and the cap is clamped to 255, which never binds below a slot
-/// value (the argument of the AVX-512 kernel). `store` = store the sum at `sp` (else add to
+/// every path cost stays <= 255 (`MAX_P2` = 255 - 62 bounds `min L' + P2` plus a cost) and
+/// the cap is clamped to 255, which never binds below a slot value. `store` = store the sum at `sp` (else add to
 /// it); the costs come as `costs` says.
 ///
 /// # Safety
@@ -217,142 +217,5 @@ pub(crate) unsafe fn path_n_avx2<
         let a = acc[i];
         let m = _mm_min_epu8(_mm256_castsi256_si128(a), _mm256_extracti128_si256::<1>(a));
         hmin256(_mm256_cvtepu8_epi16(_mm_min_epu8(m, acc16[i])))
-    })
-}
-
-/// The AVX-512 kernel reads the right descriptors as 8 byte planes (see [`Planes`]).
-fn planes_ok(n: usize, p: &Planes<'_>) -> bool {
-    p.start.checked_add(n + 64).is_some_and(|e| {
-        e <= p.stride && p.stride.checked_mul(8).is_some_and(|t| t <= p.bytes.len())
-    })
-}
-
-/// `N` path steps in AVX-512 (the scalar steps where the lengths do not fit the kernel). The
-/// kernel computes its costs from the byte planes in both sweeps and leaves `cache` alone: the
-/// fallback is taken for both sweeps of a pixel or for neither (its condition depends only on
-/// `n`, the slot, sum and plane lengths, the same in both), so a `Read` never meets a cache
-/// this kernel did not fill.
-#[inline]
-pub(crate) fn paths_avx512<const N: usize>(
-    _t: Avx512,
-    step: PathStep<'_>,
-    call: PathCall<'_, N>,
-) -> [u16; N] {
-    if !call.slots.iter().all(|s| path_ok(step, s, call.sum)) || !planes_ok(step.n, &step.planes) {
-        return paths_scalar(step, call);
-    }
-    let ptrs = call.slots.map(|s| s.as_mut_ptr());
-    let store = call.mode == SumMode::Store;
-    // SAFETY: the token proves AVX-512 F/BW/VL/BITALG; lengths of every slot and the planes
-    // checked above, distinct `&mut` borrows do not alias.
-    unsafe { path_n_avx512::<N>(step, ptrs, call.minprev, call.p2, call.sum, store) }
-}
-
-/// `N` paths, 64 disparities per step in `u8` lanes (saturating adds; equal to the scalar
-/// `u16` arithmetic because every path cost stays <= 255 and the cap is clamped to 255,
-/// which never binds below a slot value). Costs from the byte planes with VPOPCNTB.
-///
-/// # Safety
-/// AVX-512 F/BW/VL/BITALG available; `n` a multiple of 16, `planes_ok(n, planes)`,
-/// `sum.len() >= n`, each pointer valid for reads and writes of `n + 2` bytes, no aliasing.
-#[inline]
-#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512bitalg,avx2")]
-unsafe fn path_n_avx512<const N: usize>(
-    step: PathStep<'_>,
-    bp: [*mut u8; N],
-    minprev: [u16; N],
-    p2: [u16; N],
-    sum: &mut [u16],
-    store: bool,
-) -> [u16; N] {
-    let PathStep {
-        n, cl, planes, p1, ..
-    } = step;
-    let cb: [__m512i; 8] = core::array::from_fn(|b| _mm512_set1_epi8((cl >> (8 * b)) as i8));
-    let pp = planes.bytes.as_ptr();
-    let p1v = _mm512_set1_epi8(p1.min(255) as i8);
-    let capv = core::array::from_fn::<_, N, _>(|i| {
-        _mm512_set1_epi8(minprev[i].saturating_add(p2[i]).min(255) as u8 as i8)
-    });
-    let mpv = minprev.map(|m| _mm512_set1_epi8(m.min(255) as u8 as i8));
-    let mut acc = [_mm512_set1_epi8(-1); N];
-    let mut pending = [_mm512_setzero_si512(); N];
-    let mut pending_off = 0usize;
-    let mut pending_mask = 0u64;
-    let sp = sum.as_mut_ptr();
-    let mut off = 0;
-    while off < n {
-        let mk: u64 = if off + 64 <= n {
-            u64::MAX
-        } else {
-            (1u64 << (n - off)) - 1
-        };
-        let (mlo, mhi) = (mk as u32, (mk >> 32) as u32);
-        // SAFETY: the lanes enabled by `mk` are off..min(off + 64, n): slot bytes up to
-        // n + 2, sum elements below n, plane bytes below start + n <= stride in each of the
-        // 8 planes. Masked-off lanes are not accessed. Pending stores cover the previous
-        // chunk, slot bytes 1..=n.
-        unsafe {
-            let mut c = _mm512_setzero_si512();
-            for (b, cbb) in cb.iter().enumerate() {
-                let r = _mm512_maskz_loadu_epi8(
-                    mk,
-                    pp.add(b * planes.stride + planes.start + off) as *const i8,
-                );
-                c = _mm512_add_epi8(c, _mm512_popcnt_epi8(_mm512_xor_si512(r, *cbb)));
-            }
-            let (mut slo, mut shi) = if store {
-                (_mm512_setzero_si512(), _mm512_setzero_si512())
-            } else {
-                (
-                    _mm512_maskz_loadu_epi16(mlo, sp.add(off) as *const i16),
-                    _mm512_maskz_loadu_epi16(mhi, sp.add(off + 32) as *const i16),
-                )
-            };
-            for i in 0..N {
-                let b = bp[i];
-                let m1 = _mm512_maskz_loadu_epi8(mk, b.add(off) as *const i8);
-                let cur = _mm512_maskz_loadu_epi8(mk, b.add(off + 1) as *const i8);
-                let pl = _mm512_maskz_loadu_epi8(mk, b.add(off + 2) as *const i8);
-                let t = _mm512_min_epu8(
-                    cur,
-                    _mm512_min_epu8(_mm512_adds_epu8(m1, p1v), _mm512_adds_epu8(pl, p1v)),
-                );
-                let t = _mm512_min_epu8(t, capv[i]);
-                let v = _mm512_add_epi8(c, _mm512_sub_epi8(t, mpv[i]));
-                if off > 0 {
-                    _mm512_mask_storeu_epi8(
-                        b.add(pending_off + 1) as *mut i8,
-                        pending_mask,
-                        pending[i],
-                    );
-                }
-                pending[i] = v;
-                acc[i] = _mm512_mask_min_epu8(acc[i], mk, acc[i], v);
-                slo = _mm512_add_epi16(slo, _mm512_cvtepu8_epi16(_mm512_castsi512_si256(v)));
-                shi =
-                    _mm512_add_epi16(shi, _mm512_cvtepu8_epi16(_mm512_extracti64x4_epi64::<1>(v)));
-            }
-            _mm512_mask_storeu_epi16(sp.add(off) as *mut i16, mlo, slo);
-            _mm512_mask_storeu_epi16(sp.add(off + 32) as *mut i16, mhi, shi);
-        }
-        pending_off = off;
-        pending_mask = mk;
-        off += 64;
-    }
-    for i in 0..N {
-        // SAFETY: the last chunk's lanes lie in pending_off + 1..=n of each slot.
-        unsafe {
-            _mm512_mask_storeu_epi8(
-                bp[i].add(pending_off + 1) as *mut i8,
-                pending_mask,
-                pending[i],
-            )
-        };
-    }
-    acc.map(|a| {
-        let m = _mm256_min_epu8(_mm512_castsi512_si256(a), _mm512_extracti64x4_epi64::<1>(a));
-        let m = _mm_min_epu8(_mm256_castsi256_si128(m), _mm256_extracti128_si256::<1>(m));
-        hmin256(_mm256_cvtepu8_epi16(m))
     })
 }
