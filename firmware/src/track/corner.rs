@@ -253,7 +253,7 @@ pub(super) fn walk_outline<'a, S: OutlineSink>(
 
 /// The outline points of [`corner`], summed by slice and side.
 struct Outline<'r> {
-    image: Option<&'r Rgb8View<'r>>,
+    image: &'r Rgb8View<'r>,
     /// The component's runs, for its depth behind a top or bottom edge.
     runs: ComponentRuns<'r>,
     sides: [[LineSums; 2]; CORNER_SLICES],
@@ -264,9 +264,10 @@ struct Outline<'r> {
     far: f64,
     s_mid: f64,
     slice: f64,
-    /// The farthest outline point along `v` as added (moved onto the colour edge where the
-    /// image shows it).
+    /// The farthest point moved onto the colour edge, along `v`.
     reach: f64,
+    /// Whether any point was moved onto the colour edge.
+    moved: bool,
 }
 
 /// Rows [`Outline::column_depth`] looks through.
@@ -309,7 +310,6 @@ impl OutlineSink for Outline<'_> {
         let (dx, dy) = ((x - self.cx) * self.a, y - self.cy);
         let t = dx * self.v.0 + dy * self.v.1;
         let across = dy * self.v.0 - dx * self.v.1;
-        self.reach = self.reach.max(t);
         let k = (self.far - t) / self.slice;
         if (0.0..CORNER_SLICES as f64).contains(&k) {
             self.sides[k as usize][usize::from(across > self.s_mid)].add(t, across);
@@ -317,9 +317,6 @@ impl OutlineSink for Outline<'_> {
     }
 
     fn add_edge(&mut self, x: f64, y: f64, out: (f64, f64), depth: f64) {
-        let Some(rgb) = self.image else {
-            return self.add(x, y);
-        };
         // Only the points the fit may use: the slices, and a search's reach beyond them.
         let t = (x - self.cx) * self.a * self.v.0 + (y - self.cy) * self.v.1;
         let k = (self.far - t) / self.slice;
@@ -337,9 +334,15 @@ impl OutlineSink for Outline<'_> {
         // Display px inward: half that extent, so that the marker's colour is read inside
         // it, not beyond its other side.
         let inward = 0.5 * depth * (self.a * libm::fabs(out.0) + libm::fabs(out.1));
-        let moved = edge_offset(rgb, self.a, (x * self.a, y), out, inward);
-        match moved {
-            Some(s) => self.add(x + s * out.0 / self.a, y + s * out.1),
+        match edge_offset(self.image, self.a, (x * self.a, y), out, inward) {
+            Some(s) => {
+                let (mx, my) = (x + s * out.0 / self.a, y + s * out.1);
+                self.moved = true;
+                self.reach = self
+                    .reach
+                    .max((mx - self.cx) * self.a * self.v.0 + (my - self.cy) * self.v.1);
+                self.add(mx, my);
+            }
             None => self.add(x, y),
         }
     }
@@ -388,10 +391,10 @@ pub(super) fn x_range_beyond(
 /// [`CORNER_MIN_POINTS`]), and again three or two times as deep. It is a corner when a deeper
 /// fit puts the apex where the short one does (within [`CORNER_MAX_DRIFT`]), its sides are
 /// straight (within [`CORNER_MAX_RMS`]), and the apex lies at or beyond `t_min` (less
-/// [`CORNER_MAX_BEHIND`] with the `image`) and at most [`CORNER_MAX_AHEAD`] beyond `far` (or
-/// the farthest point moved onto the colour edge);
-/// `None` for a rounded or flat end, or sides that do not converge. With the `image`, each
-/// outline point within the slices is first moved along its pixel edge's normal onto the
+/// [`CORNER_MAX_BEHIND`] where points were moved onto the colour edge) and at most
+/// [`CORNER_MAX_AHEAD`] beyond `far` (or the farthest point moved onto the colour edge);
+/// `None` for a rounded or flat end, or sides that do not converge. Each outline point
+/// within the slices is first moved along its pixel edge's normal onto the
 /// image's colour edge ([`edge_offset`], the marker's colour read at most half the
 /// component's extent behind the point): a codec's 4:2:0 chroma leaves the mask's sides wavy
 /// and a thin apex short. Points on the image border are left out. The work is one pass over
@@ -404,8 +407,7 @@ pub(super) fn corner<'a>(
     a: f64,
     v: (f64, f64),
     (far, s_mid, width, t_min): (f64, f64, f64, f64),
-    (image_w, image_h): (usize, usize),
-    image: Option<&Rgb8View<'_>>,
+    image: &Rgb8View<'_>,
 ) -> Option<(f64, f64)> {
     let slice = 0.5 * (a * libm::fabs(v.0) + libm::fabs(v.1));
     let mut outline = Outline {
@@ -420,13 +422,14 @@ pub(super) fn corner<'a>(
         s_mid,
         slice,
         reach: f64::NEG_INFINITY,
+        moved: false,
     };
-    walk_outline(runs.iter(), (image_w, image_h), &mut outline);
+    walk_outline(runs.iter(), (image.width(), image.height()), &mut outline);
     let sides = outline.sides;
     // Beyond the mask's extreme where the colour edges reach farther (a codec's chroma
     // shortens a thin apex's mask).
     let far = far.max(outline.reach);
-    let behind = if outline.image.is_some() {
+    let behind = if outline.moved {
         CORNER_MAX_BEHIND
     } else {
         0.0
@@ -474,4 +477,74 @@ pub(super) fn corner<'a>(
             && deep.rms <= CORNER_MAX_RMS * a;
         agrees.then_some((deep.t, deep.s))
     })
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use super::*;
+    use std::vec::Vec;
+
+    /// A wedge pointing right, apex at view pixel (50, 30), sides of slope 1/2, on an 80 x 60
+    /// image whose marker is `inside` and the rest `outside`.
+    fn wedge(inside: [u8; 3], outside: [u8; 3]) -> (Vec<LabeledRun>, Vec<u8>) {
+        let runs: Vec<LabeledRun> = (10u16..=50)
+            .map(|y| LabeledRun {
+                y,
+                x0: 10,
+                x1: 10 + 2 * (20 - y.abs_diff(30)),
+                component: 1,
+            })
+            .collect();
+        let mut rgb = Vec::new();
+        for y in 0..60u16 {
+            for x in 0..80u16 {
+                let on = runs.iter().any(|r| r.y == y && r.x0 <= x && x <= r.x1);
+                rgb.extend_from_slice(if on { &inside } else { &outside });
+            }
+        }
+        (runs, rgb)
+    }
+
+    /// The corner of the wedge, `(along, across)` display px from the centroid, with the distal
+    /// band's mean at `t_min` along.
+    fn wedge_corner(runs: &[LabeledRun], rgb: &[u8], t_min: f64) -> Option<(f64, f64)> {
+        let n: f64 = runs.iter().map(|r| f64::from(r.x1 - r.x0 + 1)).sum();
+        let cx = runs
+            .iter()
+            .map(|r| (f64::from(r.x0) + f64::from(r.x1)) * 0.5 * f64::from(r.x1 - r.x0 + 1))
+            .sum::<f64>()
+            / n;
+        let image = Rgb8View::packed(rgb, 80, 60).unwrap();
+        let far = 50.0 - cx;
+        corner(
+            ComponentRuns::of(runs, &[1]),
+            (cx, 30.0),
+            1.0,
+            (1.0, 0.0),
+            (far, 0.0, 41.0, t_min),
+            &image,
+        )
+    }
+
+    #[test]
+    fn the_apex_may_lie_behind_the_bands_mean_only_where_points_moved_onto_colour_edges() {
+        // Marker and background 6 levels apart: the image shows no edge, no point moves.
+        let (runs, flat) = wedge([120, 126, 120], [120, 120, 120]);
+        let (t, s) = wedge_corner(&runs, &flat, f64::NEG_INFINITY).expect("a corner");
+        assert!(s.abs() < 0.5, "apex {s} across");
+        assert!(wedge_corner(&runs, &flat, t - 0.5).is_some());
+        // The band's mean 1 px beyond the apex: refused from the mask's points alone.
+        assert_eq!(wedge_corner(&runs, &flat, t + 1.0), None);
+        // With the colours apart the points move onto the colour edges (here the mask's own
+        // edges), and the apex may lie up to CORNER_MAX_BEHIND behind the band's mean.
+        let (runs, sharp) = wedge([40, 200, 60], [200, 90, 90]);
+        let (t_sharp, _) = wedge_corner(&runs, &sharp, f64::NEG_INFINITY).expect("a corner");
+        assert!((t_sharp - t).abs() < 0.5, "{t_sharp} against {t}");
+        assert!(wedge_corner(&runs, &sharp, t_sharp + 1.0).is_some());
+        assert_eq!(
+            wedge_corner(&runs, &sharp, t_sharp + CORNER_MAX_BEHIND + 0.5),
+            None
+        );
+    }
 }

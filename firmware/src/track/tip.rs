@@ -171,6 +171,12 @@ pub(super) struct ComponentRuns<'a> {
 }
 
 impl<'a> ComponentRuns<'a> {
+    /// The runs of `rows` (sorted by row) labelled one of `labels`.
+    #[cfg(test)]
+    pub(super) fn of(rows: &'a [LabeledRun], labels: &'a [u16]) -> Self {
+        Self { rows, labels }
+    }
+
     /// Its runs, by row.
     pub(super) fn iter(self) -> impl Iterator<Item = &'a LabeledRun> + Clone + 'a {
         let labels = self.labels;
@@ -394,8 +400,7 @@ pub fn measure(
             af,
             v,
             (far, across, left + right, along),
-            (rgb.width(), rgb.height()),
-            Some(rgb),
+            rgb,
         )
     };
     // No corner: the apex may be inside the outline, the marker seen nearly end-on.
