@@ -1,11 +1,11 @@
 //! The marker's two straight sides: hull edges with the most outline points along them,
 //! refitted by least squares, then to the image's colour edges.
 
-use super::super::corner::{LineSums, OutlineSink, walk_outline};
-use super::super::edge::edge_offset;
-use super::super::label::LabeledRun;
 use super::*;
 use crate::image::Rgb8View;
+use crate::track::corner::{LineSums, OutlineSink, walk_outline};
+use crate::track::edge::edge_offset;
+use crate::track::label::LabeledRun;
 
 /// A line in display coordinates: a point on it and its unit direction.
 #[derive(Clone, Copy, Debug)]
@@ -21,7 +21,7 @@ impl Line {
     }
 
     /// `(along, across)` of a display point.
-    pub(super) fn local(&self, x: f64, y: f64) -> (f64, f64) {
+    fn local(&self, x: f64, y: f64) -> (f64, f64) {
         let (dx, dy) = (x - self.p.0, y - self.p.1);
         let n = self.normal();
         (dx * self.d.0 + dy * self.d.1, dx * n.0 + dy * n.1)
